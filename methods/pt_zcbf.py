@@ -1,0 +1,130 @@
+"""The seed method: the Prescribed-Time Zeroing CBF QP, eq. (28) of Wang et al. (2023)."""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import numpy as np
+
+from ptzcbf_bench._validation import FloatArray, as_float_array, positive_float
+from ptzcbf_bench.errors import InvalidArgument
+from ptzcbf_bench.method import Method
+from ptzcbf_bench.spec import lie_derivatives
+
+__all__ = ["PTZCBF"]
+
+
+class PTZCBF(Method):
+    """PT-ZCBF QP (28): ``z = (u, delta1, delta2)``, cost ``1/2 z' diag(w_u, w1, w2) z``.
+
+    Rows, by name: the input rows of the spec, then
+
+    - ``stability``: ``L_f h_g + L_g h_g u + gamma1 h_g T/(T - t) <= delta1`` for ``t < T``
+      (28c), ``L_f h_g + L_g h_g u + gamma2 h_g <= delta1`` for ``t >= T`` (28d);
+    - ``safety``: ``L_f h_s + L_g h_s u + delta2 h_s <= 0`` (28e);
+    - ``delta2_nonneg`` (only with ``delta2_nonneg=True``): ``-delta2 <= 0``.
+
+    Parameters
+    ----------
+    gamma1, gamma2 : float, default 1000
+        Gains of (28c) and (28d), > 0.
+    w_u : float or sequence of float, default 1.0
+        Input weights (one per input, or one for all), > 0. The ACC uses ``2/M^2``.
+    w1, w2 : float, default 100, 400
+        Weights of ``delta1`` and ``delta2``, > 0.
+    s_bar : float or None, default None
+        Safety-priority switch of the paper's Secs. 4.1/4.3: the stability row is
+        switched off (``b = +inf``) while ``h_s(x) > s_bar``. ``None``: never.
+    gain_cap : float, default 1e4
+        Cap on the prescribed-time gain ``T/(T - t)``, which is unbounded as
+        ``t -> T``. The cap engages only when ``T - t < T / gain_cap``; on a sampled
+        grid ``t_k = k dt`` the largest gain before ``T`` is ``T/dt``, so with
+        ``dt >= T / gain_cap`` (``dt >= 5e-4`` s for T = 5 s) it never engages. It
+        keeps the right-hand side finite for continuous-time checks sampling ``t``
+        arbitrarily close to ``T``.
+    delta2_nonneg : bool, default False
+        Add ``delta2 >= 0`` (a true class-K gain). The paper leaves ``delta2`` free.
+    """
+
+    name: ClassVar[str] = "pt_zcbf"
+    defaults: ClassVar[dict[str, Any]] = {
+        "gamma1": 1000.0,
+        "gamma2": 1000.0,
+        "w_u": 1.0,
+        "w1": 100.0,
+        "w2": 400.0,
+        "s_bar": None,
+        "gain_cap": 1e4,
+        "delta2_nonneg": False,
+    }
+
+    def _validate_params(self) -> None:
+        p = self.params
+        for key in ("gamma1", "gamma2", "w1", "w2", "gain_cap"):
+            p[key] = positive_float(key, p[key])
+        w_u = np.atleast_1d(as_float_array("w_u", p["w_u"]))
+        if w_u.shape == (1,):
+            w_u = np.full(self.system.m, w_u[0])
+        if w_u.shape != (self.system.m,) or np.any(w_u <= 0):
+            raise InvalidArgument("w_u", p["w_u"], f"expected {self.system.m} positive weight(s)")
+        self._w_u = w_u
+        p["w_u"] = w_u.tolist() if w_u.size > 1 else float(w_u[0])
+        if p["s_bar"] is not None:
+            p["s_bar"] = float(as_float_array("s_bar", p["s_bar"], ()))
+        if p["gain_cap"] < 1.0:
+            raise InvalidArgument("gain_cap", p["gain_cap"], "must be >= 1 (T/(T - t) >= 1 for t in [0, T))")
+        p["delta2_nonneg"] = bool(p["delta2_nonneg"])
+        m = self.system.m
+        p_rows = self.spec.inputs.A_u.shape[0]
+        nz = m + 2
+        nc = p_rows + 2 + (1 if p["delta2_nonneg"] else 0)
+        self._H = np.diag(np.concatenate([self._w_u, [p["w1"], p["w2"]]]))
+        # The constant part of A and b, filled once; _build copies it per step.
+        A0 = np.zeros((nc, nz))
+        b0 = np.zeros(nc)
+        A0[:p_rows, :m] = self.spec.inputs.A_u
+        b0[:p_rows] = self.spec.inputs.b_u
+        A0[p_rows, m] = -1.0
+        if p["delta2_nonneg"]:
+            A0[p_rows + 2, m + 1] = -1.0
+        self._A0, self._b0 = A0, b0
+        self._row_stab = p_rows
+        self._row_safe = p_rows + 1
+
+    def _var_names(self) -> tuple[str, ...]:
+        return (*self.system.input_names, "delta1", "delta2")
+
+    def _row_names(self) -> tuple[str, ...]:
+        rows = (*self.spec.inputs.row_names, "stability", "safety")
+        return (*rows, "delta2_nonneg") if self.params["delta2_nonneg"] else rows
+
+    def cost_matrix(self) -> FloatArray:
+        return self._H
+
+    def gain(self, t: FloatArray) -> FloatArray:
+        """Prescribed-time gain ``min(T/(T - t), gain_cap)`` for ``t < T``; NaN for ``t >= T``."""
+        T = self.spec.T
+        t = np.asarray(t, dtype=np.float64)
+        before = t < T
+        denom = np.where(before, T - t, 1.0)
+        return np.where(before, np.minimum(T / denom, self.params["gain_cap"]), np.nan)
+
+    def _build(self, x: FloatArray, t: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+        p = self.params
+        m = self.system.m
+        lead = x.shape[:-1]
+        h_g, lf_g, lg_g = lie_derivatives(self.system, self.spec.goal, x)
+        h_s, lf_s, lg_s = lie_derivatives(self.system, self.spec.safe, x)
+        coef = np.where(t < self.spec.T, p["gamma1"] * self.gain(t), p["gamma2"])
+        A = np.broadcast_to(self._A0, (*lead, *self._A0.shape)).copy()
+        b = np.broadcast_to(self._b0, (*lead, *self._b0.shape)).copy()
+        rs, rh = self._row_stab, self._row_safe
+        A[..., rs, :m] = lg_g
+        b[..., rs] = -lf_g - coef * h_g
+        A[..., rh, :m] = lg_s
+        A[..., rh, m + 1] = h_s
+        b[..., rh] = -lf_s
+        if p["s_bar"] is not None:
+            b[..., rs] = np.where(h_s > p["s_bar"], np.inf, b[..., rs])
+        q = np.zeros((*lead, m + 2))
+        return q, A, b

@@ -1,0 +1,75 @@
+"""Glue from registry names to a recorded run: case + method + solver -> Trajectory."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+from ptzcbf_bench.controller import QPController
+from ptzcbf_bench.registry import Registry, registry
+from ptzcbf_bench.scenario import Case
+from ptzcbf_bench.simulate import Progress, Trajectory, simulate
+
+__all__ = ["make_controller", "run_case"]
+
+
+def make_controller(
+    case: Case,
+    method: str,
+    solver: str,
+    *,
+    method_params: Mapping[str, Any] | None = None,
+    solver_settings: Mapping[str, Any] | None = None,
+    solver_profile: str = "default",
+    on_failure: str = "hold",
+    record_qps: bool = False,
+    reg: Registry | None = None,
+) -> QPController:
+    """A :class:`QPController` for ``case`` from registry names."""
+    reg = reg or registry()
+    method_cls = reg.method(method)
+    solver_cls = reg.solver(solver)
+    params = {**case.params_for(method), **(method_params or {})}
+    known = set(getattr(method_cls, "defaults", {}))
+    params = {k: v for k, v in params.items() if k in known or k in (method_params or {})}
+    m = method_cls(case.system, case.spec, **params)
+    s = solver_cls(solver_settings, profile=solver_profile)
+    return QPController(m, s, on_failure=on_failure, record_qps=record_qps)
+
+
+def run_case(
+    case: Case,
+    method: str,
+    solver: str,
+    *,
+    controller: QPController | None = None,
+    progress: Progress | None = None,
+    **kwargs: Any,
+) -> Trajectory:
+    """Simulate one case; ``meta`` records scenario, case, method (with parameters) and solver."""
+    ctrl = controller or make_controller(case, method, solver, **kwargs)
+    ctrl.reset()
+    meta = {
+        "scenario": case.scenario,
+        "case": case.label,
+        "params": dict(case.params),
+        "method": ctrl.method.describe(),
+        "solver": ctrl.solver.name,
+        "solver_version": ctrl.solver.version,
+        "solver_profile": ctrl.solver.profile,
+        "solver_settings": dict(ctrl.solver.settings),
+        "on_failure": ctrl.on_failure,
+    }
+    traj = simulate(
+        case.system,
+        ctrl,
+        case.x0,
+        dt=case.dt,
+        horizon=case.horizon,
+        disturbance=case.disturbance,
+        progress=progress,
+        meta=meta,
+    )
+    if ctrl.record_qps:
+        traj.qps = list(ctrl.qps)
+    return traj

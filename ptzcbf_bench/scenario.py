@@ -1,0 +1,160 @@
+"""Scenarios: a system, a spec, method parameters, x0 (or a sweep), dt and horizon.
+
+A scenario is data plus a factory: its flat ``defaults`` are what ``--set KEY=VALUE``
+may change, and the factory turns one full parameter set into a :class:`Case`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ptzcbf_bench._validation import FloatArray, positive_float
+from ptzcbf_bench.errors import InvalidArgument
+from ptzcbf_bench.spec import Spec
+from ptzcbf_bench.system import ControlAffineSystem
+
+__all__ = ["Case", "Scenario", "parse_set"]
+
+Disturbance = Callable[[float, FloatArray], FloatArray]
+ParamValue = float | None
+
+
+@dataclass
+class Case:
+    """One closed-loop run's full setup.
+
+    Attributes
+    ----------
+    x0 : ndarray, shape (n,)
+    dt, horizon : float
+        Step and horizon, seconds; the run has ``round(horizon/dt)`` steps.
+    disturbance : callable or None
+        ``d(t, x)`` (n,) added to the plant only (the controller does not know it).
+    method_params : dict
+        Per method name (``"pt_zcbf"``) the parameters this scenario sets; the
+        key ``"*"`` holds those shared by every method (e.g. the input weight).
+    """
+
+    scenario: str
+    label: str
+    params: dict[str, ParamValue]
+    system: ControlAffineSystem
+    spec: Spec
+    x0: FloatArray
+    dt: float
+    horizon: float
+    disturbance: Disturbance | None = None
+    method_params: dict[str, dict[str, Any]] = field(default_factory=dict)
+
+    def params_for(self, method: str) -> dict[str, Any]:
+        """The scenario's parameters for ``method`` (shared ones, then its own)."""
+        return {**self.method_params.get("*", {}), **self.method_params.get(method, {})}
+
+
+CaseFactory = Callable[[dict[str, ParamValue]], dict[str, Any]]
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A named, registered family of cases.
+
+    Parameters
+    ----------
+    name : str
+    description : str
+    system : str
+        Registry name of the system.
+    defaults : mapping of str to float or None
+        Every parameter ``--set`` may change, with its default (must include
+        ``dt`` and ``horizon``).
+    factory : callable
+        ``params -> dict(system=..., spec=..., x0=..., disturbance=..., method_params=...)``.
+    sweep : str or None
+        The parameter swept by default, with ``sweep_values``.
+    label : callable, optional
+        ``params -> str`` naming one case (default ``"sweep=value"``).
+    """
+
+    name: str
+    description: str
+    system: str
+    defaults: Mapping[str, ParamValue]
+    factory: CaseFactory
+    sweep: str | None = None
+    sweep_values: Sequence[float] = ()
+    reference: str = ""
+
+    def __post_init__(self) -> None:
+        for key in ("dt", "horizon"):
+            if key not in self.defaults:
+                raise InvalidArgument("defaults", dict(self.defaults), f"scenario {self.name!r} lacks {key!r}")
+        if self.sweep is not None and self.sweep not in self.defaults:
+            raise InvalidArgument("sweep", self.sweep, f"not a parameter of scenario {self.name!r}")
+
+    @property
+    def parameters(self) -> list[str]:
+        """Names ``--set`` accepts."""
+        return sorted(self.defaults)
+
+    def resolve(self, overrides: Mapping[str, Any] | None = None) -> list[dict[str, ParamValue]]:
+        """Full parameter sets, one per case: defaults, the sweep, then ``overrides``.
+
+        Overriding the swept parameter runs that single value.
+        """
+        overrides = dict(overrides or {})
+        for key, value in overrides.items():
+            if key not in self.defaults:
+                raise InvalidArgument(
+                    key, value, f"unknown parameter of scenario {self.name!r}; known: {', '.join(self.parameters)}"
+                )
+            if value is not None and not isinstance(value, int | float):
+                raise InvalidArgument(key, value, "expected a number or None")
+            if value is not None and not np.isfinite(value):
+                raise InvalidArgument(key, value, "expected a finite number")
+        base = {**self.defaults, **overrides}
+        positive_float("dt", base["dt"])
+        positive_float("horizon", base["horizon"])
+        if self.sweep is None or self.sweep in overrides or not self.sweep_values:
+            return [base]
+        return [{**base, self.sweep: float(v)} for v in self.sweep_values]
+
+    def cases(self, overrides: Mapping[str, Any] | None = None) -> list[Case]:
+        """Build every case (see :meth:`resolve`)."""
+        out = []
+        for params in self.resolve(overrides):
+            parts = self.factory(params)
+            label = f"{self.sweep}={params[self.sweep]:g}" if self.sweep and params[self.sweep] is not None else self.name
+            out.append(
+                Case(
+                    scenario=self.name,
+                    label=label,
+                    params=params,
+                    dt=float(params["dt"]),  # type: ignore[arg-type]
+                    horizon=float(params["horizon"]),  # type: ignore[arg-type]
+                    **parts,
+                )
+            )
+        return out
+
+
+def parse_set(items: Sequence[str]) -> dict[str, ParamValue]:
+    """Parse ``["KEY=VALUE", ...]`` (VALUE a number or ``none``) from the CLI's ``--set``."""
+    out: dict[str, ParamValue] = {}
+    for item in items:
+        key, sep, text = item.partition("=")
+        key = key.strip()
+        if not sep or not key:
+            raise InvalidArgument("--set", item, "expected KEY=VALUE")
+        text = text.strip()
+        if text.lower() in ("none", "null", "off"):
+            out[key] = None
+            continue
+        try:
+            out[key] = float(text)
+        except ValueError:
+            raise InvalidArgument("--set", item, f"value {text!r} is not a number (or 'none')") from None
+    return out

@@ -1,0 +1,1 @@
+"""Built-in scenarios (registered through the ``ptzcbf_bench.scenarios`` entry points)."""

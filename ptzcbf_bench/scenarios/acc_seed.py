@@ -1,0 +1,124 @@
+"""The seed paper's two ACC studies (Sec. 4.2, Figs. 2-4; Sec. 4.3, Figs. 5-7)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from ptzcbf_bench._validation import FloatArray
+from ptzcbf_bench.errors import InvalidArgument
+from ptzcbf_bench.scenario import ParamValue, Scenario
+from ptzcbf_bench.systems.acc import ACC, acc_spec
+
+__all__ = ["acc_seed_4_2", "acc_seed_4_3"]
+
+_COMMON: dict[str, ParamValue] = {
+    # initial state
+    "v_f0": 30.0,
+    "v_l0": 10.0,
+    "D0": 150.0,
+    # spec (48)-(49), T
+    "v_d": 22.0,
+    "tau_d": 1.82,
+    "u_max_g": 0.25,
+    "T": 5.0,
+    # vehicle
+    "M": 1650.0,
+    "g": 9.81,
+    "f0": 0.1,
+    "f1": 5.0,
+    "f2": 0.25,
+    "a_l": 0.3,
+    "a_L": 0.0,
+    # leader acceleration profile a_amp sin(2 pi t / a_period), unknown to the controller
+    "leader_a_amp": 0.0,
+    "leader_a_period": 10.0,
+    # disturbance (51)
+    "C_delta": 0.0,
+    # method (Sec. 4.1)
+    "gamma1": 1000.0,
+    "gamma2": 1000.0,
+    "w1": 100.0,
+    "w2": 400.0,
+    "s_bar": -10.0,
+    "gain_cap": 1e4,
+    # simulation (the paper gives neither)
+    "dt": 0.01,
+    "horizon": 20.0,
+}
+
+
+def _num(p: dict[str, ParamValue], key: str) -> float:
+    v = p[key]
+    if v is None:
+        raise InvalidArgument(key, v, "this parameter needs a number")
+    return float(v)
+
+
+def _factory(p: dict[str, ParamValue]) -> dict[str, Any]:
+    system = ACC(**{k: _num(p, k) for k in ("M", "g", "f0", "f1", "f2", "a_l", "a_L")})
+    spec = acc_spec(system, v_d=_num(p, "v_d"), tau_d=_num(p, "tau_d"), u_max_g=_num(p, "u_max_g"), T=_num(p, "T"))
+    M = system.params["M"]
+    c_delta = _num(p, "C_delta")
+    if c_delta < 0:
+        raise InvalidArgument("C_delta", c_delta, "disturbance constant must be >= 0 (kg/s)")
+    amp, period = _num(p, "leader_a_amp"), _num(p, "leader_a_period")
+    if abs(amp) + abs(system.params["a_L"]) > system.params["a_l"] * system.params["g"]:
+        raise InvalidArgument("leader_a_amp", amp, "leader acceleration would leave [-a_l g, a_l g]")
+    if period <= 0:
+        raise InvalidArgument("leader_a_period", period, "must be > 0 (s)")
+    v_d = _num(p, "v_d")
+    disturbance = None
+    if c_delta != 0.0 or amp != 0.0:
+        w = 2.0 * np.pi / period
+
+        def disturbance(t: float, x: FloatArray) -> FloatArray:
+            d = np.zeros(np.shape(x))
+            d[..., 0] = c_delta / M * np.abs(x[..., 0] - v_d)  # eq. (51)
+            d[..., 1] = amp * np.sin(w * t)
+            return d
+
+    x0 = np.array([_num(p, "v_f0"), _num(p, "v_l0"), _num(p, "D0")])
+    if not np.all(np.isfinite(x0)):
+        raise InvalidArgument("x0", x0.tolist(), "initial state must be finite")
+    return {
+        "system": system,
+        "spec": spec,
+        "x0": x0,
+        "disturbance": disturbance,
+        "method_params": {
+            "*": {"w_u": 2.0 / M**2},
+            "pt_zcbf": {
+                "gamma1": _num(p, "gamma1"),
+                "gamma2": _num(p, "gamma2"),
+                "w1": _num(p, "w1"),
+                "w2": _num(p, "w2"),
+                "s_bar": p["s_bar"],
+                "gain_cap": _num(p, "gain_cap"),
+            },
+        },
+    }
+
+
+acc_seed_4_2 = Scenario(
+    name="acc_seed_4_2",
+    description="Seed Sec. 4.2 (Figs. 2-4): no disturbance, s_bar = -10, v_f(0) swept over 14..30 m/s.",
+    system="acc",
+    defaults={**_COMMON, "s_bar": -10.0},
+    factory=_factory,
+    sweep="v_f0",
+    sweep_values=tuple(float(v) for v in range(14, 31)),
+    reference="Wang et al., Electronics 2023, 12, 2053, Sec. 4.2",
+)
+
+acc_seed_4_3 = Scenario(
+    name="acc_seed_4_3",
+    description="Seed Sec. 4.3 (Figs. 5-7): disturbance (51), v_f(0) = 30, s_bar = -20, C_delta swept over 0..40 kg/s.",
+    system="acc",
+    defaults={**_COMMON, "s_bar": -20.0, "v_f0": 30.0},
+    factory=_factory,
+    sweep="C_delta",
+    sweep_values=tuple(float(v) for v in range(0, 41, 5)),
+    reference="Wang et al., Electronics 2023, 12, 2053, Sec. 4.3",
+)

@@ -1,0 +1,186 @@
+"""Closed-loop simulation: zero-order hold and classic fixed-step RK4 (MATLAB ``ode4``).
+
+Time is ``t_k = k * dt`` from the integer step index, never accumulated.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from ptzcbf_bench._validation import FloatArray, as_float_array, positive_float
+from ptzcbf_bench.errors import InvalidArgument, ShapeError
+from ptzcbf_bench.system import ControlAffineSystem
+
+__all__ = ["Trajectory", "simulate", "rk4_step", "n_steps"]
+
+Controller = Callable[[FloatArray, int, float], tuple[FloatArray, dict[str, Any]]]
+Disturbance = Callable[[float, FloatArray], FloatArray]
+Progress = Callable[[int], None]
+
+
+def n_steps(dt: float, horizon: float) -> int:
+    """Number of steps ``K = horizon / dt``; it must be an integer (to 1e-9 relative)."""
+    dt = positive_float("dt", dt)
+    horizon = positive_float("horizon", horizon)
+    K = round(horizon / dt)
+    if K < 1 or abs(K * dt - horizon) > 1e-9 * horizon:
+        raise InvalidArgument("horizon", horizon, f"must be a whole multiple of dt={dt!r} (horizon/dt={horizon / dt!r})")
+    return int(K)
+
+
+def rk4_step(
+    rhs: Callable[[float, FloatArray], FloatArray], t: float, x: FloatArray, dt: float
+) -> FloatArray:
+    """One classic Runge-Kutta 4 step of ``xdot = rhs(t, x)`` (the ``ode4`` tableau)."""
+    h2 = 0.5 * dt
+    k1 = rhs(t, x)
+    k2 = rhs(t + h2, x + h2 * k1)
+    k3 = rhs(t + h2, x + h2 * k2)
+    k4 = rhs(t + dt, x + dt * k3)
+    return x + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+
+
+@dataclass
+class Trajectory:
+    """A recorded closed-loop run, one row per sample ``t_k = k dt``, ``k = 0..K``.
+
+    Row ``k`` holds the state at ``t_k`` and the controller's output there; the
+    input of row ``k < K`` was held over ``[t_k, t_{k+1})``; the last row's input was
+    computed but not applied.
+
+    Attributes
+    ----------
+    t : ndarray, shape (K+1,)
+        Seconds.
+    x : ndarray, shape (K+1, n)
+    u : ndarray, shape (K+1, m)
+    records : dict of str to ndarray, each shape (K+1,)
+        The controller's per-step records (slacks, h_g, h_s, status, solve_time_s ...).
+    meta : dict
+        Everything needed to reproduce the run (method, solver, parameters ...).
+    qps : list of QP
+        Every QP, when the controller recorded them.
+    """
+
+    t: FloatArray
+    x: FloatArray
+    u: FloatArray
+    state_names: tuple[str, ...]
+    input_names: tuple[str, ...]
+    records: dict[str, np.ndarray]
+    meta: dict[str, Any] = field(default_factory=dict)
+    qps: list[Any] = field(default_factory=list)
+
+    def __len__(self) -> int:
+        return int(self.t.shape[0])
+
+    def state(self, name: str) -> FloatArray:
+        """One state's column by name."""
+        if name not in self.state_names:
+            raise InvalidArgument("name", name, f"no such state; have {self.state_names}")
+        return self.x[:, self.state_names.index(name)]
+
+    def to_frame(self) -> pd.DataFrame:
+        """Columns: ``t``, states, inputs, slacks, ``h_g``, ``h_s``, ``status``, ``solve_time_s``, then the rest."""
+        cols: dict[str, Any] = {"t": self.t}
+        for i, name in enumerate(self.state_names):
+            cols[name] = self.x[:, i]
+        for i, name in enumerate(self.input_names):
+            cols[name] = self.u[:, i]
+        first = ["h_g", "h_s", "status", "solve_time_s"]
+        slacks = [k for k in self.records if k not in first and k not in _TAIL]
+        for key in [*slacks, *first, *[k for k in _TAIL if k in self.records]]:
+            if key in self.records:
+                cols[key] = self.records[key]
+        return pd.DataFrame(cols)
+
+
+_TAIL = ("claimed", "fallback", "build_time_s", "iterations")
+
+
+def simulate(
+    system: ControlAffineSystem,
+    controller: Controller,
+    x0: Any,
+    *,
+    dt: float,
+    horizon: float,
+    disturbance: Disturbance | None = None,
+    progress: Progress | None = None,
+    meta: dict[str, Any] | None = None,
+) -> Trajectory:
+    """Run ``controller`` on ``system`` from ``x0`` (n,) for ``horizon`` seconds.
+
+    Parameters
+    ----------
+    system : ControlAffineSystem
+    controller : callable
+        ``(x (n,), k, t_k) -> (u (m,), record dict)``.
+    x0 : array_like, shape (n,)
+        Initial state (finite).
+    dt, horizon : float
+        Step and horizon, seconds; ``horizon/dt`` must be an integer.
+    disturbance : callable, optional
+        ``d(t, x) -> (n,)`` added to the plant's right-hand side only.
+    progress : callable, optional
+        Called with the number of steps just done (for progress bars).
+
+    Returns
+    -------
+    Trajectory
+        If the state turns non-finite the run stops there and
+        ``meta["terminated"]`` says when; the arrays are cut at that sample.
+    """
+    x = as_float_array("x0", x0, (system.n,))
+    K = n_steps(dt, horizon)
+    n, m = system.n, system.m
+    ts = np.arange(K + 1) * dt
+    X = np.full((K + 1, n), np.nan)
+    U = np.full((K + 1, m), np.nan)
+    recs: list[dict[str, Any]] = []
+    X[0] = x
+    u_hold = np.zeros(m)
+
+    def rhs(t: float, xs: FloatArray) -> FloatArray:
+        dx = system.f(xs) + system.g(xs) @ u_hold
+        if disturbance is not None:
+            dx = dx + disturbance(t, xs)
+        return dx
+
+    last = K
+    terminated = ""
+    chunk = max(1, K // 100)
+    for k in range(K + 1):
+        t = ts[k]
+        u, rec = controller(X[k], k, float(t))
+        u = np.asarray(u, dtype=np.float64)
+        if u.shape != (m,):
+            raise ShapeError("controller output u", u.shape, f"expected shape ({m},)")
+        U[k] = u
+        recs.append(rec)
+        if k == K:
+            break
+        u_hold = u
+        with np.errstate(over="ignore", invalid="ignore"):  # divergence is detected just below
+            x_next = rk4_step(rhs, float(t), X[k], dt)
+        if not np.all(np.isfinite(x_next)):
+            last = k
+            terminated = f"non-finite state after step {k} (t={t:.6g})"
+            break
+        X[k + 1] = x_next
+        if progress is not None and (k + 1) % chunk == 0:
+            progress(chunk)
+    if progress is not None:
+        progress(K - (K // chunk) * chunk)
+    rows = last + 1
+    records = {key: np.array([r[key] for r in recs[:rows]]) for key in (recs[0] if recs else {})}
+    info = dict(meta or {})
+    info.update({"dt": dt, "horizon": horizon, "steps": K, "integrator": "rk4-zoh"})
+    if terminated:
+        info["terminated"] = terminated
+    return Trajectory(ts[:rows], X[:rows], U[:rows], system.state_names, system.input_names, records, info)

@@ -1,0 +1,1 @@
+"""Built-in systems (registered through the ``ptzcbf_bench.systems`` entry points)."""

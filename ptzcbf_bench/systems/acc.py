@@ -1,0 +1,121 @@
+"""Adaptive Cruise Control of the seed paper, eq. (46)-(49)."""
+
+from __future__ import annotations
+
+from typing import ClassVar
+
+import numpy as np
+
+from ptzcbf_bench._validation import FloatArray, positive_float
+from ptzcbf_bench.errors import InvalidArgument
+from ptzcbf_bench.spec import InputSet, SetFunction, Spec
+from ptzcbf_bench.system import ControlAffineSystem
+
+__all__ = ["ACC", "acc_spec"]
+
+
+class ACC(ControlAffineSystem):
+    """Follower/leader cruise control: ``x = (v_f, v_l, D)`` (m/s, m/s, m), ``u`` in newtons.
+
+    ``f(x) = (-F_r(v_f)/M, a_L, v_l - v_f)``, ``g(x) = (1/M, 0, 0)``,
+    ``F_r(v) = f0 + f1 v + f2 v^2``.
+
+    Parameters
+    ----------
+    M : float, default 1650
+        Follower mass, kg.
+    g : float, default 9.81
+        Gravity, m/s^2.
+    f0, f1, f2 : float, default 0.1, 5, 0.25
+        Rolling/aerodynamic resistance coefficients (N, N s/m, N s^2/m^2).
+    a_L : float, default 0
+        Constant leader acceleration in the model ``f``, m/s^2; a time profile is
+        a disturbance of the simulation (see the scenarios).
+    a_l : float, default 0.3
+        Bound of the leader's acceleration, ``|a_L| <= a_l g``.
+    """
+
+    name: ClassVar[str] = "acc"
+    state_names: ClassVar[tuple[str, ...]] = ("v_f", "v_l", "D")
+    input_names: ClassVar[tuple[str, ...]] = ("u",)
+    default_params: ClassVar[dict[str, float]] = {
+        "M": 1650.0,
+        "g": 9.81,
+        "f0": 0.1,
+        "f1": 5.0,
+        "f2": 0.25,
+        "a_L": 0.0,
+        "a_l": 0.3,
+    }
+
+    def _check_params(self) -> None:
+        p = self.params
+        positive_float("M", p["M"])
+        positive_float("g", p["g"])
+        positive_float("a_l", p["a_l"], allow_zero=True)
+        if abs(p["a_L"]) > p["a_l"] * p["g"]:
+            raise InvalidArgument("a_L", p["a_L"], f"leader acceleration must lie in [-a_l g, a_l g] = "
+                                  f"[{-p['a_l'] * p['g']:.4g}, {p['a_l'] * p['g']:.4g}]")
+        self._M, self._f0, self._f1, self._f2 = p["M"], p["f0"], p["f1"], p["f2"]
+        self._aL = p["a_L"]
+
+    def resistance(self, v: FloatArray) -> FloatArray:
+        """``F_r(v)``, newtons."""
+        return self._f0 + self._f1 * v + self._f2 * v * v
+
+    def f(self, x: FloatArray) -> FloatArray:
+        out = np.empty(np.shape(x))
+        vf = x[..., 0]
+        out[..., 0] = -(self._f0 + self._f1 * vf + self._f2 * vf * vf) / self._M
+        out[..., 1] = self._aL
+        out[..., 2] = x[..., 1] - vf
+        return out
+
+    def g(self, x: FloatArray) -> FloatArray:
+        out = np.zeros((*np.shape(x), 1))
+        out[..., 0, 0] = 1.0 / self._M
+        return out
+
+
+def acc_spec(system: ACC, *, v_d: float = 22.0, tau_d: float = 1.82, u_max_g: float = 0.25, T: float = 5.0) -> Spec:
+    """The seed's specification: ``h_g = (v_f - v_d)^2`` (48), ``h_s = tau_d v_f - D`` (49).
+
+    Parameters
+    ----------
+    v_d : float
+        Desired speed, m/s.
+    tau_d : float
+        Desired time headway, s.
+    u_max_g : float
+        Input bound as a fraction of ``M g``: ``|u| <= u_max_g M g`` (N).
+    T : float
+        Prescribed time, s.
+    """
+    positive_float("tau_d", tau_d)
+    positive_float("u_max_g", u_max_g)
+    u_max = u_max_g * system.params["M"] * system.params["g"]
+
+    def hg(x: FloatArray) -> FloatArray:
+        e = x[..., 0] - v_d
+        return e * e
+
+    def hg_grad(x: FloatArray) -> FloatArray:
+        out = np.zeros(np.shape(x))
+        out[..., 0] = 2.0 * (x[..., 0] - v_d)
+        return out
+
+    def hs(x: FloatArray) -> FloatArray:
+        return tau_d * x[..., 0] - x[..., 2]
+
+    grad_s = np.array([tau_d, 0.0, 0.0 - 1.0])
+
+    def hs_grad(x: FloatArray) -> FloatArray:
+        return np.broadcast_to(grad_s, np.shape(x)).copy()
+
+    return Spec(
+        goal=SetFunction("h_g", hg, hg_grad),
+        safe=SetFunction("h_s", hs, hs_grad),
+        inputs=InputSet.box(-u_max, u_max, system.input_names),
+        T=T,
+        extras={"v_d": v_d, "tau_d": tau_d, "u_max": u_max},
+    )

@@ -15,7 +15,7 @@ from typing import Any
 
 from ptzcbf_bench.errors import InvalidArgument, PtzcbfError
 
-__all__ = ["main", "build_parser"]
+__all__ = ["build_parser", "main"]
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -33,8 +33,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--method", default="pt_zcbf")
     p.add_argument("--solver", default="quadprog")
     p.add_argument("--profile", default="default", help="solver settings profile: default | matched")
-    p.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a scenario parameter (repeatable); setting the swept one runs a single case")
+    p.add_argument(
+        "--set",
+        dest="sets",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a scenario parameter (repeatable); setting the swept one runs a single case",
+    )
     p.add_argument("--dt", type=float, default=None, help="step, s")
     p.add_argument("--horizon", type=float, default=None, help="horizon, s")
     p.add_argument("--on-failure", default="hold", choices=["hold", "raise"])
@@ -42,8 +48,13 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("reproduce", help="run both seed scenarios and write Figs. 2-7 and a summary table")
     p.add_argument("--out", default="reports/seed", help="output folder (default reports/seed)")
-    p.add_argument("--method", dest="methods", action="append", default=None,
-                   help="method(s) to run (repeatable; default: every registered method)")
+    p.add_argument(
+        "--method",
+        dest="methods",
+        action="append",
+        default=None,
+        help="method(s) to run (repeatable; default: every registered method)",
+    )
     p.add_argument("--solver", default="quadprog")
     p.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--dt", type=float, default=None)
@@ -168,14 +179,20 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     cases = scenario.cases(_overrides(args))
     if len(cases) != 1:
         raise InvalidArgument(
-            "--set", args.sets, f"scenario {scenario.name!r} sweeps {scenario.sweep!r} over {len(cases)} values; "
-            f"pick one with --set {scenario.sweep}=VALUE (simulate writes one run)"
+            "--set",
+            args.sets,
+            f"scenario {scenario.name!r} sweeps {scenario.sweep!r} over {len(cases)} values; "
+            f"pick one with --set {scenario.sweep}=VALUE (simulate writes one run)",
         )
     case = cases[0]
     with _progress(f"{scenario.name} {case.label} {args.method}/{args.solver}") as (prog, task):
         prog.update(task, total=n_steps(case.dt, case.horizon))
         traj = run_case(
-            case, args.method, args.solver, solver_profile=args.profile, on_failure=args.on_failure,
+            case,
+            args.method,
+            args.solver,
+            solver_profile=args.profile,
+            on_failure=args.on_failure,
             progress=lambda n: prog.advance(task, n),
         )
     df = traj.to_frame()
@@ -198,8 +215,21 @@ def _cmd_reproduce(args: argparse.Namespace, argv: list[str]) -> int:
             on_total=lambda n: prog.update(task, total=n),
             command="ptzcbf-bench " + shlex.join(argv),
         )
-    cols = [c for c in ("scenario", "case", "method", "abs_vf_err_at_T", "t_within_0.1_s", "max_h_s",
-                        "input_use", "max_delta1", "n_failures") if c in table.columns]
+    cols = [
+        c
+        for c in (
+            "scenario",
+            "case",
+            "method",
+            "abs_vf_err_at_T",
+            "t_within_0.1_s",
+            "max_h_s",
+            "input_use",
+            "max_delta1",
+            "n_failures",
+        )
+        if c in table.columns
+    ]
     print(table[cols].to_string(index=False, float_format=lambda v: f"{v:.4g}"))
     print(f"wrote {args.out}/summary.csv, summary.md, figures and trajectories")
     return 0

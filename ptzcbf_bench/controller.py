@@ -16,7 +16,7 @@ from ptzcbf_bench.qp import QP
 from ptzcbf_bench.solution import Solution
 from ptzcbf_bench.solvers.base import SolverBackend
 
-__all__ = ["QPController", "FAILURE_POLICIES"]
+__all__ = ["FAILURE_POLICIES", "QPController"]
 
 FAILURE_POLICIES = ("hold", "raise")
 

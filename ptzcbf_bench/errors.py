@@ -10,15 +10,15 @@ from __future__ import annotations
 from typing import Any
 
 __all__ = [
-    "PtzcbfError",
-    "InvalidArgument",
-    "ShapeError",
-    "NonFiniteError",
-    "UnknownNameError",
-    "PluginError",
-    "SolverUnavailable",
-    "SolverFailure",
     "ControllerFailure",
+    "InvalidArgument",
+    "NonFiniteError",
+    "PluginError",
+    "PtzcbfError",
+    "ShapeError",
+    "SolverFailure",
+    "SolverUnavailable",
+    "UnknownNameError",
 ]
 
 

@@ -11,7 +11,7 @@ import pandas as pd
 
 from ptzcbf_bench.errors import InvalidArgument
 
-__all__ = ["atomic_write", "write_table", "ensure_dir", "TABLE_SUFFIXES"]
+__all__ = ["TABLE_SUFFIXES", "atomic_write", "ensure_dir", "write_table"]
 
 TABLE_SUFFIXES = (".csv", ".parquet")
 
@@ -28,7 +28,7 @@ def ensure_dir(path: str | os.PathLike[str], name: str = "--out") -> Path:
     return p
 
 
-def atomic_write(path: str | os.PathLike[str], write: Callable[[Path], None]) -> Path:
+def atomic_write(path: str | os.PathLike[str], write: Callable[[Path], object]) -> Path:
     """Call ``write(tmp_path)`` then rename onto ``path``; on any error remove the temp file."""
     target = Path(path)
     parent = target.parent if str(target.parent) else Path(".")

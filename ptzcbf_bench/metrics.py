@@ -9,7 +9,7 @@ import numpy as np
 from ptzcbf_bench.simulate import Trajectory
 from ptzcbf_bench.spec import Spec
 
-__all__ = ["summarize", "first_time", "value_at"]
+__all__ = ["first_time", "summarize", "value_at"]
 
 
 def first_time(t: np.ndarray, mask: np.ndarray) -> float:

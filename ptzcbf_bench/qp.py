@@ -17,7 +17,7 @@ import numpy as np
 from ptzcbf_bench._validation import FloatArray, as_float_array
 from ptzcbf_bench.errors import InvalidArgument, NonFiniteError, ShapeError
 
-__all__ = ["QP", "Tolerance", "Residuals", "residuals"]
+__all__ = ["QP", "Residuals", "Tolerance", "residuals"]
 
 
 class QP:
@@ -42,7 +42,7 @@ class QP:
         have validated ``H`` once pass ``False`` on the per-step hot path.
     """
 
-    __slots__ = ("H", "q", "A", "b", "var_names", "row_names")
+    __slots__ = ("A", "H", "b", "q", "row_names", "var_names")
 
     def __init__(
         self,
@@ -237,7 +237,7 @@ class QPBatch:
     b : ndarray, shape (B, nc)
     """
 
-    __slots__ = ("H", "q", "A", "b", "var_names", "row_names")
+    __slots__ = ("A", "H", "b", "q", "row_names", "var_names")
 
     def __init__(
         self,

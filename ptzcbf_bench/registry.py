@@ -20,7 +20,7 @@ from typing import Any
 
 from ptzcbf_bench.errors import PluginError, UnknownNameError
 
-__all__ = ["KINDS", "Registry", "registry", "DISABLE_ENV", "OWN_DISTRIBUTION"]
+__all__ = ["DISABLE_ENV", "KINDS", "OWN_DISTRIBUTION", "Registry", "registry"]
 
 DISABLE_ENV = "PTZCBF_BENCH_DISABLE_PLUGINS"
 OWN_DISTRIBUTION = "ptzcbf-bench"
@@ -62,14 +62,18 @@ def _validate(kind: str, name: str, obj: Any) -> None:
 
     if kind == "methods":
         need(_is_subclass(obj, Method), "must be a subclass of ptzcbf_bench.Method")
-        need(getattr(obj, "__abstractmethods__", None) == frozenset(), "has unimplemented abstract methods "
-             f"{sorted(getattr(obj, '__abstractmethods__', ()))}")
+        need(
+            getattr(obj, "__abstractmethods__", None) == frozenset(),
+            f"has unimplemented abstract methods {sorted(getattr(obj, '__abstractmethods__', ()))}",
+        )
     elif kind == "solvers":
         need(_is_subclass(obj, SolverBackend), "must be a subclass of ptzcbf_bench.solvers.SolverBackend")
         for attr in ("module", "distribution"):
             need(isinstance(getattr(obj, attr, None), str), f"class attribute {attr!r} (str) is missing")
-        need(getattr(obj, "__abstractmethods__", None) == frozenset(), "has unimplemented abstract methods "
-             f"{sorted(getattr(obj, '__abstractmethods__', ()))}")
+        need(
+            getattr(obj, "__abstractmethods__", None) == frozenset(),
+            f"has unimplemented abstract methods {sorted(getattr(obj, '__abstractmethods__', ()))}",
+        )
     elif kind == "systems":
         need(_is_subclass(obj, ControlAffineSystem), "must be a subclass of ptzcbf_bench.ControlAffineSystem")
         for attr in ("state_names", "input_names"):
@@ -79,8 +83,10 @@ def _validate(kind: str, name: str, obj: Any) -> None:
     elif kind == "properties":
         need(callable(obj), "must be callable")
     if kind != "properties":
-        need(getattr(obj, "name", None) == name, f"its .name {getattr(obj, 'name', None)!r} must equal the "
-             f"entry point name {name!r}")
+        need(
+            getattr(obj, "name", None) == name,
+            f"its .name {getattr(obj, 'name', None)!r} must equal the entry point name {name!r}",
+        )
 
 
 class Registry:

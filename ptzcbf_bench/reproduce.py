@@ -22,7 +22,7 @@ from ptzcbf_bench.run import make_controller, run_case
 from ptzcbf_bench.scenario import Case
 from ptzcbf_bench.simulate import Trajectory, n_steps
 
-__all__ = ["SEED_SCENARIOS", "reproduce", "case_summary", "FigureSpec"]
+__all__ = ["SEED_SCENARIOS", "FigureSpec", "case_summary", "reproduce"]
 
 SEED_SCENARIOS = ("acc_seed_4_2", "acc_seed_4_3")
 
@@ -63,7 +63,9 @@ def case_summary(traj: Trajectory, case: Case) -> dict[str, Any]:
         err = np.abs(traj.state("v_f") - v_d)
         out["abs_vf_err_at_T"] = value_at(traj, err, case.spec.T)
         out["t_within_0.1_s"] = first_time(traj.t, err < 0.1)
-        out["max_abs_vf_err_after_T"] = float(np.max(err[traj.t >= case.spec.T])) if traj.t[-1] >= case.spec.T else float("nan")
+        out["max_abs_vf_err_after_T"] = (
+            float(np.max(err[traj.t >= case.spec.T])) if traj.t[-1] >= case.spec.T else float("nan")
+        )
     out.update(s)
     return out
 

@@ -127,7 +127,9 @@ class Scenario:
         out = []
         for params in self.resolve(overrides):
             parts = self.factory(params)
-            label = f"{self.sweep}={params[self.sweep]:g}" if self.sweep and params[self.sweep] is not None else self.name
+            label = (
+                f"{self.sweep}={params[self.sweep]:g}" if self.sweep and params[self.sweep] is not None else self.name
+            )
             out.append(
                 Case(
                     scenario=self.name,

@@ -16,7 +16,7 @@ from ptzcbf_bench._validation import FloatArray, as_float_array, positive_float
 from ptzcbf_bench.errors import InvalidArgument, ShapeError
 from ptzcbf_bench.system import ControlAffineSystem
 
-__all__ = ["Trajectory", "simulate", "rk4_step", "n_steps"]
+__all__ = ["Trajectory", "n_steps", "rk4_step", "simulate"]
 
 Controller = Callable[[FloatArray, int, float], tuple[FloatArray, dict[str, Any]]]
 Disturbance = Callable[[float, FloatArray], FloatArray]
@@ -29,13 +29,13 @@ def n_steps(dt: float, horizon: float) -> int:
     horizon = positive_float("horizon", horizon)
     K = round(horizon / dt)
     if K < 1 or abs(K * dt - horizon) > 1e-9 * horizon:
-        raise InvalidArgument("horizon", horizon, f"must be a whole multiple of dt={dt!r} (horizon/dt={horizon / dt!r})")
+        raise InvalidArgument(
+            "horizon", horizon, f"must be a whole multiple of dt={dt!r} (horizon/dt={horizon / dt!r})"
+        )
     return int(K)
 
 
-def rk4_step(
-    rhs: Callable[[float, FloatArray], FloatArray], t: float, x: FloatArray, dt: float
-) -> FloatArray:
+def rk4_step(rhs: Callable[[float, FloatArray], FloatArray], t: float, x: FloatArray, dt: float) -> FloatArray:
     """One classic Runge-Kutta 4 step of ``xdot = rhs(t, x)`` (the ``ode4`` tableau)."""
     h2 = 0.5 * dt
     k1 = rhs(t, x)
@@ -139,7 +139,7 @@ def simulate(
     x = as_float_array("x0", x0, (system.n,))
     K = n_steps(dt, horizon)
     n, m = system.n, system.m
-    ts = np.arange(K + 1) * dt
+    ts: FloatArray = np.arange(K + 1, dtype=np.float64) * dt
     X = np.full((K + 1, n), np.nan)
     U = np.full((K + 1, m), np.nan)
     recs: list[dict[str, Any]] = []

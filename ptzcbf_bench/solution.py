@@ -15,7 +15,7 @@ import numpy as np
 from ptzcbf_bench._validation import FloatArray
 from ptzcbf_bench.qp import QP, Residuals, Tolerance, residuals
 
-__all__ = ["Status", "Solution", "finalize"]
+__all__ = ["Solution", "Status", "finalize"]
 
 
 class Status(str, Enum):

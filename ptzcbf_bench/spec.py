@@ -14,7 +14,7 @@ from ptzcbf_bench._validation import FloatArray, as_float_array, positive_float
 from ptzcbf_bench.errors import InvalidArgument, ShapeError
 from ptzcbf_bench.system import ControlAffineSystem
 
-__all__ = ["SetFunction", "InputSet", "Spec", "lie_derivatives"]
+__all__ = ["InputSet", "SetFunction", "Spec", "lie_derivatives"]
 
 ArrayFn = Callable[[FloatArray], FloatArray]
 
@@ -75,11 +75,10 @@ class InputSet:
         if lo.shape != hi.shape or lo.ndim != 1:
             raise ShapeError("u_min", lower, f"u_min shape {lo.shape} does not match u_max shape {hi.shape}")
         if np.any(lo > hi):
-            raise InvalidArgument(
-                "u_min", lower, f"input box is empty: u_min > u_max ({lo.tolist()} > {hi.tolist()})"
-            )
+            raise InvalidArgument("u_min", lower, f"input box is empty: u_min > u_max ({lo.tolist()} > {hi.tolist()})")
         m = lo.shape[0]
         names = input_names or tuple(f"u{i}" for i in range(m))
+        rows: tuple[str, ...]
         if m == 1:
             rows = ("input_upper", "input_lower")
         else:

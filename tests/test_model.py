@@ -26,9 +26,9 @@ def fd_grad(fn, x, eps=1e-6):
     return out
 
 
-states = st.tuples(
-    st.floats(0.0, 40.0), st.floats(0.0, 40.0), st.floats(0.5, 300.0)
-).map(lambda t: np.array(t, dtype=float))
+states = st.tuples(st.floats(0.0, 40.0), st.floats(0.0, 40.0), st.floats(0.5, 300.0)).map(
+    lambda t: np.array(t, dtype=float)
+)
 
 
 @given(states)

@@ -24,7 +24,7 @@ from ptzcbf_bench.errors import InvalidArgument, SolverUnavailable
 from ptzcbf_bench.qp import QP, Tolerance
 from ptzcbf_bench.solution import Solution, Status, finalize
 
-__all__ = ["Availability", "RawResult", "SolverBackend", "BIG"]
+__all__ = ["BIG", "Availability", "RawResult", "SolverBackend"]
 
 BIG = 1e20
 """Finite stand-in for ``+inf`` for solvers that need finite bounds."""
@@ -92,8 +92,7 @@ class SolverBackend(ABC):
         avail = self.availability()
         if not avail.available:
             raise SolverUnavailable(
-                f"solver {self.name!r} is not available: {avail.reason}; "
-                f"pip install {self.distribution}"
+                f"solver {self.name!r} is not available: {avail.reason}; pip install {self.distribution}"
             )
         if profile not in self.profiles:
             raise InvalidArgument("profile", profile, f"expected one of {sorted(self.profiles)}")
@@ -105,8 +104,7 @@ class SolverBackend(ABC):
                 raise InvalidArgument(
                     "settings",
                     dict(settings or {}),
-                    f"unknown setting(s) {unknown} for solver {self.name!r}; "
-                    f"known: {sorted(self.known_settings)}",
+                    f"unknown setting(s) {unknown} for solver {self.name!r}; known: {sorted(self.known_settings)}",
                 )
         self.settings: dict[str, Any] = merged
         self.profile = profile
@@ -147,9 +145,7 @@ class SolverBackend(ABC):
         except Exception as exc:  # the solver rejected the data: report it as an error status
             self._key = None
             t1 = time.perf_counter_ns()
-            return self._finish(
-                qp, RawResult(None, None, Status.ERROR, f"setup failed: {exc}"), t1 - t0, 0
-            )
+            return self._finish(qp, RawResult(None, None, Status.ERROR, f"setup failed: {exc}"), t1 - t0, 0)
         t1 = time.perf_counter_ns()
         try:
             raw = self._solve(qp)

@@ -54,8 +54,12 @@ class ACC(ControlAffineSystem):
         positive_float("g", p["g"])
         positive_float("a_l", p["a_l"], allow_zero=True)
         if abs(p["a_L"]) > p["a_l"] * p["g"]:
-            raise InvalidArgument("a_L", p["a_L"], f"leader acceleration must lie in [-a_l g, a_l g] = "
-                                  f"[{-p['a_l'] * p['g']:.4g}, {p['a_l'] * p['g']:.4g}]")
+            raise InvalidArgument(
+                "a_L",
+                p["a_L"],
+                f"leader acceleration must lie in [-a_l g, a_l g] = "
+                f"[{-p['a_l'] * p['g']:.4g}, {p['a_l'] * p['g']:.4g}]",
+            )
         self._M, self._f0, self._f1, self._f2 = p["M"], p["f0"], p["f1"], p["f2"]
         self._aL = p["a_L"]
 

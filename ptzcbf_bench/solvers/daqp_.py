@@ -1,0 +1,142 @@
+"""DAQP backend (dual active set, dense): exact, persistent ``daqp.Model`` update + solve.
+
+``A z <= b`` is given as ``-DAQP_INF <= A z <= b`` with ``+inf`` replaced by DAQP's own
+infinity ``DAQP_INF = 1e30`` (``include/constants.h``; a bound at or beyond it is never
+activated), so an inactive row keeps its place and the structure never changes.
+DAQP's ``lam`` is positive at an active upper bound and negative at an active lower
+bound; with no finite lower bounds it is ``y >= 0`` as is (passed on unclipped, so a
+wrong sign would show in the check). ``H`` must be positive definite (the QP class
+checks it).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any, ClassVar
+
+import numpy as np
+
+from ptzcbf_bench.errors import InvalidArgument
+from ptzcbf_bench.qp import QP, Tolerance
+from ptzcbf_bench.solution import Status
+from ptzcbf_bench.solvers.base import RawResult, SolverBackend
+
+__all__ = ["DAQPBackend"]
+
+DAQP_INF = 1e30
+"""DAQP's infinity (``DAQP_INF`` in its ``constants.h``)."""
+
+# DAQP exit flags (constants.h, DAQP_EXIT_*; 0.11 has -7 and -8 as well).
+_EXITFLAG: dict[int, tuple[Status, str]] = {
+    1: (Status.OPTIMAL, "optimal"),
+    2: (Status.INACCURATE, "soft optimal"),  # only with soft rows; the check decides
+    -1: (Status.PRIMAL_INFEASIBLE, "infeasible"),
+    -2: (Status.NUMERICAL_ERROR, "cycling"),
+    -3: (Status.DUAL_INFEASIBLE, "unbounded"),
+    -4: (Status.MAX_ITER, "iteration limit"),
+    -5: (Status.ERROR, "nonconvex"),
+    -6: (Status.PRIMAL_INFEASIBLE, "initial active set overdetermined"),
+    -7: (Status.TIME_LIMIT, "time limit"),
+    -8: (Status.ERROR, "unsupported"),
+}
+
+
+def daqp_setting_names() -> frozenset[str]:
+    """Keys of the installed ``daqp.Model().settings`` (DAQP ignores unknown keys silently)."""
+    import daqp
+
+    return frozenset(daqp.Model().settings)
+
+
+class DAQPBackend(SolverBackend):
+    """DAQP through ``daqp.Model``: ``setup`` once per structure, then ``update`` + ``solve``.
+
+    Parameters
+    ----------
+    settings : mapping, optional
+        DAQP settings by name (``primal_tol``, ``iter_limit``, ``eps_prox`` ...);
+        unknown names raise :class:`~ptzcbf_bench.errors.InvalidArgument` (DAQP itself
+        would ignore them).
+    profile, warm_start, tolerance
+        See :class:`~ptzcbf_bench.solvers.base.SolverBackend`. ``warm_start=True`` keeps
+        the previous working set between solves (DAQP's behaviour on ``update``);
+        ``False`` resets it with ``sense = 0`` on every update.
+    """
+
+    name: ClassVar[str] = "daqp"
+    module: ClassVar[str] = "daqp"
+    distribution: ClassVar[str] = "daqp"
+    exact: ClassVar[bool] = True
+    profiles: ClassVar[Mapping[str, Mapping[str, Any]]] = {
+        "default": {},
+        # Shipped primal_tol is already 1e-6 (absolute) and an active-set solver has no
+        # duality gap to test: matched equals default, spelled out for the record.
+        "matched": {"primal_tol": 1e-6},
+    }
+
+    def __init__(
+        self,
+        settings: Mapping[str, Any] | None = None,
+        *,
+        profile: str = "default",
+        warm_start: bool = True,
+        tolerance: Tolerance | None = None,
+    ) -> None:
+        super().__init__(settings, profile=profile, warm_start=warm_start, tolerance=tolerance)
+        known = daqp_setting_names()
+        unknown = sorted(set(self.settings) - known)
+        if unknown:
+            raise InvalidArgument(
+                "settings",
+                dict(settings or {}),
+                f"unknown setting(s) {unknown} for solver 'daqp'; known: {sorted(known)}",
+            )
+        self._model: Any = None
+
+    def _setup(self, qp: QP) -> None:
+        import daqp
+
+        model = daqp.Model()
+        if self.settings:
+            model.settings = dict(self.settings)
+        m = qp.n_rows
+        flag, _t = model.setup(
+            np.ascontiguousarray(qp.H, dtype=np.float64),
+            np.ascontiguousarray(qp.q, dtype=np.float64),
+            np.ascontiguousarray(qp.A, dtype=np.float64),
+            np.minimum(qp.b, DAQP_INF),
+            np.full(m, -DAQP_INF),
+            np.zeros(m, dtype=np.int32),
+        )
+        if flag < 0:
+            _status, text = _EXITFLAG.get(int(flag), (Status.ERROR, "unknown"))
+            raise RuntimeError(f"daqp setup exitflag {flag} ({text})")
+        self._model = model
+
+    def _update(self, qp: QP) -> None:
+        kwargs: dict[str, Any] = {
+            "H": np.ascontiguousarray(qp.H, dtype=np.float64),
+            "f": np.ascontiguousarray(qp.q, dtype=np.float64),
+            "A": np.ascontiguousarray(qp.A, dtype=np.float64),
+            "bupper": np.minimum(qp.b, DAQP_INF),
+        }
+        if not self.warm_start:
+            kwargs["sense"] = np.zeros(qp.n_rows, dtype=np.int32)
+        flag = self._model.update(**kwargs)
+        if flag < 0:
+            _status, text = _EXITFLAG.get(int(flag), (Status.ERROR, "unknown"))
+            raise RuntimeError(f"daqp update exitflag {flag} ({text})")
+
+    def _solve(self, qp: QP) -> RawResult:
+        x, _fval, exitflag, info = self._model.solve()
+        claimed, text = _EXITFLAG.get(int(exitflag), (Status.ERROR, "unknown exitflag"))
+        raw = f"{exitflag} ({text})"
+        iters = int(info.get("iterations", -1))
+        if claimed in (Status.PRIMAL_INFEASIBLE, Status.DUAL_INFEASIBLE):
+            return RawResult(None, None, claimed, raw, iters)
+        z = np.array(x, dtype=np.float64)
+        if z.shape != (qp.n_vars,) or not np.all(np.isfinite(z)):
+            return RawResult(None, None, claimed, raw, iters)
+        y = np.array(info["lam"], dtype=np.float64)
+        y[~qp.active] = 0.0
+        return RawResult(z, y, claimed, raw, iters)

@@ -1,0 +1,136 @@
+"""The command line: list, simulate, reproduce, and its errors."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from ptzcbf_bench.cli import list_rows, main
+from ptzcbf_bench.registry import registry
+
+COLUMNS = ["t", "v_f", "v_l", "D", "u", "delta1", "delta2", "h_g", "h_s", "status", "solve_time_s"]
+
+
+def test_list_json_agrees_with_registry(capsys):
+    assert main(["list", "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    reg = registry()
+    for kind in ("methods", "solvers", "systems", "scenarios"):
+        assert {r["name"] for r in data[kind] if r["source"] != "BROKEN"} == set(reg.names(kind))
+    solvers = {r["name"]: r for r in data["solvers"]}
+    for name in reg.names("solvers"):
+        av = reg.solver(name).availability()
+        assert solvers[name]["available"] == ("yes" if av.available else "no")
+        assert solvers[name]["version"] == av.version
+
+
+def test_list_reports_unavailable_solver_with_reason(monkeypatch):
+    from ptzcbf_bench.solvers.quadprog_ import QuadprogBackend
+
+    monkeypatch.setattr(QuadprogBackend, "module", "quadprog_not_installed_here")
+    rows = {r["name"]: r for r in list_rows()["solvers"]}
+    assert rows["quadprog"]["available"] == "no"
+    assert "quadprog_not_installed_here" in rows["quadprog"]["reason"]
+
+
+@pytest.mark.parametrize("suffix", [".csv", ".parquet"])
+def test_simulate_writes_one_row_per_step(tmp_path, suffix, capsys):
+    out = tmp_path / f"run{suffix}"
+    rc = main(
+        [
+            "simulate",
+            "--scenario",
+            "acc_seed_4_2",
+            "--method",
+            "pt_zcbf",
+            "--solver",
+            "quadprog",
+            "--set",
+            "v_f0=30",
+            "--dt",
+            "0.01",
+            "--horizon",
+            "2",
+            "--out",
+            str(out),
+        ]
+    )
+    assert rc == 0
+    df = pd.read_csv(out) if suffix == ".csv" else pd.read_parquet(out)
+    assert list(df.columns[: len(COLUMNS)]) == COLUMNS
+    assert len(df) == 201
+    assert df["t"].iloc[-1] == pytest.approx(2.0)
+    assert df["v_f"].iloc[0] == 30.0
+    assert (df["status"] == "optimal").all()
+    assert not list(tmp_path.glob(".*.tmp"))
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["--method", "nope"], "unknown method 'nope'; available: "),
+        (["--solver", "nope"], "unknown solver 'nope'; available: "),
+        (["--set", "v_f1=3"], "v_f1=3.0: unknown parameter of scenario 'acc_seed_4_2'"),
+        (["--set", "v_f0=abc"], "--set='v_f0=abc'"),
+        (["--set", "T=0"], "T=0.0"),
+        (["--set", "T=-1"], "T=-1.0"),
+        (["--dt", "0"], "dt=0.0"),
+        (["--dt", "0.3"], "whole multiple"),
+        (["--set", "v_f0=nan"], "v_f0=nan"),
+        (["--set", "u_max_g=0"], "u_max_g=0.0"),
+    ],
+)
+def test_simulate_bad_input_one_line_and_no_file(tmp_path, capsys, args, needle):
+    out = tmp_path / "run.csv"
+    base = ["simulate", "--scenario", "acc_seed_4_2", "--set", "v_f0=30", "--horizon", "1", "--out", str(out)]
+    rc = main(base + args)
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert needle in err, err
+    assert err.count("\n") == 1 and "Traceback" not in err
+    assert not out.exists() and not list(tmp_path.iterdir())
+
+
+def test_unknown_scenario_and_bad_suffix(tmp_path, capsys):
+    assert main(["simulate", "--scenario", "nope", "--out", str(tmp_path / "a.csv")]) == 2
+    assert "unknown scenario 'nope'; available: acc_seed_4_2" in capsys.readouterr().err
+    assert main(["simulate", "--scenario", "acc_seed_4_2", "--set", "v_f0=20", "--out", str(tmp_path / "a.txt")]) == 2
+    assert "--out=" in capsys.readouterr().err
+
+
+def test_simulate_sweep_without_value_is_refused(tmp_path, capsys):
+    assert main(["simulate", "--scenario", "acc_seed_4_2", "--out", str(tmp_path / "a.csv")]) == 2
+    assert "pick one with --set v_f0=VALUE" in capsys.readouterr().err
+
+
+def test_debug_shows_the_exception(tmp_path):
+    from ptzcbf_bench.errors import UnknownNameError
+
+    with pytest.raises(UnknownNameError):
+        main(["--debug", "simulate", "--scenario", "nope", "--out", str(tmp_path / "a.csv")])
+
+
+def test_console_script_runs():
+    exe = Path(sys.executable).with_name("ptzcbf-bench")
+    proc = subprocess.run([str(exe), "list", "--json"], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert "pt_zcbf" in proc.stdout
+
+
+def test_reproduce_writes_figures_and_summary(tmp_path, capsys):
+    out = tmp_path / "seed"
+    rc = main(["reproduce", "--out", str(out), "--horizon", "6"])
+    assert rc == 0
+    summary = pd.read_csv(out / "summary.csv")
+    assert len(summary) == (17 + 9) * len(registry().names("methods"))
+    for sc, nums in (("acc_seed_4_2", (2, 3, 4)), ("acc_seed_4_3", (5, 6, 7))):
+        figs = sorted(p.name for p in (out / sc / "pt_zcbf").glob("fig*.png"))
+        assert [f[:4] for f in figs] == [f"fig{n}" for n in nums]
+        assert all((out / sc / "pt_zcbf" / f).stat().st_size > 5000 for f in figs)
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["command"].startswith("ptzcbf-bench reproduce")

@@ -1,0 +1,102 @@
+"""Registry: entry points (built-ins included), validation, unknown names, the off switch."""
+
+from __future__ import annotations
+
+import sys
+import textwrap
+
+import pytest
+
+from ptzcbf_bench import Method, PluginError, UnknownNameError
+from ptzcbf_bench.registry import DISABLE_ENV, Registry
+
+BUILTIN = {
+    "methods": {"pt_zcbf"},
+    "solvers": {"osqp", "clarabel", "proxsuite", "cvxpy", "quadprog", "daqp"},
+    "systems": {"acc"},
+    "scenarios": {"acc_seed_4_2", "acc_seed_4_3"},
+}
+
+
+def test_builtins_arrive_through_entry_points():
+    reg = Registry()
+    for kind, names in BUILTIN.items():
+        assert names <= set(reg.names(kind)), kind
+        for entry in reg.entries(kind):
+            if entry.name in names:
+                assert entry.source == "ptzcbf-bench"
+    assert not [k for k in reg.broken if k[1] in set().union(*BUILTIN.values())]
+
+
+def test_unknown_name_lists_what_is_available():
+    reg = Registry()
+    with pytest.raises(UnknownNameError) as info:
+        reg.method("pt_zcfb")
+    msg = str(info.value)
+    assert "unknown method 'pt_zcfb'" in msg and "pt_zcbf" in msg
+    with pytest.raises(UnknownNameError, match="quadprog"):
+        reg.solver("gurobi")
+
+
+def test_validation_at_registration():
+    reg = Registry(load_entry_points=False)
+    with pytest.raises(PluginError, match="subclass"):
+        reg.register("methods", "x", object)
+
+    class Abstract(Method):
+        name = "abstract"
+
+    with pytest.raises(PluginError, match="abstract"):
+        reg.register("methods", "abstract", Abstract)
+    from ptzcbf_bench.methods.pt_zcbf import PTZCBF
+
+    with pytest.raises(PluginError, match="must equal"):
+        reg.register("methods", "other_name", PTZCBF)
+    reg.register("methods", "pt_zcbf", PTZCBF)
+    with pytest.raises(PluginError, match="already registered"):
+        reg.register("methods", "pt_zcbf", PTZCBF)
+    assert reg.names("methods") == ["pt_zcbf"]
+
+
+@pytest.fixture
+def third_party(tmp_path, monkeypatch):
+    """A fake installed distribution with one good and one broken method plugin."""
+    (tmp_path / "fake_ptz_plugin.py").write_text(
+        textwrap.dedent(
+            """
+            from ptzcbf_bench.methods.pt_zcbf import PTZCBF
+
+            class Mine(PTZCBF):
+                name = "mine"
+            """
+        )
+    )
+    (tmp_path / "broken_ptz_plugin.py").write_text("raise RuntimeError('boom at import')\n")
+    dist = tmp_path / "fake_ptz_plugin-0.1.dist-info"
+    dist.mkdir()
+    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: fake-ptz-plugin\nVersion: 0.1\n")
+    (dist / "entry_points.txt").write_text(
+        "[ptzcbf_bench.methods]\nmine = fake_ptz_plugin:Mine\nbroken = broken_ptz_plugin:Thing\n"
+    )
+    monkeypatch.syspath_prepend(str(tmp_path))
+    yield
+    sys.modules.pop("fake_ptz_plugin", None)
+
+
+def test_third_party_plugin_loads_and_broken_one_is_reported(third_party, monkeypatch):
+    monkeypatch.delenv(DISABLE_ENV, raising=False)
+    reg = Registry()
+    assert "mine" in reg.names("methods")
+    assert reg.entries("methods")[reg.names("methods").index("mine")].source == "fake-ptz-plugin"
+    assert ("methods", "broken") in reg.broken
+    with pytest.raises(PluginError, match="boom at import"):
+        reg.method("broken")
+    assert "pt_zcbf" in reg.names("methods")  # one broken plugin hides nothing else
+
+
+def test_env_var_turns_third_party_plugins_off(third_party, monkeypatch):
+    monkeypatch.setenv(DISABLE_ENV, "1")
+    reg = Registry()
+    assert "mine" not in reg.names("methods")
+    assert not reg.broken
+    assert BUILTIN["methods"] <= set(reg.names("methods"))

@@ -59,7 +59,29 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--dt", type=float, default=None)
     p.add_argument("--horizon", type=float, default=None)
+    for mod in _command_modules():
+        mod.register(sub)
     return parser
+
+
+# Further subcommands live in their own modules ``ptzcbf_bench.cli_<name>``, each with
+# ``register(subparsers)`` (adds its parser, with ``set_defaults(run=...)``) and the
+# ``run(args) -> int`` it names. A module that is not there simply adds nothing.
+_EXTRA_COMMANDS = ("verify", "bench", "report", "sweep")
+
+
+def _command_modules() -> list[Any]:
+    import importlib
+
+    mods = []
+    for name in _EXTRA_COMMANDS:
+        modname = f"ptzcbf_bench.cli_{name}"
+        try:
+            mods.append(importlib.import_module(modname))
+        except ModuleNotFoundError as exc:
+            if exc.name != modname:
+                raise
+    return mods
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -73,6 +95,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _cmd_simulate(args)
         if args.command == "reproduce":
             return _cmd_reproduce(args, args_list)
+        return int(args.run(args))
     except PtzcbfError as exc:
         if args.debug:
             raise
@@ -81,7 +104,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("ptzcbf-bench: interrupted", file=sys.stderr)
         return 130
-    return 1  # pragma: no cover - argparse guarantees a command
 
 
 def _overrides(args: argparse.Namespace) -> dict[str, Any]:

@@ -95,10 +95,10 @@ class OSQPBackend(SolverBackend):
     profiles: ClassVar[Mapping[str, Mapping[str, Any]]] = {
         "default": {},
         # eps_rel = 0 makes the test purely absolute, like the other solvers' matched
-        # settings. Polishing is on: after ADMM converges OSQP solves the KKT system of
-        # the guessed active set, which turns a 1e-6 answer into an exact one when the
-        # guess is right and leaves the ADMM answer in place when it is not.
-        "matched": {"eps_abs": 1e-6, "eps_rel": 0.0, "polishing": True},
+        # settings (BENCHMARKING.md). Polishing stays at OSQP's default (off): with it on,
+        # OSQP 1.1 prints "Polishing not needed" to stdout on every such solve even with
+        # verbose=False. Pass {"polishing": True} to get it.
+        "matched": {"eps_abs": 1e-6, "eps_rel": 0.0},
     }
 
     def __init__(

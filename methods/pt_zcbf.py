@@ -9,7 +9,7 @@ import numpy as np
 from ptzcbf_bench._validation import FloatArray, as_float_array, positive_float
 from ptzcbf_bench.errors import InvalidArgument
 from ptzcbf_bench.method import Method
-from ptzcbf_bench.spec import lie_derivatives
+from ptzcbf_bench.spec import lie_derivatives_at
 
 __all__ = ["PTZCBF"]
 
@@ -88,6 +88,7 @@ class PTZCBF(Method):
         if p["delta2_nonneg"]:
             A0[p_rows + 2, m + 1] = -1.0
         self._A0, self._b0 = A0, b0
+        self._q0 = np.zeros(nz)
         self._row_stab = p_rows
         self._row_safe = p_rows + 1
 
@@ -110,11 +111,14 @@ class PTZCBF(Method):
         return np.where(before, np.minimum(T / denom, self.params["gain_cap"]), np.nan)
 
     def _build(self, x: FloatArray, t: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+        if x.ndim == 1:
+            return self._build_one(x, float(t))
         p = self.params
         m = self.system.m
         lead = x.shape[:-1]
-        h_g, lf_g, lg_g = lie_derivatives(self.system, self.spec.goal, x)
-        h_s, lf_s, lg_s = lie_derivatives(self.system, self.spec.safe, x)
+        fx, gx = self.system.f(x), self.system.g(x)
+        h_g, lf_g, lg_g = lie_derivatives_at(self.spec.goal, x, fx, gx)
+        h_s, lf_s, lg_s = lie_derivatives_at(self.spec.safe, x, fx, gx)
         coef = np.where(t < self.spec.T, p["gamma1"] * self.gain(t), p["gamma2"])
         A = np.broadcast_to(self._A0, (*lead, *self._A0.shape)).copy()
         b = np.broadcast_to(self._b0, (*lead, *self._b0.shape)).copy()
@@ -128,3 +132,23 @@ class PTZCBF(Method):
             b[..., rs] = np.where(h_s > p["s_bar"], np.inf, b[..., rs])
         q = np.zeros((*lead, m + 2))
         return q, A, b
+
+    def _build_one(self, x: FloatArray, t: float) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """The same QP as the batch path for one state, without broadcasting (the per-step hot path)."""
+        p = self.params
+        m = self.system.m
+        T = self.spec.T
+        fx, gx = self.system.f(x), self.system.g(x)
+        h_g, lf_g, lg_g = lie_derivatives_at(self.spec.goal, x, fx, gx)
+        h_s, lf_s, lg_s = lie_derivatives_at(self.spec.safe, x, fx, gx)
+        coef = p["gamma1"] * min(T / (T - t), p["gain_cap"]) if t < T else p["gamma2"]
+        A = self._A0.copy()
+        b = self._b0.copy()
+        rs, rh = self._row_stab, self._row_safe
+        A[rs, :m] = lg_g
+        A[rh, :m] = lg_s
+        A[rh, m + 1] = h_s
+        s_bar = p["s_bar"]
+        b[rs] = np.inf if (s_bar is not None and h_s > s_bar) else -lf_g - coef * h_g
+        b[rh] = -lf_s
+        return self._q0.copy(), A, b  # solvers' C bindings may need writable buffers

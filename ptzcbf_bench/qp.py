@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -185,12 +186,57 @@ class Residuals:
     passed: bool
 
 
+_DEFAULT_TOL = Tolerance()
+_NAN = float("nan")
+_FAILED = Residuals(_NAN, _NAN, _NAN, _NAN, _NAN, _NAN, _NAN, False)
+_KERNEL: Any = None
+
+
+def _kernel() -> Any:
+    """The compiled check (numba), or ``False`` when numba is unavailable (numpy path then)."""
+    global _KERNEL
+    if _KERNEL is None:
+        try:
+            from ptzcbf_bench._kernels import residuals_kernel
+        except ImportError:  # numba missing or broken: the numpy path gives the same numbers
+            _KERNEL = False
+        else:
+            _KERNEL = residuals_kernel
+    return _KERNEL
+
+
 def residuals(qp: QP, z: FloatArray, y: FloatArray | None = None, tol: Tolerance | None = None) -> Residuals:
-    """Check ``z`` (and duals ``y``, shape (nc,)) against ``qp``: see :class:`Residuals`."""
-    tol = tol or Tolerance()
-    nan = float("nan")
-    if z.shape != (qp.n_vars,) or not np.all(np.isfinite(z)):
-        return Residuals(nan, nan, nan, nan, nan, nan, nan, False)
+    """Check ``z`` (and duals ``y``, shape (nc,)) against ``qp``: see :class:`Residuals`.
+
+    Runs a compiled kernel (numba) when available — the check is on every control
+    step, and at n = 3, m = 4 numpy's per-call cost is ~10x the arithmetic — and the
+    numpy reference implementation otherwise; tests hold the two equal.
+    """
+    tol = tol or _DEFAULT_TOL
+    if z.shape != (qp.n_vars,) or (y is not None and y.shape != (qp.n_rows,)):
+        return _FAILED
+    kernel = _kernel()
+    if kernel is False:
+        return _residuals_numpy(qp, z, y, tol)
+    use_y = y is not None
+    out = kernel(qp.H, qp.q, qp.A, qp.b, z, y if use_y else z, use_y).tolist()
+    r_p, r_p_rel, r_d, d_rel, r_g, g_rel, neg, neg_rel = out
+    if r_p != r_p:  # NaN: non-finite z
+        return _FAILED
+    passed = r_p_rel <= tol.primal
+    if not use_y:
+        return Residuals(r_p, r_p_rel, _NAN, _NAN, _NAN, _NAN, _NAN, passed)
+    if r_d != r_d:  # NaN: non-finite multiplier on an active row
+        return Residuals(r_p, r_p_rel, _NAN, _NAN, _NAN, _NAN, _NAN, False)
+    passed = passed and d_rel <= tol.dual and g_rel <= tol.gap and neg_rel <= tol.dual
+    return Residuals(r_p, r_p_rel, r_d, d_rel, r_g, g_rel, neg, passed)
+
+
+def _residuals_numpy(qp: QP, z: FloatArray, y: FloatArray | None, tol: Tolerance) -> Residuals:
+    """:func:`residuals` with numpy, for larger QPs."""
+    nan = _NAN
+    if not np.all(np.isfinite(z)):
+        return _FAILED
     act = np.isfinite(qp.b)
     A = qp.A[act]
     b = qp.b[act]
@@ -202,7 +248,7 @@ def residuals(qp: QP, z: FloatArray, y: FloatArray | None = None, tol: Tolerance
     passed = r_p_rel <= tol.primal
     if y is None:
         return Residuals(r_p, r_p_rel, nan, nan, nan, nan, nan, bool(passed))
-    if y.shape != (qp.n_rows,) or not np.all(np.isfinite(y[act])):
+    if not np.all(np.isfinite(y[act])):
         return Residuals(r_p, r_p_rel, nan, nan, nan, nan, nan, False)
     ya = y[act]
     Hz = qp.H @ z

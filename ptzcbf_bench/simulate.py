@@ -5,6 +5,7 @@ Time is ``t_k = k * dt`` from the integer step index, never accumulated.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -147,7 +148,7 @@ def simulate(
     u_hold = np.zeros(m)
 
     def rhs(t: float, xs: FloatArray) -> FloatArray:
-        dx = system.f(xs) + system.g(xs) @ u_hold
+        dx = system.dynamics(xs, u_hold)
         if disturbance is not None:
             dx = dx + disturbance(t, xs)
         return dx
@@ -155,26 +156,29 @@ def simulate(
     last = K
     terminated = ""
     chunk = max(1, K // 100)
-    for k in range(K + 1):
-        t = ts[k]
-        u, rec = controller(X[k], k, float(t))
-        u = np.asarray(u, dtype=np.float64)
-        if u.shape != (m,):
-            raise ShapeError("controller output u", u.shape, f"expected shape ({m},)")
-        U[k] = u
-        recs.append(rec)
-        if k == K:
-            break
-        u_hold = u
-        with np.errstate(over="ignore", invalid="ignore"):  # divergence is detected just below
+    # Overflow in a diverging run is detected per step (non-finite state) and reported,
+    # so numpy's warnings are silenced for the loop.
+    with np.errstate(over="ignore", invalid="ignore"):
+        for k in range(K + 1):
+            t = ts[k]
+            u, rec = controller(X[k], k, float(t))
+            if type(u) is not np.ndarray or u.dtype != np.float64:
+                u = np.asarray(u, dtype=np.float64)
+            if u.shape != (m,):
+                raise ShapeError("controller output u", u.shape, f"expected shape ({m},)")
+            U[k] = u
+            recs.append(rec)
+            if k == K:
+                break
+            u_hold = u
             x_next = rk4_step(rhs, float(t), X[k], dt)
-        if not np.all(np.isfinite(x_next)):
-            last = k
-            terminated = f"non-finite state after step {k} (t={t:.6g})"
-            break
-        X[k + 1] = x_next
-        if progress is not None and (k + 1) % chunk == 0:
-            progress(chunk)
+            if not math.isfinite(sum(x_next.tolist())):  # a NaN or inf anywhere makes the sum non-finite
+                last = k
+                terminated = f"non-finite state after step {k} (t={t:.6g})"
+                break
+            X[k + 1] = x_next
+            if progress is not None and (k + 1) % chunk == 0:
+                progress(chunk)
     if progress is not None:
         progress(K - (K // chunk) * chunk)
     rows = last + 1

@@ -31,11 +31,16 @@ class SetFunction:
         ``x`` (..., n) -> ``h(x)`` (...).
     grad : callable
         ``x`` (..., n) -> ``dh/dx`` (..., n).
+    hess : callable or None, default None
+        Optional ``x`` (..., n) -> ``d^2h/dx^2`` (..., n, n). Only methods that need
+        second derivatives (``ecbf``, relative degree 2) use it; without it they
+        difference the gradient numerically.
     """
 
     name: str
     value: ArrayFn
     grad: ArrayFn
+    hess: ArrayFn | None = None
 
     def __call__(self, x: FloatArray) -> FloatArray:
         return self.value(x)
@@ -164,5 +169,17 @@ def lie_derivatives(
     Lg : ndarray, shape (..., m)
         ``dh/dx . g(x)``.
     """
+    return lie_derivatives_at(fn, x, system.f(x), system.g(x))
+
+
+def lie_derivatives_at(
+    fn: SetFunction, x: FloatArray, fx: FloatArray, gx: FloatArray
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """:func:`lie_derivatives` with ``f(x)`` (..., n) and ``g(x)`` (..., n, m) already evaluated.
+
+    Methods with several functions (goal and safe) evaluate the vector fields once.
+    """
     dh = fn.grad(x)
-    return fn.value(x), np.einsum("...i,...i->...", dh, system.f(x)), np.einsum("...i,...ij->...j", dh, system.g(x))
+    if x.ndim == 1:
+        return fn.value(x), dh @ fx, dh @ gx
+    return fn.value(x), np.einsum("...i,...i->...", dh, fx), np.einsum("...i,...ij->...j", dh, gx)

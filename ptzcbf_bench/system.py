@@ -74,8 +74,25 @@ class ControlAffineSystem(ABC):
         """Input matrix ``g(x)``: ``x`` (..., n) -> (..., n, m)."""
 
     def dynamics(self, x: FloatArray, u: FloatArray) -> FloatArray:
-        """``f(x) + g(x) u`` for ``x`` (..., n) and ``u`` (..., m)."""
+        """``f(x) + g(x) u`` for ``x`` (..., n) and ``u`` (..., m).
+
+        Systems may override it with a faster equivalent (the simulator's RK4 calls it
+        four times per step); ``tests`` compare any override with ``f + g u``.
+        """
+        if x.ndim == 1:
+            return self.f(x) + self.g(x) @ u
         return self.f(x) + np.einsum("...ij,...j->...i", self.g(x), u)
+
+    def sample_states(self, count: int = 16) -> FloatArray:
+        """Representative states, shape (count, n), where methods probe structure.
+
+        Methods use them to detect, e.g., a relative-degree mismatch (``L_g h = 0``
+        at every probe state). The default is the zero state and ``count - 1``
+        draws of a fixed-seed standard normal; systems whose meaningful states lie
+        elsewhere (speeds of 20 m/s, gaps of 100 m) override it.
+        """
+        rng = np.random.default_rng(0)
+        return np.vstack([np.zeros((1, self.n)), rng.standard_normal((max(count - 1, 0), self.n))])
 
     def check_state(self, x: Any, name: str = "x") -> FloatArray:
         """Validate a state (n,) or batch (B, n): shape and finiteness."""

@@ -11,6 +11,7 @@ checks it).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from typing import Any, ClassVar
 
@@ -92,6 +93,7 @@ class DAQPBackend(SolverBackend):
                 f"unknown setting(s) {unknown} for solver 'daqp'; known: {sorted(known)}",
             )
         self._model: Any = None
+        self._H_bytes = b""
 
     def _setup(self, qp: QP) -> None:
         import daqp
@@ -112,14 +114,20 @@ class DAQPBackend(SolverBackend):
             _status, text = _EXITFLAG.get(int(flag), (Status.ERROR, "unknown"))
             raise RuntimeError(f"daqp setup exitflag {flag} ({text})")
         self._model = model
+        self._H_bytes = qp.H.tobytes()
 
     def _update(self, qp: QP) -> None:
         kwargs: dict[str, Any] = {
-            "H": np.ascontiguousarray(qp.H, dtype=np.float64),
             "f": np.ascontiguousarray(qp.q, dtype=np.float64),
             "A": np.ascontiguousarray(qp.A, dtype=np.float64),
             "bupper": np.minimum(qp.b, DAQP_INF),
         }
+        # An H update makes DAQP refactorise; methods keep H constant, so skip it when
+        # the bytes are unchanged (a 72-byte compare, cheaper than the refactorisation).
+        h_bytes = qp.H.tobytes()
+        if h_bytes != self._H_bytes:
+            kwargs["H"] = np.ascontiguousarray(qp.H, dtype=np.float64)
+            self._H_bytes = h_bytes
         if not self.warm_start:
             kwargs["sense"] = np.zeros(qp.n_rows, dtype=np.int32)
         flag = self._model.update(**kwargs)
@@ -135,8 +143,10 @@ class DAQPBackend(SolverBackend):
         if claimed in (Status.PRIMAL_INFEASIBLE, Status.DUAL_INFEASIBLE):
             return RawResult(None, None, claimed, raw, iters)
         z = np.array(x, dtype=np.float64)
-        if z.shape != (qp.n_vars,) or not np.all(np.isfinite(z)):
+        if z.shape != (qp.n_vars,):
             return RawResult(None, None, claimed, raw, iters)
         y = np.array(info["lam"], dtype=np.float64)
-        y[~qp.active] = 0.0
+        b = qp.b
+        if not math.isfinite(float(b.sum())):  # some row is inactive (+inf): no multiplier there
+            y[b == np.inf] = 0.0
         return RawResult(z, y, claimed, raw, iters)

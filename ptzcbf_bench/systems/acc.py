@@ -62,12 +62,18 @@ class ACC(ControlAffineSystem):
             )
         self._M, self._f0, self._f1, self._f2 = p["M"], p["f0"], p["f1"], p["f2"]
         self._aL = p["a_L"]
+        g1 = np.array([[1.0 / self._M], [0.0], [0.0]])
+        g1.flags.writeable = False
+        self._g1 = g1
 
     def resistance(self, v: FloatArray) -> FloatArray:
         """``F_r(v)``, newtons."""
         return self._f0 + self._f1 * v + self._f2 * v * v
 
     def f(self, x: FloatArray) -> FloatArray:
+        if x.ndim == 1:  # the single-trajectory hot path: plain floats beat numpy at n = 3
+            vf = float(x[0])
+            return np.array([-(self._f0 + self._f1 * vf + self._f2 * vf * vf) / self._M, self._aL, float(x[1]) - vf])
         out = np.empty(np.shape(x))
         vf = x[..., 0]
         out[..., 0] = -(self._f0 + self._f1 * vf + self._f2 * vf * vf) / self._M
@@ -76,9 +82,18 @@ class ACC(ControlAffineSystem):
         return out
 
     def g(self, x: FloatArray) -> FloatArray:
+        if x.ndim == 1:
+            return self._g1  # constant, read-only
         out = np.zeros((*np.shape(x), 1))
         out[..., 0, 0] = 1.0 / self._M
         return out
+
+    def dynamics(self, x: FloatArray, u: FloatArray) -> FloatArray:
+        if x.ndim == 1:
+            vf = float(x[0])
+            fr = self._f0 + self._f1 * vf + self._f2 * vf * vf
+            return np.array([(float(u[0]) - fr) / self._M, self._aL, float(x[1]) - vf])
+        return super().dynamics(x, u)
 
 
 def acc_spec(system: ACC, *, v_d: float = 22.0, tau_d: float = 1.82, u_max_g: float = 0.25, T: float = 5.0) -> Spec:
@@ -104,6 +119,8 @@ def acc_spec(system: ACC, *, v_d: float = 22.0, tau_d: float = 1.82, u_max_g: fl
         return e * e
 
     def hg_grad(x: FloatArray) -> FloatArray:
+        if x.ndim == 1:
+            return np.array([2.0 * (float(x[0]) - v_d), 0.0, 0.0])
         out = np.zeros(np.shape(x))
         out[..., 0] = 2.0 * (x[..., 0] - v_d)
         return out
@@ -111,9 +128,12 @@ def acc_spec(system: ACC, *, v_d: float = 22.0, tau_d: float = 1.82, u_max_g: fl
     def hs(x: FloatArray) -> FloatArray:
         return tau_d * x[..., 0] - x[..., 2]
 
-    grad_s = np.array([tau_d, 0.0, 0.0 - 1.0])
+    grad_s = np.array([tau_d, 0.0, -1.0])
+    grad_s.flags.writeable = False
 
     def hs_grad(x: FloatArray) -> FloatArray:
+        if x.ndim == 1:
+            return grad_s  # constant, read-only
         return np.broadcast_to(grad_s, np.shape(x)).copy()
 
     return Spec(

@@ -43,7 +43,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--dt", type=float, default=None, help="step, s")
     p.add_argument("--horizon", type=float, default=None, help="horizon, s")
-    p.add_argument("--on-failure", default="hold", choices=["hold", "raise"])
+    p.add_argument(
+        "--on-failure",
+        default="hold",
+        choices=["hold", "raise", "fallback", "backup"],
+        help="policy when a solve fails the independent check (see QPController)",
+    )
+    p.add_argument("--fallback-solvers", default="", help="comma-separated solvers for --on-failure fallback")
     p.add_argument("--out", required=True, help="output file (.csv or .parquet)")
 
     p = sub.add_parser("reproduce", help="run both seed scenarios and write Figs. 2-7 and a summary table")
@@ -198,6 +204,11 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     scenario = reg.scenario(args.scenario)
     reg.method(args.method)
     reg.solver(args.solver)
+    fallbacks = [s.strip() for s in args.fallback_solvers.split(",") if s.strip()]
+    for name in fallbacks:
+        reg.solver(name)
+    if args.on_failure == "fallback" and not fallbacks:
+        raise InvalidArgument("--fallback-solvers", args.fallback_solvers, "--on-failure fallback needs solvers")
     cases = scenario.cases(_overrides(args))
     if len(cases) != 1:
         raise InvalidArgument(
@@ -215,6 +226,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
             args.solver,
             solver_profile=args.profile,
             on_failure=args.on_failure,
+            fallback_solvers=fallbacks,
             progress=lambda n: prog.advance(task, n),
         )
     df = traj.to_frame()
@@ -253,7 +265,9 @@ def _cmd_reproduce(args: argparse.Namespace, argv: list[str]) -> int:
         if c in table.columns
     ]
     print(table[cols].to_string(index=False, float_format=lambda v: f"{v:.4g}"))
-    print(f"wrote {args.out}/summary.csv, summary.md, figures and trajectories")
+    print(
+        f"wrote {args.out}/summary.csv, summary.md, figures and trajectories; report: {Path(args.out) / 'report.html'}"
+    )
     return 0
 
 

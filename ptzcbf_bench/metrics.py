@@ -64,6 +64,11 @@ def summarize(traj: Trajectory, spec: Spec, *, goal_eps: float | None = None) ->
     status = rec["status"]
     out["n_failures"] = int(np.sum(status != "optimal"))
     out["n_fallbacks"] = int(np.sum(rec["fallback"])) if "fallback" in rec else 0
+    if "fallback_kind" in rec:
+        kinds = rec["fallback_kind"]
+        out["n_fallback_solver"] = int(np.sum(np.char.startswith(kinds.astype(str), "solver:")))
+        out["n_fallback_hold"] = int(np.sum(kinds == "hold"))
+        out["n_fallback_backup"] = int(np.sum(kinds == "backup"))
     out["solve_time_median_s"] = float(np.median(rec["solve_time_s"]))
     out["steps"] = len(traj) - 1
     out["terminated"] = traj.meta.get("terminated", "")

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 from ptzcbf_bench.controller import QPController
@@ -22,10 +22,15 @@ def make_controller(
     solver_settings: Mapping[str, Any] | None = None,
     solver_profile: str = "default",
     on_failure: str = "hold",
+    fallback_solvers: Sequence[str] = (),
     record_qps: bool = False,
     reg: Registry | None = None,
 ) -> QPController:
-    """A :class:`QPController` for ``case`` from registry names."""
+    """A :class:`QPController` for ``case`` from registry names.
+
+    ``fallback_solvers`` are registry names, built with the same profile and settings
+    of their own defaults (used by ``on_failure="fallback"``).
+    """
     reg = reg or registry()
     method_cls = reg.method(method)
     solver_cls = reg.solver(solver)
@@ -34,7 +39,8 @@ def make_controller(
     params = {k: v for k, v in params.items() if k in known or k in (method_params or {})}
     m = method_cls(case.system, case.spec, **params)
     s = solver_cls(solver_settings, profile=solver_profile)
-    return QPController(m, s, on_failure=on_failure, record_qps=record_qps)
+    fbs = [reg.solver(name)(profile=solver_profile) for name in fallback_solvers]
+    return QPController(m, s, on_failure=on_failure, fallback_solvers=fbs, record_qps=record_qps)
 
 
 def run_case(
@@ -59,6 +65,7 @@ def run_case(
         "solver_profile": ctrl.solver.profile,
         "solver_settings": dict(ctrl.solver.settings),
         "on_failure": ctrl.on_failure,
+        "fallback_solvers": [fb.name for fb in ctrl.fallback_solvers],
     }
     traj = simulate(
         case.system,

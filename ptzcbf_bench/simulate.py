@@ -101,7 +101,7 @@ class Trajectory:
         return pd.DataFrame(cols)
 
 
-_TAIL = ("claimed", "fallback", "build_time_s", "iterations")
+_TAIL = ("claimed", "fallback", "fallback_kind", "build_time_s", "iterations")
 
 
 def simulate(

@@ -58,6 +58,16 @@ class PTZCBF(Method):
         "delta2_nonneg": False,
     }
 
+    @classmethod
+    def not_applicable(cls, system: Any, spec: Any) -> str | None:
+        """Refuse an ``h_s`` or ``h_g`` of relative degree >= 2 (``L_g h = 0`` at every probe state).
+
+        With ``L_g h_s = 0`` the free ``delta2`` satisfies (28e) alone: no safety at all.
+        """
+        from ptzcbf_bench.methods._common import relative_degree_one_reason
+
+        return relative_degree_one_reason(system, spec, cls.name)
+
     def _validate_params(self) -> None:
         p = self.params
         for key in ("gamma1", "gamma2", "w1", "w2", "gain_cap"):

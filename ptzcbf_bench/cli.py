@@ -29,7 +29,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="machine-readable output")
 
     p = sub.add_parser("simulate", help="run one closed-loop simulation and write it as CSV or Parquet")
-    p.add_argument("--scenario", required=True, help="registered scenario name")
+    p.add_argument("--scenario", required=True, help="registered scenario name, or a scenario TOML file")
     p.add_argument("--method", default="pt_zcbf")
     p.add_argument("--solver", default="quadprog")
     p.add_argument("--profile", default="default", help="solver settings profile: default | matched")
@@ -40,6 +40,14 @@ def build_parser() -> argparse.ArgumentParser:
         default=[],
         metavar="KEY=VALUE",
         help="override a scenario parameter (repeatable); setting the swept one runs a single case",
+    )
+    p.add_argument(
+        "--method-param",
+        dest="method_params",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a method parameter (repeatable; e.g. base=clf_cbf for segmented)",
     )
     p.add_argument("--dt", type=float, default=None, help="step, s")
     p.add_argument("--horizon", type=float, default=None, help="horizon, s")
@@ -123,6 +131,27 @@ def _overrides(args: argparse.Namespace) -> dict[str, Any]:
     return ov
 
 
+def _method_params(items: Sequence[str]) -> dict[str, Any]:
+    """``--method-param KEY=VALUE``: a number, ``none``, ``true``/``false``, else the text."""
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, text = item.partition("=")
+        key, text = key.strip(), text.strip()
+        if not sep or not key:
+            raise InvalidArgument("--method-param", item, "expected KEY=VALUE")
+        low = text.lower()
+        if low in ("none", "null"):
+            out[key] = None
+        elif low in ("true", "false"):
+            out[key] = low == "true"
+        else:
+            try:
+                out[key] = float(text)
+            except ValueError:
+                out[key] = text
+    return out
+
+
 def list_rows() -> dict[str, list[dict[str, str]]]:
     """What ``ptzcbf-bench list`` shows, as data (the meta-tests compare it with the registry)."""
     from ptzcbf_bench.registry import KINDS, registry
@@ -200,8 +229,10 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         raise InvalidArgument("--out", args.out, "expected a .csv or .parquet file name")
     if out.parent and not out.parent.exists():
         raise InvalidArgument("--out", args.out, f"folder {str(out.parent)!r} does not exist")
+    from ptzcbf_bench.scenario_toml import load_scenario
+
     reg = registry()
-    scenario = reg.scenario(args.scenario)
+    scenario = load_scenario(args.scenario, reg)
     reg.method(args.method)
     reg.solver(args.solver)
     fallbacks = [s.strip() for s in args.fallback_solvers.split(",") if s.strip()]
@@ -227,6 +258,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
             solver_profile=args.profile,
             on_failure=args.on_failure,
             fallback_solvers=fallbacks,
+            method_params=_method_params(args.method_params),
             progress=lambda n: prog.advance(task, n),
         )
     df = traj.to_frame()

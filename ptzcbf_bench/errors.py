@@ -15,6 +15,7 @@ __all__ = [
     "NonFiniteError",
     "PluginError",
     "PtzcbfError",
+    "ScenarioFileError",
     "ShapeError",
     "SolverFailure",
     "SolverUnavailable",
@@ -49,6 +50,24 @@ class InvalidArgument(PtzcbfError, ValueError):
         self.value = value
         self.reason = reason
         super().__init__(f"{name}={_short(value)}: {reason}")
+
+
+class ScenarioFileError(InvalidArgument):
+    """A scenario file (TOML) is malformed: the message names the file, the key and what was expected.
+
+    Attributes
+    ----------
+    file : str
+        Path of the file.
+    key : str
+        Dotted key inside it (``"params.dt"``, ``"sweep.values[2]"``), or ``"<file>"`` /
+        ``"<syntax>"`` for an unreadable file.
+    """
+
+    def __init__(self, file: str, key: str, value: Any, reason: str) -> None:
+        self.file = str(file)
+        self.key = key
+        super().__init__(f"{self.file}: {key}", value, reason)
 
 
 class ShapeError(InvalidArgument):

@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import datetime
 import json
 import platform
 import sys
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -19,7 +20,7 @@ from ptzcbf_bench.metrics import first_time, summarize, value_at
 from ptzcbf_bench.plotting import sweep_figure
 from ptzcbf_bench.registry import Registry, registry
 from ptzcbf_bench.run import make_controller, run_case
-from ptzcbf_bench.scenario import Case
+from ptzcbf_bench.scenario import Case, Scenario
 from ptzcbf_bench.simulate import Trajectory, n_steps
 
 __all__ = ["SEED_SCENARIOS", "FigureSpec", "case_summary", "reproduce"]
@@ -81,12 +82,18 @@ def reproduce(
     on_total: Callable[[int], None] | None = None,
     reg: Registry | None = None,
     command: str = "",
+    report: bool = True,
 ) -> pd.DataFrame:
     """Run every case of ``scenarios`` with each method and write figures and tables under ``out``.
 
+    ``methods`` defaults to every registered method; a method that refuses a scenario
+    (``Method.not_applicable``, e.g. a relative-degree-2 CBF on the ACC) is skipped and
+    listed with its reason under ``skipped`` in the manifest.
+
     Writes ``OUT/summary.csv``, ``OUT/summary.md``, ``OUT/manifest.json`` and, per
     scenario and method, ``OUT/<scenario>/<method>/trajectories.parquet`` and the
-    PNG figures ``figN_<what>.png``. Every file is written atomically.
+    PNG figures ``figN_<what>.png``; then, with ``report``, the HTML report
+    ``OUT/report.html`` of all that. Every file is written atomically.
 
     Returns
     -------
@@ -98,17 +105,28 @@ def reproduce(
     for name in methods:
         reg.method(name)
     reg.solver(solver)
-    plan: list[tuple[str, list[Case]]] = []
+    plan: list[tuple[str, list[Case], list[str]]] = []
+    skipped: dict[str, dict[str, str]] = {}
     for sc_name in scenarios:
         sc = reg.scenario(sc_name)
-        plan.append((sc_name, sc.cases(overrides)))
+        cases = sc.cases(overrides)
+        runnable = []
+        for name in methods:
+            reason = reg.method(name).not_applicable(cases[0].system, cases[0].spec)
+            if reason:
+                skipped.setdefault(sc_name, {})[name] = reason
+            else:
+                runnable.append(name)
+        plan.append((sc_name, cases, runnable))
     if on_total is not None:
-        on_total(sum(n_steps(c.dt, c.horizon) for _, cases in plan for c in cases) * len(methods))
+        on_total(sum(n_steps(c.dt, c.horizon) * len(runnable) for _, cases, runnable in plan for c in cases))
     root = ensure_dir(out)
     rows: list[dict[str, Any]] = []
     started = time.perf_counter()
-    for sc_name, cases in plan:
-        for method in methods:
+    info: dict[str, dict[str, Any]] = {}
+    for sc_name, cases, runnable in plan:
+        info[sc_name] = _scenario_info(reg.scenario(sc_name), cases)
+        for method in runnable:
             trajs: list[Trajectory] = []
             controller = None
             for case in cases:
@@ -123,6 +141,7 @@ def reproduce(
                 frames.append(df)
             write_table(pd.concat(frames, ignore_index=True), folder / "trajectories.parquet")
             _figures(sc_name, method, solver, cases, trajs, folder)
+            info[sc_name]["methods"][method] = _run_info(trajs[0])
     table = pd.DataFrame(rows)
     write_table(table, root / "summary.csv")
     atomic_write(root / "summary.md", lambda p: p.write_text(_markdown(table), encoding="utf-8"))
@@ -130,15 +149,75 @@ def reproduce(
         "command": command,
         "scenarios": list(scenarios),
         "methods": methods,
+        "skipped": skipped,
         "solver": solver,
         "overrides": overrides or {},
         "elapsed_s": round(time.perf_counter() - started, 3),
         "python": sys.version.split()[0],
         "platform": platform.platform(),
         "versions": _versions(),
+        "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "cpu": _cpu_model(),
+        "scenario_info": info,
     }
-    atomic_write(root / "manifest.json", lambda p: p.write_text(json.dumps(manifest, indent=2), encoding="utf-8"))
+    text = json.dumps(manifest, indent=2, default=_json_default)
+    atomic_write(root / "manifest.json", lambda p: p.write_text(text, encoding="utf-8"))
+    if report:
+        from ptzcbf_bench.report import build_report  # the report is the outer layer: imported only here
+
+        build_report(root, root / "report.html")
     return table
+
+
+def _scenario_info(sc: Scenario, cases: list[Case]) -> dict[str, Any]:
+    """What the report draws and lists for a scenario: spec bounds, parameters, the paper's figure numbers."""
+    case, spec = cases[0], cases[0].spec
+    swept = sc.sweep if len(cases) > 1 else None
+    return {
+        "description": sc.description,
+        "reference": sc.reference,
+        "system": case.system.name,
+        "state_names": list(case.system.state_names),
+        "input_names": list(case.system.input_names),
+        "sweep": swept,
+        "cases": [c.label for c in cases],
+        "params": {k: v for k, v in case.params.items() if k != swept},
+        "T": spec.T,
+        "extras": dict(spec.extras),
+        "input_lower": None if spec.inputs.lower is None else spec.inputs.lower.tolist(),
+        "input_upper": None if spec.inputs.upper is None else spec.inputs.upper.tolist(),
+        "s_bar": case.params.get("s_bar"),
+        "dt": case.dt,
+        "horizon": case.horizon,
+        "figures": [asdict(f) for f in _FIGS.get(sc.name, ())],
+        "methods": {},
+    }
+
+
+def _run_info(traj: Trajectory) -> dict[str, Any]:
+    meta = traj.meta
+    keys = ("version", "profile", "settings")
+    solver = {"name": meta.get("solver"), **{k: meta.get(f"solver_{k}") for k in keys}}
+    return {"params": meta.get("method", {}), "solver": {**solver, "on_failure": meta.get("on_failure")}}
+
+
+def _cpu_model() -> str:
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as fh:
+            for line in fh:
+                if line.lower().startswith(("model name", "hardware", "cpu model")):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def _json_default(value: Any) -> Any:
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    return str(value)
 
 
 def _figures(sc_name: str, method: str, solver: str, cases: list[Case], trajs: list[Trajectory], folder: Path) -> None:

@@ -73,6 +73,14 @@ class ControlAffineSystem(ABC):
     def g(self, x: FloatArray) -> FloatArray:
         """Input matrix ``g(x)``: ``x`` (..., n) -> (..., n, m)."""
 
+    def state_bounds(self) -> tuple[FloatArray, FloatArray] | None:
+        """Optional hook: a box ``(lower, upper)``, each (n,), of meaningful states.
+
+        Property checks sample states from it; ``None`` (the default) makes them
+        derive a box from the scenario's initial states instead.
+        """
+        return None
+
     def dynamics(self, x: FloatArray, u: FloatArray) -> FloatArray:
         """``f(x) + g(x) u`` for ``x`` (..., n) and ``u`` (..., m).
 

@@ -1,29 +1,14 @@
-"""Shared fixtures and the Hypothesis profiles.
+"""Shared fixtures.
 
-Profiles: ``ci`` (deterministic, bounded: what CI runs), ``dev`` (the local
-default, a little more), ``thorough`` (many examples, for a local deep check):
-``HYPOTHESIS_PROFILE=thorough pytest``.
+The Hypothesis profiles (``ci``, ``dev``, ``thorough``) are registered and
+loaded by the ptzcbf_bench pytest plugin (``ptzcbf_bench/pytest_plugin.py``):
+``HYPOTHESIS_PROFILE=thorough pytest``; ``ci`` when ``CI`` is set, else ``dev``.
 """
 
 from __future__ import annotations
 
-import os
-
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, settings
-
-settings.register_profile(
-    "ci",
-    derandomize=True,
-    max_examples=40,
-    deadline=None,
-    print_blob=True,
-    suppress_health_check=[HealthCheck.too_slow],
-)
-settings.register_profile("dev", max_examples=80, deadline=None)
-settings.register_profile("thorough", max_examples=1000, deadline=None)
-settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci" if os.environ.get("CI") else "dev"))
 
 
 @pytest.fixture

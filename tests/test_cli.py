@@ -98,7 +98,8 @@ def test_simulate_bad_input_one_line_and_no_file(tmp_path, capsys, args, needle)
 
 def test_unknown_scenario_and_bad_suffix(tmp_path, capsys):
     assert main(["simulate", "--scenario", "nope", "--out", str(tmp_path / "a.csv")]) == 2
-    assert "unknown scenario 'nope'; available: acc_seed_4_2" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "unknown scenario 'nope'; available: " in err and "acc_seed_4_2" in err
     assert main(["simulate", "--scenario", "acc_seed_4_2", "--set", "v_f0=20", "--out", str(tmp_path / "a.txt")]) == 2
     assert "--out=" in capsys.readouterr().err
 
@@ -127,10 +128,21 @@ def test_reproduce_writes_figures_and_summary(tmp_path, capsys):
     rc = main(["reproduce", "--out", str(out), "--horizon", "6"])
     assert rc == 0
     summary = pd.read_csv(out / "summary.csv")
-    assert len(summary) == (17 + 9) * len(registry().names("methods"))
+    reg = registry()
+    manifest = json.loads((out / "manifest.json").read_text())
+    for sc in ("acc_seed_4_2", "acc_seed_4_3"):
+        ran = set(summary.loc[summary["scenario"] == sc, "method"])
+        skipped = set(manifest["skipped"].get(sc, {}))
+        assert ran | skipped == set(reg.names("methods")) and not ran & skipped
+        assert "pt_zcbf" in ran
+        for name in skipped:  # a skipped method really refuses the scenario
+            case = reg.scenario(sc).cases({"horizon": 6.0})[0]
+            assert reg.method(name).not_applicable(case.system, case.spec)
+    assert len(summary) == 17 * len(set(summary.loc[summary["scenario"] == "acc_seed_4_2", "method"])) + 9 * len(
+        set(summary.loc[summary["scenario"] == "acc_seed_4_3", "method"])
+    )
     for sc, nums in (("acc_seed_4_2", (2, 3, 4)), ("acc_seed_4_3", (5, 6, 7))):
         figs = sorted(p.name for p in (out / sc / "pt_zcbf").glob("fig*.png"))
         assert [f[:4] for f in figs] == [f"fig{n}" for n in nums]
         assert all((out / sc / "pt_zcbf" / f).stat().st_size > 5000 for f in figs)
-    manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["command"].startswith("ptzcbf-bench reproduce")

@@ -1,0 +1,202 @@
+"""Batch path throughput: B ACC PT-ZCBF trajectories advanced together (issue 7).
+
+A sweep of ``B`` closed-loop runs of ``acc_seed_4_2`` (``v_f(0)`` uniform over [14, 30] m/s,
+``D(0)`` uniform over [60, 200] m, 2,000 steps of 10 ms by default) through
+:func:`ptzcbf_bench.batch.simulate_batch` (generic path: ``Method.build_batch`` + the
+compiled exact batched solver + its independent check + RK4). Printed:
+
+- closed-loop steps per second (member-steps / wall time) and the time per phase;
+- peak memory: ``ru_maxrss`` of the process (everything: Python, numpy, numba/LLVM) and
+  its growth during the sweep;
+- agreement with the per-trajectory path on ``--sample`` members (kept in full):
+  max relative deviation vs ``run_case(case, "pt_zcbf", "quadprog")`` (per column,
+  ``|a - b| / max|b|`` over states and input), the time it first exceeds 1e-8, and the
+  same figure for ``daqp`` vs ``quadprog`` (two exact solvers on the per-trajectory path)
+  as the baseline of what rounding alone does to this closed loop;
+- the per-trajectory path's steps per second with quadprog and daqp, and the ratios.
+
+Targets (issue 7): >= 1,000,000 steps/s, <= 2 GiB peak, deviation <= 1e-8.
+
+Usage::
+
+    .venv/bin/python benchmarks/perf_batch.py [--quick] [--B 10000] [--steps 2000] [--sample 20]
+        [--threads N] [--single 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import gc
+import os
+import platform
+import resource
+import sys
+import time
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import numpy as np
+
+from ptzcbf_bench import registry
+from ptzcbf_bench.batch import default_threads, prepare_scenario_batch
+from ptzcbf_bench.run import run_case
+
+SCENARIO = "acc_seed_4_2"
+
+
+def rss_mib() -> float:
+    """Peak resident set size of this process so far (Linux: KiB)."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def cpu_model() -> str:
+    try:
+        with open("/proc/cpuinfo") as fh:
+            for line in fh:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def deviation(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Per sample: max over columns of ``|a - b| / max_k |b|`` (column scale of the reference)."""
+    a = a.reshape(len(a), -1)
+    b = b.reshape(len(b), -1)
+    n = min(len(a), len(b))
+    scale = np.maximum(np.abs(b).max(axis=0), 1e-300)
+    return np.max(np.abs(a[:n] - b[:n]) / scale, axis=1)
+
+
+def traj_dev(t1, t2) -> np.ndarray:
+    return np.maximum(deviation(t1.x, t2.x), deviation(t1.u, t2.u))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--quick", action="store_true", help="B=1000, 500 steps, 8 sampled members, 1 single run")
+    ap.add_argument("--B", type=int, default=None, help="members (default 10000)")
+    ap.add_argument("--steps", type=int, default=None, help="steps of dt = 0.01 s (default 2000)")
+    ap.add_argument("--sample", type=int, default=None, help="members compared with run_case (default 20)")
+    ap.add_argument("--single", type=int, default=None, help="run_case runs per solver timed (default 3)")
+    ap.add_argument("--threads", type=int, default=None, help="solver threads (default: usable cores)")
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args()
+    B = args.B or (1000 if args.quick else 10000)
+    steps = args.steps or (500 if args.quick else 2000)
+    n_sample = min(B, args.sample if args.sample is not None else (8 if args.quick else 20))
+    n_single = args.single if args.single is not None else (1 if args.quick else 3)
+    dt = 0.01
+    horizon = steps * dt
+    threads = args.threads or default_threads()
+
+    import numba
+
+    print("# ptzcbf_bench batch path benchmark")
+    print("command:", " ".join([os.path.relpath(sys.executable), *sys.argv]))
+    print(
+        f"cpu: {cpu_model()} x{os.cpu_count()}; python {platform.python_version()}, numpy {np.__version__}, "
+        f"numba {numba.__version__}; solver threads {threads}; load avg {os.getloadavg()[0]:.2f} at start"
+    )
+    rng = np.random.default_rng(args.seed)
+    vf0 = rng.uniform(14.0, 30.0, B)
+    D0 = rng.uniform(60.0, 200.0, B)
+    X0 = np.column_stack([vf0, np.full(B, 10.0), D0])
+    sample = np.unique(np.linspace(0, B - 1, n_sample).astype(np.int64))
+    print(
+        f"sweep: {SCENARIO}, B={B}, {steps} steps of {dt} s (horizon {horizon:g} s), "
+        f"v_f0 ~ U[14, 30], D0 ~ U[60, 200], keep {sample.size} members"
+    )
+
+    # compile / load the numba cache once, outside the timing
+    t0 = time.perf_counter()
+    warm = prepare_scenario_batch(SCENARIO, "pt_zcbf", {"horizon": 0.02}, x0_sweep=X0[:4])
+    warm.run()
+    print(f"warm-up (numba compile or cache load): {time.perf_counter() - t0:.2f} s")
+
+    setup = prepare_scenario_batch(SCENARIO, "pt_zcbf", {"horizon": horizon}, x0_sweep=X0)
+    os.environ["PTZCBF_BATCH_THREADS"] = str(threads)
+    rss0 = rss_mib()
+    gc.collect()
+    gc.disable()
+    t0 = time.perf_counter()
+    res = setup.run(keep=sample)
+    wall = time.perf_counter() - t0
+    gc.enable()
+    rss1 = rss_mib()
+    K = res.meta["steps"]
+    sps = B * K / wall
+    print()
+    print("| batch sweep | value |")
+    print("|---|---|")
+    print(f"| member-steps | {B * K:,} |")
+    print(f"| wall time | {wall:.2f} s |")
+    print(f"| **closed-loop steps/s** | **{sps:,.0f}** (target >= 1,000,000) |")
+    for key in ("build_s", "solve_s", "check_s", "integrate_s", "metrics_s"):
+        print(f"| {key[:-2]} | {res.meta[key]:.2f} s ({res.meta[key] / K * 1e3:.2f} ms/step) |")
+    print(f"| statuses | {res.meta['status_counts']} |")
+    print(f"| **peak RSS (ru_maxrss)** | **{rss1:,.0f} MiB** (target <= 2048 MiB); before the sweep {rss0:,.0f} MiB |")
+    print(f"| metrics frame | {res.metrics.memory_usage(deep=True).sum() / 2**20:.1f} MiB, {len(res.metrics)} rows |")
+
+    # agreement with the per-trajectory path
+    reg = registry()
+    scen = reg.scenario(SCENARIO)
+    print()
+    print(
+        "| member | v_f0 | D0 | batch vs quadprog | first > 1e-8 at t | switch flip before? "
+        "| daqp vs quadprog | first > 1e-8 at t |"
+    )
+    print("|---|---|---|---|---|---|---|---|")
+    n_match = 0
+    worst = 0.0
+    worst_pre = 0.0
+    for i in sample.tolist():
+        case = scen.cases({"horizon": horizon, "v_f0": float(vf0[i]), "D0": float(D0[i])})[0]
+        tq = run_case(case, "pt_zcbf", "quadprog")
+        td = run_case(case, "pt_zcbf", "daqp")
+        tb = res.kept[i]
+        db = traj_dev(tb, tq)
+        dd = traj_dev(td, tq)
+        kb = np.flatnonzero(db > 1e-8)
+        kd = np.flatnonzero(dd > 1e-8)
+        s_bar = setup.method.params["s_bar"]
+        flip = ""
+        if kb.size and s_bar is not None:
+            side_b = tb.records["h_s"][: kb[0] + 1] > s_bar
+            side_q = tq.records["h_s"][: kb[0] + 1] > s_bar
+            flip = "yes" if np.any(side_b != side_q) else "no"
+        worst = max(worst, float(db.max()))
+        worst_pre = max(worst_pre, float(db[: kb[0]].max()) if kb.size else float(db.max()))
+        n_match += int(kb.size == 0)
+        fb = f"{tq.t[kb[0]]:.2f}" if kb.size else "-"
+        fd = f"{tq.t[kd[0]]:.2f}" if kd.size else "-"
+        print(f"| {i} | {vf0[i]:.2f} | {D0[i]:.1f} | {db.max():.2e} | {fb} | {flip or '-'} | {dd.max():.2e} | {fd} |")
+    print()
+    print(
+        f"matched to 1e-8 over the whole horizon: {n_match}/{sample.size} members; max deviation {worst:.2e}; "
+        f"max deviation before each member's first exceedance {worst_pre:.2e}"
+    )
+
+    # the per-trajectory path
+    print()
+    print("| path | steps/s | batch speed-up |")
+    print("|---|---|---|")
+    for solver in ("quadprog", "daqp"):
+        times = []
+        for i in sample[:n_single].tolist():
+            case = scen.cases({"horizon": horizon, "v_f0": float(vf0[i]), "D0": float(D0[i])})[0]
+            gc.disable()
+            t0 = time.perf_counter()
+            run_case(case, "pt_zcbf", solver)
+            times.append(time.perf_counter() - t0)
+            gc.enable()
+        single = K / float(np.median(times))
+        print(f"| run_case {solver} (1 trajectory) | {single:,.0f} | {sps / single:,.0f}x |")
+    print(f"| simulate_batch (B={B}) | {sps:,.0f} | 1x |")
+    print(f"load avg {os.getloadavg()[0]:.2f} at the end (other processes share the 2 cores: timings are noisy)")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,134 @@
+"""Pieces shared by the compared methods: input weights, ``u_ref``, structural probes.
+
+Private to the built-in methods (no entry point). Every method here keeps the
+conventions of :mod:`ptzcbf_bench.method`: states with leading batch axes, rows
+named, ``b = +inf`` only for switched-off rows.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from ptzcbf_bench._validation import FloatArray, as_float_array
+from ptzcbf_bench.errors import InvalidArgument, ShapeError
+from ptzcbf_bench.spec import SetFunction, Spec
+from ptzcbf_bench.system import ControlAffineSystem
+
+__all__ = [
+    "URef",
+    "input_weights",
+    "lg_profile",
+    "relative_degree_one_reason",
+    "resolve_u_ref",
+]
+
+URef = Callable[[FloatArray], FloatArray]
+"""``x`` (..., n) -> reference input (..., m)."""
+
+#: ``|L_g h| <= _ZERO_REL * (1 + |dh/dx| |g|)`` counts as zero at a probe state.
+_ZERO_REL = 1e-9
+
+
+def input_weights(system: ControlAffineSystem, value: Any, name: str = "w_u") -> FloatArray:
+    """Diagonal input weights ``(m,)`` from one weight or one per input (all > 0)."""
+    w = np.atleast_1d(as_float_array(name, value))
+    if w.shape == (1,):
+        w = np.full(system.m, w[0])
+    if w.shape != (system.m,) or np.any(w <= 0):
+        raise InvalidArgument(name, value, f"expected one or {system.m} positive weight(s)")
+    return w
+
+
+def resolve_u_ref(system: ControlAffineSystem, value: Any) -> tuple[URef, Any]:
+    """The reference input as a function of the state, and its recordable description.
+
+    ``value`` may be
+
+    - a number or a sequence of ``m`` numbers: a constant reference;
+    - the name of a method of ``system`` taking ``x`` (..., n) and returning (..., m)
+      (``"resistance_input"`` on ``acc_ames``: the force cancelling the road load
+      ``F_r(v)``, the CBF-CLF-Helper demo's ``u_ref``); the form a TOML file can hold;
+    - a callable ``x`` (..., n) -> (..., m) (from Python code).
+
+    Returns
+    -------
+    fn : callable
+        ``x`` (..., n) -> (..., m).
+    described : object
+        What :meth:`Method.describe` records: the number(s), the name, or the callable's name.
+    """
+    m = system.m
+    if isinstance(value, str):
+        attr = getattr(system, value, None)
+        if not callable(attr):
+            raise InvalidArgument(
+                "u_ref", value, f"system {system.name!r} has no method {value!r} giving a reference input"
+            )
+        probe = np.asarray(attr(np.zeros((2, system.n))))
+        if probe.shape != (2, m):
+            raise InvalidArgument("u_ref", value, f"{system.name}.{value}(x) must map (..., n) to (..., {m})")
+        return attr, value
+    if callable(value):
+        probe = np.asarray(value(np.zeros((2, system.n))))
+        if probe.shape != (2, m):
+            raise InvalidArgument("u_ref", value, f"u_ref(x) must map (..., n) to (..., {m}), gave {probe.shape}")
+        return value, getattr(value, "__name__", repr(value))
+    const = np.atleast_1d(as_float_array("u_ref", value))
+    if const.shape == (1,):
+        const = np.full(m, const[0])
+    if const.shape != (m,):
+        raise InvalidArgument("u_ref", value, f"expected a number, {m} numbers, a system method name or a callable")
+
+    def constant(x: FloatArray) -> FloatArray:
+        return np.broadcast_to(const, (*np.shape(x)[:-1], m))
+
+    return constant, (const.tolist() if m > 1 else float(const[0]))
+
+
+def lg_profile(system: ControlAffineSystem, fn: SetFunction) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """``L_g h`` at the system's probe states, with the scale that "zero" is judged against.
+
+    Returns
+    -------
+    X : ndarray, shape (B, n)
+        ``system.sample_states()``.
+    lg : ndarray, shape (B, m)
+    zero : ndarray of bool, shape (B,)
+        ``|L_g h| <= 1e-9 (1 + |dh/dx| |g|)`` at each probe state.
+    """
+    X = np.asarray(system.sample_states(), dtype=np.float64)
+    dh = np.asarray(fn.grad(X))
+    g = np.asarray(system.g(X))
+    # the same typed errors as Spec.check / check_system, before any arithmetic on bad shapes
+    if dh.shape != X.shape:
+        raise ShapeError(f"grad {fn.name}(x)", dh.shape, f"expected shape {X.shape}")
+    if g.shape != (*X.shape, system.m):
+        raise ShapeError(f"{system.name}.g(x)", g.shape, f"expected shape {(*X.shape, system.m)}")
+    lg = np.einsum("bi,bij->bj", dh, g)
+    scale = 1.0 + np.linalg.norm(dh, axis=-1) * np.linalg.norm(g, axis=(-2, -1))
+    zero = np.max(np.abs(lg), axis=-1) <= _ZERO_REL * scale
+    return X, lg, zero
+
+
+def relative_degree_one_reason(system: ControlAffineSystem, spec: Spec, method: str) -> str | None:
+    """Why a first-order (relative degree 1) barrier/Lyapunov row cannot act on ``u``.
+
+    A row ``L_f h + L_g h u ...`` constrains ``u`` only where ``L_g h != 0``. If
+    ``L_g h_s = 0`` at every probe state, ``h_s`` has relative degree >= 2 and the
+    safety row is either void or infeasible; likewise a goal ``h_g`` with
+    ``L_g h_g = 0`` everywhere cannot be steered by the CLF row. ``None`` if both
+    act somewhere.
+    """
+    for fn, role in ((spec.safe, "safe"), (spec.goal, "goal")):
+        X, _, zero = lg_profile(system, fn)
+        if np.all(zero):
+            hint = " (use 'ecbf' for relative degree 2)" if role == "safe" else ""
+            return (
+                f"relative-degree mismatch: the {role} function {fn.name} has relative degree >= 2 on system "
+                f"{system.name!r} (L_g {fn.name} = 0 at all {len(X)} probe states of sample_states()), so "
+                f"{method}'s first-order {fn.name} row cannot act on u{hint}"
+            )
+    return None

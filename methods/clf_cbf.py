@@ -1,0 +1,116 @@
+"""The classic CLF-CBF QP of Ames, Xu, Grizzle and Tabuada (IEEE TAC 2017)."""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import numpy as np
+
+from ptzcbf_bench._validation import FloatArray, positive_float
+from ptzcbf_bench.errors import InvalidArgument
+from ptzcbf_bench.method import Method
+from ptzcbf_bench.methods._common import input_weights, relative_degree_one_reason, resolve_u_ref
+from ptzcbf_bench.spec import Spec, lie_derivatives
+from ptzcbf_bench.system import ControlAffineSystem
+
+__all__ = ["ALPHAS", "CLFCBF"]
+
+ALPHAS = ("linear", "cubic")
+
+
+class CLFCBF(Method):
+    """Exponential CLF + zeroing CBF QP: ``z = (u, delta)``.
+
+    Cost ``1/2 (u - u_ref)' W_u (u - u_ref) + 1/2 p delta^2`` (so ``q = (-W_u u_ref, 0)``).
+    Rows, by name: the spec's input rows, then
+
+    - ``clf``: ``L_f V + L_g V u + c V <= delta`` with ``V = h_g`` (soft, through ``delta``);
+    - ``cbf``: ``L_f h_s + L_g h_s u + alpha(h_s) <= 0`` (hard).
+
+    With ``h_s <= 0`` safe (the paper's convention), the TAC 2017 condition
+    ``Lf h + Lg h u >= -alpha(h)`` on ``h = -h_s >= 0`` reads exactly as the ``cbf`` row
+    for odd ``alpha``.
+
+    Parameters
+    ----------
+    c : float, default 5
+        CLF rate, 1/s (> 0).
+    alpha : {"linear", "cubic"}, default "linear"
+        ``alpha(r) = gamma r`` (zeroing CBF) or ``gamma r^3``: the reciprocal barrier
+        ``B = -1/h_s`` of the same paper, ``Bdot <= gamma/B``, written in zeroing form.
+    gamma : float, default 5
+        CBF gain (> 0); units 1/s for ``"linear"``.
+    p : float, default 2e-2
+        Weight of the CLF slack ``delta`` (> 0) (the CBF-CLF-Helper ACC demo's).
+    w_u : float or sequence of float, default 1.0
+        Diagonal input weights ``W_u`` (one, or one per input; > 0).
+    u_ref : float, sequence, str or callable, default 0.0
+        Reference input: constant, the name of a system method ``x -> (..., m)``
+        (``"resistance_input"`` on ``acc_ames``) or a callable; see
+        :func:`ptzcbf_bench.methods._common.resolve_u_ref`.
+    """
+
+    name: ClassVar[str] = "clf_cbf"
+    defaults: ClassVar[dict[str, Any]] = {
+        "c": 5.0,
+        "alpha": "linear",
+        "gamma": 5.0,
+        "p": 2e-2,
+        "w_u": 1.0,
+        "u_ref": 0.0,
+    }
+
+    @classmethod
+    def not_applicable(cls, system: ControlAffineSystem, spec: Spec) -> str | None:
+        return relative_degree_one_reason(system, spec, cls.name)
+
+    def _validate_params(self) -> None:
+        p = self.params
+        for key in ("c", "gamma", "p"):
+            p[key] = positive_float(key, p[key])
+        if p["alpha"] not in ALPHAS:
+            raise InvalidArgument("alpha", p["alpha"], f"expected one of {ALPHAS}")
+        self._w_u = input_weights(self.system, p["w_u"])
+        p["w_u"] = self._w_u.tolist() if self._w_u.size > 1 else float(self._w_u[0])
+        self._u_ref, p["u_ref"] = resolve_u_ref(self.system, p["u_ref"])
+        m = self.system.m
+        n_in = self.spec.inputs.A_u.shape[0]
+        self._H = np.diag(np.concatenate([self._w_u, [p["p"]]]))
+        A0 = np.zeros((n_in + 2, m + 1))
+        b0 = np.zeros(n_in + 2)
+        A0[:n_in, :m] = self.spec.inputs.A_u
+        b0[:n_in] = self.spec.inputs.b_u
+        A0[n_in, m] = -1.0
+        self._A0, self._b0 = A0, b0
+        self._row_clf, self._row_cbf = n_in, n_in + 1
+
+    def _var_names(self) -> tuple[str, ...]:
+        return (*self.system.input_names, "delta")
+
+    def _row_names(self) -> tuple[str, ...]:
+        return (*self.spec.inputs.row_names, "clf", "cbf")
+
+    def cost_matrix(self) -> FloatArray:
+        return self._H
+
+    def alpha_fn(self, h: FloatArray) -> FloatArray:
+        """``alpha(h_s)``: ``gamma h_s`` or ``gamma h_s^3``."""
+        g = self.params["gamma"]
+        return g * h if self.params["alpha"] == "linear" else g * h * h * h
+
+    def _build(self, x: FloatArray, t: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+        p = self.params
+        m = self.system.m
+        lead = x.shape[:-1]
+        V, lf_v, lg_v = lie_derivatives(self.system, self.spec.goal, x)
+        h, lf_h, lg_h = lie_derivatives(self.system, self.spec.safe, x)
+        A = np.broadcast_to(self._A0, (*lead, *self._A0.shape)).copy()
+        b = np.broadcast_to(self._b0, (*lead, *self._b0.shape)).copy()
+        rv, rh = self._row_clf, self._row_cbf
+        A[..., rv, :m] = lg_v
+        b[..., rv] = -lf_v - p["c"] * V
+        A[..., rh, :m] = lg_h
+        b[..., rh] = -lf_h - self.alpha_fn(h)
+        q = np.zeros((*lead, m + 1))
+        q[..., :m] = -self._w_u * np.asarray(self._u_ref(x))
+        return q, A, b

@@ -1,0 +1,191 @@
+"""Exponential CBF (Nguyen and Sreenath, ACC 2016) for relative degree 2, with a CLF row."""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import numpy as np
+
+from ptzcbf_bench._validation import FloatArray, as_float_array, positive_float
+from ptzcbf_bench.errors import InvalidArgument
+from ptzcbf_bench.method import Method
+from ptzcbf_bench.methods._common import input_weights, lg_profile, resolve_u_ref
+from ptzcbf_bench.spec import SetFunction, Spec, lie_derivatives
+from ptzcbf_bench.system import ControlAffineSystem
+
+__all__ = ["ECBF", "second_lie_derivatives"]
+
+
+def second_lie_derivatives(
+    system: ControlAffineSystem, fn: SetFunction, x: FloatArray, step: float = 1e-6
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """``h``, ``L_f h``, ``L_f^2 h`` and ``L_g L_f h`` at ``x`` (..., n).
+
+    With ``phi(x) = L_f h(x) = dh/dx . f``, ``L_f^2 h = dphi/dx . f`` and
+    ``L_g L_f h = dphi/dx . g``: directional derivatives of ``phi`` along the ``m + 1``
+    vector fields ``f, g_1 .. g_m``. ``dphi/dx . w = w' (d^2h/dx^2) f + dh/dx . (J_f w)``.
+    If ``fn.hess`` is given, the first term is exact and only ``J_f w`` (the
+    directional derivative of ``f``) is a central difference; otherwise the whole
+    ``dphi/dx . w`` is. The step along ``w`` is ``step (1 + |x|) / |w|``, so the error
+    is ``O(step^2)`` relative (exact for quadratic ``h`` with affine ``f``, up to rounding).
+
+    Returns
+    -------
+    h, lf, lf2 : ndarray, shape (...)
+    lglf : ndarray, shape (..., m)
+    """
+    fx = system.f(x)
+    gx = system.g(x)
+    dh = fn.grad(x)
+    h = fn.value(x)
+    lf = np.einsum("...i,...i->...", dh, fx)
+    W = np.concatenate([fx[..., None, :], np.swapaxes(gx, -1, -2)], axis=-2)  # (..., m+1, n)
+    wn = np.linalg.norm(W, axis=-1)
+    scale = step * (1.0 + np.linalg.norm(x, axis=-1))[..., None]
+    eps = np.where(wn > 0, scale / np.where(wn > 0, wn, 1.0), 0.0)  # (..., m+1)
+    xs = x[..., None, :]
+    xp = xs + eps[..., None] * W
+    xm = xs - eps[..., None] * W
+    inv = np.where(eps > 0, 1.0 / np.where(eps > 0, 2.0 * eps, 1.0), 0.0)
+    if fn.hess is not None:
+        Hx = np.asarray(fn.hess(x))
+        curv = np.einsum("...ki,...ij,...j->...k", W, Hx, fx)
+        jf_w = (system.f(xp) - system.f(xm)) * inv[..., None]
+        d = curv + np.einsum("...i,...ki->...k", dh, jf_w)
+    else:
+
+        def phi(z: FloatArray) -> FloatArray:
+            return np.einsum("...i,...i->...", fn.grad(z), system.f(z))
+
+        d = (phi(xp) - phi(xm)) * inv
+    return h, lf, d[..., 0], d[..., 1:]
+
+
+class ECBF(Method):
+    """Exponential CBF QP for a safe function of relative degree 2: ``z = (u, delta)``.
+
+    Cost as ``clf_cbf``: ``1/2 (u - u_ref)' W_u (u - u_ref) + 1/2 p delta^2``. Rows, by name:
+    the spec's input rows, then
+
+    - ``clf``: ``L_f V + L_g V u + c V <= delta`` (``V = h_g``, relative degree 1);
+    - ``ecbf``: ``L_f^2 h_s + L_g L_f h_s u + k1 L_f h_s + k0 h_s <= 0`` (hard), with
+      ``k1 = p1 + p2``, ``k0 = p1 p2`` from the poles ``(p1, p2)``.
+
+    Sign convention: the ECBF condition for ``b >= 0`` safe is
+    ``L_f^2 b + L_g L_f b u + k1 L_f b + k0 b >= 0``; with ``b = -h_s`` it is the ``ecbf``
+    row. It is the cascade ``h1 = L_f h_s + p1 h_s``, ``hdot1 + p2 h1 <= 0``, so ``h_s``
+    stays ``<= 0`` from states with ``h_s <= 0`` **and** ``h1 = L_f h_s + p1 h_s <= 0``
+    (:meth:`initial_margin`); a start moving fast towards the boundary can violate it.
+
+    Second derivatives: see :func:`second_lie_derivatives` (the spec's optional
+    ``SetFunction.hess``, else central differences of ``L_f h``).
+
+    Parameters
+    ----------
+    poles : sequence of two floats, default (2, 2)
+        ``p1, p2 > 0`` (1/s): the roots ``-p1, -p2`` of ``s^2 + k1 s + k0``.
+    c : float, default 1
+        CLF rate (> 0).
+    p : float, default 2e-2
+        Weight of the CLF slack (> 0).
+    w_u : float or sequence of float, default 1.0
+        Diagonal input weights (> 0).
+    u_ref : float, sequence, str or callable, default 0.0
+        Reference input (see ``clf_cbf``).
+    fd_step : float, default 1e-6
+        Relative finite-difference step of the second derivatives (> 0).
+    """
+
+    name: ClassVar[str] = "ecbf"
+    defaults: ClassVar[dict[str, Any]] = {
+        "poles": (2.0, 2.0),
+        "c": 1.0,
+        "p": 2e-2,
+        "w_u": 1.0,
+        "u_ref": 0.0,
+        "fd_step": 1e-6,
+    }
+
+    @classmethod
+    def not_applicable(cls, system: ControlAffineSystem, spec: Spec) -> str | None:
+        X, lg, zero = lg_profile(system, spec.safe)
+        name = spec.safe.name
+        if not np.all(zero):
+            i = int(np.argmax(~zero))
+            return (
+                f"relative-degree mismatch: ecbf needs a safe function of relative degree 2, but L_g {name} = "
+                f"{lg[i].tolist()} != 0 at probe state {X[i].tolist()} of system {system.name!r} "
+                f"(relative degree 1: use a first-order method such as clf_cbf or pt_zcbf)"
+            )
+        dh = np.asarray(spec.safe.grad(X))
+        _, _, _, lglf = second_lie_derivatives(system, spec.safe, X)
+        g = np.asarray(system.g(X))
+        scale = 1.0 + np.linalg.norm(dh, axis=-1) * np.linalg.norm(g, axis=(-2, -1))
+        if np.all(np.max(np.abs(lglf), axis=-1) <= 1e-6 * scale):
+            return (
+                f"relative-degree mismatch: L_g L_f {name} = 0 at all {len(X)} probe states of system "
+                f"{system.name!r}: {name} has relative degree > 2 (or u does not reach it)"
+            )
+        X, _, zero = lg_profile(system, spec.goal)
+        if np.all(zero):
+            return (
+                f"relative-degree mismatch: the goal function {spec.goal.name} has relative degree >= 2 on system "
+                f"{system.name!r} (L_g {spec.goal.name} = 0 at all {len(X)} probe states), so the CLF row cannot "
+                f"act on u; give a goal function of relative degree 1"
+            )
+        return None
+
+    def _validate_params(self) -> None:
+        p = self.params
+        poles = np.atleast_1d(as_float_array("poles", p["poles"]))
+        if poles.shape != (2,) or np.any(poles <= 0):
+            raise InvalidArgument("poles", p["poles"], "expected two positive numbers (p1, p2), 1/s")
+        p["poles"] = poles.tolist()
+        self.k1 = float(poles[0] + poles[1])
+        self.k0 = float(poles[0] * poles[1])
+        for key in ("c", "p", "fd_step"):
+            p[key] = positive_float(key, p[key])
+        self._w_u = input_weights(self.system, p["w_u"])
+        p["w_u"] = self._w_u.tolist() if self._w_u.size > 1 else float(self._w_u[0])
+        self._u_ref, p["u_ref"] = resolve_u_ref(self.system, p["u_ref"])
+        m = self.system.m
+        n_in = self.spec.inputs.A_u.shape[0]
+        self._H = np.diag(np.concatenate([self._w_u, [p["p"]]]))
+        A0 = np.zeros((n_in + 2, m + 1))
+        b0 = np.zeros(n_in + 2)
+        A0[:n_in, :m] = self.spec.inputs.A_u
+        b0[:n_in] = self.spec.inputs.b_u
+        A0[n_in, m] = -1.0
+        self._A0, self._b0 = A0, b0
+        self._row_clf, self._row_cbf = n_in, n_in + 1
+
+    def _var_names(self) -> tuple[str, ...]:
+        return (*self.system.input_names, "delta")
+
+    def _row_names(self) -> tuple[str, ...]:
+        return (*self.spec.inputs.row_names, "clf", "ecbf")
+
+    def cost_matrix(self) -> FloatArray:
+        return self._H
+
+    def initial_margin(self, x: FloatArray) -> FloatArray:
+        """``L_f h_s + p1 h_s`` at ``x`` (..., n): the ECBF guarantee needs it ``<= 0`` at the start."""
+        h, lf, _ = lie_derivatives(self.system, self.spec.safe, np.asarray(x, dtype=np.float64))
+        return lf + self.params["poles"][0] * h
+
+    def _build(self, x: FloatArray, t: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+        p = self.params
+        m = self.system.m
+        lead = x.shape[:-1]
+        V, lf_v, lg_v = lie_derivatives(self.system, self.spec.goal, x)
+        h, lf_h, lf2_h, lglf_h = second_lie_derivatives(self.system, self.spec.safe, x, p["fd_step"])
+        A = np.broadcast_to(self._A0, (*lead, *self._A0.shape)).copy()
+        b = np.broadcast_to(self._b0, (*lead, *self._b0.shape)).copy()
+        rv, rh = self._row_clf, self._row_cbf
+        A[..., rv, :m] = lg_v
+        b[..., rv] = -lf_v - p["c"] * V
+        A[..., rh, :m] = lglf_h
+        b[..., rh] = -lf2_h - self.k1 * lf_h - self.k0 * h
+        q = np.zeros((*lead, m + 1))
+        q[..., :m] = -self._w_u * np.asarray(self._u_ref(x))
+        return q, A, b

@@ -1,0 +1,116 @@
+"""A finite-time convergence CBF (FCBF, Li et al.) safety row with a CLF row, as a QP."""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import numpy as np
+
+from ptzcbf_bench._validation import FloatArray, finite_float, positive_float
+from ptzcbf_bench.errors import InvalidArgument
+from ptzcbf_bench.method import Method
+from ptzcbf_bench.methods._common import input_weights, relative_degree_one_reason, resolve_u_ref
+from ptzcbf_bench.spec import Spec, lie_derivatives
+from ptzcbf_bench.system import ControlAffineSystem
+
+__all__ = ["FTCBF"]
+
+
+def signed_power(h: FloatArray, rho: float) -> FloatArray:
+    """``sign(h) |h|^rho`` (0 at ``h = 0``, also for ``rho = 0``)."""
+    return np.sign(h) * np.abs(h) ** rho
+
+
+class FTCBF(Method):
+    """Finite-time CBF QP: ``z = (u, delta)``, cost as ``clf_cbf``.
+
+    Rows, by name: the spec's input rows, then
+
+    - ``clf``: ``L_f V + L_g V u + c V <= delta`` (``V = h_g``, as ``clf_cbf``);
+    - ``cbf``: ``L_f h_s + L_g h_s u <= -gamma sign(h_s) |h_s|^rho`` (hard).
+
+    Sign convention: the FCBF is stated for ``b >= 0`` safe as
+    ``L_f b + L_g b u >= -gamma sign(b) |b|^rho``. With ``b = -h_s`` this is
+    ``-hdot_s >= -gamma sign(-h_s)|h_s|^rho = gamma sign(h_s)|h_s|^rho``, i.e. the
+    ``cbf`` row above: ``alpha(r) = gamma sign(r)|r|^rho`` is odd, so the row keeps its
+    form. Inside (``h_s < 0``) it allows ``hdot_s <= gamma |h_s|^rho``; outside
+    (``h_s > 0``) it forces ``hdot_s <= -gamma h_s^rho``, i.e. a return to ``{h_s <= 0}``
+    within ``h_s(0)^(1-rho) / (gamma (1-rho))`` seconds. ``alpha`` is not Lipschitz at 0
+    for ``rho < 1``, so the QP solution need not be Lipschitz there.
+
+    Parameters
+    ----------
+    c : float, default 5
+        CLF rate (> 0).
+    gamma : float, default 5
+        FCBF gain (> 0).
+    rho : float, default 0.5
+        Exponent in ``[0, 1)``.
+    p : float, default 2e-2
+        Weight of the CLF slack ``delta`` (> 0).
+    w_u : float or sequence of float, default 1.0
+        Diagonal input weights (> 0).
+    u_ref : float, sequence, str or callable, default 0.0
+        Reference input (see ``clf_cbf``).
+    """
+
+    name: ClassVar[str] = "ft_cbf"
+    defaults: ClassVar[dict[str, Any]] = {
+        "c": 5.0,
+        "gamma": 5.0,
+        "rho": 0.5,
+        "p": 2e-2,
+        "w_u": 1.0,
+        "u_ref": 0.0,
+    }
+
+    @classmethod
+    def not_applicable(cls, system: ControlAffineSystem, spec: Spec) -> str | None:
+        return relative_degree_one_reason(system, spec, cls.name)
+
+    def _validate_params(self) -> None:
+        p = self.params
+        for key in ("c", "gamma", "p"):
+            p[key] = positive_float(key, p[key])
+        p["rho"] = finite_float("rho", p["rho"])
+        if not 0.0 <= p["rho"] < 1.0:
+            raise InvalidArgument("rho", p["rho"], "must lie in [0, 1) (finite-time convergence)")
+        self._w_u = input_weights(self.system, p["w_u"])
+        p["w_u"] = self._w_u.tolist() if self._w_u.size > 1 else float(self._w_u[0])
+        self._u_ref, p["u_ref"] = resolve_u_ref(self.system, p["u_ref"])
+        m = self.system.m
+        n_in = self.spec.inputs.A_u.shape[0]
+        self._H = np.diag(np.concatenate([self._w_u, [p["p"]]]))
+        A0 = np.zeros((n_in + 2, m + 1))
+        b0 = np.zeros(n_in + 2)
+        A0[:n_in, :m] = self.spec.inputs.A_u
+        b0[:n_in] = self.spec.inputs.b_u
+        A0[n_in, m] = -1.0
+        self._A0, self._b0 = A0, b0
+        self._row_clf, self._row_cbf = n_in, n_in + 1
+
+    def _var_names(self) -> tuple[str, ...]:
+        return (*self.system.input_names, "delta")
+
+    def _row_names(self) -> tuple[str, ...]:
+        return (*self.spec.inputs.row_names, "clf", "cbf")
+
+    def cost_matrix(self) -> FloatArray:
+        return self._H
+
+    def _build(self, x: FloatArray, t: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+        p = self.params
+        m = self.system.m
+        lead = x.shape[:-1]
+        V, lf_v, lg_v = lie_derivatives(self.system, self.spec.goal, x)
+        h, lf_h, lg_h = lie_derivatives(self.system, self.spec.safe, x)
+        A = np.broadcast_to(self._A0, (*lead, *self._A0.shape)).copy()
+        b = np.broadcast_to(self._b0, (*lead, *self._b0.shape)).copy()
+        rv, rh = self._row_clf, self._row_cbf
+        A[..., rv, :m] = lg_v
+        b[..., rv] = -lf_v - p["c"] * V
+        A[..., rh, :m] = lg_h
+        b[..., rh] = -lf_h - p["gamma"] * signed_power(h, p["rho"])
+        q = np.zeros((*lead, m + 1))
+        q[..., :m] = -self._w_u * np.asarray(self._u_ref(x))
+        return q, A, b

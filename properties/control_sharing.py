@@ -1,0 +1,98 @@
+"""``control_sharing``: Assumption 2 — on the boundary of S_s some u in U makes h_s decrease.
+
+For every sampled ``x`` with ``h_s(x) = 0`` it computes
+``r*(x) = min_{u in U} L_f h_s(x) + L_g h_s(x) u``, exactly: in closed form for a
+box (each input at the bound opposite to the sign of ``L_g h_s``), by an LP for a
+polytope. The assumption needs ``r* < 0``. It concerns the system and spec, not the
+method, so its verdict is the same for every method on one scenario.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from ptzcbf_bench._validation import FloatArray
+from ptzcbf_bench.spec import InputSet, Spec, lie_derivatives
+from ptzcbf_bench.strategies import case_states
+from ptzcbf_bench.system import ControlAffineSystem
+from ptzcbf_bench.verify import CheckContext, Evaluation, Outcome, property_check, search, survey
+
+__all__ = ["best_safety_rate", "control_sharing", "describe_input"]
+
+
+def best_safety_rate(system: ControlAffineSystem, spec: Spec, x: FloatArray) -> tuple[float, FloatArray, float, FloatArray]:
+    """``(r*, u*, L_f h_s, L_g h_s)``: the smallest ``dh_s/dt`` over ``u in U`` at ``x`` (n,).
+
+    ``r* = -inf`` when ``U`` is unbounded along ``-L_g h_s``.
+    """
+    _, lf, lg = lie_derivatives(system, spec.safe, np.asarray(x, dtype=np.float64))
+    lf, lg = float(lf), np.asarray(lg, dtype=np.float64).reshape(-1)
+    U = spec.inputs
+    if U.lower is not None and U.upper is not None:
+        u = np.where(lg > 0, U.lower, np.where(lg < 0, U.upper, np.clip(0.0, U.lower, U.upper)))
+        return lf + float(lg @ u), u, lf, lg
+    from scipy.optimize import linprog
+
+    res = linprog(lg, A_ub=U.A_u, b_ub=U.b_u, bounds=[(None, None)] * U.m, method="highs")
+    if res.status == 3:
+        return -np.inf, np.full(U.m, np.nan), lf, lg
+    u = np.asarray(res.x, dtype=np.float64)
+    return lf + float(lg @ u), u, lf, lg
+
+
+def describe_input(U: InputSet, u: FloatArray, names: tuple[str, ...], rtol: float = 1e-9) -> str:
+    """``"u = -4046.6 (at input_lower)"``: the input and which rows of U it sits on."""
+    vals = ", ".join(f"{n} = {v:.6g}" for n, v in zip(names, np.asarray(u).ravel()))
+    on = [U.row_names[i] for i in np.flatnonzero(U.A_u @ u >= U.b_u - rtol * (1 + np.abs(U.b_u)))]
+    return f"{vals}" + (f" (at {', '.join(on)})" if on else " (inside U)")
+
+
+def _evaluate(ctx: CheckContext, example: Any) -> Evaluation | None:
+    overrides, x, _t = example
+    case = ctx.case(overrides)
+    r, u, lf, lg = best_safety_rate(case.system, case.spec, x)
+    if not np.isfinite(lf):
+        return None
+    return Evaluation(
+        failed=bool(r >= 0.0),
+        quantity="min_{u in U} dh_s/dt on h_s = 0",
+        value=float(r),
+        threshold=0.0,
+        state=x,
+        parameters=dict(overrides),
+        details={
+            "h_s": float(case.spec.safe.value(x)),
+            "L_f h_s": lf,
+            "L_g h_s": lg.tolist(),
+            "best_u": u.tolist(),
+            "best_u_at": describe_input(case.spec.inputs, u, case.system.input_names),
+        },
+    )
+
+
+@property_check(
+    "control_sharing",
+    claim="on the boundary of S_s some u in U gives L_f h_s + L_g h_s u < 0 (exact: closed form for a box, LP else)",
+    reference="Assumption 2",
+)
+def control_sharing(ctx: CheckContext) -> Outcome:
+    strat = case_states(ctx.scenario, where="boundary", case_of=ctx.case, box=ctx.box, with_time=False)
+    n = ctx.budget("point")
+    stats = survey(strat, lambda e: _evaluate(ctx, e), settings=ctx.settings, seed=ctx.seed, max_examples=n)
+    res = search(strat, lambda e: _evaluate(ctx, e), settings=ctx.settings, seed=ctx.seed, max_examples=n)
+    statistics = {**stats.to_dict(), "search_examples": res.stats.examples, "search_note": res.note}
+    if res.found is None and stats.failures == 0:
+        w = stats.worst
+        note = "" if w is None else f"largest best rate on the boundary: {w.value:.4g} (must be < 0)"
+        return Outcome("holds", note=note, statistics=statistics)
+    ev = res.found or stats.worst
+    assert ev is not None
+    d = ev.details
+    cause = (
+        f"Assumption 2 fails here: even the best input {d['best_u_at']} gives dh_s/dt = {ev.value:+.4g} >= 0 "
+        f"on h_s = 0 (L_f h_s = {d['L_f h_s']:.4g}); no u in U keeps the state in S_s"
+    )
+    note = f"fails at {stats.failures}/{stats.examples} sampled boundary states"
+    return Outcome("fails", counterexample=ev, cause=cause, note=note, statistics=statistics)

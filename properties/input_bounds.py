@@ -1,0 +1,104 @@
+"""``input_bounds``: (28b) — every input the controller outputs lies in U.
+
+Two stages: the QP's answer at sampled ``(x, t)`` (anywhere in the sampling box,
+near and on the boundary of S_s, times around T), and every sample of the
+closed-loop runs (fallback inputs included). The quantity is the largest scaled
+violation ``max_i (A_u u - b_u)_i / (1 + |b_u,i|)``, which must stay ``<= tol``.
+The cause separates a method whose QP lacks (or switched off) a row of U from a
+solver whose answer leaves U although the row is there.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from ptzcbf_bench.method import Method
+from ptzcbf_bench.qp import QP
+from ptzcbf_bench.strategies import case_states
+from ptzcbf_bench.verify import CheckContext, Evaluation, Outcome, check_points, check_runs, input_violation, property_check
+
+__all__ = ["input_bounds", "missing_input_rows"]
+
+
+def missing_input_rows(method: Method, qp: QP) -> list[str]:
+    """Rows of U that the QP does not contain as an active row (``[A_u,i, 0] z <= b_u,i``)."""
+    U = method.spec.inputs
+    m = method.system.m
+    act = np.isfinite(qp.b)
+    missing = []
+    for i, name in enumerate(U.row_names):
+        want = np.zeros(qp.n_vars)
+        want[:m] = U.A_u[i]
+        hit = act & np.all(np.isclose(qp.A, want, rtol=1e-12, atol=0.0), axis=1)
+        hit &= np.isclose(np.where(act, qp.b, 0.0), U.b_u[i], rtol=1e-12, atol=1e-12)
+        if not hit.any():
+            missing.append(name)
+    return missing
+
+
+def _point(ctx: CheckContext, example: Any, tol: float) -> Evaluation | None:
+    overrides, x, t = example
+    method = ctx.method(overrides)
+    qp, sol = ctx.solve(method, x, t)
+    if not sol.found:
+        return None  # the controller would hold its last input: judged along the runs
+    U = method.spec.inputs
+    u = sol.z[: method.system.m]
+    v = float(input_violation(U.A_u, U.b_u, u))
+    return Evaluation(
+        v > tol,
+        "max_i (A_u u - b_u)_i / (1 + |b_u,i|)",
+        v,
+        tol,
+        state=x,
+        time=t,
+        parameters=dict(overrides),
+        details={"u": u.tolist(), "missing_rows": missing_input_rows(method, qp), "solver_status": sol.status.value},
+    )
+
+
+def _run(ctx: CheckContext, overrides: dict[str, float], tol: float) -> Evaluation | None:
+    rec = ctx.run(overrides)
+    U = rec.case.spec.inputs
+    viol = input_violation(U.A_u, U.b_u, rec.traj.u)
+    k = int(np.argmax(viol))
+    qp = rec.qps[k]
+    return rec.evaluation(
+        k,
+        failed=bool(viol[k] > tol),
+        quantity="max_i (A_u u - b_u)_i / (1 + |b_u,i|)",
+        value=float(viol[k]),
+        threshold=tol,
+        missing_rows=missing_input_rows(rec.method, qp),
+        steps_outside=int(np.sum(viol > tol)),
+        fallback=bool(rec.status[k] != "optimal"),
+    )
+
+
+def _cause(ctx: CheckContext, ev: Evaluation) -> str:
+    d = ev.details
+    if d.get("missing_rows"):
+        return f"the method's QP lacks (or switched off) U's row(s) {d['missing_rows']}: nothing bounds the input"
+    if d.get("fallback"):
+        return "a fallback input (the last applied one) left U"
+    return (
+        f"the QP contains every row of U but {ctx.solver_name}'s answer u = {d['u']} violates one by "
+        f"{ev.value:.3g} (scaled) — a solver accuracy effect, within the independent check's tolerance"
+    )
+
+
+@property_check("input_bounds", claim="A_u u <= b_u + tol (1 + |b_u|) at every step and every QP answer", reference="(28b)")
+def input_bounds(ctx: CheckContext, tol: float = 1e-7) -> Outcome:
+    strat = case_states(ctx.scenario, where="anywhere", case_of=ctx.case, box=ctx.box)
+    p_found, p_stats = check_points(ctx, strat, lambda e: _point(ctx, e, tol))
+    r_found, r_stats = check_runs(ctx, lambda o: _run(ctx, o, tol))
+    stats = {"points": p_stats, "runs": r_stats}
+    found = p_found or r_found
+    if found is None:
+        worst = max(-(p_stats.get("worst_margin") or -tol) + tol, -(r_stats.get("worst_margin") or -tol) + tol)
+        return Outcome("holds", note=f"largest scaled violation seen: {worst:.3g}", statistics=stats)
+    note = f"QP answers outside U at {p_stats['failures']}/{p_stats['examples']} sampled states"
+    note += f"; {r_stats['survey']['failures']}/{r_stats['survey']['examples']} of the scenario's runs leave U"
+    return Outcome("fails", counterexample=found, cause=_cause(ctx, found), note=note, statistics=stats)

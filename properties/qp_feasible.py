@@ -1,0 +1,259 @@
+"""``qp_feasible``: Lemma 3 — the QP has a feasible point at every (x, t), and the solver finds it.
+
+At each sampled ``(x, t)`` (inside S_s, just inside, exactly on its boundary) the
+check builds the QP and constructs a *certificate* before asking the solver:
+
+- Lemma 3's point, for QPs of form (28) (variables ``delta1``, ``delta2``; rows
+  ``stability``, ``safety``): ``u_bar`` in U (the centre of a box; at ``h_s = 0``
+  the input minimising ``L_g h_s u`` as Assumption 2 asks), ``delta2`` from (34)
+  (0 at ``h_s = 0``), ``delta1`` from (35)/(36);
+- otherwise a phase-1 LP, ``min s`` s.t. ``A z - b <= s (1 + |b|)``.
+
+A certificate is accepted only after it passes the same independent row check as
+solver answers. Then: certified and the solver fails = a **solver** failure;
+no certificate (the LP optimum ``s* > 0``) = a **method** failure (the QP is
+infeasible there). The closed-loop runs are checked too: every step whose
+solve was rejected is classified the same way.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from ptzcbf_bench._validation import FloatArray
+from ptzcbf_bench.method import Method
+from ptzcbf_bench.properties.control_sharing import best_safety_rate, describe_input
+from ptzcbf_bench.qp import QP
+from ptzcbf_bench.strategies import case_states
+from ptzcbf_bench.verify import (
+    CheckContext,
+    Evaluation,
+    Outcome,
+    property_check,
+    search,
+    survey,
+    survey_items,
+)
+
+__all__ = ["certificate", "lemma3_point", "phase1", "qp_feasible"]
+
+CERT_TOL = 1e-9
+"""Scaled row violation a certificate may have."""
+INFEASIBLE_TOL = 1e-7
+"""LP optimum ``s*`` above which the QP counts as infeasible (HiGHS' own tolerance)."""
+HUGE = 1e8
+"""A certificate larger than ``HUGE (1 + |b|)`` marks a nearly infeasible QP."""
+
+
+def _violation(qp: QP, z: FloatArray) -> float:
+    act = np.isfinite(qp.b)
+    if not np.all(np.isfinite(z)):
+        return np.inf
+    A, b = qp.A[act], qp.b[act]
+    scale = 1.0 + np.maximum(np.abs(b), np.abs(A) @ np.abs(z))
+    return float(np.max((A @ z - b) / scale, initial=-np.inf))
+
+
+def lemma3_point(method: Method, qp: QP) -> FloatArray | None:
+    """Lemma 3's feasible point for a QP of form (28), built from its rows; None if not of that form."""
+    names = qp.var_names
+    rows = qp.row_names
+    if "delta1" not in names or "delta2" not in names or "safety" not in rows or "stability" not in rows:
+        return None
+    m = method.system.m
+    U = method.spec.inputs
+    i1, i2 = names.index("delta1"), names.index("delta2")
+    rs, rg = rows.index("safety"), rows.index("stability")
+    a_s, b_s = qp.A[rs], qp.b[rs]
+    a_g, b_g = qp.A[rg], qp.b[rg]
+    z = np.zeros(qp.n_vars)
+    if U.lower is not None and U.upper is not None:
+        u_bar = 0.5 * (U.lower + U.upper)
+    else:
+        from scipy.optimize import linprog
+
+        res = linprog(np.zeros(m), A_ub=U.A_u, b_ub=U.b_u, bounds=[(None, None)] * m, method="highs")
+        if res.status != 0:
+            return None
+        u_bar = np.asarray(res.x)
+    coef2 = a_s[i2]
+    z[:m] = u_bar
+    if not np.isfinite(b_s):
+        z[i2] = 0.0
+    elif coef2 == 0.0:  # h_s = 0: Assumption 2's input and delta2 = 0, as in (37)
+        lg = a_s[:m]
+        if U.lower is not None and U.upper is not None:
+            z[:m] = np.where(lg > 0, U.lower, np.where(lg < 0, U.upper, u_bar))
+        z[i2] = 0.0
+    else:  # (34): the safety row with equality
+        z[i2] = (b_s - a_s[:m] @ u_bar) / coef2
+    if np.isfinite(b_g):  # (35)/(36): the stability row with equality
+        if a_g[i1] == 0.0:
+            return None
+        z[i1] = (b_g - a_g[:m] @ z[:m] - a_g[i2] * z[i2]) / a_g[i1]
+    return z
+
+
+def phase1(qp: QP) -> tuple[float, FloatArray | None, list[str]]:
+    """``(s*, z, conflicting rows)`` of ``min s`` s.t. ``A z - b <= s (1 + |b|)``, ``s >= -1``."""
+    from scipy.optimize import linprog
+
+    act = np.flatnonzero(np.isfinite(qp.b))
+    if act.size == 0:
+        return -1.0, np.zeros(qp.n_vars), []
+    A, b = qp.A[act], qp.b[act]
+    scale = 1.0 + np.abs(b)
+    nz = qp.n_vars
+    c = np.zeros(nz + 1)
+    c[-1] = 1.0
+    A_ub = np.hstack([A, -scale[:, None]])
+    res = linprog(c, A_ub=A_ub, b_ub=b, bounds=[(None, None)] * nz + [(-1.0, None)], method="highs")
+    if res.status != 0 or res.x is None:
+        return np.nan, None, []
+    duals = -np.asarray(res.ineqlin.marginals) if getattr(res, "ineqlin", None) is not None else np.zeros(act.size)
+    conflict = [qp.row_names[act[i]] for i in np.flatnonzero(duals > 1e-9)]
+    return float(res.x[-1]), np.asarray(res.x[:nz]), conflict
+
+
+def certificate(method: Method, qp: QP) -> dict[str, Any]:
+    """A verified feasible point, or the LP's evidence that none exists.
+
+    Returns ``{"status": "feasible" | "infeasible" | "undecided", "by": "lemma3" | "lp",
+    "z", "violation", "s_star", "conflict", "huge"}``.
+    """
+    z3 = lemma3_point(method, qp)
+    if z3 is not None and _violation(qp, z3) <= CERT_TOL:
+        return {"status": "feasible", "by": "lemma3", "z": z3, "violation": _violation(qp, z3), **_huge(qp, z3)}
+    s, z, conflict = phase1(qp)
+    out: dict[str, Any] = {"s_star": s, "conflict": conflict, "lemma3_applies": z3 is not None}
+    if z is not None and _violation(qp, z) <= CERT_TOL:
+        return {**out, "status": "feasible", "by": "lp", "z": z, "violation": _violation(qp, z), **_huge(qp, z)}
+    if np.isfinite(s) and s > INFEASIBLE_TOL:
+        return {**out, "status": "infeasible", "by": "lp", "z": z}
+    return {**out, "status": "undecided", "by": "lp", "z": z}
+
+
+def _huge(qp: QP, z: FloatArray) -> dict[str, Any]:
+    b = qp.b[np.isfinite(qp.b)]
+    lim = HUGE * (1.0 + float(np.abs(b).max(initial=0.0)))
+    return {"huge": bool(np.abs(z).max(initial=0.0) > lim), "z_norm": float(np.abs(z).max(initial=0.0))}
+
+
+def _judge(ctx: CheckContext, method: Method, x: FloatArray, t: float) -> dict[str, Any]:
+    """Certificate + solve at one (x, t): ``kind`` in ok / method / solver / near_infeasible / undecided."""
+    qp, sol = ctx.solve(method, x, t)
+    cert = certificate(method, qp)
+    info = {
+        "certificate": cert["status"],
+        "certified_by": cert["by"],
+        "solver_status": sol.status.value,
+        "solver_claimed": sol.claimed.value,
+        "solver_raw": sol.raw_status,
+        "h_s": float(method.spec.safe.value(x)),
+    }
+    if "s_star" in cert:
+        info["lp_s_star"] = cert["s_star"]
+    if cert["status"] == "infeasible":
+        info["conflicting_rows"] = cert.get("conflict", [])
+        kind = "method"
+    elif cert["status"] == "undecided":
+        kind = "undecided"
+    elif sol.found:
+        kind = "ok"
+    else:
+        info["certificate_z"] = np.asarray(cert["z"]).tolist()
+        kind = "near_infeasible" if cert.get("huge") else "solver"
+    info["kind"] = kind
+    return info
+
+
+def _point_eval(ctx: CheckContext, example: Any) -> Evaluation | None:
+    overrides, x, t = example
+    method = ctx.method(overrides)
+    info = _judge(ctx, method, x, t)
+    if info["kind"] == "undecided":
+        return None
+    failed = info["kind"] != "ok"
+    value = 1.0 if info["kind"] in ("solver", "near_infeasible") else float(info.get("lp_s_star", -1.0))
+    quantity = "solver failure on a certified-feasible QP" if info["kind"] == "solver" else "LP phase-1 s* (infeasibility)"
+    return Evaluation(failed, quantity, value, 0.0, state=x, time=t, parameters=dict(overrides), details=info)
+
+
+def _run_eval(ctx: CheckContext, overrides: dict[str, float]) -> Evaluation | None:
+    rec = ctx.run(overrides)
+    bad = np.flatnonzero(rec.status != "optimal")
+    kinds: dict[str, int] = {}
+    first: tuple[int, dict[str, Any]] | None = None
+    for k in bad:
+        info = _judge(ctx, rec.method, rec.traj.x[k], float(rec.traj.t[k]))
+        kinds[info["kind"]] = kinds.get(info["kind"], 0) + 1
+        if info["kind"] not in ("ok", "undecided") and first is None:
+            first = (int(k), info)
+    n_fail = sum(v for k, v in kinds.items() if k not in ("ok", "undecided"))
+    k0, info = first if first is not None else (0, {})
+    return rec.evaluation(
+        k0,
+        failed=n_fail > 0,
+        quantity="steps without an accepted QP solution",
+        value=n_fail,
+        threshold=0.0,
+        kinds=kinds,
+        **info,
+    )
+
+
+def _cause(ctx: CheckContext, ev: Evaluation) -> str:
+    d = ev.details
+    kind = d.get("kind")
+    if kind == "solver":
+        return (
+            f"solver failure, not a method failure: {ctx.solver_name} returned {d['solver_status']} "
+            f"(claimed {d['solver_claimed']}, raw {d['solver_raw']!r}) on a QP certified feasible by {d['certified_by']}"
+        )
+    if kind == "near_infeasible":
+        return (
+            f"the QP is feasible only with a huge certificate (|z| = {max(abs(v) for v in d['certificate_z']):.3g}, "
+            f"h_s = {d['h_s']:.3g}): {ctx.solver_name} returned {d['solver_status']}"
+        )
+    case = ctx.case(ev.parameters if ev.kind == "state" else {k: v for k, v in ev.parameters.items() if k != "x0"})
+    assert ev.state is not None
+    msg = f"the QP is infeasible (LP s* = {d.get('lp_s_star', float('nan')):.3g}; rows in conflict: {d.get('conflicting_rows', [])})"
+    if abs(d.get("h_s", 1.0)) <= 1e-9:
+        r, u, _, _ = best_safety_rate(case.system, case.spec, np.asarray(ev.state))
+        msg += (
+            f": on h_s = 0 the safety row loses its delta2 term and Assumption 2 fails "
+            f"(best input {describe_input(case.spec.inputs, u, case.system.input_names)} gives dh_s/dt = {r:+.4g}), "
+            f"so Lemma 3's boundary case does not apply"
+        )
+    return msg
+
+
+@property_check(
+    "qp_feasible",
+    claim="the QP has a feasible point at every sampled (x, t) and the solver's answer satisfies every row; "
+    "a solver that fails on a certified-feasible QP is a solver failure",
+    reference="Lemma 3",
+)
+def qp_feasible(ctx: CheckContext) -> Outcome:
+    strat = case_states(ctx.scenario, where="safe", case_of=ctx.case, box=ctx.box)
+    n = ctx.budget("point")
+    ev_fn = lambda e: _point_eval(ctx, e)  # noqa: E731
+    stats = survey(strat, ev_fn, settings=ctx.settings, seed=ctx.seed, max_examples=n)
+    runs = survey_items(ctx.sweep_overrides(ctx.survey_limit()), lambda o: _run_eval(ctx, o))
+    statistics: dict[str, Any] = {**stats.to_dict(), "runs": runs.to_dict()}
+    found: Evaluation | None = None
+    if stats.failures:
+        res = search(strat, ev_fn, settings=ctx.settings, seed=ctx.seed, max_examples=n)
+        statistics["search_examples"] = res.stats.examples
+        found = res.found or stats.worst
+    elif runs.failures:
+        found = runs.worst
+    if found is None:
+        return Outcome("holds", note=f"certified and solved at {stats.examples} states; runs: {runs.examples}", statistics=statistics)
+    note = (
+        f"fails at {stats.failures}/{stats.examples} sampled states; "
+        f"{runs.failures}/{runs.examples} runs had steps without an accepted solution"
+    )
+    return Outcome("fails", counterexample=found, cause=_cause(ctx, found), note=note, statistics=statistics)

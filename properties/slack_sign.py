@@ -1,0 +1,114 @@
+"""``slack_sign``: Theorem 3's premise — the goal slack delta1*(x) <= 0 for x in S_s.
+
+Theorem 3 concludes prescribed-time convergence and safety *if* the QP's
+solution has ``delta1* <= 0`` on all of S_s. This check measures the premise:
+at sampled ``(x, t)`` with ``x`` in S_s (inside, near and on the boundary; times
+around T) and at every sample of the closed-loop runs. It reports the fraction
+of places where it fails and what binds there (input rows at their bound, the
+safety row). The slack is the method's variable named by its class attribute
+``goal_slack`` (default ``"delta1"``); methods without it are not applicable.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from ptzcbf_bench.strategies import case_states
+from ptzcbf_bench.verify import CheckContext, Evaluation, Outcome, check_points, check_runs, property_check, tight_rows
+
+__all__ = ["goal_slack", "slack_sign"]
+
+
+def goal_slack(ctx: CheckContext) -> str:
+    return str(getattr(ctx.method_cls, "goal_slack", "delta1"))
+
+
+def _point(ctx: CheckContext, example: Any, tol: float) -> Evaluation | None:
+    overrides, x, t = example
+    method = ctx.method(overrides)
+    qp, sol = ctx.solve(method, x, t)
+    if not sol.found:
+        return None
+    i = method.var_names.index(goal_slack(ctx))
+    d1 = float(sol.z[i])
+    return Evaluation(
+        d1 > tol,
+        f"{goal_slack(ctx)}*",
+        d1,
+        tol,
+        state=x,
+        time=t,
+        parameters=dict(overrides),
+        details={"z": sol.z.tolist(), "tight_rows": tight_rows(qp, sol.z), "h_s": float(method.spec.safe.value(x))},
+    )
+
+
+def _run(ctx: CheckContext, overrides: dict[str, float], tol: float) -> Evaluation | None:
+    rec = ctx.run(overrides)
+    i = rec.method.var_names.index(goal_slack(ctx))
+    d1 = np.where(rec.status == "optimal", rec.z[:, i], -np.inf)
+    if not np.isfinite(d1).any():
+        return None
+    k = int(np.argmax(d1))
+    bad = d1 > tol
+    sat = np.array([any(r.startswith("input") for r in tight_rows(rec.qps[j], rec.z[j])) for j in np.flatnonzero(bad)])
+    return rec.evaluation(
+        k,
+        failed=bool(bad.any()),
+        quantity=f"max_t {goal_slack(ctx)}*",
+        value=float(d1[k]),
+        threshold=tol,
+        fraction_of_steps=float(bad.mean()),
+        steps_positive=int(bad.sum()),
+        positive_while_input_saturated=int(sat.sum()) if sat.size else 0,
+        tight_rows=tight_rows(rec.qps[k], rec.z[k]),
+    )
+
+
+def _cause(ev: Evaluation) -> str:
+    tight = ev.details.get("tight_rows", [])
+    inputs = [r for r in tight if r.startswith("input")]
+    if inputs:
+        return (
+            f"{ev.quantity} = {ev.value:.4g} > 0 while the input saturates ({', '.join(inputs)} active): "
+            f"the stability row cannot hold within U, so the QP relaxes it"
+        )
+    if "safety" in tight:
+        return f"{ev.quantity} = {ev.value:.4g} > 0 while the safety row is active: safety and stability conflict"
+    return (
+        f"{ev.quantity} = {ev.value:.4g} > 0 with no input bound active: the soft stability row is traded "
+        f"against the input cost (finite weight w1, q = 0), so delta1* > 0 wherever h_g > 0 and it binds"
+    )
+
+
+def _applies(ctx: CheckContext) -> str | None:
+    name = goal_slack(ctx)
+    if name not in ctx.method().var_names:
+        return f"the method has no goal slack variable {name!r} (set its class attribute goal_slack)"
+    return None
+
+
+@property_check(
+    "slack_sign",
+    claim="delta1*(x) <= tol for sampled x in S_s and along runs (Theorem 3's premise)",
+    reference="Thm 3 premise",
+    applies=_applies,
+)
+def slack_sign(ctx: CheckContext, tol: float = 1e-6) -> Outcome:
+    strat = case_states(ctx.scenario, where="safe", case_of=ctx.case, box=ctx.box)
+    p_found, p_stats = check_points(ctx, strat, lambda e: _point(ctx, e, tol))
+    r_found, r_stats = check_runs(ctx, lambda o: _run(ctx, o, tol))
+    stats = {"points": p_stats, "runs": r_stats}
+    sv = r_stats["survey"]
+    w = sv.get("worst") or {}
+    note = (
+        f"delta1* > {tol:g} at {p_stats['failures']}/{p_stats['examples']} sampled states of S_s "
+        f"({p_stats['fraction_failed']:.0%}); {sv['failures']}/{sv['examples']} scenario runs have delta1* > 0, "
+        f"max {w.get('value', float('nan')):.4g} at t = {w.get('time')}"
+    )
+    found = p_found or r_found
+    if found is None:
+        return Outcome("holds", note=note, statistics=stats)
+    return Outcome("fails", counterexample=found, cause=_cause(found), note=note, statistics=stats)

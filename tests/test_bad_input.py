@@ -1,0 +1,759 @@
+"""A catalogue of bad inputs across the Python API, the CLI and scenario files.
+
+Every row must raise a typed error (a :class:`~ptzcbf_bench.errors.PtzcbfError` subclass)
+whose message names the argument and echoes the value; on the command line it must exit 2
+with one line on stderr (no traceback without ``--debug``); and nothing may be left behind
+in the output folder.
+
+Print the catalogue as a markdown table (input | where | error type | message)::
+
+    .venv/bin/python tests/test_bad_input.py --table
+"""
+
+from __future__ import annotations
+
+import contextlib
+import importlib.util
+import io
+import sys
+import tempfile
+import textwrap
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from ptzcbf_bench import errors
+from ptzcbf_bench.cli import main
+from ptzcbf_bench.registry import DISABLE_ENV, registry, reset_registry
+
+HAS_TOML = importlib.util.find_spec("ptzcbf_bench.scenario_toml") is not None
+HAS_DISTRIBUTED = importlib.util.find_spec("distributed") is not None
+
+
+@dataclass(frozen=True)
+class Row:
+    """One bad input.
+
+    ``make(tmp, mp)`` creates whatever the row needs under ``tmp`` and returns either a
+    callable (a Python API row: calling it must raise) or an argv list (a CLI row).
+    ``needle`` must appear in the message (it names the argument and its value).
+    """
+
+    id: str
+    what: str
+    where: str
+    error: type[errors.PtzcbfError]
+    needle: str
+    make: Callable[[Path, pytest.MonkeyPatch], Any]
+    needs: str = ""
+
+
+def _case(**overrides: Any) -> Any:
+    return registry().scenario("acc_seed_4_2").cases({"v_f0": 30.0, "horizon": 1.0, **overrides})[0]
+
+
+def _acc_variant(method: str, fn: Callable[..., Any]) -> Any:
+    from ptzcbf_bench.systems.acc import ACC
+
+    return type("BadACC", (ACC,), {"name": "acc", method: fn})()
+
+
+def _method_on(system: Any, spec: Any = None, **params: Any) -> Callable[[], Any]:
+    from ptzcbf_bench.methods.pt_zcbf import PTZCBF
+    from ptzcbf_bench.systems.acc import ACC, acc_spec
+
+    return lambda: PTZCBF(system, spec or acc_spec(ACC()), **params)
+
+
+def _bad_grad_spec() -> Any:
+    from ptzcbf_bench.spec import SetFunction, Spec
+    from ptzcbf_bench.systems.acc import ACC, acc_spec
+
+    good = acc_spec(ACC())
+    safe = SetFunction("h_s", good.safe.value, lambda x: np.zeros(2))
+    return Spec(goal=good.goal, safe=safe, inputs=good.inputs, T=5.0)
+
+
+def _simulate_from(x0: list[float], **kw: Any) -> Callable[[], Any]:
+    from ptzcbf_bench.run import make_controller
+    from ptzcbf_bench.simulate import simulate
+
+    def go() -> Any:
+        case = _case()
+        ctrl = make_controller(case, "pt_zcbf", "quadprog")
+        return simulate(case.system, ctrl, x0, **{"dt": 0.01, "horizon": 1.0, **kw})
+
+    return go
+
+
+def _controller(**kw: Any) -> Callable[[], Any]:
+    from ptzcbf_bench.run import make_controller
+
+    return lambda: make_controller(_case(), "pt_zcbf", kw.pop("solver", "daqp"), **kw)
+
+
+def _broken_plugin(tmp: Path, mp: pytest.MonkeyPatch) -> None:
+    """A fake installed distribution whose solver plugin raises on import (as tests/test_registry.py)."""
+    site = tmp / "site"
+    site.mkdir()
+    (site / "broken_ptz_solver.py").write_text("raise RuntimeError('boom at import')\n")
+    dist = site / "broken_ptz_solver-0.1.dist-info"
+    dist.mkdir()
+    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: broken-ptz-solver\nVersion: 0.1\n")
+    (dist / "entry_points.txt").write_text("[ptzcbf_bench.solvers]\nbroken = broken_ptz_solver:Backend\n")
+    mp.delenv(DISABLE_ENV, raising=False)
+    mp.syspath_prepend(str(site))
+    reset_registry()
+
+
+def _file(tmp: Path) -> Path:
+    """A regular file: a folder 'under' it cannot be created, even by root."""
+    f = tmp / "file.txt"
+    f.write_text("not a folder\n")
+    return f
+
+
+def _toml(tmp: Path, text: str) -> Path:
+    path = tmp / "bad.toml"
+    path.write_text(textwrap.dedent(text))
+    return path
+
+
+GOOD_HEAD = '[scenario]\nname = "s"\ntemplate = "acc_seed_4_2"\n'
+SWEEP = ["sweep", "--scenario", "acc_seed_4_2", "--set", "v_f0=30", "--horizon", "1"]
+
+
+def _sweep(tmp: Path, *args: str) -> list[str]:
+    return [*SWEEP, *args, "--out", str(tmp / "out")]
+
+
+def _toml_api(text: str) -> Callable[[Path, pytest.MonkeyPatch], Any]:
+    def make(tmp: Path, mp: pytest.MonkeyPatch) -> Any:
+        from ptzcbf_bench.scenario_toml import load_scenario
+
+        path = _toml(tmp, text)
+        return lambda: load_scenario(path)
+
+    return make
+
+
+ROWS: list[Row] = [
+    # -- Python API: systems, specs, methods -------------------------------------------
+    Row(
+        "f-shape",
+        "system f(x) returns shape (2,) for n = 3",
+        "API PTZCBF(system, spec)",
+        errors.ShapeError,
+        "acc.f(x)=(2,)",
+        lambda t, mp: _method_on(_acc_variant("f", lambda self, x: np.zeros(2))),
+    ),
+    Row(
+        "g-shape",
+        "system g(x) returns shape (3,) instead of (3, 1)",
+        "API PTZCBF(system, spec)",
+        errors.ShapeError,
+        "acc.g(x)=(3,)",
+        lambda t, mp: _method_on(_acc_variant("g", lambda self, x: np.zeros(3))),
+    ),
+    Row(
+        "grad-shape",
+        "grad h_s returns shape (2,) for n = 3",
+        "API PTZCBF(system, spec)",
+        errors.ShapeError,
+        "grad h_s(x)=(2,)",
+        lambda t, mp: _method_on(_acc_variant("name", "acc"), _bad_grad_spec()),
+    ),
+    Row(
+        "x0-nan",
+        "NaN in the initial state",
+        "API simulate(x0=...)",
+        errors.NonFiniteError,
+        "x0=[nan, 10.0, 150.0]",
+        lambda t, mp: _simulate_from([np.nan, 10.0, 150.0]),
+    ),
+    Row(
+        "state-inf",
+        "inf in a state",
+        "API ACC().check_state",
+        errors.NonFiniteError,
+        "x=[inf, 10.0, 150.0]",
+        lambda t, mp: lambda: _acc_variant("name", "acc").check_state([np.inf, 10.0, 150.0]),
+    ),
+    Row(
+        "state-shape",
+        "state of length 2 for n = 3",
+        "API ACC().check_state",
+        errors.ShapeError,
+        "x=[1.0, 2.0]",
+        lambda t, mp: lambda: _acc_variant("name", "acc").check_state([1.0, 2.0]),
+    ),
+    Row(
+        "T-zero",
+        "prescribed time T = 0",
+        "API acc_spec(T=0)",
+        errors.InvalidArgument,
+        "T=0",
+        lambda t, mp: (
+            lambda: __import__("ptzcbf_bench.systems.acc", fromlist=["x"]).acc_spec(_acc_variant("name", "acc"), T=0.0)
+        ),
+    ),
+    Row(
+        "T-negative",
+        "prescribed time T = -1",
+        "API Scenario.cases({'T': -1})",
+        errors.InvalidArgument,
+        "T=-1.0",
+        lambda t, mp: lambda: registry().scenario("acc_seed_4_2").cases({"T": -1.0}),
+    ),
+    Row(
+        "dt-zero",
+        "step dt = 0",
+        "API simulate(dt=0)",
+        errors.InvalidArgument,
+        "dt=0",
+        lambda t, mp: _simulate_from([30.0, 10.0, 150.0], dt=0.0),
+    ),
+    Row(
+        "dt-negative",
+        "step dt = -0.01",
+        "API n_steps(dt, horizon)",
+        errors.InvalidArgument,
+        "dt=-0.01",
+        lambda t, mp: lambda: __import__("ptzcbf_bench.simulate", fromlist=["x"]).n_steps(-0.01, 1.0),
+    ),
+    Row(
+        "horizon-not-multiple",
+        "horizon 1.005 s with dt 0.01 s",
+        "API simulate(horizon=1.005)",
+        errors.InvalidArgument,
+        "horizon=1.005",
+        lambda t, mp: _simulate_from([30.0, 10.0, 150.0], horizon=1.005),
+    ),
+    Row(
+        "box-inverted",
+        "input bounds u_min = 1 > u_max = -1",
+        "API InputSet.box(1, -1)",
+        errors.InvalidArgument,
+        "u_min=1.0",
+        lambda t, mp: lambda: __import__("ptzcbf_bench.spec", fromlist=["x"]).InputSet.box(1.0, -1.0),
+    ),
+    Row(
+        "weight-negative",
+        "slack weight w1 = -1 (cost not positive definite)",
+        "API PTZCBF(w1=-1)",
+        errors.InvalidArgument,
+        "w1=-1.0",
+        lambda t, mp: _method_on(_acc_variant("name", "acc"), w1=-1.0),
+    ),
+    Row(
+        "weight-zero-u",
+        "input weight w_u = 0",
+        "API PTZCBF(w_u=0)",
+        errors.InvalidArgument,
+        "w_u=0.0",
+        lambda t, mp: _method_on(_acc_variant("name", "acc"), w_u=0.0),
+    ),
+    Row(
+        "H-not-pd",
+        "QP cost H = diag(1, -1)",
+        "API QP(H, ...)",
+        errors.InvalidArgument,
+        "H=array([[ 1.,  0.],",
+        lambda t, mp: (
+            lambda: __import__("ptzcbf_bench.qp", fromlist=["x"]).QP(
+                np.diag([1.0, -1.0]), np.zeros(2), np.zeros((1, 2)), np.zeros(1), ("a", "b"), ("r",)
+            )
+        ),
+    ),
+    Row(
+        "method-param-unknown",
+        "unknown method parameter gama1",
+        "API PTZCBF(gama1=3)",
+        errors.InvalidArgument,
+        "gama1=3",
+        lambda t, mp: _method_on(_acc_variant("name", "acc"), gama1=3),
+    ),
+    # -- Python API: names, settings, policies, plugins -----------------------------------
+    Row(
+        "method-unknown",
+        "unknown method name",
+        "API registry().method",
+        errors.UnknownNameError,
+        "unknown method 'pt_zcfb'",
+        lambda t, mp: lambda: registry().method("pt_zcfb"),
+    ),
+    Row(
+        "solver-unknown",
+        "unknown solver name",
+        "API registry().solver",
+        errors.UnknownNameError,
+        "unknown solver 'gurobi'",
+        lambda t, mp: lambda: registry().solver("gurobi"),
+    ),
+    Row(
+        "scenario-unknown",
+        "unknown scenario name",
+        "API registry().scenario",
+        errors.UnknownNameError,
+        "unknown scenario 'acc_seed_9'",
+        lambda t, mp: lambda: registry().scenario("acc_seed_9"),
+    ),
+    Row(
+        "system-unknown",
+        "unknown system name",
+        "API registry().system",
+        errors.UnknownNameError,
+        "unknown system 'acx'",
+        lambda t, mp: lambda: registry().system("acx"),
+    ),
+    Row(
+        "property-kind-unknown",
+        "unknown plugin kind",
+        "API registry().get",
+        errors.UnknownNameError,
+        "unknown plugin kind 'property'",
+        lambda t, mp: lambda: registry().get("property", "forward_invariance"),
+    ),
+    Row(
+        "property-unknown",
+        "unknown property name",
+        "API registry().get",
+        errors.UnknownNameError,
+        "unknown property 'invariance'",
+        lambda t, mp: lambda: registry().get("properties", "invariance"),
+    ),
+    Row(
+        "setting-unknown",
+        "solver setting that does not exist",
+        "API make_controller(solver_settings=)",
+        errors.InvalidArgument,
+        "settings={'primal_tolerance': 1e-09}",
+        lambda t, mp: _controller(solver_settings={"primal_tolerance": 1e-9}),
+    ),
+    Row(
+        "profile-unknown",
+        "unknown solver profile",
+        "API make_controller(solver_profile=)",
+        errors.InvalidArgument,
+        "profile='fast'",
+        lambda t, mp: _controller(solver_profile="fast"),
+    ),
+    Row(
+        "on-failure-unknown",
+        "unknown failure policy",
+        "API make_controller(on_failure=)",
+        errors.InvalidArgument,
+        "on_failure='retry'",
+        lambda t, mp: _controller(on_failure="retry"),
+    ),
+    Row(
+        "plugin-raises",
+        "a plugin that raises on import",
+        "API registry().solver",
+        errors.PluginError,
+        "solver 'broken' failed to load",
+        lambda t, mp: (_broken_plugin(t, mp), lambda: registry().solver("broken"))[1],
+    ),
+    Row(
+        "sweep-out-under-file",
+        "results folder under a regular file",
+        "API run_sweep(out=)",
+        errors.InvalidArgument,
+        "/file.txt/sub'",
+        lambda t, mp: (
+            lambda f: (
+                lambda: __import__("ptzcbf_bench.sweep", fromlist=["x"]).run_sweep(
+                    __import__("ptzcbf_bench.sweep", fromlist=["x"]).plan_sweep(
+                        "acc_seed_4_2", "pt_zcbf", "quadprog", overrides={"v_f0": 30.0, "horizon": 1.0}
+                    ),
+                    f / "sub",
+                )
+            )
+        )(_file(t)),
+    ),
+    Row(
+        "sweep-grid-empty",
+        "a grid axis with no values",
+        "API plan_sweep(grid=)",
+        errors.InvalidArgument,
+        "v_f0=[]",
+        lambda t, mp: (
+            lambda: __import__("ptzcbf_bench.sweep", fromlist=["x"]).plan_sweep(
+                "acc_seed_4_2", "pt_zcbf", "quadprog", grid={"v_f0": []}
+            )
+        ),
+    ),
+    Row(
+        "param-not-number",
+        "scenario parameter given as text",
+        "API Scenario.cases({'v_f0': 'fast'})",
+        errors.InvalidArgument,
+        "v_f0='fast'",
+        lambda t, mp: lambda: registry().scenario("acc_seed_4_2").cases({"v_f0": "fast"}),
+    ),
+    # -- command line ------------------------------------------------------------------------
+    Row(
+        "cli-set-unknown",
+        "--set nope=1",
+        "CLI sweep",
+        errors.InvalidArgument,
+        "nope=1.0: unknown parameter of scenario 'acc_seed_4_2'",
+        lambda t, mp: _sweep(t, "--set", "nope=1"),
+    ),
+    Row(
+        "cli-set-text",
+        "--set v_f0=abc",
+        "CLI sweep",
+        errors.InvalidArgument,
+        "--set='v_f0=abc'",
+        lambda t, mp: _sweep(t, "--set", "v_f0=abc"),
+    ),
+    Row(
+        "cli-set-T-zero",
+        "--set T=0",
+        "CLI sweep",
+        errors.InvalidArgument,
+        "T=0.0",
+        lambda t, mp: _sweep(t, "--set", "T=0"),
+    ),
+    Row("cli-dt-zero", "--dt 0", "CLI sweep", errors.InvalidArgument, "--dt='0'", lambda t, mp: _sweep(t, "--dt", "0")),
+    Row(
+        "cli-dt-text",
+        "--dt abc",
+        "CLI sweep",
+        errors.InvalidArgument,
+        "--dt='abc'",
+        lambda t, mp: _sweep(t, "--dt", "abc"),
+    ),
+    Row(
+        "cli-dt-simulate",
+        "--dt 0.3 (horizon 1 s is not a multiple)",
+        "CLI simulate",
+        errors.InvalidArgument,
+        "horizon=1.0: must be a whole multiple of dt=0.3",
+        lambda t, mp: [
+            *["simulate", "--scenario", "acc_seed_4_2", "--set", "v_f0=30", "--horizon", "1", "--dt", "0.3"],
+            *["--out", str(t / "run.csv")],
+        ],
+    ),
+    Row(
+        "cli-horizon-not-multiple",
+        "--horizon 1.005 (dt 0.01)",
+        "CLI sweep",
+        errors.InvalidArgument,
+        "horizon=1.005",
+        lambda t, mp: _sweep(t, "--horizon", "1.005"),
+    ),
+    Row(
+        "cli-scenario-unknown",
+        "--scenario nope",
+        "CLI sweep",
+        errors.UnknownNameError,
+        "unknown scenario 'nope'",
+        lambda t, mp: ["sweep", "--scenario", "nope", "--out", str(t / "out")],
+    ),
+    Row(
+        "cli-method-unknown",
+        "--method nope",
+        "CLI sweep",
+        errors.UnknownNameError,
+        "unknown method 'nope'",
+        lambda t, mp: _sweep(t, "--method", "nope"),
+    ),
+    Row(
+        "cli-solver-unknown",
+        "--solver quadprog,nope",
+        "CLI sweep",
+        errors.UnknownNameError,
+        "unknown solver 'nope'",
+        lambda t, mp: _sweep(t, "--solver", "quadprog,nope"),
+    ),
+    Row(
+        "cli-solver-broken",
+        "--solver broken (plugin raises on import)",
+        "CLI sweep",
+        errors.PluginError,
+        "solver 'broken' failed to load: import of 'broken_ptz_solver:Backend'",
+        lambda t, mp: (_broken_plugin(t, mp), _sweep(t, "--solver", "broken"))[1],
+    ),
+    Row(
+        "cli-setting-unknown",
+        "--setting nope=1 (quadprog has no settings)",
+        "CLI sweep",
+        errors.InvalidArgument,
+        "settings={'nope': 1}",
+        lambda t, mp: _sweep(t, "--setting", "nope=1"),
+    ),
+    Row(
+        "cli-profile-unknown",
+        "--profile fast",
+        "CLI sweep",
+        errors.InvalidArgument,
+        "profile='fast'",
+        lambda t, mp: _sweep(t, "--profile", "fast"),
+    ),
+    Row(
+        "cli-on-failure-unknown",
+        "--on-failure retry",
+        "CLI sweep",
+        errors.InvalidArgument,
+        "--on-failure='retry'",
+        lambda t, mp: _sweep(t, "--on-failure", "retry"),
+    ),
+    Row(
+        "cli-fallback-without-solvers",
+        "--on-failure fallback without --fallback-solvers",
+        "CLI sweep",
+        errors.InvalidArgument,
+        "fallback_solvers=[]",
+        lambda t, mp: _sweep(t, "--on-failure", "fallback"),
+    ),
+    Row(
+        "cli-out-under-file",
+        "--out under a regular file (fails even as root)",
+        "CLI sweep",
+        errors.InvalidArgument,
+        "/file.txt/sub': cannot create the folder",
+        lambda t, mp: [*SWEEP, "--out", str(_file(t) / "sub")],
+    ),
+    Row(
+        "cli-simulate-out-under-file",
+        "--out FILE/run.csv under a regular file",
+        "CLI simulate",
+        errors.InvalidArgument,
+        "/file.txt/run.csv'",
+        lambda t, mp: [
+            *["simulate", "--scenario", "acc_seed_4_2", "--set", "v_f0=30", "--horizon", "1"],
+            *["--out", str(_file(t) / "run.csv")],
+        ],
+    ),
+    Row(
+        "cli-workers-zero",
+        "--workers 0",
+        "CLI sweep",
+        errors.InvalidArgument,
+        "--workers=0",
+        lambda t, mp: _sweep(t, "--workers", "0"),
+    ),
+    Row(
+        "cli-workers-text",
+        "--workers two",
+        "CLI sweep",
+        errors.InvalidArgument,
+        "--workers='two'",
+        lambda t, mp: _sweep(t, "--workers", "two"),
+    ),
+    Row(
+        "cli-executor-unknown",
+        "--executor threads",
+        "CLI sweep",
+        errors.InvalidArgument,
+        "--executor='threads'",
+        lambda t, mp: _sweep(t, "--executor", "threads"),
+    ),
+    Row(
+        "cli-scheduler-no-scheme",
+        "--scheduler localhost:8786 (no tcp://)",
+        "CLI sweep",
+        errors.InvalidArgument,
+        "--scheduler='localhost:8786'",
+        lambda t, mp: _sweep(t, "--scheduler", "localhost:8786"),
+    ),
+    Row(
+        "cli-scheduler-and-local",
+        "--scheduler with --dask-local",
+        "CLI sweep",
+        errors.InvalidArgument,
+        "--scheduler='tcp://127.0.0.1:8786': give either",
+        lambda t, mp: _sweep(t, "--scheduler", "tcp://127.0.0.1:8786", "--dask-local", "2"),
+    ),
+    Row(
+        "cli-scheduler-unreachable",
+        "--scheduler tcp://127.0.0.1:9 (nothing listens)",
+        "CLI sweep",
+        errors.InvalidArgument,
+        "--scheduler='tcp://127.0.0.1:9': cannot connect within 1 s",
+        lambda t, mp: _sweep(t, "--scheduler", "tcp://127.0.0.1:9", "--connect-timeout", "1"),
+        needs="distributed",
+    ),
+    # -- scenario files (ptzcbf_bench.scenario_toml) ------------------------------------------
+    Row(
+        "toml-syntax",
+        "malformed TOML (unclosed table header)",
+        "scenario file, API load_scenario",
+        errors.InvalidArgument,
+        "bad.toml: <syntax>=None: not valid TOML",
+        _toml_api("[scenario\nname = 's'\n"),
+        needs="toml",
+    ),
+    Row(
+        "toml-no-scenario-table",
+        "no [scenario] table",
+        "scenario file, API load_scenario",
+        errors.InvalidArgument,
+        "bad.toml: scenario=None",
+        _toml_api("[params]\ndt = 0.01\n"),
+        needs="toml",
+    ),
+    Row(
+        "toml-template-unknown",
+        "template that is not a registered scenario",
+        "scenario file, API load_scenario",
+        errors.InvalidArgument,
+        "bad.toml: scenario.template='acc_seed_9'",
+        _toml_api('[scenario]\nname = "s"\ntemplate = "acc_seed_9"\n'),
+        needs="toml",
+    ),
+    Row(
+        "toml-dt-negative",
+        "params.dt = -0.01",
+        "scenario file, API load_scenario",
+        errors.InvalidArgument,
+        "bad.toml: params.dt=-0.01",
+        _toml_api(GOOD_HEAD + "[params]\ndt = -0.01\n"),
+        needs="toml",
+    ),
+    Row(
+        "toml-param-unknown",
+        "params.mass (not a template parameter)",
+        "scenario file, API load_scenario",
+        errors.InvalidArgument,
+        "bad.toml: params.mass=1650",
+        _toml_api(GOOD_HEAD + "[params]\nmass = 1650\n"),
+        needs="toml",
+    ),
+    Row(
+        "toml-x0-shape",
+        "scenario.x0 with 2 numbers for n = 3",
+        "scenario file, API load_scenario",
+        errors.InvalidArgument,
+        "bad.toml: scenario.x0=[1.0, 2.0]",
+        _toml_api(GOOD_HEAD + "x0 = [1.0, 2.0]\n"),
+        needs="toml",
+    ),
+    Row(
+        "toml-sweep-empty",
+        "sweep.values = []",
+        "scenario file, API load_scenario",
+        errors.InvalidArgument,
+        "bad.toml: sweep.values=[]",
+        _toml_api(GOOD_HEAD + '[sweep]\nparam = "v_f0"\nvalues = []\n'),
+        needs="toml",
+    ),
+    Row(
+        "toml-horizon-not-multiple-cli",
+        "params.horizon = 1.005 with dt = 0.01, through the CLI",
+        "scenario file, CLI sweep",
+        errors.InvalidArgument,
+        "bad.toml: params.horizon=1.005",
+        lambda t, mp: [
+            *["sweep", "--scenario", str(_toml(t, GOOD_HEAD + "[params]\nhorizon = 1.005\n"))],
+            *["--out", str(t / "out")],
+        ],
+        needs="toml",
+    ),
+    Row(
+        "toml-missing-cli",
+        "--scenario missing.toml (no such file)",
+        "scenario file, CLI sweep",
+        errors.InvalidArgument,
+        "missing.toml: <file>='",
+        lambda t, mp: ["sweep", "--scenario", str(t / "missing.toml"), "--out", str(t / "out")],
+        needs="toml",
+    ),
+]
+
+
+def _skip_reason(row: Row) -> str:
+    if row.needs == "toml" and not HAS_TOML:
+        return "ptzcbf_bench.scenario_toml is not there yet"
+    if row.needs == "distributed" and not HAS_DISTRIBUTED:
+        return "distributed is not installed"
+    return ""
+
+
+def _snapshot(root: Path) -> set[str]:
+    return {str(p.relative_to(root)) for p in root.rglob("*")}
+
+
+@contextlib.contextmanager
+def _fresh_registry() -> Iterator[None]:
+    reset_registry()
+    try:
+        yield
+    finally:
+        reset_registry()
+
+
+def run_target(row: Row, target: Any) -> tuple[errors.PtzcbfError, str | None, int | None]:
+    """Run one row's target: the typed error, and for a CLI row its stderr and exit code."""
+    if callable(target):
+        try:
+            target()
+        except errors.PtzcbfError as exc:
+            return exc, None, None
+        raise AssertionError(f"{row.id}: no error raised")
+    try:
+        main(["--debug", *target])
+    except errors.PtzcbfError as exc:
+        err: errors.PtzcbfError = exc
+    else:
+        raise AssertionError(f"{row.id}: no error raised")
+    buf = io.StringIO()
+    with contextlib.redirect_stderr(buf), contextlib.redirect_stdout(io.StringIO()):
+        rc = main(target)
+    return err, buf.getvalue(), rc
+
+
+@pytest.mark.parametrize("row", ROWS, ids=[r.id for r in ROWS])
+def test_bad_input(row, tmp_path, monkeypatch):
+    reason = _skip_reason(row)
+    if reason:
+        pytest.skip(reason)
+    with _fresh_registry():
+        target = row.make(tmp_path, monkeypatch)
+        before = _snapshot(tmp_path)
+        err, stderr, rc = run_target(row, target)
+    assert isinstance(err, row.error), f"{type(err).__name__}: {err}"
+    msg = str(err)
+    assert row.needle in msg, msg
+    assert "=" in row.needle or "'" in row.needle, "a needle names the argument and its value"
+    if stderr is not None:
+        assert rc == 2
+        assert stderr.startswith("ptzcbf-bench: error: ") and stderr.count("\n") == 1, stderr
+        assert "Traceback" not in stderr and row.needle in stderr
+    assert _snapshot(tmp_path) == before, "something was left behind"
+
+
+def test_catalogue_is_large_and_covers_every_place():
+    assert len(ROWS) >= 25 and len({r.id for r in ROWS}) == len(ROWS)
+    wheres = {r.where.split()[0] for r in ROWS}
+    assert {"API", "CLI", "scenario"} <= wheres
+
+
+def table() -> str:
+    """The catalogue as a markdown table (what the closing note shows)."""
+    lines = ["| # | input | where | error type | message |", "|---|---|---|---|---|"]
+    for i, row in enumerate(ROWS, 1):
+        reason = _skip_reason(row)
+        if reason:
+            lines.append(f"| {i} | {row.what} | {row.where} | (skipped) | {reason} |")
+            continue
+        with tempfile.TemporaryDirectory() as d, pytest.MonkeyPatch.context() as mp, _fresh_registry():
+            err, stderr, _rc = run_target(row, row.make(Path(d), mp))
+            msg = (stderr or str(err)).strip().replace(d, "TMP")
+        msg = msg.replace("|", "\\|")
+        if len(msg) > 160:
+            msg = msg[:157] + "..."
+        lines.append(f"| {i} | {row.what} | {row.where} | `{type(err).__name__}` | `{msg}` |")
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    if "--table" not in sys.argv[1:]:
+        raise SystemExit("usage: python tests/test_bad_input.py --table")
+    print(table())

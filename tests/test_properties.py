@@ -1,0 +1,432 @@
+"""The property checks themselves: each one holds where its claim holds and fails where it must.
+
+A 1-D plant ``xdot = a x + u`` with ``h_g = (x - x_goal)^2``, ``h_s = x - x_max`` and
+``|u| <= u_max`` gives cases where each claim holds; deliberately broken methods
+and solvers (a safety row with the wrong sign, no ``T/(T - t)`` gain, dropped
+input rows, answers pushed outside the input bound, answers that are wrong) give
+cases where it must fail. They live in a private :class:`Registry`. Every
+failure must come with a counterexample that Hypothesis found and shrank within
+the ``ci`` profile, and the seed must reproduce it.
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Any, ClassVar
+
+import numpy as np
+import pytest
+from hypothesis import settings
+
+from ptzcbf_bench import ControlAffineSystem, InputSet, Method, Registry, Scenario, SetFunction, Spec, lie_derivatives
+from ptzcbf_bench.errors import InvalidArgument, UnknownNameError
+from ptzcbf_bench.methods.pt_zcbf import PTZCBF
+from ptzcbf_bench.pytest_plugin import PropertyCase, assert_reproducible, assert_well_formed
+from ptzcbf_bench.registry import registry
+from ptzcbf_bench.solution import Status
+from ptzcbf_bench.solvers.base import RawResult
+from ptzcbf_bench.solvers.quadprog_ import QuadprogBackend
+from ptzcbf_bench.strategies import profile_settings
+from ptzcbf_bench.verdict import Counterexample, Verdict, read_verdicts, write_verdicts
+from ptzcbf_bench.verify import CheckContext, verify
+
+CI = profile_settings("ci")
+
+
+# -- a 1-D plant and its scenarios -------------------------------------------------------
+class Line(ControlAffineSystem):
+    """``xdot = a x + u`` (1-D)."""
+
+    name: ClassVar[str] = "line"
+    state_names: ClassVar[tuple[str, ...]] = ("x",)
+    input_names: ClassVar[tuple[str, ...]] = ("u",)
+    default_params: ClassVar[dict[str, float]] = {"a": -1.0}
+
+    def f(self, x: Any) -> Any:
+        return self.params["a"] * np.asarray(x, dtype=float)
+
+    def g(self, x: Any) -> Any:
+        return np.ones((*np.shape(x), 1))
+
+
+def line_spec(x_goal: float, x_max: float, u_max: float, T: float) -> Spec:
+    def hg(x: Any) -> Any:
+        return (x[..., 0] - x_goal) ** 2
+
+    def hg_grad(x: Any) -> Any:
+        return 2.0 * (np.asarray(x, dtype=float) - x_goal)
+
+    def hs(x: Any) -> Any:
+        return x[..., 0] - x_max
+
+    def hs_grad(x: Any) -> Any:
+        return np.ones(np.shape(x))
+
+    return Spec(SetFunction("h_g", hg, hg_grad), SetFunction("h_s", hs, hs_grad), InputSet.box(-u_max, u_max, ("u",)), T)
+
+
+BASE: dict[str, Any] = {
+    "x0": 0.5,
+    "x_goal": 0.0,
+    "x_max": 1.0,
+    "a": -1.0,
+    "u_max": 5.0,
+    "T": 1.0,
+    "gamma1": 2.0,
+    "gamma2": 2.0,
+    "w_u": 1e-4,
+    "w1": 1e4,
+    "w2": 1.0,
+    "s_bar": None,
+    "gain_cap": 1e4,
+    "k": 150.0,
+    "dt": 0.01,
+    "horizon": 2.0,
+}
+
+
+def _factory(p: dict[str, Any]) -> dict[str, Any]:
+    shared = {k: p[k] for k in ("gamma1", "gamma2", "w_u", "w1", "w2", "s_bar", "gain_cap", "k")}
+    return {
+        "system": Line(a=p["a"]),
+        "spec": line_spec(p["x_goal"], p["x_max"], p["u_max"], p["T"]),
+        "x0": np.array([p["x0"]]),
+        "method_params": {"*": shared},
+    }
+
+
+def line_scenario(name: str, sweep_values: tuple[float, ...] = (-0.5, 0.0, 0.5), **over: Any) -> Scenario:
+    return Scenario(
+        name=name,
+        description=name,
+        system="line",
+        defaults={**BASE, **over},
+        factory=_factory,
+        sweep="x0",
+        sweep_values=sweep_values,
+    )
+
+
+LINE_GOAL = line_scenario("line_goal", (-0.8, 0.3, 0.8))  # goal inside S_s, input never saturates
+LINE_SAFE = line_scenario("line_safe", x_goal=2.0, a=0.0, u_max=1.0, horizon=3.0)  # goal beyond the boundary
+LINE_UNSTABLE = line_scenario("line_unstable", (-0.6, 0.0, 0.6), a=2.0, u_max=1.0)  # Assumption 2 fails at x = 1
+LINE_DRIFT = line_scenario("line_drift", a=-5.0, gamma1=1.0, gamma2=1.0, gain_cap=1.0, w2=1e-6, x_max=10.0)
+LINE_SWITCH = line_scenario("line_switch", (-0.8, 0.3, 0.8), s_bar=-0.5)  # stability row off for x > 0.5
+
+
+# -- broken methods and solvers ------------------------------------------------------------
+class WrongSignSafety(PTZCBF):
+    """PT-ZCBF with the safety row's sign flipped: ``-(L_f h_s + L_g h_s u) + delta2 h_s <= 0``."""
+
+    name: ClassVar[str] = "wrong_sign_safety"
+
+    def _build(self, x: Any, t: Any) -> Any:
+        q, A, b = super()._build(x, t)
+        m = self.system.m
+        A[..., self._row_safe, :m] *= -1.0
+        b[..., self._row_safe] *= -1.0
+        return q, A, b
+
+
+class NoGain(PTZCBF):
+    """PT-ZCBF without the prescribed-time gain: ``T/(T - t)`` capped at 1 (a plain exponential CLF)."""
+
+    name: ClassVar[str] = "no_gain"
+
+    def _validate_params(self) -> None:
+        self.params["gain_cap"] = 1.0
+        super()._validate_params()
+
+
+class DroppedInputRows(PTZCBF):
+    """PT-ZCBF whose input rows are switched off."""
+
+    name: ClassVar[str] = "dropped_input_rows"
+
+    def _build(self, x: Any, t: Any) -> Any:
+        q, A, b = super()._build(x, t)
+        b[..., : self.spec.inputs.A_u.shape[0]] = np.inf
+        return q, A, b
+
+
+class WithBound(PTZCBF):
+    """PT-ZCBF exposing a fixed-time bound (a test double for ``settling_bound``)."""
+
+    name: ClassVar[str] = "with_bound"
+    bound: ClassVar[float] = 100.0
+
+    def settling_bound(self, delta1: float = 0.0) -> float:
+        return self.bound
+
+
+class TooSmallBound(WithBound):
+    name: ClassVar[str] = "too_small_bound"
+    bound: ClassVar[float] = 0.05
+
+
+class Claims(PTZCBF):
+    name: ClassVar[str] = "claims_safety_only"
+    claims: ClassVar[frozenset[str]] = frozenset({"forward_invariance"})
+
+
+class HighGainZCBF(Method):
+    """``min (u - u_ref)^2`` s.t. U and ``L_f h_s + L_g h_s u <= -k h_s`` with ``u_ref = -L_g h_g``.
+
+    Safe in continuous time; with ``k dt > 1`` the zero-order hold overshoots the boundary.
+    """
+
+    name: ClassVar[str] = "high_gain_zcbf"
+    defaults: ClassVar[dict[str, Any]] = {"k": 150.0, "w_u": 1.0}
+
+    def _var_names(self) -> tuple[str, ...]:
+        return tuple(self.system.input_names)
+
+    def _row_names(self) -> tuple[str, ...]:
+        return (*self.spec.inputs.row_names, "safety")
+
+    def cost_matrix(self) -> Any:
+        return np.eye(self.system.m)
+
+    def _build(self, x: Any, t: Any) -> Any:
+        _, _, lg_g = lie_derivatives(self.system, self.spec.goal, x)
+        h, lf, lg = lie_derivatives(self.system, self.spec.safe, x)
+        lead = x.shape[:-1]
+        U = self.spec.inputs
+        A = np.zeros((*lead, U.A_u.shape[0] + 1, self.system.m))
+        b = np.zeros((*lead, U.A_u.shape[0] + 1))
+        A[..., :-1, :] = U.A_u
+        b[..., :-1] = U.b_u
+        A[..., -1, :] = lg
+        b[..., -1] = -lf - self.params["k"] * h
+        return lg_g, A, b  # q = -u_ref = L_g h_g
+
+
+class PushedOutSolver(QuadprogBackend):
+    """quadprog, then every input at a bound pushed 2e-6 (relative) outside it.
+
+    Small enough to pass the independent check (1e-5), large enough for input_bounds (1e-7).
+    """
+
+    name: ClassVar[str] = "pushed_out"
+
+    def _solve(self, qp: Any) -> RawResult:
+        raw = super()._solve(qp)
+        if raw.z is not None:
+            z = np.array(raw.z, dtype=float)
+            for i, row in enumerate(qp.row_names[:2]):
+                a, b = qp.A[i], qp.b[i]
+                if np.isfinite(b) and a @ z >= b - 1e-9 * (1 + abs(b)):
+                    z[: len(a)] += 2e-6 * (1 + abs(b)) * a / (a @ a)
+            raw.z = z
+        return raw
+
+
+class LyingSolver(QuadprogBackend):
+    """Claims optimal and returns a wrong point."""
+
+    name: ClassVar[str] = "lying"
+
+    def _solve(self, qp: Any) -> RawResult:
+        raw = super()._solve(qp)
+        z = np.zeros(qp.n_vars) + 1.0 if raw.z is None else np.asarray(raw.z) + 1.0
+        return RawResult(z, raw.y, Status.OPTIMAL, "solved (lying)", raw.iterations)
+
+
+@pytest.fixture(scope="module")
+def reg() -> Registry:
+    r = Registry(load_entry_points=False)
+    for cls in (PTZCBF, WrongSignSafety, NoGain, DroppedInputRows, WithBound, TooSmallBound, Claims, HighGainZCBF):
+        r.register("methods", cls.name, cls)
+    for s in (QuadprogBackend, PushedOutSolver, LyingSolver):
+        r.register("solvers", s.name, s)
+    for sc in (LINE_GOAL, LINE_SAFE, LINE_UNSTABLE, LINE_DRIFT, LINE_SWITCH):
+        r.register("scenarios", sc.name, sc)
+    for e in registry().entries("properties"):
+        r.register("properties", e.name, e.obj)
+    return r
+
+
+_CTX: dict[tuple[str, str, str], CheckContext] = {}
+
+
+def check(reg: Registry, key: str, method: str, scenario: str, solver: str = "quadprog", **opts: Any) -> Verdict:
+    """Run one check (sharing runs per method x scenario x solver) and assert it is well formed."""
+    ck = (method, scenario, solver)
+    if ck not in _CTX:
+        _CTX[ck] = CheckContext(method, scenario, solver=solver, settings=CI, reg=reg)
+    v = reg.get("properties", key)(method, scenario, context=_CTX[ck], **opts)
+    assert_well_formed(v)
+    assert v.verdict != "error", v.message + str(v.statistics.get("traceback"))
+    return v
+
+
+def holds(v: Verdict) -> None:
+    assert v.verdict == "holds", v.summary()
+
+
+def fails(v: Verdict) -> Counterexample:
+    assert v.verdict == "fails", v.summary() + " " + v.note
+    assert v.counterexample is not None and v.cause
+    return v.counterexample
+
+
+# -- each property, both ways --------------------------------------------------------------
+def test_control_sharing(reg):
+    holds(check(reg, "control_sharing", "pt_zcbf", "line_goal"))
+    ce = fails(check(reg, "control_sharing", "pt_zcbf", "line_unstable"))
+    assert ce.state == [1.0] and ce.value == pytest.approx(1.0)  # 2 * 1 - u_max
+    assert "Assumption 2" in ce.details["best_u_at"] or "input_lower" in ce.details["best_u_at"]
+
+
+def test_control_sharing_shrinks_to_the_threshold_on_the_seed_acc():
+    """On the seed's ACC, Assumption 2 fails once v_f - v_l exceeds ~4.6 m/s; the shrunk case sits there."""
+    v = registry().get("properties", "control_sharing")("pt_zcbf", "acc_seed_4_2", settings=CI)
+    ce = fails(v)
+    v_f, v_l, D = ce.state
+    assert abs(1.82 * v_f - D) <= 1e-9
+    assert 4.5 < v_f - v_l < 6.0, ce.state  # shrunk towards the failure threshold
+    assert ce.excess < 0.5 * -v.statistics["worst_margin"]  # much smaller than the worst case found
+
+
+def test_qp_feasible_method_and_solver_failures(reg):
+    holds(check(reg, "qp_feasible", "pt_zcbf", "line_goal"))
+    v = check(reg, "qp_feasible", "pt_zcbf", "line_unstable")
+    ce = fails(v)
+    assert ce.details["kind"] == "method" and ce.state == [1.0]
+    assert "Assumption 2" in v.cause
+    v = check(reg, "qp_feasible", "pt_zcbf", "line_goal", solver="lying")
+    ce = fails(v)
+    assert ce.details["kind"] == "solver" and "solver failure" in v.cause
+
+
+def test_input_bounds(reg):
+    holds(check(reg, "input_bounds", "pt_zcbf", "line_safe"))
+    v = check(reg, "input_bounds", "dropped_input_rows", "line_goal")
+    ce = fails(v)
+    assert ce.details["missing_rows"] == ["input_upper", "input_lower"] and "lacks" in v.cause
+    v = check(reg, "input_bounds", "pt_zcbf", "line_safe", solver="pushed_out")
+    ce = fails(v)
+    assert not ce.details["missing_rows"] and "solver" in v.cause
+    assert ce.value == pytest.approx(2e-6, rel=0.2)
+
+
+def test_forward_invariance(reg):
+    holds(check(reg, "forward_invariance", "pt_zcbf", "line_safe"))
+    v = check(reg, "forward_invariance", "wrong_sign_safety", "line_safe")
+    ce = fails(v)
+    assert ce.kind == "run" and ce.value > 0.5
+    assert ce.parameters["x0"] == [-0.5]  # shrunk to the first sweep value
+    v = check(reg, "forward_invariance", "pt_zcbf", "line_unstable")
+    fails(v)
+    assert "control_sharing fails here" in v.cause
+
+
+def test_convergence_by_T(reg):
+    holds(check(reg, "convergence_by_T", "pt_zcbf", "line_goal"))
+    v = check(reg, "convergence_by_T", "no_gain", "line_goal")
+    ce = fails(v)
+    assert ce.time is not None and ce.time >= 1.0 and ce.value > 0.01
+    v = check(reg, "convergence_by_T", "claims_safety_only", "line_goal")
+    assert v.verdict == "not_applicable" and "does not claim" in v.message
+
+
+def test_slack_sign(reg):
+    holds(check(reg, "slack_sign", "pt_zcbf", "line_drift"))
+    v = check(reg, "slack_sign", "pt_zcbf", "line_goal")
+    ce = fails(v)
+    assert ce.quantity == "delta1*" and ce.value > 1e-6
+    assert v.statistics["points"]["fraction_failed"] > 0
+    v = check(reg, "slack_sign", "high_gain_zcbf", "line_goal")
+    assert v.verdict == "not_applicable"
+
+
+def test_solution_continuity(reg):
+    holds(check(reg, "solution_continuity", "pt_zcbf", "line_goal"))
+    v = check(reg, "solution_continuity", "pt_zcbf", "line_switch")
+    ce = fails(v)
+    assert ce.state is not None and abs(ce.state[0] - 0.5) < 1e-9  # the jump sits at h_s = s_bar
+    assert "stability" in v.cause
+
+
+def test_kkt_residuals(reg):
+    holds(check(reg, "kkt_residuals", "pt_zcbf", "line_goal"))
+    v = check(reg, "kkt_residuals", "pt_zcbf", "line_goal", solver="lying")
+    ce = fails(v)
+    assert ce.value > 1.0 and "lying claimed" in v.cause
+
+
+def test_sampled_data_gap(reg):
+    holds(check(reg, "sampled_data_gap", "pt_zcbf", "line_safe"))
+    v = check(reg, "sampled_data_gap", "high_gain_zcbf", "line_safe")
+    ce = fails(v)
+    assert ce.details["max_h_s"][0] > 0 >= ce.details["max_h_s"][-1]
+    assert "sampling" in v.note
+    fv = check(reg, "forward_invariance", "high_gain_zcbf", "line_safe")
+    assert fv.verdict == "fails" and "zero-order hold" in fv.cause
+
+
+def test_settling_bound(reg):
+    assert check(reg, "settling_bound", "pt_zcbf", "line_goal").verdict == "not_applicable"
+    holds(check(reg, "settling_bound", "with_bound", "line_goal"))
+    ce = fails(check(reg, "settling_bound", "too_small_bound", "line_goal"))
+    assert ce.details["T_bar"] == 0.05 and ce.value > 0.05
+
+
+# -- machinery ------------------------------------------------------------------------------
+def test_seed_reproduces_the_counterexample_from_scratch(reg):
+    case = PropertyCase("wrong_sign_safety", "line_safe", "forward_invariance", reg=reg)
+    v = case.verdict(settings=CI, record=False)
+    assert v.verdict == "fails"
+    assert_reproducible(case, v, fresh=True)
+    case = PropertyCase("pt_zcbf", "line_unstable", "qp_feasible", reg=reg)
+    v = case.verdict(settings=CI, record=False)
+    assert_reproducible(case, v, fresh=True)
+
+
+def test_a_check_that_raises_is_an_error_verdict(reg):
+    class Broken(PTZCBF):
+        name: ClassVar[str] = "broken"
+
+        def _build(self, x: Any, t: Any) -> Any:
+            raise RuntimeError("boom")
+
+    v = registry().get("properties", "control_sharing")(Broken, LINE_GOAL, settings=CI)
+    assert v.verdict == "holds"  # control_sharing never builds a QP
+    v = registry().get("properties", "qp_feasible")(Broken, LINE_GOAL, settings=CI)
+    assert v.verdict == "error" and "boom" in v.message
+    assert_well_formed(v)
+
+
+def test_unknown_names_and_options_raise(reg):
+    with pytest.raises(UnknownNameError, match="available"):
+        verify(["nope"], ["line_goal"], reg=reg)
+    with pytest.raises(UnknownNameError):
+        verify(["pt_zcbf"], ["line_goal"], ["nope"], reg=reg)
+    with pytest.raises(InvalidArgument, match="unknown option"):
+        registry().get("properties", "forward_invariance")(PTZCBF, LINE_GOAL, settings=CI, tolerance=1)
+    with pytest.raises(InvalidArgument, match="profile"):
+        CheckContext(PTZCBF, LINE_GOAL, settings="no_such_profile")
+
+
+def test_verify_runner_and_json_round_trip(reg, tmp_path):
+    vs = verify(["pt_zcbf"], ["line_unstable"], ["control_sharing", "settling_bound"], settings=CI, reg=reg)
+    assert [v.verdict for v in vs] == ["fails", "not_applicable"]
+    path = write_verdicts(tmp_path / "verdicts.json", vs, {"profile": "ci", "command": "test"})
+    doc = json.loads(path.read_text())
+    assert doc["meta"]["schema"] == 1 and len(doc["verdicts"]) == 2
+    meta, back = read_verdicts(path)
+    assert meta["profile"] == "ci"
+    assert [b.to_dict() for b in back] == [v.to_dict() for v in vs]
+    nan = Verdict("m", "s", "p", "holds", statistics={"x": float("nan"), "y": float("inf")})
+    again = Verdict.from_json(nan.to_json())
+    assert np.isnan(again.statistics["x"]) and again.statistics["y"] == np.inf
+    with pytest.raises(InvalidArgument):
+        Verdict("m", "s", "p", "fails")  # a failure needs its counterexample
+    with pytest.raises(InvalidArgument):
+        Verdict("m", "s", "p", "maybe")
+
+
+def test_ci_profile_is_registered_by_the_plugin():
+    ci = settings.get_profile("ci")
+    assert ci.derandomize and ci.max_examples == 40 and ci.deadline is None
+    assert settings.get_profile("thorough").max_examples == 1000

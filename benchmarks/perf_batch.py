@@ -20,7 +20,7 @@ Targets (issue 7): >= 1,000,000 steps/s, <= 2 GiB peak, deviation <= 1e-8.
 Usage::
 
     .venv/bin/python benchmarks/perf_batch.py [--quick] [--B 10000] [--steps 2000] [--sample 20]
-        [--threads N] [--single 3]
+        [--threads auto|N] [--single 3]
 """
 
 from __future__ import annotations
@@ -81,8 +81,13 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=None, help="steps of dt = 0.01 s (default 2000)")
     ap.add_argument("--sample", type=int, default=None, help="members compared with run_case (default 20)")
     ap.add_argument("--single", type=int, default=None, help="run_case runs per solver timed (default 3)")
-    ap.add_argument("--threads", type=int, default=None, help="solver threads (default: usable cores)")
+    ap.add_argument(
+        "--threads",
+        default="auto",
+        help="solver threads, or 'auto': the faster of 1 and the usable cores on a 50-step trial (default)",
+    )
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--generic-only", action="store_true", help="skip the fused path (time the generic one only)")
     args = ap.parse_args()
     B = args.B or (1000 if args.quick else 10000)
     steps = args.steps or (500 if args.quick else 2000)
@@ -90,7 +95,6 @@ def main() -> None:
     n_single = args.single if args.single is not None else (1 if args.quick else 3)
     dt = 0.01
     horizon = steps * dt
-    threads = args.threads or default_threads()
 
     import numba
 
@@ -98,7 +102,7 @@ def main() -> None:
     print("command:", " ".join([os.path.relpath(sys.executable), *sys.argv]))
     print(
         f"cpu: {cpu_model()} x{os.cpu_count()}; python {platform.python_version()}, numpy {np.__version__}, "
-        f"numba {numba.__version__}; solver threads {threads}; load avg {os.getloadavg()[0]:.2f} at start"
+        f"numba {numba.__version__}; load avg {os.getloadavg()[0]:.2f} at start"
     )
     rng = np.random.default_rng(args.seed)
     vf0 = rng.uniform(14.0, 30.0, B)
@@ -116,29 +120,65 @@ def main() -> None:
     warm.run()
     print(f"warm-up (numba compile or cache load): {time.perf_counter() - t0:.2f} s")
 
+    if args.threads == "auto":
+        trial = prepare_scenario_batch(SCENARIO, "pt_zcbf", {"horizon": 50 * dt}, x0_sweep=X0)
+        rates = {}
+        for nt in sorted({1, default_threads()}):
+            t0 = time.perf_counter()
+            trial.run(threads=nt, metrics=False, fast=False)
+            rates[nt] = B * 50 / (time.perf_counter() - t0)
+        threads = max(rates, key=lambda n: rates[n])
+        print(
+            "threads: auto ->",
+            threads,
+            "(50-step trial: " + ", ".join(f"{n} thread(s) {r:,.0f} steps/s" for n, r in rates.items()) + ")",
+        )
+    else:
+        threads = int(args.threads)
+        print("threads:", threads)
+
     setup = prepare_scenario_batch(SCENARIO, "pt_zcbf", {"horizon": horizon}, x0_sweep=X0)
-    os.environ["PTZCBF_BATCH_THREADS"] = str(threads)
-    rss0 = rss_mib()
-    gc.collect()
-    gc.disable()
-    t0 = time.perf_counter()
-    res = setup.run(keep=sample)
-    wall = time.perf_counter() - t0
-    gc.enable()
-    rss1 = rss_mib()
+    runs = {}
+    rss_start = rss_mib()
+    for label, fast in (("fused (default)", None), ("generic", False)):
+        if args.generic_only and fast is None:
+            continue
+        gc.collect()
+        gc.disable()
+        t0 = time.perf_counter()
+        c0 = time.process_time()
+        r = setup.run(keep=sample, threads=threads, fast=fast)
+        wall = time.perf_counter() - t0
+        cpu = time.process_time() - c0
+        gc.enable()
+        runs[label] = (r, wall, cpu, rss_mib())
+    label0 = next(iter(runs))
+    res = runs[label0][0]
     K = res.meta["steps"]
-    sps = B * K / wall
+    sps = B * K / runs[label0][1]
     print()
-    print("| batch sweep | value |")
-    print("|---|---|")
-    print(f"| member-steps | {B * K:,} |")
-    print(f"| wall time | {wall:.2f} s |")
-    print(f"| **closed-loop steps/s** | **{sps:,.0f}** (target >= 1,000,000) |")
+    print("| batch sweep | " + " | ".join(f"{lab}: {r.meta['path']}" for lab, (r, *_rest) in runs.items()) + " |")
+    print("|---|" + "---|" * len(runs))
+
+    def row(name, fn):
+        print(f"| {name} | " + " | ".join(fn(*v) for v in runs.values()) + " |")
+
+    row("member-steps", lambda r, w, c, m: f"{B * K:,}")
+    row("wall time", lambda r, w, c, m: f"{w:.2f} s")
+    row("**closed-loop steps/s**", lambda r, w, c, m: f"**{B * K / w:,.0f}**")
+    row("CPU time (all threads)", lambda r, w, c, m: f"{c:.2f} s = {B * K / c:,.0f} steps per CPU-second")
     for key in ("build_s", "solve_s", "check_s", "integrate_s", "metrics_s"):
-        print(f"| {key[:-2]} | {res.meta[key]:.2f} s ({res.meta[key] / K * 1e3:.2f} ms/step) |")
-    print(f"| statuses | {res.meta['status_counts']} |")
-    print(f"| **peak RSS (ru_maxrss)** | **{rss1:,.0f} MiB** (target <= 2048 MiB); before the sweep {rss0:,.0f} MiB |")
-    print(f"| metrics frame | {res.metrics.memory_usage(deep=True).sum() / 2**20:.1f} MiB, {len(res.metrics)} rows |")
+        row(key[:-2], lambda r, w, c, m, key=key: f"{r.meta[key]:.2f} s ({r.meta[key] / K * 1e3:.2f} ms/step)")
+    row("statuses", lambda r, w, c, m: str(r.meta["status_counts"]))
+    row("**peak RSS (ru_maxrss) so far**", lambda r, w, c, m: f"**{m:,.0f} MiB**")
+    print(f"target: >= 1,000,000 steps/s, <= 2048 MiB; RSS before the sweeps {rss_start:,.0f} MiB")
+    print(f"metrics frame: {res.metrics.memory_usage(deep=True).sum() / 2**20:.1f} MiB, {len(res.metrics)} rows")
+    if len(runs) == 2:
+        (ra, *_a), (rb, *_b) = runs.values()
+        same = all(
+            np.array_equal(ra.kept[i].x, rb.kept[i].x) and np.array_equal(ra.kept[i].u, rb.kept[i].u) for i in sample
+        ) and ra.metrics.equals(rb.metrics)
+        print(f"fused and generic paths bit-identical (kept trajectories and all {B} metric rows): {same}")
 
     # agreement with the per-trajectory path
     reg = registry()
@@ -146,9 +186,9 @@ def main() -> None:
     print()
     print(
         "| member | v_f0 | D0 | batch vs quadprog | first > 1e-8 at t | switch flip before? "
-        "| daqp vs quadprog | first > 1e-8 at t |"
+        "| daqp vs quadprog | first > 1e-8 at t | batch vs daqp |"
     )
-    print("|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|")
     n_match = 0
     worst = 0.0
     worst_pre = 0.0
@@ -172,7 +212,10 @@ def main() -> None:
         n_match += int(kb.size == 0)
         fb = f"{tq.t[kb[0]]:.2f}" if kb.size else "-"
         fd = f"{tq.t[kd[0]]:.2f}" if kd.size else "-"
-        print(f"| {i} | {vf0[i]:.2f} | {D0[i]:.1f} | {db.max():.2e} | {fb} | {flip or '-'} | {dd.max():.2e} | {fd} |")
+        print(
+            f"| {i} | {vf0[i]:.2f} | {D0[i]:.1f} | {db.max():.2e} | {fb} | {flip or '-'} | {dd.max():.2e} | {fd} "
+            f"| {traj_dev(tb, td).max():.2e} |"
+        )
     print()
     print(
         f"matched to 1e-8 over the whole horizon: {n_match}/{sample.size} members; max deviation {worst:.2e}; "
@@ -194,7 +237,7 @@ def main() -> None:
             gc.enable()
         single = K / float(np.median(times))
         print(f"| run_case {solver} (1 trajectory) | {single:,.0f} | {sps / single:,.0f}x |")
-    print(f"| simulate_batch (B={B}) | {sps:,.0f} | 1x |")
+    print(f"| simulate_batch (B={B}, {label0}) | {sps:,.0f} | 1x |")
     print(f"load avg {os.getloadavg()[0]:.2f} at the end (other processes share the 2 cores: timings are noisy)")
 
 

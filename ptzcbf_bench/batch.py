@@ -40,6 +40,7 @@ loop as the fallback), so a sweep over e.g. ``C_delta`` of ``acc_seed_4_3`` is b
 
 from __future__ import annotations
 
+import itertools
 import math
 import numbers
 import os
@@ -68,7 +69,7 @@ try:  # numba is a dependency; without it the same kernel runs as (slow) plain P
 except ImportError:  # pragma: no cover - exercised only on installs without numba
     HAVE_NUMBA = False
 
-    def njit(*args: Any, **kwargs: Any) -> Any:
+    def njit(*args: Any, **kwargs: Any) -> Any:  # type: ignore[no-redef]
         if args and callable(args[0]):
             return args[0]
         return lambda fn: fn
@@ -113,326 +114,6 @@ _REFINE = 1
 
 
 # -- the compiled kernel ----------------------------------------------------------------
-@njit(cache=True, error_model="numpy")
-def _qr_active(G: Any, Wi: Any, k: int, Q: Any, R: Any, d: Any) -> None:  # pragma: no cover - compiled
-    """Orthonormalise the active normals ``G[Wi[:k]]`` into ``Q[:, :k]``, ``R[:k, :k]`` (MGS twice)."""
-    nz = G.shape[1]
-    for j in range(k):
-        row = Wi[j]
-        for i in range(nz):
-            d[i] = G[row, i]
-        for ll in range(j):
-            R[ll, j] = 0.0
-        for _ in range(2):
-            for ll in range(j):
-                h = 0.0
-                for i in range(nz):
-                    h += Q[i, ll] * d[i]
-                R[ll, j] += h
-                for i in range(nz):
-                    d[i] -= h * Q[i, ll]
-        dn = 0.0
-        for i in range(nz):
-            dn += d[i] * d[i]
-        dn = math.sqrt(dn)
-        R[j, j] = dn
-        for i in range(nz):
-            Q[i, j] = d[i] / dn
-
-
-@njit(cache=True, inline="always", error_model="numpy")
-def _gi_one(
-    bi: int,
-    li: int,
-    Lt: Any,
-    H: Any,
-    q: Any,
-    A: Any,
-    b: Any,
-    z: Any,
-    y: Any,
-    G: Any,
-    c: Any,
-    w: Any,
-    Q: Any,
-    R: Any,
-    Wi: Any,
-    inW: Any,
-    yW: Any,
-    v: Any,
-    d: Any,
-    r: Any,
-    s: Any,
-    feas_tol: float,
-    eps_dep: float,
-    max_iter: int,
-    refine: int,
-    diag: bool,
-    ws: Any,
-    warm: bool,
-) -> tuple[int, int]:  # pragma: no cover - compiled
-    """Goldfarb-Idnani on QP ``bi`` (cost factor ``li``) in the scaled variables ``w = L' z``; (status, iterations)."""
-    nz = q.shape[1]
-    nc = b.shape[1]
-    for i in range(nz):
-        z[bi, i] = np.nan
-    for j in range(nc):
-        y[bi, j] = np.nan
-    # finite data (b may be +inf: an inactive row)
-    for i in range(nz):
-        if not math.isfinite(q[bi, i]):
-            return 3, 0
-    for j in range(nc):
-        if math.isnan(b[bi, j]) or b[bi, j] == -math.inf:
-            return 3, 0
-        for i in range(nz):
-            if not math.isfinite(A[bi, j, i]):
-                return 3, 0
-    # c = L^-1 q = Lt' q, G = A Lt, w = -c
-    for i in range(nz):
-        acc = 0.0
-        for jj in range(i if diag else 0, i + 1 if diag else nz):
-            acc += Lt[li, jj, i] * q[bi, jj]
-        c[i] = acc
-        w[i] = -acc
-    for j in range(nc):
-        inW[j] = False
-        for i in range(nz):
-            acc = 0.0
-            for jj in range(i if diag else 0, i + 1 if diag else nz):
-                acc += A[bi, j, jj] * Lt[li, jj, i]
-            G[j, i] = acc
-    k = 0
-    it = 0
-    cold = True
-    if warm:
-        # warm start: the previous active set, accepted only if it satisfies the KKT conditions
-        # (independent rows, multipliers >= 0, every other row feasible to feas_tol);
-        # otherwise the cold start below. Accepted or not, the refinement below finishes.
-        for j in range(nc):
-            if ws[bi, j] != 0 and math.isfinite(b[bi, j]) and k < nz:
-                Wi[k] = j
-                k += 1
-        if k > 0:
-            _qr_active(G, Wi, k, Q, R, d)
-            ok = True
-            for jj in range(k):
-                gn = 0.0
-                for i in range(nz):
-                    gn += G[Wi[jj], i] * G[Wi[jj], i]
-                if not R[jj, jj] > eps_dep * math.sqrt(gn):
-                    ok = False
-            if ok:
-                for jj in range(k):
-                    acc = b[bi, Wi[jj]]
-                    for ll in range(jj):
-                        acc -= R[ll, jj] * s[ll]
-                    s[jj] = acc / R[jj, jj]
-                for jj in range(k):
-                    acc = 0.0
-                    for i in range(nz):
-                        acc += Q[i, jj] * c[i]
-                    v[jj] = acc + s[jj]
-                for jj in range(k - 1, -1, -1):
-                    acc = v[jj]
-                    for ll in range(jj + 1, k):
-                        acc -= R[jj, ll] * r[ll]
-                    r[jj] = acc / R[jj, jj]
-                for jj in range(k):
-                    yW[jj] = -r[jj]
-                    if not yW[jj] >= 0.0:
-                        ok = False
-            if ok:
-                for i in range(nz):
-                    acc = -c[i]
-                    for jj in range(k):
-                        acc += Q[i, jj] * v[jj]
-                    w[i] = acc
-                for jj in range(k):
-                    inW[Wi[jj]] = True
-                for j in range(nc):
-                    if inW[j] or not math.isfinite(b[bi, j]):
-                        continue
-                    gw = 0.0
-                    ga = 0.0
-                    for i in range(nz):
-                        t_ = G[j, i] * w[i]
-                        gw += t_
-                        ga += abs(t_)
-                    if gw - b[bi, j] > feas_tol * (1.0 + max(abs(b[bi, j]), ga)):
-                        ok = False
-                        break
-            cold = not ok
-            if cold:
-                for j in range(nc):
-                    inW[j] = False
-                for i in range(nz):
-                    w[i] = -c[i]
-                k = 0
-    while cold:
-        # the most violated inactive row (violation scaled as in the independent check)
-        best = feas_tol
-        p = -1
-        for j in range(nc):
-            if inW[j] or not math.isfinite(b[bi, j]):
-                continue
-            gw = 0.0
-            ga = 0.0
-            for i in range(nz):
-                t_ = G[j, i] * w[i]
-                gw += t_
-                ga += abs(t_)
-            viol = gw - b[bi, j]
-            if viol > 0.0:
-                sc = viol / (1.0 + max(abs(b[bi, j]), ga))
-                if sc > best:
-                    best = sc
-                    p = j
-        if p < 0:
-            break
-        yp = 0.0
-        gn2 = 0.0
-        for i in range(nz):
-            gn2 += G[p, i] * G[p, i]
-        while True:
-            it += 1
-            if it > max_iter:
-                return 2, it
-            # v = Q' g_p, d = (I - Q Q') g_p (twice), r = R^-1 v
-            for i in range(nz):
-                d[i] = G[p, i]
-            for jj in range(k):
-                v[jj] = 0.0
-            for _ in range(2):
-                for jj in range(k):
-                    h = 0.0
-                    for i in range(nz):
-                        h += Q[i, jj] * d[i]
-                    v[jj] += h
-                    for i in range(nz):
-                        d[i] -= h * Q[i, jj]
-            for jj in range(k - 1, -1, -1):
-                acc = v[jj]
-                for ll in range(jj + 1, k):
-                    acc -= R[jj, ll] * r[ll]
-                r[jj] = acc / R[jj, jj]
-            dn2 = 0.0
-            for i in range(nz):
-                dn2 += d[i] * d[i]
-            t2 = math.inf
-            if dn2 > eps_dep * eps_dep * gn2 and gn2 > 0.0:
-                num = -b[bi, p]
-                den = 0.0
-                for i in range(nz):
-                    num += G[p, i] * w[i]
-                    den += G[p, i] * d[i]
-                t2 = max(num, 0.0) / den
-            t1 = math.inf
-            drop = -1
-            for jj in range(k):
-                if r[jj] > 0.0:
-                    ratio = yW[jj] / r[jj]
-                    if ratio < t1:
-                        t1 = ratio
-                        drop = jj
-            if t1 == math.inf and t2 == math.inf:
-                return 1, it
-            full = t2 <= t1
-            t = t2 if full else t1
-            if t2 != math.inf:
-                for i in range(nz):
-                    w[i] -= t * d[i]
-            for jj in range(k):
-                yW[jj] -= t * r[jj]
-                if yW[jj] < 0.0:
-                    yW[jj] = 0.0
-            yp += t
-            if full:
-                dn = math.sqrt(dn2)
-                for i in range(nz):
-                    Q[i, k] = d[i] / dn
-                for jj in range(k):
-                    R[jj, k] = v[jj]
-                R[k, k] = dn
-                Wi[k] = p
-                yW[k] = yp
-                inW[p] = True
-                k += 1
-                break
-            # partial step: row Wi[drop] leaves the active set
-            inW[Wi[drop]] = False
-            for jj in range(drop, k - 1):
-                Wi[jj] = Wi[jj + 1]
-                yW[jj] = yW[jj + 1]
-            k -= 1
-            _qr_active(G, Wi, k, Q, R, d)
-    for i in range(nz):
-        acc = 0.0
-        for jj in range(i if diag else 0, i + 1 if diag else nz):
-            acc += Lt[li, i, jj] * w[jj]
-        z[bi, i] = acc
-    # Iterative refinement on the final active set with residuals of the original data:
-    # e = L^-1 r_d, r_d = -(H z + q + A_W' y_W), r_p = b_W - A_W z; with G_W' = Q R,
-    # s = R^-T r_p, t = Q'e: dy = R^-1 (t - s), dw = e - Q (t - s), z += L^-T dw.
-    # It makes each component accurate to rounding, also when rows of very different
-    # scale are active (the ACC's delta1 ~ 1e7 next to u at its bound).
-    for _ in range(refine):
-        if k == 0:
-            break
-        for i in range(nz):
-            acc = q[bi, i]
-            for jj in range(i if diag else 0, i + 1 if diag else nz):
-                acc += H[li, i, jj] * z[bi, jj]
-            for jj in range(k):
-                acc += A[bi, Wi[jj], i] * yW[jj]
-            d[i] = -acc
-        for i in range(nz):
-            acc = 0.0
-            for jj in range(i if diag else 0, i + 1 if diag else nz):
-                acc += Lt[li, jj, i] * d[jj]
-            c[i] = acc
-        for jj in range(k):
-            acc = b[bi, Wi[jj]]
-            for i in range(nz):
-                acc -= A[bi, Wi[jj], i] * z[bi, i]
-            v[jj] = acc
-        for jj in range(k):
-            acc = v[jj]
-            for ll in range(jj):
-                acc -= R[ll, jj] * s[ll]
-            s[jj] = acc / R[jj, jj]
-        for jj in range(k):
-            acc = 0.0
-            for i in range(nz):
-                acc += Q[i, jj] * c[i]
-            v[jj] = acc - s[jj]
-        for jj in range(k - 1, -1, -1):
-            acc = v[jj]
-            for ll in range(jj + 1, k):
-                acc -= R[jj, ll] * r[ll]
-            r[jj] = acc / R[jj, jj]
-        for i in range(nz):
-            w[i] = c[i]
-        for jj in range(k):
-            h = v[jj]
-            for i in range(nz):
-                w[i] -= Q[i, jj] * h
-        for i in range(nz):
-            acc = 0.0
-            for jj in range(i if diag else 0, i + 1 if diag else nz):
-                acc += Lt[li, i, jj] * w[jj]
-            z[bi, i] += acc
-        for jj in range(k):
-            yW[jj] = max(yW[jj] + r[jj], 0.0)
-    for j in range(nc):
-        y[bi, j] = 0.0
-        ws[bi, j] = 0
-    for jj in range(k):
-        y[bi, Wi[jj]] = yW[jj]
-        ws[bi, Wi[jj]] = 1
-    return 0, it
-
-
 @njit(cache=True, nogil=True, error_model="numpy")
 def _gi_range(
     lo: int,
@@ -471,38 +152,318 @@ def _gi_range(
     r = np.empty(nz + 1)
     s = np.empty(nz + 1)
     for bi in range(lo, hi):
-        st, itn = _gi_one(
-            bi,
-            0 if shared else bi,
-            Lt,
-            H,
-            q,
-            A,
-            b,
-            z,
-            y,
-            G,
-            c,
-            w,
-            Q,
-            R,
-            Wi,
-            inW,
-            yW,
-            v,
-            d,
-            r,
-            s,
-            feas_tol,
-            eps_dep,
-            max_iter,
-            refine,
-            diag,
-            ws,
-            warm,
-        )
+        li = 0 if shared else bi
+        st = 0
+        it = 0
+        for _once in range(1):  # one pass; `break` leaves the member with status st
+            for i in range(nz):
+                z[bi, i] = np.nan
+            for j in range(nc):
+                y[bi, j] = np.nan
+            # finite data (b may be +inf: an inactive row)
+            bad = False
+            for i in range(nz):
+                if not math.isfinite(q[bi, i]):
+                    bad = True
+            for j in range(nc):
+                if math.isnan(b[bi, j]) or b[bi, j] == -math.inf:
+                    bad = True
+                for i in range(nz):
+                    if not math.isfinite(A[bi, j, i]):
+                        bad = True
+            if bad:
+                st = 3
+                break
+            # c = L^-1 q = Lt' q, G = A Lt, w = -c
+            for i in range(nz):
+                acc = 0.0
+                for jj in range(i if diag else 0, i + 1 if diag else nz):
+                    acc += Lt[li, jj, i] * q[bi, jj]
+                c[i] = acc
+                w[i] = -acc
+            for j in range(nc):
+                inW[j] = False
+                for i in range(nz):
+                    acc = 0.0
+                    for jj in range(i if diag else 0, i + 1 if diag else nz):
+                        acc += A[bi, j, jj] * Lt[li, jj, i]
+                    G[j, i] = acc
+            k = 0
+            it = 0
+            cold = True
+            if warm:
+                # warm start: the previous active set, accepted only if it satisfies the KKT conditions
+                # (independent rows, multipliers >= 0, every other row feasible to feas_tol);
+                # otherwise the cold start below. Accepted or not, the refinement below finishes.
+                for j in range(nc):
+                    if ws[bi, j] != 0 and math.isfinite(b[bi, j]) and k < nz:
+                        Wi[k] = j
+                        k += 1
+                if k > 0:
+                    for qj in range(k):
+                        qrow = Wi[qj]
+                        for qi in range(nz):
+                            d[qi] = G[qrow, qi]
+                        for ql in range(qj):
+                            R[ql, qj] = 0.0
+                        for _q in range(2):
+                            for ql in range(qj):
+                                qh = 0.0
+                                for qi in range(nz):
+                                    qh += Q[qi, ql] * d[qi]
+                                R[ql, qj] += qh
+                                for qi in range(nz):
+                                    d[qi] -= qh * Q[qi, ql]
+                        qdn = 0.0
+                        for qi in range(nz):
+                            qdn += d[qi] * d[qi]
+                        qdn = math.sqrt(qdn)
+                        R[qj, qj] = qdn
+                        for qi in range(nz):
+                            Q[qi, qj] = d[qi] / qdn
+                    ok = True
+                    for jj in range(k):
+                        gn = 0.0
+                        for i in range(nz):
+                            gn += G[Wi[jj], i] * G[Wi[jj], i]
+                        if not R[jj, jj] > eps_dep * math.sqrt(gn):
+                            ok = False
+                    if ok:
+                        for jj in range(k):
+                            acc = b[bi, Wi[jj]]
+                            for ll in range(jj):
+                                acc -= R[ll, jj] * s[ll]
+                            s[jj] = acc / R[jj, jj]
+                        for jj in range(k):
+                            acc = 0.0
+                            for i in range(nz):
+                                acc += Q[i, jj] * c[i]
+                            v[jj] = acc + s[jj]
+                        for jj in range(k - 1, -1, -1):
+                            acc = v[jj]
+                            for ll in range(jj + 1, k):
+                                acc -= R[jj, ll] * r[ll]
+                            r[jj] = acc / R[jj, jj]
+                        for jj in range(k):
+                            yW[jj] = -r[jj]
+                            if not yW[jj] >= 0.0:
+                                ok = False
+                    if ok:
+                        for i in range(nz):
+                            acc = -c[i]
+                            for jj in range(k):
+                                acc += Q[i, jj] * v[jj]
+                            w[i] = acc
+                        for jj in range(k):
+                            inW[Wi[jj]] = True
+                        for j in range(nc):
+                            if inW[j] or not math.isfinite(b[bi, j]):
+                                continue
+                            gw = 0.0
+                            ga = 0.0
+                            for i in range(nz):
+                                t_ = G[j, i] * w[i]
+                                gw += t_
+                                ga += abs(t_)
+                            if gw - b[bi, j] > feas_tol * (1.0 + max(abs(b[bi, j]), ga)):
+                                ok = False
+                                break
+                    cold = not ok
+                    if cold:
+                        for j in range(nc):
+                            inW[j] = False
+                        for i in range(nz):
+                            w[i] = -c[i]
+                        k = 0
+            while cold:
+                # the most violated inactive row (violation scaled as in the independent check)
+                best = feas_tol
+                p = -1
+                for j in range(nc):
+                    if inW[j] or not math.isfinite(b[bi, j]):
+                        continue
+                    gw = 0.0
+                    ga = 0.0
+                    for i in range(nz):
+                        t_ = G[j, i] * w[i]
+                        gw += t_
+                        ga += abs(t_)
+                    viol = gw - b[bi, j]
+                    if viol > 0.0:
+                        sc = viol / (1.0 + max(abs(b[bi, j]), ga))
+                        if sc > best:
+                            best = sc
+                            p = j
+                if p < 0:
+                    break
+                yp = 0.0
+                gn2 = 0.0
+                for i in range(nz):
+                    gn2 += G[p, i] * G[p, i]
+                while True:
+                    it += 1
+                    if it > max_iter:
+                        st = 2
+                        break
+                    # v = Q' g_p, d = (I - Q Q') g_p (twice), r = R^-1 v
+                    for i in range(nz):
+                        d[i] = G[p, i]
+                    for jj in range(k):
+                        v[jj] = 0.0
+                    for _ in range(2):
+                        for jj in range(k):
+                            h = 0.0
+                            for i in range(nz):
+                                h += Q[i, jj] * d[i]
+                            v[jj] += h
+                            for i in range(nz):
+                                d[i] -= h * Q[i, jj]
+                    for jj in range(k - 1, -1, -1):
+                        acc = v[jj]
+                        for ll in range(jj + 1, k):
+                            acc -= R[jj, ll] * r[ll]
+                        r[jj] = acc / R[jj, jj]
+                    dn2 = 0.0
+                    for i in range(nz):
+                        dn2 += d[i] * d[i]
+                    t2 = math.inf
+                    if dn2 > eps_dep * eps_dep * gn2 and gn2 > 0.0:
+                        num = -b[bi, p]
+                        den = 0.0
+                        for i in range(nz):
+                            num += G[p, i] * w[i]
+                            den += G[p, i] * d[i]
+                        t2 = max(num, 0.0) / den
+                    t1 = math.inf
+                    drop = -1
+                    for jj in range(k):
+                        if r[jj] > 0.0:
+                            ratio = yW[jj] / r[jj]
+                            if ratio < t1:
+                                t1 = ratio
+                                drop = jj
+                    if t1 == math.inf and t2 == math.inf:
+                        st = 1
+                        break
+                    full = t2 <= t1
+                    t = t2 if full else t1
+                    if t2 != math.inf:
+                        for i in range(nz):
+                            w[i] -= t * d[i]
+                    for jj in range(k):
+                        yW[jj] -= t * r[jj]
+                        if yW[jj] < 0.0:
+                            yW[jj] = 0.0
+                    yp += t
+                    if full:
+                        dn = math.sqrt(dn2)
+                        for i in range(nz):
+                            Q[i, k] = d[i] / dn
+                        for jj in range(k):
+                            R[jj, k] = v[jj]
+                        R[k, k] = dn
+                        Wi[k] = p
+                        yW[k] = yp
+                        inW[p] = True
+                        k += 1
+                        break
+                    # partial step: row Wi[drop] leaves the active set
+                    inW[Wi[drop]] = False
+                    for jj in range(drop, k - 1):
+                        Wi[jj] = Wi[jj + 1]
+                        yW[jj] = yW[jj + 1]
+                    k -= 1
+                    for qj in range(k):
+                        qrow = Wi[qj]
+                        for qi in range(nz):
+                            d[qi] = G[qrow, qi]
+                        for ql in range(qj):
+                            R[ql, qj] = 0.0
+                        for _q in range(2):
+                            for ql in range(qj):
+                                qh = 0.0
+                                for qi in range(nz):
+                                    qh += Q[qi, ql] * d[qi]
+                                R[ql, qj] += qh
+                                for qi in range(nz):
+                                    d[qi] -= qh * Q[qi, ql]
+                        qdn = 0.0
+                        for qi in range(nz):
+                            qdn += d[qi] * d[qi]
+                        qdn = math.sqrt(qdn)
+                        R[qj, qj] = qdn
+                        for qi in range(nz):
+                            Q[qi, qj] = d[qi] / qdn
+                if st != 0:
+                    break
+            if st != 0:
+                break
+            for i in range(nz):
+                acc = 0.0
+                for jj in range(i if diag else 0, i + 1 if diag else nz):
+                    acc += Lt[li, i, jj] * w[jj]
+                z[bi, i] = acc
+            # Iterative refinement on the final active set with residuals of the original data:
+            # e = L^-1 r_d, r_d = -(H z + q + A_W' y_W), r_p = b_W - A_W z; with G_W' = Q R,
+            # s = R^-T r_p, t = Q'e: dy = R^-1 (t - s), dw = e - Q (t - s), z += L^-T dw.
+            # It makes each component accurate to rounding, also when rows of very different
+            # scale are active (the ACC's delta1 ~ 1e7 next to u at its bound).
+            for _ in range(refine):
+                if k == 0:
+                    break
+                for i in range(nz):
+                    acc = q[bi, i]
+                    for jj in range(i if diag else 0, i + 1 if diag else nz):
+                        acc += H[li, i, jj] * z[bi, jj]
+                    for jj in range(k):
+                        acc += A[bi, Wi[jj], i] * yW[jj]
+                    d[i] = -acc
+                for i in range(nz):
+                    acc = 0.0
+                    for jj in range(i if diag else 0, i + 1 if diag else nz):
+                        acc += Lt[li, jj, i] * d[jj]
+                    c[i] = acc
+                for jj in range(k):
+                    acc = b[bi, Wi[jj]]
+                    for i in range(nz):
+                        acc -= A[bi, Wi[jj], i] * z[bi, i]
+                    v[jj] = acc
+                for jj in range(k):
+                    acc = v[jj]
+                    for ll in range(jj):
+                        acc -= R[ll, jj] * s[ll]
+                    s[jj] = acc / R[jj, jj]
+                for jj in range(k):
+                    acc = 0.0
+                    for i in range(nz):
+                        acc += Q[i, jj] * c[i]
+                    v[jj] = acc - s[jj]
+                for jj in range(k - 1, -1, -1):
+                    acc = v[jj]
+                    for ll in range(jj + 1, k):
+                        acc -= R[jj, ll] * r[ll]
+                    r[jj] = acc / R[jj, jj]
+                for i in range(nz):
+                    w[i] = c[i]
+                for jj in range(k):
+                    h = v[jj]
+                    for i in range(nz):
+                        w[i] -= Q[i, jj] * h
+                for i in range(nz):
+                    acc = 0.0
+                    for jj in range(i if diag else 0, i + 1 if diag else nz):
+                        acc += Lt[li, i, jj] * w[jj]
+                    z[bi, i] += acc
+                for jj in range(k):
+                    yW[jj] = max(yW[jj] + r[jj], 0.0)
+            for j in range(nc):
+                y[bi, j] = 0.0
+                ws[bi, j] = 0
+            for jj in range(k):
+                y[bi, Wi[jj]] = yW[jj]
+                ws[bi, Wi[jj]] = 1
         status[bi] = st
-        iters[bi] = itn
+        iters[bi] = it
 
 
 @njit(cache=True, nogil=True)
@@ -594,6 +555,188 @@ def _check_range(
         out[bi, 5] = r_g / g_scale
         out[bi, 6] = neg
         passed[bi] = r_p_rel <= tp and r_d / d_scale <= td and r_g / g_scale <= tg and neg / d_scale <= td
+
+
+@njit(cache=True, nogil=True)
+def _pmax(a: float, b: float) -> float:  # pragma: no cover - compiled
+    """``np.maximum`` on scalars (NaN propagates)."""
+    if a != a or b != b:
+        return math.nan
+    return a if a >= b else b
+
+
+@njit(cache=True, nogil=True)
+def _reduce_step(
+    k: int,
+    kT: int,
+    eps: float,
+    h_g: Any,
+    h_s: Any,
+    U: Any,
+    z: Any,
+    m: int,
+    found: Any,
+    alive: Any,
+    A_pos: Any,
+    b_pos: Any,
+    max_h_s: Any,
+    k_max_h_s: Any,
+    goal_k: Any,
+    h_g_T: Any,
+    use: Any,
+    max_abs_u: Any,
+    max_slack: Any,
+    n_fail: Any,
+) -> None:  # pragma: no cover - compiled
+    """One step of the streamed metrics, with the semantics of ``metrics.summarize`` (np.max, argmax)."""
+    B = h_g.shape[0]
+    ns = max_slack.shape[1]
+    npos = A_pos.shape[0]
+    mm = U.shape[1]
+    for bi in range(B):
+        if not alive[bi]:
+            continue
+        hs = h_s[bi]
+        if hs != hs:
+            max_h_s[bi] = math.nan
+        elif hs > max_h_s[bi]:
+            max_h_s[bi] = hs
+            k_max_h_s[bi] = k
+        if goal_k[bi] < 0 and h_g[bi] <= eps:
+            goal_k[bi] = k
+        if k == kT:
+            h_g_T[bi] = h_g[bi]
+        if npos > 0:
+            uu = -math.inf
+            for r in range(npos):
+                acc = 0.0
+                for j in range(mm):
+                    acc += U[bi, j] * A_pos[r, j]
+                uu = _pmax(uu, acc / b_pos[r])
+            use[bi] = _pmax(use[bi], uu)
+        au = -math.inf
+        for j in range(mm):
+            au = _pmax(au, abs(U[bi, j]))
+        max_abs_u[bi] = _pmax(max_abs_u[bi], au)
+        for j in range(ns):
+            max_slack[bi, j] = _pmax(max_slack[bi, j], z[bi, m + j])
+        if not found[bi]:
+            n_fail[bi] += 1
+
+
+# -- the fused fast path for the seed (ACC + PT-ZCBF) -------------------------------------
+# The same arithmetic as PTZCBF._build on batches (lie_derivatives' einsum over the
+# ACC's f, g and acc_spec's h_g, h_s, zero terms included so that signed zeros agree)
+# and as rk4_step over ACC.dynamics, compiled; simulate_batch checks it against the
+# generic path bit for bit on the first states and falls back to it otherwise.
+@njit(cache=True, nogil=True)
+def _acc_ptzcbf_build(
+    X: Any, t: float, mp: Any, sp: Any, q: Any, A: Any, b: Any, hg: Any, hs: Any
+) -> None:  # pragma: no cover - compiled
+    """``mp``: T, gamma1, gamma2, gain_cap, s_bar (NaN: none), u_hi, -u_lo; ``sp``: M, f0, f1, f2, a_L, v_d, tau_d."""
+    T, gamma1, gamma2, cap, s_bar, b0, b1 = mp[0], mp[1], mp[2], mp[3], mp[4], mp[5], mp[6]
+    M, f0, f1, f2, aL, v_d, tau_d = sp[0], sp[1], sp[2], sp[3], sp[4], sp[5], sp[6]
+    invM = 1.0 / M
+    coef = gamma1 * min(T / (T - t), cap) if t < T else gamma2
+    has_sbar = s_bar == s_bar
+    for i in range(X.shape[0]):
+        vf = X[i, 0]
+        vl = X[i, 1]
+        D = X[i, 2]
+        fx0 = -(f0 + f1 * vf + f2 * vf * vf) / M
+        fx2 = vl - vf
+        e = vf - v_d
+        h_g = e * e
+        dg0 = 2.0 * (vf - v_d)
+        lf_g = dg0 * fx0 + 0.0 * aL + 0.0 * fx2
+        lg_g = dg0 * invM + 0.0 * 0.0 + 0.0 * 0.0
+        h_s = tau_d * vf - D
+        lf_s = tau_d * fx0 + 0.0 * aL + -1.0 * fx2
+        lg_s = tau_d * invM + 0.0 * 0.0 + -1.0 * 0.0
+        hg[i] = h_g
+        hs[i] = h_s
+        for j in range(3):
+            q[i, j] = 0.0
+        A[i, 0, 0] = 1.0
+        A[i, 0, 1] = 0.0
+        A[i, 0, 2] = 0.0
+        A[i, 1, 0] = -1.0
+        A[i, 1, 1] = 0.0
+        A[i, 1, 2] = 0.0
+        A[i, 2, 0] = lg_g
+        A[i, 2, 1] = -1.0
+        A[i, 2, 2] = 0.0
+        A[i, 3, 0] = lg_s
+        A[i, 3, 1] = 0.0
+        A[i, 3, 2] = h_s
+        b[i, 0] = b0
+        b[i, 1] = b1
+        b[i, 2] = math.inf if (has_sbar and h_s > s_bar) else -lf_g - coef * h_g
+        b[i, 3] = -lf_s
+
+
+@njit(cache=True, nogil=True)
+def _acc_rk4(X: Any, U: Any, dt: float, sp: Any, out: Any) -> None:  # pragma: no cover - compiled
+    """``rk4_step`` over ``ACC.dynamics`` (``f + g u``) with the input held."""
+    M, f0, f1, f2, aL = sp[0], sp[1], sp[2], sp[3], sp[4]
+    invM = 1.0 / M
+    h2 = 0.5 * dt
+    c6 = dt / 6.0
+    for i in range(X.shape[0]):
+        u = U[i, 0]
+        gu0 = invM * u
+        gu1 = 0.0 * u
+        x0 = X[i, 0]
+        x1 = X[i, 1]
+        x2 = X[i, 2]  # D does not enter the ACC's dynamics
+        a0 = -(f0 + f1 * x0 + f2 * x0 * x0) / M + gu0
+        a1 = aL + gu1
+        a2 = (x1 - x0) + gu1
+        y0 = x0 + h2 * a0
+        y1 = x1 + h2 * a1
+        b0_ = -(f0 + f1 * y0 + f2 * y0 * y0) / M + gu0
+        b1_ = aL + gu1
+        b2_ = (y1 - y0) + gu1
+        y0 = x0 + h2 * b0_
+        y1 = x1 + h2 * b1_
+        c0 = -(f0 + f1 * y0 + f2 * y0 * y0) / M + gu0
+        c1 = aL + gu1
+        c2 = (y1 - y0) + gu1
+        y0 = x0 + dt * c0
+        y1 = x1 + dt * c1
+        d0 = -(f0 + f1 * y0 + f2 * y0 * y0) / M + gu0
+        d1 = aL + gu1
+        d2 = (y1 - y0) + gu1
+        out[i, 0] = x0 + c6 * (a0 + 2.0 * b0_ + 2.0 * c0 + d0)
+        out[i, 1] = x1 + c6 * (a1 + 2.0 * b1_ + 2.0 * c1 + d1)
+        out[i, 2] = x2 + c6 * (a2 + 2.0 * b2_ + 2.0 * c2 + d2)
+
+
+def _fused_params(system: ControlAffineSystem, method: Method, disturbance: Any) -> tuple[Any, Any] | str:
+    """``(mp, sp)`` for the fused ACC/PT-ZCBF kernels, or why they do not apply."""
+    from ptzcbf_bench.methods.pt_zcbf import PTZCBF
+    from ptzcbf_bench.systems.acc import ACC
+
+    if disturbance is not None:
+        return "a disturbance is given"
+    if type(method) is not PTZCBF or type(system) is not ACC or type(method.system) is not ACC:
+        return "not the ACC with the PT-ZCBF method"
+    if method.system.params != system.params or method.params["delta2_nonneg"]:
+        return "model mismatch or delta2_nonneg"
+    spec = method.spec
+    ex = spec.extras
+    inp = spec.inputs
+    if "v_d" not in ex or "tau_d" not in ex or inp.lower is None or inp.upper is None or inp.m != 1:
+        return "not the seed's spec"
+    p = method.params
+    sb = p["s_bar"]
+    mp = np.array(
+        [spec.T, p["gamma1"], p["gamma2"], p["gain_cap"], np.nan if sb is None else sb, inp.b_u[0], inp.b_u[1]],
+        dtype=np.float64,
+    )
+    sp_ = system.params
+    sp = np.array([sp_["M"], sp_["f0"], sp_["f1"], sp_["f2"], sp_["a_L"], ex["v_d"], ex["tau_d"]], dtype=np.float64)
+    return mp, sp
 
 
 # -- results ---------------------------------------------------------------------------
@@ -867,15 +1010,27 @@ def solve_qp_batch(
         if Bn:
             ns = list(work(0, Bn))
     else:
-        bounds = [Bn * i // nt for i in range(nt + 1)]
-        futures = [_pool(nt).submit(work, bounds[i], bounds[i + 1]) for i in range(1, nt)]
-        first = work(bounds[0], bounds[1])
-        parts = [first, *(f.result() for f in futures)]
+        # chunks pulled from a shared counter, so a thread the OS does not schedule (other
+        # processes on the cores) delays at most its current chunk, not half the batch
+        n_chunks = max(nt, min(3 * nt, Bn // 1024))
+        bounds = [Bn * i // n_chunks for i in range(n_chunks + 1)]
+        counter = itertools.count()
+
+        def pull() -> list[tuple[int, int]]:
+            done = []
+            while (i := next(counter)) < n_chunks:
+                done.append(work(bounds[i], bounds[i + 1]))
+            return done
+
+        futures = [_pool(nt).submit(pull) for _ in range(nt - 1)]
+        parts = pull()
+        for f in futures:
+            parts.extend(f.result())
         # wall time split in the ratio of the threads' summed solve and check times
         total = max(1, sum(a + c for a, c in parts))
         wall = time.perf_counter_ns() - w0
         ns = [wall * sum(a for a, _ in parts) // total, wall * sum(c for _, c in parts) // total]
-    res = BatchResiduals(*(out[:, c] for c in range(7)), passed)
+    res = BatchResiduals(out[:, 0], out[:, 1], out[:, 2], out[:, 3], out[:, 4], out[:, 5], out[:, 6], passed)
     status = claimed.copy()
     status[(claimed == _OPTIMAL) & ~res.passed] = _INACCURATE
     return BatchSolution(z, y, status, claimed, iters, res, ns[0] * 1e-9, ns[1] * 1e-9)
@@ -942,6 +1097,43 @@ def _nearest_zero_input(method: Method) -> FloatArray:
     return np.zeros(m)
 
 
+def _fused_mismatch(
+    fused: tuple[Any, Any],
+    system: ControlAffineSystem,
+    method: Method,
+    X: FloatArray,
+    ts: FloatArray,
+    dt: float,
+    qps: QPBatch,
+) -> str:
+    """Compare the fused kernels with the generic path on ``X``: ``""`` if bit-identical."""
+    mp, sp = fused
+    B, n = X.shape
+    nz, nc = qps.q.shape[1], qps.b.shape[1]
+    T = method.spec.T
+    for t in (float(ts[0]), T - 0.5 * dt, T + 1.0):
+        ref = qps if t == float(ts[0]) else method.build_batch(X, t)
+        q, A, b = np.zeros((B, nz)), np.zeros((B, nc, nz)), np.zeros((B, nc))
+        hg, hs = np.zeros(B), np.zeros(B)
+        _acc_ptzcbf_build(X, t, mp, sp, q, A, b, hg, hs)
+        for name, got, want in (
+            ("q", q, ref.q),
+            ("A", A, ref.A),
+            ("b", b, ref.b),
+            ("h_g", hg, method.spec.goal.value(X)),
+            ("h_s", hs, method.spec.safe.value(X)),
+        ):
+            if not np.array_equal(np.signbit(got), np.signbit(want)) or not np.array_equal(got, want):
+                return f"{name} at t={t:g}"
+    U = np.linspace(-1.0, 1.0, B)[:, None] * float(method.spec.inputs.b_u[0])
+    want = rk4_step(lambda _t, xs: system.dynamics(xs, U), float(ts[0]), X, dt)
+    got = np.empty((B, n))
+    _acc_rk4(X, U, dt, sp, got)
+    if not np.array_equal(got, want):
+        return "rk4 step"
+    return ""
+
+
 def simulate_batch(
     system: ControlAffineSystem,
     method: Method,
@@ -959,6 +1151,7 @@ def simulate_batch(
     meta: Mapping[str, Any] | None = None,
     warm_start: bool = True,
     threads: int | None = None,
+    fast: bool | None = None,
 ) -> BatchResult:
     """Run ``method`` with the exact batched solver on ``B`` trajectories at once.
 
@@ -1000,6 +1193,13 @@ def simulate_batch(
         Try each member's previous active set first (see :func:`solve_qp_batch`).
     threads : int, optional
         Solver threads (see :func:`solve_qp_batch`).
+    fast : bool, optional
+        The fused path for the seed (the ACC with :class:`PTZCBF`, no disturbance): the
+        QPs and the RK4 step compiled instead of ``build_batch`` and ``rk4_step`` in
+        numpy. ``None`` (default): used when it applies and reproduces the generic path
+        bit for bit on the initial states (checked at three times and one RK4 step),
+        else the generic path; ``True``: required; ``False``: never.
+        ``meta["path"]`` says which ran.
 
     Returns
     -------
@@ -1039,7 +1239,8 @@ def simulate_batch(
     kT = round(spec.T / dt)
     A_u, b_u = spec.inputs.A_u, spec.inputs.b_u
     pos = b_u > 0
-    A_pos, b_pos = A_u[pos], b_u[pos]
+    A_pos = np.ascontiguousarray(A_u[pos], dtype=np.float64)
+    b_pos = np.ascontiguousarray(b_u[pos], dtype=np.float64)
 
     # first QPs: validate the method's output once
     qps = method.build_batch(X, float(ts[0]))
@@ -1053,6 +1254,35 @@ def simulate_batch(
     ):
         if np.shape(arr) != shape:
             raise ShapeError(f"{method.name}.build_batch {name}", np.shape(arr), f"expected shape {shape}")
+
+    # the fused path (seed ACC + PT-ZCBF): used only where it reproduces the generic path bit for bit
+    path = "generic"
+    fused: tuple[Any, Any] | None = None
+    if fast is not False:
+        got = _fused_params(system, method, disturbance)
+        if isinstance(got, str):
+            if fast:
+                raise InvalidArgument("fast", fast, f"the fused path does not apply: {got}")
+            path = f"generic ({got})"
+        else:
+            fused = got
+            why = _fused_mismatch(fused, system, method, X, ts, dt, qps)
+            if why:
+                if fast:
+                    raise InvalidArgument("fast", fast, f"the fused path differs from the generic one: {why}")
+                fused = None
+                path = f"generic (fused check failed: {why})"
+            else:
+                path = "fused-acc-pt_zcbf"
+    if fused is not None:
+        fq = np.zeros((B, nz))
+        fA = np.zeros((B, nc, nz))
+        fb = np.zeros((B, nc))
+        fhg = np.zeros(B)
+        fhs = np.zeros(B)
+        fX = np.empty((B, n))
+        _acc_ptzcbf_build(X, float(ts[0]), fused[0], fused[1], fq, fA, fb, fhg, fhs)
+        qps = QPBatch(qps.H, fq, fA, fb, qps.var_names, qps.row_names)
 
     # running reductions
     alive = np.ones(B, dtype=bool)
@@ -1096,7 +1326,10 @@ def simulate_batch(
         t = float(ts[k])
         tb0 = time.perf_counter_ns()
         if k > 0:
-            qps = method.build_batch(X, t)
+            if fused is not None:
+                _acc_ptzcbf_build(X, t, fused[0], fused[1], fq, fA, fb, fhg, fhs)
+            else:
+                qps = method.build_batch(X, t)
         tb1 = time.perf_counter_ns()
         sol = solve_qp_batch(qps.H, qps.q, qps.A, qps.b, tol=tol, validate=k == 0, threads=threads, active=active)
         timing["build_s"] += (tb1 - tb0) * 1e-9
@@ -1116,35 +1349,34 @@ def simulate_batch(
             U = np.where(found[:, None], sol.z[:, :m], u_last)
         u_last = U
         counts += np.bincount(sol.status[alive] if not all_alive else sol.status, minlength=len(STATUS_CODES))
-        if metrics or nk:
+        if fused is not None:
+            h_g, h_s = fhg, fhs
+        elif metrics or nk:
             h_g = spec.goal.value(X)
             h_s = spec.safe.value(X)
         if metrics:
-            slack = sol.z[:, m:]
-            u_use = (U @ A_pos.T / b_pos).max(axis=1) if A_pos.shape[0] else np.full(B, np.nan)
-            au = np.abs(U).max(axis=1)
-            if all_alive:
-                better = h_s > max_h_s
-                np.maximum(max_h_s, h_s, out=max_h_s)
-                k_max_h_s[better] = k
-                goal_k[(goal_k < 0) & (h_g <= eps)] = k
-                if k == kT:
-                    h_g_T[:] = h_g
-                np.maximum(use, u_use, out=use)
-                np.maximum(max_abs_u, au, out=max_abs_u)
-                np.maximum(max_slack, slack, out=max_slack)
-                n_fail += ~found
-            else:
-                better = alive & (h_s > max_h_s)
-                max_h_s[better] = h_s[better]
-                k_max_h_s[better] = k
-                goal_k[alive & (goal_k < 0) & (h_g <= eps)] = k
-                if k == kT:
-                    h_g_T[alive] = h_g[alive]
-                use[alive] = np.maximum(use[alive], u_use[alive])
-                max_abs_u[alive] = np.maximum(max_abs_u[alive], au[alive])
-                max_slack[alive] = np.maximum(max_slack[alive], slack[alive])
-                n_fail += ~found & alive
+            _reduce_step(
+                k,
+                kT,
+                eps,
+                np.ascontiguousarray(h_g, dtype=np.float64),
+                np.ascontiguousarray(h_s, dtype=np.float64),
+                U,
+                sol.z,
+                m,
+                found,
+                alive,
+                A_pos,
+                b_pos,
+                max_h_s,
+                k_max_h_s,
+                goal_k,
+                h_g_T,
+                use,
+                max_abs_u,
+                max_slack,
+                n_fail,
+            )
         if nk:
             KX[k] = X[kidx]
             KU[k] = U[kidx]
@@ -1161,13 +1393,17 @@ def simulate_batch(
         if k == K:
             break
         with np.errstate(over="ignore", invalid="ignore"):  # divergence is detected just below
-            X_next = rk4_step(rhs, t, X, dt)
+            if fused is not None:
+                _acc_rk4(X, U, dt, fused[1], fX)
+                X_next, fX = fX, X
+            else:
+                X_next = rk4_step(rhs, t, X, dt)
         bad = ~np.all(np.isfinite(X_next), axis=1)
         if bad.any():
             newly = bad & alive
-            for i in np.flatnonzero(newly):
-                last[i] = k
-                term_msg[int(i)] = f"non-finite state after step {k} (t={t:.6g})"
+            for j in np.flatnonzero(newly).tolist():
+                last[j] = k
+                term_msg[j] = f"non-finite state after step {k} (t={t:.6g})"
             alive &= ~bad
             all_alive = False
             X_next[bad] = X[bad]  # frozen: dead members keep a finite state and are masked out
@@ -1184,6 +1420,7 @@ def simulate_batch(
             "B": B,
             "integrator": "rk4-zoh",
             "solver": "batch_gi",
+            "path": path,
             "wall_s": wall,
             **timing,
             "status_counts": {STATUS_CODES[i].value: int(c) for i, c in enumerate(counts) if c},
@@ -1425,8 +1662,8 @@ def prepare_scenario_batch(
             scenario=scen.name,
             label=f"member {i}",
             params=p,
-            dt=float(p["dt"]),  # type: ignore[arg-type]
-            horizon=float(p["horizon"]),  # type: ignore[arg-type]
+            dt=float(p["dt"] or 0.0),
+            horizon=float(p["horizon"] or 0.0),
             **scen.factory(p),
         )
         for i, p in enumerate(plist)

@@ -70,6 +70,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="method(s) to run (repeatable; default: every registered method)",
     )
     p.add_argument("--solver", default="quadprog")
+    p.add_argument(
+        "--jobs",
+        type=int,
+        default=None,
+        help="processes for the (scenario, method) groups (default: the CPU count, at most 2)",
+    )
     p.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--dt", type=float, default=None)
     p.add_argument("--horizon", type=float, default=None)
@@ -269,7 +275,13 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def _cmd_reproduce(args: argparse.Namespace, argv: list[str]) -> int:
+    import os
+
     from ptzcbf_bench.reproduce import reproduce
+
+    if args.jobs is not None and args.jobs < 1:
+        raise InvalidArgument("--jobs", args.jobs, "expected a number of processes >= 1")
+    jobs = args.jobs if args.jobs is not None else max(1, min(2, os.cpu_count() or 1))
 
     with _progress("reproduce seed study") as (prog, task):
         table = reproduce(
@@ -280,6 +292,7 @@ def _cmd_reproduce(args: argparse.Namespace, argv: list[str]) -> int:
             progress=lambda n: prog.advance(task, n),
             on_total=lambda n: prog.update(task, total=n),
             command="ptzcbf-bench " + shlex.join(argv),
+            jobs=jobs,
         )
     cols = [
         c

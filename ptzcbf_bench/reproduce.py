@@ -83,6 +83,7 @@ def reproduce(
     reg: Registry | None = None,
     command: str = "",
     report: bool = True,
+    jobs: int = 1,
 ) -> pd.DataFrame:
     """Run every case of ``scenarios`` with each method and write figures and tables under ``out``.
 
@@ -93,7 +94,8 @@ def reproduce(
     Writes ``OUT/summary.csv``, ``OUT/summary.md``, ``OUT/manifest.json`` and, per
     scenario and method, ``OUT/<scenario>/<method>/trajectories.parquet`` and the
     PNG figures ``figN_<what>.png``; then, with ``report``, the HTML report
-    ``OUT/report.html`` of all that. Every file is written atomically.
+    ``OUT/report.html`` of all that. Every file is written atomically. ``jobs > 1``
+    runs the (scenario, method) groups in that many processes; results are identical.
 
     Returns
     -------
@@ -121,27 +123,40 @@ def reproduce(
     if on_total is not None:
         on_total(sum(n_steps(c.dt, c.horizon) * len(runnable) for _, cases, runnable in plan for c in cases))
     root = ensure_dir(out)
-    rows: list[dict[str, Any]] = []
     started = time.perf_counter()
     info: dict[str, dict[str, Any]] = {}
-    for sc_name, cases, runnable in plan:
+    groups = [(sc_name, method) for sc_name, _cases, runnable in plan for method in runnable]
+    for sc_name, cases, _runnable in plan:
         info[sc_name] = _scenario_info(reg.scenario(sc_name), cases)
-        for method in runnable:
-            trajs: list[Trajectory] = []
-            controller = None
-            for case in cases:
-                controller = make_controller(case, method, solver)
-                trajs.append(run_case(case, method, solver, controller=controller, progress=progress))
-                rows.append(case_summary(trajs[-1], case))
-            folder = ensure_dir(root / sc_name / method)
-            frames = []
-            for case, traj in zip(cases, trajs, strict=True):
-                df = traj.to_frame()
-                df.insert(0, "case", case.label)
-                frames.append(df)
-            write_table(pd.concat(frames, ignore_index=True), folder / "trajectories.parquet")
-            _figures(sc_name, method, solver, cases, trajs, folder)
-            info[sc_name]["methods"][method] = _run_info(trajs[0])
+    jobs = max(1, min(jobs or 1, len(groups)))
+    results: dict[tuple[str, str], tuple[list[dict[str, Any]], dict[str, Any]]] = {}
+    if jobs == 1:
+        cases_of = {sc_name: cases for sc_name, cases, _ in plan}
+        for sc_name, method in groups:
+            results[(sc_name, method)] = _run_group(sc_name, method, solver, cases_of[sc_name], root, progress)
+    else:
+        # Each (scenario, method) group runs in its own process; cases hold closures, so a
+        # worker rebuilds them from the registry by scenario name and overrides.
+        import concurrent.futures
+        import multiprocessing
+
+        steps = {sc: sum(n_steps(c.dt, c.horizon) for c in cases) for sc, cases, _ in plan}
+        ctx = multiprocessing.get_context("fork") if "fork" in multiprocessing.get_all_start_methods() else None
+        with concurrent.futures.ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as pool:
+            futures = {
+                pool.submit(_run_group_by_name, sc_name, method, solver, overrides, root): (sc_name, method)
+                for sc_name, method in groups
+            }
+            for fut in concurrent.futures.as_completed(futures):
+                key = futures[fut]
+                results[key] = fut.result()
+                if progress is not None:
+                    progress(steps[key[0]])
+    rows: list[dict[str, Any]] = []
+    for key in groups:  # plan order, whatever order the workers finished in
+        group_rows, run_info = results[key]
+        rows.extend(group_rows)
+        info[key[0]]["methods"][key[1]] = run_info
     table = pd.DataFrame(rows)
     write_table(table, root / "summary.csv")
     atomic_write(root / "summary.md", lambda p: p.write_text(_markdown(table), encoding="utf-8"))
@@ -167,6 +182,40 @@ def reproduce(
 
         build_report(root, root / "report.html")
     return table
+
+
+def _run_group(
+    sc_name: str,
+    method: str,
+    solver: str,
+    cases: list[Case],
+    root: Path,
+    progress: Callable[[int], None] | None = None,
+) -> tuple[list[dict[str, Any]], dict[str, Any]]:
+    """Run one method on every case of one scenario; write its trajectories and figures."""
+    trajs: list[Trajectory] = []
+    rows = []
+    for case in cases:
+        controller = make_controller(case, method, solver)
+        trajs.append(run_case(case, method, solver, controller=controller, progress=progress))
+        rows.append(case_summary(trajs[-1], case))
+    folder = ensure_dir(root / sc_name / method)
+    frames = []
+    for case, traj in zip(cases, trajs, strict=True):
+        df = traj.to_frame()
+        df.insert(0, "case", case.label)
+        frames.append(df)
+    write_table(pd.concat(frames, ignore_index=True), folder / "trajectories.parquet")
+    _figures(sc_name, method, solver, cases, trajs, folder)
+    return rows, _run_info(trajs[0])
+
+
+def _run_group_by_name(
+    sc_name: str, method: str, solver: str, overrides: dict[str, Any] | None, root: Path
+) -> tuple[list[dict[str, Any]], dict[str, Any]]:
+    """:func:`_run_group` in a worker process (cases rebuilt there)."""
+    cases = registry().scenario(sc_name).cases(overrides)
+    return _run_group(sc_name, method, solver, cases, root)
 
 
 def _scenario_info(sc: Scenario, cases: list[Case]) -> dict[str, Any]:

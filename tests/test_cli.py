@@ -146,3 +146,76 @@ def test_reproduce_writes_figures_and_summary(tmp_path, capsys):
         assert [f[:4] for f in figs] == [f"fig{n}" for n in nums]
         assert all((out / sc / "pt_zcbf" / f).stat().st_size > 5000 for f in figs)
     assert manifest["command"].startswith("ptzcbf-bench reproduce")
+
+
+def test_simulate_accepts_a_scenario_file_and_method_params(tmp_path):
+    root = Path(__file__).resolve().parents[1]
+    out = tmp_path / "ames.csv"
+    rc = main(
+        [
+            "simulate",
+            "--scenario",
+            str(root / "benchmarks/scenarios/acc_ames.toml"),
+            "--method",
+            "clf_cbf",
+            "--solver",
+            "daqp",
+            "--horizon",
+            "2",
+            "--out",
+            str(out),
+        ]
+    )
+    assert rc == 0
+    df = pd.read_csv(out)
+    assert list(df.columns[:4]) == ["t", "p", "v", "z"] and len(df) == 101
+    out2 = tmp_path / "f1.csv"
+    rc = main(
+        [
+            "simulate",
+            "--scenario",
+            "fig1_single_integrator",
+            "--method",
+            "segmented",
+            "--method-param",
+            "base=clf_cbf",
+            "--horizon",
+            "1",
+            "--out",
+            str(out2),
+        ]
+    )
+    assert rc == 0 and len(pd.read_csv(out2)) > 1
+
+
+def test_simulate_method_param_errors(tmp_path, capsys):
+    base = [
+        "simulate",
+        "--scenario",
+        "acc_seed_4_2",
+        "--set",
+        "v_f0=30",
+        "--horizon",
+        "1",
+        "--out",
+        str(tmp_path / "a.csv"),
+    ]
+    assert main([*base, "--method-param", "gama1=3"]) == 2
+    assert "gama1=3.0: unknown parameter of method 'pt_zcbf'" in capsys.readouterr().err
+    assert main([*base, "--method-param", "oops"]) == 2
+    assert "--method-param='oops': expected KEY=VALUE" in capsys.readouterr().err
+    assert not list(tmp_path.iterdir())
+
+
+def test_reproduce_in_processes_matches_serial(tmp_path):
+    from ptzcbf_bench.reproduce import reproduce
+
+    kw = dict(methods=["pt_zcbf", "clf_cbf"], scenarios=["acc_seed_4_3"], overrides={"horizon": 2.0}, report=False)
+    serial = reproduce(tmp_path / "serial", jobs=1, **kw)
+    parallel = reproduce(tmp_path / "parallel", jobs=2, **kw)
+    timing = [c for c in serial.columns if "time_median" in c]
+    pd.testing.assert_frame_equal(serial.drop(columns=timing), parallel.drop(columns=timing))
+    a = pd.read_parquet(tmp_path / "serial/acc_seed_4_3/clf_cbf/trajectories.parquet")
+    b = pd.read_parquet(tmp_path / "parallel/acc_seed_4_3/clf_cbf/trajectories.parquet")
+    cols = [c for c in a.columns if not c.endswith("time_s")]
+    pd.testing.assert_frame_equal(a[cols], b[cols])

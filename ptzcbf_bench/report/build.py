@@ -137,9 +137,9 @@ def _setup(res: Results) -> dict[str, Any]:
         ("scenarios", ", ".join(res.scenarios) or "none"),
     ]
     versions = as_dict(m.get("versions"))
-    n_cases = len(res.summary)
+    n_cases, ran = len(res.summary), res.summary["method"].nunique()
     glance = (
-        f"{len(res.methods)} method{'s' * (len(res.methods) != 1)} on {len(res.scenarios)} "
+        f"{ran} method{'s' * (ran != 1)} on {len(res.scenarios)} "
         f"scenario{'s' * (len(res.scenarios) != 1)}, {n_cases} closed-loop run{'s' * (n_cases != 1)}"
     )
     return {"rows": [(k, fmt(v)) for k, v in rows], "versions": _kv_rows(versions), "glance": glance}

@@ -72,8 +72,8 @@ class ACC(ControlAffineSystem):
 
     def f(self, x: FloatArray) -> FloatArray:
         if x.ndim == 1:  # the single-trajectory hot path: plain floats beat numpy at n = 3
-            vf = float(x[0])
-            return np.array([-(self._f0 + self._f1 * vf + self._f2 * vf * vf) / self._M, self._aL, float(x[1]) - vf])
+            v = float(x[0])
+            return np.array([-(self._f0 + self._f1 * v + self._f2 * v * v) / self._M, self._aL, float(x[1]) - v])
         out = np.empty(np.shape(x))
         vf = x[..., 0]
         out[..., 0] = -(self._f0 + self._f1 * vf + self._f2 * vf * vf) / self._M
@@ -92,7 +92,8 @@ class ACC(ControlAffineSystem):
         if x.ndim == 1:
             vf = float(x[0])
             fr = self._f0 + self._f1 * vf + self._f2 * vf * vf
-            return np.array([(float(u[0]) - fr) / self._M, self._aL, float(x[1]) - vf])
+            # the same rounding as f(x) + g(x) u, so the batch path can match bit for bit
+            return np.array([-fr / self._M + (1.0 / self._M) * float(u[0]), self._aL, float(x[1]) - vf])
         return super().dynamics(x, u)
 
 

@@ -22,22 +22,25 @@ from ptzcbf_bench.verify import CheckContext, Evaluation, Outcome, property_chec
 __all__ = ["best_safety_rate", "control_sharing", "describe_input"]
 
 
-def best_safety_rate(system: ControlAffineSystem, spec: Spec, x: FloatArray) -> tuple[float, FloatArray, float, FloatArray]:
+def best_safety_rate(
+    system: ControlAffineSystem, spec: Spec, x: FloatArray
+) -> tuple[float, FloatArray, float, FloatArray]:
     """``(r*, u*, L_f h_s, L_g h_s)``: the smallest ``dh_s/dt`` over ``u in U`` at ``x`` (n,).
 
     ``r* = -inf`` when ``U`` is unbounded along ``-L_g h_s``.
     """
-    _, lf, lg = lie_derivatives(system, spec.safe, np.asarray(x, dtype=np.float64))
-    lf, lg = float(lf), np.asarray(lg, dtype=np.float64).reshape(-1)
+    _, lf_arr, lg_arr = lie_derivatives(system, spec.safe, np.asarray(x, dtype=np.float64))
+    lf = float(lf_arr)
+    lg: FloatArray = np.asarray(lg_arr, dtype=np.float64).reshape(-1)
     U = spec.inputs
     if U.lower is not None and U.upper is not None:
-        u = np.where(lg > 0, U.lower, np.where(lg < 0, U.upper, np.clip(0.0, U.lower, U.upper)))
+        u: FloatArray = np.where(lg > 0, U.lower, np.where(lg < 0, U.upper, np.clip(0.0, U.lower, U.upper)))
         return lf + float(lg @ u), u, lf, lg
     from scipy.optimize import linprog
 
     res = linprog(lg, A_ub=U.A_u, b_ub=U.b_u, bounds=[(None, None)] * U.m, method="highs")
     if res.status == 3:
-        return -np.inf, np.full(U.m, np.nan), lf, lg
+        return -np.inf, np.full(U.m, np.nan), lf, lg  # U unbounded along -L_g h_s
     u = np.asarray(res.x, dtype=np.float64)
     return lf + float(lg @ u), u, lf, lg
 

@@ -9,6 +9,7 @@ for the ACC). A run with no judged sample says nothing. The first entry time int
 ``{h_g <= eps}`` is recorded.
 """
 
+# ruff: noqa: N999 - the module is named by its registry key, like every property
 from __future__ import annotations
 
 import numpy as np
@@ -83,7 +84,9 @@ def convergence_by_T(ctx: CheckContext, eps: float | None = None) -> Outcome:
     sv = stats["survey"]
     if found is None:
         if not stats["examples"]:
-            return Outcome("not_applicable", message="no run had a judged sample (every row on after T)", statistics=stats)
+            return Outcome(
+                "not_applicable", message="no run had a judged sample (every row on after T)", statistics=stats
+            )
         w = sv.get("worst") or stats["search"].get("worst")
         note = "" if w is None else f"largest h_g after T with every row on: {w['value']:.3g}"
         return Outcome("holds", note=note, statistics=stats)

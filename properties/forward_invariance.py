@@ -97,7 +97,11 @@ def forward_invariance(ctx: CheckContext, tol: float = 1e-6) -> Outcome:
     found, stats = check_runs(ctx, lambda o: _eval(ctx, o, tol))
     sv = stats["survey"]
     if found is None:
-        return Outcome("holds", note=f"max h_s over {stats['examples']} runs: {-(stats['worst_margin'] or 0) + tol:.4g}", statistics=stats)
+        return Outcome(
+            "holds",
+            note=f"max h_s over {stats['examples']} runs: {-(stats['worst_margin'] or 0) + tol:.4g}",
+            statistics=stats,
+        )
     note = f"{sv['failures']}/{sv['examples']} of the scenario's own cases leave S_s"
     if sv["worst"] is not None:
         note += f"; worst max h_s = {sv['worst']['value']:.4g} at {sv['worst']['parameters']}"

@@ -17,7 +17,15 @@ import numpy as np
 from ptzcbf_bench.method import Method
 from ptzcbf_bench.qp import QP
 from ptzcbf_bench.strategies import case_states
-from ptzcbf_bench.verify import CheckContext, Evaluation, Outcome, check_points, check_runs, input_violation, property_check
+from ptzcbf_bench.verify import (
+    CheckContext,
+    Evaluation,
+    Outcome,
+    check_points,
+    check_runs,
+    input_violation,
+    property_check,
+)
 
 __all__ = ["input_bounds", "missing_input_rows"]
 
@@ -89,7 +97,9 @@ def _cause(ctx: CheckContext, ev: Evaluation) -> str:
     )
 
 
-@property_check("input_bounds", claim="A_u u <= b_u + tol (1 + |b_u|) at every step and every QP answer", reference="(28b)")
+@property_check(
+    "input_bounds", claim="A_u u <= b_u + tol (1 + |b_u|) at every step and every QP answer", reference="(28b)"
+)
 def input_bounds(ctx: CheckContext, tol: float = 1e-7) -> Outcome:
     strat = case_states(ctx.scenario, where="anywhere", case_of=ctx.case, box=ctx.box)
     p_found, p_stats = check_points(ctx, strat, lambda e: _point(ctx, e, tol))

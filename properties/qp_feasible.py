@@ -43,8 +43,8 @@ CERT_TOL = 1e-9
 """Scaled row violation a certificate may have."""
 INFEASIBLE_TOL = 1e-7
 """LP optimum ``s*`` above which the QP counts as infeasible (HiGHS' own tolerance)."""
-HUGE = 1e8
-"""A certificate larger than ``HUGE (1 + |b|)`` marks a nearly infeasible QP."""
+HUGE = 1e6
+"""A QP whose smallest certificate has ``|z|_inf > HUGE (1 + |b|_inf)`` counts as nearly infeasible."""
 
 
 def _violation(qp: QP, z: FloatArray) -> float:
@@ -88,7 +88,8 @@ def lemma3_point(method: Method, qp: QP) -> FloatArray | None:
             z[:m] = np.where(lg > 0, U.lower, np.where(lg < 0, U.upper, u_bar))
         z[i2] = 0.0
     else:  # (34): the safety row with equality
-        z[i2] = (b_s - a_s[:m] @ u_bar) / coef2
+        with np.errstate(over="ignore"):  # a subnormal h_s: the certificate is then inf, and rejected
+            z[i2] = (b_s - a_s[:m] @ u_bar) / coef2
     if np.isfinite(b_g):  # (35)/(36): the stability row with equality
         if a_g[i1] == 0.0:
             return None
@@ -135,10 +136,36 @@ def certificate(method: Method, qp: QP) -> dict[str, Any]:
     return {**out, "status": "undecided", "by": "lp", "z": z}
 
 
+def min_norm_point(qp: QP) -> FloatArray | None:
+    """The feasible point of smallest ``|z|_inf`` (an LP), None if the LP fails."""
+    from scipy.optimize import linprog
+
+    act = np.flatnonzero(np.isfinite(qp.b))
+    nz = qp.n_vars
+    c = np.zeros(nz + 1)
+    c[-1] = 1.0
+    eye = np.eye(nz)
+    A_ub = np.vstack(
+        [
+            np.hstack([qp.A[act], np.zeros((act.size, 1))]),
+            np.hstack([eye, -np.ones((nz, 1))]),
+            np.hstack([-eye, -np.ones((nz, 1))]),
+        ]
+    )
+    b_ub = np.concatenate([qp.b[act], np.zeros(2 * nz)])
+    res = linprog(c, A_ub=A_ub, b_ub=b_ub, bounds=[(None, None)] * nz + [(0.0, None)], method="highs")
+    return None if res.status != 0 or res.x is None else np.asarray(res.x[:nz])
+
+
 def _huge(qp: QP, z: FloatArray) -> dict[str, Any]:
     b = qp.b[np.isfinite(qp.b)]
     lim = HUGE * (1.0 + float(np.abs(b).max(initial=0.0)))
-    return {"huge": bool(np.abs(z).max(initial=0.0) > lim), "z_norm": float(np.abs(z).max(initial=0.0))}
+    size = float(np.abs(z).max(initial=0.0))
+    if size > lim:  # the certificate at hand is large: is there a small one?
+        z_min = min_norm_point(qp)
+        if z_min is not None and _violation(qp, z_min) <= CERT_TOL:
+            size = min(size, float(np.abs(z_min).max(initial=0.0)))
+    return {"huge": bool(size > lim), "z_norm": size}
 
 
 def _judge(ctx: CheckContext, method: Method, x: FloatArray, t: float) -> dict[str, Any]:
@@ -164,6 +191,7 @@ def _judge(ctx: CheckContext, method: Method, x: FloatArray, t: float) -> dict[s
         kind = "ok"
     else:
         info["certificate_z"] = np.asarray(cert["z"]).tolist()
+        info["certificate_norm"] = cert.get("z_norm")
         kind = "near_infeasible" if cert.get("huge") else "solver"
     info["kind"] = kind
     return info
@@ -177,7 +205,10 @@ def _point_eval(ctx: CheckContext, example: Any) -> Evaluation | None:
         return None
     failed = info["kind"] != "ok"
     value = 1.0 if info["kind"] in ("solver", "near_infeasible") else float(info.get("lp_s_star", -1.0))
-    quantity = "solver failure on a certified-feasible QP" if info["kind"] == "solver" else "LP phase-1 s* (infeasibility)"
+    quantity = {
+        "solver": "solver failure on a certified-feasible QP",
+        "near_infeasible": "solver failure on a nearly infeasible QP",
+    }.get(info["kind"], "LP phase-1 s* (infeasibility)")
     return Evaluation(failed, quantity, value, 0.0, state=x, time=t, parameters=dict(overrides), details=info)
 
 
@@ -210,16 +241,18 @@ def _cause(ctx: CheckContext, ev: Evaluation) -> str:
     if kind == "solver":
         return (
             f"solver failure, not a method failure: {ctx.solver_name} returned {d['solver_status']} "
-            f"(claimed {d['solver_claimed']}, raw {d['solver_raw']!r}) on a QP certified feasible by {d['certified_by']}"
+            f"(claimed {d['solver_claimed']}, raw {d['solver_raw']!r}) "
+            f"on a QP certified feasible by {d['certified_by']}"
         )
     if kind == "near_infeasible":
         return (
-            f"the QP is feasible only with a huge certificate (|z| = {max(abs(v) for v in d['certificate_z']):.3g}, "
-            f"h_s = {d['h_s']:.3g}): {ctx.solver_name} returned {d['solver_status']}"
+            f"the QP is nearly infeasible: its smallest feasible point has |z| = {d['certificate_norm']:.3g} "
+            f"(h_s = {d['h_s']:.3g}); {ctx.solver_name} returned {d['solver_status']}"
         )
     case = ctx.case(ev.parameters if ev.kind == "state" else {k: v for k, v in ev.parameters.items() if k != "x0"})
     assert ev.state is not None
-    msg = f"the QP is infeasible (LP s* = {d.get('lp_s_star', float('nan')):.3g}; rows in conflict: {d.get('conflicting_rows', [])})"
+    s_star = d.get("lp_s_star", float("nan"))
+    msg = f"the QP is infeasible (LP s* = {s_star:.3g}; rows in conflict: {d.get('conflicting_rows', [])})"
     if abs(d.get("h_s", 1.0)) <= 1e-9:
         r, u, _, _ = best_safety_rate(case.system, case.spec, np.asarray(ev.state))
         msg += (
@@ -251,7 +284,11 @@ def qp_feasible(ctx: CheckContext) -> Outcome:
     elif runs.failures:
         found = runs.worst
     if found is None:
-        return Outcome("holds", note=f"certified and solved at {stats.examples} states; runs: {runs.examples}", statistics=statistics)
+        return Outcome(
+            "holds",
+            note=f"certified and solved at {stats.examples} states; runs: {runs.examples}",
+            statistics=statistics,
+        )
     note = (
         f"fails at {stats.failures}/{stats.examples} sampled states; "
         f"{runs.failures}/{runs.examples} runs had steps without an accepted solution"

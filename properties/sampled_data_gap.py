@@ -64,12 +64,15 @@ def _eval(ctx: CheckContext, overrides: dict[str, float], atol: float, rtol: flo
 def _verdict_note(ev: Evaluation, tol: float) -> str:
     d = ev.details
     seq = ", ".join(f"{m:+.4g} (dt={dt:g})" for m, dt in zip(d["max_h_s"], d["dts"]))
-    if d["max_h_s"][0] > tol and d["limit"] > tol:
+    coarse, finest, limit = d["max_h_s"][0], d["max_h_s"][-1], d["limit"]
+    if max(d["max_h_s"]) <= tol and limit <= tol:
+        what = "no safety violation at any dt"
+    elif coarse > tol and limit > tol and finest > tol:
         what = "the safety violation persists as dt -> 0: the method's own, not a sampling effect"
-    elif d["max_h_s"][0] > tol:
+    elif coarse > tol:
         what = "the safety violation vanishes as dt -> 0: a sampling (zero-order hold) effect"
     else:
-        what = "no safety violation at any dt"
+        what = "a violation appears only at finer dt: the scenario's dt hides it"
     return f"max h_s: {seq}; limit ~ {d['limit']:+.4g}: {what}"
 
 

@@ -42,11 +42,11 @@ def _bound(method: Method, delta1: float | None) -> float:
     return float(fn(delta1=delta1) if (takes and delta1 is not None) else fn())
 
 
-def _eval(ctx: CheckContext, overrides: dict[str, float], eps: float | None) -> Evaluation | None:
+def _eval(ctx: CheckContext, overrides: dict[str, float], eps: float | None, vacuous: list[str]) -> Evaluation | None:
     rec = ctx.run(overrides)
     spec = rec.case.spec
     e = float(spec.extras.get("goal_eps", 0.01)) if eps is None else float(eps)
-    judged = ~rec.rows_off.any(axis=1)
+    judged = np.asarray(~rec.rows_off.any(axis=1), dtype=bool)
     ts = settling_time(rec.traj.t, rec.h_g, judged, e)
     names = rec.method.var_names
     d1: float | None = None
@@ -56,6 +56,7 @@ def _eval(ctx: CheckContext, overrides: dict[str, float], eps: float | None) -> 
         d1 = float(np.max(col[np.isfinite(col)], initial=0.0))
     T_bar = _bound(rec.method, d1)
     if not math.isfinite(T_bar):
+        vacuous.append(f"T_bar = {T_bar} for the largest delta1 the run used ({d1})")
         return None
     k = int(np.searchsorted(rec.traj.t, min(ts, rec.traj.t[-1])))
     return rec.evaluation(
@@ -84,12 +85,16 @@ def _applies(ctx: CheckContext) -> str | None:
     applies=_applies,
 )
 def settling_bound(ctx: CheckContext, eps: float | None = None) -> Outcome:
-    found, stats = check_runs(ctx, lambda o: _eval(ctx, o, eps))
+    vacuous: list[str] = []
+    found, stats = check_runs(ctx, lambda o: _eval(ctx, o, eps, vacuous))
     if found is None:
         if not stats["examples"]:
-            return Outcome("not_applicable", message="the bound was not finite for any run", statistics=stats)
+            why = vacuous[0] if vacuous else ""
+            return Outcome("not_applicable", message=f"the bound is not finite for any run: {why}", statistics=stats)
         w: Any = stats["survey"].get("worst") or {}
-        return Outcome("holds", note=f"worst: settling {w.get('value')} s vs bound {w.get('threshold')}", statistics=stats)
+        return Outcome(
+            "holds", note=f"worst: settling {w.get('value')} s vs bound {w.get('threshold')}", statistics=stats
+        )
     d = found.details
     cause = (
         f"settled at {found.value:.4g} s, after the bound T_bar = {d['T_bar']:.4g} s "

@@ -53,7 +53,9 @@ def _run(ctx: CheckContext, overrides: dict[str, float], tol: float) -> Evaluati
         return None
     k = int(np.argmax(d1))
     bad = d1 > tol
-    sat = np.array([any(r.startswith("input") for r in tight_rows(rec.qps[j], rec.z[j])) for j in np.flatnonzero(bad)])
+    sat = np.array(
+        [any(r.startswith("input") for r in tight_rows(rec.qps[int(j)], rec.z[j])) for j in np.flatnonzero(bad)]
+    )
     return rec.evaluation(
         k,
         failed=bool(bad.any()),
@@ -98,14 +100,25 @@ def _applies(ctx: CheckContext) -> str | None:
 )
 def slack_sign(ctx: CheckContext, tol: float = 1e-6) -> Outcome:
     strat = case_states(ctx.scenario, where="safe", case_of=ctx.case, box=ctx.box)
-    p_found, p_stats = check_points(ctx, strat, lambda e: _point(ctx, e, tol))
+    seen: list[Evaluation | None] = []
+
+    def point(e: Any) -> Evaluation | None:
+        seen.append(_point(ctx, e, tol))
+        return seen[-1]
+
+    p_found, p_stats = check_points(ctx, strat, point)
+    surveyed = [ev for ev in seen[: p_stats["examples"] + p_stats["vacuous"]] if ev is not None and ev.failed]
+    saturated = sum(any(r.startswith("input") for r in ev.details["tight_rows"]) for ev in surveyed)
+    p_stats["failures_input_saturated"] = saturated
+    p_stats["failures_input_free"] = len(surveyed) - saturated
     r_found, r_stats = check_runs(ctx, lambda o: _run(ctx, o, tol))
     stats = {"points": p_stats, "runs": r_stats}
     sv = r_stats["survey"]
     w = sv.get("worst") or {}
     note = (
         f"delta1* > {tol:g} at {p_stats['failures']}/{p_stats['examples']} sampled states of S_s "
-        f"({p_stats['fraction_failed']:.0%}); {sv['failures']}/{sv['examples']} scenario runs have delta1* > 0, "
+        f"({p_stats['fraction_failed']:.0%}; input saturated at {saturated} of them); "
+        f"{sv['failures']}/{sv['examples']} scenario runs have delta1* > 0, "
         f"max {w.get('value', float('nan')):.4g} at t = {w.get('time')}"
     )
     found = p_found or r_found

@@ -69,7 +69,7 @@ def _eval(ctx: CheckContext, example: Any, jump_tol: float, lip: list[float]) ->
     target(D, label="pair distance")  # long pairs with large changes straddle switches
     a, b = 0.0, 1.0
     jump = 0.0
-    if D > jump_tol:
+    if jump_tol < D:
         while True:
             if (b - a) * rel_len < MIN_WIDTH:
                 jump = _dist(za, zb)
@@ -150,7 +150,10 @@ def solution_continuity(ctx: CheckContext, jump_tol: float | None = None) -> Out
     stats["lipschitz_max"] = max(finite, default=float("nan"))
     stats["lipschitz_median"] = float(np.median(finite)) if finite else float("nan")
     stats["jump_tol"] = tol
-    note = f"local Lipschitz estimate (relative z per relative x): median {stats['lipschitz_median']:.3g}, max {stats['lipschitz_max']:.3g}"
+    note = (
+        f"local Lipschitz estimate (relative z per relative x): median {stats['lipschitz_median']:.3g}, "
+        f"max {stats['lipschitz_max']:.3g}"
+    )
     if found is None:
         return Outcome("holds", note=note, statistics=stats)
     names = ctx.method().var_names

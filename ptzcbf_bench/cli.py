@@ -11,15 +11,22 @@ import shlex
 import sys
 from collections.abc import Iterator, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 from ptzcbf_bench.errors import InvalidArgument, PtzcbfError
 
 __all__ = ["build_parser", "main"]
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line usage errors (exit status 2), like every other error here."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="ptzcbf-bench", description="Verify and benchmark barrier-QP controllers (PT-ZCBF and friends)."
     )
     parser.add_argument("--debug", action="store_true", help="show tracebacks on errors")
@@ -70,6 +77,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="method(s) to run (repeatable; default: every registered method)",
     )
     p.add_argument("--solver", default="quadprog")
+    p.add_argument(
+        "--verify",
+        nargs="?",
+        const="ci",
+        default=None,
+        metavar="PROFILE",
+        help="also check every property (hypothesis profile ci|dev|thorough; default ci) for the report",
+    )
     p.add_argument(
         "--jobs",
         type=int,
@@ -233,8 +248,9 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.suffix.lower() not in (".csv", ".parquet"):
         raise InvalidArgument("--out", args.out, "expected a .csv or .parquet file name")
-    if out.parent and not out.parent.exists():
-        raise InvalidArgument("--out", args.out, f"folder {str(out.parent)!r} does not exist")
+    if out.parent and not out.parent.is_dir():
+        what = "is not a folder" if out.parent.exists() else "does not exist"
+        raise InvalidArgument("--out", args.out, f"{str(out.parent)!r} {what}")
     from ptzcbf_bench.scenario_toml import load_scenario
 
     reg = registry()
@@ -293,6 +309,7 @@ def _cmd_reproduce(args: argparse.Namespace, argv: list[str]) -> int:
             on_total=lambda n: prog.update(task, total=n),
             command="ptzcbf-bench " + shlex.join(argv),
             jobs=jobs,
+            verify_profile=args.verify,
         )
     cols = [
         c

@@ -7,6 +7,7 @@ Every argument is checked here (numbers too), so a bad one gives a one-line type
 from __future__ import annotations
 
 import argparse
+import math
 import shlex
 import sys
 from typing import Any
@@ -26,7 +27,8 @@ def register(subparsers: Any) -> None:
             "OUT/sweep.csv (one row per finished case) is rebuilt at the end. Comma lists give products."
         ),
     )
-    p.add_argument("--scenario", required=True, help="scenario name(s), comma-separated")
+    # --scenario and --out are checked in run() (argparse would print its usage: two lines)
+    p.add_argument("--scenario", default=None, help="scenario name(s) or TOML file(s), comma-separated (required)")
     p.add_argument("--method", default="pt_zcbf", help="method name(s), comma-separated")
     p.add_argument("--solver", default="quadprog", help="solver name(s), comma-separated")
     p.add_argument("--profile", default="default", help="solver profile(s): default | matched, comma-separated")
@@ -56,7 +58,7 @@ def register(subparsers: Any) -> None:
     p.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT", help="use a running Dask scheduler")
     p.add_argument("--connect-timeout", default="10", metavar="S", help="seconds to wait for --scheduler")
     p.add_argument("--force", action="store_true", help="recompute finished cases too")
-    p.add_argument("--out", required=True, help="results folder")
+    p.add_argument("--out", default=None, help="results folder (required)")
     p.set_defaults(run=run)
 
 
@@ -128,21 +130,23 @@ def run(args: argparse.Namespace) -> int:
     """Plan, run and summarise a sweep; 0 on success, 130 if interrupted (finished cases kept)."""
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
+    from ptzcbf_bench.controller import FAILURE_POLICIES
     from ptzcbf_bench.sweep import plan_sweep, run_sweep
 
+    for flag, value in (("--scenario", args.scenario), ("--out", args.out)):
+        if value is None or not str(value).strip():
+            raise InvalidArgument(flag, value, "required")
     fixed, grid = _parse_sets(args.sets)
     for flag, attr in (("--dt", "dt"), ("--horizon", "horizon")):
         value = _number(flag, getattr(args, attr))
         if value is not None:
-            if value <= 0 or value != value or value in (float("inf"),):
+            if not math.isfinite(value) or value <= 0:
                 raise InvalidArgument(flag, getattr(args, attr), "expected a finite number > 0 (seconds)")
             fixed[attr] = value
             grid.pop(attr, None)
     workers = _number("--workers", args.workers, integer=True)
     dask_local = _number("--dask-local", args.dask_local, integer=True)
     timeout = _number("--connect-timeout", args.connect_timeout)
-    from ptzcbf_bench.controller import FAILURE_POLICIES
-
     if args.on_failure not in FAILURE_POLICIES:
         raise InvalidArgument("--on-failure", args.on_failure, f"expected one of {FAILURE_POLICIES}")
     cases = plan_sweep(
@@ -183,7 +187,7 @@ def run(args: argparse.Namespace) -> int:
                 connect_timeout=timeout,
                 force=args.force,
                 progress=on_event,
-                command="ptzcbf-bench " + shlex.join(sys.argv[1:]),
+                command=shlex.join(sys.argv),  # this process's command line (for run.json)
             )
     except KeyboardInterrupt:
         finished = counts["done"] + counts["failed"] + counts["skipped"]

@@ -39,7 +39,9 @@ def register(subparsers: Any) -> None:
     p.add_argument("--profile", default="ci", help="Hypothesis profile: ci (default, deterministic) | dev | thorough")
     p.add_argument("--solver", default="quadprog")
     p.add_argument("--solver-profile", default="default", help="solver settings profile: default | matched")
-    p.add_argument("--seed", type=int, default=None, help="search seed (default: stable per method x scenario under ci)")
+    p.add_argument(
+        "--seed", type=int, default=None, help="search seed (default: stable per method x scenario under ci)"
+    )
     p.add_argument("--out", default="verdicts.json", help="output JSON file (default verdicts.json)")
     p.add_argument("--strict", action="store_true", help="exit 1 if any verdict is 'fails' or 'error'")
     p.set_defaults(run=run)

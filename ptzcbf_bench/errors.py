@@ -24,7 +24,8 @@ __all__ = [
 
 
 def _short(value: Any, limit: int = 120) -> str:
-    text = repr(value)
+    """``repr(value)`` on one line (an array's repr spans several), shortened to ``limit``."""
+    text = " ".join(repr(value).split())
     return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
@@ -51,6 +52,9 @@ class InvalidArgument(PtzcbfError, ValueError):
         self.reason = reason
         super().__init__(f"{name}={_short(value)}: {reason}")
 
+    def __reduce__(self) -> tuple[Any, ...]:  # picklable across processes and Dask workers
+        return (type(self), (self.name, self.value, self.reason))
+
 
 class ScenarioFileError(InvalidArgument):
     """A scenario file (TOML) is malformed: the message names the file, the key and what was expected.
@@ -68,6 +72,9 @@ class ScenarioFileError(InvalidArgument):
         self.file = str(file)
         self.key = key
         super().__init__(f"{self.file}: {key}", value, reason)
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        return (type(self), (self.file, self.key, self.value, self.reason))
 
 
 class ShapeError(InvalidArgument):
@@ -90,6 +97,9 @@ class UnknownNameError(PtzcbfError, LookupError):
 
     def __str__(self) -> str:  # LookupError would repr() the message otherwise
         return str(self.args[0])
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        return (type(self), (self.kind, self.name, self.available))
 
 
 class PluginError(PtzcbfError):

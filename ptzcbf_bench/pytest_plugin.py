@@ -103,7 +103,8 @@ def pytest_configure(config: pytest.Config) -> None:
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     wanted_cli = set(config.getoption("ptzcbf_property") or [])
-    keep, drop = [], []
+    keep: list[pytest.Item] = []
+    drop: list[pytest.Item] = []
     for item in items:
         case = _case_of(item)
         if case is None:
@@ -127,7 +128,11 @@ def pytest_sessionfinish(session: pytest.Session, exitstatus: int) -> None:
         from ptzcbf_bench.verify import verdict_meta
 
         profile = str(getattr(settings, "_current_profile", None) or "default")
-        meta = verdict_meta(profile=profile, settings=settings.default, command="pytest " + " ".join(session.config.invocation_params.args))
+        meta = verdict_meta(
+            profile=profile,
+            settings=settings.default,
+            command="pytest " + " ".join(session.config.invocation_params.args),
+        )
         write_verdicts(path, _RECORDED, meta)
     _CONTEXTS.clear()
 
@@ -189,14 +194,19 @@ class PropertyCase:
         return f"{_name(self.method)}-{_name(self.scenario)}-{self.key}"
 
     def context(self, settings: Any = None, seed: int | None = None) -> CheckContext:
-        from ptzcbf_bench.verify import CheckContext
-
         from hypothesis import settings as hyp_settings
 
+        from ptzcbf_bench.verify import CheckContext
+
         s = settings if settings is not None else hyp_settings.default
-        ck = (id(self.method) if not isinstance(self.method, str) else self.method,
-              id(self.scenario) if not isinstance(self.scenario, str) else self.scenario,
-              self.solver, id(self.reg), repr(s), seed)
+        ck = (
+            id(self.method) if not isinstance(self.method, str) else self.method,
+            id(self.scenario) if not isinstance(self.scenario, str) else self.scenario,
+            self.solver,
+            id(self.reg),
+            repr(s),
+            seed,
+        )
         if ck not in _CONTEXTS:
             profile = getattr(hyp_settings, "_current_profile", None)
             _CONTEXTS[ck] = CheckContext(
@@ -331,15 +341,19 @@ def assert_reproducible(case: PropertyCase, v: Verdict, *, fresh: bool = False) 
         from ptzcbf_bench.verify import CheckContext
 
         ctx = case.context()
-        new = CheckContext(case.method, case.scenario, solver=case.solver, settings=ctx.settings, seed=v.seed, reg=case.reg)
+        new = CheckContext(
+            case.method, case.scenario, solver=case.solver, settings=ctx.settings, seed=v.seed, reg=case.reg
+        )
         again = (case.reg or registry()).get("properties", case.key)(case.method, case.scenario, context=new)
     else:
         again = case.verdict(record=False)
     assert again.seed == v.seed
     assert again.verdict == v.verdict, f"{v.verdict} then {again.verdict}"
     if v.counterexample is not None:
-        a = v.counterexample.to_dict()
-        b = again.counterexample.to_dict() if again.counterexample is not None else None
+        from ptzcbf_bench.verdict import to_jsonable
+
+        a = to_jsonable(v.counterexample.to_dict())  # NaN as "NaN": equal to itself
+        b = to_jsonable(again.counterexample.to_dict()) if again.counterexample is not None else None
         assert a == b, f"counterexample changed:\n{a}\n{b}"
 
 

@@ -17,7 +17,6 @@ import pandas as pd
 
 from ptzcbf_bench.io import atomic_write, ensure_dir, write_table
 from ptzcbf_bench.metrics import first_time, summarize, value_at
-from ptzcbf_bench.plotting import sweep_figure
 from ptzcbf_bench.registry import Registry, registry
 from ptzcbf_bench.run import make_controller, run_case
 from ptzcbf_bench.scenario import Case, Scenario
@@ -84,6 +83,7 @@ def reproduce(
     command: str = "",
     report: bool = True,
     jobs: int = 1,
+    verify_profile: str | None = None,
 ) -> pd.DataFrame:
     """Run every case of ``scenarios`` with each method and write figures and tables under ``out``.
 
@@ -96,6 +96,8 @@ def reproduce(
     PNG figures ``figN_<what>.png``; then, with ``report``, the HTML report
     ``OUT/report.html`` of all that. Every file is written atomically. ``jobs > 1``
     runs the (scenario, method) groups in that many processes; results are identical.
+    ``verify_profile`` (``"ci"``, ``"dev"``, ``"thorough"``) also checks every property of
+    every method that ran, on every scenario, and writes ``OUT/verdicts.json`` for the report.
 
     Returns
     -------
@@ -177,6 +179,15 @@ def reproduce(
     }
     text = json.dumps(manifest, indent=2, default=_json_default)
     atomic_write(root / "manifest.json", lambda p: p.write_text(text, encoding="utf-8"))
+    if verify_profile is not None:
+        from ptzcbf_bench.verdict import write_verdicts
+        from ptzcbf_bench.verify import verdict_meta, verify
+
+        ran = sorted({m for _sc, _c, runnable in plan for m in runnable})
+        t0 = time.perf_counter()
+        verdicts = verify(ran, list(scenarios), solver=solver, settings=verify_profile, reg=reg)
+        meta = verdict_meta(profile=verify_profile, solver=solver, command=command, elapsed_s=time.perf_counter() - t0)
+        write_verdicts(root / "verdicts.json", verdicts, meta)
     if report:
         from ptzcbf_bench.report import build_report  # the report is the outer layer: imported only here
 
@@ -270,6 +281,8 @@ def _json_default(value: Any) -> Any:
 
 
 def _figures(sc_name: str, method: str, solver: str, cases: list[Case], trajs: list[Trajectory], folder: Path) -> None:
+    from ptzcbf_bench.plotting import sweep_figure  # matplotlib only where figures are drawn
+
     spec = cases[0].spec
     labels = [c.label for c in cases]
     for fig in _FIGS.get(sc_name, ()):

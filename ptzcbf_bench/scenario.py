@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from ptzcbf_bench._validation import FloatArray, positive_float
+from ptzcbf_bench._validation import FloatArray
 from ptzcbf_bench.errors import InvalidArgument
 from ptzcbf_bench.spec import Spec
 from ptzcbf_bench.system import ControlAffineSystem
@@ -116,8 +116,9 @@ class Scenario:
             if value is not None and not np.isfinite(value):
                 raise InvalidArgument(key, value, "expected a finite number")
         base = {**self.defaults, **overrides}
-        positive_float("dt", base["dt"])
-        positive_float("horizon", base["horizon"])
+        from ptzcbf_bench.simulate import n_steps
+
+        n_steps(base["dt"], base["horizon"])  # both > 0 and horizon a whole multiple of dt
         if self.sweep is None or self.sweep in overrides or not self.sweep_values:
             return [base]
         return [{**base, self.sweep: float(v)} for v in self.sweep_values]

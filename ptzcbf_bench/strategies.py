@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 from hypothesis import HealthCheck, assume
-from hypothesis import settings as Settings
+from hypothesis import settings as hyp_settings
 from hypothesis import strategies as st
 
 from ptzcbf_bench._validation import FloatArray
@@ -87,28 +87,29 @@ def register_profiles(*, replace: bool = False) -> None:
     A profile of the same name that someone else registered is kept unless
     ``replace``; Hypothesis' own built-in ``ci`` (100 examples) is always replaced.
     """
-    try:
-        from hypothesis._settings import CI as builtin_ci
-    except ImportError:  # pragma: no cover - a future Hypothesis
-        builtin_ci = None
+    import hypothesis._settings as hyp_internal
+
+    builtin_ci = getattr(hyp_internal, "CI", None)
     for name, kwargs in PROFILES.items():
         if not replace:
             try:
-                existing = Settings.get_profile(name)
+                existing = hyp_settings.get_profile(name)
             except Exception:  # hypothesis.errors.InvalidArgument: not registered yet
                 existing = None
             if existing is not None and existing is not builtin_ci:
                 continue
-        Settings.register_profile(name, **kwargs)
+        hyp_settings.register_profile(name, **kwargs)
 
 
-def profile_settings(name: str) -> Settings:
+def profile_settings(name: str) -> hyp_settings:
     """The settings of a registered profile (ours are registered on first use)."""
     register_profiles()
     try:
-        return Settings.get_profile(name)
+        return hyp_settings.get_profile(name)
     except Exception:
-        raise InvalidArgument("profile", name, f"unknown Hypothesis profile; known include {sorted(PROFILES)}") from None
+        raise InvalidArgument(
+            "profile", name, f"unknown Hypothesis profile; known include {sorted(PROFILES)}"
+        ) from None
 
 
 # -- the sampling box -----------------------------------------------------------------
@@ -205,8 +206,10 @@ def _line_root(fn: SetFunction, x: FloatArray, d: FloatArray, s_max: float) -> f
     best: float | None = None
     for sign in (1.0, -1.0):
         prev_s, prev_h = 0.0, h0
-        s = s_max * 2.0**-30
-        while s <= s_max * (1 + 1e-12):
+        for i in range(31):  # a geometric grid s_max 2^-30 .. s_max, then brentq in the bracket
+            s = s_max * 2.0 ** (i - 30)
+            if not s > prev_s:
+                continue
             hs = _h(fn, x + sign * s * d)
             if not math.isfinite(hs):
                 break
@@ -214,12 +217,13 @@ def _line_root(fn: SetFunction, x: FloatArray, d: FloatArray, s_max: float) -> f
                 if hs == 0.0:
                     root = s
                 else:
-                    root = brentq(lambda r: _h(fn, x + sign * r * d), prev_s, s, xtol=1e-15, rtol=1e-15, maxiter=200)
+                    root = brentq(
+                        lambda r, sg=sign: _h(fn, x + sg * r * d), prev_s, s, xtol=1e-15, rtol=1e-15, maxiter=200
+                    )
                 if best is None or root < abs(best):
                     best = sign * root
                 break
             prev_s, prev_h = s, hs
-            s = min(2.0 * s, s_max) if s < s_max else s_max * 2
     return best
 
 
@@ -290,10 +294,7 @@ def boundary_point(
     scale = box.scale if box is not None else max(1.0, float(np.linalg.norm(x)))
     fallback: FloatArray | None = None
     for d in lines:
-        if box is not None:
-            s_max = max(box.exit_distance(x, d), box.exit_distance(x, -d))
-        else:
-            s_max = 1e3 * scale
+        s_max = max(box.exit_distance(x, d), box.exit_distance(x, -d)) if box is not None else 1e3 * scale
         s = _line_root(fn, x, d, s_max)
         if s is None:
             continue
@@ -315,8 +316,7 @@ def boundary_point(
 def box_states(box: StateBox) -> st.SearchStrategy[FloatArray]:
     """Uniform-ish floats in the box (shrinking towards ``lower``)."""
     coords = [
-        st.floats(float(lo), float(hi), allow_nan=False, allow_infinity=False)
-        for lo, hi in zip(box.lower, box.upper)
+        st.floats(float(lo), float(hi), allow_nan=False, allow_infinity=False) for lo, hi in zip(box.lower, box.upper)
     ]
     return st.tuples(*coords).map(lambda t: np.array(t, dtype=np.float64))
 
@@ -506,7 +506,5 @@ def disturbances(
         raise InvalidArgument("bound", bound, "expected finite non-negative per-state bounds, shape (n,)")
     amp = st.tuples(*[st.floats(-float(v), float(v)) if v > 0 else st.just(0.0) for v in b])
     const = amp.map(lambda a: BoundedDisturbance(tuple(a)))
-    wave = st.builds(
-        BoundedDisturbance, amp, st.floats(0.0, float(max_omega)), st.floats(0.0, 2 * math.pi)
-    )
+    wave = st.builds(BoundedDisturbance, amp, st.floats(0.0, float(max_omega)), st.floats(0.0, 2 * math.pi))
     return st.one_of(const, wave)

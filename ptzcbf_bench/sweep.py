@@ -105,7 +105,7 @@ class SweepCase:
     Attributes
     ----------
     scenario, method, solver : str
-        Registry names.
+        Registry names (for a TOML scenario, the name its file gives).
     params : dict
         Every parameter of the scenario (one full set: the case is a single run).
     solver_profile : str
@@ -118,8 +118,9 @@ class SweepCase:
     method_params : dict
         Method parameters given on top of the scenario's.
     versions : dict
-        Package versions where the sweep was planned (``ptzcbf-bench``, ``numpy``,
-        ``scipy`` and the solver's distribution).
+        Versions where the sweep was planned: ``ptzcbf-bench`` and its
+        ``ptzcbf-bench-source`` fingerprint, ``numpy``, ``scipy``, each solver's
+        distribution, ``plugin:<dist>`` for third-party plugins, ``scenario-file``.
     label : str
         Human-readable name (``"v_f0=14"``); not part of the key.
     scenario_file : str
@@ -196,30 +197,34 @@ def _source_files() -> list[tuple[str, Path]]:
     return out
 
 
-_FINGERPRINTS: dict[tuple[Any, ...], str] = {}
+def _hash_sources() -> str:
+    h = hashlib.sha256()
+    for name, path in _source_files():
+        h.update(name.encode() + b"\0" + path.read_bytes() + b"\0")
+    return h.hexdigest()[:16]
+
+
+_IMPORTED_SOURCE: str | None = None
 
 
 def source_fingerprint() -> str:
     """sha256 (first 16 hex) of every ``.py`` file of ptzcbf_bench (methods and properties too).
 
     Part of every key: an editable install keeps its version number while its code
-    changes, and a stored result must never outlive the code that made it. Read
-    afresh whenever a file's size or mtime changed (so a long-lived worker notices).
-    The environment variable ``PTZCBF_BENCH_SOURCE_ID``, when set, replaces it (to pin
-    keys across edits that do not change results; it must then be set on every worker).
+    changes, and a stored result must never outlive the code that made it. It is taken
+    once per process, when this module is imported (next to when the rest of the package
+    was), so it describes the code the process runs: editing files while a sweep runs
+    changes neither its keys nor its results, and a worker started after an edit (which
+    runs the new code) is refused. ``PTZCBF_BENCH_SOURCE_ID``, when set, replaces it (to
+    pin keys across edits that do not change results; set it on every worker too).
     """
+    global _IMPORTED_SOURCE
     pinned = os.environ.get(SOURCE_ID_ENV, "").strip()
     if pinned:
         return f"pinned:{pinned}"
-    files = _source_files()
-    stats = tuple((name, p.stat().st_mtime_ns, p.stat().st_size) for name, p in files)
-    if stats not in _FINGERPRINTS:
-        h = hashlib.sha256()
-        for name, path in files:
-            h.update(name.encode() + b"\0" + path.read_bytes() + b"\0")
-        _FINGERPRINTS.clear()
-        _FINGERPRINTS[stats] = h.hexdigest()[:16]
-    return _FINGERPRINTS[stats]
+    if _IMPORTED_SOURCE is None:
+        _IMPORTED_SOURCE = _hash_sources()
+    return _IMPORTED_SOURCE
 
 
 def _versions(reg: Registry, scenario: str, file: str, method: str, solvers: Sequence[str]) -> dict[str, str]:
@@ -395,7 +400,6 @@ class CaseResult:
     versions: dict[str, str]
     host: str
     pid: int
-    wall_s: float
 
 
 def compute_case(case: SweepCase) -> CaseResult:
@@ -405,9 +409,8 @@ def compute_case(case: SweepCase) -> CaseResult:
     result: the case is finished with ``error`` set. Any other :class:`PtzcbfError` comes
     back as ``fatal`` (the client raises :class:`SweepError`); other exceptions propagate.
     """
-    started = time.perf_counter()
     reg = registry()
-    base = CaseResult(case.key, None, None, {}, None, None, {}, socket.gethostname(), os.getpid(), 0.0)
+    base = CaseResult(case.key, None, None, {}, None, None, {}, socket.gethostname(), os.getpid())
     try:
         sc_name = case.scenario_file or case.scenario
         base.versions = _versions(
@@ -444,7 +447,6 @@ def compute_case(case: SweepCase) -> CaseResult:
             for k, v in case_summary(traj, c).items()
             if k not in _TIMING_SUMMARY and k not in ("scenario", "case", "method", "solver")
         }
-    base.wall_s = time.perf_counter() - started
     return base
 
 
@@ -761,8 +763,7 @@ def run_sweep(
                 if progress is not None:
                     progress(event, case)
 
-            if todo:
-                _EXECUTE[executor](todo, sink, n, scheduler, connect_timeout)
+            used = _EXECUTE[executor](todo, sink, n, scheduler, connect_timeout) if todo else 0
             docs = _docs(cases_dir)
             index = build_index(root)
             _build_timings(root, docs)
@@ -770,7 +771,7 @@ def run_sweep(
                 "format": FORMAT,
                 "command": command,
                 "executor": executor,
-                "workers": n,
+                "workers": used,
                 "scheduler": scheduler,
                 "total": len(unique),
                 "computed": counts["done"] + counts["failed"],
@@ -819,19 +820,47 @@ def _remove_created(created: list[Path], *files: Path) -> None:
 Sink = Callable[[SweepCase, CaseResult], None]
 
 
-def _run_serial(todo: list[SweepCase], sink: Sink, n: int, scheduler: str | None, timeout: float) -> None:
+def _run_serial(todo: list[SweepCase], sink: Sink, n: int, scheduler: str | None, timeout: float) -> int:
     for case in todo:
         sink(case, compute_case(case))
+    return 1
 
 
-def _ignore_sigint() -> None:
-    """Worker initializer: Ctrl-C is the client's to handle (it cancels and cleans up)."""
+def _alive(pid: int) -> bool:
+    """Is process ``pid`` running? A zombie (killed, not yet reaped by its parent) is not."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # pragma: no cover - the pid was reused by another user's process
+        return False
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:  # not Linux: trust kill(pid, 0)
+        return True
+    return stat.rpartition(")")[2].split()[0] not in ("Z", "X")
+
+
+def _worker_init(client_pid: int) -> None:
+    """Worker initializer: Ctrl-C is the client's to handle; exit when the client is gone.
+
+    A pool worker holds both ends of its own task pipe, so it would wait for work forever
+    after the client was killed (``kill -9``): a daemon thread checks for the client.
+    """
     import signal
+    import threading
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
+    def watch() -> None:
+        while _alive(client_pid):
+            time.sleep(0.5)
+        os._exit(1)
 
-def _run_processes(todo: list[SweepCase], sink: Sink, n: int, scheduler: str | None, timeout: float) -> None:
+    threading.Thread(target=watch, name="ptzcbf-sweep-client-watch", daemon=True).start()
+
+
+def _run_processes(todo: list[SweepCase], sink: Sink, n: int, scheduler: str | None, timeout: float) -> int:
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
@@ -842,7 +871,8 @@ def _run_processes(todo: list[SweepCase], sink: Sink, n: int, scheduler: str | N
         ctx.set_forkserver_preload(["ptzcbf_bench.sweep", "ptzcbf_bench.reproduce", "ptzcbf_bench.registry"])
     else:  # pragma: no cover - not POSIX
         ctx = multiprocessing.get_context("spawn")
-    pool = ProcessPoolExecutor(max_workers=min(n, len(todo)), mp_context=ctx, initializer=_ignore_sigint)
+    n = min(n, len(todo))
+    pool = ProcessPoolExecutor(max_workers=n, mp_context=ctx, initializer=_worker_init, initargs=(os.getpid(),))
     futures: dict[Any, SweepCase] = {}
     try:
         futures = {pool.submit(compute_case, c): c for c in todo}
@@ -856,9 +886,10 @@ def _run_processes(todo: list[SweepCase], sink: Sink, n: int, scheduler: str | N
         raise
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
+    return n
 
 
-def _run_dask(todo: list[SweepCase], sink: Sink, n: int, scheduler: str | None, timeout: float) -> None:
+def _run_dask(todo: list[SweepCase], sink: Sink, n: int, scheduler: str | None, timeout: float) -> int:
     import logging
 
     try:
@@ -880,10 +911,11 @@ def _run_dask(todo: list[SweepCase], sink: Sink, n: int, scheduler: str | None, 
                 n_workers=n,
                 threads_per_worker=1,
                 processes=True,
-                dashboard_address=None,
+                dashboard_address=":0",  # a free port, never a clash (nor its warning) with 8787
                 silence_logs=logging.ERROR,
             )
             client = distributed.Client(cluster, set_as_default=False)
+        n = len(client.scheduler_info().get("workers", {})) if scheduler is not None else n
         futures = client.map(compute_case, todo, pure=False)
         by_key = {fut.key: case for fut, case in zip(futures, todo, strict=True)}
         try:
@@ -897,10 +929,14 @@ def _run_dask(todo: list[SweepCase], sink: Sink, n: int, scheduler: str | None, 
             client.close()
         if cluster is not None:
             cluster.close()
+    return n
 
 
-_EXECUTE: dict[str, Callable[[list[SweepCase], Sink, int, str | None, float], None]] = {
+_EXECUTE: dict[str, Callable[[list[SweepCase], Sink, int, str | None, float], int]] = {
     "serial": _run_serial,
     "processes": _run_processes,
     "dask": _run_dask,
 }
+
+
+source_fingerprint()  # at import: the code this process runs (see its docstring)

@@ -63,6 +63,7 @@ and read back as floats.
 
 from __future__ import annotations
 
+import builtins
 import json
 import math
 import os
@@ -237,7 +238,7 @@ class Verdict:
         if self.verdict == "fails" and self.counterexample is None:
             raise InvalidArgument("counterexample", None, "a 'fails' verdict needs its counterexample")
 
-    @property
+    @builtins.property  # the field ``property`` shadows the builtin in this class body
     def holds(self) -> bool:
         return self.verdict == "holds"
 

@@ -38,7 +38,7 @@ from typing import Any
 import numpy as np
 from hypothesis import HealthCheck, Phase, Verbosity, given, target
 from hypothesis import seed as hypothesis_seed
-from hypothesis import settings as Settings
+from hypothesis import settings as hyp_settings
 from hypothesis import strategies as st
 
 from ptzcbf_bench._validation import FloatArray
@@ -60,11 +60,11 @@ __all__ = [
     "CheckContext",
     "Evaluation",
     "Outcome",
-    "check_points",
-    "check_runs",
     "RunRecord",
     "SearchResult",
     "SearchStats",
+    "check_points",
+    "check_runs",
     "input_violation",
     "property_check",
     "search",
@@ -181,8 +181,8 @@ class _Found(Exception):
         self.ev = ev
 
 
-def _hyp_settings(base: Settings, max_examples: int, phases: Sequence[Phase]) -> Settings:
-    return Settings(
+def _hyp_settings(base: hyp_settings, max_examples: int, phases: Sequence[Phase]) -> hyp_settings:
+    return hyp_settings(
         base,
         max_examples=max(1, int(max_examples)),
         database=None,
@@ -216,12 +216,12 @@ def _reproducible() -> Iterator[None]:
         yield
         return
     empty = Constants()
-    providers._get_local_constants = lambda: empty  # type: ignore[assignment]
+    providers._get_local_constants = lambda: empty
     cache.cache.clear()
     try:
         yield
     finally:
-        providers._get_local_constants = original  # type: ignore[assignment]
+        providers._get_local_constants = original
         cache.cache.clear()
 
 
@@ -235,7 +235,7 @@ def search(
     strategy: st.SearchStrategy[Any],
     evaluate: Callable[[Any], Evaluation | None],
     *,
-    settings: Settings,
+    settings: hyp_settings,
     seed: int,
     max_examples: int,
 ) -> SearchResult:
@@ -283,7 +283,7 @@ def survey(
     strategy: st.SearchStrategy[Any],
     evaluate: Callable[[Any], Evaluation | None],
     *,
-    settings: Settings,
+    settings: hyp_settings,
     seed: int,
     max_examples: int,
 ) -> SearchStats:
@@ -351,9 +351,9 @@ def check_runs(
     if res.note:
         stats["search_note"] = res.note
     stats["examples"] = sv.examples + res.stats.examples
-    stats["worst_margin"] = min(
-        (w.margin for w in (sv.worst, res.stats.worst) if w is not None), default=None
-    )
+    stats["failures"] = sv.failures
+    stats["fraction_failed"] = sv.fraction_failed
+    stats["worst_margin"] = min((w.margin for w in (sv.worst, res.stats.worst) if w is not None), default=None)
     found = res.found or (sv.worst if sv.failures else None)
     return found, stats
 
@@ -462,8 +462,21 @@ def default_seed(method: str, scenario: str, derandomize: bool) -> int:
     return random.SystemRandom().getrandbits(32)
 
 
+def _freeze(v: Any) -> Any:
+    if isinstance(v, bool) or v is None or isinstance(v, str):
+        return v
+    if isinstance(v, int | float):
+        return float(v)
+    if isinstance(v, Mapping):
+        return tuple(sorted((str(k), _freeze(x)) for k, x in v.items()))
+    if isinstance(v, list | tuple) or hasattr(v, "tolist"):
+        return tuple(_freeze(x) for x in (v.tolist() if hasattr(v, "tolist") else v))
+    return repr(v)
+
+
 def _key(d: Mapping[str, Any]) -> tuple[tuple[str, Any], ...]:
-    return tuple(sorted((k, float(v) if isinstance(v, int | float) else v) for k, v in d.items()))
+    """A hashable key of a parameter mapping (lists, dicts and arrays included)."""
+    return tuple(sorted((str(k), _freeze(v)) for k, v in d.items()))
 
 
 class CheckContext:
@@ -492,7 +505,7 @@ class CheckContext:
         *,
         solver: str | type[SolverBackend] = "quadprog",
         solver_profile: str = "default",
-        settings: Settings | str | None = None,
+        settings: hyp_settings | str | None = None,
         seed: int | None = None,
         reg: Registry | None = None,
         method_params: Mapping[str, Any] | None = None,
@@ -521,9 +534,9 @@ class CheckContext:
             self.profile = settings
             self.settings = profile_settings(settings)
         elif settings is None:
-            self.profile = str(getattr(Settings, "_current_profile", None) or "default")
-            self.settings = Settings.default if Settings.default is not None else Settings()
-        elif isinstance(settings, Settings):
+            self.profile = str(getattr(hyp_settings, "_current_profile", None) or "default")
+            self.settings = hyp_settings.default if hyp_settings.default is not None else hyp_settings()
+        elif isinstance(settings, hyp_settings):
             self.profile = "custom"
             self.settings = settings
         else:
@@ -531,8 +544,10 @@ class CheckContext:
         self.method_name: str = self.method_cls.name
         self.scenario_name: str = self.scenario.name
         self.solver_name: str = self.solver_cls.name
-        self.seed = int(seed) if seed is not None else default_seed(
-            self.method_name, self.scenario_name, bool(self.settings.derandomize)
+        self.seed = (
+            int(seed)
+            if seed is not None
+            else default_seed(self.method_name, self.scenario_name, bool(self.settings.derandomize))
         )
         self.method_params = dict(method_params or {})
         self._solver = self.new_solver()
@@ -540,7 +555,7 @@ class CheckContext:
         self._methods: dict[Any, Method] = {}
         self._runs: dict[Any, RunRecord] = {}
         self._box: StateBox | None = None
-        self._na: str | None | bool = False
+        self._na: str | bool | None = False
         self.n_runs = 0
 
     # -- budgets -------------------------------------------------------------------------
@@ -728,7 +743,7 @@ def property_check(
             *,
             solver: str | type[SolverBackend] = "quadprog",
             solver_profile: str = "default",
-            settings: Settings | str | None = None,
+            settings: hyp_settings | str | None = None,
             seed: int | None = None,
             reg: Registry | None = None,
             context: CheckContext | None = None,
@@ -736,7 +751,9 @@ def property_check(
         ) -> Verdict:
             unknown = sorted(set(options) - known)
             if unknown:
-                raise InvalidArgument(unknown[0], options[unknown[0]], f"unknown option of {key!r}; known: {sorted(known)}")
+                raise InvalidArgument(
+                    unknown[0], options[unknown[0]], f"unknown option of {key!r}; known: {sorted(known)}"
+                )
             t0 = time.perf_counter()
             ctx = context or CheckContext(
                 method, scenario, solver=solver, solver_profile=solver_profile, settings=settings, seed=seed, reg=reg
@@ -758,15 +775,13 @@ def property_check(
                     reason = f"method {ctx.method_name!r} does not claim {key!r} (claims: {sorted(claims)})"
                 if reason is None and applies is not None:
                     reason = applies(ctx)
-                if reason is not None:
-                    out = Outcome("not_applicable", message=reason)
-                else:
-                    out = fn(ctx, **options)
+                out = Outcome("not_applicable", message=reason) if reason is not None else fn(ctx, **options)
             except Exception as exc:  # a check that raises is an error verdict, never a crash of the suite
                 tb = traceback.format_exception(type(exc), exc, exc.__traceback__)
                 out = Outcome(
                     "error", message=f"{type(exc).__name__}: {exc}", statistics={"traceback": "".join(tb[-6:])}
                 )
+            _summarize(out.statistics)
             ce = out.counterexample.counterexample(ctx.state_names) if out.counterexample is not None else None
             if out.verdict == "fails" and ce is None:
                 out = Outcome("error", message="check reported 'fails' without a counterexample (a check defect)")
@@ -781,7 +796,7 @@ def property_check(
                 elapsed_s=time.perf_counter() - t0,
             )
 
-        check.__doc__ = f"{claim[0].upper()}{claim[1:]} ({reference}).\n\n{fn.__doc__ or ''}"
+        check.__doc__ = f"{reference}: {claim}.\n\n{fn.__doc__ or ''}"
         check.key = key  # type: ignore[attr-defined]
         check.claim = claim  # type: ignore[attr-defined]
         check.reference = reference  # type: ignore[attr-defined]
@@ -789,6 +804,22 @@ def property_check(
         return check
 
     return deco
+
+
+def _summarize(stats: dict[str, Any]) -> None:
+    """Top-level ``examples``, ``failures``, ``fraction_failed``, ``worst_margin`` over a check's stages."""
+    stages = [stats[k] for k in ("points", "runs") if isinstance(stats.get(k), dict)]
+    if "examples" in stats or not stages:
+        return
+    stats["examples"] = sum(int(st_.get("examples") or 0) for st_ in stages)
+    stats["failures"] = sum(int(st_.get("failures") or 0) for st_ in stages)
+    surveyed = sum(
+        int((st_.get("survey") or st_).get("examples") or 0) if "survey" in st_ else int(st_.get("examples") or 0)
+        for st_ in stages
+    )
+    stats["fraction_failed"] = stats["failures"] / surveyed if surveyed else float("nan")
+    margins = [st_.get("worst_margin") for st_ in stages if st_.get("worst_margin") is not None]
+    stats["worst_margin"] = min(margins) if margins else None
 
 
 # -- the runner -------------------------------------------------------------------------------
@@ -810,7 +841,7 @@ def verify(
     *,
     solver: str = "quadprog",
     solver_profile: str = "default",
-    settings: Settings | str | None = "ci",
+    settings: hyp_settings | str | None = "ci",
     seed: int | None = None,
     reg: Registry | None = None,
     on_verdict: Callable[[Verdict], None] | None = None,
@@ -833,7 +864,9 @@ def verify(
     out: list[Verdict] = []
     for m in ms:
         for s in ss:
-            ctx = CheckContext(m, s, solver=solver, solver_profile=solver_profile, settings=settings, seed=seed, reg=reg)
+            ctx = CheckContext(
+                m, s, solver=solver, solver_profile=solver_profile, settings=settings, seed=seed, reg=reg
+            )
             for p in ps:
                 check = reg.get("properties", p)
                 v = check(m, s, context=ctx)
@@ -846,7 +879,7 @@ def verify(
 def verdict_meta(
     *,
     profile: str,
-    settings: Settings | None = None,
+    settings: hyp_settings | None = None,
     solver: str = "quadprog",
     solver_profile: str = "default",
     command: str = "",

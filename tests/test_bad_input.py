@@ -262,7 +262,7 @@ ROWS: list[Row] = [
         "QP cost H = diag(1, -1)",
         "API QP(H, ...)",
         errors.InvalidArgument,
-        "H=array([[ 1.,  0.],",
+        "H=array([[ 1., 0.], [ 0., -1.]])",
         lambda t, mp: (
             lambda: __import__("ptzcbf_bench.qp", fromlist=["x"]).QP(
                 np.diag([1.0, -1.0]), np.zeros(2), np.zeros((1, 2)), np.zeros(1), ("a", "b"), ("r",)
@@ -447,6 +447,14 @@ ROWS: list[Row] = [
         errors.InvalidArgument,
         "horizon=1.005",
         lambda t, mp: _sweep(t, "--horizon", "1.005"),
+    ),
+    Row(
+        "cli-out-missing",
+        "no --out",
+        "CLI sweep",
+        errors.InvalidArgument,
+        "--out=None: required",
+        lambda t, mp: SWEEP,
     ),
     Row(
         "cli-scenario-unknown",
@@ -697,8 +705,10 @@ def run_target(row: Row, target: Any) -> tuple[errors.PtzcbfError, str | None, i
         except errors.PtzcbfError as exc:
             return exc, None, None
         raise AssertionError(f"{row.id}: no error raised")
+    quiet = contextlib.redirect_stdout(io.StringIO())  # progress bars
     try:
-        main(["--debug", *target])
+        with quiet:
+            main(["--debug", *target])
     except errors.PtzcbfError as exc:
         err: errors.PtzcbfError = exc
     else:
@@ -745,7 +755,7 @@ def table() -> str:
             continue
         with tempfile.TemporaryDirectory() as d, pytest.MonkeyPatch.context() as mp, _fresh_registry():
             err, stderr, _rc = run_target(row, row.make(Path(d), mp))
-            msg = (stderr or str(err)).strip().replace(d, "TMP")
+            msg = " ".join((stderr or str(err)).split()).replace(d, "TMP")
         msg = msg.replace("|", "\\|")
         if len(msg) > 160:
             msg = msg[:157] + "..."

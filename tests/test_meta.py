@@ -9,7 +9,13 @@ from ptzcbf_bench.cli import list_rows
 from ptzcbf_bench.registry import registry
 
 ROOT = Path(__file__).resolve().parents[1]
-KIND = {"method": "methods", "solver": "solvers", "system": "systems", "scenario": "scenarios"}
+KIND = {
+    "method": "methods",
+    "solver": "solvers",
+    "system": "systems",
+    "scenario": "scenarios",
+    "property": "properties",
+}
 
 
 def readme_plugins() -> dict[str, set[str]]:

@@ -62,7 +62,9 @@ def line_spec(x_goal: float, x_max: float, u_max: float, T: float) -> Spec:
     def hs_grad(x: Any) -> Any:
         return np.ones(np.shape(x))
 
-    return Spec(SetFunction("h_g", hg, hg_grad), SetFunction("h_s", hs, hs_grad), InputSet.box(-u_max, u_max, ("u",)), T)
+    return Spec(
+        SetFunction("h_g", hg, hg_grad), SetFunction("h_s", hs, hs_grad), InputSet.box(-u_max, u_max, ("u",)), T
+    )
 
 
 BASE: dict[str, Any] = {
@@ -213,7 +215,7 @@ class PushedOutSolver(QuadprogBackend):
         raw = super()._solve(qp)
         if raw.z is not None:
             z = np.array(raw.z, dtype=float)
-            for i, row in enumerate(qp.row_names[:2]):
+            for i in range(2):
                 a, b = qp.A[i], qp.b[i]
                 if np.isfinite(b) and a @ z >= b - 1e-9 * (1 + abs(b)):
                     z[: len(a)] += 2e-6 * (1 + abs(b)) * a / (a @ a)
@@ -430,3 +432,74 @@ def test_ci_profile_is_registered_by_the_plugin():
     ci = settings.get_profile("ci")
     assert ci.derandomize and ci.max_examples == 40 and ci.deadline is None
     assert settings.get_profile("thorough").max_examples == 1000
+
+
+# -- command line and pytest plugin --------------------------------------------------------
+def test_cli_verify(tmp_path, capsys):
+    from ptzcbf_bench.cli import main
+
+    out = tmp_path / "verdicts.json"
+    args = ["verify", "--method", "pt_zcbf", "--scenario", "acc_seed_4_2", "--out", str(out)]
+    rc = main([*args, "--property", "control_sharing", "--property", "settling_bound"])
+    assert rc == 0
+    meta, vs = read_verdicts(out)
+    assert meta["profile"] == "ci" and meta["settings"]["derandomize"] is True
+    assert {"ptzcbf_bench", "hypothesis", "numpy", "solvers"} <= set(meta["versions"]) and meta["date"]
+    assert [(v.property, v.verdict) for v in vs] == [("control_sharing", "fails"), ("settling_bound", "not_applicable")]
+    assert "--seed" in vs[0].reproduce and "fails" in capsys.readouterr().out
+    assert main([*args, "--property", "control_sharing", "--strict"]) == 1
+    capsys.readouterr()
+    assert main([*args, "--property", "nope"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "unknown property 'nope'" in err
+    assert main([*args[:-1], str(tmp_path / "v.txt")]) == 2
+
+
+USER_TEST = """
+import pytest
+from ptzcbf_bench.methods.pt_zcbf import PTZCBF
+from ptzcbf_bench.pytest_plugin import parametrize_with_checks
+
+
+class MyCBF(PTZCBF):
+    name = "my_cbf"  # registered nowhere
+
+
+@parametrize_with_checks([MyCBF], ["acc_seed_4_3"], ["control_sharing", "settling_bound"],
+                         expected_failed_checks={"control_sharing": "Assumption 2 fails on the seed ACC"})
+def test_conformance(ptzcbf_check):
+    ptzcbf_check()
+
+
+@pytest.mark.ptzcbf_property("settling_bound")
+@parametrize_with_checks([MyCBF], ["acc_seed_4_3"], ["control_sharing", "settling_bound"])
+def test_selected(ptzcbf_check):
+    ptzcbf_check()
+
+
+@parametrize_with_checks([MyCBF], ["acc_seed_4_3"], ["control_sharing"])
+def test_unexpected(ptzcbf_check):
+    ptzcbf_check()
+"""
+
+
+def test_parametrize_with_checks_from_a_users_test_file(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    (tmp_path / "test_user.py").write_text(USER_TEST)
+    proc = subprocess.run(
+        [sys.executable, "-m", "pytest", "test_user.py", "-q", "-p", "no:cacheprovider", "--ptzcbf-verdicts", "v.json"],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+        env={**os.environ, "HYPOTHESIS_PROFILE": "ci"},
+        timeout=300,
+    )
+    out = proc.stdout
+    assert "1 failed, 2 passed, 1 deselected, 1 xfailed" in out, out[-3000:]
+    assert "PropertyFailed" in out and "reproduce: ptzcbf-bench verify --method my_cbf" in out
+    assert "ptzcbf_bench verdicts" in out
+    _, vs = read_verdicts(tmp_path / "v.json")
+    assert sorted(v.verdict for v in vs) == ["fails", "fails", "not_applicable", "not_applicable"]

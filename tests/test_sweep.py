@@ -47,12 +47,19 @@ def result_files(out: Path) -> dict[str, bytes]:
     return files
 
 
-def assert_sound(out: Path) -> int:
-    """Every case file is complete and readable, no temp file remains; return the finished count."""
+def assert_sound(out: Path, *, killed: bool = False) -> int:
+    """Every case file is complete and readable; return the finished count.
+
+    A ``kill -9`` may leave a hidden ``.<name>.<random>.tmp`` (a write in progress): it
+    is never taken for a result, and the next run removes it. Otherwise none may remain.
+    """
     cases = out / "cases"
-    assert not list(cases.glob(".*.tmp")), "a temp file was left behind"
+    temps = list(cases.glob(".*.tmp"))
+    assert killed or not temps, f"temp files left behind: {temps}"
     finished = 0
     for path in cases.iterdir():
+        if path in temps:
+            continue
         if path.suffix == ".json":
             doc = json.loads(path.read_text())
             assert doc["key"] == path.stem
@@ -146,6 +153,21 @@ def test_dask_local_cluster_matches_serial(tmp_path):
     r = run_sweep(cases, tmp_path / "dask", dask_local=2)
     assert (r.computed, json.loads((tmp_path / "dask" / "run.json").read_text())["executor"]) == (6, "dask")
     assert result_files(tmp_path / "dask") == result_files(tmp_path / "serial")
+
+
+@pytest.mark.skipif(importlib.util.find_spec("distributed") is None, reason="distributed is not installed")
+def test_existing_scheduler_matches_serial(tmp_path):
+    import distributed
+
+    cases = small_plan()[:4]
+    run_sweep(cases, tmp_path / "serial", executor="serial")
+    with distributed.LocalCluster(
+        n_workers=1, threads_per_worker=1, processes=True, dashboard_address=":0"
+    ) as cluster:  # as `dask scheduler` + `dask worker` would be
+        r = run_sweep(cases, tmp_path / "remote", scheduler=cluster.scheduler_address)
+    info = json.loads((tmp_path / "remote" / "run.json").read_text())
+    assert (r.computed, info["scheduler"], info["workers"]) == (4, cluster.scheduler_address, 1)
+    assert result_files(tmp_path / "remote") == result_files(tmp_path / "serial")
 
 
 def test_a_failing_case_is_a_finished_result(tmp_path):
@@ -259,12 +281,13 @@ def reference(tmp_path_factory):
 
 
 def test_kill_9_midway_then_resume_is_identical_to_an_uninterrupted_run(tmp_path, reference):
-    proc = start(tmp_path)
+    # killed while two worker processes compute; resumed serially
+    proc = start(tmp_path, "--workers", "2")
     wait_for_first_case(proc, tmp_path)
     proc.send_signal(signal.SIGKILL)
-    proc.communicate(timeout=30)
+    proc.communicate(timeout=30)  # returns only once every worker is gone too (they hold the pipes)
     assert proc.returncode == -signal.SIGKILL
-    done = assert_sound(tmp_path)
+    done = assert_sound(tmp_path, killed=True)
     assert 1 <= done < 17, done
     assert not (tmp_path / "sweep.csv").exists()
     again = subprocess.run([str(EXE), "sweep", *LONG, "--out", str(tmp_path)], capture_output=True, text=True)

@@ -8,6 +8,7 @@ with zeros on the inactive rows. quadprog has no persistent session and no setti
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from typing import Any, ClassVar
 
@@ -18,6 +19,9 @@ from ptzcbf_bench.solution import Status
 from ptzcbf_bench.solvers.base import RawResult, SolverBackend
 
 __all__ = ["QuadprogBackend"]
+
+
+_solve_qp: Any = None  # quadprog.solve_qp, imported on first use
 
 
 class QuadprogBackend(SolverBackend):
@@ -40,10 +44,15 @@ class QuadprogBackend(SolverBackend):
     known_settings: ClassVar[frozenset[str] | None] = frozenset()
 
     def _setup(self, qp: QP) -> None:
+        self._G = np.array(qp.H, dtype=np.float64)  # a copy: quadprog factorises G in place
+        self._a = -np.asarray(qp.q, dtype=np.float64)
+        if math.isfinite(float(qp.b.sum())):  # every row active: the per-step common case
+            self._mask = None
+            self._C = -np.asarray(qp.A, dtype=np.float64).T
+            self._b = -np.asarray(qp.b, dtype=np.float64)
+            return
         mask = qp.active
         self._mask = mask
-        self._G = np.array(qp.H, dtype=np.float64)
-        self._a = -np.asarray(qp.q, dtype=np.float64)
         if mask.any():
             self._C = -np.asarray(qp.A[mask], dtype=np.float64).T.copy()
             self._b = -np.asarray(qp.b[mask], dtype=np.float64)
@@ -53,19 +62,25 @@ class QuadprogBackend(SolverBackend):
             self._b = np.array([-1.0])
 
     def _solve(self, qp: QP) -> RawResult:
-        import quadprog
+        global _solve_qp
+        if _solve_qp is None:
+            from quadprog import solve_qp
 
+            _solve_qp = solve_qp
         try:
-            x, _f, _xu, iters, lagr, _iact = quadprog.solve_qp(self._G, self._a, self._C, self._b, 0)
+            x, _f, _xu, iters, lagr, _iact = _solve_qp(self._G, self._a, self._C, self._b, 0)
         except ValueError as exc:
             msg = str(exc)
             if "inconsistent" in msg:
                 return RawResult(None, None, Status.PRIMAL_INFEASIBLE, msg)
             return RawResult(None, None, Status.ERROR, msg)
         z = np.asarray(x, dtype=np.float64)
-        if not np.all(np.isfinite(z)):
+        if not math.isfinite(float(z.sum())):
             return RawResult(None, None, Status.ERROR, "non-finite x", int(iters[0]))
-        y = np.zeros(qp.n_rows)
-        if self._mask.any():
-            y[self._mask] = np.asarray(lagr, dtype=np.float64)
+        if self._mask is None:
+            y = np.asarray(lagr, dtype=np.float64)
+        else:
+            y = np.zeros(qp.n_rows)
+            if self._mask.any():
+                y[self._mask] = np.asarray(lagr, dtype=np.float64)
         return RawResult(z, y, Status.OPTIMAL, "solved", int(iters[0]))

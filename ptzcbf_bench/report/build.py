@@ -463,6 +463,38 @@ def _environment() -> jinja2.Environment:
     )
 
 
+_FORK_RESULTS: Results | None = None
+
+
+def _section_in_child(arg: tuple[int, str]) -> dict[str, Any]:
+    assert _FORK_RESULTS is not None
+    return _scenario_section(_FORK_RESULTS, *arg)
+
+
+def _scenario_sections(res: Results) -> list[dict[str, Any]]:
+    """Every scenario's section; with two or more scenarios and cores, drawn in forked processes.
+
+    Drawing the figures is most of a report's time, and scenarios are independent; the
+    children inherit ``res`` through the fork and return only strings (HTML and data URIs).
+    """
+    import multiprocessing
+
+    names = list(res.scenarios)
+    jobs = min(len(names), os.cpu_count() or 1, 2)
+    if jobs < 2 or "fork" not in multiprocessing.get_all_start_methods():
+        return [_scenario_section(res, i, name) for i, name in enumerate(names)]
+    import concurrent.futures
+
+    global _FORK_RESULTS
+    _FORK_RESULTS = res
+    try:
+        ctx = multiprocessing.get_context("fork")
+        with concurrent.futures.ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as pool:
+            return list(pool.map(_section_in_child, list(enumerate(names))))
+    finally:
+        _FORK_RESULTS = None
+
+
 def render_report(results_dir: str | Path, *, title: str | None = None) -> str:
     """The report's HTML for ``results_dir`` (see :func:`build_report`)."""
     res = load_results(results_dir)
@@ -471,7 +503,7 @@ def render_report(results_dir: str | Path, *, title: str | None = None) -> str:
         "title": title or f"ptzcbf_bench results: {Path(results_dir).resolve().name}",
         "generated": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
         "setup": _setup(res),
-        "scenarios": [_scenario_section(res, i, name) for i, name in enumerate(res.scenarios)],
+        "scenarios": _scenario_sections(res),
         "closed_loop": _closed_loop(res),
         "verdicts": verdicts,
         "bench": _bench(res),

@@ -8,12 +8,13 @@ named, ``b = +inf`` only for switched-off rows.
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
 from ptzcbf_bench._validation import FloatArray, as_float_array
 from ptzcbf_bench.errors import InvalidArgument, ShapeError
+from ptzcbf_bench.method import Method
 from ptzcbf_bench.spec import SetFunction, Spec
 from ptzcbf_bench.system import ControlAffineSystem
 
@@ -132,3 +133,40 @@ def relative_degree_one_reason(system: ControlAffineSystem, spec: Spec, method: 
                 f"{method}'s first-order {fn.name} row cannot act on u{hint}"
             )
     return None
+
+
+class SlackedCLFCBF(Method):
+    """Shared structure of ``clf_cbf``, ``ft_cbf`` and ``ecbf``: ``z = (u, delta)``.
+
+    Cost ``1/2 (u - u_ref)' diag(w_u) (u - u_ref) + 1/2 p delta^2``; rows: the spec's
+    input rows, ``clf`` (``[L_g V, -1] z <= ...``), then the barrier row named
+    :attr:`cbf_row`. Subclasses call :meth:`_init_structure` from ``_validate_params``
+    and fill the two state-dependent rows in ``_build``.
+    """
+
+    cbf_row: ClassVar[str] = "cbf"
+
+    def _init_structure(self) -> None:
+        p = self.params
+        self._w_u = input_weights(self.system, p["w_u"])
+        p["w_u"] = self._w_u.tolist() if self._w_u.size > 1 else float(self._w_u[0])
+        self._u_ref, p["u_ref"] = resolve_u_ref(self.system, p["u_ref"])
+        m = self.system.m
+        n_in = self.spec.inputs.A_u.shape[0]
+        self._H = np.diag(np.concatenate([self._w_u, [p["p"]]]))
+        A0 = np.zeros((n_in + 2, m + 1))
+        b0 = np.zeros(n_in + 2)
+        A0[:n_in, :m] = self.spec.inputs.A_u
+        b0[:n_in] = self.spec.inputs.b_u
+        A0[n_in, m] = -1.0
+        self._A0, self._b0 = A0, b0
+        self._row_clf, self._row_cbf = n_in, n_in + 1
+
+    def _var_names(self) -> tuple[str, ...]:
+        return (*self.system.input_names, "delta")
+
+    def _row_names(self) -> tuple[str, ...]:
+        return (*self.spec.inputs.row_names, "clf", self.cbf_row)
+
+    def cost_matrix(self) -> FloatArray:
+        return self._H

@@ -8,8 +8,7 @@ import numpy as np
 
 from ptzcbf_bench._validation import FloatArray, positive_float
 from ptzcbf_bench.errors import InvalidArgument
-from ptzcbf_bench.method import Method
-from ptzcbf_bench.methods._common import input_weights, relative_degree_one_reason, resolve_u_ref
+from ptzcbf_bench.methods._common import SlackedCLFCBF, relative_degree_one_reason
 from ptzcbf_bench.spec import Spec, lie_derivatives
 from ptzcbf_bench.system import ControlAffineSystem
 
@@ -18,7 +17,7 @@ __all__ = ["ALPHAS", "CLFCBF"]
 ALPHAS = ("linear", "cubic")
 
 
-class CLFCBF(Method):
+class CLFCBF(SlackedCLFCBF):
     """Exponential CLF + zeroing CBF QP: ``z = (u, delta)``.
 
     Cost ``1/2 (u - u_ref)' W_u (u - u_ref) + 1/2 p delta^2`` (so ``q = (-W_u u_ref, 0)``).
@@ -70,28 +69,7 @@ class CLFCBF(Method):
             p[key] = positive_float(key, p[key])
         if p["alpha"] not in ALPHAS:
             raise InvalidArgument("alpha", p["alpha"], f"expected one of {ALPHAS}")
-        self._w_u = input_weights(self.system, p["w_u"])
-        p["w_u"] = self._w_u.tolist() if self._w_u.size > 1 else float(self._w_u[0])
-        self._u_ref, p["u_ref"] = resolve_u_ref(self.system, p["u_ref"])
-        m = self.system.m
-        n_in = self.spec.inputs.A_u.shape[0]
-        self._H = np.diag(np.concatenate([self._w_u, [p["p"]]]))
-        A0 = np.zeros((n_in + 2, m + 1))
-        b0 = np.zeros(n_in + 2)
-        A0[:n_in, :m] = self.spec.inputs.A_u
-        b0[:n_in] = self.spec.inputs.b_u
-        A0[n_in, m] = -1.0
-        self._A0, self._b0 = A0, b0
-        self._row_clf, self._row_cbf = n_in, n_in + 1
-
-    def _var_names(self) -> tuple[str, ...]:
-        return (*self.system.input_names, "delta")
-
-    def _row_names(self) -> tuple[str, ...]:
-        return (*self.spec.inputs.row_names, "clf", "cbf")
-
-    def cost_matrix(self) -> FloatArray:
-        return self._H
+        self._init_structure()
 
     def alpha_fn(self, h: FloatArray) -> FloatArray:
         """``alpha(h_s)``: ``gamma h_s`` or ``gamma h_s^3``."""

@@ -8,8 +8,7 @@ import numpy as np
 
 from ptzcbf_bench._validation import FloatArray, as_float_array, positive_float
 from ptzcbf_bench.errors import InvalidArgument
-from ptzcbf_bench.method import Method
-from ptzcbf_bench.methods._common import input_weights, lg_profile, resolve_u_ref
+from ptzcbf_bench.methods._common import SlackedCLFCBF, lg_profile
 from ptzcbf_bench.spec import SetFunction, Spec, lie_derivatives
 from ptzcbf_bench.system import ControlAffineSystem
 
@@ -61,7 +60,7 @@ def second_lie_derivatives(
     return h, lf, d[..., 0], d[..., 1:]
 
 
-class ECBF(Method):
+class ECBF(SlackedCLFCBF):
     """Exponential CBF QP for a safe function of relative degree 2: ``z = (u, delta)``.
 
     Cost as ``clf_cbf``: ``1/2 (u - u_ref)' W_u (u - u_ref) + 1/2 p delta^2``. Rows, by name:
@@ -96,6 +95,7 @@ class ECBF(Method):
         Relative finite-difference step of the second derivatives (> 0).
     """
 
+    cbf_row: ClassVar[str] = "ecbf"
     name: ClassVar[str] = "ecbf"
     defaults: ClassVar[dict[str, Any]] = {
         "poles": (2.0, 2.0),
@@ -145,28 +145,7 @@ class ECBF(Method):
         self.k0 = float(poles[0] * poles[1])
         for key in ("c", "p", "fd_step"):
             p[key] = positive_float(key, p[key])
-        self._w_u = input_weights(self.system, p["w_u"])
-        p["w_u"] = self._w_u.tolist() if self._w_u.size > 1 else float(self._w_u[0])
-        self._u_ref, p["u_ref"] = resolve_u_ref(self.system, p["u_ref"])
-        m = self.system.m
-        n_in = self.spec.inputs.A_u.shape[0]
-        self._H = np.diag(np.concatenate([self._w_u, [p["p"]]]))
-        A0 = np.zeros((n_in + 2, m + 1))
-        b0 = np.zeros(n_in + 2)
-        A0[:n_in, :m] = self.spec.inputs.A_u
-        b0[:n_in] = self.spec.inputs.b_u
-        A0[n_in, m] = -1.0
-        self._A0, self._b0 = A0, b0
-        self._row_clf, self._row_cbf = n_in, n_in + 1
-
-    def _var_names(self) -> tuple[str, ...]:
-        return (*self.system.input_names, "delta")
-
-    def _row_names(self) -> tuple[str, ...]:
-        return (*self.spec.inputs.row_names, "clf", "ecbf")
-
-    def cost_matrix(self) -> FloatArray:
-        return self._H
+        self._init_structure()
 
     def initial_margin(self, x: FloatArray) -> FloatArray:
         """``L_f h_s + p1 h_s`` at ``x`` (..., n): the ECBF guarantee needs it ``<= 0`` at the start."""

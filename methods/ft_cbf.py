@@ -8,8 +8,7 @@ import numpy as np
 
 from ptzcbf_bench._validation import FloatArray, finite_float, positive_float
 from ptzcbf_bench.errors import InvalidArgument
-from ptzcbf_bench.method import Method
-from ptzcbf_bench.methods._common import input_weights, relative_degree_one_reason, resolve_u_ref
+from ptzcbf_bench.methods._common import SlackedCLFCBF, relative_degree_one_reason
 from ptzcbf_bench.spec import Spec, lie_derivatives
 from ptzcbf_bench.system import ControlAffineSystem
 
@@ -21,7 +20,7 @@ def signed_power(h: FloatArray, rho: float) -> FloatArray:
     return np.sign(h) * np.abs(h) ** rho
 
 
-class FTCBF(Method):
+class FTCBF(SlackedCLFCBF):
     """Finite-time CBF QP: ``z = (u, delta)``, cost as ``clf_cbf``.
 
     Rows, by name: the spec's input rows, then
@@ -75,28 +74,7 @@ class FTCBF(Method):
         p["rho"] = finite_float("rho", p["rho"])
         if not 0.0 <= p["rho"] < 1.0:
             raise InvalidArgument("rho", p["rho"], "must lie in [0, 1) (finite-time convergence)")
-        self._w_u = input_weights(self.system, p["w_u"])
-        p["w_u"] = self._w_u.tolist() if self._w_u.size > 1 else float(self._w_u[0])
-        self._u_ref, p["u_ref"] = resolve_u_ref(self.system, p["u_ref"])
-        m = self.system.m
-        n_in = self.spec.inputs.A_u.shape[0]
-        self._H = np.diag(np.concatenate([self._w_u, [p["p"]]]))
-        A0 = np.zeros((n_in + 2, m + 1))
-        b0 = np.zeros(n_in + 2)
-        A0[:n_in, :m] = self.spec.inputs.A_u
-        b0[:n_in] = self.spec.inputs.b_u
-        A0[n_in, m] = -1.0
-        self._A0, self._b0 = A0, b0
-        self._row_clf, self._row_cbf = n_in, n_in + 1
-
-    def _var_names(self) -> tuple[str, ...]:
-        return (*self.system.input_names, "delta")
-
-    def _row_names(self) -> tuple[str, ...]:
-        return (*self.spec.inputs.row_names, "clf", "cbf")
-
-    def cost_matrix(self) -> FloatArray:
-        return self._H
+        self._init_structure()
 
     def _build(self, x: FloatArray, t: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
         p = self.params

@@ -98,13 +98,14 @@ class SolverBackend(ABC):
             raise InvalidArgument("profile", profile, f"expected one of {sorted(self.profiles)}")
         merged = dict(self.profiles[profile])
         merged.update(settings or {})
-        if self.known_settings is not None:
-            unknown = sorted(set(merged) - self.known_settings)
+        known = self.setting_names()
+        if known is not None:
+            unknown = sorted(set(merged) - known)
             if unknown:
                 raise InvalidArgument(
                     "settings",
                     dict(settings or {}),
-                    f"unknown setting(s) {unknown} for solver {self.name!r}; known: {sorted(self.known_settings)}",
+                    f"unknown setting(s) {unknown} for solver {self.name!r}; known: {sorted(known)}",
                 )
         self.settings: dict[str, Any] = merged
         self.profile = profile
@@ -115,6 +116,15 @@ class SolverBackend(ABC):
         self._last_z: FloatArray | None = None
         self._last_y: FloatArray | None = None
         self.n_setups = 0
+        self._post_init()
+
+    @classmethod
+    def setting_names(cls) -> frozenset[str] | None:
+        """Names of the settings the solver accepts (``None``: the backend checks them itself)."""
+        return cls.known_settings
+
+    def _post_init(self) -> None:
+        """Hook: the backend's own state and setting checks, after the common ones."""
 
     # -- availability --------------------------------------------------------------
     @classmethod

@@ -21,8 +21,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from ptzcbf_bench.errors import InvalidArgument
-from ptzcbf_bench.qp import QP, Tolerance
+from ptzcbf_bench.qp import QP
 from ptzcbf_bench.solution import Status
 from ptzcbf_bench.solvers.base import RawResult, SolverBackend
 from ptzcbf_bench.solvers.osqp_ import dense_csc, triu_csc, triu_data
@@ -81,23 +80,11 @@ class ClarabelBackend(SolverBackend):
         "matched": {"tol_gap_abs": 1e-6, "tol_gap_rel": 0.0, "tol_feas": 1e-6},
     }
 
-    def __init__(
-        self,
-        settings: Mapping[str, Any] | None = None,
-        *,
-        profile: str = "default",
-        warm_start: bool = True,
-        tolerance: Tolerance | None = None,
-    ) -> None:
-        super().__init__(settings, profile=profile, warm_start=warm_start, tolerance=tolerance)
-        known = clarabel_setting_names()
-        unknown = sorted(set(self.settings) - known)
-        if unknown:
-            raise InvalidArgument(
-                "settings",
-                dict(settings or {}),
-                f"unknown setting(s) {unknown} for solver 'clarabel'; known: {sorted(known)}",
-            )
+    @classmethod
+    def setting_names(cls) -> frozenset[str]:
+        return clarabel_setting_names()
+
+    def _post_init(self) -> None:
         self._solver: Any = None
         self._mask: np.ndarray | None = None
         self.n_rebuilds = 0

@@ -19,7 +19,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from ptzcbf_bench.errors import InvalidArgument
-from ptzcbf_bench.qp import QP, Tolerance
+from ptzcbf_bench.qp import QP
 from ptzcbf_bench.solution import Status
 from ptzcbf_bench.solvers.base import RawResult, SolverBackend
 
@@ -123,15 +123,7 @@ class CvxpyBackend(SolverBackend):
     # "matched" depends on the inner solver: filled in by __init__.
     profiles: ClassVar[Mapping[str, Mapping[str, Any]]] = {"default": {}, "matched": {}}
 
-    def __init__(
-        self,
-        settings: Mapping[str, Any] | None = None,
-        *,
-        profile: str = "default",
-        warm_start: bool = True,
-        tolerance: Tolerance | None = None,
-    ) -> None:
-        super().__init__(settings, profile=profile, warm_start=warm_start, tolerance=tolerance)
+    def _post_init(self) -> None:
         import cvxpy as cp
 
         user = dict(self.settings)
@@ -146,17 +138,17 @@ class CvxpyBackend(SolverBackend):
             if unknown:
                 raise InvalidArgument(
                     "settings",
-                    dict(settings or {}),
+                    dict(self.settings),
                     f"unknown setting(s) {unknown} for cvxpy with inner solver {inner!r}; "
                     f"known: {sorted(known | _CVXPY_KWARGS)}",
                 )
         for reserved in ("solver", "warm_start"):
             if reserved in user:
                 raise InvalidArgument(
-                    "settings", dict(settings or {}), f"{reserved!r} is set by the backend (use 'inner')"
+                    "settings", dict(self.settings), f"{reserved!r} is set by the backend (use 'inner')"
                 )
         opts: dict[str, Any] = {"verbose": False}
-        if profile == "matched":
+        if self.profile == "matched":
             opts.update(_inner_matched(inner))
         opts.update(user)
         self.inner = inner

@@ -17,8 +17,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from ptzcbf_bench.errors import InvalidArgument
-from ptzcbf_bench.qp import QP, Tolerance
+from ptzcbf_bench.qp import QP
 from ptzcbf_bench.solution import Status
 from ptzcbf_bench.solvers.base import RawResult, SolverBackend
 
@@ -75,23 +74,11 @@ class DAQPBackend(SolverBackend):
         "matched": {"primal_tol": 1e-6},
     }
 
-    def __init__(
-        self,
-        settings: Mapping[str, Any] | None = None,
-        *,
-        profile: str = "default",
-        warm_start: bool = True,
-        tolerance: Tolerance | None = None,
-    ) -> None:
-        super().__init__(settings, profile=profile, warm_start=warm_start, tolerance=tolerance)
-        known = daqp_setting_names()
-        unknown = sorted(set(self.settings) - known)
-        if unknown:
-            raise InvalidArgument(
-                "settings",
-                dict(settings or {}),
-                f"unknown setting(s) {unknown} for solver 'daqp'; known: {sorted(known)}",
-            )
+    @classmethod
+    def setting_names(cls) -> frozenset[str]:
+        return daqp_setting_names()
+
+    def _post_init(self) -> None:
         self._model: Any = None
         self._H_bytes = b""
 

@@ -14,8 +14,7 @@ from typing import Any, ClassVar
 import numpy as np
 import scipy.sparse as sp
 
-from ptzcbf_bench.errors import InvalidArgument
-from ptzcbf_bench.qp import QP, Tolerance
+from ptzcbf_bench.qp import QP
 from ptzcbf_bench.solution import Status
 from ptzcbf_bench.solvers.base import RawResult, SolverBackend
 
@@ -101,23 +100,11 @@ class OSQPBackend(SolverBackend):
         "matched": {"eps_abs": 1e-6, "eps_rel": 0.0},
     }
 
-    def __init__(
-        self,
-        settings: Mapping[str, Any] | None = None,
-        *,
-        profile: str = "default",
-        warm_start: bool = True,
-        tolerance: Tolerance | None = None,
-    ) -> None:
-        super().__init__(settings, profile=profile, warm_start=warm_start, tolerance=tolerance)
-        known = osqp_setting_names()
-        unknown = sorted(set(self.settings) - known)
-        if unknown:
-            raise InvalidArgument(
-                "settings",
-                dict(settings or {}),
-                f"unknown setting(s) {unknown} for solver 'osqp'; known: {sorted(known)}",
-            )
+    @classmethod
+    def setting_names(cls) -> frozenset[str]:
+        return osqp_setting_names()
+
+    def _post_init(self) -> None:
         self._solver: Any = None
 
     def _setup(self, qp: QP) -> None:

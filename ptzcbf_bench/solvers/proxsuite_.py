@@ -16,7 +16,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from ptzcbf_bench.errors import InvalidArgument
-from ptzcbf_bench.qp import QP, Tolerance
+from ptzcbf_bench.qp import QP
 from ptzcbf_bench.solution import Status
 from ptzcbf_bench.solvers.base import BIG, RawResult, SolverBackend
 
@@ -79,25 +79,13 @@ class ProxsuiteBackend(SolverBackend):
         },
     }
 
-    def __init__(
-        self,
-        settings: Mapping[str, Any] | None = None,
-        *,
-        profile: str = "default",
-        warm_start: bool = True,
-        tolerance: Tolerance | None = None,
-    ) -> None:
-        super().__init__(settings, profile=profile, warm_start=warm_start, tolerance=tolerance)
-        template = proxqp_settings_template()
-        known = _setting_names(template)
-        unknown = sorted(set(self.settings) - known)
-        if unknown:
-            raise InvalidArgument(
-                "settings",
-                dict(settings or {}),
-                f"unknown setting(s) {unknown} for solver 'proxsuite'; known: {sorted(known)}",
-            )
+    @classmethod
+    def setting_names(cls) -> frozenset[str]:
+        return _setting_names(proxqp_settings_template())
+
+    def _post_init(self) -> None:
         # Resolve enum names now so a bad value fails here, not at the first solve.
+        template = proxqp_settings_template()
         self._resolved: dict[str, Any] = {}
         for key, value in self.settings.items():
             current = getattr(template, key)

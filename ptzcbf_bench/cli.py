@@ -152,27 +152,6 @@ def _overrides(args: argparse.Namespace) -> dict[str, Any]:
     return ov
 
 
-def _method_params(items: Sequence[str]) -> dict[str, Any]:
-    """``--method-param KEY=VALUE``: a number, ``none``, ``true``/``false``, else the text."""
-    out: dict[str, Any] = {}
-    for item in items:
-        key, sep, text = item.partition("=")
-        key, text = key.strip(), text.strip()
-        if not sep or not key:
-            raise InvalidArgument("--method-param", item, "expected KEY=VALUE")
-        low = text.lower()
-        if low in ("none", "null"):
-            out[key] = None
-        elif low in ("true", "false"):
-            out[key] = low == "true"
-        else:
-            try:
-                out[key] = float(text)
-            except ValueError:
-                out[key] = text
-    return out
-
-
 def list_rows() -> dict[str, list[dict[str, str]]]:
     """What ``ptzcbf-bench list`` shows, as data (the meta-tests compare it with the registry)."""
     from ptzcbf_bench.registry import KINDS, registry
@@ -251,6 +230,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     if out.parent and not out.parent.is_dir():
         what = "is not a folder" if out.parent.exists() else "does not exist"
         raise InvalidArgument("--out", args.out, f"{str(out.parent)!r} {what}")
+    from ptzcbf_bench.scenario import parse_options
     from ptzcbf_bench.scenario_toml import load_scenario
 
     reg = registry()
@@ -280,7 +260,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
             solver_profile=args.profile,
             on_failure=args.on_failure,
             fallback_solvers=fallbacks,
-            method_params=_method_params(args.method_params),
+            method_params=parse_options(args.method_params, "--method-param"),
             progress=lambda n: prog.advance(task, n),
         )
     df = traj.to_frame()

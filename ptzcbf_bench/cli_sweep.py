@@ -103,34 +103,12 @@ def _parse_sets(items: list[str]) -> tuple[dict[str, Any], dict[str, list[Any]]]
     return fixed, grid
 
 
-def _parse_settings(items: list[str]) -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for item in items:
-        key, sep, text = item.partition("=")
-        key, text = key.strip(), text.strip()
-        if not sep or not key:
-            raise InvalidArgument("--setting", item, "expected KEY=VALUE")
-        low = text.lower()
-        value: Any
-        if low in ("true", "false"):
-            value = low == "true"
-        else:
-            try:
-                value = int(text)
-            except ValueError:
-                try:
-                    value = float(text)
-                except ValueError:
-                    value = text
-        out[key] = value
-    return out
-
-
 def run(args: argparse.Namespace) -> int:
     """Plan, run and summarise a sweep; 0 on success, 130 if interrupted (finished cases kept)."""
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
     from ptzcbf_bench.controller import FAILURE_POLICIES
+    from ptzcbf_bench.scenario import parse_options
     from ptzcbf_bench.sweep import plan_sweep, run_sweep
 
     for flag, value in (("--scenario", args.scenario), ("--out", args.out)):
@@ -156,7 +134,7 @@ def run(args: argparse.Namespace) -> int:
         overrides=fixed,
         grid=grid,
         profiles=_names(args.profile),
-        solver_settings=_parse_settings(args.settings),
+        solver_settings=parse_options(args.settings, "--setting"),
         on_failure=args.on_failure,
         fallback_solvers=[s for s in _names(args.fallback_solvers) if s],
     )

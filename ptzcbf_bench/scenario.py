@@ -17,7 +17,7 @@ from ptzcbf_bench.errors import InvalidArgument
 from ptzcbf_bench.spec import Spec
 from ptzcbf_bench.system import ControlAffineSystem
 
-__all__ = ["Case", "Scenario", "parse_set"]
+__all__ = ["Case", "Scenario", "parse_options", "parse_set"]
 
 Disturbance = Callable[[float, FloatArray], FloatArray]
 ParamValue = float | None
@@ -160,4 +160,35 @@ def parse_set(items: Sequence[str]) -> dict[str, ParamValue]:
             out[key] = float(text)
         except ValueError:
             raise InvalidArgument("--set", item, f"value {text!r} is not a number (or 'none')") from None
+    return out
+
+
+def parse_options(items: Sequence[str], option: str) -> dict[str, Any]:
+    """Parse ``["KEY=VALUE", ...]`` of a CLI option such as ``--setting`` or ``--method-param``.
+
+    VALUE becomes ``True``/``False``, ``None`` (``none``/``null``), an int, a float, or
+    else stays text (e.g. ``base=clf_cbf``). A missing ``=`` raises InvalidArgument
+    naming ``option``.
+    """
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, text = item.partition("=")
+        key, text = key.strip(), text.strip()
+        if not sep or not key:
+            raise InvalidArgument(option, item, "expected KEY=VALUE")
+        low = text.lower()
+        value: Any
+        if low in ("true", "false"):
+            value = low == "true"
+        elif low in ("none", "null"):
+            value = None
+        else:
+            try:
+                value = int(text)
+            except ValueError:
+                try:
+                    value = float(text)
+                except ValueError:
+                    value = text
+        out[key] = value
     return out

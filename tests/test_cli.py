@@ -201,7 +201,7 @@ def test_simulate_method_param_errors(tmp_path, capsys):
         str(tmp_path / "a.csv"),
     ]
     assert main([*base, "--method-param", "gama1=3"]) == 2
-    assert "gama1=3.0: unknown parameter of method 'pt_zcbf'" in capsys.readouterr().err
+    assert "gama1=3: unknown parameter of method 'pt_zcbf'" in capsys.readouterr().err
     assert main([*base, "--method-param", "oops"]) == 2
     assert "--method-param='oops': expected KEY=VALUE" in capsys.readouterr().err
     assert not list(tmp_path.iterdir())

@@ -166,10 +166,10 @@ class SolverBackend(ABC):
 
     def _finish(self, qp: QP, raw: RawResult, build_ns: int, solve_ns: int) -> Solution:
         z = raw.z
-        if z is not None:
+        if z is not None and (type(z) is not np.ndarray or z.dtype != np.float64 or z.ndim != 1):
             z = np.asarray(z, dtype=np.float64).reshape(-1)
         y = raw.y
-        if y is not None:
+        if y is not None and (type(y) is not np.ndarray or y.dtype != np.float64 or y.ndim != 1):
             y = np.asarray(y, dtype=np.float64).reshape(-1)
         sol = finalize(
             qp,

@@ -40,6 +40,8 @@ _EXITFLAG: dict[int, tuple[Status, str]] = {
     -8: (Status.ERROR, "unsupported"),
 }
 
+_RAW = {flag: f"{flag} ({text})" for flag, (_s, text) in _EXITFLAG.items()}  # raw_status strings, made once
+
 
 def daqp_setting_names() -> frozenset[str]:
     """Keys of the installed ``daqp.Model().settings`` (DAQP ignores unknown keys silently)."""
@@ -124,8 +126,12 @@ class DAQPBackend(SolverBackend):
 
     def _solve(self, qp: QP) -> RawResult:
         x, _fval, exitflag, info = self._model.solve()
-        claimed, text = _EXITFLAG.get(int(exitflag), (Status.ERROR, "unknown exitflag"))
-        raw = f"{exitflag} ({text})"
+        flag = int(exitflag)
+        raw = _RAW.get(flag)
+        if raw is None:
+            claimed, raw = Status.ERROR, f"{flag} (unknown exitflag)"
+        else:
+            claimed = _EXITFLAG[flag][0]
         iters = int(info.get("iterations", -1))
         if claimed in (Status.PRIMAL_INFEASIBLE, Status.DUAL_INFEASIBLE):
             return RawResult(None, None, claimed, raw, iters)

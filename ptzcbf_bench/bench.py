@@ -418,24 +418,16 @@ class QpsolversBackend(SolverBackend):
     module: ClassVar[str] = "qpsolvers"
     distribution: ClassVar[str] = "qpsolvers"
 
-    def __init__(
-        self,
-        settings: Mapping[str, Any] | None = None,
-        *,
-        profile: str = "default",
-        warm_start: bool = True,
-        tolerance: Tolerance | None = None,
-    ) -> None:
-        opts = dict(settings or {})
+    def _post_init(self) -> None:
+        opts = dict(self.settings)
         solver = str(opts.pop("solver", ""))
-        super().__init__(None, profile=profile, warm_start=warm_start, tolerance=tolerance)
         import qpsolvers
 
         if solver not in qpsolvers.available_solvers:
             raise InvalidArgument(
                 "solver", solver, f"not a qpsolvers solver installed here; available: {qpsolvers.available_solvers}"
             )
-        merged = dict(_QPSOLVERS_MATCHED.get(solver, {})) if profile == "matched" else {}
+        merged = dict(_QPSOLVERS_MATCHED.get(solver, {})) if self.profile == "matched" else {}
         merged.update(opts)
         self.solver_name = solver
         self.options = merged

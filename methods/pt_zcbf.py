@@ -112,6 +112,16 @@ class PTZCBF(Method):
     def cost_matrix(self) -> FloatArray:
         return self._H
 
+    def step_kernels(self, system: Any, disturbance: Any = None) -> Any:
+        """The compiled ACC kernels (the seed's ACC with this method), or why they do not apply."""
+        from ptzcbf_bench.batch import _acc_advance_build, _acc_ptzcbf_build, _acc_rk4, _fused_params
+        from ptzcbf_bench.compiled import StepKernels
+
+        got = _fused_params(system, self, disturbance)
+        if isinstance(got, str):
+            return got
+        return StepKernels("acc-pt_zcbf", _acc_ptzcbf_build, _acc_rk4, got[0], got[1], _acc_advance_build)
+
     def gain(self, t: FloatArray) -> FloatArray:
         """Prescribed-time gain ``min(T/(T - t), gain_cap)`` for ``t < T``; NaN for ``t >= T``."""
         T = self.spec.T

@@ -712,6 +712,21 @@ def _acc_rk4(X: Any, U: Any, dt: float, sp: Any, out: Any) -> None:  # pragma: n
         out[i, 2] = x2 + c6 * (a2 + 2.0 * b2_ + 2.0 * c2 + d2)
 
 
+@njit(cache=True, nogil=True)
+def _acc_advance_build(
+    k: int, t_next: float, dt: float, X: Any, U: Any, mp: Any, sp: Any, q: Any, A: Any, b: Any, hg: Any, hs: Any
+) -> bool:  # pragma: no cover - compiled
+    """The single engine's step: ``X[k+1]`` = RK4 from ``X[k]`` with ``U[k]``; if it is finite,
+    the QP at ``(X[k+1], t_next)`` into ``q, A, b, hg, hs`` (shapes ``(1, ...)``). Returns finiteness."""
+    nxt = X[k + 1 : k + 2]
+    _acc_rk4(X[k : k + 1], U[k : k + 1], dt, sp, nxt)
+    for j in range(nxt.shape[1]):
+        if not math.isfinite(nxt[0, j]):
+            return False
+    _acc_ptzcbf_build(nxt, t_next, mp, sp, q, A, b, hg, hs)
+    return True
+
+
 def _fused_params(system: ControlAffineSystem, method: Method, disturbance: Any) -> tuple[Any, Any] | str:
     """``(mp, sp)`` for the fused ACC/PT-ZCBF kernels, or why they do not apply."""
     from ptzcbf_bench.methods.pt_zcbf import PTZCBF

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from collections.abc import Mapping
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
@@ -13,6 +13,9 @@ from ptzcbf_bench.errors import InvalidArgument
 from ptzcbf_bench.qp import QP, QPBatch, check_positive_definite
 from ptzcbf_bench.spec import Spec
 from ptzcbf_bench.system import ControlAffineSystem, check_system
+
+if TYPE_CHECKING:
+    from ptzcbf_bench.compiled import StepKernels
 
 __all__ = ["Method"]
 
@@ -90,6 +93,22 @@ class Method(ABC):
         tt = np.broadcast_to(np.asarray(t, dtype=np.float64), X.shape[:-1])
         q, A, b = self._build(X, tt)
         return QPBatch(self.cost_matrix(), q, A, b, self.var_names, self.row_names)
+
+    def step_kernels(self, system: ControlAffineSystem, disturbance: Any = None) -> StepKernels | str:
+        """Compiled per-step kernels for closed-loop runs on ``system``, or why there are none.
+
+        Override to give a method/system pair the compiled engines (the single-trajectory
+        engine of :func:`ptzcbf_bench.simulate.simulate` and the fused batch path); see
+        :class:`~ptzcbf_bench.compiled.StepKernels` for the contract. Either engine checks
+        the kernels against :meth:`build` and the plant's RK4 step bit for bit before it
+        uses them, and runs the generic path otherwise.
+
+        Returns
+        -------
+        StepKernels or str
+            The kernels, or a one-line reason why they do not apply (the default).
+        """
+        return f"method {self.name!r} provides no compiled step kernels"
 
     def describe(self) -> dict[str, Any]:
         """Method name and every parameter value (recorded with every result)."""

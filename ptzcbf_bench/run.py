@@ -50,9 +50,15 @@ def run_case(
     *,
     controller: QPController | None = None,
     progress: Progress | None = None,
+    engine: str = "auto",
     **kwargs: Any,
 ) -> Trajectory:
-    """Simulate one case; ``meta`` records scenario, case, method (with parameters) and solver."""
+    """Simulate one case; ``meta`` records scenario, case, method (with parameters) and solver.
+
+    ``engine`` is passed to :func:`~ptzcbf_bench.simulate.simulate` (``"auto"``: the
+    compiled engine where the method provides kernels; the trajectory is the same).
+    Other keyword arguments go to :func:`make_controller`.
+    """
     ctrl = controller or make_controller(case, method, solver, **kwargs)
     ctrl.reset()
     meta = {
@@ -76,6 +82,7 @@ def run_case(
         disturbance=case.disturbance,
         progress=progress,
         meta=meta,
+        engine=engine,
     )
     if ctrl.record_qps:
         traj.qps = list(ctrl.qps)

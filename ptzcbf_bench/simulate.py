@@ -17,7 +17,10 @@ from ptzcbf_bench._validation import FloatArray, as_float_array, positive_float
 from ptzcbf_bench.errors import InvalidArgument, ShapeError
 from ptzcbf_bench.system import ControlAffineSystem
 
-__all__ = ["Trajectory", "n_steps", "rk4_step", "simulate"]
+__all__ = ["ENGINES", "Trajectory", "n_steps", "rk4_step", "simulate"]
+
+ENGINES = ("auto", "compiled", "generic")
+"""Closed-loop engines of :func:`simulate`."""
 
 Controller = Callable[[FloatArray, int, float], tuple[FloatArray, dict[str, Any]]]
 Disturbance = Callable[[float, FloatArray], FloatArray]
@@ -114,6 +117,7 @@ def simulate(
     disturbance: Disturbance | None = None,
     progress: Progress | None = None,
     meta: dict[str, Any] | None = None,
+    engine: str = "auto",
 ) -> Trajectory:
     """Run ``controller`` on ``system`` from ``x0`` (n,) for ``horizon`` seconds.
 
@@ -130,6 +134,13 @@ def simulate(
         ``d(t, x) -> (n,)`` added to the plant's right-hand side only.
     progress : callable, optional
         Called with the number of steps just done (for progress bars).
+    engine : {"auto", "compiled", "generic"}, default "auto"
+        ``"compiled"``: the engine of :mod:`ptzcbf_bench.compiled` (a
+        :class:`~ptzcbf_bench.controller.QPController` whose method provides compiled
+        step kernels for ``system``; the same trajectory bit for bit, several times
+        faster); raises :class:`InvalidArgument` saying why when it does not apply.
+        ``"generic"``: call ``controller`` once per step. ``"auto"``: compiled where it
+        applies. ``meta["engine"]`` records which ran (and why not compiled).
 
     Returns
     -------
@@ -139,6 +150,17 @@ def simulate(
     """
     x = as_float_array("x0", x0, (system.n,))
     K = n_steps(dt, horizon)
+    if engine not in ENGINES:
+        raise InvalidArgument("engine", engine, f"expected one of {ENGINES}")
+    kern: Any = "engine='generic'"
+    if engine != "generic":
+        from ptzcbf_bench.compiled import compiled_applicable
+
+        kern = compiled_applicable(controller, system, x, dt, disturbance)
+        if isinstance(kern, str) and engine == "compiled":
+            raise InvalidArgument("engine", engine, f"the compiled engine does not apply: {kern}")
+    if not isinstance(kern, str):
+        return _simulate_compiled(system, controller, kern, x, K, dt, horizon, progress, meta)
     n, m = system.n, system.m
     ts: FloatArray = np.arange(K + 1, dtype=np.float64) * dt
     X = np.full((K + 1, n), np.nan)
@@ -185,6 +207,31 @@ def simulate(
     records = {key: np.array([r[key] for r in recs[:rows]]) for key in (recs[0] if recs else {})}
     info = dict(meta or {})
     info.update({"dt": dt, "horizon": horizon, "steps": K, "integrator": "rk4-zoh"})
+    info["engine"] = f"generic ({kern})"
+    if terminated:
+        info["terminated"] = terminated
+    return Trajectory(ts[:rows], X[:rows], U[:rows], system.state_names, system.input_names, records, info)
+
+
+def _simulate_compiled(
+    system: ControlAffineSystem,
+    controller: Any,
+    kern: Any,
+    x: FloatArray,
+    K: int,
+    dt: float,
+    horizon: float,
+    progress: Progress | None,
+    meta: dict[str, Any] | None,
+) -> Trajectory:
+    from ptzcbf_bench.compiled import run_compiled
+
+    ts: FloatArray = np.arange(K + 1, dtype=np.float64) * dt
+    X, U, records, last, terminated = run_compiled(controller, kern, system, x, ts, dt, progress)
+    rows = last + 1
+    info = dict(meta or {})
+    info.update({"dt": dt, "horizon": horizon, "steps": K, "integrator": "rk4-zoh"})
+    info["engine"] = f"compiled ({kern.name})"
     if terminated:
         info["terminated"] = terminated
     return Trajectory(ts[:rows], X[:rows], U[:rows], system.state_names, system.input_names, records, info)

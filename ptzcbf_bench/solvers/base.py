@@ -143,6 +143,23 @@ class SolverBackend(ABC):
     # -- the per-step entry point --------------------------------------------------
     def solve(self, qp: QP) -> Solution:
         """Solve ``qp`` (set up on the first call or when the structure changes)."""
+        raw, build_ns, solve_ns = self.solve_raw(qp)
+        return self._finish(qp, raw, build_ns, solve_ns)
+
+    def solve_raw(self, qp: QP) -> tuple[RawResult, int, int]:
+        """Update (or set up) and solve ``qp`` *without* the independent check.
+
+        For engines that run the check themselves (the compiled closed loop);
+        :meth:`solve` is ``solve_raw`` followed by the check. Whoever calls this must
+        check the answer and call :meth:`accept` with every answer that passes.
+
+        Returns
+        -------
+        raw : RawResult
+            The solver's answer and status, unchecked.
+        build_ns, solve_ns : int
+            Setup/update time and solve time, nanoseconds (``perf_counter_ns``).
+        """
         key = (qp.var_names, qp.row_names)
         t0 = time.perf_counter_ns()
         try:
@@ -155,14 +172,17 @@ class SolverBackend(ABC):
         except Exception as exc:  # the solver rejected the data: report it as an error status
             self._key = None
             t1 = time.perf_counter_ns()
-            return self._finish(qp, RawResult(None, None, Status.ERROR, f"setup failed: {exc}"), t1 - t0, 0)
+            return RawResult(None, None, Status.ERROR, f"setup failed: {exc}"), t1 - t0, 0
         t1 = time.perf_counter_ns()
         try:
             raw = self._solve(qp)
         except Exception as exc:
             raw = RawResult(None, None, Status.ERROR, f"solve raised: {exc}")
-        t2 = time.perf_counter_ns()
-        return self._finish(qp, raw, t1 - t0, t2 - t1)
+        return raw, t1 - t0, time.perf_counter_ns() - t1
+
+    def accept(self, z: FloatArray, y: FloatArray | None) -> None:
+        """Record a checked answer (the warm start of backends that seed from it)."""
+        self._last_z, self._last_y = z, y
 
     def _finish(self, qp: QP, raw: RawResult, build_ns: int, solve_ns: int) -> Solution:
         z = raw.z
@@ -185,7 +205,7 @@ class SolverBackend(ABC):
             tol=self.tolerance,
         )
         if sol.found:
-            self._last_z, self._last_y = sol.z, sol.y
+            self.accept(sol.z, sol.y)
         return sol
 
     def reset(self) -> None:

@@ -12,6 +12,7 @@ checks it).
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Mapping
 from typing import Any, ClassVar
 
@@ -40,6 +41,8 @@ _EXITFLAG: dict[int, tuple[Status, str]] = {
     -8: (Status.ERROR, "unsupported"),
 }
 
+_F64 = np.dtype(np.float64)
+_PRIMAL_INF, _DUAL_INF = Status.PRIMAL_INFEASIBLE, Status.DUAL_INFEASIBLE
 _RAW = {flag: f"{flag} ({text})" for flag, (_s, text) in _EXITFLAG.items()}  # raw_status strings, made once
 
 
@@ -83,6 +86,7 @@ class DAQPBackend(SolverBackend):
     def _post_init(self) -> None:
         self._model: Any = None
         self._H_bytes = b""
+        self._inf_rows: tuple[int, ...] = ()
 
     def _setup(self, qp: QP) -> None:
         import daqp
@@ -104,22 +108,66 @@ class DAQPBackend(SolverBackend):
             raise RuntimeError(f"daqp setup exitflag {flag} ({text})")
         self._model = model
         self._H_bytes = qp.H.tobytes()
+        self._inf_rows = _inf_rows(qp.b)
+
+    def solve_raw(self, qp: QP) -> tuple[RawResult, int, int]:
+        """:meth:`SolverBackend.solve_raw`, with a lean path for the per-step case.
+
+        When the session matches (same names, same ``H`` bytes, warm start on) and the
+        data are C-contiguous float64, ``f``, ``A`` and ``bupper`` go straight to
+        ``Model.update`` and the answer is mapped inline: the same calls as
+        :meth:`_update` + :meth:`_solve`, minus ~2 us of Python layers per step.
+        Everything else takes the base path.
+        """
+        q, A, b = qp.q, qp.A, qp.b
+        if (
+            self._model is None
+            or not self.warm_start
+            or (qp.var_names, qp.row_names) != self._key
+            or q.dtype is not _F64
+            or A.dtype is not _F64
+            or b.dtype is not _F64
+            or not (q.flags.c_contiguous and A.flags.c_contiguous and b.flags.c_contiguous)
+            or qp.H.tobytes() != self._H_bytes
+        ):
+            return super().solve_raw(qp)
+        t0 = time.perf_counter_ns()
+        inf_rows = _inf_rows(b)
+        try:
+            flag = self._model.update(f=q, A=A, bupper=_bupper(b, inf_rows))
+            if flag < 0:
+                _status, text = _EXITFLAG.get(int(flag), (Status.ERROR, "unknown"))
+                raise RuntimeError(f"daqp update exitflag {flag} ({text})")
+        except Exception as exc:  # as the base path: a rejected update is an error status
+            self._key = None
+            t1 = time.perf_counter_ns()
+            return RawResult(None, None, Status.ERROR, f"setup failed: {exc}"), t1 - t0, 0
+        self._inf_rows = inf_rows
+        t1 = time.perf_counter_ns()
+        try:
+            raw = self._solve(qp)
+        except Exception as exc:
+            raw = RawResult(None, None, Status.ERROR, f"solve raised: {exc}")
+        return raw, t1 - t0, time.perf_counter_ns() - t1
 
     def _update(self, qp: QP) -> None:
-        kwargs: dict[str, Any] = {
-            "f": np.ascontiguousarray(qp.q, dtype=np.float64),
-            "A": np.ascontiguousarray(qp.A, dtype=np.float64),
-            "bupper": np.minimum(qp.b, DAQP_INF),
-        }
+        b = qp.b
+        # +inf (a switched-off row) becomes DAQP_INF; a list scan is cheaper than np.isinf at m = 4
+        self._inf_rows = inf_rows = _inf_rows(b)
+        bup = _bupper(_contiguous(b), inf_rows)
         # An H update makes DAQP refactorise; methods keep H constant, so skip it when
         # the bytes are unchanged (a 72-byte compare, cheaper than the refactorisation).
         h_bytes = qp.H.tobytes()
-        if h_bytes != self._H_bytes:
-            kwargs["H"] = np.ascontiguousarray(qp.H, dtype=np.float64)
-            self._H_bytes = h_bytes
-        if not self.warm_start:
-            kwargs["sense"] = np.zeros(qp.n_rows, dtype=np.int32)
-        flag = self._model.update(**kwargs)
+        if h_bytes == self._H_bytes and self.warm_start:  # the per-step case
+            flag = self._model.update(f=_contiguous(qp.q), A=_contiguous(qp.A), bupper=bup)
+        else:
+            kwargs: dict[str, Any] = {"f": _contiguous(qp.q), "A": _contiguous(qp.A), "bupper": bup}
+            if h_bytes != self._H_bytes:
+                kwargs["H"] = _contiguous(qp.H)
+                self._H_bytes = h_bytes
+            if not self.warm_start:
+                kwargs["sense"] = np.zeros(qp.n_rows, dtype=np.int32)
+            flag = self._model.update(**kwargs)
         if flag < 0:
             _status, text = _EXITFLAG.get(int(flag), (Status.ERROR, "unknown"))
             raise RuntimeError(f"daqp update exitflag {flag} ({text})")
@@ -133,13 +181,45 @@ class DAQPBackend(SolverBackend):
         else:
             claimed = _EXITFLAG[flag][0]
         iters = int(info.get("iterations", -1))
-        if claimed in (Status.PRIMAL_INFEASIBLE, Status.DUAL_INFEASIBLE):
+        if claimed is _PRIMAL_INF or claimed is _DUAL_INF:
             return RawResult(None, None, claimed, raw, iters)
-        z = np.array(x, dtype=np.float64)
+        # daqp 0.11 returns freshly allocated float64 arrays from each solve; anything else is copied
+        z = _owned(x)
         if z.shape != (qp.n_vars,):
             return RawResult(None, None, claimed, raw, iters)
-        y = np.array(info["lam"], dtype=np.float64)
-        b = qp.b
-        if not math.isfinite(float(b.sum())):  # some row is inactive (+inf): no multiplier there
-            y[b == np.inf] = 0.0
+        y = _owned(info["lam"])
+        for i in self._inf_rows:  # an inactive row (+inf) has no multiplier
+            y[i] = 0.0
         return RawResult(z, y, claimed, raw, iters)
+
+
+def _inf_rows(b: np.ndarray) -> tuple[int, ...]:
+    """Indices of the ``+inf`` entries of ``b`` (a list scan: cheaper than numpy at m = 4)."""
+    bl = b.tolist()
+    if math.inf not in bl:
+        return ()
+    return tuple(i for i, v in enumerate(bl) if v == math.inf)
+
+
+def _bupper(b: np.ndarray, inf_rows: tuple[int, ...]) -> np.ndarray:
+    """``b`` with its ``+inf`` rows at ``DAQP_INF`` (``b`` itself when there are none)."""
+    if not inf_rows:
+        return b
+    bup = b.copy()
+    for i in inf_rows:
+        bup[i] = DAQP_INF
+    return bup
+
+
+def _owned(a: Any) -> np.ndarray:
+    """``a`` when it is a 1-d float64 array owning its data, else a float64 copy."""
+    if type(a) is np.ndarray and a.dtype is _F64 and a.flags.owndata:
+        return a
+    return np.array(a, dtype=np.float64)
+
+
+def _contiguous(a: np.ndarray) -> np.ndarray:
+    """``a`` itself when it is a C-contiguous float64 array (the QP's usual case), else a copy."""
+    if a.dtype is _F64 and a.flags.c_contiguous:
+        return a
+    return np.ascontiguousarray(a, dtype=np.float64)

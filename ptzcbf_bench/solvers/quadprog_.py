@@ -46,7 +46,7 @@ class QuadprogBackend(SolverBackend):
     def _setup(self, qp: QP) -> None:
         self._G = np.array(qp.H, dtype=np.float64)  # a copy: quadprog factorises G in place
         self._a = -np.asarray(qp.q, dtype=np.float64)
-        if math.isfinite(float(qp.b.sum())):  # every row active: the per-step common case
+        if math.inf not in qp.b.tolist():  # every row active: the per-step common case
             self._mask = None
             self._C = -np.asarray(qp.A, dtype=np.float64).T
             self._b = -np.asarray(qp.b, dtype=np.float64)
@@ -75,7 +75,7 @@ class QuadprogBackend(SolverBackend):
                 return RawResult(None, None, Status.PRIMAL_INFEASIBLE, msg)
             return RawResult(None, None, Status.ERROR, msg)
         z = np.asarray(x, dtype=np.float64)
-        if not math.isfinite(float(z.sum())):
+        if not math.isfinite(sum(z.tolist())):
             return RawResult(None, None, Status.ERROR, "non-finite x", int(iters[0]))
         if self._mask is None:
             y = np.asarray(lagr, dtype=np.float64)

@@ -1,0 +1,206 @@
+"""The compiled single-trajectory engine reproduces the generic loop bit for bit.
+
+Every record except the wall-clock columns must be equal (same keys, order, dtypes,
+values, NaN where NaN), the states and inputs too, for every failure policy and for
+runs that end in a non-finite state; where the engine cannot run, ``engine="compiled"``
+says why and ``"auto"`` falls back with the reason in ``meta["engine"]``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from ptzcbf_bench import InvalidArgument, QPController, SolverFailure, registry
+from ptzcbf_bench.compiled import StepKernels, compiled_applicable
+from ptzcbf_bench.methods.pt_zcbf import PTZCBF
+from ptzcbf_bench.run import make_controller, run_case
+from ptzcbf_bench.simulate import simulate
+from ptzcbf_bench.solution import Status
+from ptzcbf_bench.solvers.base import RawResult
+from ptzcbf_bench.solvers.quadprog_ import QuadprogBackend
+
+TIMES = ("solve_time_s", "build_time_s")
+
+
+def assert_same_run(a, b):
+    assert np.array_equal(a.t, b.t)
+    assert np.array_equal(a.x, b.x, equal_nan=True)
+    assert np.array_equal(a.u, b.u, equal_nan=True)
+    assert list(a.records) == list(b.records)
+    for key in a.records:
+        ra, rb = a.records[key], b.records[key]
+        assert ra.dtype == rb.dtype, key
+        assert ra.shape == rb.shape, key
+        if key in TIMES:
+            continue
+        if ra.dtype.kind == "f":
+            assert np.array_equal(ra, rb, equal_nan=True), key
+            assert np.array_equal(np.signbit(ra), np.signbit(rb)), key
+        else:
+            assert np.array_equal(ra, rb), key
+    assert a.meta.get("terminated") == b.meta.get("terminated")
+
+
+def both(case, solver="daqp", controller=None, **kw):
+    runs = {}
+    for engine in ("generic", "compiled"):
+        ctrl = controller() if controller is not None else make_controller(case, "pt_zcbf", solver, **kw)
+        runs[engine] = run_case(case, "pt_zcbf", solver, controller=ctrl, engine=engine)
+    assert runs["compiled"].meta["engine"] == "compiled (acc-pt_zcbf)"
+    assert runs["generic"].meta["engine"].startswith("generic")
+    return runs["generic"], runs["compiled"]
+
+
+@pytest.mark.parametrize("v_f0", [14.0, 22.0, 30.0])
+@pytest.mark.parametrize("solver", ["daqp", "quadprog"])
+def test_seed_runs_are_identical(solver, v_f0):
+    case = registry().scenario("acc_seed_4_2").cases({"v_f0": v_f0})[0]
+    g, c = both(case, solver)
+    assert_same_run(g, c)
+    assert (g.records["h_s"] > 0).any()  # the run reaches the regime where forward invariance fails
+
+
+@pytest.mark.parametrize("solver", ["osqp", "clarabel", "proxsuite"])
+def test_inexact_backends_with_failures_are_identical(solver):
+    # these backends fail the check on many steps (hold policy): the failure path is exercised
+    case = registry().scenario("acc_seed_4_2").cases({"v_f0": 30.0, "horizon": 8.0})[0]
+    g, c = both(case, solver)
+    assert_same_run(g, c)
+
+
+class Liar(QuadprogBackend):
+    """Claims OPTIMAL on every third step with u far outside the box."""
+
+    name = "liar"
+
+    def _post_init(self):
+        super()._post_init()
+        self.calls = 0
+
+    def _solve(self, qp):
+        raw = super()._solve(qp)
+        self.calls += 1
+        if self.calls % 3 == 0 and raw.z is not None:
+            z = raw.z.copy()
+            z[0] = 2 * qp.b[0] + 1.0
+            return RawResult(z, raw.y, Status.OPTIMAL, "lying", raw.iterations)
+        return raw
+
+
+@pytest.mark.parametrize("policy", ["hold", "fallback", "backup"])
+def test_failure_policies_are_identical(policy):
+    case = registry().scenario("acc_seed_4_2").cases({"v_f0": 30.0, "horizon": 3.0})[0]
+    base = make_controller(case, "pt_zcbf", "quadprog")
+    kw = {"fallback_solvers": [registry().solver("daqp")()]} if policy == "fallback" else {}
+    g, c = both(case, "liar", controller=lambda: QPController(base.method, Liar(), on_failure=policy, **kw))
+    assert_same_run(g, c)
+    bad = c.records["status"] != "optimal"
+    assert bad.sum() == len(c) // 3 and np.all(c.records["claimed"][bad] == "optimal")
+
+
+def test_raise_policy_raises_the_same_error():
+    case = registry().scenario("acc_seed_4_2").cases({"v_f0": 30.0, "horizon": 1.0})[0]
+    base = make_controller(case, "pt_zcbf", "quadprog")
+    msgs = []
+    for engine in ("generic", "compiled"):
+        ctrl = QPController(base.method, Liar(), on_failure="raise")
+        with pytest.raises(SolverFailure) as err:
+            run_case(case, "pt_zcbf", "liar", controller=ctrl, engine=engine)
+        msgs.append(str(err.value))
+    assert msgs[0] == msgs[1] and "step 2," in msgs[0]
+
+
+def test_a_diverging_run_terminates_at_the_same_sample():
+    case = registry().scenario("acc_seed_4_2").cases({"v_f0": 30.0, "horizon": 2.0})[0]
+    case = type(case)(**{**case.__dict__, "x0": np.array([1e153, 10.0, 100.0])})
+    g, c = both(case, "daqp")
+    assert "terminated" in c.meta
+    assert_same_run(g, c)
+
+
+@given(
+    v_f0=st.floats(0.0, 40.0),
+    v_l0=st.floats(0.0, 20.0),
+    D0=st.floats(1.0, 300.0),
+)
+def test_random_initial_states_are_identical(v_f0, v_l0, D0):
+    case = registry().scenario("acc_seed_4_2").cases({"v_f0": 30.0, "horizon": 6.0})[0]
+    case = type(case)(**{**case.__dict__, "x0": np.array([v_f0, v_l0, D0])})
+    g, c = both(case, "daqp")
+    assert_same_run(g, c)
+
+
+def test_progress_counts_every_step():
+    case = registry().scenario("acc_seed_4_2").cases({"v_f0": 30.0, "horizon": 3.0})[0]
+    done = []
+    tr = run_case(case, "pt_zcbf", "daqp", progress=done.append, engine="compiled")
+    assert sum(done) == len(tr) - 1
+
+
+# -- where it does not apply ---------------------------------------------------------------
+def test_a_disturbance_keeps_the_generic_engine():
+    case = registry().scenario("acc_seed_4_3").cases({"C_delta": 20.0, "horizon": 1.0})[0]
+    tr = run_case(case, "pt_zcbf", "daqp")
+    assert tr.meta["engine"] == "generic (a disturbance is given)"
+    with pytest.raises(InvalidArgument, match="compiled engine does not apply: a disturbance is given"):
+        run_case(case, "pt_zcbf", "daqp", engine="compiled")
+
+
+def test_record_qps_and_overridden_controllers_keep_the_generic_engine():
+    case = registry().scenario("acc_seed_4_2").cases({"v_f0": 30.0, "horizon": 1.0})[0]
+    ctrl = make_controller(case, "pt_zcbf", "daqp", record_qps=True)
+    tr = run_case(case, "pt_zcbf", "daqp", controller=ctrl)
+    assert "record_qps" in tr.meta["engine"] and len(tr.qps) == len(tr)
+
+    class Counting(QPController):
+        def solve(self, x, t):
+            self.n = getattr(self, "n", 0) + 1
+            return super().solve(x, t)
+
+    base = make_controller(case, "pt_zcbf", "daqp")
+    ctrl = Counting(base.method, base.solver)
+    tr = run_case(case, "pt_zcbf", "daqp", controller=ctrl)
+    assert ctrl.n == len(tr) and "Counting overrides" in tr.meta["engine"]
+    with pytest.raises(InvalidArgument, match="not a QPController"):
+        simulate(case.system, lambda x, k, t: (np.zeros(1), {}), case.x0, dt=0.01, horizon=0.1, engine="compiled")
+    with pytest.raises(InvalidArgument, match="engine='turbo'"):
+        simulate(case.system, ctrl, case.x0, dt=0.01, horizon=0.1, engine="turbo")
+
+
+def test_methods_without_kernels_and_renamed_subclasses_run_generic():
+    case = registry().scenario("acc_seed_4_2").cases({"v_f0": 30.0, "horizon": 1.0})[0]
+    tr = run_case(case, "clf_cbf", "daqp")
+    assert tr.meta["engine"] == "generic (method 'clf_cbf' provides no compiled step kernels)"
+
+    class Tweaked(PTZCBF):  # may change _build: the ACC kernels must not be trusted for it
+        name = "tweaked"
+
+    ctrl = make_controller(case, "pt_zcbf", "daqp")
+    ctrl.method = Tweaked(case.system, case.spec, **ctrl.method.params)
+    assert "not the ACC with the PT-ZCBF method" in compiled_applicable(ctrl, case.system, case.x0, 0.01, None)
+
+
+def test_kernels_that_differ_from_build_are_refused():
+    case = registry().scenario("acc_seed_4_2").cases({"v_f0": 30.0, "horizon": 1.0})[0]
+
+    class WrongKernels(PTZCBF):
+        name = "wrong_kernels"
+
+        def step_kernels(self, system, disturbance=None):
+            k = PTZCBF.step_kernels(self.as_ptzcbf(), system, disturbance)
+            mp = k.mp.copy()
+            mp[1] *= 1.0 + 1e-15  # gamma1 off by one ulp
+            return StepKernels(k.name, k.build, k.advance, mp, k.sp, k.advance_build)
+
+        def as_ptzcbf(self):
+            return PTZCBF(self.system, self.spec, **self.params)
+
+    ctrl = make_controller(case, "pt_zcbf", "daqp")
+    ctrl.method = WrongKernels(case.system, case.spec, **ctrl.method.params)
+    why = compiled_applicable(ctrl, case.system, case.x0, 0.01, None)
+    assert why == "the kernels differ from the generic path (b at t=0)"
+    tr = simulate(case.system, ctrl, case.x0, dt=0.01, horizon=1.0)
+    assert tr.meta["engine"] == f"generic ({why})"

@@ -8,6 +8,11 @@ compiled exact batched solver + its independent check + RK4). Printed:
 - closed-loop steps per second (member-steps / wall time) and the time per phase;
 - peak memory: ``ru_maxrss`` of the process (everything: Python, numpy, numba/LLVM) and
   its growth during the sweep;
+- agreement with the exact per-trajectory path through the ``gi`` backend (the batch
+  path's own kernel on one QP, run by ``run_case``) on ``--check`` members, or on every
+  member with ``--check all`` (in chunks of ``--chunk`` members re-run with full
+  trajectories kept, each chunk's metrics checked identical to the big sweep's rows):
+  bit-identical members and the max relative deviation (target 1e-8);
 - agreement with the per-trajectory path on ``--sample`` members (kept in full):
   max relative deviation vs ``run_case(case, "pt_zcbf", "quadprog")`` (per column,
   ``|a - b| / max|b|`` over states and input), the time it first exceeds 1e-8, and the
@@ -20,7 +25,7 @@ Targets (issue 7): >= 1,000,000 steps/s, <= 2 GiB peak, deviation <= 1e-8.
 Usage::
 
     .venv/bin/python benchmarks/perf_batch.py [--quick] [--B 10000] [--steps 2000] [--sample 20]
-        [--threads auto|N] [--single 3]
+        [--threads auto|N] [--single 3] [--check 200|all] [--chunk 1000]
 """
 
 from __future__ import annotations
@@ -74,6 +79,49 @@ def traj_dev(t1, t2) -> np.ndarray:
     return np.maximum(deviation(t1.x, t2.x), deviation(t1.u, t2.u))
 
 
+def check_gi(args, scen, params, res, X0, vf0, D0, horizon, threads) -> None:
+    """Every checked member against ``run_case(case, "pt_zcbf", "gi")``: bit-identical or how far off."""
+    B = len(X0)
+    spec = args.check if args.check is not None else ("50" if args.quick else "200")
+    members = np.arange(B) if spec == "all" else np.unique(np.linspace(0, B - 1, min(B, int(spec))).astype(np.int64))
+    cols = [c for c in res.metrics.columns if res.metrics[c].dtype.kind in "fiub"]
+    n_same = n_within = 0
+    worst = 0.0
+    engines = set()
+    t0 = time.perf_counter()
+    for lo in range(0, members.size, args.chunk):
+        chunk = members[lo : lo + args.chunk]
+        sub = prepare_scenario_batch(SCENARIO, "pt_zcbf", {"horizon": horizon}, x0_sweep=X0[chunk])
+        r = sub.run(keep=np.arange(chunk.size), threads=threads)
+        big = res.metrics.iloc[chunk][cols].to_numpy(dtype=np.float64)
+        mine = r.metrics[cols].to_numpy(dtype=np.float64)
+        if not np.array_equal(big, mine, equal_nan=True):
+            raise SystemExit(f"chunk at {lo}: its metrics differ from the full sweep's rows")
+        for j, i in enumerate(chunk.tolist()):
+            case = scen.cases({"horizon": horizon, "v_f0": float(vf0[i]), "D0": float(D0[i])})[0]
+            tg = run_case(case, "pt_zcbf", "gi")
+            engines.add(tg.meta["engine"])
+            tb = r.kept[j]
+            same = (
+                np.array_equal(tb.x, tg.x)
+                and np.array_equal(tb.u, tg.u)
+                and np.array_equal(tb.records["h_s"], tg.records["h_s"])
+                and np.array_equal(tb.records["status"], tg.records["status"])
+            )
+            dev = 0.0 if same else float(traj_dev(tb, tg).max())
+            n_same += int(same)
+            n_within += int(dev <= 1e-8)
+            worst = max(worst, dev)
+    print()
+    print(
+        f"batch vs the exact per-trajectory path (run_case with the gi backend; engine {sorted(engines)}), "
+        f"{members.size} of {B} members ({'all' if members.size == B else 'evenly spaced'}), full trajectories "
+        f"(x, u, h_s, status) over {horizon:g} s: bit-identical {n_same}/{members.size}, within 1e-8 (relative) "
+        f"{n_within}/{members.size}, max deviation {worst:.2e} ({time.perf_counter() - t0:.1f} s; each chunk's "
+        f"metrics identical to the full sweep's rows)"
+    )
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="B=1000, 500 steps, 8 sampled members, 1 single run")
@@ -86,6 +134,12 @@ def main() -> None:
         default="auto",
         help="solver threads, or 'auto': the faster of 1 and the usable cores on a 50-step trial (default)",
     )
+    ap.add_argument(
+        "--check",
+        default=None,
+        help="members compared bit for bit with the per-trajectory gi path: N or 'all' (default 200; --quick 50)",
+    )
+    ap.add_argument("--chunk", type=int, default=1000, help="members per re-run chunk for --check (default 1000)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--generic-only", action="store_true", help="skip the fused path (time the generic one only)")
     args = ap.parse_args()
@@ -180,9 +234,11 @@ def main() -> None:
         ) and ra.metrics.equals(rb.metrics)
         print(f"fused and generic paths bit-identical (kept trajectories and all {B} metric rows): {same}")
 
-    # agreement with the per-trajectory path
     reg = registry()
     scen = reg.scenario(SCENARIO)
+    check_gi(args, scen, setup.method.params, res, X0, vf0, D0, horizon, threads)
+
+    # agreement with the per-trajectory path
     print()
     print(
         "| member | v_f0 | D0 | batch vs quadprog | first > 1e-8 at t | switch flip before? "

@@ -21,7 +21,7 @@ from ptzcbf_bench.registry import registry
 from ptzcbf_bench.run import make_controller, run_case
 from ptzcbf_bench.spec import lie_derivatives
 
-EXACT = (("quadprog", "default"), ("daqp", "default"))
+EXACT = (("quadprog", "default"), ("daqp", "default"), ("gi", "default"))
 
 # 1/300 s: 1500 steps to T, an inexact binary fraction; 0.003 s: T is not on the grid at all.
 DTS = (0.01, 0.005, 0.002, 1 / 300, 0.02, 0.003)

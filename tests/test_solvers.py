@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from ptzcbf_bench import registry
 from ptzcbf_bench.errors import InvalidArgument
 from ptzcbf_bench.qp import QP
 from ptzcbf_bench.solution import Status
@@ -29,13 +30,18 @@ from ptzcbf_bench.solvers.osqp_ import OSQPBackend
 from ptzcbf_bench.solvers.proxsuite_ import ProxsuiteBackend
 from ptzcbf_bench.solvers.quadprog_ import QuadprogBackend
 
-BACKENDS: list[type[SolverBackend]] = [
+BUILT_IN: list[type[SolverBackend]] = [
     QuadprogBackend,
     DAQPBackend,
     OSQPBackend,
     ClarabelBackend,
     ProxsuiteBackend,
     CvxpyBackend,
+]
+# Every registered backend passes these checks: the built-ins first, then whatever else is
+# registered (the built-in gi backend, third-party plugins), so a new plugin is covered here.
+BACKENDS: list[type[SolverBackend]] = BUILT_IN + [
+    registry().solver(name) for name in registry().names("solvers") if registry().solver(name) not in BUILT_IN
 ]
 EXACT = [b for b in BACKENDS if b.exact]
 ITERATIVE = [b for b in BACKENDS if not b.exact]

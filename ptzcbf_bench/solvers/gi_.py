@@ -1,0 +1,112 @@
+"""The batch path's exact solver on one QP: ptzcbf_bench's own Goldfarb-Idnani kernel (numba).
+
+The batched solver of :mod:`ptzcbf_bench.batch` (dual active set on the Cholesky-scaled
+problem, see there) run on a batch of one. It is the per-trajectory reference of the
+batch path: a closed loop through this backend does, per step, the arithmetic the
+batch path does for that member (the same compiled kernel on the same data, the
+active set carried over between steps as the batch path carries it), so the two agree
+bit for bit where the data agree. Against another exact solver (quadprog, DAQP) they
+agree per QP to rounding, and a closed loop can amplify that rounding (see
+``benchmarks/perf_batch.py``).
+"""
+
+from __future__ import annotations
+
+import numbers
+from collections.abc import Mapping
+from typing import Any, ClassVar
+
+import numpy as np
+
+from ptzcbf_bench.errors import InvalidArgument
+from ptzcbf_bench.qp import QP
+from ptzcbf_bench.solution import Status
+from ptzcbf_bench.solvers.base import RawResult, SolverBackend
+
+__all__ = ["GIBackend"]
+
+
+class GIBackend(SolverBackend):
+    """Goldfarb-Idnani dual active set compiled with numba (the batch path's kernel).
+
+    Parameters
+    ----------
+    settings : mapping, optional
+        ``max_iter``: active-set iterations per solve (default ``10 (nz + nc) + 20``,
+        as in :func:`~ptzcbf_bench.batch.solve_qp_batch`).
+    profile, warm_start, tolerance
+        See :class:`~ptzcbf_bench.solvers.base.SolverBackend`. ``warm_start=True``
+        starts from the previous solve's active set (accepted only where it satisfies
+        the KKT conditions, as the batch path does); the answer is exact either way.
+    """
+
+    name: ClassVar[str] = "gi"
+    module: ClassVar[str] = "numba"
+    distribution: ClassVar[str] = "numba"
+    exact: ClassVar[bool] = True
+    profiles: ClassVar[Mapping[str, Mapping[str, Any]]] = {"default": {}, "matched": {}}
+    known_settings: ClassVar[frozenset[str] | None] = frozenset({"max_iter"})
+
+    def _post_init(self) -> None:
+        mi = self.settings.get("max_iter")
+        if mi is not None and (not isinstance(mi, numbers.Integral) or isinstance(mi, bool) or mi < 1):
+            raise InvalidArgument("settings", dict(self.settings), "max_iter must be an integer >= 1")
+        self._H_bytes = b""
+
+    def _setup(self, qp: QP) -> None:
+        from ptzcbf_bench.batch import _scaling
+
+        nz, nc = qp.n_vars, qp.n_rows
+        H = np.ascontiguousarray(qp.H, dtype=np.float64)
+        self._Lt = _scaling(H)  # raises InvalidArgument unless H is symmetric positive definite
+        self._Hs = H[None].copy()
+        self._diag = bool(np.all(H[~np.eye(nz, dtype=bool)] == 0.0))
+        self._H_bytes = H.tobytes()
+        mi = self.settings.get("max_iter")
+        self._max_iter = int(mi) if mi is not None else 10 * (nz + nc) + 20
+        self._ws = np.zeros((1, nc), dtype=np.int8)
+        self._status = np.empty(1, dtype=np.int8)
+        self._iters = np.empty(1, dtype=np.int32)
+
+    def _update(self, qp: QP) -> None:
+        if qp.H.tobytes() != self._H_bytes:
+            ws = self._ws
+            self._setup(qp)
+            self._ws = ws
+
+    def _solve(self, qp: QP) -> RawResult:
+        from ptzcbf_bench.batch import _EPS_DEP, _FEAS_TOL, _REFINE, STATUS_CODES, _gi_range
+
+        nz, nc = qp.n_vars, qp.n_rows
+        q = np.ascontiguousarray(qp.q, dtype=np.float64).reshape(1, nz)
+        A = np.ascontiguousarray(qp.A, dtype=np.float64).reshape(1, nc, nz)
+        b = np.ascontiguousarray(qp.b, dtype=np.float64).reshape(1, nc)
+        z = np.empty((1, nz))
+        y = np.empty((1, nc))
+        if not self.warm_start:
+            self._ws[:] = 0
+        _gi_range(
+            0,
+            1,
+            self._Lt,
+            self._Hs,
+            q,
+            A,
+            b,
+            z,
+            y,
+            self._status,
+            self._iters,
+            _FEAS_TOL,
+            _EPS_DEP,
+            self._max_iter,
+            _REFINE,
+            self._diag,
+            self._ws,
+            self.warm_start,
+        )
+        claimed = STATUS_CODES[int(self._status[0])]
+        iters = int(self._iters[0])
+        if claimed is Status.PRIMAL_INFEASIBLE or claimed is Status.ERROR:
+            return RawResult(None, None, claimed, claimed.value, iters)
+        return RawResult(z[0], y[0], claimed, claimed.value, iters)

@@ -65,6 +65,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="policy when a solve fails the independent check (see QPController)",
     )
     p.add_argument("--fallback-solvers", default="", help="comma-separated solvers for --on-failure fallback")
+    p.add_argument(
+        "--engine",
+        default="auto",
+        choices=["auto", "compiled", "generic"],
+        help="closed-loop engine (auto: compiled where the method provides kernels; same trajectory)",
+    )
     p.add_argument("--out", required=True, help="output file (.csv or .parquet)")
 
     p = sub.add_parser("reproduce", help="run both seed scenarios and write Figs. 2-7 and a summary table")
@@ -262,11 +268,15 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
             fallback_solvers=fallbacks,
             method_params=parse_options(args.method_params, "--method-param"),
             progress=lambda n: prog.advance(task, n),
+            engine=args.engine,
         )
     df = traj.to_frame()
     write_table(df, out)
     fails = int((df["status"] != "optimal").sum())
-    print(f"wrote {out} ({len(df)} rows); max h_s = {df['h_s'].max():.6g}; non-optimal steps: {fails}")
+    print(
+        f"wrote {out} ({len(df)} rows); max h_s = {df['h_s'].max():.6g}; non-optimal steps: {fails}; "
+        f"engine: {traj.meta['engine']}"
+    )
     return 0
 
 

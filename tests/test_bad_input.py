@@ -529,6 +529,25 @@ ROWS: list[Row] = [
         lambda t, mp: [*SWEEP, "--out", str(_file(t) / "sub")],
     ),
     Row(
+        "cli-engine-compiled-not-applicable",
+        "--engine compiled where it does not apply (a disturbance)",
+        "CLI simulate",
+        errors.InvalidArgument,
+        "engine='compiled': the compiled engine does not apply: a disturbance is given",
+        lambda t, mp: [
+            *["simulate", "--scenario", "acc_seed_4_3", "--set", "C_delta=20", "--horizon", "1"],
+            *["--engine", "compiled", "--out", str(t / "run.csv")],
+        ],
+    ),
+    Row(
+        "engine-unknown",
+        "unknown closed-loop engine",
+        "API simulate(engine=)",
+        errors.InvalidArgument,
+        "engine='turbo': expected one of ('auto', 'compiled', 'generic')",
+        lambda t, mp: _simulate_from([30.0, 10.0, 100.0], engine="turbo"),
+    ),
+    Row(
         "cli-simulate-out-under-file",
         "--out FILE/run.csv under a regular file",
         "CLI simulate",

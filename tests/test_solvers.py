@@ -26,6 +26,7 @@ from ptzcbf_bench.solvers.base import RawResult, SolverBackend
 from ptzcbf_bench.solvers.clarabel_ import ClarabelBackend
 from ptzcbf_bench.solvers.cvxpy_ import CvxpyBackend
 from ptzcbf_bench.solvers.daqp_ import DAQPBackend
+from ptzcbf_bench.solvers.gi_ import GIBackend
 from ptzcbf_bench.solvers.osqp_ import OSQPBackend
 from ptzcbf_bench.solvers.proxsuite_ import ProxsuiteBackend
 from ptzcbf_bench.solvers.quadprog_ import QuadprogBackend
@@ -403,6 +404,23 @@ def test_unknown_setting_raises(cls: type[SolverBackend]) -> None:
         cls({"no_such_setting": 1})
 
 
+def test_gi_max_iter_validated() -> None:
+    for bad in (0, 2.5, True, "10"):
+        with pytest.raises(InvalidArgument, match="max_iter must be an integer >= 1"):
+            GIBackend({"max_iter": bad})
+
+
+def test_gi_warm_start_reuses_the_active_set() -> None:
+    qp = WELL["rand3_n4_m7"]
+    warm, cold = make(GIBackend), make(GIBackend, warm_start=False)
+    first = warm.solve(qp)
+    again = warm.solve(qp)
+    assert first.found and again.found and first.iterations > 0
+    assert again.iterations == 0  # the previous active set was accepted
+    assert cold.solve(qp).iterations == cold.solve(qp).iterations == first.iterations
+    np.testing.assert_allclose(again.z, first.z, rtol=1e-12, atol=1e-12)
+
+
 def test_cvxpy_inner_validated() -> None:
     make(CvxpyBackend)
     with pytest.raises(InvalidArgument, match="installed"):
@@ -419,8 +437,9 @@ def test_cvxpy_inner_validated() -> None:
         (ClarabelBackend, {"max_iter": 1}, lambda s: s.status is Status.MAX_ITER),
         (ProxsuiteBackend, {"max_iter": 1}, lambda s: s.status is Status.MAX_ITER),
         (DAQPBackend, {"iter_limit": 1}, lambda s: s.status is Status.MAX_ITER),
+        (GIBackend, {"max_iter": 1}, lambda s: s.status is Status.MAX_ITER),
     ],
-    ids=["osqp", "clarabel", "proxsuite", "daqp"],
+    ids=["osqp", "clarabel", "proxsuite", "daqp", "gi"],
 )
 def test_settings_reach_the_solver(
     cls: type[SolverBackend], settings: dict[str, Any], check: Callable[[Any], bool]

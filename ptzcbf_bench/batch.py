@@ -49,7 +49,7 @@ import types
 from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pandas as pd
@@ -90,6 +90,9 @@ __all__ = [
     "solve_batch",
     "solve_qp_batch",
 ]
+
+if TYPE_CHECKING:
+    from ptzcbf_bench.compiled import StepKernels
 
 BatchDisturbance = Callable[[float, FloatArray], FloatArray]
 
@@ -624,7 +627,7 @@ def _reduce_step(
             n_fail[bi] += 1
 
 
-# -- the fused fast path for the seed (ACC + PT-ZCBF) -------------------------------------
+# -- the seed's compiled step kernels (ACC + PT-ZCBF; PTZCBF.step_kernels hands them out) -----
 # The same arithmetic as PTZCBF._build on batches (lie_derivatives' einsum over the
 # ACC's f, g and acc_spec's h_g, h_s, zero terms included so that signed zeros agree)
 # and as rk4_step over ACC.dynamics, compiled; simulate_batch checks it against the
@@ -1112,43 +1115,6 @@ def _nearest_zero_input(method: Method) -> FloatArray:
     return np.zeros(m)
 
 
-def _fused_mismatch(
-    fused: tuple[Any, Any],
-    system: ControlAffineSystem,
-    method: Method,
-    X: FloatArray,
-    ts: FloatArray,
-    dt: float,
-    qps: QPBatch,
-) -> str:
-    """Compare the fused kernels with the generic path on ``X``: ``""`` if bit-identical."""
-    mp, sp = fused
-    B, n = X.shape
-    nz, nc = qps.q.shape[1], qps.b.shape[1]
-    T = method.spec.T
-    for t in (float(ts[0]), T - 0.5 * dt, T + 1.0):
-        ref = qps if t == float(ts[0]) else method.build_batch(X, t)
-        q, A, b = np.zeros((B, nz)), np.zeros((B, nc, nz)), np.zeros((B, nc))
-        hg, hs = np.zeros(B), np.zeros(B)
-        _acc_ptzcbf_build(X, t, mp, sp, q, A, b, hg, hs)
-        for name, got, want in (
-            ("q", q, ref.q),
-            ("A", A, ref.A),
-            ("b", b, ref.b),
-            ("h_g", hg, method.spec.goal.value(X)),
-            ("h_s", hs, method.spec.safe.value(X)),
-        ):
-            if not np.array_equal(np.signbit(got), np.signbit(want)) or not np.array_equal(got, want):
-                return f"{name} at t={t:g}"
-    U = np.linspace(-1.0, 1.0, B)[:, None] * float(method.spec.inputs.b_u[0])
-    want = rk4_step(lambda _t, xs: system.dynamics(xs, U), float(ts[0]), X, dt)
-    got = np.empty((B, n))
-    _acc_rk4(X, U, dt, sp, got)
-    if not np.array_equal(got, want):
-        return "rk4 step"
-    return ""
-
-
 def simulate_batch(
     system: ControlAffineSystem,
     method: Method,
@@ -1209,9 +1175,10 @@ def simulate_batch(
     threads : int, optional
         Solver threads (see :func:`solve_qp_batch`).
     fast : bool, optional
-        The fused path for the seed (the ACC with :class:`PTZCBF`, no disturbance): the
-        QPs and the RK4 step compiled instead of ``build_batch`` and ``rk4_step`` in
-        numpy. ``None`` (default): used when it applies and reproduces the generic path
+        The fused path: the method's compiled step kernels
+        (:meth:`Method.step_kernels`; built in for the seed's ACC with :class:`PTZCBF`,
+        no disturbance) build the QPs and take the RK4 step instead of ``build_batch``
+        and ``rk4_step`` in numpy. ``None`` (default): used when it applies and reproduces the generic path
         bit for bit on the initial states (checked at three times and one RK4 step),
         else the generic path; ``True``: required; ``False``: never.
         ``meta["path"]`` says which ran.
@@ -1270,25 +1237,31 @@ def simulate_batch(
         if np.shape(arr) != shape:
             raise ShapeError(f"{method.name}.build_batch {name}", np.shape(arr), f"expected shape {shape}")
 
-    # the fused path (seed ACC + PT-ZCBF): used only where it reproduces the generic path bit for bit
+    # the fused path (the method's compiled step kernels, e.g. the seed's ACC + PT-ZCBF): used
+    # only where it reproduces the generic path bit for bit
+    from ptzcbf_bench.compiled import kernel_mismatch
+
     path = "generic"
-    fused: tuple[Any, Any] | None = None
+    fused: StepKernels | None = None
     if fast is not False:
-        got = _fused_params(system, method, disturbance)
+        try:
+            got = method.step_kernels(system, disturbance)
+        except Exception as exc:  # a plugin's hook failing must not break a sweep
+            got = f"{type(method).__name__}.step_kernels raised {exc!r}"
         if isinstance(got, str):
             if fast:
                 raise InvalidArgument("fast", fast, f"the fused path does not apply: {got}")
             path = f"generic ({got})"
         else:
-            fused = got
-            why = _fused_mismatch(fused, system, method, X, ts, dt, qps)
+            with np.errstate(all="ignore"):
+                why = kernel_mismatch(got, method, system, X, float(ts[0]), dt, per_state=False)
             if why:
                 if fast:
                     raise InvalidArgument("fast", fast, f"the fused path differs from the generic one: {why}")
-                fused = None
                 path = f"generic (fused check failed: {why})"
             else:
-                path = "fused-acc-pt_zcbf"
+                fused = got
+                path = f"fused-{got.name}"
     if fused is not None:
         fq = np.zeros((B, nz))
         fA = np.zeros((B, nc, nz))
@@ -1296,7 +1269,7 @@ def simulate_batch(
         fhg = np.zeros(B)
         fhs = np.zeros(B)
         fX = np.empty((B, n))
-        _acc_ptzcbf_build(X, float(ts[0]), fused[0], fused[1], fq, fA, fb, fhg, fhs)
+        fused.build(X, float(ts[0]), fused.mp, fused.sp, fq, fA, fb, fhg, fhs)
         qps = QPBatch(qps.H, fq, fA, fb, qps.var_names, qps.row_names)
 
     # running reductions
@@ -1342,7 +1315,7 @@ def simulate_batch(
         tb0 = time.perf_counter_ns()
         if k > 0:
             if fused is not None:
-                _acc_ptzcbf_build(X, t, fused[0], fused[1], fq, fA, fb, fhg, fhs)
+                fused.build(X, t, fused.mp, fused.sp, fq, fA, fb, fhg, fhs)
             else:
                 qps = method.build_batch(X, t)
         tb1 = time.perf_counter_ns()
@@ -1409,7 +1382,7 @@ def simulate_batch(
             break
         with np.errstate(over="ignore", invalid="ignore"):  # divergence is detected just below
             if fused is not None:
-                _acc_rk4(X, U, dt, fused[1], fX)
+                fused.advance(X, U, dt, fused.sp, fX)
                 X_next, fX = fX, X
             else:
                 X_next = rk4_step(rhs, t, X, dt)

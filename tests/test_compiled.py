@@ -204,3 +204,28 @@ def test_kernels_that_differ_from_build_are_refused():
     assert why == "the kernels differ from the generic path (b at t=0)"
     tr = simulate(case.system, ctrl, case.x0, dt=0.01, horizon=1.0)
     assert tr.meta["engine"] == f"generic ({why})"
+
+
+def test_the_batch_path_uses_the_same_kernels_and_the_same_guard():
+    from ptzcbf_bench.batch import simulate_batch
+
+    case = registry().scenario("acc_seed_4_2").cases({"v_f0": 30.0, "horizon": 1.0})[0]
+    X0 = np.array([[30.0, 10.0, 100.0], [20.0, 10.0, 60.0]])
+    good = make_controller(case, "pt_zcbf", "gi").method
+    res = simulate_batch(case.system, good, X0, dt=0.01, horizon=1.0)
+    assert res.meta["path"] == "fused-acc-pt_zcbf"
+
+    class WrongKernels(PTZCBF):
+        name = "wrong_kernels"
+
+        def step_kernels(self, system, disturbance=None):
+            k = PTZCBF(self.system, self.spec, **self.params).step_kernels(system, disturbance)
+            sp = k.sp.copy()
+            sp[0] *= 1.0 + 1e-15  # the mass off by a few ulp: the RK4 step and the QP differ
+            return StepKernels(k.name, k.build, k.advance, k.mp, sp, k.advance_build)
+
+    bad = WrongKernels(case.system, case.spec, **good.params)
+    res = simulate_batch(case.system, bad, X0, dt=0.01, horizon=1.0)
+    assert res.meta["path"].startswith("generic (fused check failed: ")
+    with pytest.raises(InvalidArgument, match="the fused path differs from the generic one"):
+        simulate_batch(case.system, bad, X0, dt=0.01, horizon=1.0, fast=True)

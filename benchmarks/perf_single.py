@@ -6,10 +6,11 @@ Measured in one run, on the QP sequence of one closed-loop ACC PT-ZCBF run
 - raw solver calls on that sequence (``daqp.Model.update + solve`` with and without
   passing ``H``, ``quadprog.solve_qp``);
 - the framework's pieces: ``Method.build``, ``SolverBackend.solve`` (update + solve +
-  independent check), ``residuals`` alone, one RK4 step, and the compiled engine's
-  pieces (build kernel, ``solve_raw``, compiled check + record, RK4 kernel);
-- whole closed-loop runs per backend (``run_case``), per step, on the compiled engine
-  (the default) and on the generic one (``engine="generic"``: one controller call per
+  independent check), ``residuals`` alone, one RK4 step, and the fast engine's
+  compiled pieces (build kernel, ``solve_raw``, compiled check + record, RK4 kernel);
+- whole closed-loop runs per backend (``run_case``), per step, on the fast engine
+  (the default; for this method and system everything but the solver is compiled) and
+  on the generic one (``engine="generic"``: one controller call per
   step, the way a hand-written loop drives a QP controller).
 
 ``overhead = closed-loop step - raw solve`` is everything that is not the solver; the
@@ -136,7 +137,7 @@ def main() -> None:
         return rk4_step(lambda t, x: sysm.dynamics(x, ui), float(ts[i]), X[i], case.dt)
 
     rows.append(("RK4 step (4 x dynamics)", over_sequence_us(rk4, n - 1, args.reps)))
-    # the compiled engine's pieces on the same sequence
+    # the fast engine's compiled pieces on the same sequence
     from ptzcbf_bench.compiled import _post
 
     kern = method.step_kernels(sysm)
@@ -178,7 +179,7 @@ def main() -> None:
     )
     closed: dict[str, float] = {}
     solvers = ["daqp", "quadprog"] + ([] if args.no_cvxpy else ["cvxpy"])
-    for engine in ("compiled", "generic"):
+    for engine in ("fast", "generic"):
         for name in solvers:
             c = make_controller(case, "pt_zcbf", name)
             reps = args.reps if name != "cvxpy" else 1
@@ -195,19 +196,19 @@ def main() -> None:
     for label, us in rows:
         print(f"  {label:<{width}}  {us:9.2f}")
     raw = dict(rows)["raw daqp update+solve"]
-    for engine in ("compiled", "generic"):
+    for engine in ("fast", "generic"):
         over = closed[f"{engine} daqp"] - raw
         print(
             f"{engine} engine: framework overhead per step with daqp (closed-loop step - raw solve): "
             f"{over:.2f} us = {over / raw:.2f} x the raw daqp solve (target <= 3x)"
         )
     if "generic cvxpy" in closed:
-        for engine in ("compiled", "generic"):
+        for engine in ("fast", "generic"):
             for name in ("daqp", "quadprog"):
                 print(
                     f"speed-up of the {engine} {name} path over the generic cvxpy path: "
-                    f"{closed['generic cvxpy'] / closed[f'{engine} {name}']:.1f} x; over the compiled cvxpy path: "
-                    f"{closed['compiled cvxpy'] / closed[f'{engine} {name}']:.1f} x (target >= 30x)"
+                    f"{closed['generic cvxpy'] / closed[f'{engine} {name}']:.1f} x; over the fast-engine cvxpy path: "
+                    f"{closed['fast cvxpy'] / closed[f'{engine} {name}']:.1f} x (target >= 30x)"
                 )
 
 

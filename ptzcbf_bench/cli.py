@@ -68,8 +68,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--engine",
         default="auto",
-        choices=["auto", "compiled", "generic"],
-        help="closed-loop engine (auto: compiled where the method provides kernels; same trajectory)",
+        choices=["auto", "fast", "generic"],
+        help="closed-loop engine (auto: the fast engine where it applies; the same trajectory bit for bit)",
     )
     p.add_argument("--out", required=True, help="output file (.csv or .parquet)")
 

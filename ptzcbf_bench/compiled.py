@@ -1,23 +1,27 @@
-"""The compiled single-trajectory engine: the generic closed loop with its hot pieces compiled.
+"""The fast closed-loop engine: the generic loop, lean, with its hot pieces compiled.
 
 :func:`ptzcbf_bench.simulate.simulate` runs a :class:`~ptzcbf_bench.controller.QPController`
-here when its method provides :class:`StepKernels` for the system (``engine="auto"``,
-the default; ``engine="generic"`` opts out). Per step it does what the generic loop
-does, in the same order and with the same arithmetic:
+here (``engine="auto"``, the default; ``engine="generic"`` opts out). Per step it does
+what the generic loop does, in the same order and with the same arithmetic, without
+the per-step objects (QP, Solution, Residuals, record dicts):
 
-1. the method's compiled ``build`` writes ``q``, ``A``, ``b``, ``h_g``, ``h_s`` into buffers
-   that one persistent :class:`~ptzcbf_bench.qp.QP` views (no per-step objects);
-2. the backend updates and solves (:meth:`SolverBackend.solve_raw`, the backend's own
+1. the QP: the method's compiled ``build`` (:class:`StepKernels`) writes ``q``, ``A``,
+   ``b``, ``h_g``, ``h_s`` into buffers that one persistent :class:`~ptzcbf_bench.qp.QP`
+   views; without kernels, :meth:`Method.build` as in the generic loop;
+2. the backend updates and solves (:meth:`SolverBackend.solve_raw`: the backend's own
    session, warm start and timing);
 3. the independent check of :func:`ptzcbf_bench.qp.residuals` runs compiled on the
    answer; the status, the failure policy and every record follow
    :class:`~ptzcbf_bench.controller.QPController` (its ``_replace`` handles failures);
-4. the compiled ``advance`` takes the RK4 step of the plant with the input held.
+4. the plant: the method's compiled ``advance`` (no disturbance), else the system's
+   :class:`PlantKernel` (no disturbance), else :func:`~ptzcbf_bench.simulate.rk4_step`
+   over ``system.dynamics`` plus the disturbance, as in the generic loop.
 
-Before a run the kernels are compared with :meth:`Method.build` and the plant's
-:func:`~ptzcbf_bench.simulate.rk4_step` bit for bit (three times, RK4 on a spread of
-inputs); on any difference the generic loop runs instead and ``meta["engine"]`` says
-why. Trajectories of the two engines are equal bit for bit (``tests/test_compiled.py``).
+Before a run every kernel is compared with :meth:`Method.build` and the plant's
+:func:`~ptzcbf_bench.simulate.rk4_step` bit for bit (three states, three times, RK4 on a
+spread of inputs); a kernel that differs is not used and ``meta["engine"]`` says why.
+Trajectories of the two engines are equal bit for bit on every scenario and method
+(``tests/test_compiled.py``).
 """
 
 from __future__ import annotations
@@ -42,7 +46,7 @@ if TYPE_CHECKING:
     from ptzcbf_bench.controller import QPController
     from ptzcbf_bench.method import Method
 
-__all__ = ["StepKernels", "compiled_applicable", "kernel_mismatch", "run_compiled"]
+__all__ = ["EnginePlan", "PlantKernel", "StepKernels", "compiled_applicable", "kernel_mismatch", "run_compiled"]
 
 
 @dataclass(frozen=True)
@@ -201,10 +205,65 @@ def kernel_mismatch(
     return ""
 
 
+@dataclass(frozen=True)
+class PlantKernel:
+    """A system's compiled RK4 step (numba), for the fast engine when the method has no kernels.
+
+    Attributes
+    ----------
+    name : str
+        Label recorded in ``meta["engine"]``.
+    advance : callable
+        ``advance(X (B, n), U (B, m), dt, sp, out (B, n))``: one classic RK4 step of
+        ``xdot = dynamics(x, u)`` with ``U`` held, the same arithmetic as
+        :func:`~ptzcbf_bench.simulate.rk4_step` over ``system.dynamics``.
+    sp : ndarray of float64
+        The system's parameters as the kernel reads them.
+    """
+
+    name: str
+    advance: Callable[..., None]
+    sp: FloatArray
+
+
+@dataclass(frozen=True)
+class EnginePlan:
+    """What the fast engine compiles for one run: the QP build, the plant step, both or neither.
+
+    ``kernels``: the method's :class:`StepKernels` (their ``build`` is used; their
+    ``advance`` too unless a disturbance is given); ``plant``: the system's
+    :class:`PlantKernel` when the method has no kernels. Whatever is not compiled
+    runs the generic path's own Python (:meth:`Method.build`, :func:`rk4_step`).
+    """
+
+    kernels: StepKernels | None
+    plant: PlantKernel | None
+    disturbance: Any
+    label: str
+
+
+def _plant_mismatch(pk: PlantKernel, method: Method, system: ControlAffineSystem, X: FloatArray, dt: float) -> str:
+    """Compare a plant kernel with ``rk4_step`` over ``system.dynamics`` per state: ``""`` if identical."""
+    from ptzcbf_bench.simulate import rk4_step
+
+    B, n = X.shape
+    b_u = method.spec.inputs.b_u
+    scale = float(b_u[0]) if b_u.size and math.isfinite(float(b_u[0])) else 1.0
+    U = np.linspace(-1.0, 1.0, B)[:, None] * np.full((1, system.m), scale)
+    got = np.empty((B, n))
+    pk.advance(X, U, dt, pk.sp, got)
+    for i in range(B):
+        u = U[i]
+        want = rk4_step(lambda _t, xs, u=u: system.dynamics(xs, u), 0.0, X[i], dt)  # type: ignore[misc]
+        if not np.array_equal(got[i], want, equal_nan=True):
+            return "rk4 step"
+    return ""
+
+
 def compiled_applicable(
     controller: Any, system: ControlAffineSystem, x0: FloatArray, dt: float, disturbance: Any
-) -> StepKernels | str:
-    """The kernels the compiled engine would use for this run, or why it cannot run it."""
+) -> EnginePlan | str:
+    """How the fast engine would run this controller, or why it cannot (then: the generic loop)."""
     from ptzcbf_bench.controller import QPController
 
     if not isinstance(controller, QPController):
@@ -212,67 +271,96 @@ def compiled_applicable(
     cls = type(controller)
     if cls.__call__ is not QPController.__call__ or cls.solve is not QPController.solve:
         return f"{cls.__name__} overrides the per-step call"
-    if controller.record_qps:
-        return "record_qps=True (the generic loop copies every QP)"
-    if disturbance is not None:
-        return "a disturbance is given"
     method = controller.method
-    try:
-        kern = method.step_kernels(system, disturbance)
-    except Exception as exc:  # a plugin's hook failing must not break a run
-        return f"{type(method).__name__}.step_kernels raised {exc!r}"
-    if isinstance(kern, str):
-        return kern
     X = np.stack([x0, x0 * 0.5 + 0.25, x0 * 1.5 - 0.5])
-    with np.errstate(all="ignore"):  # a diverging x0 overflows on both paths alike
-        why = kernel_mismatch(kern, method, system, X, 0.0, dt, per_state=True)
-    if why:
-        return f"the kernels differ from the generic path ({why})"
-    return kern
+    notes: list[str] = []
+    kern: StepKernels | None = None
+    try:
+        got = method.step_kernels(system, None)  # the QP does not depend on the disturbance
+    except Exception as exc:  # a plugin's hook failing must not break a run
+        got = f"{type(method).__name__}.step_kernels raised {exc!r}"
+    if isinstance(got, str):
+        notes.append(got)
+    else:
+        with np.errstate(all="ignore"):  # a diverging x0 overflows on both paths alike
+            why = kernel_mismatch(got, method, system, X, 0.0, dt, per_state=True)
+        if why:
+            notes.append(f"the kernels differ from the generic path ({why})")
+        else:
+            kern = got
+    plant: PlantKernel | None = None
+    if kern is None and disturbance is None:
+        hook = getattr(system, "plant_kernel", None)
+        try:
+            pk = hook() if hook is not None else f"system {system.name!r} has no plant kernel"
+        except Exception as exc:
+            pk = f"{type(system).__name__}.plant_kernel raised {exc!r}"
+        if isinstance(pk, str):
+            notes.append(pk)
+        else:
+            with np.errstate(all="ignore"):
+                why = _plant_mismatch(pk, method, system, X, dt)
+            if why:
+                notes.append(f"the plant kernel differs from rk4_step ({why})")
+            else:
+                plant = pk
+    qp_part = f"QP: {kern.name} kernel" if kern is not None else "QP: Method.build"
+    if kern is not None and disturbance is None:
+        plant_part = f"plant: {kern.name} kernel"
+    elif plant is not None:
+        plant_part = f"plant: {plant.name} kernel"
+    else:
+        plant_part = "plant: rk4_step" + (" with the disturbance" if disturbance is not None else "")
+    label = f"{qp_part}, {plant_part}" + (f"; {'; '.join(notes)}" if notes and kern is None else "")
+    return EnginePlan(kern, plant, disturbance, label)
 
 
 # -- the loop ----------------------------------------------------------------------------
 def run_compiled(
     controller: QPController,
-    kern: StepKernels,
+    plan: EnginePlan,
     system: ControlAffineSystem,
     x0: FloatArray,
     ts: FloatArray,
     dt: float,
     progress: Callable[[int], None] | None = None,
 ) -> tuple[FloatArray, FloatArray, dict[str, np.ndarray], int, str]:
-    """The closed loop of :func:`~ptzcbf_bench.simulate.simulate` on compiled kernels.
+    """The closed loop of :func:`~ptzcbf_bench.simulate.simulate`, lean, with compiled pieces.
 
     Returns ``(X (K+1, n), U (K+1, m), records, last, terminated)`` exactly as the
     generic loop leaves them (``last``: index of the last recorded sample).
     """
+    from ptzcbf_bench.simulate import rk4_step
+
     method = controller.method
     solver: SolverBackend = controller.solver
     raw_solve = type(solver).solve is SolverBackend.solve  # else the backend's own solve (and check)
     n, m = system.n, system.m
     K = ts.shape[0] - 1
+    tl = ts.tolist()
     nz, nc = len(method.var_names), len(method.row_names)
     ns = nz - m
     H = np.ascontiguousarray(method.cost_matrix(), dtype=np.float64)
-    mp, sp = kern.mp, kern.sp
-    build, advance = kern.build, kern.advance
-    # one flat workspace: q, A, b, h_g, h_s (views for the build kernel, one array for _post)
-    W = np.zeros(nz + nc * nz + nc + 2)
-    o = nz + nc * nz
-    qb, Ab, bb = W[:nz].reshape(1, nz), W[nz:o].reshape(1, nc, nz), W[o : o + nc].reshape(1, nc)
-    hg, hs = W[o + nc : o + nc + 1], W[o + nc + 1 : o + nc + 2]
-    q0, A0, b0 = qb[0], Ab[0], bb[0]
-    P = np.array([0.0, 0.0, 0.0, float(m)])
-    qp = QP(H, q0, A0, b0, method.var_names, method.row_names, validate=False)
+    kern, plant, disturbance = plan.kernels, plan.plant, plan.disturbance
+    record_qps = controller.record_qps
+    goal, safe = controller._goal, controller._safe
     X = np.full((K + 1, n), np.nan)
     U = np.full((K + 1, m), np.nan)
     R = np.full((K + 1, ns + 2), np.nan)  # slacks, h_g, h_s
     X[0] = x0
+    # kernel build: one flat workspace q, A, b, h_g, h_s (views for the kernel, one array for _post)
+    W = np.zeros(nz + nc * nz + nc + 2)
+    o = nz + nc * nz
+    qb, Ab, bb = W[:nz].reshape(1, nz), W[nz:o].reshape(1, nc, nz), W[o : o + nc].reshape(1, nc)
+    hg, hs = W[o + nc : o + nc + 1], W[o + nc + 1 : o + nc + 2]
+    kqp = QP(H, qb[0], Ab[0], bb[0], method.var_names, method.row_names, validate=False)
+    P = np.array([0.0, 0.0, 0.0, float(m)])
+    tol = solver.tolerance
+    P[:3] = tol.primal, tol.dual, tol.gap
+    tp, td, tg = tol.primal, tol.dual, tol.gap
     none: list[Any] = [None] * (K + 1)
     status, claimed, fallback, kinds = list(none), list(none), list(none), list(none)
     st, bt, its = list(none), list(none), list(none)
-    tol = solver.tolerance
-    P[:3] = tol.primal, tol.dual, tol.gap
     OPT, INACC = Status.OPTIMAL, Status.INACCURATE
     policy = controller.on_failure
     u_last = controller._u_last
@@ -281,11 +369,32 @@ def run_compiled(
     terminated = ""
     chunk = max(1, K // 100)
     f64 = np.dtype(np.float64)
-    fused = kern.advance_build
-    build(X[0:1], float(ts[0]), mp, sp, qb, Ab, bb, hg, hs)
+    # which pieces are compiled
+    build = kern.build if kern is not None else None
+    mp = kern.mp if kern is not None else None
+    ksp = kern.sp if kern is not None else None
+    fused = kern.advance_build if (kern is not None and disturbance is None) else None
+    advance, asp = None, None
+    if kern is not None and disturbance is None:
+        advance, asp = kern.advance, kern.sp
+    elif plant is not None:
+        advance, asp = plant.advance, plant.sp
+    u_hold = np.zeros(m)
+
+    def rhs(t: float, xs: FloatArray) -> FloatArray:
+        dx = system.dynamics(xs, u_hold)
+        if disturbance is not None:
+            dx = dx + disturbance(t, xs)
+        return dx
+
+    if build is not None:
+        build(X[0:1], tl[0], mp, ksp, qb, Ab, bb, hg, hs)
     with np.errstate(over="ignore", invalid="ignore"):
         for k in range(K + 1):
-            t = float(ts[k])
+            t = tl[k]
+            qp = kqp if build is not None else method.build(X[k], t)
+            if record_qps:
+                controller.qps.append(qp.copy())
             if raw_solve:
                 raw, bns, sns = solver.solve_raw(qp)
                 z, y, cl = raw.z, raw.y, raw.claimed
@@ -295,14 +404,24 @@ def run_compiled(
                     z = np.asarray(z, dtype=f64).reshape(-1)
                 if y is not None and (type(y) is not np.ndarray or y.dtype is not f64 or y.ndim != 1):
                     y = np.asarray(y, dtype=f64).reshape(-1)
-                if z.shape[0] != nz or (y is not None and y.shape[0] != nc):
-                    passed = False  # the generic check fails these; record what it records
-                    _post(k, False, H, W, nan_z, nan_z, R, P)
-                    R[k, :ns] = z[m:nz] if z.shape[0] >= nz else np.nan
-                elif y is None:
-                    passed = _post(k, False, H, W, z, z, R, P)
+                ok_shape = z.shape[0] == nz and (y is None or y.shape[0] == nc)
+                if build is not None:
+                    if not ok_shape:
+                        passed = False  # the generic check fails these; record what it records
+                        _post(k, False, H, W, nan_z, nan_z, R, P)
+                        R[k, :ns] = z[m:nz] if z.shape[0] >= nz else np.nan
+                    elif y is None:
+                        passed = _post(k, False, H, W, z, z, R, P)
+                    else:
+                        passed = _post(k, True, H, W, z, y, R, P)
                 else:
-                    passed = _post(k, True, H, W, z, y, R, P)
+                    if not ok_shape:
+                        passed = False
+                    elif y is None:
+                        passed = _check(qp.H, qp.q, qp.A, qp.b, z, z, False, tp, td, tg)
+                    else:
+                        passed = _check(qp.H, qp.q, qp.A, qp.b, z, y, True, tp, td, tg)
+                    R[k, :ns] = z[m:nz] if z.shape[0] >= nz else np.nan
                 stat = (OPT if passed else INACC) if (cl is OPT or cl is INACC) else cl
                 found = stat is OPT
                 if found:
@@ -315,8 +434,12 @@ def run_compiled(
                 iters, raw_status = sol.iterations, sol.raw_status
                 solve_s, build_s = sol.solve_time_s, sol.build_time_s
                 R[k, :ns] = z[m:]
-                R[k, ns] = hg[0]
-                R[k, ns + 1] = hs[0]
+                if build is not None:
+                    R[k, ns] = hg[0]
+                    R[k, ns + 1] = hs[0]
+            if build is None:
+                R[k, ns] = float(goal(X[k]))
+                R[k, ns + 1] = float(safe(X[k]))
             uk = U[k]
             if found:
                 uk[:] = z[:m]
@@ -341,13 +464,20 @@ def run_compiled(
             if k == K:
                 break
             if fused is not None:
-                finite = fused(k, float(ts[k + 1]), dt, X, U, mp, sp, qb, Ab, bb, hg, hs)
+                finite = fused(k, tl[k + 1], dt, X, U, mp, ksp, qb, Ab, bb, hg, hs)
             else:
-                xn = X[k + 1 : k + 2]
-                advance(X[k : k + 1], U[k : k + 1], dt, sp, xn)
-                finite = math.isfinite(sum(xn[0].tolist()))
-                if finite:
-                    build(xn, float(ts[k + 1]), mp, sp, qb, Ab, bb, hg, hs)
+                if advance is not None:
+                    xn = X[k + 1 : k + 2]
+                    advance(X[k : k + 1], U[k : k + 1], dt, asp, xn)
+                    finite = math.isfinite(sum(xn[0].tolist()))
+                else:
+                    u_hold = uk
+                    x_next = rk4_step(rhs, t, X[k], dt)
+                    finite = math.isfinite(sum(x_next.tolist()))
+                    if finite:
+                        X[k + 1] = x_next
+                if finite and build is not None:
+                    build(X[k + 1 : k + 2], tl[k + 1], mp, ksp, qb, Ab, bb, hg, hs)
             if not finite:
                 last = k
                 terminated = f"non-finite state after step {k} (t={t:.6g})"

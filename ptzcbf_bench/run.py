@@ -56,7 +56,7 @@ def run_case(
     """Simulate one case; ``meta`` records scenario, case, method (with parameters) and solver.
 
     ``engine`` is passed to :func:`~ptzcbf_bench.simulate.simulate` (``"auto"``: the
-    compiled engine where the method provides kernels; the trajectory is the same).
+    fast engine wherever it applies; the trajectory is the same).
     Other keyword arguments go to :func:`make_controller`.
     """
     ctrl = controller or make_controller(case, method, solver, **kwargs)

@@ -19,7 +19,7 @@ from ptzcbf_bench.system import ControlAffineSystem
 
 __all__ = ["ENGINES", "Trajectory", "n_steps", "rk4_step", "simulate"]
 
-ENGINES = ("auto", "compiled", "generic")
+ENGINES = ("auto", "fast", "generic")
 """Closed-loop engines of :func:`simulate`."""
 
 Controller = Callable[[FloatArray, int, float], tuple[FloatArray, dict[str, Any]]]
@@ -134,13 +134,15 @@ def simulate(
         ``d(t, x) -> (n,)`` added to the plant's right-hand side only.
     progress : callable, optional
         Called with the number of steps just done (for progress bars).
-    engine : {"auto", "compiled", "generic"}, default "auto"
-        ``"compiled"``: the engine of :mod:`ptzcbf_bench.compiled` (a
-        :class:`~ptzcbf_bench.controller.QPController` whose method provides compiled
-        step kernels for ``system``; the same trajectory bit for bit, several times
-        faster); raises :class:`InvalidArgument` saying why when it does not apply.
-        ``"generic"``: call ``controller`` once per step. ``"auto"``: compiled where it
-        applies. ``meta["engine"]`` records which ran (and why not compiled).
+    engine : {"auto", "fast", "generic"}, default "auto"
+        ``"fast"``: the lean loop of :mod:`ptzcbf_bench.compiled` for a
+        :class:`~ptzcbf_bench.controller.QPController` (no per-step objects; the QP build
+        and the plant step compiled where the method / system provide kernels, the
+        check always compiled): the same trajectory bit for bit, 2-4x faster; raises
+        :class:`InvalidArgument` saying why when it does not apply (another kind of
+        controller, or a subclass overriding the per-step call).
+        ``"generic"``: call ``controller`` once per step. ``"auto"``: fast where it
+        applies. ``meta["engine"]`` records which ran, what was compiled, and why not.
 
     Returns
     -------
@@ -157,8 +159,8 @@ def simulate(
         from ptzcbf_bench.compiled import compiled_applicable
 
         kern = compiled_applicable(controller, system, x, dt, disturbance)
-        if isinstance(kern, str) and engine == "compiled":
-            raise InvalidArgument("engine", engine, f"the compiled engine does not apply: {kern}")
+        if isinstance(kern, str) and engine == "fast":
+            raise InvalidArgument("engine", engine, f"the fast engine does not apply: {kern}")
     if not isinstance(kern, str):
         return _simulate_compiled(system, controller, kern, x, K, dt, horizon, progress, meta)
     n, m = system.n, system.m
@@ -231,7 +233,7 @@ def _simulate_compiled(
     rows = last + 1
     info = dict(meta or {})
     info.update({"dt": dt, "horizon": horizon, "steps": K, "integrator": "rk4-zoh"})
-    info["engine"] = f"compiled ({kern.name})"
+    info["engine"] = f"fast ({kern.label})"
     if terminated:
         info["terminated"] = terminated
     return Trajectory(ts[:rows], X[:rows], U[:rows], system.state_names, system.input_names, records, info)

@@ -91,6 +91,16 @@ class ControlAffineSystem(ABC):
             return self.f(x) + self.g(x) @ u
         return self.f(x) + np.einsum("...ij,...j->...i", self.g(x), u)
 
+    def plant_kernel(self) -> Any:
+        """Optional hook: a compiled RK4 step of this system, or why there is none.
+
+        Return a :class:`~ptzcbf_bench.compiled.PlantKernel` whose numba ``advance``
+        reproduces :func:`~ptzcbf_bench.simulate.rk4_step` over :meth:`dynamics` with the
+        same arithmetic; the fast engine compares the two bit for bit before a run and
+        uses it for methods without compiled step kernels. The default is a reason string.
+        """
+        return f"system {self.name!r} provides no compiled plant kernel"
+
     def sample_states(self, count: int = 16) -> FloatArray:
         """Representative states, shape (count, n), where methods probe structure.
 

@@ -90,6 +90,16 @@ def _simulate_from(x0: list[float], **kw: Any) -> Callable[[], Any]:
     return go
 
 
+def _simulate_plain(**kw: Any) -> Callable[[], Any]:
+    from ptzcbf_bench.simulate import simulate
+
+    def go() -> Any:
+        case = _case()
+        return simulate(case.system, lambda x, k, t: (np.zeros(1), {}), case.x0, dt=0.01, horizon=0.1, **kw)
+
+    return go
+
+
 def _controller(**kw: Any) -> Callable[[], Any]:
     from ptzcbf_bench.run import make_controller
 
@@ -529,22 +539,19 @@ ROWS: list[Row] = [
         lambda t, mp: [*SWEEP, "--out", str(_file(t) / "sub")],
     ),
     Row(
-        "cli-engine-compiled-not-applicable",
-        "--engine compiled where it does not apply (a disturbance)",
-        "CLI simulate",
+        "engine-fast-not-applicable",
+        "engine='fast' for a controller that is not a QPController",
+        "API simulate(engine=)",
         errors.InvalidArgument,
-        "engine='compiled': the compiled engine does not apply: a disturbance is given",
-        lambda t, mp: [
-            *["simulate", "--scenario", "acc_seed_4_3", "--set", "C_delta=20", "--horizon", "1"],
-            *["--engine", "compiled", "--out", str(t / "run.csv")],
-        ],
+        "engine='fast': the fast engine does not apply: the controller is not a QPController",
+        lambda t, mp: _simulate_plain(engine="fast"),
     ),
     Row(
         "engine-unknown",
         "unknown closed-loop engine",
         "API simulate(engine=)",
         errors.InvalidArgument,
-        "engine='turbo': expected one of ('auto', 'compiled', 'generic')",
+        "engine='turbo': expected one of ('auto', 'fast', 'generic')",
         lambda t, mp: _simulate_from([30.0, 10.0, 100.0], engine="turbo"),
     ),
     Row(

@@ -2,7 +2,7 @@
 
 Every record except the wall-clock columns must be equal (same keys, order, dtypes,
 values, NaN where NaN), the states and inputs too, for every failure policy and for
-runs that end in a non-finite state; where the engine cannot run, ``engine="compiled"``
+runs that end in a non-finite state; where the engine cannot run, ``engine="fast"``
 says why and ``"auto"`` falls back with the reason in ``meta["engine"]``.
 """
 
@@ -44,14 +44,19 @@ def assert_same_run(a, b):
     assert a.meta.get("terminated") == b.meta.get("terminated")
 
 
-def both(case, solver="daqp", controller=None, **kw):
+SEED_FAST = "fast (QP: acc-pt_zcbf kernel, plant: acc-pt_zcbf kernel)"
+
+
+def both(case, solver="daqp", controller=None, method="pt_zcbf", label=SEED_FAST, **kw):
     runs = {}
-    for engine in ("generic", "compiled"):
-        ctrl = controller() if controller is not None else make_controller(case, "pt_zcbf", solver, **kw)
-        runs[engine] = run_case(case, "pt_zcbf", solver, controller=ctrl, engine=engine)
-    assert runs["compiled"].meta["engine"] == "compiled (acc-pt_zcbf)"
+    for engine in ("generic", "fast"):
+        ctrl = controller() if controller is not None else make_controller(case, method, solver, **kw)
+        runs[engine] = run_case(case, method, solver, controller=ctrl, engine=engine)
+    if label is not None:
+        assert runs["fast"].meta["engine"] == label
+    assert runs["fast"].meta["engine"].startswith("fast (")
     assert runs["generic"].meta["engine"].startswith("generic")
-    return runs["generic"], runs["compiled"]
+    return runs["generic"], runs["fast"]
 
 
 @pytest.mark.parametrize("v_f0", [14.0, 22.0, 30.0])
@@ -105,7 +110,7 @@ def test_raise_policy_raises_the_same_error():
     case = registry().scenario("acc_seed_4_2").cases({"v_f0": 30.0, "horizon": 1.0})[0]
     base = make_controller(case, "pt_zcbf", "quadprog")
     msgs = []
-    for engine in ("generic", "compiled"):
+    for engine in ("generic", "fast"):
         ctrl = QPController(base.method, Liar(), on_failure="raise")
         with pytest.raises(SolverFailure) as err:
             run_case(case, "pt_zcbf", "liar", controller=ctrl, engine=engine)
@@ -136,24 +141,61 @@ def test_random_initial_states_are_identical(v_f0, v_l0, D0):
 def test_progress_counts_every_step():
     case = registry().scenario("acc_seed_4_2").cases({"v_f0": 30.0, "horizon": 3.0})[0]
     done = []
-    tr = run_case(case, "pt_zcbf", "daqp", progress=done.append, engine="compiled")
+    tr = run_case(case, "pt_zcbf", "daqp", progress=done.append, engine="fast")
     assert sum(done) == len(tr) - 1
 
 
-# -- where it does not apply ---------------------------------------------------------------
-def test_a_disturbance_keeps_the_generic_engine():
-    case = registry().scenario("acc_seed_4_3").cases({"C_delta": 20.0, "horizon": 1.0})[0]
-    tr = run_case(case, "pt_zcbf", "daqp")
-    assert tr.meta["engine"] == "generic (a disturbance is given)"
-    with pytest.raises(InvalidArgument, match="compiled engine does not apply: a disturbance is given"):
-        run_case(case, "pt_zcbf", "daqp", engine="compiled")
+# -- every scenario and method: the lean loop with whatever is compiled ----------------------
+def _scenario_method_pairs():
+    reg = registry()
+    for sc in reg.names("scenarios"):
+        case = reg.scenario(sc).cases()[0]
+        for name in reg.names("methods"):
+            if reg.method(name).not_applicable(case.system, case.spec) is None:
+                yield sc, name
 
 
-def test_record_qps_and_overridden_controllers_keep_the_generic_engine():
+@pytest.mark.parametrize(("scenario", "method"), list(_scenario_method_pairs()))
+def test_every_scenario_and_method_is_identical_on_both_engines(scenario, method):
+    sc = registry().scenario(scenario)
+    case = sc.cases()[0]
+    case = sc.cases({"horizon": min(case.horizon, 100 * case.dt)})[0]
+    g, c = both(case, "daqp", method=method, label=None)
+    assert_same_run(g, c)
+
+
+def test_methods_without_kernels_get_the_acc_plant_kernel():
+    case = registry().scenario("acc_seed_4_2").cases({"v_f0": 30.0, "horizon": 8.0})[0]
+    for method in ("clf_cbf", "ft_cbf", "fxt_clf_cbf"):
+        label = f"fast (QP: Method.build, plant: acc kernel; method {method!r} provides no compiled step kernels)"
+        g, c = both(case, "quadprog", method=method, label=label)
+        assert_same_run(g, c)
+
+
+def test_a_disturbance_runs_the_qp_kernel_with_the_python_plant():
+    case = registry().scenario("acc_seed_4_3").cases({"C_delta": 20.0, "horizon": 8.0})[0]
+    assert case.disturbance is not None
+    g, c = both(case, "daqp", label="fast (QP: acc-pt_zcbf kernel, plant: rk4_step with the disturbance)")
+    assert_same_run(g, c)
+    g, c = both(case, "daqp", method="clf_cbf", label=None)
+    assert c.meta["engine"].startswith("fast (QP: Method.build, plant: rk4_step with the disturbance; ")
+    assert_same_run(g, c)
+
+
+def test_recorded_qps_are_the_same():
     case = registry().scenario("acc_seed_4_2").cases({"v_f0": 30.0, "horizon": 1.0})[0]
-    ctrl = make_controller(case, "pt_zcbf", "daqp", record_qps=True)
-    tr = run_case(case, "pt_zcbf", "daqp", controller=ctrl)
-    assert "record_qps" in tr.meta["engine"] and len(tr.qps) == len(tr)
+    for method in ("pt_zcbf", "clf_cbf"):
+        g, c = both(case, "daqp", method=method, label=None, record_qps=True)
+        assert len(g.qps) == len(c.qps) == len(g)
+        for a, b in zip(g.qps, c.qps, strict=True):
+            for key in ("H", "q", "A", "b"):
+                assert np.array_equal(getattr(a, key), getattr(b, key)), key
+            assert a.var_names == b.var_names and a.row_names == b.row_names
+
+
+# -- where it does not apply ---------------------------------------------------------------
+def test_overridden_controllers_keep_the_generic_engine():
+    case = registry().scenario("acc_seed_4_2").cases({"v_f0": 30.0, "horizon": 1.0})[0]
 
     class Counting(QPController):
         def solve(self, x, t):
@@ -163,24 +205,26 @@ def test_record_qps_and_overridden_controllers_keep_the_generic_engine():
     base = make_controller(case, "pt_zcbf", "daqp")
     ctrl = Counting(base.method, base.solver)
     tr = run_case(case, "pt_zcbf", "daqp", controller=ctrl)
-    assert ctrl.n == len(tr) and "Counting overrides" in tr.meta["engine"]
+    assert ctrl.n == len(tr) and tr.meta["engine"] == "generic (Counting overrides the per-step call)"
+    with pytest.raises(InvalidArgument, match="fast engine does not apply: Counting overrides the per-step call"):
+        run_case(case, "pt_zcbf", "daqp", controller=ctrl, engine="fast")
     with pytest.raises(InvalidArgument, match="not a QPController"):
-        simulate(case.system, lambda x, k, t: (np.zeros(1), {}), case.x0, dt=0.01, horizon=0.1, engine="compiled")
+        simulate(case.system, lambda x, k, t: (np.zeros(1), {}), case.x0, dt=0.01, horizon=0.1, engine="fast")
     with pytest.raises(InvalidArgument, match="engine='turbo'"):
         simulate(case.system, ctrl, case.x0, dt=0.01, horizon=0.1, engine="turbo")
 
 
-def test_methods_without_kernels_and_renamed_subclasses_run_generic():
+def test_renamed_subclasses_do_not_get_the_seed_kernels():
     case = registry().scenario("acc_seed_4_2").cases({"v_f0": 30.0, "horizon": 1.0})[0]
-    tr = run_case(case, "clf_cbf", "daqp")
-    assert tr.meta["engine"] == "generic (method 'clf_cbf' provides no compiled step kernels)"
 
     class Tweaked(PTZCBF):  # may change _build: the ACC kernels must not be trusted for it
         name = "tweaked"
 
     ctrl = make_controller(case, "pt_zcbf", "daqp")
     ctrl.method = Tweaked(case.system, case.spec, **ctrl.method.params)
-    assert "not the ACC with the PT-ZCBF method" in compiled_applicable(ctrl, case.system, case.x0, 0.01, None)
+    plan = compiled_applicable(ctrl, case.system, case.x0, 0.01, None)
+    assert plan.kernels is None and plan.plant is not None
+    assert "not the ACC with the PT-ZCBF method" in plan.label
 
 
 def test_kernels_that_differ_from_build_are_refused():
@@ -192,7 +236,7 @@ def test_kernels_that_differ_from_build_are_refused():
         def step_kernels(self, system, disturbance=None):
             k = PTZCBF.step_kernels(self.as_ptzcbf(), system, disturbance)
             mp = k.mp.copy()
-            mp[1] *= 1.0 + 1e-15  # gamma1 off by one ulp
+            mp[1] *= 1.0 + 1e-15  # gamma1 off by a few ulp
             return StepKernels(k.name, k.build, k.advance, mp, k.sp, k.advance_build)
 
         def as_ptzcbf(self):
@@ -200,10 +244,33 @@ def test_kernels_that_differ_from_build_are_refused():
 
     ctrl = make_controller(case, "pt_zcbf", "daqp")
     ctrl.method = WrongKernels(case.system, case.spec, **ctrl.method.params)
-    why = compiled_applicable(ctrl, case.system, case.x0, 0.01, None)
-    assert why == "the kernels differ from the generic path (b at t=0)"
-    tr = simulate(case.system, ctrl, case.x0, dt=0.01, horizon=1.0)
-    assert tr.meta["engine"] == f"generic ({why})"
+    plan = compiled_applicable(ctrl, case.system, case.x0, 0.01, None)
+    assert plan.kernels is None
+    assert plan.label == "QP: Method.build, plant: acc kernel; the kernels differ from the generic path (b at t=0)"
+    g = run_case(case, "pt_zcbf", "daqp", controller=ctrl, engine="generic")
+    ctrl.solver.reset()  # the DAQP session keeps its working set across runs otherwise
+    c = run_case(case, "pt_zcbf", "daqp", controller=ctrl)
+    assert c.meta["engine"] == f"fast ({plan.label})"
+    assert_same_run(g, c)
+
+
+def test_a_plant_kernel_that_differs_is_refused():
+    from ptzcbf_bench.compiled import PlantKernel
+    from ptzcbf_bench.systems.acc import ACC
+
+    case = registry().scenario("acc_seed_4_2").cases({"v_f0": 30.0, "horizon": 1.0})[0]
+    pk = case.system.plant_kernel()
+    sp = pk.sp.copy()
+    sp[4] += 1e-9  # the leader's acceleration a_L, a little off
+
+    class OffACC(ACC):
+        def plant_kernel(self):
+            return PlantKernel("off", pk.advance, sp)
+
+    system = OffACC(**case.system.params)
+    ctrl = make_controller(case, "clf_cbf", "daqp")
+    plan = compiled_applicable(ctrl, system, case.x0, 0.01, None)
+    assert plan.plant is None and "the plant kernel differs from rk4_step (rk4 step)" in plan.label
 
 
 def test_the_batch_path_uses_the_same_kernels_and_the_same_guard():

@@ -271,6 +271,8 @@ def compiled_applicable(
     cls = type(controller)
     if cls.__call__ is not QPController.__call__ or cls.solve is not QPController.solve:
         return f"{cls.__name__} overrides the per-step call"
+    if "solve" in vars(controller) or "__call__" in vars(controller):
+        return "the controller's per-step call is replaced on the instance"
     method = controller.method
     X = np.stack([x0, x0 * 0.5 + 0.25, x0 * 1.5 - 0.5])
     notes: list[str] = []
@@ -334,7 +336,9 @@ def run_compiled(
 
     method = controller.method
     solver: SolverBackend = controller.solver
-    raw_solve = type(solver).solve is SolverBackend.solve  # else the backend's own solve (and check)
+    # the base class's solve is solve_raw + the check; any other solve (a subclass's, or one set
+    # on the instance) is called as it is and its Solution used
+    raw_solve = getattr(solver.solve, "__func__", None) is SolverBackend.solve
     n, m = system.n, system.m
     K = ts.shape[0] - 1
     tl = ts.tolist()

@@ -296,3 +296,23 @@ def test_the_batch_path_uses_the_same_kernels_and_the_same_guard():
     assert res.meta["path"].startswith("generic (fused check failed: ")
     with pytest.raises(InvalidArgument, match="the fused path differs from the generic one"):
         simulate_batch(case.system, bad, X0, dt=0.01, horizon=1.0, fast=True)
+
+
+def test_a_solve_replaced_on_the_instance_is_called():
+    case = registry().scenario("acc_seed_4_2").cases({"v_f0": 30.0, "horizon": 1.0})[0]
+    ctrl = make_controller(case, "pt_zcbf", "daqp")
+    inner, calls = ctrl.solver.solve, []
+
+    def solve(qp):
+        calls.append(qp.copy())
+        return inner(qp)
+
+    ctrl.solver.solve = solve
+    tr = run_case(case, "pt_zcbf", "daqp", controller=ctrl)
+    assert tr.meta["engine"] == SEED_FAST and len(calls) == len(tr)
+    ref = run_case(case, "pt_zcbf", "daqp", engine="generic")
+    assert_same_run(ref, tr)
+    ctrl.solve = lambda x, t: None
+    assert compiled_applicable(ctrl, case.system, case.x0, 0.01, None) == (
+        "the controller's per-step call is replaced on the instance"
+    )

@@ -36,8 +36,9 @@ from numba import njit
 
 from ptzcbf_bench._kernels import residuals_kernel
 from ptzcbf_bench._validation import FloatArray
+from ptzcbf_bench.controller import RESIDUAL_RECORDS
 from ptzcbf_bench.errors import SolverFailure
-from ptzcbf_bench.qp import QP
+from ptzcbf_bench.qp import QP, residuals
 from ptzcbf_bench.solution import Status
 from ptzcbf_bench.solvers.base import SolverBackend
 from ptzcbf_bench.system import ControlAffineSystem
@@ -347,6 +348,8 @@ def run_compiled(
     H = np.ascontiguousarray(method.cost_matrix(), dtype=np.float64)
     kern, plant, disturbance = plan.kernels, plan.plant, plan.disturbance
     record_qps = controller.record_qps
+    record_res = controller.record_residuals
+    res_rows: list[Any] = []
     goal, safe = controller._goal, controller._safe
     X = np.full((K + 1, n), np.nan)
     U = np.full((K + 1, m), np.nan)
@@ -428,6 +431,9 @@ def run_compiled(
                     R[k, :ns] = z[m:nz] if z.shape[0] >= nz else np.nan
                 stat = (OPT if passed else INACC) if (cl is OPT or cl is INACC) else cl
                 found = stat is OPT
+                if record_res:  # the values the generic loop records (finalize's check)
+                    r = residuals(qp, z, y, tol)
+                    res_rows.append((r.primal_rel, r.dual_rel, r.gap_rel, r.dual_sign))
                 if found:
                     solver.accept(z, y)
                 iters, raw_status = raw.iterations, raw.raw_status
@@ -435,6 +441,9 @@ def run_compiled(
             else:
                 sol = solver.solve(qp)
                 z, stat, cl, found = sol.z, sol.status, sol.claimed, sol.found
+                if record_res:
+                    r = sol.residuals
+                    res_rows.append((r.primal_rel, r.dual_rel, r.gap_rel, r.dual_sign))
                 iters, raw_status = sol.iterations, sol.raw_status
                 solve_s, build_s = sol.solve_time_s, sol.build_time_s
                 R[k, :ns] = z[m:]
@@ -504,4 +513,7 @@ def run_compiled(
     records["solve_time_s"] = np.array(st[:rows])
     records["build_time_s"] = np.array(bt[:rows])
     records["iterations"] = np.array(its[:rows])
+    if record_res:
+        for j, name in enumerate(RESIDUAL_RECORDS):
+            records[name] = np.array([r[j] for r in res_rows[:rows]])
     return X, U, records, last, terminated

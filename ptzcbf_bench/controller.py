@@ -17,7 +17,10 @@ from ptzcbf_bench.qp import QP
 from ptzcbf_bench.solution import Solution
 from ptzcbf_bench.solvers.base import SolverBackend
 
-__all__ = ["FAILURE_POLICIES", "QPController", "safest_input"]
+__all__ = ["FAILURE_POLICIES", "RESIDUAL_RECORDS", "QPController", "safest_input"]
+
+RESIDUAL_RECORDS = ("primal_rel", "dual_rel", "gap_rel", "dual_sign")
+"""The per-step records of ``QPController(record_residuals=True)``."""
 
 FAILURE_POLICIES = ("raise", "hold", "fallback", "backup")
 BackupInput = Callable[[FloatArray, float], FloatArray]
@@ -71,6 +74,10 @@ class QPController:
         ``(x (n,), t) -> u (m,)`` for ``on_failure="backup"``.
     record_qps : bool, default False
         Keep a copy of every QP (for replay benchmarks).
+    record_residuals : bool, default False
+        Also record the independent check's scaled residuals of every solve
+        (``primal_rel``, ``dual_rel``, ``gap_rel``, ``dual_sign``; see
+        :class:`~ptzcbf_bench.qp.Residuals`), as the property checks need.
 
     Each call records: the slack variables by name, ``h_g``, ``h_s``, ``status``,
     ``claimed`` (the solver's own status), ``fallback``, ``fallback_kind``,
@@ -86,6 +93,7 @@ class QPController:
         fallback_solvers: Sequence[SolverBackend] = (),
         backup: BackupInput | None = None,
         record_qps: bool = False,
+        record_residuals: bool = False,
     ) -> None:
         if on_failure not in FAILURE_POLICIES:
             raise InvalidArgument("on_failure", on_failure, f"expected one of {FAILURE_POLICIES}")
@@ -100,6 +108,7 @@ class QPController:
         self.fallback_solvers = tuple(fallback_solvers)
         self.backup = backup
         self.record_qps = record_qps
+        self.record_residuals = bool(record_residuals)
         self.qps: list[QP] = []
         self.m = method.system.m
         self._slack_names = method.var_names[self.m :]
@@ -164,4 +173,10 @@ class QPController:
         rec["solve_time_s"] = sol.solve_time_s
         rec["build_time_s"] = sol.build_time_s
         rec["iterations"] = sol.iterations
+        if self.record_residuals:
+            r = sol.residuals
+            rec["primal_rel"] = r.primal_rel
+            rec["dual_rel"] = r.dual_rel
+            rec["gap_rel"] = r.gap_rel
+            rec["dual_sign"] = r.dual_sign
         return u, rec

@@ -24,6 +24,7 @@ def make_controller(
     on_failure: str = "hold",
     fallback_solvers: Sequence[str] = (),
     record_qps: bool = False,
+    record_residuals: bool = False,
     reg: Registry | None = None,
 ) -> QPController:
     """A :class:`QPController` for ``case`` from registry names.
@@ -40,7 +41,9 @@ def make_controller(
     m = method_cls(case.system, case.spec, **params)
     s = solver_cls(solver_settings, profile=solver_profile)
     fbs = [reg.solver(name)(profile=solver_profile) for name in fallback_solvers]
-    return QPController(m, s, on_failure=on_failure, fallback_solvers=fbs, record_qps=record_qps)
+    return QPController(
+        m, s, on_failure=on_failure, fallback_solvers=fbs, record_qps=record_qps, record_residuals=record_residuals
+    )
 
 
 def run_case(

@@ -104,7 +104,17 @@ class Trajectory:
         return pd.DataFrame(cols)
 
 
-_TAIL = ("claimed", "fallback", "fallback_kind", "build_time_s", "iterations")
+_TAIL = (
+    "claimed",
+    "fallback",
+    "fallback_kind",
+    "build_time_s",
+    "iterations",
+    "primal_rel",
+    "dual_rel",
+    "gap_rel",
+    "dual_sign",
+)
 
 
 def simulate(

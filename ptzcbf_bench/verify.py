@@ -42,7 +42,7 @@ from hypothesis import settings as hyp_settings
 from hypothesis import strategies as st
 
 from ptzcbf_bench._validation import FloatArray
-from ptzcbf_bench.controller import QPController
+from ptzcbf_bench.controller import RESIDUAL_RECORDS, QPController
 from ptzcbf_bench.errors import InvalidArgument, PtzcbfError
 from ptzcbf_bench.method import Method
 from ptzcbf_bench.qp import QP, QPBatch
@@ -378,24 +378,6 @@ def input_violation(A_u: FloatArray, b_u: FloatArray, u: FloatArray) -> FloatArr
 
 
 # -- closed-loop runs ------------------------------------------------------------------------
-class _RecordingController(QPController):
-    """Keeps every solve's independent residuals (the base controller keeps only the status)."""
-
-    def __init__(self, method: Method, solver: SolverBackend) -> None:
-        super().__init__(method, solver, on_failure="hold")
-        self.residuals: list[tuple[float, float, float, float]] = []
-
-    def reset(self) -> None:
-        super().reset()
-        self.residuals = []
-
-    def solve(self, x: FloatArray, t: float) -> tuple[QP, Solution]:
-        qp, sol = super().solve(x, t)
-        r = sol.residuals
-        self.residuals.append((r.primal_rel, r.dual_rel, r.gap_rel, r.dual_sign))
-        return qp, sol
-
-
 @dataclass
 class RunRecord:
     """One closed-loop run with what the checks need.
@@ -660,7 +642,7 @@ class CheckContext:
             return self._runs[key]
         case = self.case(full)
         method = self.method_for(case)
-        ctrl = _RecordingController(method, self.new_solver())
+        ctrl = QPController(method, self.new_solver(), on_failure="hold", record_residuals=True)
         traj = run_case(case, self.method_name, self.solver_name, controller=ctrl)
         self.n_runs += 1
         rows = len(traj)
@@ -677,7 +659,9 @@ class CheckContext:
             z=z,
             qps=qps,
             rows_off=~np.isfinite(qps.b),
-            residuals=np.asarray(ctrl.residuals[:rows], dtype=np.float64).reshape(rows, 4),
+            residuals=np.column_stack(
+                [np.asarray(traj.records[k], dtype=np.float64) for k in RESIDUAL_RECORDS]
+            ).reshape(rows, 4),
             claimed=np.asarray(traj.records["claimed"]),
             status=np.asarray(traj.records["status"]),
         )

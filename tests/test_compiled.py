@@ -316,3 +316,13 @@ def test_a_solve_replaced_on_the_instance_is_called():
     assert compiled_applicable(ctrl, case.system, case.x0, 0.01, None) == (
         "the controller's per-step call is replaced on the instance"
     )
+
+
+@pytest.mark.parametrize("solver", ["daqp", "osqp"])
+def test_recorded_residuals_are_the_same(solver):
+    case = registry().scenario("acc_seed_4_2").cases({"v_f0": 30.0, "horizon": 6.0})[0]
+    for method in ("pt_zcbf", "clf_cbf"):
+        g, c = both(case, solver, method=method, label=None, record_residuals=True)
+        assert_same_run(g, c)
+        assert all(k in c.records for k in ("primal_rel", "dual_rel", "gap_rel", "dual_sign"))
+        assert list(c.to_frame().columns)[-4:] == ["primal_rel", "dual_rel", "gap_rel", "dual_sign"]

@@ -12,15 +12,13 @@ import numpy as np
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
+from test_controller import LyingEvery3rd  # the lying backend of the policy tests
 
 from ptzcbf_bench import InvalidArgument, QPController, SolverFailure, registry
 from ptzcbf_bench.compiled import StepKernels, compiled_applicable
 from ptzcbf_bench.methods.pt_zcbf import PTZCBF
 from ptzcbf_bench.run import make_controller, run_case
 from ptzcbf_bench.simulate import simulate
-from ptzcbf_bench.solution import Status
-from ptzcbf_bench.solvers.base import RawResult
-from ptzcbf_bench.solvers.quadprog_ import QuadprogBackend
 
 TIMES = ("solve_time_s", "build_time_s")
 
@@ -76,31 +74,12 @@ def test_inexact_backends_with_failures_are_identical(solver):
     assert_same_run(g, c)
 
 
-class Liar(QuadprogBackend):
-    """Claims OPTIMAL on every third step with u far outside the box."""
-
-    name = "liar"
-
-    def _post_init(self):
-        super()._post_init()
-        self.calls = 0
-
-    def _solve(self, qp):
-        raw = super()._solve(qp)
-        self.calls += 1
-        if self.calls % 3 == 0 and raw.z is not None:
-            z = raw.z.copy()
-            z[0] = 2 * qp.b[0] + 1.0
-            return RawResult(z, raw.y, Status.OPTIMAL, "lying", raw.iterations)
-        return raw
-
-
 @pytest.mark.parametrize("policy", ["hold", "fallback", "backup"])
 def test_failure_policies_are_identical(policy):
     case = registry().scenario("acc_seed_4_2").cases({"v_f0": 30.0, "horizon": 3.0})[0]
     base = make_controller(case, "pt_zcbf", "quadprog")
     kw = {"fallback_solvers": [registry().solver("daqp")()]} if policy == "fallback" else {}
-    g, c = both(case, "liar", controller=lambda: QPController(base.method, Liar(), on_failure=policy, **kw))
+    g, c = both(case, "liar", controller=lambda: QPController(base.method, LyingEvery3rd(), on_failure=policy, **kw))
     assert_same_run(g, c)
     bad = c.records["status"] != "optimal"
     assert bad.sum() == len(c) // 3 and np.all(c.records["claimed"][bad] == "optimal")
@@ -111,7 +90,7 @@ def test_raise_policy_raises_the_same_error():
     base = make_controller(case, "pt_zcbf", "quadprog")
     msgs = []
     for engine in ("generic", "fast"):
-        ctrl = QPController(base.method, Liar(), on_failure="raise")
+        ctrl = QPController(base.method, LyingEvery3rd(), on_failure="raise")
         with pytest.raises(SolverFailure) as err:
             run_case(case, "pt_zcbf", "liar", controller=ctrl, engine=engine)
         msgs.append(str(err.value))

@@ -12,7 +12,6 @@ checks it).
 from __future__ import annotations
 
 import math
-import time
 from collections.abc import Mapping
 from typing import Any, ClassVar
 
@@ -109,46 +108,6 @@ class DAQPBackend(SolverBackend):
         self._model = model
         self._H_bytes = qp.H.tobytes()
         self._inf_rows = _inf_rows(qp.b)
-
-    def solve_raw(self, qp: QP) -> tuple[RawResult, int, int]:
-        """:meth:`SolverBackend.solve_raw`, with a lean path for the per-step case.
-
-        When the session matches (same names, same ``H`` bytes, warm start on) and the
-        data are C-contiguous float64, ``f``, ``A`` and ``bupper`` go straight to
-        ``Model.update`` and the answer is mapped inline: the same calls as
-        :meth:`_update` + :meth:`_solve`, minus ~2 us of Python layers per step.
-        Everything else takes the base path.
-        """
-        q, A, b = qp.q, qp.A, qp.b
-        if (
-            self._model is None
-            or not self.warm_start
-            or (qp.var_names, qp.row_names) != self._key
-            or q.dtype is not _F64
-            or A.dtype is not _F64
-            or b.dtype is not _F64
-            or not (q.flags.c_contiguous and A.flags.c_contiguous and b.flags.c_contiguous)
-            or qp.H.tobytes() != self._H_bytes
-        ):
-            return super().solve_raw(qp)
-        t0 = time.perf_counter_ns()
-        inf_rows = _inf_rows(b)
-        try:
-            flag = self._model.update(f=q, A=A, bupper=_bupper(b, inf_rows))
-            if flag < 0:
-                _status, text = _EXITFLAG.get(int(flag), (Status.ERROR, "unknown"))
-                raise RuntimeError(f"daqp update exitflag {flag} ({text})")
-        except Exception as exc:  # as the base path: a rejected update is an error status
-            self._key = None
-            t1 = time.perf_counter_ns()
-            return RawResult(None, None, Status.ERROR, f"setup failed: {exc}"), t1 - t0, 0
-        self._inf_rows = inf_rows
-        t1 = time.perf_counter_ns()
-        try:
-            raw = self._solve(qp)
-        except Exception as exc:
-            raw = RawResult(None, None, Status.ERROR, f"solve raised: {exc}")
-        return raw, t1 - t0, time.perf_counter_ns() - t1
 
     def _update(self, qp: QP) -> None:
         b = qp.b

@@ -1531,7 +1531,7 @@ def _combine_disturbances(dists: Sequence[Any], X0: FloatArray, t_probe: Sequenc
     return combined
 
 
-def _same_setup(case0: Any, case: Any, method: str) -> str:
+def _same_setup(case0: Any, case: Any, method: Any) -> str:
     """Why ``case`` cannot share ``case0``'s system, spec and method (``""`` if it can)."""
     if type(case.system) is not type(case0.system) or case.system.params != case0.system.params:
         return "the system's parameters"
@@ -1659,7 +1659,7 @@ def prepare_scenario_batch(
     case0 = cases[0]
     dt, horizon = case0.dt, case0.horizon
     for i, case in enumerate(cases[1:], start=1):
-        why = _same_setup(case0, case, method)
+        why = _same_setup(case0, case, reg.method(method))
         if why:
             changed = sorted(k for k in plist[i] if plist[i][k] != plist[0][k])
             raise InvalidArgument(
@@ -1691,7 +1691,7 @@ def prepare_scenario_batch(
     else:
         disturbance = _combine_disturbances(dists, X0, (0.0, 0.37 * dt + 0.5, horizon))
     method_cls = reg.method(method)
-    mp = {**case0.params_for(method), **(method_params or {})}
+    mp = {**case0.params_for(method_cls), **(method_params or {})}
     known = set(getattr(method_cls, "defaults", {}))
     mp = {k: v for k, v in mp.items() if k in known or k in (method_params or {})}
     meth = method_cls(case0.system, case0.spec, **mp)

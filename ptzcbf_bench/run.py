@@ -35,7 +35,7 @@ def make_controller(
     reg = reg or registry()
     method_cls = reg.method(method)
     solver_cls = reg.solver(solver)
-    params = {**case.params_for(method), **(method_params or {})}
+    params = {**case.params_for(method_cls), **(method_params or {})}
     known = set(getattr(method_cls, "defaults", {}))
     params = {k: v for k, v in params.items() if k in known or k in (method_params or {})}
     m = method_cls(case.system, case.spec, **params)

@@ -17,7 +17,7 @@ from ptzcbf_bench.errors import InvalidArgument
 from ptzcbf_bench.spec import Spec
 from ptzcbf_bench.system import ControlAffineSystem
 
-__all__ = ["Case", "Scenario", "parse_options", "parse_set"]
+__all__ = ["Case", "Scenario", "method_lineage", "parse_options", "parse_set"]
 
 Disturbance = Callable[[float, FloatArray], FloatArray]
 ParamValue = float | None
@@ -50,9 +50,28 @@ class Case:
     disturbance: Disturbance | None = None
     method_params: dict[str, dict[str, Any]] = field(default_factory=dict)
 
-    def params_for(self, method: str) -> dict[str, Any]:
-        """The scenario's parameters for ``method`` (shared ones, then its own)."""
-        return {**self.method_params.get("*", {}), **self.method_params.get(method, {})}
+    def params_for(self, method: str | type) -> dict[str, Any]:
+        """The scenario's parameters for ``method``: the shared ones (``"*"``), then its own.
+
+        ``method`` is a registry name or a method class. For a class, the parameters of
+        every registered name along its base classes apply too, base first: a subclass
+        of ``pt_zcbf`` registered under another name still gets the scenario's ``pt_zcbf``
+        parameters (``s_bar``, gains), then its own.
+        """
+        out = dict(self.method_params.get("*", {}))
+        for name in [method] if isinstance(method, str) else method_lineage(method):
+            out.update(self.method_params.get(name, {}))
+        return out
+
+
+def method_lineage(cls: type) -> list[str]:
+    """The ``name`` each class along ``cls``'s MRO defines itself, base-most first (``["pt_zcbf", "mine"]``)."""
+    names: list[str] = []
+    for c in reversed(cls.__mro__):
+        name = c.__dict__.get("name")
+        if isinstance(name, str) and name not in names:
+            names.append(name)
+    return names
 
 
 CaseFactory = Callable[[dict[str, ParamValue]], dict[str, Any]]

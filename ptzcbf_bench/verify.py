@@ -576,7 +576,7 @@ class CheckContext:
 
     def method_params_for(self, case: Case) -> dict[str, Any]:
         known = set(getattr(self.method_cls, "defaults", {}))
-        params = {k: v for k, v in case.params_for(self.method_name).items() if k in known}
+        params = {k: v for k, v in case.params_for(self.method_cls).items() if k in known}
         return {**params, **self.method_params}
 
     def method_for(self, case: Case) -> Method:

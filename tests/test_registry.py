@@ -5,6 +5,7 @@ from __future__ import annotations
 import sys
 import textwrap
 
+import numpy as np
 import pytest
 
 from ptzcbf_bench import Method, PluginError, UnknownNameError
@@ -100,3 +101,26 @@ def test_env_var_turns_third_party_plugins_off(third_party, monkeypatch):
     assert "mine" not in reg.names("methods")
     assert not reg.broken
     assert BUILTIN["methods"] <= set(reg.names("methods"))
+
+
+def test_a_renamed_subclass_gets_its_base_methods_scenario_parameters():
+    from ptzcbf_bench.methods.pt_zcbf import PTZCBF
+    from ptzcbf_bench.registry import registry
+    from ptzcbf_bench.run import run_case
+    from ptzcbf_bench.scenario import method_lineage
+
+    class MyPTZCBF(PTZCBF):
+        """pt_zcbf under another name (a user's variant)."""
+
+        name = "my_pt_zcbf"
+
+    reg = Registry()
+    reg.register("methods", "my_pt_zcbf", MyPTZCBF)
+    assert method_lineage(MyPTZCBF) == ["pt_zcbf", "my_pt_zcbf"]
+    case = registry().scenario("acc_seed_4_3").cases({"C_delta": 20.0, "horizon": 6.0})[0]
+    assert case.params_for(MyPTZCBF)["s_bar"] == case.params_for("pt_zcbf")["s_bar"] == -20.0
+    assert "s_bar" not in case.params_for("my_pt_zcbf")  # by name alone: only its own entry
+    mine = run_case(case, "my_pt_zcbf", "daqp", reg=reg)
+    ref = run_case(case, "pt_zcbf", "daqp")
+    assert mine.meta["method"]["s_bar"] == -20.0
+    np.testing.assert_array_equal(mine.x, ref.x)

@@ -42,6 +42,12 @@ def register(subparsers: Any) -> None:
     p.add_argument(
         "--seed", type=int, default=None, help="search seed (default: stable per method x scenario under ci)"
     )
+    p.add_argument(
+        "--jobs",
+        type=int,
+        default=None,
+        help="processes for the method x scenario pairs (default: the CPU count, at most 2; same verdicts)",
+    )
     p.add_argument("--out", default="verdicts.json", help="output JSON file (default verdicts.json)")
     p.add_argument("--strict", action="store_true", help="exit 1 if any verdict is 'fails' or 'error'")
     p.set_defaults(run=run)
@@ -106,6 +112,7 @@ def run(args: argparse.Namespace) -> int:
         seed=args.seed,
         reg=reg,
         on_verdict=progress,
+        jobs=_jobs(args.jobs),
     )
     elapsed = time.perf_counter() - t0
     command = "ptzcbf-bench " + shlex.join(sys.argv[1:]) if sys.argv[1:2] == ["verify"] else "ptzcbf-bench verify"
@@ -131,3 +138,19 @@ def run(args: argparse.Namespace) -> int:
     if args.strict and (counts.get("fails") or counts.get("error")):
         return 1
     return 0
+
+
+def _jobs(value: int | None) -> int:
+    """``--jobs``: the given number (>= 1), or the usable CPUs, at most 2."""
+    import os
+
+    from ptzcbf_bench.errors import InvalidArgument
+
+    if value is None:
+        try:
+            return max(1, min(2, len(os.sched_getaffinity(0))))
+        except AttributeError:  # pragma: no cover - not on Linux
+            return max(1, min(2, os.cpu_count() or 1))
+    if value < 1:
+        raise InvalidArgument("--jobs", value, "expected a number of processes >= 1")
+    return value

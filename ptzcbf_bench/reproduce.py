@@ -185,7 +185,7 @@ def reproduce(
 
         ran = sorted({m for _sc, _c, runnable in plan for m in runnable})
         t0 = time.perf_counter()
-        verdicts = verify(ran, list(scenarios), solver=solver, settings=verify_profile, reg=reg)
+        verdicts = verify(ran, list(scenarios), solver=solver, settings=verify_profile, reg=reg, jobs=jobs)
         meta = verdict_meta(profile=verify_profile, solver=solver, command=command, elapsed_s=time.perf_counter() - t0)
         write_verdicts(root / "verdicts.json", verdicts, meta)
     if report:

@@ -428,6 +428,24 @@ def test_verify_runner_and_json_round_trip(reg, tmp_path):
         Verdict("m", "s", "p", "maybe")
 
 
+def test_verify_in_processes_gives_the_same_verdicts(reg):
+    args = (["pt_zcbf", "wrong_sign_safety"], ["line_unstable", "line_safe"], ["control_sharing", "forward_invariance"])
+    seen: list[str] = []
+    one = verify(*args, settings=CI, reg=reg)
+    two = verify(*args, settings=CI, reg=reg, jobs=2, on_verdict=lambda v: seen.append(v.property))
+    assert len(one) == 8 and {v.verdict for v in one} >= {"fails", "holds"}
+
+    def same(v):
+        d = v.to_dict()
+        d.pop("elapsed_s", None)
+        return d
+
+    assert [same(v) for v in one] == [same(v) for v in two]
+    assert seen == [v.property for v in two]
+    with pytest.raises(InvalidArgument, match="jobs=0"):
+        verify(*args, settings=CI, reg=reg, jobs=0)
+
+
 def test_ci_profile_is_registered_by_the_plugin():
     ci = settings.get_profile("ci")
     assert ci.derandomize and ci.max_examples == 40 and ci.deadline is None

@@ -8,14 +8,16 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import pandas as pd
 
 from ptzcbf_bench._validation import FloatArray, as_float_array, positive_float
 from ptzcbf_bench.errors import InvalidArgument, ShapeError
 from ptzcbf_bench.system import ControlAffineSystem
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 __all__ = ["ENGINES", "Trajectory", "n_steps", "rk4_step", "simulate"]
 
@@ -91,6 +93,7 @@ class Trajectory:
 
     def to_frame(self) -> pd.DataFrame:
         """Columns: ``t``, states, inputs, slacks, ``h_g``, ``h_s``, ``status``, ``solve_time_s``, then the rest."""
+        import pandas as pd  # imported here: `import ptzcbf_bench` stays light without it
         cols: dict[str, Any] = {"t": self.t}
         for i, name in enumerate(self.state_names):
             cols[name] = self.x[:, i]

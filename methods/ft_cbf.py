@@ -76,6 +76,12 @@ class FTCBF(SlackedCLFCBF):
             raise InvalidArgument("rho", p["rho"], "must lie in [0, 1) (finite-time convergence)")
         self._init_structure()
 
+    def step_kernels(self, system: Any, disturbance: Any = None) -> Any:
+        """Compiled kernels on the seed's ACC (constant ``u_ref``), or why they do not apply."""
+        from ptzcbf_bench.methods._acc_kernels import slacked_kernels
+
+        return slacked_kernels(self, FTCBF, system, disturbance, 2, float(self.params["rho"]))
+
     def _build(self, x: FloatArray, t: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
         p = self.params
         m = self.system.m

@@ -94,6 +94,7 @@ class Trajectory:
     def to_frame(self) -> pd.DataFrame:
         """Columns: ``t``, states, inputs, slacks, ``h_g``, ``h_s``, ``status``, ``solve_time_s``, then the rest."""
         import pandas as pd  # imported here: `import ptzcbf_bench` stays light without it
+
         cols: dict[str, Any] = {"t": self.t}
         for i, name in enumerate(self.state_names):
             cols[name] = self.x[:, i]

@@ -143,12 +143,39 @@ def test_every_scenario_and_method_is_identical_on_both_engines(scenario, method
     assert_same_run(g, c)
 
 
-def test_methods_without_kernels_get_the_acc_plant_kernel():
+@pytest.mark.parametrize("method", ["clf_cbf", "ft_cbf", "fxt_clf_cbf"])
+def test_the_compared_methods_kernels_on_the_acc(method):
+    case = registry().scenario("acc_seed_4_2").cases({"v_f0": 14.0, "horizon": 8.0})[0]
+    label = f"fast (QP: acc-{method} kernel, plant: acc-{method} kernel)"
+    g, c = both(case, "quadprog", method=method, label=label)
+    assert_same_run(g, c)
+
+
+def test_a_method_without_kernels_gets_the_acc_plant_kernel():
     case = registry().scenario("acc_seed_4_2").cases({"v_f0": 30.0, "horizon": 8.0})[0]
-    for method in ("clf_cbf", "ft_cbf", "fxt_clf_cbf"):
-        label = f"fast (QP: Method.build, plant: acc kernel; method {method!r} provides no compiled step kernels)"
-        g, c = both(case, "quadprog", method=method, label=label)
-        assert_same_run(g, c)
+
+    def u_ref(x):  # a state-dependent reference: the clf_cbf kernels need a constant one
+        return np.zeros((*np.shape(x)[:-1], 1))
+
+    label = "fast (QP: Method.build, plant: acc kernel; u_ref is not a constant)"
+    g, c = both(case, "quadprog", method="clf_cbf", label=label, method_params={"u_ref": u_ref})
+    assert_same_run(g, c)
+
+
+@pytest.mark.parametrize("method", ["pt_zcbf", "clf_cbf", "ft_cbf", "fxt_clf_cbf"])
+def test_the_batch_paths_agree_whichever_kernels_pass_the_guard(method):
+    from ptzcbf_bench.batch import prepare_scenario_batch
+
+    rng = np.random.default_rng(1)
+    X0 = np.column_stack([rng.uniform(14, 30, 24), np.full(24, 10.0), rng.uniform(30, 200, 24)])
+    setup = prepare_scenario_batch("acc_seed_4_2", method, {"horizon": 6.0}, x0_sweep=X0)
+    fused, generic = setup.run(keep=[0, 23]), setup.run(keep=[0, 23], fast=False)
+    # fxt_clf_cbf's batch build raises V to a power over arrays, which numpy may round apart
+    # from the scalar pow of the kernel: then the guard keeps the generic path
+    assert fused.meta["path"] == f"fused-acc-{method}" or fused.meta["path"].startswith("generic (fused check")
+    assert fused.metrics.equals(generic.metrics)
+    for i in (0, 23):
+        assert np.array_equal(fused.kept[i].x, generic.kept[i].x)
 
 
 def test_a_disturbance_runs_the_qp_kernel_with_the_python_plant():
@@ -156,8 +183,9 @@ def test_a_disturbance_runs_the_qp_kernel_with_the_python_plant():
     assert case.disturbance is not None
     g, c = both(case, "daqp", label="fast (QP: acc-pt_zcbf kernel, plant: rk4_step with the disturbance)")
     assert_same_run(g, c)
-    g, c = both(case, "daqp", method="clf_cbf", label=None)
-    assert c.meta["engine"].startswith("fast (QP: Method.build, plant: rk4_step with the disturbance; ")
+    g, c = both(
+        case, "daqp", method="clf_cbf", label="fast (QP: acc-clf_cbf kernel, plant: rk4_step with the disturbance)"
+    )
     assert_same_run(g, c)
 
 

@@ -1,8 +1,7 @@
-"""Compiled step kernels of the compared methods on the seed's ACC (``clf_cbf``, ``ft_cbf``, ``fxt_clf_cbf``).
+"""Compiled step kernels of the built-in methods on the seed's ACC: pt_zcbf, clf_cbf, ft_cbf, fxt_clf_cbf.
 
 The same arithmetic as those methods' ``_build`` with ``lie_derivatives`` over the
-ACC's ``f``, ``g`` and ``acc_spec``'s ``h_g = (v_f - v_d)^2``, ``h_s = tau_d v_f - D``
-(zero terms of the dot products included so that signed zeros agree), in the
+ACC's ``f``, ``g`` and ``acc_spec``'s ``h_g``, ``h_s`` (:func:`acc_lie`), in the
 :class:`~ptzcbf_bench.compiled.StepKernels` contract. The engines compare them with
 ``Method.build`` / ``build_batch`` and ``rk4_step`` bit for bit before every run and
 use the Python path on any difference, so a kernel here can only make a run faster.
@@ -17,29 +16,9 @@ from typing import Any
 import numpy as np
 from numba import njit
 
-from ptzcbf_bench.batch import _acc_rk4
+from ptzcbf_bench.systems.acc_kernels import acc_lie, acc_rk4
 
-__all__ = ["acc_kernel_reason", "fxt_kernels", "slacked_kernels"]
-
-
-@njit(cache=True, nogil=True)
-def _lie(
-    vf: float, vl: float, D: float, sp: Any
-) -> tuple[float, float, float, float, float, float]:  # pragma: no cover
-    """``(V, L_f V, L_g V, h, L_f h, L_g h)`` of the ACC at one state (``sp``: M, f0, f1, f2, a_L, v_d, tau_d)."""
-    M, f0, f1, f2, aL, v_d, tau_d = sp[0], sp[1], sp[2], sp[3], sp[4], sp[5], sp[6]
-    invM = 1.0 / M
-    fx0 = -(f0 + f1 * vf + f2 * vf * vf) / M
-    fx2 = vl - vf
-    e = vf - v_d
-    V = e * e
-    dg0 = 2.0 * (vf - v_d)
-    lf_v = dg0 * fx0 + 0.0 * aL + 0.0 * fx2
-    lg_v = dg0 * invM + 0.0 * 0.0 + 0.0 * 0.0
-    h = tau_d * vf - D
-    lf_h = tau_d * fx0 + 0.0 * aL + -1.0 * fx2
-    lg_h = tau_d * invM + 0.0 * 0.0 + -1.0 * 0.0
-    return V, lf_v, lg_v, h, lf_h, lg_h
+__all__ = ["acc_kernel_reason", "fxt_kernels", "ptzcbf_kernels", "slacked_kernels"]
 
 
 @njit(cache=True, nogil=True)
@@ -55,6 +34,55 @@ def _sign(h: float) -> float:  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
+def ptzcbf_build(
+    X: Any, t: float, mp: Any, sp: Any, q: Any, A: Any, b: Any, hg: Any, hs: Any
+) -> None:  # pragma: no cover - compiled
+    """``pt_zcbf`` (28): ``z = (u, delta1, delta2)``, rows input_upper, input_lower, stability, safety.
+
+    ``mp``: T, gamma1, gamma2, gain_cap, s_bar (NaN: none), u_hi, -u_lo.
+    """
+    T, gamma1, gamma2, cap, s_bar, b0, b1 = mp[0], mp[1], mp[2], mp[3], mp[4], mp[5], mp[6]
+    coef = gamma1 * min(T / (T - t), cap) if t < T else gamma2
+    has_sbar = s_bar == s_bar
+    for i in range(X.shape[0]):
+        h_g, lf_g, lg_g, h_s, lf_s, lg_s = acc_lie(X[i, 0], X[i, 1], X[i, 2], sp)
+        hg[i] = h_g
+        hs[i] = h_s
+        for j in range(3):
+            q[i, j] = 0.0
+        A[i, 0, 0] = 1.0
+        A[i, 0, 1] = 0.0
+        A[i, 0, 2] = 0.0
+        A[i, 1, 0] = -1.0
+        A[i, 1, 1] = 0.0
+        A[i, 1, 2] = 0.0
+        A[i, 2, 0] = lg_g
+        A[i, 2, 1] = -1.0
+        A[i, 2, 2] = 0.0
+        A[i, 3, 0] = lg_s
+        A[i, 3, 1] = 0.0
+        A[i, 3, 2] = h_s
+        b[i, 0] = b0
+        b[i, 1] = b1
+        b[i, 2] = math.inf if (has_sbar and h_s > s_bar) else -lf_g - coef * h_g
+        b[i, 3] = -lf_s
+
+
+@njit(cache=True, nogil=True)
+def ptzcbf_advance_build(
+    k: int, t_next: float, dt: float, X: Any, U: Any, mp: Any, sp: Any, q: Any, A: Any, b: Any, hg: Any, hs: Any
+) -> bool:  # pragma: no cover - compiled
+    """RK4 from ``X[k]`` with ``U[k]`` into ``X[k+1]``, then :func:`ptzcbf_build` there (if finite)."""
+    nxt = X[k + 1 : k + 2]
+    acc_rk4(X[k : k + 1], U[k : k + 1], dt, sp, nxt)
+    for j in range(nxt.shape[1]):
+        if not math.isfinite(nxt[0, j]):
+            return False
+    ptzcbf_build(nxt, t_next, mp, sp, q, A, b, hg, hs)
+    return True
+
+
+@njit(cache=True, nogil=True)
 def slacked_build(
     X: Any, t: float, mp: Any, sp: Any, q: Any, A: Any, b: Any, hg: Any, hs: Any
 ) -> None:  # pragma: no cover - compiled
@@ -65,7 +93,7 @@ def slacked_build(
     """
     c, kind, gamma, rho, qu, b0, b1 = mp[0], mp[1], mp[2], mp[3], mp[4], mp[5], mp[6]
     for i in range(X.shape[0]):
-        V, lf_v, lg_v, h, lf_h, lg_h = _lie(X[i, 0], X[i, 1], X[i, 2], sp)
+        V, lf_v, lg_v, h, lf_h, lg_h = acc_lie(X[i, 0], X[i, 1], X[i, 2], sp)
         hg[i] = V
         hs[i] = h
         q[i, 0] = qu
@@ -96,7 +124,7 @@ def slacked_advance_build(
 ) -> bool:  # pragma: no cover - compiled
     """RK4 from ``X[k]`` with ``U[k]`` into ``X[k+1]``, then :func:`slacked_build` there (if finite)."""
     nxt = X[k + 1 : k + 2]
-    _acc_rk4(X[k : k + 1], U[k : k + 1], dt, sp, nxt)
+    acc_rk4(X[k : k + 1], U[k : k + 1], dt, sp, nxt)
     for j in range(nxt.shape[1]):
         if not math.isfinite(nxt[0, j]):
             return False
@@ -114,7 +142,7 @@ def fxt_build(
     """
     a1, a2, g1, g2, q1, qu, b0, b1 = mp[0], mp[1], mp[2], mp[3], mp[4], mp[5], mp[6], mp[7]
     for i in range(X.shape[0]):
-        V, lf_v, lg_v, h, lf_h, lg_h = _lie(X[i, 0], X[i, 1], X[i, 2], sp)
+        V, lf_v, lg_v, h, lf_h, lg_h = acc_lie(X[i, 0], X[i, 1], X[i, 2], sp)
         hg[i] = V
         hs[i] = h
         Vp = V if V >= 0.0 else (0.0 if V < 0.0 else math.nan)  # np.maximum(V, 0.0)
@@ -145,7 +173,7 @@ def fxt_advance_build(
 ) -> bool:  # pragma: no cover - compiled
     """RK4 from ``X[k]`` with ``U[k]`` into ``X[k+1]``, then :func:`fxt_build` there (if finite)."""
     nxt = X[k + 1 : k + 2]
-    _acc_rk4(X[k : k + 1], U[k : k + 1], dt, sp, nxt)
+    acc_rk4(X[k : k + 1], U[k : k + 1], dt, sp, nxt)
     for j in range(nxt.shape[1]):
         if not math.isfinite(nxt[0, j]):
             return False
@@ -153,7 +181,9 @@ def fxt_advance_build(
     return True
 
 
-def acc_kernel_reason(method: Any, exact_class: Any, system: Any, disturbance: Any) -> str | np.ndarray:
+def acc_kernel_reason(
+    method: Any, exact_class: Any, system: Any, disturbance: Any, *, u_ref: bool = True
+) -> str | np.ndarray:
     """The system parameters ``sp`` for these kernels, or why they do not apply.
 
     ``disturbance`` is not a reason here: the fast engine asks without it and takes the
@@ -174,12 +204,31 @@ def acc_kernel_reason(method: Any, exact_class: Any, system: Any, disturbance: A
     if inp.A_u.shape != (2, 1) or inp.A_u[0, 0] != 1.0 or inp.A_u[1, 0] != -1.0:
         return "not the seed's input box"
     p = method.params
-    if not isinstance(p.get("u_ref"), float):
+    if u_ref and not isinstance(p.get("u_ref"), float):
         return "u_ref is not a constant"
-    if not isinstance(p.get("w_u"), float):
+    if u_ref and not isinstance(p.get("w_u"), float):
         return "w_u is not a single weight"
     sp_ = system.params
     return np.array([sp_["M"], sp_["f0"], sp_["f1"], sp_["f2"], sp_["a_L"], ex["v_d"], ex["tau_d"]], dtype=np.float64)
+
+
+def ptzcbf_kernels(method: Any, exact_class: Any, system: Any, disturbance: Any) -> Any:
+    """:class:`StepKernels` for ``pt_zcbf`` (without ``delta2_nonneg``), or a reason."""
+    from ptzcbf_bench.compiled import StepKernels
+
+    sp = acc_kernel_reason(method, exact_class, system, disturbance, u_ref=False)
+    if isinstance(sp, str):
+        return sp
+    p = method.params
+    if p["delta2_nonneg"]:
+        return "delta2_nonneg"
+    b_u = method.spec.inputs.b_u
+    sb = p["s_bar"]
+    mp = np.array(
+        [method.spec.T, p["gamma1"], p["gamma2"], p["gain_cap"], np.nan if sb is None else sb, b_u[0], b_u[1]],
+        dtype=np.float64,
+    )
+    return StepKernels("acc-pt_zcbf", ptzcbf_build, acc_rk4, mp, sp, ptzcbf_advance_build)
 
 
 def slacked_kernels(method: Any, exact_class: Any, system: Any, disturbance: Any, kind: int, rho: float) -> Any:
@@ -194,7 +243,7 @@ def slacked_kernels(method: Any, exact_class: Any, system: Any, disturbance: Any
     qu = -method._w_u[0] * p["u_ref"]
     gamma = p["gamma"]
     mp = np.array([p["c"], float(kind), gamma, rho, qu, b_u[0], b_u[1]], dtype=np.float64)
-    return StepKernels(f"acc-{exact_class.name}", slacked_build, _acc_rk4, mp, sp, slacked_advance_build)
+    return StepKernels(f"acc-{exact_class.name}", slacked_build, acc_rk4, mp, sp, slacked_advance_build)
 
 
 def fxt_kernels(method: Any, exact_class: Any, system: Any, disturbance: Any) -> Any:
@@ -212,4 +261,4 @@ def fxt_kernels(method: Any, exact_class: Any, system: Any, disturbance: Any) ->
     mp = np.array(
         [p["alpha1"], p["alpha2"], method.gamma1, method.gamma2, p["q1"], qu, b_u[0], b_u[1]], dtype=np.float64
     )
-    return StepKernels(f"acc-{exact_class.name}", fxt_build, _acc_rk4, mp, sp, fxt_advance_build)
+    return StepKernels(f"acc-{exact_class.name}", fxt_build, acc_rk4, mp, sp, fxt_advance_build)

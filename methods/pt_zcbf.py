@@ -114,13 +114,9 @@ class PTZCBF(Method):
 
     def step_kernels(self, system: Any, disturbance: Any = None) -> Any:
         """The compiled ACC kernels (the seed's ACC with this method), or why they do not apply."""
-        from ptzcbf_bench.batch import _acc_advance_build, _acc_ptzcbf_build, _acc_rk4, _fused_params
-        from ptzcbf_bench.compiled import StepKernels
+        from ptzcbf_bench.methods._acc_kernels import ptzcbf_kernels
 
-        got = _fused_params(system, self, disturbance)
-        if isinstance(got, str):
-            return got
-        return StepKernels("acc-pt_zcbf", _acc_ptzcbf_build, _acc_rk4, got[0], got[1], _acc_advance_build)
+        return ptzcbf_kernels(self, PTZCBF, system, disturbance)
 
     def gain(self, t: FloatArray) -> FloatArray:
         """Prescribed-time gain ``min(T/(T - t), gain_cap)`` for ``t < T``; NaN for ``t >= T``."""

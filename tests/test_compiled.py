@@ -231,7 +231,7 @@ def test_renamed_subclasses_do_not_get_the_seed_kernels():
     ctrl.method = Tweaked(case.system, case.spec, **ctrl.method.params)
     plan = compiled_applicable(ctrl, case.system, case.x0, 0.01, None)
     assert plan.kernels is None and plan.plant is not None
-    assert "not the ACC with the PT-ZCBF method" in plan.label
+    assert "not the ACC with the pt_zcbf method" in plan.label
 
 
 def test_kernels_that_differ_from_build_are_refused():

@@ -36,8 +36,8 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from ptzcbf_bench import InvalidArgument, registry
+from ptzcbf_bench.engine.run import make_controller, run_case
 from ptzcbf_bench.methods.segmented import SegmentedSpec, segment_report
-from ptzcbf_bench.run import make_controller, run_case
 from ptzcbf_bench.scenarios.fig1 import GOALS, OBSTACLES
 
 METHODS = ("pt_zcbf", "clf_cbf", "ft_cbf", "fxt_clf_cbf", "ecbf")

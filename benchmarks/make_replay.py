@@ -1,4 +1,4 @@
-"""Record a replay set of per-step QPs and save it (``.npz``, see ``ptzcbf_bench.replay``).
+"""Record a replay set of per-step QPs and save it (``.npz``, see ``ptzcbf_bench.bench.replay``).
 
 Usage::
 
@@ -13,8 +13,8 @@ from __future__ import annotations
 import argparse
 import os
 
-from ptzcbf_bench.replay import acc_seed_small, record, save_replay
-from ptzcbf_bench.scenario import parse_set
+from ptzcbf_bench.bench.replay import acc_seed_small, record, save_replay
+from ptzcbf_bench.model.scenario import parse_set
 
 
 def main() -> None:

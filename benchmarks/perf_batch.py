@@ -2,7 +2,7 @@
 
 A sweep of ``B`` closed-loop runs of ``acc_seed_4_2`` (``v_f(0)`` uniform over [14, 30] m/s,
 ``D(0)`` uniform over [60, 200] m, 2,000 steps of 10 ms by default) through
-:func:`ptzcbf_bench.batch.simulate_batch` (generic path: ``Method.build_batch`` + the
+:func:`ptzcbf_bench.engine.batch.simulate_batch` (generic path: ``Method.build_batch`` + the
 compiled exact batched solver + its independent check + RK4). Printed:
 
 - closed-loop steps per second (member-steps / wall time) and the time per phase;
@@ -44,8 +44,8 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import numpy as np
 
 from ptzcbf_bench import registry
-from ptzcbf_bench.batch import default_threads, prepare_scenario_batch
-from ptzcbf_bench.run import run_case
+from ptzcbf_bench.engine.batch import default_threads, prepare_scenario_batch
+from ptzcbf_bench.engine.run import run_case
 
 SCENARIO = "acc_seed_4_2"
 

@@ -34,9 +34,9 @@ from collections.abc import Callable
 import numpy as np
 
 from ptzcbf_bench import registry
-from ptzcbf_bench.qp import residuals
-from ptzcbf_bench.run import make_controller, run_case
-from ptzcbf_bench.simulate import rk4_step
+from ptzcbf_bench.engine.run import make_controller, run_case
+from ptzcbf_bench.engine.simulate import rk4_step
+from ptzcbf_bench.model.qp import residuals
 
 
 def per_call_us(fn: Callable[[], object], n: int, reps: int) -> float:
@@ -138,7 +138,7 @@ def main() -> None:
 
     rows.append(("RK4 step (4 x dynamics)", over_sequence_us(rk4, n - 1, args.reps)))
     # the fast engine's compiled pieces on the same sequence
-    from ptzcbf_bench.compiled import _post
+    from ptzcbf_bench.engine.fast import _post
 
     kern = method.step_kernels(sysm)
     assert not isinstance(kern, str), kern

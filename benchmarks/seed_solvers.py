@@ -27,8 +27,8 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import numpy as np
 
 from ptzcbf_bench import registry
-from ptzcbf_bench.run import make_controller
-from ptzcbf_bench.simulate import simulate
+from ptzcbf_bench.engine.run import make_controller
+from ptzcbf_bench.engine.simulate import simulate
 
 
 def main() -> None:

@@ -2,7 +2,7 @@
 
 The same arithmetic as those methods' ``_build`` with ``lie_derivatives`` over the
 ACC's ``f``, ``g`` and ``acc_spec``'s ``h_g``, ``h_s`` (:func:`acc_lie`), in the
-:class:`~ptzcbf_bench.compiled.StepKernels` contract. The engines compare them with
+:class:`~ptzcbf_bench.model.kernels.StepKernels` contract. The engines compare them with
 ``Method.build`` / ``build_batch`` and ``rk4_step`` bit for bit before every run and
 use the Python path on any difference, so a kernel here can only make a run faster.
 Private to the built-in methods.
@@ -214,7 +214,7 @@ def acc_kernel_reason(
 
 def ptzcbf_kernels(method: Any, exact_class: Any, system: Any, disturbance: Any) -> Any:
     """:class:`StepKernels` for ``pt_zcbf`` (without ``delta2_nonneg``), or a reason."""
-    from ptzcbf_bench.compiled import StepKernels
+    from ptzcbf_bench.model.kernels import StepKernels
 
     sp = acc_kernel_reason(method, exact_class, system, disturbance, u_ref=False)
     if isinstance(sp, str):
@@ -233,7 +233,7 @@ def ptzcbf_kernels(method: Any, exact_class: Any, system: Any, disturbance: Any)
 
 def slacked_kernels(method: Any, exact_class: Any, system: Any, disturbance: Any, kind: int, rho: float) -> Any:
     """:class:`StepKernels` for ``clf_cbf`` (kind 0 / 1) and ``ft_cbf`` (kind 2), or a reason."""
-    from ptzcbf_bench.compiled import StepKernels
+    from ptzcbf_bench.model.kernels import StepKernels
 
     sp = acc_kernel_reason(method, exact_class, system, disturbance)
     if isinstance(sp, str):
@@ -248,7 +248,7 @@ def slacked_kernels(method: Any, exact_class: Any, system: Any, disturbance: Any
 
 def fxt_kernels(method: Any, exact_class: Any, system: Any, disturbance: Any) -> Any:
     """:class:`StepKernels` for ``fxt_clf_cbf`` (without ``delta2_nonneg``), or a reason."""
-    from ptzcbf_bench.compiled import StepKernels
+    from ptzcbf_bench.model.kernels import StepKernels
 
     sp = acc_kernel_reason(method, exact_class, system, disturbance)
     if isinstance(sp, str):

@@ -1,7 +1,7 @@
 """Pieces shared by the compared methods: input weights, ``u_ref``, structural probes.
 
 Private to the built-in methods (no entry point). Every method here keeps the
-conventions of :mod:`ptzcbf_bench.method`: states with leading batch axes, rows
+conventions of :mod:`ptzcbf_bench.model.method`: states with leading batch axes, rows
 named, ``b = +inf`` only for switched-off rows.
 """
 
@@ -12,11 +12,11 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from ptzcbf_bench._validation import FloatArray, as_float_array
-from ptzcbf_bench.errors import InvalidArgument, ShapeError
-from ptzcbf_bench.method import Method
-from ptzcbf_bench.spec import SetFunction, Spec
-from ptzcbf_bench.system import ControlAffineSystem
+from ptzcbf_bench.model._validation import FloatArray, as_float_array
+from ptzcbf_bench.model.errors import InvalidArgument, ShapeError
+from ptzcbf_bench.model.method import Method
+from ptzcbf_bench.model.spec import SetFunction, Spec
+from ptzcbf_bench.model.system import ControlAffineSystem
 
 __all__ = [
     "URef",

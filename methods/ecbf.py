@@ -6,11 +6,11 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from ptzcbf_bench._validation import FloatArray, as_float_array, positive_float
-from ptzcbf_bench.errors import InvalidArgument
 from ptzcbf_bench.methods._common import SlackedCLFCBF, lg_profile
-from ptzcbf_bench.spec import SetFunction, Spec, lie_derivatives
-from ptzcbf_bench.system import ControlAffineSystem
+from ptzcbf_bench.model._validation import FloatArray, as_float_array, positive_float
+from ptzcbf_bench.model.errors import InvalidArgument
+from ptzcbf_bench.model.spec import SetFunction, Spec, lie_derivatives
+from ptzcbf_bench.model.system import ControlAffineSystem
 
 __all__ = ["ECBF", "second_lie_derivatives"]
 

@@ -7,12 +7,12 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from ptzcbf_bench._validation import FloatArray, finite_float, positive_float
-from ptzcbf_bench.errors import InvalidArgument
-from ptzcbf_bench.method import Method
 from ptzcbf_bench.methods._common import input_weights, relative_degree_one_reason, resolve_u_ref
-from ptzcbf_bench.spec import Spec, lie_derivatives
-from ptzcbf_bench.system import ControlAffineSystem
+from ptzcbf_bench.model._validation import FloatArray, finite_float, positive_float
+from ptzcbf_bench.model.errors import InvalidArgument
+from ptzcbf_bench.model.method import Method
+from ptzcbf_bench.model.spec import Spec, lie_derivatives
+from ptzcbf_bench.model.system import ControlAffineSystem
 
 __all__ = ["FxTCLFCBF", "fxt_settling_bound"]
 

@@ -6,10 +6,10 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from ptzcbf_bench._validation import FloatArray, as_float_array, positive_float
-from ptzcbf_bench.errors import InvalidArgument
-from ptzcbf_bench.method import Method
-from ptzcbf_bench.spec import lie_derivatives_at
+from ptzcbf_bench.model._validation import FloatArray, as_float_array, positive_float
+from ptzcbf_bench.model.errors import InvalidArgument
+from ptzcbf_bench.model.method import Method
+from ptzcbf_bench.model.spec import lie_derivatives_at
 
 __all__ = ["PTZCBF"]
 

@@ -22,11 +22,11 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from ptzcbf_bench._validation import FloatArray, positive_float
-from ptzcbf_bench.errors import InvalidArgument
-from ptzcbf_bench.method import Method
-from ptzcbf_bench.spec import InputSet, SetFunction, Spec
-from ptzcbf_bench.system import ControlAffineSystem
+from ptzcbf_bench.model._validation import FloatArray, positive_float
+from ptzcbf_bench.model.errors import InvalidArgument
+from ptzcbf_bench.model.method import Method
+from ptzcbf_bench.model.spec import InputSet, SetFunction, Spec
+from ptzcbf_bench.model.system import ControlAffineSystem
 
 __all__ = ["Segment", "SegmentedMethod", "SegmentedSpec", "segment_report"]
 
@@ -114,7 +114,7 @@ class SegmentedMethod(Method):
         return None
 
     def _validate_params(self) -> None:
-        from ptzcbf_bench.registry import registry
+        from ptzcbf_bench.model.registry import registry
 
         p = self.params
         base = p["base"]

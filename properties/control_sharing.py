@@ -13,11 +13,11 @@ from typing import Any
 
 import numpy as np
 
-from ptzcbf_bench._validation import FloatArray
-from ptzcbf_bench.spec import InputSet, Spec, lie_derivatives
-from ptzcbf_bench.strategies import case_states
-from ptzcbf_bench.system import ControlAffineSystem
-from ptzcbf_bench.verify import CheckContext, Evaluation, Outcome, property_check, search, survey
+from ptzcbf_bench.model._validation import FloatArray
+from ptzcbf_bench.model.spec import InputSet, Spec, lie_derivatives
+from ptzcbf_bench.model.system import ControlAffineSystem
+from ptzcbf_bench.verify.core import CheckContext, Evaluation, Outcome, property_check, search, survey
+from ptzcbf_bench.verify.strategies import case_states
 
 __all__ = ["best_safety_rate", "control_sharing", "describe_input"]
 

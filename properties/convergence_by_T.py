@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ptzcbf_bench.verify import CheckContext, Evaluation, Outcome, check_runs, property_check, tight_rows
+from ptzcbf_bench.verify.core import CheckContext, Evaluation, Outcome, check_runs, property_check, tight_rows
 
 __all__ = ["convergence_by_T", "judged_mask"]
 

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from ptzcbf_bench.properties.control_sharing import best_safety_rate, describe_input
-from ptzcbf_bench.verify import CheckContext, Evaluation, Outcome, RunRecord, check_runs, property_check
+from ptzcbf_bench.verify.core import CheckContext, Evaluation, Outcome, RunRecord, check_runs, property_check
 
 __all__ = ["crossing_diagnosis", "forward_invariance"]
 

@@ -14,10 +14,9 @@ from typing import Any
 
 import numpy as np
 
-from ptzcbf_bench.method import Method
-from ptzcbf_bench.qp import QP
-from ptzcbf_bench.strategies import case_states
-from ptzcbf_bench.verify import (
+from ptzcbf_bench.model.method import Method
+from ptzcbf_bench.model.qp import QP
+from ptzcbf_bench.verify.core import (
     CheckContext,
     Evaluation,
     Outcome,
@@ -26,6 +25,7 @@ from ptzcbf_bench.verify import (
     input_violation,
     property_check,
 )
+from ptzcbf_bench.verify.strategies import case_states
 
 __all__ = ["input_bounds", "missing_input_rows"]
 

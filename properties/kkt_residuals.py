@@ -2,7 +2,7 @@
 
 For each solve whose solver *claimed* success — at sampled ``(x, t)`` and at every
 sample of the closed-loop runs — the scaled residuals of
-:func:`ptzcbf_bench.qp.residuals` (primal violation, dual residual, duality gap,
+:func:`ptzcbf_bench.model.qp.residuals` (primal violation, dual residual, duality gap,
 multiplier signs; each relative to its own scale) are divided by the check's
 tolerance; the largest ratio must stay ``<= 1``. Solves the solver itself
 declared infeasible or failed are ``qp_feasible``'s business, not this one's.
@@ -15,9 +15,9 @@ from typing import Any
 
 import numpy as np
 
-from ptzcbf_bench.qp import Tolerance
-from ptzcbf_bench.strategies import case_states
-from ptzcbf_bench.verify import CheckContext, Evaluation, Outcome, check_points, check_runs, property_check
+from ptzcbf_bench.model.qp import Tolerance
+from ptzcbf_bench.verify.core import CheckContext, Evaluation, Outcome, check_points, check_runs, property_check
+from ptzcbf_bench.verify.strategies import case_states
 
 __all__ = ["kkt_residuals", "residual_ratio"]
 

@@ -22,12 +22,11 @@ from typing import Any
 
 import numpy as np
 
-from ptzcbf_bench._validation import FloatArray
-from ptzcbf_bench.method import Method
+from ptzcbf_bench.model._validation import FloatArray
+from ptzcbf_bench.model.method import Method
+from ptzcbf_bench.model.qp import QP
 from ptzcbf_bench.properties.control_sharing import best_safety_rate, describe_input
-from ptzcbf_bench.qp import QP
-from ptzcbf_bench.strategies import case_states
-from ptzcbf_bench.verify import (
+from ptzcbf_bench.verify.core import (
     CheckContext,
     Evaluation,
     Outcome,
@@ -36,6 +35,7 @@ from ptzcbf_bench.verify import (
     survey,
     survey_items,
 )
+from ptzcbf_bench.verify.strategies import case_states
 
 __all__ = ["certificate", "lemma3_point", "phase1", "qp_feasible"]
 

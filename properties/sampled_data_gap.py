@@ -16,8 +16,8 @@ import math
 
 import numpy as np
 
-from ptzcbf_bench.simulate import n_steps
-from ptzcbf_bench.verify import CheckContext, Evaluation, Outcome, check_runs, property_check
+from ptzcbf_bench.engine.simulate import n_steps
+from ptzcbf_bench.verify.core import CheckContext, Evaluation, Outcome, check_runs, property_check
 
 __all__ = ["richardson", "sampled_data_gap"]
 

@@ -18,8 +18,8 @@ from typing import Any
 
 import numpy as np
 
-from ptzcbf_bench.method import Method
-from ptzcbf_bench.verify import CheckContext, Evaluation, Outcome, check_runs, property_check
+from ptzcbf_bench.model.method import Method
+from ptzcbf_bench.verify.core import CheckContext, Evaluation, Outcome, check_runs, property_check
 
 __all__ = ["settling_bound", "settling_time"]
 

@@ -15,8 +15,16 @@ from typing import Any
 
 import numpy as np
 
-from ptzcbf_bench.strategies import case_states
-from ptzcbf_bench.verify import CheckContext, Evaluation, Outcome, check_points, check_runs, property_check, tight_rows
+from ptzcbf_bench.verify.core import (
+    CheckContext,
+    Evaluation,
+    Outcome,
+    check_points,
+    check_runs,
+    property_check,
+    tight_rows,
+)
+from ptzcbf_bench.verify.strategies import case_states
 
 __all__ = ["goal_slack", "slack_sign"]
 

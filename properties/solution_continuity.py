@@ -22,10 +22,10 @@ import numpy as np
 from hypothesis import strategies as st
 from hypothesis import target
 
-from ptzcbf_bench._validation import FloatArray
-from ptzcbf_bench.method import Method
-from ptzcbf_bench.strategies import case_states, unit_vectors
-from ptzcbf_bench.verify import CheckContext, Evaluation, Outcome, check_points, property_check, tight_rows
+from ptzcbf_bench.model._validation import FloatArray
+from ptzcbf_bench.model.method import Method
+from ptzcbf_bench.verify.core import CheckContext, Evaluation, Outcome, check_points, property_check, tight_rows
+from ptzcbf_bench.verify.strategies import case_states, unit_vectors
 
 __all__ = ["solution_continuity"]
 

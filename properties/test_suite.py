@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import pytest
 
-from ptzcbf_bench.pytest_plugin import PropertyCase, assert_reproducible, assert_well_formed, property_cases
+from ptzcbf_bench.verify.pytest_plugin import PropertyCase, assert_reproducible, assert_well_formed, property_cases
 
 # Measured with the ci profile and quadprog (ptzcbf-bench verify --method pt_zcbf
 # --scenario acc_seed_4_2 --scenario acc_seed_4_3); the causes are in the verdicts.

@@ -7,8 +7,13 @@ records a :class:`Trajectory`. Plugins of each kind are found through the
 :func:`registry`.
 """
 
-from ptzcbf_bench.controller import QPController
-from ptzcbf_bench.errors import (
+import sys
+
+from ptzcbf_bench import _compat
+from ptzcbf_bench.engine.run import make_controller, run_case
+from ptzcbf_bench.engine.simulate import Trajectory, simulate
+from ptzcbf_bench.model.controller import QPController
+from ptzcbf_bench.model.errors import (
     ControllerFailure,
     InvalidArgument,
     NonFiniteError,
@@ -19,18 +24,22 @@ from ptzcbf_bench.errors import (
     SolverUnavailable,
     UnknownNameError,
 )
-from ptzcbf_bench.method import Method
-from ptzcbf_bench.qp import QP, QPBatch, Residuals, Tolerance, residuals
-from ptzcbf_bench.registry import Registry, registry
-from ptzcbf_bench.run import make_controller, run_case
-from ptzcbf_bench.scenario import Case, Scenario
-from ptzcbf_bench.simulate import Trajectory, simulate
-from ptzcbf_bench.solution import Solution, Status
-from ptzcbf_bench.solvers.base import SolverBackend
-from ptzcbf_bench.spec import InputSet, SetFunction, Spec, lie_derivatives
-from ptzcbf_bench.system import ControlAffineSystem
+from ptzcbf_bench.model.method import Method
+from ptzcbf_bench.model.qp import QP, QPBatch, Residuals, Tolerance, residuals
+from ptzcbf_bench.model.registry import Registry, registry
+from ptzcbf_bench.model.scenario import Case, Scenario
+from ptzcbf_bench.model.solution import Solution, Status
+from ptzcbf_bench.model.solver import SolverBackend
+from ptzcbf_bench.model.spec import InputSet, SetFunction, Spec, lie_derivatives
+from ptzcbf_bench.model.system import ControlAffineSystem
+from ptzcbf_bench.model.version import __version__
 
-__version__ = "0.1.0"
+# The 0.1 flat import paths keep working (with a DeprecationWarning); two of them name
+# functions of this namespace too, so they are aliased here, where importing them cannot
+# replace ``ptzcbf_bench.simulate`` / ``ptzcbf_bench.registry`` by a module.
+_compat.install()
+sys.modules.setdefault("ptzcbf_bench.simulate", sys.modules["ptzcbf_bench.engine.simulate"])
+sys.modules.setdefault("ptzcbf_bench.registry", sys.modules["ptzcbf_bench.model.registry"])
 
 __all__ = [
     "QP",
@@ -59,6 +68,7 @@ __all__ = [
     "Tolerance",
     "Trajectory",
     "UnknownNameError",
+    "__version__",
     "lie_derivatives",
     "make_controller",
     "registry",

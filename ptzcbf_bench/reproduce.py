@@ -15,12 +15,12 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from ptzcbf_bench.io import atomic_write, ensure_dir, write_table
-from ptzcbf_bench.metrics import first_time, summarize, value_at
-from ptzcbf_bench.registry import Registry, registry
-from ptzcbf_bench.run import make_controller, run_case
-from ptzcbf_bench.scenario import Case, Scenario
-from ptzcbf_bench.simulate import Trajectory, n_steps
+from ptzcbf_bench.engine.io import atomic_write, ensure_dir, write_table
+from ptzcbf_bench.engine.metrics import first_time, summarize, value_at
+from ptzcbf_bench.engine.run import make_controller, run_case
+from ptzcbf_bench.engine.simulate import Trajectory, n_steps
+from ptzcbf_bench.model.registry import Registry, registry
+from ptzcbf_bench.model.scenario import Case, Scenario
 
 __all__ = ["SEED_SCENARIOS", "FigureSpec", "case_summary", "reproduce"]
 
@@ -180,8 +180,8 @@ def reproduce(
     text = json.dumps(manifest, indent=2, default=_json_default)
     atomic_write(root / "manifest.json", lambda p: p.write_text(text, encoding="utf-8"))
     if verify_profile is not None:
-        from ptzcbf_bench.verdict import write_verdicts
-        from ptzcbf_bench.verify import verdict_meta, verify
+        from ptzcbf_bench.verify.core import verdict_meta, verify
+        from ptzcbf_bench.verify.verdict import write_verdicts
 
         ran = sorted({m for _sc, _c, runnable in plan for m in runnable})
         t0 = time.perf_counter()
@@ -281,7 +281,7 @@ def _json_default(value: Any) -> Any:
 
 
 def _figures(sc_name: str, method: str, solver: str, cases: list[Case], trajs: list[Trajectory], folder: Path) -> None:
-    from ptzcbf_bench.plotting import sweep_figure  # matplotlib only where figures are drawn
+    from ptzcbf_bench.report.plotting import sweep_figure  # matplotlib only where figures are drawn
 
     spec = cases[0].spec
     labels = [c.label for c in cases]

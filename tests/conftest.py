@@ -1,7 +1,7 @@
 """Shared fixtures.
 
 The Hypothesis profiles (``ci``, ``dev``, ``thorough``) are registered and
-loaded by the ptzcbf_bench pytest plugin (``ptzcbf_bench/pytest_plugin.py``):
+loaded by the ptzcbf_bench pytest plugin (``ptzcbf_bench/verify/pytest_plugin.py``):
 ``HYPOTHESIS_PROFILE=thorough pytest``; ``ci`` when ``CI`` is set, else ``dev``.
 """
 
@@ -14,7 +14,7 @@ import pytest
 @pytest.fixture
 def acc_case():
     """The seed scenario 4.2 at v_f(0) = 30 (one case)."""
-    from ptzcbf_bench.registry import registry
+    from ptzcbf_bench.model.registry import registry
 
     return registry().scenario("acc_seed_4_2").cases({"v_f0": 30.0})[0]
 

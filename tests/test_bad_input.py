@@ -1,6 +1,6 @@
 """A catalogue of bad inputs across the Python API, the CLI and scenario files.
 
-Every row must raise a typed error (a :class:`~ptzcbf_bench.errors.PtzcbfError` subclass)
+Every row must raise a typed error (a :class:`~ptzcbf_bench.model.errors.PtzcbfError` subclass)
 whose message names the argument and echoes the value; on the command line it must exit 2
 with one line on stderr (no traceback without ``--debug``); and nothing may be left behind
 in the output folder.
@@ -26,11 +26,11 @@ from typing import Any
 import numpy as np
 import pytest
 
-from ptzcbf_bench import errors
 from ptzcbf_bench.cli import main
-from ptzcbf_bench.registry import DISABLE_ENV, registry, reset_registry
+from ptzcbf_bench.model import errors
+from ptzcbf_bench.model.registry import DISABLE_ENV, registry, reset_registry
 
-HAS_TOML = importlib.util.find_spec("ptzcbf_bench.scenario_toml") is not None
+HAS_TOML = importlib.util.find_spec("ptzcbf_bench.model.scenario_toml") is not None
 HAS_DISTRIBUTED = importlib.util.find_spec("distributed") is not None
 
 
@@ -70,7 +70,7 @@ def _method_on(system: Any, spec: Any = None, **params: Any) -> Callable[[], Any
 
 
 def _bad_grad_spec() -> Any:
-    from ptzcbf_bench.spec import SetFunction, Spec
+    from ptzcbf_bench.model.spec import SetFunction, Spec
     from ptzcbf_bench.systems.acc import ACC, acc_spec
 
     good = acc_spec(ACC())
@@ -79,8 +79,8 @@ def _bad_grad_spec() -> Any:
 
 
 def _simulate_from(x0: list[float], **kw: Any) -> Callable[[], Any]:
-    from ptzcbf_bench.run import make_controller
-    from ptzcbf_bench.simulate import simulate
+    from ptzcbf_bench.engine.run import make_controller
+    from ptzcbf_bench.engine.simulate import simulate
 
     def go() -> Any:
         case = _case()
@@ -91,7 +91,7 @@ def _simulate_from(x0: list[float], **kw: Any) -> Callable[[], Any]:
 
 
 def _simulate_plain(**kw: Any) -> Callable[[], Any]:
-    from ptzcbf_bench.simulate import simulate
+    from ptzcbf_bench.engine.simulate import simulate
 
     def go() -> Any:
         case = _case()
@@ -101,7 +101,7 @@ def _simulate_plain(**kw: Any) -> Callable[[], Any]:
 
 
 def _controller(**kw: Any) -> Callable[[], Any]:
-    from ptzcbf_bench.run import make_controller
+    from ptzcbf_bench.engine.run import make_controller
 
     return lambda: make_controller(_case(), "pt_zcbf", kw.pop("solver", "daqp"), **kw)
 
@@ -143,7 +143,7 @@ def _sweep(tmp: Path, *args: str) -> list[str]:
 
 def _toml_api(text: str) -> Callable[[Path, pytest.MonkeyPatch], Any]:
     def make(tmp: Path, mp: pytest.MonkeyPatch) -> Any:
-        from ptzcbf_bench.scenario_toml import load_scenario
+        from ptzcbf_bench.model.scenario_toml import load_scenario
 
         path = _toml(tmp, text)
         return lambda: load_scenario(path)
@@ -233,7 +233,7 @@ ROWS: list[Row] = [
         "API n_steps(dt, horizon)",
         errors.InvalidArgument,
         "dt=-0.01",
-        lambda t, mp: lambda: __import__("ptzcbf_bench.simulate", fromlist=["x"]).n_steps(-0.01, 1.0),
+        lambda t, mp: lambda: __import__("ptzcbf_bench.engine.simulate", fromlist=["x"]).n_steps(-0.01, 1.0),
     ),
     Row(
         "horizon-not-multiple",
@@ -249,7 +249,7 @@ ROWS: list[Row] = [
         "API InputSet.box(1, -1)",
         errors.InvalidArgument,
         "u_min=1.0",
-        lambda t, mp: lambda: __import__("ptzcbf_bench.spec", fromlist=["x"]).InputSet.box(1.0, -1.0),
+        lambda t, mp: lambda: __import__("ptzcbf_bench.model.spec", fromlist=["x"]).InputSet.box(1.0, -1.0),
     ),
     Row(
         "weight-negative",
@@ -274,7 +274,7 @@ ROWS: list[Row] = [
         errors.InvalidArgument,
         "H=array([[ 1., 0.], [ 0., -1.]])",
         lambda t, mp: (
-            lambda: __import__("ptzcbf_bench.qp", fromlist=["x"]).QP(
+            lambda: __import__("ptzcbf_bench.model.qp", fromlist=["x"]).QP(
                 np.diag([1.0, -1.0]), np.zeros(2), np.zeros((1, 2)), np.zeros(1), ("a", "b"), ("r",)
             )
         ),
@@ -376,8 +376,8 @@ ROWS: list[Row] = [
         "/file.txt/sub'",
         lambda t, mp: (
             lambda f: (
-                lambda: __import__("ptzcbf_bench.sweep", fromlist=["x"]).run_sweep(
-                    __import__("ptzcbf_bench.sweep", fromlist=["x"]).plan_sweep(
+                lambda: __import__("ptzcbf_bench.sweep.core", fromlist=["x"]).run_sweep(
+                    __import__("ptzcbf_bench.sweep.core", fromlist=["x"]).plan_sweep(
                         "acc_seed_4_2", "pt_zcbf", "quadprog", overrides={"v_f0": 30.0, "horizon": 1.0}
                     ),
                     f / "sub",
@@ -392,7 +392,7 @@ ROWS: list[Row] = [
         errors.InvalidArgument,
         "v_f0=[]",
         lambda t, mp: (
-            lambda: __import__("ptzcbf_bench.sweep", fromlist=["x"]).plan_sweep(
+            lambda: __import__("ptzcbf_bench.sweep.core", fromlist=["x"]).plan_sweep(
                 "acc_seed_4_2", "pt_zcbf", "quadprog", grid={"v_f0": []}
             )
         ),
@@ -614,7 +614,7 @@ ROWS: list[Row] = [
         lambda t, mp: _sweep(t, "--scheduler", "tcp://127.0.0.1:9", "--connect-timeout", "1"),
         needs="distributed",
     ),
-    # -- scenario files (ptzcbf_bench.scenario_toml) ------------------------------------------
+    # -- scenario files (ptzcbf_bench.model.scenario_toml) ------------------------------------------
     Row(
         "toml-syntax",
         "malformed TOML (unclosed table header)",
@@ -704,7 +704,7 @@ ROWS: list[Row] = [
 
 def _skip_reason(row: Row) -> str:
     if row.needs == "toml" and not HAS_TOML:
-        return "ptzcbf_bench.scenario_toml is not there yet"
+        return "ptzcbf_bench.model.scenario_toml is not there yet"
     if row.needs == "distributed" and not HAS_DISTRIBUTED:
         return "distributed is not installed"
     return ""

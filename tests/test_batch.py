@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from ptzcbf_bench import ControlAffineSystem, InputSet, InvalidArgument, Method, SetFunction, ShapeError, Spec
-from ptzcbf_bench.batch import (
+from ptzcbf_bench.engine.batch import (
     STATUS_CODES,
     batch_residuals,
     prepare_scenario_batch,
@@ -18,11 +18,11 @@ from ptzcbf_bench.batch import (
     solve_batch,
     solve_qp_batch,
 )
-from ptzcbf_bench.errors import NonFiniteError
-from ptzcbf_bench.metrics import summarize
-from ptzcbf_bench.qp import QP, residuals
-from ptzcbf_bench.registry import registry
-from ptzcbf_bench.run import make_controller, run_case
+from ptzcbf_bench.engine.metrics import summarize
+from ptzcbf_bench.engine.run import make_controller, run_case
+from ptzcbf_bench.model.errors import NonFiniteError
+from ptzcbf_bench.model.qp import QP, residuals
+from ptzcbf_bench.model.registry import registry
 
 quadprog = pytest.importorskip("quadprog")
 

@@ -14,14 +14,14 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from ptzcbf_bench import bench
-from ptzcbf_bench.bench import BenchConfig, plan_configs, run_replay, shifted_geometric_mean, summarize
+from ptzcbf_bench.bench import core as bench
+from ptzcbf_bench.bench.core import BenchConfig, plan_configs, run_replay, shifted_geometric_mean, summarize
+from ptzcbf_bench.bench.replay import ReplaySet, load_replay
 from ptzcbf_bench.cli import main
-from ptzcbf_bench.errors import InvalidArgument
-from ptzcbf_bench.qp import QP
-from ptzcbf_bench.registry import Registry
-from ptzcbf_bench.replay import ReplaySet, load_replay
-from ptzcbf_bench.solution import Status
+from ptzcbf_bench.model.errors import InvalidArgument
+from ptzcbf_bench.model.qp import QP
+from ptzcbf_bench.model.registry import Registry
+from ptzcbf_bench.model.solution import Status
 from ptzcbf_bench.solvers.base import RawResult
 from ptzcbf_bench.solvers.daqp_ import DAQPBackend
 from ptzcbf_bench.solvers.quadprog_ import QuadprogBackend
@@ -191,7 +191,7 @@ def test_qpsolvers_tier_and_scaled_outputs(tiny: ReplaySet, tmp_path: Path) -> N
 
 
 def test_closed_loop(reg: Registry, acc_case) -> None:
-    from ptzcbf_bench.registry import registry
+    from ptzcbf_bench.model.registry import registry
 
     acc_case.horizon = 0.3
     full = registry()

@@ -11,7 +11,7 @@ import pandas as pd
 import pytest
 
 from ptzcbf_bench.cli import list_rows, main
-from ptzcbf_bench.registry import registry
+from ptzcbf_bench.model.registry import registry
 
 COLUMNS = ["t", "v_f", "v_l", "D", "u", "delta1", "delta2", "h_g", "h_s", "status", "solve_time_s"]
 
@@ -110,7 +110,7 @@ def test_simulate_sweep_without_value_is_refused(tmp_path, capsys):
 
 
 def test_debug_shows_the_exception(tmp_path):
-    from ptzcbf_bench.errors import UnknownNameError
+    from ptzcbf_bench.model.errors import UnknownNameError
 
     with pytest.raises(UnknownNameError):
         main(["--debug", "simulate", "--scenario", "nope", "--out", str(tmp_path / "a.csv")])

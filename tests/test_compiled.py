@@ -15,10 +15,10 @@ from hypothesis import strategies as st
 from test_controller import LyingEvery3rd  # the lying backend of the policy tests
 
 from ptzcbf_bench import InvalidArgument, QPController, SolverFailure, registry
-from ptzcbf_bench.compiled import StepKernels, compiled_applicable
+from ptzcbf_bench.engine.fast import StepKernels, compiled_applicable
+from ptzcbf_bench.engine.run import make_controller, run_case
+from ptzcbf_bench.engine.simulate import simulate
 from ptzcbf_bench.methods.pt_zcbf import PTZCBF
-from ptzcbf_bench.run import make_controller, run_case
-from ptzcbf_bench.simulate import simulate
 
 TIMES = ("solve_time_s", "build_time_s")
 
@@ -164,7 +164,7 @@ def test_a_method_without_kernels_gets_the_acc_plant_kernel():
 
 @pytest.mark.parametrize("method", ["pt_zcbf", "clf_cbf", "ft_cbf", "fxt_clf_cbf"])
 def test_the_batch_paths_agree_whichever_kernels_pass_the_guard(method):
-    from ptzcbf_bench.batch import prepare_scenario_batch
+    from ptzcbf_bench.engine.batch import prepare_scenario_batch
 
     rng = np.random.default_rng(1)
     X0 = np.column_stack([rng.uniform(14, 30, 24), np.full(24, 10.0), rng.uniform(30, 200, 24)])
@@ -262,7 +262,7 @@ def test_kernels_that_differ_from_build_are_refused():
 
 
 def test_a_plant_kernel_that_differs_is_refused():
-    from ptzcbf_bench.compiled import PlantKernel
+    from ptzcbf_bench.engine.fast import PlantKernel
     from ptzcbf_bench.systems.acc import ACC
 
     case = registry().scenario("acc_seed_4_2").cases({"v_f0": 30.0, "horizon": 1.0})[0]
@@ -281,7 +281,7 @@ def test_a_plant_kernel_that_differs_is_refused():
 
 
 def test_the_batch_path_uses_the_same_kernels_and_the_same_guard():
-    from ptzcbf_bench.batch import simulate_batch
+    from ptzcbf_bench.engine.batch import simulate_batch
 
     case = registry().scenario("acc_seed_4_2").cases({"v_f0": 30.0, "horizon": 1.0})[0]
     X0 = np.array([[30.0, 10.0, 100.0], [20.0, 10.0, 60.0]])

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from ptzcbf_bench import InvalidArgument, QPController, SolverFailure, registry
-from ptzcbf_bench.controller import safest_input
-from ptzcbf_bench.run import make_controller, run_case
-from ptzcbf_bench.solution import Status
+from ptzcbf_bench.engine.run import make_controller, run_case
+from ptzcbf_bench.model.controller import safest_input
+from ptzcbf_bench.model.solution import Status
 from ptzcbf_bench.solvers.base import RawResult
 from ptzcbf_bench.solvers.quadprog_ import QuadprogBackend
 

@@ -18,9 +18,9 @@ import pytest
 control = pytest.importorskip("control")
 
 from ptzcbf_bench import registry  # noqa: E402
-from ptzcbf_bench.interop import closed_loop_iosystem, to_iosystem  # noqa: E402
-from ptzcbf_bench.run import make_controller, run_case  # noqa: E402
-from ptzcbf_bench.simulate import simulate  # noqa: E402
+from ptzcbf_bench.engine.interop import closed_loop_iosystem, to_iosystem  # noqa: E402
+from ptzcbf_bench.engine.run import make_controller, run_case  # noqa: E402
+from ptzcbf_bench.engine.simulate import simulate  # noqa: E402
 
 TIGHT = {"rtol": 1e-10, "atol": 1e-10}
 

@@ -6,7 +6,7 @@ import re
 from pathlib import Path
 
 from ptzcbf_bench.cli import list_rows
-from ptzcbf_bench.registry import registry
+from ptzcbf_bench.model.registry import registry
 
 ROOT = Path(__file__).resolve().parents[1]
 KIND = {

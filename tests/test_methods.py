@@ -9,13 +9,13 @@ import pytest
 from scipy.integrate import quad
 
 from ptzcbf_bench import InvalidArgument, registry
+from ptzcbf_bench.engine.run import make_controller, run_case
 from ptzcbf_bench.methods.clf_cbf import CLFCBF
 from ptzcbf_bench.methods.ecbf import ECBF, second_lie_derivatives
 from ptzcbf_bench.methods.ft_cbf import FTCBF
 from ptzcbf_bench.methods.fxt_clf_cbf import FxTCLFCBF, fxt_settling_bound
 from ptzcbf_bench.methods.segmented import SegmentedMethod, SegmentedSpec
-from ptzcbf_bench.run import make_controller, run_case
-from ptzcbf_bench.spec import SetFunction, Spec
+from ptzcbf_bench.model.spec import SetFunction, Spec
 from ptzcbf_bench.systems.acc import ACC, acc_spec
 from ptzcbf_bench.systems.acc_ames import AmesACC, acc_ames_spec
 

@@ -8,9 +8,9 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from ptzcbf_bench import QP, InputSet, InvalidArgument, ShapeError, Spec, lie_derivatives
-from ptzcbf_bench.errors import NonFiniteError
 from ptzcbf_bench.methods.pt_zcbf import PTZCBF
-from ptzcbf_bench.spec import SetFunction
+from ptzcbf_bench.model.errors import NonFiniteError
+from ptzcbf_bench.model.spec import SetFunction
 from ptzcbf_bench.systems.acc import ACC, acc_spec
 
 M, G = 1650.0, 9.81

@@ -4,7 +4,7 @@ On acc_seed_4_2 (T = 5 s) for a few v_f(0), with the exact solvers (quadprog, da
 with osqp, proxsuite and clarabel on profile "matched", every recorded QP and state must
 be free of NaN and -inf (``b = +inf`` only where the safety switch turns the stability row
 off), an accepted (optimal) step must respect the input bounds to 1e-9 relative, and a step
-the backend calls optimal must pass :func:`ptzcbf_bench.qp.residuals` recomputed here on a
+the backend calls optimal must pass :func:`ptzcbf_bench.model.qp.residuals` recomputed here on a
 copy of the QP taken before the solver saw it. The gain cap engages exactly when
 ``T - t < T / gain_cap``.
 """
@@ -16,10 +16,10 @@ import math
 import numpy as np
 import pytest
 
-from ptzcbf_bench.qp import residuals
-from ptzcbf_bench.registry import registry
-from ptzcbf_bench.run import make_controller, run_case
-from ptzcbf_bench.spec import lie_derivatives
+from ptzcbf_bench.engine.run import make_controller, run_case
+from ptzcbf_bench.model.qp import residuals
+from ptzcbf_bench.model.registry import registry
+from ptzcbf_bench.model.spec import lie_derivatives
 
 EXACT = (("quadprog", "default"), ("daqp", "default"), ("gi", "default"))
 

@@ -19,16 +19,16 @@ import pytest
 from hypothesis import settings
 
 from ptzcbf_bench import ControlAffineSystem, InputSet, Method, Registry, Scenario, SetFunction, Spec, lie_derivatives
-from ptzcbf_bench.errors import InvalidArgument, UnknownNameError
 from ptzcbf_bench.methods.pt_zcbf import PTZCBF
-from ptzcbf_bench.pytest_plugin import PropertyCase, assert_reproducible, assert_well_formed
-from ptzcbf_bench.registry import registry
-from ptzcbf_bench.solution import Status
+from ptzcbf_bench.model.errors import InvalidArgument, UnknownNameError
+from ptzcbf_bench.model.registry import registry
+from ptzcbf_bench.model.solution import Status
 from ptzcbf_bench.solvers.base import RawResult
 from ptzcbf_bench.solvers.quadprog_ import QuadprogBackend
-from ptzcbf_bench.strategies import profile_settings
-from ptzcbf_bench.verdict import Counterexample, Verdict, read_verdicts, write_verdicts
-from ptzcbf_bench.verify import CheckContext, verify
+from ptzcbf_bench.verify.core import CheckContext, verify
+from ptzcbf_bench.verify.pytest_plugin import PropertyCase, assert_reproducible, assert_well_formed
+from ptzcbf_bench.verify.strategies import profile_settings
+from ptzcbf_bench.verify.verdict import Counterexample, Verdict, read_verdicts, write_verdicts
 
 CI = profile_settings("ci")
 
@@ -476,7 +476,7 @@ def test_cli_verify(tmp_path, capsys):
 USER_TEST = """
 import pytest
 from ptzcbf_bench.methods.pt_zcbf import PTZCBF
-from ptzcbf_bench.pytest_plugin import parametrize_with_checks
+from ptzcbf_bench.verify.pytest_plugin import parametrize_with_checks
 
 
 class MyCBF(PTZCBF):

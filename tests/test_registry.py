@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from ptzcbf_bench import Method, PluginError, UnknownNameError
-from ptzcbf_bench.registry import DISABLE_ENV, Registry
+from ptzcbf_bench.model.registry import DISABLE_ENV, Registry
 
 BUILTIN = {
     "methods": {"pt_zcbf"},
@@ -104,10 +104,10 @@ def test_env_var_turns_third_party_plugins_off(third_party, monkeypatch):
 
 
 def test_a_renamed_subclass_gets_its_base_methods_scenario_parameters():
+    from ptzcbf_bench.engine.run import run_case
     from ptzcbf_bench.methods.pt_zcbf import PTZCBF
-    from ptzcbf_bench.registry import registry
-    from ptzcbf_bench.run import run_case
-    from ptzcbf_bench.scenario import method_lineage
+    from ptzcbf_bench.model.registry import registry
+    from ptzcbf_bench.model.scenario import method_lineage
 
     class MyPTZCBF(PTZCBF):
         """pt_zcbf under another name (a user's variant)."""

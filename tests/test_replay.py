@@ -8,9 +8,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from ptzcbf_bench.errors import InvalidArgument
-from ptzcbf_bench.qp import QP
-from ptzcbf_bench.replay import (
+from ptzcbf_bench.bench.replay import (
     FORMAT,
     PROVENANCE_COLUMNS,
     ReplaySet,
@@ -19,7 +17,9 @@ from ptzcbf_bench.replay import (
     save_replay,
     select_steps,
 )
-from ptzcbf_bench.run import run_case
+from ptzcbf_bench.engine.run import run_case
+from ptzcbf_bench.model.errors import InvalidArgument
+from ptzcbf_bench.model.qp import QP
 
 SHIPPED = Path(__file__).resolve().parents[1] / "benchmarks" / "data" / "acc_seed_small.npz"
 
@@ -118,7 +118,7 @@ def test_save_needs_npz(recorded: ReplaySet, tmp_path: Path) -> None:
 
 
 def test_select_steps(acc_case) -> None:
-    from ptzcbf_bench.run import make_controller
+    from ptzcbf_bench.engine.run import make_controller
 
     ctrl = make_controller(acc_case, "pt_zcbf", "quadprog", record_qps=True)
     acc_case.horizon = 6.0

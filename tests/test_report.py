@@ -17,7 +17,7 @@ import pandas as pd
 import pytest
 
 from ptzcbf_bench.cli import main
-from ptzcbf_bench.errors import InvalidArgument
+from ptzcbf_bench.model.errors import InvalidArgument
 from ptzcbf_bench.report import build_report
 from ptzcbf_bench.reproduce import reproduce
 

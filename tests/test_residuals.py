@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ptzcbf_bench.qp import QP, Tolerance, _kernel, _residuals_numpy, residuals
+from ptzcbf_bench.model.qp import QP, Tolerance, _kernel, _residuals_numpy, residuals
 
 
 def random_qp(rng, nz, nc, inactive=0):

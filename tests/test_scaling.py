@@ -7,11 +7,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ptzcbf_bench.errors import InvalidArgument
-from ptzcbf_bench.qp import QP, residuals
-from ptzcbf_bench.replay import load_replay
-from ptzcbf_bench.scaling import PRESETS, ScaledBackend, Scaling, bound_scale, scale_qp, scaling_preset, unscale
-from ptzcbf_bench.solution import Solution, Status
+from ptzcbf_bench.bench.replay import load_replay
+from ptzcbf_bench.bench.scaling import PRESETS, ScaledBackend, Scaling, bound_scale, scale_qp, scaling_preset, unscale
+from ptzcbf_bench.model.errors import InvalidArgument
+from ptzcbf_bench.model.qp import QP, residuals
+from ptzcbf_bench.model.solution import Solution, Status
 from ptzcbf_bench.solvers.base import RawResult, SolverBackend
 from ptzcbf_bench.solvers.daqp_ import DAQPBackend
 from ptzcbf_bench.solvers.quadprog_ import QuadprogBackend

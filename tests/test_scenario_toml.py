@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from ptzcbf_bench import InvalidArgument, Scenario, UnknownNameError, registry
-from ptzcbf_bench.errors import ScenarioFileError
-from ptzcbf_bench.run import run_case
-from ptzcbf_bench.scenario_toml import load_scenario
+from ptzcbf_bench.engine.run import run_case
+from ptzcbf_bench.model.errors import ScenarioFileError
+from ptzcbf_bench.model.scenario_toml import load_scenario
 
 FILES = Path(__file__).resolve().parents[1] / "benchmarks" / "scenarios"
 MIRRORS = ("acc_ames", "acc_seed_4_2", "fig1_single_integrator", "fig1_unicycle", "double_integrator_obstacle")

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from ptzcbf_bench import ControlAffineSystem, InvalidArgument, ShapeError, simulate
-from ptzcbf_bench.simulate import n_steps, rk4_step
+from ptzcbf_bench.engine.simulate import n_steps, rk4_step
 
 
 class Decay(ControlAffineSystem):

@@ -19,9 +19,9 @@ import numpy as np
 import pytest
 
 from ptzcbf_bench import registry
-from ptzcbf_bench.errors import InvalidArgument
-from ptzcbf_bench.qp import QP
-from ptzcbf_bench.solution import Status
+from ptzcbf_bench.model.errors import InvalidArgument
+from ptzcbf_bench.model.qp import QP
+from ptzcbf_bench.model.solution import Status
 from ptzcbf_bench.solvers.base import RawResult, SolverBackend
 from ptzcbf_bench.solvers.clarabel_ import ClarabelBackend
 from ptzcbf_bench.solvers.cvxpy_ import CvxpyBackend

@@ -11,9 +11,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from ptzcbf_bench import SetFunction
-from ptzcbf_bench.errors import InvalidArgument
-from ptzcbf_bench.registry import registry
-from ptzcbf_bench.strategies import (
+from ptzcbf_bench.model.errors import InvalidArgument
+from ptzcbf_bench.model.registry import registry
+from ptzcbf_bench.systems.acc import ACC, acc_spec
+from ptzcbf_bench.verify.strategies import (
     BOUNDARY_TOL,
     PROFILES,
     StateBox,
@@ -30,7 +31,6 @@ from ptzcbf_bench.strategies import (
     times,
     times_near,
 )
-from ptzcbf_bench.systems.acc import ACC, acc_spec
 
 
 def _acc():

@@ -18,10 +18,10 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from ptzcbf_bench import sweep as sweep_mod
 from ptzcbf_bench.cli import main
-from ptzcbf_bench.errors import InvalidArgument
-from ptzcbf_bench.sweep import SOURCE_ID_ENV, SweepError, plan_sweep, run_sweep
+from ptzcbf_bench.model.errors import InvalidArgument
+from ptzcbf_bench.sweep import core as sweep_mod
+from ptzcbf_bench.sweep.core import SOURCE_ID_ENV, SweepError, plan_sweep, run_sweep
 
 EXE = Path(sys.executable).with_name("ptzcbf-bench")
 # 17 cases x 1000 steps: about 1.5 s of work, long enough to interrupt after the first case.

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from ptzcbf_bench import registry
+from ptzcbf_bench.engine.run import run_case
 from ptzcbf_bench.methods.segmented import segment_report
-from ptzcbf_bench.run import run_case
+from ptzcbf_bench.model.system import check_system
 from ptzcbf_bench.scenarios.fig1 import OBSTACLES
-from ptzcbf_bench.system import check_system
 from ptzcbf_bench.systems.acc_ames import AmesACC
 from ptzcbf_bench.systems.pendulum import InvertedPendulum
 from ptzcbf_bench.systems.unicycle import Unicycle

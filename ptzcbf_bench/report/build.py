@@ -19,8 +19,8 @@ import jinja2
 import numpy as np
 import pandas as pd
 
-from ptzcbf_bench.errors import InvalidArgument
-from ptzcbf_bench.io import atomic_write
+from ptzcbf_bench.engine.io import atomic_write
+from ptzcbf_bench.model.errors import InvalidArgument
 from ptzcbf_bench.report import figures
 from ptzcbf_bench.report.load import Results, ScenarioInfo, as_dict, load_results
 

@@ -15,7 +15,7 @@ from typing import Any
 
 import pandas as pd
 
-from ptzcbf_bench.errors import InvalidArgument
+from ptzcbf_bench.model.errors import InvalidArgument
 
 __all__ = ["Bench", "Results", "ScenarioInfo", "as_dict", "as_list", "load_results", "number"]
 
@@ -217,7 +217,7 @@ def _scenario_info(name: str, raw: Any, manifest: dict[str, Any]) -> ScenarioInf
 def _from_registry(name: str, manifest: dict[str, Any]) -> ScenarioInfo:
     """Older manifests record no parameters: take the registered scenario's (with the run's overrides)."""
     try:
-        from ptzcbf_bench.registry import registry
+        from ptzcbf_bench.model.registry import registry
 
         sc = registry().scenario(name)
         overrides = as_dict(manifest.get("overrides"))

@@ -6,8 +6,8 @@ from typing import Any
 
 import numpy as np
 
-from ptzcbf_bench.errors import InvalidArgument
-from ptzcbf_bench.scenario import ParamValue, Scenario
+from ptzcbf_bench.model.errors import InvalidArgument
+from ptzcbf_bench.model.scenario import ParamValue, Scenario
 from ptzcbf_bench.systems.acc_ames import AmesACC, acc_ames_spec
 
 __all__ = ["acc_ames"]

@@ -6,9 +6,9 @@ from typing import Any
 
 import numpy as np
 
-from ptzcbf_bench._validation import FloatArray
-from ptzcbf_bench.errors import InvalidArgument
-from ptzcbf_bench.scenario import ParamValue, Scenario
+from ptzcbf_bench.model._validation import FloatArray
+from ptzcbf_bench.model.errors import InvalidArgument
+from ptzcbf_bench.model.scenario import ParamValue, Scenario
 from ptzcbf_bench.systems.acc import ACC, acc_spec
 
 __all__ = ["acc_seed_4_2", "acc_seed_4_3"]

@@ -22,12 +22,12 @@ from typing import Any
 
 import numpy as np
 
-from ptzcbf_bench._validation import FloatArray
-from ptzcbf_bench.errors import InvalidArgument
 from ptzcbf_bench.methods.segmented import Segment, SegmentedSpec
-from ptzcbf_bench.scenario import ParamValue, Scenario
-from ptzcbf_bench.spec import InputSet, SetFunction
-from ptzcbf_bench.system import ControlAffineSystem
+from ptzcbf_bench.model._validation import FloatArray
+from ptzcbf_bench.model.errors import InvalidArgument
+from ptzcbf_bench.model.scenario import ParamValue, Scenario
+from ptzcbf_bench.model.spec import InputSet, SetFunction
+from ptzcbf_bench.model.system import ControlAffineSystem
 from ptzcbf_bench.systems.single_integrator import SingleIntegrator
 from ptzcbf_bench.systems.unicycle import Unicycle
 

@@ -7,10 +7,10 @@ from typing import Any
 import numpy as np
 import scipy.linalg
 
-from ptzcbf_bench._validation import FloatArray, positive_float
-from ptzcbf_bench.errors import InvalidArgument
-from ptzcbf_bench.scenario import ParamValue, Scenario
-from ptzcbf_bench.spec import InputSet, SetFunction, Spec
+from ptzcbf_bench.model._validation import FloatArray, positive_float
+from ptzcbf_bench.model.errors import InvalidArgument
+from ptzcbf_bench.model.scenario import ParamValue, Scenario
+from ptzcbf_bench.model.spec import InputSet, SetFunction, Spec
 from ptzcbf_bench.systems.pendulum import InvertedPendulum
 
 __all__ = ["pendulum_angle_limit", "pendulum_spec"]

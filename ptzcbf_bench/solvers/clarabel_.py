@@ -21,8 +21,8 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from ptzcbf_bench.qp import QP
-from ptzcbf_bench.solution import Status
+from ptzcbf_bench.model.qp import QP
+from ptzcbf_bench.model.solution import Status
 from ptzcbf_bench.solvers.base import RawResult, SolverBackend
 from ptzcbf_bench.solvers.osqp_ import dense_csc, triu_csc, triu_data
 
@@ -60,7 +60,7 @@ class ClarabelBackend(SolverBackend):
     ----------
     settings : mapping, optional
         ``clarabel.DefaultSettings`` fields by name (``tol_gap_abs``, ``max_iter`` ...);
-        unknown names raise :class:`~ptzcbf_bench.errors.InvalidArgument`.
+        unknown names raise :class:`~ptzcbf_bench.model.errors.InvalidArgument`.
     profile, warm_start, tolerance
         See :class:`~ptzcbf_bench.solvers.base.SolverBackend`. Clarabel has no warm
         start (interior point), so ``warm_start`` has no effect.

@@ -18,9 +18,9 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from ptzcbf_bench.errors import InvalidArgument
-from ptzcbf_bench.qp import QP
-from ptzcbf_bench.solution import Status
+from ptzcbf_bench.model.errors import InvalidArgument
+from ptzcbf_bench.model.qp import QP
+from ptzcbf_bench.model.solution import Status
 from ptzcbf_bench.solvers.base import RawResult, SolverBackend
 
 __all__ = ["CvxpyBackend"]
@@ -106,7 +106,7 @@ class CvxpyBackend(SolverBackend):
         ``Problem.solve``: the inner solver's settings by its own names, plus
         ``verbose``, ``canon_backend``, ``ignore_dpp``, ``enforce_dpp``. For CLARABEL,
         OSQP, PROXQP and DAQP unknown names raise
-        :class:`~ptzcbf_bench.errors.InvalidArgument`; for other inner solvers they
+        :class:`~ptzcbf_bench.model.errors.InvalidArgument`; for other inner solvers they
         are passed unchecked (the solver may reject them at solve time: an ERROR).
     profile : {"default", "matched"}
         ``"default"`` is cvxpy's default for the inner solver; ``"matched"`` the inner

@@ -17,8 +17,8 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from ptzcbf_bench.qp import QP
-from ptzcbf_bench.solution import Status
+from ptzcbf_bench.model.qp import QP
+from ptzcbf_bench.model.solution import Status
 from ptzcbf_bench.solvers.base import RawResult, SolverBackend
 
 __all__ = ["DAQPBackend"]
@@ -59,7 +59,7 @@ class DAQPBackend(SolverBackend):
     ----------
     settings : mapping, optional
         DAQP settings by name (``primal_tol``, ``iter_limit``, ``eps_prox`` ...);
-        unknown names raise :class:`~ptzcbf_bench.errors.InvalidArgument` (DAQP itself
+        unknown names raise :class:`~ptzcbf_bench.model.errors.InvalidArgument` (DAQP itself
         would ignore them).
     profile, warm_start, tolerance
         See :class:`~ptzcbf_bench.solvers.base.SolverBackend`. ``warm_start=True`` keeps

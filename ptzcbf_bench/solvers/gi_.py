@@ -1,6 +1,6 @@
 """The batch path's exact solver on one QP: ptzcbf_bench's own Goldfarb-Idnani kernel (numba).
 
-The batched solver of :mod:`ptzcbf_bench.batch` (dual active set on the Cholesky-scaled
+The batched solver of :mod:`ptzcbf_bench.engine.batch` (dual active set on the Cholesky-scaled
 problem, see there) run on a batch of one. It is the per-trajectory reference of the
 batch path: a closed loop through this backend does, per step, the arithmetic the
 batch path does for that member (the same compiled kernel on the same data, the
@@ -18,9 +18,9 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from ptzcbf_bench.errors import InvalidArgument
-from ptzcbf_bench.qp import QP
-from ptzcbf_bench.solution import Status
+from ptzcbf_bench.model.errors import InvalidArgument
+from ptzcbf_bench.model.qp import QP
+from ptzcbf_bench.model.solution import Status
 from ptzcbf_bench.solvers.base import RawResult, SolverBackend
 
 __all__ = ["GIBackend"]
@@ -33,7 +33,7 @@ class GIBackend(SolverBackend):
     ----------
     settings : mapping, optional
         ``max_iter``: active-set iterations per solve (default ``10 (nz + nc) + 20``,
-        as in :func:`~ptzcbf_bench.batch.solve_qp_batch`).
+        as in :func:`~ptzcbf_bench.engine.batch.solve_qp_batch`).
     profile, warm_start, tolerance
         See :class:`~ptzcbf_bench.solvers.base.SolverBackend`. ``warm_start=True``
         starts from the previous solve's active set (accepted only where it satisfies
@@ -54,7 +54,7 @@ class GIBackend(SolverBackend):
         self._H_bytes = b""
 
     def _setup(self, qp: QP) -> None:
-        from ptzcbf_bench.batch import _scaling
+        from ptzcbf_bench.engine.batch import _scaling
 
         nz, nc = qp.n_vars, qp.n_rows
         H = np.ascontiguousarray(qp.H, dtype=np.float64)
@@ -75,7 +75,7 @@ class GIBackend(SolverBackend):
             self._ws = ws
 
     def _solve(self, qp: QP) -> RawResult:
-        from ptzcbf_bench.batch import _EPS_DEP, _FEAS_TOL, _REFINE, STATUS_CODES, _gi_range
+        from ptzcbf_bench.engine.batch import _EPS_DEP, _FEAS_TOL, _REFINE, STATUS_CODES, _gi_range
 
         nz, nc = qp.n_vars, qp.n_rows
         q = np.ascontiguousarray(qp.q, dtype=np.float64).reshape(1, nz)

@@ -14,8 +14,8 @@ from typing import Any, ClassVar
 import numpy as np
 import scipy.sparse as sp
 
-from ptzcbf_bench.qp import QP
-from ptzcbf_bench.solution import Status
+from ptzcbf_bench.model.qp import QP
+from ptzcbf_bench.model.solution import Status
 from ptzcbf_bench.solvers.base import RawResult, SolverBackend
 
 __all__ = ["OSQPBackend"]
@@ -80,7 +80,7 @@ class OSQPBackend(SolverBackend):
     ----------
     settings : mapping, optional
         OSQP settings by OSQP's names (``eps_abs``, ``max_iter``, ``polishing`` ...);
-        unknown names raise :class:`~ptzcbf_bench.errors.InvalidArgument`.
+        unknown names raise :class:`~ptzcbf_bench.model.errors.InvalidArgument`.
     profile, warm_start, tolerance
         See :class:`~ptzcbf_bench.solvers.base.SolverBackend`. ``warm_start=True``
         warm-starts from the last checked-good ``(z, y)``; ``False`` sets OSQP's

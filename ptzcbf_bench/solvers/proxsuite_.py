@@ -15,9 +15,9 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from ptzcbf_bench.errors import InvalidArgument
-from ptzcbf_bench.qp import QP
-from ptzcbf_bench.solution import Status
+from ptzcbf_bench.model.errors import InvalidArgument
+from ptzcbf_bench.model.qp import QP
+from ptzcbf_bench.model.solution import Status
 from ptzcbf_bench.solvers.base import BIG, RawResult, SolverBackend
 
 __all__ = ["ProxsuiteBackend"]
@@ -55,7 +55,7 @@ class ProxsuiteBackend(SolverBackend):
         Attributes of ``proxsuite.proxqp.Settings`` by name (``eps_abs``,
         ``check_duality_gap``, ``max_iter`` ...). Enum-valued settings accept the
         member name as a string (``initial_guess="NO_INITIAL_GUESS"``). Unknown names
-        raise :class:`~ptzcbf_bench.errors.InvalidArgument`.
+        raise :class:`~ptzcbf_bench.model.errors.InvalidArgument`.
     profile, warm_start, tolerance
         See :class:`~ptzcbf_bench.solvers.base.SolverBackend`. ``warm_start=True`` sets
         ``initial_guess = WARM_START_WITH_PREVIOUS_RESULT`` (unless ``settings`` names

@@ -14,8 +14,8 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from ptzcbf_bench.qp import QP
-from ptzcbf_bench.solution import Status
+from ptzcbf_bench.model.qp import QP
+from ptzcbf_bench.model.solution import Status
 from ptzcbf_bench.solvers.base import RawResult, SolverBackend
 
 __all__ = ["QuadprogBackend"]

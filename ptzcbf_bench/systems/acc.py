@@ -6,10 +6,10 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from ptzcbf_bench._validation import FloatArray, positive_float
-from ptzcbf_bench.errors import InvalidArgument
-from ptzcbf_bench.spec import InputSet, SetFunction, Spec
-from ptzcbf_bench.system import ControlAffineSystem
+from ptzcbf_bench.model._validation import FloatArray, positive_float
+from ptzcbf_bench.model.errors import InvalidArgument
+from ptzcbf_bench.model.spec import InputSet, SetFunction, Spec
+from ptzcbf_bench.model.system import ControlAffineSystem
 
 __all__ = ["ACC", "acc_spec"]
 
@@ -92,7 +92,7 @@ class ACC(ControlAffineSystem):
         """The compiled RK4 step of this ACC (for the fast engine), or why there is none."""
         if type(self) is not ACC:
             return f"{type(self).__name__} may override the ACC's dynamics"
-        from ptzcbf_bench.compiled import PlantKernel
+        from ptzcbf_bench.model.kernels import PlantKernel
         from ptzcbf_bench.systems.acc_kernels import acc_rk4
 
         p = self.params

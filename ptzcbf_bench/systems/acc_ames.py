@@ -6,9 +6,9 @@ from typing import ClassVar
 
 import numpy as np
 
-from ptzcbf_bench._validation import FloatArray, positive_float
-from ptzcbf_bench.spec import InputSet, SetFunction, Spec
-from ptzcbf_bench.system import ControlAffineSystem
+from ptzcbf_bench.model._validation import FloatArray, positive_float
+from ptzcbf_bench.model.spec import InputSet, SetFunction, Spec
+from ptzcbf_bench.model.system import ControlAffineSystem
 
 __all__ = ["AmesACC", "acc_ames_spec"]
 

@@ -1,7 +1,7 @@
 """Compiled kernels of the seed's ACC (numba): the plant's RK4 step and the Lie derivatives of ``acc_spec``.
 
-The same arithmetic as :func:`ptzcbf_bench.simulate.rk4_step` over :meth:`ACC.dynamics`
-and as :func:`ptzcbf_bench.spec.lie_derivatives` over ``ACC.f``, ``ACC.g`` and
+The same arithmetic as :func:`ptzcbf_bench.engine.simulate.rk4_step` over :meth:`ACC.dynamics`
+and as :func:`ptzcbf_bench.model.spec.lie_derivatives` over ``ACC.f``, ``ACC.g`` and
 ``acc_spec``'s ``h_g = (v_f - v_d)^2``, ``h_s = tau_d v_f - D`` (the zero terms of the dot
 products kept, so that signed zeros agree). Every user of these kernels (the fast
 engine, the batch path) compares them with the Python path bit for bit before a run.

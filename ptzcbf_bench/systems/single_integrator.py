@@ -6,8 +6,8 @@ from typing import ClassVar
 
 import numpy as np
 
-from ptzcbf_bench._validation import FloatArray
-from ptzcbf_bench.system import ControlAffineSystem
+from ptzcbf_bench.model._validation import FloatArray
+from ptzcbf_bench.model.system import ControlAffineSystem
 
 __all__ = ["SingleIntegrator"]
 

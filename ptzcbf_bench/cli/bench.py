@@ -1,0 +1,405 @@
+"""``ptzcbf-bench bench``: the solver benchmark (replay; closed loop with ``--closed-loop``).
+
+Examples::
+
+    ptzcbf-bench bench --replay benchmarks/data/acc_seed_small.npz --out results/acc
+    ptzcbf-bench bench --replay acc_seed_4_2 --solvers osqp,daqp --tiers native --out results/x
+    ptzcbf-bench bench --suite benchmarks/suites/acc_default.toml
+
+``--replay`` takes a replay file (``.npz``, :mod:`ptzcbf_bench.bench.replay`) or a registered
+scenario name, whose cases are then run in closed loop by ``--driver`` and every QP is
+recorded (``--save-replay FILE`` keeps them). A suite (TOML) holds the same options by
+their long names with underscores (``cvxpy_inner = ["CLARABEL", "OSQP"]``); paths in it are
+relative to the suite file; options given on the command line win. Output files and their
+columns: :mod:`ptzcbf_bench.bench.core`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import sys
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+from ptzcbf_bench.bench.core import (
+    CVXPY_INNER,
+    SETTINGS,
+    TIERS,
+    WARM_STARTS,
+    X_TOL,
+    bench_meta,
+    pinned_threads,
+    plan_configs,
+    run_closed_loop,
+    run_replay,
+    summarize,
+    write_results,
+)
+from ptzcbf_bench.bench.replay import ReplaySet, file_sha256, load_replay, record, save_replay
+from ptzcbf_bench.engine.io import ensure_dir
+from ptzcbf_bench.model.errors import InvalidArgument, PtzcbfError
+from ptzcbf_bench.model.qp import Tolerance
+from ptzcbf_bench.model.registry import Registry, registry
+from ptzcbf_bench.model.scenario import Case, parse_set
+
+__all__ = ["DEFAULTS", "register", "run"]
+
+DEFAULTS: dict[str, Any] = {
+    "replay": None,
+    "out": None,
+    "solvers": "osqp,clarabel,proxsuite,cvxpy,quadprog,daqp",
+    "settings": ",".join(SETTINGS),
+    "tiers": ",".join(TIERS),
+    "warm_start": ",".join(WARM_STARTS),
+    "scaling": "none",
+    "cvxpy_inner": ",".join(CVXPY_INNER),
+    "closed_loop": False,
+    "method": "pt_zcbf",
+    "driver": "quadprog",
+    "driver_profile": "default",
+    "set": [],
+    "stride": 1,
+    "limit": 0,
+    "repeat": 1,
+    "warmup": 10,
+    "x_tol": X_TOL,
+    "save_replay": None,
+}
+"""Every option with its default (also the keys a suite file may set)."""
+
+_LIST_KEYS = ("solvers", "settings", "tiers", "warm_start", "scaling", "cvxpy_inner")
+_PATH_KEYS = ("out", "save_replay")
+
+
+def register(subparsers: Any) -> None:
+    """Add the ``bench`` subcommand."""
+    p = subparsers.add_parser(
+        "bench",
+        help="benchmark QP solvers on a replay set (and in closed loop)",
+        description="Benchmark QP solvers: every solver x settings x tier on the identical QP sequence "
+        "(replay), optionally each solver driving its own closed loop. Writes OUT/solves.parquet, "
+        "summary.csv/.parquet, problems.parquet, failures.csv, perf_profile.png, meta.json.",
+    )
+    p.add_argument("--replay", help="replay file (.npz) or registered scenario name (recorded on the fly)")
+    p.add_argument("--suite", help="TOML file with these options (command-line options win)")
+    p.add_argument("--out", help="output folder")
+    p.add_argument("--solvers", help=f"comma-separated registry names (default {DEFAULTS['solvers']})")
+    p.add_argument("--settings", help="profiles: default,matched")
+    p.add_argument("--tiers", help=f"tiers: {','.join(TIERS)}")
+    p.add_argument("--warm-start", dest="warm_start", help="warm-start variants: on,off (where a solver has one)")
+    p.add_argument("--scaling", help="scaling presets: none,inputs,rows,cost,inputs+cost,full")
+    p.add_argument("--cvxpy-inner", dest="cvxpy_inner", help="cvxpy inner solvers (default CLARABEL,OSQP)")
+    p.add_argument(
+        "--closed-loop",
+        dest="closed_loop",
+        action="store_const",
+        const=True,
+        default=None,
+        help="also let each native/cvxpy configuration drive its own closed loop",
+    )
+    p.add_argument("--method", help="method for recording and closed loop (default pt_zcbf)")
+    p.add_argument("--driver", help="solver driving the loop when recording a scenario (default quadprog)")
+    p.add_argument("--driver-profile", dest="driver_profile", help="its settings profile (default default)")
+    p.add_argument("--set", dest="set", action="append", default=None, metavar="KEY=VALUE", help="scenario parameter")
+    p.add_argument("--stride", type=int, help="keep every N-th step when recording a scenario (default 1)")
+    p.add_argument("--limit", type=int, help="use only the first N QPs of the replay (0: all)")
+    p.add_argument("--repeat", type=int, help="timed passes per configuration (default 1)")
+    p.add_argument("--warmup", type=int, help="QPs solved first and discarded (default 10)")
+    p.add_argument("--x-tol", dest="x_tol", type=float, help=f"tolerance on x_err_rel (default {X_TOL:g})")
+    p.add_argument("--save-replay", dest="save_replay", help="also write the replay set used to this .npz file")
+    p.set_defaults(run=run)
+
+
+# -- options ---------------------------------------------------------------------------
+def load_suite(path: str) -> dict[str, Any]:
+    """Options from a suite file (TOML), paths made relative to the current folder."""
+    try:
+        import tomllib
+    except ModuleNotFoundError:  # Python 3.10
+        raise InvalidArgument("--suite", path, "suites need Python >= 3.11 (tomllib)") from None
+    p = Path(path)
+    if not p.is_file():
+        raise InvalidArgument("--suite", path, "no such suite file")
+    try:
+        data = tomllib.loads(p.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise InvalidArgument("--suite", path, f"cannot read the suite ({exc})") from None
+    data.pop("name", None)
+    data.pop("description", None)
+    unknown = sorted(set(data) - set(DEFAULTS))
+    if unknown:
+        raise InvalidArgument("--suite", path, f"unknown key(s) {unknown}; known: {sorted(DEFAULTS)}")
+    here = p.parent
+    out: dict[str, Any] = {}
+    for key, value in data.items():
+        if key in _LIST_KEYS and isinstance(value, list):
+            value = ",".join(str(v) for v in value)
+        if key == "set" and isinstance(value, dict):
+            value = [f"{k}={v}" for k, v in value.items()]
+        if key in _PATH_KEYS and isinstance(value, str):
+            value = str(here / value)
+        if key == "replay" and isinstance(value, str) and (value.endswith(".npz") or "/" in value):
+            value = str(here / value)
+        out[key] = value
+    return out
+
+
+def options(args: argparse.Namespace) -> dict[str, Any]:
+    """Defaults, then the suite, then what the command line gave."""
+    opts = dict(DEFAULTS)
+    if getattr(args, "suite", None):
+        opts.update(load_suite(args.suite))
+    for key in DEFAULTS:
+        value = getattr(args, key, None)
+        if value is not None:
+            opts[key] = value
+    for key in ("stride", "limit", "repeat", "warmup"):
+        value = opts[key]
+        if not isinstance(value, int) or isinstance(value, bool):
+            raise InvalidArgument(f"--{key}", value, "expected an integer")
+    if opts["stride"] < 1:
+        raise InvalidArgument("--stride", opts["stride"], "must be >= 1")
+    if opts["limit"] < 0:
+        raise InvalidArgument("--limit", opts["limit"], "must be >= 0")
+    if opts["repeat"] < 1:
+        raise InvalidArgument("--repeat", opts["repeat"], "must be >= 1")
+    if opts["warmup"] < 0:
+        raise InvalidArgument("--warmup", opts["warmup"], "must be >= 0")
+    if not isinstance(opts["x_tol"], int | float) or not opts["x_tol"] > 0:
+        raise InvalidArgument("--x-tol", opts["x_tol"], "must be a number > 0")
+    if not isinstance(opts["set"], list):
+        raise InvalidArgument("--set", opts["set"], "expected a list of KEY=VALUE")
+    if not opts["replay"]:
+        raise InvalidArgument("--replay", opts["replay"], "required: a replay file or a scenario name (or --suite)")
+    if not opts["out"]:
+        raise InvalidArgument("--out", opts["out"], "required: the output folder (or --suite)")
+    return opts
+
+
+def command_line(opts: dict[str, Any]) -> str:
+    """The canonical command reproducing ``opts``."""
+    parts = ["ptzcbf-bench", "bench"]
+    for key, value in opts.items():
+        if value is None or value is False or (key not in ("replay", "out") and value == DEFAULTS.get(key)):
+            continue
+        flag = "--" + key.replace("_", "-")
+        if value is True:
+            parts.append(flag)
+        elif key == "set":
+            for item in value:
+                parts += [flag, str(item)]
+        else:
+            parts += [flag, str(value)]
+    return shlex.join(parts)
+
+
+# -- replay sources --------------------------------------------------------------------
+def resolve_replay(opts: dict[str, Any], reg: Registry, progress: Callable[[int], None] | None) -> ReplaySet:
+    """Load the replay file, or record the scenario named by ``--replay``."""
+    source = str(opts["replay"])
+    if source in reg.names("scenarios"):
+        stride = int(opts["stride"])
+
+        def select(traj: Any, case: Case) -> Any:
+            import numpy as np
+
+            return np.arange(0, len(traj.qps), stride)
+
+        rs = record(
+            source,
+            method=opts["method"],
+            solver=opts["driver"],
+            profile=opts["driver_profile"],
+            overrides=parse_set(opts["set"]) or None,
+            select=select if stride > 1 else None,
+            reg=reg,
+            progress=progress,
+        )
+    elif Path(source).exists() or source.endswith(".npz"):
+        rs = load_replay(source, "--replay")
+    else:
+        raise InvalidArgument(
+            "--replay", source, f"neither a replay file nor a registered scenario; scenarios: {reg.names('scenarios')}"
+        )
+    if opts["limit"]:
+        rs = rs.select(range(min(len(rs), int(opts["limit"]))))
+    if not len(rs):
+        raise InvalidArgument("--replay", source, "the replay set holds no QPs")
+    return rs
+
+
+def closed_loop_cases(opts: dict[str, Any], rs: ReplaySet, reg: Registry) -> list[Case]:
+    """The cases to run in closed loop: the scenario's, or those the replay file came from."""
+    overrides = parse_set(opts["set"])
+    source = str(opts["replay"])
+    if source in reg.names("scenarios"):
+        return reg.scenario(source).cases(overrides or None)
+    cases: list[Case] = []
+    prov = rs.provenance
+    if "scenario" not in prov or "params" not in prov:
+        raise InvalidArgument("--closed-loop", source, "the replay file has no scenario provenance")
+    for (scenario, params), _g in prov.groupby(["scenario", "params"], sort=False):
+        try:
+            sc = reg.scenario(str(scenario))
+            found = sc.cases({**json.loads(str(params)), **overrides})
+        except (PtzcbfError, ValueError) as exc:
+            raise InvalidArgument("--replay", source, f"cannot rebuild case of {scenario!r}: {exc}") from None
+        cases += [c for c in found if all(c.label != k.label or c.scenario != k.scenario for k in cases)]
+    return cases
+
+
+@contextmanager
+def _progress(description: str) -> Iterator[tuple[Any, Any, Callable[[int], None]]]:
+    """A rich progress bar refreshed at most twice a second (no refresh thread while timing)."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    with Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        auto_refresh=False,
+        transient=False,
+    ) as prog:
+        task = prog.add_task(description, total=None)
+        last = [0.0]
+
+        def advance(n: int) -> None:
+            prog.advance(task, n)
+            now = time.monotonic()
+            if now - last[0] > 0.5:
+                last[0] = now
+                prog.refresh()
+
+        yield prog, task, advance
+        prog.refresh()
+
+
+# -- the command -----------------------------------------------------------------------
+def run(args: argparse.Namespace) -> int:
+    """Run the benchmark; print the summary per tier."""
+    opts = options(args)
+    reg = registry()
+    configs = plan_configs(
+        opts["solvers"],
+        opts["settings"],
+        opts["tiers"],
+        opts["scaling"],
+        opts["warm_start"],
+        opts["cvxpy_inner"],
+        reg=reg,
+    )
+    reg.method(opts["method"])
+    if opts["save_replay"] and not str(opts["save_replay"]).endswith(".npz"):
+        raise InvalidArgument("--save-replay", opts["save_replay"], "a replay file must end in .npz")
+    out = ensure_dir(opts["out"], "--out")
+    tolerance = Tolerance()
+    closed: Any = None
+    with pinned_threads() as threads:
+        with _progress("recording / loading replay") as (_p, _t, tick):
+            rs = resolve_replay(opts, reg, tick)
+        if opts["save_replay"]:
+            save_replay(rs, opts["save_replay"])
+        total = len(configs) * int(opts["repeat"]) * len(rs)
+        with _progress(f"replay: {len(configs)} configurations x {len(rs)} QPs") as (prog, task, tick):
+            prog.update(task, total=total)
+            result = run_replay(
+                rs,
+                configs,
+                reg=reg,
+                repeat=int(opts["repeat"]),
+                warmup=int(opts["warmup"]),
+                x_tol=float(opts["x_tol"]),
+                tolerance=tolerance,
+                progress=tick,
+            )
+        summary = summarize(result.solves)
+        if opts["closed_loop"]:
+            cases = closed_loop_cases(opts, rs, reg)
+            with _progress(f"closed loop: {len(cases)} cases") as (_p, _t, tick):
+                closed = run_closed_loop(
+                    cases, configs, method=opts["method"], reg=reg, x_tol=float(opts["x_tol"]), progress=tick
+                )
+    source = str(opts["replay"])
+    replay_info = {
+        "source": source,
+        "sha256": file_sha256(source) if Path(source).is_file() else "",
+        "n_qps": len(rs),
+        "meta": rs.meta,
+    }
+    meta = bench_meta(
+        result,
+        command=command_line(opts),
+        replay_info=replay_info,
+        threads=threads,
+        x_tol=float(opts["x_tol"]),
+        tolerance=tolerance,
+        warmup=int(opts["warmup"]),
+        repeat=int(opts["repeat"]),
+        extra={"options": opts, "argv": sys.argv},
+    )
+    write_results(out, result, summary, meta, closed_loop=closed)
+    print_summary(summary, closed[1] if closed is not None else None)
+    print(f"wrote {out}/summary.csv, summary.parquet, solves.parquet, problems.parquet, failures.csv, perf_profile.png")
+    return 0
+
+
+def print_summary(summary: Any, closed: Any = None) -> None:
+    """One table per tier (tiers are never mixed), then the closed-loop table."""
+    from rich.console import Console
+    from rich.table import Table
+
+    console = Console(width=200)
+
+    def num(v: Any, fmt: str) -> str:
+        try:
+            return "-" if v != v else format(v, fmt)
+        except (TypeError, ValueError):
+            return str(v)
+
+    cols = [
+        ("config", "config", "s"),
+        ("n", "n", "d"),
+        ("success", "success_rate", ".1%"),
+        ("correct status", "correct_status_rate", ".1%"),
+        ("check", "check_pass_rate", ".1%"),
+        ("false opt", "n_false_optimal", "d"),
+        ("false infeas", "n_false_infeasible", "d"),
+        ("median us", "time_median_us", ".1f"),
+        ("p99 us", "time_p99_us", ".1f"),
+        ("sgm us", "time_sgm_us", ".1f"),
+        ("x_err max", "x_err_max", ".2g"),
+        ("iters", "iter_median", ".0f"),
+    ]
+    for tier, g in summary.groupby("tier", sort=False):
+        table = Table(title=f"tier {tier} (times over successful solves; sgm shift 10 us)", title_justify="left")
+        for head, _key, _fmt in cols:
+            table.add_column(head, justify="left" if head == "config" else "right")
+        for _, row in g.iterrows():
+            table.add_row(*(num(row[key], fmt) for _h, key, fmt in cols))
+        console.print(table)
+    if closed is not None and len(closed):
+        table = Table(title="closed loop (each configuration drives its own runs)", title_justify="left")
+        ccols = [
+            ("tier", "tier", "s"),
+            ("config", "config", "s"),
+            ("steps", "steps", "d"),
+            ("success", "success_rate", ".1%"),
+            ("check", "check_pass_rate", ".1%"),
+            ("claimed infeas", "claimed_infeasible_rate", ".1%"),
+            ("fallback", "fallback_rate", ".1%"),
+            ("max h_s", "max_h_s", ".3g"),
+            ("max |dx|", "max_dx_ref", ".3g"),
+            ("median us", "time_median_us", ".1f"),
+            ("p99 us", "time_p99_us", ".1f"),
+        ]
+        for head, _key, _fmt in ccols:
+            table.add_column(head, justify="left" if head in ("tier", "config") else "right")
+        for _, row in closed.iterrows():
+            table.add_row(*(num(row[key], fmt) for _h, key, fmt in ccols))
+        console.print(table)

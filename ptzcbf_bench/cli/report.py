@@ -1,0 +1,48 @@
+"""``ptzcbf-bench report RESULTS_DIR -o reports/NAME.html``: one self-contained HTML report of saved results."""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+from ptzcbf_bench.model.errors import InvalidArgument
+
+__all__ = ["register", "run"]
+
+# build_report's argument names -> how the user wrote them on the command line.
+_CLI_NAMES = {"results_dir": "RESULTS_DIR", "out_html": "-o/--output"}
+
+
+def register(subparsers: Any) -> None:
+    """Add the ``report`` subcommand to ``subparsers`` (an ``argparse`` sub-parser action)."""
+    p = subparsers.add_parser(
+        "report",
+        help="build one self-contained HTML report from a results folder (reproduce, verify, bench outputs)",
+    )
+    p.add_argument("results_dir", metavar="RESULTS_DIR", help="a folder written by `ptzcbf-bench reproduce --out`")
+    p.add_argument(
+        "-o",
+        "--output",
+        default=None,
+        metavar="FILE.html",
+        help="the report to write (default RESULTS_DIR/report.html)",
+    )
+    p.add_argument("--title", default=None, help="page title (default: the results folder's name)")
+    p.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Build the report; errors are :class:`InvalidArgument` naming ``RESULTS_DIR`` or ``-o``."""
+    from pathlib import Path
+
+    from ptzcbf_bench.report import build_report
+
+    out = Path(args.output) if args.output else Path(args.results_dir) / "report.html"
+    try:
+        path = build_report(args.results_dir, out, title=args.title)
+    except InvalidArgument as exc:
+        if exc.name in _CLI_NAMES:
+            raise InvalidArgument(_CLI_NAMES[exc.name], exc.value, exc.reason) from None
+        raise
+    print(f"wrote {path} ({path.stat().st_size / 1e6:.2f} MB)")
+    return 0

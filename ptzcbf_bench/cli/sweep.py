@@ -1,0 +1,182 @@
+"""``ptzcbf-bench sweep``: many cases, resumable, on one core, local processes or a Dask cluster.
+
+Registered by :mod:`ptzcbf_bench.cli` (which imports ``ptzcbf_bench.cli_<name>`` modules).
+Every argument is checked here (numbers too), so a bad one gives a one-line typed error.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import shlex
+import sys
+from typing import Any
+
+from ptzcbf_bench.model.errors import InvalidArgument
+
+__all__ = ["register", "run"]
+
+
+def register(subparsers: Any) -> None:
+    """Add the ``sweep`` subcommand to the main parser's ``subparsers``."""
+    p = subparsers.add_parser(
+        "sweep",
+        help="run scenario x method x solver x parameter cases; resumable, serial/processes/dask",
+        description=(
+            "Run every case and store it under OUT/cases/<content key>; a rerun skips finished cases. "
+            "OUT/sweep.csv (one row per finished case) is rebuilt at the end. Comma lists give products."
+        ),
+    )
+    # --scenario and --out are checked in run() (argparse would print its usage: two lines)
+    p.add_argument("--scenario", default=None, help="scenario name(s) or TOML file(s), comma-separated (required)")
+    p.add_argument("--method", default="pt_zcbf", help="method name(s), comma-separated")
+    p.add_argument("--solver", default="quadprog", help="solver name(s), comma-separated")
+    p.add_argument("--profile", default="default", help="solver profile(s): default | matched, comma-separated")
+    p.add_argument(
+        "--set",
+        dest="sets",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE[,VALUE...]",
+        help="scenario parameter (repeatable); several values sweep it (Cartesian product)",
+    )
+    p.add_argument(
+        "--setting",
+        dest="settings",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="solver setting by the solver's name (repeatable; number, true/false or text)",
+    )
+    p.add_argument("--dt", default=None, help="step, s")
+    p.add_argument("--horizon", default=None, help="horizon, s")
+    p.add_argument("--on-failure", default="hold", help="raise | hold | fallback | backup (see QPController)")
+    p.add_argument("--fallback-solvers", default="", help="comma-separated solvers for --on-failure fallback")
+    p.add_argument("--executor", default="auto", help="auto | serial | processes | dask (default auto)")
+    p.add_argument("--workers", default=None, help="worker processes of the processes executor")
+    p.add_argument("--dask-local", default=None, metavar="N", help="start a local Dask cluster of N workers")
+    p.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT", help="use a running Dask scheduler")
+    p.add_argument("--connect-timeout", default="10", metavar="S", help="seconds to wait for --scheduler")
+    p.add_argument("--force", action="store_true", help="recompute finished cases too")
+    p.add_argument("--out", default=None, help="results folder (required)")
+    p.set_defaults(run=run)
+
+
+def _number(name: str, text: str | None, *, integer: bool = False) -> Any:
+    if text is None:
+        return None
+    try:
+        value = float(text)
+    except ValueError:
+        raise InvalidArgument(name, text, "expected a number") from None
+    if integer:
+        if not value.is_integer():
+            raise InvalidArgument(name, text, "expected a whole number")
+        return int(value)
+    return value
+
+
+def _names(text: str) -> list[str]:
+    return [s.strip() for s in text.split(",")]
+
+
+def _parse_sets(items: list[str]) -> tuple[dict[str, Any], dict[str, list[Any]]]:
+    """``KEY=V`` into overrides, ``KEY=V1,V2`` into grid axes (each value a number or none)."""
+    from ptzcbf_bench.model.scenario import parse_set
+
+    fixed: dict[str, Any] = {}
+    grid: dict[str, list[Any]] = {}
+    for item in items:
+        key, sep, text = item.partition("=")
+        if not sep or not key.strip():
+            raise InvalidArgument("--set", item, "expected KEY=VALUE")
+        values: list[Any] = []
+        for part in text.split(","):
+            try:
+                values.extend(parse_set([f"{key}={part}"]).values())
+            except InvalidArgument:
+                raise InvalidArgument("--set", item, f"value {part.strip()!r} is not a number (or 'none')") from None
+        if len(values) == 1:
+            fixed[key.strip()] = values[0]
+        else:
+            grid[key.strip()] = values
+    return fixed, grid
+
+
+def run(args: argparse.Namespace) -> int:
+    """Plan, run and summarise a sweep; 0 on success, 130 if interrupted (finished cases kept)."""
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from ptzcbf_bench.model.controller import FAILURE_POLICIES
+    from ptzcbf_bench.model.scenario import parse_options
+    from ptzcbf_bench.sweep.core import plan_sweep, run_sweep
+
+    for flag, value in (("--scenario", args.scenario), ("--out", args.out)):
+        if value is None or not str(value).strip():
+            raise InvalidArgument(flag, value, "required")
+    fixed, grid = _parse_sets(args.sets)
+    for flag, attr in (("--dt", "dt"), ("--horizon", "horizon")):
+        value = _number(flag, getattr(args, attr))
+        if value is not None:
+            if not math.isfinite(value) or value <= 0:
+                raise InvalidArgument(flag, getattr(args, attr), "expected a finite number > 0 (seconds)")
+            fixed[attr] = value
+            grid.pop(attr, None)
+    workers = _number("--workers", args.workers, integer=True)
+    dask_local = _number("--dask-local", args.dask_local, integer=True)
+    timeout = _number("--connect-timeout", args.connect_timeout)
+    if args.on_failure not in FAILURE_POLICIES:
+        raise InvalidArgument("--on-failure", args.on_failure, f"expected one of {FAILURE_POLICIES}")
+    cases = plan_sweep(
+        _names(args.scenario),
+        _names(args.method),
+        _names(args.solver),
+        overrides=fixed,
+        grid=grid,
+        profiles=_names(args.profile),
+        solver_settings=parse_options(args.settings, "--setting"),
+        on_failure=args.on_failure,
+        fallback_solvers=[s for s in _names(args.fallback_solvers) if s],
+    )
+    counts = {"done": 0, "skipped": 0, "failed": 0}
+    progress = Progress(
+        TextColumn("sweep"),
+        BarColumn(),
+        TextColumn("{task.completed}/{task.total} cases"),
+        TextColumn("{task.fields[skipped]} skipped, {task.fields[failed]} failed"),
+        TimeElapsedColumn(),
+        transient=False,
+    )
+    task = progress.add_task("sweep", total=len(cases), skipped=0, failed=0)
+
+    def on_event(event: str, case: Any) -> None:
+        counts[event] += 1
+        progress.update(task, advance=1, skipped=counts["skipped"], failed=counts["failed"])
+
+    try:
+        with progress:
+            result = run_sweep(
+                cases,
+                args.out,
+                executor=args.executor,
+                workers=workers,
+                scheduler=args.scheduler,
+                dask_local=dask_local,
+                connect_timeout=timeout,
+                force=args.force,
+                progress=on_event,
+                command=shlex.join(sys.argv),  # this process's command line (for run.json)
+            )
+    except KeyboardInterrupt:
+        finished = counts["done"] + counts["failed"] + counts["skipped"]
+        print(
+            f"ptzcbf-bench: sweep interrupted; {finished} of {len(cases)} cases are finished in {args.out}/cases "
+            "(rerun the same command to resume)",
+            file=sys.stderr,
+        )
+        return 130
+    print(
+        f"sweep: {result.total} cases ({result.computed} computed, {result.skipped} skipped, "
+        f"{result.failed} failed) in {result.elapsed_s:.2f} s -> {result.out / 'sweep.csv'}"
+    )
+    return 0

@@ -1,0 +1,85 @@
+"""Compiled kernels for the per-step hot path (numba, compiled on first use, cached on disk)."""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+__all__ = ["residuals_kernel"]
+
+
+@njit(cache=True, fastmath=False)
+def residuals_kernel(H, q, A, b, z, y, use_y):  # pragma: no cover - compiled
+    """The definitions of :func:`ptzcbf_bench.model.qp.residuals` in one pass.
+
+    Returns ``out`` (8,): primal, primal_rel, dual, dual_rel, gap, gap_rel, dual_sign, dual_sign_rel;
+    ``out[0] = NaN`` flags a non-finite ``z``, ``out[2] = NaN`` with ``use_y`` a non-finite
+    multiplier on an active row.
+    """
+    nz = z.shape[0]
+    nc = b.shape[0]
+    out = np.full(8, np.nan)
+    for j in range(nz):
+        if not np.isfinite(z[j]):
+            return out
+    r_p = 0.0
+    r_p_rel = 0.0
+    for i in range(nc):
+        bi = b[i]
+        if not bi < np.inf:
+            continue
+        az = 0.0
+        absaz = 0.0
+        for j in range(nz):
+            a = A[i, j]
+            az += a * z[j]
+            absaz += abs(a) * abs(z[j])
+        v = az - bi
+        if v > 0.0:
+            r_p = max(r_p, v)
+            r_p_rel = max(r_p_rel, v / (1.0 + max(abs(bi), absaz)))
+    out[0] = r_p
+    out[1] = r_p_rel
+    if not use_y:
+        return out
+    by = 0.0
+    neg = 0.0
+    aty = np.zeros(nz)
+    for i in range(nc):
+        if not b[i] < np.inf:
+            continue
+        yi = y[i]
+        if not np.isfinite(yi):
+            return out
+        if yi != 0.0:
+            for j in range(nz):
+                aty[j] += A[i, j] * yi
+            by += b[i] * yi
+            if -yi > neg:
+                neg = -yi
+    r_d = 0.0
+    m_hz = 0.0
+    m_q = 0.0
+    m_aty = 0.0
+    zhz = 0.0
+    qz = 0.0
+    for j in range(nz):
+        hz = 0.0
+        for k in range(nz):
+            hz += H[j, k] * z[k]
+        r_d = max(r_d, abs(hz + q[j] + aty[j]))
+        m_hz = max(m_hz, abs(hz))
+        m_q = max(m_q, abs(q[j]))
+        m_aty = max(m_aty, abs(aty[j]))
+        zhz += z[j] * hz
+        qz += q[j] * z[j]
+    d_scale = 1.0 + max(m_hz, max(m_q, m_aty))
+    r_g = abs(zhz + qz + by)
+    g_scale = 1.0 + max(abs(zhz), max(abs(qz), abs(by)))
+    out[2] = r_d
+    out[3] = r_d / d_scale
+    out[4] = r_g
+    out[5] = r_g / g_scale
+    out[6] = neg
+    out[7] = neg / d_scale
+    return out

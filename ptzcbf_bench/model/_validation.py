@@ -1,0 +1,58 @@
+"""Small argument checks shared by the data model (they raise typed errors)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ptzcbf_bench.model.errors import InvalidArgument, NonFiniteError, ShapeError
+
+FloatArray = NDArray[np.float64]
+
+
+def as_float_array(
+    name: str, value: Any, shape: tuple[int | None, ...] | None = None, *, finite: bool = True
+) -> FloatArray:
+    """Convert ``value`` to a float64 array and check its shape and finiteness.
+
+    ``None`` in ``shape`` matches any length on that axis.
+    """
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise InvalidArgument(name, value, f"not convertible to a float array ({exc})") from None
+    if shape is not None:
+        ok = arr.ndim == len(shape) and all(
+            want is None or have == want for have, want in zip(arr.shape, shape, strict=False)
+        )
+        if not ok:
+            want_txt = "(" + ", ".join("*" if s is None else str(s) for s in shape) + ")"
+            raise ShapeError(name, value, f"expected shape {want_txt}, got {arr.shape}")
+    if finite and not np.all(np.isfinite(arr)):
+        raise NonFiniteError(name, value, "contains NaN or inf")
+    return arr
+
+
+def positive_float(name: str, value: Any, *, allow_zero: bool = False) -> float:
+    """Return ``value`` as a float that is finite and > 0 (or >= 0)."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise InvalidArgument(name, value, "expected a number") from None
+    if not np.isfinite(v) or v < 0 or (v == 0 and not allow_zero):
+        bound = ">= 0" if allow_zero else "> 0"
+        raise InvalidArgument(name, value, f"expected a finite number {bound}")
+    return v
+
+
+def finite_float(name: str, value: Any) -> float:
+    """Return ``value`` as a finite float."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise InvalidArgument(name, value, "expected a number") from None
+    if not np.isfinite(v):
+        raise InvalidArgument(name, value, "expected a finite number")
+    return v

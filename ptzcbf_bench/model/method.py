@@ -1,0 +1,118 @@
+"""The contract of a barrier-QP method: (system, spec, x, t) -> QP. It never solves."""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Mapping
+from typing import TYPE_CHECKING, Any, ClassVar
+
+import numpy as np
+
+from ptzcbf_bench.model._validation import FloatArray
+from ptzcbf_bench.model.errors import InvalidArgument
+from ptzcbf_bench.model.qp import QP, QPBatch, check_positive_definite
+from ptzcbf_bench.model.spec import Spec
+from ptzcbf_bench.model.system import ControlAffineSystem, check_system
+
+if TYPE_CHECKING:
+    from ptzcbf_bench.model.kernels import StepKernels
+
+__all__ = ["Method"]
+
+
+class Method(ABC):
+    """Base class of method plugins.
+
+    Subclasses set ``name``, ``defaults`` (every parameter with its default and a
+    line of documentation in the class docstring) and implement :meth:`_build`,
+    which works on states with leading batch axes.
+
+    Parameters
+    ----------
+    system : ControlAffineSystem
+    spec : Spec
+    **params
+        Method parameters; unknown names raise :class:`InvalidArgument`.
+    """
+
+    name: ClassVar[str]
+    defaults: ClassVar[Mapping[str, Any]] = {}
+
+    def __init__(self, system: ControlAffineSystem, spec: Spec, **params: Any) -> None:
+        unknown = sorted(set(params) - set(self.defaults))
+        if unknown:
+            raise InvalidArgument(
+                unknown[0],
+                params[unknown[0]],
+                f"unknown parameter of method {self.name!r}; known: {sorted(self.defaults)}",
+            )
+        reason = self.not_applicable(system, spec)
+        if reason:
+            raise InvalidArgument("system", system.name, f"method {self.name!r} does not apply: {reason}")
+        check_system(system)
+        spec.check(system, np.zeros(system.n))
+        self.system = system
+        self.spec = spec
+        self.params: dict[str, Any] = {**self.defaults, **params}
+        self._validate_params()
+        self.var_names: tuple[str, ...] = self._var_names()
+        self.row_names: tuple[str, ...] = self._row_names()
+        check_positive_definite(self.cost_matrix())
+
+    # -- what a method implements --------------------------------------------------
+    @classmethod
+    def not_applicable(cls, system: ControlAffineSystem, spec: Spec) -> str | None:
+        """Why the method cannot be used on this system/spec (``None`` if it can)."""
+        return None
+
+    def _validate_params(self) -> None:
+        """Hook: check ``self.params``; raise InvalidArgument naming the parameter."""
+
+    @abstractmethod
+    def _var_names(self) -> tuple[str, ...]: ...
+
+    @abstractmethod
+    def _row_names(self) -> tuple[str, ...]: ...
+
+    @abstractmethod
+    def cost_matrix(self) -> FloatArray:
+        """``H``, shape (nz, nz) (constant over a run)."""
+
+    @abstractmethod
+    def _build(self, x: FloatArray, t: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """``q`` (..., nz), ``A`` (..., nc, nz), ``b`` (..., nc) for ``x`` (..., n), ``t`` (...)."""
+
+    # -- public API ----------------------------------------------------------------
+    def build(self, x: FloatArray, t: float) -> QP:
+        """The QP at state ``x`` (n,) and time ``t`` (s)."""
+        q, A, b = self._build(x, np.asarray(t, dtype=np.float64))
+        return QP(self.cost_matrix(), q, A, b, self.var_names, self.row_names, validate=False)
+
+    def build_batch(self, X: FloatArray, t: FloatArray | float) -> QPBatch:
+        """The QPs at states ``X`` (B, n) and times ``t`` (B,) or a scalar."""
+        tt = np.broadcast_to(np.asarray(t, dtype=np.float64), X.shape[:-1])
+        q, A, b = self._build(X, tt)
+        return QPBatch(self.cost_matrix(), q, A, b, self.var_names, self.row_names)
+
+    def step_kernels(self, system: ControlAffineSystem, disturbance: Any = None) -> StepKernels | str:
+        """Compiled per-step kernels for closed-loop runs on ``system``, or why there are none.
+
+        Override to give a method/system pair the compiled engines (the single-trajectory
+        engine of :func:`ptzcbf_bench.engine.simulate.simulate` and the fused batch path); see
+        :class:`~ptzcbf_bench.model.kernels.StepKernels` for the contract. Either engine checks
+        the kernels against :meth:`build` and the plant's RK4 step bit for bit before it
+        uses them, and runs the generic path otherwise.
+
+        Returns
+        -------
+        StepKernels or str
+            The kernels, or a one-line reason why they do not apply (the default).
+        """
+        return f"method {self.name!r} provides no compiled step kernels"
+
+    def describe(self) -> dict[str, Any]:
+        """Method name and every parameter value (recorded with every result)."""
+        return {"method": self.name, **self.params}
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}({', '.join(f'{k}={v!r}' for k, v in self.params.items())})"

@@ -1,0 +1,313 @@
+"""Scenarios as data: TOML files over the registered scenario factories.
+
+A scenario file names a registered scenario as its *template* (whose factory turns
+numbers into a system, a spec and an initial state: set functions are code, not data)
+and sets everything else as data::
+
+    [scenario]
+    name = "acc_ames"                 # required
+    template = "acc_ames"             # required: a registered scenario
+    system = "acc_ames"               # optional: checked against the template's system
+    description = "..."               # optional
+    reference = "..."                 # optional
+    seed = 0                          # optional integer: for [sweep.x0_random]
+    x0 = [0.0, 20.0, 100.0]           # optional: the initial state (else the template's)
+
+    [params]                          # optional: any template parameter (spec, system,
+    dt = 0.02                         # method gains, dt, horizon ...): a number or "none"
+    horizon = 20.0
+
+    [sweep]                           # optional; one of
+    param = "v_f0"                    #   a template parameter ...
+    values = [14.0, 22.0, 30.0]       #   ... and its values
+    # x0 = [[...], [...]]             #   a list of initial states
+    # [sweep.x0_random]               #   or count states drawn uniformly in [low, high]
+    # count = 10                      #   with [scenario] seed
+    # low = [...]
+    # high = [...]
+
+    [method_params."*"]               # optional: merged over the template's per-method
+    w_u = 1.0                         # parameters ("*" = every method)
+    [method_params.clf_cbf]
+    c = 5.0
+
+Without ``[sweep]`` the template's sweep is kept, unless ``[params]`` sets the swept
+parameter (then that single value runs, as ``--set`` does). An x0 sweep adds the
+parameter ``x0_index`` (the case index). Every case is built once when the file is
+loaded, so a bad value fails there, with the file and key in the message.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ptzcbf_bench.model.errors import InvalidArgument, PtzcbfError, ScenarioFileError
+from ptzcbf_bench.model.kernels import n_steps
+from ptzcbf_bench.model.registry import Registry, registry
+from ptzcbf_bench.model.scenario import ParamValue, Scenario
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - exercised on Python 3.10 only
+    import tomli as tomllib
+
+__all__ = ["load_scenario", "scenario_from_toml"]
+
+_TOP = ("scenario", "params", "sweep", "method_params")
+_SCENARIO_KEYS = ("name", "template", "system", "description", "reference", "seed", "x0")
+_SWEEP_KEYS = ("param", "values", "x0", "x0_random")
+
+
+def load_scenario(name_or_path: str | Path, reg: Registry | None = None) -> Scenario:
+    """A registered scenario by name, or one read from a TOML file.
+
+    A :class:`~pathlib.Path`, a string ending in ``.toml`` or naming an existing file is
+    read as a file (:func:`scenario_from_toml`); anything else is a registry name.
+
+    Raises
+    ------
+    ScenarioFileError
+        The file is missing or malformed (message: file, key, what was expected).
+    UnknownNameError
+        No scenario of that name is registered.
+    """
+    reg = reg or registry()
+    text = str(name_or_path)
+    if isinstance(name_or_path, Path) or text.endswith(".toml") or Path(text).is_file():
+        return scenario_from_toml(Path(text), reg)
+    scenario: Scenario = reg.scenario(text)
+    return scenario
+
+
+def scenario_from_toml(path: str | Path, reg: Registry | None = None) -> Scenario:
+    """Read a scenario file (format: see the module docstring) into an ordinary :class:`Scenario`."""
+    reg = reg or registry()
+    path = Path(path)
+    file = str(path)
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise ScenarioFileError(file, "<file>", file, f"cannot read the file ({exc.strerror or exc})") from None
+    try:
+        doc = tomllib.loads(raw.decode("utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ScenarioFileError(file, "<syntax>", None, f"not valid TOML: {exc}") from None
+    return _Reader(file, doc, reg).scenario()
+
+
+class _Reader:
+    """Validates one parsed file; every error names the file and the dotted key."""
+
+    def __init__(self, file: str, doc: dict[str, Any], reg: Registry) -> None:
+        self.file, self.doc, self.reg = file, doc, reg
+
+    def fail(self, key: str, value: Any, reason: str) -> ScenarioFileError:
+        return ScenarioFileError(self.file, key, value, reason)
+
+    def table(self, parent: Mapping[str, Any], key: str, where: str, allowed: tuple[str, ...] | None) -> dict[str, Any]:
+        value = parent.get(key, {})
+        if not isinstance(value, dict):
+            raise self.fail(where, value, "expected a table")
+        if allowed is not None:
+            for k in value:
+                if k not in allowed:
+                    raise self.fail(f"{where}.{k}", value[k], f"unknown key; expected one of {', '.join(allowed)}")
+        return value
+
+    def string(self, parent: Mapping[str, Any], key: str, where: str, *, required: bool = False) -> str | None:
+        if key not in parent:
+            if required:
+                raise self.fail(where, None, "missing: expected a string")
+            return None
+        value = parent[key]
+        if not isinstance(value, str) or not value.strip():
+            raise self.fail(where, value, "expected a non-empty string")
+        return value
+
+    def number(self, value: Any, where: str) -> float:
+        if isinstance(value, bool) or not isinstance(value, int | float) or not np.isfinite(value):
+            raise self.fail(where, value, "expected a finite number")
+        return float(value)
+
+    def vector(self, value: Any, where: str, n: int) -> np.ndarray:
+        if not isinstance(value, list) or len(value) != n:
+            raise self.fail(where, value, f"expected an array of {n} numbers (the system's state)")
+        return np.array([self.number(v, f"{where}[{i}]") for i, v in enumerate(value)])
+
+    def scenario(self) -> Scenario:
+        doc = self.doc
+        for key in doc:
+            if key not in _TOP:
+                raise self.fail(key, doc[key], f"unknown top-level key; expected tables {', '.join(_TOP)}")
+        head = self.table(doc, "scenario", "scenario", _SCENARIO_KEYS)
+        if "scenario" not in doc:
+            raise self.fail("scenario", None, "missing: expected a [scenario] table with name and template")
+        name = self.string(head, "name", "scenario.name", required=True)
+        tname = self.string(head, "template", "scenario.template", required=True)
+        assert name is not None and tname is not None
+        if tname not in self.reg.names("scenarios"):
+            raise self.fail(
+                "scenario.template",
+                tname,
+                f"not a registered scenario; available: {', '.join(self.reg.names('scenarios'))}",
+            )
+        template: Scenario = self.reg.scenario(tname)
+        system = self.string(head, "system", "scenario.system")
+        if system is not None and system != template.system:
+            raise self.fail("scenario.system", system, f"template {tname!r} builds system {template.system!r}")
+        n = len(self.reg.system(template.system).state_names)
+        seed = head.get("seed", 0)
+        if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+            raise self.fail("scenario.seed", seed, "expected a non-negative integer")
+        x0 = self.vector(head["x0"], "scenario.x0", n) if "x0" in head else None
+
+        defaults: dict[str, ParamValue] = dict(template.defaults)
+        params = self.table(doc, "params", "params", None)
+        for key, value in params.items():
+            if key not in defaults:
+                raise self.fail(
+                    f"params.{key}",
+                    value,
+                    f"not a parameter of template {tname!r}; known: {', '.join(sorted(defaults))}",
+                )
+            if isinstance(value, str) and value.lower() == "none":
+                defaults[key] = None
+            else:
+                defaults[key] = self.number(value, f"params.{key}")
+        for key in ("dt", "horizon"):
+            if defaults[key] is None or float(defaults[key]) <= 0:  # type: ignore[arg-type]
+                raise self.fail(f"params.{key}", defaults[key], "expected a number > 0 (seconds)")
+
+        sweep, sweep_values, x0_list = self.sweep(template, defaults, params, n, seed)
+        if x0_list is not None:
+            defaults["x0_index"] = 0.0
+        method_params = self.method_params()
+        factory = _Factory(template, x0, x0_list, method_params)
+        description = (
+            self.string(head, "description", "scenario.description") or f"{template.description} (from {self.file})"
+        )
+        reference = self.string(head, "reference", "scenario.reference") or template.reference
+        try:
+            scenario = Scenario(
+                name=name,
+                description=description,
+                system=template.system,
+                defaults=defaults,
+                factory=factory,
+                sweep=sweep,
+                sweep_values=sweep_values,
+                reference=reference,
+            )
+            for case in scenario.cases():
+                n_steps(case.dt, case.horizon)
+        except ScenarioFileError:
+            raise
+        except InvalidArgument as exc:
+            key = f"params.{exc.name}" if exc.name in defaults else exc.name
+            raise self.fail(key, exc.value, exc.reason) from None
+        except PtzcbfError as exc:
+            raise self.fail("scenario", name, f"building the cases failed: {exc}") from None
+        return scenario
+
+    def sweep(
+        self,
+        template: Scenario,
+        defaults: dict[str, ParamValue],
+        params: Mapping[str, Any],
+        n: int,
+        seed: int,
+    ) -> tuple[str | None, tuple[float, ...], list[np.ndarray] | None]:
+        if "sweep" not in self.doc:
+            if template.sweep is not None and template.sweep in params:
+                return None, (), None
+            return template.sweep, tuple(template.sweep_values), None
+        sw = self.table(self.doc, "sweep", "sweep", _SWEEP_KEYS)
+        kinds = [k for k in ("param", "x0", "x0_random") if k in sw]
+        if len(kinds) != 1:
+            raise self.fail("sweep", sw, "expected exactly one of: param (with values), x0, x0_random")
+        if kinds[0] == "param":
+            param = self.string(sw, "param", "sweep.param", required=True)
+            if param not in defaults:
+                raise self.fail("sweep.param", param, f"not a parameter; known: {', '.join(sorted(defaults))}")
+            values = sw.get("values")
+            if not isinstance(values, list) or not values:
+                raise self.fail("sweep.values", values, "expected a non-empty array of numbers")
+            return param, tuple(self.number(v, f"sweep.values[{i}]") for i, v in enumerate(values)), None
+        if "values" in sw:
+            raise self.fail("sweep.values", sw["values"], "only with sweep.param")
+        if kinds[0] == "x0":
+            states = sw["x0"]
+            if not isinstance(states, list) or not states:
+                raise self.fail("sweep.x0", states, "expected a non-empty array of initial states")
+            x0s = [self.vector(s, f"sweep.x0[{i}]", n) for i, s in enumerate(states)]
+        else:
+            rnd = self.table(sw, "x0_random", "sweep.x0_random", ("count", "low", "high"))
+            count = rnd.get("count")
+            if isinstance(count, bool) or not isinstance(count, int) or count < 1:
+                raise self.fail("sweep.x0_random.count", count, "expected a positive integer")
+            for key in ("low", "high"):
+                if key not in rnd:
+                    raise self.fail(f"sweep.x0_random.{key}", None, f"missing: expected an array of {n} numbers")
+            low = self.vector(rnd["low"], "sweep.x0_random.low", n)
+            high = self.vector(rnd["high"], "sweep.x0_random.high", n)
+            if np.any(low > high):
+                raise self.fail("sweep.x0_random.high", rnd["high"], "expected high >= low elementwise")
+            rng = np.random.default_rng(seed)
+            x0s = list(rng.uniform(low, high, size=(count, n)))
+        return "x0_index", tuple(float(i) for i in range(len(x0s))), x0s
+
+    def method_params(self) -> dict[str, dict[str, Any]]:
+        table = self.table(self.doc, "method_params", "method_params", None)
+        methods = {name: self.reg.method(name) for name in self.reg.names("methods")}
+        known_any = set().union(*(set(getattr(c, "defaults", {})) for c in methods.values()))
+        out: dict[str, dict[str, Any]] = {}
+        for meth, values in table.items():
+            where = f"method_params.{meth}"
+            if not isinstance(values, dict):
+                raise self.fail(where, values, "expected a table of method parameters")
+            if meth != "*" and meth not in methods:
+                raise self.fail(where, meth, f"not a registered method; available: {', '.join(sorted(methods))}, *")
+            known = known_any if meth == "*" else set(getattr(methods[meth], "defaults", {}))
+            for key in values:
+                if key not in known:
+                    raise self.fail(
+                        f"{where}.{key}", values[key], f"not a parameter of {meth!r}; known: {', '.join(sorted(known))}"
+                    )
+            out[meth] = dict(values)
+        return out
+
+
+class _Factory:
+    """The template's factory, then the file's x0 and method parameters."""
+
+    def __init__(
+        self,
+        template: Scenario,
+        x0: np.ndarray | None,
+        x0_list: list[np.ndarray] | None,
+        method_params: dict[str, dict[str, Any]],
+    ) -> None:
+        self.template, self.x0, self.x0_list, self.method_params = template, x0, x0_list, method_params
+
+    def __call__(self, params: dict[str, ParamValue]) -> dict[str, Any]:
+        inner = {k: v for k, v in params.items() if k != "x0_index"}
+        parts = dict(self.template.factory(inner))
+        if self.x0_list is not None:
+            i = int(params["x0_index"] or 0)
+            if not 0 <= i < len(self.x0_list) or i != params["x0_index"]:
+                raise InvalidArgument(
+                    "x0_index", params["x0_index"], f"expected an integer in 0..{len(self.x0_list) - 1}"
+                )
+            parts["x0"] = self.x0_list[i].copy()
+        elif self.x0 is not None:
+            parts["x0"] = self.x0.copy()
+        merged = {k: dict(v) for k, v in parts.get("method_params", {}).items()}
+        for meth, values in self.method_params.items():
+            merged[meth] = {**merged.get(meth, {}), **values}
+        parts["method_params"] = merged
+        return parts

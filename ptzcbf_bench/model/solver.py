@@ -1,0 +1,231 @@
+"""The contract every QP solver backend fulfils.
+
+A backend knows QPs only (no system, method or simulator). It keeps a persistent
+session: the first :meth:`SolverBackend.solve` sets the solver up, later calls with
+the same structure (variable and row names, shapes) update the data and solve,
+warm-started where the solver supports it. Every answer goes through
+:func:`ptzcbf_bench.model.solution.finalize`, the independent check.
+"""
+
+from __future__ import annotations
+
+import importlib
+import importlib.metadata
+import time
+from abc import ABC, abstractmethod
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import numpy as np
+
+from ptzcbf_bench.model._validation import FloatArray
+from ptzcbf_bench.model.errors import InvalidArgument, SolverUnavailable
+from ptzcbf_bench.model.qp import QP, Tolerance
+from ptzcbf_bench.model.solution import Solution, Status, finalize
+
+__all__ = ["BIG", "Availability", "RawResult", "SolverBackend"]
+
+BIG = 1e20
+"""Finite stand-in for ``+inf`` for solvers that need finite bounds."""
+
+
+@dataclass(frozen=True)
+class Availability:
+    """Whether a backend can run here, its package version, and why not."""
+
+    name: str
+    available: bool
+    version: str
+    reason: str
+
+
+@dataclass
+class RawResult:
+    """What a backend's ``_solve`` hands to the common check."""
+
+    z: FloatArray | None
+    y: FloatArray | None
+    claimed: Status
+    raw_status: str
+    iterations: int = -1
+
+
+class SolverBackend(ABC):
+    """Base class of the QP solver backends (one file each under ``solvers/``).
+
+    Parameters
+    ----------
+    settings : mapping, optional
+        Passed through to the solver (names as the solver spells them). Unknown
+        keys raise :class:`~ptzcbf_bench.model.errors.InvalidArgument`.
+    profile : {"default", "matched"}, default "default"
+        ``"default"``: the solver's shipped defaults. ``"matched"``: comparable
+        accuracy across solvers (``eps_abs = 1e-6``, ``eps_rel = 0`` or the
+        solver's equivalent). ``settings`` override the profile.
+    warm_start : bool, default True
+        Warm-start from the previous solution where the solver supports it.
+    tolerance : Tolerance, optional
+        Tolerance of the independent check.
+    """
+
+    name: ClassVar[str]
+    """Registry name (``"osqp"``)."""
+    module: ClassVar[str]
+    """Import name of the solver package (``"osqp"``)."""
+    distribution: ClassVar[str]
+    """Distribution to ``pip install`` (``"osqp"``)."""
+    exact: ClassVar[bool] = False
+    """An active-set solver whose answers are exact up to rounding."""
+    profiles: ClassVar[Mapping[str, Mapping[str, Any]]] = {"default": {}, "matched": {}}
+    known_settings: ClassVar[frozenset[str] | None] = None
+    """Setting names the backend accepts (``None``: the solver validates them)."""
+
+    def __init__(
+        self,
+        settings: Mapping[str, Any] | None = None,
+        *,
+        profile: str = "default",
+        warm_start: bool = True,
+        tolerance: Tolerance | None = None,
+    ) -> None:
+        avail = self.availability()
+        if not avail.available:
+            raise SolverUnavailable(
+                f"solver {self.name!r} is not available: {avail.reason}; pip install {self.distribution}"
+            )
+        if profile not in self.profiles:
+            raise InvalidArgument("profile", profile, f"expected one of {sorted(self.profiles)}")
+        merged = dict(self.profiles[profile])
+        merged.update(settings or {})
+        known = self.setting_names()
+        if known is not None:
+            unknown = sorted(set(merged) - known)
+            if unknown:
+                raise InvalidArgument(
+                    "settings",
+                    dict(settings or {}),
+                    f"unknown setting(s) {unknown} for solver {self.name!r}; known: {sorted(known)}",
+                )
+        self.settings: dict[str, Any] = merged
+        self.profile = profile
+        self.warm_start = bool(warm_start)
+        self.tolerance = tolerance or Tolerance()
+        self.version = avail.version
+        self._key: tuple[Any, ...] | None = None
+        self._last_z: FloatArray | None = None
+        self._last_y: FloatArray | None = None
+        self.n_setups = 0
+        self._post_init()
+
+    @classmethod
+    def setting_names(cls) -> frozenset[str] | None:
+        """Names of the settings the solver accepts (``None``: the backend checks them itself)."""
+        return cls.known_settings
+
+    def _post_init(self) -> None:
+        """Hook: the backend's own state and setting checks, after the common ones."""
+
+    # -- availability --------------------------------------------------------------
+    @classmethod
+    def availability(cls) -> Availability:
+        """Try to import the solver package; never raises."""
+        try:
+            importlib.import_module(cls.module)
+        except Exception as exc:  # an install can be broken in many ways; report, don't crash
+            return Availability(cls.name, False, "", f"import {cls.module} failed: {exc}")
+        try:
+            version = importlib.metadata.version(cls.distribution)
+        except importlib.metadata.PackageNotFoundError:
+            version = "unknown"
+        return Availability(cls.name, True, version, "")
+
+    # -- the per-step entry point --------------------------------------------------
+    def solve(self, qp: QP) -> Solution:
+        """Solve ``qp`` (set up on the first call or when the structure changes)."""
+        raw, build_ns, solve_ns = self.solve_raw(qp)
+        return self._finish(qp, raw, build_ns, solve_ns)
+
+    def solve_raw(self, qp: QP) -> tuple[RawResult, int, int]:
+        """Update (or set up) and solve ``qp`` *without* the independent check.
+
+        For engines that run the check themselves (the compiled closed loop);
+        :meth:`solve` is ``solve_raw`` followed by the check. Whoever calls this must
+        check the answer and call :meth:`accept` with every answer that passes.
+
+        Returns
+        -------
+        raw : RawResult
+            The solver's answer and status, unchecked.
+        build_ns, solve_ns : int
+            Setup/update time and solve time, nanoseconds (``perf_counter_ns``).
+        """
+        key = (qp.var_names, qp.row_names)
+        t0 = time.perf_counter_ns()
+        try:
+            if key != self._key:
+                self._setup(qp)
+                self._key = key
+                self.n_setups += 1
+            else:
+                self._update(qp)
+        except Exception as exc:  # the solver rejected the data: report it as an error status
+            self._key = None
+            t1 = time.perf_counter_ns()
+            return RawResult(None, None, Status.ERROR, f"setup failed: {exc}"), t1 - t0, 0
+        t1 = time.perf_counter_ns()
+        try:
+            raw = self._solve(qp)
+        except Exception as exc:
+            raw = RawResult(None, None, Status.ERROR, f"solve raised: {exc}")
+        return raw, t1 - t0, time.perf_counter_ns() - t1
+
+    def accept(self, z: FloatArray, y: FloatArray | None) -> None:
+        """Record a checked answer (the warm start of backends that seed from it)."""
+        self._last_z, self._last_y = z, y
+
+    def _finish(self, qp: QP, raw: RawResult, build_ns: int, solve_ns: int) -> Solution:
+        z = raw.z
+        if z is not None and (type(z) is not np.ndarray or z.dtype != np.float64 or z.ndim != 1):
+            z = np.asarray(z, dtype=np.float64).reshape(-1)
+        y = raw.y
+        if y is not None and (type(y) is not np.ndarray or y.dtype != np.float64 or y.ndim != 1):
+            y = np.asarray(y, dtype=np.float64).reshape(-1)
+        sol = finalize(
+            qp,
+            z,
+            y,
+            raw.claimed,
+            raw.raw_status,
+            iterations=raw.iterations,
+            build_time_s=build_ns * 1e-9,
+            solve_time_s=solve_ns * 1e-9,
+            solver=self.name,
+            solver_version=self.version,
+            tol=self.tolerance,
+        )
+        if sol.found:
+            self.accept(sol.z, sol.y)
+        return sol
+
+    def reset(self) -> None:
+        """Forget the session (the next solve sets up from scratch)."""
+        self._key = None
+        self._last_z = None
+        self._last_y = None
+
+    # -- what a backend implements -------------------------------------------------
+    @abstractmethod
+    def _setup(self, qp: QP) -> None:
+        """Create the solver session for ``qp``'s structure and load its data."""
+
+    def _update(self, qp: QP) -> None:
+        """Load new data into the existing session (default: set up again)."""
+        self._setup(qp)
+
+    @abstractmethod
+    def _solve(self, qp: QP) -> RawResult:
+        """Solve the loaded problem; map the status; return primal and duals."""
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(profile={self.profile!r}, settings={self.settings!r})"

@@ -1,0 +1,362 @@
+"""The ptzcbf_bench pytest plugin (entry point ``pytest11``), loaded in every pytest run.
+
+What it gives a test suite:
+
+- **Hypothesis profiles** ``ci`` (derandomized, 40 examples, no deadline), ``dev``
+  (80, the local default) and ``thorough`` (1000), loaded from
+  ``HYPOTHESIS_PROFILE``, else ``ci`` when ``CI`` is set, else ``dev``
+  (Hypothesis' own ``--hypothesis-profile`` wins).
+- :func:`parametrize_with_checks` — scikit-learn's idea for barrier-QP methods:
+  run every property check on your own method (a ``Method`` subclass) or your
+  own system (through a ``Scenario``) from your test file::
+
+      from ptzcbf_bench.verify.pytest_plugin import parametrize_with_checks
+
+      @parametrize_with_checks([MyCBF], ["acc_seed_4_2"], expected_failed_checks={
+          "forward_invariance": "input bound too small for this scenario"})
+      def test_my_cbf(ptzcbf_check):
+          ptzcbf_check()          # the Verdict; raises PropertyFailed on "fails"
+
+- the marker ``@pytest.mark.ptzcbf_property("forward_invariance", ...)`` and the
+  option ``--ptzcbf-property KEY`` (repeatable) select which checks run;
+- ``--ptzcbf-verdicts PATH`` writes every verdict the session produced as a
+  ``verdicts.json`` (see :mod:`ptzcbf_bench.verify.verdict`);
+- fixtures ``ptzcbf_registry`` and ``ptzcbf_contexts`` (the session's shared
+  :class:`~ptzcbf_bench.verify.core.CheckContext` cache: one run serves every check).
+
+Imports of numpy/hypothesis/the checks happen inside the hooks and helpers, so
+loading the plugin costs (almost) nothing beyond importing the package.
+Disable it with ``-p no:ptzcbf_bench``.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import pytest
+
+if TYPE_CHECKING:
+    from ptzcbf_bench.model.registry import Registry
+    from ptzcbf_bench.verify.core import CheckContext
+    from ptzcbf_bench.verify.verdict import Verdict
+
+__all__ = [
+    "MARKER",
+    "PropertyCase",
+    "PropertyError",
+    "PropertyFailed",
+    "assert_reproducible",
+    "assert_well_formed",
+    "parametrize_with_checks",
+    "property_cases",
+]
+
+MARKER = "ptzcbf_property"
+_CONTEXTS: dict[tuple[Any, ...], CheckContext] = {}
+_RECORDED: list[Verdict] = []
+
+
+class PropertyFailed(AssertionError):
+    """A property check found a counterexample to its claim (the message shows it)."""
+
+
+class PropertyError(AssertionError):
+    """A property check raised (an ``error`` verdict)."""
+
+
+# -- hooks ------------------------------------------------------------------------------
+def pytest_addoption(parser: pytest.Parser) -> None:
+    group = parser.getgroup("ptzcbf_bench", "ptzcbf_bench property checks")
+    group.addoption(
+        "--ptzcbf-property",
+        action="append",
+        default=[],
+        metavar="KEY",
+        help="run only these property checks (repeatable), e.g. --ptzcbf-property forward_invariance",
+    )
+    group.addoption(
+        "--ptzcbf-verdicts",
+        default=None,
+        metavar="PATH",
+        help="write every verdict the session produced to PATH (verdicts.json format)",
+    )
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_configure(config: pytest.Config) -> None:
+    config.addinivalue_line(
+        "markers", f"{MARKER}(*keys): run only these ptzcbf_bench property checks in the marked tests"
+    )
+    from hypothesis import settings
+
+    from ptzcbf_bench.verify.strategies import register_profiles
+
+    register_profiles()
+    if getattr(config.option, "hypothesis_profile", None):
+        return  # hypothesis' own --hypothesis-profile wins
+    name = os.environ.get("HYPOTHESIS_PROFILE") or ("ci" if os.environ.get("CI") else "dev")
+    settings.load_profile(name)
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    wanted_cli = set(config.getoption("ptzcbf_property") or [])
+    keep: list[pytest.Item] = []
+    drop: list[pytest.Item] = []
+    for item in items:
+        case = _case_of(item)
+        if case is None:
+            keep.append(item)
+            continue
+        wanted = set(wanted_cli)
+        for mark in item.iter_markers(MARKER):
+            wanted |= set(mark.args)
+        (drop if wanted and case.key not in wanted else keep).append(item)
+    if drop:
+        config.hook.pytest_deselected(items=drop)
+        items[:] = keep
+
+
+def pytest_sessionfinish(session: pytest.Session, exitstatus: int) -> None:
+    path = session.config.getoption("ptzcbf_verdicts", None)
+    if path and _RECORDED:
+        from hypothesis import settings
+
+        from ptzcbf_bench.verify.core import verdict_meta
+        from ptzcbf_bench.verify.verdict import write_verdicts
+
+        profile = str(getattr(settings, "_current_profile", None) or "default")
+        meta = verdict_meta(
+            profile=profile,
+            settings=settings.default,
+            command="pytest " + " ".join(session.config.invocation_params.args),
+        )
+        write_verdicts(path, _RECORDED, meta)
+    _CONTEXTS.clear()
+
+
+def pytest_terminal_summary(terminalreporter: Any, exitstatus: int, config: pytest.Config) -> None:
+    if not _RECORDED:
+        return
+    counts: dict[str, int] = {}
+    for v in _RECORDED:
+        counts[v.verdict] = counts.get(v.verdict, 0) + 1
+    terminalreporter.section("ptzcbf_bench verdicts")
+    terminalreporter.write_line(", ".join(f"{n} {k}" for k, n in sorted(counts.items())))
+    for v in _RECORDED:
+        if v.verdict in ("fails", "error"):
+            terminalreporter.write_line(f"  {v.summary()[:300]}")
+    path = config.getoption("ptzcbf_verdicts", None)
+    if path:
+        terminalreporter.write_line(f"wrote {path}")
+
+
+# -- fixtures ---------------------------------------------------------------------------
+@pytest.fixture(scope="session")
+def ptzcbf_registry() -> Registry:
+    """The process-wide plugin registry."""
+    from ptzcbf_bench.model.registry import registry
+
+    return registry()
+
+
+@pytest.fixture(scope="session")
+def ptzcbf_contexts() -> dict[tuple[Any, ...], CheckContext]:
+    """The session's CheckContext cache (shared runs between checks)."""
+    return _CONTEXTS
+
+
+# -- cases ------------------------------------------------------------------------------
+def _name(obj: Any) -> str:
+    return obj if isinstance(obj, str) else str(getattr(obj, "name", obj))
+
+
+@dataclass(frozen=True)
+class PropertyCase:
+    """One property check for one method on one scenario: call it in a test.
+
+    ``case()`` runs the check (sharing runs with the session's other cases),
+    records the verdict, checks it is well formed and raises
+    :class:`PropertyFailed` on ``fails`` and :class:`PropertyError` on ``error``.
+    ``case.verdict()`` only runs and records.
+    """
+
+    method: Any
+    scenario: Any
+    key: str
+    solver: str = "quadprog"
+    reg: Any = None
+
+    @property
+    def id(self) -> str:
+        return f"{_name(self.method)}-{_name(self.scenario)}-{self.key}"
+
+    def context(self, settings: Any = None, seed: int | None = None) -> CheckContext:
+        from hypothesis import settings as hyp_settings
+
+        from ptzcbf_bench.verify.core import CheckContext
+
+        s = settings if settings is not None else hyp_settings.default
+        ck = (
+            id(self.method) if not isinstance(self.method, str) else self.method,
+            id(self.scenario) if not isinstance(self.scenario, str) else self.scenario,
+            self.solver,
+            id(self.reg),
+            repr(s),
+            seed,
+        )
+        if ck not in _CONTEXTS:
+            profile = getattr(hyp_settings, "_current_profile", None)
+            _CONTEXTS[ck] = CheckContext(
+                self.method, self.scenario, solver=self.solver, settings=s, seed=seed, reg=self.reg
+            )
+            if settings is None and profile:
+                _CONTEXTS[ck].profile = str(profile)
+        return _CONTEXTS[ck]
+
+    def verdict(self, *, settings: Any = None, seed: int | None = None, record: bool = True) -> Verdict:
+        from ptzcbf_bench.model.registry import registry
+
+        check = (self.reg or registry()).get("properties", self.key)
+        v = check(self.method, self.scenario, context=self.context(settings, seed))
+        if record:
+            _RECORDED.append(v)
+        return v
+
+    def __call__(self, **kwargs: Any) -> Verdict:
+        v = self.verdict(**kwargs)
+        assert_well_formed(v)
+        if v.verdict == "error":
+            raise PropertyError(v.summary() + "\n" + str(v.statistics.get("traceback", "")))
+        if v.verdict == "fails":
+            raise PropertyFailed(f"{v.summary()}\nreproduce: {v.reproduce}")
+        return v
+
+
+def _case_of(item: pytest.Item) -> PropertyCase | None:
+    callspec = getattr(item, "callspec", None)
+    if callspec is None:
+        return None
+    for value in callspec.params.values():
+        if isinstance(value, PropertyCase):
+            return value
+    return None
+
+
+def property_cases(
+    methods: Sequence[Any] | None = None,
+    scenarios: Sequence[Any] | None = None,
+    properties: Sequence[str] | None = None,
+    *,
+    solver: str = "quadprog",
+    reg: Registry | None = None,
+) -> list[PropertyCase]:
+    """Every method x scenario x property (``None``: every registered one)."""
+    from ptzcbf_bench.model.registry import registry
+
+    r = reg or registry()
+    ms = list(methods) if methods is not None else r.names("methods")
+    ss = list(scenarios) if scenarios is not None else r.names("scenarios")
+    ps = list(properties) if properties is not None else r.names("properties")
+    for p in ps:
+        r.get("properties", p)
+    return [PropertyCase(m, s, p, solver=solver, reg=reg) for m in ms for s in ss for p in ps]
+
+
+ExpectedFailures = Mapping[str, str] | Callable[[PropertyCase], Mapping[str, str]] | None
+
+
+def parametrize_with_checks(
+    methods: Sequence[Any],
+    scenarios: Sequence[Any] | None = None,
+    properties: Sequence[str] | None = None,
+    *,
+    solver: str = "quadprog",
+    expected_failed_checks: ExpectedFailures = None,
+    reg: Registry | None = None,
+) -> pytest.MarkDecorator:
+    """Parametrize a test with every property check of ``methods`` on ``scenarios``.
+
+    Parameters
+    ----------
+    methods : sequence of str or Method subclass
+        Registry names or your own classes (they need not be registered).
+    scenarios : sequence of str or Scenario, optional
+        Default: every registered scenario (checks that do not apply pass as
+        ``not_applicable``). A ``Scenario`` object brings your own system.
+    properties : sequence of str, optional
+        Property keys; default every registered property.
+    solver : str
+    expected_failed_checks : mapping or callable, optional
+        ``{property: reason}`` (or ``case -> {property: reason}``): these cases are
+        marked ``xfail(strict=True)`` — a known failing claim, reported with its reason.
+
+    The test receives ``ptzcbf_check`` (a :class:`PropertyCase`); calling it runs
+    the check and raises :class:`PropertyFailed` when the claim fails.
+    """
+    params = []
+    for case in property_cases(methods, scenarios, properties, solver=solver, reg=reg):
+        exp = expected_failed_checks(case) if callable(expected_failed_checks) else (expected_failed_checks or {})
+        marks = []
+        if case.key in exp:
+            marks.append(pytest.mark.xfail(reason=exp[case.key], strict=True, raises=PropertyFailed))
+        params.append(pytest.param(case, id=case.id, marks=marks))
+    return pytest.mark.parametrize("ptzcbf_check", params)
+
+
+# -- assertions on verdicts ----------------------------------------------------------------
+def assert_well_formed(v: Verdict) -> None:
+    """The check machinery worked: a known verdict, evidence where it must be, JSON round trip."""
+    import math
+
+    from ptzcbf_bench.verify.verdict import VERDICTS, Verdict
+
+    assert v.verdict in VERDICTS, v.verdict
+    assert v.method and v.scenario and v.property
+    if v.verdict == "fails":
+        ce = v.counterexample
+        assert ce is not None, f"{v.summary()}: no counterexample"
+        assert ce.quantity and math.isfinite(ce.threshold), ce
+        assert ce.value >= ce.threshold or math.isinf(ce.value), f"counterexample does not exceed its threshold: {ce}"
+        assert ce.state is not None or ce.parameters, f"counterexample has no place: {ce}"
+        assert v.cause, f"{v.summary()}: no cause"
+        assert v.seed is not None and v.reproduce, "no reproduction info"
+    else:
+        assert v.counterexample is None
+    if v.verdict in ("not_applicable", "error"):
+        assert v.message, f"{v.summary()}: no message"
+    back = Verdict.from_json(v.to_json())
+    assert back.to_dict() == v.to_dict(), "JSON round trip changed the verdict"
+
+
+def assert_reproducible(case: PropertyCase, v: Verdict, *, fresh: bool = False) -> None:
+    """Running the check again with the verdict's seed gives the same verdict and counterexample.
+
+    ``fresh``: from a new context (no cached runs), as ``ptzcbf-bench verify --seed`` would.
+    """
+    if fresh:
+        from ptzcbf_bench.model.registry import registry
+        from ptzcbf_bench.verify.core import CheckContext
+
+        ctx = case.context()
+        new = CheckContext(
+            case.method, case.scenario, solver=case.solver, settings=ctx.settings, seed=v.seed, reg=case.reg
+        )
+        again = (case.reg or registry()).get("properties", case.key)(case.method, case.scenario, context=new)
+    else:
+        again = case.verdict(record=False)
+    assert again.seed == v.seed
+    assert again.verdict == v.verdict, f"{v.verdict} then {again.verdict}"
+    if v.counterexample is not None:
+        from ptzcbf_bench.verify.verdict import to_jsonable
+
+        a = to_jsonable(v.counterexample.to_dict())  # NaN as "NaN": equal to itself
+        b = to_jsonable(again.counterexample.to_dict()) if again.counterexample is not None else None
+        assert a == b, f"counterexample changed:\n{a}\n{b}"
+
+
+def recorded() -> Iterable[Verdict]:
+    """Verdicts recorded so far in this session."""
+    return tuple(_RECORDED)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
@@ -13,7 +14,7 @@ from ptzcbf_bench.model.errors import InvalidArgument
 if TYPE_CHECKING:
     import pandas as pd
 
-__all__ = ["Trajectory"]
+__all__ = ["RESIDUAL_RECORDS", "STEP_RECORD", "RecordField", "Trajectory", "failure_message", "step_records"]
 
 
 @dataclass
@@ -84,3 +85,97 @@ _TAIL = (
     "gap_rel",
     "dual_sign",
 )
+
+
+# -- the step record ----------------------------------------------------------------------
+@dataclass(frozen=True)
+class RecordField:
+    """One per-step record column: its name, numpy dtype kind and meaning (with units)."""
+
+    name: str
+    dtype: str
+    meaning: str
+
+
+STEP_RECORD: tuple[RecordField, ...] = (
+    RecordField("<slack>", "float64", "each slack variable of the method's QP, by its name (z[m:])"),
+    RecordField("h_g", "float64", "goal function h_g(x_k) (<= 0: in the goal set)"),
+    RecordField("h_s", "float64", "safe function h_s(x_k) (<= 0: in the safe set)"),
+    RecordField("status", "str", "the common Status after the independent check (Status.value)"),
+    RecordField("claimed", "str", "the solver's own claim (Status.value)"),
+    RecordField("fallback", "bool", "True when the applied input did not come from the primary solver"),
+    RecordField("fallback_kind", "str", "what replaced it: '', 'hold', 'backup' or 'solver:<name>'"),
+    RecordField("solve_time_s", "float64", "the backend's solve time, seconds"),
+    RecordField("build_time_s", "float64", "the backend's setup/update time, seconds"),
+    RecordField("iterations", "int64", "the solver's iteration count (object array when unknown)"),
+)
+"""The step-record schema every engine fills (through :func:`step_records`), in column order."""
+
+RESIDUAL_RECORDS = ("primal_rel", "dual_rel", "gap_rel", "dual_sign")
+"""Optional records of ``QPController(record_residuals=True)``: the check's scaled residuals."""
+
+
+def step_records(
+    slack_names: Sequence[str],
+    slacks: Any,
+    h_g: Any,
+    h_s: Any,
+    status: Any,
+    claimed: Any,
+    fallback: Any,
+    fallback_kind: Any,
+    solve_time_s: Any,
+    build_time_s: Any,
+    iterations: Any,
+    residuals: Any = None,
+) -> dict[str, np.ndarray]:
+    """The per-step records of one run in the :data:`STEP_RECORD` schema.
+
+    Every engine (the generic loop, the fast engine, the batch engine) builds its
+    :attr:`Trajectory.records` here, so the columns, their order and dtypes are one thing.
+
+    Parameters
+    ----------
+    slack_names : sequence of str, length ns
+    slacks : array_like, shape (rows, ns)
+        The slack variables per step.
+    h_g, h_s : array_like, shape (rows,)
+    status, claimed : array_like of str, shape (rows,)
+        :class:`~ptzcbf_bench.model.solution.Status` values.
+    fallback : array_like of bool, shape (rows,)
+    fallback_kind : array_like of str, shape (rows,)
+    solve_time_s, build_time_s : array_like of float, shape (rows,)
+        Seconds.
+    iterations : array_like, shape (rows,)
+        Integers, or ``None`` where the solver reports none (then an object array).
+    residuals : array_like, shape (rows, 4), optional
+        :data:`RESIDUAL_RECORDS` per step.
+
+    Returns
+    -------
+    dict of str to ndarray, each shape (rows,)
+    """
+    slacks = np.asarray(slacks, dtype=np.float64)
+    recs: dict[str, np.ndarray] = {name: slacks[:, i].copy() for i, name in enumerate(slack_names)}
+    recs["h_g"] = np.array(h_g, dtype=np.float64)
+    recs["h_s"] = np.array(h_s, dtype=np.float64)
+    recs["status"] = np.array(status)
+    recs["claimed"] = np.array(claimed)
+    recs["fallback"] = np.array(fallback, dtype=bool)
+    recs["fallback_kind"] = np.array(fallback_kind)
+    recs["solve_time_s"] = np.array(solve_time_s)
+    recs["build_time_s"] = np.array(build_time_s)
+    recs["iterations"] = np.array(iterations)
+    if residuals is not None:
+        res = np.asarray(residuals, dtype=np.float64).reshape(-1, len(RESIDUAL_RECORDS))
+        for j, name in enumerate(RESIDUAL_RECORDS):
+            recs[name] = res[:, j].copy()
+    return recs
+
+
+def failure_message(solver: str, status: Any, claimed: Any, raw_status: Any, k: int, t: float, x: Any) -> str:
+    """The one message of :class:`~ptzcbf_bench.model.errors.SolverFailure` (``on_failure="raise"``)."""
+    return (
+        f"{solver} returned {status} (claimed {claimed}, raw {raw_status!r}) "
+        f"at step {k}, t={t:.6g}, x={np.asarray(x).tolist()}"
+    )

@@ -6,6 +6,12 @@ ACC's ``f``, ``g`` and ``acc_spec``'s ``h_g``, ``h_s`` (:func:`acc_lie`), in the
 ``Method.build`` / ``build_batch`` and ``rk4_step`` bit for bit before every run and
 use the Python path on any difference, so a kernel here can only make a run faster.
 Private to the built-in methods.
+
+The ``*_advance_build`` functions are deliberate copies that differ only in the build they
+call: numba caches each compiled function on disk only when it calls module-level
+functions, not a build passed in or closed over. ``kernel_mismatch`` (run before every
+run, and in ``tests/test_compiled.py`` on every scenario x method pair) holds each equal to
+``advance`` followed by ``build``.
 """
 
 from __future__ import annotations

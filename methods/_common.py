@@ -15,7 +15,7 @@ import numpy as np
 from ptzcbf_bench.model._validation import FloatArray, as_float_array
 from ptzcbf_bench.model.errors import InvalidArgument, ShapeError
 from ptzcbf_bench.model.method import Method
-from ptzcbf_bench.model.spec import SetFunction, Spec
+from ptzcbf_bench.model.spec import SetFunction, Spec, lie_derivatives
 from ptzcbf_bench.model.system import ControlAffineSystem
 
 __all__ = [
@@ -170,3 +170,28 @@ class SlackedCLFCBF(Method):
 
     def cost_matrix(self) -> FloatArray:
         return self._H
+
+    def alpha_fn(self, h: FloatArray) -> FloatArray:
+        """The CBF row's class-K function ``alpha(h_s)``, shape of ``h``; each method defines it."""
+        raise NotImplementedError
+
+    def _build(self, x: FloatArray, t: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """The CLF row ``L_g V u - delta <= -L_f V - c V`` and the CBF row ``L_g h u <= -L_f h - alpha(h)``.
+
+        The one build of ``clf_cbf`` and ``ft_cbf``: they differ only in :meth:`alpha_fn`.
+        """
+        p = self.params
+        m = self.system.m
+        lead = x.shape[:-1]
+        V, lf_v, lg_v = lie_derivatives(self.system, self.spec.goal, x)
+        h, lf_h, lg_h = lie_derivatives(self.system, self.spec.safe, x)
+        A = np.broadcast_to(self._A0, (*lead, *self._A0.shape)).copy()
+        b = np.broadcast_to(self._b0, (*lead, *self._b0.shape)).copy()
+        rv, rh = self._row_clf, self._row_cbf
+        A[..., rv, :m] = lg_v
+        b[..., rv] = -lf_v - p["c"] * V
+        A[..., rh, :m] = lg_h
+        b[..., rh] = -lf_h - self.alpha_fn(h)
+        q = np.zeros((*lead, m + 1))
+        q[..., :m] = -self._w_u * np.asarray(self._u_ref(x))
+        return q, A, b

@@ -4,12 +4,10 @@ from __future__ import annotations
 
 from typing import Any, ClassVar
 
-import numpy as np
-
 from ptzcbf_bench.methods._common import SlackedCLFCBF, relative_degree_one_reason
 from ptzcbf_bench.model._validation import FloatArray, positive_float
 from ptzcbf_bench.model.errors import InvalidArgument
-from ptzcbf_bench.model.spec import Spec, lie_derivatives
+from ptzcbf_bench.model.spec import Spec
 from ptzcbf_bench.model.system import ControlAffineSystem
 
 __all__ = ["ALPHAS", "CLFCBF"]
@@ -82,20 +80,3 @@ class CLFCBF(SlackedCLFCBF):
 
         kind = 0 if self.params["alpha"] == "linear" else 1
         return slacked_kernels(self, CLFCBF, system, disturbance, kind, 0.0)
-
-    def _build(self, x: FloatArray, t: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
-        p = self.params
-        m = self.system.m
-        lead = x.shape[:-1]
-        V, lf_v, lg_v = lie_derivatives(self.system, self.spec.goal, x)
-        h, lf_h, lg_h = lie_derivatives(self.system, self.spec.safe, x)
-        A = np.broadcast_to(self._A0, (*lead, *self._A0.shape)).copy()
-        b = np.broadcast_to(self._b0, (*lead, *self._b0.shape)).copy()
-        rv, rh = self._row_clf, self._row_cbf
-        A[..., rv, :m] = lg_v
-        b[..., rv] = -lf_v - p["c"] * V
-        A[..., rh, :m] = lg_h
-        b[..., rh] = -lf_h - self.alpha_fn(h)
-        q = np.zeros((*lead, m + 1))
-        q[..., :m] = -self._w_u * np.asarray(self._u_ref(x))
-        return q, A, b

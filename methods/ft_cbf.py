@@ -9,7 +9,7 @@ import numpy as np
 from ptzcbf_bench.methods._common import SlackedCLFCBF, relative_degree_one_reason
 from ptzcbf_bench.model._validation import FloatArray, finite_float, positive_float
 from ptzcbf_bench.model.errors import InvalidArgument
-from ptzcbf_bench.model.spec import Spec, lie_derivatives
+from ptzcbf_bench.model.spec import Spec
 from ptzcbf_bench.model.system import ControlAffineSystem
 
 __all__ = ["FTCBF"]
@@ -82,19 +82,7 @@ class FTCBF(SlackedCLFCBF):
 
         return slacked_kernels(self, FTCBF, system, disturbance, 2, float(self.params["rho"]))
 
-    def _build(self, x: FloatArray, t: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+    def alpha_fn(self, h: FloatArray) -> FloatArray:
+        """``alpha(h_s) = gamma sign(h_s) |h_s|^rho`` (finite-time class-K)."""
         p = self.params
-        m = self.system.m
-        lead = x.shape[:-1]
-        V, lf_v, lg_v = lie_derivatives(self.system, self.spec.goal, x)
-        h, lf_h, lg_h = lie_derivatives(self.system, self.spec.safe, x)
-        A = np.broadcast_to(self._A0, (*lead, *self._A0.shape)).copy()
-        b = np.broadcast_to(self._b0, (*lead, *self._b0.shape)).copy()
-        rv, rh = self._row_clf, self._row_cbf
-        A[..., rv, :m] = lg_v
-        b[..., rv] = -lf_v - p["c"] * V
-        A[..., rh, :m] = lg_h
-        b[..., rh] = -lf_h - p["gamma"] * signed_power(h, p["rho"])
-        q = np.zeros((*lead, m + 1))
-        q[..., :m] = -self._w_u * np.asarray(self._u_ref(x))
-        return q, A, b
+        return p["gamma"] * signed_power(h, p["rho"])

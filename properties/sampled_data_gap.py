@@ -17,6 +17,7 @@ import math
 import numpy as np
 
 from ptzcbf_bench.engine.simulate import n_steps
+from ptzcbf_bench.model.errors import InvalidArgument
 from ptzcbf_bench.verify.core import CheckContext, Evaluation, Outcome, check_runs, property_check
 
 __all__ = ["richardson", "sampled_data_gap"]
@@ -40,7 +41,7 @@ def _eval(ctx: CheckContext, overrides: dict[str, float], atol: float, rtol: flo
         dt = base.dt / f
         try:
             n_steps(dt, base.horizon)
-        except Exception:
+        except InvalidArgument:  # dt/f does not divide the horizon: this example says nothing
             return None
         maxes.append(float(np.max(ctx.run(overrides, dt=dt).h_s)))
     limit, order = richardson(*maxes)

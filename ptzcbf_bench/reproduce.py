@@ -16,7 +16,7 @@ import numpy as np
 import pandas as pd
 
 from ptzcbf_bench.engine.io import atomic_write, ensure_dir, write_table
-from ptzcbf_bench.engine.metrics import first_time, summarize, value_at
+from ptzcbf_bench.engine.metrics import case_summary  # re-exported: it lives with the other metrics
 from ptzcbf_bench.engine.run import make_controller, run_case
 from ptzcbf_bench.engine.simulate import Trajectory, n_steps
 from ptzcbf_bench.model.registry import Registry, registry
@@ -47,27 +47,6 @@ _FIGS = {
         FigureSpec(7, "u", "u [N]", "u"),
     ),
 }
-
-
-def case_summary(traj: Trajectory, case: Case) -> dict[str, Any]:
-    """Generic summary plus, where the spec has a desired speed, ``|v_f(T) - v_d|`` and the 0.1 m/s entry time."""
-    out: dict[str, Any] = {
-        "scenario": case.scenario,
-        "case": case.label,
-        "method": traj.meta["method"]["method"],
-        "solver": traj.meta["solver"],
-    }
-    s = summarize(traj, case.spec)
-    v_d = case.spec.extras.get("v_d")
-    if v_d is not None and "v_f" in traj.state_names:
-        err = np.abs(traj.state("v_f") - v_d)
-        out["abs_vf_err_at_T"] = value_at(traj, err, case.spec.T)
-        out["t_within_0.1_s"] = first_time(traj.t, err < 0.1)
-        out["max_abs_vf_err_after_T"] = (
-            float(np.max(err[traj.t >= case.spec.T])) if traj.t[-1] >= case.spec.T else float("nan")
-        )
-    out.update(s)
-    return out
 
 
 def reproduce(
@@ -109,7 +88,44 @@ def reproduce(
     for name in methods:
         reg.method(name)
     reg.solver(solver)
-    plan: list[tuple[str, list[Case], list[str]]] = []
+    plan, skipped = _plan(reg, scenarios, methods, overrides)
+    if on_total is not None:
+        on_total(sum(n_steps(c.dt, c.horizon) * len(runnable) for _, cases, runnable in plan for c in cases))
+    root = ensure_dir(out)
+    started = time.perf_counter()
+    groups = [(sc_name, method) for sc_name, _cases, runnable in plan for method in runnable]
+    info = {sc_name: _scenario_info(reg.scenario(sc_name), cases) for sc_name, cases, _runnable in plan}
+    jobs = max(1, min(jobs or 1, len(groups)))
+    results = _run_groups(plan, groups, solver, overrides, root, progress, jobs)
+    rows: list[dict[str, Any]] = []
+    for key in groups:  # plan order, whatever order the workers finished in
+        group_rows, run_info = results[key]
+        rows.extend(group_rows)
+        info[key[0]]["methods"][key[1]] = run_info
+    table = pd.DataFrame(rows)
+    write_table(table, root / "summary.csv")
+    atomic_write(root / "summary.md", lambda p: p.write_text(_markdown(table), encoding="utf-8"))
+    run = {"command": command, "scenarios": list(scenarios), "methods": methods, "skipped": skipped}
+    _write_manifest(root, run, solver=solver, overrides=overrides, started=started, info=info)
+    if verify_profile is not None:
+        ran = sorted({m for _sc, _c, runnable in plan for m in runnable})
+        _write_verdicts(root, ran, list(scenarios), solver, verify_profile, reg=reg, jobs=jobs, command=command)
+    if report:
+        from ptzcbf_bench.report import build_report  # the report is the outer layer: imported only here
+
+        build_report(root, root / "report.html")
+    return table
+
+
+_Plan = list[tuple[str, list[Case], list[str]]]
+"""Per scenario: its name, its cases and the methods that run on it."""
+
+
+def _plan(
+    reg: Registry, scenarios: Sequence[str], methods: list[str], overrides: dict[str, Any] | None
+) -> tuple[_Plan, dict[str, dict[str, str]]]:
+    """Every scenario's cases and runnable methods; ``skipped[scenario][method]`` = why a method refused it."""
+    plan: _Plan = []
     skipped: dict[str, dict[str, str]] = {}
     for sc_name in scenarios:
         sc = reg.scenario(sc_name)
@@ -122,51 +138,60 @@ def reproduce(
             else:
                 runnable.append(name)
         plan.append((sc_name, cases, runnable))
-    if on_total is not None:
-        on_total(sum(n_steps(c.dt, c.horizon) * len(runnable) for _, cases, runnable in plan for c in cases))
-    root = ensure_dir(out)
-    started = time.perf_counter()
-    info: dict[str, dict[str, Any]] = {}
-    groups = [(sc_name, method) for sc_name, _cases, runnable in plan for method in runnable]
-    for sc_name, cases, _runnable in plan:
-        info[sc_name] = _scenario_info(reg.scenario(sc_name), cases)
-    jobs = max(1, min(jobs or 1, len(groups)))
-    results: dict[tuple[str, str], tuple[list[dict[str, Any]], dict[str, Any]]] = {}
+    return plan, skipped
+
+
+_GroupResult = tuple[list[dict[str, Any]], dict[str, Any]]
+
+
+def _run_groups(
+    plan: _Plan,
+    groups: list[tuple[str, str]],
+    solver: str,
+    overrides: dict[str, Any] | None,
+    root: Path,
+    progress: Callable[[int], None] | None,
+    jobs: int,
+) -> dict[tuple[str, str], _GroupResult]:
+    """Every (scenario, method) group's summary rows and run info; in ``jobs`` processes if > 1."""
+    results: dict[tuple[str, str], _GroupResult] = {}
     if jobs == 1:
         cases_of = {sc_name: cases for sc_name, cases, _ in plan}
         for sc_name, method in groups:
             results[(sc_name, method)] = _run_group(sc_name, method, solver, cases_of[sc_name], root, progress)
-    else:
-        # Each (scenario, method) group runs in its own process; cases hold closures, so a
-        # worker rebuilds them from the registry by scenario name and overrides.
-        import concurrent.futures
-        import multiprocessing
+        return results
+    # Each (scenario, method) group runs in its own process; cases hold closures, so a
+    # worker rebuilds them from the registry by scenario name and overrides.
+    import concurrent.futures
+    import multiprocessing
 
-        steps = {sc: sum(n_steps(c.dt, c.horizon) for c in cases) for sc, cases, _ in plan}
-        ctx = multiprocessing.get_context("fork") if "fork" in multiprocessing.get_all_start_methods() else None
-        with concurrent.futures.ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as pool:
-            futures = {
-                pool.submit(_run_group_by_name, sc_name, method, solver, overrides, root): (sc_name, method)
-                for sc_name, method in groups
-            }
-            for fut in concurrent.futures.as_completed(futures):
-                key = futures[fut]
-                results[key] = fut.result()
-                if progress is not None:
-                    progress(steps[key[0]])
-    rows: list[dict[str, Any]] = []
-    for key in groups:  # plan order, whatever order the workers finished in
-        group_rows, run_info = results[key]
-        rows.extend(group_rows)
-        info[key[0]]["methods"][key[1]] = run_info
-    table = pd.DataFrame(rows)
-    write_table(table, root / "summary.csv")
-    atomic_write(root / "summary.md", lambda p: p.write_text(_markdown(table), encoding="utf-8"))
+    steps = {sc: sum(n_steps(c.dt, c.horizon) for c in cases) for sc, cases, _ in plan}
+    ctx = multiprocessing.get_context("fork") if "fork" in multiprocessing.get_all_start_methods() else None
+    with concurrent.futures.ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as pool:
+        futures = {
+            pool.submit(_run_group_by_name, sc_name, method, solver, overrides, root): (sc_name, method)
+            for sc_name, method in groups
+        }
+        for fut in concurrent.futures.as_completed(futures):
+            key = futures[fut]
+            results[key] = fut.result()
+            if progress is not None:
+                progress(steps[key[0]])
+    return results
+
+
+def _write_manifest(
+    root: Path,
+    run: dict[str, Any],
+    *,
+    solver: str,
+    overrides: dict[str, Any] | None,
+    started: float,
+    info: dict[str, dict[str, Any]],
+) -> None:
+    """``OUT/manifest.json``: the run (command, scenarios, methods, skipped), its setup and ``scenario_info``."""
     manifest = {
-        "command": command,
-        "scenarios": list(scenarios),
-        "methods": methods,
-        "skipped": skipped,
+        **run,
         "solver": solver,
         "overrides": overrides or {},
         "elapsed_s": round(time.perf_counter() - started, 3),
@@ -179,20 +204,27 @@ def reproduce(
     }
     text = json.dumps(manifest, indent=2, default=_json_default)
     atomic_write(root / "manifest.json", lambda p: p.write_text(text, encoding="utf-8"))
-    if verify_profile is not None:
-        from ptzcbf_bench.verify.core import verdict_meta, verify
-        from ptzcbf_bench.verify.verdict import write_verdicts
 
-        ran = sorted({m for _sc, _c, runnable in plan for m in runnable})
-        t0 = time.perf_counter()
-        verdicts = verify(ran, list(scenarios), solver=solver, settings=verify_profile, reg=reg, jobs=jobs)
-        meta = verdict_meta(profile=verify_profile, solver=solver, command=command, elapsed_s=time.perf_counter() - t0)
-        write_verdicts(root / "verdicts.json", verdicts, meta)
-    if report:
-        from ptzcbf_bench.report import build_report  # the report is the outer layer: imported only here
 
-        build_report(root, root / "report.html")
-    return table
+def _write_verdicts(
+    root: Path,
+    methods: list[str],
+    scenarios: list[str],
+    solver: str,
+    profile: str,
+    *,
+    reg: Registry,
+    jobs: int,
+    command: str,
+) -> None:
+    """Check every property of ``methods`` on ``scenarios``; write ``OUT/verdicts.json`` for the report."""
+    from ptzcbf_bench.verify.core import verdict_meta, verify
+    from ptzcbf_bench.verify.verdict import write_verdicts
+
+    t0 = time.perf_counter()
+    verdicts = verify(methods, scenarios, solver=solver, settings=profile, reg=reg, jobs=jobs)
+    meta = verdict_meta(profile=profile, solver=solver, command=command, elapsed_s=time.perf_counter() - t0)
+    write_verdicts(root / "verdicts.json", verdicts, meta)
 
 
 def _run_group(

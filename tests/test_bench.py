@@ -19,7 +19,7 @@ from ptzcbf_bench.bench.core import BenchConfig, plan_configs, run_replay, shift
 from ptzcbf_bench.bench.replay import ReplaySet, load_replay
 from ptzcbf_bench.cli import main
 from ptzcbf_bench.model.errors import InvalidArgument
-from ptzcbf_bench.model.qp import QP
+from ptzcbf_bench.model.qp import QP, Tolerance
 from ptzcbf_bench.model.registry import Registry
 from ptzcbf_bench.model.solution import Status
 from ptzcbf_bench.solvers.base import RawResult
@@ -176,7 +176,7 @@ def test_qpsolvers_tier_and_scaled_outputs(tiny: ReplaySet, tmp_path: Path) -> N
         replay_info={"source": "tiny"},
         threads={},
         x_tol=bench.X_TOL,
-        tolerance=bench.Tolerance(),
+        tolerance=Tolerance(),
         warmup=1,
         repeat=1,
     )

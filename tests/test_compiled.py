@@ -333,3 +333,29 @@ def test_recorded_residuals_are_the_same(solver):
         assert_same_run(g, c)
         assert all(k in c.records for k in ("primal_rel", "dual_rel", "gap_rel", "dual_sign"))
         assert list(c.to_frame().columns)[-4:] == ["primal_rel", "dual_rel", "gap_rel", "dual_sign"]
+
+
+@pytest.mark.parametrize("record_residuals", [False, True])
+def test_both_engines_record_the_step_record_schema(record_residuals):
+    from ptzcbf_bench.model.record import RESIDUAL_RECORDS, STEP_RECORD
+
+    case = registry().scenario("acc_seed_4_2").cases({"v_f0": 30.0, "horizon": 1.0})[0]
+    base = make_controller(case, "pt_zcbf", "quadprog")
+
+    def ctrl():  # failures on every third step: the hold path records too
+        return QPController(base.method, LyingEvery3rd(), on_failure="hold", record_residuals=record_residuals)
+
+    g, c = both(case, "liar", controller=ctrl)
+    slacks = ctrl().slack_names
+    assert slacks == base.method.var_names[case.system.m :] and slacks
+    extra = RESIDUAL_RECORDS if record_residuals else ()
+    names = [*slacks, *(f.name for f in STEP_RECORD[1:]), *extra]
+    assert list(g.records) == list(c.records) == names == list(ctrl().record_names)
+    kinds = {"float64": "f", "str": "U", "bool": "b", "int64": "iO"}
+    want = {name: "f" for name in (*slacks, *extra)} | {f.name: kinds[f.dtype] for f in STEP_RECORD[1:]}
+    for key in names:
+        assert g.records[key].dtype == c.records[key].dtype, key
+        assert g.records[key].dtype.kind in want[key], key
+        assert g.records[key].shape == c.records[key].shape == (len(g),), key
+    assert (g.records["fallback_kind"] == "hold").any()
+    assert_same_run(g, c)

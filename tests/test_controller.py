@@ -95,3 +95,85 @@ def test_exact_backends_drive_the_seed_case_without_failures(solver):
     tr = run_case(case, "pt_zcbf", solver)
     assert np.all(tr.records["status"] == "optimal")
     assert not tr.records["fallback"].any()
+
+
+class Coasting(QPController):
+    """A user policy through the public hook: coast (u = 0) after every failed solve."""
+
+    def __init__(self, *a, **k):
+        super().__init__(*a, **k)
+        self.seen = []  # (t, last_input) at each failure
+
+    def replacement_input(self, qp, x, t):
+        assert qp.n_vars == len(self.method.var_names) and x.shape == (self.method.system.n,)
+        last = self.last_input
+        self.seen.append((t, None if last is None else last.copy()))
+        if t > 0.5:  # late failures: the built-in policy (hold)
+            u, kind = super().replacement_input(qp, x, t)
+            return u, f"late-{kind}"
+        return np.zeros(self.m), "coast"
+
+
+@pytest.mark.parametrize("engine", ["generic", "fast"])
+def test_a_subclass_replaces_failed_solves_through_the_public_hook(case, engine):
+    base = make_controller(case, "pt_zcbf", "quadprog")
+    ctrl = Coasting(base.method, LyingEvery3rd(), on_failure="hold")
+    tr = run_case(case, "pt_zcbf", "liar", controller=ctrl, engine=engine)
+    assert tr.meta["engine"].startswith(engine)
+    bad = np.flatnonzero(tr.records["status"] != "optimal")
+    assert len(bad) == len(tr) // 3 == len(ctrl.seen)
+    kinds = tr.records["fallback_kind"]
+    early, late = bad[tr.t[bad] <= 0.5], bad[tr.t[bad] > 0.5]
+    assert early.size and late.size
+    assert np.all(kinds[early] == "coast") and np.all(tr.u[early] == 0.0)
+    assert np.all(kinds[late] == "late-hold") and np.all(tr.u[late] == tr.u[late - 1])
+    for k, (t, last) in zip(bad, ctrl.seen, strict=True):  # the hook sees the previous step's input
+        assert t == tr.t[k] and np.array_equal(last, tr.u[k - 1])
+    assert np.array_equal(ctrl.last_input, tr.u[-1])  # left as the last applied input
+    ctrl.reset()
+    assert ctrl.last_input is None
+
+
+def test_the_two_engines_agree_on_a_user_policy(case):
+    base = make_controller(case, "pt_zcbf", "quadprog")
+    runs = [
+        run_case(case, "pt_zcbf", "liar", controller=Coasting(base.method, LyingEvery3rd()), engine=engine)
+        for engine in ("generic", "fast")
+    ]
+    g, c = runs
+    assert np.array_equal(g.x, c.x) and np.array_equal(g.u, c.u)
+    assert list(g.records) == list(c.records)
+    for key in g.records:
+        assert g.records[key].dtype == c.records[key].dtype, key
+        if key not in ("solve_time_s", "build_time_s"):
+            nan = g.records[key].dtype.kind == "f"
+            assert np.array_equal(g.records[key], c.records[key], equal_nan=nan), key
+
+
+def test_the_public_hook_reads_the_controller_state(case):
+    ctrl = controller(case, "hold")
+    assert ctrl.slack_names == ctrl.method.var_names[ctrl.m :]
+    assert ctrl.record_names[: len(ctrl.slack_names)] == ctrl.slack_names
+    assert ctrl.record_names[len(ctrl.slack_names) :][:3] == ("h_g", "h_s", "status")
+    assert ctrl.goal_value(case.x0) == float(case.spec.goal.value(case.x0))
+    assert ctrl.safe_value(case.x0) == float(case.spec.safe.value(case.x0))
+    qp = ctrl.method.build(case.x0, 0.0)
+    u, kind = ctrl.replacement_input(qp, case.x0, 0.0)  # nothing applied yet: the point of U nearest 0
+    assert kind == "hold" and np.array_equal(u, np.zeros(ctrl.m))
+    ctrl.last_input = np.array([123.0])
+    u, kind = ctrl.replacement_input(qp, case.x0, 0.0)
+    assert kind == "hold" and u[0] == 123.0 and u is not ctrl.last_input
+    backup = controller(case, "backup", backup=lambda x, t: [7.0])
+    assert backup.replacement_input(qp, case.x0, 0.0)[1] == "backup"
+    assert backup.replacement_input(qp, case.x0, 0.0)[0].tolist() == [7.0]
+
+
+def test_the_raise_message_is_the_shared_one(case):
+    from ptzcbf_bench.model.record import failure_message
+
+    held = run_case(case, "pt_zcbf", "liar", controller=controller(case, "hold"))  # the first lie is at step 2
+    want = failure_message("liar", Status.INACCURATE, Status.OPTIMAL, "lying", 2, held.t[2], held.x[2])
+    for engine in ("generic", "fast"):
+        with pytest.raises(SolverFailure) as err:
+            run_case(case, "pt_zcbf", "liar", controller=controller(case, "raise"), engine=engine)
+        assert str(err.value) == want

@@ -12,6 +12,7 @@ the ``ci`` profile, and the seed must reproduce it.
 from __future__ import annotations
 
 import json
+import shlex
 from typing import Any, ClassVar
 
 import numpy as np
@@ -28,7 +29,7 @@ from ptzcbf_bench.solvers.quadprog_ import QuadprogBackend
 from ptzcbf_bench.verify.core import CheckContext, verify
 from ptzcbf_bench.verify.pytest_plugin import PropertyCase, assert_reproducible, assert_well_formed
 from ptzcbf_bench.verify.strategies import profile_settings
-from ptzcbf_bench.verify.verdict import Counterexample, Verdict, read_verdicts, write_verdicts
+from ptzcbf_bench.verify.verdict import Counterexample, Verdict, read_verdicts, to_jsonable, write_verdicts
 
 CI = profile_settings("ci")
 
@@ -453,7 +454,7 @@ def test_ci_profile_is_registered_by_the_plugin():
 
 
 # -- command line and pytest plugin --------------------------------------------------------
-def test_cli_verify(tmp_path, capsys):
+def test_cli_verify(tmp_path, capsys, monkeypatch):
     from ptzcbf_bench.cli import main
 
     out = tmp_path / "verdicts.json"
@@ -471,6 +472,27 @@ def test_cli_verify(tmp_path, capsys):
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "unknown property 'nope'" in err
     assert main([*args[:-1], str(tmp_path / "v.txt")]) == 2
+    capsys.readouterr()
+    # the printed reproduce command names its own --out: it never overwrites ./verdicts.json
+    repro = shlex.split(vs[0].reproduce)
+    assert repro[:2] == ["ptzcbf-bench", "verify"] and "--out" in repro
+    (tmp_path / "cwd").mkdir()
+    monkeypatch.chdir(tmp_path / "cwd")
+    assert main(repro[1:]) == 0
+    _, again = read_verdicts(repro[repro.index("--out") + 1])
+    assert [(v.property, v.verdict, v.seed) for v in again] == [("control_sharing", "fails", vs[0].seed)]
+    ce, ce_again = vs[0].counterexample, again[0].counterexample
+    assert ce is not None and ce_again is not None
+    assert to_jsonable(ce_again.to_dict()) == to_jsonable(ce.to_dict())
+    assert not (tmp_path / "cwd" / "verdicts.json").exists()
+
+
+def test_expected_matrix_lists_exactly_the_registered_cases():
+    from ptzcbf_bench.properties.expected import matrix_problems
+    from ptzcbf_bench.verify.pytest_plugin import property_cases
+
+    problems = matrix_problems([c.id for c in property_cases()])
+    assert not problems, "\n".join(problems)
 
 
 USER_TEST = """

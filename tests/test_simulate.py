@@ -103,3 +103,37 @@ def test_bad_simulation_arguments():
         simulate(sys_, ctrl, [0.0, 1.0], dt=0.1, horizon=1.0)
     with pytest.raises(ShapeError, match="controller output"):
         simulate(sys_, lambda x, k, t: (np.zeros(2), {}), [0.0], dt=0.1, horizon=1.0)
+
+
+def test_the_held_input_rhs_is_dynamics_plus_disturbance():
+    from ptzcbf_bench.model.kernels import held_input_rhs
+
+    sys_, u, x = Decay(), np.array([0.25]), np.array([1.5])
+    assert np.array_equal(held_input_rhs(sys_, u)(0.3, x), sys_.dynamics(x, u))
+    rhs = held_input_rhs(sys_, u, lambda t, xs: np.array([t * xs[0]]))
+    assert np.array_equal(rhs(0.3, x), sys_.dynamics(x, u) + np.array([0.3 * 1.5]))
+    # the generic loop's RK4 step is rk4_step over it
+    tr = simulate(sys_, lambda x, k, t: (u, {}), x, dt=0.1, horizon=0.1)
+    assert np.array_equal(tr.x[1], rk4_step(held_input_rhs(sys_, u), 0.0, x, 0.1))
+
+
+def test_records_of_a_controller_with_its_own_keys_keep_them():
+    from ptzcbf_bench import QPController, registry
+    from ptzcbf_bench.engine.run import make_controller
+    from ptzcbf_bench.model.record import STEP_RECORD
+
+    case = registry().scenario("acc_seed_4_2").cases({"v_f0": 30.0, "horizon": 0.5})[0]
+    base = make_controller(case, "pt_zcbf", "daqp")
+
+    class Tagged(QPController):  # adds a key: not the step-record schema, kept as it is
+        def __call__(self, x, k, t):
+            u, rec = super().__call__(x, k, t)
+            rec["tag"] = k
+            return u, rec
+
+    tr = simulate(case.system, Tagged(base.method, base.solver), case.x0, dt=case.dt, horizon=case.horizon)
+    assert tr.meta["engine"].startswith("generic")
+    names = [*base.slack_names, *(f.name for f in STEP_RECORD[1:]), "tag"]
+    assert list(tr.records) == names
+    np.testing.assert_array_equal(tr.records["tag"], np.arange(len(tr)))
+    assert tr.records["h_g"].dtype == np.float64 and tr.records["fallback"].dtype == bool

@@ -20,7 +20,9 @@ import pytest
 
 from ptzcbf_bench.cli import main
 from ptzcbf_bench.model.errors import InvalidArgument
+from ptzcbf_bench.sweep import compute as sweep_compute
 from ptzcbf_bench.sweep import core as sweep_mod
+from ptzcbf_bench.sweep import files as sweep_files
 from ptzcbf_bench.sweep.core import SOURCE_ID_ENV, SweepError, plan_sweep, run_sweep
 
 EXE = Path(sys.executable).with_name("ptzcbf-bench")
@@ -99,13 +101,13 @@ def test_source_fingerprint_is_in_the_key(monkeypatch):
 
 def test_resume_skips_finished_cases_and_force_recomputes(tmp_path, monkeypatch):
     calls = []
-    real = sweep_mod.compute_case
+    real = sweep_compute.compute_case
 
     def counting(case):
         calls.append(case.key)
         return real(case)
 
-    monkeypatch.setattr(sweep_mod, "compute_case", counting)
+    monkeypatch.setattr(sweep_compute, "compute_case", counting)
     cases = small_plan()
     assert len(cases) == 6
     r1 = run_sweep(cases, tmp_path, executor="serial")
@@ -120,7 +122,7 @@ def test_resume_skips_finished_cases_and_force_recomputes(tmp_path, monkeypatch)
     assert (r4.computed, r4.skipped, len(calls)) == (6, 0, 13)
     assert result_files(tmp_path) == first
     index = pd.read_csv(tmp_path / "sweep.csv")
-    assert len(index) == 6 and list(index.columns[:8]) == list(sweep_mod._ID_COLS)
+    assert len(index) == 6 and list(index.columns[:8]) == list(sweep_files._ID_COLS)
     assert list(index["v_f0"]) == [14.0, 22.0, 30.0, 14.0, 22.0, 30.0]  # sorted, not in plan order
     assert list(index["solver"]) == ["daqp"] * 3 + ["quadprog"] * 3
     assert "solve_time_median_s" not in index.columns and "solve_time_s" not in pd.read_parquet(
@@ -186,14 +188,14 @@ def test_a_failing_case_is_a_finished_result(tmp_path):
 
 def test_worker_with_other_versions_is_refused(tmp_path, monkeypatch):
     cases = small_plan()[:1]
-    real = sweep_mod.compute_case
+    real = sweep_compute.compute_case
 
     def elsewhere(case):
         res = real(case)
         res.versions = {**res.versions, "numpy": "0.0"}
         return res
 
-    monkeypatch.setattr(sweep_mod, "compute_case", elsewhere)
+    monkeypatch.setattr(sweep_compute, "compute_case", elsewhere)
     with pytest.raises(SweepError, match="install the same versions"):
         run_sweep(cases, tmp_path / "out", executor="serial")
     assert not (tmp_path / "out").exists()  # created by this run, nothing finished: removed again

@@ -1,7 +1,9 @@
 """Solver benchmarks: QP replay sets, solver configurations, timing and accuracy tables.
 
-``core`` runs the benchmark, ``replay`` records and loads QP sequences, ``scaling`` wraps
-backends with problem scaling. Everything of ``core`` is re-exported here.
+``core`` gathers the benchmark (its docstring documents every output file and column) from
+``configs``, ``backends``, ``reference``, ``runner``, ``aggregate``, ``closed_loop`` and
+``output``; ``replay`` records and loads QP sequences, ``scaling`` wraps backends with
+problem scaling. Everything of ``core``'s ``__all__`` is re-exported here.
 """
 
 from ptzcbf_bench.bench.core import *  # noqa: F403

@@ -424,7 +424,10 @@ def load_replay(path: str | os.PathLike[str], name: str = "--replay") -> ReplayS
     try:
         with np.load(p, allow_pickle=False) as data:
             arrays = {k: data[k] for k in data.files}
-    except Exception as exc:  # zip, pickle and format errors all mean "not a replay file"
+    # Boundary: numpy's reader of an arbitrary file raises whatever its zip, zlib, pickle and
+    # format layers raise (BadZipFile, zlib.error, EOFError, ValueError, OSError ...); every
+    # one of them means "not a replay file".
+    except Exception as exc:  # noqa: BLE001
         raise InvalidArgument(name, str(path), f"cannot read the replay file ({type(exc).__name__}: {exc})") from None
     fmt = str(arrays.get("format", ""))
     if fmt != FORMAT:

@@ -32,6 +32,8 @@ from ptzcbf_bench.bench.core import (
     TIERS,
     WARM_STARTS,
     X_TOL,
+    BenchConfig,
+    BenchResult,
     bench_meta,
     pinned_threads,
     plan_configs,
@@ -162,14 +164,9 @@ def options(args: argparse.Namespace) -> dict[str, Any]:
         value = opts[key]
         if not isinstance(value, int) or isinstance(value, bool):
             raise InvalidArgument(f"--{key}", value, "expected an integer")
-    if opts["stride"] < 1:
-        raise InvalidArgument("--stride", opts["stride"], "must be >= 1")
-    if opts["limit"] < 0:
-        raise InvalidArgument("--limit", opts["limit"], "must be >= 0")
-    if opts["repeat"] < 1:
-        raise InvalidArgument("--repeat", opts["repeat"], "must be >= 1")
-    if opts["warmup"] < 0:
-        raise InvalidArgument("--warmup", opts["warmup"], "must be >= 0")
+    for key, low in (("stride", 1), ("limit", 0), ("repeat", 1), ("warmup", 0)):
+        if opts[key] < low:
+            raise InvalidArgument(f"--{key}", opts[key], f"must be >= {low}")
     if not isinstance(opts["x_tol"], int | float) or not opts["x_tol"] > 0:
         raise InvalidArgument("--x-tol", opts["x_tol"], "must be a number > 0")
     if not isinstance(opts["set"], list):
@@ -299,32 +296,8 @@ def run(args: argparse.Namespace) -> int:
         raise InvalidArgument("--save-replay", opts["save_replay"], "a replay file must end in .npz")
     out = ensure_dir(opts["out"], "--out")
     tolerance = Tolerance()
-    closed: Any = None
     with pinned_threads() as threads:
-        with _progress("recording / loading replay") as (_p, _t, tick):
-            rs = resolve_replay(opts, reg, tick)
-        if opts["save_replay"]:
-            save_replay(rs, opts["save_replay"])
-        total = len(configs) * int(opts["repeat"]) * len(rs)
-        with _progress(f"replay: {len(configs)} configurations x {len(rs)} QPs") as (prog, task, tick):
-            prog.update(task, total=total)
-            result = run_replay(
-                rs,
-                configs,
-                reg=reg,
-                repeat=int(opts["repeat"]),
-                warmup=int(opts["warmup"]),
-                x_tol=float(opts["x_tol"]),
-                tolerance=tolerance,
-                progress=tick,
-            )
-        summary = summarize(result.solves)
-        if opts["closed_loop"]:
-            cases = closed_loop_cases(opts, rs, reg)
-            with _progress(f"closed loop: {len(cases)} cases") as (_p, _t, tick):
-                closed = run_closed_loop(
-                    cases, configs, method=opts["method"], reg=reg, x_tol=float(opts["x_tol"]), progress=tick
-                )
+        rs, result, summary, closed = _measure(opts, reg, configs, tolerance)
     source = str(opts["replay"])
     replay_info = {
         "source": source,
@@ -349,57 +322,83 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _measure(
+    opts: dict[str, Any], reg: Registry, configs: list[BenchConfig], tolerance: Tolerance
+) -> tuple[ReplaySet, BenchResult, Any, Any]:
+    """The replay set, the replay run and its summary, and the closed loop (``None`` without it)."""
+    with _progress("recording / loading replay") as (_p, _t, tick):
+        rs = resolve_replay(opts, reg, tick)
+    if opts["save_replay"]:
+        save_replay(rs, opts["save_replay"])
+    total = len(configs) * int(opts["repeat"]) * len(rs)
+    with _progress(f"replay: {len(configs)} configurations x {len(rs)} QPs") as (prog, task, tick):
+        prog.update(task, total=total)
+        result = run_replay(
+            rs,
+            configs,
+            reg=reg,
+            repeat=int(opts["repeat"]),
+            warmup=int(opts["warmup"]),
+            x_tol=float(opts["x_tol"]),
+            tolerance=tolerance,
+            progress=tick,
+        )
+    summary = summarize(result.solves)
+    closed: Any = None
+    if opts["closed_loop"]:
+        cases = closed_loop_cases(opts, rs, reg)
+        with _progress(f"closed loop: {len(cases)} cases") as (_p, _t, tick):
+            closed = run_closed_loop(
+                cases, configs, method=opts["method"], reg=reg, x_tol=float(opts["x_tol"]), progress=tick
+            )
+    return rs, result, summary, closed
+
+
+# (header, column, format) of the printed tables.
+# fmt: off
+_SUMMARY_TABLE = [
+    ("config", "config", "s"), ("n", "n", "d"), ("success", "success_rate", ".1%"),
+    ("correct status", "correct_status_rate", ".1%"), ("check", "check_pass_rate", ".1%"),
+    ("false opt", "n_false_optimal", "d"), ("false infeas", "n_false_infeasible", "d"),
+    ("median us", "time_median_us", ".1f"), ("p99 us", "time_p99_us", ".1f"), ("sgm us", "time_sgm_us", ".1f"),
+    ("x_err max", "x_err_max", ".2g"), ("iters", "iter_median", ".0f"),
+]
+_CLOSED_TABLE = [
+    ("tier", "tier", "s"), ("config", "config", "s"), ("steps", "steps", "d"), ("success", "success_rate", ".1%"),
+    ("check", "check_pass_rate", ".1%"), ("claimed infeas", "claimed_infeasible_rate", ".1%"),
+    ("fallback", "fallback_rate", ".1%"), ("max h_s", "max_h_s", ".3g"), ("max |dx|", "max_dx_ref", ".3g"),
+    ("median us", "time_median_us", ".1f"), ("p99 us", "time_p99_us", ".1f"),
+]
+# fmt: on
+
+
+def _num(v: Any, fmt: str) -> str:
+    try:
+        return "-" if v != v else format(v, fmt)
+    except (TypeError, ValueError):
+        return str(v)
+
+
+def _table(title: str, cols: list[tuple[str, str, str]], rows: Any, left: tuple[str, ...]) -> Any:
+    """A rich table of ``rows`` (a DataFrame), one column per ``(header, key, format)``."""
+    from rich.table import Table
+
+    table = Table(title=title, title_justify="left")
+    for head, _key, _fmt in cols:
+        table.add_column(head, justify="left" if head in left else "right")
+    for _, row in rows.iterrows():
+        table.add_row(*(_num(row[key], fmt) for _h, key, fmt in cols))
+    return table
+
+
 def print_summary(summary: Any, closed: Any = None) -> None:
     """One table per tier (tiers are never mixed), then the closed-loop table."""
     from rich.console import Console
-    from rich.table import Table
 
     console = Console(width=200)
-
-    def num(v: Any, fmt: str) -> str:
-        try:
-            return "-" if v != v else format(v, fmt)
-        except (TypeError, ValueError):
-            return str(v)
-
-    cols = [
-        ("config", "config", "s"),
-        ("n", "n", "d"),
-        ("success", "success_rate", ".1%"),
-        ("correct status", "correct_status_rate", ".1%"),
-        ("check", "check_pass_rate", ".1%"),
-        ("false opt", "n_false_optimal", "d"),
-        ("false infeas", "n_false_infeasible", "d"),
-        ("median us", "time_median_us", ".1f"),
-        ("p99 us", "time_p99_us", ".1f"),
-        ("sgm us", "time_sgm_us", ".1f"),
-        ("x_err max", "x_err_max", ".2g"),
-        ("iters", "iter_median", ".0f"),
-    ]
     for tier, g in summary.groupby("tier", sort=False):
-        table = Table(title=f"tier {tier} (times over successful solves; sgm shift 10 us)", title_justify="left")
-        for head, _key, _fmt in cols:
-            table.add_column(head, justify="left" if head == "config" else "right")
-        for _, row in g.iterrows():
-            table.add_row(*(num(row[key], fmt) for _h, key, fmt in cols))
-        console.print(table)
+        title = f"tier {tier} (times over successful solves; sgm shift 10 us)"
+        console.print(_table(title, _SUMMARY_TABLE, g, ("config",)))
     if closed is not None and len(closed):
-        table = Table(title="closed loop (each configuration drives its own runs)", title_justify="left")
-        ccols = [
-            ("tier", "tier", "s"),
-            ("config", "config", "s"),
-            ("steps", "steps", "d"),
-            ("success", "success_rate", ".1%"),
-            ("check", "check_pass_rate", ".1%"),
-            ("claimed infeas", "claimed_infeasible_rate", ".1%"),
-            ("fallback", "fallback_rate", ".1%"),
-            ("max h_s", "max_h_s", ".3g"),
-            ("max |dx|", "max_dx_ref", ".3g"),
-            ("median us", "time_median_us", ".1f"),
-            ("p99 us", "time_p99_us", ".1f"),
-        ]
-        for head, _key, _fmt in ccols:
-            table.add_column(head, justify="left" if head in ("tier", "config") else "right")
-        for _, row in closed.iterrows():
-            table.add_row(*(num(row[key], fmt) for _h, key, fmt in ccols))
-        console.print(table)
+        title = "closed loop (each configuration drives its own runs)"
+        console.print(_table(title, _CLOSED_TABLE, closed, ("tier", "config")))

@@ -12,7 +12,8 @@ the per-step objects (QP, Solution, Residuals, record dicts):
    session, warm start and timing);
 3. the independent check of :func:`ptzcbf_bench.model.qp.residuals` runs compiled on the
    answer; the status, the failure policy and every record follow
-   :class:`~ptzcbf_bench.model.controller.QPController` (its ``_replace`` handles failures);
+   :class:`~ptzcbf_bench.model.controller.QPController` (its public hook
+   :meth:`~ptzcbf_bench.model.controller.QPController.replacement_input` handles failures);
 4. the plant: the method's compiled ``advance`` (no disturbance), else the system's
    :class:`PlantKernel` (no disturbance), else :func:`~ptzcbf_bench.engine.simulate.rk4_step`
    over ``system.dynamics`` plus the disturbance, as in the generic loop.
@@ -36,11 +37,18 @@ from numba import njit
 
 from ptzcbf_bench.model._kernels import residuals_kernel
 from ptzcbf_bench.model._validation import FloatArray
-from ptzcbf_bench.model.controller import RESIDUAL_RECORDS
 from ptzcbf_bench.model.errors import SolverFailure
-from ptzcbf_bench.model.kernels import PlantKernel, StepKernels, kernel_mismatch, plant_mismatch, rk4_step
-from ptzcbf_bench.model.qp import QP, residuals
-from ptzcbf_bench.model.solution import Status
+from ptzcbf_bench.model.kernels import (
+    PlantKernel,
+    StepKernels,
+    held_input_rhs,
+    kernel_mismatch,
+    plant_mismatch,
+    rk4_step,
+)
+from ptzcbf_bench.model.qp import QP, Residuals, Tolerance, residuals
+from ptzcbf_bench.model.record import failure_message, step_records
+from ptzcbf_bench.model.solution import Solution, Status
 from ptzcbf_bench.model.solver import SolverBackend
 from ptzcbf_bench.model.system import ControlAffineSystem
 
@@ -122,7 +130,7 @@ def compiled_applicable(
     kern: StepKernels | None = None
     try:
         got = method.step_kernels(system, None)  # the QP does not depend on the disturbance
-    except Exception as exc:  # a plugin's hook failing must not break a run
+    except Exception as exc:  # noqa: BLE001 - a plugin's hook may raise anything; it must not break a run
         got = f"{type(method).__name__}.step_kernels raised {exc!r}"
     if isinstance(got, str):
         notes.append(got)
@@ -138,7 +146,7 @@ def compiled_applicable(
         hook = getattr(system, "plant_kernel", None)
         try:
             pk = hook() if hook is not None else f"system {system.name!r} has no plant kernel"
-        except Exception as exc:
+        except Exception as exc:  # noqa: BLE001 - as above: a plugin system's hook, the generic plant instead
             pk = f"{type(system).__name__}.plant_kernel raised {exc!r}"
         if isinstance(pk, str):
             notes.append(pk)
@@ -161,6 +169,91 @@ def compiled_applicable(
 
 
 # -- the loop ----------------------------------------------------------------------------
+@dataclass
+class _Steps:
+    """The per-step arrays of one run, filled by the loop; :meth:`records` ends them.
+
+    ``t`` (K+1,): seconds; ``X`` (K+1, n), ``U`` (K+1, m); ``R`` (K+1, ns+2): slacks, ``h_g``,
+    ``h_s`` (NaN where unrecorded); the lists (K+1,): ``Status`` values, bools, strings,
+    seconds and iteration counts; ``res``: a :data:`RESIDUAL_RECORDS` tuple per step.
+    """
+
+    t: list[float]
+    X: FloatArray
+    U: FloatArray
+    R: FloatArray
+    status: list[Any]
+    claimed: list[Any]
+    fallback: list[Any]
+    kinds: list[Any]
+    solve_s: list[Any]
+    build_s: list[Any]
+    iters: list[Any]
+    res: list[Any]
+
+    @classmethod
+    def empty(cls, ts: FloatArray, x0: FloatArray, m: int, ns: int) -> _Steps:
+        rows = ts.shape[0]
+        X = np.full((rows, x0.shape[0]), np.nan)
+        X[0] = x0
+
+        def col() -> list[Any]:
+            return [None] * rows
+
+        U, R = np.full((rows, m), np.nan), np.full((rows, ns + 2), np.nan)
+        return cls(ts.tolist(), X, U, R, col(), col(), col(), col(), col(), col(), col(), [])
+
+    def records(self, slack_names: tuple[str, ...], rows: int, residuals: bool) -> dict[str, np.ndarray]:
+        """The first ``rows`` steps in the :data:`~ptzcbf_bench.model.record.STEP_RECORD` schema."""
+        ns, R = len(slack_names), self.R
+        return step_records(
+            slack_names,
+            R[:rows, :ns],
+            R[:rows, ns],
+            R[:rows, ns + 1],
+            [s.value for s in self.status[:rows]],
+            [s.value for s in self.claimed[:rows]],
+            self.fallback[:rows],
+            self.kinds[:rows],
+            self.solve_s[:rows],
+            self.build_s[:rows],
+            self.iters[:rows],
+            self.res[:rows] if residuals else None,
+        )
+
+
+@dataclass(frozen=True)
+class _Workspace:
+    """The compiled build's QP buffers: ``W = [q (nz), A (nc*nz, row-major), b (nc), h_g, h_s]``.
+
+    ``q`` (1, nz), ``A`` (1, nc, nz), ``b`` (1, nc), ``hg``, ``hs`` (1,) view ``W`` (the kernels
+    write them, :func:`_post` reads ``W``); ``qp`` is the persistent QP viewing them (with
+    the cost ``H`` (nz, nz)); ``P`` = ``[tp, td, tg, m]`` the check's tolerances.
+    """
+
+    W: FloatArray
+    q: FloatArray
+    A: FloatArray
+    b: FloatArray
+    hg: FloatArray
+    hs: FloatArray
+    H: FloatArray
+    qp: QP
+    P: FloatArray
+
+    @classmethod
+    def create(cls, method: Any, tol: Tolerance) -> _Workspace:
+        nz, nc, m = len(method.var_names), len(method.row_names), method.system.m
+        H = np.ascontiguousarray(method.cost_matrix(), dtype=np.float64)
+        W = np.zeros(nz + nc * nz + nc + 2)
+        o = nz + nc * nz
+        qb, Ab, bb = W[:nz].reshape(1, nz), W[nz:o].reshape(1, nc, nz), W[o : o + nc].reshape(1, nc)
+        hg, hs = W[o + nc : o + nc + 1], W[o + nc + 1 : o + nc + 2]
+        qp = QP(H, qb[0], Ab[0], bb[0], method.var_names, method.row_names, validate=False)
+        P = np.array([tol.primal, tol.dual, tol.gap, float(m)])
+        return cls(W, qb, Ab, bb, hg, hs, H, qp, P)
+
+
 def run_compiled(
     controller: QPController,
     plan: EnginePlan,
@@ -176,184 +269,226 @@ def run_compiled(
     generic loop leaves them (``last``: index of the last recorded sample).
     """
     method = controller.method
-    solver: SolverBackend = controller.solver
+    K = ts.shape[0] - 1
+    ws = _Workspace.create(method, controller.solver.tolerance)
+    steps = _Steps.empty(ts, x0, system.m, len(method.var_names) - system.m)
+    kern = plan.kernels
+    if kern is not None:
+        kern.build(steps.X[0:1], steps.t[0], kern.mp, kern.sp, ws.q, ws.A, ws.b, ws.hg, ws.hs)
+    chunk = max(1, K // 100)
+    with np.errstate(over="ignore", invalid="ignore"):
+        last, terminated = _loop(controller, plan, system, ws, steps, dt, progress, chunk)
+    if progress is not None:
+        progress(K - (K // chunk) * chunk)
+    records = steps.records(controller.slack_names, last + 1, controller.record_residuals)
+    return steps.X, steps.U, records, last, terminated
+
+
+def _loop(
+    controller: QPController,
+    plan: EnginePlan,
+    system: ControlAffineSystem,
+    ws: _Workspace,
+    steps: _Steps,
+    dt: float,
+    progress: Callable[[int], None] | None,
+    chunk: int,
+) -> tuple[int, str]:
+    """Steps ``0..K`` into ``steps``; returns ``(last, terminated)``.
+
+    Inline: the hot path (a raw solve on the kernels' buffers, the fused plant step); in
+    the helpers below: the rest (another solve, the Python QP or plant, a failure).
+    """
+    method, solver = controller.method, controller.solver
     # the base class's solve is solve_raw + the check; any other solve (a subclass's, or one set
     # on the instance) is called as it is and its Solution used
     raw_solve = getattr(solver.solve, "__func__", None) is SolverBackend.solve
-    n, m = system.n, system.m
-    K = ts.shape[0] - 1
-    tl = ts.tolist()
-    nz, nc = len(method.var_names), len(method.row_names)
-    ns = nz - m
-    H = np.ascontiguousarray(method.cost_matrix(), dtype=np.float64)
-    kern, plant, disturbance = plan.kernels, plan.plant, plan.disturbance
-    record_qps = controller.record_qps
-    record_res = controller.record_residuals
-    res_rows: list[Any] = []
-    goal, safe = controller._goal, controller._safe
-    X = np.full((K + 1, n), np.nan)
-    U = np.full((K + 1, m), np.nan)
-    R = np.full((K + 1, ns + 2), np.nan)  # slacks, h_g, h_s
-    X[0] = x0
-    # kernel build: one flat workspace q, A, b, h_g, h_s (views for the kernel, one array for _post)
-    W = np.zeros(nz + nc * nz + nc + 2)
-    o = nz + nc * nz
-    qb, Ab, bb = W[:nz].reshape(1, nz), W[nz:o].reshape(1, nc, nz), W[o : o + nc].reshape(1, nc)
-    hg, hs = W[o + nc : o + nc + 1], W[o + nc + 1 : o + nc + 2]
-    kqp = QP(H, qb[0], Ab[0], bb[0], method.var_names, method.row_names, validate=False)
-    P = np.array([0.0, 0.0, 0.0, float(m)])
-    tol = solver.tolerance
-    P[:3] = tol.primal, tol.dual, tol.gap
-    tp, td, tg = tol.primal, tol.dual, tol.gap
-    none: list[Any] = [None] * (K + 1)
-    status, claimed, fallback, kinds = list(none), list(none), list(none), list(none)
-    st, bt, its = list(none), list(none), list(none)
-    OPT, INACC = Status.OPTIMAL, Status.INACCURATE
-    policy = controller.on_failure
-    u_last = controller._u_last
-    nan_z = np.full(nz, np.nan)
-    last = K
-    terminated = ""
-    chunk = max(1, K // 100)
+    tl, X, U, R = steps.t, steps.X, steps.U, steps.R
+    m, nz, nc, K = system.m, len(method.var_names), len(method.row_names), len(tl) - 1
+    build, mp, ksp, fused = _compiled(plan)
+    advance = _plant_step(plan, system, steps, ws, dt)  # without a fused step
+    H, W, P, qb, Ab, bb, hg, hs, kqp = ws.H, ws.W, ws.P, ws.q, ws.A, ws.b, ws.hg, ws.hs, ws.qp
+    status, claimed, fallback, kinds = steps.status, steps.claimed, steps.fallback, steps.kinds
+    st, bt, its, res_rows = steps.solve_s, steps.build_s, steps.iters, steps.res
+    record_qps, record_res, tol = controller.record_qps, controller.record_residuals, solver.tolerance
+    OPT, INACC, f64 = Status.OPTIMAL, Status.INACCURATE, np.dtype(np.float64)
+    u_last, nan_z = controller.last_input, np.full(nz, np.nan)
+    last, terminated = K, ""
+    for k in range(K + 1):
+        t = tl[k]
+        qp = kqp if build is not None else method.build(X[k], t)
+        if record_qps:
+            controller.qps.append(qp.copy())
+        if raw_solve:
+            raw, bns, sns = solver.solve_raw(qp)
+            z, y, cl = raw.z, raw.y, raw.claimed
+            if (type(z) is not np.ndarray or z.dtype is not f64 or z.ndim != 1) or (
+                y is not None and (type(y) is not np.ndarray or y.dtype is not f64 or y.ndim != 1)
+            ):
+                z, y = _as_vectors(z, y, nan_z)
+            ok_shape = z.shape[0] == nz and (y is None or y.shape[0] == nc)
+            if build is None or not ok_shape:
+                passed = _check_other(controller, k, qp, X[k], z, y, ok_shape, ws, R)
+            elif y is None:
+                passed = _post(k, False, H, W, z, z, R, P)
+            else:
+                passed = _post(k, True, H, W, z, y, R, P)
+            stat = (OPT if passed else INACC) if (cl is OPT or cl is INACC) else cl
+            found = stat is OPT
+            if record_res:  # the values the generic loop records (finalize's check)
+                res_rows.append(_residual_row(residuals(qp, z, y, tol)))
+            if found:
+                solver.accept(z, y)
+            iters, raw_status, solve_s, build_s = raw.iterations, raw.raw_status, sns * 1e-9, bns * 1e-9
+        else:
+            z, sol = _solve_other(controller, qp, k, X[k], R, ws, res_rows)
+            stat, cl, found, iters, raw_status = sol.status, sol.claimed, sol.found, sol.iterations, sol.raw_status
+            solve_s, build_s = sol.solve_time_s, sol.build_time_s
+        uk = U[k]
+        if found:
+            uk[:] = z[:m]
+            kind = ""
+        else:
+            kind = _replace(controller, qp, X[k], t, k, u_last, uk, (stat, cl, raw_status))
+        u_last = uk
+        status[k], claimed[k], fallback[k], kinds[k] = stat, cl, not found, kind
+        st[k], bt[k], its[k] = solve_s, build_s, iters
+        if k == K:
+            break
+        finite = fused(k, tl[k + 1], dt, X, U, mp, ksp, qb, Ab, bb, hg, hs) if fused is not None else advance(k)
+        if not finite:
+            last, terminated = k, f"non-finite state after step {k} (t={t:.6g})"
+            break
+        if progress is not None and (k + 1) % chunk == 0:
+            progress(chunk)
+    controller.last_input = u_last
+    return last, terminated
+
+
+def _compiled(plan: EnginePlan) -> tuple[Any, Any, Any, Any]:
+    """The kernels' ``(build, mp, sp, advance_build)`` (``advance_build`` only without a
+    disturbance), or Nones for a QP from :meth:`Method.build`."""
+    kern = plan.kernels
+    if kern is None:
+        return None, None, None, None
+    return kern.build, kern.mp, kern.sp, (kern.advance_build if plan.disturbance is None else None)
+
+
+def _as_vectors(z: Any, y: Any, nan_z: FloatArray) -> tuple[FloatArray, FloatArray | None]:
+    """A backend's raw ``z`` (NaN (nz,) when None) and ``y`` as 1-D float64 arrays."""
     f64 = np.dtype(np.float64)
-    # which pieces are compiled
-    build = kern.build if kern is not None else None
-    mp = kern.mp if kern is not None else None
-    ksp = kern.sp if kern is not None else None
-    fused = kern.advance_build if (kern is not None and disturbance is None) else None
+    if z is None:
+        z = nan_z.copy()
+    elif type(z) is not np.ndarray or z.dtype is not f64 or z.ndim != 1:
+        z = np.asarray(z, dtype=f64).reshape(-1)
+    if y is not None and (type(y) is not np.ndarray or y.dtype is not f64 or y.ndim != 1):
+        y = np.asarray(y, dtype=f64).reshape(-1)
+    return z, y
+
+
+def _residual_row(r: Residuals) -> tuple[float, float, float, float]:
+    """The :data:`~ptzcbf_bench.model.record.RESIDUAL_RECORDS` of one check."""
+    return (r.primal_rel, r.dual_rel, r.gap_rel, r.dual_sign)
+
+
+def _check_other(
+    controller: QPController, k: int, qp: QP, x: FloatArray, z: FloatArray, y: Any, ok: bool, ws: _Workspace, R: Any
+) -> bool:
+    """The check off the hot path: a misshapen answer, or a QP from :meth:`Method.build`.
+
+    Records step ``k``'s slacks, ``h_g`` and ``h_s`` (at ``x`` (n,)) in ``R``; returns whether
+    the answer passed (a misshapen one never does, as in the generic check).
+    """
+    m, nz, built = controller.m, qp.H.shape[0], qp is ws.qp
+    ns, P = nz - m, ws.P
+    if built:  # ok is False here (a misshapen answer): record what the generic loop records
+        nan_z = np.full(nz, np.nan)
+        _post(k, False, ws.H, ws.W, nan_z, nan_z, R, P)
+        passed = False
+    elif not ok:
+        passed = False
+    elif y is None:
+        passed = _check(qp.H, qp.q, qp.A, qp.b, z, z, False, P[0], P[1], P[2])
+    else:
+        passed = _check(qp.H, qp.q, qp.A, qp.b, z, y, True, P[0], P[1], P[2])
+    R[k, :ns] = z[m:nz] if z.shape[0] >= nz else np.nan
+    if not built:
+        R[k, ns] = controller.goal_value(x)
+        R[k, ns + 1] = controller.safe_value(x)
+    return bool(passed)
+
+
+def _solve_other(
+    controller: QPController, qp: QP, k: int, x: FloatArray, R: FloatArray, ws: _Workspace, res: list[Any]
+) -> tuple[FloatArray, Solution]:
+    """A solve that is not the base class's (a subclass's, or one set on the instance), as it is.
+
+    Records step ``k``'s slacks, ``h_g`` and ``h_s`` (at ``x`` (n,)) in ``R`` and the
+    residuals in ``res``; returns ``(z, solution)``.
+    """
+    sol = controller.solver.solve(qp)
+    if controller.record_residuals:
+        res.append(_residual_row(sol.residuals))
+    z = sol.z
+    ns = R.shape[1] - 2
+    R[k, :ns] = z[controller.m :]
+    if qp is ws.qp:  # the kernels' QP: they computed h_g, h_s
+        R[k, ns], R[k, ns + 1] = ws.hg[0], ws.hs[0]
+    else:
+        R[k, ns], R[k, ns + 1] = controller.goal_value(x), controller.safe_value(x)
+    return z, sol
+
+
+def _replace(
+    controller: QPController, qp: QP, x: FloatArray, t: float, k: int, u_last: Any, uk: FloatArray, verdict: Any
+) -> str:
+    """The failure policy at step ``k``: raise, or write the replacement input into ``uk``.
+
+    ``x`` (n,) at ``t`` (s); ``u_last``: the input applied at step ``k - 1`` (None at the
+    first); ``verdict`` = ``(status, claimed, raw_status)`` of the primary solve. Returns
+    the step's ``fallback_kind``.
+    """
+    if controller.on_failure == "raise":
+        status, claimed, raw_status = verdict
+        raise SolverFailure(failure_message(controller.solver.name, status, claimed, raw_status, k, t, x))
+    controller.last_input = u_last
+    u, kind = controller.replacement_input(qp, x, t)
+    uk[:] = u
+    return kind
+
+
+def _plant_step(
+    plan: EnginePlan, system: ControlAffineSystem, steps: _Steps, ws: _Workspace, dt: float
+) -> Callable[[int], bool]:
+    """The plant step when there is no fused kernel step: ``step(k)`` writes ``X[k+1]``.
+
+    A compiled ``advance`` (the method's, without a disturbance; else the system's
+    plant kernel), else :func:`rk4_step` over :func:`held_input_rhs`; then the kernels'
+    ``build`` at ``X[k+1]``. ``step(k)`` returns False (and builds nothing) when
+    ``X[k+1]`` is not finite.
+    """
+    kern, disturbance = plan.kernels, plan.disturbance
+    tl, X, U = steps.t, steps.X, steps.U
+    build, mp, ksp, _fused = _compiled(plan)
+    qb, Ab, bb, hg, hs = ws.q, ws.A, ws.b, ws.hg, ws.hs
     advance, asp = None, None
     if kern is not None and disturbance is None:
         advance, asp = kern.advance, kern.sp
-    elif plant is not None:
-        advance, asp = plant.advance, plant.sp
-    u_hold = np.zeros(m)
+    elif plan.plant is not None:
+        advance, asp = plan.plant.advance, plan.plant.sp
 
-    def rhs(t: float, xs: FloatArray) -> FloatArray:
-        dx = system.dynamics(xs, u_hold)
-        if disturbance is not None:
-            dx = dx + disturbance(t, xs)
-        return dx
+    def step(k: int) -> bool:
+        if advance is not None:
+            xn = X[k + 1 : k + 2]
+            advance(X[k : k + 1], U[k : k + 1], dt, asp, xn)
+            finite = math.isfinite(sum(xn[0].tolist()))
+        else:
+            x_next = rk4_step(held_input_rhs(system, U[k], disturbance), tl[k], X[k], dt)
+            finite = math.isfinite(sum(x_next.tolist()))
+            if finite:
+                X[k + 1] = x_next
+        if finite and build is not None:
+            build(X[k + 1 : k + 2], tl[k + 1], mp, ksp, qb, Ab, bb, hg, hs)
+        return finite
 
-    if build is not None:
-        build(X[0:1], tl[0], mp, ksp, qb, Ab, bb, hg, hs)
-    with np.errstate(over="ignore", invalid="ignore"):
-        for k in range(K + 1):
-            t = tl[k]
-            qp = kqp if build is not None else method.build(X[k], t)
-            if record_qps:
-                controller.qps.append(qp.copy())
-            if raw_solve:
-                raw, bns, sns = solver.solve_raw(qp)
-                z, y, cl = raw.z, raw.y, raw.claimed
-                if z is None:
-                    z = nan_z.copy()
-                elif type(z) is not np.ndarray or z.dtype is not f64 or z.ndim != 1:
-                    z = np.asarray(z, dtype=f64).reshape(-1)
-                if y is not None and (type(y) is not np.ndarray or y.dtype is not f64 or y.ndim != 1):
-                    y = np.asarray(y, dtype=f64).reshape(-1)
-                ok_shape = z.shape[0] == nz and (y is None or y.shape[0] == nc)
-                if build is not None:
-                    if not ok_shape:
-                        passed = False  # the generic check fails these; record what it records
-                        _post(k, False, H, W, nan_z, nan_z, R, P)
-                        R[k, :ns] = z[m:nz] if z.shape[0] >= nz else np.nan
-                    elif y is None:
-                        passed = _post(k, False, H, W, z, z, R, P)
-                    else:
-                        passed = _post(k, True, H, W, z, y, R, P)
-                else:
-                    if not ok_shape:
-                        passed = False
-                    elif y is None:
-                        passed = _check(qp.H, qp.q, qp.A, qp.b, z, z, False, tp, td, tg)
-                    else:
-                        passed = _check(qp.H, qp.q, qp.A, qp.b, z, y, True, tp, td, tg)
-                    R[k, :ns] = z[m:nz] if z.shape[0] >= nz else np.nan
-                stat = (OPT if passed else INACC) if (cl is OPT or cl is INACC) else cl
-                found = stat is OPT
-                if record_res:  # the values the generic loop records (finalize's check)
-                    r = residuals(qp, z, y, tol)
-                    res_rows.append((r.primal_rel, r.dual_rel, r.gap_rel, r.dual_sign))
-                if found:
-                    solver.accept(z, y)
-                iters, raw_status = raw.iterations, raw.raw_status
-                solve_s, build_s = sns * 1e-9, bns * 1e-9
-            else:
-                sol = solver.solve(qp)
-                z, stat, cl, found = sol.z, sol.status, sol.claimed, sol.found
-                if record_res:
-                    r = sol.residuals
-                    res_rows.append((r.primal_rel, r.dual_rel, r.gap_rel, r.dual_sign))
-                iters, raw_status = sol.iterations, sol.raw_status
-                solve_s, build_s = sol.solve_time_s, sol.build_time_s
-                R[k, :ns] = z[m:]
-                if build is not None:
-                    R[k, ns] = hg[0]
-                    R[k, ns + 1] = hs[0]
-            if build is None:
-                R[k, ns] = float(goal(X[k]))
-                R[k, ns + 1] = float(safe(X[k]))
-            uk = U[k]
-            if found:
-                uk[:] = z[:m]
-                kind = ""
-            elif policy == "raise":
-                raise SolverFailure(
-                    f"{solver.name} returned {stat} (claimed {cl}, raw {raw_status!r}) "
-                    f"at step {k}, t={t:.6g}, x={X[k].tolist()}"
-                )
-            else:
-                controller._u_last = u_last
-                u, kind = controller._replace(qp, X[k], t)
-                uk[:] = u
-            u_last = uk
-            status[k] = stat
-            claimed[k] = cl
-            fallback[k] = not found
-            kinds[k] = kind
-            st[k] = solve_s
-            bt[k] = build_s
-            its[k] = iters
-            if k == K:
-                break
-            if fused is not None:
-                finite = fused(k, tl[k + 1], dt, X, U, mp, ksp, qb, Ab, bb, hg, hs)
-            else:
-                if advance is not None:
-                    xn = X[k + 1 : k + 2]
-                    advance(X[k : k + 1], U[k : k + 1], dt, asp, xn)
-                    finite = math.isfinite(sum(xn[0].tolist()))
-                else:
-                    u_hold = uk
-                    x_next = rk4_step(rhs, t, X[k], dt)
-                    finite = math.isfinite(sum(x_next.tolist()))
-                    if finite:
-                        X[k + 1] = x_next
-                if finite and build is not None:
-                    build(X[k + 1 : k + 2], tl[k + 1], mp, ksp, qb, Ab, bb, hg, hs)
-            if not finite:
-                last = k
-                terminated = f"non-finite state after step {k} (t={t:.6g})"
-                break
-            if progress is not None and (k + 1) % chunk == 0:
-                progress(chunk)
-    controller._u_last = u_last
-    if progress is not None:
-        progress(K - (K // chunk) * chunk)
-    rows = last + 1
-    records: dict[str, np.ndarray] = {}
-    for i, name in enumerate(controller._slack_names):
-        records[name] = R[:rows, i].copy()
-    records["h_g"] = R[:rows, ns].copy()
-    records["h_s"] = R[:rows, ns + 1].copy()
-    records["status"] = np.array([s.value for s in status[:rows]])
-    records["claimed"] = np.array([s.value for s in claimed[:rows]])
-    records["fallback"] = np.array(fallback[:rows])
-    records["fallback_kind"] = np.array(kinds[:rows])
-    records["solve_time_s"] = np.array(st[:rows])
-    records["build_time_s"] = np.array(bt[:rows])
-    records["iterations"] = np.array(its[:rows])
-    if record_res:
-        for j, name in enumerate(RESIDUAL_RECORDS):
-            records[name] = np.array([r[j] for r in res_rows[:rows]])
-    return X, U, records, last, terminated
+    return step

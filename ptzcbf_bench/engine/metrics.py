@@ -7,9 +7,10 @@ from typing import Any
 import numpy as np
 
 from ptzcbf_bench.engine.simulate import Trajectory
+from ptzcbf_bench.model.scenario import Case
 from ptzcbf_bench.model.spec import Spec
 
-__all__ = ["first_time", "summarize", "value_at"]
+__all__ = ["case_summary", "first_time", "summarize", "value_at"]
 
 
 def first_time(t: np.ndarray, mask: np.ndarray) -> float:
@@ -72,4 +73,25 @@ def summarize(traj: Trajectory, spec: Spec, *, goal_eps: float | None = None) ->
     out["solve_time_median_s"] = float(np.median(rec["solve_time_s"]))
     out["steps"] = len(traj) - 1
     out["terminated"] = traj.meta.get("terminated", "")
+    return out
+
+
+def case_summary(traj: Trajectory, case: Case) -> dict[str, Any]:
+    """Generic summary plus, where the spec has a desired speed, ``|v_f(T) - v_d|`` and the 0.1 m/s entry time."""
+    out: dict[str, Any] = {
+        "scenario": case.scenario,
+        "case": case.label,
+        "method": traj.meta["method"]["method"],
+        "solver": traj.meta["solver"],
+    }
+    s = summarize(traj, case.spec)
+    v_d = case.spec.extras.get("v_d")
+    if v_d is not None and "v_f" in traj.state_names:
+        err = np.abs(traj.state("v_f") - v_d)
+        out["abs_vf_err_at_T"] = value_at(traj, err, case.spec.T)
+        out["t_within_0.1_s"] = first_time(traj.t, err < 0.1)
+        out["max_abs_vf_err_after_T"] = (
+            float(np.max(err[traj.t >= case.spec.T])) if traj.t[-1] >= case.spec.T else float("nan")
+        )
+    out.update(s)
     return out

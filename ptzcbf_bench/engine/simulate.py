@@ -6,23 +6,24 @@ Time is ``t_k = k * dt`` from the integer step index, never accumulated.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
-from typing import TYPE_CHECKING, Any
+from collections.abc import Callable, Sequence
+from typing import Any, Literal, cast
 
 import numpy as np
 
 from ptzcbf_bench.model._validation import FloatArray, as_float_array
+from ptzcbf_bench.model.controller import QPController
 from ptzcbf_bench.model.errors import InvalidArgument, ShapeError
-from ptzcbf_bench.model.kernels import n_steps, rk4_step
-from ptzcbf_bench.model.record import Trajectory
+from ptzcbf_bench.model.kernels import held_input_rhs, n_steps, rk4_step
+from ptzcbf_bench.model.record import RESIDUAL_RECORDS, Trajectory, step_records
 from ptzcbf_bench.model.system import ControlAffineSystem
 
-if TYPE_CHECKING:
-    pass
+__all__ = ["ENGINES", "EngineName", "Trajectory", "n_steps", "rk4_step", "simulate"]
 
-__all__ = ["ENGINES", "Trajectory", "n_steps", "rk4_step", "simulate"]
+EngineName = Literal["auto", "fast", "generic"]
+"""Closed-loop engines of :func:`simulate`."""
 
-ENGINES = ("auto", "fast", "generic")
+ENGINES: tuple[EngineName, ...] = ("auto", "fast", "generic")
 """Closed-loop engines of :func:`simulate`."""
 
 Controller = Callable[[FloatArray, int, float], tuple[FloatArray, dict[str, Any]]]
@@ -40,7 +41,7 @@ def simulate(
     disturbance: Disturbance | None = None,
     progress: Progress | None = None,
     meta: dict[str, Any] | None = None,
-    engine: str = "auto",
+    engine: EngineName = "auto",
 ) -> Trajectory:
     """Run ``controller`` on ``system`` from ``x0`` (n,) for ``horizon`` seconds.
 
@@ -72,34 +73,62 @@ def simulate(
     Trajectory
         If the state turns non-finite the run stops there and
         ``meta["terminated"]`` says when; the arrays are cut at that sample.
+        A :class:`~ptzcbf_bench.model.controller.QPController`'s records follow
+        :data:`~ptzcbf_bench.model.record.STEP_RECORD` on either engine; any other
+        controller's records are its dicts' keys, each stacked into an array.
     """
     x = as_float_array("x0", x0, (system.n,))
     K = n_steps(dt, horizon)
     if engine not in ENGINES:
         raise InvalidArgument("engine", engine, f"expected one of {ENGINES}")
-    kern: Any = "engine='generic'"
+    plan: Any = "engine='generic'"
     if engine != "generic":
         from ptzcbf_bench.engine.fast import compiled_applicable
 
-        kern = compiled_applicable(controller, system, x, dt, disturbance)
-        if isinstance(kern, str) and engine == "fast":
-            raise InvalidArgument("engine", engine, f"the fast engine does not apply: {kern}")
-    if not isinstance(kern, str):
-        return _simulate_compiled(system, controller, kern, x, K, dt, horizon, progress, meta)
-    n, m = system.n, system.m
+        plan = compiled_applicable(controller, system, x, dt, disturbance)
+        if isinstance(plan, str) and engine == "fast":
+            raise InvalidArgument("engine", engine, f"the fast engine does not apply: {plan}")
     ts: FloatArray = np.arange(K + 1, dtype=np.float64) * dt
+    if isinstance(plan, str):
+        X, U, recs, last, terminated = _generic_loop(system, controller, x, ts, dt, disturbance, progress)
+        records = _generic_records(controller, recs[: last + 1])
+        label = f"generic ({plan})"
+    else:
+        from ptzcbf_bench.engine.fast import run_compiled
+
+        ctrl = cast(QPController, controller)  # compiled_applicable planned it: a QPController
+        X, U, records, last, terminated = run_compiled(ctrl, plan, system, x, ts, dt, progress)
+        label = f"fast ({plan.label})"
+    rows = last + 1
+    info = dict(meta or {})
+    info.update({"dt": dt, "horizon": horizon, "steps": K, "integrator": "rk4-zoh"})
+    info["engine"] = label
+    if terminated:
+        info["terminated"] = terminated
+    return Trajectory(ts[:rows], X[:rows], U[:rows], system.state_names, system.input_names, records, info)
+
+
+def _generic_loop(
+    system: ControlAffineSystem,
+    controller: Controller,
+    x: FloatArray,
+    ts: FloatArray,
+    dt: float,
+    disturbance: Disturbance | None,
+    progress: Progress | None,
+) -> tuple[FloatArray, FloatArray, list[dict[str, Any]], int, str]:
+    """One ``controller`` call and one RK4 step per sample.
+
+    Returns ``(X (K+1, n), U (K+1, m), per-step record dicts, last, terminated)``;
+    ``last``: index of the last recorded sample; ``terminated``: why the run stopped
+    early (``""`` if it did not).
+    """
+    K = ts.shape[0] - 1
+    n, m = system.n, system.m
     X = np.full((K + 1, n), np.nan)
     U = np.full((K + 1, m), np.nan)
     recs: list[dict[str, Any]] = []
     X[0] = x
-    u_hold = np.zeros(m)
-
-    def rhs(t: float, xs: FloatArray) -> FloatArray:
-        dx = system.dynamics(xs, u_hold)
-        if disturbance is not None:
-            dx = dx + disturbance(t, xs)
-        return dx
-
     last = K
     terminated = ""
     chunk = max(1, K // 100)
@@ -117,8 +146,7 @@ def simulate(
             recs.append(rec)
             if k == K:
                 break
-            u_hold = u
-            x_next = rk4_step(rhs, float(t), X[k], dt)
+            x_next = rk4_step(held_input_rhs(system, u, disturbance), float(t), X[k], dt)
             if not math.isfinite(sum(x_next.tolist())):  # a NaN or inf anywhere makes the sum non-finite
                 last = k
                 terminated = f"non-finite state after step {k} (t={t:.6g})"
@@ -128,35 +156,37 @@ def simulate(
                 progress(chunk)
     if progress is not None:
         progress(K - (K // chunk) * chunk)
-    rows = last + 1
-    records = {key: np.array([r[key] for r in recs[:rows]]) for key in (recs[0] if recs else {})}
-    info = dict(meta or {})
-    info.update({"dt": dt, "horizon": horizon, "steps": K, "integrator": "rk4-zoh"})
-    info["engine"] = f"generic ({kern})"
-    if terminated:
-        info["terminated"] = terminated
-    return Trajectory(ts[:rows], X[:rows], U[:rows], system.state_names, system.input_names, records, info)
+    return X, U, recs, last, terminated
 
 
-def _simulate_compiled(
-    system: ControlAffineSystem,
-    controller: Any,
-    kern: Any,
-    x: FloatArray,
-    K: int,
-    dt: float,
-    horizon: float,
-    progress: Progress | None,
-    meta: dict[str, Any] | None,
-) -> Trajectory:
-    from ptzcbf_bench.engine.fast import run_compiled
+def _generic_records(controller: Controller, recs: Sequence[dict[str, Any]]) -> dict[str, np.ndarray]:
+    """The generic loop's per-step dicts as columns.
 
-    ts: FloatArray = np.arange(K + 1, dtype=np.float64) * dt
-    X, U, records, last, terminated = run_compiled(controller, kern, system, x, ts, dt, progress)
-    rows = last + 1
-    info = dict(meta or {})
-    info.update({"dt": dt, "horizon": horizon, "steps": K, "integrator": "rk4-zoh"})
-    info["engine"] = f"fast ({kern.label})"
-    if terminated:
-        info["terminated"] = terminated
-    return Trajectory(ts[:rows], X[:rows], U[:rows], system.state_names, system.input_names, records, info)
+    A :class:`QPController`'s (keys :attr:`~QPController.record_names`) go through
+    :func:`~ptzcbf_bench.model.record.step_records`, as the fast engine's do; any other
+    controller's keep their keys (those of the first step), each stacked into an array.
+    """
+    if not recs:
+        return {}
+    if isinstance(controller, QPController) and tuple(recs[0]) == controller.record_names:
+        slack_names = controller.slack_names
+
+        def col(key: str) -> list[Any]:
+            return [r[key] for r in recs]
+
+        residuals = [[r[key] for key in RESIDUAL_RECORDS] for r in recs] if controller.record_residuals else None
+        return step_records(
+            slack_names,
+            [[r[name] for name in slack_names] for r in recs],
+            col("h_g"),
+            col("h_s"),
+            col("status"),
+            col("claimed"),
+            col("fallback"),
+            col("fallback_kind"),
+            col("solve_time_s"),
+            col("build_time_s"),
+            col("iterations"),
+            residuals,
+        )
+    return {key: np.array([r[key] for r in recs]) for key in recs[0]}

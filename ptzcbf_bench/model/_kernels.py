@@ -9,7 +9,7 @@ __all__ = ["residuals_kernel"]
 
 
 @njit(cache=True, fastmath=False)
-def residuals_kernel(H, q, A, b, z, y, use_y):  # pragma: no cover - compiled
+def residuals_kernel(H, q, A, b, z, y, use_y):  # type: ignore[no-untyped-def]  # noqa: C901 - one compiled pass over the rows, on purpose
     """The definitions of :func:`ptzcbf_bench.model.qp.residuals` in one pass.
 
     Returns ``out`` (8,): primal, primal_rel, dual, dual_rel, gap, gap_rel, dual_sign, dual_sign_rel;

@@ -1,12 +1,15 @@
 """A QP controller: a method builds the QP, a solver backend solves it, a policy handles failure.
 
-The simulator sees only ``controller(x, k, t) -> (u, record)``.
+The simulator sees only ``controller(x, k, t) -> (u, record)``; the engines that drive a
+:class:`QPController` without calling it per step (the fast engine) use its public
+failure-policy hook (:meth:`QPController.replacement_input`, :attr:`QPController.last_input`)
+and record schema (:attr:`QPController.record_names`, :func:`~ptzcbf_bench.model.record.step_records`).
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
@@ -14,16 +17,20 @@ from ptzcbf_bench.model._validation import FloatArray
 from ptzcbf_bench.model.errors import InvalidArgument, SolverFailure
 from ptzcbf_bench.model.method import Method
 from ptzcbf_bench.model.qp import QP
+from ptzcbf_bench.model.record import RESIDUAL_RECORDS, STEP_RECORD, failure_message
 from ptzcbf_bench.model.solution import Solution
 from ptzcbf_bench.model.solver import SolverBackend
 
-__all__ = ["FAILURE_POLICIES", "RESIDUAL_RECORDS", "QPController", "safest_input"]
+__all__ = ["FAILURE_POLICIES", "RESIDUAL_RECORDS", "BackupInput", "FailurePolicy", "QPController", "safest_input"]
 
-RESIDUAL_RECORDS = ("primal_rel", "dual_rel", "gap_rel", "dual_sign")
-"""The per-step records of ``QPController(record_residuals=True)``."""
+FailurePolicy = Literal["raise", "hold", "fallback", "backup"]
+"""What a :class:`QPController` does when a solve is not ``found``."""
 
-FAILURE_POLICIES = ("raise", "hold", "fallback", "backup")
+FAILURE_POLICIES: tuple[FailurePolicy, ...] = ("raise", "hold", "fallback", "backup")
 BackupInput = Callable[[FloatArray, float], FloatArray]
+"""``backup(x (n,), t (s)) -> u (m,)``, the input of ``on_failure="backup"``."""
+
+_FIXED_RECORDS = tuple(f.name for f in STEP_RECORD[1:])  # after the slacks: h_g, h_s, status ...
 
 
 def safest_input(method: Method, x: FloatArray) -> FloatArray:
@@ -68,6 +75,8 @@ class QPController:
         failure is never recorded as a success; ``fallback`` is True whenever the
         applied input did not come from the primary solver, and ``fallback_kind``
         says what replaced it (``"solver:<name>"``, ``"hold"``, ``"backup"``).
+        Subclasses may change what replaces a failed solve by overriding
+        :meth:`replacement_input`; every engine calls it.
     fallback_solvers : sequence of SolverBackend, optional
         For ``on_failure="fallback"`` (required there, at least one).
     backup : callable, optional
@@ -79,7 +88,8 @@ class QPController:
         (``primal_rel``, ``dual_rel``, ``gap_rel``, ``dual_sign``; see
         :class:`~ptzcbf_bench.model.qp.Residuals`), as the property checks need.
 
-    Each call records: the slack variables by name, ``h_g``, ``h_s``, ``status``,
+    Each call records the columns of :data:`~ptzcbf_bench.model.record.STEP_RECORD`
+    (:attr:`record_names`): the slack variables by name, ``h_g``, ``h_s``, ``status``,
     ``claimed`` (the solver's own status), ``fallback``, ``fallback_kind``,
     ``solve_time_s``, ``build_time_s`` (the backend's setup/update) and ``iterations``.
     """
@@ -89,7 +99,7 @@ class QPController:
         method: Method,
         solver: SolverBackend,
         *,
-        on_failure: str = "hold",
+        on_failure: FailurePolicy = "hold",
         fallback_solvers: Sequence[SolverBackend] = (),
         backup: BackupInput | None = None,
         record_qps: bool = False,
@@ -104,7 +114,7 @@ class QPController:
                 raise InvalidArgument("fallback_solvers", fb, "expected SolverBackend instances")
         self.method = method
         self.solver = solver
-        self.on_failure = on_failure
+        self.on_failure: FailurePolicy = on_failure
         self.fallback_solvers = tuple(fallback_solvers)
         self.backup = backup
         self.record_qps = record_qps
@@ -123,6 +133,40 @@ class QPController:
             return np.clip(np.zeros(self.m), inputs.lower, inputs.upper)
         return np.zeros(self.m)
 
+    # -- the public hook of the engines ----------------------------------------------------
+    @property
+    def slack_names(self) -> tuple[str, ...]:
+        """The method's slack variables ``z[m:]``, by name (length ``nz - m``)."""
+        return tuple(self._slack_names)
+
+    @property
+    def record_names(self) -> tuple[str, ...]:
+        """The keys of each step's record, in order: :data:`~ptzcbf_bench.model.record.STEP_RECORD`
+        with the slacks by name, then :data:`RESIDUAL_RECORDS` with ``record_residuals``."""
+        extra = RESIDUAL_RECORDS if self.record_residuals else ()
+        return (*self._slack_names, *_FIXED_RECORDS, *extra)
+
+    @property
+    def last_input(self) -> FloatArray | None:
+        """The input applied at the previous step, shape (m,), or None at the start of a run.
+
+        ``"hold"`` applies it again when a solve fails. An engine that does not call the
+        controller per step sets it before :meth:`replacement_input` and at the end of a run.
+        """
+        return self._u_last
+
+    @last_input.setter
+    def last_input(self, u: FloatArray | None) -> None:
+        self._u_last = u
+
+    def goal_value(self, x: FloatArray) -> float:
+        """``h_g(x)`` of the method's spec at one state ``x`` (n,) (``<= 0``: in the goal set)."""
+        return float(self._goal(x))
+
+    def safe_value(self, x: FloatArray) -> float:
+        """``h_s(x)`` of the method's spec at one state ``x`` (n,) (``<= 0``: in the safe set)."""
+        return float(self._safe(x))
+
     def reset(self) -> None:
         """Start a new run (forgets the held input, keeps the solver sessions)."""
         self._u_last = None
@@ -133,8 +177,30 @@ class QPController:
         qp = self.method.build(x, t)
         return qp, self.solver.solve(qp)
 
-    def _replace(self, qp: QP, x: FloatArray, t: float) -> tuple[FloatArray, str]:
-        """The input applied when the primary solve failed, and what it came from."""
+    def replacement_input(self, qp: QP, x: FloatArray, t: float) -> tuple[FloatArray, str]:
+        """The input applied when the primary solve of ``qp`` failed, and what it came from.
+
+        The failure policy for ``"hold"``, ``"fallback"`` and ``"backup"`` (under ``"raise"``
+        the engines raise :class:`~ptzcbf_bench.model.errors.SolverFailure` with
+        :func:`~ptzcbf_bench.model.record.failure_message` instead; called anyway, it holds).
+        Every engine calls it, so a subclass may override it.
+
+        Parameters
+        ----------
+        qp : QP
+            The step's QP (``nz`` variables, the input first: ``z[:m]``).
+        x : ndarray, shape (n,)
+            The state at ``t``.
+        t : float
+            Seconds.
+
+        Returns
+        -------
+        u : ndarray, shape (m,)
+            A new array (the engine keeps it as the applied input).
+        kind : str
+            The step's ``fallback_kind`` record: ``"solver:<name>"``, ``"backup"`` or ``"hold"``.
+        """
         if self.on_failure == "fallback":
             for fb in self.fallback_solvers:
                 sol = fb.solve(qp)
@@ -155,17 +221,14 @@ class QPController:
             u = sol.z[: self.m].copy()
             kind = ""
         elif self.on_failure == "raise":
-            raise SolverFailure(
-                f"{sol.solver} returned {sol.status} (claimed {sol.claimed}, raw {sol.raw_status!r}) "
-                f"at step {k}, t={t:.6g}, x={x.tolist()}"
-            )
+            raise SolverFailure(failure_message(sol.solver, sol.status, sol.claimed, sol.raw_status, k, t, x))
         else:
-            u, kind = self._replace(qp, x, t)
+            u, kind = self.replacement_input(qp, x, t)
         self._u_last = u
         z = sol.z.tolist()
         rec: dict[str, Any] = {name: z[self.m + i] for i, name in enumerate(self._slack_names)}
-        rec["h_g"] = float(self._goal(x))
-        rec["h_s"] = float(self._safe(x))
+        rec["h_g"] = self.goal_value(x)
+        rec["h_s"] = self.safe_value(x)
         rec["status"] = sol.status.value
         rec["claimed"] = sol.claimed.value
         rec["fallback"] = not sol.found

@@ -21,7 +21,18 @@ if TYPE_CHECKING:
     from ptzcbf_bench.model.method import Method
     from ptzcbf_bench.model.system import ControlAffineSystem
 
-__all__ = ["PlantKernel", "StepKernels", "kernel_mismatch", "n_steps", "plant_mismatch", "rk4_step"]
+__all__ = [
+    "PlantKernel",
+    "StepKernels",
+    "held_input_rhs",
+    "kernel_mismatch",
+    "n_steps",
+    "plant_mismatch",
+    "rk4_step",
+]
+
+RHS = Callable[[float, FloatArray], FloatArray]
+"""A right-hand side ``xdot = rhs(t (s), x (n,)) -> (n,)``."""
 
 
 def n_steps(dt: float, horizon: float) -> int:
@@ -44,6 +55,36 @@ def rk4_step(rhs: Callable[[float, FloatArray], FloatArray], t: float, x: FloatA
     k3 = rhs(t + h2, x + h2 * k2)
     k4 = rhs(t + dt, x + dt * k3)
     return x + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+
+
+def held_input_rhs(system: ControlAffineSystem, u: FloatArray, disturbance: RHS | None = None) -> RHS:
+    """The plant's right-hand side over one step with the input ``u`` held (zero-order hold).
+
+    ``rhs(t, x) = system.dynamics(x, u) + disturbance(t, x)`` (the disturbance only if
+    given), the arithmetic of every engine's Python plant step: the generic loop and the
+    fast engine pass it to :func:`rk4_step`, so their steps agree bit for bit.
+
+    Parameters
+    ----------
+    system : ControlAffineSystem
+    u : ndarray, shape (m,)
+        The held input (not copied: the caller must not change it during the step).
+    disturbance : callable, optional
+        ``d(t (s), x (n,)) -> (n,)``, added to the dynamics.
+
+    Returns
+    -------
+    callable
+        ``rhs(t (s), x (n,)) -> xdot (n,)``.
+    """
+
+    def rhs(t: float, xs: FloatArray) -> FloatArray:
+        dx = system.dynamics(xs, u)
+        if disturbance is not None:
+            dx = dx + disturbance(t, xs)
+        return dx
+
+    return rhs
 
 
 @dataclass(frozen=True)

@@ -114,7 +114,7 @@ class Registry:
                     continue
                 try:
                     obj = ep.load()
-                except Exception as exc:  # a third party's import error must not take the registry down
+                except Exception as exc:  # noqa: BLE001 - a third party's import error must not take the registry down
                     self.broken[(kind, ep.name)] = f"import of {ep.value!r} from {dist} raised {exc!r}"
                     continue
                 try:

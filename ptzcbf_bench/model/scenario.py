@@ -17,7 +17,14 @@ from ptzcbf_bench.model.errors import InvalidArgument
 from ptzcbf_bench.model.spec import Spec
 from ptzcbf_bench.model.system import ControlAffineSystem
 
-__all__ = ["Case", "Scenario", "method_lineage", "parse_options", "parse_set"]
+__all__ = [
+    "Case",
+    "Scenario",
+    "method_lineage",
+    "number_param",
+    "parse_options",
+    "parse_set",
+]
 
 Disturbance = Callable[[float, FloatArray], FloatArray]
 ParamValue = float | None
@@ -161,6 +168,17 @@ class Scenario:
                 )
             )
         return out
+
+
+def number_param(p: Mapping[str, ParamValue], key: str) -> float:
+    """Parameter ``key`` of a scenario's parameter dict as a float (for scenario factories).
+
+    Raises :class:`~ptzcbf_bench.model.errors.InvalidArgument` naming ``key`` when it is unset.
+    """
+    v = p[key]
+    if v is None:
+        raise InvalidArgument(key, v, "this parameter needs a number")
+    return float(v)
 
 
 def parse_set(items: Sequence[str]) -> dict[str, ParamValue]:

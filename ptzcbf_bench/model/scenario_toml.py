@@ -139,6 +139,26 @@ class _Reader:
             raise self.fail(where, value, f"expected an array of {n} numbers (the system's state)")
         return np.array([self.number(v, f"{where}[{i}]") for i, v in enumerate(value)])
 
+    def params(self, template: Scenario, tname: str) -> tuple[dict[str, ParamValue], dict[str, Any]]:
+        """The template's defaults with the file's ``[params]`` applied, and that table."""
+        defaults: dict[str, ParamValue] = dict(template.defaults)
+        params = self.table(self.doc, "params", "params", None)
+        for key, value in params.items():
+            if key not in defaults:
+                raise self.fail(
+                    f"params.{key}",
+                    value,
+                    f"not a parameter of template {tname!r}; known: {', '.join(sorted(defaults))}",
+                )
+            if isinstance(value, str) and value.lower() == "none":
+                defaults[key] = None
+            else:
+                defaults[key] = self.number(value, f"params.{key}")
+        for key in ("dt", "horizon"):
+            if defaults[key] is None or float(defaults[key]) <= 0:  # type: ignore[arg-type]
+                raise self.fail(f"params.{key}", defaults[key], "expected a number > 0 (seconds)")
+        return defaults, params
+
     def scenario(self) -> Scenario:
         doc = self.doc
         for key in doc:
@@ -166,22 +186,7 @@ class _Reader:
             raise self.fail("scenario.seed", seed, "expected a non-negative integer")
         x0 = self.vector(head["x0"], "scenario.x0", n) if "x0" in head else None
 
-        defaults: dict[str, ParamValue] = dict(template.defaults)
-        params = self.table(doc, "params", "params", None)
-        for key, value in params.items():
-            if key not in defaults:
-                raise self.fail(
-                    f"params.{key}",
-                    value,
-                    f"not a parameter of template {tname!r}; known: {', '.join(sorted(defaults))}",
-                )
-            if isinstance(value, str) and value.lower() == "none":
-                defaults[key] = None
-            else:
-                defaults[key] = self.number(value, f"params.{key}")
-        for key in ("dt", "horizon"):
-            if defaults[key] is None or float(defaults[key]) <= 0:  # type: ignore[arg-type]
-                raise self.fail(f"params.{key}", defaults[key], "expected a number > 0 (seconds)")
+        defaults, params = self.params(template, tname)
 
         sweep, sweep_values, x0_list = self.sweep(template, defaults, params, n, seed)
         if x0_list is not None:

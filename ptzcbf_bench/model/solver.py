@@ -132,7 +132,7 @@ class SolverBackend(ABC):
         """Try to import the solver package; never raises."""
         try:
             importlib.import_module(cls.module)
-        except Exception as exc:  # an install can be broken in many ways; report, don't crash
+        except Exception as exc:  # noqa: BLE001 - an install can be broken in many ways; report, don't crash
             return Availability(cls.name, False, "", f"import {cls.module} failed: {exc}")
         try:
             version = importlib.metadata.version(cls.distribution)
@@ -169,14 +169,14 @@ class SolverBackend(ABC):
                 self.n_setups += 1
             else:
                 self._update(qp)
-        except Exception as exc:  # the solver rejected the data: report it as an error status
+        except Exception as exc:  # noqa: BLE001 - the solver rejected the data: an error status
             self._key = None
             t1 = time.perf_counter_ns()
             return RawResult(None, None, Status.ERROR, f"setup failed: {exc}"), t1 - t0, 0
         t1 = time.perf_counter_ns()
         try:
             raw = self._solve(qp)
-        except Exception as exc:
+        except Exception as exc:  # noqa: BLE001 - a backend raising anything is a solver error, recorded as such
             raw = RawResult(None, None, Status.ERROR, f"solve raised: {exc}")
         return raw, t1 - t0, time.perf_counter_ns() - t1
 

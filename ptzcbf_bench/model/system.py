@@ -89,7 +89,8 @@ class ControlAffineSystem(ABC):
         """
         if x.ndim == 1:
             return self.f(x) + self.g(x) @ u
-        return self.f(x) + np.einsum("...ij,...j->...i", self.g(x), u)
+        out: FloatArray = self.f(x) + np.einsum("...ij,...j->...i", self.g(x), u)
+        return out
 
     def plant_kernel(self) -> Any:
         """Optional hook: a compiled RK4 step of this system, or why there is none.

@@ -222,7 +222,7 @@ def _from_registry(name: str, manifest: dict[str, Any]) -> ScenarioInfo:
         sc = registry().scenario(name)
         overrides = as_dict(manifest.get("overrides"))
         case = sc.cases(overrides)[0]
-    except Exception:  # an unknown or broken scenario only costs the bounds on the figures
+    except Exception:  # noqa: BLE001 - plugin code (any error): a broken scenario only costs the figures' bounds
         return ScenarioInfo(name=name, source="unknown")
     spec = case.spec
     lower = spec.inputs.lower.tolist() if spec.inputs.lower is not None else None

@@ -6,8 +6,8 @@ from typing import Any
 
 import numpy as np
 
-from ptzcbf_bench.model.errors import InvalidArgument
 from ptzcbf_bench.model.scenario import ParamValue, Scenario
+from ptzcbf_bench.model.scenario import number_param as _num
 from ptzcbf_bench.systems.acc_ames import AmesACC, acc_ames_spec
 
 __all__ = ["acc_ames"]
@@ -46,17 +46,15 @@ _DEFAULTS: dict[str, ParamValue] = {
 }
 
 
-def _num(p: dict[str, ParamValue], key: str) -> float:
-    v = p[key]
-    if v is None:
-        raise InvalidArgument(key, v, "this parameter needs a number")
-    return float(v)
-
-
 def _factory(p: dict[str, ParamValue]) -> dict[str, Any]:
     system = AmesACC(**{k: _num(p, k) for k in ("m", "g", "f0", "f1", "f2")}, v0=_num(p, "v_lead"))
     spec = acc_ames_spec(
-        system, v_d=_num(p, "v_d"), T_h=_num(p, "T_h"), c_a=_num(p, "c_a"), c_d=_num(p, "c_d"), T=_num(p, "T")
+        system,
+        v_d=_num(p, "v_d"),
+        T_h=_num(p, "T_h"),
+        c_a=_num(p, "c_a"),
+        c_d=_num(p, "c_d"),
+        T=_num(p, "T"),
     )
     m = system.params["m"]
     rate_v, rate_h, slack = _num(p, "clf_rate"), _num(p, "cbf_rate"), _num(p, "slack_weight")

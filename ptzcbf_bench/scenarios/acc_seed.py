@@ -9,6 +9,7 @@ import numpy as np
 from ptzcbf_bench.model._validation import FloatArray
 from ptzcbf_bench.model.errors import InvalidArgument
 from ptzcbf_bench.model.scenario import ParamValue, Scenario
+from ptzcbf_bench.model.scenario import number_param as _num
 from ptzcbf_bench.systems.acc import ACC, acc_spec
 
 __all__ = ["acc_seed_4_2", "acc_seed_4_3"]
@@ -49,16 +50,15 @@ _COMMON: dict[str, ParamValue] = {
 }
 
 
-def _num(p: dict[str, ParamValue], key: str) -> float:
-    v = p[key]
-    if v is None:
-        raise InvalidArgument(key, v, "this parameter needs a number")
-    return float(v)
-
-
 def _factory(p: dict[str, ParamValue]) -> dict[str, Any]:
     system = ACC(**{k: _num(p, k) for k in ("M", "g", "f0", "f1", "f2", "a_l", "a_L")})
-    spec = acc_spec(system, v_d=_num(p, "v_d"), tau_d=_num(p, "tau_d"), u_max_g=_num(p, "u_max_g"), T=_num(p, "T"))
+    spec = acc_spec(
+        system,
+        v_d=_num(p, "v_d"),
+        tau_d=_num(p, "tau_d"),
+        u_max_g=_num(p, "u_max_g"),
+        T=_num(p, "T"),
+    )
     M = system.params["M"]
     c_delta = _num(p, "C_delta")
     if c_delta < 0:

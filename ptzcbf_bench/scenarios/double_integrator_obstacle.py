@@ -7,8 +7,8 @@ from typing import Any
 import numpy as np
 
 from ptzcbf_bench.model._validation import FloatArray, positive_float
-from ptzcbf_bench.model.errors import InvalidArgument
 from ptzcbf_bench.model.scenario import ParamValue, Scenario
+from ptzcbf_bench.model.scenario import number_param as _num
 from ptzcbf_bench.model.spec import InputSet, SetFunction, Spec
 from ptzcbf_bench.systems.double_integrator import DoubleIntegrator
 
@@ -68,13 +68,6 @@ def double_integrator_spec(
         T=T,
         extras={"a_max": a_max, "r": r},
     )
-
-
-def _num(p: dict[str, ParamValue], key: str) -> float:
-    v = p[key]
-    if v is None:
-        raise InvalidArgument(key, v, "this parameter needs a number")
-    return float(v)
 
 
 def _factory(p: dict[str, ParamValue]) -> dict[str, Any]:

@@ -26,6 +26,7 @@ from ptzcbf_bench.methods.segmented import Segment, SegmentedSpec
 from ptzcbf_bench.model._validation import FloatArray
 from ptzcbf_bench.model.errors import InvalidArgument
 from ptzcbf_bench.model.scenario import ParamValue, Scenario
+from ptzcbf_bench.model.scenario import number_param as _num
 from ptzcbf_bench.model.spec import InputSet, SetFunction
 from ptzcbf_bench.model.system import ControlAffineSystem
 from ptzcbf_bench.systems.single_integrator import SingleIntegrator
@@ -124,13 +125,6 @@ def fig1_spec(
     return SegmentedSpec.from_segments(segs, safe, inputs, {"kappa": kappa, "margin": margin})
 
 
-def _num(p: dict[str, ParamValue], key: str) -> float:
-    v = p[key]
-    if v is None:
-        raise InvalidArgument(key, v, "this parameter needs a number")
-    return float(v)
-
-
 _COMMON: dict[str, ParamValue] = {
     "T1": 4.0,
     "T2": 4.0,
@@ -153,9 +147,23 @@ _COMMON: dict[str, ParamValue] = {
 def _method_params(p: dict[str, ParamValue], w_u: Any) -> dict[str, dict[str, Any]]:
     table: dict[str, dict[str, Any]] = {
         "*": {"w_u": w_u},
-        "pt_zcbf": {"gamma1": _num(p, "gamma1"), "gamma2": _num(p, "gamma2"), "w1": _num(p, "w1"), "w2": _num(p, "w2")},
-        "clf_cbf": {"c": _num(p, "clf_rate"), "gamma": _num(p, "cbf_rate"), "p": _num(p, "slack_weight")},
-        "ft_cbf": {"c": _num(p, "clf_rate"), "gamma": _num(p, "cbf_rate"), "p": _num(p, "slack_weight"), "rho": 0.5},
+        "pt_zcbf": {
+            "gamma1": _num(p, "gamma1"),
+            "gamma2": _num(p, "gamma2"),
+            "w1": _num(p, "w1"),
+            "w2": _num(p, "w2"),
+        },
+        "clf_cbf": {
+            "c": _num(p, "clf_rate"),
+            "gamma": _num(p, "cbf_rate"),
+            "p": _num(p, "slack_weight"),
+        },
+        "ft_cbf": {
+            "c": _num(p, "clf_rate"),
+            "gamma": _num(p, "cbf_rate"),
+            "p": _num(p, "slack_weight"),
+            "rho": 0.5,
+        },
         "fxt_clf_cbf": {"p1": _num(p, "slack_weight"), "p2": _num(p, "w2"), "q1": 1.0},
     }
     return {**table, "segmented": {"method_params": {k: dict(v) for k, v in table.items()}}}
@@ -169,7 +177,10 @@ def _factory_si(p: dict[str, ParamValue]) -> dict[str, Any]:
     system = SingleIntegrator()
     u_max = _num(p, "u_max")
     spec = fig1_spec(
-        system, _durations(p), InputSet.box([-u_max] * 2, [u_max] * 2, system.input_names), kappa=_num(p, "kappa")
+        system,
+        _durations(p),
+        InputSet.box([-u_max] * 2, [u_max] * 2, system.input_names),
+        kappa=_num(p, "kappa"),
     )
     return {
         "system": system,

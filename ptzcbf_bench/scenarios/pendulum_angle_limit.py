@@ -10,6 +10,7 @@ import scipy.linalg
 from ptzcbf_bench.model._validation import FloatArray, positive_float
 from ptzcbf_bench.model.errors import InvalidArgument
 from ptzcbf_bench.model.scenario import ParamValue, Scenario
+from ptzcbf_bench.model.scenario import number_param as _num
 from ptzcbf_bench.model.spec import InputSet, SetFunction, Spec
 from ptzcbf_bench.systems.pendulum import InvertedPendulum
 
@@ -94,13 +95,6 @@ def pendulum_spec(
         T=T,
         extras={"theta_max": theta_max, "u_max": u_max},
     )
-
-
-def _num(p: dict[str, ParamValue], key: str) -> float:
-    v = p[key]
-    if v is None:
-        raise InvalidArgument(key, v, "this parameter needs a number")
-    return float(v)
 
 
 def _factory(p: dict[str, ParamValue]) -> dict[str, Any]:

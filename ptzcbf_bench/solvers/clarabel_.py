@@ -23,8 +23,15 @@ import numpy as np
 
 from ptzcbf_bench.model.qp import QP
 from ptzcbf_bench.model.solution import Status
-from ptzcbf_bench.solvers.base import RawResult, SolverBackend
-from ptzcbf_bench.solvers.osqp_ import dense_csc, triu_csc, triu_data
+from ptzcbf_bench.solvers.base import (
+    CLARABEL_MATCHED,
+    RawResult,
+    SolverBackend,
+    clarabel_setting_names,
+    dense_csc,
+    triu_csc,
+    triu_data,
+)
 
 __all__ = ["ClarabelBackend"]
 
@@ -43,14 +50,6 @@ _STATUS: dict[str, Status] = {
     "CallbackTerminated": Status.ERROR,
     "Unsolved": Status.ERROR,
 }
-
-
-def clarabel_setting_names() -> frozenset[str]:
-    """Field names of the installed ``clarabel.DefaultSettings``."""
-    import clarabel
-
-    s = clarabel.DefaultSettings()
-    return frozenset(k for k in dir(s) if not k.startswith("_") and not callable(getattr(s, k)))
 
 
 class ClarabelBackend(SolverBackend):
@@ -72,12 +71,7 @@ class ClarabelBackend(SolverBackend):
     exact: ClassVar[bool] = False
     profiles: ClassVar[Mapping[str, Mapping[str, Any]]] = {
         "default": {},
-        # Clarabel stops when the absolute OR the relative gap is small, so
-        # tol_gap_rel = 0 leaves the absolute test alone (eps_rel = 0). Its feasibility
-        # test is always relative (to 1 + |b| + |x| + |s|): tol_feas = 1e-6 is the
-        # nearest equivalent of eps_abs = 1e-6. Note that Clarabel's shipped 1e-8
-        # tolerances are tighter than "matched".
-        "matched": {"tol_gap_abs": 1e-6, "tol_gap_rel": 0.0, "tol_feas": 1e-6},
+        "matched": CLARABEL_MATCHED,  # gap 1e-6 absolute, tol_feas 1e-6: see base.CLARABEL_MATCHED
     }
 
     @classmethod

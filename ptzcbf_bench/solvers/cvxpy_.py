@@ -21,7 +21,14 @@ import numpy as np
 from ptzcbf_bench.model.errors import InvalidArgument
 from ptzcbf_bench.model.qp import QP
 from ptzcbf_bench.model.solution import Status
-from ptzcbf_bench.solvers.base import RawResult, SolverBackend
+from ptzcbf_bench.solvers.base import (
+    CLARABEL_MATCHED,
+    OSQP_MATCHED,
+    RawResult,
+    SolverBackend,
+    clarabel_setting_names,
+    osqp_setting_names,
+)
 
 __all__ = ["CvxpyBackend"]
 
@@ -58,12 +65,8 @@ _DISTRIBUTION = {
 def _inner_setting_names(inner: str) -> frozenset[str] | None:
     """Setting names cvxpy forwards to ``inner`` (``None``: not known, passed unchecked)."""
     if inner == "CLARABEL":
-        from ptzcbf_bench.solvers.clarabel_ import clarabel_setting_names
-
         return clarabel_setting_names() | {"use_quad_obj"}
     if inner == "OSQP":
-        from ptzcbf_bench.solvers.osqp_ import osqp_setting_names
-
         return osqp_setting_names() - {"warm_start"}  # that name is cvxpy's own
     if inner == "PROXQP":
         # cvxpy 1.9's ProxQP interface reads only these and silently drops the rest
@@ -79,13 +82,9 @@ def _inner_setting_names(inner: str) -> frozenset[str] | None:
 def _inner_matched(inner: str) -> dict[str, Any]:
     """The "matched" settings of ``inner`` (eps_abs 1e-6, eps_rel 0, gap checks on)."""
     if inner == "CLARABEL":
-        from ptzcbf_bench.solvers.clarabel_ import ClarabelBackend
-
-        return dict(ClarabelBackend.profiles["matched"])
+        return dict(CLARABEL_MATCHED)
     if inner == "OSQP":
-        from ptzcbf_bench.solvers.osqp_ import OSQPBackend
-
-        return dict(OSQPBackend.profiles["matched"])
+        return dict(OSQP_MATCHED)
     if inner == "PROXQP":
         return {"eps_abs": 1e-6, "eps_rel": 0.0}  # no duality-gap switch through cvxpy
     if inner == "DAQP":
@@ -128,7 +127,8 @@ class CvxpyBackend(SolverBackend):
 
         user = dict(self.settings)
         inner_raw = user.pop("inner", "CLARABEL")
-        installed = list(cp.installed_solvers())
+        # cvxpy's installed_solvers() has no annotations (cvxpy is untyped).
+        installed = list(cp.installed_solvers())  # type: ignore[no-untyped-call]
         inner = str(inner_raw).upper()
         if inner not in installed:
             raise InvalidArgument("inner", inner_raw, f"not an installed cvxpy solver; installed: {installed}")

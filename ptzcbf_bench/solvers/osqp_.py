@@ -12,11 +12,18 @@ from collections.abc import Mapping
 from typing import Any, ClassVar
 
 import numpy as np
-import scipy.sparse as sp
 
 from ptzcbf_bench.model.qp import QP
 from ptzcbf_bench.model.solution import Status
-from ptzcbf_bench.solvers.base import RawResult, SolverBackend
+from ptzcbf_bench.solvers.base import (
+    OSQP_MATCHED,
+    RawResult,
+    SolverBackend,
+    dense_csc,
+    osqp_setting_names,
+    triu_csc,
+    triu_data,
+)
 
 __all__ = ["OSQPBackend"]
 
@@ -35,42 +42,6 @@ _STATUS: dict[str, Status] = {
     "OSQP_SIGINT": Status.ERROR,
     "OSQP_UNSOLVED": Status.ERROR,
 }
-
-# Accepted by ``OSQP.setup``/``update_settings`` besides the OSQPSettings fields.
-_EXTRA_SETTINGS = frozenset({"rho", "solver_type", "cg_preconditioner", "polish", "warm_start"})
-
-
-def dense_csc(M: np.ndarray) -> sp.csc_matrix:
-    """Every entry of ``M`` (shape (m, n)) as an explicit CSC entry, zeros included.
-
-    A fixed, full pattern lets ``update(Ax=M.ravel(order="F"))`` work whatever the
-    values become (scipy's own conversions drop zeros).
-    """
-    m, n = M.shape
-    indptr = m * np.arange(n + 1, dtype=np.int64)
-    indices = np.tile(np.arange(m, dtype=np.int64), n)
-    return sp.csc_matrix((M.ravel(order="F").astype(np.float64), indices, indptr), shape=(m, n))
-
-
-def triu_csc(H: np.ndarray) -> sp.csc_matrix:
-    """Upper triangle of ``H`` (shape (n, n)), every entry explicit (see :func:`dense_csc`)."""
-    n = H.shape[0]
-    indptr = np.concatenate(([0], np.cumsum(np.arange(1, n + 1)))).astype(np.int64)
-    indices = np.concatenate([np.arange(j + 1) for j in range(n)]).astype(np.int64)
-    return sp.csc_matrix((triu_data(H), indices, indptr), shape=(n, n))
-
-
-def triu_data(H: np.ndarray) -> np.ndarray:
-    """Values of :func:`triu_csc`'s pattern, shape (n (n+1) / 2,), column by column."""
-    return np.concatenate([H[: j + 1, j] for j in range(H.shape[0])]).astype(np.float64)
-
-
-def osqp_setting_names() -> frozenset[str]:
-    """Setting names the installed OSQP accepts (the OSQPSettings fields and a few extras)."""
-    import osqp
-
-    fields = {k for k in osqp.OSQP().ext.OSQPSettings.__dict__ if not k.startswith("_")}
-    return frozenset(fields) | _EXTRA_SETTINGS
 
 
 class OSQPBackend(SolverBackend):
@@ -93,11 +64,7 @@ class OSQPBackend(SolverBackend):
     exact: ClassVar[bool] = False
     profiles: ClassVar[Mapping[str, Mapping[str, Any]]] = {
         "default": {},
-        # eps_rel = 0 makes the test purely absolute, like the other solvers' matched
-        # settings (BENCHMARKING.md). Polishing stays at OSQP's default (off): with it on,
-        # OSQP 1.1 prints "Polishing not needed" to stdout on every such solve even with
-        # verbose=False. Pass {"polishing": True} to get it.
-        "matched": {"eps_abs": 1e-6, "eps_rel": 0.0},
+        "matched": OSQP_MATCHED,  # eps_abs 1e-6, eps_rel 0, polishing off: see base.OSQP_MATCHED
     }
 
     @classmethod

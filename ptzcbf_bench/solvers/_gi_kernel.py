@@ -1,0 +1,585 @@
+"""The compiled Goldfarb-Idnani (GI) dual active-set kernel shared by the batch engine and ``solvers.gi_``.
+
+For ``min 1/2 z'Hz + q'z s.t. A z <= b`` with ``H = L L'`` (Cholesky), the change of
+variables ``w = L' z`` gives ``min 1/2 |w|^2 + c'w s.t. G w <= b`` with ``c = L^-1 q``,
+``G = A L^-T``. From the unconstrained minimiser ``w = -c`` the iteration adds the most
+violated row (violation scaled as in the independent check), moves primal and dual along
+the step that keeps the active rows tight, drops a row whose multiplier reaches zero
+(partial step), and reports primal infeasibility when a violated row is a non-negative
+combination of the active ones. The active normals ``G_W' = Q R`` are kept orthonormalised
+(Gram-Schmidt twice, re-factorised on a drop), and the final point and multipliers are
+refined on the final active set. Rows with ``b = +inf`` are inactive (multiplier 0).
+
+:func:`gi_range` is the entry point: it solves members ``lo..hi-1`` of a batch and releases
+the GIL, so threads may run disjoint ranges. The helpers below it are its pieces, inlined
+into it by numba (``inline="always"``: one compiled function, the same floating-point
+operations in the same order as when it was one body). This module imports only numpy,
+numba and :mod:`ptzcbf_bench.model` (it sits below the engines).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from ptzcbf_bench.model._validation import FloatArray
+from ptzcbf_bench.model.errors import InvalidArgument
+from ptzcbf_bench.model.solution import Status
+
+try:  # numba is a dependency; without it the same kernel runs as (slow) plain Python
+    from numba import njit
+
+    HAVE_NUMBA = True
+except ImportError:  # pragma: no cover - exercised only on installs without numba
+    HAVE_NUMBA = False
+
+    def njit(*args: Any, **kwargs: Any) -> Any:  # type: ignore[no-redef]
+        if args and callable(args[0]):
+            return args[0]
+        return lambda fn: fn
+
+
+__all__ = ["EPS_DEP", "FEAS_TOL", "HAVE_NUMBA", "REFINE", "STATUS_CODES", "gi_range", "scaling"]
+
+# -- status codes -----------------------------------------------------------------------
+OPTIMAL, INFEASIBLE, MAX_ITER, ERROR, INACCURATE = 0, 1, 2, 3, 4
+STATUS_CODES: tuple[Status, ...] = (
+    Status.OPTIMAL,
+    Status.PRIMAL_INFEASIBLE,
+    Status.MAX_ITER,
+    Status.ERROR,
+    Status.INACCURATE,
+)
+"""``STATUS_CODES[code]`` is the :class:`Status` of an int8 status code of the kernel."""
+
+# Relative size below which a violated row counts as linearly dependent on the active ones.
+EPS_DEP = 1e3 * np.finfo(np.float64).eps
+# Scaled violation (as in the independent check) above which a row is added.
+FEAS_TOL = 1e-13
+# Iterative-refinement steps on the final active set.
+REFINE = 1
+
+# The pieces of gi_range: inlined at numba-IR level into the one compiled kernel (checked to
+# cache: numba caches the caller with its inlined callees). error_model="numpy" as the caller's
+# (a zero pivot gives inf/NaN, never ZeroDivisionError).
+_piece = njit(cache=True, nogil=True, error_model="numpy")
+
+
+# -- the Cholesky scaling ----------------------------------------------------------------
+_LT_CACHE: dict[bytes, FloatArray] = {}
+
+
+def scaling(H: FloatArray) -> FloatArray:
+    """``L^-T`` for ``H = L L'``, shape (1 or B, nz, nz); InvalidArgument unless ``H`` is SPD."""
+    Hs = H[None] if H.ndim == 2 else H
+    key = Hs.tobytes() + bytes(str(Hs.shape), "ascii") if Hs.shape[0] == 1 else b""
+    if key and key in _LT_CACHE:
+        return _LT_CACHE[key]
+    amax = float(np.abs(Hs).max(initial=0.0))
+    if not np.allclose(Hs, np.swapaxes(Hs, 1, 2), rtol=1e-12, atol=1e-14 * max(1.0, amax)):
+        raise InvalidArgument("H", H, "cost matrix is not symmetric")
+    try:
+        L = np.linalg.cholesky(Hs)
+    except np.linalg.LinAlgError:
+        raise InvalidArgument("H", H, "cost matrix is not positive definite") from None
+    eye = np.broadcast_to(np.eye(Hs.shape[1]), Hs.shape)
+    Lt: FloatArray = np.ascontiguousarray(np.swapaxes(np.linalg.solve(L, eye), 1, 2))
+    if key:
+        if len(_LT_CACHE) > 64:
+            _LT_CACHE.clear()
+        _LT_CACHE[key] = Lt
+    return Lt
+
+
+# -- linear-algebra pieces ----------------------------------------------------------------
+@_piece
+def _lt_apply(li: int, Lt: Any, src: Any, dst: Any, diag: bool) -> None:  # pragma: no cover - compiled
+    """``dst = Lt' src`` (``L^-1 src``); ``diag``: ``L`` is diagonal, the zero products are skipped."""
+    nz = dst.shape[0]
+    for i in range(nz):
+        acc = 0.0
+        for jj in range(i if diag else 0, i + 1 if diag else nz):
+            acc += Lt[li, jj, i] * src[jj]
+        dst[i] = acc
+
+
+@_piece
+def _to_z(bi: int, li: int, Lt: Any, w: Any, z: Any, diag: bool, add: bool) -> None:  # pragma: no cover - compiled
+    """``z[bi] = Lt w`` (``L^-T w``), or ``z[bi] += Lt w`` with ``add``."""
+    nz = w.shape[0]
+    for i in range(nz):
+        acc = 0.0
+        for jj in range(i if diag else 0, i + 1 if diag else nz):
+            acc += Lt[li, i, jj] * w[jj]
+        if add:
+            z[bi, i] += acc
+        else:
+            z[bi, i] = acc
+
+
+@_piece
+def _forward(k: int, R: Any, v: Any, s: Any) -> None:  # pragma: no cover - compiled
+    """``s = R^-T v`` on the leading ``k`` entries (forward substitution)."""
+    for jj in range(k):
+        acc = v[jj]
+        for ll in range(jj):
+            acc -= R[ll, jj] * s[ll]
+        s[jj] = acc / R[jj, jj]
+
+
+@_piece
+def _backward(k: int, R: Any, v: Any, r: Any) -> None:  # pragma: no cover - compiled
+    """``r = R^-1 v`` on the leading ``k`` entries (back substitution)."""
+    for jj in range(k - 1, -1, -1):
+        acc = v[jj]
+        for ll in range(jj + 1, k):
+            acc -= R[jj, ll] * r[ll]
+        r[jj] = acc / R[jj, jj]
+
+
+@_piece
+def _qr(k: int, Wi: Any, G: Any, Q: Any, R: Any, d: Any) -> None:  # pragma: no cover - compiled
+    """Re-factorise ``G_W' = Q R`` for the active rows ``Wi[:k]`` (Gram-Schmidt twice per column)."""
+    nz = G.shape[1]
+    for qj in range(k):
+        qrow = Wi[qj]
+        for qi in range(nz):
+            d[qi] = G[qrow, qi]
+        for ql in range(qj):
+            R[ql, qj] = 0.0
+        for _q in range(2):
+            for ql in range(qj):
+                qh = 0.0
+                for qi in range(nz):
+                    qh += Q[qi, ql] * d[qi]
+                R[ql, qj] += qh
+                for qi in range(nz):
+                    d[qi] -= qh * Q[qi, ql]
+        qdn = 0.0
+        for qi in range(nz):
+            qdn += d[qi] * d[qi]
+        qdn = math.sqrt(qdn)
+        R[qj, qj] = qdn
+        for qi in range(nz):
+            Q[qi, qj] = d[qi] / qdn
+
+
+@_piece
+def _row_dot(j: int, G: Any, w: Any) -> tuple[float, float]:  # pragma: no cover - compiled
+    """``(g_j' w, sum |g_ji w_i|)``: a row's value and the scale of its violation."""
+    gw = 0.0
+    ga = 0.0
+    for i in range(w.shape[0]):
+        t_ = G[j, i] * w[i]
+        gw += t_
+        ga += abs(t_)
+    return gw, ga
+
+
+# -- setting up one member ----------------------------------------------------------------
+@_piece
+def _bad_data(bi: int, q: Any, A: Any, b: Any) -> bool:  # pragma: no cover - compiled
+    """Non-finite ``q`` or ``A``, or ``b`` NaN / ``-inf`` (``b = +inf`` is an inactive row)."""
+    nz = q.shape[1]
+    nc = b.shape[1]
+    bad = False
+    for i in range(nz):
+        if not math.isfinite(q[bi, i]):
+            bad = True
+    for j in range(nc):
+        if math.isnan(b[bi, j]) or b[bi, j] == -math.inf:
+            bad = True
+        for i in range(nz):
+            if not math.isfinite(A[bi, j, i]):
+                bad = True
+    return bad
+
+
+@_piece
+def _scale_member(
+    bi: int, li: int, Lt: Any, q: Any, A: Any, diag: bool, wk: Any
+) -> None:  # pragma: no cover - compiled
+    """``c = L^-1 q = Lt' q``, ``G = A Lt``, ``w = -c``, no active row."""
+    G, _Q, _R, _Wi, inW, c, w, _yW, _v, _d, _r, _s = wk
+    nz = c.shape[0]
+    nc = A.shape[1]
+    _lt_apply(li, Lt, q[bi], c, diag)
+    for i in range(nz):
+        w[i] = -c[i]
+    for j in range(nc):
+        inW[j] = False
+        for i in range(nz):
+            acc = 0.0
+            for jj in range(i if diag else 0, i + 1 if diag else nz):
+                acc += A[bi, j, jj] * Lt[li, jj, i]
+            G[j, i] = acc
+
+
+# -- the warm start ------------------------------------------------------------------------
+@_piece
+def _warm_kkt(bi: int, k: int, b: Any, wk: Any, eps_dep: float) -> bool:  # pragma: no cover - compiled
+    """Factorise the guessed rows ``Wi[:k]``: independent, with multipliers ``yW >= 0``?"""
+    G, Q, R, Wi, _inW, c, _w, yW, v, d, r, s = wk
+    nz = c.shape[0]
+    _qr(k, Wi, G, Q, R, d)
+    ok = True
+    for jj in range(k):
+        gn = 0.0
+        for i in range(nz):
+            gn += G[Wi[jj], i] * G[Wi[jj], i]
+        if not R[jj, jj] > eps_dep * math.sqrt(gn):
+            ok = False
+    if not ok:
+        return False
+    # s = R^-T b_W, v = Q'c + s, r = R^-1 v, yW = -r
+    for jj in range(k):
+        v[jj] = b[bi, Wi[jj]]
+    _forward(k, R, v, s)
+    for jj in range(k):
+        acc = 0.0
+        for i in range(nz):
+            acc += Q[i, jj] * c[i]
+        v[jj] = acc + s[jj]
+    _backward(k, R, v, r)
+    for jj in range(k):
+        yW[jj] = -r[jj]
+        if not yW[jj] >= 0.0:
+            ok = False
+    return ok
+
+
+@_piece
+def _warm_feasible(bi: int, k: int, b: Any, wk: Any, feas_tol: float) -> bool:  # pragma: no cover - compiled
+    """``w = -c + Q v`` on the guessed rows; is every other row feasible to ``feas_tol``?"""
+    G, Q, _R, Wi, inW, c, w, _yW, v, _d, _r, _s = wk
+    nz = c.shape[0]
+    for i in range(nz):
+        acc = -c[i]
+        for jj in range(k):
+            acc += Q[i, jj] * v[jj]
+        w[i] = acc
+    for jj in range(k):
+        inW[Wi[jj]] = True
+    for j in range(b.shape[1]):
+        if inW[j] or not math.isfinite(b[bi, j]):
+            continue
+        gw, ga = _row_dot(j, G, w)
+        if gw - b[bi, j] > feas_tol * (1.0 + max(abs(b[bi, j]), ga)):
+            return False
+    return True
+
+
+@_piece
+def _warm_start(
+    bi: int, b: Any, ws: Any, wk: Any, feas_tol: float, eps_dep: float
+) -> int:  # pragma: no cover - compiled
+    """The previous active set ``ws[bi]`` if it satisfies the KKT conditions: its size, else 0 (cold start).
+
+    Accepted or not, the refinement on the final active set finishes the solve.
+    """
+    _G, _Q, _R, Wi, inW, c, w, _yW, _v, _d, _r, _s = wk
+    nz = c.shape[0]
+    nc = b.shape[1]
+    k = 0
+    for j in range(nc):
+        if ws[bi, j] != 0 and math.isfinite(b[bi, j]) and k < nz:
+            Wi[k] = j
+            k += 1
+    if k == 0:
+        return 0
+    if _warm_kkt(bi, k, b, wk, eps_dep) and _warm_feasible(bi, k, b, wk, feas_tol):
+        return k
+    for j in range(nc):
+        inW[j] = False
+    for i in range(nz):
+        w[i] = -c[i]
+    return 0
+
+
+# -- the cold start: add the most violated row, drop rows on partial steps -----------------
+@_piece
+def _most_violated(bi: int, b: Any, G: Any, w: Any, inW: Any, feas_tol: float) -> int:  # pragma: no cover - compiled
+    """The inactive row of largest scaled violation above ``feas_tol`` (as in the independent check), or -1."""
+    best = feas_tol
+    p = -1
+    for j in range(b.shape[1]):
+        if inW[j] or not math.isfinite(b[bi, j]):
+            continue
+        gw, ga = _row_dot(j, G, w)
+        viol = gw - b[bi, j]
+        if viol > 0.0:
+            sc = viol / (1.0 + max(abs(b[bi, j]), ga))
+            if sc > best:
+                best = sc
+                p = j
+    return p
+
+
+@_piece
+def _project(p: int, k: int, G: Any, Q: Any, R: Any, v: Any, d: Any, r: Any) -> float:  # pragma: no cover - compiled
+    """``v = Q' g_p``, ``d = (I - Q Q') g_p`` (twice), ``r = R^-1 v``; returns ``|d|^2``."""
+    nz = d.shape[0]
+    for i in range(nz):
+        d[i] = G[p, i]
+    for jj in range(k):
+        v[jj] = 0.0
+    for _ in range(2):
+        for jj in range(k):
+            h = 0.0
+            for i in range(nz):
+                h += Q[i, jj] * d[i]
+            v[jj] += h
+            for i in range(nz):
+                d[i] -= h * Q[i, jj]
+    _backward(k, R, v, r)
+    dn2 = 0.0
+    for i in range(nz):
+        dn2 += d[i] * d[i]
+    return dn2
+
+
+@_piece
+def _step_lengths(
+    bi: int, p: int, k: int, b: Any, wk: Any, dn2: float, gn2: float, eps_dep: float
+) -> tuple[float, float, int]:  # pragma: no cover - compiled
+    """``(t2, t1, drop)``: the full step making row ``p`` tight, the partial step and the row it drops."""
+    G, _Q, _R, _Wi, _inW, _c, w, yW, _v, d, r, _s = wk
+    t2 = math.inf
+    if dn2 > eps_dep * eps_dep * gn2 and gn2 > 0.0:
+        num = -b[bi, p]
+        den = 0.0
+        for i in range(d.shape[0]):
+            num += G[p, i] * w[i]
+            den += G[p, i] * d[i]
+        t2 = max(num, 0.0) / den
+    t1 = math.inf
+    drop = -1
+    for jj in range(k):
+        if r[jj] > 0.0:
+            ratio = yW[jj] / r[jj]
+            if ratio < t1:
+                t1 = ratio
+                drop = jj
+    return t2, t1, drop
+
+
+@_piece
+def _append_row(p: int, k: int, yp: float, dn2: float, wk: Any) -> int:  # pragma: no cover - compiled
+    """Row ``p`` joins the active set (a new column of ``Q R``, multiplier ``yp``); the new size."""
+    _G, Q, R, Wi, inW, _c, _w, yW, v, d, _r, _s = wk
+    dn = math.sqrt(dn2)
+    for i in range(d.shape[0]):
+        Q[i, k] = d[i] / dn
+    for jj in range(k):
+        R[jj, k] = v[jj]
+    R[k, k] = dn
+    Wi[k] = p
+    yW[k] = yp
+    inW[p] = True
+    return k + 1
+
+
+@_piece
+def _drop_row(drop: int, k: int, wk: Any) -> int:  # pragma: no cover - compiled
+    """Active row ``Wi[drop]`` leaves (partial step); ``Q R`` re-factorised; the new size."""
+    G, Q, R, Wi, inW, _c, _w, yW, _v, d, _r, _s = wk
+    inW[Wi[drop]] = False
+    for jj in range(drop, k - 1):
+        Wi[jj] = Wi[jj + 1]
+        yW[jj] = yW[jj + 1]
+    k -= 1
+    _qr(k, Wi, G, Q, R, d)
+    return k
+
+
+@_piece
+def _add_violated(
+    bi: int, p: int, k: int, it: int, b: Any, wk: Any, eps_dep: float, max_iter: int
+) -> tuple[int, int, int]:  # pragma: no cover - compiled
+    """Steps until row ``p`` is active (dropping rows on partial steps): ``(status, iterations, k)``."""
+    G, Q, R, _Wi, _inW, _c, w, yW, v, d, r, _s = wk
+    nz = w.shape[0]
+    yp = 0.0
+    gn2 = 0.0
+    for i in range(nz):
+        gn2 += G[p, i] * G[p, i]
+    while True:
+        it += 1
+        if it > max_iter:
+            return MAX_ITER, it, k
+        dn2 = _project(p, k, G, Q, R, v, d, r)
+        t2, t1, drop = _step_lengths(bi, p, k, b, wk, dn2, gn2, eps_dep)
+        if t1 == math.inf and t2 == math.inf:
+            return INFEASIBLE, it, k
+        full = t2 <= t1
+        t = t2 if full else t1
+        if t2 != math.inf:
+            for i in range(nz):
+                w[i] -= t * d[i]
+        for jj in range(k):
+            yW[jj] -= t * r[jj]
+            if yW[jj] < 0.0:
+                yW[jj] = 0.0
+        yp += t
+        if full:
+            return OPTIMAL, it, _append_row(p, k, yp, dn2, wk)
+        k = _drop_row(drop, k, wk)
+
+
+@_piece
+def _cold_start(bi: int, k: int, b: Any, wk: Any, opts: Any) -> tuple[int, int, int]:  # pragma: no cover - compiled
+    """Add the most violated row until none is: ``(status, iterations, k)``."""
+    G, _Q, _R, _Wi, inW, _c, w, _yW, _v, _d, _r, _s = wk
+    feas_tol, eps_dep, max_iter, _refine, _diag, _warm = opts
+    it = 0
+    while True:
+        p = _most_violated(bi, b, G, w, inW, feas_tol)
+        if p < 0:
+            return OPTIMAL, it, k
+        st, it, k = _add_violated(bi, p, k, it, b, wk, eps_dep, max_iter)
+        if st != OPTIMAL:
+            return st, it, k
+
+
+# -- the final resolve ----------------------------------------------------------------------
+@_piece
+def _refine_once(
+    bi: int, li: int, k: int, Lt: Any, H: Any, q: Any, A: Any, b: Any, z: Any, diag: bool, wk: Any
+) -> None:  # pragma: no cover - compiled
+    """One step of iterative refinement on the active set ``Wi[:k]`` with residuals of the original data.
+
+    ``e = L^-1 r_d``, ``r_d = -(H z + q + A_W' y_W)``, ``r_p = b_W - A_W z``; with ``G_W' = Q R``,
+    ``s = R^-T r_p``, ``t = Q'e``: ``dy = R^-1 (t - s)``, ``dw = e - Q (t - s)``, ``z += L^-T dw``.
+    It makes each component accurate to rounding, also when rows of very different scale are
+    active (the ACC's delta1 ~ 1e7 next to u at its bound).
+    """
+    _G, Q, R, Wi, _inW, c, w, yW, v, d, r, s = wk
+    nz = q.shape[1]
+    for i in range(nz):
+        acc = q[bi, i]
+        for jj in range(i if diag else 0, i + 1 if diag else nz):
+            acc += H[li, i, jj] * z[bi, jj]
+        for jj in range(k):
+            acc += A[bi, Wi[jj], i] * yW[jj]
+        d[i] = -acc
+    _lt_apply(li, Lt, d, c, diag)
+    for jj in range(k):
+        acc = b[bi, Wi[jj]]
+        for i in range(nz):
+            acc -= A[bi, Wi[jj], i] * z[bi, i]
+        v[jj] = acc
+    _forward(k, R, v, s)
+    for jj in range(k):
+        acc = 0.0
+        for i in range(nz):
+            acc += Q[i, jj] * c[i]
+        v[jj] = acc - s[jj]
+    _backward(k, R, v, r)
+    for i in range(nz):
+        w[i] = c[i]
+    for jj in range(k):
+        h = v[jj]
+        for i in range(nz):
+            w[i] -= Q[i, jj] * h
+    _to_z(bi, li, Lt, w, z, diag, True)
+    for jj in range(k):
+        yW[jj] = max(yW[jj] + r[jj], 0.0)
+
+
+@_piece
+def _store(bi: int, k: int, Wi: Any, yW: Any, y: Any, ws: Any) -> None:  # pragma: no cover - compiled
+    """Multipliers ``y[bi]`` (0 on inactive rows) and the active set ``ws[bi]`` for the next warm start."""
+    for j in range(y.shape[1]):
+        y[bi, j] = 0.0
+        ws[bi, j] = 0
+    for jj in range(k):
+        y[bi, Wi[jj]] = yW[jj]
+        ws[bi, Wi[jj]] = 1
+
+
+# -- one member, and the entry point ------------------------------------------------------
+@_piece
+def _solve_member(
+    bi: int, li: int, Lt: Any, H: Any, q: Any, A: Any, b: Any, z: Any, y: Any, ws: Any, wk: Any, opts: Any
+) -> tuple[int, int]:  # pragma: no cover - compiled
+    """Solve member ``bi``: ``(status code, iterations)``; ``z[bi]``, ``y[bi]`` stay NaN unless optimal."""
+    _G, _Q, _R, Wi, _inW, _c, w, yW, _v, _d, _r, _s = wk
+    feas_tol, eps_dep, _max_iter, refine, diag, warm = opts
+    for i in range(q.shape[1]):
+        z[bi, i] = np.nan
+    for j in range(b.shape[1]):
+        y[bi, j] = np.nan
+    if _bad_data(bi, q, A, b):
+        return ERROR, 0
+    _scale_member(bi, li, Lt, q, A, diag, wk)
+    k = _warm_start(bi, b, ws, wk, feas_tol, eps_dep) if warm else 0
+    it = 0
+    if k == 0:  # cold start (also after a rejected warm start)
+        st, it, k = _cold_start(bi, k, b, wk, opts)
+        if st != OPTIMAL:
+            return st, it
+    _to_z(bi, li, Lt, w, z, diag, False)
+    for _ in range(refine):
+        if k == 0:
+            break
+        _refine_once(bi, li, k, Lt, H, q, A, b, z, diag, wk)
+    _store(bi, k, Wi, yW, y, ws)
+    return OPTIMAL, it
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def gi_range(
+    lo: int,
+    hi: int,
+    Lt: Any,
+    H: Any,
+    q: Any,
+    A: Any,
+    b: Any,
+    z: Any,
+    y: Any,
+    status: Any,
+    iters: Any,
+    feas_tol: float,
+    eps_dep: float,
+    max_iter: int,
+    refine: int,
+    diag: bool,
+    ws: Any,
+    warm: bool,
+) -> None:  # pragma: no cover - compiled
+    """Solve members ``lo..hi-1`` (releases the GIL: threads run disjoint ranges).
+
+    ``Lt`` (1 or B, nz, nz) is :func:`scaling` of ``H`` (1 or B, nz, nz); ``q`` (B, nz),
+    ``A`` (B, nc, nz), ``b`` (B, nc) the QPs; ``z`` (B, nz), ``y`` (B, nc), ``status``
+    (B,) int8 codes into :data:`STATUS_CODES` and ``iters`` (B,) are written; ``ws``
+    (B, nc) int8 is the active set (read as the warm start when ``warm``, written on
+    every optimal member). ``diag``: ``H`` is diagonal.
+    """
+    nz = q.shape[1]
+    nc = b.shape[1]
+    shared = Lt.shape[0] == 1
+    # the workspace: G = A L^-T, G_W' = Q R on the active rows Wi[:k] (inW: the mask), c = L^-1 q,
+    # w = L' z, yW the active multipliers, v, d, r, s vectors of the steps
+    wk = (
+        np.empty((max(nc, 1), nz)),
+        np.empty((nz, nz + 1)),
+        np.zeros((nz + 1, nz + 1)),
+        np.empty(nz + 1, dtype=np.int64),
+        np.empty(max(nc, 1), dtype=np.bool_),
+        np.empty(nz),
+        np.empty(nz),
+        np.empty(nz + 1),
+        np.empty(nz + 1),
+        np.empty(nz),
+        np.empty(nz + 1),
+        np.empty(nz + 1),
+    )
+    opts = (feas_tol, eps_dep, max_iter, refine, diag, warm)
+    for bi in range(lo, hi):
+        li = 0 if shared else bi
+        st, it = _solve_member(bi, li, Lt, H, q, A, b, z, y, ws, wk, opts)
+        status[bi] = st
+        iters[bi] = it

@@ -1,0 +1,80 @@
+"""Computing one sweep case: what runs on a worker (or in the client, when serial)."""
+
+from __future__ import annotations
+
+import os
+import socket
+from dataclasses import dataclass
+from typing import Any
+
+import pandas as pd
+
+from ptzcbf_bench.engine.metrics import case_summary
+from ptzcbf_bench.engine.run import run_case
+from ptzcbf_bench.model.errors import ControllerFailure, InvalidArgument, PtzcbfError, SolverFailure
+from ptzcbf_bench.model.registry import registry
+from ptzcbf_bench.sweep.cases import _TIMING_SUMMARY, TIMING_COLUMNS, SweepCase, _scenario
+from ptzcbf_bench.sweep.keys import _versions
+
+__all__ = ["CaseResult", "compute_case"]
+
+
+@dataclass
+class CaseResult:
+    """What a worker sends back to the client (which writes the files)."""
+
+    key: str
+    frame: pd.DataFrame | None
+    times: pd.DataFrame | None
+    summary: dict[str, Any]
+    error: str | None
+    fatal: str | None
+    versions: dict[str, str]
+    host: str
+    pid: int
+
+
+def compute_case(case: SweepCase) -> CaseResult:
+    """Run one case where this function is called (a worker, or the client when serial).
+
+    A :class:`SolverFailure` or :class:`ControllerFailure` (``on_failure="raise"``) is a
+    result: the case is finished with ``error`` set. Any other :class:`PtzcbfError` comes
+    back as ``fatal`` (the client raises :class:`SweepError`); other exceptions propagate.
+    """
+    reg = registry()
+    base = CaseResult(case.key, None, None, {}, None, None, {}, socket.gethostname(), os.getpid())
+    try:
+        sc_name = case.scenario_file or case.scenario
+        base.versions = _versions(
+            reg, case.scenario, case.scenario_file, case.method, (case.solver, *case.fallback_solvers)
+        )
+        cases = _scenario(reg, sc_name)[0].cases(case.params)
+        if len(cases) != 1:
+            raise InvalidArgument("params", case.params, f"expected one case, the scenario gives {len(cases)}")
+        (c,) = cases
+        traj = run_case(
+            c,
+            case.method,
+            case.solver,
+            method_params=case.method_params,
+            solver_settings=case.solver_settings,
+            solver_profile=case.solver_profile,
+            on_failure=case.on_failure,
+            fallback_solvers=case.fallback_solvers,
+            reg=reg,
+        )
+    except (SolverFailure, ControllerFailure) as exc:
+        base.error = f"{type(exc).__name__}: {exc}"
+    except PtzcbfError as exc:  # typed errors with custom __init__ do not survive pickling
+        base.fatal = f"{type(exc).__name__}: {exc}"
+    else:
+        full = traj.to_frame()
+        timing = [c for c in TIMING_COLUMNS if c in full.columns]
+        base.times = full[["t", *timing]].copy()
+        base.frame = full.drop(columns=timing)
+        base.summary = {
+            k: v
+            for k, v in case_summary(traj, c).items()
+            if k not in _TIMING_SUMMARY and k not in ("scenario", "case", "method", "solver")
+        }
+    return base

@@ -1,0 +1,106 @@
+"""The runner: :func:`verify` checks every property of every method x scenario (in processes if asked)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
+
+from hypothesis import settings as hyp_settings
+
+from ptzcbf_bench.model.errors import InvalidArgument
+from ptzcbf_bench.model.method import Method
+from ptzcbf_bench.model.registry import Registry, registry
+from ptzcbf_bench.model.scenario import Scenario
+from ptzcbf_bench.verify.context import CheckContext
+from ptzcbf_bench.verify.verdict import Verdict
+
+__all__ = ["verify"]
+
+
+def _names(reg: Registry, kind: str, given_: Sequence[Any] | None) -> list[Any]:
+    if not given_:
+        return reg.names(kind)
+    out = []
+    for g in given_:
+        if isinstance(g, str):
+            reg.get(kind, g)  # UnknownNameError lists what exists
+        out.append(g)
+    return out
+
+
+def verify(
+    methods: Sequence[str | type[Method]] | None = None,
+    scenarios: Sequence[str | Scenario] | None = None,
+    properties: Sequence[str] | None = None,
+    *,
+    solver: str = "quadprog",
+    solver_profile: str = "default",
+    settings: hyp_settings | str | None = "ci",
+    seed: int | None = None,
+    reg: Registry | None = None,
+    on_verdict: Callable[[Verdict], None] | None = None,
+    jobs: int = 1,
+) -> list[Verdict]:
+    """Run every property on every method x scenario; one :class:`Verdict` each.
+
+    ``None`` selects every registered method / scenario / property. Runs are shared
+    between the properties of one method x scenario. ``jobs > 1`` checks the method x
+    scenario pairs in that many forked processes (where the platform can fork); the
+    verdicts are the same and come back in the same order.
+
+    Raises
+    ------
+    UnknownNameError
+        For a name that is not registered (the message lists the registered ones).
+    """
+    reg = reg or registry()
+    ms = _names(reg, "methods", methods)
+    ss = _names(reg, "scenarios", scenarios)
+    ps = _names(reg, "properties", properties)
+    reg.solver(solver)
+    if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
+        raise InvalidArgument("jobs", jobs, "expected a number of processes >= 1")
+    pairs = [(m, s) for m in ms for s in ss]
+    out: list[Verdict] = []
+    kwargs = {"solver": solver, "solver_profile": solver_profile, "settings": settings, "seed": seed}
+    import multiprocessing
+
+    if jobs > 1 and len(pairs) > 1 and "fork" in multiprocessing.get_all_start_methods():
+        import concurrent.futures
+
+        global _FORKED
+        _FORKED = (reg, ms, ss, ps, kwargs)  # read by the forked workers (nothing of it is pickled)
+        try:
+            ctx = multiprocessing.get_context("fork")
+            with concurrent.futures.ProcessPoolExecutor(max_workers=min(jobs, len(pairs)), mp_context=ctx) as pool:
+                for verdicts in pool.map(_verify_pair, range(len(pairs))):
+                    for v in verdicts:
+                        out.append(v)
+                        if on_verdict is not None:
+                            on_verdict(v)
+        finally:
+            _FORKED = None
+        return out
+    for m, s in pairs:
+        for v in _check_pair(reg, m, s, ps, kwargs):
+            out.append(v)
+            if on_verdict is not None:
+                on_verdict(v)
+    return out
+
+
+_FORKED: tuple[Any, ...] | None = None
+
+
+def _check_pair(reg: Registry, m: Any, s: Any, ps: Sequence[str], kwargs: Mapping[str, Any]) -> list[Verdict]:
+    """Every property of one method x scenario, sharing their runs."""
+    ctx = CheckContext(m, s, reg=reg, **kwargs)
+    return [reg.get("properties", p)(m, s, context=ctx) for p in ps]
+
+
+def _verify_pair(i: int) -> list[Verdict]:
+    """:func:`_check_pair` for pair ``i``, in a forked worker of :func:`verify`."""
+    assert _FORKED is not None
+    reg, ms, ss, ps, kwargs = _FORKED
+    m, s = [(m, s) for m in ms for s in ss][i]
+    return _check_pair(reg, m, s, ps, kwargs)

@@ -14,6 +14,12 @@ with the matrix measured and reviewed in :mod:`ptzcbf_bench.properties.expected`
 - a case not in the matrix (a new method, scenario or property) fails the test:
   review its verdict and add it; an ``error`` always fails.
 
+The matrix was measured with the deterministic ``ci`` profile, the default of every run. Under
+an opt-in random profile (``HYPOTHESIS_PROFILE=dev`` or ``thorough``) the search is exploration:
+a ``fails`` where the matrix says ``holds`` fails the test as a **new finding** with its
+reproduce command; a reviewed finding the random search did not hit this time is an xfail
+("not reproduced by this random search"), since only the deterministic search is held to it.
+
 :func:`test_matrix_lists_every_case` keeps the matrix and the registered cases equal.
 """
 
@@ -22,7 +28,13 @@ from __future__ import annotations
 import pytest
 
 from ptzcbf_bench.properties.expected import expected_verdict, matrix_problems
-from ptzcbf_bench.verify.pytest_plugin import PropertyCase, assert_reproducible, assert_well_formed, property_cases
+from ptzcbf_bench.verify.pytest_plugin import (
+    PropertyCase,
+    assert_reproducible,
+    assert_well_formed,
+    profile_is_deterministic,
+    property_cases,
+)
 
 CASES = property_cases()
 
@@ -45,6 +57,13 @@ def test_property(ptzcbf_check: PropertyCase) -> None:
         f"    {ptzcbf_check.key!r}: {_entry(v.verdict, v.cause)!r},\n{v.summary()}"
     )
     verdict, cause = expected
+    if v.verdict != verdict and not profile_is_deterministic():
+        if v.verdict == "fails":
+            pytest.fail(
+                f"NEW FINDING (the reviewed matrix says {verdict}; found by a random profile): {v.summary()}\n"
+                f"reproduce: {v.reproduce}\n{v.note}"
+            )
+        pytest.xfail(f"reviewed finding not reproduced by this random search ({v.verdict}): {cause}")
     assert v.verdict == verdict, f"verdict changed from the reviewed matrix ({verdict}): {v.summary()}\n{v.note}"
     if v.verdict == "fails":
         pytest.xfail(f"finding: {cause} | {v.summary()}")

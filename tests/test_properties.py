@@ -543,3 +543,57 @@ def test_parametrize_with_checks_from_a_users_test_file(tmp_path):
     assert "ptzcbf_bench verdicts" in out
     _, vs = read_verdicts(tmp_path / "v.json")
     assert sorted(v.verdict for v in vs) == ["fails", "fails", "not_applicable", "not_applicable"]
+
+
+# -- the default profile is deterministic (issue: the README's command gave random verdicts) --
+def test_default_profile_is_the_deterministic_one():
+    from ptzcbf_bench.verify.pytest_plugin import default_profile
+
+    assert default_profile({}) == "ci"  # no CI variable: a new user's run
+    assert default_profile({"CI": "true"}) == "ci"
+    assert default_profile({"HYPOTHESIS_PROFILE": "dev"}) == "dev"
+    assert profile_settings(default_profile({})).derandomize is True
+    assert profile_settings("dev").derandomize is False  # random exploration stays available
+
+
+def _stable(path) -> list[dict[str, Any]]:
+    """A verdicts.json without what legitimately differs between runs (times, dates)."""
+    doc = json.loads(path.read_text())
+    out = []
+    for v in doc["verdicts"]:
+        v = {k: val for k, val in v.items() if k not in ("elapsed_s",)}
+        v["statistics"] = {k: val for k, val in v.get("statistics", {}).items() if "time" not in k and "_s" not in k}
+        out.append(v)
+    return out
+
+
+@pytest.mark.slow
+def test_the_readme_command_gives_the_same_verdicts_without_ci(tmp_path):
+    """Two runs of the property suite with no CI variable give identical verdicts.
+
+    The case is the one that flipped under the old random default: pt_zcbf's reviewed
+    solution_continuity finding on acc_seed_4_2, plus the run-based forward_invariance.
+    """
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    env = {k: v for k, v in os.environ.items() if k not in ("CI", "HYPOTHESIS_PROFILE")}
+    runs = []
+    for i in range(2):
+        out = tmp_path / f"v{i}.json"
+        proc = subprocess.run(
+            [
+                sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "properties/test_suite.py",
+                "-k", "pt_zcbf-acc_seed_4_2-solution_continuity or pt_zcbf-acc_seed_4_2-forward_invariance",
+                f"--ptzcbf-verdicts={out}",
+            ],
+            cwd=root, env=env, capture_output=True, text=True, timeout=600,
+        )  # fmt: skip
+        assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+        assert "2 xfailed" in proc.stdout, proc.stdout[-2000:]
+        runs.append(_stable(out))
+    assert runs[0] == runs[1]
+    assert {v["verdict"] for v in runs[0]} == {"fails"}

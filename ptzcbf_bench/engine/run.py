@@ -5,8 +5,8 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-from ptzcbf_bench.engine.simulate import Progress, Trajectory, simulate
-from ptzcbf_bench.model.controller import QPController
+from ptzcbf_bench.engine.simulate import EngineName, Progress, Trajectory, simulate
+from ptzcbf_bench.model.controller import FailurePolicy, QPController
 from ptzcbf_bench.model.registry import Registry, registry
 from ptzcbf_bench.model.scenario import Case
 
@@ -21,7 +21,7 @@ def make_controller(
     method_params: Mapping[str, Any] | None = None,
     solver_settings: Mapping[str, Any] | None = None,
     solver_profile: str = "default",
-    on_failure: str = "hold",
+    on_failure: FailurePolicy = "hold",
     fallback_solvers: Sequence[str] = (),
     record_qps: bool = False,
     record_residuals: bool = False,
@@ -53,7 +53,7 @@ def run_case(
     *,
     controller: QPController | None = None,
     progress: Progress | None = None,
-    engine: str = "auto",
+    engine: EngineName = "auto",
     **kwargs: Any,
 ) -> Trajectory:
     """Simulate one case; ``meta`` records scenario, case, method (with parameters) and solver.

@@ -15,6 +15,7 @@ import numpy as np
 
 from ptzcbf_bench.engine.run import make_controller
 from ptzcbf_bench.engine.simulate import n_steps
+from ptzcbf_bench.model.controller import FailurePolicy
 from ptzcbf_bench.model.errors import InvalidArgument, PtzcbfError
 from ptzcbf_bench.model.registry import Registry, registry
 from ptzcbf_bench.model.scenario import Case, ParamValue, Scenario
@@ -75,7 +76,7 @@ class SweepCase:
     params: dict[str, ParamValue]
     solver_profile: str = "default"
     solver_settings: dict[str, Any] = field(default_factory=dict)
-    on_failure: str = "hold"
+    on_failure: FailurePolicy = "hold"
     fallback_solvers: tuple[str, ...] = ()
     method_params: dict[str, Any] = field(default_factory=dict)
     versions: dict[str, str] = field(default_factory=dict)
@@ -164,7 +165,7 @@ class _Plan:
     axes: list[tuple[str, list[ParamValue]]]
     settings: dict[str, Any]
     method_params: dict[str, Any]
-    on_failure: str
+    on_failure: FailurePolicy
 
     def overrides(self) -> Iterator[dict[str, ParamValue]]:
         """The fixed parameters with each point of the grid."""
@@ -214,7 +215,7 @@ def plan_sweep(
     grid: Mapping[str, Sequence[Any]] | None = None,
     profiles: str | Sequence[str] = "default",
     solver_settings: Mapping[str, Any] | None = None,
-    on_failure: str = "hold",
+    on_failure: FailurePolicy = "hold",
     fallback_solvers: Sequence[str] = (),
     method_params: Mapping[str, Any] | None = None,
     reg: Registry | None = None,

@@ -2,10 +2,10 @@
 
 What it gives a test suite:
 
-- **Hypothesis profiles** ``ci`` (derandomized, 40 examples, no deadline), ``dev``
-  (80, the local default) and ``thorough`` (1000), loaded from
-  ``HYPOTHESIS_PROFILE``, else ``ci`` when ``CI`` is set, else ``dev``
-  (Hypothesis' own ``--hypothesis-profile`` wins).
+- **Hypothesis profiles** ``ci`` (derandomized, 40 examples, no deadline: the default,
+  with or without ``CI`` set, so the same command gives the same verdicts every time),
+  ``dev`` (80, random) and ``thorough`` (1000, random), chosen by ``HYPOTHESIS_PROFILE``
+  (Hypothesis' own ``--hypothesis-profile`` wins); see :func:`default_profile`.
 - :func:`parametrize_with_checks` — scikit-learn's idea for barrier-QP methods:
   run every property check on your own method (a ``Method`` subclass) or your
   own system (through a ``Scenario``) from your test file::
@@ -50,7 +50,9 @@ __all__ = [
     "PropertyFailed",
     "assert_reproducible",
     "assert_well_formed",
+    "default_profile",
     "parametrize_with_checks",
+    "profile_is_deterministic",
     "property_cases",
 ]
 
@@ -97,8 +99,24 @@ def pytest_configure(config: pytest.Config) -> None:
     register_profiles()
     if getattr(config.option, "hypothesis_profile", None):
         return  # hypothesis' own --hypothesis-profile wins
-    name = os.environ.get("HYPOTHESIS_PROFILE") or ("ci" if os.environ.get("CI") else "dev")
-    settings.load_profile(name)
+    settings.load_profile(default_profile(os.environ))
+
+
+def default_profile(environ: Mapping[str, str]) -> str:
+    """The Hypothesis profile a pytest run loads: ``HYPOTHESIS_PROFILE``, else ``ci``.
+
+    ``ci`` is derandomized, so the README's test command gives the same verdicts on every
+    run and every machine; random exploration (``dev``, ``thorough``) is opt-in, and what it
+    finds beyond the reviewed matrix is reported as a new finding (``properties/test_suite.py``).
+    """
+    return environ.get("HYPOTHESIS_PROFILE") or "ci"
+
+
+def profile_is_deterministic() -> bool:
+    """Whether the loaded Hypothesis profile is derandomized (its verdicts are the same every run)."""
+    from hypothesis import settings
+
+    return bool(settings().derandomize)
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:

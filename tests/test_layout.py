@@ -101,7 +101,9 @@ def test_old_import_paths_import_the_new_module(old):
             mod = importlib.import_module(name)
         assert mod is new
         if not aliased_at_import:
-            assert any(issubclass(w.category, DeprecationWarning) and _compat.MOVED[old] in str(w.message) for w in caught)
+            assert any(
+                issubclass(w.category, DeprecationWarning) and _compat.MOVED[old] in str(w.message) for w in caught
+            )
     finally:
         if saved is not None:
             sys.modules[name] = saved

@@ -375,6 +375,7 @@ def _page_websocket(profile: Path, proc: subprocess.Popen[bytes]) -> str:
         time.sleep(0.1)
 
 
+@pytest.mark.slow
 def test_report_in_headless_chromium(report, tmp_path):
     exe = _chromium()
     if exe is None:

@@ -140,6 +140,7 @@ def test_two_serial_runs_are_byte_identical(tmp_path):
     assert a == b and len(a) == 2 * 6 + 1
 
 
+@pytest.mark.slow
 def test_processes_match_serial(tmp_path):
     cases = small_plan()
     run_sweep(cases, tmp_path / "serial", executor="serial")
@@ -148,6 +149,7 @@ def test_processes_match_serial(tmp_path):
     assert result_files(tmp_path / "proc") == result_files(tmp_path / "serial")
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(importlib.util.find_spec("distributed") is None, reason="distributed is not installed")
 def test_dask_local_cluster_matches_serial(tmp_path):
     cases = small_plan()
@@ -157,6 +159,7 @@ def test_dask_local_cluster_matches_serial(tmp_path):
     assert result_files(tmp_path / "dask") == result_files(tmp_path / "serial")
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(importlib.util.find_spec("distributed") is None, reason="distributed is not installed")
 def test_existing_scheduler_matches_serial(tmp_path):
     import distributed
@@ -282,6 +285,7 @@ def reference(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow
 def test_kill_9_midway_then_resume_is_identical_to_an_uninterrupted_run(tmp_path, reference):
     # killed while two worker processes compute; resumed serially
     proc = start(tmp_path, "--workers", "2")
@@ -299,6 +303,7 @@ def test_kill_9_midway_then_resume_is_identical_to_an_uninterrupted_run(tmp_path
     assert result_files(tmp_path) == result_files(reference)
 
 
+@pytest.mark.slow
 def test_ctrl_c_stops_cleanly_keeps_finished_cases_and_exits_130(tmp_path, reference):
     proc = start(tmp_path)
     wait_for_first_case(proc, tmp_path)

@@ -199,9 +199,10 @@ def _bad_data(bi: int, q: Any, A: Any, b: Any) -> bool:  # pragma: no cover - co
 
 @_piece
 def _scale_member(
-    bi: int, li: int, Lt: Any, q: Any, A: Any, diag: bool, G: Any, c: Any, w: Any, inW: Any
+    bi: int, li: int, Lt: Any, q: Any, A: Any, diag: bool, wk: Any
 ) -> None:  # pragma: no cover - compiled
     """``c = L^-1 q = Lt' q``, ``G = A Lt``, ``w = -c``, no active row."""
+    G, _Q, _R, _Wi, inW, c, w, _yW, _v, _d, _r, _s = wk
     nz = c.shape[0]
     nc = A.shape[1]
     _lt_apply(li, Lt, q[bi], c, diag)
@@ -216,11 +217,11 @@ def _scale_member(
             G[j, i] = acc
 
 
+# -- the warm start ------------------------------------------------------------------------
 @_piece
-def _warm_kkt(
-    bi: int, k: int, b: Any, G: Any, c: Any, Q: Any, R: Any, Wi: Any, yW: Any, v: Any, d: Any, r: Any, s: Any,
-    eps_dep: float,
-) -> bool:  # pragma: no cover - compiled
+def _warm_kkt(bi: int, k: int, b: Any, wk: Any, eps_dep: float) -> bool:  # pragma: no cover - compiled
+    """Factorise the guessed rows ``Wi[:k]``: independent, with multipliers ``yW >= 0``?"""
+    G, Q, R, Wi, _inW, c, _w, yW, v, d, r, s = wk
     nz = c.shape[0]
     _qr(k, Wi, G, Q, R, d)
     ok = True
@@ -232,6 +233,7 @@ def _warm_kkt(
             ok = False
     if not ok:
         return False
+    # s = R^-T b_W, v = Q'c + s, r = R^-1 v, yW = -r
     for jj in range(k):
         v[jj] = b[bi, Wi[jj]]
     _forward(k, R, v, s)
@@ -249,11 +251,10 @@ def _warm_kkt(
 
 
 @_piece
-def _warm_feasible(
-    bi: int, k: int, b: Any, G: Any, c: Any, w: Any, Q: Any, v: Any, Wi: Any, inW: Any, feas_tol: float
-) -> bool:  # pragma: no cover - compiled
+def _warm_feasible(bi: int, k: int, b: Any, wk: Any, feas_tol: float) -> bool:  # pragma: no cover - compiled
+    """``w = -c + Q v`` on the guessed rows; is every other row feasible to ``feas_tol``?"""
+    G, Q, _R, Wi, inW, c, w, _yW, v, _d, _r, _s = wk
     nz = c.shape[0]
-    nc = b.shape[1]
     for i in range(nz):
         acc = -c[i]
         for jj in range(k):
@@ -261,7 +262,7 @@ def _warm_feasible(
         w[i] = acc
     for jj in range(k):
         inW[Wi[jj]] = True
-    for j in range(nc):
+    for j in range(b.shape[1]):
         if inW[j] or not math.isfinite(b[bi, j]):
             continue
         gw, ga = _row_dot(j, G, w)
@@ -272,9 +273,13 @@ def _warm_feasible(
 
 @_piece
 def _warm_start(
-    bi: int, b: Any, ws: Any, G: Any, c: Any, w: Any, Q: Any, R: Any, Wi: Any, inW: Any, yW: Any, v: Any, d: Any,
-    r: Any, s: Any, feas_tol: float, eps_dep: float,
+    bi: int, b: Any, ws: Any, wk: Any, feas_tol: float, eps_dep: float
 ) -> int:  # pragma: no cover - compiled
+    """The previous active set ``ws[bi]`` if it satisfies the KKT conditions: its size, else 0 (cold start).
+
+    Accepted or not, the refinement on the final active set finishes the solve.
+    """
+    _G, _Q, _R, Wi, inW, c, w, _yW, _v, _d, _r, _s = wk
     nz = c.shape[0]
     nc = b.shape[1]
     k = 0
@@ -284,7 +289,7 @@ def _warm_start(
             k += 1
     if k == 0:
         return 0
-    if _warm_kkt(bi, k, b, G, c, Q, R, Wi, yW, v, d, r, s, eps_dep) and _warm_feasible(bi, k, b, G, c, w, Q, v, Wi, inW, feas_tol):
+    if _warm_kkt(bi, k, b, wk, eps_dep) and _warm_feasible(bi, k, b, wk, feas_tol):
         return k
     for j in range(nc):
         inW[j] = False
@@ -293,8 +298,10 @@ def _warm_start(
     return 0
 
 
+# -- the cold start: add the most violated row, drop rows on partial steps -----------------
 @_piece
 def _most_violated(bi: int, b: Any, G: Any, w: Any, inW: Any, feas_tol: float) -> int:  # pragma: no cover - compiled
+    """The inactive row of largest scaled violation above ``feas_tol`` (as in the independent check), or -1."""
     best = feas_tol
     p = -1
     for j in range(b.shape[1]):
@@ -312,6 +319,7 @@ def _most_violated(bi: int, b: Any, G: Any, w: Any, inW: Any, feas_tol: float) -
 
 @_piece
 def _project(p: int, k: int, G: Any, Q: Any, R: Any, v: Any, d: Any, r: Any) -> float:  # pragma: no cover - compiled
+    """``v = Q' g_p``, ``d = (I - Q Q') g_p`` (twice), ``r = R^-1 v``; returns ``|d|^2``."""
     nz = d.shape[0]
     for i in range(nz):
         d[i] = G[p, i]
@@ -334,14 +342,15 @@ def _project(p: int, k: int, G: Any, Q: Any, R: Any, v: Any, d: Any, r: Any) -> 
 
 @_piece
 def _step_lengths(
-    bi: int, p: int, k: int, b: Any, G: Any, w: Any, d: Any, r: Any, yW: Any, dn2: float, gn2: float, eps_dep: float
+    bi: int, p: int, k: int, b: Any, wk: Any, dn2: float, gn2: float, eps_dep: float
 ) -> tuple[float, float, int]:  # pragma: no cover - compiled
-    nz = d.shape[0]
+    """``(t2, t1, drop)``: the full step making row ``p`` tight, the partial step and the row it drops."""
+    G, _Q, _R, _Wi, _inW, _c, w, yW, _v, d, r, _s = wk
     t2 = math.inf
     if dn2 > eps_dep * eps_dep * gn2 and gn2 > 0.0:
         num = -b[bi, p]
         den = 0.0
-        for i in range(nz):
+        for i in range(d.shape[0]):
             num += G[p, i] * w[i]
             den += G[p, i] * d[i]
         t2 = max(num, 0.0) / den
@@ -357,12 +366,11 @@ def _step_lengths(
 
 
 @_piece
-def _append_row(
-    p: int, k: int, yp: float, dn2: float, d: Any, v: Any, Q: Any, R: Any, Wi: Any, yW: Any, inW: Any
-) -> int:  # pragma: no cover - compiled
-    nz = d.shape[0]
+def _append_row(p: int, k: int, yp: float, dn2: float, wk: Any) -> int:  # pragma: no cover - compiled
+    """Row ``p`` joins the active set (a new column of ``Q R``, multiplier ``yp``); the new size."""
+    _G, Q, R, Wi, inW, _c, _w, yW, v, d, _r, _s = wk
     dn = math.sqrt(dn2)
-    for i in range(nz):
+    for i in range(d.shape[0]):
         Q[i, k] = d[i] / dn
     for jj in range(k):
         R[jj, k] = v[jj]
@@ -374,7 +382,9 @@ def _append_row(
 
 
 @_piece
-def _drop_row(drop: int, k: int, G: Any, Q: Any, R: Any, Wi: Any, yW: Any, inW: Any, d: Any) -> int:  # pragma: no cover - compiled
+def _drop_row(drop: int, k: int, wk: Any) -> int:  # pragma: no cover - compiled
+    """Active row ``Wi[drop]`` leaves (partial step); ``Q R`` re-factorised; the new size."""
+    G, Q, R, Wi, inW, _c, _w, yW, _v, d, _r, _s = wk
     inW[Wi[drop]] = False
     for jj in range(drop, k - 1):
         Wi[jj] = Wi[jj + 1]
@@ -386,9 +396,10 @@ def _drop_row(drop: int, k: int, G: Any, Q: Any, R: Any, Wi: Any, yW: Any, inW: 
 
 @_piece
 def _add_violated(
-    bi: int, p: int, k: int, it: int, b: Any, G: Any, w: Any, Q: Any, R: Any, Wi: Any, inW: Any, yW: Any, v: Any,
-    d: Any, r: Any, eps_dep: float, max_iter: int,
+    bi: int, p: int, k: int, it: int, b: Any, wk: Any, eps_dep: float, max_iter: int
 ) -> tuple[int, int, int]:  # pragma: no cover - compiled
+    """Steps until row ``p`` is active (dropping rows on partial steps): ``(status, iterations, k)``."""
+    G, Q, R, _Wi, _inW, _c, w, yW, v, d, r, _s = wk
     nz = w.shape[0]
     yp = 0.0
     gn2 = 0.0
@@ -399,7 +410,7 @@ def _add_violated(
         if it > max_iter:
             return MAX_ITER, it, k
         dn2 = _project(p, k, G, Q, R, v, d, r)
-        t2, t1, drop = _step_lengths(bi, p, k, b, G, w, d, r, yW, dn2, gn2, eps_dep)
+        t2, t1, drop = _step_lengths(bi, p, k, b, wk, dn2, gn2, eps_dep)
         if t1 == math.inf and t2 == math.inf:
             return INFEASIBLE, it, k
         full = t2 <= t1
@@ -413,15 +424,38 @@ def _add_violated(
                 yW[jj] = 0.0
         yp += t
         if full:
-            return OPTIMAL, it, _append_row(p, k, yp, dn2, d, v, Q, R, Wi, yW, inW)
-        k = _drop_row(drop, k, G, Q, R, Wi, yW, inW, d)
+            return OPTIMAL, it, _append_row(p, k, yp, dn2, wk)
+        k = _drop_row(drop, k, wk)
 
 
 @_piece
+def _cold_start(bi: int, k: int, b: Any, wk: Any, opts: Any) -> tuple[int, int, int]:  # pragma: no cover - compiled
+    """Add the most violated row until none is: ``(status, iterations, k)``."""
+    G, _Q, _R, _Wi, inW, _c, w, _yW, _v, _d, _r, _s = wk
+    feas_tol, eps_dep, max_iter, _refine, _diag, _warm = opts
+    it = 0
+    while True:
+        p = _most_violated(bi, b, G, w, inW, feas_tol)
+        if p < 0:
+            return OPTIMAL, it, k
+        st, it, k = _add_violated(bi, p, k, it, b, wk, eps_dep, max_iter)
+        if st != OPTIMAL:
+            return st, it, k
+
+
+# -- the final resolve ----------------------------------------------------------------------
+@_piece
 def _refine_once(
-    bi: int, li: int, k: int, Lt: Any, H: Any, q: Any, A: Any, b: Any, z: Any, Q: Any, R: Any, Wi: Any, yW: Any,
-    c: Any, w: Any, v: Any, d: Any, r: Any, s: Any, diag: bool,
+    bi: int, li: int, k: int, Lt: Any, H: Any, q: Any, A: Any, b: Any, z: Any, diag: bool, wk: Any
 ) -> None:  # pragma: no cover - compiled
+    """One step of iterative refinement on the active set ``Wi[:k]`` with residuals of the original data.
+
+    ``e = L^-1 r_d``, ``r_d = -(H z + q + A_W' y_W)``, ``r_p = b_W - A_W z``; with ``G_W' = Q R``,
+    ``s = R^-T r_p``, ``t = Q'e``: ``dy = R^-1 (t - s)``, ``dw = e - Q (t - s)``, ``z += L^-T dw``.
+    It makes each component accurate to rounding, also when rows of very different scale are
+    active (the ACC's delta1 ~ 1e7 next to u at its bound).
+    """
+    _G, Q, R, Wi, _inW, c, w, yW, v, d, r, s = wk
     nz = q.shape[1]
     for i in range(nz):
         acc = q[bi, i]
@@ -456,6 +490,7 @@ def _refine_once(
 
 @_piece
 def _store(bi: int, k: int, Wi: Any, yW: Any, y: Any, ws: Any) -> None:  # pragma: no cover - compiled
+    """Multipliers ``y[bi]`` (0 on inactive rows) and the active set ``ws[bi]`` for the next warm start."""
     for j in range(y.shape[1]):
         y[bi, j] = 0.0
         ws[bi, j] = 0
@@ -464,66 +499,87 @@ def _store(bi: int, k: int, Wi: Any, yW: Any, y: Any, ws: Any) -> None:  # pragm
         ws[bi, Wi[jj]] = 1
 
 
+# -- one member, and the entry point ------------------------------------------------------
 @_piece
 def _solve_member(
-    bi: int, li: int, Lt: Any, H: Any, q: Any, A: Any, b: Any, z: Any, y: Any, feas_tol: float, eps_dep: float,
-    max_iter: int, refine: int, diag: bool, ws: Any, warm: bool, G: Any, c: Any, w: Any, Q: Any, R: Any, Wi: Any,
-    inW: Any, yW: Any, v: Any, d: Any, r: Any, s: Any,
+    bi: int, li: int, Lt: Any, H: Any, q: Any, A: Any, b: Any, z: Any, y: Any, ws: Any, wk: Any, opts: Any
 ) -> tuple[int, int]:  # pragma: no cover - compiled
-    nz = q.shape[1]
-    for i in range(nz):
+    """Solve member ``bi``: ``(status code, iterations)``; ``z[bi]``, ``y[bi]`` stay NaN unless optimal."""
+    _G, _Q, _R, Wi, _inW, _c, w, yW, _v, _d, _r, _s = wk
+    feas_tol, eps_dep, _max_iter, refine, diag, warm = opts
+    for i in range(q.shape[1]):
         z[bi, i] = np.nan
     for j in range(b.shape[1]):
         y[bi, j] = np.nan
     if _bad_data(bi, q, A, b):
         return ERROR, 0
-    _scale_member(bi, li, Lt, q, A, diag, G, c, w, inW)
-    k = 0
+    _scale_member(bi, li, Lt, q, A, diag, wk)
+    k = _warm_start(bi, b, ws, wk, feas_tol, eps_dep) if warm else 0
     it = 0
-    if warm:
-        k = _warm_start(bi, b, ws, G, c, w, Q, R, Wi, inW, yW, v, d, r, s, feas_tol, eps_dep)
-    if k == 0:
-        while True:
-            p = _most_violated(bi, b, G, w, inW, feas_tol)
-            if p < 0:
-                break
-            st, it, k = _add_violated(bi, p, k, it, b, G, w, Q, R, Wi, inW, yW, v, d, r, eps_dep, max_iter)
-            if st != OPTIMAL:
-                return st, it
+    if k == 0:  # cold start (also after a rejected warm start)
+        st, it, k = _cold_start(bi, k, b, wk, opts)
+        if st != OPTIMAL:
+            return st, it
     _to_z(bi, li, Lt, w, z, diag, False)
     for _ in range(refine):
         if k == 0:
             break
-        _refine_once(bi, li, k, Lt, H, q, A, b, z, Q, R, Wi, yW, c, w, v, d, r, s, diag)
+        _refine_once(bi, li, k, Lt, H, q, A, b, z, diag, wk)
     _store(bi, k, Wi, yW, y, ws)
     return OPTIMAL, it
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def gi_range(
-    lo: int, hi: int, Lt: Any, H: Any, q: Any, A: Any, b: Any, z: Any, y: Any, status: Any, iters: Any,
-    feas_tol: float, eps_dep: float, max_iter: int, refine: int, diag: bool, ws: Any, warm: bool,
+    lo: int,
+    hi: int,
+    Lt: Any,
+    H: Any,
+    q: Any,
+    A: Any,
+    b: Any,
+    z: Any,
+    y: Any,
+    status: Any,
+    iters: Any,
+    feas_tol: float,
+    eps_dep: float,
+    max_iter: int,
+    refine: int,
+    diag: bool,
+    ws: Any,
+    warm: bool,
 ) -> None:  # pragma: no cover - compiled
+    """Solve members ``lo..hi-1`` (releases the GIL: threads run disjoint ranges).
+
+    ``Lt`` (1 or B, nz, nz) is :func:`scaling` of ``H`` (1 or B, nz, nz); ``q`` (B, nz),
+    ``A`` (B, nc, nz), ``b`` (B, nc) the QPs; ``z`` (B, nz), ``y`` (B, nc), ``status``
+    (B,) int8 codes into :data:`STATUS_CODES` and ``iters`` (B,) are written; ``ws``
+    (B, nc) int8 is the active set (read as the warm start when ``warm``, written on
+    every optimal member). ``diag``: ``H`` is diagonal.
+    """
     nz = q.shape[1]
     nc = b.shape[1]
     shared = Lt.shape[0] == 1
-    G = np.empty((max(nc, 1), nz))
-    c = np.empty(nz)
-    w = np.empty(nz)
-    Q = np.empty((nz, nz + 1))
-    R = np.zeros((nz + 1, nz + 1))
-    Wi = np.empty(nz + 1, dtype=np.int64)
-    inW = np.empty(max(nc, 1), dtype=np.bool_)
-    yW = np.empty(nz + 1)
-    v = np.empty(nz + 1)
-    d = np.empty(nz)
-    r = np.empty(nz + 1)
-    s = np.empty(nz + 1)
+    # the workspace: G = A L^-T, G_W' = Q R on the active rows Wi[:k] (inW: the mask), c = L^-1 q,
+    # w = L' z, yW the active multipliers, v, d, r, s vectors of the steps
+    wk = (
+        np.empty((max(nc, 1), nz)),
+        np.empty((nz, nz + 1)),
+        np.zeros((nz + 1, nz + 1)),
+        np.empty(nz + 1, dtype=np.int64),
+        np.empty(max(nc, 1), dtype=np.bool_),
+        np.empty(nz),
+        np.empty(nz),
+        np.empty(nz + 1),
+        np.empty(nz + 1),
+        np.empty(nz),
+        np.empty(nz + 1),
+        np.empty(nz + 1),
+    )
+    opts = (feas_tol, eps_dep, max_iter, refine, diag, warm)
     for bi in range(lo, hi):
         li = 0 if shared else bi
-        st, it = _solve_member(
-            bi, li, Lt, H, q, A, b, z, y, feas_tol, eps_dep, max_iter, refine, diag, ws, warm,
-            G, c, w, Q, R, Wi, inW, yW, v, d, r, s,
-        )
+        st, it = _solve_member(bi, li, Lt, H, q, A, b, z, y, ws, wk, opts)
         status[bi] = st
         iters[bi] = it

@@ -5,6 +5,11 @@ For every sampled ``x`` with ``h_s(x) = 0`` it computes
 box (each input at the bound opposite to the sign of ``L_g h_s``), by an LP for a
 polytope. The assumption needs ``r* < 0``. It concerns the system and spec, not the
 method, so its verdict is the same for every method on one scenario.
+
+``certify=True`` (``ptzcbf-bench verify --certify``) proves or refutes it on the whole
+declared box instead of samples (:mod:`ptzcbf_bench.verify.certify_sharing`): ``box``
+overrides coordinates (``["v_f=0:40"]`` or ``{"v_f": (0, 40)}``), ``min_width`` is the
+smallest relative box width, ``budget_s`` the seconds of branch and bound.
 """
 
 from __future__ import annotations
@@ -80,7 +85,17 @@ def _evaluate(ctx: CheckContext, example: Any) -> Evaluation | None:
     claim="on the boundary of S_s some u in U gives L_f h_s + L_g h_s u < 0 (exact: closed form for a box, LP else)",
     reference="Assumption 2",
 )
-def control_sharing(ctx: CheckContext) -> Outcome:
+def control_sharing(
+    ctx: CheckContext,
+    certify: bool = False,
+    box: Any = None,
+    min_width: float | None = None,
+    budget_s: float | None = None,
+) -> Outcome:
+    if certify:
+        from ptzcbf_bench.verify.certify_sharing import certify_control_sharing
+
+        return certify_control_sharing(ctx, box=box, min_width=min_width, budget_s=budget_s)
     strat = case_states(ctx.scenario, where="boundary", case_of=ctx.case, box=ctx.box, with_time=False)
     n = ctx.budget("point")
     stats = survey(strat, lambda e: _evaluate(ctx, e), settings=ctx.settings, seed=ctx.seed, max_examples=n)

@@ -14,6 +14,11 @@ solver answers. Then: certified and the solver fails = a **solver** failure;
 no certificate (the LP optimum ``s* > 0``) = a **method** failure (the QP is
 infeasible there). The closed-loop runs are checked too: every step whose
 solve was rejected is classified the same way.
+
+``certify=True`` (``ptzcbf-bench verify --certify``) proves or refutes feasibility on the
+whole declared box of states and ``t`` in ``[0, T)`` instead of samples
+(:mod:`ptzcbf_bench.verify.certify_feasible`); ``box``, ``min_width``, ``budget_s`` as for
+``control_sharing``.
 """
 
 from __future__ import annotations
@@ -269,7 +274,17 @@ def _cause(ctx: CheckContext, ev: Evaluation) -> str:
     "a solver that fails on a certified-feasible QP is a solver failure",
     reference="Lemma 3",
 )
-def qp_feasible(ctx: CheckContext) -> Outcome:
+def qp_feasible(
+    ctx: CheckContext,
+    certify: bool = False,
+    box: Any = None,
+    min_width: float | None = None,
+    budget_s: float | None = None,
+) -> Outcome:
+    if certify:
+        from ptzcbf_bench.verify.certify_feasible import certify_qp_feasible
+
+        return certify_qp_feasible(ctx, box=box, min_width=min_width, budget_s=budget_s)
     strat = case_states(ctx.scenario, where="safe", case_of=ctx.case, box=ctx.box)
     n = ctx.budget("point")
     ev_fn = lambda e: _point_eval(ctx, e)  # noqa: E731

@@ -1,9 +1,17 @@
-"""Reproduce the seed paper's ACC study: both scenarios, figures 2-7, a summary table."""
+"""Reproduce the seed paper's ACC study: both scenarios, figures 2-7, a summary table.
+
+A run into a folder that holds a finished (scenario, method) group of an earlier run with the
+same setup reuses it (resume after an interruption): each group's last file,
+``OUT/<scenario>/<method>/.group.json``, holds its summary rows, its setup and the SHA-256 of
+its trajectories and figures, and is trusted only when they all match.
+"""
 
 from __future__ import annotations
 
 import datetime
 import json
+import logging
+import os
 import platform
 import sys
 import time
@@ -12,19 +20,38 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import pandas as pd
 
-from ptzcbf_bench.engine.io import atomic_write, ensure_dir, write_table
+from ptzcbf_bench.engine.io import (
+    atomic_write,
+    ensure_dir,
+    folders_at,
+    json_default,
+    plain_json,
+    prune_new_folders,
+    read_record,
+    remove_temp_files,
+    write_record,
+    write_table,
+)
 from ptzcbf_bench.engine.metrics import case_summary  # re-exported: it lives with the other metrics
-from ptzcbf_bench.engine.run import make_controller, run_case
-from ptzcbf_bench.engine.simulate import Trajectory, n_steps
+from ptzcbf_bench.engine.run import check_study_memory, make_controller, run_case, watch_parent
+from ptzcbf_bench.engine.simulate import DEFAULT_MAX_MEMORY, Trajectory, n_steps
 from ptzcbf_bench.model.registry import Registry, registry
 from ptzcbf_bench.model.scenario import Case, Scenario
+from ptzcbf_bench.model.version import __version__
 
-__all__ = ["SEED_SCENARIOS", "FigureSpec", "case_summary", "reproduce"]
+__all__ = ["DEFAULT_OUT", "SEED_SCENARIOS", "FigureSpec", "case_summary", "method_names", "reproduce"]
 
 SEED_SCENARIOS = ("acc_seed_4_2", "acc_seed_4_3")
+DEFAULT_OUT = "results/seed"
+"""``reproduce``'s default output folder (untracked; ``reports/seed`` is the committed reference)."""
+GROUP_FILE = ".group.json"
+"""Written last in each ``OUT/<scenario>/<method>/``: the group is finished (see the module docstring)."""
+
+log = logging.getLogger(__name__)
+VerifyProgress = Callable[[int, int, str, str, list[Any]], None]
+"""``(done, total, method, scenario, verdicts)`` after each method x scenario is checked."""
 
 
 @dataclass(frozen=True)
@@ -63,6 +90,9 @@ def reproduce(
     report: bool = True,
     jobs: int = 1,
     verify_profile: str | None = None,
+    resume: bool = True,
+    max_memory: float | None = DEFAULT_MAX_MEMORY,
+    on_verify: VerifyProgress | None = None,
 ) -> pd.DataFrame:
     """Run every case of ``scenarios`` with each method and write figures and tables under ``out``.
 
@@ -76,7 +106,14 @@ def reproduce(
     ``OUT/report.html`` of all that. Every file is written atomically. ``jobs > 1``
     runs the (scenario, method) groups in that many processes; results are identical.
     ``verify_profile`` (``"ci"``, ``"dev"``, ``"thorough"``) also checks every property of
-    every method that ran, on every scenario, and writes ``OUT/verdicts.json`` for the report.
+    every method that ran, on every scenario, and writes ``OUT/verdicts.json`` for the report
+    (``on_verify`` is called after each method x scenario).
+
+    ``resume``: reuse the finished groups (and verdicts) of an earlier run into ``out`` with the
+    same setup whose files are intact; the rest is computed. ``max_memory`` (bytes, ``None``: no
+    limit) refuses, before anything runs, a study whose concurrent groups would need more.
+    Methods may be given as comma lists (``["pt_zcbf,clf_cbf"]``). On an error the folders
+    this call created and left empty are removed.
 
     Returns
     -------
@@ -84,37 +121,59 @@ def reproduce(
         The summary table (one row per scenario x method x case).
     """
     reg = reg or registry()
-    methods = list(methods) if methods else reg.names("methods")
+    methods = method_names(methods) or reg.names("methods")
     for name in methods:
         reg.method(name)
     reg.solver(solver)
+    if verify_profile is not None:
+        from ptzcbf_bench.verify.profiles import profile_settings
+
+        profile_settings(verify_profile)  # an unknown profile fails now, not after the simulations
     plan, skipped = _plan(reg, scenarios, methods, overrides)
+    groups = [(sc_name, method) for sc_name, _cases, runnable in plan for method in runnable]
+    jobs = max(1, min(jobs or 1, len(groups)))
+    check_study_memory([(cases, runnable) for _sc, cases, runnable in plan], solver, max_memory, jobs, reg)
     if on_total is not None:
         on_total(sum(n_steps(c.dt, c.horizon) * len(runnable) for _, cases, runnable in plan for c in cases))
-    root = ensure_dir(out)
-    started = time.perf_counter()
-    groups = [(sc_name, method) for sc_name, _cases, runnable in plan for method in runnable]
-    info = {sc_name: _scenario_info(reg.scenario(sc_name), cases) for sc_name, cases, _runnable in plan}
-    jobs = max(1, min(jobs or 1, len(groups)))
-    results = _run_groups(plan, groups, solver, overrides, root, progress, jobs)
-    rows: list[dict[str, Any]] = []
-    for key in groups:  # plan order, whatever order the workers finished in
-        group_rows, run_info = results[key]
-        rows.extend(group_rows)
-        info[key[0]]["methods"][key[1]] = run_info
-    table = pd.DataFrame(rows)
-    write_table(table, root / "summary.csv")
-    atomic_write(root / "summary.md", lambda p: p.write_text(_markdown(table), encoding="utf-8"))
-    run = {"command": command, "scenarios": list(scenarios), "methods": methods, "skipped": skipped}
-    _write_manifest(root, run, solver=solver, overrides=overrides, started=started, info=info)
-    if verify_profile is not None:
-        ran = sorted({m for _sc, _c, runnable in plan for m in runnable})
-        _write_verdicts(root, ran, list(scenarios), solver, verify_profile, reg=reg, jobs=jobs, command=command)
-    if report:
-        from ptzcbf_bench.report import build_report  # the report is the outer layer: imported only here
+    existed = folders_at(Path(out))
+    try:
+        root = ensure_dir(out)
+        started = time.perf_counter()
+        info = {sc_name: _scenario_info(reg.scenario(sc_name), cases) for sc_name, cases, _runnable in plan}
+        results = _results(plan, groups, solver, overrides, root, progress, jobs, resume)
+        rows: list[dict[str, Any]] = []
+        for key in groups:  # plan order, whatever order the workers finished in
+            group_rows, run_info = results[key]
+            rows.extend(group_rows)
+            info[key[0]]["methods"][key[1]] = run_info
+        table = pd.DataFrame(rows)
+        write_table(table, root / "summary.csv")
+        atomic_write(root / "summary.md", lambda p: p.write_text(_markdown(table), encoding="utf-8"))
+        run = {"command": command, "scenarios": list(scenarios), "methods": methods, "skipped": skipped}
+        _write_manifest(root, run, solver=solver, overrides=overrides, started=started, info=info)
+        if verify_profile is not None:
+            ran = sorted({m for _sc, _c, runnable in plan for m in runnable})
+            _write_verdicts(
+                root, ran, list(scenarios), solver, verify_profile,
+                reg=reg, jobs=jobs, command=command, resume=resume, on_verify=on_verify,
+            )  # fmt: skip
+        if report:
+            from ptzcbf_bench.report import build_report  # the report is the outer layer: imported only here
 
-        build_report(root, root / "report.html")
+            build_report(root, root / "report.html")
+    except BaseException:
+        prune_new_folders(Path(out), existed)
+        raise
     return table
+
+
+def method_names(methods: Sequence[str] | str | None) -> list[str]:
+    """Method names from a list whose items may be comma lists (``["pt_zcbf,clf_cbf", "ft_cbf"]``)."""
+    if methods is None:
+        return []
+    items = [methods] if isinstance(methods, str) else list(methods)
+    names = [part.strip() for item in items for part in str(item).split(",")]
+    return list(dict.fromkeys(n for n in names if n))
 
 
 _Plan = list[tuple[str, list[Case], list[str]]]
@@ -144,6 +203,37 @@ def _plan(
 _GroupResult = tuple[list[dict[str, Any]], dict[str, Any]]
 
 
+def _results(
+    plan: _Plan,
+    groups: list[tuple[str, str]],
+    solver: str,
+    overrides: dict[str, Any] | None,
+    root: Path,
+    progress: Callable[[int], None] | None,
+    jobs: int,
+    resume: bool,
+) -> dict[tuple[str, str], _GroupResult]:
+    """Every group's result: reused from ``root`` where finished and intact (``resume``), else computed."""
+    results: dict[tuple[str, str], _GroupResult] = {}
+    remove_temp_files(root)  # what a killed run left half-written
+    if resume:
+        for key in groups:  # a group's record: its rows and run info, trusted if its files are intact
+            doc = read_record(root / key[0] / key[1] / GROUP_FILE, _signature(key, solver, overrides, plan))
+            if doc is not None and isinstance(doc.get("rows"), list) and isinstance(doc.get("run_info"), dict):
+                results[key] = doc["rows"], doc["run_info"]
+    if results:
+        log.warning(
+            "reusing %d of %d finished (scenario, method) groups in %s (resume; --no-resume recomputes them)",
+            *(len(results), len(groups), root),
+        )
+        if progress is not None:
+            steps = {sc: sum(n_steps(c.dt, c.horizon) for c in cases) for sc, cases, _ in plan}
+            progress(sum(steps[sc] for sc, _m in results))
+    todo = [key for key in groups if key not in results]
+    results.update(_run_groups(plan, todo, solver, overrides, root, progress, max(1, min(jobs, len(todo)))))
+    return results
+
+
 def _run_groups(
     plan: _Plan,
     groups: list[tuple[str, str]],
@@ -155,10 +245,12 @@ def _run_groups(
 ) -> dict[tuple[str, str], _GroupResult]:
     """Every (scenario, method) group's summary rows and run info; in ``jobs`` processes if > 1."""
     results: dict[tuple[str, str], _GroupResult] = {}
-    if jobs == 1:
+    if jobs == 1 or len(groups) <= 1:
         cases_of = {sc_name: cases for sc_name, cases, _ in plan}
         for sc_name, method in groups:
-            results[(sc_name, method)] = _run_group(sc_name, method, solver, cases_of[sc_name], root, progress)
+            sig = _signature((sc_name, method), solver, overrides, plan)
+            results[(sc_name, method)] = _run_group(sc_name, method, solver, cases_of[sc_name], root, sig, progress)
+            log.info("finished %s / %s", sc_name, method)
         return results
     # Each (scenario, method) group runs in its own process; cases hold closures, so a
     # worker rebuilds them from the registry by scenario name and overrides.
@@ -167,17 +259,37 @@ def _run_groups(
 
     steps = {sc: sum(n_steps(c.dt, c.horizon) for c in cases) for sc, cases, _ in plan}
     ctx = multiprocessing.get_context("fork") if "fork" in multiprocessing.get_all_start_methods() else None
-    with concurrent.futures.ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as pool:
-        futures = {
-            pool.submit(_run_group_by_name, sc_name, method, solver, overrides, root): (sc_name, method)
-            for sc_name, method in groups
-        }
+    pool = concurrent.futures.ProcessPoolExecutor(
+        max_workers=jobs, mp_context=ctx, initializer=watch_parent, initargs=(os.getpid(),)
+    )
+    futures: dict[Any, tuple[str, str]] = {}
+    try:
+        for key in groups:
+            sig = _signature(key, solver, overrides, plan)
+            futures[pool.submit(_run_group_by_name, *key, solver, overrides, root, sig)] = key
         for fut in concurrent.futures.as_completed(futures):
             key = futures[fut]
             results[key] = fut.result()
+            log.info("finished %s / %s", *key)
             if progress is not None:
                 progress(steps[key[0]])
+    except BaseException:
+        for fut in futures:
+            fut.cancel()
+        for proc in list((getattr(pool, "_processes", None) or {}).values()):  # no public terminate before 3.14
+            proc.terminate()
+        raise
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
     return results
+
+
+# -- resume: a finished group's record ------------------------------------------------------
+def _signature(key: tuple[str, str], solver: str, overrides: dict[str, Any] | None, plan: _Plan) -> dict[str, Any]:
+    """What a group's results depend on (a finished group is reused only for the same)."""
+    labels = next([c.label for c in cases] for sc, cases, _ in plan if sc == key[0])
+    sig = {"version": __version__, "scenario": key[0], "method": key[1], "solver": solver, "cases": labels}
+    return plain_json({**sig, "overrides": overrides or {}})
 
 
 def _write_manifest(
@@ -202,7 +314,7 @@ def _write_manifest(
         "cpu": _cpu_model(),
         "scenario_info": info,
     }
-    text = json.dumps(manifest, indent=2, default=_json_default)
+    text = json.dumps(manifest, indent=2, default=json_default)
     atomic_write(root / "manifest.json", lambda p: p.write_text(text, encoding="utf-8"))
 
 
@@ -216,15 +328,35 @@ def _write_verdicts(
     reg: Registry,
     jobs: int,
     command: str,
+    resume: bool = False,
+    on_verify: VerifyProgress | None = None,
 ) -> None:
-    """Check every property of ``methods`` on ``scenarios``; write ``OUT/verdicts.json`` for the report."""
-    from ptzcbf_bench.verify.core import verdict_meta, verify
-    from ptzcbf_bench.verify.verdict import write_verdicts
+    """Check every property of ``methods`` on ``scenarios``; write ``OUT/verdicts.json`` for the report.
 
+    With ``resume``, a ``verdicts.json`` already there for the same profile, solver, methods,
+    scenarios and properties is kept.
+    """
+    from ptzcbf_bench.verify.core import verdict_meta, verify
+    from ptzcbf_bench.verify.verdict import Verdict, verdicts_cover, write_verdicts
+
+    path = root / "verdicts.json"
+    properties = reg.names("properties")
+    if resume and verdicts_cover(path, methods, scenarios, properties, solver=solver, profile=profile):
+        log.warning("reusing %s (resume; --no-resume checks again)", path)
+        return
+    total, seen = len(methods) * len(scenarios), []
+
+    def collect(v: Verdict) -> None:  # verdicts come pair by pair, each pair's properties together
+        seen.append(v)
+        if on_verify is not None and len(seen) % len(properties) == 0:
+            on_verify(len(seen) // len(properties), total, v.method, v.scenario, seen[-len(properties) :])
+
+    if on_verify is not None:
+        on_verify(0, total, "", "", [])
     t0 = time.perf_counter()
-    verdicts = verify(methods, scenarios, solver=solver, settings=profile, reg=reg, jobs=jobs)
+    verdicts = verify(methods, scenarios, solver=solver, settings=profile, reg=reg, jobs=jobs, on_verdict=collect)
     meta = verdict_meta(profile=profile, solver=solver, command=command, elapsed_s=time.perf_counter() - t0)
-    write_verdicts(root / "verdicts.json", verdicts, meta)
+    write_verdicts(path, verdicts, meta)
 
 
 def _run_group(
@@ -233,16 +365,19 @@ def _run_group(
     solver: str,
     cases: list[Case],
     root: Path,
+    signature: dict[str, Any],
     progress: Callable[[int], None] | None = None,
 ) -> tuple[list[dict[str, Any]], dict[str, Any]]:
-    """Run one method on every case of one scenario; write its trajectories and figures."""
+    """Run one method on every case of one scenario; write its trajectories, figures and (last) ``.group.json``."""
     trajs: list[Trajectory] = []
     rows = []
     for case in cases:
         controller = make_controller(case, method, solver)
-        trajs.append(run_case(case, method, solver, controller=controller, progress=progress))
+        # the study's memory was checked as a whole (reproduce's max_memory)
+        trajs.append(run_case(case, method, solver, controller=controller, progress=progress, max_memory=None))
         rows.append(case_summary(trajs[-1], case))
     folder = ensure_dir(root / sc_name / method)
+    (folder / GROUP_FILE).unlink(missing_ok=True)  # the group is not finished until it is written again
     frames = []
     for case, traj in zip(cases, trajs, strict=True):
         df = traj.to_frame()
@@ -250,15 +385,18 @@ def _run_group(
         frames.append(df)
     write_table(pd.concat(frames, ignore_index=True), folder / "trajectories.parquet")
     _figures(sc_name, method, solver, cases, trajs, folder)
-    return rows, _run_info(trajs[0])
+    rows, run_info = plain_json(rows), plain_json(_run_info(trajs[0]))  # what a resumed run reads back, exactly
+    files = ["trajectories.parquet", *sorted(p.name for p in folder.glob("fig*.png"))]
+    write_record(folder / GROUP_FILE, signature, {"rows": rows, "run_info": run_info}, files)
+    return rows, run_info
 
 
 def _run_group_by_name(
-    sc_name: str, method: str, solver: str, overrides: dict[str, Any] | None, root: Path
+    sc_name: str, method: str, solver: str, overrides: dict[str, Any] | None, root: Path, signature: dict[str, Any]
 ) -> tuple[list[dict[str, Any]], dict[str, Any]]:
     """:func:`_run_group` in a worker process (cases rebuilt there)."""
     cases = registry().scenario(sc_name).cases(overrides)
-    return _run_group(sc_name, method, solver, cases, root)
+    return _run_group(sc_name, method, solver, cases, root, signature)
 
 
 def _scenario_info(sc: Scenario, cases: list[Case]) -> dict[str, Any]:
@@ -302,14 +440,6 @@ def _cpu_model() -> str:
     except OSError:
         pass
     return platform.processor() or platform.machine()
-
-
-def _json_default(value: Any) -> Any:
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, np.generic):
-        return value.item()
-    return str(value)
 
 
 def _figures(sc_name: str, method: str, solver: str, cases: list[Case], trajs: list[Trajectory], folder: Path) -> None:

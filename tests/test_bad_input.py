@@ -151,6 +151,68 @@ def _toml_api(text: str) -> Callable[[Path, pytest.MonkeyPatch], Any]:
     return make
 
 
+# -- robustness rows (issue 16): helpers -----------------------------------------------------
+SIM = ["simulate", "--scenario", "acc_seed_4_2", "--set", "v_f0=30", "--horizon", "1"]
+REPRO = ["reproduce", "--method", "pt_zcbf", "--horizon", "0.1", "--jobs", "1"]
+
+
+def _full_disk(mp: pytest.MonkeyPatch, method: str) -> None:
+    """``DataFrame.<method>`` writes a few bytes, then the disk is full (``OSError(ENOSPC)``)."""
+    import errno
+    import os
+
+    import pandas as pd
+
+    def full(self: Any, path: Any, *args: Any, **kwargs: Any) -> None:
+        Path(path).write_bytes(b"t,v_f\n0,")
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))
+
+    mp.setattr(pd.DataFrame, method, full)
+
+
+def _read_only_fs(mp: pytest.MonkeyPatch) -> None:
+    """Creating a file fails as on a read-only file system (``OSError(EROFS)``), even for root."""
+    import errno
+    import os
+    import tempfile
+
+    def refuse(*args: Any, **kwargs: Any) -> Any:
+        raise OSError(errno.EROFS, os.strerror(errno.EROFS))
+
+    mp.setattr(tempfile, "mkstemp", refuse)
+
+
+def _not_writable(tmp: Path, mp: pytest.MonkeyPatch) -> Path:
+    """A folder the user may not write to (``os.access`` says so: root could write anyway)."""
+    import os
+
+    folder = tmp / "ro"
+    folder.mkdir()
+    real = os.access
+    mp.setattr(os, "access", lambda path, mode, **kw: False if Path(path) == folder else real(path, mode, **kw))
+    return folder
+
+
+def _osqp_tiny() -> Callable[[], Any]:
+    from ptzcbf_bench.solvers.osqp_ import OSQPBackend
+
+    return lambda: OSQPBackend({"eps_abs": "tiny"})
+
+
+def _run_case_long() -> Callable[[], Any]:
+    from ptzcbf_bench.engine.run import run_case
+
+    return lambda: run_case(_case(horizon=1e6), "pt_zcbf", "quadprog")
+
+
+def _malformed_verdicts(tmp: Path) -> Callable[[], Any]:
+    from ptzcbf_bench.verify.verdict import read_verdicts
+
+    path = tmp / "verdicts.json"
+    path.write_text('{"meta": {}, "verdicts": [')
+    return lambda: read_verdicts(path)
+
+
 ROWS: list[Row] = [
     # -- Python API: systems, specs, methods -------------------------------------------
     Row(
@@ -613,6 +675,151 @@ ROWS: list[Row] = [
         "--scheduler='tcp://127.0.0.1:9': cannot connect within 1 s",
         lambda t, mp: _sweep(t, "--scheduler", "tcp://127.0.0.1:9", "--connect-timeout", "1"),
         needs="distributed",
+    ),
+    # -- robustness (issue 16) --------------------------------------------------------------
+    Row(
+        "setting-wrong-type",
+        "solver setting of the wrong type: OSQPBackend({'eps_abs': 'tiny'})",
+        "API OSQPBackend(settings)",
+        errors.InvalidArgument,
+        "eps_abs='tiny': solver 'osqp' setting 'eps_abs' expects a number",
+        lambda t, mp: _osqp_tiny(),
+    ),
+    Row(
+        "cli-setting-wrong-type",
+        "--setting eps_abs=tiny (OSQP)",
+        "CLI simulate",
+        errors.InvalidArgument,
+        "eps_abs='tiny'",
+        lambda t, mp: [*SIM, "--solver", "osqp", "--setting", "eps_abs=tiny", "--out", str(t / "run.csv")],
+    ),
+    Row(
+        "dt-text",
+        "step given as text: simulate(dt='0.01')",
+        "API simulate(dt=)",
+        errors.InvalidArgument,
+        "dt='0.01': expected a number, got str",
+        lambda t, mp: _simulate_from([30.0, 10.0, 150.0], dt="0.01"),
+    ),
+    Row(
+        "max-memory-negative",
+        "simulate(max_memory=-1)",
+        "API simulate(max_memory=)",
+        errors.InvalidArgument,
+        "max_memory=-1",
+        lambda t, mp: _simulate_from([30.0, 10.0, 150.0], max_memory=-1),
+    ),
+    Row(
+        "horizon-too-long-api",
+        "run_case of a 1e6 s horizon (100 million steps, about 107 GiB)",
+        "API run_case(max_memory=)",
+        errors.InvalidArgument,
+        "steps=100000000",
+        lambda t, mp: _run_case_long(),
+    ),
+    Row(
+        "cli-horizon-too-long",
+        "--horizon 1e6 (grows past 8 GB otherwise)",
+        "CLI simulate",
+        errors.InvalidArgument,
+        "steps=100000000",
+        lambda t, mp: [*SIM[:-1], "1e6", "--out", str(t / "run.csv")],
+    ),
+    Row(
+        "cli-dt-tiny",
+        "--dt 1e-300 (1e300 steps)",
+        "CLI simulate",
+        errors.InvalidArgument,
+        "steps=9.999999999999999e+299",
+        lambda t, mp: [*SIM, "--dt", "1e-300", "--out", str(t / "run.csv")],
+    ),
+    Row(
+        "cli-set-twice",
+        "--set v_f0=30 --set v_f0=14 (the last would win silently)",
+        "CLI simulate",
+        errors.InvalidArgument,
+        "--set='v_f0=14': 'v_f0' is already set by --set v_f0=30",
+        lambda t, mp: [*SIM, "--set", "v_f0=14", "--out", str(t / "run.csv")],
+    ),
+    Row(
+        "cli-dt-and-set-dt",
+        "--dt 0.01 with --set dt=0.02",
+        "CLI simulate",
+        errors.InvalidArgument,
+        "--dt=0.01: --set dt=0.02 gives it too",
+        lambda t, mp: [*SIM, "--set", "dt=0.02", "--dt", "0.01", "--out", str(t / "run.csv")],
+    ),
+    Row(
+        "cli-simulate-out-not-writable",
+        "--out in a folder the user may not write to",
+        "CLI simulate",
+        errors.InvalidArgument,
+        "/ro/run.csv': folder",
+        lambda t, mp: [*SIM, "--out", str(_not_writable(t, mp) / "run.csv")],
+    ),
+    Row(
+        "cli-simulate-read-only-fs",
+        "--out on a read-only file system (EROFS when the file is created)",
+        "CLI simulate",
+        errors.InvalidArgument,
+        "run.csv': cannot write (Read-only file system [EROFS])",
+        lambda t, mp: (_read_only_fs(mp), [*SIM, "--out", str(t / "run.csv")])[1],
+    ),
+    Row(
+        "cli-simulate-disk-full",
+        "the disk fills up while simulate writes its CSV (ENOSPC)",
+        "CLI simulate",
+        errors.InvalidArgument,
+        "run.csv': cannot write (No space left on device [ENOSPC])",
+        lambda t, mp: (_full_disk(mp, "to_csv"), [*SIM, "--out", str(t / "run.csv")])[1],
+    ),
+    Row(
+        "cli-reproduce-disk-full",
+        "the disk fills up while reproduce writes trajectories (ENOSPC): no empty tree left",
+        "CLI reproduce",
+        errors.InvalidArgument,
+        "trajectories.parquet': cannot write (No space left on device [ENOSPC])",
+        lambda t, mp: (_full_disk(mp, "to_parquet"), [*REPRO, "--out", str(t / "seed")])[1],
+    ),
+    Row(
+        "cli-reproduce-dt-tiny",
+        "reproduce --dt 1e-300",
+        "CLI reproduce",
+        errors.InvalidArgument,
+        "steps=",
+        lambda t, mp: [*REPRO, "--dt", "1e-300", "--out", str(t / "seed")],
+    ),
+    Row(
+        "cli-reproduce-verify-unknown",
+        "reproduce --verify nope (refused before any simulation)",
+        "CLI reproduce",
+        errors.InvalidArgument,
+        "--verify='nope': unknown profile",
+        lambda t, mp: ["reproduce", "--verify", "nope", "--out", str(t / "seed")],
+    ),
+    Row(
+        "cli-reproduce-method-list-unknown",
+        "reproduce --method pt_zcbf,nope",
+        "CLI reproduce",
+        errors.UnknownNameError,
+        "unknown method 'nope'",
+        lambda t, mp: ["reproduce", "--method", "pt_zcbf,nope", "--out", str(t / "seed")],
+    ),
+    Row(
+        "cli-bench-replay-refused",
+        "bench --replay nope: refused, and --out is not created",
+        "CLI bench",
+        errors.InvalidArgument,
+        "--replay='nope'",
+        lambda t, mp: ["bench", "--replay", "nope", "--solvers", "quadprog", "--out", str(t / "o")],
+    ),
+    Row(
+        "verdicts-malformed",
+        "a truncated verdicts.json",
+        "API read_verdicts",
+        errors.InvalidArgument,
+        "verdicts.json': malformed: not JSON",
+        lambda t, mp: _malformed_verdicts(t),
     ),
     # -- scenario files (ptzcbf_bench.model.scenario_toml) ------------------------------------------
     Row(

@@ -237,7 +237,7 @@ def test_cli_bad_replay(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> N
     for source in (str(bad), str(tmp_path / "missing.npz"), "no_such_scenario"):
         code, err = _cli(["--replay", source, "--solvers", "quadprog", "--out", str(tmp_path / "o")], capsys)
         assert code == 2 and "error: --replay=" in err, err
-    assert not list((tmp_path / "o").iterdir())  # nothing written
+    assert not (tmp_path / "o").exists()  # refused before anything is created (not even an empty --out)
 
 
 def test_cli_unwritable_out(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -222,3 +222,75 @@ def test_reproduce_in_processes_matches_serial(tmp_path):
     b = pd.read_parquet(tmp_path / "parallel/acc_seed_4_3/clf_cbf/trajectories.parquet")
     cols = [c for c in a.columns if not c.endswith("time_s")]
     pd.testing.assert_frame_equal(a[cols], b[cols])
+
+
+# -- what a new user trips over (issue 16) ------------------------------------------------------------
+SIM = ["simulate", "--scenario", "acc_seed_4_2", "--horizon", "1"]
+
+
+def test_simulate_diverged_run_warns_and_exits_1(tmp_path, capsys):
+    from ptzcbf_bench.cli.simulate import DIVERGED
+
+    out = tmp_path / "run.csv"
+    assert main([*SIM, "--set", "v_f0=1e30", "--out", str(out)]) == DIVERGED == 1
+    err = capsys.readouterr().err
+    assert "warning: run acc_seed_4_2 v_f0=1e+30 stopped early: non-finite state after step 0" in err
+    assert "1 of 101 samples written; exit status 1 (diverged)" in err
+    assert len(pd.read_csv(out)) == 1  # what was computed is kept
+
+
+def test_simulate_warns_when_the_run_leaves_the_safe_set(tmp_path, capsys):
+    argv = [*SIM, "--set", "v_f0=30", "--set", "D0=20", "--out", str(tmp_path / "run.csv")]
+    assert main(argv) == 0
+    err = capsys.readouterr().err
+    assert "warning: the run left the safe set: max h_s = 48.535 at t = 1 s" in err
+    assert main(["--quiet", *argv]) == 0 and capsys.readouterr().err == ""  # --quiet: errors only
+    assert main([*argv, "-q"]) == 0 and capsys.readouterr().err == ""  # after the subcommand too
+    assert main(["-v", *argv]) == 0 and "left the safe set" in capsys.readouterr().err
+
+
+def test_simulate_max_memory_and_setting_options(tmp_path, capsys):
+    out = tmp_path / "run.csv"
+    base = [*SIM, "--set", "v_f0=30", "--out", str(out)]
+    assert main([*base, "--max-memory", "1KiB"]) == 2
+    err = capsys.readouterr().err
+    assert "steps=100: 100 steps x 16 columns need about" in err and "over the limit of 1 KiB" in err
+    assert "--max-memory" in err and not out.exists()
+    assert main([*base, "--max-memory", "0", "--solver", "osqp", "--setting", "eps_abs=1e-7"]) == 0
+    assert len(pd.read_csv(out)) == 101
+
+
+def test_reproduce_takes_comma_lists_defaults_to_an_untracked_folder_and_summarises_verdicts(
+    tmp_path, capsys, monkeypatch
+):
+    import ptzcbf_bench.reproduce as rep
+    from ptzcbf_bench.cli import build_parser
+    from ptzcbf_bench.verify.verdict import Counterexample, Verdict, write_verdicts
+
+    assert build_parser().parse_args(["reproduce"]).out == "results/seed" == rep.DEFAULT_OUT
+    assert "/results/" in (Path(__file__).resolve().parents[1] / ".gitignore").read_text().splitlines()
+    seen = {}
+    ce = Counterexample("state", "h_s", 1.0, 0.0)
+    verdicts = [
+        Verdict("pt_zcbf", "acc_seed_4_2", "forward_invariance", "holds", elapsed_s=1.0),
+        Verdict("pt_zcbf", "acc_seed_4_2", "convergence_by_T", "fails", counterexample=ce, elapsed_s=2.0),
+    ]
+
+    def fake(out, **kw):
+        seen.update(kw)
+        kw["on_verify"](0, 1, "", "", [])
+        kw["on_verify"](1, 1, "pt_zcbf", "acc_seed_4_2", verdicts)
+        write_verdicts(Path(out) / "verdicts.json", verdicts)
+        return pd.DataFrame({"scenario": ["acc_seed_4_2"], "case": ["v_f0=30"], "method": ["pt_zcbf"]})
+
+    monkeypatch.setattr(rep, "reproduce", fake)
+    tmp_path.joinpath("seed").mkdir()
+    argv = ["reproduce", "--out", str(tmp_path / "seed"), "--method", "pt_zcbf,clf_cbf", "--method", "ft_cbf"]
+    assert main([*argv, "--verify", "--no-resume", "--max-memory", "4GiB"]) == 0
+    captured = capsys.readouterr()
+    assert seen["methods"] == ["pt_zcbf", "clf_cbf", "ft_cbf"] and seen["verify_profile"] == "ci"
+    assert seen["resume"] is False and seen["max_memory"] == 4 * 1024**3
+    assert "verify: checking 1 method x scenario pairs" in captured.err
+    assert "verify [1/1] pt_zcbf / acc_seed_4_2: 1 holds, 1 fails (3.0 s)" in captured.err
+    table = captured.out.split("verdicts (profile ci):")[1]
+    assert "holds" in table and "fails" in table and "convergence_by_T" in table

@@ -178,14 +178,16 @@ def test_the_batch_paths_agree_whichever_kernels_pass_the_guard(method):
         assert np.array_equal(fused.kept[i].x, generic.kept[i].x)
 
 
-def test_a_disturbance_runs_the_qp_kernel_with_the_python_plant():
+DISTURBED = "plant: acc kernel + acc-seed-disturbance kernel"
+
+
+def test_a_disturbance_with_a_kernel_runs_compiled():
+    # issue 19: acc_seed_4_3's disturbance carries a kernel, so the plant step is compiled too
     case = registry().scenario("acc_seed_4_3").cases({"C_delta": 20.0, "horizon": 8.0})[0]
     assert case.disturbance is not None
-    g, c = both(case, "daqp", label="fast (QP: acc-pt_zcbf kernel, plant: rk4_step with the disturbance)")
+    g, c = both(case, "daqp", label=f"fast (QP: acc-pt_zcbf kernel, {DISTURBED})")
     assert_same_run(g, c)
-    g, c = both(
-        case, "daqp", method="clf_cbf", label="fast (QP: acc-clf_cbf kernel, plant: rk4_step with the disturbance)"
-    )
+    g, c = both(case, "daqp", method="clf_cbf", label=f"fast (QP: acc-clf_cbf kernel, {DISTURBED})")
     assert_same_run(g, c)
 
 
@@ -358,4 +360,96 @@ def test_both_engines_record_the_step_record_schema(record_residuals):
         assert g.records[key].dtype.kind in want[key], key
         assert g.records[key].shape == c.records[key].shape == (len(g),), key
     assert (g.records["fallback_kind"] == "hold").any()
+    assert_same_run(g, c)
+
+
+# -- disturbances with kernels (issue 19) -----------------------------------------------------
+def _with_disturbance(case, d):
+    return type(case)(**{**case.__dict__, "disturbance": d})
+
+
+@pytest.mark.parametrize("method", ["pt_zcbf", "clf_cbf", "ft_cbf", "fxt_clf_cbf"])
+def test_the_leader_profile_and_the_disturbance_are_identical_on_both_engines(method):
+    ov = {"C_delta": 40.0, "leader_a_amp": 1.5, "leader_a_period": 3.0, "horizon": 6.0, "v_f0": 25.0}
+    case = registry().scenario("acc_seed_4_3").cases(ov)[0]
+    g, c = both(case, "quadprog", method=method, label=None)
+    assert DISTURBED in c.meta["engine"]
+    assert_same_run(g, c)
+    assert np.ptp(np.diff(c.x[:, 1])) > 0  # the leader's speed really follows the profile
+
+
+def test_a_disturbance_without_a_kernel_keeps_the_python_plant_and_says_why():
+    case = registry().scenario("acc_seed_4_3").cases({"C_delta": 20.0, "horizon": 3.0})[0]
+    inner = case.disturbance
+    plain = _with_disturbance(case, lambda t, x: inner(t, x))
+    label = "fast (QP: acc-pt_zcbf kernel, plant: rk4_step with the disturbance (the disturbance has no compiled kernel))"
+    g, c = both(plain, "daqp", label=label)
+    assert_same_run(g, c)
+    compiled = run_case(case, "pt_zcbf", "daqp")
+    assert_same_run(compiled, c)  # compiled or not: the same trajectory
+
+
+def test_a_disturbance_kernel_that_differs_is_refused():
+    from ptzcbf_bench.model.kernels import DisturbanceKernel, with_kernel
+
+    case = registry().scenario("acc_seed_4_3").cases({"C_delta": 20.0, "horizon": 2.0})[0]
+    inner = case.disturbance
+    good = inner.kernel()
+    dp = good.dp.copy()
+    dp[0] *= 1.0 + 1e-15  # C_delta / M a few ulp off
+
+    def d(t, x):
+        return inner(t, x)
+
+    off = _with_disturbance(case, with_kernel(d, DisturbanceKernel("off", good.d, dp)))
+    ctrl = make_controller(off, "pt_zcbf", "daqp")
+    plan = compiled_applicable(ctrl, off.system, off.x0, off.dt, off.disturbance)
+    assert plan.disturbed is None and plan.kernels is not None
+    assert "the compiled f + g u + d differs from rk4_step (the disturbance at t=0)" in plan.label
+    g, c = both(off, "daqp", label=None)
+    assert_same_run(g, c)
+
+
+def test_a_method_without_kernels_gets_the_compiled_disturbed_plant():
+    case = registry().scenario("acc_seed_4_3").cases({"C_delta": 40.0, "leader_a_amp": 1.0, "horizon": 4.0})[0]
+
+    def u_ref(x):  # a state-dependent reference: no clf_cbf kernels
+        return np.zeros((*np.shape(x)[:-1], 1))
+
+    label = f"fast (QP: Method.build, {DISTURBED}; u_ref is not a constant)"
+    g, c = both(case, "quadprog", method="clf_cbf", label=label, method_params={"u_ref": u_ref})
+    assert_same_run(g, c)
+
+
+def test_a_system_whose_plant_kernel_has_no_rhs_keeps_the_python_plant():
+    from ptzcbf_bench.engine.fast import PlantKernel
+    from ptzcbf_bench.systems.acc import ACC
+
+    case = registry().scenario("acc_seed_4_3").cases({"C_delta": 20.0, "horizon": 1.0})[0]
+
+    class NoRhsACC(ACC):
+        def plant_kernel(self):
+            pk = ACC.plant_kernel(ACC(**self.params))
+            return PlantKernel("acc", pk.advance, pk.sp)
+
+    system = NoRhsACC(**case.system.params)
+    ctrl = make_controller(case, "pt_zcbf", "daqp")
+    plan = compiled_applicable(ctrl, system, case.x0, case.dt, case.disturbance)
+    assert plan.disturbed is None
+    assert "plant: rk4_step with the disturbance (the system's plant kernel 'acc' has no rhs)" in plan.label
+
+
+def test_a_diverging_disturbed_run_terminates_at_the_same_sample():
+    case = registry().scenario("acc_seed_4_3").cases({"C_delta": 40.0, "leader_a_amp": 1.0, "horizon": 2.0})[0]
+    case = type(case)(**{**case.__dict__, "x0": np.array([1e153, 10.0, 100.0])})
+    g, c = both(case, "daqp", label=None)
+    assert "terminated" in c.meta and DISTURBED in c.meta["engine"]
+    assert_same_run(g, c)
+
+
+@given(v_f0=st.floats(0.0, 40.0), v_l0=st.floats(0.0, 20.0), D0=st.floats(1.0, 300.0), c=st.floats(0.0, 60.0))
+def test_random_disturbed_runs_are_identical(v_f0, v_l0, D0, c):
+    case = registry().scenario("acc_seed_4_3").cases({"C_delta": c, "leader_a_amp": 0.7, "horizon": 3.0})[0]
+    case = type(case)(**{**case.__dict__, "x0": np.array([v_f0, v_l0, D0])})
+    g, c = both(case, "daqp", label=None)
     assert_same_run(g, c)

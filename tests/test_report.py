@@ -23,7 +23,8 @@ from ptzcbf_bench.reproduce import reproduce
 
 EVIL = "<script>"  # a method name from a plugin; must render as text
 EVIL_VERDICT = "<script>alert(1)</script>"
-SECTIONS = {"setup", "figures", "verdicts", "closed-loop", "bench", "limitations"}
+SECTIONS = {"summary", "verdicts", "closed-loop", "bench", "figures", "limitations", "setup"}
+ORDER = ["summary", "verdicts", "closed-loop", "bench", "figures", "limitations", "setup"]  # what is read first, first
 CHROMIUM_FLAGS = [
     "--headless",
     "--no-sandbox",
@@ -68,7 +69,11 @@ def _write_verdicts(root: Path) -> None:
             "counterexample": None,
             "cause": "",
             "seed": 1,
-            "stats": {"examples": 17, "worst_margin": 0.5},
+            "stats": {
+                "examples": 17,
+                "worst_margin": 0.5,
+                "worst": {"quantity": "max_t h_s", "value": -0.5, "threshold": 1e-6},
+            },
             "elapsed_s": 0.1,
         },
         {
@@ -257,7 +262,8 @@ def test_setup_verdicts_comparison_bench_and_limitations(report, results):
     assert any(t == "img" for t, _ in page.tags[start : anchors["cex-2"]])
     assert "h_g(T) above the goal band" in text and "v_f = 30" in text
     assert "ptzcbf-bench verify --method pt_zcbf --seed 7" in text
-    assert "examples 9" in text and "worst margin -inf" in text
+    assert "examples (states) 9" in text and "worst margin (states) -inf" in text
+    assert "1/9 states" in text  # failed / tried, per property and method
     # closed-loop comparison, from summary.csv
     assert "converged by T = 5 s" in text and "max h_s [m]" in text
     # bench: tables per tier, the saved performance profile, meta
@@ -307,6 +313,102 @@ def test_cli_report(tmp_path, results, capsys):
     assert main(["report", str(results), "-o", str(blocker / "r.html")]) == 2
     err = capsys.readouterr().err
     assert "-o" in err and err.count("\n") == 1
+
+
+def _text(path: Path) -> str:
+    return " ".join(" ".join(_parse(path).text).split())
+
+
+def _section_order(path: Path) -> list[str]:
+    return [a["id"] or "" for t, a in _parse(path).tags if t == "section" and a.get("id")]
+
+
+def test_summary_first_with_reasons_then_properties(report):
+    assert _section_order(report) == ORDER
+    html = report.read_text()
+    summary = html[html.index('id="summary"') : html.index('id="verdicts"')]
+    assert "<img" not in summary  # one screen of text: no figure before the verdicts
+    # the matrix: a row per property, each verdict with its one-line reason, failures linked to the counterexample
+    assert 'href="#prop-convergence_by_T"' in summary and "h_g(T) above the goal band" in summary
+    assert 'href="#cex-1"' in summary and "no box input set" in summary
+    # key findings per scenario, from summary.csv
+    assert "acc_seed_4_2" in summary and "failed QP steps" in summary  # the copied method has failed steps
+    # per property: the claim, failed / tried, the bound
+    text = _text(report)
+    assert "Checked: A_u u <= b_u + tol at every step" in text and "Bound: max_t h_s <= 1e-06" in text
+
+
+def test_h_s_figures_have_a_zoom_near_zero(results):
+    from ptzcbf_bench.report.figures import panels_for
+    from ptzcbf_bench.report.load import load_results
+    from ptzcbf_bench.report.plotting import zoom_limits
+
+    res = load_results(results)
+    info = res.scenarios["acc_seed_4_2"]
+    df = res.trajectories("acc_seed_4_2", "pt_zcbf")
+    zoomed = [p for p in panels_for(info, [df], info.s_bar) if p.zoom is not None]
+    assert [p.column for p in zoomed] == ["h_s"] and zoomed[0].zoom == (-5.0, 1.0)
+    import numpy as np
+
+    assert zoom_limits((-5.0, 1.0), [np.array([-120.0, -3.0])]) == (-5.0, 1.0)
+    lo, hi = zoom_limits((-5.0, 1.0), [np.array([-120.0, 2.5, np.nan])])
+    assert lo == -5.0 and hi > 2.5  # widened so that a large excess stays in view
+
+
+def test_reproduce_with_a_single_run_per_scenario(tmp_path):
+    from PIL import Image
+
+    out = tmp_path / "one"
+    table = reproduce(
+        out, methods=["pt_zcbf"], scenarios=["acc_seed_4_2"], overrides={"v_f0": 30.0, "horizon": 2.0, "dt": 0.05}
+    )
+    assert len(table) == 1 and (out / "manifest.json").is_file() and (out / "report.html").is_file()
+    folder = out / "acc_seed_4_2" / "pt_zcbf"
+    with Image.open(folder / "fig3_h_s.png") as hs, Image.open(folder / "fig2_tracking.png") as vf:
+        assert hs.size[0] > 1.4 * vf.size[0]  # h_s has a second panel, zoomed near h_s = 0
+
+
+def test_report_of_a_bench_folder(tmp_path, capsys):
+    out = tmp_path / "bench"
+    replay = Path(__file__).resolve().parents[1] / "benchmarks" / "data" / "acc_seed_small.npz"
+    argv = ["bench", "--replay", str(replay), "--out", str(out), "--solvers", "quadprog,daqp"]
+    argv += ["--settings", "default", "--tiers", "native", "--warm-start", "off", "--limit", "30", "--warmup", "2"]
+    assert main(argv) == 0
+    html = tmp_path / "bench.html"
+    assert main(["report", str(out), "-o", str(html)]) == 0
+    capsys.readouterr()
+    text = _text(html)
+    assert "from a bench folder" in text and "solver benchmark: 2 solver configurations" in text
+    assert "closed-loop run" not in text and "No bench/summary.csv" not in text
+    assert "quadprog/default" in text and "Fastest with every QP solved correctly" in text
+    n_columns = len(pd.read_csv(out / "summary.csv", nrows=0).columns)
+    assert "performance profile (perf_profile.png)" in text and f"every column ({n_columns})" in text
+    assert _section_order(html) == ["summary", "bench", "limitations", "setup"]
+    meta = json.loads((out / "meta.json").read_text())
+    assert meta["machine"]["cpu_model"] in text
+
+
+def test_report_of_a_sweep_folder(tmp_path, capsys):
+    out = tmp_path / "sweep"
+    argv = ["sweep", "--scenario", "acc_seed_4_2", "--solver", "quadprog", "--set", "v_f0=14,30"]
+    assert main([*argv, "--horizon", "2", "--dt", "0.05", "--out", str(out)]) == 0
+    html = tmp_path / "sweep.html"
+    assert main(["report", str(out), "-o", str(html)]) == 0
+    capsys.readouterr()
+    text = _text(html)
+    assert "from a sweep folder" in text and "sweep: 1 method on 1 scenario, 2 closed-loop runs" in text
+    assert "v_f0=14" in text and "v_f0=30" in text and "v_f0 over 2 cases" in text
+    assert "T = 5 s" in text  # the scenario's spec, from the registry with the cases' parameters
+    assert _section_order(html) == ["summary", "closed-loop", "figures", "limitations", "setup"]
+    imgs = [a["src"] or "" for t, a in _parse(html).tags if t == "img"]
+    assert len(imgs) == 2 and all(src.startswith("data:image/png") for src in imgs)  # overlay + the method's
+
+
+def test_cli_report_names_a_missing_input_folder(tmp_path, capsys):
+    missing = tmp_path / "NONEXISTENT"
+    assert main(["report", str(missing)]) == 2  # the default output lies inside it: still the input's fault
+    err = capsys.readouterr().err
+    assert "RESULTS_DIR" in err and "no such folder" in err and "-o/--output" not in err
 
 
 # -- the report in a real headless browser, driven over the DevTools protocol ----------------------------------
@@ -375,37 +477,46 @@ def _page_websocket(profile: Path, proc: subprocess.Popen[bytes]) -> str:
         time.sleep(0.1)
 
 
-@pytest.mark.slow
-def test_report_in_headless_chromium(report, tmp_path):
-    exe = _chromium()
-    if exe is None:
-        pytest.skip("chromium not found (Debian: apt-get install chromium; .ci/run installs it)")
-    from PIL import Image
+_PAGE_CHECK = """({
+    n: document.images.length,
+    ok: [...document.images].every(i => i.complete && i.naturalWidth > 0 && i.naturalHeight > 0),
+    bad: [...document.images].filter(i => !(i.complete && i.naturalWidth > 0)).map(i => i.alt),
+    sections: [...document.querySelectorAll('section[id]')].map(s => s.id),
+    scripts: document.scripts.length,
+    summaryTop: document.getElementById('summary').getBoundingClientRect().top + window.scrollY,
+    innerWidth: window.innerWidth,
+    innerHeight: window.innerHeight,
+    scrollWidth: document.documentElement.scrollWidth,
+    clientWidth: document.documentElement.clientWidth,
+    height: document.documentElement.scrollHeight,
+    wide: [...document.querySelectorAll('table')].filter(t => {
+        const box = t.closest('.scroll') || t;
+        return box.getBoundingClientRect().right > document.documentElement.clientWidth + 1;
+    }).length,
+})"""
 
-    profile = tmp_path / "profile"
+
+def _open_at_widths(
+    exe: str, page: Path, profile: Path, widths: tuple[int, ...], height: int
+) -> tuple[list[tuple[int, dict[str, Any], bytes]], list[dict[str, Any]]]:
+    """Per width: (width, the page check above, a screenshot as PNG bytes); and every DevTools event seen."""
     profile.mkdir()
     cmd = [exe, *CHROMIUM_FLAGS, f"--user-data-dir={profile}", "--remote-debugging-port=0", "about:blank"]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    out: list[tuple[int, dict[str, Any], bytes]] = []
     try:
         dt = _DevTools(_page_websocket(profile, proc))
         for domain in ("Page", "Runtime", "Log", "Network"):
             dt.call(f"{domain}.enable")
-        dt.call("Emulation.setDeviceMetricsOverride", width=1280, height=2000, deviceScaleFactor=1, mobile=False)
-        dt.call("Page.navigate", url=report.resolve().as_uri())
-        dt.wait_for("Page.loadEventFired")
-        dt.drain(0.5)
-        check = dt.call(
-            "Runtime.evaluate",
-            expression="""({
-                n: document.images.length,
-                ok: [...document.images].every(i => i.complete && i.naturalWidth > 0 && i.naturalHeight > 0),
-                bad: [...document.images].filter(i => !(i.complete && i.naturalWidth > 0)).map(i => i.alt),
-                sections: [...document.querySelectorAll('section[id]')].map(s => s.id),
-                scripts: document.scripts.length,
-            })""",
-            returnByValue=True,
-        )["result"]["value"]
-        shot = base64.b64decode(dt.call("Page.captureScreenshot", format="png")["data"])
+        for width in widths:
+            dt.call("Emulation.setDeviceMetricsOverride", width=width, height=height, deviceScaleFactor=1, mobile=False)
+            dt.events = [e for e in dt.events if e.get("method") != "Page.loadEventFired"]
+            dt.call("Page.navigate", url=page.resolve().as_uri())
+            dt.wait_for("Page.loadEventFired")
+            dt.drain(0.5)
+            check = dt.call("Runtime.evaluate", expression=_PAGE_CHECK, returnByValue=True)["result"]["value"]
+            shot = base64.b64decode(dt.call("Page.captureScreenshot", format="png")["data"])
+            out.append((width, check, shot))
         dt.ws.close()
     finally:
         proc.terminate()
@@ -414,22 +525,40 @@ def test_report_in_headless_chromium(report, tmp_path):
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait()
+    return out, dt.events
+
+
+@pytest.mark.slow
+def test_report_in_headless_chromium(report, tmp_path):
+    """At 1400 and 900 px: the summary on the first screen, no table wider than the page, every image drawn."""
+    exe = _chromium()
+    if exe is None:
+        pytest.skip("chromium not found (Debian: apt-get install chromium; .ci/run installs it)")
+    from PIL import Image
+
+    height = 900
+    pages, events = _open_at_widths(exe, report, tmp_path / "profile", (1400, 900), height)
     errors = [
         e
-        for e in dt.events
+        for e in events
         if e.get("method") == "Runtime.exceptionThrown"
         or (e.get("method") == "Runtime.consoleAPICalled" and e["params"].get("type") in ("error", "assert"))
         or (e.get("method") == "Log.entryAdded" and e["params"]["entry"].get("level") == "error")
     ]
     assert not errors, errors
-    requests = [e["params"]["request"]["url"] for e in dt.events if e.get("method") == "Network.requestWillBeSent"]
+    requests = [e["params"]["request"]["url"] for e in events if e.get("method") == "Network.requestWillBeSent"]
     assert all(u.startswith(("file:", "data:")) for u in requests), requests  # nothing from the network
-    assert check["n"] >= 6 and check["ok"], check["bad"]
-    assert set(check["sections"]) >= SECTIONS and check["scripts"] == 0
-    path = tmp_path / "report_screenshot.png"
-    path.write_bytes(shot)
-    with Image.open(io.BytesIO(shot)) as img:
-        assert img.size == (1280, 2000)
-        lo, hi = img.convert("L").getextrema()
-        assert hi - lo > 100  # not a blank page
-    print(f"screenshot: {path}")
+    for width, check, shot in pages:
+        assert check["n"] >= 6 and check["ok"], check["bad"]
+        assert check["sections"] == ORDER and check["scripts"] == 0
+        assert check["innerWidth"] == width
+        assert check["summaryTop"] < height / 4, check  # the summary opens the first screen
+        assert check["scrollWidth"] <= check["clientWidth"] <= width, check  # nothing widens the page...
+        assert check["wide"] == 0, check  # ...and every table fits or scrolls inside its own box
+        path = tmp_path / f"report_{width}.png"
+        path.write_bytes(shot)
+        with Image.open(io.BytesIO(shot)) as img:
+            assert img.size == (width, height)
+            lo, hi = img.convert("L").getextrema()
+            assert hi - lo > 100  # not a blank page
+        print(f"screenshot at {width} px: {path} (page {check['height']} px tall)")

@@ -6,6 +6,7 @@ meaning of every column is documented in :mod:`ptzcbf_bench.bench.core`.
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -31,6 +32,7 @@ __all__ = [
     "BenchConfig",
     "Progress",
     "plan_configs",
+    "unavailable_solvers",
 ]
 
 TIERS = ("native", "cold", "qpsolvers", "cvxpy")
@@ -54,6 +56,8 @@ WARM_STARTABLE = frozenset({"osqp", "proxsuite", "daqp", "cvxpy"})
 """Backends whose ``warm_start`` changes what they do (others run once, ``n/a``)."""
 CLOSED_LOOP_TIERS = ("native", "cvxpy")
 THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+
+log = logging.getLogger(__name__)
 
 _IDENTITY = ["tier", "config", "solver", "inner", "settings", "warm_start", "scaling"]
 # fmt: off
@@ -146,8 +150,9 @@ def _choices(value: str | Sequence[str], name: str, allowed: Sequence[str], what
     return items
 
 
-def _check_solvers(solver_list: Sequence[str], reg: Registry) -> None:
-    """Every solver is registered and importable here."""
+def unavailable_solvers(solver_list: Sequence[str], reg: Registry) -> dict[str, str]:
+    """The registered solvers of ``solver_list`` that cannot run here, each with why (an unknown name raises)."""
+    out: dict[str, str] = {}
     for s in solver_list:
         try:
             cls = reg.solver(s)
@@ -157,7 +162,20 @@ def _check_solvers(solver_list: Sequence[str], reg: Registry) -> None:
             raise InvalidArgument("--solvers", s, str(exc)) from None
         avail = cls.availability()
         if not avail.available:
-            raise InvalidArgument("--solvers", s, f"not available: {avail.reason}; pip install {cls.distribution}")
+            out[s] = f"not available: {avail.reason}; pip install {cls.distribution}"
+    return out
+
+
+def _check_solvers(solver_list: Sequence[str], reg: Registry) -> list[str]:
+    """The solvers that run here: an unavailable one is skipped with a warning; none left raises."""
+    missing = unavailable_solvers(solver_list, reg)
+    for s, why in missing.items():
+        log.warning("bench: skipping solver %r: %s", s, why)
+    kept = [s for s in solver_list if s not in missing]
+    if not kept:
+        first = next(iter(missing))
+        raise InvalidArgument("--solvers", ",".join(solver_list), f"no solver can run here ({first}: {missing[first]})")
+    return kept
 
 
 def _check_cvxpy_inner(inner_list: Sequence[str]) -> None:
@@ -203,6 +221,9 @@ def plan_configs(
 ) -> list[BenchConfig]:
     """Every configuration of the given names, validated (errors name the CLI argument).
 
+    A solver that cannot run here (its package is not installed) is left out with a warning
+    on the ``ptzcbf_bench`` logger (:func:`unavailable_solvers` says which and why).
+
     ``cvxpy`` runs only in the ``cvxpy`` tier (once per inner solver); the ``qpsolvers``
     tier runs the solvers it knows (:data:`QPSOLVERS_NAMES`); the other tiers run every
     solver but ``cvxpy``.
@@ -214,8 +235,7 @@ def plan_configs(
         or ``--cvxpy-inner``.
     """
     reg = reg or registry()
-    solver_list = _split(solvers, "--solvers")
-    _check_solvers(solver_list, reg)
+    solver_list = _check_solvers(_split(solvers, "--solvers"), reg)
     settings_list = _choices(settings, "--settings", SETTINGS, "unknown settings profile; ")
     tier_list = _choices(tiers, "--tiers", TIERS, "unknown tier; ")
     scaling_list = _split(scalings, "--scaling")

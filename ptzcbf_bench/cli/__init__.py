@@ -1,6 +1,13 @@
 """The ``ptzcbf-bench`` command line: list, simulate, reproduce, verify, bench, report, sweep.
 
-Errors print one line to stderr and exit with status 2 (``--debug`` shows the traceback).
+Exit statuses: 0 done; 1 done, but the result needs attention (``simulate``: the run
+diverged, i.e. stopped early at a non-finite state; the file is written); 2 an error: one
+line on stderr, nothing half-written left behind (``--debug`` shows the traceback); 130
+interrupted.
+
+``--quiet`` (errors only, no progress bars) and ``--verbose`` (also what is being done) set
+the level of the library's ``ptzcbf_bench`` logger, whose records the command line prints to
+stderr as ``ptzcbf-bench: warning: ...``; progress bars go to stderr when it is a terminal.
 """
 
 from __future__ import annotations
@@ -8,18 +15,20 @@ from __future__ import annotations
 import argparse
 import contextlib
 import importlib
+import logging
+import re
 import sys
 from collections.abc import Iterator, Sequence
 from types import ModuleType
 from typing import Any, NoReturn
 
 from ptzcbf_bench.cli.list import list_rows as list_rows
-from ptzcbf_bench.model.errors import PtzcbfError
+from ptzcbf_bench.model.errors import InvalidArgument, PtzcbfError
 
 # NB: importing the submodule ``ptzcbf_bench.cli.list`` binds the name ``list`` in this
 # module's namespace to it, so the builtin ``list`` is not used in this file.
 
-__all__ = ["build_parser", "main"]
+__all__ = ["LOGGER", "build_parser", "main", "memory_size"]
 
 
 class _Parser(argparse.ArgumentParser):
@@ -48,15 +57,58 @@ def _command_modules() -> Iterator[ModuleType]:
         yield mod
 
 
+def _global_flags(parser: argparse.ArgumentParser, default: Any) -> None:
+    """``--debug``, ``--quiet``, ``--verbose`` (before or after the subcommand)."""
+    parser.add_argument("--debug", action="store_true", default=default, help="show tracebacks on errors")
+    parser.add_argument(
+        "-q", "--quiet", action="count", default=default, help="print errors only (no warnings, no progress)"
+    )
+    parser.add_argument(
+        "-v", "--verbose", action="count", default=default, help="also say what is being done (-vv: debug)"
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(
         prog="ptzcbf-bench", description="Verify and benchmark barrier-QP controllers (PT-ZCBF and friends)."
     )
-    parser.add_argument("--debug", action="store_true", help="show tracebacks on errors")
+    _global_flags(parser, None)
     sub = parser.add_subparsers(dest="command", required=True)
     for mod in _command_modules():
         mod.register(sub)
+    for subparser in {id(p): p for p in sub.choices.values()}.values():
+        _global_flags(subparser, argparse.SUPPRESS)  # given after the subcommand: the same flags
     return parser
+
+
+LOGGER = "ptzcbf_bench"
+"""The library's logger (the command line prints its records to stderr)."""
+
+
+class _StderrHandler(logging.Handler):
+    """``ptzcbf-bench: warning: ...`` lines on whatever ``sys.stderr`` is when a record comes."""
+
+    def emit(self, record: logging.LogRecord) -> None:
+        try:
+            level = "" if record.levelno == logging.INFO else f"{record.levelname.lower()}: "
+            sys.stderr.write(f"ptzcbf-bench: {level}{record.getMessage()}\n")
+        except Exception:  # noqa: BLE001 - logging must never break the command
+            self.handleError(record)
+
+
+@contextlib.contextmanager
+def _logging(verbosity: int) -> Iterator[None]:
+    """The CLI's handler on the library's logger for one command (removed afterwards)."""
+    logger = logging.getLogger(LOGGER)
+    level = {-1: logging.ERROR, 0: logging.WARNING, 1: logging.INFO}.get(max(-1, min(verbosity, 2)), logging.DEBUG)
+    handler, old_level = _StderrHandler(), logger.level
+    logger.addHandler(handler)
+    logger.setLevel(level)
+    try:
+        yield
+    finally:
+        logger.removeHandler(handler)
+        logger.setLevel(old_level)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -64,16 +116,74 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(arguments)
     args.argv = arguments
-    try:
-        return int(args.run(args))
-    except PtzcbfError as exc:
-        if args.debug:
-            raise
-        print(f"ptzcbf-bench: error: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("ptzcbf-bench: interrupted", file=sys.stderr)
-        return 130
+    args.debug = bool(args.debug)
+    with _logging((args.verbose or 0) - (args.quiet or 0)):
+        try:
+            return int(args.run(args))
+        except PtzcbfError as exc:
+            if args.debug:
+                raise
+            return _fail(str(exc))
+        except OSError as exc:  # the system refused something no check foresaw: still one line
+            if args.debug:
+                raise
+            where = f": {exc.filename}" if getattr(exc, "filename", None) else ""
+            return _fail(f"{exc.strerror or exc}{where}")
+        except MemoryError:
+            if args.debug:
+                raise
+            return _fail("out of memory (shorten the run; see --max-memory)")
+        except KeyboardInterrupt:
+            print("ptzcbf-bench: interrupted", file=sys.stderr)
+            return 130
+
+
+def _fail(message: str) -> int:
+    print(f"ptzcbf-bench: error: {' '.join(message.split())}", file=sys.stderr)
+    return 2
+
+
+def quiet() -> bool:
+    """``--quiet`` is in force (the library's logger shows errors only)."""
+    return logging.getLogger(LOGGER).getEffectiveLevel() >= logging.ERROR
+
+
+def progress_console() -> Any:
+    """The rich console progress bars draw on: stderr; ``None`` when it is not a terminal or with ``--quiet``."""
+    from rich.console import Console
+
+    console = Console(stderr=True)
+    return console if console.is_terminal and not quiet() else None
+
+
+_SIZE = re.compile(r"^\s*([0-9]*\.?[0-9]+(?:e[+-]?[0-9]+)?)\s*([kmgt]?i?b?)?\s*$", re.IGNORECASE)
+
+
+def memory_size(text: str) -> float | None:
+    """``--max-memory`` values: ``4GiB``, ``500MB``, ``2G``, ``1e9`` (bytes); ``0``/``none``: no limit."""
+    if text.strip().lower() in ("0", "none", "off", "unlimited"):
+        return None
+    match = _SIZE.match(text)
+    if not match:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a size (e.g. 4GiB, 500MB, or 0 for no limit)")
+    number, unit = float(match.group(1)), (match.group(2) or "").lower()
+    power = {"": 0, "k": 1, "m": 2, "g": 3, "t": 4}[unit[:1] if unit[:1] != "b" else ""]
+    base = 1000 if unit in ("kb", "mb", "gb", "tb") else 1024
+    return number * base**power
+
+
+def add_max_memory(p: argparse.ArgumentParser) -> None:
+    """The ``--max-memory`` option of the commands that simulate."""
+    from ptzcbf_bench.engine.simulate import DEFAULT_MAX_MEMORY, format_bytes
+
+    p.add_argument(
+        "--max-memory",
+        type=memory_size,
+        default=DEFAULT_MAX_MEMORY,
+        metavar="SIZE",
+        help=f"refuse a run whose estimated memory is larger (default {format_bytes(DEFAULT_MAX_MEMORY)}; "
+        "e.g. 8GiB; 0: no limit)",
+    )
 
 
 # Shared by the subcommands (``simulate``, ``reproduce``).
@@ -83,17 +193,22 @@ def _overrides(args: argparse.Namespace) -> dict[str, Any]:
     from ptzcbf_bench.model.scenario import parse_set
 
     ov: dict[str, Any] = parse_set(args.sets)
-    if args.dt is not None:
-        ov["dt"] = args.dt
-    if args.horizon is not None:
-        ov["horizon"] = args.horizon
+    for key in ("dt", "horizon"):
+        value = getattr(args, key)
+        if value is None:
+            continue
+        if key in ov:
+            raise InvalidArgument(f"--{key}", value, f"--set {key}={ov[key]!r} gives it too; give it once")
+        ov[key] = value
     return ov
 
 
 @contextlib.contextmanager
 def _progress(description: str) -> Iterator[Any]:
+    """A rich progress bar of steps on stderr (drawn only on a terminal, and not with ``--quiet``)."""
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
+    console = progress_console()
     with Progress(
         TextColumn("{task.description}"),
         BarColumn(),
@@ -101,6 +216,8 @@ def _progress(description: str) -> Iterator[Any]:
         TimeElapsedColumn(),
         TimeRemainingColumn(),
         transient=False,
+        console=console,
+        disable=console is None,
     ) as prog:
         yield prog, prog.add_task(description, total=None)
 

@@ -26,6 +26,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
+from ptzcbf_bench.bench.configs import unavailable_solvers
 from ptzcbf_bench.bench.core import (
     CVXPY_INNER,
     SETTINGS,
@@ -43,7 +44,7 @@ from ptzcbf_bench.bench.core import (
     write_results,
 )
 from ptzcbf_bench.bench.replay import ReplaySet, file_sha256, load_replay, record, save_replay
-from ptzcbf_bench.engine.io import ensure_dir
+from ptzcbf_bench.engine.io import check_writable, ensure_dir
 from ptzcbf_bench.model.errors import InvalidArgument, PtzcbfError
 from ptzcbf_bench.model.qp import Tolerance
 from ptzcbf_bench.model.registry import Registry, registry
@@ -252,9 +253,15 @@ def closed_loop_cases(opts: dict[str, Any], rs: ReplaySet, reg: Registry) -> lis
 
 @contextmanager
 def _progress(description: str) -> Iterator[tuple[Any, Any, Callable[[int], None]]]:
-    """A rich progress bar refreshed at most twice a second (no refresh thread while timing)."""
+    """A rich progress bar on stderr refreshed at most twice a second (no refresh thread while timing).
+
+    Drawn only when stderr is a terminal, and not with ``--quiet``.
+    """
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
+    from ptzcbf_bench.cli import progress_console
+
+    console = progress_console()
     with Progress(
         TextColumn("{task.description}"),
         BarColumn(),
@@ -262,6 +269,8 @@ def _progress(description: str) -> Iterator[tuple[Any, Any, Callable[[int], None
         TimeElapsedColumn(),
         auto_refresh=False,
         transient=False,
+        console=console,
+        disable=console is None,
     ) as prog:
         task = prog.add_task(description, total=None)
         last = [0.0]
@@ -294,10 +303,13 @@ def run(args: argparse.Namespace) -> int:
     reg.method(opts["method"])
     if opts["save_replay"] and not str(opts["save_replay"]).endswith(".npz"):
         raise InvalidArgument("--save-replay", opts["save_replay"], "a replay file must end in .npz")
-    out = ensure_dir(opts["out"], "--out")
+    check_writable(opts["out"], "--out")  # created once the replay is accepted: a refusal leaves nothing
+    names = [n.strip() for n in str(opts["solvers"]).split(",") if n.strip()]  # plan_configs accepted them
+    skipped = [f"{s}: {why}" for s, why in unavailable_solvers(names, reg).items()]
     tolerance = Tolerance()
     with pinned_threads() as threads:
         rs, result, summary, closed = _measure(opts, reg, configs, tolerance)
+    out = ensure_dir(opts["out"], "--out")
     source = str(opts["replay"])
     replay_info = {
         "source": source,
@@ -314,6 +326,7 @@ def run(args: argparse.Namespace) -> int:
         tolerance=tolerance,
         warmup=int(opts["warmup"]),
         repeat=int(opts["repeat"]),
+        skipped=skipped,
         extra={"options": opts, "argv": sys.argv},
     )
     write_results(out, result, summary, meta, closed_loop=closed)

@@ -17,9 +17,13 @@ def register(subparsers: Any) -> None:
     """Add the ``report`` subcommand to ``subparsers`` (an ``argparse`` sub-parser action)."""
     p = subparsers.add_parser(
         "report",
-        help="build one self-contained HTML report from a results folder (reproduce, verify, bench outputs)",
+        help="build one self-contained HTML report from a results folder (reproduce, bench or sweep output)",
     )
-    p.add_argument("results_dir", metavar="RESULTS_DIR", help="a folder written by `ptzcbf-bench reproduce --out`")
+    p.add_argument(
+        "results_dir",
+        metavar="RESULTS_DIR",
+        help="a folder written by `ptzcbf-bench reproduce`, `bench` or `sweep` with --out (told apart by its files)",
+    )
     p.add_argument(
         "-o",
         "--output",
@@ -32,7 +36,7 @@ def register(subparsers: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Build the report; errors are :class:`InvalidArgument` naming ``RESULTS_DIR`` or ``-o``."""
+    """Build the report; errors are :class:`InvalidArgument` naming ``RESULTS_DIR`` (checked first) or ``-o``."""
     from pathlib import Path
 
     from ptzcbf_bench.report import build_report

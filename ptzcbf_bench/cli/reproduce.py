@@ -1,16 +1,22 @@
-"""``ptzcbf-bench reproduce``: the seed paper's ACC study (Figs. 2-7, a summary table, the report)."""
+"""``ptzcbf-bench reproduce``: the seed paper's ACC study (Figs. 2-7, a summary table, the report).
+
+The default ``--out`` is ``results/seed`` (untracked); ``reports/seed`` is the committed reference.
+A rerun into the same ``--out`` resumes: finished (scenario, method) groups whose files are
+intact are reused (``--no-resume`` recomputes everything).
+"""
 
 from __future__ import annotations
 
 import argparse
 import shlex
+import sys
 from pathlib import Path
 from typing import Any
 
-from ptzcbf_bench.cli import _overrides, _progress
+from ptzcbf_bench.cli import _overrides, _progress, add_max_memory, quiet
 from ptzcbf_bench.model.errors import InvalidArgument
 
-__all__ = ["register", "run"]
+__all__ = ["register", "run", "verdict_table"]
 
 # The summary columns printed at the end (those the table has).
 _SHOWN = (
@@ -24,18 +30,25 @@ _SHOWN = (
     "max_delta1",
     "n_failures",
 )
+_VERDICTS = ("holds", "fails", "not_applicable", "error")
 
 
 def register(subparsers: Any) -> None:
     """Add the ``reproduce`` subcommand to ``subparsers`` (an ``argparse`` sub-parser action)."""
+    from ptzcbf_bench.reproduce import DEFAULT_OUT
+
     p = subparsers.add_parser("reproduce", help="run both seed scenarios and write Figs. 2-7 and a summary table")
-    p.add_argument("--out", default="reports/seed", help="output folder (default reports/seed)")
+    p.add_argument(
+        "--out",
+        default=DEFAULT_OUT,
+        help=f"output folder (default {DEFAULT_OUT}; reports/seed is the committed reference); a rerun into it resumes",
+    )
     p.add_argument(
         "--method",
         dest="methods",
         action="append",
         default=None,
-        help="method(s) to run (repeatable; default: every registered method)",
+        help="method(s) to run: a comma list, or repeat the option (default: every registered method)",
     )
     p.add_argument("--solver", default="quadprog")
     p.add_argument(
@@ -52,9 +65,16 @@ def register(subparsers: Any) -> None:
         default=None,
         help="processes for the (scenario, method) groups (default: the CPU count, at most 2)",
     )
+    p.add_argument(
+        "--no-resume",
+        dest="resume",
+        action="store_false",
+        help="recompute every group even where --out holds finished ones",
+    )
     p.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--dt", type=float, default=None)
     p.add_argument("--horizon", type=float, default=None)
+    add_max_memory(p)
     p.set_defaults(run=run)
 
 
@@ -62,16 +82,18 @@ def run(args: argparse.Namespace) -> int:
     """Run the study into ``--out`` and print its summary; ``args.argv`` (set by ``main``) is the command."""
     import os
 
-    from ptzcbf_bench.reproduce import reproduce
+    from ptzcbf_bench.reproduce import method_names, reproduce
 
     if args.jobs is not None and args.jobs < 1:
         raise InvalidArgument("--jobs", args.jobs, "expected a number of processes >= 1")
+    if args.verify is not None:
+        _check_profile(args.verify)
     jobs = args.jobs if args.jobs is not None else max(1, min(2, os.cpu_count() or 1))
-
+    methods = method_names(args.methods) or None
     with _progress("reproduce seed study") as (prog, task):
         table = reproduce(
             args.out,
-            methods=args.methods,
+            methods=methods,
             solver=args.solver,
             overrides=_overrides(args) or None,
             progress=lambda n: prog.advance(task, n),
@@ -79,10 +101,58 @@ def run(args: argparse.Namespace) -> int:
             command="ptzcbf-bench " + shlex.join(args.argv),
             jobs=jobs,
             verify_profile=args.verify,
+            resume=args.resume,
+            max_memory=args.max_memory,
+            on_verify=None if quiet() else _verify_line,
         )
     cols = [c for c in _SHOWN if c in table.columns]
     print(table[cols].to_string(index=False, float_format=lambda v: f"{v:.4g}"))
+    if args.verify is not None:
+        from ptzcbf_bench.verify.verdict import read_verdicts
+
+        _meta, verdicts = read_verdicts(Path(args.out) / "verdicts.json")
+        print(f"\nverdicts (profile {args.verify}):")
+        print(verdict_table(verdicts))
     print(
         f"wrote {args.out}/summary.csv, summary.md, figures and trajectories; report: {Path(args.out) / 'report.html'}"
     )
     return 0
+
+
+def _check_profile(profile: str) -> None:
+    """``--verify PROFILE`` names a Hypothesis profile (checked before anything runs)."""
+    from ptzcbf_bench.verify.profiles import PROFILES, profile_settings
+
+    try:
+        profile_settings(profile)
+    except InvalidArgument:
+        raise InvalidArgument("--verify", profile, f"unknown profile; expected one of {sorted(PROFILES)}") from None
+
+
+def _verify_line(done: int, total: int, method: str, scenario: str, verdicts: list[Any]) -> None:
+    """One stderr line per method x scenario checked (the verify phase takes minutes)."""
+    if done == 0:
+        print(f"verify: checking {total} method x scenario pairs ...", file=sys.stderr, flush=True)
+        return
+    counts = {v: sum(1 for x in verdicts if x.verdict == v) for v in _VERDICTS}
+    shown = ", ".join(f"{n} {v}" for v, n in counts.items() if n)
+    seconds = sum(x.elapsed_s for x in verdicts)
+    print(f"verify [{done}/{total}] {method} / {scenario}: {shown} ({seconds:.1f} s)", file=sys.stderr, flush=True)
+
+
+def verdict_table(verdicts: list[Any]) -> str:
+    """Per method x scenario: how many properties hold, fail, do not apply or errored, and which fail."""
+    import pandas as pd
+
+    rows: dict[tuple[str, str], dict[str, Any]] = {}
+    for v in verdicts:
+        row = rows.setdefault((v.method, v.scenario), {"method": v.method, "scenario": v.scenario})
+        for name in _VERDICTS:
+            row.setdefault(name, 0)
+        row[v.verdict] += 1
+        if v.verdict in ("fails", "error"):
+            row["failing"] = ", ".join(filter(None, (row.get("failing", ""), v.property)))
+    if not rows:
+        return "(no verdicts)"
+    table = pd.DataFrame(list(rows.values())).fillna("")
+    return table.to_string(index=False)

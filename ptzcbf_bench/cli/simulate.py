@@ -1,15 +1,27 @@
-"""``ptzcbf-bench simulate``: one closed-loop run, written as CSV or Parquet."""
+"""``ptzcbf-bench simulate``: one closed-loop run, written as CSV or Parquet.
+
+Exit status 0; 1 when the run diverged (stopped early at a non-finite state: the rows up to
+there are written and a warning says when); 2 on an error (nothing written). A run that
+leaves the safe set (``max h_s > 0``) prints a warning with ``max h_s`` and its time.
+"""
 
 from __future__ import annotations
 
 import argparse
+import logging
+import os
 from pathlib import Path
 from typing import Any
 
-from ptzcbf_bench.cli import _overrides, _progress
+from ptzcbf_bench.cli import _overrides, _progress, add_max_memory
 from ptzcbf_bench.model.errors import InvalidArgument
 
-__all__ = ["register", "run"]
+__all__ = ["DIVERGED", "register", "run"]
+
+DIVERGED = 1
+"""Exit status of a run that stopped early (non-finite state)."""
+
+log = logging.getLogger("ptzcbf_bench.cli")
 
 
 def register(subparsers: Any) -> None:
@@ -19,6 +31,14 @@ def register(subparsers: Any) -> None:
     p.add_argument("--method", default="pt_zcbf")
     p.add_argument("--solver", default="quadprog")
     p.add_argument("--profile", default="default", help="solver settings profile: default | matched")
+    p.add_argument(
+        "--setting",
+        dest="settings",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="solver setting by the solver's name (repeatable; number, true/false or text)",
+    )
     p.add_argument(
         "--set",
         dest="sets",
@@ -50,23 +70,35 @@ def register(subparsers: Any) -> None:
         choices=["auto", "fast", "generic"],
         help="closed-loop engine (auto: the fast engine where it applies; the same trajectory bit for bit)",
     )
+    add_max_memory(p)
     p.add_argument("--out", required=True, help="output file (.csv or .parquet)")
     p.set_defaults(run=run)
+
+
+def _check_out(text: str) -> Path:
+    """``--out``: a .csv/.parquet name in a writable folder that exists (checked before the run)."""
+    out = Path(text)
+    if out.suffix.lower() not in (".csv", ".parquet"):
+        raise InvalidArgument("--out", text, "expected a .csv or .parquet file name")
+    parent = out.parent if str(out.parent) else Path(".")
+    if not parent.is_dir():
+        what = "is not a folder" if parent.exists() else "does not exist"
+        raise InvalidArgument("--out", text, f"{str(out.parent)!r} {what}")
+    if not os.access(parent, os.W_OK):
+        raise InvalidArgument("--out", text, f"folder {str(parent)!r} is not writable")
+    if out.is_dir():
+        raise InvalidArgument("--out", text, "is a folder; give a file name")
+    return out
 
 
 def run(args: argparse.Namespace) -> int:
     """Check the arguments, run the one case and write its trajectory to ``--out``."""
     from ptzcbf_bench.engine.io import write_table
-    from ptzcbf_bench.engine.run import run_case
+    from ptzcbf_bench.engine.run import make_controller, run_case
     from ptzcbf_bench.engine.simulate import n_steps
     from ptzcbf_bench.model.registry import registry
 
-    out = Path(args.out)
-    if out.suffix.lower() not in (".csv", ".parquet"):
-        raise InvalidArgument("--out", args.out, "expected a .csv or .parquet file name")
-    if out.parent and not out.parent.is_dir():
-        what = "is not a folder" if out.parent.exists() else "does not exist"
-        raise InvalidArgument("--out", args.out, f"{str(out.parent)!r} {what}")
+    out = _check_out(args.out)
     from ptzcbf_bench.model.scenario import parse_options
     from ptzcbf_bench.model.scenario_toml import load_scenario
 
@@ -88,24 +120,47 @@ def run(args: argparse.Namespace) -> int:
             f"pick one with --set {scenario.sweep}=VALUE (simulate writes one run)",
         )
     case = cases[0]
+    method_params = parse_options(args.method_params, "--method-param")
+    controller = make_controller(
+        case,
+        args.method,
+        args.solver,
+        solver_settings=parse_options(args.settings, "--setting"),
+        solver_profile=args.profile,
+        on_failure=args.on_failure,
+        fallback_solvers=fallbacks,
+        method_params=method_params,
+    )
     with _progress(f"{scenario.name} {case.label} {args.method}/{args.solver}") as (prog, task):
         prog.update(task, total=n_steps(case.dt, case.horizon))
         traj = run_case(
             case,
             args.method,
             args.solver,
-            solver_profile=args.profile,
-            on_failure=args.on_failure,
-            fallback_solvers=fallbacks,
-            method_params=parse_options(args.method_params, "--method-param"),
+            controller=controller,
             progress=lambda n: prog.advance(task, n),
             engine=args.engine,
+            max_memory=args.max_memory,
         )
     df = traj.to_frame()
     write_table(df, out)
+    return _report(traj, df, out)
+
+
+def _report(traj: Any, df: Any, out: Path) -> int:
+    """Print what was written and warn about a diverged run or one that left the safe set; the exit status."""
+    from ptzcbf_bench.engine.metrics import left_safe_set
+
     fails = int((df["status"] != "optimal").sum())
     print(
         f"wrote {out} ({len(df)} rows); max h_s = {df['h_s'].max():.6g}; non-optimal steps: {fails}; "
         f"engine: {traj.meta['engine']}"
     )
+    left = left_safe_set(traj)
+    if left is not None:
+        log.warning("the run left the safe set: max h_s = %.6g at t = %.6g s", *left)
+    if traj.meta.get("terminated"):  # the library has warned with the reason
+        steps = int(traj.meta.get("steps", len(df) - 1))
+        log.warning("%d of %d samples written; exit status %d (diverged)", len(df), steps + 1, DIVERGED)
+        return DIVERGED
     return 0

@@ -5,8 +5,17 @@
     ptzcbf-bench verify --method pt_zcbf --scenario acc_seed_4_2 [--property KEY ...]
         [--profile ci|dev|thorough] [--solver quadprog] [--seed N] --out verdicts.json
 
+    ptzcbf-bench verify --certify [--box NAME=LO:HI ...] [--min-width W] [--budget-s S] ...
+
 ``--method``, ``--scenario`` and ``--property`` repeat; left out, every registered
-one is checked. Exit status 0 when every verdict was produced (a claim that fails
+one is checked. ``--certify`` proves or refutes the pointwise claims (``control_sharing``,
+``qp_feasible``; the default properties then) on the whole declared box by branch and bound
+with interval arithmetic, instead of sampling: verdict ``proved`` / ``fails`` (refuted boxes
+and a verified witness) / ``not_applicable``, with volumes, boxes and time in
+``statistics.certify`` (:mod:`ptzcbf_bench.verify.certify`). ``--box`` (repeatable)
+overrides one coordinate of the scenario's box (``t`` too, for ``qp_feasible``).
+
+Exit status 0 when every verdict was produced (a claim that fails
 is a finding, not an error); 1 with ``--strict`` if any verdict is ``fails`` or
 ``error``; 2 for a usage error (one line on stderr).
 """
@@ -22,7 +31,10 @@ from typing import Any
 
 __all__ = ["register", "run"]
 
-_STYLE = {"holds": "green", "fails": "red", "not_applicable": "dim", "error": "bold magenta"}
+CERTIFIABLE = ("control_sharing", "qp_feasible")
+"""Properties with a certify mode (pointwise claims over states)."""
+
+_STYLE = {"holds": "green", "proved": "bold green", "fails": "red", "not_applicable": "dim", "error": "bold magenta"}
 
 
 def register(subparsers: Any) -> None:
@@ -50,6 +62,18 @@ def register(subparsers: Any) -> None:
     )
     p.add_argument("--out", default="verdicts.json", help="output JSON file (default verdicts.json)")
     p.add_argument("--strict", action="store_true", help="exit 1 if any verdict is 'fails' or 'error'")
+    p.add_argument(
+        "--certify",
+        action="store_true",
+        help="prove/refute control_sharing and qp_feasible on the whole box (interval branch and bound)",
+    )
+    p.add_argument(
+        "--box", action="append", default=None, metavar="NAME=LO:HI", help="with --certify: one coordinate's range"
+    )
+    p.add_argument(
+        "--min-width", type=float, default=None, help="with --certify: smallest relative box width (default 2^-8)"
+    )
+    p.add_argument("--budget-s", type=float, default=None, help="with --certify: seconds per claim (default 60)")
     p.set_defaults(run=run)
 
 
@@ -102,18 +126,22 @@ def run(args: argparse.Namespace) -> int:
         done.append(v)
         console.print(f"[{len(done)}] {v.method} / {v.scenario} / {v.property}: {v.verdict} ({v.elapsed_s:.1f} s)")
 
-    verdicts = verify(
-        args.methods,
-        args.scenarios,
-        args.properties,
-        solver=args.solver,
-        solver_profile=args.solver_profile,
-        settings=args.profile,
-        seed=args.seed,
-        reg=reg,
-        on_verdict=progress,
-        jobs=_jobs(args.jobs),
-    )
+    if args.certify:
+        verdicts = _certify(args, reg, progress)
+    else:
+        _no_certify_options(args)
+        verdicts = verify(
+            args.methods,
+            args.scenarios,
+            args.properties,
+            solver=args.solver,
+            solver_profile=args.solver_profile,
+            settings=args.profile,
+            seed=args.seed,
+            reg=reg,
+            on_verdict=progress,
+            jobs=_jobs(args.jobs),
+        )
     elapsed = time.perf_counter() - t0
     command = "ptzcbf-bench " + shlex.join(sys.argv[1:]) if sys.argv[1:2] == ["verify"] else "ptzcbf-bench verify"
     meta = verdict_meta(
@@ -138,6 +166,66 @@ def run(args: argparse.Namespace) -> int:
     if args.strict and (counts.get("fails") or counts.get("error")):
         return 1
     return 0
+
+
+def _no_certify_options(args: argparse.Namespace) -> None:
+    from ptzcbf_bench.model.errors import InvalidArgument
+
+    for flag, value in (("--box", args.box), ("--min-width", args.min_width), ("--budget-s", args.budget_s)):
+        if value is not None:
+            raise InvalidArgument(flag, value, "only with --certify")
+
+
+def _certify(args: argparse.Namespace, reg: Any, progress: Any) -> list[Any]:
+    """The certify verdicts: each certifiable property of each method x scenario (one context per pair).
+
+    ``control_sharing`` concerns the system and spec only: it is certified once per scenario
+    and its verdict repeated for the other methods (with their names).
+    """
+    import dataclasses
+
+    from ptzcbf_bench.model.errors import InvalidArgument
+    from ptzcbf_bench.verify.certify import parse_box
+    from ptzcbf_bench.verify.core import CheckContext
+
+    props = list(args.properties or CERTIFIABLE)
+    for p in props:
+        if p not in CERTIFIABLE:
+            raise InvalidArgument("--property", p, f"--certify applies to {list(CERTIFIABLE)}")
+    if args.min_width is not None and not 0 < args.min_width <= 1:
+        raise InvalidArgument("--min-width", args.min_width, "expected a relative width in (0, 1]")
+    if args.budget_s is not None and not args.budget_s >= 0:
+        raise InvalidArgument("--budget-s", args.budget_s, "expected seconds >= 0")
+    box = parse_box(args.box)
+    options = {"certify": True, "box": box, "min_width": args.min_width, "budget_s": args.budget_s}
+    methods = args.methods or reg.names("methods")
+    scenarios = args.scenarios or reg.names("scenarios")
+    shared: dict[str, Any] = {}
+    out: list[Any] = []
+    for m in methods:
+        for s in scenarios:
+            ctx = CheckContext(m, s, solver=args.solver, solver_profile=args.solver_profile, reg=reg)
+            for p in props:
+                if p == "control_sharing" and s in shared and shared[s].verdict != "not_applicable":
+                    v = dataclasses.replace(shared[s], method=ctx.method_name, reproduce=ctx.reproduce(p))
+                else:
+                    v = reg.get("properties", p)(m, s, context=ctx, **options)
+                    if p == "control_sharing":
+                        shared.setdefault(s, v)
+                v.reproduce = _certify_reproduce(v.reproduce, args)
+                out.append(v)
+                progress(v)
+    return out
+
+
+def _certify_reproduce(command: str, args: argparse.Namespace) -> str:
+    """The check's own reproduce command with the certify options (seeds play no part)."""
+    extra = ["--certify"] + [f"--box={b}" for b in args.box or []]
+    if args.min_width is not None:
+        extra.append(f"--min-width={args.min_width}")
+    if args.budget_s is not None:
+        extra.append(f"--budget-s={args.budget_s}")
+    return f"{command} {shlex.join(extra)}"
 
 
 def _jobs(value: int | None) -> int:

@@ -1,28 +1,24 @@
 """The fast closed-loop engine: the generic loop, lean, with its hot pieces compiled.
 
 :func:`ptzcbf_bench.engine.simulate.simulate` runs a :class:`~ptzcbf_bench.model.controller.QPController`
-here (``engine="auto"``, the default; ``engine="generic"`` opts out). Per step it does
-what the generic loop does, in the same order and with the same arithmetic, without
-the per-step objects (QP, Solution, Residuals, record dicts):
+here (``engine="auto"``, the default; ``engine="generic"`` opts out). Per step it does what the
+generic loop does, in the same order and with the same arithmetic, without the per-step objects:
 
-1. the QP: the method's compiled ``build`` (:class:`StepKernels`) writes ``q``, ``A``,
-   ``b``, ``h_g``, ``h_s`` into buffers that one persistent :class:`~ptzcbf_bench.model.qp.QP`
-   views; without kernels, :meth:`Method.build` as in the generic loop;
-2. the backend updates and solves (:meth:`SolverBackend.solve_raw`: the backend's own
-   session, warm start and timing);
-3. the independent check of :func:`ptzcbf_bench.model.qp.residuals` runs compiled on the
-   answer; the status, the failure policy and every record follow
-   :class:`~ptzcbf_bench.model.controller.QPController` (its public hook
-   :meth:`~ptzcbf_bench.model.controller.QPController.replacement_input` handles failures);
-4. the plant: the method's compiled ``advance`` (no disturbance), else the system's
-   :class:`PlantKernel` (no disturbance), else :func:`~ptzcbf_bench.engine.simulate.rk4_step`
-   over ``system.dynamics`` plus the disturbance, as in the generic loop.
+1. the QP: the method's compiled ``build`` (:class:`StepKernels`) writes ``q``, ``A``, ``b``,
+   ``h_g``, ``h_s`` into buffers that one persistent QP views; else :meth:`Method.build`;
+2. the backend updates and solves (:meth:`SolverBackend.solve_raw`);
+3. the independent check of :func:`~ptzcbf_bench.model.qp.residuals` runs compiled; the status,
+   the failure policy (:meth:`QPController.replacement_input`) and every record follow
+   :class:`~ptzcbf_bench.model.controller.QPController`;
+4. the plant: without a disturbance the method's compiled ``advance``, else the system's
+   :class:`PlantKernel`; with one, the compiled RK4 of ``f + g u + d`` when the system's plant
+   kernel has an ``rhs`` and the disturbance a :class:`DisturbanceKernel`
+   (:func:`~ptzcbf_bench.model.kernels.disturbed_plant`); else :func:`rk4_step` as the generic loop.
 
-Before a run every kernel is compared with :meth:`Method.build` and the plant's
-:func:`~ptzcbf_bench.engine.simulate.rk4_step` bit for bit (three states, three times, RK4 on a
-spread of inputs); a kernel that differs is not used and ``meta["engine"]`` says why.
-Trajectories of the two engines are equal bit for bit on every scenario and method
-(``tests/test_compiled.py``).
+Before a run every kernel is compared with the Python path bit for bit (several states and
+times, RK4 on a spread of inputs); one that differs is not used, and ``meta["engine"]`` says
+what was compiled and why not. Both engines' trajectories are equal bit for bit on every
+scenario and method (``tests/test_compiled.py``).
 """
 
 from __future__ import annotations
@@ -39,8 +35,10 @@ from ptzcbf_bench.model._kernels import residuals_kernel
 from ptzcbf_bench.model._validation import FloatArray
 from ptzcbf_bench.model.errors import SolverFailure
 from ptzcbf_bench.model.kernels import (
+    DisturbedPlant,
     PlantKernel,
     StepKernels,
+    disturbed_plant,
     held_input_rhs,
     kernel_mismatch,
     plant_mismatch,
@@ -99,16 +97,16 @@ def _post(k: int, use_y: bool, H: Any, W: Any, z: Any, y: Any, R: Any, P: Any) -
 class EnginePlan:
     """What the fast engine compiles for one run: the QP build, the plant step, both or neither.
 
-    ``kernels``: the method's :class:`StepKernels` (their ``build`` is used; their
-    ``advance`` too unless a disturbance is given); ``plant``: the system's
-    :class:`PlantKernel` when the method has no kernels. Whatever is not compiled
-    runs the generic path's own Python (:meth:`Method.build`, :func:`rk4_step`).
+    ``kernels``: the method's :class:`StepKernels` (``build``; ``advance`` without a disturbance);
+    ``plant``: the system's :class:`PlantKernel` (no kernels, no disturbance); ``disturbed``: the
+    RK4 of ``f + g u + d`` (with a disturbance). The rest runs the generic path's Python.
     """
 
     kernels: StepKernels | None
     plant: PlantKernel | None
     disturbance: Any
     label: str
+    disturbed: DisturbedPlant | None = None
 
 
 def compiled_applicable(
@@ -127,45 +125,53 @@ def compiled_applicable(
     method = controller.method
     X = np.stack([x0, x0 * 0.5 + 0.25, x0 * 1.5 - 0.5])
     notes: list[str] = []
-    kern: StepKernels | None = None
-    try:
-        got = method.step_kernels(system, None)  # the QP does not depend on the disturbance
-    except Exception as exc:  # noqa: BLE001 - a plugin's hook may raise anything; it must not break a run
-        got = f"{type(method).__name__}.step_kernels raised {exc!r}"
-    if isinstance(got, str):
-        notes.append(got)
-    else:
-        with np.errstate(all="ignore"):  # a diverging x0 overflows on both paths alike
-            why = kernel_mismatch(got, method, system, X, 0.0, dt, per_state=True)
-        if why:
-            notes.append(f"the kernels differ from the generic path ({why})")
-        else:
-            kern = got
+    kern: StepKernels | None = _checked(
+        lambda: method.step_kernels(system, None),  # the QP does not depend on the disturbance
+        f"{type(method).__name__}.step_kernels",
+        lambda k: kernel_mismatch(k, method, system, X, 0.0, dt, per_state=True),
+        "the kernels differ from the generic path",
+        notes,
+    )
     plant: PlantKernel | None = None
-    if kern is None and disturbance is None:
-        hook = getattr(system, "plant_kernel", None)
-        try:
-            pk = hook() if hook is not None else f"system {system.name!r} has no plant kernel"
-        except Exception as exc:  # noqa: BLE001 - as above: a plugin system's hook, the generic plant instead
-            pk = f"{type(system).__name__}.plant_kernel raised {exc!r}"
-        if isinstance(pk, str):
-            notes.append(pk)
-        else:
-            with np.errstate(all="ignore"):
-                why = plant_mismatch(pk, method, system, X, dt)
-            if why:
-                notes.append(f"the plant kernel differs from rk4_step ({why})")
-            else:
-                plant = pk
+    dplant: DisturbedPlant | str = ""
+    if disturbance is not None:
+        dplant = disturbed_plant(system, method, disturbance, X, dt, kern)
+    elif kern is None:
+        hook = getattr(system, "plant_kernel", lambda: f"system {system.name!r} has no plant kernel")
+        plant = _checked(
+            hook,
+            f"{type(system).__name__}.plant_kernel",
+            lambda pk: plant_mismatch(pk, method, system, X, dt),
+            "the plant kernel differs from rk4_step",
+            notes,
+        )
+    dpl = dplant if isinstance(dplant, DisturbedPlant) else None
     qp_part = f"QP: {kern.name} kernel" if kern is not None else "QP: Method.build"
     if kern is not None and disturbance is None:
         plant_part = f"plant: {kern.name} kernel"
-    elif plant is not None:
-        plant_part = f"plant: {plant.name} kernel"
+    elif plant is not None or dpl is not None:
+        plant_part = f"plant: {plant.name} kernel" if plant is not None else f"plant: {getattr(dpl, 'name', '')}"
     else:
-        plant_part = "plant: rk4_step" + (" with the disturbance" if disturbance is not None else "")
+        plant_part = "plant: rk4_step" + (f" with the disturbance ({dplant})" if disturbance is not None else "")
     label = f"{qp_part}, {plant_part}" + (f"; {'; '.join(notes)}" if notes and kern is None else "")
-    return EnginePlan(kern, plant, disturbance, label)
+    return EnginePlan(kern, plant, disturbance, label, dpl)
+
+
+def _checked(hook: Callable[[], Any], name: str, check: Callable[[Any], str], differs: str, notes: list[str]) -> Any:
+    """``hook()``'s kernel if ``check`` finds it equal to the Python path, else None (why: in ``notes``)."""
+    try:
+        got = hook()
+    except Exception as exc:  # noqa: BLE001 - a plugin's hook may raise anything; it must not break a run
+        got = f"{name} raised {exc!r}"
+    if isinstance(got, str):
+        notes.append(got)
+        return None
+    with np.errstate(all="ignore"):  # a diverging x0 overflows on both paths alike
+        why = check(got)
+    if why:
+        notes.append(f"{differs} ({why})")
+        return None
+    return got
 
 
 # -- the loop ----------------------------------------------------------------------------
@@ -294,11 +300,8 @@ def _loop(
     progress: Callable[[int], None] | None,
     chunk: int,
 ) -> tuple[int, str]:
-    """Steps ``0..K`` into ``steps``; returns ``(last, terminated)``.
-
-    Inline: the hot path (a raw solve on the kernels' buffers, the fused plant step); in
-    the helpers below: the rest (another solve, the Python QP or plant, a failure).
-    """
+    """Steps ``0..K`` into ``steps``; returns ``(last, terminated)``. Inline: the hot path (a raw
+    solve on the kernels' buffers, the fused plant step); in the helpers below: the rest."""
     method, solver = controller.method, controller.solver
     # the base class's solve is solve_raw + the check; any other solve (a subclass's, or one set
     # on the instance) is called as it is and its Solution used
@@ -366,8 +369,7 @@ def _loop(
 
 
 def _compiled(plan: EnginePlan) -> tuple[Any, Any, Any, Any]:
-    """The kernels' ``(build, mp, sp, advance_build)`` (``advance_build`` only without a
-    disturbance), or Nones for a QP from :meth:`Method.build`."""
+    """The kernels' ``(build, mp, sp, advance_build)`` (the last without a disturbance), or Nones."""
     kern = plan.kernels
     if kern is None:
         return None, None, None, None
@@ -462,15 +464,17 @@ def _plant_step(
 ) -> Callable[[int], bool]:
     """The plant step when there is no fused kernel step: ``step(k)`` writes ``X[k+1]``.
 
-    A compiled ``advance`` (the method's, without a disturbance; else the system's
-    plant kernel), else :func:`rk4_step` over :func:`held_input_rhs`; then the kernels'
-    ``build`` at ``X[k+1]``. ``step(k)`` returns False (and builds nothing) when
-    ``X[k+1]`` is not finite.
+    A compiled ``advance`` (see :class:`EnginePlan`; with a disturbance fused with the kernels'
+    ``build``), else :func:`rk4_step` over :func:`held_input_rhs`; then the kernels' ``build`` at
+    ``X[k+1]``. ``step(k)`` returns False (and builds nothing) when ``X[k+1]`` is not finite.
     """
-    kern, disturbance = plan.kernels, plan.disturbance
+    kern, disturbance, dpl = plan.kernels, plan.disturbance, plan.disturbed
     tl, X, U = steps.t, steps.X, steps.U
     build, mp, ksp, _fused = _compiled(plan)
     qb, Ab, bb, hg, hs = ws.q, ws.A, ws.b, ws.hg, ws.hs
+    if dpl is not None and build is not None and dpl.advance_build is not None:
+        fused, sp, dp = dpl.advance_build, dpl.sp, dpl.dp
+        return lambda k: fused(k, tl[k], tl[k + 1], dt, X, U, sp, dp, mp, ksp, qb, Ab, bb, hg, hs)
     advance, asp = None, None
     if kern is not None and disturbance is None:
         advance, asp = kern.advance, kern.sp
@@ -482,6 +486,8 @@ def _plant_step(
             xn = X[k + 1 : k + 2]
             advance(X[k : k + 1], U[k : k + 1], dt, asp, xn)
             finite = math.isfinite(sum(xn[0].tolist()))
+        elif dpl is not None:
+            finite = bool(dpl.advance(k, tl[k], dt, X, U, dpl.sp, dpl.dp))
         else:
             x_next = rk4_step(held_input_rhs(system, U[k], disturbance), tl[k], X[k], dt)
             finite = math.isfinite(sum(x_next.tolist()))

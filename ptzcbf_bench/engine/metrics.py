@@ -10,7 +10,7 @@ from ptzcbf_bench.engine.simulate import Trajectory
 from ptzcbf_bench.model.scenario import Case
 from ptzcbf_bench.model.spec import Spec
 
-__all__ = ["case_summary", "first_time", "summarize", "value_at"]
+__all__ = ["case_summary", "first_time", "left_safe_set", "summarize", "value_at"]
 
 
 def first_time(t: np.ndarray, mask: np.ndarray) -> float:
@@ -95,3 +95,13 @@ def case_summary(traj: Trajectory, case: Case) -> dict[str, Any]:
         )
     out.update(s)
     return out
+
+
+def left_safe_set(traj: Trajectory) -> tuple[float, float] | None:
+    """``(max h_s, its time t in s)`` when the run left the safe set (``max h_s > 0``), else ``None``."""
+    h_s = traj.records.get("h_s")
+    if h_s is None or not len(h_s):
+        return None
+    h = np.where(np.isfinite(h_s), h_s, -np.inf)
+    k = int(np.argmax(h))
+    return (float(h[k]), float(traj.t[k])) if h[k] > 0 else None

@@ -5,20 +5,42 @@ Time is ``t_k = k * dt`` from the integer step index, never accumulated.
 
 from __future__ import annotations
 
+import logging
 import math
 from collections.abc import Callable, Sequence
 from typing import Any, Literal, cast
 
 import numpy as np
 
-from ptzcbf_bench.model._validation import FloatArray, as_float_array
+from ptzcbf_bench.model._validation import FloatArray, as_float_array, positive_float
 from ptzcbf_bench.model.controller import QPController
 from ptzcbf_bench.model.errors import InvalidArgument, ShapeError
 from ptzcbf_bench.model.kernels import held_input_rhs, n_steps, rk4_step
 from ptzcbf_bench.model.record import RESIDUAL_RECORDS, Trajectory, step_records
 from ptzcbf_bench.model.system import ControlAffineSystem
 
-__all__ = ["ENGINES", "EngineName", "Trajectory", "n_steps", "rk4_step", "simulate"]
+__all__ = [
+    "DEFAULT_MAX_MEMORY",
+    "ENGINES",
+    "STEP_OVERHEAD_BYTES",
+    "EngineName",
+    "Trajectory",
+    "check_memory",
+    "estimate_memory",
+    "format_bytes",
+    "n_steps",
+    "rk4_step",
+    "simulate",
+]
+
+log = logging.getLogger(__name__)
+
+DEFAULT_MAX_MEMORY = 2 * 1024**3
+"""Default limit of a run's estimated memory, bytes (2 GiB; ``max_memory=None``: no limit)."""
+
+STEP_OVERHEAD_BYTES = 1024
+"""Estimated bytes per step beyond its 8-byte columns: the per-step Python objects of the records
+(times, statuses, iteration counts) and the output table's copies (measured: 750-950 bytes)."""
 
 EngineName = Literal["auto", "fast", "generic"]
 """Closed-loop engines of :func:`simulate`."""
@@ -42,6 +64,7 @@ def simulate(
     progress: Progress | None = None,
     meta: dict[str, Any] | None = None,
     engine: EngineName = "auto",
+    max_memory: float | None = DEFAULT_MAX_MEMORY,
 ) -> Trajectory:
     """Run ``controller`` on ``system`` from ``x0`` (n,) for ``horizon`` seconds.
 
@@ -67,18 +90,27 @@ def simulate(
         controller, or a subclass overriding the per-step call).
         ``"generic"``: call ``controller`` once per step. ``"auto"``: fast where it
         applies. ``meta["engine"]`` records which ran, what was compiled, and why not.
+    max_memory : float or None, default :data:`DEFAULT_MAX_MEMORY` (2 GiB)
+        Refuse, before anything is allocated, a run whose estimated memory
+        (:func:`estimate_memory`) is larger, bytes; ``None`` or ``0``: no limit.
 
     Returns
     -------
     Trajectory
-        If the state turns non-finite the run stops there and
-        ``meta["terminated"]`` says when; the arrays are cut at that sample.
+        If the state turns non-finite the run stops there,
+        ``meta["terminated"]`` says when (also logged as a warning on the
+        ``ptzcbf_bench`` logger); the arrays are cut at that sample.
         A :class:`~ptzcbf_bench.model.controller.QPController`'s records follow
         :data:`~ptzcbf_bench.model.record.STEP_RECORD` on either engine; any other
         controller's records are its dicts' keys, each stacked into an array.
     """
     x = as_float_array("x0", x0, (system.n,))
+    dt, horizon = positive_float("dt", dt), positive_float("horizon", horizon)
+    if not math.isfinite(horizon / dt):
+        raise InvalidArgument("dt", dt, f"too small for horizon={horizon!r}")
     K = n_steps(dt, horizon)
+    names = getattr(controller, "record_names", None) if isinstance(controller, QPController) else None
+    check_memory(K, 1 + system.n + system.m + (len(names) if names else 10), max_memory)
     if engine not in ENGINES:
         raise InvalidArgument("engine", engine, f"expected one of {ENGINES}")
     plan: Any = "engine='generic'"
@@ -105,7 +137,48 @@ def simulate(
     info["engine"] = label
     if terminated:
         info["terminated"] = terminated
+        where = " ".join(str(info[k]) for k in ("scenario", "case") if info.get(k))
+        log.warning("run %sstopped early: %s", f"{where} " if where else "", terminated)
     return Trajectory(ts[:rows], X[:rows], U[:rows], system.state_names, system.input_names, records, info)
+
+
+def estimate_memory(steps: int, columns: int) -> int:
+    """Estimated peak memory of a run of ``steps`` steps recording ``columns`` columns, bytes.
+
+    ``(steps + 1) * (columns * 8 + STEP_OVERHEAD_BYTES)``: every sample's 8-byte columns
+    (time, states, inputs, step records) plus :data:`STEP_OVERHEAD_BYTES` of per-step Python
+    objects and output-table copies.
+    """
+    return (int(steps) + 1) * (int(columns) * 8 + STEP_OVERHEAD_BYTES)
+
+
+def check_memory(steps: int, columns: int, max_memory: float | None, *, runs: int = 1) -> int:
+    """:func:`estimate_memory` of ``runs`` such runs; raise InvalidArgument past ``max_memory`` bytes.
+
+    ``max_memory`` ``None`` or ``0``: no limit. Returns the estimate.
+    """
+    need = runs * estimate_memory(steps, columns)
+    if max_memory is None or max_memory == 0:
+        return need
+    limit = positive_float("max_memory", max_memory)
+    if need > limit:
+        what = f"{runs} runs of " if runs > 1 else ""
+        raise InvalidArgument(
+            "steps",
+            int(steps) if steps < 10**15 else float(steps),
+            f"{what}{steps:.6g} steps x {columns} columns need about {format_bytes(need)}, over the limit of "
+            f"{format_bytes(limit)}; shorten the horizon, take a larger dt, or raise the limit "
+            "(--max-memory SIZE on the command line, max_memory= in Python; 0: no limit)",
+        )
+    return need
+
+
+def format_bytes(n: float) -> str:
+    """``2147483648`` -> ``"2 GiB"``."""
+    for unit, size in (("TiB", 1024**4), ("GiB", 1024**3), ("MiB", 1024**2), ("KiB", 1024)):
+        if n >= size:
+            return f"{n / size:.3g} {unit}"
+    return f"{n:.0f} B"
 
 
 def _generic_loop(

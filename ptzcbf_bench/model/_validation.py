@@ -36,11 +36,8 @@ def as_float_array(
 
 
 def positive_float(name: str, value: Any, *, allow_zero: bool = False) -> float:
-    """Return ``value`` as a float that is finite and > 0 (or >= 0)."""
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise InvalidArgument(name, value, "expected a number") from None
+    """Return ``value`` as a float that is finite and > 0 (or >= 0); text and bools are refused."""
+    v = _number(name, value)
     if not np.isfinite(v) or v < 0 or (v == 0 and not allow_zero):
         bound = ">= 0" if allow_zero else "> 0"
         raise InvalidArgument(name, value, f"expected a finite number {bound}")
@@ -48,11 +45,18 @@ def positive_float(name: str, value: Any, *, allow_zero: bool = False) -> float:
 
 
 def finite_float(name: str, value: Any) -> float:
-    """Return ``value`` as a finite float."""
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise InvalidArgument(name, value, "expected a number") from None
+    """Return ``value`` as a finite float; text and bools are refused."""
+    v = _number(name, value)
     if not np.isfinite(v):
         raise InvalidArgument(name, value, "expected a finite number")
     return v
+
+
+def _number(name: str, value: Any) -> float:
+    """``float(value)`` for a real number; text (``"0.01"``), bools and the rest raise InvalidArgument."""
+    if isinstance(value, str | bytes | bool | np.bool_):
+        raise InvalidArgument(name, value, f"expected a number, got {type(value).__name__}")
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        raise InvalidArgument(name, value, f"expected a number, got {type(value).__name__}") from None

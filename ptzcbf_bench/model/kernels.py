@@ -1,8 +1,11 @@
 """Contracts every engine shares: the compiled-kernel interfaces, the RK4 step, the step count.
 
-Engines (the generic loop, the fast engine, the batch engine) depend on these; methods and
-systems provide kernels through them (``Method.step_kernels``, ``ControlAffineSystem.plant_kernel``)
-without importing any engine.
+Engines (the generic loop, the fast engine, the batch engine) depend on these; methods,
+systems and disturbances provide kernels through them (``Method.step_kernels``,
+``ControlAffineSystem.plant_kernel``, a disturbance's ``kernel`` attribute, see
+:func:`with_kernel`) without importing any engine. A system's plant kernel with an ``rhs``
+and a disturbance with a kernel make :func:`disturbed_plant`: the compiled RK4 of
+``f + g u + d``, checked against :func:`rk4_step` over :func:`held_input_rhs` before use.
 """
 
 from __future__ import annotations
@@ -10,7 +13,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
 
@@ -22,13 +25,16 @@ if TYPE_CHECKING:
     from ptzcbf_bench.model.system import ControlAffineSystem
 
 __all__ = [
+    "DisturbanceKernel",
     "PlantKernel",
     "StepKernels",
+    "disturbance_kernel",
     "held_input_rhs",
     "kernel_mismatch",
     "n_steps",
     "plant_mismatch",
     "rk4_step",
+    "with_kernel",
 ]
 
 RHS = Callable[[float, FloatArray], FloatArray]
@@ -139,11 +145,69 @@ class PlantKernel:
         :func:`~ptzcbf_bench.engine.simulate.rk4_step` over ``system.dynamics``.
     sp : ndarray of float64
         The system's parameters as the kernel reads them.
+    rhs : callable, optional
+        ``rhs(x (n,), u (m,), sp, out (n,))`` writes ``dynamics(x, u)`` at one state, the
+        same arithmetic as :meth:`~ptzcbf_bench.model.system.ControlAffineSystem.dynamics`.
+        With it, a disturbance that has a :class:`DisturbanceKernel` runs compiled too.
     """
 
     name: str
     advance: Callable[..., None]
     sp: FloatArray
+    rhs: Callable[..., None] | None = None
+
+
+@dataclass(frozen=True)
+class DisturbanceKernel:
+    """A disturbance's compiled twin (numba), for the fast engine's plant step.
+
+    A disturbance ``d(t, x) -> (n,)`` carries it as its ``kernel`` attribute (see
+    :func:`with_kernel`); the fast engine compiles the RK4 of ``f + g u + d`` from it and
+    the system's :attr:`PlantKernel.rhs`, after comparing it with the Python path bit for bit.
+
+    Attributes
+    ----------
+    name : str
+        Label recorded in ``meta["engine"]``.
+    d : callable
+        ``d(t, x (n,), dp, out (n,))`` writes ``disturbance(t, x)`` at one state (every
+        entry, zeros too), with the same arithmetic; ``t`` in seconds.
+    dp : ndarray of float64
+        The disturbance's parameters as ``d`` reads them.
+    """
+
+    name: str
+    d: Callable[..., None]
+    dp: FloatArray
+
+
+_D = TypeVar("_D")
+
+
+def with_kernel(disturbance: _D, kernel: DisturbanceKernel | Callable[[], DisturbanceKernel | str]) -> _D:
+    """Give ``disturbance`` (a function ``d(t, x)``) its compiled twin as ``.kernel``; return it.
+
+    ``kernel`` is the :class:`DisturbanceKernel`, or a function of no arguments returning it
+    (or why there is none), called only when an engine wants it (so that building a case
+    does not import numba).
+    """
+    disturbance.kernel = kernel  # type: ignore[attr-defined]
+    return disturbance
+
+
+def disturbance_kernel(disturbance: Any) -> DisturbanceKernel | str:
+    """The :class:`DisturbanceKernel` a disturbance carries (its ``kernel``), or why there is none."""
+    kern = getattr(disturbance, "kernel", None)
+    if kern is None:
+        return "the disturbance has no compiled kernel"
+    if callable(kern) and not isinstance(kern, DisturbanceKernel):
+        try:
+            kern = kern()
+        except Exception as exc:  # noqa: BLE001 - a plugin's hook: the Python plant instead
+            return f"the disturbance's kernel hook raised {exc!r}"
+    if isinstance(kern, DisturbanceKernel | str):
+        return kern
+    return f"the disturbance's kernel is a {type(kern).__name__}, not a DisturbanceKernel"
 
 
 def kernel_mismatch(
@@ -190,9 +254,7 @@ def kernel_mismatch(
                 return f"{name} at t={t:g}"
             if not np.array_equal(got, want, equal_nan=True):
                 return f"{name} at t={t:g}"
-    b_u = method.spec.inputs.b_u
-    scale = float(b_u[0]) if b_u.size and math.isfinite(float(b_u[0])) else 1.0
-    U = np.linspace(-1.0, 1.0, B)[:, None] * np.full((1, system.m), scale)
+    U = _spread_inputs(method, system, B)
     if per_state:
 
         def held(u: FloatArray) -> Callable[[float, FloatArray], FloatArray]:
@@ -227,9 +289,7 @@ def kernel_mismatch(
 def plant_mismatch(pk: PlantKernel, method: Method, system: ControlAffineSystem, X: FloatArray, dt: float) -> str:
     """Compare a plant kernel with ``rk4_step`` over ``system.dynamics`` per state: ``""`` if identical."""
     B, n = X.shape
-    b_u = method.spec.inputs.b_u
-    scale = float(b_u[0]) if b_u.size and math.isfinite(float(b_u[0])) else 1.0
-    U = np.linspace(-1.0, 1.0, B)[:, None] * np.full((1, system.m), scale)
+    U = _spread_inputs(method, system, B)
     got = np.empty((B, n))
     pk.advance(X, U, dt, pk.sp, got)
     for i in range(B):
@@ -237,4 +297,197 @@ def plant_mismatch(pk: PlantKernel, method: Method, system: ControlAffineSystem,
         want = rk4_step(lambda _t, xs, u=u: system.dynamics(xs, u), 0.0, X[i], dt)  # type: ignore[misc]
         if not np.array_equal(got[i], want, equal_nan=True):
             return "rk4 step"
+    return ""
+
+
+# -- the compiled plant step with a disturbance: RK4 of f + g u + d ----------------------------
+@dataclass(frozen=True)
+class DisturbedPlant:
+    """The fast engine's compiled plant step with a disturbance (made by :func:`disturbed_plant`).
+
+    The arithmetic of :func:`rk4_step` over :func:`held_input_rhs` (``dynamics(x, u) + d(t, x)``
+    at each stage, in that order), from the system's :attr:`PlantKernel.rhs` and the
+    disturbance's :attr:`DisturbanceKernel.d`.
+
+    Attributes
+    ----------
+    name : str
+        Label recorded in ``meta["engine"]`` (``"acc kernel + acc-seed-disturbance kernel"``).
+    advance : callable
+        ``advance(k, t, dt, X (K+1, n), U (K+1, m), sp, dp) -> bool`` writes one RK4 step from
+        ``X[k]`` at ``t`` (s) with ``U[k]`` held into ``X[k+1]``; returns whether that is finite
+        (the generic loop's test: ``math.isfinite(sum(x_next))``).
+    advance_build : callable or None
+        With the method's :class:`StepKernels`:
+        ``advance_build(k, t, t_next, dt, X, U, sp, dp, mp, ksp, q, A, b, hg, hs) -> bool``,
+        ``advance`` then (if finite) the kernels' ``build`` at ``(X[k+1], t_next)``.
+    sp, dp : ndarray of float64
+        The system's and the disturbance's parameters.
+    """
+
+    name: str
+    advance: Callable[..., bool]
+    advance_build: Callable[..., bool] | None
+    sp: FloatArray
+    dp: FloatArray
+
+
+_COMPILED: dict[tuple[Any, Any, Any], tuple[Any, Any]] = {}
+
+
+def _compile_disturbed(rhs: Any, d: Any, build: Any) -> tuple[Any, Any]:
+    """numba's ``advance`` (and ``advance_build`` if ``build``) over ``rhs`` and ``d``, once per process."""
+    key = (rhs, d, build)
+    if key in _COMPILED:
+        return _COMPILED[key]
+    import numba
+
+    @numba.njit(nogil=True)
+    def stage(t: Any, x: Any, u: Any, sp: Any, dp: Any, tmp: Any, out: Any) -> None:  # pragma: no cover
+        rhs(x, u, sp, out)
+        d(t, x, dp, tmp)
+        for i in range(out.shape[0]):
+            out[i] = out[i] + tmp[i]
+
+    @numba.njit(nogil=True)
+    def advance(k: Any, t: Any, dt: Any, X: Any, U: Any, sp: Any, dp: Any) -> bool:  # pragma: no cover
+        n = X.shape[1]
+        x, u = X[k], U[k]
+        W = np.empty((6, n))
+        k1, k2, k3, k4, y, tmp = W[0], W[1], W[2], W[3], W[4], W[5]
+        h2 = 0.5 * dt
+        stage(t, x, u, sp, dp, tmp, k1)
+        for i in range(n):
+            y[i] = x[i] + h2 * k1[i]
+        stage(t + h2, y, u, sp, dp, tmp, k2)
+        for i in range(n):
+            y[i] = x[i] + h2 * k2[i]
+        stage(t + h2, y, u, sp, dp, tmp, k3)
+        for i in range(n):
+            y[i] = x[i] + dt * k3[i]
+        stage(t + dt, y, u, sp, dp, tmp, k4)
+        c6 = dt / 6.0
+        s = 0.0
+        for i in range(n):
+            v = x[i] + c6 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+            X[k + 1, i] = v
+            s += v
+        return math.isfinite(s)
+
+    advance_build = None
+    if build is not None:
+
+        @numba.njit(nogil=True)
+        def advance_build(  # pragma: no cover - compiled
+            k: Any, t: Any, t_next: Any, dt: Any, X: Any, U: Any, sp: Any, dp: Any, mp: Any, ksp: Any, *qp: Any
+        ) -> bool:
+            if not advance(k, t, dt, X, U, sp, dp):
+                return False
+            q, A, b, hg, hs = qp
+            build(X[k + 1 : k + 2], t_next, mp, ksp, q, A, b, hg, hs)
+            return True
+
+    _COMPILED[key] = (advance, advance_build)
+    return advance, advance_build
+
+
+def disturbed_plant(
+    system: ControlAffineSystem,
+    method: Method,
+    disturbance: Any,
+    X: FloatArray,
+    dt: float,
+    kernels: StepKernels | None = None,
+) -> DisturbedPlant | str:
+    """The compiled RK4 of ``f + g u + d`` for this system and disturbance, or why there is none.
+
+    Needs the system's :class:`PlantKernel` with an ``rhs`` and the disturbance's
+    :class:`DisturbanceKernel`; the method's ``kernels`` (already verified by
+    :func:`kernel_mismatch`) add the fused ``advance_build`` over their ``build``. Before it is
+    returned, the step is compared bit for bit with :func:`rk4_step` over :func:`held_input_rhs`
+    at the states ``X`` (B, n), on inputs spread over the input box, at several times (the
+    disturbance itself too).
+    """
+    dk = disturbance_kernel(disturbance)
+    if isinstance(dk, str):
+        return dk
+    hook = getattr(system, "plant_kernel", None)
+    try:
+        pk = hook() if hook is not None else f"system {system.name!r} has no plant kernel"
+    except Exception as exc:  # noqa: BLE001 - a plugin system's hook: the Python plant instead
+        pk = f"{type(system).__name__}.plant_kernel raised {exc!r}"
+    if isinstance(pk, str):
+        return pk
+    if not isinstance(pk, PlantKernel) or pk.rhs is None:
+        return f"the system's plant kernel {getattr(pk, 'name', pk)!r} has no rhs"
+    try:
+        advance, advance_build = _compile_disturbed(pk.rhs, dk.d, None if kernels is None else kernels.build)
+        plant = DisturbedPlant(f"{pk.name} kernel + {dk.name} kernel", advance, advance_build, pk.sp, dk.dp)
+        with np.errstate(all="ignore"):
+            why = _disturbed_mismatch(plant, dk, method, system, disturbance, X, dt, kernels)
+    except Exception as exc:  # noqa: BLE001 - a kernel numba cannot type: the Python plant instead
+        return f"compiling f + g u + d failed ({type(exc).__name__})"
+    return f"the compiled f + g u + d differs from rk4_step ({why})" if why else plant
+
+
+def _same(got: FloatArray, want: Any) -> bool:
+    """Equal bit for bit, signed zeros too; NaN equals NaN (whatever its sign bit)."""
+    want = np.asarray(want, dtype=np.float64)
+    if got.shape != want.shape:
+        return False
+    if got.tobytes() == want.tobytes():  # the usual case, and the cheapest test
+        return True
+    if not np.array_equal(got, want, equal_nan=True):
+        return False
+    num = ~np.isnan(got)
+    return bool(np.array_equal(np.signbit(got[num]), np.signbit(want[num])))
+
+
+def _spread_inputs(method: Method, system: ControlAffineSystem, B: int) -> FloatArray:
+    """``B`` inputs spread over ``[-1, 1]`` times the first bound of the input box (1 if unbounded)."""
+    b_u = method.spec.inputs.b_u
+    scale = float(b_u[0]) if b_u.size and math.isfinite(float(b_u[0])) else 1.0
+    U: FloatArray = np.linspace(-1.0, 1.0, B)[:, None] * np.full((1, system.m), scale)
+    return U
+
+
+def _disturbed_mismatch(
+    plant: DisturbedPlant,
+    dk: DisturbanceKernel,
+    method: Method,
+    system: ControlAffineSystem,
+    disturbance: Any,
+    X: FloatArray,
+    dt: float,
+    kernels: StepKernels | None,
+) -> str:
+    """``""`` if ``plant`` (and ``dk.d``) equal the Python path at ``X`` (B, n) bit for bit, else where not.
+
+    At four times (0, mid-step, just before ``T``, late), each state with its own input; the
+    fused ``advance_build`` (if any) at the first time against ``advance`` then ``build``.
+    """
+    B, n = X.shape
+    nz, nc = len(method.var_names), len(method.row_names)
+    U, T = _spread_inputs(method, system, B), float(method.spec.T)
+    Xb, Ub, got_d = np.full((2, n), np.nan), np.zeros((2, system.m)), np.zeros(n)
+    for j, t in enumerate((0.0, 0.37 * dt + 0.5, T - 0.5 * dt, 1000.0 / 3.0)):
+        for i in range(B):
+            x, u = np.ascontiguousarray(X[i]), np.ascontiguousarray(U[i])
+            dk.d(t, x, plant.dp, got_d)
+            if not _same(got_d, disturbance(t, x)):
+                return f"the disturbance at t={t:g}"
+            want = rk4_step(held_input_rhs(system, u, disturbance), t, x, dt)
+            Xb[0], Ub[0] = x, u
+            finite = plant.advance(0, t, dt, Xb, Ub, plant.sp, plant.dp)
+            if not _same(Xb[1], want) or bool(finite) != math.isfinite(sum(want.tolist())):
+                return f"rk4 step at t={t:g}"
+            if j or plant.advance_build is None or kernels is None:
+                continue
+            got = [np.zeros((1, nz)), np.zeros((1, nc, nz)), np.zeros((1, nc)), np.zeros(1), np.zeros(1)]
+            ref = [np.zeros((1, nz)), np.zeros((1, nc, nz)), np.zeros((1, nc)), np.zeros(1), np.zeros(1)]
+            Xf, kp = np.stack([x, np.full(n, np.nan)]), (kernels.mp, kernels.sp)
+            if plant.advance_build(0, t, t + dt, dt, Xf, Ub, plant.sp, plant.dp, *kp, *got):
+                kernels.build(Xb[1:2], t + dt, *kp, *ref)
+            if not _same(Xf[1], Xb[1]) or not all(_same(g, r) for g, r in zip(got, ref, strict=True)):
+                return f"advance_build at t={t:g}"
     return ""

@@ -144,7 +144,10 @@ class Scenario:
         base = {**self.defaults, **overrides}
         from ptzcbf_bench.model.kernels import n_steps
 
-        n_steps(base["dt"], base["horizon"])  # both > 0 and horizon a whole multiple of dt
+        try:
+            n_steps(base["dt"], base["horizon"])  # both > 0 and horizon a whole multiple of dt
+        except OverflowError:  # horizon / dt overflows a float
+            raise InvalidArgument("dt", base["dt"], f"too small for horizon={base['horizon']!r}") from None
         if self.sweep is None or self.sweep in overrides or not self.sweep_values:
             return [base]
         return [{**base, self.sweep: float(v)} for v in self.sweep_values]
@@ -182,13 +185,18 @@ def number_param(p: Mapping[str, ParamValue], key: str) -> float:
 
 
 def parse_set(items: Sequence[str]) -> dict[str, ParamValue]:
-    """Parse ``["KEY=VALUE", ...]`` (VALUE a number or ``none``) from the CLI's ``--set``."""
+    """Parse ``["KEY=VALUE", ...]`` (VALUE a number or ``none``) from the CLI's ``--set``.
+
+    A KEY given twice raises InvalidArgument (the last one would silently win otherwise).
+    """
     out: dict[str, ParamValue] = {}
+    seen: dict[str, str] = {}
     for item in items:
         key, sep, text = item.partition("=")
         key = key.strip()
         if not sep or not key:
             raise InvalidArgument("--set", item, "expected KEY=VALUE")
+        _refuse_repeat("--set", item, key, seen)
         text = text.strip()
         if text.lower() in ("none", "null", "off"):
             out[key] = None
@@ -205,14 +213,16 @@ def parse_options(items: Sequence[str], option: str) -> dict[str, Any]:
 
     VALUE becomes ``True``/``False``, ``None`` (``none``/``null``), an int, a float, or
     else stays text (e.g. ``base=clf_cbf``). A missing ``=`` raises InvalidArgument
-    naming ``option``.
+    naming ``option``, and so does a KEY given twice.
     """
     out: dict[str, Any] = {}
+    seen: dict[str, str] = {}
     for item in items:
         key, sep, text = item.partition("=")
         key, text = key.strip(), text.strip()
         if not sep or not key:
             raise InvalidArgument(option, item, "expected KEY=VALUE")
+        _refuse_repeat(option, item, key, seen)
         low = text.lower()
         value: Any
         if low in ("true", "false"):
@@ -229,3 +239,10 @@ def parse_options(items: Sequence[str], option: str) -> dict[str, Any]:
                     value = text
         out[key] = value
     return out
+
+
+def _refuse_repeat(option: str, item: str, key: str, seen: dict[str, str]) -> None:
+    """Raise InvalidArgument when ``key`` was already given (``seen``: key -> its first item)."""
+    if key in seen:
+        raise InvalidArgument(option, item, f"{key!r} is already set by {option} {seen[key]}; give each key once")
+    seen[key] = item

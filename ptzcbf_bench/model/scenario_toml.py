@@ -34,7 +34,9 @@ and sets everything else as data::
 Without ``[sweep]`` the template's sweep is kept, unless ``[params]`` sets the swept
 parameter (then that single value runs, as ``--set`` does). An x0 sweep adds the
 parameter ``x0_index`` (the case index). Every case is built once when the file is
-loaded, so a bad value fails there, with the file and key in the message.
+loaded (of an x0 sweep, whose cases differ only in the checked x0, the first), so a bad
+value fails there, with the file and key in the message. Nesting deeper than
+:data:`MAX_DEPTH` is refused (a :class:`ScenarioFileError`, not a ``RecursionError``).
 """
 
 from __future__ import annotations
@@ -56,7 +58,7 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover - exercised on Python 3.10 only
     import tomli as tomllib
 
-__all__ = ["load_scenario", "scenario_from_toml"]
+__all__ = ["MAX_DEPTH", "load_scenario", "scenario_from_toml", "varies_only_x0"]
 
 _TOP = ("scenario", "params", "sweep", "method_params")
 _SCENARIO_KEYS = ("name", "template", "system", "description", "reference", "seed", "x0")
@@ -97,7 +99,29 @@ def scenario_from_toml(path: str | Path, reg: Registry | None = None) -> Scenari
         doc = tomllib.loads(raw.decode("utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise ScenarioFileError(file, "<syntax>", None, f"not valid TOML: {exc}") from None
+    except RecursionError:  # tomllib parses nested arrays and inline tables recursively
+        raise ScenarioFileError(
+            file, "<syntax>", None, f"arrays or tables nested too deeply to parse (at most {MAX_DEPTH} levels)"
+        ) from None
+    _check_depth(file, doc)
     return _Reader(file, doc, reg).scenario()
+
+
+MAX_DEPTH = 16
+"""Deepest nesting of tables and arrays a scenario file may have (it needs 4)."""
+
+
+def _check_depth(file: str, doc: dict[str, Any]) -> None:
+    """Refuse nesting deeper than :data:`MAX_DEPTH` (without recursion), naming the first key too deep."""
+    stack: list[tuple[Any, int, str]] = [(doc, 0, "")]
+    while stack:
+        value, depth, where = stack.pop()
+        if depth > MAX_DEPTH:
+            raise ScenarioFileError(file, where, None, f"nested deeper than {MAX_DEPTH} levels of tables and arrays")
+        if isinstance(value, dict):
+            stack.extend((v, depth + 1, f"{where}.{k}" if where else str(k)) for k, v in value.items())
+        elif isinstance(value, list):
+            stack.extend((v, depth + 1, f"{where}[{i}]") for i, v in enumerate(value))
 
 
 class _Reader:
@@ -208,7 +232,8 @@ class _Reader:
                 sweep_values=sweep_values,
                 reference=reference,
             )
-            for case in scenario.cases():
+            # an x0 sweep's cases differ only in x0 (checked finite above): one is built; else every one
+            for case in scenario.cases({"x0_index": 0.0} if x0_list is not None else None):
                 n_steps(case.dt, case.horizon)
         except ScenarioFileError:
             raise
@@ -285,6 +310,15 @@ class _Reader:
                     )
             out[meth] = dict(values)
         return out
+
+
+def varies_only_x0(scenario: Scenario) -> bool:
+    """Whether the scenario is a file's x0 sweep: its cases differ only in ``x0`` (and ``x0_index``).
+
+    Then building one case validates them all (a sweep plans the others without building them).
+    """
+    factory = scenario.factory
+    return isinstance(factory, _Factory) and factory.x0_list is not None and scenario.sweep == "x0_index"
 
 
 class _Factory:

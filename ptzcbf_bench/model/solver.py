@@ -11,11 +11,12 @@ from __future__ import annotations
 
 import importlib
 import importlib.metadata
+import numbers
 import time
 from abc import ABC, abstractmethod
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 
@@ -24,10 +25,61 @@ from ptzcbf_bench.model.errors import InvalidArgument, SolverUnavailable
 from ptzcbf_bench.model.qp import QP, Tolerance
 from ptzcbf_bench.model.solution import Solution, Status, finalize
 
-__all__ = ["BIG", "Availability", "RawResult", "SolverBackend"]
+__all__ = ["BIG", "COMMON_SETTING_KINDS", "Availability", "RawResult", "SettingKind", "SolverBackend"]
 
 BIG = 1e20
 """Finite stand-in for ``+inf`` for solvers that need finite bounds."""
+
+
+SettingKind = Literal["number", "int", "bool", "str"]
+"""The kind of a solver setting's value: a real number (ints too), an integer, a bool, text."""
+
+COMMON_SETTING_KINDS: Mapping[str, SettingKind] = {
+    **dict.fromkeys(
+        (
+            "eps_abs", "eps_rel", "eps_prim_inf", "eps_dual_inf", "eps_duality_gap_abs", "eps_duality_gap_rel",
+            "rho", "sigma", "alpha", "time_limit", "tol_gap_abs", "tol_gap_rel", "tol_feas", "primal_tol",
+            "dual_tol",
+        ),
+        "number",
+    ),
+    "max_iter": "int",
+    "iter_limit": "int",
+    "verbose": "bool",
+    "polishing": "bool",
+    "check_duality_gap": "bool",
+}  # fmt: skip
+"""Kinds of the settings that mean the same in every solver that has them (OSQP, Clarabel, ProxQP, DAQP)."""
+
+_KIND_WORDS: Mapping[SettingKind, str] = {
+    "number": "a number",
+    "int": "an integer",
+    "bool": "true or false",
+    "str": "text",
+}
+
+
+def _kind_of(value: Any) -> SettingKind | None:
+    if isinstance(value, bool | np.bool_):
+        return "bool"
+    if isinstance(value, numbers.Integral):
+        return "int"
+    if isinstance(value, numbers.Real):
+        return "number"
+    if isinstance(value, str):
+        return "str"
+    return None
+
+
+def _fits(kind: SettingKind, value: Any) -> bool:
+    is_bool = isinstance(value, bool | np.bool_)
+    if kind == "bool":
+        return is_bool
+    if kind == "int":
+        return isinstance(value, numbers.Integral) and not is_bool
+    if kind == "number":
+        return isinstance(value, numbers.Real) and not is_bool
+    return isinstance(value, str)
 
 
 @dataclass(frozen=True)
@@ -80,6 +132,9 @@ class SolverBackend(ABC):
     profiles: ClassVar[Mapping[str, Mapping[str, Any]]] = {"default": {}, "matched": {}}
     known_settings: ClassVar[frozenset[str] | None] = None
     """Setting names the backend accepts (``None``: the solver validates them)."""
+    setting_kinds: ClassVar[Mapping[str, SettingKind]] = {}
+    """The kind of a setting's value by name (``"number"``, ``"int"``, ``"bool"``, ``"str"``), beyond
+    :data:`COMMON_SETTING_KINDS` and the kinds of the profiles' values (see :meth:`kinds`)."""
 
     def __init__(
         self,
@@ -107,6 +162,7 @@ class SolverBackend(ABC):
                     dict(settings or {}),
                     f"unknown setting(s) {unknown} for solver {self.name!r}; known: {sorted(known)}",
                 )
+        self._check_setting_types(merged)
         self.settings: dict[str, Any] = merged
         self.profile = profile
         self.warm_start = bool(warm_start)
@@ -122,6 +178,33 @@ class SolverBackend(ABC):
     def setting_names(cls) -> frozenset[str] | None:
         """Names of the settings the solver accepts (``None``: the backend checks them itself)."""
         return cls.known_settings
+
+    @classmethod
+    def kinds(cls) -> dict[str, SettingKind]:
+        """Every setting whose kind is known: common names, then the profiles' values, then :attr:`setting_kinds`."""
+        out: dict[str, SettingKind] = dict(COMMON_SETTING_KINDS)
+        for profile in cls.profiles.values():
+            for key, value in profile.items():
+                kind = _kind_of(value)
+                if kind == "int" and out.get(key) != "int":
+                    kind = "number"  # eps_rel = 0 in a profile does not make eps_rel an integer
+                if kind is not None:
+                    out[key] = kind
+        out.update(cls.setting_kinds)
+        return out
+
+    def _check_setting_types(self, settings: Mapping[str, Any]) -> None:
+        """A setting of the wrong type (``eps_abs="tiny"``) raises InvalidArgument naming it, before any solve."""
+        kinds = self.kinds()
+        for key, value in settings.items():
+            kind = kinds.get(key)
+            if kind is None or value is None or _fits(kind, value):
+                continue
+            raise InvalidArgument(
+                key,
+                value,
+                f"solver {self.name!r} setting {key!r} expects {_KIND_WORDS[kind]}, got {type(value).__name__}",
+            )
 
     def _post_init(self) -> None:
         """Hook: the backend's own state and setting checks, after the common ones."""

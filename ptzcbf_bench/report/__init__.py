@@ -1,8 +1,10 @@
 """HTML comparison reports built from saved results (the outermost layer: nothing in the core imports it).
 
-``build_report(results_dir, out_html)`` writes one self-contained HTML file: setup, the seed
-paper's figures per method and overlaid, the verdict matrix, the closed-loop comparison, the
-solver benchmark and the known limitations.
+``build_report(results_dir, out_html)`` writes one self-contained HTML file of a folder written by
+``reproduce``, ``bench`` or ``sweep``: a one-screen summary (the verdict matrix with a reason per
+cell, the key findings per scenario), each property's checks and counterexamples, the closed-loop
+comparison, the solver benchmark, the figures (``h_s`` also zoomed near 0), the known limitations
+and the setup.
 """
 
 from __future__ import annotations

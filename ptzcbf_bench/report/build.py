@@ -1,6 +1,8 @@
-"""Build one self-contained HTML report from a results folder.
+"""Build one self-contained HTML report from a results folder (reproduce, bench or sweep).
 
-The page has no scripts and references nothing outside itself: figures are inline
+The page opens with a one-screen summary (verdicts with their reasons, key findings), then
+each property's checks, the closed-loop and benchmark tables, the figures, the limitations and
+the setup. The page has no scripts and references nothing outside itself: figures are inline
 ``data:`` URIs, styles an inline ``<style>``. Templates are rendered with autoescaping on,
 so every name that came from a config or a plugin shows as text.
 """
@@ -17,8 +19,11 @@ import pandas as pd
 
 from ptzcbf_bench.engine.io import atomic_write
 from ptzcbf_bench.model.errors import InvalidArgument
-from ptzcbf_bench.report.load import Results, load_results
-from ptzcbf_bench.report.sections import DELTA1_PREMISE, bench, closed_loop, scenario_section, setup, skipped
+from ptzcbf_bench.report.benchmark import bench
+from ptzcbf_bench.report.load import check_folder, load_results
+from ptzcbf_bench.report.results import Results
+from ptzcbf_bench.report.sections import DELTA1_PREMISE, closed_loop, scenario_section, setup, skipped
+from ptzcbf_bench.report.summary import summary
 from ptzcbf_bench.report.verdicts import MAX_COUNTEREXAMPLE_PLOTS, verdicts
 
 __all__ = ["MAX_COUNTEREXAMPLE_PLOTS", "build_report", "render_report"]
@@ -50,6 +55,8 @@ def _limitations(res: Results) -> list[str]:
 
 def _verdict_limitations(res: Results) -> list[str]:
     if res.verdicts is None:
+        if res.kind == "bench":
+            return []
         return ["No verdicts.json in the results folder: no property was checked for this report."]
     out = []
     for v in res.verdicts:
@@ -97,14 +104,17 @@ def _run_limitations(res: Results, sc: Any, mth: Any, g: pd.DataFrame) -> list[s
 
 def _bench_limitations(res: Results) -> list[str]:
     if res.bench is None:
+        if res.kind != "reproduce":
+            return []
         return ["No bench/summary.csv in the results folder: no solver benchmark in this report."]
     out = []
     df = res.bench.summary
     if "solver" in df.columns:
         for solver, g in df.groupby("solver", sort=False):
             msgs = []
-            if "failures" in g.columns and (f := pd.to_numeric(g["failures"], errors="coerce").fillna(0).sum()):
-                msgs.append(f"{int(f)} failures")
+            for col in ("failures", "n_fail"):
+                if col in g.columns and (f := pd.to_numeric(g[col], errors="coerce").fillna(0).sum()):
+                    msgs.append(f"{int(f)} failures")
             for col in ("success_rate", "correct_status_rate"):
                 if col in g.columns and (low := pd.to_numeric(g[col], errors="coerce").min()) < 1:
                     msgs.append(f"{col} down to {low:.4g}")
@@ -162,6 +172,8 @@ def render_report(results_dir: str | Path, *, title: str | None = None) -> str:
     ctx = {
         "title": title or f"ptzcbf_bench results: {Path(results_dir).resolve().name}",
         "generated": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "kind": res.kind,
+        "summary": summary(res),
         "setup": setup(res),
         "scenarios": _scenario_sections(res),
         "closed_loop": closed_loop(res),
@@ -180,8 +192,10 @@ def build_report(results_dir: str | Path, out_html: str | Path, *, title: str | 
     ----------
     results_dir : path
         A folder written by ``reproduce`` (``summary.csv``, ``manifest.json``,
-        ``<scenario>/<method>/trajectories.parquet``); optionally ``verdicts.json`` and
-        ``bench/summary.csv`` (+ ``bench/meta.json``, ``bench/perf_profile.png``).
+        ``<scenario>/<method>/trajectories.parquet``; optionally ``verdicts.json`` and
+        ``bench/summary.csv`` + ``bench/meta.json``, ``bench/perf_profile.png``), by ``bench``
+        (``summary.csv`` per solver configuration, ``meta.json``, ``perf_profile.png``) or by
+        ``sweep`` (``sweep.csv``, ``cases/<key>.json`` and ``.parquet``).
     out_html : path
         The ``.html`` file to write; its folder must exist.
     title : str, optional
@@ -195,9 +209,10 @@ def build_report(results_dir: str | Path, out_html: str | Path, *, title: str | 
     Raises
     ------
     InvalidArgument
-        Naming ``results_dir`` (missing, or without ``summary.csv``) or ``out_html``
+        Naming ``results_dir`` (missing, or none of those folders) or ``out_html``
         (wrong suffix, folder missing or not writable).
     """
+    check_folder(results_dir)  # the input first: a missing RESULTS_DIR is not the output's fault
     out = Path(out_html)
     if out.suffix.lower() not in (".html", ".htm"):
         raise InvalidArgument("out_html", str(out_html), "expected a file name ending in .html")

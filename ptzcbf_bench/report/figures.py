@@ -23,7 +23,8 @@ import pandas as pd
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
-from ptzcbf_bench.report.load import ScenarioInfo, as_list
+from ptzcbf_bench.report.plotting import ZOOM, zoom_limits
+from ptzcbf_bench.report.results import ScenarioInfo, as_list
 
 __all__ = [
     "Panel",
@@ -44,12 +45,17 @@ _STYLES = ("-", "--", "-.", ":")
 
 @dataclass
 class Panel:
-    """One axes: ``column`` against time, with dashed bounds ``hlines`` (value, label)."""
+    """One axes: ``column`` against time, with dashed bounds ``hlines`` (value, label).
+
+    ``zoom`` (low, high): the y range to show (widened to the data's maximum), for a second look
+    at a column near its boundary.
+    """
 
     column: str
     title: str
     ylabel: str
     hlines: list[tuple[float, str]] = field(default_factory=list)
+    zoom: tuple[float, float] | None = None
 
 
 def text(s: object) -> str:
@@ -130,6 +136,9 @@ def panels_for(info: ScenarioInfo, frames: Sequence[pd.DataFrame], s_bar: float 
         if s_bar is not None:
             hl.append((s_bar, f"s_bar = {s_bar:g}"))
         panels.append(Panel("h_s", f"{_fig_label(info, 'h_s')}safe-set function h_s(t)", "h_s [m]", hl))
+        lo, hi = ZOOM["h_s"]
+        zoomed = Panel("h_s", f"h_s(t) near the boundary (zoom {lo:g}..{hi:+g} m)", "h_s [m]", hl, zoom=(lo, hi))
+        panels.append(zoomed)
     inputs = list(dict.fromkeys(c for df in frames for c in _input_columns(df, info)))
     for i, name in enumerate(inputs):
         hl = []
@@ -194,7 +203,14 @@ def _decorate(ax: Axes, panel: Panel, T: float | None, values: Sequence[np.ndarr
         ax.axvline(T, color="k", ls="--", lw=0.8)
     data = np.concatenate([v[np.isfinite(v)] for v in values]) if values else np.zeros(0)
     middle = float(np.median(data)) if data.size else 0.0
+    lo, hi = -math.inf, math.inf
+    if panel.zoom is not None:
+        lo, hi = zoom_limits(panel.zoom, values)
+        ax.set_ylim(lo, hi)
+        middle = 0.5 * (lo + hi)
     for i, (value, label) in enumerate(panel.hlines):
+        if not lo <= value <= hi:
+            continue  # off a zoomed panel: its label would sit outside the axes
         ax.axhline(value, color="r", ls=":", lw=0.9)
         # on the side of the line where the data are (so inside the axes); alternate ends so close lines' labels
         # (h_s = 0 and s_bar) do not overlap

@@ -1,4 +1,4 @@
-"""The report's sections from a loaded results folder: setup, scenarios, closed-loop comparison, benchmark.
+"""The report's sections from a loaded results folder: setup, scenarios, closed-loop comparison.
 
 Each function returns plain data (strings, lists, dicts) for the templates; figures come as
 ``data:`` URIs from :mod:`ptzcbf_bench.report.figures`.
@@ -16,9 +16,9 @@ import numpy as np
 import pandas as pd
 
 from ptzcbf_bench.report import figures
-from ptzcbf_bench.report.load import Results, ScenarioInfo, as_dict
+from ptzcbf_bench.report.results import Results, ScenarioInfo, as_dict
 
-__all__ = ["bench", "closed_loop", "fmt", "scenario_section", "setup", "skipped"]
+__all__ = ["cell", "closed_loop", "fmt", "kv_rows", "scenario_section", "setup", "skipped"]
 
 # Closed-loop comparison: summary column -> (heading, aggregate over a method's cases).
 _AGG = (
@@ -35,21 +35,6 @@ _AGG = (
 
 # Methods whose theory assumes delta1 <= 0 along runs (the seed's Theorem 3); for others delta1 is a free relaxation.
 DELTA1_PREMISE = ("pt_zcbf",)
-
-_BENCH_ORDER = (
-    "solver",
-    "settings",
-    "tier",
-    "n",
-    "success_rate",
-    "correct_status_rate",
-    "time_median_us",
-    "time_p90_us",
-    "time_p99_us",
-    "time_max_us",
-    "sgm_time_us",
-    "failures",
-)
 
 
 def fmt(value: Any) -> str:
@@ -100,7 +85,8 @@ def setup(res: Results) -> dict[str, Any]:
             date = f"not recorded (manifest.json modified {stamp.isoformat(timespec='seconds')})"
         else:
             date = "not recorded"
-    bench_cpu = res.bench.meta.get("cpu") if res.bench is not None else None
+    bench_meta = res.bench.meta if res.bench is not None else {}
+    bench_cpu = bench_meta.get("cpu") or as_dict(bench_meta.get("machine")).get("cpu_model")
     rows = [
         ("command", m.get("command") or "not recorded"),
         ("date", date),
@@ -114,12 +100,21 @@ def setup(res: Results) -> dict[str, Any]:
         ("not run", "; ".join(f"{m} on {sc}" for sc, m, _ in skipped(res)) or "—"),
         ("scenarios", ", ".join(res.scenarios) or "none"),
     ]
+    if res.kind == "sweep":
+        rows.insert(3, ("executor", m.get("executor") or "not recorded"))
+    elif res.kind == "bench":  # no closed-loop runs of its own
+        rows = [r for r in rows if r[0] not in ("elapsed", "overrides", "methods", "not run", "scenarios")]
     versions = as_dict(m.get("versions"))
     n_cases, ran = len(res.summary), res.summary["method"].nunique()
     glance = (
         f"{ran} method{'s' * (ran != 1)} on {len(res.scenarios)} "
         f"scenario{'s' * (len(res.scenarios) != 1)}, {n_cases} closed-loop run{'s' * (n_cases != 1)}"
     )
+    if res.kind == "bench" and res.bench is not None:
+        n = len(res.bench.summary)
+        glance = f"solver benchmark: {n} solver configuration{'s' * (n != 1)} on one QP sequence"
+    elif res.kind == "sweep":
+        glance = f"sweep: {glance}"
     return {"rows": [(k, fmt(v)) for k, v in rows], "versions": kv_rows(versions), "glance": glance}
 
 
@@ -240,38 +235,6 @@ def closed_loop(res: Results) -> list[dict[str, Any]]:
         detail = [[cell(r[c]) for c in detail_cols] for _, r in rows.iterrows()]
         out.append({"name": name, "header": header, "rows": body, "detail_header": detail_cols, "detail": detail})
     return out
-
-
-def bench(res: Results) -> dict[str, Any] | None:
-    b = res.bench
-    if b is None:
-        return None
-    df = b.summary
-    cols = [c for c in _BENCH_ORDER if c in df.columns] + [c for c in df.columns if c not in _BENCH_ORDER]
-    groups: list[tuple[str, pd.DataFrame]] = (
-        [(f"tier {t}", g) for t, g in df.groupby("tier", sort=False)] if "tier" in df.columns else [("", df)]
-    )
-    tables = []
-    for label, g in groups:
-        body = []
-        for _, r in g.iterrows():
-            line = []
-            for c in cols:
-                val = r[c]
-                num = pd.to_numeric(pd.Series([val]), errors="coerce").iloc[0]
-                bad = (c in ("success_rate", "correct_status_rate") and num < 1) or (c == "failures" and num > 0)
-                line.append(cell(val, bad=bool(bad)))
-            body.append(line)
-        tables.append({"label": label, "header": cols, "rows": body})
-    fig: str | None
-    if b.profile_png is not None:
-        fig, caption = figures.bytes_uri(b.profile_png, "image/png"), "performance profile (bench/perf_profile.png)"
-    elif b.profile_svg is not None:
-        fig = figures.bytes_uri(b.profile_svg.encode("utf-8"), "image/svg+xml")
-        caption = "performance profile (bench/perf_profile.svg)"
-    else:
-        fig, caption = figures.bench_figure(df), "solve times drawn from bench/summary.csv"
-    return {"tables": tables, "meta": kv_rows(b.meta), "figure": fig, "caption": caption, "notes": b.notes}
 
 
 def skipped(res: Results) -> list[tuple[str, str, str]]:

@@ -2,17 +2,22 @@
 
 from __future__ import annotations
 
+import math
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 
 from ptzcbf_bench.model._validation import FloatArray
 from ptzcbf_bench.model.errors import InvalidArgument
+from ptzcbf_bench.model.kernels import DisturbanceKernel, with_kernel
 from ptzcbf_bench.model.scenario import ParamValue, Scenario
 from ptzcbf_bench.model.scenario import number_param as _num
 from ptzcbf_bench.systems.acc import ACC, acc_spec
 
 __all__ = ["acc_seed_4_2", "acc_seed_4_3"]
+
+Disturbance = Callable[[float, FloatArray], FloatArray]
 
 _COMMON: dict[str, ParamValue] = {
     # initial state
@@ -71,13 +76,7 @@ def _factory(p: dict[str, ParamValue]) -> dict[str, Any]:
     v_d = _num(p, "v_d")
     disturbance = None
     if c_delta != 0.0 or amp != 0.0:
-        w = 2.0 * np.pi / period
-
-        def disturbance(t: float, x: FloatArray) -> FloatArray:
-            d = np.zeros(np.shape(x))
-            d[..., 0] = c_delta / M * np.abs(x[..., 0] - v_d)  # eq. (51)
-            d[..., 1] = amp * np.sin(w * t)
-            return d
+        disturbance = _disturbance(c_delta, M, v_d, amp, 2.0 * np.pi / period)
 
     x0 = np.array([_num(p, "v_f0"), _num(p, "v_l0"), _num(p, "D0")])
     if not np.all(np.isfinite(x0)):
@@ -110,6 +109,30 @@ def _factory(p: dict[str, ParamValue]) -> dict[str, Any]:
             "fxt_clf_cbf": {"T_ud": _num(p, "T"), "mu": 5.0, "p1": 1.0, "p2": 3e4, "q1": 1.0},
         },
     }
+
+
+def _disturbance(c_delta: float, M: float, v_d: float, amp: float, w: float) -> Disturbance:
+    """``d(t, x) = (C_delta/M |v_f - v_d|, amp sin(w t), 0)``: eq. (51) and the leader's profile.
+
+    Unknown to the controller. ``math.sin`` (the C library's, as the compiled twin
+    :func:`~ptzcbf_bench.systems.acc_kernels.acc_seed_disturbance` calls it); one state in plain
+    floats, a batch ``(..., 3)`` in numpy, with the same arithmetic.
+    """
+
+    def disturbance(t: float, x: FloatArray) -> FloatArray:
+        if x.ndim == 1:
+            return np.array([c_delta / M * abs(float(x[0]) - v_d), amp * math.sin(w * t), 0.0])
+        d = np.zeros(np.shape(x))
+        d[..., 0] = c_delta / M * np.abs(x[..., 0] - v_d)  # eq. (51)
+        d[..., 1] = amp * math.sin(w * t)
+        return d
+
+    def kernel() -> DisturbanceKernel:
+        from ptzcbf_bench.systems.acc_kernels import acc_seed_disturbance
+
+        return DisturbanceKernel("acc-seed-disturbance", acc_seed_disturbance, np.array([c_delta / M, v_d, amp, w]))
+
+    return with_kernel(disturbance, kernel)
 
 
 acc_seed_4_2 = Scenario(

@@ -1,20 +1,11 @@
-"""The compiled Goldfarb-Idnani (GI) dual active-set kernel shared by the batch engine and ``solvers.gi_``.
+"""The compiled Goldfarb-Idnani (GI) dual active-set kernel of the batch engine and ``solvers.gi_``.
 
-For ``min 1/2 z'Hz + q'z s.t. A z <= b`` with ``H = L L'`` (Cholesky), the change of
-variables ``w = L' z`` gives ``min 1/2 |w|^2 + c'w s.t. G w <= b`` with ``c = L^-1 q``,
-``G = A L^-T``. From the unconstrained minimiser ``w = -c`` the iteration adds the most
-violated row (violation scaled as in the independent check), moves primal and dual along
-the step that keeps the active rows tight, drops a row whose multiplier reaches zero
-(partial step), and reports primal infeasibility when a violated row is a non-negative
-combination of the active ones. The active normals ``G_W' = Q R`` are kept orthonormalised
-(Gram-Schmidt twice, re-factorised on a drop), and the final point and multipliers are
-refined on the final active set. Rows with ``b = +inf`` are inactive (multiplier 0).
-
-:func:`gi_range` is the entry point: it solves members ``lo..hi-1`` of a batch and releases
-the GIL, so threads may run disjoint ranges. The helpers below it are its pieces, inlined
-into it by numba (``inline="always"``: one compiled function, the same floating-point
-operations in the same order as when it was one body). This module imports only numpy,
-numba and :mod:`ptzcbf_bench.model` (it sits below the engines).
+The method is described in :mod:`ptzcbf_bench.engine.batch`. :func:`gi_range` solves members
+``lo..hi-1`` of a batch and releases the GIL, so threads may run disjoint ranges; the helpers
+below are its pieces (warm start, cold start adding rows, dropping a row, the QR
+re-factorisation both share, the final refinement), inlined by numba into one compiled loop:
+the same floating-point operations in the same order as when the kernel was one body. This
+module imports only numpy, numba and :mod:`ptzcbf_bench.model` (it sits below the engines).
 """
 
 from __future__ import annotations
@@ -28,7 +19,7 @@ from ptzcbf_bench.model._validation import FloatArray
 from ptzcbf_bench.model.errors import InvalidArgument
 from ptzcbf_bench.model.solution import Status
 
-try:  # numba is a dependency; without it the same kernel runs as (slow) plain Python
+try:  # numba is a dependency; without it the same kernels run as (slow) plain Python (njit: a no-op)
     from numba import njit
 
     HAVE_NUMBA = True
@@ -36,12 +27,10 @@ except ImportError:  # pragma: no cover - exercised only on installs without num
     HAVE_NUMBA = False
 
     def njit(*args: Any, **kwargs: Any) -> Any:  # type: ignore[no-redef]
-        if args and callable(args[0]):
-            return args[0]
-        return lambda fn: fn
+        return args[0] if args and callable(args[0]) else lambda fn: fn
 
 
-__all__ = ["EPS_DEP", "FEAS_TOL", "HAVE_NUMBA", "REFINE", "STATUS_CODES", "gi_range", "scaling"]
+__all__ = ["EPS_DEP", "FEAS_TOL", "HAVE_NUMBA", "REFINE", "STATUS_CODES", "gi_range", "njit", "scaling", "workspace"]
 
 # -- status codes -----------------------------------------------------------------------
 OPTIMAL, INFEASIBLE, MAX_ITER, ERROR, INACCURATE = 0, 1, 2, 3, 4
@@ -61,9 +50,10 @@ FEAS_TOL = 1e-13
 # Iterative-refinement steps on the final active set.
 REFINE = 1
 
-# The pieces of gi_range: inlined at numba-IR level into the one compiled kernel (checked to
-# cache: numba caches the caller with its inlined callees). error_model="numpy" as the caller's
-# (a zero pivot gives inf/NaN, never ZeroDivisionError).
+# The pieces of gi_range, inlined at numba-IR level (numba caches gi_range with them). gi_range is
+# compiled without numba's runtime (_nrt=False; it allocates nothing, the caller passes a workspace):
+# with it every array handed to an inlined piece inside the loops costs an atomic reference-count
+# pair numba's pruning leaves in place, 2-3x the time of the single body. error_model as gi_range's.
 _piece = njit(inline="always", cache=True, nogil=True, error_model="numpy")
 
 
@@ -93,30 +83,20 @@ def scaling(H: FloatArray) -> FloatArray:
     return Lt
 
 
-# -- linear-algebra pieces ----------------------------------------------------------------
+# -- linear algebra ------------------------------------------------------------------------
 @_piece
-def _lt_apply(li: int, Lt: Any, src: Any, dst: Any, diag: bool) -> None:  # pragma: no cover - compiled
-    """``dst = Lt' src`` (``L^-1 src``); ``diag``: ``L`` is diagonal, the zero products are skipped."""
+def _tri(M: Any, src: Any, dst: Any, diag: bool, add: bool) -> None:  # pragma: no cover - compiled
+    """``dst = M' src`` (``dst += M' src`` with ``add``) for a triangular ``M``: ``Lt[li]`` gives
+    ``L^-1 src``, ``Lt[li].T`` gives ``L^-T src``; ``diag``: ``M`` is diagonal, zero products skipped."""
     nz = dst.shape[0]
     for i in range(nz):
         acc = 0.0
         for jj in range(i if diag else 0, i + 1 if diag else nz):
-            acc += Lt[li, jj, i] * src[jj]
-        dst[i] = acc
-
-
-@_piece
-def _to_z(bi: int, li: int, Lt: Any, w: Any, z: Any, diag: bool, add: bool) -> None:  # pragma: no cover - compiled
-    """``z[bi] = Lt w`` (``L^-T w``), or ``z[bi] += Lt w`` with ``add``."""
-    nz = w.shape[0]
-    for i in range(nz):
-        acc = 0.0
-        for jj in range(i if diag else 0, i + 1 if diag else nz):
-            acc += Lt[li, i, jj] * w[jj]
+            acc += M[jj, i] * src[jj]
         if add:
-            z[bi, i] += acc
+            dst[i] += acc
         else:
-            z[bi, i] = acc
+            dst[i] = acc
 
 
 @_piece
@@ -178,17 +158,16 @@ def _row_dot(j: int, G: Any, w: Any) -> tuple[float, float]:  # pragma: no cover
     return gw, ga
 
 
-# -- setting up one member ----------------------------------------------------------------
+# -- setting up a member; the warm start --------------------------------------------------
 @_piece
 def _bad_data(bi: int, q: Any, A: Any, b: Any) -> bool:  # pragma: no cover - compiled
     """Non-finite ``q`` or ``A``, or ``b`` NaN / ``-inf`` (``b = +inf`` is an inactive row)."""
     nz = q.shape[1]
-    nc = b.shape[1]
     bad = False
     for i in range(nz):
         if not math.isfinite(q[bi, i]):
             bad = True
-    for j in range(nc):
+    for j in range(b.shape[1]):
         if math.isnan(b[bi, j]) or b[bi, j] == -math.inf:
             bad = True
         for i in range(nz):
@@ -198,17 +177,15 @@ def _bad_data(bi: int, q: Any, A: Any, b: Any) -> bool:  # pragma: no cover - co
 
 
 @_piece
-def _scale_member(
-    bi: int, li: int, Lt: Any, q: Any, A: Any, diag: bool, wk: Any
-) -> None:  # pragma: no cover - compiled
+def _scale_member(bi: int, li: int, qp: Any, diag: bool, wk: Any) -> None:  # pragma: no cover - compiled
     """``c = L^-1 q = Lt' q``, ``G = A Lt``, ``w = -c``, no active row."""
+    Lt, _H, q, A, _b = qp
     G, _Q, _R, _Wi, inW, c, w, _yW, _v, _d, _r, _s = wk
     nz = c.shape[0]
-    nc = A.shape[1]
-    _lt_apply(li, Lt, q[bi], c, diag)
+    _tri(Lt[li], q[bi], c, diag, False)
     for i in range(nz):
         w[i] = -c[i]
-    for j in range(nc):
+    for j in range(A.shape[1]):
         inW[j] = False
         for i in range(nz):
             acc = 0.0
@@ -217,10 +194,9 @@ def _scale_member(
             G[j, i] = acc
 
 
-# -- the warm start ------------------------------------------------------------------------
 @_piece
 def _warm_kkt(bi: int, k: int, b: Any, wk: Any, eps_dep: float) -> bool:  # pragma: no cover - compiled
-    """Factorise the guessed rows ``Wi[:k]``: independent, with multipliers ``yW >= 0``?"""
+    """Factorise the guessed rows ``Wi[:k]``: independent, with multipliers ``yW >= 0``? (``v``: their step)"""
     G, Q, R, Wi, _inW, c, _w, yW, v, d, r, s = wk
     nz = c.shape[0]
     _qr(k, Wi, G, Q, R, d)
@@ -251,35 +227,10 @@ def _warm_kkt(bi: int, k: int, b: Any, wk: Any, eps_dep: float) -> bool:  # prag
 
 
 @_piece
-def _warm_feasible(bi: int, k: int, b: Any, wk: Any, feas_tol: float) -> bool:  # pragma: no cover - compiled
-    """``w = -c + Q v`` on the guessed rows; is every other row feasible to ``feas_tol``?"""
+def _warm_start(bi: int, b: Any, ws: Any, wk: Any, feas_tol: float, eps_dep: float) -> int:  # pragma: no cover
+    """The previous active set ``ws[bi]`` if it satisfies the KKT conditions (independent rows,
+    multipliers >= 0, every other row feasible to ``feas_tol``): its size; else 0, a cold start."""
     G, Q, _R, Wi, inW, c, w, _yW, v, _d, _r, _s = wk
-    nz = c.shape[0]
-    for i in range(nz):
-        acc = -c[i]
-        for jj in range(k):
-            acc += Q[i, jj] * v[jj]
-        w[i] = acc
-    for jj in range(k):
-        inW[Wi[jj]] = True
-    for j in range(b.shape[1]):
-        if inW[j] or not math.isfinite(b[bi, j]):
-            continue
-        gw, ga = _row_dot(j, G, w)
-        if gw - b[bi, j] > feas_tol * (1.0 + max(abs(b[bi, j]), ga)):
-            return False
-    return True
-
-
-@_piece
-def _warm_start(
-    bi: int, b: Any, ws: Any, wk: Any, feas_tol: float, eps_dep: float
-) -> int:  # pragma: no cover - compiled
-    """The previous active set ``ws[bi]`` if it satisfies the KKT conditions: its size, else 0 (cold start).
-
-    Accepted or not, the refinement on the final active set finishes the solve.
-    """
-    _G, _Q, _R, Wi, inW, c, w, _yW, _v, _d, _r, _s = wk
     nz = c.shape[0]
     nc = b.shape[1]
     k = 0
@@ -289,7 +240,23 @@ def _warm_start(
             k += 1
     if k == 0:
         return 0
-    if _warm_kkt(bi, k, b, wk, eps_dep) and _warm_feasible(bi, k, b, wk, feas_tol):
+    ok = _warm_kkt(bi, k, b, wk, eps_dep)
+    if ok:  # w = -c + Q v on the guessed rows; every other row feasible?
+        for i in range(nz):
+            acc = -c[i]
+            for jj in range(k):
+                acc += Q[i, jj] * v[jj]
+            w[i] = acc
+        for jj in range(k):
+            inW[Wi[jj]] = True
+        for j in range(nc):
+            if inW[j] or not math.isfinite(b[bi, j]):
+                continue
+            gw, ga = _row_dot(j, G, w)
+            if gw - b[bi, j] > feas_tol * (1.0 + max(abs(b[bi, j]), ga)):
+                ok = False
+                break
+    if ok:
         return k
     for j in range(nc):
         inW[j] = False
@@ -299,24 +266,6 @@ def _warm_start(
 
 
 # -- the cold start: add the most violated row, drop rows on partial steps -----------------
-@_piece
-def _most_violated(bi: int, b: Any, G: Any, w: Any, inW: Any, feas_tol: float) -> int:  # pragma: no cover - compiled
-    """The inactive row of largest scaled violation above ``feas_tol`` (as in the independent check), or -1."""
-    best = feas_tol
-    p = -1
-    for j in range(b.shape[1]):
-        if inW[j] or not math.isfinite(b[bi, j]):
-            continue
-        gw, ga = _row_dot(j, G, w)
-        viol = gw - b[bi, j]
-        if viol > 0.0:
-            sc = viol / (1.0 + max(abs(b[bi, j]), ga))
-            if sc > best:
-                best = sc
-                p = j
-    return p
-
-
 @_piece
 def _project(p: int, k: int, G: Any, Q: Any, R: Any, v: Any, d: Any, r: Any) -> float:  # pragma: no cover - compiled
     """``v = Q' g_p``, ``d = (I - Q Q') g_p`` (twice), ``r = R^-1 v``; returns ``|d|^2``."""
@@ -338,31 +287,6 @@ def _project(p: int, k: int, G: Any, Q: Any, R: Any, v: Any, d: Any, r: Any) -> 
     for i in range(nz):
         dn2 += d[i] * d[i]
     return dn2
-
-
-@_piece
-def _step_lengths(
-    bi: int, p: int, k: int, b: Any, wk: Any, dn2: float, gn2: float, eps_dep: float
-) -> tuple[float, float, int]:  # pragma: no cover - compiled
-    """``(t2, t1, drop)``: the full step making row ``p`` tight, the partial step and the row it drops."""
-    G, _Q, _R, _Wi, _inW, _c, w, yW, _v, d, r, _s = wk
-    t2 = math.inf
-    if dn2 > eps_dep * eps_dep * gn2 and gn2 > 0.0:
-        num = -b[bi, p]
-        den = 0.0
-        for i in range(d.shape[0]):
-            num += G[p, i] * w[i]
-            den += G[p, i] * d[i]
-        t2 = max(num, 0.0) / den
-    t1 = math.inf
-    drop = -1
-    for jj in range(k):
-        if r[jj] > 0.0:
-            ratio = yW[jj] / r[jj]
-            if ratio < t1:
-                t1 = ratio
-                drop = jj
-    return t2, t1, drop
 
 
 @_piece
@@ -395,10 +319,10 @@ def _drop_row(drop: int, k: int, wk: Any) -> int:  # pragma: no cover - compiled
 
 
 @_piece
-def _add_violated(
+def _add_row(
     bi: int, p: int, k: int, it: int, b: Any, wk: Any, eps_dep: float, max_iter: int
-) -> tuple[int, int, int]:  # pragma: no cover - compiled
-    """Steps until row ``p`` is active (dropping rows on partial steps): ``(status, iterations, k)``."""
+) -> Any:  # pragma: no cover
+    """Steps until row ``p`` is active, dropping rows on partial steps: ``(status, iterations, k)``."""
     G, Q, R, _Wi, _inW, _c, w, yW, v, d, r, _s = wk
     nz = w.shape[0]
     yp = 0.0
@@ -410,7 +334,22 @@ def _add_violated(
         if it > max_iter:
             return MAX_ITER, it, k
         dn2 = _project(p, k, G, Q, R, v, d, r)
-        t2, t1, drop = _step_lengths(bi, p, k, b, wk, dn2, gn2, eps_dep)
+        t2 = math.inf  # the full step: row p tight
+        if dn2 > eps_dep * eps_dep * gn2 and gn2 > 0.0:
+            num = -b[bi, p]
+            den = 0.0
+            for i in range(nz):
+                num += G[p, i] * w[i]
+                den += G[p, i] * d[i]
+            t2 = max(num, 0.0) / den
+        t1 = math.inf  # the partial step: an active multiplier reaches 0
+        drop = -1
+        for jj in range(k):
+            if r[jj] > 0.0:
+                ratio = yW[jj] / r[jj]
+                if ratio < t1:
+                    t1 = ratio
+                    drop = jj
         if t1 == math.inf and t2 == math.inf:
             return INFEASIBLE, it, k
         full = t2 <= t1
@@ -429,25 +368,36 @@ def _add_violated(
 
 
 @_piece
-def _cold_start(bi: int, k: int, b: Any, wk: Any, opts: Any) -> tuple[int, int, int]:  # pragma: no cover - compiled
-    """Add the most violated row until none is: ``(status, iterations, k)``."""
+def _cold_start(bi: int, b: Any, wk: Any, opts: Any) -> Any:  # pragma: no cover - compiled
+    """From no active row, add the most violated row (violation scaled as in the independent check)
+    until none is above ``feas_tol``: ``(status, iterations, k)``."""
     G, _Q, _R, _Wi, inW, _c, w, _yW, _v, _d, _r, _s = wk
     feas_tol, eps_dep, max_iter, _refine, _diag, _warm = opts
+    k = 0
     it = 0
     while True:
-        p = _most_violated(bi, b, G, w, inW, feas_tol)
+        best = feas_tol
+        p = -1
+        for j in range(b.shape[1]):
+            if inW[j] or not math.isfinite(b[bi, j]):
+                continue
+            gw, ga = _row_dot(j, G, w)
+            viol = gw - b[bi, j]
+            if viol > 0.0:
+                sc = viol / (1.0 + max(abs(b[bi, j]), ga))
+                if sc > best:
+                    best = sc
+                    p = j
         if p < 0:
             return OPTIMAL, it, k
-        st, it, k = _add_violated(bi, p, k, it, b, wk, eps_dep, max_iter)
+        st, it, k = _add_row(bi, p, k, it, b, wk, eps_dep, max_iter)
         if st != OPTIMAL:
             return st, it, k
 
 
 # -- the final resolve ----------------------------------------------------------------------
 @_piece
-def _refine_once(
-    bi: int, li: int, k: int, Lt: Any, H: Any, q: Any, A: Any, b: Any, z: Any, diag: bool, wk: Any
-) -> None:  # pragma: no cover - compiled
+def _refine(bi: int, li: int, k: int, qp: Any, z: Any, diag: bool, wk: Any) -> None:  # pragma: no cover - compiled
     """One step of iterative refinement on the active set ``Wi[:k]`` with residuals of the original data.
 
     ``e = L^-1 r_d``, ``r_d = -(H z + q + A_W' y_W)``, ``r_p = b_W - A_W z``; with ``G_W' = Q R``,
@@ -455,6 +405,7 @@ def _refine_once(
     It makes each component accurate to rounding, also when rows of very different scale are
     active (the ACC's delta1 ~ 1e7 next to u at its bound).
     """
+    Lt, H, q, A, b = qp
     _G, Q, R, Wi, _inW, c, w, yW, v, d, r, s = wk
     nz = q.shape[1]
     for i in range(nz):
@@ -464,7 +415,7 @@ def _refine_once(
         for jj in range(k):
             acc += A[bi, Wi[jj], i] * yW[jj]
         d[i] = -acc
-    _lt_apply(li, Lt, d, c, diag)
+    _tri(Lt[li], d, c, diag, False)
     for jj in range(k):
         acc = b[bi, Wi[jj]]
         for i in range(nz):
@@ -483,103 +434,68 @@ def _refine_once(
         h = v[jj]
         for i in range(nz):
             w[i] -= Q[i, jj] * h
-    _to_z(bi, li, Lt, w, z, diag, True)
+    _tri(Lt[li].T, w, z[bi], diag, True)
     for jj in range(k):
         yW[jj] = max(yW[jj] + r[jj], 0.0)
 
 
-@_piece
-def _store(bi: int, k: int, Wi: Any, yW: Any, y: Any, ws: Any) -> None:  # pragma: no cover - compiled
-    """Multipliers ``y[bi]`` (0 on inactive rows) and the active set ``ws[bi]`` for the next warm start."""
-    for j in range(y.shape[1]):
-        y[bi, j] = 0.0
-        ws[bi, j] = 0
-    for jj in range(k):
-        y[bi, Wi[jj]] = yW[jj]
-        ws[bi, Wi[jj]] = 1
+# -- the entry point ------------------------------------------------------------------------
+def workspace(nz: int, nc: int) -> tuple[np.ndarray, ...]:
+    """Scratch arrays of :func:`gi_range` for ``nz`` variables, ``nc`` rows (one per thread; reusable).
+
+    ``G = A L^-T``; ``G_W' = Q R`` on the active rows ``Wi[:k]`` (mask ``inW``); ``c = L^-1 q``;
+    ``w = L' z``; ``yW`` the active multipliers; ``v``, ``d``, ``r``, ``s`` vectors of the steps.
+    """
+    n1, nc1 = nz + 1, max(nc, 1)
+    G, Q, R = np.empty((nc1, nz)), np.empty((nz, n1)), np.zeros((n1, n1))
+    Wi, inW = np.empty(n1, dtype=np.int64), np.empty(nc1, dtype=np.bool_)
+    c, w, d = np.empty(nz), np.empty(nz), np.empty(nz)
+    yW, v, r, s = np.empty(n1), np.empty(n1), np.empty(n1), np.empty(n1)
+    return G, Q, R, Wi, inW, c, w, yW, v, d, r, s
 
 
-# -- one member, and the entry point ------------------------------------------------------
-@_piece
-def _solve_member(
-    bi: int, li: int, Lt: Any, H: Any, q: Any, A: Any, b: Any, z: Any, y: Any, ws: Any, wk: Any, opts: Any
-) -> tuple[int, int]:  # pragma: no cover - compiled
-    """Solve member ``bi``: ``(status code, iterations)``; ``z[bi]``, ``y[bi]`` stay NaN unless optimal."""
+# _nrt: numba's option "nrt" (TargetOptions), underscored and absent from its type hints
+@njit(cache=True, nogil=True, error_model="numpy", _nrt=False)  # type: ignore[call-overload]
+def gi_range(lo: int, hi: int, qp: Any, out: Any, ws: Any, wk: Any, opts: Any) -> None:  # pragma: no cover - compiled
+    """Solve members ``lo..hi-1`` (releases the GIL: threads run disjoint ranges, each with its own ``wk``).
+
+    ``qp = (Lt, H, q, A, b)``: ``H`` (1 or B, nz, nz), ``Lt`` its :func:`scaling`, ``q`` (B, nz),
+    ``A`` (B, nc, nz), ``b`` (B, nc). ``out = (z, y, status, iters)`` is written: ``z`` (B, nz) and
+    ``y`` (B, nc), NaN unless optimal, ``status`` (B,) int8 codes into :data:`STATUS_CODES`,
+    ``iters`` (B,). ``ws`` (B, nc) int8: the active set (read as the warm start, written for every
+    optimal member). ``wk``: a :func:`workspace`. ``opts = (feas_tol, eps_dep, max_iter, refine,
+    diag, warm)``: :data:`FEAS_TOL`, :data:`EPS_DEP`, iterations per member, :data:`REFINE`,
+    whether ``H`` is diagonal, whether to try ``ws`` first. Compiled without numba's runtime (the
+    note at ``_piece``).
+    """
+    Lt, _H, q, A, b = qp
+    z, y, status, iters = out
     _G, _Q, _R, Wi, _inW, _c, w, yW, _v, _d, _r, _s = wk
     feas_tol, eps_dep, _max_iter, refine, diag, warm = opts
-    for i in range(q.shape[1]):
-        z[bi, i] = np.nan
-    for j in range(b.shape[1]):
-        y[bi, j] = np.nan
-    if _bad_data(bi, q, A, b):
-        return ERROR, 0
-    _scale_member(bi, li, Lt, q, A, diag, wk)
-    k = _warm_start(bi, b, ws, wk, feas_tol, eps_dep) if warm else 0
-    it = 0
-    if k == 0:  # cold start (also after a rejected warm start)
-        st, it, k = _cold_start(bi, k, b, wk, opts)
-        if st != OPTIMAL:
-            return st, it
-    _to_z(bi, li, Lt, w, z, diag, False)
-    for _ in range(refine):
-        if k == 0:
-            break
-        _refine_once(bi, li, k, Lt, H, q, A, b, z, diag, wk)
-    _store(bi, k, Wi, yW, y, ws)
-    return OPTIMAL, it
-
-
-@njit(cache=True, nogil=True, error_model="numpy")
-def gi_range(
-    lo: int,
-    hi: int,
-    Lt: Any,
-    H: Any,
-    q: Any,
-    A: Any,
-    b: Any,
-    z: Any,
-    y: Any,
-    status: Any,
-    iters: Any,
-    feas_tol: float,
-    eps_dep: float,
-    max_iter: int,
-    refine: int,
-    diag: bool,
-    ws: Any,
-    warm: bool,
-) -> None:  # pragma: no cover - compiled
-    """Solve members ``lo..hi-1`` (releases the GIL: threads run disjoint ranges).
-
-    ``Lt`` (1 or B, nz, nz) is :func:`scaling` of ``H`` (1 or B, nz, nz); ``q`` (B, nz),
-    ``A`` (B, nc, nz), ``b`` (B, nc) the QPs; ``z`` (B, nz), ``y`` (B, nc), ``status``
-    (B,) int8 codes into :data:`STATUS_CODES` and ``iters`` (B,) are written; ``ws``
-    (B, nc) int8 is the active set (read as the warm start when ``warm``, written on
-    every optimal member). ``diag``: ``H`` is diagonal.
-    """
-    nz = q.shape[1]
-    nc = b.shape[1]
     shared = Lt.shape[0] == 1
-    # the workspace: G = A L^-T, G_W' = Q R on the active rows Wi[:k] (inW: the mask), c = L^-1 q,
-    # w = L' z, yW the active multipliers, v, d, r, s vectors of the steps
-    wk = (
-        np.empty((max(nc, 1), nz)),
-        np.empty((nz, nz + 1)),
-        np.zeros((nz + 1, nz + 1)),
-        np.empty(nz + 1, dtype=np.int64),
-        np.empty(max(nc, 1), dtype=np.bool_),
-        np.empty(nz),
-        np.empty(nz),
-        np.empty(nz + 1),
-        np.empty(nz + 1),
-        np.empty(nz),
-        np.empty(nz + 1),
-        np.empty(nz + 1),
-    )
-    opts = (feas_tol, eps_dep, max_iter, refine, diag, warm)
     for bi in range(lo, hi):
         li = 0 if shared else bi
-        st, it = _solve_member(bi, li, Lt, H, q, A, b, z, y, ws, wk, opts)
-        status[bi] = st
-        iters[bi] = it
+        status[bi], iters[bi] = ERROR, 0
+        z[bi, :] = np.nan
+        y[bi, :] = np.nan
+        if _bad_data(bi, q, A, b):
+            continue
+        _scale_member(bi, li, qp, diag, wk)
+        k = _warm_start(bi, b, ws, wk, feas_tol, eps_dep) if warm else 0
+        st, it = OPTIMAL, 0
+        if k == 0:  # cold start (also after a rejected warm start)
+            st, it, k = _cold_start(bi, b, wk, opts)
+        status[bi], iters[bi] = st, it
+        if st != OPTIMAL:
+            continue  # z, y stay NaN, ws[bi] unchanged
+        _tri(Lt[li].T, w, z[bi], diag, False)
+        for _ in range(refine):
+            if k == 0:
+                break
+            _refine(bi, li, k, qp, z, diag, wk)
+        for j in range(y.shape[1]):  # multipliers (0 on inactive rows), the active set for the next warm start
+            y[bi, j] = 0.0
+            ws[bi, j] = 0
+        for jj in range(k):
+            y[bi, Wi[jj]] = yW[jj]
+            ws[bi, Wi[jj]] = 1

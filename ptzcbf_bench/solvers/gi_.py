@@ -1,8 +1,8 @@
 """The batch path's exact solver on one QP: ptzcbf_bench's own Goldfarb-Idnani kernel (numba).
 
 The batched solver of :mod:`ptzcbf_bench.engine.batch` (dual active set on the Cholesky-scaled
-problem, see there) run on a batch of one. It is the per-trajectory reference of the
-batch path: a closed loop through this backend does, per step, the arithmetic the
+problem: :mod:`ptzcbf_bench.solvers._gi_kernel`) run on a batch of one. It is the per-trajectory
+reference of the batch path: a closed loop through this backend does, per step, the arithmetic the
 batch path does for that member (the same compiled kernel on the same data, the
 active set carried over between steps as the batch path carries it), so the two agree
 bit for bit where the data agree. Against another exact solver (quadprog, DAQP) they
@@ -54,11 +54,11 @@ class GIBackend(SolverBackend):
         self._H_bytes = b""
 
     def _setup(self, qp: QP) -> None:
-        from ptzcbf_bench.engine.batch import _scaling
+        from ptzcbf_bench.solvers._gi_kernel import scaling, workspace  # numba loads on first use, not on import
 
         nz, nc = qp.n_vars, qp.n_rows
         H = np.ascontiguousarray(qp.H, dtype=np.float64)
-        self._Lt = _scaling(H)  # raises InvalidArgument unless H is symmetric positive definite
+        self._Lt = scaling(H)  # raises InvalidArgument unless H is symmetric positive definite
         self._Hs = H[None].copy()
         self._diag = bool(np.all(H[~np.eye(nz, dtype=bool)] == 0.0))
         self._H_bytes = H.tobytes()
@@ -67,6 +67,7 @@ class GIBackend(SolverBackend):
         self._ws = np.zeros((1, nc), dtype=np.int8)
         self._status = np.empty(1, dtype=np.int8)
         self._iters = np.empty(1, dtype=np.int32)
+        self._wk = workspace(nz, nc)
 
     def _update(self, qp: QP) -> None:
         if qp.H.tobytes() != self._H_bytes:
@@ -75,7 +76,7 @@ class GIBackend(SolverBackend):
             self._ws = ws
 
     def _solve(self, qp: QP) -> RawResult:
-        from ptzcbf_bench.engine.batch import _EPS_DEP, _FEAS_TOL, _REFINE, STATUS_CODES, _gi_range
+        from ptzcbf_bench.solvers._gi_kernel import EPS_DEP, FEAS_TOL, REFINE, STATUS_CODES, gi_range
 
         nz, nc = qp.n_vars, qp.n_rows
         q = np.ascontiguousarray(qp.q, dtype=np.float64).reshape(1, nz)
@@ -85,26 +86,9 @@ class GIBackend(SolverBackend):
         y = np.empty((1, nc))
         if not self.warm_start:
             self._ws[:] = 0
-        _gi_range(
-            0,
-            1,
-            self._Lt,
-            self._Hs,
-            q,
-            A,
-            b,
-            z,
-            y,
-            self._status,
-            self._iters,
-            _FEAS_TOL,
-            _EPS_DEP,
-            self._max_iter,
-            _REFINE,
-            self._diag,
-            self._ws,
-            self.warm_start,
-        )
+        qp = (self._Lt, self._Hs, q, A, b)
+        opts = (FEAS_TOL, EPS_DEP, self._max_iter, REFINE, self._diag, bool(self.warm_start))
+        gi_range(0, 1, qp, (z, y, self._status, self._iters), self._ws, self._wk, opts)
         claimed = STATUS_CODES[int(self._status[0])]
         iters = int(self._iters[0])
         if claimed is Status.PRIMAL_INFEASIBLE or claimed is Status.ERROR:

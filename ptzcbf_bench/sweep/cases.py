@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import importlib
 import itertools
@@ -19,12 +20,13 @@ from ptzcbf_bench.model.controller import FailurePolicy
 from ptzcbf_bench.model.errors import InvalidArgument, PtzcbfError
 from ptzcbf_bench.model.registry import Registry, registry
 from ptzcbf_bench.model.scenario import Case, ParamValue, Scenario
-from ptzcbf_bench.sweep.keys import _versions, canonical_json
+from ptzcbf_bench.sweep.keys import _versions, canonical_json, file_digest
 
 __all__ = ["DETERMINISTIC_FILES", "EXECUTORS", "SweepCase", "SweepError", "plan_sweep"]
 
-FORMAT = 1
-"""Version of the case-file layout (part of every ``.json``)."""
+FORMAT = 2
+"""Version of the case-file layout (part of every ``.json``). 2: the ``.json`` holds the hashes of
+the case's outputs (format-1 files, without them, are not trusted: their cases are recomputed)."""
 EXECUTORS = ("serial", "processes", "dask")
 DETERMINISTIC_FILES = ("cases/<key>.parquet", "cases/<key>.json", "sweep.csv")
 TIMING_COLUMNS = ("solve_time_s", "build_time_s")
@@ -98,9 +100,9 @@ class SweepCase:
             "versions": self.versions,
         }
 
-    @property
+    @functools.cached_property
     def key(self) -> str:
-        """sha256 (hex, 64 characters) of the canonical JSON of :meth:`identity`."""
+        """sha256 (hex, 64 characters) of the canonical JSON of :meth:`identity` (taken once per case)."""
         return hashlib.sha256(canonical_json(self.identity()).encode("utf-8")).hexdigest()
 
 
@@ -112,21 +114,52 @@ def _as_list(name: str, value: str | Sequence[str]) -> list[str]:
     return list(dict.fromkeys(items))
 
 
+_LOADED: dict[tuple[int, str, str], tuple[Registry, Scenario]] = {}
+"""Scenario files loaded in this process, by (registry, absolute path, content hash)."""
+_LOADED_MAX = 8
+
+
+def _toml_loader() -> Any:
+    try:
+        return importlib.import_module("ptzcbf_bench.model.scenario_toml")
+    except ModuleNotFoundError:  # pragma: no cover - a trimmed install
+        return None
+
+
 def _scenario(reg: Registry, name: str) -> tuple[Scenario, str]:
     """A registered scenario, or a TOML scenario file (through ``ptzcbf_bench.model.scenario_toml``).
 
-    Returns the scenario and, for a file, its absolute path ('' for a registered one).
+    Returns the scenario and, for a file, its absolute path ('' for a registered one). A file is
+    loaded (and its cases checked) once per process and content: the planner and every worker
+    load it once per sweep, not once per case; an edited file is loaded again.
     """
     path = Path(name)
     is_file = name.endswith(".toml") or (path.suffix == ".toml" and path.is_file())
     if not is_file:
         return reg.scenario(name), ""
+    loader = _toml_loader()
+    if loader is None:
+        raise InvalidArgument("--scenario", name, "TOML scenario files need ptzcbf_bench.model.scenario_toml")
+    full = str(path.resolve())
     try:
-        loader = importlib.import_module("ptzcbf_bench.model.scenario_toml")
-    except ModuleNotFoundError:
-        raise InvalidArgument("--scenario", name, "TOML scenario files need ptzcbf_bench.model.scenario_toml") from None
+        digest = file_digest(full)
+    except OSError:
+        digest = ""  # the loader says what is wrong
+    cached = _LOADED.get((id(reg), full, digest))
+    if cached is not None and cached[0] is reg:
+        return cached[1], full
     scenario: Scenario = loader.load_scenario(path, reg)
-    return scenario, str(path.resolve())
+    if digest:
+        while len(_LOADED) >= _LOADED_MAX:
+            _LOADED.pop(next(iter(_LOADED)))
+        _LOADED[(id(reg), full, digest)] = (reg, scenario)
+    return scenario, full
+
+
+def _x0_only(sc: Scenario) -> bool:
+    """Whether ``sc``'s cases differ only in x0 (a scenario file's x0 sweep): one built validates all."""
+    loader = _toml_loader()
+    return bool(loader is not None and loader.varies_only_x0(sc))
 
 
 def _norm_param(key: str, value: Any) -> ParamValue:
@@ -166,18 +199,17 @@ class _Plan:
     settings: dict[str, Any]
     method_params: dict[str, Any]
     on_failure: FailurePolicy
+    versions: dict[tuple[str, str, str, str], dict[str, str]] = field(default_factory=dict)
 
     def overrides(self) -> Iterator[dict[str, ParamValue]]:
         """The fixed parameters with each point of the grid."""
         for combo in itertools.product(*(vals for _, vals in self.axes)):
             yield {**self.fixed, **{k: v for (k, _), v in zip(self.axes, combo, strict=True)}}
 
-    def cases(self, sc: Scenario, sc_file: str, case: Case, shown: list[str]) -> Iterator[SweepCase]:
-        """Every method x solver x profile of one scenario case (each built once, to validate it)."""
+    def validate(self, case: Case) -> list[tuple[str, str, str, dict[str, Any]]]:
+        """``(method, solver, profile, effective settings)`` for one case, each built once to validate it."""
         n_steps(case.dt, case.horizon)  # horizon a whole multiple of dt: checked here, not on a worker
-        params = {k: _norm_param(k, v) for k, v in case.params.items()}
-        extra = [f"{k}={_fmt(params[k])}" for k in shown if k != sc.sweep and k in params]
-        label = ",".join([case.label, *extra]) if extra else case.label
+        out = []
         for method, solver, profile in itertools.product(self.methods, self.solvers, self.profiles):
             ctrl = make_controller(
                 case,
@@ -190,17 +222,38 @@ class _Plan:
                 fallback_solvers=self.fallbacks,
                 reg=self.reg,
             )
+            out.append((method, solver, profile, dict(ctrl.solver.settings)))
+        return out
+
+    def make(
+        self,
+        sc: Scenario,
+        sc_file: str,
+        params: Mapping[str, ParamValue],
+        shown: list[str],
+        built: list[tuple[str, str, str, dict[str, Any]]],
+    ) -> Iterator[SweepCase]:
+        """The cases of one parameter set, from what :meth:`validate` built for it (or for its x0 twin)."""
+        params = {k: _norm_param(k, v) for k, v in params.items()}
+        swept = sc.sweep if sc.sweep is not None and params.get(sc.sweep) is not None else None
+        base = f"{swept}={params[swept]:g}" if swept is not None else sc.name  # as Scenario.cases labels
+        extra = [f"{k}={_fmt(params[k])}" for k in shown if k != sc.sweep and k in params]
+        label = ",".join([base, *extra]) if extra else base
+        for method, solver, profile, settings in built:
+            vkey = (sc.name, sc_file, method, solver)
+            if vkey not in self.versions:  # the same for every case of a scenario, method and solver
+                self.versions[vkey] = _versions(self.reg, sc.name, sc_file, method, (solver, *self.fallbacks))
             yield SweepCase(
                 scenario=sc.name,
                 method=method,
                 solver=solver,
                 params=params,
                 solver_profile=profile,
-                solver_settings=dict(ctrl.solver.settings),
+                solver_settings=settings,
                 on_failure=self.on_failure,
                 fallback_solvers=self.fallbacks,
                 method_params=self.method_params,
-                versions=_versions(self.reg, sc.name, sc_file, method, (solver, *self.fallbacks)),
+                versions=dict(self.versions[vkey]),
                 label=label,
                 scenario_file=sc_file,
             )
@@ -267,8 +320,15 @@ def plan_sweep(
     shown = sorted({*fixed, *(k for k, _ in axes)})
     out: dict[str, SweepCase] = {}
     for sc, sc_file in scs:
+        x0_only = _x0_only(sc)
         for ov in plan.overrides():
-            for case in sc.cases(ov):
-                for sc_case in plan.cases(sc, sc_file, case, shown):
+            if x0_only:  # one case built validates every x0 of the sweep; the others are planned as data
+                plist = sc.resolve(ov)
+                built = plan.validate(sc.cases({**ov, sc.sweep: plist[0][sc.sweep]})[0])  # type: ignore[index]
+                pairs = [(params, built) for params in plist]
+            else:
+                pairs = [(case.params, plan.validate(case)) for case in sc.cases(ov)]
+            for params, done in pairs:
+                for sc_case in plan.make(sc, sc_file, params, shown, done):
                     out.setdefault(sc_case.key, sc_case)
     return list(out.values())

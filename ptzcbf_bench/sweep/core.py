@@ -4,12 +4,14 @@ A sweep is a list of :class:`SweepCase` (scenario x method x solver x parameters
 :func:`plan_sweep` and run by :func:`run_sweep`. Each case has a **content key**: the sha256 of
 a canonical JSON of everything that determines its result (scenario name, method, solver,
 solver profile and effective settings, every scenario parameter, method parameters, the
-failure policy and fallback solvers, and the versions of ptzcbf-bench, numpy, scipy and the
-solver packages). The versions also hold a fingerprint of ptzcbf_bench's own source (see
+failure policy and fallback solvers, and the versions of ptzcbf-bench, numpy, scipy, pandas,
+pyarrow, numba and the solver packages). The versions also hold a fingerprint of ptzcbf_bench's own source (see
 :func:`source_fingerprint`: an editable install keeps its version while its code changes),
 the distributions providing third-party plugins, and a TOML scenario file's hash. A rerun
-skips the cases whose files exist; ``force=True`` recomputes them. Every worker must have the
-same versions as the planner: a result computed elsewhere raises :class:`SweepError`.
+skips the cases whose files exist and match their hashes (a case file that does not is
+recomputed, with a warning; see :mod:`~ptzcbf_bench.sweep.files`); ``force=True`` recomputes
+them. Every worker must have the same versions as the planner: a result computed elsewhere
+raises :class:`SweepError`.
 
 Files under ``OUT`` (each written atomically: a temp file renamed into place)::
 
@@ -24,8 +26,10 @@ Files under ``OUT`` (each written atomically: a temp file renamed into place)::
 "Byte-identical" means: the same cases with the same package versions on the same kind of
 machine give the same bytes, whatever the executor, the number of workers, the order in
 which cases finish, or whether the sweep was interrupted and resumed. A case is *finished*
-when its ``.json`` exists (it is written last, after its Parquet files); ``sweep.csv`` is
-rebuilt at the end of every completed run from every finished case file in ``OUT/cases``.
+when its ``.json`` exists (it is written last, after its Parquet files) and its files match
+the hashes stored with it (the ``.json`` holds the ``.parquet``'s sha256 and a digest of
+itself, the ``.times.parquet`` a hash of its content); ``sweep.csv`` is rebuilt at the end of
+every completed run from every finished case file in ``OUT/cases`` (corrupt ones left out).
 
 Who writes: workers only compute and return a :class:`CaseResult`; the client process (the
 one calling :func:`run_sweep`) writes every file. A remote Dask cluster therefore needs no
@@ -40,6 +44,7 @@ The modules: :mod:`~ptzcbf_bench.sweep.keys` (canonical JSON, versions, source f
 
 from __future__ import annotations
 
+import logging
 import math
 import os
 import time
@@ -68,16 +73,18 @@ from ptzcbf_bench.sweep.files import (
     _build_timings,
     _docs,
     _dump,
-    _finished,
     _folder_lock,
     _missing_parents,
     _remove_created,
     _remove_stale_temps,
+    _verify,
     _write_case,
     _write_text,
     build_index,
 )
 from ptzcbf_bench.sweep.keys import SOURCE_ID_ENV, source_fingerprint
+
+_LOG = logging.getLogger("ptzcbf_bench.sweep")
 
 __all__ = [
     "DETERMINISTIC_FILES",
@@ -97,7 +104,12 @@ __all__ = [
 
 @dataclass
 class SweepResult:
-    """What :func:`run_sweep` did."""
+    """What :func:`run_sweep` did.
+
+    ``corrupt``: ``(key, why)`` of the planned cases whose files did not match their hashes
+    (recomputed); ``excluded``: the same for other case files in ``OUT/cases``, left out of
+    ``sweep.csv``. Both are logged (logger ``ptzcbf_bench.sweep``) and kept in ``run.json``.
+    """
 
     out: Path
     total: int
@@ -106,6 +118,8 @@ class SweepResult:
     failed: int
     elapsed_s: float
     index: pd.DataFrame
+    corrupt: list[tuple[str, str]] = field(default_factory=list)
+    excluded: list[tuple[str, str]] = field(default_factory=list)
 
 
 @dataclass
@@ -116,6 +130,7 @@ class _Sink:
     progress: Progress | None
     counts: dict[str, int] = field(default_factory=lambda: {"done": 0, "failed": 0})
     wrote_any: bool = False
+    written: set[str] = field(default_factory=set)
 
     def __call__(self, case: SweepCase, res: CaseResult) -> None:
         if res.fatal is not None:
@@ -127,6 +142,7 @@ class _Sink:
             )
         _write_case(self.cases_dir, case, res)
         self.wrote_any = True
+        self.written.add(case.key)
         event = "failed" if res.error else "done"
         self.counts[event] += 1
         if self.progress is not None:
@@ -137,26 +153,52 @@ class _Sink:
         return self.counts["done"] + self.counts["failed"]
 
 
-def _unfinished(cases: list[SweepCase], cases_dir: Path, force: bool, progress: Progress | None) -> list[SweepCase]:
-    """The cases to compute (all with ``force``); ``progress("skipped", case)`` for the others."""
-    todo = []
+def _unfinished(
+    cases: list[SweepCase], cases_dir: Path, force: bool, progress: Progress | None
+) -> tuple[list[SweepCase], set[str], list[tuple[str, str]]]:
+    """The cases to compute (all with ``force``), the keys verified finished, and the corrupt ones.
+
+    ``progress("skipped", case)`` for a finished case whose files match their hashes; a case
+    whose files do not is computed again, and ``(key, why)`` says so (logged as a warning).
+    """
+    todo, verified, corrupt = [], set(), []
     for c in cases:
-        if not force and _finished(cases_dir, c.key):
+        if force:
+            todo.append(c)
+            continue
+        doc, why = _verify(cases_dir, c.key)
+        if doc is not None:
+            verified.add(c.key)
             if progress is not None:
                 progress("skipped", c)
-        else:
-            todo.append(c)
-    return todo
+            continue
+        if why:
+            _LOG.warning("sweep: case %s (%s) is recomputed: %s", c.key[:12], c.label, why)
+            corrupt.append((c.key, why))
+        todo.append(c)
+    return todo, verified, corrupt
 
 
-def _finish(root: Path, run_info: dict[str, Any], started: float) -> pd.DataFrame:
-    """Rebuild ``sweep.csv`` and ``timings.csv`` from every finished case, then write ``run.json``."""
-    docs = _docs(root / "cases")
-    index = build_index(root)
+def _finish(root: Path, run_info: dict[str, Any], started: float, trusted: set[str]) -> tuple[pd.DataFrame, list[Any]]:
+    """Rebuild ``sweep.csv`` and ``timings.csv`` from every finished case, then write ``run.json``.
+
+    Case files this run did not write or verify are verified first; corrupt ones are left out
+    (and returned as ``(key, why)``).
+    """
+    docs, excluded = _docs(root / "cases", trusted)
+    for key, why in excluded:
+        _LOG.warning("sweep: case file %s is left out of sweep.csv: %s", key[:12], why)
+    index = build_index(root, docs)
     _build_timings(root, docs)
+    corrupt = [{"key": k, "why": w} for k, w in run_info.pop("corrupt", [])]
+    run_info = {
+        **run_info,
+        "recomputed_corrupt": corrupt,
+        "excluded_corrupt": [{"key": k, "why": w} for k, w in excluded],
+    }
     run_info = {**run_info, "elapsed_s": round(time.perf_counter() - started, 3)}
     _write_text(root / "run.json", _dump({"format": FORMAT, **run_info}))
-    return index
+    return index, excluded
 
 
 def run_sweep(
@@ -222,18 +264,20 @@ def run_sweep(
     try:
         with _folder_lock(root):
             _remove_stale_temps(root, cases_dir)
-            todo = _unfinished(unique, cases_dir, force, progress)
+            todo, verified, corrupt = _unfinished(unique, cases_dir, force, progress)
             used = _EXECUTE[executor](todo, sink, n, scheduler, connect_timeout) if todo else 0
             skipped = len(unique) - len(todo)
             counts = {"total": len(unique), "computed": sink.computed, "failed": sink.counts["failed"]}
             run_info = {"command": command, "executor": executor, "workers": used, "scheduler": scheduler}
-            index = _finish(root, {**run_info, **counts, "skipped": skipped}, started)
+            info = {**run_info, **counts, "skipped": skipped, "corrupt": corrupt}
+            index, excluded = _finish(root, info, started, verified | sink.written)
     except BaseException:
         if not sink.wrote_any:
             _remove_created(created, root / _LOCK)
         raise
     elapsed = time.perf_counter() - started
-    return SweepResult(root, len(unique), sink.computed, skipped, sink.counts["failed"], elapsed, index)
+    failed = sink.counts["failed"]
+    return SweepResult(root, len(unique), sink.computed, skipped, failed, elapsed, index, corrupt, excluded)
 
 
 source_fingerprint()  # at import: the code this process runs (see its docstring)

@@ -1,21 +1,30 @@
-"""A sweep's files: atomic case files, the ``sweep.csv`` index, ``timings.csv``, the folder lock."""
+"""A sweep's files: atomic case files, the ``sweep.csv`` index, ``timings.csv``, the folder lock.
+
+Every output carries a hash: ``cases/<key>.json`` holds the sha256 of ``cases/<key>.parquet``
+and a digest of itself; ``cases/<key>.times.parquet`` holds a hash of its content in its
+metadata. A resumed sweep trusts a finished case only if all of them match (:func:`_verify`).
+"""
 
 from __future__ import annotations
 
 import contextlib
 import csv
+import hashlib
 import io
 import json
 import math
 import os
-from collections.abc import Iterator, Mapping
+import tempfile
+from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
 
-from ptzcbf_bench.engine.io import atomic_write, write_table
+from ptzcbf_bench.engine.io import OutputError, atomic_write, sha256_file
 from ptzcbf_bench.sweep.cases import _KEY_RE, _LOCK, FORMAT, TIMING_COLUMNS, SweepCase, SweepError
 from ptzcbf_bench.sweep.keys import canonical_json
 
@@ -47,11 +56,24 @@ def _write_text(path: Path, text: str) -> None:
 
 
 def _write_case(cases_dir: Path, case: SweepCase, res: CaseResult) -> None:
+    """The case's files: ``.times.parquet`` (its content hash in its metadata), ``.parquet``,
+    then the ``.json`` (with the ``.parquet``'s sha256 and its own digest), last.
+
+    Each is written to a temp file renamed into place (a killed process leaves no partial
+    file) but not flushed to disk one by one (``fsync`` cost ~4 ms a file, more than the rest
+    of a short case): after a machine crash a torn or lost case file fails its hash on
+    resume and is computed again. The index files are flushed (:func:`_write_text`).
+    """
     key = case.key
     if res.times is not None:
-        write_table(res.times, cases_dir / f"{key}.times.parquet")
+        _write_times(res.times, cases_dir / f"{key}.times.parquet")
+    outputs = {}
     if res.frame is not None:
-        write_table(res.frame, cases_dir / f"{key}.parquet")
+        buf = io.BytesIO()
+        res.frame.to_parquet(buf, index=False)  # the bytes write_table would write
+        data = buf.getvalue()
+        outputs["parquet"] = hashlib.sha256(data).hexdigest()
+        _replace_into(cases_dir / f"{key}.parquet", lambda p: p.write_bytes(data))
     doc = {
         "format": FORMAT,
         "key": key,
@@ -60,8 +82,61 @@ def _write_case(cases_dir: Path, case: SweepCase, res: CaseResult) -> None:
         "error": res.error,
         "rows": 0 if res.frame is None else len(res.frame),
         "summary": res.summary,
+        "outputs": outputs,
     }
-    _write_text(cases_dir / f"{key}.json", _dump(doc))  # last: its presence marks the case finished
+    doc = _clean(doc)
+    doc["digest"] = _doc_digest(doc)
+    text = _dump(doc)
+    _replace_into(cases_dir / f"{key}.json", lambda p: p.write_text(text, encoding="utf-8"))  # last: marks it finished
+
+
+_MODE: list[int] = []
+
+
+def _replace_into(path: Path, write: Callable[[Path], object]) -> None:
+    """``atomic_write`` without its ``fsync`` calls: ``write(temp)``, then rename it onto ``path``."""
+    if not _MODE:
+        mask = os.umask(0)
+        os.umask(mask)
+        _MODE.append(0o666 & ~mask)  # mkstemp makes 0600; results are ordinary files
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    tmp_path = Path(tmp)
+    try:
+        write(tmp_path)
+        os.chmod(tmp_path, _MODE[0])
+        os.replace(tmp_path, path)
+    except BaseException as exc:
+        tmp_path.unlink(missing_ok=True)
+        if isinstance(exc, OSError):
+            raise OutputError("--out", str(path), f"cannot write ({exc.strerror or exc})") from None
+        raise
+
+
+def _doc_digest(doc: Mapping[str, Any]) -> str:
+    """sha256 of the canonical JSON of a case document without its ``digest``."""
+    body = _clean({k: v for k, v in doc.items() if k != "digest"})
+    return hashlib.sha256(canonical_json(body).encode("utf-8")).hexdigest()
+
+
+def _table_digest(table: pa.Table) -> str:
+    """sha256 of a table's column names, types and values (as numpy reads them back)."""
+    h = hashlib.sha256()
+    for name, col in zip(table.column_names, table.columns, strict=True):
+        values = np.ascontiguousarray(col.to_numpy(zero_copy_only=False))
+        h.update(f"{name}\0{col.type}\0".encode())
+        h.update(values.tobytes() if values.dtype.kind in "biuf" else repr(values.tolist()).encode())
+    return h.hexdigest()
+
+
+def _write_times(times: pd.DataFrame, path: Path) -> None:
+    table = pa.Table.from_pandas(times, preserve_index=False)
+    meta = {**(table.schema.metadata or {}), _TIMES_DIGEST: _table_digest(table).encode()}
+    table = table.replace_schema_metadata(meta)
+    _replace_into(path, lambda p: pq.write_table(table, p))
+
+
+_TIMES_DIGEST = b"ptzcbf_bench.sha256"
 
 
 def _read_doc(path: Path) -> dict[str, Any] | None:
@@ -72,22 +147,62 @@ def _read_doc(path: Path) -> dict[str, Any] | None:
     return doc if isinstance(doc, dict) and doc.get("format") == FORMAT else None
 
 
-def _finished(cases_dir: Path, key: str) -> bool:
-    doc = _read_doc(cases_dir / f"{key}.json")
-    if doc is None or doc.get("key") != key:
-        return False
-    return bool(doc.get("error")) or (cases_dir / f"{key}.parquet").is_file()
+def _verify(cases_dir: Path, key: str) -> tuple[dict[str, Any] | None, str]:
+    """``(doc, "")`` if case ``key`` is finished and every file of it matches its hash.
+
+    Else ``(None, why)``: ``why`` is ``""`` when there is no ``.json`` (never finished), else
+    what does not match (then the case is recomputed, and the run says so).
+    """
+    path = cases_dir / f"{key}.json"
+    if not path.is_file():
+        return None, ""
+    doc = _read_doc(path)
+    if doc is None:
+        return None, "the .json is unreadable or of another case-file format"
+    if doc.get("key") != key or doc.get("digest") != _doc_digest(doc):
+        return None, "the .json does not match its digest (edited or damaged)"
+    outputs = doc.get("outputs") if isinstance(doc.get("outputs"), dict) else {}
+    pq_path = cases_dir / f"{key}.parquet"
+    if "parquet" in outputs:
+        if not pq_path.is_file():
+            return None, "the .parquet is missing"
+        if sha256_file(pq_path) != outputs["parquet"]:
+            return None, "the .parquet does not match its sha256 (truncated or damaged)"
+    elif not doc.get("error"):
+        return None, "the .json names no .parquet"
+    times = cases_dir / f"{key}.times.parquet"
+    if times.exists():
+        try:
+            table = pq.read_table(times)
+            ok = (table.schema.metadata or {}).get(_TIMES_DIGEST) == _table_digest(table).encode()
+        except (OSError, ValueError, pa.ArrowException):
+            ok = False
+        if not ok:
+            return None, "the .times.parquet does not match its hash (truncated or damaged)"
+    return doc, ""
 
 
-def _docs(cases_dir: Path) -> list[dict[str, Any]]:
-    docs = []
+def _docs(cases_dir: Path, trusted: set[str] | None = None) -> tuple[list[dict[str, Any]], list[tuple[str, str]]]:
+    """Every finished case's document, and ``(key, why)`` of the case files left out as corrupt.
+
+    Cases in ``trusted`` (written or verified by this run) are read, not verified again.
+    """
+    docs, corrupt = [], []
     for path in sorted(cases_dir.glob("*.json")):
-        if not _KEY_RE.match(path.stem):
+        key = path.stem
+        if not _KEY_RE.match(key):
             continue
-        doc = _read_doc(path)
-        if doc is not None and doc.get("key") == path.stem:
+        if trusted is not None and key in trusted:
+            doc = _read_doc(path)
+            if doc is not None and doc.get("key") == key:
+                docs.append(doc)
+            continue
+        doc, why = _verify(cases_dir, key)
+        if doc is not None:
             docs.append(doc)
-    return docs
+        elif why:
+            corrupt.append((key, why))
+    return docs, corrupt
 
 
 _ID_COLS = ("key", "scenario", "label", "method", "solver", "solver_profile", "on_failure", "error")
@@ -119,8 +234,11 @@ def _csv(header: list[str], rows: list[list[Any]]) -> str:
     return buf.getvalue()
 
 
-def build_index(out: str | os.PathLike[str]) -> pd.DataFrame:
+def build_index(out: str | os.PathLike[str], docs: list[dict[str, Any]] | None = None) -> pd.DataFrame:
     """Rebuild ``OUT/sweep.csv`` from every finished case file; return it as a DataFrame.
+
+    ``docs``: the case documents (from ``_docs``), when the caller has them; else every case
+    file under ``OUT/cases`` whose files match their hashes (a corrupt one is left out).
 
     Columns: ``key, scenario, label, method, solver, solver_profile, on_failure, error``,
     then the scenario parameters that differ between cases (sorted by name), then the
@@ -129,7 +247,8 @@ def build_index(out: str | os.PathLike[str]) -> pd.DataFrame:
     Floats are written as Python's shortest round-trip ``repr``, NaN as an empty cell.
     """
     root = Path(out)
-    docs = _docs(root / "cases")
+    if docs is None:
+        docs = _docs(root / "cases")[0]
     all_params = sorted({n for d in docs for n in d["case"]["params"]})
     varying = [n for n in all_params if len({canonical_json(d["case"]["params"].get(n)) for d in docs}) > 1]
     docs.sort(key=lambda d: _sort_key(d, varying))
@@ -161,12 +280,17 @@ def _build_timings(root: Path, docs: list[dict[str, Any]]) -> None:
         path = root / "cases" / f"{d['key']}.times.parquet"
         if not path.is_file():
             continue
-        times = pd.read_parquet(path)
+        times = pq.read_table(path)  # pyarrow, not pandas: a tenth of the time per file
         c = d["case"]
         row: list[Any] = [d["key"], c["scenario"], d["label"], c["method"], c["solver"], c["solver_profile"]]
-        row.append(len(times))
+        row.append(times.num_rows)
         for col in TIMING_COLUMNS:
-            v = times[col].to_numpy(dtype=float) if col in times else np.full(1, np.nan)
+            have = col in times.column_names
+            v = (
+                np.asarray(times.column(col).to_numpy(zero_copy_only=False), dtype=float)
+                if have
+                else np.full(1, np.nan)
+            )
             row += [float(np.median(v)), float(np.mean(v)), float(np.quantile(v, 0.95)), float(v.max()), float(v.sum())]
         rows.append(row)
     _write_text(root / "timings.csv", _csv(header, rows))

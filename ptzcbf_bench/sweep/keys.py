@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import importlib.metadata
 import importlib.util
@@ -14,7 +15,7 @@ from typing import Any
 from ptzcbf_bench.model.errors import InvalidArgument
 from ptzcbf_bench.model.registry import Registry
 
-__all__ = ["SOURCE_ID_ENV", "canonical_json", "source_fingerprint"]
+__all__ = ["KEY_DISTRIBUTIONS", "SOURCE_ID_ENV", "canonical_json", "file_digest", "source_fingerprint"]
 
 SOURCE_ID_ENV = "PTZCBF_BENCH_SOURCE_ID"
 
@@ -34,7 +35,12 @@ def canonical_json(obj: Any) -> str:
         raise InvalidArgument("case", obj, f"not representable as canonical JSON ({exc})") from None
 
 
+@functools.cache
 def _dist_version(dist: str) -> str:
+    """A distribution's version, looked up once per process (0.4 ms each: per case, it added up).
+
+    Once is right: a process keeps running the modules it imported, whatever is installed later.
+    """
     try:
         return importlib.metadata.version(dist)
     except importlib.metadata.PackageNotFoundError:
@@ -95,11 +101,22 @@ def source_fingerprint() -> str:
     return _IMPORTED_SOURCE
 
 
+KEY_DISTRIBUTIONS = ("numpy", "scipy", "pandas", "pyarrow", "numba")
+"""Distributions every key names the version of (besides ours, the solvers' and plugins'): the
+numerics, and what writes the case files (byte-identical Parquet is promised per version)."""
+
+
+def file_digest(file: str | os.PathLike[str]) -> str:
+    """sha256 (hex) of a file's bytes."""
+    return hashlib.sha256(Path(file).read_bytes()).hexdigest()
+
+
 def _versions(reg: Registry, scenario: str, file: str, method: str, solvers: Sequence[str]) -> dict[str, str]:
-    """Versions that the key holds: ours (and our source), numpy, scipy, each solver package,
-    and the distributions that provide the scenario, the method and the solvers."""
+    """Versions that the key holds: ours (and our source), :data:`KEY_DISTRIBUTIONS`, each solver
+    package, the distributions that provide the scenario, the method and the solvers, and the
+    scenario file's hash (read every call: an edited file is a new scenario)."""
     out = {"ptzcbf-bench": _dist_version("ptzcbf-bench"), "ptzcbf-bench-source": source_fingerprint()}
-    for dist in ("numpy", "scipy"):
+    for dist in KEY_DISTRIBUTIONS:
         out[dist] = _dist_version(dist)
     for name in solvers:
         dist = reg.solver(name).distribution
@@ -109,5 +126,5 @@ def _versions(reg: Registry, scenario: str, file: str, method: str, solvers: Seq
         if src is not None and src not in ("api", "ptzcbf-bench"):
             out[f"plugin:{src}"] = _dist_version(src)
     if file:
-        out["scenario-file"] = hashlib.sha256(Path(file).read_bytes()).hexdigest()[:16]
+        out["scenario-file"] = file_digest(file)[:16]
     return out

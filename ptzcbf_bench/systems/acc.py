@@ -93,11 +93,11 @@ class ACC(ControlAffineSystem):
         if type(self) is not ACC:
             return f"{type(self).__name__} may override the ACC's dynamics"
         from ptzcbf_bench.model.kernels import PlantKernel
-        from ptzcbf_bench.systems.acc_kernels import acc_rk4
+        from ptzcbf_bench.systems.acc_kernels import acc_rhs, acc_rk4
 
         p = self.params
         sp = np.array([p["M"], p["f0"], p["f1"], p["f2"], p["a_L"]], dtype=np.float64)
-        return PlantKernel("acc", acc_rk4, sp)
+        return PlantKernel("acc", acc_rk4, sp, rhs=acc_rhs)
 
     def dynamics(self, x: FloatArray, u: FloatArray) -> FloatArray:
         if x.ndim == 1:

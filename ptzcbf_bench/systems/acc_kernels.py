@@ -1,20 +1,46 @@
-"""Compiled kernels of the seed's ACC (numba): the plant's RK4 step and the Lie derivatives of ``acc_spec``.
+"""Compiled kernels of the seed's ACC (numba): the plant's RK4 step and right-hand side, the
+Lie derivatives of ``acc_spec``, and the seed scenarios' disturbance.
 
 The same arithmetic as :func:`ptzcbf_bench.engine.simulate.rk4_step` over :meth:`ACC.dynamics`
-and as :func:`ptzcbf_bench.model.spec.lie_derivatives` over ``ACC.f``, ``ACC.g`` and
-``acc_spec``'s ``h_g = (v_f - v_d)^2``, ``h_s = tau_d v_f - D`` (the zero terms of the dot
-products kept, so that signed zeros agree). Every user of these kernels (the fast
-engine, the batch path) compares them with the Python path bit for bit before a run.
-``sp`` is ``(M, f0, f1, f2, a_L[, v_d, tau_d])``.
+(:func:`acc_rhs`: ``ACC.dynamics`` at one state), as :func:`ptzcbf_bench.model.spec.lie_derivatives`
+over ``ACC.f``, ``ACC.g`` and ``acc_spec``'s ``h_g = (v_f - v_d)^2``, ``h_s = tau_d v_f - D``
+(the zero terms of the dot products kept, so that signed zeros agree), and as the
+disturbance of :mod:`ptzcbf_bench.scenarios.acc_seed` (:func:`acc_seed_disturbance`). Every
+user of these kernels (the fast engine, the batch path) compares them with the Python path
+bit for bit before a run. ``sp`` is ``(M, f0, f1, f2, a_L[, v_d, tau_d])``.
 """
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 from numba import njit
 
-__all__ = ["acc_lie", "acc_rk4"]
+__all__ = ["acc_lie", "acc_rhs", "acc_rk4", "acc_seed_disturbance"]
+
+
+@njit(cache=True, nogil=True)
+def acc_rhs(x: Any, u: Any, sp: Any, out: Any) -> None:  # pragma: no cover - compiled
+    """``ACC.dynamics(x, u)`` at one state ``x`` (3,), ``u`` (1,): ``(-F_r(v_f)/M + u/M, a_L, v_l - v_f)``."""
+    M, f0, f1, f2, aL = sp[0], sp[1], sp[2], sp[3], sp[4]
+    vf = x[0]
+    fr = f0 + f1 * vf + f2 * vf * vf
+    out[0] = -fr / M + (1.0 / M) * u[0]
+    out[1] = aL
+    out[2] = x[1] - vf
+
+
+@njit(cache=True, nogil=True)
+def acc_seed_disturbance(t: float, x: Any, dp: Any, out: Any) -> None:  # pragma: no cover - compiled
+    """The seed scenarios' ``d(t, x) = (C_delta/M |v_f - v_d|, a_amp sin(w t), 0)`` (eq. (51) and the leader).
+
+    ``dp`` is ``(C_delta / M, v_d, a_amp, w)``; ``t`` in seconds.
+    """
+    out[0] = dp[0] * abs(x[0] - dp[1])
+    out[1] = dp[2] * math.sin(dp[3] * t)
+    for i in range(2, out.shape[0]):
+        out[i] = 0.0
 
 
 @njit(cache=True, nogil=True)

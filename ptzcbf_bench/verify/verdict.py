@@ -26,7 +26,7 @@ Each ``record`` is :meth:`Verdict.to_dict`::
 
     {
       "method": "pt_zcbf", "scenario": "acc_seed_4_2", "property": "forward_invariance",
-      "verdict": "holds" | "fails" | "not_applicable" | "error",
+      "verdict": "holds" | "proved" | "fails" | "not_applicable" | "error",
       "claim": "max_t h_s(x(t)) <= tol ...",     # what was checked, in words
       "reference": "Thm 3, Lemma 1",              # where the claim comes from
       "solver": "quadprog",
@@ -55,6 +55,15 @@ Each ``record`` is :meth:`Verdict.to_dict`::
       "elapsed_s": 3.2
     }
 
+``proved`` (distinct from ``holds``, which is a sampled verdict) comes only from a certify run
+(``ptzcbf-bench verify --certify``): interval arithmetic showed the claim on a whole declared
+region. Such a record's ``statistics.certify`` (also :attr:`Verdict.certify`) holds ``region``
+(names, lower, upper), ``min_width``, ``budget_s``, ``elapsed_s``, ``boxes``, ``counts``,
+``proved_fraction`` / ``vacuous_fraction`` / ``refuted_fraction`` / ``decided_fraction`` /
+``undecided_fraction`` (of the region's volume), ``complete``, ``refuted_boxes`` and
+``undecided_boxes`` (``[[lower], [upper]]``), ``witnesses`` and ``point_witnesses``; a ``fails``
+from certify has these as well as its verified witness as the counterexample.
+
 Margins are ``threshold - value`` (a quantity that must stay below a threshold):
 ``>= 0`` holds, ``< 0`` fails. Non-finite floats are written as the strings
 ``"NaN"``, ``"Infinity"`` and ``"-Infinity"`` (strict JSON, readable by a browser)
@@ -82,11 +91,12 @@ __all__ = [
     "from_jsonable",
     "read_verdicts",
     "to_jsonable",
+    "verdicts_cover",
     "write_verdicts",
 ]
 
 SCHEMA_VERSION = 1
-VERDICTS = ("holds", "fails", "not_applicable", "error")
+VERDICTS = ("holds", "proved", "fails", "not_applicable", "error")
 _NONFINITE = {"NaN": math.nan, "Infinity": math.inf, "-Infinity": -math.inf}
 
 
@@ -242,6 +252,12 @@ class Verdict:
     def holds(self) -> bool:
         return self.verdict == "holds"
 
+    @builtins.property
+    def certify(self) -> dict[str, Any] | None:
+        """The certify block (regions, volumes, boxes) of a ``--certify`` verdict, else None."""
+        block = self.statistics.get("certify")
+        return block if isinstance(block, dict) else None
+
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready record (non-finite floats as strings)."""
         out = {
@@ -317,11 +333,58 @@ def write_verdicts(
 
 
 def read_verdicts(path: str | os.PathLike[str]) -> tuple[dict[str, Any], list[Verdict]]:
-    """Read a ``verdicts.json``: ``(meta, verdicts)``."""
+    """Read a ``verdicts.json``: ``(meta, verdicts)``.
+
+    Raises InvalidArgument naming ``path``: ``"no such file"`` when it is missing, ``"cannot
+    read it (...)"`` when the system refuses, ``"malformed: <reason>"`` when it is not a
+    verdicts file of this schema (bad JSON, no ``verdicts`` list, a record lacking a key).
+    """
+    p = Path(path)
     try:
-        doc = json.loads(Path(path).read_text())
-    except (OSError, ValueError) as exc:
-        raise InvalidArgument("path", str(path), f"cannot read a verdicts file ({exc})") from None
-    if not isinstance(doc, dict) or "verdicts" not in doc:
-        raise InvalidArgument("path", str(path), "not a verdicts file (no 'verdicts' key)")
-    return from_jsonable(doc.get("meta", {})), [Verdict.from_dict(r) for r in doc["verdicts"]]
+        text = p.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise InvalidArgument("path", str(path), "no such file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InvalidArgument("path", str(path), f"cannot read it ({exc})") from None
+    try:
+        doc = json.loads(text)
+    except ValueError as exc:
+        raise InvalidArgument("path", str(path), f"malformed: not JSON ({exc})") from None
+    if not isinstance(doc, dict) or not isinstance(doc.get("verdicts"), list):
+        raise InvalidArgument("path", str(path), "malformed: not a verdicts file (no 'verdicts' list)")
+    meta = doc.get("meta", {})
+    if not isinstance(meta, dict):
+        raise InvalidArgument("path", str(path), f"malformed: 'meta' is a {type(meta).__name__}, not an object")
+    verdicts = []
+    for i, record in enumerate(doc["verdicts"]):
+        try:
+            if not isinstance(record, dict):
+                raise TypeError(f"a {type(record).__name__}, not an object")
+            verdicts.append(Verdict.from_dict(record))
+        except KeyError as exc:
+            raise InvalidArgument("path", str(path), f"malformed: verdicts[{i}] has no {exc}") from None
+        except (TypeError, ValueError) as exc:
+            raise InvalidArgument("path", str(path), f"malformed: verdicts[{i}]: {exc}") from None
+    return from_jsonable(meta), verdicts
+
+
+def verdicts_cover(
+    path: str | os.PathLike[str],
+    methods: Iterable[str],
+    scenarios: Iterable[str],
+    properties: Iterable[str],
+    *,
+    solver: str,
+    profile: str,
+) -> bool:
+    """``path`` reads back and holds one verdict per method x scenario x property, of ``solver`` and ``profile``."""
+    if not Path(path).is_file():
+        return False
+    try:
+        meta, verdicts = read_verdicts(path)
+    except InvalidArgument:
+        return False
+    want = {(m, s, p) for m in methods for s in scenarios for p in properties}
+    have = [(v.method, v.scenario, v.property) for v in verdicts]
+    same = meta.get("profile") == profile and meta.get("solver") == solver
+    return same and len(have) == len(want) == len(set(have) & want)

@@ -1,0 +1,223 @@
+"""Certify Lemma 3 (``qp_feasible``) on a box of ``(x, t)``: the QP ``A z <= b`` has a feasible point.
+
+The method's own ``_build`` runs on interval arrays (every row it states, by name), giving
+enclosures of ``A`` (nc, nz) and ``b`` (nc,) over a box of states and times. A box is
+
+- vacuous when the enclosure of ``h_s`` is ``> 0`` (outside S_s: the claim, like the sampled
+  check, is about states in S_s);
+- proved when **one fixed** ``z`` satisfies every row on the whole box, checked with
+  intervals: ``sup (A z - b) <= 0`` row by row. ``z`` comes from the robust LP
+  ``min s`` s.t. ``sum_j (Aup_ij z+_j - Alo_ij z-_j) - blo_i <= s (1 + |b_i|)`` over the
+  enclosures' float bounds (the parent box's ``z`` is tried first); only the interval
+  check counts, so the LP's own rounding does not matter;
+- refuted when interval Fourier–Motzkin elimination proves ``A z <= b`` infeasible for
+  *every* matrix in the enclosures (a row whose coefficient sign is not certain is dropped:
+  a relaxation, still a proof), and again at the box's centre point (the witness);
+- split otherwise. Boxes left undecided at the smallest width are searched for a witness
+  point: the centre projected onto ``h_s = 0`` (Lemma 3's boundary case, where the safety
+  row loses its ``delta2`` term) exactly, in high-precision balls, then Fourier–Motzkin there.
+
+Rows with ``b = +inf`` (switched off) are skipped; a row whose enclosure is unbounded
+cannot be proved (a box near ``t = T`` without a gain cap). ``t`` covers
+``[0, T (1 - 2^-26)]``: a ball's radius is rounded up (30-bit), so a box reaching ``T^-`` would
+overlap ``t >= T``; the sliver ``(T (1 - 2^-26), T)`` (75 ns for T = 5 s) is not covered.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from ptzcbf_bench.model._validation import FloatArray
+from ptzcbf_bench.model.method import Method
+from ptzcbf_bench.verify.certify import PROVED, REFUTED, SPLIT, VACUOUS, Decide, per_box
+from ptzcbf_bench.verify.certify_rows import (
+    Rows,
+    construct_point,
+    fixed_point_holds,
+    fm_infeasible,
+    robust_point,
+    to_rows,
+)
+from ptzcbf_bench.verify.certify_sharing import WITNESS_PREC, boundary_witness, exact_string
+from ptzcbf_bench.verify.intervals import Ambiguous, Iv, box_array, interval_mode, point_array, precision, to_arb
+
+__all__ = ["certify_qp_feasible", "feasible_decider", "input_structure", "qp_rows"]
+
+T_SLIVER = 2.0**-26
+"""The relative end of ``[0, T)`` left out (see the module docstring)."""
+
+
+def qp_rows(method: Method, X: Any, T: Any) -> list[tuple[Any, Rows]]:
+    """``(h_s ball, rows)`` per box, from ``method._build`` on interval arrays ``X`` (B, n), ``T`` (B,)."""
+    with interval_mode():
+        _, A, b = method._build(X, T)
+        h = method.spec.safe.value(X)
+    B = X.shape[0]
+    A, b, h = np.asarray(A, dtype=object), np.asarray(b, dtype=object), np.asarray(h, dtype=object)
+    if A.ndim != 3 or A.shape[0] != B or b.shape != A.shape[:2] or h.shape != (B,):
+        raise ValueError(f"QP rows on intervals have shapes A {A.shape}, b {b.shape}, h_s {h.shape}")
+    return [(to_arb(h[i]), to_rows(A[i], b[i])) for i in range(B)]
+
+
+def input_structure(method: Method) -> Any:
+    """``(input row indices, u columns, lower, upper)`` when U is a box whose rows the QP names, else None."""
+    U = method.spec.inputs
+    rows, names = method.row_names, method.var_names
+    if U.lower is None or U.upper is None or not all(r in rows for r in U.row_names):
+        return None
+    if not all(u in names for u in method.system.input_names):
+        return None
+    return (
+        {rows.index(r) for r in U.row_names},
+        [names.index(u) for u in method.system.input_names],
+        U.lower,
+        U.upper,
+    )
+
+
+def _decide_one(res: Any, hint: Any, inputs: Any) -> tuple[str, Any, Any]:
+    h, rows = res
+    if h > 0:
+        return VACUOUS, None, hint
+    if hint is not None and fixed_point_holds(rows, hint):
+        return PROVED, None, hint
+    z, closed = construct_point(rows, inputs, hint)
+    if z is not None and fixed_point_holds(rows, z):
+        return PROVED, None, z
+    if not closed:
+        z = robust_point(rows)
+        if z is not None and fixed_point_holds(rows, z):
+            return PROVED, None, z
+    if fm_infeasible(rows):
+        return REFUTED, "fm", hint
+    return SPLIT, None, z if z is not None else hint
+
+
+POINT_TRIES = 200
+"""Undecided boxes straddling ``h_s = 0`` searched for a witness point (at most 20 are kept)."""
+
+
+def feasible_decider(method: Method, n: int) -> Decide:
+    """The box decider of Lemma 3 for ``method`` (boxes over ``n`` states and ``t``)."""
+    inputs = input_structure(method)
+    tries = {"left": POINT_TRIES, "found": 0}
+
+    def evaluate(lo: FloatArray, hi: FloatArray) -> list[Any]:
+        return qp_rows(method, box_array(lo[:, :n], hi[:, :n]), box_array(lo[:, n], hi[:, n]))
+
+    def decide(lo: FloatArray, hi: FloatArray, hints: list[Any]) -> tuple[list[str], list[Any], list[Any]]:
+        status, wit, child = [], [], []
+        for i, res in enumerate(per_box(evaluate, lo, hi)):
+            if isinstance(res, BaseException):
+                st, w, z = SPLIT, (None if isinstance(res, Ambiguous) else type(res).__name__), hints[i]
+            else:
+                st, w, z = _decide_one(res, hints[i], inputs)
+                if st == REFUTED:
+                    w = _point_witness(method, n, 0.5 * (lo[i] + hi[i]), None, lo[i], hi[i])
+                    st = REFUTED if w is not None else SPLIT
+                elif st == SPLIT and tries["left"] > 0 and tries["found"] < 20 and not (res[0] < 0):
+                    tries["left"] -= 1
+                    w = _boundary_point_witness(method, n, lo[i], hi[i])
+                    tries["found"] += w is not None
+            status.append(st)
+            wit.append(w)
+            child.append(z)
+        return status, wit, child
+
+    return decide
+
+
+def _boundary_point_witness(method: Method, n: int, lo: FloatArray, hi: FloatArray) -> Any:
+    """Lemma 3's boundary case: the box centre moved onto ``h_s = 0`` exactly, QP proved infeasible there."""
+    found = boundary_witness(method.spec.safe, lo[:n], hi[:n])
+    if found is None or "exact" not in found[0]:
+        return None
+    return _point_witness(method, n, 0.5 * (lo + hi), found[1], lo, hi)
+
+
+def _point_witness(method: Method, n: int, c: FloatArray, x: Any, lo: FloatArray, hi: FloatArray) -> Any:
+    """The QP at the point ``(x or c[:n], c[n])`` proved infeasible by Fourier–Motzkin, or None."""
+    try:
+        with precision(WITNESS_PREC):
+            X = x if x is not None else point_array(c[None, :n])
+            ((h, rows),) = qp_rows(method, X, point_array(c[None, n:]).reshape(1))
+            if h > 0 or not fm_infeasible(rows):
+                return None
+            X0 = np.asarray(X, dtype=object)[0]
+            state = [float(to_arb(v).mid()) for v in X0] + [float(c[n])]
+            exact = [exact_string(v) for v in X0] + [exact_string(float(c[n]))]
+    except Ambiguous:
+        return None
+    names = method.row_names
+    return {
+        "state": state,
+        "exact_state": exact,
+        "h_s_at_witness": list(Iv(h).bounds()),
+        "value": 1.0,
+        "infeasible_by": "interval Fourier-Motzkin on the QP at this point (balls of its exact data)",
+        "rows": list(names),
+        "box": [lo.tolist(), hi.tolist()],
+    }
+
+
+def _time_dependent(method: Method, n: int, c: FloatArray, t_hi: float) -> bool:
+    """Whether the QP's enclosures at the state ``c`` differ between ``t`` in ``[0, t_hi]`` and ``t = 0``."""
+    try:
+        ((_, (A1, b1)),) = qp_rows(method, point_array(c[None, :]), box_array(np.zeros(1), np.full(1, t_hi)))
+        ((_, (A0, b0)),) = qp_rows(method, point_array(c[None, :]), point_array(np.zeros(1)))
+    except Ambiguous:
+        return True
+    flat1 = [v for row in A1 for v in row] + list(b1)
+    flat0 = [v for row in A0 for v in row] + list(b0)
+    return any(str(u) != str(v) for u, v in zip(flat1, flat0))
+
+
+def certify_qp_feasible(
+    ctx: Any, box: Any = None, min_width: float | None = None, budget_s: float | None = None
+) -> Any:
+    """Lemma 3 certified on the declared box of ``ctx`` and ``t`` in ``[0, T)``."""
+    from ptzcbf_bench.verify.certify import (
+        DEFAULT_BUDGET_S,
+        DEFAULT_MIN_WIDTH,
+        branch_and_bound,
+        certified_outcome,
+        parse_box,
+        probe,
+        region_of,
+    )
+    from ptzcbf_bench.verify.evaluation import Outcome
+
+    method = ctx.method()
+    system = method.system
+    n = system.n
+    t_hi = float(method.spec.T) * (1.0 - T_SLIVER)
+    centre = 0.5 * (ctx.box.lower + ctx.box.upper)
+    try:
+        dep = _time_dependent(method, n, centre, t_hi)
+    except Exception as exc:  # noqa: BLE001 - a user's method: any failure is the reason
+        return Outcome("not_applicable", message=f"method not evaluable on intervals: {type(exc).__name__}: {exc}")
+    region = region_of(system.state_names, ctx.box.lower, ctx.box.upper, parse_box(box), time_span=(0.0, t_hi),
+                       time_splittable=dep)  # fmt: skip
+    decide = feasible_decider(method, n)
+    reason = probe(lambda lo, hi: qp_rows(method, box_array(lo[:, :n], hi[:, :n]), box_array(lo[:, n], hi[:, n])),
+                   region)  # fmt: skip
+    if reason is not None:
+        return Outcome("not_applicable", message=f"method not evaluable on intervals: {reason}")
+    res = branch_and_bound(
+        region,
+        decide,
+        min_width=DEFAULT_MIN_WIDTH if min_width is None else float(min_width),
+        budget_s=DEFAULT_BUDGET_S if budget_s is None else float(budget_s),
+    )
+
+    def cause(w: dict[str, Any]) -> str:
+        return (
+            f"the QP is infeasible (certified) at (x, t) = {w['state']} (h_s in {w['h_s_at_witness']}): "
+            f"{w['infeasible_by']}; rows {w['rows']}"
+        )
+
+    return certified_outcome(
+        res, quantity="QP infeasible (certified)", n_state=n, cause=cause, what="a feasible point of the QP"
+    )

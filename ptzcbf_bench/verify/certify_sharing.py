@@ -1,0 +1,264 @@
+"""Certify Assumption 2 (``control_sharing``) on a box: ``min_{u in U} dh_s/dt < 0`` wherever ``h_s = 0``.
+
+For a box input set the best input has a closed form, ``u_i = lower_i`` where
+``(L_g h_s)_i > 0`` and ``upper_i`` where it is ``< 0``, so the best rate is
+
+    r(x) = L_f h_s(x) + sum_i min((L_g h_s)_i(x) lower_i, (L_g h_s)_i(x) upper_i),
+
+exact for each ``x`` and evaluated here on boxes with intervals (the ``min`` of two balls is
+rigorous whatever the sign of ``L_g h_s`` on the box). ``h_s``, ``L_f h_s``, ``L_g h_s`` come
+from the model's own :func:`~ptzcbf_bench.model.spec.lie_derivatives` run on interval arrays,
+so what is certified is what the checks and methods compute. A box is
+
+- vacuous when the enclosure of ``h_s`` excludes 0 (no boundary point in it);
+- proved when the enclosure of ``r`` is ``< 0``;
+- refuted when the enclosure of ``r`` is ``>= 0`` and a boundary point of the box is
+  found: a point ``x*`` with ``h_s(x*) = 0`` exactly (one Newton step along a coordinate,
+  in high-precision balls, then checked to be an exact zero), else a segment in the box
+  on whose ends ``h_s`` has certain opposite signs (a zero by the intermediate value
+  theorem, narrowed by bisection); the witness records both and ``r`` at ``x*``;
+- split otherwise.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from ptzcbf_bench.model._validation import FloatArray
+from ptzcbf_bench.model.spec import SetFunction, Spec, lie_derivatives
+from ptzcbf_bench.model.system import ControlAffineSystem
+from ptzcbf_bench.verify.certify import PROVED, REFUTED, SPLIT, VACUOUS, Decide, per_box
+from ptzcbf_bench.verify.intervals import (
+    Ambiguous,
+    IntervalArray,
+    Iv,
+    box_array,
+    interval_mode,
+    point_array,
+    precision,
+    to_arb,
+)
+
+__all__ = ["WITNESS_PREC", "boundary_witness", "exact_string", "sharing_decider"]
+
+WITNESS_PREC = 212
+"""Bits of the witness evaluations (products of doubles are exact there)."""
+BISECTIONS = 40
+
+
+def exact_string(v: Any) -> str:
+    """An exact ``m*2^e`` (or the ball) of an ``arb``/``Iv`` value."""
+    a = to_arb(v)
+    if a.is_exact():
+        man, exp = a.mid().man_exp()
+        return f"{int(man)}*2^{int(exp)}"
+    return a.str(radius=True)
+
+
+def _rates(system: ControlAffineSystem, spec: Spec, X: IntervalArray) -> list[tuple[Any, Any]]:
+    """``(h_s, r)`` balls per row of ``X`` (B, n)."""
+    with interval_mode():
+        h, lf, lg = lie_derivatives(system, spec.safe, X)
+    B = X.shape[0]
+    h, lf, lg = np.asarray(h, dtype=object), np.asarray(lf, dtype=object), np.asarray(lg, dtype=object)
+    if h.shape != (B,) or lf.shape != (B,) or lg.shape != (B, system.m):
+        raise ValueError(f"Lie derivatives on intervals have shapes {h.shape}, {lf.shape}, {lg.shape}")
+    U = spec.inputs
+    assert U.lower is not None and U.upper is not None
+    lows, ups = [to_arb(float(v)) for v in U.lower], [to_arb(float(v)) for v in U.upper]
+    out = []
+    for i in range(B):
+        r = to_arb(lf[i])
+        for j in range(system.m):
+            g = to_arb(lg[i, j])
+            r = r + (g * lows[j]).min(g * ups[j])
+        out.append((to_arb(h[i]), r))
+    return out
+
+
+def _h_points(fn: SetFunction, X: IntervalArray) -> list[Any]:
+    with interval_mode():
+        h = fn.value(X)
+    return [to_arb(v) for v in np.asarray(h, dtype=object).reshape(-1)]
+
+
+def _newton_zero(fn: SetFunction, c: FloatArray, lo: FloatArray, hi: FloatArray) -> list[Any] | None:
+    """A point of the box with ``h == 0`` exactly (a Newton step along one coordinate), or None."""
+    with precision(WITNESS_PREC):
+        x = point_array(c[None, :])
+        with interval_mode():
+            h0 = np.asarray(fn.value(x), dtype=object).reshape(-1)[0]
+            g0 = np.asarray(fn.grad(x), dtype=object).reshape(-1)
+        h0 = to_arb(h0)
+        order = np.argsort([-abs(float(to_arb(g).mid())) * (hi[j] - lo[j]) for j, g in enumerate(g0)])
+        for j in order:
+            g = to_arb(g0[j])
+            if not (g > 0 or g < 0):
+                continue
+            xj = (to_arb(float(c[j])) - h0 / g).mid()
+            if not (xj >= float(lo[j]) and xj <= float(hi[j])):
+                continue
+            pt = [to_arb(float(v)) for v in c]
+            pt[j] = xj
+            if _h_points(fn, point_array(np.array([pt], dtype=object)))[0].is_zero():
+                return pt
+    return None
+
+
+def _ivt_segment(fn: SetFunction, c: FloatArray, lo: FloatArray, hi: FloatArray) -> tuple[FloatArray, FloatArray] | None:
+    """A short segment of the box on whose ends ``h`` has certain opposite signs, or None."""
+    lines = [(np.where(np.arange(c.size) == j, lo, c), np.where(np.arange(c.size) == j, hi, c)) for j in range(c.size)]
+    lines.append((lo.copy(), hi.copy()))
+    for a, b in lines:
+        ha, hb = _h_points(fn, point_array(np.vstack([a, b])))
+        if not ((ha < 0 and hb > 0) or (ha > 0 and hb < 0)):
+            continue
+        neg_at_a = bool(ha < 0)
+        for _ in range(BISECTIONS):
+            m = 0.5 * (a + b)
+            if np.array_equal(m, a) or np.array_equal(m, b):
+                break
+            (hm,) = _h_points(fn, point_array(m[None, :]))
+            if hm.is_zero():
+                return m, m
+            if (hm < 0) == neg_at_a and (hm < 0 or hm > 0):
+                a = m
+            elif hm < 0 or hm > 0:
+                b = m
+            else:
+                break
+        return a, b
+    return None
+
+
+def boundary_witness(fn: SetFunction, lo: FloatArray, hi: FloatArray) -> tuple[dict[str, Any], IntervalArray] | None:
+    """A verified point of ``{h = 0}`` in the box, and the point as a (1, n) interval array.
+
+    Exact (``"exact"``: ``h == 0`` there in ball arithmetic) or by a sign change of ``h``
+    on a segment of the box (``"segment"``; the point is the segment's midpoint).
+    """
+    c = 0.5 * (lo + hi)
+    pt = _newton_zero(fn, c, lo, hi)
+    if pt is not None:
+        w = {"state": [float(v) for v in pt], "exact": [exact_string(v) for v in pt], "on_boundary": "exact zero"}
+        return w, point_array(np.array([pt], dtype=object))
+    seg = _ivt_segment(fn, c, lo, hi)
+    if seg is None:
+        return None
+    a, b = seg
+    mid = 0.5 * (a + b)
+    w = {
+        "state": mid.tolist(),
+        "segment": [a.tolist(), b.tolist()],
+        "on_boundary": "h_s changes sign on the segment (a zero within it, intermediate value theorem)",
+    }
+    return w, point_array(mid[None, :])
+
+
+def _witness(system: ControlAffineSystem, spec: Spec, lo: FloatArray, hi: FloatArray, r_box: Any) -> Any:
+    found = boundary_witness(spec.safe, lo, hi)
+    if found is None:
+        return None
+    w, x = found
+    with precision(WITNESS_PREC):
+        ((h, r),) = _rates(system, spec, x)
+    lg = _lg_at(system, spec, np.asarray(w["state"]))
+    U = spec.inputs
+    assert U.lower is not None and U.upper is not None
+    best_u = np.where(lg > 0, U.lower, np.where(lg < 0, U.upper, 0.5 * (U.lower + U.upper)))
+    w.update(
+        value=float(r.mid()),
+        rate_at_witness=list(Iv(r).bounds()),
+        h_s_at_witness=list(Iv(h).bounds()),
+        rate_on_box=list(Iv(r_box).bounds()),
+        best_u=best_u.tolist(),
+        box=[lo.tolist(), hi.tolist()],
+    )
+    return w
+
+
+def _lg_at(system: ControlAffineSystem, spec: Spec, x: FloatArray) -> FloatArray:
+    _, _, lg = lie_derivatives(system, spec.safe, np.asarray(x, dtype=np.float64))
+    return np.asarray(lg, dtype=np.float64).reshape(-1)
+
+
+def sharing_decider(system: ControlAffineSystem, spec: Spec) -> Decide:
+    """The box decider of Assumption 2 for ``system`` and ``spec`` (a box ``U``)."""
+
+    def evaluate(lo: FloatArray, hi: FloatArray) -> list[Any]:
+        return _rates(system, spec, box_array(lo, hi))
+
+    def decide(lo: FloatArray, hi: FloatArray, hints: list[Any]) -> tuple[list[str], list[Any], list[Any]]:
+        results = per_box(evaluate, lo, hi)
+        status: list[str] = []
+        wit: list[Any] = []
+        for i, res in enumerate(results):
+            if isinstance(res, BaseException):
+                status.append(SPLIT)
+                wit.append(None if isinstance(res, Ambiguous) else type(res).__name__)
+                continue
+            h, r = res
+            if h < 0 or h > 0:
+                status.append(VACUOUS)
+                wit.append(None)
+            elif r < 0:
+                status.append(PROVED)
+                wit.append(None)
+            elif r >= 0:
+                w = _witness(system, spec, lo[i], hi[i], r)
+                status.append(REFUTED if w is not None else SPLIT)
+                wit.append(w)
+            else:
+                status.append(SPLIT)
+                wit.append(None)
+        return status, wit, [None] * len(status)
+
+    return decide
+
+
+def certify_control_sharing(
+    ctx: Any, box: Any = None, min_width: float | None = None, budget_s: float | None = None
+) -> Any:
+    """Assumption 2 certified on the declared box of ``ctx`` (a :class:`~ptzcbf_bench.verify.core.CheckContext`)."""
+    from ptzcbf_bench.verify.certify import (
+        DEFAULT_BUDGET_S,
+        DEFAULT_MIN_WIDTH,
+        branch_and_bound,
+        certified_outcome,
+        parse_box,
+        probe,
+        region_of,
+    )
+    from ptzcbf_bench.verify.evaluation import Outcome
+
+    case = ctx.case()
+    system, spec = case.system, case.spec
+    if spec.inputs.lower is None or spec.inputs.upper is None:
+        return Outcome("not_applicable", message="certify needs a box input set U (the closed-form best input)")
+    region = region_of(system.state_names, ctx.box.lower, ctx.box.upper, parse_box(box))
+    reason = probe(lambda lo, hi: _rates(system, spec, box_array(lo, hi)), region)
+    if reason is not None:
+        return Outcome("not_applicable", message=f"system/spec not evaluable on intervals: {reason}")
+    res = branch_and_bound(
+        region,
+        sharing_decider(system, spec),
+        min_width=DEFAULT_MIN_WIDTH if min_width is None else float(min_width),
+        budget_s=DEFAULT_BUDGET_S if budget_s is None else float(budget_s),
+    )
+
+    def cause(w: dict[str, Any]) -> str:
+        return (
+            f"Assumption 2 fails on whole boxes (certified): in the box {w['box']} every boundary point has "
+            f"min_u dh_s/dt in {w['rate_on_box']} (>= 0), e.g. at the verified boundary point {w['state']} "
+            f"({w['on_boundary']}) the best input {w['best_u']} gives dh_s/dt in {w['rate_at_witness']}"
+        )
+
+    return certified_outcome(
+        res,
+        quantity="min_{u in U} dh_s/dt on h_s = 0 (certified)",
+        n_state=system.n,
+        cause=cause,
+        what="min_{u in U} dh_s/dt < 0 on h_s = 0",
+    )

@@ -50,10 +50,9 @@ FEAS_TOL = 1e-13
 # Iterative-refinement steps on the final active set.
 REFINE = 1
 
-# The pieces of gi_range, inlined at numba-IR level (numba caches gi_range with them). gi_range is
-# compiled without numba's runtime (_nrt=False; it allocates nothing, the caller passes a workspace):
-# with it every array handed to an inlined piece inside the loops costs an atomic reference-count
-# pair numba's pruning leaves in place, 2-3x the time of the single body. error_model as gi_range's.
+# The pieces of gi_range, inlined at numba-IR level (cached with it). gi_range runs without numba's
+# runtime (_nrt=False): with it every array handed to an inlined piece in the loops costs an atomic
+# reference-count pair numba's pruning leaves in place (2-3x the time of a single body).
 _piece = njit(inline="always", cache=True, nogil=True, error_model="numpy")
 
 

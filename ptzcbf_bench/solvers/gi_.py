@@ -86,9 +86,9 @@ class GIBackend(SolverBackend):
         y = np.empty((1, nc))
         if not self.warm_start:
             self._ws[:] = 0
-        qp = (self._Lt, self._Hs, q, A, b)
+        data = (self._Lt, self._Hs, q, A, b)
         opts = (FEAS_TOL, EPS_DEP, self._max_iter, REFINE, self._diag, bool(self.warm_start))
-        gi_range(0, 1, qp, (z, y, self._status, self._iters), self._ws, self._wk, opts)
+        gi_range(0, 1, data, (z, y, self._status, self._iters), self._ws, self._wk, opts)
         claimed = STATUS_CODES[int(self._status[0])]
         iters = int(self._iters[0])
         if claimed is Status.PRIMAL_INFEASIBLE or claimed is Status.ERROR:

@@ -224,11 +224,11 @@ def solve_qp_batch(
     tol = tol or Tolerance()
     out = np.empty((Bn, 7))
     passed = np.empty(Bn, dtype=np.bool_)
-    qp, sol, opts = (Lt, Hs, qa, Aa, ba), (z, y, claimed, iters), (FEAS_TOL, EPS_DEP, mi, REFINE, diag, warm)
+    data, outs, opts = (Lt, Hs, qa, Aa, ba), (z, y, claimed, iters), (FEAS_TOL, EPS_DEP, mi, REFINE, diag, warm)
 
     def work(lo: int, hi: int) -> tuple[int, int]:
         t0 = time.perf_counter_ns()
-        gi_range(lo, hi, qp, sol, ws, workspace(nz, nc), opts)
+        gi_range(lo, hi, data, outs, ws, workspace(nz, nc), opts)
         t1 = time.perf_counter_ns()
         check_range(lo, hi, Hs, qa, Aa, ba, z, y, tol.primal, tol.dual, tol.gap, out, passed)
         return t1 - t0, time.perf_counter_ns() - t1

@@ -126,3 +126,26 @@ def test_malformed_files_name_file_and_key(tmp_path, text, key, why):
 def test_missing_file(tmp_path):
     with pytest.raises(ScenarioFileError, match=r"<file>.*cannot read"):
         load_scenario(tmp_path / "absent.toml")
+
+
+@pytest.mark.parametrize("depth", [17, 400, 100_000])
+@pytest.mark.parametrize("kind", ["array", "inline table"])
+def test_deep_nesting_is_a_scenario_file_error_not_a_recursion_error(tmp_path, depth, kind):
+    value = "[" * depth + "1" + "]" * depth if kind == "array" else "{a = " * depth + "1" + "}" * depth
+    p = write(tmp_path, HEAD + f"[params]\ndt = {value}\n")
+    with pytest.raises(ScenarioFileError) as info:
+        load_scenario(p)
+    msg = str(info.value)
+    assert "\n" not in msg and msg.startswith(f"{p}: ") and "nested" in msg and len(msg) < 300, msg
+
+
+def test_an_x0_sweep_file_builds_one_case_when_loaded(tmp_path, monkeypatch):
+    from ptzcbf_bench.model import scenario_toml
+
+    calls = []
+    real = scenario_toml._Factory.__call__
+    monkeypatch.setattr(scenario_toml._Factory, "__call__", lambda self, p: calls.append(p) or real(self, p))
+    text = HEAD + "[sweep.x0_random]\ncount = 50\nlow = [-0.1, -1.0]\nhigh = [0.1, 1.0]\n"
+    sc = load_scenario(write(tmp_path, text))
+    assert len(calls) == 1 and scenario_toml.varies_only_x0(sc)
+    assert len(sc.cases()) == 50 and not scenario_toml.varies_only_x0(load_scenario(FILES / "acc_ames.toml"))

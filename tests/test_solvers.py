@@ -405,8 +405,10 @@ def test_unknown_setting_raises(cls: type[SolverBackend]) -> None:
 
 
 def test_gi_max_iter_validated() -> None:
-    for bad in (0, 2.5, True, "10"):
-        with pytest.raises(InvalidArgument, match="max_iter must be an integer >= 1"):
+    with pytest.raises(InvalidArgument, match="max_iter must be an integer >= 1"):
+        GIBackend({"max_iter": 0})
+    for bad in (2.5, True, "10"):  # the wrong type is refused by the base class's setting-type check
+        with pytest.raises(InvalidArgument, match="setting 'max_iter' expects an integer"):
             GIBackend({"max_iter": bad})
 
 

@@ -317,3 +317,18 @@ def test_ctrl_c_stops_cleanly_keeps_finished_cases_and_exits_130(tmp_path, refer
     again = subprocess.run([str(EXE), "sweep", *LONG, "--out", str(tmp_path)], capture_output=True, text=True)
     assert again.returncode == 0, again.stderr
     assert result_files(tmp_path) == result_files(reference)
+
+
+@pytest.mark.slow
+def test_an_x0_file_sweep_with_a_disturbance_on_processes_matches_serial(tmp_path):
+    # issue 19: workers load the file once each and run the disturbance compiled; same bytes
+    path = tmp_path / "random.toml"
+    path.write_text(
+        '[scenario]\nname = "r"\ntemplate = "acc_seed_4_3"\n[params]\nC_delta = 40.0\nhorizon = 1.0\n'
+        "[sweep.x0_random]\ncount = 6\nlow = [14.0, 9.5, 100.0]\nhigh = [30.0, 12.0, 200.0]\n"
+    )
+    cases = plan_sweep(str(path), "pt_zcbf", "daqp")
+    run_sweep(cases, tmp_path / "serial", executor="serial")
+    r = run_sweep(cases, tmp_path / "proc", executor="processes", workers=2)
+    assert r.computed == 6
+    assert result_files(tmp_path / "proc") == result_files(tmp_path / "serial")

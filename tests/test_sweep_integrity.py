@@ -7,6 +7,7 @@ do not match (and says so); a corrupt case file outside the plan is left out of 
 
 from __future__ import annotations
 
+import io
 import json
 import logging
 from pathlib import Path
@@ -31,7 +32,9 @@ def pinned_source(monkeypatch):
 
 def random_file(tmp_path: Path, count: int) -> Path:
     path = tmp_path / f"random_{count}.toml"
-    path.write_text(HEAD + f"[sweep.x0_random]\ncount = {count}\nlow = [14.0, 9.5, 100.0]\nhigh = [30.0, 12.0, 200.0]\n")
+    path.write_text(
+        HEAD + f"[sweep.x0_random]\ncount = {count}\nlow = [14.0, 9.5, 100.0]\nhigh = [30.0, 12.0, 200.0]\n"
+    )
     return path
 
 
@@ -196,9 +199,7 @@ def test_an_x0_file_sweep_plans_what_building_every_case_gives(tmp_path):
     assert [c.params for c in planned] == [{k: float(v) for k, v in c.params.items()} for c in built]
     assert [c.label for c in planned] == [f"{c.label},C_delta={c.params['C_delta']:g}" for c in built]
     r = run_sweep(planned[:2], tmp_path / "out", executor="serial")
-    frame = run_case(built[1], "pt_zcbf", "daqp").to_frame()
-    got = r.out / "cases" / f"{planned[1].key}.parquet"
-    import pandas as pd
-
-    stored = pd.read_parquet(got)
-    pd.testing.assert_frame_equal(stored, frame[stored.columns], check_exact=True)
+    frame = run_case(built[1], "pt_zcbf", "daqp").to_frame().drop(columns=["solve_time_s", "build_time_s"])
+    buf = io.BytesIO()
+    frame.to_parquet(buf, index=False)  # what engine.io.write_table writes
+    assert (r.out / "cases" / f"{planned[1].key}.parquet").read_bytes() == buf.getvalue()

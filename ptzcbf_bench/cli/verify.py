@@ -205,6 +205,10 @@ def _certify(args: argparse.Namespace, reg: Any, progress: Any) -> list[Any]:
     for m in methods:
         for s in scenarios:
             ctx = CheckContext(m, s, solver=args.solver, solver_profile=args.solver_profile, reg=reg)
+            known = [*ctx.state_names, *(["t"] if "qp_feasible" in props else [])]
+            for name in box:
+                if name not in known:
+                    raise InvalidArgument("--box", name, f"not a coordinate of scenario {ctx.scenario_name!r}: {known}")
             for p in props:
                 if p == "control_sharing" and s in shared and shared[s].verdict != "not_applicable":
                     v = dataclasses.replace(shared[s], method=ctx.method_name, reproduce=ctx.reproduce(p))

@@ -336,54 +336,55 @@ _COMPILED: dict[tuple[Any, Any, Any], tuple[Any, Any]] = {}
 
 
 def _compile_disturbed(rhs: Any, d: Any, build: Any) -> tuple[Any, Any]:
-    """numba's ``advance`` (and ``advance_build`` if ``build``) over ``rhs`` and ``d``, once per process."""
+    """numba's ``advance`` and (if ``build``) ``advance_build`` over ``rhs`` and ``d``, made once per process.
+
+    Closures over the kernels (numba cannot cache them on disk): each compiles on its first
+    call, about a second, once per process; the engine calls one of them.
+    """
     key = (rhs, d, build)
     if key in _COMPILED:
         return _COMPILED[key]
     import numba
 
-    @numba.njit(nogil=True)
-    def stage(t: Any, x: Any, u: Any, sp: Any, dp: Any, tmp: Any, out: Any) -> None:  # pragma: no cover
-        rhs(x, u, sp, out)
-        d(t, x, dp, tmp)
-        for i in range(out.shape[0]):
-            out[i] = out[i] + tmp[i]
-
-    @numba.njit(nogil=True)
-    def advance(k: Any, t: Any, dt: Any, X: Any, U: Any, sp: Any, dp: Any) -> bool:  # pragma: no cover
+    @numba.njit(nogil=True, inline="always")
+    def rk4(k: Any, t: Any, dt: Any, X: Any, U: Any, sp: Any, dp: Any) -> bool:  # pragma: no cover
         n = X.shape[1]
         x, u = X[k], U[k]
-        W = np.empty((6, n))
-        k1, k2, k3, k4, y, tmp = W[0], W[1], W[2], W[3], W[4], W[5]
+        W = np.empty((6, n))  # k1..k4, the stage state, the stage's disturbance
+        y, dd = W[4], W[5]
         h2 = 0.5 * dt
-        stage(t, x, u, sp, dp, tmp, k1)
-        for i in range(n):
-            y[i] = x[i] + h2 * k1[i]
-        stage(t + h2, y, u, sp, dp, tmp, k2)
-        for i in range(n):
-            y[i] = x[i] + h2 * k2[i]
-        stage(t + h2, y, u, sp, dp, tmp, k3)
-        for i in range(n):
-            y[i] = x[i] + dt * k3[i]
-        stage(t + dt, y, u, sp, dp, tmp, k4)
+        for st in range(4):  # rhs(t, x), rhs(t + h2, x + h2 k1), rhs(t + h2, x + h2 k2), rhs(t + dt, x + dt k3)
+            ks = W[st]
+            if st == 0:
+                rhs(x, u, sp, ks)
+                d(t, x, dp, dd)
+            else:
+                c = dt if st == 3 else h2
+                for i in range(n):
+                    y[i] = x[i] + c * W[st - 1, i]
+                rhs(y, u, sp, ks)
+                d(t + c, y, dp, dd)
+            for i in range(n):
+                ks[i] = ks[i] + dd[i]
         c6 = dt / 6.0
         s = 0.0
         for i in range(n):
-            v = x[i] + c6 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+            v = x[i] + c6 * (W[0, i] + 2.0 * W[1, i] + 2.0 * W[2, i] + W[3, i])
             X[k + 1, i] = v
             s += v
         return math.isfinite(s)
+
+    @numba.njit(nogil=True)
+    def advance(k: Any, t: Any, dt: Any, X: Any, U: Any, sp: Any, dp: Any) -> bool:  # pragma: no cover
+        return rk4(k, t, dt, X, U, sp, dp)
 
     advance_build = None
     if build is not None:
 
         @numba.njit(nogil=True)
-        def advance_build(  # pragma: no cover - compiled
-            k: Any, t: Any, t_next: Any, dt: Any, X: Any, U: Any, sp: Any, dp: Any, mp: Any, ksp: Any, *qp: Any
-        ) -> bool:
-            if not advance(k, t, dt, X, U, sp, dp):
+        def advance_build(k, t, t_next, dt, X, U, sp, dp, mp, ksp, q, A, b, hg, hs):  # type: ignore[no-untyped-def]  # pragma: no cover
+            if not rk4(k, t, dt, X, U, sp, dp):
                 return False
-            q, A, b, hg, hs = qp
             build(X[k + 1 : k + 2], t_next, mp, ksp, q, A, b, hg, hs)
             return True
 
@@ -463,14 +464,16 @@ def _disturbed_mismatch(
 ) -> str:
     """``""`` if ``plant`` (and ``dk.d``) equal the Python path at ``X`` (B, n) bit for bit, else where not.
 
-    At four times (0, mid-step, just before ``T``, late), each state with its own input; the
-    fused ``advance_build`` (if any) at the first time against ``advance`` then ``build``.
+    At four times (0, mid-step, just before ``T``, late), each state with its own input: the step
+    the engine will call (``advance_build`` with kernels, its QP against their ``build`` at the
+    Python step's state; else ``advance``) against :func:`rk4_step` over :func:`held_input_rhs`.
     """
     B, n = X.shape
     nz, nc = len(method.var_names), len(method.row_names)
     U, T = _spread_inputs(method, system, B), float(method.spec.T)
     Xb, Ub, got_d = np.full((2, n), np.nan), np.zeros((2, system.m)), np.zeros(n)
-    for j, t in enumerate((0.0, 0.37 * dt + 0.5, T - 0.5 * dt, 1000.0 / 3.0)):
+    fused = plant.advance_build if kernels is not None else None
+    for t in (0.0, 0.37 * dt + 0.5, T - 0.5 * dt, 1000.0 / 3.0):
         for i in range(B):
             x, u = np.ascontiguousarray(X[i]), np.ascontiguousarray(U[i])
             dk.d(t, x, plant.dp, got_d)
@@ -478,16 +481,17 @@ def _disturbed_mismatch(
                 return f"the disturbance at t={t:g}"
             want = rk4_step(held_input_rhs(system, u, disturbance), t, x, dt)
             Xb[0], Ub[0] = x, u
-            finite = plant.advance(0, t, dt, Xb, Ub, plant.sp, plant.dp)
+            got = [np.zeros((1, nz)), np.zeros((1, nc, nz)), np.zeros((1, nc)), np.zeros(1), np.zeros(1)]
+            if fused is not None and kernels is not None:
+                kp = (kernels.mp, kernels.sp)
+                finite = fused(0, t, t + dt, dt, Xb, Ub, plant.sp, plant.dp, *kp, *got)
+            else:
+                finite = plant.advance(0, t, dt, Xb, Ub, plant.sp, plant.dp)
             if not _same(Xb[1], want) or bool(finite) != math.isfinite(sum(want.tolist())):
                 return f"rk4 step at t={t:g}"
-            if j or plant.advance_build is None or kernels is None:
-                continue
-            got = [np.zeros((1, nz)), np.zeros((1, nc, nz)), np.zeros((1, nc)), np.zeros(1), np.zeros(1)]
-            ref = [np.zeros((1, nz)), np.zeros((1, nc, nz)), np.zeros((1, nc)), np.zeros(1), np.zeros(1)]
-            Xf, kp = np.stack([x, np.full(n, np.nan)]), (kernels.mp, kernels.sp)
-            if plant.advance_build(0, t, t + dt, dt, Xf, Ub, plant.sp, plant.dp, *kp, *got):
-                kernels.build(Xb[1:2], t + dt, *kp, *ref)
-            if not _same(Xf[1], Xb[1]) or not all(_same(g, r) for g, r in zip(got, ref, strict=True)):
-                return f"advance_build at t={t:g}"
+            if fused is not None and kernels is not None and finite:
+                ref = [np.zeros((1, nz)), np.zeros((1, nc, nz)), np.zeros((1, nc)), np.zeros(1), np.zeros(1)]
+                kernels.build(want[None, :], t + dt, kernels.mp, kernels.sp, *ref)
+                if not all(_same(g, r) for g, r in zip(got, ref, strict=True)):
+                    return f"advance_build QP at t={t:g}"
     return ""

@@ -320,7 +320,7 @@ def _drop_row(drop: int, k: int, wk: Any) -> int:  # pragma: no cover - compiled
 @_piece
 def _add_row(
     bi: int, p: int, k: int, it: int, b: Any, wk: Any, eps_dep: float, max_iter: int
-) -> Any:  # pragma: no cover
+) -> tuple[int, int, int]:  # pragma: no cover - compiled
     """Steps until row ``p`` is active, dropping rows on partial steps: ``(status, iterations, k)``."""
     G, Q, R, _Wi, _inW, _c, w, yW, v, d, r, _s = wk
     nz = w.shape[0]
@@ -367,7 +367,7 @@ def _add_row(
 
 
 @_piece
-def _cold_start(bi: int, b: Any, wk: Any, opts: Any) -> Any:  # pragma: no cover - compiled
+def _cold_start(bi: int, b: Any, wk: Any, opts: Any) -> tuple[int, int, int]:  # pragma: no cover - compiled
     """From no active row, add the most violated row (violation scaled as in the independent check)
     until none is above ``feas_tol``: ``(status, iterations, k)``."""
     G, _Q, _R, _Wi, inW, _c, w, _yW, _v, _d, _r, _s = wk

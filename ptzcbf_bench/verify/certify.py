@@ -19,10 +19,13 @@ The condition-specific deciders live in :mod:`ptzcbf_bench.verify.certify_sharin
 the deciders, and the verdict (:func:`certified_outcome`). Volumes are fractions of the
 declared box (dimensions of zero width do not count).
 
-Verdicts of a certify run: ``proved`` (nothing refuted, some volume proved; ``complete``
-says whether the undecided volume is 0), ``fails`` (refuted boxes or witness points; the
-counterexample is a verified witness), ``not_applicable`` (the functions cannot be
-evaluated on intervals, with the reason; or nothing was decided).
+Verdicts of a certify run: ``proved`` (the whole region proved: no undecided volume, budget
+not exhausted), ``fails`` (refuted boxes or witness points; the counterexample is a verified
+witness), ``holds`` (nothing refuted, but some volume undecided: the proof covers
+``proved_fraction`` of the region only, e.g. around a point where the condition degenerates),
+``not_applicable`` (the functions cannot be evaluated on intervals, with the reason; or
+nothing was decided). A claim that fails only on a set of measure zero (Lemma 3 on
+``h_s = 0``) is never ``proved``: the boxes around it stay undecided.
 """
 
 from __future__ import annotations
@@ -352,7 +355,7 @@ def certified_outcome(
     where = (
         f"{info['decided_fraction']:.4%} of the region decided in {res.boxes} boxes, {res.elapsed_s:.1f} s "
         f"(proved {info['proved_fraction']:.4%}, of it vacuous {info['vacuous_fraction']:.4%}; "
-        f"refuted {info['refuted_fraction']:.4%}; undecided {info['undecided_fraction']:.4%}"
+        f"refuted {info['refuted_fraction']:.4%}; undecided {info['undecided_fraction']:.3g}"
         + ("; budget exhausted" if res.budget_exhausted else "")
         + ")"
     )
@@ -363,7 +366,9 @@ def certified_outcome(
         ev = Evaluation(True, quantity, float(w["value"]), 0.0, state=state, time=t, details=dict(w))
         note = f"certified: {res.counts[REFUTED]} refuted boxes, {len(res.point_witnesses)} refuted points; {where}"
         return Outcome("fails", counterexample=ev, cause=cause(w), note=note, statistics=stats)
+    if info["complete"]:
+        return Outcome("proved", note=f"{what} proved everywhere in the region: {where}", statistics=stats)
     if res.volume[PROVED] + res.volume[VACUOUS] > 0:
-        done = "everywhere in the region" if info["complete"] else "on the decided part of the region"
-        return Outcome("proved", note=f"{what} proved {done}: {where}", statistics=stats)
+        note = f"not proved: {what} proved on part of the region only, nothing refuted: {where}"
+        return Outcome("holds", note=note, statistics=stats)
     return Outcome("not_applicable", message=f"certify decided nothing: {where}", statistics=stats)

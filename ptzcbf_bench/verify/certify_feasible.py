@@ -41,7 +41,8 @@ from ptzcbf_bench.verify.certify_rows import (
     to_rows,
 )
 from ptzcbf_bench.verify.certify_sharing import WITNESS_PREC, boundary_witness, exact_string
-from ptzcbf_bench.verify.intervals import Ambiguous, Iv, box_array, interval_mode, point_array, precision, to_arb
+from ptzcbf_bench.verify.certify_arrays import box_array, interval_mode, point_array
+from ptzcbf_bench.verify.intervals import Ambiguous, Iv, precision, to_arb
 
 __all__ = ["certify_qp_feasible", "feasible_decider", "input_structure", "qp_rows"]
 

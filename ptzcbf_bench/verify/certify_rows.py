@@ -158,9 +158,7 @@ def _closed_form(
     return out
 
 
-def construct_point(
-    rows: Rows, inputs: Any = None, hint: FloatArray | None = None
-) -> tuple[FloatArray | None, bool]:
+def construct_point(rows: Rows, inputs: Any = None, hint: FloatArray | None = None) -> tuple[FloatArray | None, bool]:
     """Lemma 3's construction (module docstring) and whether it was the closed form.
 
     ``inputs = (input rows, u columns, lower, upper)`` or None. The closed form minimises

@@ -30,16 +30,8 @@ from ptzcbf_bench.model._validation import FloatArray
 from ptzcbf_bench.model.spec import SetFunction, Spec, lie_derivatives
 from ptzcbf_bench.model.system import ControlAffineSystem
 from ptzcbf_bench.verify.certify import PROVED, REFUTED, SPLIT, VACUOUS, Decide, per_box
-from ptzcbf_bench.verify.intervals import (
-    Ambiguous,
-    IntervalArray,
-    Iv,
-    box_array,
-    interval_mode,
-    point_array,
-    precision,
-    to_arb,
-)
+from ptzcbf_bench.verify.certify_arrays import IntervalArray, box_array, interval_mode, point_array
+from ptzcbf_bench.verify.intervals import Ambiguous, Iv, precision, to_arb
 
 __all__ = ["WITNESS_PREC", "boundary_witness", "exact_string", "sharing_decider"]
 
@@ -107,7 +99,9 @@ def _newton_zero(fn: SetFunction, c: FloatArray, lo: FloatArray, hi: FloatArray)
     return None
 
 
-def _ivt_segment(fn: SetFunction, c: FloatArray, lo: FloatArray, hi: FloatArray) -> tuple[FloatArray, FloatArray] | None:
+def _ivt_segment(
+    fn: SetFunction, c: FloatArray, lo: FloatArray, hi: FloatArray
+) -> tuple[FloatArray, FloatArray] | None:
     """A short segment of the box on whose ends ``h`` has certain opposite signs, or None."""
     lines = [(np.where(np.arange(c.size) == j, lo, c), np.where(np.arange(c.size) == j, hi, c)) for j in range(c.size)]
     lines.append((lo.copy(), hi.copy()))

@@ -55,10 +55,11 @@ Each ``record`` is :meth:`Verdict.to_dict`::
       "elapsed_s": 3.2
     }
 
-``proved`` (distinct from ``holds``, which is a sampled verdict) comes only from a certify run
-(``ptzcbf-bench verify --certify``): interval arithmetic showed the claim on a whole declared
-region. Such a record's ``statistics.certify`` (also :attr:`Verdict.certify`) holds ``region``
-(names, lower, upper), ``min_width``, ``budget_s``, ``elapsed_s``, ``boxes``, ``counts``,
+``proved`` (distinct from ``holds``: no counterexample found) comes only from a certify run
+(``ptzcbf-bench verify --certify``): interval arithmetic showed the claim on the whole declared
+region (a certify ``holds`` proved it on part of it and refuted nothing). Such a record's
+``statistics.certify`` (also :attr:`Verdict.certify`) holds ``region`` (names, lower, upper),
+``min_width``, ``budget_s``, ``elapsed_s``, ``boxes``, ``counts``,
 ``proved_fraction`` / ``vacuous_fraction`` / ``refuted_fraction`` / ``decided_fraction`` /
 ``undecided_fraction`` (of the region's volume), ``complete``, ``refuted_boxes`` and
 ``undecided_boxes`` (``[[lower], [upper]]``), ``witnesses`` and ``point_witnesses``; a ``fails``

@@ -23,9 +23,9 @@ from ptzcbf_bench.properties.control_sharing import best_safety_rate
 from ptzcbf_bench.properties.qp_feasible import phase1
 from ptzcbf_bench.systems.single_integrator import SingleIntegrator
 from ptzcbf_bench.verify.certify import REFUTED
+from ptzcbf_bench.verify.certify_arrays import box_array, interval_mode, point_array
 from ptzcbf_bench.verify.certify_feasible import qp_rows
 from ptzcbf_bench.verify.context import CheckContext
-from ptzcbf_bench.verify.certify_arrays import box_array, interval_mode, point_array
 from ptzcbf_bench.verify.intervals import MAYBE, Ambiguous, Iv, OrInf
 from ptzcbf_bench.verify.verdict import Verdict, read_verdicts
 

@@ -179,9 +179,14 @@ def run(args: argparse.Namespace) -> int:
         f"sweep: {result.total} cases ({result.computed} computed, {result.skipped} skipped, "
         f"{result.failed} failed) in {result.elapsed_s:.2f} s -> {result.out / 'sweep.csv'}"
     )
+    _report_corrupt(result)
+    return 0
+
+
+def _report_corrupt(result: Any) -> None:
+    """One line each for the case files that failed their hashes: recomputed, or left out of the index."""
     for what, items in (("recomputed", result.corrupt), ("left out of sweep.csv", result.excluded)):
         if items:
             shown = "; ".join(f"{key[:12]}: {why}" for key, why in items[:5])
             more = f"; and {len(items) - 5} more (run.json lists them)" if len(items) > 5 else ""
             print(f"sweep: {len(items)} corrupt case(s) {what}: {shown}{more}")
-    return 0

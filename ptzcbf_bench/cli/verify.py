@@ -210,11 +210,11 @@ def _certify(args: argparse.Namespace, reg: Any, progress: Any) -> list[Any]:
                 if name not in known:
                     raise InvalidArgument("--box", name, f"not a coordinate of scenario {ctx.scenario_name!r}: {known}")
             for p in props:
-                if p == "control_sharing" and s in shared and shared[s].verdict != "not_applicable":
+                if p == "control_sharing" and s in shared and ctx.not_applicable() is None:
                     v = dataclasses.replace(shared[s], method=ctx.method_name, reproduce=ctx.reproduce(p))
                 else:
                     v = reg.get("properties", p)(m, s, context=ctx, **options)
-                    if p == "control_sharing":
+                    if p == "control_sharing" and v.verdict != "not_applicable":
                         shared.setdefault(s, v)
                 v.reproduce = _certify_reproduce(v.reproduce, args)
                 out.append(v)

@@ -26,9 +26,11 @@ if TYPE_CHECKING:
 
 __all__ = [
     "DisturbanceKernel",
+    "DisturbedPlant",
     "PlantKernel",
     "StepKernels",
     "disturbance_kernel",
+    "disturbed_plant",
     "held_input_rhs",
     "kernel_mismatch",
     "n_steps",

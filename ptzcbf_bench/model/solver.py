@@ -11,7 +11,9 @@ from __future__ import annotations
 
 import importlib
 import importlib.metadata
+import importlib.util
 import numbers
+import sys
 import time
 from abc import ABC, abstractmethod
 from collections.abc import Mapping
@@ -84,12 +86,18 @@ def _fits(kind: SettingKind, value: Any) -> bool:
 
 @dataclass(frozen=True)
 class Availability:
-    """Whether a backend can run here, its package version, and why not."""
+    """Whether a backend can run here, its package version, and why not.
+
+    ``checked`` says how it was found: ``"metadata"`` (the package is installed: found by
+    :func:`importlib.util.find_spec`, version from :func:`importlib.metadata.version`, nothing
+    imported) or ``"import"`` (the package was imported too).
+    """
 
     name: str
     available: bool
     version: str
     reason: str
+    checked: Literal["metadata", "import"] = "metadata"
 
 
 @dataclass
@@ -144,11 +152,10 @@ class SolverBackend(ABC):
         warm_start: bool = True,
         tolerance: Tolerance | None = None,
     ) -> None:
-        avail = self.availability()
+        avail = self.import_check()  # the solver package is imported here, when the backend is first used
         if not avail.available:
-            raise SolverUnavailable(
-                f"solver {self.name!r} is not available: {avail.reason}; pip install {self.distribution}"
-            )
+            fix = "pip install --force-reinstall" if avail.version else "pip install"
+            raise SolverUnavailable(f"solver {self.name!r} is not available: {avail.reason}; {fix} {self.distribution}")
         if profile not in self.profiles:
             raise InvalidArgument("profile", profile, f"expected one of {sorted(self.profiles)}")
         merged = dict(self.profiles[profile])
@@ -211,17 +218,46 @@ class SolverBackend(ABC):
 
     # -- availability --------------------------------------------------------------
     @classmethod
-    def availability(cls) -> Availability:
-        """Try to import the solver package; never raises."""
-        try:
-            importlib.import_module(cls.module)
-        except Exception as exc:  # noqa: BLE001 - an install can be broken in many ways; report, don't crash
-            return Availability(cls.name, False, "", f"import {cls.module} failed: {exc}")
+    def availability(cls, *, check_import: bool = False) -> Availability:
+        """Whether the solver package is installed, and its version; never raises.
+
+        By default from package metadata only, without importing the package (fast: ``list``
+        asks every backend): :func:`importlib.util.find_spec` finds :attr:`module`,
+        :func:`importlib.metadata.version` gives :attr:`distribution`'s version. An install
+        that is there but fails to import is reported when the backend is constructed
+        (:class:`~ptzcbf_bench.model.errors.SolverUnavailable` with the import error), or here
+        with ``check_import=True``, which imports the package (see :meth:`import_check`).
+        """
+        try:  # a module already imported counts (find_spec refuses one without a __spec__)
+            found = sys.modules.get(cls.module) is not None or importlib.util.find_spec(cls.module) is not None
+        except Exception as exc:  # noqa: BLE001 - a dotted name imports its parents; they can be broken too
+            return Availability(cls.name, False, "", f"finding module {cls.module!r} failed: {exc!r}")
+        if not found:
+            return Availability(cls.name, False, "", f"No module named {cls.module!r} (not installed)")
         try:
             version = importlib.metadata.version(cls.distribution)
         except importlib.metadata.PackageNotFoundError:
             version = "unknown"
-        return Availability(cls.name, True, version, "")
+        avail = Availability(cls.name, True, version, "")
+        return cls.import_check(avail) if check_import else avail
+
+    @classmethod
+    def import_check(cls, found: Availability | None = None) -> Availability:
+        """Import the solver package: ``found`` (default :meth:`availability`) if it imports; never raises.
+
+        The full check ``ptzcbf-bench list --check-imports`` runs, and the one every backend runs
+        when constructed. An install that imports no more gives ``available=False`` with the
+        import error as the reason (the version from the metadata is kept).
+        """
+        avail = cls.availability() if found is None else found
+        if not avail.available or avail.checked == "import":
+            return avail
+        try:
+            importlib.import_module(cls.module)
+        except Exception as exc:  # noqa: BLE001 - an install can be broken in many ways; report, don't crash
+            why = f"installed (version {avail.version!r} per package metadata) but import {cls.module} failed: {exc!r}"
+            return Availability(cls.name, False, avail.version, why, "import")
+        return Availability(avail.name, True, avail.version, "", "import")
 
     # -- the per-step entry point --------------------------------------------------
     def solve(self, qp: QP) -> Solution:

@@ -44,7 +44,7 @@ __all__ = [
     "number",
 ]
 
-VERDICTS = ("holds", "fails", "not_applicable", "error")
+VERDICTS = ("proved", "holds", "fails", "not_applicable", "error")
 EXPECTED = (
     "expected a folder written by `ptzcbf-bench reproduce --out`, `bench --out` or `sweep --out` "
     "(summary.csv, or sweep.csv and cases/)"

@@ -324,7 +324,7 @@ def plan_sweep(
         for ov in plan.overrides():
             if x0_only:  # one case built validates every x0 of the sweep; the others are planned as data
                 plist = sc.resolve(ov)
-                built = plan.validate(sc.cases({**ov, sc.sweep: plist[0][sc.sweep]})[0])  # type: ignore[index]
+                built = plan.validate(sc.cases({**ov, "x0_index": plist[0]["x0_index"]})[0])
                 pairs = [(params, built) for params in plist]
             else:
                 pairs = [(case.params, plan.validate(case)) for case in sc.cases(ov)]

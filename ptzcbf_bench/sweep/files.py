@@ -166,7 +166,7 @@ def _verify(cases_dir: Path, key: str) -> tuple[dict[str, Any] | None, str]:
         return None, "the .json is unreadable or of another case-file format"
     if doc.get("key") != key or doc.get("digest") != _doc_digest(doc):
         return None, "the .json does not match its digest (edited or damaged)"
-    outputs = doc.get("outputs") if isinstance(doc.get("outputs"), dict) else {}
+    outputs: dict[str, Any] = doc["outputs"] if isinstance(doc.get("outputs"), dict) else {}
     pq_path = cases_dir / f"{key}.parquet"
     if "parquet" in outputs:
         if not pq_path.is_file():

@@ -59,7 +59,7 @@ DEFAULT_MIN_WIDTH = 2.0**-8
 """Smallest relative width (fraction of the declared box's side) a box is split down to."""
 DEFAULT_BUDGET_S = 60.0
 """Seconds of branch and bound per claim; boxes not reached are undecided."""
-MAX_BOXES_OUT = 2000
+MAX_BOXES_OUT = 500
 """Refuted / undecided boxes written into a verdict (the counts are always complete)."""
 
 PROVED, VACUOUS, REFUTED, SPLIT = "proved", "vacuous", "refuted", "split"

@@ -32,6 +32,7 @@ import numpy as np
 from ptzcbf_bench.model._validation import FloatArray
 from ptzcbf_bench.model.method import Method
 from ptzcbf_bench.verify.certify import PROVED, REFUTED, SPLIT, VACUOUS, Decide, per_box
+from ptzcbf_bench.verify.certify_arrays import box_array, interval_mode, point_array
 from ptzcbf_bench.verify.certify_rows import (
     Rows,
     construct_point,
@@ -41,7 +42,6 @@ from ptzcbf_bench.verify.certify_rows import (
     to_rows,
 )
 from ptzcbf_bench.verify.certify_sharing import WITNESS_PREC, boundary_witness, exact_string
-from ptzcbf_bench.verify.certify_arrays import box_array, interval_mode, point_array
 from ptzcbf_bench.verify.intervals import Ambiguous, Iv, precision, to_arb
 
 __all__ = ["certify_qp_feasible", "feasible_decider", "input_structure", "qp_rows"]

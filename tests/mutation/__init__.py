@@ -1,0 +1,28 @@
+"""Seeded faults for "verifying the verifier": method and solver plugins with one fault each, and twins.
+
+See ``README.md`` here. :func:`mutation_registry` registers every class through the public
+registry API, as a user's code would (entry points cannot be installed from a test).
+"""
+
+from __future__ import annotations
+
+from . import methods, solvers
+from ptzcbf_bench import Registry
+
+__all__ = ["METHODS", "SOLVERS", "methods", "mutation_registry", "solvers"]
+
+METHODS = tuple(getattr(methods, n) for n in methods.__all__)
+SOLVERS = tuple(getattr(solvers, n) for n in solvers.__all__ if isinstance(getattr(solvers, n), type))
+
+
+def mutation_registry() -> Registry:
+    """A fresh registry: the installed plugins (built-ins included) plus every mutant and twin.
+
+    A private registry, so the process-wide one that other tests read stays untouched.
+    """
+    reg = Registry()
+    for cls in METHODS:
+        reg.register("methods", cls.name, cls)
+    for cls in SOLVERS:
+        reg.register("solvers", cls.name, cls)
+    return reg

@@ -124,3 +124,40 @@ def test_a_renamed_subclass_gets_its_base_methods_scenario_parameters():
     ref = run_case(case, "pt_zcbf", "daqp")
     assert mine.meta["method"]["s_bar"] == -20.0
     np.testing.assert_array_equal(mine.x, ref.x)
+
+
+def test_a_solver_whose_package_is_missing_registers_and_is_unavailable():
+    from ptzcbf_bench.model.solver import SolverBackend
+
+    class Ghost(SolverBackend):
+        """A backend whose package is not installed."""
+
+        name = "ghost"
+        module = "ptzcbf_no_such_solver_package"
+        distribution = "ptzcbf-no-such-solver"
+
+        def _setup(self, qp):
+            raise AssertionError("never set up")
+
+        def _solve(self, qp):
+            raise AssertionError("never solved")
+
+    reg = Registry(load_entry_points=False)
+    reg.register("solvers", "ghost", Ghost)  # validation reads class attributes, imports nothing
+    av = reg.solver("ghost").availability()
+    assert not av.available and "ptzcbf_no_such_solver_package" in av.reason and av.checked == "metadata"
+
+
+def test_loading_the_registry_imports_no_solver_package():
+    import json
+    import subprocess
+
+    code = (
+        "import sys, json\nfrom ptzcbf_bench.model.registry import Registry\nreg = Registry()\n"
+        "print(json.dumps([reg.names('solvers'), sorted({m.split('.')[0] for m in sys.modules})]))"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=False)
+    assert proc.returncode == 0, proc.stderr
+    names, modules = json.loads(proc.stdout.splitlines()[-1])
+    assert BUILTIN["solvers"] <= set(names)
+    assert not {"osqp", "clarabel", "proxsuite", "cvxpy", "quadprog", "daqp"} & set(modules)

@@ -11,6 +11,7 @@ import numpy as np
 import pandas as pd
 
 from ptzcbf_bench.bench.configs import _IDENTITY, SHIFT_US, SUMMARY_COLUMNS
+from ptzcbf_bench.bench.qpb_profiles import QPB_SHIFT, QPB_SUMMARY_COLUMNS, QPB_TOLERANCES, TOLERANCE_OF
 from ptzcbf_bench.engine.io import atomic_write
 from ptzcbf_bench.model.errors import InvalidArgument
 from ptzcbf_bench.model.solution import Status
@@ -21,6 +22,7 @@ __all__ = [
     "plot_performance_profiles",
     "shifted_geometric_mean",
     "summarize",
+    "summarize_qpbenchmark",
 ]
 
 
@@ -226,3 +228,72 @@ def plot_performance_profiles(solves: pd.DataFrame, path: str | os.PathLike[str]
         return atomic_write(path, lambda p: fig.savefig(p, format="png", dpi=110))
     finally:
         plt.close(fig)
+
+
+# -- qpbenchmark's metrics ------------------------------------------------------------------
+def _qpb_sgm(values: np.ndarray, found: np.ndarray, not_found: float, floor: float | None) -> float:
+    """qpbenchmark's ``Results.get_shgeom_for_metric_and_settings`` for one solver (shift 10)."""
+    v = np.where(found, values, not_found)
+    v = np.where(np.isnan(v), np.inf, v)  # qpsolvers reports inf for a residual it cannot compute
+    if floor is not None:
+        v = np.maximum(v, floor)
+    return shifted_geometric_mean(v, QPB_SHIFT) if v.size else float("nan")
+
+
+def summarize_qpbenchmark(solves: pd.DataFrame) -> pd.DataFrame:
+    """qpbenchmark's metrics per configuration (``qpbenchmark.csv``, :data:`~ptzcbf_bench.bench.qpb_profiles.QPB_SUMMARY_COLUMNS`).
+
+    qpbenchmark's definitions (``qpbenchmark/results.py``, ``report.py``), each configuration judged
+    with the tolerance of its settings profile (``qpb_profiles.TOLERANCE_OF``; other profiles
+    are left out):
+
+    - ``found``: the solver's own claim of success (``claimed == "optimal"``; qpsolvers'
+      ``Solution.found``), not the project's check;
+    - ``success_rate``: found and ``r_p < tol_primal``, ``r_d < tol_dual``, ``r_g < tol_gap``
+      (absolute residuals, qpsolvers' ``primal_residual``, ``dual_residual``, ``duality_gap``);
+    - ``correct_status_rate``: share of solves where ``found`` equals that success;
+    - ``runtime_sgm_s``: shifted geometric mean (shift 10) of the time in seconds
+      (``time_us``, median over repetitions), a solve not found charged the 10 s limit;
+      ``primal_sgm``, ``dual_sgm``, ``gap_sgm`` the same of the residuals floored at their
+      tolerance, a solve not found charged the tolerance;
+    - ``*_ratio``: each mean over the smallest of its tier and settings (1 is the best).
+
+    Fractions are 0..1 (qpbenchmark's report prints percent).
+    """
+    rows = []
+    for (_tier, _config), g in solves.groupby(["tier", "config"], sort=False):
+        profile = TOLERANCE_OF.get(str(g["settings"].iloc[0]))
+        if profile is None:
+            continue
+        tol = QPB_TOLERANCES[profile]
+        first = g[g["rep"] == g["rep"].min()].set_index("qp").sort_index()
+        time_s = g.groupby("qp")["time_us"].median().reindex(first.index).to_numpy(dtype=np.float64) * 1e-6
+        found = (first["claimed"] == Status.OPTIMAL.value).to_numpy()
+        r = {k: first[k].to_numpy(dtype=np.float64) for k in ("r_p", "r_d", "r_g")}
+        with np.errstate(invalid="ignore"):
+            valid = found & (r["r_p"] < tol.primal) & (r["r_d"] < tol.dual) & (r["r_g"] < tol.gap)
+        row: dict[str, Any] = {c: first[c].iloc[0] for c in _IDENTITY if c in first}
+        row.update(
+            qpb_profile=profile,
+            n=len(first),
+            n_found=int(found.sum()),
+            n_found_invalid=int((found & ~valid).sum()),
+            success_rate=float(valid.mean()) if len(first) else float("nan"),
+            correct_status_rate=float((found == valid).mean()) if len(first) else float("nan"),
+            runtime_sgm=_qpb_sgm(time_s, found, tol.runtime, None),
+            primal_sgm=_qpb_sgm(r["r_p"], found, tol.primal, tol.primal),
+            dual_sgm=_qpb_sgm(r["r_d"], found, tol.dual, tol.dual),
+            gap_sgm=_qpb_sgm(r["r_g"], found, tol.gap, tol.gap),
+            tol_primal=tol.primal,
+            tol_dual=tol.dual,
+            tol_gap=tol.gap,
+            time_limit_s=tol.runtime,
+        )
+        rows.append(row)
+    out = pd.DataFrame(rows)
+    if out.empty:
+        return pd.DataFrame(columns=QPB_SUMMARY_COLUMNS)
+    for metric in ("runtime", "primal", "dual", "gap"):
+        best = out.groupby(["tier", "settings"])[f"{metric}_sgm"].transform("min")
+        out[f"{metric}_ratio"] = out[f"{metric}_sgm"] / best
+    return out.rename(columns={"runtime_sgm": "runtime_sgm_s"})[QPB_SUMMARY_COLUMNS]

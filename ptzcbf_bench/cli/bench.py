@@ -5,10 +5,20 @@ Examples::
     ptzcbf-bench bench --replay benchmarks/data/acc_seed_small.npz --out results/acc
     ptzcbf-bench bench --replay acc_seed_4_2 --solvers osqp,daqp --tiers native --out results/x
     ptzcbf-bench bench --suite benchmarks/suites/acc_default.toml
+    ptzcbf-bench bench --replay benchmarks/data/mpc_qpbenchmark_dense --solvers quadprog,daqp,osqp \
+        --tiers cold --settings default,high_accuracy --out results/mpc
+    ptzcbf-bench bench export --replay benchmarks/data/acc_seed_small.npz --format qpbenchmark results/acc_qpb
 
 ``--replay`` takes a replay file (``.npz``, :mod:`ptzcbf_bench.bench.replay`) or a registered
 scenario name, whose cases are then run in closed loop by ``--driver`` and every QP is
-recorded (``--save-replay FILE`` keeps them). A suite (TOML) holds the same options by
+recorded (``--save-replay FILE`` keeps them), or a QP set in qpbenchmark's formats: a folder of
+``qpsolvers.Problem.save`` files (or a set exported by ``bench export``), a single such file, a
+qpbenchmark problem list (``.parquet``); see :mod:`ptzcbf_bench.bench.formats`. ``--settings``
+takes ptzcbf-bench's profiles (``default``, ``matched``) and qpbenchmark's (``high_accuracy``,
+``mid_accuracy``, ``low_accuracy``: :mod:`ptzcbf_bench.bench.qpb_profiles`). Beside the
+project's summary, ``OUT/qpbenchmark.csv`` holds qpbenchmark's metrics per configuration
+(``aggregate.summarize_qpbenchmark``). ``bench export`` writes a set as a qpbenchmark test set
+(:mod:`ptzcbf_bench.bench.qpb_export`). A suite (TOML) holds the same options by
 their long names with underscores (``cvxpy_inner = ["CLARABEL", "OSQP"]``); paths in it are
 relative to the suite file; options given on the command line win. Output files and their
 columns: :mod:`ptzcbf_bench.bench.core`.
@@ -26,6 +36,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
+from ptzcbf_bench.bench.aggregate import summarize_qpbenchmark
 from ptzcbf_bench.bench.configs import unavailable_solvers
 from ptzcbf_bench.bench.core import (
     CVXPY_INNER,
@@ -37,14 +48,17 @@ from ptzcbf_bench.bench.core import (
     BenchResult,
     bench_meta,
     pinned_threads,
-    plan_configs,
     run_closed_loop,
     run_replay,
     summarize,
     write_results,
 )
-from ptzcbf_bench.bench.replay import ReplaySet, file_sha256, load_replay, record, save_replay
-from ptzcbf_bench.engine.io import check_writable, ensure_dir
+from ptzcbf_bench.bench.formats import load_qp_set
+from ptzcbf_bench.bench.qpb_export import export_from
+from ptzcbf_bench.bench.qpb_profiles import QPB_SETTINGS_ONLY, qpb_meta
+from ptzcbf_bench.bench.qpb_run import ALL_SETTINGS, profile_configs, run_replay_profiles
+from ptzcbf_bench.bench.replay import ReplaySet, file_sha256, record, save_replay
+from ptzcbf_bench.engine.io import check_writable, ensure_dir, write_table
 from ptzcbf_bench.model.errors import InvalidArgument, PtzcbfError
 from ptzcbf_bench.model.qp import Tolerance
 from ptzcbf_bench.model.registry import Registry, registry
@@ -88,11 +102,15 @@ def register(subparsers: Any) -> None:
         "(replay), optionally each solver driving its own closed loop. Writes OUT/solves.parquet, "
         "summary.csv/.parquet, problems.parquet, failures.csv, perf_profile.png, meta.json.",
     )
-    p.add_argument("--replay", help="replay file (.npz) or registered scenario name (recorded on the fly)")
+    p.add_argument(
+        "--replay",
+        help="replay file (.npz), registered scenario name (recorded on the fly), or a qpbenchmark set: "
+        "folder of qpsolvers Problem .npz files, one such file, or a problem list (.parquet)",
+    )
     p.add_argument("--suite", help="TOML file with these options (command-line options win)")
     p.add_argument("--out", help="output folder")
     p.add_argument("--solvers", help=f"comma-separated registry names (default {DEFAULTS['solvers']})")
-    p.add_argument("--settings", help="profiles: default,matched")
+    p.add_argument("--settings", help=f"profiles: {','.join(ALL_SETTINGS)} (the last three: qpbenchmark's)")
     p.add_argument("--tiers", help=f"tiers: {','.join(TIERS)}")
     p.add_argument("--warm-start", dest="warm_start", help="warm-start variants: on,off (where a solver has one)")
     p.add_argument("--scaling", help="scaling presets: none,inputs,rows,cost,inputs+cost,full")
@@ -116,6 +134,37 @@ def register(subparsers: Any) -> None:
     p.add_argument("--x-tol", dest="x_tol", type=float, help=f"tolerance on x_err_rel (default {X_TOL:g})")
     p.add_argument("--save-replay", dest="save_replay", help="also write the replay set used to this .npz file")
     p.set_defaults(run=run)
+    _register_export(p)
+
+
+def _register_export(bench_parser: Any) -> None:
+    """``bench export``: a QP set written in another tool's format."""
+    from ptzcbf_bench.cli import _global_flags
+
+    sub = bench_parser.add_subparsers(dest="bench_command", metavar="{export}")
+    e = sub.add_parser(
+        "export",
+        help="write a QP set in another benchmark's format",
+        description="Write a replay set (or any set --replay of bench reads) as a qpbenchmark test set: "
+        "OUT/data/*.npz (qpsolvers Problem.save files, in the set's order), OUT/<name>.py (the TestSet "
+        "qpbenchmark runs), OUT/index.json (names, provenance), OUT/README.md.",
+    )
+    e.add_argument("out", metavar="OUT", help="new output folder (must not exist, or be empty)")
+    e.add_argument("--replay", required=True, help="replay file (.npz) or qpbenchmark set to export")
+    e.add_argument("--format", dest="export_format", choices=["qpbenchmark"], default="qpbenchmark")
+    e.add_argument("--name", help="module name of the test set (default: from the replay file's name)")
+    e.add_argument("--limit", type=int, default=0, help="only the first N QPs (after --stride; 0: all)")
+    e.add_argument("--stride", type=int, default=1, help="keep every N-th QP (default 1)")
+    _global_flags(e, argparse.SUPPRESS)
+    e.set_defaults(run=run_export)
+
+
+def run_export(args: argparse.Namespace) -> int:
+    """``bench export``: load, thin, write the test set; print what was written."""
+    out, n, name = export_from(args.replay, args.out, name=args.name, limit=args.limit, stride=args.stride)
+    print(f"wrote {n} problems to {out}/data/, the test set {out}/{name}.py, index.json and README.md")
+    print(f"run it: cd {out} && python {name}.py run --author NAME")
+    return 0
 
 
 # -- options ---------------------------------------------------------------------------
@@ -219,7 +268,7 @@ def resolve_replay(opts: dict[str, Any], reg: Registry, progress: Callable[[int]
             progress=progress,
         )
     elif Path(source).exists() or source.endswith(".npz"):
-        rs = load_replay(source, "--replay")
+        rs = load_qp_set(source, "--replay")
     else:
         raise InvalidArgument(
             "--replay", source, f"neither a replay file nor a registered scenario; scenarios: {reg.names('scenarios')}"
@@ -291,7 +340,7 @@ def run(args: argparse.Namespace) -> int:
     """Run the benchmark; print the summary per tier."""
     opts = options(args)
     reg = registry()
-    configs = plan_configs(
+    configs = profile_configs(
         opts["solvers"],
         opts["settings"],
         opts["tiers"],
@@ -327,11 +376,17 @@ def run(args: argparse.Namespace) -> int:
         warmup=int(opts["warmup"]),
         repeat=int(opts["repeat"]),
         skipped=skipped,
-        extra={"options": opts, "argv": sys.argv},
+        extra={"options": opts, "argv": sys.argv, "qpbenchmark": qpb_meta()},
     )
+    qpb = summarize_qpbenchmark(result.solves)
     write_results(out, result, summary, meta, closed_loop=closed)
+    write_table(qpb, out / "qpbenchmark.csv")
     print_summary(summary, closed[1] if closed is not None else None)
-    print(f"wrote {out}/summary.csv, summary.parquet, solves.parquet, problems.parquet, failures.csv, perf_profile.png")
+    print_qpbenchmark(qpb)
+    print(
+        f"wrote {out}/summary.csv, summary.parquet, solves.parquet, problems.parquet, failures.csv, perf_profile.png, "
+        "qpbenchmark.csv"
+    )
     return 0
 
 
@@ -344,9 +399,11 @@ def _measure(
     if opts["save_replay"]:
         save_replay(rs, opts["save_replay"])
     total = len(configs) * int(opts["repeat"]) * len(rs)
+    qpb = [c for c in configs if c.settings in QPB_SETTINGS_ONLY]
+    runner = run_replay_profiles if qpb else run_replay
     with _progress(f"replay: {len(configs)} configurations x {len(rs)} QPs") as (prog, task, tick):
         prog.update(task, total=total)
-        result = run_replay(
+        result = runner(
             rs,
             configs,
             reg=reg,
@@ -359,6 +416,7 @@ def _measure(
     summary = summarize(result.solves)
     closed: Any = None
     if opts["closed_loop"]:
+        configs = [c for c in configs if c.settings not in QPB_SETTINGS_ONLY]  # its own profiles only
         cases = closed_loop_cases(opts, rs, reg)
         with _progress(f"closed loop: {len(cases)} cases") as (_p, _t, tick):
             closed = run_closed_loop(
@@ -375,6 +433,12 @@ _SUMMARY_TABLE = [
     ("false opt", "n_false_optimal", "d"), ("false infeas", "n_false_infeasible", "d"),
     ("median us", "time_median_us", ".1f"), ("p99 us", "time_p99_us", ".1f"), ("sgm us", "time_sgm_us", ".1f"),
     ("x_err max", "x_err_max", ".2g"), ("iters", "iter_median", ".0f"),
+]
+_QPB_TABLE = [
+    ("config", "config", "s"), ("tolerance", "qpb_profile", "s"), ("n", "n", "d"), ("success", "success_rate", ".1%"),
+    ("correct status", "correct_status_rate", ".1%"), ("runtime sgm s", "runtime_sgm_s", ".3g"),
+    ("runtime", "runtime_ratio", ".1f"), ("primal", "primal_ratio", ".1f"), ("dual", "dual_ratio", ".1f"),
+    ("gap", "gap_ratio", ".1f"),
 ]
 _CLOSED_TABLE = [
     ("tier", "tier", "s"), ("config", "config", "s"), ("steps", "steps", "d"), ("success", "success_rate", ".1%"),
@@ -415,3 +479,13 @@ def print_summary(summary: Any, closed: Any = None) -> None:
     if closed is not None and len(closed):
         title = "closed loop (each configuration drives its own runs)"
         console.print(_table(title, _CLOSED_TABLE, closed, ("tier", "config")))
+
+
+def print_qpbenchmark(qpb: Any) -> None:
+    """qpbenchmark's metrics, one table per tier (ratios: shifted geometric means over the best, shift 10)."""
+    from rich.console import Console
+
+    console = Console(width=200)
+    for tier, g in qpb.groupby("tier", sort=False):
+        title = f"tier {tier}, qpbenchmark's metrics (success: found and residuals < tolerance; sgm shift 10)"
+        console.print(_table(title, _QPB_TABLE, g, ("config", "tolerance")))

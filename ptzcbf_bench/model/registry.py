@@ -107,8 +107,9 @@ class Registry:
     def load_entry_points(self) -> None:
         """Register every entry point of the ``ptzcbf_bench.*`` groups."""
         own_only = os.environ.get(DISABLE_ENV, "").strip().lower() not in ("", "0", "false", "no")
+        every = importlib.metadata.entry_points()  # one scan of the installed distributions, not one per kind
         for kind in KINDS:
-            for ep in sorted(importlib.metadata.entry_points(group=f"ptzcbf_bench.{kind}"), key=lambda e: e.name):
+            for ep in sorted(every.select(group=f"ptzcbf_bench.{kind}"), key=lambda e: e.name):
                 dist = ep.dist.name if ep.dist is not None else "unknown"
                 if own_only and _norm(dist) != OWN_DISTRIBUTION:
                     continue

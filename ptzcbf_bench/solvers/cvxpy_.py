@@ -12,6 +12,8 @@ eps_abs 1e-8, DAQP eps_prox 0 or 1e-5), so "default" here is *cvxpy's* default.
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
 import importlib.metadata
 from collections.abc import Mapping
 from typing import Any, ClassVar
@@ -24,6 +26,7 @@ from ptzcbf_bench.model.solution import Status
 from ptzcbf_bench.solvers.base import (
     CLARABEL_MATCHED,
     OSQP_MATCHED,
+    Availability,
     RawResult,
     SolverBackend,
     clarabel_setting_names,
@@ -121,6 +124,20 @@ class CvxpyBackend(SolverBackend):
     exact: ClassVar[bool] = False
     # "matched" depends on the inner solver: filled in by __init__.
     profiles: ClassVar[Mapping[str, Mapping[str, Any]]] = {"default": {}, "matched": {}}
+
+    @classmethod
+    def availability(cls, *, check_import: bool = False) -> Availability:
+        """As :meth:`SolverBackend.availability` (package metadata; cvxpy is not imported), and
+        the version of ``cvxpy-base`` (cvxpy without bundled solvers) when that is what is installed.
+
+        Whether the inner solver is installed is checked when the backend is constructed
+        (``cvxpy.installed_solvers()`` needs cvxpy imported).
+        """
+        avail = super().availability(check_import=check_import)
+        if avail.available and avail.version == "unknown":
+            with contextlib.suppress(importlib.metadata.PackageNotFoundError):
+                avail = dataclasses.replace(avail, version=importlib.metadata.version("cvxpy-base"))
+        return avail
 
     def _post_init(self) -> None:
         import cvxpy as cp

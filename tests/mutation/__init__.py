@@ -6,8 +6,9 @@ registry API, as a user's code would (entry points cannot be installed from a te
 
 from __future__ import annotations
 
-from . import methods, solvers
 from ptzcbf_bench import Registry
+
+from . import methods, solvers
 
 __all__ = ["METHODS", "SOLVERS", "methods", "mutation_registry", "solvers"]
 

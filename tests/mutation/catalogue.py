@@ -1,0 +1,94 @@
+"""The fault table: each seeded fault, the property that must catch it, and what its cause must name.
+
+``blame`` holds substrings that the failing verdict's ``cause`` must all contain: the name of the
+thing at fault, as the framework spells it elsewhere (a row name of the QP, the solver's registry
+name, a residual component of the independent check), so that a verdict which catches the fault
+but blames something else (the scenario's Assumption 2, zero-order hold, the method's own
+infeasibility) does not count as a diagnosis.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+from . import methods as m
+from . import solvers as s
+
+__all__ = ["FAULTS", "TWIN_PROPERTIES", "Fault"]
+
+TWIN_PROPERTIES = ("qp_feasible", "input_bounds", "forward_invariance", "convergence_by_T", "kkt_residuals")
+"""Every property the faults are aimed at: a twin must give the built-in's verdict on each."""
+
+
+@dataclass(frozen=True)
+class Fault:
+    key: str
+    mutant: type[Any]
+    twin: type[Any]
+    scenario: str
+    prop: str
+    blame: tuple[str, ...]
+    why: str
+
+    @property
+    def is_solver(self) -> bool:
+        return issubclass(self.mutant, s.QuadprogBackend)
+
+    @property
+    def method(self) -> str:
+        return "pt_zcbf" if self.is_solver else self.mutant.name
+
+    @property
+    def solver(self) -> str:
+        return self.mutant.name if self.is_solver else "quadprog"
+
+
+_SAFE = "acc_seed_4_3"  # pt_zcbf holds forward_invariance here (max h_s = -2.87 m): the clean safety baseline
+_MAIN = "acc_seed_4_2"  # the paper's main study; pt_zcbf holds input_bounds and kkt_residuals here
+
+FAULTS: tuple[Fault, ...] = (
+    Fault(
+        "safety_dropped", m.DroppedSafetyRow, m.DroppedSafetyRowTwin, _SAFE, "forward_invariance", ("safety",),
+        "without (28e) nothing keeps h_s <= 0; the cause must name the switched-off 'safety' row",
+    ),
+    Fault(
+        "safety_flipped", m.FlippedSafetyRow, m.FlippedSafetyRowTwin, _SAFE, "forward_invariance", ("safety",),
+        "a reversed (28e) lets h_s grow; the cause must name the 'safety' row it comes from",
+    ),
+    Fault(
+        "lie_halved", m.HalvedLieDerivative, m.HalvedLieDerivativeTwin, _SAFE, "forward_invariance", ("safety",),
+        "at h_s = 0 the row allows dh_s/dt = 0.5 L_f h_s > 0 while closing in; the cause must name the 'safety' row",
+    ),
+    Fault(
+        "time_shifted", m.TimeOffByOneStep, m.TimeOffByOneStepTwin, _SAFE, "convergence_by_T", ("stability",),
+        "the prescribed-time claim is the one about t; the fault is in the time-varying 'stability' row",
+    ),
+    Fault(
+        "safety_local", m.LocalSafetyDrop, m.LocalSafetyDropTwin, _SAFE, "forward_invariance", ("safety",),
+        "the runs pass through the band; the cause must name the 'safety' row switched off there",
+    ),
+    Fault(
+        "input_dropped", m.DroppedInputRow, m.DroppedInputRowTwin, _MAIN, "input_bounds", ("input_upper",),
+        "the stability row asks for more throttle than U allows; the cause must name the missing row",
+    ),
+    Fault(
+        "z_perturbed", s.PerturbedAnswer, s.PerturbedAnswerTwin, _MAIN, "kkt_residuals",
+        ("mut_z_perturbed", "fails the independent check"),
+        "z + 1e-3 breaks stationarity (H z + q + A'y = 0, H = diag(2/M^2, 100, 400)); the solver must be blamed",
+    ),
+    Fault(
+        "false_infeasible", s.FalseInfeasible, s.FalseInfeasibleTwin, _SAFE, "qp_feasible",
+        ("solver failure, not a method failure", "mut_false_infeasible"),
+        "every QP the mutant rejects has Lemma 3's certificate; the cause must blame the solver, not the method",
+    ),
+    Fault(
+        "false_infeasible_4_2", s.FalseInfeasible, s.FalseInfeasibleTwin, _MAIN, "qp_feasible",
+        ("solver failure, not a method failure", "mut_false_infeasible"),
+        "as above, on the scenario where the built-in's own boundary infeasibility could mask it",
+    ),
+    Fault(
+        "duals_flipped", s.FlippedDuals, s.FlippedDualsTwin, _MAIN, "kkt_residuals", ("mut_duals_flipped", "dual_sign"),
+        "quadprog's multipliers are >= 0; flipped, the active rows' multipliers are negative: the sign check",
+    ),
+)  # fmt: skip

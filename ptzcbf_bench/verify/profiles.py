@@ -21,10 +21,15 @@ PROFILES: dict[str, dict[str, Any]] = {
         "print_blob": True,
         "suppress_health_check": [HealthCheck.too_slow],
     },
-    # the local default: a little more, random
-    "dev": {"max_examples": 80, "deadline": None},
+    # opt-in random exploration (HYPOTHESIS_PROFILE=dev): random even where CI is set
+    "dev": {"derandomize": False, "max_examples": 80, "deadline": None},
     # a deep local check: HYPOTHESIS_PROFILE=thorough / --profile thorough
-    "thorough": {"max_examples": 1000, "deadline": None, "suppress_health_check": [HealthCheck.too_slow]},
+    "thorough": {
+        "derandomize": False,
+        "max_examples": 1000,
+        "deadline": None,
+        "suppress_health_check": [HealthCheck.too_slow],
+    },
 }
 
 

@@ -92,8 +92,10 @@ def main() -> None:
     print(f"                        acc_seed_4_3 {s43:.1f} us [{e43}]")
     print(f"acc_seed_4_3 / acc_seed_4_2 per step: {s43 / s42:.2f}x (target <= 2)")
 
-    print(f"\n{'cases':>7} {'executor':>10} {'wall s':>9} {'per case ms':>12} {'vs first':>9}  load")
-    first: dict[str, float] = {}
+    print("\nwall: the whole command (start-up and planning included); run: the sweep's own time (run.json)")
+    cols = ("wall s", "ms/case", "vs first", "run s", "ms/case", "vs first")
+    print(f"{'cases':>7} {'executor':>10} " + " ".join(f"{c:>8}" for c in cols) + "  load")
+    first: dict[str, tuple[float, float]] = {}
     serial_wall: dict[int, float] = {}
     with tempfile.TemporaryDirectory(prefix="perf_sweep_") as tmp:
         folder = Path(tmp)
@@ -103,18 +105,19 @@ def main() -> None:
                 out = folder / f"out_{count}_{executor}"
                 wall, info = run_sweep_cli(scenario, out, executor)
                 assert info["total"] == count and info["computed"] == count, info
-                per_case = wall / count * 1e3
-                first.setdefault(executor, per_case)
+                run_s = float(info["elapsed_s"])  # type: ignore[arg-type]
+                per_case, per_run = wall / count * 1e3, run_s / count * 1e3
+                w0, r0 = first.setdefault(executor, (per_case, per_run))
                 if executor == "serial":
                     serial_wall[count] = wall
-                ratio = per_case / first[executor]
                 load = os.getloadavg()[0]
-                print(f"{count:>7} {executor:>10} {wall:>9.1f} {per_case:>12.1f} {ratio:>8.2f}x  {load:.2f}")
+                print(
+                    f"{count:>7} {executor:>10} {wall:>8.1f} {per_case:>8.1f} {per_case / w0:>7.2f}x "
+                    f"{run_s:>8.1f} {per_run:>8.1f} {per_run / r0:>7.2f}x  {load:.2f}"
+                )
                 shutil.rmtree(out)
     if len(counts) > 1:
-        lo, hi = min(counts), max(counts)
-        for executor in executors:
-            print(f"{executor}: per-case time at {hi} cases / at {lo}: see 'vs first' above (target <= 1.2x)")
+        print(f"per-case time at {max(counts)} cases / at {min(counts)}: 'vs first' above (target <= 1.2x)")
     if 10000 in serial_wall:
         verdict = "met" if serial_wall[10000] < 300 else "missed"
         print(f"10,000-case serial sweep: {serial_wall[10000]:.0f} s (target < 300 s: {verdict})")

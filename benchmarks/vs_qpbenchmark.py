@@ -54,8 +54,9 @@ DIFF_PP = 2.0
 # What differs between qpbenchmark's solver call (qpsolvers.solve_problem, a new solver per
 # problem) and ptzcbf-bench's native backends, by solver (read from both sources).
 NATIVE_DIFFERENCES = {
-    "osqp": "native: P upper triangle and G as CSC with every entry explicit (zeros included, for updates), "
-    "rows -inf <= Gx <= h; qpsolvers: scipy CSC (zeros dropped), same bounds",
+    "osqp": "native: G as CSC with every entry explicit (zeros included: a fixed pattern for updates), "
+    "qpsolvers: scipy CSC (zeros dropped); on ACC QPs that alone changes OSQP's iterates (measured: 28 vs 34 "
+    "of the first 40 exported seed-ACC QPs solved at low_accuracy, osqp 1.1.3)",
     "clarabel": "native: CSC with explicit zeros (a denser KKT factorisation), inactive rows dropped; "
     "qpsolvers: scipy CSC without zeros",
     "proxsuite": "native: proxqp.dense.QP object, rows -1e20 <= Gx <= min(h, 1e20); qpsolvers: proxqp.dense.solve "
@@ -63,6 +64,19 @@ NATIVE_DIFFERENCES = {
     "daqp": "native: daqp.Model (setup + solve), blower -1e30; qpsolvers: daqp.solve, blower -1e30",
     "quadprog": "the same quadprog.solve_qp call on the same data",
 }
+
+TIER_NOTES = {
+    "qpsolvers": "qpsolvers.solve_problem per problem, the call qpbenchmark makes",
+    "cold": "a fresh native session per problem (setup + solve)",
+    "native": "one persistent native session per structure (update + solve): solver state such as OSQP's "
+    "adapted rho or ProxQP's preconditioner carries over from problem to problem",
+}
+RUNTIME_NOTE = (
+    "runtimes: qpbenchmark times one qpsolvers.solve_problem call per problem and run (CSC conversion excluded for "
+    "sparse-only solvers); ptzcbf-bench times its backend's build + solve (time_us). With the shift of 10 s the "
+    "shifted geometric mean of us-ms times is about their arithmetic mean, so one slow call moves a ratio, and a "
+    "problem not found is charged 10 s (ratios of ~1e3-1e5 for solvers with failures); medians are printed beside."
+)
 
 
 # -- qpbenchmark -----------------------------------------------------------------------
@@ -121,9 +135,10 @@ def run_qpbenchmark(path: Path, solvers: list[str], settings: list[str], limit: 
     first["runtime"] = pd.concat([f["runtime"] for f in frames], axis=1).median(axis=1)  # median over runs
     results.df = first.reset_index()
     tol = {s: QPB_TOLERANCES[s] for s in settings}
+    limits = [{s: getattr(t, k) for s, t in tol.items()} for k in ("primal", "dual", "gap")]
     tables = {
-        "success": results.build_success_rate_df(*({s: getattr(t, k) for s, t in tol.items()} for k in ("primal", "dual", "gap"))),
-        "correct": results.build_correct_rate_df(*({s: getattr(t, k) for s, t in tol.items()} for k in ("primal", "dual", "gap"))),
+        "success": results.build_success_rate_df(*limits),
+        "correct": results.build_correct_rate_df(*limits),
         "runtime": results.build_shgeom_df("runtime", QPB_SHIFT, {s: t.runtime for s, t in tol.items()}),
     }
     return results.df, tables, how, elapsed
@@ -132,6 +147,7 @@ def run_qpbenchmark(path: Path, solvers: list[str], settings: list[str], limit: 
 # -- ptzcbf-bench ------------------------------------------------------------------------
 def run_ptzcbf(path: Path, solvers: list[str], settings: list[str], tiers: list[str], limit: int, repeat: int):
     rs = load_qp_set(path, "SET")
+    stems = list(rs.meta.get("problem_files") or rs.names)  # qpbenchmark names problems by file stem
     if limit:
         rs = rs.select(range(min(limit, len(rs))))
     configs = profile_configs(solvers, settings, tiers, warm_starts="off")
@@ -139,6 +155,7 @@ def run_ptzcbf(path: Path, solvers: list[str], settings: list[str], tiers: list[
     with pinned_threads(), warnings.catch_warnings():
         warnings.simplefilter("ignore")
         res = run_replay_profiles(rs, configs, repeat=repeat, warmup=min(5, len(rs)))
+    res.solves["name"] = [stems[i] for i in res.solves["qp"]]
     return res, summarize_qpbenchmark(res.solves), summarize(res.solves), time.perf_counter() - t0
 
 
@@ -163,32 +180,36 @@ def per_problem(qpb: pd.DataFrame, solves: pd.DataFrame, tier: str) -> pd.DataFr
     return a.merge(b, on=["name", "solver", "settings"], suffixes=("_qpb", "_ptz"))
 
 
-def _reason(row: pd.Series) -> str:
-    """Why the two verdicts on one problem differ."""
+def _reason(row: pd.Series) -> tuple[str, str]:
+    """Why the two verdicts on one problem differ: ``(reason, the residuals that show it)``."""
     tol = QPB_TOLERANCES[row["settings"]]
-    for side, found, res in (
-        ("qpbenchmark", row["found_qpb"], (row["primal_residual"], row["dual_residual"], row["duality_gap"])),
-        ("ptzcbf-bench", row["found_ptz"], (row["r_p"], row["r_d"], row["r_g"])),
+    for side, key, res in (
+        ("qpbenchmark", "qpb", (row["primal_residual"], row["dual_residual"], row["duality_gap"])),
+        ("ptzcbf-bench", "ptz", (row["r_p"], row["r_d"], row["r_g"])),
     ):
-        if row[f"valid_{'qpb' if side == 'qpbenchmark' else 'ptz'}"]:
+        if row[f"valid_{key}"]:
             continue
-        if not found:
-            extra = f" ({row['raw_status']})" if side == "ptzcbf-bench" else ""
-            return f"{side}: the solver reported no solution{extra}"
+        if not row[f"found_{key}"]:
+            extra = f" ({row['raw_status']})" if key == "ptz" else ""
+            return f"{side}: the solver reported no solution{extra}", ""
         names = [n for n, v, t in zip(("primal", "dual", "gap"), res, (tol.primal, tol.dual, tol.gap)) if not v < t]
         values = ", ".join(f"{n} {v:.2g}" for n, v in zip(("primal", "dual", "gap"), res))
-        return f"{side}: found, but {'/'.join(names)} >= {tol.primal:g} ({values})"
-    return "?"
+        return f"{side}: found, but {'/'.join(names)} >= {tol.primal:g}", values
+    return "?", ""
 
 
-def explain(rows: pd.DataFrame, solver: str) -> list[str]:
+def explain(rows: pd.DataFrame, solver: str, tier: str) -> list[str]:
     """Lines explaining a difference of success rates: problems, reasons, the call difference."""
     diff = rows[rows["valid_qpb"] != rows["valid_ptz"]]
+    reasons = pd.DataFrame([_reason(r) for _, r in diff.iterrows()], columns=["why", "values"], index=diff.index)
     lines = []
-    for reason, g in diff.groupby(diff.apply(_reason, axis=1)):
-        names = ", ".join(g["name"].astype(str).head(3)) + (" ..." if len(g) > 3 else "")
-        lines.append(f"    {len(g)} problem(s): {reason} [{names}]")
-    lines.append(f"    solver call: {NATIVE_DIFFERENCES.get(solver, 'see the backend')}")
+    for why, g in reasons.groupby("why"):
+        names = ", ".join(diff.loc[g.index, "name"].astype(str).head(2)) + (" ..." if len(g) > 2 else "")
+        example = f"; e.g. {g['values'].iloc[0]}" if g["values"].iloc[0] else ""
+        lines.append(f"    {len(g)} problem(s): {why} [{names}]{example}")
+    if tier != "qpsolvers":
+        lines.append(f"    solver call: {NATIVE_DIFFERENCES.get(solver, 'see the backend')}")
+    lines.append(f"    tier: {TIER_NOTES.get(tier, tier)}")
     return lines
 
 
@@ -212,8 +233,14 @@ def compare(qpb_df: pd.DataFrame, tables: dict, qsum: pd.DataFrame, own: pd.Data
         q_corr = tables["correct"].loc[name, settings] / 100
         q_ratio = tables["runtime"].loc[name, settings]
         d = 100 * (s["success_rate"] - q_succ)
-        row = {"tier": tier, "settings": settings, "solver": solver, "qpb_success": q_succ, "ptz_success": s["success_rate"]}
-        row.update(diff_pp=d, qpb_correct=q_corr, ptz_correct=s["correct_status_rate"], qpb_ratio=q_ratio)
+        row = {"tier": tier, "settings": settings, "solver": solver, "qpb_success": q_succ}
+        row.update(
+            ptz_success=s["success_rate"],
+            diff_pp=d,
+            qpb_correct=q_corr,
+            ptz_correct=s["correct_status_rate"],
+            qpb_ratio=q_ratio,
+        )
         row.update(ptz_ratio=s["runtime_ratio"], qpb_median_us=1e6 * g["runtime"].median())
         row.update(ptz_median_us=g["time_us"].median(), own_success=o["success_rate"])
         rows_out.append(row)
@@ -223,13 +250,13 @@ def compare(qpb_df: pd.DataFrame, tables: dict, qsum: pd.DataFrame, own: pd.Data
             f"{row['qpb_median_us']:10.1f} {row['ptz_median_us']:10.1f} {_pct(o['success_rate']):>8}"
         )
         if abs(d) > DIFF_PP or (g["valid_qpb"] != g["valid_ptz"]).any():
-            print("\n".join(explain(g, solver)))
+            print("\n".join(explain(g, solver, tier)))
     return rows_out
 
 
 def ranking(rows: list[dict], exact: tuple[str, ...] = ("quadprog", "daqp")) -> None:
     """Order of the exact solvers by runtime ratio, per tool, tier and settings."""
-    df = pd.DataFrame(rows)
+    df = pd.DataFrame(rows, columns=["tier", "settings", "solver", "qpb_ratio", "ptz_ratio", "ptz_median_us"])
     df = df[df["solver"].isin(exact)]
     if df["solver"].nunique() < 2:
         return
@@ -266,6 +293,7 @@ def main() -> None:
     for tier in tiers:
         rows += compare(qpb_df, tables, qsum, own, res.solves, tier)
     ranking(rows)
+    print(f"\n{RUNTIME_NOTE}")
     df = pd.DataFrame(rows)
     off = df[np.abs(df["diff_pp"]) > DIFF_PP]
     print(f"\nsuccess rates within {DIFF_PP:g} pp: {len(df) - len(off)}/{len(df)} (tier x settings x solver)")

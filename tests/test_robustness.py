@@ -309,3 +309,25 @@ def test_reproduce_verify_reports_each_pair_and_resumes_its_verdicts(tmp_path, m
     assert calls == [2 * len(props)] and "reusing" in caplog.text  # the same checks: kept
     _write_verdicts(tmp_path, ["pt_zcbf"], ["acc_seed_4_2"], "quadprog", "ci", **kw)  # others: checked again
     assert calls == [2 * len(props), len(props)]
+
+
+@pytest.mark.slow
+def test_kill_9_of_verify_ends_its_workers(tmp_path):
+    """``verify --jobs 2``: after a kill -9 of the parent its forked workers exit (watch_parent)."""
+    args = [sys.executable, "-m", "ptzcbf_bench.cli", "verify", "--jobs", "2", "--out", str(tmp_path / "v.json")]
+    for m in ("pt_zcbf", "clf_cbf"):
+        args += ["--method", m]
+    for s in ("acc_seed_4_2", "acc_seed_4_3"):
+        args += ["--scenario", s]
+    proc = subprocess.Popen(args, start_new_session=True, stderr=subprocess.PIPE, stdout=subprocess.PIPE)
+    workers: list[int] = []
+    try:
+        assert _wait_for(lambda: len(_children(proc.pid)) >= 2, 120), "verify never started its workers"
+        workers = _children(proc.pid)
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=30)
+        assert _wait_for(lambda: not any(_alive(w) for w in workers), 15), "orphaned verify workers kept running"
+    finally:
+        if proc.poll() is None or any(_alive(w) for w in workers):
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(timeout=30)

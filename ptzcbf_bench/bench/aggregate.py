@@ -241,7 +241,7 @@ def _qpb_sgm(values: np.ndarray, found: np.ndarray, not_found: float, floor: flo
 
 
 def summarize_qpbenchmark(solves: pd.DataFrame) -> pd.DataFrame:
-    """qpbenchmark's metrics per configuration (``qpbenchmark.csv``, :data:`~ptzcbf_bench.bench.qpb_profiles.QPB_SUMMARY_COLUMNS`).
+    """qpbenchmark's metrics per configuration (``qpbenchmark.csv``; columns ``qpb_profiles.QPB_SUMMARY_COLUMNS``).
 
     qpbenchmark's definitions (``qpbenchmark/results.py``, ``report.py``), each configuration judged
     with the tolerance of its settings profile (``qpb_profiles.TOLERANCE_OF``; other profiles

@@ -280,6 +280,7 @@ def load_problem_dir(path: str | os.PathLike[str], name: str = "--replay") -> Re
         "format": "qpsolvers.Problem.save (.npz per problem)",
         "path": str(folder),
         "files_sha256": {f.name: file_sha256(f) for f in files},
+        "problem_files": stems,
     }
     index = _read_index(root, folder, name)
     if index is None:
@@ -317,7 +318,8 @@ def _apply_index(
         if not isinstance(row_names, list) or len(row_names) != qp.n_rows:
             raise _fail(name, where, f"{stem}.row_names", f"expected a list of {qp.n_rows} names")
         named.append(QP(qp.H, qp.q, qp.A, qp.b, [str(v) for v in var_names], [str(r) for r in row_names]))
-        prov = entry.get("provenance") if isinstance(entry.get("provenance"), dict) else {}
+        raw = entry.get("provenance")
+        prov: dict[str, Any] = raw if isinstance(raw, dict) else {}
         rows.append({"name": str(entry.get("name", stem)), **{c: prov.get(c) for c in PROVENANCE_COLUMNS}})
     prov_df = pd.DataFrame(rows)
     for col in ("t", "h_g", "h_s"):

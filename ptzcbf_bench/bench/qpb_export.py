@@ -225,7 +225,8 @@ def export_qpbenchmark(
     parent.mkdir(parents=True, exist_ok=True)
     source = {**(source or {}), "n_qps": len(rs), "meta": rs.meta}
     title = f"ptzcbf-bench QP set {name}"
-    description = str(rs.meta.get("description") or f"{len(rs)} barrier-QP controller problems recorded by ptzcbf-bench")
+    default = f"{len(rs)} barrier-QP controller problems recorded by ptzcbf-bench"
+    description = str(rs.meta.get("description") or default)
     tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".tmp", dir=parent))
     try:
         _write_set(tmp, rs, name, title, description, source)

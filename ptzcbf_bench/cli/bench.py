@@ -100,7 +100,8 @@ def register(subparsers: Any) -> None:
         help="benchmark QP solvers on a replay set (and in closed loop)",
         description="Benchmark QP solvers: every solver x settings x tier on the identical QP sequence "
         "(replay), optionally each solver driving its own closed loop. Writes OUT/solves.parquet, "
-        "summary.csv/.parquet, problems.parquet, failures.csv, perf_profile.png, meta.json.",
+        "summary.csv/.parquet, problems.parquet, failures.csv, perf_profile.png, meta.json, and "
+        "qpbenchmark.csv (qpbenchmark's metrics). 'bench export' writes a set as a qpbenchmark test set.",
     )
     p.add_argument(
         "--replay",

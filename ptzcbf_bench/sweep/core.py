@@ -5,15 +5,17 @@ A sweep is a list of :class:`SweepCase` (scenario x method x solver x parameters
 a canonical JSON of everything that determines its result (scenario name, method, solver,
 solver profile and effective settings, every scenario parameter, method parameters, the
 failure policy and fallback solvers, and the versions of ptzcbf-bench, numpy, scipy, pandas,
-pyarrow, numba and the solver packages). The versions also hold a fingerprint of ptzcbf_bench's own source (see
-:func:`source_fingerprint`: an editable install keeps its version while its code changes),
+pyarrow, numba and the solver packages). The versions also hold a fingerprint of ptzcbf_bench's
+own source (see :func:`source_fingerprint`: an editable install keeps its version while its code changes),
 the distributions providing third-party plugins, and a TOML scenario file's hash. A rerun
 skips the cases whose files exist and match their hashes (a case file that does not is
 recomputed, with a warning; see :mod:`~ptzcbf_bench.sweep.files`); ``force=True`` recomputes
 them. Every worker must have the same versions as the planner: a result computed elsewhere
 raises :class:`SweepError`.
 
-Files under ``OUT`` (each written atomically: a temp file renamed into place)::
+Files under ``OUT`` (each written atomically: a temp file renamed into place; the index files are
+flushed to disk too, the case files not one by one: after a machine crash a lost or torn case file
+fails its hash and is recomputed)::
 
     cases/<key>.parquet        trajectory, timing columns removed          byte-identical
     cases/<key>.json           the case (what the key hashes) + summary    byte-identical

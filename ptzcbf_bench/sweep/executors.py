@@ -7,6 +7,7 @@ soon as it arrives, and returns the number of workers it used. Workers run
 
 from __future__ import annotations
 
+import itertools
 import os
 import re
 import time
@@ -96,9 +97,14 @@ def _worker_init(client_pid: int) -> None:
     threading.Thread(target=watch, name="ptzcbf-sweep-client-watch", daemon=True).start()
 
 
+_IN_FLIGHT_PER_WORKER = 4
+"""Cases submitted ahead per worker: enough to keep workers busy; a finished case's result (its
+trajectory) is dropped once written, so the client's memory does not grow with the sweep."""
+
+
 def _run_processes(todo: list[SweepCase], sink: Sink, n: int, scheduler: str | None, timeout: float) -> int:
     import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
     methods = multiprocessing.get_all_start_methods()
     if "forkserver" in methods:
@@ -110,10 +116,16 @@ def _run_processes(todo: list[SweepCase], sink: Sink, n: int, scheduler: str | N
     n = min(n, len(todo))
     pool = ProcessPoolExecutor(max_workers=n, mp_context=ctx, initializer=_worker_init, initargs=(os.getpid(),))
     futures: dict[Any, SweepCase] = {}
+    queue = iter(todo)
     try:
-        futures = {pool.submit(compute.compute_case, c): c for c in todo}
-        for fut in as_completed(futures):
-            sink(futures[fut], fut.result())
+        while True:
+            for case in itertools.islice(queue, max(0, _IN_FLIGHT_PER_WORKER * n - len(futures))):
+                futures[pool.submit(compute.compute_case, case)] = case
+            if not futures:
+                break
+            done, _pending = wait(futures, return_when=FIRST_COMPLETED)
+            for fut in done:
+                sink(futures.pop(fut), fut.result())
     except BaseException:
         for fut in futures:
             fut.cancel()
@@ -156,7 +168,8 @@ def _run_dask(todo: list[SweepCase], sink: Sink, n: int, scheduler: str | None, 
         by_key = {fut.key: case for fut, case in zip(futures, todo, strict=True)}
         try:
             for fut in distributed.as_completed(futures, loop=client.loop):
-                sink(by_key[fut.key], fut.result())
+                sink(by_key.pop(fut.key), fut.result())
+                fut.release()  # the cluster may forget the result: it is written
         except BaseException:
             client.cancel(futures)
             raise

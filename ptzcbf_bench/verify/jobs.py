@@ -71,8 +71,15 @@ def verify(
         global _FORKED
         _FORKED = (reg, ms, ss, ps, kwargs)  # read by the forked workers (nothing of it is pickled)
         try:
+            import os
+
+            from ptzcbf_bench.engine.run import watch_parent
+
             ctx = multiprocessing.get_context("fork")
-            with concurrent.futures.ProcessPoolExecutor(max_workers=min(jobs, len(pairs)), mp_context=ctx) as pool:
+            # watch_parent: after a kill -9 of this process its workers exit instead of waiting forever
+            with concurrent.futures.ProcessPoolExecutor(
+                max_workers=min(jobs, len(pairs)), mp_context=ctx, initializer=watch_parent, initargs=(os.getpid(),)
+            ) as pool:
                 for verdicts in pool.map(_verify_pair, range(len(pairs))):
                     for v in verdicts:
                         out.append(v)

@@ -52,6 +52,12 @@ class Row:
     needs: str = ""
 
 
+def _run_batch(**kwargs: Any) -> Any:
+    from ptzcbf_bench.engine.batch import run_scenario_batch
+
+    return run_scenario_batch("acc_seed_4_2", "pt_zcbf", **kwargs)
+
+
 def _case(**overrides: Any) -> Any:
     return registry().scenario("acc_seed_4_2").cases({"v_f0": 30.0, "horizon": 1.0, **overrides})[0]
 
@@ -214,6 +220,14 @@ def _malformed_verdicts(tmp: Path) -> Callable[[], Any]:
 
 
 ROWS: list[Row] = [
+    Row(
+        "batch-x0-sweep-empty",
+        "run_scenario_batch with x0_sweep of shape (0, 3)",
+        "API run_scenario_batch",
+        errors.InvalidArgument,
+        "x0_sweep=",
+        lambda t, mp: lambda: _run_batch(x0_sweep=np.zeros((0, 3))),
+    ),
     # -- Python API: systems, specs, methods -------------------------------------------
     Row(
         "f-shape",

@@ -216,6 +216,8 @@ def _initial_states(
         X0 = np.stack([np.asarray(c.x0, dtype=np.float64) for c in cases])
         return X0, [c.disturbance for c in cases], plist
     X0 = as_float_array("x0_sweep", x0_sweep, (None, case0.system.n))
+    if X0.shape[0] == 0:
+        raise InvalidArgument("x0_sweep", "array of shape (0, n)", "needs at least one initial state (one row)")
     if len(plist) > 1 and any(not np.array_equal(c.x0, case0.x0) for c in cases):
         raise InvalidArgument("x0_sweep", "...", "the parameter sweep already varies x0; give one or the other")
     if len(plist) > 1 and X0.shape[0] != len(plist):

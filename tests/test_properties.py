@@ -599,3 +599,21 @@ def test_the_readme_command_gives_the_same_verdicts_without_ci(tmp_path):
         runs.append(_stable(out))
     assert runs[0] == runs[1]
     assert {v["verdict"] for v in runs[0]} == {"fails"}
+
+
+def test_cli_verify_takes_a_scenario_file_like_simulate(tmp_path):
+    from pathlib import Path
+
+    from ptzcbf_bench.cli import main
+
+    toml = tmp_path / "mine.toml"
+    toml.write_text('[scenario]\nname = "mine"\ntemplate = "acc_seed_4_3"\n\n[params]\nC_delta = 20\n')
+    out = tmp_path / "v.json"
+    args = ["verify", "--method", "pt_zcbf", "--scenario", str(toml), "--property", "input_bounds"]
+    rc = main([*args, "--out", str(out)])
+    assert rc == 0
+    _meta, vs = read_verdicts(out)
+    assert [(v.scenario, v.property, v.verdict) for v in vs] == [("mine", "input_bounds", "holds")]
+    shipped = Path(__file__).resolve().parents[1] / "benchmarks" / "scenarios" / "acc_seed_4_2.toml"
+    assert main(["verify", "--method", "pt_zcbf", "--scenario", str(shipped), "--property", "input_bounds",
+                 "--out", str(tmp_path / "w.json")]) == 0  # fmt: skip

@@ -126,6 +126,7 @@ def run(args: argparse.Namespace) -> int:
         done.append(v)
         console.print(f"[{len(done)}] {v.method} / {v.scenario} / {v.property}: {v.verdict} ({v.elapsed_s:.1f} s)")
 
+    args.scenarios = _scenarios(args.scenarios, reg)
     if args.certify:
         verdicts = _certify(args, reg, progress)
     else:
@@ -246,3 +247,12 @@ def _jobs(value: int | None) -> int:
     if value < 1:
         raise InvalidArgument("--jobs", value, "expected a number of processes >= 1")
     return value
+
+
+def _scenarios(given: list[str] | None, reg: Any) -> list[Any] | None:
+    """Registered scenario names as they are; a scenario file (``*.toml``) loaded as ``simulate`` does."""
+    if not given:
+        return given
+    from ptzcbf_bench.model.scenario_toml import load_scenario
+
+    return [load_scenario(g, reg) if g.endswith(".toml") else g for g in given]

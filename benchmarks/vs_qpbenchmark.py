@@ -279,6 +279,10 @@ def main() -> None:
     ap.add_argument("--limit", type=int, default=0, help="first N problems only")
     ap.add_argument("--out", default="results/vs_qpbenchmark")
     args = ap.parse_args()
+    try:
+        import qpbenchmark  # noqa: F401
+    except ImportError:
+        sys.exit("qpbenchmark is not installed: pip install qpbenchmark (or ptzcbf-bench's 'qpbenchmark' extra)")
     path, out = Path(args.set), Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     solvers = [s for s in args.solvers.split(",") if s]

@@ -1,7 +1,7 @@
 """Closed-loop seed study with every solver backend: agreement and per-step time.
 
 Each solver drives its own closed loop on every case of a seed scenario (the
-"closed loop" comparison of BENCHMARKING.md). Printed per solver:
+"closed loop" comparison of benchmarks/README.md). Printed per solver:
 
 - the largest difference of its trajectory from the exact reference (quadprog):
   ``max |v_f - v_f_ref|``, ``max |D - D_ref|``, ``max |u - u_ref| / u_max``;

@@ -102,7 +102,7 @@ def test_fxt_settling_bound_numbers_from_spec():
     a = 5 * math.pi / (2 * 10.0)
     assert fxt_settling_bound(5.0, a, a, 0.0) == pytest.approx(10.000, abs=5e-4)
     assert fxt_settling_bound(5.0, a, a, -1.0) == pytest.approx(7.270, abs=5e-4)
-    # SPEC.md's "15.396 at delta1 = 0.785" is delta1 = pi/4 = alpha (0.785 itself gives 15.391)
+    # The spec's "15.396 at delta1 = 0.785" is delta1 = pi/4 = alpha (0.785 itself gives 15.391)
     assert fxt_settling_bound(5.0, a, a, math.pi / 4) == pytest.approx(15.396, abs=5e-4)
     assert fxt_settling_bound(5.0, a, a, 0.785) == pytest.approx(15.391, abs=5e-4)
     # independent check: T_bar = int_0^inf dV / (a V^(1+1/mu) + a V^(1-1/mu) - delta1 V)

@@ -1,6 +1,6 @@
 """Solver benchmark: every solver on the identical QP sequence (replay), and in closed loop.
 
-Methodology: ``shared/BENCHMARKING.md``. Each *configuration* is one solver x settings
+Methodology: ``benchmarks/README.md``. Each *configuration* is one solver x settings
 profile x warm-start variant x scaling in one *tier*; tiers are never mixed in one table
 (every table below has a ``tier`` column: compare rows of one tier only).
 

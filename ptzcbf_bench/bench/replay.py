@@ -1,7 +1,7 @@
 """Replay sets: the per-step QPs of closed-loop runs, saved with provenance and loaded back.
 
 A replay set gives every solver the *identical* QP sequence (the fair solver comparison of
-BENCHMARKING.md). It is recorded from closed-loop runs (any method x scenario, one solver
+benchmarks/README.md). It is recorded from closed-loop runs (any method x scenario, one solver
 driving), saved as one ``.npz`` file and loaded back as a sequence of
 :class:`ptzcbf_bench.model.qp.QP` with unique names.
 

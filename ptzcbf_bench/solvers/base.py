@@ -40,7 +40,7 @@ __all__ = [
 
 OSQP_MATCHED: Mapping[str, Any] = {"eps_abs": 1e-6, "eps_rel": 0.0}
 """OSQP's "matched" settings: eps_rel = 0 makes the test purely absolute, like the other
-solvers' matched settings (BENCHMARKING.md). Polishing stays at OSQP's default (off): with
+solvers' matched settings (benchmarks/README.md). Polishing stays at OSQP's default (off): with
 it on, OSQP 1.1 prints "Polishing not needed" to stdout on every such solve even with
 verbose=False. Pass {"polishing": True} to get it."""
 

@@ -69,7 +69,7 @@ class ProxsuiteBackend(SolverBackend):
     profiles: ClassVar[Mapping[str, Mapping[str, Any]]] = {
         "default": {},
         # The shipped check_duality_gap=False lets ProxQP report SOLVED with a wrong x
-        # (BENCHMARKING.md); matched turns the gap test on, with an absolute 1e-6 gap.
+        # (benchmarks/README.md); matched turns the gap test on, with an absolute 1e-6 gap.
         "matched": {
             "eps_abs": 1e-6,
             "eps_rel": 0.0,

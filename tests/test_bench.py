@@ -287,3 +287,18 @@ def test_cli_records_a_scenario(tmp_path: Path, capsys: pytest.CaptureFixture[st
     assert code == 0, err
     rs = load_replay(saved)
     assert len(rs) == 11 and rs.provenance["step"].tolist() == list(range(0, 51, 5))
+
+
+def test_cli_replay_takes_a_scenario_file_like_simulate(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    toml = tmp_path / "mine.toml"
+    # the same name as a built-in: the file's scenario is the one recorded, the registry stays untouched
+    toml.write_text('[scenario]\nname = "acc_seed_4_2"\ntemplate = "acc_seed_4_2"\n\n[params]\nhorizon = 2.0\n')
+    out = tmp_path / "o"
+    argv = ["--replay", str(toml), "--solvers", "quadprog", "--set", "v_f0=30", "--stride", "20", "--out", str(out)]
+    code, err = _cli(argv, capsys)
+    assert code == 0, err
+    problems = pd.read_parquet(out / "problems.parquet")
+    assert len(problems) == 11  # the file's horizon, 2 s at dt = 0.01 s: steps 0, 20, ..., 200
+    from ptzcbf_bench.model.registry import registry
+
+    assert registry().scenario("acc_seed_4_2").defaults["horizon"] != 2.0

@@ -203,3 +203,47 @@ def test_an_x0_file_sweep_plans_what_building_every_case_gives(tmp_path):
     buf = io.BytesIO()
     frame.to_parquet(buf, index=False)  # what engine.io.write_table writes
     assert (r.out / "cases" / f"{planned[1].key}.parquet").read_bytes() == buf.getvalue()
+
+
+# -- Dask over TLS: the --tls-* options (no certificates are generated here: the configuration is checked)
+def test_tls_options_become_dask_configuration(tmp_path):
+    import argparse
+
+    import dask
+
+    from ptzcbf_bench.cli.sweep import _tls
+
+    ca, cert, key = (tmp_path / n for n in ("ca.pem", "cert.pem", "key.pem"))
+    for f in (ca, cert, key):
+        f.write_text("-----BEGIN CERTIFICATE-----\n")
+    args = argparse.Namespace(scheduler="tls://host:8786", tls_ca_file=str(ca), tls_cert=str(cert), tls_key=str(key))
+    with _tls(args):
+        assert dask.config.get("distributed.comm.tls.ca-file") == str(ca.resolve())
+        assert dask.config.get("distributed.comm.tls.client.cert") == str(cert.resolve())
+        assert dask.config.get("distributed.comm.tls.client.key") == str(key.resolve())
+    assert dask.config.get("distributed.comm.tls.client.cert", None) != str(cert.resolve())  # only for the run
+
+
+@pytest.mark.parametrize(
+    ("scheduler", "which", "needle"),
+    [
+        ("tcp://host:8786", "ca", "go with --scheduler tls://"),
+        ("tls://host:8786", "missing", "no such file"),
+        ("tls://host:8786", "cert-only", "together"),
+    ],
+)
+def test_bad_tls_options_are_one_line_errors(tmp_path, capsys, scheduler, which, needle):
+    from ptzcbf_bench.cli import main
+
+    ca = tmp_path / "ca.pem"
+    ca.write_text("x")
+    extra = {
+        "ca": ["--tls-ca-file", str(ca)],
+        "missing": ["--tls-ca-file", str(tmp_path / "nope.pem")],
+        "cert-only": ["--tls-ca-file", str(ca), "--tls-cert", str(ca)],
+    }[which]
+    out = tmp_path / "out"
+    argv = ["sweep", "--scenario", "acc_seed_4_2", "--solver", "quadprog", "--set", "v_f0=30", "--horizon", "1"]
+    code = main([*argv, "--executor", "dask", "--scheduler", scheduler, *extra, "--out", str(out)])
+    err = capsys.readouterr().err
+    assert code == 2 and needle in err and len(err.strip().splitlines()) == 1, err

@@ -222,5 +222,20 @@ def _progress(description: str) -> Iterator[Any]:
         yield prog, prog.add_task(description, total=None)
 
 
+def scenario_file_registry(path: str, reg: Any) -> tuple[str, Any]:
+    """A scenario file (``*.toml``) loaded as ``simulate`` does, in a registry of its own under its name.
+
+    For subcommands that look scenarios up by name: returns ``(name, registry)``; the file's
+    scenario replaces a registered one of the same name there only, never in ``reg``.
+    """
+    from ptzcbf_bench.model.registry import Registry
+    from ptzcbf_bench.model.scenario_toml import load_scenario
+
+    sc = load_scenario(path, reg)
+    own = Registry()
+    own.register("scenarios", sc.name, sc, source=path, replace=True)
+    return sc.name, own
+
+
 if __name__ == "__main__":  # pragma: no cover
     raise SystemExit(main())

@@ -58,6 +58,7 @@ from ptzcbf_bench.bench.qpb_export import export_from
 from ptzcbf_bench.bench.qpb_profiles import QPB_SETTINGS_ONLY, qpb_meta
 from ptzcbf_bench.bench.qpb_run import ALL_SETTINGS, profile_configs, run_replay_profiles
 from ptzcbf_bench.bench.replay import ReplaySet, file_sha256, record, save_replay
+from ptzcbf_bench.cli import scenario_file_registry
 from ptzcbf_bench.engine.io import check_writable, ensure_dir, write_table
 from ptzcbf_bench.model.errors import InvalidArgument, PtzcbfError
 from ptzcbf_bench.model.qp import Tolerance
@@ -341,6 +342,8 @@ def run(args: argparse.Namespace) -> int:
     """Run the benchmark; print the summary per tier."""
     opts = options(args)
     reg = registry()
+    if str(opts.get("replay") or "").endswith(".toml"):  # a scenario file, as simulate takes
+        opts["replay"], reg = scenario_file_registry(str(opts["replay"]), reg)
     configs = profile_configs(
         opts["solvers"],
         opts["settings"],

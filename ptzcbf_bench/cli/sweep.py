@@ -57,6 +57,9 @@ def register(subparsers: Any) -> None:
     p.add_argument("--dask-local", default=None, metavar="N", help="start a local Dask cluster of N workers")
     p.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT", help="use a running Dask scheduler")
     p.add_argument("--connect-timeout", default="10", metavar="S", help="seconds to wait for --scheduler")
+    p.add_argument("--tls-ca-file", default=None, metavar="PEM", help="CA certificate of a tls:// scheduler")
+    p.add_argument("--tls-cert", default=None, metavar="PEM", help="client certificate for a tls:// scheduler")
+    p.add_argument("--tls-key", default=None, metavar="PEM", help="client private key for a tls:// scheduler")
     p.add_argument("--force", action="store_true", help="recompute finished cases too")
     p.add_argument("--out", default=None, help="results folder (required)")
     p.set_defaults(run=run)
@@ -154,7 +157,7 @@ def run(args: argparse.Namespace) -> int:
         progress.update(task, advance=1, skipped=counts["skipped"], failed=counts["failed"])
 
     try:
-        with progress:
+        with _tls(args), progress:
             result = run_sweep(
                 cases,
                 args.out,
@@ -190,3 +193,32 @@ def _report_corrupt(result: Any) -> None:
             shown = "; ".join(f"{key[:12]}: {why}" for key, why in items[:5])
             more = f"; and {len(items) - 5} more (run.json lists them)" if len(items) > 5 else ""
             print(f"sweep: {len(items)} corrupt case(s) {what}: {shown}{more}")
+
+
+def _tls(args: Any) -> Any:
+    """Dask's TLS settings for ``--scheduler tls://...`` from the ``--tls-*`` options, checked first.
+
+    The certificates go into Dask's own configuration (``distributed.comm.tls.*``) for the run,
+    so the client connects with them; without options Dask's configuration is used as it is.
+    """
+    import contextlib
+    from pathlib import Path
+
+    options = {"--tls-ca-file": args.tls_ca_file, "--tls-cert": args.tls_cert, "--tls-key": args.tls_key}
+    given = {k: v for k, v in options.items() if v is not None}
+    if not given:
+        return contextlib.nullcontext()
+    scheduler = args.scheduler or ""
+    if not scheduler.startswith("tls://"):
+        name, value = next(iter(given.items()))
+        raise InvalidArgument(name, value, "TLS options go with --scheduler tls://HOST:PORT")
+    for name, value in given.items():
+        if not Path(value).is_file():
+            raise InvalidArgument(name, value, "no such file (a PEM certificate or key)")
+    if ("--tls-cert" in given) != ("--tls-key" in given):
+        name = "--tls-cert" if "--tls-cert" in given else "--tls-key"
+        raise InvalidArgument(name, given[name], "give --tls-cert and --tls-key together")
+    import dask
+
+    keys = {"--tls-ca-file": "ca-file", "--tls-cert": "client.cert", "--tls-key": "client.key"}
+    return dask.config.set({f"distributed.comm.tls.{keys[k]}": str(Path(v).resolve()) for k, v in given.items()})

@@ -10,23 +10,16 @@ configurations of :func:`ptzcbf_bench.bench.configs.plan_configs` to those profi
 from __future__ import annotations
 
 import logging
-import warnings
 from collections.abc import Sequence
-from dataclasses import asdict, replace
-from typing import Any
+from dataclasses import replace
 
-import pandas as pd
-
-from ptzcbf_bench.bench.configs import REFERENCES, SETTINGS, SOLVES_COLUMNS, X_TOL, BenchConfig, Progress, plan_configs
+from ptzcbf_bench.bench.configs import REFERENCES, SETTINGS, X_TOL, BenchConfig, Progress, plan_configs
 from ptzcbf_bench.bench.qpb_profiles import QPB_SETTINGS_ONLY, backend_settings, make_profile_backend
-from ptzcbf_bench.bench.reference import _x_scale, reference_solutions
 from ptzcbf_bench.bench.replay import ReplaySet
-from ptzcbf_bench.bench.runner import BenchResult, _jsonable, _pass, _problem_table, _solve_row
-from ptzcbf_bench.bench.scaling import ScaledBackend
+from ptzcbf_bench.bench.runner import BenchResult, run_replay
 from ptzcbf_bench.model.errors import InvalidArgument
 from ptzcbf_bench.model.qp import QP, Tolerance
-from ptzcbf_bench.model.registry import Registry, registry
-from ptzcbf_bench.model.solver import SolverBackend
+from ptzcbf_bench.model.registry import Registry
 
 __all__ = ["ALL_SETTINGS", "profile_configs", "run_replay_profiles", "split_settings"]
 
@@ -98,54 +91,18 @@ def run_replay_profiles(
 ) -> BenchResult:
     """Solve the QP sequence with every configuration (any profile of :data:`ALL_SETTINGS`).
 
-    Parameters and result as :func:`ptzcbf_bench.bench.runner.run_replay`.
+    :func:`ptzcbf_bench.bench.runner.run_replay` with backends built by
+    :func:`~ptzcbf_bench.bench.qpb_profiles.make_profile_backend` (qpbenchmark's profiles too).
     """
-    reg = reg or registry()
-    if repeat < 1:
-        raise InvalidArgument("--repeat", repeat, "must be >= 1")
-    if warmup < 0:
-        raise InvalidArgument("--warmup", warmup, "must be >= 0")
-    if isinstance(replay, ReplaySet):
-        qps, names, prov = list(replay.qps), list(replay.names), replay.provenance
-    else:
-        qps, names, prov = list(replay), [f"qp{i}" for i in range(len(replay))], None
-    if not qps:
-        raise InvalidArgument("--replay", len(qps), "the replay set holds no QPs")
-    ref = reference_solutions(qps, references=references, reg=reg)
-    problems = _problem_table(qps, names, prov, ref)
-    x_scales = [_x_scale(qp) for qp in qps]
-    rows: list[dict[str, Any]] = []
-    effective: dict[str, Any] = {}
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # qpsolvers and the solvers warn on every conversion/failure
-        for cfg in configs:
-
-            def factory(cfg: BenchConfig = cfg) -> SolverBackend:
-                return make_profile_backend(cfg, reg, tolerance)
-
-            probe = factory()
-            effective[f"{cfg.tier}|{cfg.label}"] = _effective(cfg, probe)
-            cold = cfg.tier in ("cold", "qpsolvers")
-            for qp in qps[:warmup]:
-                if cold:
-                    probe.reset()
-                probe.solve(qp)
-            del probe
-            for rep in range(repeat):
-                sols, setups = _pass(factory, qps, cold, progress)
-                for i, (sol, setup) in enumerate(zip(sols, setups)):
-                    rows.append(_solve_row(cfg, rep, i, names[i], sol, setup, ref, x_scales[i], x_tol))
-    solves = pd.DataFrame(rows, columns=SOLVES_COLUMNS)
-    return BenchResult(solves, problems, ref, effective)
-
-
-def _effective(cfg: BenchConfig, probe: SolverBackend) -> dict[str, Any]:
-    """A configuration's effective settings, for ``meta.json``."""
-    inner = probe.inner if isinstance(probe, ScaledBackend) else probe
-    return {
-        **asdict(cfg),
-        "backend": type(inner).__name__,
-        "version": probe.version,
-        "solver_settings": _jsonable(inner.settings),
-        **({"solve_options": _jsonable(inner.solve_options)} if hasattr(inner, "solve_options") else {}),
-    }
+    return run_replay(
+        replay,
+        configs,
+        reg=reg,
+        repeat=repeat,
+        warmup=warmup,
+        x_tol=x_tol,
+        tolerance=tolerance,
+        references=references,
+        progress=progress,
+        backend=make_profile_backend,
+    )

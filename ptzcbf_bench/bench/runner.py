@@ -164,6 +164,7 @@ def run_replay(
     tolerance: Tolerance | None = None,
     references: Sequence[str] = REFERENCES,
     progress: Progress | None = None,
+    backend: Callable[[BenchConfig, Registry, Tolerance | None], SolverBackend] = make_backend,
 ) -> BenchResult:
     """Solve the QP sequence with every configuration; see the module docstring.
 
@@ -202,17 +203,10 @@ def run_replay(
         for cfg in configs:
 
             def factory(cfg: BenchConfig = cfg) -> SolverBackend:
-                return make_backend(cfg, reg, tolerance)
+                return backend(cfg, reg, tolerance)
 
             probe = factory()
-            inner = probe.inner if isinstance(probe, ScaledBackend) else probe
-            effective[f"{cfg.tier}|{cfg.label}"] = {
-                **asdict(cfg),
-                "backend": type(inner).__name__,
-                "version": probe.version,
-                "solver_settings": _jsonable(inner.settings),
-                **({"solve_options": _jsonable(inner.solve_options)} if hasattr(inner, "solve_options") else {}),
-            }
+            effective[f"{cfg.tier}|{cfg.label}"] = _effective(cfg, probe)
             cold = cfg.tier in ("cold", "qpsolvers")
             for qp in qps[:warmup]:
                 if cold:
@@ -225,6 +219,18 @@ def run_replay(
                     rows.append(_solve_row(cfg, rep, i, names[i], sol, setup, ref, x_scales[i], x_tol))
     solves = pd.DataFrame(rows, columns=SOLVES_COLUMNS)
     return BenchResult(solves, problems, ref, effective)
+
+
+def _effective(cfg: BenchConfig, probe: SolverBackend) -> dict[str, Any]:
+    """A configuration's effective settings, for ``meta.json``."""
+    inner = probe.inner if isinstance(probe, ScaledBackend) else probe
+    return {
+        **asdict(cfg),
+        "backend": type(inner).__name__,
+        "version": probe.version,
+        "solver_settings": _jsonable(inner.settings),
+        **({"solve_options": _jsonable(inner.solve_options)} if hasattr(inner, "solve_options") else {}),
+    }
 
 
 def _solve_row(

@@ -48,6 +48,22 @@ def register(subparsers: Any) -> None:
     p.add_argument(
         "--property", dest="properties", action="append", default=None, help="property key (repeatable; default all)"
     )
+    p.add_argument(
+        "--set",
+        dest="sets",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="change a scenario parameter (repeatable; x0=a,b,c sets the initial state)",
+    )
+    p.add_argument(
+        "--method-param",
+        dest="method_params",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="change a method parameter (repeatable)",
+    )
     p.add_argument("--profile", default="ci", help="Hypothesis profile: ci (default, deterministic) | dev | thorough")
     p.add_argument("--solver", default="quadprog")
     p.add_argument("--solver-profile", default="default", help="solver settings profile: default | matched")
@@ -107,6 +123,7 @@ def run(args: argparse.Namespace) -> int:
 
     from ptzcbf_bench.model.errors import InvalidArgument
     from ptzcbf_bench.model.registry import registry
+    from ptzcbf_bench.model.scenario import parse_options
     from ptzcbf_bench.verify.core import verdict_meta, verify
     from ptzcbf_bench.verify.strategies import profile_settings
     from ptzcbf_bench.verify.verdict import write_verdicts
@@ -135,6 +152,8 @@ def run(args: argparse.Namespace) -> int:
             args.methods,
             args.scenarios,
             args.properties,
+            method_params=parse_options(args.method_params, "--method-param"),
+            overrides=parse_sets(args.sets),
             solver=args.solver,
             solver_profile=args.solver_profile,
             settings=args.profile,
@@ -169,6 +188,27 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+def parse_sets(items: list[str]) -> dict[str, Any]:
+    """``--set KEY=VALUE`` items: numbers or ``none`` as ``simulate`` reads them; ``a,b,c`` a vector (``x0``)."""
+    from ptzcbf_bench.model.errors import InvalidArgument
+    from ptzcbf_bench.model.scenario import parse_set
+
+    scalars = [i for i in items if "," not in i.partition("=")[2]]
+    out: dict[str, Any] = dict(parse_set(scalars))
+    for item in items:
+        key, _, text = item.partition("=")
+        if "," not in text:
+            continue
+        key = key.strip()
+        if key in out:
+            raise InvalidArgument("--set", item, f"{key!r} is already set; give each key once")
+        try:
+            out[key] = [float(t) for t in text.split(",")]
+        except ValueError:
+            raise InvalidArgument("--set", item, "expected comma-separated numbers") from None
+    return out
+
+
 def _no_certify_options(args: argparse.Namespace) -> None:
     from ptzcbf_bench.model.errors import InvalidArgument
 
@@ -186,6 +226,7 @@ def _certify(args: argparse.Namespace, reg: Any, progress: Any) -> list[Any]:
     import dataclasses
 
     from ptzcbf_bench.model.errors import InvalidArgument
+    from ptzcbf_bench.model.scenario import parse_options
     from ptzcbf_bench.verify.certify import parse_box
     from ptzcbf_bench.verify.core import CheckContext
 
@@ -205,7 +246,15 @@ def _certify(args: argparse.Namespace, reg: Any, progress: Any) -> list[Any]:
     out: list[Any] = []
     for m in methods:
         for s in scenarios:
-            ctx = CheckContext(m, s, solver=args.solver, solver_profile=args.solver_profile, reg=reg)
+            ctx = CheckContext(
+                m,
+                s,
+                solver=args.solver,
+                solver_profile=args.solver_profile,
+                reg=reg,
+                method_params=parse_options(args.method_params, "--method-param"),
+                overrides=parse_sets(args.sets),
+            )
             known = [*ctx.state_names, *(["t"] if "qp_feasible" in props else [])]
             for name in box:
                 if name not in known:
@@ -255,4 +304,12 @@ def _scenarios(given: list[str] | None, reg: Any) -> list[Any] | None:
         return given
     from ptzcbf_bench.model.scenario_toml import load_scenario
 
-    return [load_scenario(g, reg) if g.endswith(".toml") else g for g in given]
+    out: list[Any] = []
+    for g in given:
+        if g.endswith(".toml"):
+            sc = load_scenario(g, reg)
+            object.__setattr__(sc, "source", g)  # reproduce commands name the file (frozen dataclass)
+            out.append(sc)
+        else:
+            out.append(g)
+    return out

@@ -24,7 +24,7 @@ from ptzcbf_bench.verify.boxes import StateBox, state_box
 from ptzcbf_bench.verify.profiles import profile_settings
 from ptzcbf_bench.verify.runs import RunRecord, record_run
 
-__all__ = ["CheckContext", "default_seed"]
+__all__ = ["CheckContext", "default_seed", "plugin_class", "plugin_ref", "scenario_with"]
 
 
 def default_seed(method: str, scenario: str, derandomize: bool) -> int:
@@ -51,6 +51,70 @@ def _key(d: Mapping[str, Any]) -> tuple[tuple[str, Any], ...]:
     return tuple(sorted((str(k), _freeze(v)) for k, v in d.items()))
 
 
+def plugin_class(reg: Registry, kind: str, value: Any, base: type) -> Any:
+    """The class a ``--method``/``--solver`` value names: a registry name, ``module:Class``, or the class.
+
+    ``module:Class`` imports ``module`` and takes its attribute ``Class`` (dots allowed), so a
+    class that was never registered (a user's own, in ``parametrize_with_checks``) can be named
+    on the command line, and its reproduce command finds it again.
+    """
+    what = "method" if kind == "methods" else "solver"
+    if isinstance(value, str) and ":" in value:
+        import importlib
+
+        mod_name, _, attr = value.partition(":")
+        try:
+            obj: Any = importlib.import_module(mod_name)
+            for part in attr.split("."):
+                obj = getattr(obj, part)
+        except (ImportError, AttributeError) as exc:
+            raise InvalidArgument(what, value, f"cannot import it ({type(exc).__name__}: {exc})") from None
+        value = obj
+    elif isinstance(value, str):
+        return reg.get(kind, value)
+    if isinstance(value, type) and issubclass(value, base):
+        return value
+    expected = f"expected a registered {what} name, module:Class, or a {base.__name__} subclass"
+    raise InvalidArgument(what, value, expected)
+
+
+def plugin_ref(reg: Registry, kind: str, cls: type) -> str:
+    """How a command line names ``cls``: its registry name if that resolves to it, else ``module:Class``."""
+    name = str(getattr(cls, "name", ""))
+    try:
+        if name and reg.get(kind, name) is cls:
+            return name
+    except Exception:  # noqa: BLE001 - an unknown or broken name: name the class by its import path
+        pass
+    qual = cls.__qualname__
+    if "<locals>" in qual:  # a class defined in a function cannot be imported: the name is the best we have
+        return name or qual
+    return f"{cls.__module__}:{qual}"
+
+
+def scenario_with(scenario: Scenario, overrides: Mapping[str, Any]) -> Scenario:
+    """``scenario`` with some defaults changed (``verify --set``), validated as ``simulate`` does.
+
+    Setting the swept parameter checks that single value (the sweep is dropped). A scenario
+    loaded from a file keeps its ``source`` path.
+    """
+    if not overrides:
+        return scenario
+    import dataclasses
+
+    scenario.resolve(overrides)  # unknown keys, non-numbers: InvalidArgument naming the key
+    sweep = None if scenario.sweep in overrides else scenario.sweep
+    out = dataclasses.replace(
+        scenario,
+        defaults={**scenario.defaults, **overrides},
+        sweep=sweep,
+        sweep_values=scenario.sweep_values if sweep else (),
+    )
+    if getattr(scenario, "source", None):
+        object.__setattr__(out, "source", scenario.source)  # type: ignore[attr-defined]
+    return out
+
+
 class CheckContext:
     """One method on one scenario with one solver, with the caches the checks share.
 
@@ -67,7 +131,9 @@ class CheckContext:
         Seed of every search; default :func:`default_seed`.
     reg : Registry, optional
     method_params : mapping, optional
-        Extra method parameters (override the scenario's).
+        Extra method parameters (override the scenario's; ``verify --method-param``).
+    overrides : mapping, optional
+        Scenario parameters to change (``verify --set``; see :func:`scenario_with`).
     """
 
     def __init__(
@@ -81,26 +147,20 @@ class CheckContext:
         seed: int | None = None,
         reg: Registry | None = None,
         method_params: Mapping[str, Any] | None = None,
+        overrides: Mapping[str, Any] | None = None,
     ) -> None:
         self.reg = reg or registry()
-        if isinstance(method, str):
-            self.method_cls = self.reg.method(method)
-        elif isinstance(method, type) and issubclass(method, Method):
-            self.method_cls = method
-        else:
-            raise InvalidArgument("method", method, "expected a registered method name or a Method subclass")
+        self.method_cls = plugin_class(self.reg, "methods", method, Method)
         if isinstance(scenario, str):
-            self.scenario: Scenario = self.reg.scenario(scenario)
+            base: Scenario = self.reg.scenario(scenario)
         elif isinstance(scenario, Scenario):
-            self.scenario = scenario
+            base = scenario
         else:
             raise InvalidArgument("scenario", scenario, "expected a registered scenario name or a Scenario")
-        if isinstance(solver, str):
-            self.solver_cls = self.reg.solver(solver)
-        elif isinstance(solver, type) and issubclass(solver, SolverBackend):
-            self.solver_cls = solver
-        else:
-            raise InvalidArgument("solver", solver, "expected a registered solver name or a SolverBackend subclass")
+        self.scenario_overrides = dict(overrides or {})
+        self.base_scenario = base
+        self.scenario: Scenario = scenario_with(base, self.scenario_overrides)
+        self.solver_cls = plugin_class(self.reg, "solvers", solver, SolverBackend)
         self.solver_profile = solver_profile
         if isinstance(settings, str):
             self.profile = settings
@@ -242,16 +302,39 @@ class CheckContext:
 
         return scenario_params(self.scenario)
 
-    def reproduce(self, key: str) -> str:
+    def reproduce(self, key: str, overrides: Mapping[str, Any] | None = None) -> str:
         """The command that checks ``key`` again with this context's seed.
 
         It names its own ``--out`` (``reproduce_<method>_<scenario>_<key>.json``), so running it
-        never overwrites a ``verdicts.json`` in the current folder.
+        never overwrites a ``verdicts.json`` in the current folder. Unregistered classes are named
+        ``module:Class``, a scenario loaded from a file by its path; the context's ``--set`` and
+        ``--method-param`` values are repeated, and ``overrides`` (a counterexample's scenario
+        parameters) are added as ``--set`` (a vector such as ``x0`` as ``--set x0=a,b,c``).
         """
-        args = ["--method", self.method_name, "--scenario", self.scenario_name, "--property", key]
-        args += ["--solver", self.solver_name]
+        method = plugin_ref(self.reg, "methods", self.method_cls)
+        solver = plugin_ref(self.reg, "solvers", self.solver_cls)
+        scenario = str(getattr(self.base_scenario, "source", None) or self.scenario_name)
+        args = ["--method", method, "--scenario", scenario, "--property", key, "--solver", solver]
         if self.solver_profile != "default":
             args += ["--solver-profile", self.solver_profile]
         args += ["--profile", self.profile, "--seed", str(self.seed)]
-        args += ["--out", f"reproduce_{self.method_name}_{self.scenario_name}_{key}.json"]
+        sets = {**self.scenario_overrides, **dict(overrides or {})}
+        for k, v in sets.items():
+            args += ["--set", f"{k}={_cli_value(v)}"]
+        for k, v in self.method_params.items():
+            args += ["--method-param", f"{k}={_cli_value(v)}"]
+        safe = key.replace("/", "_")
+        args += ["--out", f"reproduce_{self.method_name}_{self.scenario_name}_{safe}.json"]
         return "ptzcbf-bench verify " + shlex.join(args)
+
+
+def _cli_value(v: Any) -> str:
+    """A parameter value as ``--set``/``--method-param`` text (``none``, ``1.5``, ``1,2,3``)."""
+    if v is None:
+        return "none"
+    if isinstance(v, list | tuple) or hasattr(v, "tolist"):
+        seq = v.tolist() if hasattr(v, "tolist") else v
+        return ",".join(repr(float(x)) for x in seq)
+    if isinstance(v, float):
+        return repr(v)
+    return str(v)

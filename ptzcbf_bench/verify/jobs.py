@@ -11,6 +11,7 @@ from ptzcbf_bench.model.errors import InvalidArgument
 from ptzcbf_bench.model.method import Method
 from ptzcbf_bench.model.registry import Registry, registry
 from ptzcbf_bench.model.scenario import Scenario
+from ptzcbf_bench.model.solver import SolverBackend
 from ptzcbf_bench.verify.context import CheckContext
 from ptzcbf_bench.verify.verdict import Verdict
 
@@ -22,7 +23,7 @@ def _names(reg: Registry, kind: str, given_: Sequence[Any] | None) -> list[Any]:
         return reg.names(kind)
     out = []
     for g in given_:
-        if isinstance(g, str):
+        if isinstance(g, str) and ":" not in g:  # module:Class names are imported by the context
             reg.get(kind, g)  # UnknownNameError lists what exists
         out.append(g)
     return out
@@ -33,17 +34,21 @@ def verify(
     scenarios: Sequence[str | Scenario] | None = None,
     properties: Sequence[str] | None = None,
     *,
-    solver: str = "quadprog",
+    solver: str | type[SolverBackend] = "quadprog",
     solver_profile: str = "default",
     settings: hyp_settings | str | None = "ci",
     seed: int | None = None,
     reg: Registry | None = None,
     on_verdict: Callable[[Verdict], None] | None = None,
     jobs: int = 1,
+    method_params: Mapping[str, Any] | None = None,
+    overrides: Mapping[str, Any] | None = None,
 ) -> list[Verdict]:
     """Run every property on every method x scenario; one :class:`Verdict` each.
 
-    ``None`` selects every registered method / scenario / property. Runs are shared
+    ``None`` selects every registered method / scenario / property; a method or solver may
+    also be named ``module:Class``. ``method_params`` change every method's parameters
+    (``--method-param``), ``overrides`` every scenario's defaults (``--set``). Runs are shared
     between the properties of one method x scenario. ``jobs > 1`` checks the method x
     scenario pairs in that many forked processes (where the platform can fork); the
     verdicts are the same and come back in the same order.
@@ -57,12 +62,20 @@ def verify(
     ms = _names(reg, "methods", methods)
     ss = _names(reg, "scenarios", scenarios)
     ps = _names(reg, "properties", properties)
-    reg.solver(solver)
+    if isinstance(solver, str) and ":" not in solver:
+        reg.solver(solver)
     if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
         raise InvalidArgument("jobs", jobs, "expected a number of processes >= 1")
     pairs = [(m, s) for m in ms for s in ss]
     out: list[Verdict] = []
-    kwargs = {"solver": solver, "solver_profile": solver_profile, "settings": settings, "seed": seed}
+    kwargs = {
+        "solver": solver,
+        "solver_profile": solver_profile,
+        "settings": settings,
+        "seed": seed,
+        "method_params": method_params,
+        "overrides": overrides,
+    }
     import multiprocessing
 
     if jobs > 1 and len(pairs) > 1 and "fork" in multiprocessing.get_all_start_methods():

@@ -247,3 +247,33 @@ def test_bad_tls_options_are_one_line_errors(tmp_path, capsys, scheduler, which,
     code = main([*argv, "--executor", "dask", "--scheduler", scheduler, *extra, "--out", str(out)])
     err = capsys.readouterr().err
     assert code == 2 and needle in err and len(err.strip().splitlines()) == 1, err
+
+
+@pytest.mark.parametrize("fails_at", [".parquet", ".json"])
+def test_a_full_disk_leaves_no_orphan_case_file_and_one_line(tmp_path, monkeypatch, capsys, fails_at):
+    """ENOSPC while a case's files are written: status 2, one line, no ``.times.parquet`` without its ``.json``."""
+    import errno
+    import os
+
+    from ptzcbf_bench.sweep import files as sweep_files
+
+    real = sweep_files._replace_into
+
+    def full(path, write):
+        if path.name.endswith(fails_at) and not path.name.endswith(".times.parquet"):
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))
+        return real(path, write)
+
+    monkeypatch.setattr(sweep_files, "_replace_into", full)
+    out = tmp_path / "o"
+    argv = ["sweep", "--scenario", str(random_file(tmp_path, 3)), "--solver", "daqp", "--executor", "serial"]
+    assert main([*argv, "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "No space left on device" in err and len(err.splitlines()) == 1, err
+    left = sorted(p.name for p in (out / "cases").iterdir()) if (out / "cases").exists() else []
+    jsons = {n[: -len(".json")] for n in left if n.endswith(".json")}
+    orphans = [n for n in left if n.endswith(".parquet") and n.split(".")[0] not in jsons]
+    assert orphans == [], left
+    monkeypatch.setattr(sweep_files, "_replace_into", real)  # the disk has room again: the sweep resumes
+    assert main([*argv, "--out", str(out)]) == 0
+    assert len(list((out / "cases").glob("*.json"))) == 3

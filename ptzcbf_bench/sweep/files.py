@@ -65,29 +65,46 @@ def _write_case(cases_dir: Path, case: SweepCase, res: CaseResult) -> None:
     resume and is computed again. The index files are flushed (:func:`_write_text`).
     """
     key = case.key
+    written: list[Path] = []
+    try:
+        outputs = _write_outputs(cases_dir, key, res, written)
+        doc = {
+            "format": FORMAT,
+            "key": key,
+            "label": case.label,
+            "case": case.identity(),
+            "error": res.error,
+            "rows": 0 if res.frame is None else len(res.frame),
+            "summary": res.summary,
+            "outputs": outputs,
+        }
+        doc = _clean(doc)
+        doc["digest"] = _doc_digest(doc)
+        text = _dump(doc)
+        # last: the .json marks the case finished
+        _replace_into(cases_dir / f"{key}.json", lambda p: p.write_text(text, encoding="utf-8"))
+    except BaseException:  # a full disk, a kill: leave no output without its .json (no orphan .times.parquet)
+        for path in written:
+            path.unlink(missing_ok=True)
+        raise
+
+
+def _write_outputs(cases_dir: Path, key: str, res: CaseResult, written: list[Path]) -> dict[str, str]:
+    """Write the case's ``.times.parquet`` and ``.parquet`` (appending each to ``written``); their hashes."""
     if res.times is not None:
-        _write_times(res.times, cases_dir / f"{key}.times.parquet")
+        times = cases_dir / f"{key}.times.parquet"
+        written.append(times)
+        _write_times(res.times, times)
     outputs = {}
     if res.frame is not None:
         buf = io.BytesIO()
         pq.write_table(_arrow(res.frame), buf)  # the bytes of write_table (frame.to_parquet), in half the time
         data = buf.getvalue()
         outputs["parquet"] = hashlib.sha256(data).hexdigest()
-        _replace_into(cases_dir / f"{key}.parquet", lambda p: p.write_bytes(data))
-    doc = {
-        "format": FORMAT,
-        "key": key,
-        "label": case.label,
-        "case": case.identity(),
-        "error": res.error,
-        "rows": 0 if res.frame is None else len(res.frame),
-        "summary": res.summary,
-        "outputs": outputs,
-    }
-    doc = _clean(doc)
-    doc["digest"] = _doc_digest(doc)
-    text = _dump(doc)
-    _replace_into(cases_dir / f"{key}.json", lambda p: p.write_text(text, encoding="utf-8"))  # last: marks it finished
+        frame = cases_dir / f"{key}.parquet"
+        written.append(frame)
+        _replace_into(frame, lambda p: p.write_bytes(data))
+    return outputs
 
 
 _MODE: list[int] = []

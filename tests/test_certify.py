@@ -276,4 +276,23 @@ def test_refuted_boxes_are_reported_with_state_names():
     v = _check("control_sharing", "pt_zcbf", "acc_seed_4_3", box=ACC_BOX, min_width=2.0**-5, budget_s=10.0)
     assert v.verdict == "fails" and v.certify["region"]["names"] == ["v_f", "v_l", "D"]
     assert v.counterexample is not None and v.counterexample.state_names == ["v_f", "v_l", "D"]
-    assert v.certify["counts"][REFUTED] == len(v.certify["refuted_boxes"]) > 0
+    c = v.certify
+    boxes = np.array(c["refuted_boxes"])  # merged neighbours: fewer boxes than decided, the same volume
+    assert 0 < len(boxes) <= c["counts"][REFUTED] and not c["boxes_truncated"]
+    span = np.array([40.0, 40.0, 200.0])
+    volume = float(np.prod((boxes[:, 1] - boxes[:, 0]) / span, axis=1).sum())
+    assert volume == pytest.approx(c["refuted_fraction"], rel=1e-9)
+
+
+def test_merge_boxes_keeps_the_union():
+    from ptzcbf_bench.verify.certify import merge_boxes
+
+    g = np.arange(4.0)
+    X, Y = np.meshgrid(g, g)
+    lo = np.column_stack([X.ravel(), Y.ravel()])
+    keep = ~((lo[:, 0] == 3) & (lo[:, 1] == 3))  # an L-shape: 15 unit boxes, not one box
+    a, b = merge_boxes(lo[keep], lo[keep] + 1)
+    assert 1 < len(a) < 15 and float(np.prod(b - a, axis=1).sum()) == 15.0
+    pts = RNG.uniform(0, 4, (2000, 2))
+    inside_merged = np.any(np.all((a[None] <= pts[:, None]) & (pts[:, None] <= b[None]), axis=2), axis=1)
+    assert np.array_equal(inside_merged, ~((pts[:, 0] > 3) & (pts[:, 1] > 3)))

@@ -10,8 +10,9 @@ a whole declared box (the scenario's sampling box, or ``--box NAME=LO:HI``; and 
 - **refuted** when the enclosure shows the condition *fails at every* point of it where
   it applies, and a witness point of it is verified (in exact / ball arithmetic);
 - otherwise **split** in two along its widest dimension relative to the declared box, down
-  to a minimum relative width ``min_width``; what is left (or not reached within
-  ``budget_s``) is **undecided**.
+  to a minimum relative width ``min_width``; then, while ``budget_s`` lasts, the boxes
+  still undecided are split ``refine`` more times (to ``min_width / 2**refine``); what is
+  left (or not reached within ``budget_s``) is **undecided**.
 
 The condition-specific deciders live in :mod:`ptzcbf_bench.verify.certify_sharing` and
 :mod:`ptzcbf_bench.verify.certify_feasible`; this module is the engine
@@ -46,10 +47,12 @@ from ptzcbf_bench.verify.intervals import Ambiguous
 __all__ = [
     "DEFAULT_BUDGET_S",
     "DEFAULT_MIN_WIDTH",
+    "DEFAULT_REFINE",
     "CertifyResult",
     "Region",
     "branch_and_bound",
     "certified_outcome",
+    "merge_boxes",
     "parse_box",
     "per_box",
     "region_of",
@@ -59,7 +62,9 @@ DEFAULT_MIN_WIDTH = 2.0**-8
 """Smallest relative width (fraction of the declared box's side) a box is split down to."""
 DEFAULT_BUDGET_S = 60.0
 """Seconds of branch and bound per claim; boxes not reached are undecided."""
-MAX_BOXES_OUT = 500
+DEFAULT_REFINE = 4
+"""Extra halvings of the boxes still undecided at ``min_width``, while the budget lasts."""
+MAX_BOXES_OUT = 4000
 """Refuted / undecided boxes written into a verdict (the counts are always complete)."""
 
 PROVED, VACUOUS, REFUTED, SPLIT = "proved", "vacuous", "refuted", "split"
@@ -212,6 +217,8 @@ class CertifyResult:
     undecided_hi: list[FloatArray] = field(default_factory=list)
     point_witnesses: list[dict[str, Any]] = field(default_factory=list)
     budget_exhausted: bool = False
+    finest_width: float = 0.0
+    refine_stopped: bool = False
     elapsed_s: float = 0.0
     errors: dict[str, int] = field(default_factory=dict)
 
@@ -235,12 +242,14 @@ class CertifyResult:
 
     def to_dict(self, max_boxes: int = MAX_BOXES_OUT) -> dict[str, Any]:
         """The ``statistics.certify`` block of a verdict."""
-        rlo, rhi = self.boxes_of(REFUTED)
-        ulo, uhi = self.boxes_of("undecided")
+        rlo, rhi = merge_boxes(*self.boxes_of(REFUTED))
+        ulo, uhi = merge_boxes(*self.boxes_of("undecided"))
         return {
             "mode": "certify",
             "region": self.region.to_dict(),
             "min_width": self.min_width,
+            "finest_width": self.finest_width,
+            "refine_stopped": self.refine_stopped,
             "budget_s": self.budget_s,
             "elapsed_s": self.elapsed_s,
             "budget_exhausted": self.budget_exhausted,
@@ -260,6 +269,43 @@ class CertifyResult:
             "evaluation_errors": dict(self.errors),
             "arithmetic": _arithmetic(),
         }
+
+
+def merge_boxes(lo: FloatArray, hi: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """The same union of boxes (K, n) in fewer boxes: neighbours that together form a box are merged.
+
+    Two boxes merge when they agree on every coordinate but one and touch along it (the halves
+    of one split, or runs of such). Repeated over the coordinates until nothing changes. Exact:
+    bounds are compared as they are (they come from the same halvings).
+    """
+    lo, hi = np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64)
+    n = lo.shape[1] if lo.ndim == 2 else 0
+    changed = lo.shape[0] > 1
+    while changed:
+        changed = False
+        for j in range(n):
+            others = [k for k in range(n) if k != j]
+            keys = np.column_stack([lo[:, others], hi[:, others], lo[:, j]])
+            order = np.lexsort(keys.T[::-1])
+            lo, hi = lo[order], hi[order]
+            keep = np.ones(lo.shape[0], dtype=bool)
+            i = 0
+            while i < lo.shape[0]:
+                k = i + 1
+                while (
+                    k < lo.shape[0]
+                    and np.array_equal(lo[k, others], lo[i, others])
+                    and np.array_equal(hi[k, others], hi[i, others])
+                    and lo[k, j] == hi[i, j]
+                ):
+                    hi[i, j] = hi[k, j]
+                    keep[k] = False
+                    k += 1
+                i = k
+            if not keep.all():
+                changed = True
+                lo, hi = lo[keep], hi[keep]
+    return lo, hi
 
 
 def _arithmetic() -> str:
@@ -287,50 +333,97 @@ def branch_and_bound(
     min_width: float = DEFAULT_MIN_WIDTH,
     budget_s: float = DEFAULT_BUDGET_S,
     batch: int = 256,
+    refine: int = DEFAULT_REFINE,
 ) -> CertifyResult:
-    """Decide the region box by box, breadth first (see the module docstring)."""
+    """Decide the region box by box, breadth first (see the module docstring).
+
+    Every box is split down to ``min_width``. Then, while the budget lasts, the boxes still
+    undecided are split again ``refine`` more times (each time to half the width): the band
+    left undecided along the claim's edge narrows, and slivers of the refuted region thinner
+    than ``min_width`` (where the edge meets a face of the region) get decided. The result's
+    ``min_width`` stays the one asked for; ``finest_width`` is the smallest width reached.
+    """
     if not (min_width > 0 and math.isfinite(budget_s) and budget_s >= 0):
         raise InvalidArgument("min_width / budget_s", (min_width, budget_s), "expected min_width > 0, budget_s >= 0")
+    if isinstance(refine, bool) or not isinstance(refine, int) or refine < 0:
+        raise InvalidArgument("refine", refine, "expected a number of extra halvings >= 0")
     t0 = time.perf_counter()
     res = CertifyResult(region, float(min_width), float(budget_s))
+    res.finest_width = float(min_width)
+    deadline = t0 + budget_s
     lo_q, hi_q = region.lower[None, :].copy(), region.upper[None, :].copy()
-    hints: list[Any] = [None]
+    ulo, uhi, left = _bisect(res, decide, lo_q, hi_q, [None], min_width, deadline, batch)
+    for level in range(1, refine + 1):
+        if left or not len(ulo) or time.perf_counter() >= deadline:
+            break
+        width = min_width * 0.5**level
+        rlo, rhi, rleft = _bisect(res, decide, ulo, uhi, [None] * len(ulo), width, deadline, batch)
+        if rleft:  # the budget ran out inside this level: keep the level before it (all of it decided as far)
+            res.refine_stopped = True
+            rlo, rhi = np.vstack([rlo, rleft[0]]), np.vstack([rhi, rleft[1]])
+        ulo, uhi = rlo, rhi
+        res.finest_width = width
+    if left:
+        res.budget_exhausted = True
+        ulo, uhi = np.vstack([ulo, left[0]]), np.vstack([uhi, left[1]])
+    _undecided(res, ulo, uhi)
+    res.elapsed_s = time.perf_counter() - t0
+    return res
+
+
+def _bisect(
+    res: CertifyResult,
+    decide: Decide,
+    lo_q: FloatArray,
+    hi_q: FloatArray,
+    hints: list[Any],
+    min_width: float,
+    deadline: float,
+    batch: int,
+) -> tuple[FloatArray, FloatArray, tuple[FloatArray, FloatArray] | tuple[()]]:
+    """Decide the queued boxes down to ``min_width``; ``(undecided lo, hi, what the deadline left)``."""
+    region = res.region
+    n = len(region.names)
     splittable = np.asarray(region.splittable)
-    while lo_q.shape[0] and time.perf_counter() - t0 < budget_s:
+    und_lo, und_hi = [np.zeros((0, n))], [np.zeros((0, n))]
+    while lo_q.shape[0] and time.perf_counter() < deadline:
         lo, hi, hint = lo_q[:batch], hi_q[:batch], hints[:batch]
         lo_q, hi_q, hints = lo_q[batch:], hi_q[batch:], hints[batch:]
         status, wit, child_hint = decide(lo, hi, hint)
-        res.boxes += lo.shape[0]
-        vol = region.volume(lo, hi)
         st = np.asarray(status)
-        for kind in (PROVED, VACUOUS, REFUTED):
-            sel = st == kind
-            res.volume[kind] += float(vol[sel].sum())
-            res.counts[kind] += int(sel.sum())
-        for i in np.flatnonzero(st == REFUTED):
-            res.refuted_lo.append(lo[i])
-            res.refuted_hi.append(hi[i])
-            if wit[i] is not None:
-                res.witnesses.append(wit[i])
-        for i in np.flatnonzero(st == SPLIT):
-            if isinstance(wit[i], str):
-                res.errors[wit[i]] = res.errors.get(wit[i], 0) + 1
-            elif isinstance(wit[i], dict):
-                res.point_witnesses.append(wit[i])
+        _tally(res, lo, hi, st, wit)
         todo = np.flatnonzero(st == SPLIT)
         rel = region.relative_widths(lo[todo], hi[todo])
         small = ~np.any((rel > min_width) & splittable, axis=1) if todo.size else np.zeros(0, bool)
-        _undecided(res, lo[todo[small]], hi[todo[small]])
+        und_lo.append(lo[todo[small]])
+        und_hi.append(hi[todo[small]])
         go = todo[~small]
         if go.size:
             clo, chi = _split(region, lo[go], hi[go])
             lo_q, hi_q = np.vstack([lo_q, clo]), np.vstack([hi_q, chi])
             hints = hints + [child_hint[i] for i in go] * 2
-    if lo_q.shape[0]:
-        res.budget_exhausted = True
-        _undecided(res, lo_q, hi_q)
-    res.elapsed_s = time.perf_counter() - t0
-    return res
+    left: tuple[FloatArray, FloatArray] | tuple[()] = (lo_q, hi_q) if lo_q.shape[0] else ()
+    return np.vstack(und_lo), np.vstack(und_hi), left
+
+
+def _tally(res: CertifyResult, lo: FloatArray, hi: FloatArray, st: np.ndarray, wit: list[Any]) -> None:
+    """Count one batch's decided boxes and keep its refuted boxes and witnesses."""
+    res.boxes += lo.shape[0]
+    vol = res.region.volume(lo, hi)
+    for kind in (PROVED, VACUOUS, REFUTED):
+        sel = st == kind
+        res.volume[kind] += float(vol[sel].sum())
+        res.counts[kind] += int(sel.sum())
+    for i in np.flatnonzero(st == REFUTED):
+        res.refuted_lo.append(lo[i])
+        res.refuted_hi.append(hi[i])
+        if wit[i] is not None:
+            res.witnesses.append(wit[i])
+    for i in np.flatnonzero(st == SPLIT):
+        if isinstance(wit[i], str):
+            res.errors[wit[i]] = res.errors.get(wit[i], 0) + 1
+        elif isinstance(wit[i], dict):
+            res.point_witnesses.append(wit[i])
 
 
 def _undecided(res: CertifyResult, lo: FloatArray, hi: FloatArray) -> None:

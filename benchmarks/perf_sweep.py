@@ -15,7 +15,7 @@ Targets: per-case time at 10,000 within 1.2x of that at 100; the 10,000-case ser
 measured (the machine's load is printed too: on a shared machine they vary run to run).
 
 Usage: ``python benchmarks/perf_sweep.py [--counts 100,1000,10000] [--executors serial,processes]
-[--reps 3]``.
+[--reps 3] [--solver daqp|gi]`` (``gi``: the compiled loop, the whole run in one numba call).
 """
 
 from __future__ import annotations
@@ -49,8 +49,8 @@ def sweep_file(folder: Path, count: int) -> Path:
     return path
 
 
-def run_sweep_cli(scenario: Path, out: Path, executor: str) -> tuple[float, dict[str, object]]:
-    cmd = [str(EXE), "sweep", "--scenario", str(scenario), "--method", "pt_zcbf", "--solver", "daqp"]
+def run_sweep_cli(scenario: Path, out: Path, executor: str, solver: str) -> tuple[float, dict[str, object]]:
+    cmd = [str(EXE), "sweep", "--scenario", str(scenario), "--method", "pt_zcbf", "--solver", solver]
     cmd += ["--executor", executor, "--out", str(out)]
     if executor == "processes":
         cmd += ["--workers", "2"]
@@ -62,16 +62,16 @@ def run_sweep_cli(scenario: Path, out: Path, executor: str) -> tuple[float, dict
     return wall, json.loads((out / "run.json").read_text())
 
 
-def per_step_us(scenario: str, overrides: dict[str, float], reps: int) -> tuple[float, str]:
+def per_step_us(scenario: str, overrides: dict[str, float], reps: int, solver: str) -> tuple[float, str]:
     from ptzcbf_bench import registry
     from ptzcbf_bench.engine.run import run_case
 
     case = registry().scenario(scenario).cases(overrides)[0]
-    run_case(case, "pt_zcbf", "daqp")  # compile and warm up
+    run_case(case, "pt_zcbf", solver)  # compile and warm up
     best = []
     for _ in range(reps):
         t0 = time.perf_counter()
-        traj = run_case(case, "pt_zcbf", "daqp")
+        traj = run_case(case, "pt_zcbf", solver)
         best.append((time.perf_counter() - t0) / len(traj) * 1e6)
     return min(best), str(traj.meta["engine"])
 
@@ -81,15 +81,16 @@ def main() -> None:
     ap.add_argument("--counts", default="100,1000,10000", help="comma-separated case counts")
     ap.add_argument("--executors", default="serial,processes", help="serial and/or processes (2 workers)")
     ap.add_argument("--reps", type=int, default=3, help="repetitions of each per-step run (the best is kept)")
+    ap.add_argument("--solver", default="daqp", help="daqp (the fast engine) or gi (the compiled loop, one numba call)")
     args = ap.parse_args()
     counts = [int(c) for c in args.counts.split(",") if c.strip()]
     executors = [e.strip() for e in args.executors.split(",") if e.strip()]
     print(f"load average at start: {os.getloadavg()[0]:.2f} ({os.cpu_count()} CPUs)")
 
-    s42, e42 = per_step_us("acc_seed_4_2", {"v_f0": 30.0}, args.reps)
-    s43, e43 = per_step_us("acc_seed_4_3", {"C_delta": 40.0}, args.reps)
-    print(f"per step, pt_zcbf/daqp: acc_seed_4_2 {s42:.1f} us [{e42}]")
-    print(f"                        acc_seed_4_3 {s43:.1f} us [{e43}]")
+    s42, e42 = per_step_us("acc_seed_4_2", {"v_f0": 30.0}, args.reps, args.solver)
+    s43, e43 = per_step_us("acc_seed_4_3", {"C_delta": 40.0}, args.reps, args.solver)
+    print(f"per step, pt_zcbf/{args.solver}: acc_seed_4_2 {s42:.1f} us [{e42}]")
+    print(f"{'':>{19 + len(args.solver)}} acc_seed_4_3 {s43:.1f} us [{e43}]")
     print(f"acc_seed_4_3 / acc_seed_4_2 per step: {s43 / s42:.2f}x (target <= 2)")
 
     print("\nwall: the whole command (start-up and planning included); run: the sweep's own time (run.json)")
@@ -103,7 +104,7 @@ def main() -> None:
             scenario = sweep_file(folder, count)
             for executor in executors:
                 out = folder / f"out_{count}_{executor}"
-                wall, info = run_sweep_cli(scenario, out, executor)
+                wall, info = run_sweep_cli(scenario, out, executor, args.solver)
                 assert info["total"] == count and info["computed"] == count, info
                 run_s = float(info["elapsed_s"])  # type: ignore[arg-type]
                 per_case, per_run = wall / count * 1e3, run_s / count * 1e3

@@ -1,9 +1,24 @@
-"""``convergence_by_T``: Theorem 1 — h_g(x(t)) <= eps from t = T on, while no row is switched off.
+"""``convergence_by_T``: Theorem 1 — h_g(x(t)) <= eps from t = T on, while the safety constraint is inactive.
 
-Each example is a closed-loop run. The judged samples are those with ``t >= T``
-at which the method keeps every QP row on (a safety-priority switch such as
-PT-ZCBF's ``s_bar`` drops the stability row on purpose; the claim is not made
-there). The quantity is ``max h_g`` over them, which must stay ``<= eps``
+Each example is a closed-loop run. Every method is judged on the same footing: the judged
+samples are those with ``t >= T`` at which the **safety constraint is inactive**, defined
+alike for all methods (:func:`safety_inactive`):
+
+- ``h_s(x) <= s_bar`` when the scenario declares a safety-priority level ``s_bar`` (a case
+  parameter: the seed ACC's -10 / -20 m), the same threshold for every method — PT-ZCBF
+  switches its stability row off above it, and a method that keeps its row on is not held
+  to the goal there either (the leader's slow-down is the same physics for both);
+- the safety row does not shape the input: the same QP without it gives the same ``u``
+  (:func:`worst_judged`; tested, one solve each, only at samples past ``eps``).
+
+A row the method switches off is *not* an excuse of its own: PT-ZCBF's switch is the
+scenario's ``s_bar`` (excused for every method by the first clause), and a method that
+drops its stability row elsewhere is judged there — the cause then names the row.
+Whether the safety row is *tight* is not used: a row relaxed by a decision variable (PT-ZCBF's
+``delta2 h_s``) is tight at almost every solution; whether removing it changes ``u`` is the same
+question for every method.
+
+The quantity is ``max h_g`` over them, which must stay ``<= eps``
 (``eps`` defaults to the spec's ``extras["goal_eps"]``, else 0.01: ``|v_f - v_d| <= 0.1``
 for the ACC). A run with no judged sample says nothing. The first entry time into
 ``{h_g <= eps}`` is recorded.
@@ -12,11 +27,23 @@ for the ACC). A run with no judged sample says nothing. The first entry time int
 # ruff: noqa: N999 - the module is named by its registry key, like every property
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
-from ptzcbf_bench.verify.core import CheckContext, Evaluation, Outcome, check_runs, property_check, tight_rows
+from ptzcbf_bench.model.qp import QP
+from ptzcbf_bench.verify.core import (
+    CheckContext,
+    Evaluation,
+    Outcome,
+    RunRecord,
+    check_runs,
+    property_check,
+    tight_rows,
+)
+from ptzcbf_bench.verify.diagnose import safety_row
 
-__all__ = ["convergence_by_T", "judged_mask"]
+__all__ = ["convergence_by_T", "judged_mask", "safety_inactive"]
 
 
 def judged_mask(t: np.ndarray, rows_off: np.ndarray, T: float) -> np.ndarray:
@@ -24,24 +51,81 @@ def judged_mask(t: np.ndarray, rows_off: np.ndarray, T: float) -> np.ndarray:
     return (t >= T * (1 - 1e-12)) & ~rows_off.any(axis=1)
 
 
+def safety_inactive(rec: RunRecord) -> tuple[np.ndarray, dict[str, Any]]:
+    """Samples at which the safety constraint is inactive (see the module docstring), and what was used."""
+    n = len(rec.traj)
+    inactive = np.ones(n, dtype=bool)
+    used: dict[str, Any] = {}
+    s_bar = rec.case.params.get("s_bar")
+    if s_bar is not None and np.isfinite(float(s_bar)):
+        inactive &= rec.h_s <= float(s_bar)
+        used["h_s_at_most"] = float(s_bar)
+    assert inactive.shape == (n,)
+    return inactive, used
+
+
+def _binding(ctx: CheckContext, rec: RunRecord, k: int, row: int) -> bool:
+    """Whether the safety row shapes the applied input at sample ``k``: the QP without it gives another ``u``."""
+    qp = rec.qps[k]
+    b = qp.b.copy()
+    b[row] = np.inf
+    free = QP(qp.H, qp.q, qp.A, b, qp.var_names, qp.row_names, validate=False)
+    solver = ctx.new_solver()
+    sol = solver.solve(free)
+    if not sol.found:
+        return False
+    m = rec.method.system.m
+    u, u_free = rec.z[k, :m], np.asarray(sol.z[:m])
+    return bool(np.max(np.abs(u_free - u) / (1.0 + np.abs(u))) > 1e-6)
+
+
+def worst_judged(ctx: CheckContext, rec: RunRecord, judged: np.ndarray, eps: float) -> tuple[int, int]:
+    """The judged sample of largest ``h_g`` at which the safety row does not shape the input, and how many it excused.
+
+    Samples are taken in order of decreasing ``h_g``; one whose input the safety row (by name, else by
+    structure) shapes is excused — safety, not the method's tracking, keeps it from the goal. Only samples
+    past ``eps`` are tested (one QP solve each); ``-1`` when none is left.
+    """
+    row, _how = safety_row(rec.method, rec.qps[0], rec.traj.x[0])
+    order = np.flatnonzero(judged)[np.argsort(-rec.h_g[judged], kind="stable")]
+    excused = 0
+    for k in order:
+        if rec.h_g[k] <= eps or row is None or not _binding(ctx, rec, int(k), row):
+            return int(k), excused
+        excused += 1
+    return -1, excused
+
+
+def footing(used: dict[str, Any]) -> str:
+    """What was judged, in words (``"... h_s <= -10 (the scenario's s_bar), the safety row not shaping ..."``)."""
+    parts = []
+    if "h_s_at_most" in used:
+        parts.append(f"h_s <= {used['h_s_at_most']:g} (the scenario's s_bar)")
+    if used.get("safety_row_not_binding"):
+        parts.append("the safety row not shaping the input (the QP without it gives the same u)")
+    return "judged on t >= T where the safety constraint is inactive: " + (", ".join(parts) or "everywhere")
+
+
 def _eval(ctx: CheckContext, overrides: dict[str, float], eps: float | None) -> Evaluation | None:
     rec = ctx.run(overrides)
     spec = rec.case.spec
     e = float(spec.extras.get("goal_eps", 0.01)) if eps is None else float(eps)
     t = rec.traj.t
-    judged = judged_mask(t, rec.rows_off, spec.T)
-    if not judged.any():
+    after = t >= spec.T * (1 - 1e-12)
+    inactive, used = safety_inactive(rec) if after.any() else (np.zeros(len(t), dtype=bool), {})
+    judged = after & inactive
+    k, excused = worst_judged(ctx, rec, judged, e) if judged.any() else (-1, 0)
+    if k < 0:
         return None
-    h = np.where(judged, rec.h_g, -np.inf)
-    k = int(np.argmax(h))
+    used["safety_row_not_binding"] = True
     inside = np.flatnonzero(rec.h_g <= e)
     idx_T = np.flatnonzero(t >= spec.T * (1 - 1e-12))
     slack = {n: float(rec.z[k, i]) for i, n in enumerate(rec.method.var_names) if i >= rec.method.system.m}
     return rec.evaluation(
         k,
-        failed=bool(h[k] > e),
-        quantity="max h_g over t >= T (rows on)",
-        value=float(h[k]),
+        failed=bool(rec.h_g[k] > e),
+        quantity="max h_g over t >= T (safety inactive)",
+        value=float(rec.h_g[k]),
         threshold=e,
         entry_time=float(t[inside[0]]) if inside.size else None,
         h_g_at_T=float(rec.h_g[idx_T[0]]) if idx_T.size else None,
@@ -49,6 +133,10 @@ def _eval(ctx: CheckContext, overrides: dict[str, float], eps: float | None) -> 
         judged_until=float(t[np.flatnonzero(judged)[-1]]),
         tight_rows=tight_rows(rec.qps[k], rec.z[k]),
         slacks=slack,
+        after_T_samples=int(after.sum()),
+        excused_by_safety=excused,
+        judged_on=used,
+        rows_off=[n for n, off in zip(rec.qps[k].row_names, rec.rows_off[k]) if off],
     )
 
 
@@ -57,6 +145,8 @@ def _cause(ev: Evaluation) -> str:
     tight = d.get("tight_rows", [])
     inputs = [r for r in tight if r.startswith("input")]
     parts = [f"h_g = {ev.value:.4g} > {ev.threshold:g} at t = {ev.time:.4g} s (entry time {d.get('entry_time')})"]
+    if d.get("rows_off"):
+        parts.append(f"row(s) {d['rows_off']} switched off (b = +inf) here: the QP does not pursue the goal")
     if inputs:
         parts.append(f"the input bound is active ({', '.join(inputs)}): it cannot track faster")
     if any(v > 1e-6 for k, v in d.get("slacks", {}).items() if k.startswith("delta1")):
@@ -75,20 +165,32 @@ def _applies(ctx: CheckContext) -> str | None:
 
 @property_check(
     "convergence_by_T",
-    claim="h_g(x(t)) <= eps for t >= T while every QP row is on (the safety switch inactive)",
+    claim="h_g(x(t)) <= eps for t >= T while the safety constraint is inactive (judged alike for every method: "
+    "h_s <= the scenario's s_bar if it declares one, the safety row not shaping u)",
     reference="Thm 1",
     applies=_applies,
 )
 def convergence_by_T(ctx: CheckContext, eps: float | None = None) -> Outcome:
-    found, stats = check_runs(ctx, lambda o: _eval(ctx, o, eps))
+    used: dict[str, Any] = {}
+
+    def evaluate(o: dict[str, float]) -> Evaluation | None:
+        ev = _eval(ctx, o, eps)
+        if ev is not None:
+            used.update(ev.details.get("judged_on", {}))
+        return ev
+
+    found, stats = check_runs(ctx, evaluate)
+    stats["judged_on"] = dict(used)
     sv = stats["survey"]
     if found is None:
         if not stats["examples"]:
             return Outcome(
-                "not_applicable", message="no run had a judged sample (every row on after T)", statistics=stats
+                "not_applicable",
+                message="no run had a judged sample (after T the safety constraint was active throughout)",
+                statistics=stats,
             )
         w = sv.get("worst") or stats["search"].get("worst")
-        note = "" if w is None else f"largest h_g after T with every row on: {w['value']:.3g}"
+        note = footing(used) + ("" if w is None else f"; largest h_g there: {w['value']:.3g}")
         return Outcome("holds", note=note, statistics=stats)
-    note = f"{sv['failures']}/{sv['examples']} of the scenario's own cases miss the goal after T"
+    note = f"{sv['failures']}/{sv['examples']} of the scenario's own cases miss the goal after T; {footing(used)}"
     return Outcome("fails", counterexample=found, cause=_cause(found), note=note, statistics=stats)

@@ -7,9 +7,13 @@ here with the verdict measured with the ``ci`` profile and quadprog
     "holds" | "not_applicable" | "fails: <cause>"
 
 A ``fails`` entry carries a one-line cause taken from the verdict (its
-counterexample's key quantity). A case that is missing, or listed but no longer
-registered, fails the suite (:func:`matrix_problems`); so does a verdict that
-differs: review the change, then edit the entry here.
+counterexample's key quantity). ``convergence_by_T`` judges every method on one footing
+(issue 13: after ``T`` where ``h_s <= s_bar``, every row on and the safety row not shaping
+``u``), so the ACC slow-down behind the leader is no longer a finding for clf_cbf, ft_cbf or
+fxt_clf_cbf either; the ``x0`` in a cause was drawn from the scenario's initial set.
+A case that is missing, or listed but no longer registered, fails the suite
+(:func:`matrix_problems`); so does a verdict that differs: review the change, then edit
+the entry here.
 
 Kept as a Python module (not a data file) so that it ships with the installed
 ``ptzcbf_bench.properties`` package like ``test_suite.py`` does.
@@ -58,7 +62,7 @@ EXPECTED: dict[tuple[str, str], dict[str, str]] = {
         "qp_feasible": "fails: QP infeasible: LP s* = 0.1277 > 0, rows input_lower, cbf conflict (h_s = -0.08)",
         "input_bounds": "holds",
         "forward_invariance": "holds",
-        "convergence_by_T": "fails: h_g = 139.4 > 0.01 at t = 20 s, stability row on (entered at t = 4.04 s)",
+        "convergence_by_T": "holds",  # one footing: the slow-down behind the leader is safety shaping u
         "slack_sign": "not_applicable",
         "control_sharing": "fails: Assumption 2: min_U dh_s/dt = +0.5019 >= 0 on h_s = 0 (u = -4046.62 at input_lower)",
         "solution_continuity": "holds",
@@ -70,7 +74,7 @@ EXPECTED: dict[tuple[str, str], dict[str, str]] = {
         "qp_feasible": "fails: QP infeasible: LP s* = 0.1277 > 0, rows input_lower, cbf conflict (h_s = -0.08)",
         "input_bounds": "holds",
         "forward_invariance": "fails: max_t h_s = +0.104: h_s grew between samples (ZOH) at t = 16.78 s",
-        "convergence_by_T": "fails: h_g = 142.3 > 0.01 at t = 20 s, stability row on (entered at t = 3.62 s)",
+        "convergence_by_T": "holds",  # one footing: the slow-down behind the leader is safety shaping u
         "slack_sign": "not_applicable",
         "control_sharing": "fails: Assumption 2: min_U dh_s/dt = +0.1472 >= 0 on h_s = 0 (u = -4046.62 at input_lower)",
         "solution_continuity": "holds",
@@ -152,7 +156,7 @@ EXPECTED: dict[tuple[str, str], dict[str, str]] = {
         "qp_feasible": "fails: QP infeasible: LP s* = 0.1779 > 0, rows input_lower, cbf conflict (h_s = -0.44)",
         "input_bounds": "holds",
         "forward_invariance": "fails: max_t h_s = +9.81e-05: h_s grew between samples (ZOH) at t = 13.35 s",
-        "convergence_by_T": "fails: h_g = 141.9 > 0.01 at t = 20 s, stability row on (entered at t = 4.04 s)",
+        "convergence_by_T": "holds",  # one footing: the slow-down behind the leader is safety shaping u
         "slack_sign": "not_applicable",
         "control_sharing": "fails: Assumption 2: min_U dh_s/dt = +0.1472 >= 0 on h_s = 0 (u = -4046.62 at input_lower)",
         "solution_continuity": "holds",
@@ -164,7 +168,7 @@ EXPECTED: dict[tuple[str, str], dict[str, str]] = {
         "qp_feasible": "fails: QP infeasible: LP s* = 0.1285 > 0, rows input_lower, cbf conflict (h_s = -0.26)",
         "input_bounds": "holds",
         "forward_invariance": "fails: max_t h_s = +9.98e-05: h_s grew between samples (ZOH) at t = 11.15 s",
-        "convergence_by_T": "fails: h_g = 143.4 > 0.01 at t = 20 s, stability row on (entered at t = 3.62 s)",
+        "convergence_by_T": "holds",  # one footing: the slow-down behind the leader is safety shaping u
         "slack_sign": "not_applicable",
         "control_sharing": "fails: Assumption 2: min_U dh_s/dt = +0.1472 >= 0 on h_s = 0 (u = -4046.62 at input_lower)",
         "solution_continuity": "holds",
@@ -191,7 +195,7 @@ EXPECTED: dict[tuple[str, str], dict[str, str]] = {
     ("ft_cbf", "fig1_unicycle"): {
         "qp_feasible": "holds",
         "input_bounds": "holds",
-        "forward_invariance": "holds",
+        "forward_invariance": "fails: max_t h_s = +3.2e-05: h_s grew between samples (ZOH) from x0 = (0, 0, -0.5)",
         "convergence_by_T": "holds",
         "slack_sign": "not_applicable",
         "control_sharing": "holds",
@@ -215,20 +219,20 @@ EXPECTED: dict[tuple[str, str], dict[str, str]] = {
     ("fxt_clf_cbf", "acc_ames"): {
         "qp_feasible": "holds",
         "input_bounds": "holds",
-        "forward_invariance": "holds",
-        "convergence_by_T": "fails: h_g = 99.73 > 0.01 at t = 20 s, stability row on (entered at t = 3.5 s)",
+        "forward_invariance": "fails: max_t h_s = +0.0284: h_s grew between samples (ZOH) from x0 = (0, 22, 81)",
+        "convergence_by_T": "holds",  # one footing: the cbf row shapes u where h_g stayed > eps
         "slack_sign": "fails: delta1* = 4.736 > 0 with no input bound active",
         "control_sharing": "holds",
         "solution_continuity": "holds",
         "kkt_residuals": "holds",
         "sampled_data_gap": "fails: gap 0.009835 > 0.001326: max h_s -0.003324 at dt = 0.02, limit ~ +0.006511",
-        "settling_bound": "not_applicable",
+        "settling_bound": "holds",  # a run from an initial-set x0 has a finite T_bar and meets it
     },
     ("fxt_clf_cbf", "acc_seed_4_2"): {
         "qp_feasible": "fails: solver failure: quadprog says primal_infeasible on a QP certified feasible by LP",
         "input_bounds": "holds",
         "forward_invariance": "holds",
-        "convergence_by_T": "fails: h_g = 138.6 > 0.01 at t = 20 s, stability row on (never entered)",
+        "convergence_by_T": "holds",  # one footing: the slow-down behind the leader is safety shaping u
         "slack_sign": "fails: delta1* = 5.865 > 0 with no input bound active",
         "control_sharing": "fails: Assumption 2: min_U dh_s/dt = +0.5019 >= 0 on h_s = 0 (u = -4046.62 at input_lower)",
         "solution_continuity": "holds",
@@ -240,7 +244,7 @@ EXPECTED: dict[tuple[str, str], dict[str, str]] = {
         "qp_feasible": "fails: QP infeasible: LP s* = 0.01461 > 0, rows input_lower, cbf conflict (h_s = 0)",
         "input_bounds": "holds",
         "forward_invariance": "holds",
-        "convergence_by_T": "fails: h_g = 143.7 > 0.01 at t = 20 s, stability row on (entered at t = 3 s)",
+        "convergence_by_T": "holds",  # one footing: the slow-down behind the leader is safety shaping u
         "slack_sign": "fails: delta1* = 5.865 > 0 with no input bound active",
         "control_sharing": "fails: Assumption 2: min_U dh_s/dt = +0.1472 >= 0 on h_s = 0 (u = -4046.62 at input_lower)",
         "solution_continuity": "holds",
@@ -286,16 +290,16 @@ EXPECTED: dict[tuple[str, str], dict[str, str]] = {
         "solution_continuity": "holds",
         "kkt_residuals": "holds",
         "sampled_data_gap": "holds",
-        "settling_bound": "not_applicable",
+        "settling_bound": "holds",  # a run from an initial-set x0 has a finite T_bar and meets it
     },
     ("pt_zcbf", "acc_ames"): {
         "qp_feasible": "holds",
         "input_bounds": "holds",
         "forward_invariance": "holds",
-        "convergence_by_T": "not_applicable",
+        "convergence_by_T": "fails: h_g = 106 > 0.01 at t = 19.68 s, input_upper active (x0 = (0, 16, 80))",
         "slack_sign": "fails: delta1* = 5.759e+05 > 0 while the input saturates (input_upper active)",
         "control_sharing": "holds",
-        "solution_continuity": "holds",
+        "solution_continuity": "fails: z* jumps (relative 1) where the stability row switches off at h_s = -10 (s_bar)",
         "kkt_residuals": "holds",
         "sampled_data_gap": "holds",
         "settling_bound": "not_applicable",
@@ -356,7 +360,7 @@ EXPECTED: dict[tuple[str, str], dict[str, str]] = {
         "qp_feasible": "holds",
         "input_bounds": "holds",
         "forward_invariance": "holds",
-        "convergence_by_T": "fails: h_g = 0.01181 > 0.01 at t = 3 s, stability row on (entered at t = 2.53 s)",
+        "convergence_by_T": "holds",  # one footing: h_g = 0.0118 at t = 3 s is safety shaping u
         "slack_sign": "fails: delta1* = 5.044e-05 > 0 while the safety row is active",
         "control_sharing": "fails: Assumption 2: min_U dh_s/dt = +0 >= 0 on h_s = 0 (u = 0 inside U)",
         "solution_continuity": "holds",

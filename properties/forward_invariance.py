@@ -2,10 +2,26 @@
 
 Each example is a closed-loop run of the scenario (its own cases, then a search
 over its swept parameter); the quantity is ``max_t h_s(x(t))``, which must stay
-``<= tol``. A run whose ``x0`` is outside S_s says nothing. At the first sample
-past the boundary the cause is diagnosed: whether any input could still make
-``h_s`` decrease there (Assumption 2), whether the input was at a bound, whether
-the solve had failed.
+``<= tol``. A run whose ``x0`` is outside S_s says nothing; a run is judged only up
+to its first sample outside the case's validity limits (``Case.validity``, e.g. the
+ACC's ``D >= 0``: past a collision the model means nothing), and the verdict says so.
+
+At the first sample past the boundary the cause is diagnosed, in this order, with
+quantities computed apart from the method (:mod:`ptzcbf_bench.verify.diagnose`:
+finite-difference Lie derivatives of ``h_s`` along ``f + g u``, LP feasibility):
+
+1. was the method's safety row there at every step before the crossing, or switched off
+   (``b = +inf``) / absent — signature ``"safety row switched off"`` / ``"safety row absent"``;
+2. does the row at the step before encode ``L_f h_s + L_g h_s u <= -alpha(h_s)`` (input
+   coefficients along ``L_g h_s``, ``dh_s/dt <= 0`` on ``h_s = 0`` with the QP rebuilt there) —
+   ``"safety row mismatch"`` / ``"safety row slackened"``;
+3. did solves fail before the crossing on QPs that were feasible — ``"solver failure: <name>"``;
+4. could any input still make ``h_s`` decrease there — ``"assumption2 fails"``;
+5. did solves fail on infeasible QPs — ``"method infeasible: rows [...]"``;
+6. else the row held and ``h_s`` grew between samples — ``"zero-order hold"`` (an input at its
+   bound is noted, not blamed: the audited row allowed it).
+
+Each signature is a finding with its own shrunk counterexample.
 """
 
 from __future__ import annotations
@@ -14,14 +30,43 @@ from typing import Any
 
 import numpy as np
 
-from ptzcbf_bench.properties.control_sharing import best_safety_rate, describe_input
-from ptzcbf_bench.verify.core import CheckContext, Evaluation, Outcome, RunRecord, check_runs, property_check
+from ptzcbf_bench.verify.core import CheckContext, Evaluation, Outcome, RunRecord, property_check
+from ptzcbf_bench.verify.diagnose import audit_safety_row, best_rate, describe_audit, safety_row
+from ptzcbf_bench.verify.findings import find_runs, merge_findings
 
-__all__ = ["crossing_diagnosis", "forward_invariance"]
+__all__ = ["ORDER", "crossing_diagnosis", "forward_invariance"]
+
+ORDER = (
+    "safety row",
+    "solver failure",
+    "assumption2 fails",
+    "method infeasible",
+    "zero-order hold",
+)
+"""Signatures by severity: a fault in the QP's rows first, the scenario's assumption after, sampling last."""
 
 
-def crossing_diagnosis(rec: RunRecord, tol: float) -> dict[str, Any]:
-    """What happened where ``h_s`` first exceeded ``tol``: the state just before, the rates."""
+def _off_scan(rec: RunRecord, k: int) -> dict[str, Any]:
+    """Steps ``<= k`` at which the safety row was switched off (or the QP had none)."""
+    i, _how = safety_row(rec.method, rec.qps[k], rec.traj.x[k])
+    if i is None:
+        return {"row_status": "absent", "rows": list(rec.qps[k].row_names)}
+    off = np.flatnonzero(rec.rows_off[: k + 1, i])
+    if off.size == 0:
+        return {}
+    xs = rec.traj.x[off]
+    return {
+        "row_status": "off",
+        "row": rec.qps[k].row_names[i],
+        "off_steps": int(off.size),
+        "steps_before": int(k + 1),
+        "off_t": [float(rec.traj.t[off[0]]), float(rec.traj.t[off[-1]])],
+        "off_ranges": {n: [float(xs[:, j].min()), float(xs[:, j].max())] for j, n in enumerate(rec.traj.state_names)},
+    }
+
+
+def crossing_diagnosis(rec: RunRecord, tol: float, solver: str = "the solver") -> dict[str, Any]:
+    """What happened where ``h_s`` first exceeded ``tol``: rows, solves, rates; ``signature`` names it."""
     h = rec.h_s
     over = np.flatnonzero(h > tol)
     if over.size == 0:
@@ -29,63 +74,133 @@ def crossing_diagnosis(rec: RunRecord, tol: float) -> dict[str, Any]:
     k = int(over[0])
     kb = max(k - 1, 0)
     case = rec.case
-    x = rec.traj.x[kb]
-    r, u_best, lf, lg = best_safety_rate(case.system, case.spec, x)
-    u = rec.traj.u[kb]
-    rate = lf + float(np.asarray(lg) @ u)
+    x, u = rec.traj.x[kb], rec.traj.u[kb]
+    r, u_best, lf, lg = best_rate(case.system, case.spec, x)
     U = case.spec.inputs
-    at_bound = bool(np.any(U.A_u @ u >= U.b_u - 1e-7 * (1 + np.abs(U.b_u))))
-    return {
+    rej = rec.rejected()
+    d: dict[str, Any] = {
         "first_crossing_t": float(rec.traj.t[k]),
+        "t_before": float(rec.traj.t[kb]),
         "state_before_crossing": x.tolist(),
         "h_s_before": float(h[kb]),
         "applied_u": u.tolist(),
-        "applied_u_at_bound": at_bound,
-        "applied_dh_s_dt": rate,
+        "applied_u_at_bound": bool(np.any(U.A_u @ u >= U.b_u - 1e-7 * (1 + np.abs(U.b_u)))),
+        "applied_dh_s_dt": lf + float(lg @ u),
         "best_dh_s_dt": float(r),
-        "best_u": describe_input(U, u_best, case.system.input_names),
+        "best_u": _describe_input(U, u_best, case.system.input_names),
         "solver_status_before": str(rec.status[kb]),
         "fallback_steps_before": int(np.sum(rec.status[: k + 1] != "optimal")),
+        "solver_failures_before": sum(1 for s in rej.get("solver_steps", []) if s <= k),
+        "method_failures_before": sum(1 for s in rej.get("method_steps", []) if s <= k),
     }
+    scan = _off_scan(rec, kb)
+    audit = {} if scan else audit_safety_row(rec.method, x, float(rec.traj.t[kb]), rec.qps[kb], rec.z[kb])
+    d["row_audit"] = scan or audit
+    d["signature"] = _signature(d, scan, audit, solver, rej.get("conflict", []))
+    return d
 
 
-def _eval(ctx: CheckContext, overrides: dict[str, float], tol: float) -> Evaluation | None:
+def _signature(d: dict[str, Any], scan: dict[str, Any], audit: dict[str, Any], solver: str, conflict: list[str]) -> str:
+    if scan:
+        return "safety row absent" if scan["row_status"] == "absent" else "safety row switched off"
+    st = audit.get("status")
+    if st in ("absent", "off"):
+        return "safety row absent" if st == "absent" else "safety row switched off"
+    if st in ("direction", "mismatch"):
+        return "safety row mismatch"
+    if st == "slackened":
+        return "safety row slackened"
+    if d["solver_failures_before"]:
+        return f"solver failure: {solver}"
+    if d["best_dh_s_dt"] >= 0:
+        return "assumption2 fails"
+    if d["method_failures_before"]:
+        return f"method infeasible: rows {conflict}"
+    return "zero-order hold"
+
+
+def _describe_input(U: Any, u: np.ndarray, names: tuple[str, ...], rtol: float = 1e-9) -> str:
+    vals = ", ".join(f"{n} = {v:.6g}" for n, v in zip(names, np.asarray(u).ravel()))
+    on = [U.row_names[i] for i in np.flatnonzero(U.A_u @ u >= U.b_u - rtol * (1 + np.abs(U.b_u)))]
+    return f"{vals}" + (f" (at {', '.join(on)})" if on else " (inside U)")
+
+
+def _eval(ctx: CheckContext, overrides: dict[str, float], tol: float, seen: dict[str, Any]) -> Evaluation | None:
     rec = ctx.run(overrides)
     if float(rec.case.spec.safe.value(rec.case.x0)) > 0:
         return None
     h = rec.h_s
     k = int(np.argmax(h))
-    return rec.evaluation(
-        k,
-        failed=bool(h[k] > tol),
-        quantity="max_t h_s",
-        value=float(h[k]),
-        threshold=tol,
-        **crossing_diagnosis(rec, tol),
-    )
+    failed = bool(h[k] > tol)
+    rej = rec.rejected() if (rec.status != "optimal").any() else {"solver": 0, "method": 0}
+    seen[repr(sorted(overrides.items()))] = (rej["solver"], rej["method"], rec.stopped is not None)
+    d = crossing_diagnosis(rec, tol, ctx.solver_name) if failed else {}
+    sig = str(d.pop("signature", ""))
+    if rec.stopped is not None:
+        d["stopped"] = rec.stopped
+    ev = rec.evaluation(k, failed=failed, quantity="max_t h_s", value=float(h[k]), threshold=tol, **d)
+    ev.signature = sig
+    return ev
 
 
-def _cause(d: dict[str, Any]) -> str:
-    if not d:
+def _cause(ev: Evaluation) -> str:
+    d = ev.details
+    if "first_crossing_t" not in d:
         return ""
     where = f"at the first crossing (t = {d['first_crossing_t']:.4g} s)"
+    text = _row_cause(d, where) or _other_cause(d, where, ev.signature)
+    if d.get("stopped"):
+        s = d["stopped"]
+        text += f"; the run is recorded up to t = {s['t']:.4g} s, where {s['limit']} stops holding (model not valid)"
+    return text
+
+
+def _row_cause(d: dict[str, Any], where: str) -> str:
+    a = d.get("row_audit") or {}
+    if a.get("row_status") == "absent":
+        return f"the QP has no safety row before the crossing (rows: {a['rows']}) {where}"
+    if a.get("row_status") == "off":
+        rng = ", ".join(f"{n} in [{lo:.4g}, {hi:.4g}]" for n, (lo, hi) in a["off_ranges"].items())
+        return (
+            f"the safety row {a['row']!r} is absent at {a['off_steps']} of the {a['steps_before']} steps before "
+            f"the crossing: switched off (b = +inf) for t in [{a['off_t'][0]:.4g}, {a['off_t'][1]:.4g}] s ({rng}); "
+            f"{where} h_s went past 0"
+        )
+    return describe_audit(a, f"at t = {d['t_before']:.4g} s, the step before the first crossing")
+
+
+def _other_cause(d: dict[str, Any], where: str, sig: str) -> str:
+    if sig.startswith("solver failure"):
+        return (
+            f"{where}: {d['solver_failures_before']} solves before it failed on QPs that were feasible "
+            f"({sig}; an LP phase 1 found a point), and the controller held its input"
+        )
     if d["best_dh_s_dt"] >= 0:
         return (
             f"control_sharing fails here: {where} no input keeps h_s from growing — the best, "
             f"{d['best_u']}, gives dh_s/dt = {d['best_dh_s_dt']:+.4g}; the input bound is active "
             f"(Assumption 2 fails on the boundary, so Theorem 3 does not apply)"
         )
-    if d["fallback_steps_before"] > 0:
-        return f"{where}: {d['fallback_steps_before']} solves had failed before (the controller held its input)"
-    if d["applied_u_at_bound"]:
-        return (
-            f"{where} the input was at its bound while a better one existed (best dh_s/dt = {d['best_dh_s_dt']:+.4g}, "
-            f"applied {d['applied_dh_s_dt']:+.4g}): the QP chose it (a method effect)"
-        )
+    if d["method_failures_before"]:
+        n = d["method_failures_before"]
+        return f"{where}: {n} QPs before it were infeasible ({sig}); the controller held its input"
+    bound = " (the input at its bound, as the row allows)" if d["applied_u_at_bound"] else ""
     return (
-        f"{where} the applied input gave dh_s/dt = {d['applied_dh_s_dt']:+.4g} at h_s = {d['h_s_before']:.3g}: "
+        f"{where} the applied input gave dh_s/dt = {d['applied_dh_s_dt']:+.4g} at h_s = {d['h_s_before']:.3g}{bound}; "
+        f"the safety row encodes L_f h_s + L_g h_s u <= -alpha(h_s) there (independent check): "
         f"h_s grew between samples (zero-order hold; see sampled_data_gap)"
     )
+
+
+def _rejected_stats(seen: dict[str, Any]) -> dict[str, int]:
+    vals = list(seen.values())
+    return {
+        "solver": sum(v[0] for v in vals),
+        "method": sum(v[1] for v in vals),
+        "runs_with_solver_failures": sum(1 for v in vals if v[0]),
+        "runs_stopped_at_validity": sum(1 for v in vals if v[2]),
+        "runs": len(vals),
+    }
 
 
 @property_check(
@@ -94,15 +209,23 @@ def _cause(d: dict[str, Any]) -> str:
     reference="Thm 3, Lemma 1",
 )
 def forward_invariance(ctx: CheckContext, tol: float = 1e-6) -> Outcome:
-    found, stats = check_runs(ctx, lambda o: _eval(ctx, o, tol))
+    seen: dict[str, Any] = {}
+    found, stats = find_runs(ctx, lambda o: _eval(ctx, o, tol, seen))
+    rej = _rejected_stats(seen)
+    stats["rejected_steps"] = rej
+    extra = ""
+    if rej["solver"] or rej["method"]:
+        extra = f"; rejected steps: {rej['solver']} solver failures (QP feasible), {rej['method']} method failures"
+    if rej["runs_stopped_at_validity"]:
+        extra += f"; {rej['runs_stopped_at_validity']} runs cut at the model's validity limits"
     sv = stats["survey"]
-    if found is None:
-        return Outcome(
-            "holds",
-            note=f"max h_s over {stats['examples']} runs: {-(stats['worst_margin'] or 0) + tol:.4g}",
-            statistics=stats,
-        )
+    if not found:
+        note = f"max h_s over {stats['examples']} runs: {-(stats['worst_margin'] or 0) + tol:.4g}"
+        return Outcome("holds", note=note + extra, statistics=stats)
     note = f"{sv['failures']}/{sv['examples']} of the scenario's own cases leave S_s"
     if sv["worst"] is not None:
         note += f"; worst max h_s = {sv['worst']['value']:.4g} at {sv['worst']['parameters']}"
-    return Outcome("fails", counterexample=found, cause=_cause(found.details), note=note, statistics=stats)
+    findings = merge_findings(found, order=ORDER)
+    for f in findings:
+        f.cause = _cause(f.evaluation)
+    return Outcome("fails", note=note + extra, statistics=stats, findings=findings)

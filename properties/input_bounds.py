@@ -5,7 +5,9 @@ near and on the boundary of S_s, times around T), and every sample of the
 closed-loop runs (fallback inputs included). The quantity is the largest scaled
 violation ``max_i (A_u u - b_u)_i / (1 + |b_u,i|)``, which must stay ``<= tol``.
 The cause separates a method whose QP lacks (or switched off) a row of U from a
-solver whose answer leaves U although the row is there.
+solver whose answer leaves U although the row is there, and from a held (fallback) input;
+each is its own finding (signatures ``"input rows missing: [...]"``, ``"solver accuracy: <name>"``,
+``"fallback input"``).
 """
 
 from __future__ import annotations
@@ -20,11 +22,10 @@ from ptzcbf_bench.verify.core import (
     CheckContext,
     Evaluation,
     Outcome,
-    check_points,
-    check_runs,
     input_violation,
     property_check,
 )
+from ptzcbf_bench.verify.findings import find_points, find_runs, merge_findings
 from ptzcbf_bench.verify.strategies import case_states
 
 __all__ = ["input_bounds", "missing_input_rows"]
@@ -55,7 +56,7 @@ def _point(ctx: CheckContext, example: Any, tol: float) -> Evaluation | None:
     U = method.spec.inputs
     u = sol.z[: method.system.m]
     v = float(input_violation(U.A_u, U.b_u, u))
-    return Evaluation(
+    ev = Evaluation(
         v > tol,
         "max_i (A_u u - b_u)_i / (1 + |b_u,i|)",
         v,
@@ -65,6 +66,8 @@ def _point(ctx: CheckContext, example: Any, tol: float) -> Evaluation | None:
         parameters=dict(overrides),
         details={"u": u.tolist(), "missing_rows": missing_input_rows(method, qp), "solver_status": sol.status.value},
     )
+    ev.signature = _signature(ctx, ev)
+    return ev
 
 
 def _run(ctx: CheckContext, overrides: dict[str, float], tol: float) -> Evaluation | None:
@@ -73,7 +76,7 @@ def _run(ctx: CheckContext, overrides: dict[str, float], tol: float) -> Evaluati
     viol = input_violation(U.A_u, U.b_u, rec.traj.u)
     k = int(np.argmax(viol))
     qp = rec.qps[k]
-    return rec.evaluation(
+    ev = rec.evaluation(
         k,
         failed=bool(viol[k] > tol),
         quantity="max_i (A_u u - b_u)_i / (1 + |b_u,i|)",
@@ -83,6 +86,17 @@ def _run(ctx: CheckContext, overrides: dict[str, float], tol: float) -> Evaluati
         steps_outside=int(np.sum(viol > tol)),
         fallback=bool(rec.status[k] != "optimal"),
     )
+    ev.signature = _signature(ctx, ev)
+    return ev
+
+
+def _signature(ctx: CheckContext, ev: Evaluation) -> str:
+    d = ev.details
+    if not ev.failed:
+        return ""
+    if d.get("missing_rows"):
+        return f"input rows missing: {d['missing_rows']}"
+    return "fallback input" if d.get("fallback") else f"solver accuracy: {ctx.solver_name}"
 
 
 def _cause(ctx: CheckContext, ev: Evaluation) -> str:
@@ -102,13 +116,15 @@ def _cause(ctx: CheckContext, ev: Evaluation) -> str:
 )
 def input_bounds(ctx: CheckContext, tol: float = 1e-7) -> Outcome:
     strat = case_states(ctx.scenario, where="anywhere", case_of=ctx.case, box=ctx.box)
-    p_found, p_stats = check_points(ctx, strat, lambda e: _point(ctx, e, tol))
-    r_found, r_stats = check_runs(ctx, lambda o: _run(ctx, o, tol))
+    p_found, p_stats = find_points(ctx, strat, lambda e: _point(ctx, e, tol))
+    r_found, r_stats = find_runs(ctx, lambda o: _run(ctx, o, tol))
     stats = {"points": p_stats, "runs": r_stats}
-    found = p_found or r_found
-    if found is None:
+    findings = merge_findings(p_found, r_found)
+    if not findings:
         worst = max(-(p_stats.get("worst_margin") or -tol) + tol, -(r_stats.get("worst_margin") or -tol) + tol)
         return Outcome("holds", note=f"largest scaled violation seen: {worst:.3g}", statistics=stats)
     note = f"QP answers outside U at {p_stats['failures']}/{p_stats['examples']} sampled states"
     note += f"; {r_stats['survey']['failures']}/{r_stats['survey']['examples']} of the scenario's runs leave U"
-    return Outcome("fails", counterexample=found, cause=_cause(ctx, found), note=note, statistics=stats)
+    for f in findings:
+        f.cause = _cause(ctx, f.evaluation)
+    return Outcome("fails", note=note, statistics=stats, findings=findings)

@@ -7,6 +7,7 @@ multiplier signs; each relative to its own scale) are divided by the check's
 tolerance; the largest ratio must stay ``<= 1``. Solves the solver itself
 declared infeasible or failed are ``qp_feasible``'s business, not this one's.
 A solver that gives no multipliers is judged on the primal residual only.
+Findings are grouped by the worst residual component (signature ``"<solver>: dual residual"``).
 """
 
 from __future__ import annotations
@@ -16,7 +17,8 @@ from typing import Any
 import numpy as np
 
 from ptzcbf_bench.model.qp import Tolerance
-from ptzcbf_bench.verify.core import CheckContext, Evaluation, Outcome, check_points, check_runs, property_check
+from ptzcbf_bench.verify.core import CheckContext, Evaluation, Outcome, property_check
+from ptzcbf_bench.verify.findings import find_points, find_runs, merge_findings
 from ptzcbf_bench.verify.strategies import case_states
 
 __all__ = ["kkt_residuals", "residual_ratio"]
@@ -42,7 +44,7 @@ def _point(ctx: CheckContext, example: Any) -> Evaluation | None:
     r = sol.residuals
     vec = np.array([r.primal_rel, r.dual_rel, r.gap_rel, r.dual_sign])
     ratio, which = residual_ratio(vec, ctx.tolerance)
-    return Evaluation(
+    ev = Evaluation(
         bool(ratio > 1.0),
         "max scaled KKT residual / tolerance",
         float(ratio),
@@ -58,6 +60,8 @@ def _point(ctx: CheckContext, example: Any) -> Evaluation | None:
             "duals_given": sol.y is not None,
         },
     )
+    ev.signature = f"{ctx.solver_name}: {_NAMES[int(which)]} residual" if ev.failed else ""
+    return ev
 
 
 def _run(ctx: CheckContext, overrides: dict[str, float]) -> Evaluation | None:
@@ -68,7 +72,7 @@ def _run(ctx: CheckContext, overrides: dict[str, float]) -> Evaluation | None:
     ratio, which = residual_ratio(rec.residuals, ctx.tolerance)
     ratio = np.where(claimed, ratio, -np.inf)
     k = int(np.argmax(ratio))
-    return rec.evaluation(
+    ev = rec.evaluation(
         k,
         failed=bool(ratio[k] > 1.0),
         quantity="max scaled KKT residual / tolerance",
@@ -78,6 +82,8 @@ def _run(ctx: CheckContext, overrides: dict[str, float]) -> Evaluation | None:
         residuals=dict(zip(_NAMES, rec.residuals[k].tolist())),
         steps_over=int(np.sum(ratio > 1.0)),
     )
+    ev.signature = f"{ctx.solver_name}: {_NAMES[int(which[k])]} residual" if ev.failed else ""
+    return ev
 
 
 @property_check(
@@ -87,16 +93,17 @@ def _run(ctx: CheckContext, overrides: dict[str, float]) -> Evaluation | None:
 )
 def kkt_residuals(ctx: CheckContext) -> Outcome:
     strat = case_states(ctx.scenario, where="safe", case_of=ctx.case, box=ctx.box)
-    p_found, p_stats = check_points(ctx, strat, lambda e: _point(ctx, e))
-    r_found, r_stats = check_runs(ctx, lambda o: _run(ctx, o))
+    p_found, p_stats = find_points(ctx, strat, lambda e: _point(ctx, e))
+    r_found, r_stats = find_runs(ctx, lambda o: _run(ctx, o))
     stats = {"points": p_stats, "runs": r_stats, "tolerance": vars(ctx.tolerance)}
-    found = p_found or r_found
-    if found is None:
+    findings = merge_findings(p_found, r_found)
+    if not findings:
         return Outcome("holds", statistics=stats)
-    d = found.details
-    cause = (
-        f"{ctx.solver_name} claimed {d.get('claimed', 'optimal')} but its answer fails the independent check: "
-        f"{d['worst_component']} residual {d['residuals'][d['worst_component']]:.3g} (scaled) is "
-        f"{found.value:.3g} x the tolerance"
-    )
-    return Outcome("fails", counterexample=found, cause=cause, statistics=stats)
+    for f in findings:
+        d, ev = f.evaluation.details, f.evaluation
+        f.cause = (
+            f"{ctx.solver_name} claimed {d.get('claimed', 'optimal')} but its answer fails the independent check: "
+            f"{d['worst_component']} residual {d['residuals'][d['worst_component']]:.3g} (scaled) is "
+            f"{ev.value:.3g} x the tolerance"
+        )
+    return Outcome("fails", statistics=stats, findings=findings)

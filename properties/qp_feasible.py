@@ -13,7 +13,13 @@ A certificate is accepted only after it passes the same independent row check as
 solver answers. Then: certified and the solver fails = a **solver** failure;
 no certificate (the LP optimum ``s* > 0``) = a **method** failure (the QP is
 infeasible there). The closed-loop runs are checked too: every step whose
-solve was rejected is classified the same way.
+solve was rejected is classified the same way, as it happened in the run's solver
+session (never re-solved on a fresh solver, which could hide an intermittent failure).
+
+Every distinct finding is reported (signatures ``"method infeasible: rows [...]"``,
+``"solver failure: <solver>"``, ``"solver failure on a nearly infeasible QP: <solver>"``),
+each with its own shrunk counterexample: the method's own infeasibility on ``h_s = 0``
+does not hide a solver that fails elsewhere.
 
 ``certify=True`` (``ptzcbf-bench verify --certify``) proves or refutes feasibility on the
 whole declared box of states and ``t`` in ``[0, T)`` instead of samples
@@ -31,15 +37,9 @@ from ptzcbf_bench.model._validation import FloatArray
 from ptzcbf_bench.model.method import Method
 from ptzcbf_bench.model.qp import QP
 from ptzcbf_bench.properties.control_sharing import best_safety_rate, describe_input
-from ptzcbf_bench.verify.core import (
-    CheckContext,
-    Evaluation,
-    Outcome,
-    property_check,
-    search,
-    survey,
-    survey_items,
-)
+from ptzcbf_bench.verify.core import CheckContext, Evaluation, Outcome, SearchStats, property_check
+from ptzcbf_bench.verify.evaluation import Finding
+from ptzcbf_bench.verify.findings import find_points, merge_findings
 from ptzcbf_bench.verify.strategies import case_states
 
 __all__ = ["certificate", "lemma3_point", "phase1", "qp_feasible"]
@@ -202,6 +202,17 @@ def _judge(ctx: CheckContext, method: Method, x: FloatArray, t: float) -> dict[s
     return info
 
 
+def _signature(ctx: CheckContext, info: dict[str, Any]) -> str:
+    kind = info["kind"]
+    if kind == "solver":
+        return f"solver failure: {ctx.solver_name}"
+    if kind == "near_infeasible":
+        return f"solver failure on a nearly infeasible QP: {ctx.solver_name}"
+    if kind == "method":
+        return f"method infeasible: rows {info.get('conflicting_rows', [])}"
+    return ""
+
+
 def _point_eval(ctx: CheckContext, example: Any) -> Evaluation | None:
     overrides, x, t = example
     method = ctx.method(overrides)
@@ -214,40 +225,84 @@ def _point_eval(ctx: CheckContext, example: Any) -> Evaluation | None:
         "solver": "solver failure on a certified-feasible QP",
         "near_infeasible": "solver failure on a nearly infeasible QP",
     }.get(info["kind"], "LP phase-1 s* (infeasibility)")
-    return Evaluation(failed, quantity, value, 0.0, state=x, time=t, parameters=dict(overrides), details=info)
+    ev = Evaluation(failed, quantity, value, 0.0, state=x, time=t, parameters=dict(overrides), details=info)
+    ev.signature = _signature(ctx, info) if failed else ""
+    return ev
 
 
-def _run_eval(ctx: CheckContext, overrides: dict[str, float]) -> Evaluation | None:
+def _step_info(ctx: CheckContext, rec: Any, k: int) -> dict[str, Any]:
+    """A rejected closed-loop step judged as it happened: the run's own status, the QP's certificate.
+
+    The solve is not repeated on a fresh solver: the step failed in the session's state (warm
+    start, history), and a fresh solve that succeeds would hide an intermittent solver failure.
+    """
+    qp = rec.qps[k]
+    cert = certificate(rec.method, qp)
+    info: dict[str, Any] = {
+        "certificate": cert["status"],
+        "certified_by": cert["by"],
+        "solver_status": str(rec.status[k]),
+        "solver_claimed": str(rec.claimed[k]),
+        "h_s": float(rec.method.spec.safe.value(rec.traj.x[k])),
+        "judged_in": "the run's solver session",
+    }
+    if "s_star" in cert:
+        info["lp_s_star"] = cert["s_star"]
+    if cert["status"] == "infeasible":
+        info["conflicting_rows"] = cert.get("conflict", [])
+        info["kind"] = "method"
+    elif cert["status"] == "undecided":
+        info["kind"] = "undecided"
+    else:
+        info["certificate_z"] = np.asarray(cert["z"]).tolist()
+        info["certificate_norm"] = cert.get("z_norm")
+        info["kind"] = "near_infeasible" if cert.get("huge") else "solver"
+    return info
+
+
+def _run_evals(ctx: CheckContext, overrides: dict[str, float]) -> list[Evaluation]:
+    """One evaluation per kind of rejected step of the run (its first such step), or one passing evaluation."""
     rec = ctx.run(overrides)
     bad = np.flatnonzero(rec.status != "optimal")
     kinds: dict[str, int] = {}
-    first: tuple[int, dict[str, Any]] | None = None
+    first: dict[str, tuple[int, dict[str, Any]]] = {}
     for k in bad:
-        info = _judge(ctx, rec.method, rec.traj.x[k], float(rec.traj.t[k]))
+        info = _step_info(ctx, rec, int(k))
         kinds[info["kind"]] = kinds.get(info["kind"], 0) + 1
-        if info["kind"] not in ("ok", "undecided") and first is None:
-            first = (int(k), info)
-    n_fail = sum(v for k, v in kinds.items() if k not in ("ok", "undecided"))
-    k0, info = first if first is not None else (0, {})
-    return rec.evaluation(
-        k0,
-        failed=n_fail > 0,
-        quantity="steps without an accepted QP solution",
-        value=n_fail,
-        threshold=0.0,
-        kinds=kinds,
-        **info,
-    )
+        if info["kind"] != "undecided":
+            first.setdefault(_signature(ctx, info), (int(k), info))
+    n_fail = sum(v for k, v in kinds.items() if k != "undecided")
+    out = []
+    for sig, (k0, info) in first.items():
+        ev = rec.evaluation(
+            k0,
+            failed=True,
+            quantity="steps without an accepted QP solution",
+            value=kinds[info["kind"]],
+            threshold=0.0,
+            kinds=kinds,
+            **info,
+        )
+        ev.signature = sig
+        out.append(ev)
+    if not out:
+        out.append(
+            rec.evaluation(
+                0, failed=False, quantity="steps without an accepted QP solution", value=n_fail, threshold=0.0
+            )
+        )
+    return out
 
 
 def _cause(ctx: CheckContext, ev: Evaluation) -> str:
     d = ev.details
     kind = d.get("kind")
     if kind == "solver":
+        raw = f", raw {d['solver_raw']!r}" if "solver_raw" in d else ""
+        where = f" at step t = {ev.time:.4g} s of a closed-loop run (as it happened there)" if "judged_in" in d else ""
         return (
             f"solver failure, not a method failure: {ctx.solver_name} returned {d['solver_status']} "
-            f"(claimed {d['solver_claimed']}, raw {d['solver_raw']!r}) "
-            f"on a QP certified feasible by {d['certified_by']}"
+            f"(claimed {d['solver_claimed']}{raw}) on a QP certified feasible by {d['certified_by']}{where}"
         )
     if kind == "near_infeasible":
         return (
@@ -286,26 +341,33 @@ def qp_feasible(
 
         return certify_qp_feasible(ctx, box=box, min_width=min_width, budget_s=budget_s)
     strat = case_states(ctx.scenario, where="safe", case_of=ctx.case, box=ctx.box)
-    n = ctx.budget("point")
-    ev_fn = lambda e: _point_eval(ctx, e)  # noqa: E731
-    stats = survey(strat, ev_fn, settings=ctx.settings, seed=ctx.seed, max_examples=n)
-    runs = survey_items(ctx.sweep_overrides(ctx.survey_limit()), lambda o: _run_eval(ctx, o))
-    statistics: dict[str, Any] = {**stats.to_dict(), "runs": runs.to_dict()}
-    found: Evaluation | None = None
-    if stats.failures:
-        res = search(strat, ev_fn, settings=ctx.settings, seed=ctx.seed, max_examples=n)
-        statistics["search_examples"] = res.stats.examples
-        found = res.found or stats.worst
-    elif runs.failures:
-        found = runs.worst
-    if found is None:
+    findings, stats = find_points(ctx, strat, lambda e: _point_eval(ctx, e))
+    runs = SearchStats()
+    for o in ctx.sweep_overrides(ctx.survey_limit()):
+        evs = _run_evals(ctx, o)
+        runs.examples += 1
+        runs.failures += int(any(e.failed for e in evs))
+        for e in evs:
+            if e.failed:
+                runs.by_signature[e.signature] = runs.by_signature.get(e.signature, 0) + 1
+                w = runs.worst_by_signature.get(e.signature)
+                if w is None or e.value > w.value:
+                    runs.worst_by_signature[e.signature] = e
+    statistics: dict[str, Any] = {**stats, "runs": runs.to_dict()}
+    run_findings = [Finding(sig, ev, runs.by_signature[sig]) for sig, ev in runs.worst_by_signature.items()]
+    findings = merge_findings(findings, run_findings)
+    if not findings:
         return Outcome(
             "holds",
-            note=f"certified and solved at {stats.examples} states; runs: {runs.examples}",
+            note=f"certified and solved at {stats['examples']} states; runs: {runs.examples}",
             statistics=statistics,
         )
+    for f in findings:
+        f.cause = _cause(ctx, f.evaluation)
     note = (
-        f"fails at {stats.failures}/{stats.examples} sampled states; "
+        f"fails at {stats['failures']}/{stats['examples']} sampled states; "
         f"{runs.failures}/{runs.examples} runs had steps without an accepted solution"
     )
-    return Outcome("fails", counterexample=found, cause=_cause(ctx, found), note=note, statistics=statistics)
+    if len(findings) > 1:
+        note += f"; {len(findings)} distinct findings: " + "; ".join(f"{f.signature} ({f.count})" for f in findings)
+    return Outcome("fails", note=note, statistics=statistics, findings=findings)

@@ -8,6 +8,7 @@ its trajectories and figures, and is trusted only when they all match.
 
 from __future__ import annotations
 
+import contextlib
 import datetime
 import json
 import logging
@@ -37,6 +38,7 @@ from ptzcbf_bench.engine.io import (
 from ptzcbf_bench.engine.metrics import case_summary  # re-exported: it lives with the other metrics
 from ptzcbf_bench.engine.run import check_study_memory, make_controller, run_case, watch_parent
 from ptzcbf_bench.engine.simulate import DEFAULT_MAX_MEMORY, Trajectory, n_steps
+from ptzcbf_bench.model.errors import InvalidArgument
 from ptzcbf_bench.model.registry import Registry, registry
 from ptzcbf_bench.model.scenario import Case, Scenario
 from ptzcbf_bench.model.version import __version__
@@ -62,18 +64,11 @@ class FigureSpec:
     what: str
 
 
-_FIGS = {
-    "acc_seed_4_2": (
-        FigureSpec(2, "v_f", "v_f [m/s]", "tracking"),
-        FigureSpec(3, "h_s", "h_s(x) [m]", "h_s"),
-        FigureSpec(4, "u", "u [N]", "u"),
-    ),
-    "acc_seed_4_3": (
-        FigureSpec(5, "v_f", "v_f [m/s]", "tracking"),
-        FigureSpec(6, "h_s", "h_s(x) [m]", "h_s"),
-        FigureSpec(7, "u", "u [N]", "u"),
-    ),
-}
+_FIGS = {  # scenario -> the paper's figures of it: v_f, h_s, u
+    name: (FigureSpec(n, "v_f", "v_f [m/s]", "tracking"), FigureSpec(n + 1, "h_s", "h_s(x) [m]", "h_s"),
+           FigureSpec(n + 2, "u", "u [N]", "u"))
+    for name, n in (("acc_seed_4_2", 2), ("acc_seed_4_3", 5))
+}  # fmt: skip
 
 
 def reproduce(
@@ -107,7 +102,8 @@ def reproduce(
     runs the (scenario, method) groups in that many processes; results are identical.
     ``verify_profile`` (``"ci"``, ``"dev"``, ``"thorough"``) also checks every property of
     every method that ran, on every scenario, and writes ``OUT/verdicts.json`` for the report
-    (``on_verify`` is called after each method x scenario).
+    (``on_verify`` is called after each method x scenario), and certifies :data:`CERTIFY` on
+    ``acc_seed_4_2`` into ``OUT/certify.json`` (the report's figure of certified regions).
 
     ``resume``: reuse the finished groups (and verdicts) of an earlier run into ``out`` with the
     same setup whose files are intact; the rest is computed. ``max_memory`` (bytes, ``None``: no
@@ -157,6 +153,7 @@ def reproduce(
                 root, ran, list(scenarios), solver, verify_profile,
                 reg=reg, jobs=jobs, command=command, resume=resume, on_verify=on_verify,
             )  # fmt: skip
+            _write_certify(root, ran, list(scenarios), solver, verify_profile, reg=reg, command=command, resume=resume)
         if report:
             from ptzcbf_bench.report import build_report  # the report is the outer layer: imported only here
 
@@ -303,17 +300,11 @@ def _write_manifest(
 ) -> None:
     """``OUT/manifest.json``: the run (command, scenarios, methods, skipped), its setup and ``scenario_info``."""
     manifest = {
-        **run,
-        "solver": solver,
-        "overrides": overrides or {},
-        "elapsed_s": round(time.perf_counter() - started, 3),
-        "python": sys.version.split()[0],
-        "platform": platform.platform(),
-        "versions": _versions(),
-        "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-        "cpu": _cpu_model(),
+        **run, "solver": solver, "overrides": overrides or {}, "elapsed_s": round(time.perf_counter() - started, 3),
+        "python": sys.version.split()[0], "platform": platform.platform(), "versions": _versions(),
+        "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"), "cpu": _cpu_model(),
         "scenario_info": info,
-    }
+    }  # fmt: skip
     text = json.dumps(manifest, indent=2, default=json_default)
     atomic_write(root / "manifest.json", lambda p: p.write_text(text, encoding="utf-8"))
 
@@ -357,6 +348,33 @@ def _write_verdicts(
     verdicts = verify(methods, scenarios, solver=solver, settings=profile, reg=reg, jobs=jobs, on_verdict=collect)
     meta = verdict_meta(profile=profile, solver=solver, command=command, elapsed_s=time.perf_counter() - t0)
     write_verdicts(path, verdicts, meta)
+
+
+CERTIFY = {"control_sharing": (1 / 32, 3.0), "qp_feasible": (1 / 8, 2.0)}
+"""``reproduce --verify`` also certifies these on ``acc_seed_4_2``: property -> (min_width, budget_s); ~3 s."""
+
+
+def _write_certify(root: Path, methods: list[str], scenarios: list[str], solver: str, profile: str, **kw: Any) -> None:
+    """``OUT/certify.json``: :data:`CERTIFY` by interval branch and bound (``verify --certify``), for the report."""
+    from ptzcbf_bench.verify.core import verdict_meta
+    from ptzcbf_bench.verify.verdict import read_verdicts, write_verdicts
+
+    if "acc_seed_4_2" not in scenarios or not methods:
+        return
+    path, method, reg = root / "certify.json", "pt_zcbf" if "pt_zcbf" in methods else methods[0], kw["reg"]
+    cfg = {k: list(v) for k, v in CERTIFY.items()}
+    setup = {"certify": cfg, "method": method, "solver": solver, "profile": profile}
+    with contextlib.suppress(InvalidArgument):  # resume: the same setup's file is kept
+        if kw["resume"] and all(read_verdicts(path)[0].get(k) == v for k, v in setup.items()):
+            return
+    t0, out = time.perf_counter(), []
+    for key, (width, budget) in CERTIFY.items():
+        check = reg.get("properties", key) if key in reg.names("properties") else None
+        if check is not None and "certify" in getattr(check, "options", ()):
+            opts = {"certify": True, "min_width": width, "budget_s": budget}
+            out.append(check(method, "acc_seed_4_2", solver=solver, settings=profile, reg=reg, **opts))
+    meta = verdict_meta(profile=profile, solver=solver, command=kw["command"], elapsed_s=time.perf_counter() - t0)
+    write_verdicts(path, out, {**meta, **setup})
 
 
 def _run_group(
@@ -404,24 +422,15 @@ def _scenario_info(sc: Scenario, cases: list[Case]) -> dict[str, Any]:
     case, spec = cases[0], cases[0].spec
     swept = sc.sweep if len(cases) > 1 else None
     return {
-        "description": sc.description,
-        "reference": sc.reference,
-        "system": case.system.name,
-        "state_names": list(case.system.state_names),
-        "input_names": list(case.system.input_names),
-        "sweep": swept,
-        "cases": [c.label for c in cases],
-        "params": {k: v for k, v in case.params.items() if k != swept},
-        "T": spec.T,
-        "extras": dict(spec.extras),
+        "description": sc.description, "reference": sc.reference, "system": case.system.name,
+        "state_names": list(case.system.state_names), "input_names": list(case.system.input_names),
+        "sweep": swept, "cases": [c.label for c in cases],
+        "params": {k: v for k, v in case.params.items() if k != swept}, "T": spec.T, "extras": dict(spec.extras),
         "input_lower": None if spec.inputs.lower is None else spec.inputs.lower.tolist(),
         "input_upper": None if spec.inputs.upper is None else spec.inputs.upper.tolist(),
-        "s_bar": case.params.get("s_bar"),
-        "dt": case.dt,
-        "horizon": case.horizon,
-        "figures": [asdict(f) for f in _FIGS.get(sc.name, ())],
-        "methods": {},
-    }
+        "s_bar": case.params.get("s_bar"), "dt": case.dt, "horizon": case.horizon,
+        "figures": [asdict(f) for f in _FIGS.get(sc.name, ())], "methods": {},
+    }  # fmt: skip
 
 
 def _run_info(traj: Trajectory) -> dict[str, Any]:
@@ -432,13 +441,10 @@ def _run_info(traj: Trajectory) -> dict[str, Any]:
 
 
 def _cpu_model() -> str:
-    try:
-        with open("/proc/cpuinfo", encoding="utf-8") as fh:
-            for line in fh:
-                if line.lower().startswith(("model name", "hardware", "cpu model")):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
+    with contextlib.suppress(OSError), open("/proc/cpuinfo", encoding="utf-8") as fh:
+        for line in fh:
+            if line.lower().startswith(("model name", "hardware", "cpu model")):
+                return line.split(":", 1)[1].strip()
     return platform.processor() or platform.machine()
 
 
@@ -476,11 +482,7 @@ def _markdown(table: pd.DataFrame) -> str:
     cols = [c for c in table.columns if c not in ("terminated",)]
     lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     for _, row in table.iterrows():
-        cells = []
-        for c in cols:
-            v = row[c]
-            cells.append(f"{v:.4g}" if isinstance(v, float) else str(v))
-        lines.append("| " + " | ".join(cells) + " |")
+        lines.append("| " + " | ".join(f"{v:.4g}" if isinstance(v, float) else str(v) for v in row[cols]) + " |")
     return "\n".join(lines) + "\n"
 
 

@@ -228,6 +228,22 @@ ROWS: list[Row] = [
         "x0_sweep=",
         lambda t, mp: lambda: _run_batch(x0_sweep=np.zeros((0, 3))),
     ),
+    Row(
+        "batch-horizon-huge",
+        "run_scenario_batch(horizon=1e7): 1.7e10 closed-loop steps, refused before it runs",
+        "API run_scenario_batch",
+        errors.InvalidArgument,
+        "exceed max_steps=1e+09; shorten the horizon, or pass max_steps=None",
+        lambda t, mp: lambda: _run_batch(overrides={"horizon": 1e7}),
+    ),
+    Row(
+        "batch-max-steps-bad",
+        "run_scenario_batch(max_steps=-1)",
+        "API run_scenario_batch",
+        errors.InvalidArgument,
+        "max_steps=-1",
+        lambda t, mp: lambda: _run_batch(overrides={"horizon": 1.0}, max_steps=-1),
+    ),
     # -- Python API: systems, specs, methods -------------------------------------------
     Row(
         "f-shape",
@@ -627,7 +643,7 @@ ROWS: list[Row] = [
         "unknown closed-loop engine",
         "API simulate(engine=)",
         errors.InvalidArgument,
-        "engine='turbo': expected one of ('auto', 'fast', 'generic')",
+        "engine='turbo': expected one of ('auto', 'compiled', 'fast', 'generic')",
         lambda t, mp: _simulate_from([30.0, 10.0, 100.0], engine="turbo"),
     ),
     Row(

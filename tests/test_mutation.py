@@ -6,9 +6,10 @@ into a private registry (entry points cannot be installed from a test) and check
 checks a method: :func:`ptzcbf_bench.verify.core.verify` at the ``ci`` profile, and the pytest
 plugin's :func:`~ptzcbf_bench.verify.pytest_plugin.parametrize_with_checks`.
 
-- ``test_fault_is_caught``: the intended property's verdict is ``fails`` and differs from the
-  unmutated built-in's verdict on the same scenario (an alarm the built-in does not raise);
-- ``test_fault_is_blamed_right``: that verdict's cause names what is at fault
+- ``test_fault_is_caught``: the intended property's verdict is ``fails`` with a finding whose
+  cause signature the unmutated built-in's verdict on the same scenario does not have (an alarm
+  the built-in does not raise; a known finding must not hide it);
+- ``test_fault_is_blamed_right``: the first such new finding's cause names what is at fault
   (``mutation.catalogue.FAULTS[...].blame``);
 - ``test_twin_matches_builtin``: a correct twin gives the built-in's verdict, cause, note and
   counterexample on every property the faults are aimed at (same seed: ``--seed`` in the CLI).
@@ -28,7 +29,7 @@ from mutation.catalogue import FAULTS, TWIN_PROPERTIES, Fault
 from mutation.methods import DroppedInputRow, DroppedInputRowTwin, DroppedSafetyRow, DroppedSafetyRowTwin
 
 from ptzcbf_bench.verify.core import verify
-from ptzcbf_bench.verify.pytest_plugin import parametrize_with_checks
+from ptzcbf_bench.verify.pytest_plugin import PropertyCase, PropertyNewFinding, parametrize_with_checks
 from ptzcbf_bench.verify.verdict import Verdict, to_jsonable
 
 pytestmark = pytest.mark.slow
@@ -39,39 +40,13 @@ BUILTIN = ("pt_zcbf", "quadprog")
 # -- the escapes the current framework has (each verdict as measured at the ci profile) -----------
 ESCAPES_CAUGHT: dict[str, str] = {
     "time_shifted": (
-        "escape: convergence_by_T holds (largest h_g after T 0.00338, as the built-in), and so do forward_invariance, "
-        "input_bounds, kkt_residuals; qp_feasible fails as the built-in's — needs a check of the QP against the "
-        "spec's rows at (x, t) (a reference/differential build, or a time-shift metamorphic check)"
-    ),
-    "false_infeasible_4_2": (
-        "escape (masked): qp_feasible's verdict and cause equal the built-in's (the QP is infeasible at h_s = 0, "
-        "LP s* = 0.0146); only the note's run count shows it (17/17 runs with rejected steps, built-in 0/17) — "
-        "needs qp_feasible to report solver failures apart from method failures"
+        "unobservable by any claim: building the QP at t_k for t_k + dt is PT-ZCBF with prescribed time T - dt, "
+        "which satisfies every claim made for T (convergence_by_T holds, largest h_g after T 0.0034 as the "
+        "built-in; forward_invariance, input_bounds, kkt_residuals hold; qp_feasible has only the built-in's "
+        "findings) — only a reference build of the method's own rows at (x, t) could tell, which is not a claim"
     ),
 }
-ESCAPES_BLAME: dict[str, str] = {
-    **ESCAPES_CAUGHT,
-    "safety_dropped": (
-        "escape (mis-blamed): forward_invariance fails but blames the scenario — 'control_sharing fails here ... "
-        "Assumption 2 fails on the boundary' — never the switched-off safety row — needs the crossing diagnosis "
-        "to look at the method's rows before the crossing (RunRecord.rows_off, the row's slack)"
-    ),
-    "safety_flipped": (
-        "escape (mis-blamed): forward_invariance fails but blames 'control_sharing fails here ... Assumption 2', "
-        "not the reversed safety row — needs the diagnosis to test the applied input against (28e) before the "
-        "crossing (does the QP's safety row imply dh_s/dt <= -delta2 h_s?)"
-    ),
-    "lie_halved": (
-        "escape (mis-blamed): forward_invariance fails but blames zero-order hold ('dh_s/dt = +1.519 at "
-        "h_s = -0.00832: h_s grew between samples') — needs an independent Lie-derivative check of the safety "
-        "row (the row's implied dh_s/dt against dh_s/dx (f + g u))"
-    ),
-    "safety_local": (
-        "escape (mis-blamed): forward_invariance fails (2/9 cases) but blames zero-order hold at the crossing "
-        "(D = 17.8 m, outside the faulty band) — needs the diagnosis to report where the safety row was "
-        "switched off along the run (RunRecord.rows_off)"
-    ),
-}
+ESCAPES_BLAME: dict[str, str] = dict(ESCAPES_CAUGHT)
 
 
 def _param(f: Fault, escapes: dict[str, str]) -> Any:
@@ -95,6 +70,12 @@ def _fault_verdict(f: Fault) -> Verdict:
     return v
 
 
+def _new_findings(v: Verdict, base: Verdict) -> list[dict[str, Any]]:
+    """The findings of ``v`` whose signature the built-in's verdict does not have."""
+    known = set(base.signatures) if base.verdict == "fails" else set()
+    return [f for f in v.findings if f["signature"] not in known]
+
+
 def _same(v: Verdict, solver: str) -> dict[str, Any]:
     """What must agree between a twin's verdict and the built-in's (the twin's solver name read as quadprog)."""
 
@@ -102,7 +83,8 @@ def _same(v: Verdict, solver: str) -> dict[str, Any]:
         return text.replace(solver, "quadprog")
 
     ce = to_jsonable(v.counterexample.to_dict()) if v.counterexample is not None else None
-    return {"verdict": v.verdict, "cause": norm(v.cause), "note": norm(v.note), "counterexample": ce}
+    sigs = [norm(s_) for s_ in v.signatures]
+    return {"verdict": v.verdict, "cause": norm(v.cause), "note": norm(v.note), "counterexample": ce, "findings": sigs}
 
 
 @pytest.mark.parametrize("fault", [_param(f, ESCAPES_CAUGHT) for f in FAULTS])
@@ -110,8 +92,8 @@ def test_fault_is_caught(fault: Fault):
     v = _fault_verdict(fault)
     base = _builtin(fault.scenario)[fault.prop]
     assert v.verdict == "fails", f"{fault.key} escaped {fault.prop}: {v.summary()}"
-    assert (v.verdict, v.cause) != (base.verdict, base.cause), (
-        f"{fault.key}: the same alarm as the unmutated built-in, nothing new caught: {v.summary()}"
+    assert _new_findings(v, base), (
+        f"{fault.key}: only the unmutated built-in's findings {base.signatures}, nothing new caught: {v.signatures}"
     )
 
 
@@ -119,8 +101,12 @@ def test_fault_is_caught(fault: Fault):
 def test_fault_is_blamed_right(fault: Fault):
     v = _fault_verdict(fault)
     assert v.verdict == "fails", v.summary()
-    missing = [s for s in fault.blame if s not in v.cause]
-    assert not missing, f"{fault.key} ({fault.why}): cause lacks {missing}: {v.cause}"
+    new = _new_findings(v, _builtin(fault.scenario)[fault.prop])
+    assert new, f"{fault.key}: no new finding: {v.signatures}"
+    missing = [s for s in fault.blame if s not in new[0]["cause"]]
+    assert not missing, (
+        f"{fault.key} ({fault.why}): cause of {new[0]['signature']!r} lacks {missing}: {new[0]['cause']}"
+    )
 
 
 _TWINS = {(f.twin, f.scenario): f for f in FAULTS}
@@ -166,3 +152,30 @@ def test_plugin_catches_fault(ptzcbf_check):
 )
 def test_plugin_passes_twin(ptzcbf_check):
     ptzcbf_check(settings="ci")
+
+
+# -- "property:signature": a known finding does not hide a new one ----------------------------------
+_KNOWN_4_2 = "qp_feasible:method infeasible: rows ['input_lower', 'safety']"
+"""The built-in's own finding on the seed's Sec. 4.2 scenario (Assumption 2 fails on h_s = 0)."""
+
+
+@parametrize_with_checks(
+    ["pt_zcbf"], ["acc_seed_4_2"], ["qp_feasible"], expected_failed_checks={_KNOWN_4_2: "Assumption 2"}, reg=REG
+)
+def test_plugin_known_signature_xfails(ptzcbf_check):
+    """The built-in fails with exactly its known finding: PropertyFailed, an xfail (strict)."""
+    ptzcbf_check(settings="ci")
+
+
+def test_plugin_new_signature_fails():
+    """A lying solver on the same case adds a 'solver failure' finding: PropertyNewFinding, not an xfail."""
+    case = PropertyCase(
+        "pt_zcbf",
+        "acc_seed_4_2",
+        "qp_feasible",
+        solver="mut_false_infeasible",
+        reg=REG,
+        expected_signatures=(_KNOWN_4_2.partition(":")[2],),
+    )
+    with pytest.raises(PropertyNewFinding, match="solver failure: mut_false_infeasible"):
+        case(settings="ci")

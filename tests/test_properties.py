@@ -69,7 +69,7 @@ def line_spec(x_goal: float, x_max: float, u_max: float, T: float) -> Spec:
 
 
 BASE: dict[str, Any] = {
-    "x0": 0.5,
+    "x_start": 0.5,  # a scenario parameter ("x0" itself is the initial-state override)
     "x_goal": 0.0,
     "x_max": 1.0,
     "a": -1.0,
@@ -93,7 +93,7 @@ def _factory(p: dict[str, Any]) -> dict[str, Any]:
     return {
         "system": Line(a=p["a"]),
         "spec": line_spec(p["x_goal"], p["x_max"], p["u_max"], p["T"]),
-        "x0": np.array([p["x0"]]),
+        "x0": np.array([p["x_start"]]),
         "method_params": {"*": shared},
     }
 
@@ -105,7 +105,7 @@ def line_scenario(name: str, sweep_values: tuple[float, ...] = (-0.5, 0.0, 0.5),
         system="line",
         defaults={**BASE, **over},
         factory=_factory,
-        sweep="x0",
+        sweep="x_start",
         sweep_values=sweep_values,
     )
 
@@ -541,7 +541,7 @@ def test_parametrize_with_checks_from_a_users_test_file(tmp_path):
     )
     out = proc.stdout
     assert "1 failed, 2 passed, 1 deselected, 1 xfailed" in out, out[-3000:]
-    assert "PropertyFailed" in out and "reproduce: ptzcbf-bench verify --method my_cbf" in out
+    assert "PropertyFailed" in out and "reproduce: ptzcbf-bench verify --method test_user:MyCBF" in out
     assert "ptzcbf_bench verdicts" in out
     _, vs = read_verdicts(tmp_path / "v.json")
     assert sorted(v.verdict for v in vs) == ["fails", "fails", "not_applicable", "not_applicable"]

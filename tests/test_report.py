@@ -73,6 +73,7 @@ def _write_verdicts(root: Path) -> None:
                 "examples": 17,
                 "worst_margin": 0.5,
                 "worst": {"quantity": "max_t h_s", "value": -0.5, "threshold": 1e-6},
+                "bound": {"n": 300, "violations": 0, "upper": 0.00994, "confidence": 0.95},
             },
             "elapsed_s": 0.1,
         },
@@ -83,6 +84,16 @@ def _write_verdicts(root: Path) -> None:
             "verdict": "fails",
             "counterexample": {**cex, "value": 0.2, "margin": -0.19},
             "cause": "h_g(T) above the goal band",
+            "findings": [
+                {
+                    "signature": "stability row off",
+                    "cause": "h_g(T) above the goal band",
+                    "count": 3,
+                    "counterexample": {**cex, "state_names": ["v_f", "v_l", "D"]},
+                    "reproduce": "ptzcbf-bench verify --method pt_zcbf --property convergence_by_T --seed 3",
+                },
+                {"signature": EVIL_VERDICT, "cause": "a second cause", "count": 1, "counterexample": None},
+            ],
             "seed": 3,
             "stats": {"examples": 17, "worst_margin": -0.19},
             "elapsed_s": 0.2,
@@ -130,6 +141,16 @@ def _write_verdicts(root: Path) -> None:
     ]
     meta = {"command": "ptzcbf-bench verify", "seed": 0}
     (root / "verdicts.json").write_text(json.dumps({"meta": meta, "verdicts": verdicts}))
+    region = {"names": ["v_f", "v_l", "D"], "lower": [0.0, 0.0, 0.0], "upper": [52.0, 20.0, 300.0]}
+    block = {
+        "region": region, "boxes": 9, "counts": {"proved": 5, "refuted": 2, "undecided": 2}, "decided_fraction": 0.9,
+        "refuted_boxes": [[[26.0, 0.0, 0.0], [52.0, 10.0, 150.0]]],
+        "undecided_boxes": [[[13.0, 0.0, 0.0], [26.0, 5.0, 75.0]]],
+        "witnesses": [{"state": [39.0, 5.0, 70.98]}], "elapsed_s": 0.5, "budget_s": 3.0,
+    }  # fmt: skip
+    certify = {"method": "pt_zcbf", "scenario": "acc_seed_4_2", "property": "control_sharing", "verdict": "fails",
+               "cause": "Assumption 2 fails on whole boxes", "statistics": {"certify": block}}  # fmt: skip
+    (root / "certify.json").write_text(json.dumps({"meta": meta, "verdicts": [certify]}))
 
 
 def _write_bench(root: Path) -> None:
@@ -161,6 +182,13 @@ def _write_bench(root: Path) -> None:
                 }
             )
     pd.DataFrame(rows).to_csv(bench / "summary.csv", index=False)
+    qpb = [
+        {"tier": "native", "solver": s, "settings": p, "warm_start": "n/a", "scaling": "none", "n": 100,
+         "success_rate": r, "correct_status_rate": 1.0, "runtime_sgm_s": 1e-5, "runtime_ratio": 1.0 + r,
+         "primal_ratio": 1.0, "dual_ratio": 1.0, "gap_ratio": 1.0}
+        for s, r in (("quadprog", 1.0), ("<i>osqp</i>", 0.97)) for p in ("default", "high_accuracy")
+    ]  # fmt: skip
+    pd.DataFrame(qpb).to_csv(bench / "qpbenchmark.csv", index=False)
     (bench / "meta.json").write_text(json.dumps({"cpu": "Test CPU 9000", "repeats": 5}))
     fig, ax = plt.subplots(figsize=(3, 2))
     ax.plot([0, 1], [0, 1])
@@ -273,6 +301,18 @@ def test_setup_verdicts_comparison_bench_and_limitations(report, results):
     assert "Claim convergence_by_T fails for method pt_zcbf on acc_seed_4_2" in text
     assert "Solver osqp: 6 failures" in text
     assert f"{EVIL} on acc_seed_4_2: " in text
+
+
+def test_certified_regions_findings_bounds_and_qpbenchmark(report):
+    html = report.read_text()
+    verdicts = html[html.index('id="verdicts"') : html.index('id="closed-loop"')]
+    assert 'id="certified-regions"' in verdicts and verdicts.count('alt="certified regions of control_sharing') == 1
+    assert '<ul class="found">' in verdicts and "stability row off" in verdicts
+    assert EVIL_VERDICT not in html and "&lt;script&gt;alert(1)&lt;/script&gt;" in verdicts  # a signature is text
+    assert "no counterexample in 300 runs; P(violation) &lt;= 0.00994 (95%)" in verdicts
+    bench = html[html.index('id="bench"') : html.index('id="figures"')]
+    assert 'id="qpbenchmark"' in bench and "Success rate [%]" in bench and "&lt;i&gt;osqp&lt;/i&gt;" in bench
+    assert '<td class="bad">97.0</td>' in bench
 
 
 def test_minimal_results_folder_still_builds(tmp_path, results):

@@ -149,3 +149,62 @@ def test_an_x0_sweep_file_builds_one_case_when_loaded(tmp_path, monkeypatch):
     sc = load_scenario(write(tmp_path, text))
     assert len(calls) == 1 and scenario_toml.varies_only_x0(sc)
     assert len(sc.cases()) == 50 and not scenario_toml.varies_only_x0(load_scenario(FILES / "acc_ames.toml"))
+
+
+# -- [initial_set] and [validity] --------------------------------------------------------------
+ACC_HEAD = '[scenario]\nname = "t"\ntemplate = "acc_seed_4_3"\n'
+
+
+def test_initial_set_and_validity_tables(tmp_path):
+    p = write(
+        tmp_path,
+        ACC_HEAD
+        + "[initial_set]\nsafe = true\nA = [[1.0, 0.0, -0.1]]\nb = [20.0]\n"
+        + "[initial_set.box]\nv_f = [20.0, 30.0]\nD = [100.0, 160.0]\n"
+        + "[initial_set.params]\nC_delta = [0.0, 40.0]\n"
+        + "[validity]\nD = [0.0, inf]\nv_f = [-1.0, 60.0]\n",
+    )
+    sc = load_scenario(p)
+    iset = sc.initial_set
+    assert iset.box == {"v_f": (20.0, 30.0), "D": (100.0, 160.0)} and iset.params == {"C_delta": (0.0, 40.0)}
+    assert iset.A == ((1.0, 0.0, -0.1),) and iset.b == (20.0,) and iset.safe
+    assert sc.validity == {"D": (0.0, float("inf")), "v_f": (-1.0, 60.0)}
+    assert sc.cases()[0].validity == sc.validity
+    pts = sc.sample_initial(np.random.default_rng(3), 200)
+    X = np.array([q["x0"] for q in pts])
+    assert np.all(X[:, 0] - 0.1 * X[:, 2] <= 20.0 + 1e-12)  # the row holds
+    assert np.all(1.82 * X[:, 0] - X[:, 2] <= 0.0)  # within S_s
+
+
+def test_files_without_the_tables_keep_the_templates():
+    sc = load_scenario(FILES / "acc_seed_4_2.toml")
+    reg = registry().scenario("acc_seed_4_2")
+    assert sc.initial_set == reg.initial_set and sc.validity == reg.validity == {"D": (0.0, float("inf"))}
+
+
+@pytest.mark.parametrize(
+    ("text", "key", "why"),
+    [
+        ("[initial_set]\nnope = 1\n", "initial_set.nope", "unknown key"),
+        ("[initial_set.box]\nspeed = [0.0, 1.0]\n", "initial_set.box.speed", "unknown name"),
+        ("[initial_set.box]\nD = [10.0]\n", "initial_set.box.D", r"\[lo, hi\]"),
+        ("[initial_set.box]\nD = [10.0, 5.0]\n", "initial_set.box.D", "lo <= hi"),
+        ("[initial_set.box]\nD = [10.0, inf]\n", r"initial_set.box.D\[1\]", "finite"),
+        ('[initial_set.box]\nD = [0.0, "x"]\n', r"initial_set.box.D\[1\]", "finite"),
+        ("[initial_set.params]\nnope = [0.0, 1.0]\n", "initial_set.params.nope", "unknown name"),
+        ("[initial_set.params]\ndt = [0.0, 1.0]\n", "initial_set.params.dt", "unknown name"),
+        ("[initial_set]\nA = [[1.0, 0.0, 0.0]]\n", "initial_set.A", "go together"),
+        ("[initial_set]\nA = [[1.0, 0.0]]\nb = [1.0]\n", r"initial_set.A\[0\]", "3 numbers"),
+        ("[initial_set]\nA = [[1.0, 0.0, 0.0]]\nb = [1.0, 2.0]\n", "initial_set.b", "one per row"),
+        ('[initial_set]\nsafe = "yes"\n', "initial_set.safe", "true or false"),
+        ("[validity]\nspeed = [0.0, 1.0]\n", "validity.speed", "unknown name"),
+        ("[validity]\nD = [1.0, 0.0]\n", "validity.D", "lo <= hi"),
+        ("[validity]\nD = 3\n", "validity.D", r"\[lo, hi\]"),
+    ],
+)
+def test_malformed_initial_sets_name_file_and_key(tmp_path, text, key, why):
+    p = write(tmp_path, ACC_HEAD + text)
+    with pytest.raises(ScenarioFileError, match=key) as info:
+        load_scenario(p)
+    assert str(p) in str(info.value)
+    assert info.match(why)

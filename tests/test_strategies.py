@@ -153,26 +153,63 @@ def test_times_in_range(t):
 
 
 @given(scenario_params(SC))
-def test_scenario_params_stay_in_the_sweep(p):
-    assert set(p) == {"v_f0"} and 14.0 <= p["v_f0"] <= 30.0
+def test_scenario_params_draw_the_initial_set_or_the_grid(p):
+    # acc_seed_4_2 declares the paper's set: v_f(0) in [14, 30], v_l(0) = 10, D(0) = 150
+    if "x0" in p:
+        v_f, v_l, D = p["x0"]
+        assert set(p) == {"x0"} and 14.0 <= v_f <= 30.0 and (v_l, D) == (10.0, 150.0)
+        assert SC.in_initial_set([p])[0]
+    else:
+        assert set(p) == {"v_f0"} and p["v_f0"] in SC.sweep_values
+
+
+def test_scenario_params_without_a_set_stay_in_the_sweep():
+    from dataclasses import replace
+
+    bare = replace(SC, initial_set=None)
+    for p in _draw_many(scenario_params(bare), 20):
+        assert set(p) == {"v_f0"} and 14.0 <= p["v_f0"] <= 30.0
+
+
+def test_scenario_params_reach_the_whole_set_and_the_grid():
+    from ptzcbf_bench.model.scenario import InitialSet
+
+    wide = replace_set(SC, InitialSet(box={"v_f": (14.0, 30.0), "D": (40.0, 150.0)}, params={"C_delta": (0, 40)}))
+    seen = _draw_many(scenario_params(wide), 80)
+    pts = [p for p in seen if "x0" in p]
+    assert pts and len(pts) < len(seen)  # both kinds are drawn
+    assert all(wide.in_initial_set(pts))
+    X = np.array([p["x0"] for p in pts])
+    assert np.all(1.82 * X[:, 0] - X[:, 2] <= 0)  # h_s(x0) <= 0: S_s is intersected
+    assert X[:, 2].min() < 80 and X[:, 0].max() > 25 and max(p["C_delta"] for p in pts) > 20
+
+
+def replace_set(sc: Any, iset: Any) -> Any:
+    from dataclasses import replace
+
+    return replace(sc, initial_set=iset)
 
 
 def _draw_one(strategy: Any) -> Any:
+    return _draw_many(strategy, 1)[0]
+
+
+def _draw_many(strategy: Any, n: int) -> list[Any]:
     out: list[Any] = []
 
-    @settings(max_examples=1, database=None, derandomize=True)
+    @settings(max_examples=n, database=None, derandomize=True)
     @given(strategy)
     def grab(v: Any) -> None:
         out.append(v)
 
     grab()
-    return out[0]
+    return out
 
 
 def test_scenario_without_sweep_gives_its_one_case():
     from dataclasses import replace
 
-    one = replace(SC, sweep=None, sweep_values=())
+    one = replace(SC, sweep=None, sweep_values=(), initial_set=None)
     assert _draw_one(scenario_params(one)) == {}
     with pytest.raises(InvalidArgument):
         scenario_params(SC, bounds={"nope": (0.0, 1.0)})

@@ -67,8 +67,12 @@ def register(subparsers: Any) -> None:
     p.add_argument(
         "--engine",
         default="auto",
-        choices=["auto", "fast", "generic"],
-        help="closed-loop engine (auto: the fast engine where it applies; the same trajectory bit for bit)",
+        choices=["auto", "compiled", "fast", "generic"],
+        help=(
+            "closed-loop engine (auto: the compiled loop (solver gi) or the fast engine where it applies, "
+            "the same trajectory bit for bit; compiled: the whole loop in one numba call, also where it is "
+            "not bit for bit, or refuse)"
+        ),
     )
     add_max_memory(p)
     p.add_argument("--out", required=True, help="output file (.csv or .parquet)")

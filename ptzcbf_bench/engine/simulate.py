@@ -42,10 +42,10 @@ STEP_OVERHEAD_BYTES = 1024
 """Estimated bytes per step beyond its 8-byte columns: the per-step Python objects of the records
 (times, statuses, iteration counts) and the output table's copies (measured: 750-950 bytes)."""
 
-EngineName = Literal["auto", "fast", "generic"]
+EngineName = Literal["auto", "compiled", "fast", "generic"]
 """Closed-loop engines of :func:`simulate`."""
 
-ENGINES: tuple[EngineName, ...] = ("auto", "fast", "generic")
+ENGINES: tuple[EngineName, ...] = ("auto", "compiled", "fast", "generic")
 """Closed-loop engines of :func:`simulate`."""
 
 Controller = Callable[[FloatArray, int, float], tuple[FloatArray, dict[str, Any]]]
@@ -81,7 +81,11 @@ def simulate(
         ``d(t, x) -> (n,)`` added to the plant's right-hand side only.
     progress : callable, optional
         Called with the number of steps just done (for progress bars).
-    engine : {"auto", "fast", "generic"}, default "auto"
+    engine : {"auto", "compiled", "fast", "generic"}, default "auto"
+        ``"compiled"``: all K steps in one numba call (:mod:`ptzcbf_bench.engine.loop`), for a
+        :class:`QPController` with the ``gi`` solver and the ``hold``, ``backup`` or ``raise``
+        policy; raises :class:`InvalidArgument` saying why where it does not apply. ``"auto"``
+        runs it where it applies (``meta["compiled_loop"]`` says why not), else ``"fast"``.
         ``"fast"``: the lean loop of :mod:`ptzcbf_bench.engine.fast` for a
         :class:`~ptzcbf_bench.model.controller.QPController` (no per-step objects; the QP build
         and the plant step compiled where the method / system provide kernels, the
@@ -114,14 +118,30 @@ def simulate(
     if engine not in ENGINES:
         raise InvalidArgument("engine", engine, f"expected one of {ENGINES}")
     plan: Any = "engine='generic'"
-    if engine != "generic":
+    loop: Any = "engine='fast'" if engine == "fast" else "engine='generic'"
+    if engine in ("auto", "compiled"):
+        from ptzcbf_bench.engine.loop import loop_plan
+
+        loop = loop_plan(controller, system, x, dt, disturbance)
+        if engine == "auto" and not isinstance(loop, str) and not loop.exact:
+            loop = f"{loop.label[10:-1]} is not bit for bit; engine='compiled' runs it"
+        if isinstance(loop, str) and engine == "compiled":
+            raise InvalidArgument("engine", engine, f"the compiled loop does not apply: {loop}")
+    if not isinstance(loop, str):
+        plan = loop
+    elif engine != "generic":
         from ptzcbf_bench.engine.fast import compiled_applicable
 
         plan = compiled_applicable(controller, system, x, dt, disturbance)
         if isinstance(plan, str) and engine == "fast":
             raise InvalidArgument("engine", engine, f"the fast engine does not apply: {plan}")
     ts: FloatArray = np.arange(K + 1, dtype=np.float64) * dt
-    if isinstance(plan, str):
+    if not isinstance(loop, str):
+        from ptzcbf_bench.engine.loop import run_loop
+
+        X, U, records, last, terminated = run_loop(controller, loop, system, x, ts, dt, progress)
+        label = loop.label
+    elif isinstance(plan, str):
         X, U, recs, last, terminated = _generic_loop(system, controller, x, ts, dt, disturbance, progress)
         records = _generic_records(controller, recs[: last + 1])
         label = f"generic ({plan})"
@@ -135,6 +155,8 @@ def simulate(
     info = dict(meta or {})
     info.update({"dt": dt, "horizon": horizon, "steps": K, "integrator": "rk4-zoh"})
     info["engine"] = label
+    if isinstance(loop, str) and engine == "auto" and not loop.startswith(("solver ", "the controller is not")):
+        info["compiled_loop"] = f"not used: {loop}"
     if terminated:
         info["terminated"] = terminated
         where = " ".join(str(info[k]) for k in ("scenario", "case") if info.get(k))

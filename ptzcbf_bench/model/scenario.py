@@ -19,6 +19,7 @@ from ptzcbf_bench.model.system import ControlAffineSystem
 
 __all__ = [
     "Case",
+    "InitialSet",
     "Scenario",
     "method_lineage",
     "number_param",
@@ -44,6 +45,9 @@ class Case:
     method_params : dict
         Per method name (``"pt_zcbf"``) the parameters this scenario sets; the
         key ``"*"`` holds those shared by every method (e.g. the input weight).
+    validity : dict of str to (float, float)
+        Per state name, the closed interval where the model is valid (the scenario's
+        :attr:`Scenario.validity`); empty when the scenario declares none.
     """
 
     scenario: str
@@ -56,6 +60,8 @@ class Case:
     horizon: float
     disturbance: Disturbance | None = None
     method_params: dict[str, dict[str, Any]] = field(default_factory=dict)
+    validity: dict[str, tuple[float, float]] = field(default_factory=dict)
+    """Where the model is valid, per state name: ``{"D": (0.0, inf)}`` (data: a run may stop there)."""
 
     def params_for(self, method: str | type) -> dict[str, Any]:
         """The scenario's parameters for ``method``: the shared ones (``"*"``), then its own.
@@ -81,6 +87,171 @@ def method_lineage(cls: type) -> list[str]:
     return names
 
 
+Bounds = Mapping[str, tuple[float, float]]
+
+
+def _interval(where: str, key: str, pair: Any, *, allow_inf: bool = False) -> tuple[float, float]:
+    """``(lo, hi)`` as floats with ``lo <= hi`` (finite unless ``allow_inf``); InvalidArgument otherwise."""
+    try:
+        lo, hi = (float(v) for v in pair)
+    except (TypeError, ValueError):
+        raise InvalidArgument(f"{where}[{key!r}]", pair, "expected a pair (lo, hi) of numbers") from None
+    if np.isnan(lo) or np.isnan(hi) or (not allow_inf and not (np.isfinite(lo) and np.isfinite(hi))):
+        raise InvalidArgument(f"{where}[{key!r}]", pair, "expected finite numbers")
+    if lo > hi:
+        raise InvalidArgument(f"{where}[{key!r}]", pair, "expected lo <= hi")
+    return lo, hi
+
+
+@dataclass(frozen=True)
+class InitialSet:
+    """The set a scenario's runs start from: a box, optional polytope rows, parameter ranges, within S_s.
+
+    A point of the set is an *override mapping* as :meth:`Scenario.cases` takes it:
+    ``{"x0": (x_1, ..., x_n), "C_delta": 12.5}``. States the box does not name stay at the
+    case's own ``x0``; parameters not in ``params`` stay at their values.
+
+    Parameters
+    ----------
+    box : mapping of str to (float, float)
+        Per state name, ``lo <= x_i <= hi`` (units of the state).
+    A, b : sequences, shapes (r, n) and (r,)
+        Polytope rows ``A x0 <= b`` over the whole state vector (may be empty).
+    params : mapping of str to (float, float)
+        Ranges of scalar scenario parameters (e.g. ``{"C_delta": (0.0, 40.0)}``, kg/s).
+    safe : bool
+        Intersect with the safe set: only ``h_s(x0) <= 0`` (the case's ``h_s``) belongs.
+    """
+
+    box: Bounds = field(default_factory=dict)
+    A: tuple[tuple[float, ...], ...] = ()
+    b: tuple[float, ...] = ()
+    params: Bounds = field(default_factory=dict)
+    safe: bool = True
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "box", {str(k): _interval("box", k, v) for k, v in dict(self.box).items()})
+        object.__setattr__(self, "params", {str(k): _interval("params", k, v) for k, v in dict(self.params).items()})
+        A = np.asarray(self.A, dtype=np.float64).reshape(len(self.A), -1) if len(self.A) else np.zeros((0, 0))
+        b = np.asarray(self.b, dtype=np.float64).reshape(-1)
+        if A.shape[0] != b.shape[0] or not (np.all(np.isfinite(A)) and np.all(np.isfinite(b))):
+            raise InvalidArgument("A, b", (self.A, self.b), "expected finite rows A (r, n) and b (r,) of equal count")
+        object.__setattr__(self, "A", tuple(tuple(float(v) for v in row) for row in A))
+        object.__setattr__(self, "b", tuple(float(v) for v in b))
+
+    def check(self, state_names: Sequence[str], parameters: Sequence[str], where: str = "initial_set") -> None:
+        """Raise InvalidArgument unless every box state, every row and every range fits the scenario."""
+        for key in self.box:
+            if key not in state_names:
+                raise InvalidArgument(f"{where}.box", key, f"not a state; states: {', '.join(state_names)}")
+        for key in self.params:
+            if key not in parameters or key in ("dt", "horizon"):
+                raise InvalidArgument(f"{where}.params", key, "not a scalar parameter of the scenario")
+        if any(len(row) != len(state_names) for row in self.A):
+            raise InvalidArgument(f"{where}.A", self.A, f"expected rows of {len(state_names)} entries")
+
+    def space(self, scenario: Scenario, overrides: Mapping[str, Any] | None = None) -> tuple[list[str], FloatArray]:
+        """The free coordinates of the set: ``(names, bounds)``, bounds of shape (d, 2).
+
+        ``names`` are ``"x0.<state>"`` for box states (in state order) then parameter names;
+        a coordinate with ``lo == hi`` is kept (a search may drop it).
+        """
+        case = scenario.cases(_without_x0(overrides))[0]
+        names = [f"x0.{s}" for s in case.system.state_names if s in self.box]
+        bounds = [self.box[s] for s in case.system.state_names if s in self.box]
+        names += list(self.params)
+        bounds += list(self.params.values())
+        return names, np.asarray(bounds, dtype=np.float64).reshape(-1, 2)
+
+    def points(
+        self, scenario: Scenario, values: Any, overrides: Mapping[str, Any] | None = None
+    ) -> list[dict[str, Any]]:
+        """Override mappings of the coordinate rows ``values`` (S, d) (the order of :meth:`space`)."""
+        case = scenario.cases(_without_x0(overrides))[0]
+        names = case.system.state_names
+        cols = [i for i, s in enumerate(names) if s in self.box]
+        V = np.atleast_2d(np.asarray(values, dtype=np.float64))
+        base = np.asarray(dict(overrides or {}).get("x0", case.x0), dtype=np.float64)
+        out = []
+        for row in V:
+            x0 = base.copy()
+            x0[cols] = row[: len(cols)]
+            point: dict[str, Any] = {**dict(overrides or {}), "x0": tuple(float(v) for v in x0)}
+            point.update({k: float(v) for k, v in zip(self.params, row[len(cols) :])})
+            out.append(point)
+        return out
+
+    def contains(self, scenario: Scenario, points: Sequence[Mapping[str, Any]], tol: float = 0.0) -> np.ndarray:
+        """Membership of each override mapping, shape (S,) bool: box, rows, ranges and ``h_s(x0) <= 0``.
+
+        ``tol`` loosens every inequality (units of each). Cases are built once per distinct
+        parameter set (the safe set may depend on parameters such as ``tau_d``).
+        """
+        out = np.zeros(len(points), dtype=bool)
+        groups: dict[tuple[tuple[str, Any], ...], list[int]] = {}
+        for i, p in enumerate(points):
+            if all(self.params[k][0] - tol <= float(p.get(k, np.nan)) <= self.params[k][1] + tol for k in self.params):
+                groups.setdefault(tuple(sorted((k, v) for k, v in p.items() if k != "x0")), []).append(i)
+        for key, idx in groups.items():
+            case = scenario.cases(dict(key))[0]
+            X = np.array([points[i].get("x0", case.x0) for i in idx], dtype=np.float64).reshape(len(idx), -1)
+            ok = np.all(np.isfinite(X), axis=1)
+            for j, s in enumerate(case.system.state_names):
+                if s in self.box:
+                    ok &= (X[:, j] >= self.box[s][0] - tol) & (X[:, j] <= self.box[s][1] + tol)
+            if self.A:
+                ok &= np.all(np.asarray(self.b) + tol >= X @ np.asarray(self.A).T, axis=1)
+            if self.safe:
+                ok &= np.asarray(case.spec.safe.value(X), dtype=np.float64).reshape(-1) <= tol
+            out[idx] = ok
+        return out
+
+    def sample(
+        self,
+        rng: np.random.Generator,
+        n: int,
+        scenario: Scenario,
+        overrides: Mapping[str, Any] | None = None,
+        *,
+        max_draws: int | None = None,
+    ) -> list[dict[str, Any]]:
+        """``n`` points drawn uniformly from the set (rejection from its box), as override mappings.
+
+        Raises InvalidArgument when fewer than ``n`` of ``max_draws`` (default ``100 n + 1000``)
+        draws fall in the set (a set of tiny or zero volume inside its box).
+        """
+        _, bounds = self.space(scenario, overrides)
+        limit = max_draws if max_draws is not None else 100 * n + 1000
+        out: list[dict[str, Any]] = []
+        drawn = 0
+        while len(out) < n and drawn < limit:
+            k = min(max(2 * (n - len(out)), 16), limit - drawn)
+            V = rng.uniform(bounds[:, 0], bounds[:, 1], size=(k, bounds.shape[0]))
+            pts = self.points(scenario, V, overrides)
+            out += [p for p, ok in zip(pts, self.contains(scenario, pts)) if ok]
+            drawn += k
+        if len(out) < n:
+            raise InvalidArgument("initial_set", self, f"only {len(out)} of {drawn} draws fell in the set")
+        return out[:n]
+
+
+def _without_x0(overrides: Mapping[str, Any] | None) -> dict[str, Any]:
+    return {k: v for k, v in dict(overrides or {}).items() if k != "x0"}
+
+
+def _check_x0(value: Any) -> tuple[float, ...]:
+    """The override ``x0`` as floats: a 1-D sequence of finite numbers (length checked per case)."""
+    if isinstance(value, str | bytes) or np.ndim(value) != 1:
+        raise InvalidArgument("x0", value, "expected a sequence of numbers (the initial state, shape (n,))")
+    try:
+        x0 = tuple(float(v) for v in value)
+    except (TypeError, ValueError):
+        raise InvalidArgument("x0", value, "expected a sequence of numbers (the initial state, shape (n,))") from None
+    if not all(np.isfinite(x0)):
+        raise InvalidArgument("x0", value, "expected finite numbers")
+    return x0
+
+
 CaseFactory = Callable[[dict[str, ParamValue]], dict[str, Any]]
 
 
@@ -103,6 +274,11 @@ class Scenario:
         The parameter swept by default, with ``sweep_values``.
     label : callable, optional
         ``params -> str`` naming one case (default ``"sweep=value"``).
+    initial_set : InitialSet or None
+        Where runs may start (box, rows, parameter ranges, within S_s); ``None``: only the
+        cases' own ``x0`` (and the sweep).
+    validity : mapping of str to (float, float)
+        Per state name, where the model is valid (``{"D": (0.0, inf)}``); copied to each case.
     """
 
     name: str
@@ -113,6 +289,8 @@ class Scenario:
     sweep: str | None = None
     sweep_values: Sequence[float] = ()
     reference: str = ""
+    initial_set: InitialSet | None = None
+    validity: Mapping[str, tuple[float, float]] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         for key in ("dt", "horizon"):
@@ -120,6 +298,26 @@ class Scenario:
                 raise InvalidArgument("defaults", dict(self.defaults), f"scenario {self.name!r} lacks {key!r}")
         if self.sweep is not None and self.sweep not in self.defaults:
             raise InvalidArgument("sweep", self.sweep, f"not a parameter of scenario {self.name!r}")
+        valid = {str(k): _interval("validity", k, v, allow_inf=True) for k, v in dict(self.validity).items()}
+        object.__setattr__(self, "validity", valid)
+        if self.initial_set is not None:
+            for key in self.initial_set.params:
+                if key not in self.defaults or key in ("dt", "horizon"):
+                    raise InvalidArgument("initial_set.params", key, f"not a parameter of scenario {self.name!r}")
+
+    def sample_initial(
+        self, rng: np.random.Generator, n: int, overrides: Mapping[str, Any] | None = None
+    ) -> list[dict[str, Any]]:
+        """``n`` override mappings drawn uniformly from :attr:`initial_set` (see :meth:`InitialSet.sample`)."""
+        if self.initial_set is None:
+            raise InvalidArgument("initial_set", None, f"scenario {self.name!r} declares no initial set")
+        return self.initial_set.sample(rng, n, self, overrides)
+
+    def in_initial_set(self, points: Sequence[Mapping[str, Any]], tol: float = 0.0) -> np.ndarray:
+        """Membership (S,) bool of override mappings in :attr:`initial_set` (see :meth:`InitialSet.contains`)."""
+        if self.initial_set is None:
+            raise InvalidArgument("initial_set", None, f"scenario {self.name!r} declares no initial set")
+        return self.initial_set.contains(self, points, tol)
 
     @property
     def parameters(self) -> list[str]:
@@ -129,9 +327,13 @@ class Scenario:
     def resolve(self, overrides: Mapping[str, Any] | None = None) -> list[dict[str, ParamValue]]:
         """Full parameter sets, one per case: defaults, the sweep, then ``overrides``.
 
-        Overriding the swept parameter runs that single value.
+        Overriding the swept parameter runs that single value. The key ``"x0"`` (a
+        sequence of n finite floats) is validated here and applied by :meth:`cases`; it is
+        not part of the returned parameter sets.
         """
         overrides = dict(overrides or {})
+        if "x0" in overrides:
+            _check_x0(overrides.pop("x0"))
         for key, value in overrides.items():
             if key not in self.defaults:
                 raise InvalidArgument(
@@ -153,13 +355,26 @@ class Scenario:
         return [{**base, self.sweep: float(v)} for v in self.sweep_values]
 
     def cases(self, overrides: Mapping[str, Any] | None = None) -> list[Case]:
-        """Build every case (see :meth:`resolve`)."""
+        """Build every case (see :meth:`resolve`); an ``"x0"`` override replaces each case's ``x0``.
+
+        Raises InvalidArgument when ``x0`` is not a sequence of ``n`` finite numbers.
+        """
+        x0 = _check_x0(overrides["x0"]) if overrides and "x0" in overrides else None
         out = []
         for params in self.resolve(overrides):
-            parts = self.factory(params)
+            parts = dict(self.factory(params))
             label = (
                 f"{self.sweep}={params[self.sweep]:g}" if self.sweep and params[self.sweep] is not None else self.name
             )
+            if x0 is not None:
+                n = len(parts["system"].state_names)
+                if len(x0) != n:
+                    raise InvalidArgument(
+                        "x0", list(x0), f"expected {n} numbers (the state of {parts['system'].name!r})"
+                    )
+                parts["x0"] = np.array(x0, dtype=np.float64)
+                label += " x0=(" + ", ".join(f"{v:g}" for v in x0) + ")"
+            parts.setdefault("validity", dict(self.validity))
             out.append(
                 Case(
                     scenario=self.name,

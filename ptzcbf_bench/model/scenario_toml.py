@@ -26,6 +26,18 @@ and sets everything else as data::
     # low = [...]
     # high = [...]
 
+    [initial_set]                     # optional (else the template's): where runs start
+    safe = true                       #   intersect with S_s (h_s(x0) <= 0); default true
+    A = [[1.0, 0.0, -0.1]]            #   optional polytope rows A x0 <= b (over all states)
+    b = [5.0]
+    [initial_set.box]                 #   per state name: [lo, hi]
+    v_l = [9.0, 11.0]
+    [initial_set.params]              #   per scalar parameter: [lo, hi]
+    C_delta = [0.0, 40.0]
+
+    [validity]                        # optional (else the template's): per state name
+    D = [0.0, inf]                    #   [lo, hi] where the model is valid (inf allowed)
+
     [method_params."*"]               # optional: merged over the template's per-method
     w_u = 1.0                         # parameters ("*" = every method)
     [method_params.clf_cbf]
@@ -51,7 +63,7 @@ import numpy as np
 from ptzcbf_bench.model.errors import InvalidArgument, PtzcbfError, ScenarioFileError
 from ptzcbf_bench.model.kernels import n_steps
 from ptzcbf_bench.model.registry import Registry, registry
-from ptzcbf_bench.model.scenario import ParamValue, Scenario
+from ptzcbf_bench.model.scenario import InitialSet, ParamValue, Scenario
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -60,7 +72,8 @@ else:  # pragma: no cover - exercised on Python 3.10 only
 
 __all__ = ["MAX_DEPTH", "load_scenario", "scenario_from_toml", "varies_only_x0"]
 
-_TOP = ("scenario", "params", "sweep", "method_params")
+_TOP = ("scenario", "params", "sweep", "method_params", "initial_set", "validity")
+_INITIAL_KEYS = ("safe", "A", "b", "box", "params")
 _SCENARIO_KEYS = ("name", "template", "system", "description", "reference", "seed", "x0")
 _SWEEP_KEYS = ("param", "values", "x0", "x0_random")
 
@@ -216,6 +229,9 @@ class _Reader:
         if x0_list is not None:
             defaults["x0_index"] = 0.0
         method_params = self.method_params()
+        names = tuple(self.reg.system(template.system).state_names)
+        initial_set = self.initial_set(template, names, defaults)
+        validity = self.validity(template, names)
         factory = _Factory(template, x0, x0_list, method_params)
         description = (
             self.string(head, "description", "scenario.description") or f"{template.description} (from {self.file})"
@@ -231,6 +247,8 @@ class _Reader:
                 sweep=sweep,
                 sweep_values=sweep_values,
                 reference=reference,
+                initial_set=initial_set,
+                validity=validity,
             )
             # an x0 sweep's cases differ only in x0 (checked finite above): one is built; else every one
             for case in scenario.cases({"x0_index": 0.0} if x0_list is not None else None):
@@ -290,6 +308,57 @@ class _Reader:
             rng = np.random.default_rng(seed)
             x0s = list(rng.uniform(low, high, size=(count, n)))
         return "x0_index", tuple(float(i) for i in range(len(x0s))), x0s
+
+    def intervals(
+        self, table: Mapping[str, Any], where: str, known: tuple[str, ...], *, inf: bool = False
+    ) -> dict[str, tuple[float, float]]:
+        """``{key: (lo, hi)}`` of a table of ``[lo, hi]`` pairs, keys among ``known``."""
+        out: dict[str, tuple[float, float]] = {}
+        for key, pair in table.items():
+            if key not in known:
+                raise self.fail(f"{where}.{key}", pair, f"unknown name; expected one of {', '.join(known)}")
+            if not isinstance(pair, list) or len(pair) != 2:
+                raise self.fail(f"{where}.{key}", pair, "expected [lo, hi]")
+            lo, hi = pair
+            for i, v in enumerate(pair):
+                ok = isinstance(v, int | float) and not isinstance(v, bool) and not np.isnan(v)
+                if not ok or (not inf and not np.isfinite(v)):
+                    raise self.fail(f"{where}.{key}[{i}]", v, "expected a finite number" if not inf else "a number")
+            if lo > hi:
+                raise self.fail(f"{where}.{key}", pair, "expected lo <= hi")
+            out[key] = (float(lo), float(hi))
+        return out
+
+    def initial_set(
+        self, template: Scenario, names: tuple[str, ...], defaults: Mapping[str, ParamValue]
+    ) -> InitialSet | None:
+        """The file's ``[initial_set]`` (states ``names``, parameters ``defaults``), else the template's."""
+        if "initial_set" not in self.doc:
+            return template.initial_set
+        tab = self.table(self.doc, "initial_set", "initial_set", _INITIAL_KEYS)
+        safe = tab.get("safe", True)
+        if not isinstance(safe, bool):
+            raise self.fail("initial_set.safe", safe, "expected true or false")
+        box = self.intervals(self.table(tab, "box", "initial_set.box", None), "initial_set.box", names)
+        scalar = tuple(k for k in sorted(defaults) if k not in ("dt", "horizon", "x0_index"))
+        params = self.intervals(self.table(tab, "params", "initial_set.params", None), "initial_set.params", scalar)
+        if ("A" in tab) != ("b" in tab):
+            raise self.fail("initial_set.A" if "A" in tab else "initial_set.b", None, "A and b go together")
+        rows = tab.get("A", [])
+        if not isinstance(rows, list):
+            raise self.fail("initial_set.A", rows, "expected an array of rows")
+        A = [self.vector(r, f"initial_set.A[{i}]", len(names)) for i, r in enumerate(rows)]
+        b = tab.get("b", [])
+        if not isinstance(b, list) or len(b) != len(A):
+            raise self.fail("initial_set.b", b, f"expected an array of {len(A)} numbers (one per row of A)")
+        bv = [self.number(v, f"initial_set.b[{i}]") for i, v in enumerate(b)]
+        return InitialSet(box=box, A=tuple(tuple(r) for r in A), b=tuple(bv), params=params, safe=safe)
+
+    def validity(self, template: Scenario, names: tuple[str, ...]) -> dict[str, tuple[float, float]]:
+        """The file's ``[validity]`` (per state name ``[lo, hi]``, infinities allowed), else the template's."""
+        if "validity" not in self.doc:
+            return dict(template.validity)
+        return self.intervals(self.table(self.doc, "validity", "validity", None), "validity", names, inf=True)
 
     def method_params(self) -> dict[str, dict[str, Any]]:
         table = self.table(self.doc, "method_params", "method_params", None)

@@ -7,6 +7,7 @@ from typing import Any
 import pandas as pd
 
 from ptzcbf_bench.report import figures
+from ptzcbf_bench.report.qpbenchmark import qpbenchmark_tables
 from ptzcbf_bench.report.results import Bench, Results, as_dict
 from ptzcbf_bench.report.sections import cell, fmt, kv_rows
 
@@ -145,4 +146,5 @@ def bench(res: Results) -> dict[str, Any] | None:
         "caption": caption,
         "notes": b.notes,
         "prefix": prefix,
+        "qpbenchmark": qpbenchmark_tables(b.qpbenchmark),
     }

@@ -2,10 +2,11 @@
 
 :func:`load_results` tells the folder's kind from its files: ``sweep.csv`` and ``cases/`` (a
 sweep), ``meta.json`` with the benchmark's ``configs``/``replay`` or ``solves.parquet`` (a
-solver benchmark), else ``summary.csv`` (``reproduce``, optionally with ``verdicts.json`` and a
-``bench/`` subfolder). Everything here is tolerant: a missing optional file gives an empty part
-and a note, an unknown key is ignored, a missing key falls back to a default. Only a missing
-folder or one without any of those files is an error.
+solver benchmark), else ``summary.csv`` (``reproduce``, optionally with ``verdicts.json``,
+``certify.json`` (certify verdicts, read the same way) and a ``bench/`` subfolder). Everything
+here is tolerant: a missing optional file gives an empty part and a note, an unknown key is
+ignored, a missing key falls back to a default. Only a missing folder or one without any of
+those files is an error.
 """
 
 from __future__ import annotations
@@ -75,6 +76,8 @@ def load_results(results_dir: str | Path) -> Results:
         res = _load_reproduce(root)
     if res.verdicts is None:
         res.verdicts, res.verdicts_meta = _load_verdicts(root / "verdicts.json", res.notes)
+    if res.certify is None:
+        res.certify, _ = _load_verdicts(root / "certify.json", res.notes)
     return res
 
 

@@ -81,6 +81,7 @@ class Bench:
     notes: list[str]
     closed_loop: pd.DataFrame | None = None
     folder: str = "bench"  # where its files are, relative to the results folder ("" at its root)
+    qpbenchmark: pd.DataFrame | None = None  # qpbenchmark.csv: qpbenchmark's metrics per configuration
 
 
 @dataclass
@@ -89,8 +90,10 @@ class Results:
 
     ``kind`` is what wrote it (:data:`KINDS`). ``summary`` has one row per closed-loop run
     (columns ``scenario``, ``method``, ``case`` and the metrics; empty for a bench folder).
-    ``frame_files`` maps (scenario, method) to its trajectory files as (case label, path): a
-    sweep keeps one file per case; without an entry, ``<scenario>/<method>/trajectories.parquet``.
+    ``certify`` holds the verdicts of ``certify.json`` (``reproduce --verify`` runs certify on the
+    seed scenario), read like ``verdicts``. ``frame_files`` maps (scenario, method) to its
+    trajectory files as (case label, path): a sweep keeps one file per case; without an entry,
+    ``<scenario>/<method>/trajectories.parquet``.
     """
 
     root: Path
@@ -103,6 +106,7 @@ class Results:
     bench: Bench | None
     notes: list[str]
     kind: str = "reproduce"
+    certify: list[dict[str, Any]] | None = None  # certify.json: interval branch-and-bound verdicts (regions)
     frame_files: dict[tuple[str, str], list[tuple[str, Path]]] = field(default_factory=dict)
     _frames: dict[tuple[str, str], pd.DataFrame | None] = field(default_factory=dict)
 

@@ -49,7 +49,7 @@ def _modified(path: Path) -> str:
 
 
 def load_bench(folder: Path, notes: list[str], prefix: str = "bench/") -> Bench | None:
-    """The benchmark in ``folder`` (``summary.csv``, ``meta.json``, ``perf_profile.png``), or None without one.
+    """The benchmark in ``folder`` (``summary.csv``, ``meta.json``, ``perf_profile.png``, ``qpbenchmark.csv``), or None.
 
     ``prefix``: how the report names the folder's files (``bench/`` inside a reproduce folder, ``""`` at its root).
     """
@@ -81,8 +81,14 @@ def load_bench(folder: Path, notes: list[str], prefix: str = "bench/") -> Bench 
             closed = pd.read_csv(folder / "closed_loop_summary.csv")
         except (OSError, ValueError) as exc:
             bench_notes.append(f"{prefix}closed_loop_summary.csv is unreadable and was left out: {exc}")
+    qpb = None
+    if (folder / "qpbenchmark.csv").is_file():
+        try:
+            qpb = pd.read_csv(folder / "qpbenchmark.csv")
+        except (OSError, ValueError) as exc:
+            bench_notes.append(f"{prefix}qpbenchmark.csv is unreadable and was left out: {exc}")
     meta = meta if isinstance(meta, dict) else {}
-    return Bench(summary, meta, png, svg, bench_notes, closed_loop=closed, folder=prefix.rstrip("/"))
+    return Bench(summary, meta, png, svg, bench_notes, closed_loop=closed, folder=prefix.rstrip("/"), qpbenchmark=qpb)
 
 
 def load_bench_folder(root: Path) -> Results:

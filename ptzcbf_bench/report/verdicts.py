@@ -12,12 +12,23 @@ from collections.abc import Iterator
 from typing import Any
 
 from ptzcbf_bench.report import figures
-from ptzcbf_bench.report.results import Results, as_dict
+from ptzcbf_bench.report.certify import certify_section
+from ptzcbf_bench.report.results import Results, as_dict, as_list, num
 from ptzcbf_bench.report.sections import fmt, kv_rows
 
-__all__ = ["MAX_COUNTEREXAMPLE_PLOTS", "evidence", "links", "one_line", "prop_anchor", "verdicts"]
+__all__ = [
+    "MAX_COUNTEREXAMPLE_PLOTS",
+    "bound_line",
+    "evidence",
+    "findings",
+    "links",
+    "one_line",
+    "prop_anchor",
+    "verdicts",
+]
 
 MAX_COUNTEREXAMPLE_PLOTS = 40
+COUNTS = ("proved", "holds", "fails", "not_applicable", "error")
 LINE = 62  # characters of a summary cell's reason
 
 # statistics part -> what its examples are (the verifier nests them: points, runs, survey, search)
@@ -80,12 +91,61 @@ def _clip(text: str, limit: int = LINE) -> str:
     return text if len(text) <= limit else text[: limit - 1].rstrip() + "…"
 
 
+def bound_line(stats: dict[str, Any]) -> str:
+    """``statistics.bound`` (Clopper-Pearson) in words.
+
+    ``no counterexample in 300 runs; P(violation) <= 0.00994 (95%)``; "" without a bound.
+    """
+    b = as_dict(stats.get("bound"))
+    n, upper = num(b.get("n")), num(b.get("upper"))
+    if n is None or upper is None:
+        return ""
+    bad = num(b.get("violations")) or 0.0
+    conf = num(b.get("confidence"))
+    level = "" if conf is None else f" ({100 * conf:.4g}%)"
+    head = f"no counterexample in {n:.0f} runs" if bad == 0 else f"{bad:.0f} violations in {n:.0f} runs"
+    return f"{head}; P(violation) <= {upper:.3g}{level}"
+
+
+def findings(v: dict[str, Any]) -> list[dict[str, str]]:
+    """The verdict's distinct findings, for a sub-list under it.
+
+    Each of ``findings`` (signature, cause, count, counterexample, reproduce) as text.
+    """
+    out = []
+    for f in as_list(v.get("findings")):
+        f = as_dict(f)
+        if not f:
+            continue
+        cex = as_dict(f.get("counterexample"))
+        state, names = as_list(cex.get("state")), [str(n) for n in as_list(cex.get("state_names"))]
+        where = (
+            (", ".join(f"{n} = {fmt(x)}" for n, x in zip(names, state)) if len(names) == len(state) else fmt(state))
+            if state
+            else ""
+        )
+        if where and num(cex.get("time")) is not None:
+            where += f", t = {fmt(cex['time'])}"
+        out.append(
+            {
+                "signature": str(f.get("signature") or "(no signature)"),
+                "count": fmt(f.get("count")) if f.get("count") is not None else "",
+                "cause": str(f.get("cause") or ""),
+                "where": where,
+                "reproduce": str(f.get("reproduce") or ""),
+            }
+        )
+    return out
+
+
 def one_line(v: dict[str, Any]) -> str:
     """The verdict's reason in one short line: a whole clause of the cause, else of the note, else the cause cut."""
     cause = " ".join(str(v.get("cause") or v.get("message") or "").split())
     note = " ".join(str(v.get("note") or "").split()).split(" at {")[0]
     note = note.replace(" of the scenario's own cases", " cases")
-    if v["verdict"] == "holds":
+    if v["verdict"] in ("holds", "proved"):
+        if bound := bound_line(v.get("stats") or {}):
+            return _clause(bound) or _clip(bound)
         if note:
             return _clause(note) or _clip(note)
         parts = list(_parts(v.get("stats") or {}))
@@ -115,10 +175,11 @@ def links(vs: list[dict[str, Any]]) -> list[str]:
 
 
 def verdicts(res: Results) -> dict[str, Any] | None:
-    """Per property: its claim and a row per (method, scenario); the counterexamples; the counts."""
-    if res.verdicts is None:
+    """Per property: its claim and a row per (method, scenario); the counterexamples; the counts; certify's regions."""
+    regions = certify_section(res)
+    if res.verdicts is None and regions is None:
         return None
-    vs = res.verdicts
+    vs = res.verdicts or []
     hrefs = links(vs)
     order = {m: i for i, m in enumerate(res.methods)}
     props: dict[str, dict[str, Any]] = {}
@@ -139,7 +200,7 @@ def verdicts(res: Results) -> dict[str, Any] | None:
         bounds = sorted({r["bound"] for r in p["rows"]} - {"—"})
         p["bound"] = bounds[0] if len(bounds) == 1 else ""  # one bound for every row: said once, above
         p["bound_column"] = len(bounds) > 1
-    counts = {k: sum(v["verdict"] == k for v in vs) for k in ("holds", "fails", "not_applicable", "error")}
+    counts = {k: sum(v["verdict"] == k for v in vs) for k in COUNTS}
     n_fail = counts["fails"]
     return {
         "properties": list(props.values()),
@@ -147,19 +208,21 @@ def verdicts(res: Results) -> dict[str, Any] | None:
         "meta": kv_rows({k: v for k, v in res.verdicts_meta.items() if not isinstance(v, dict)}),
         "settings": kv_rows(as_dict(res.verdicts_meta.get("settings"))),
         "plots_capped": max(0, n_fail - MAX_COUNTEREXAMPLE_PLOTS),
+        "certify": regions,
     }
 
 
 def _property(name: str) -> dict[str, Any]:
     anchor = prop_anchor(name)
-    counts = dict.fromkeys(("holds", "fails", "not_applicable", "error"), 0)
+    counts = dict.fromkeys(COUNTS, 0)
     return {"name": name, "anchor": anchor, "claim": "", "reference": "", "rows": [], "counts": counts}
 
 
 def _row(v: dict[str, Any], i: int, href: str) -> dict[str, Any]:
     ev = evidence(v.get("stats") or {})
-    reason = str(v.get("cause") or "") if v["verdict"] != "holds" else ""
+    reason = str(v.get("cause") or "") if v["verdict"] not in ("holds", "proved") else ""
     note = str(v.get("note") or "")
+    bound = bound_line(v.get("stats") or {})
     return {
         "id": f"v-{i + 1}",
         "method": v["method"],
@@ -171,6 +234,8 @@ def _row(v: dict[str, Any], i: int, href: str) -> dict[str, Any]:
         "note": note if note != reason else "",
         "href": href if v["verdict"] == "fails" else "",
         "failure": None,
+        "bound_text": bound,
+        "findings": findings(v),
     }
 
 

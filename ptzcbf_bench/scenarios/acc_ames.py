@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
 
-from ptzcbf_bench.model.scenario import ParamValue, Scenario
+from ptzcbf_bench.model.scenario import InitialSet, ParamValue, Scenario
 from ptzcbf_bench.model.scenario import number_param as _num
 from ptzcbf_bench.systems.acc_ames import AmesACC, acc_ames_spec
 
@@ -87,4 +88,8 @@ acc_ames = Scenario(
     defaults=_DEFAULTS,
     factory=_factory,
     reference="Ames et al., CDC 2014 Table 1 / TAC 2017; CBF-CLF-Helper demos/run_cbf_clf_simulation_acc.m",
+    # around the demo's x0 = (0, 20, 100): speeds between the leader's and the desired (16..24 m/s),
+    # gaps 80..120 m, within the braking-aware safe set; the position p does not enter f, g or h
+    initial_set=InitialSet(box={"v": (16.0, 24.0), "z": (80.0, 120.0)}),
+    validity={"z": (0.0, math.inf)},  # gap to the leader (m): below 0, a collision
 )

@@ -11,7 +11,7 @@ import numpy as np
 from ptzcbf_bench.model._validation import FloatArray
 from ptzcbf_bench.model.errors import InvalidArgument
 from ptzcbf_bench.model.kernels import DisturbanceKernel, with_kernel
-from ptzcbf_bench.model.scenario import ParamValue, Scenario
+from ptzcbf_bench.model.scenario import InitialSet, ParamValue, Scenario
 from ptzcbf_bench.model.scenario import number_param as _num
 from ptzcbf_bench.systems.acc import ACC, acc_spec
 
@@ -135,6 +135,9 @@ def _disturbance(c_delta: float, M: float, v_d: float, amp: float, w: float) -> 
     return with_kernel(disturbance, kernel)
 
 
+_VALID = {"D": (0.0, math.inf)}
+"""The model holds while the follower is behind the leader (gap D >= 0 m): beyond it, a collision."""
+
 acc_seed_4_2 = Scenario(
     name="acc_seed_4_2",
     description="Seed Sec. 4.2 (Figs. 2-4): no disturbance, s_bar = -10, v_f(0) swept over 14..30 m/s.",
@@ -144,6 +147,9 @@ acc_seed_4_2 = Scenario(
     sweep="v_f0",
     sweep_values=tuple(float(v) for v in range(14, 31)),
     reference="Wang et al., Electronics 2023, 12, 2053, Sec. 4.2",
+    # the paper's set: v_f(0) in [14, 30] m/s, v_l(0) = 10 m/s, D(0) = 150 m (all in S_s)
+    initial_set=InitialSet(box={"v_f": (14.0, 30.0)}),
+    validity=_VALID,
 )
 
 acc_seed_4_3 = Scenario(
@@ -155,4 +161,7 @@ acc_seed_4_3 = Scenario(
     sweep="C_delta",
     sweep_values=tuple(float(v) for v in range(0, 41, 5)),
     reference="Wang et al., Electronics 2023, 12, 2053, Sec. 4.3",
+    # the paper's set: x0 = (30, 10, 150), C_delta in [0, 40] kg/s
+    initial_set=InitialSet(params={"C_delta": (0.0, 40.0)}),
+    validity=_VALID,
 )

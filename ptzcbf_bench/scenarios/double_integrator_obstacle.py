@@ -7,7 +7,7 @@ from typing import Any
 import numpy as np
 
 from ptzcbf_bench.model._validation import FloatArray, positive_float
-from ptzcbf_bench.model.scenario import ParamValue, Scenario
+from ptzcbf_bench.model.scenario import InitialSet, ParamValue, Scenario
 from ptzcbf_bench.model.scenario import number_param as _num
 from ptzcbf_bench.model.spec import InputSet, SetFunction, Spec
 from ptzcbf_bench.systems.double_integrator import DoubleIntegrator
@@ -123,4 +123,6 @@ double_integrator_obstacle = Scenario(
     },
     factory=_factory,
     reference="Nguyen & Sreenath, ACC 2016 (exponential CBF); geometry ours",
+    # starts at rest around (-4, 0.3): px in [-4.5, -3.5] m, py in [-0.5, 0.5] m (outside the disc)
+    initial_set=InitialSet(box={"px": (-4.5, -3.5), "py": (-0.5, 0.5)}),
 )

@@ -25,7 +25,7 @@ import numpy as np
 from ptzcbf_bench.methods.segmented import Segment, SegmentedSpec
 from ptzcbf_bench.model._validation import FloatArray
 from ptzcbf_bench.model.errors import InvalidArgument
-from ptzcbf_bench.model.scenario import ParamValue, Scenario
+from ptzcbf_bench.model.scenario import InitialSet, ParamValue, Scenario
 from ptzcbf_bench.model.scenario import number_param as _num
 from ptzcbf_bench.model.spec import InputSet, SetFunction
 from ptzcbf_bench.model.system import ControlAffineSystem
@@ -216,6 +216,8 @@ fig1_single_integrator = Scenario(
     defaults={**_COMMON, "start_x": 0.0, "start_y": 0.0, "u_max": 1.5},
     factory=_factory_si,
     reference="Wang et al., Electronics 2023, 12, 2053, Fig. 1 (geometry ours)",
+    # starts within 0.25 m of the origin (clear of both obstacles)
+    initial_set=InitialSet(box={"px": (-0.25, 0.25), "py": (-0.25, 0.25)}),
 )
 
 fig1_unicycle = Scenario(
@@ -233,4 +235,6 @@ fig1_unicycle = Scenario(
     },
     factory=_factory_uni,
     reference="Wang et al., Electronics 2023, 12, 2053, Fig. 1 (geometry ours)",
+    # starts within 0.25 m of the origin, heading within 45 degrees of the x axis
+    initial_set=InitialSet(box={"px": (-0.25, 0.25), "py": (-0.25, 0.25), "theta": (-0.785, 0.785)}),
 )

@@ -9,7 +9,7 @@ import scipy.linalg
 
 from ptzcbf_bench.model._validation import FloatArray, positive_float
 from ptzcbf_bench.model.errors import InvalidArgument
-from ptzcbf_bench.model.scenario import ParamValue, Scenario
+from ptzcbf_bench.model.scenario import InitialSet, ParamValue, Scenario
 from ptzcbf_bench.model.scenario import number_param as _num
 from ptzcbf_bench.model.spec import InputSet, SetFunction, Spec
 from ptzcbf_bench.systems.pendulum import InvertedPendulum
@@ -148,4 +148,6 @@ pendulum_angle_limit = Scenario(
     },
     factory=_factory,
     reference="CBF-CLF-Helper demos/run_clf_simulation_inverted_pendulum.m (model, gains, u_max); barrier ours",
+    # theta in [-0.2, 0.2] rad, omega in [-2.5, 2.5] rad/s, within the stopping-angle safe set
+    initial_set=InitialSet(box={"theta": (-0.2, 0.2), "omega": (-2.5, 2.5)}),
 )

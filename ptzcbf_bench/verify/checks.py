@@ -31,8 +31,8 @@ from ptzcbf_bench.model.registry import Registry
 from ptzcbf_bench.model.scenario import Scenario
 from ptzcbf_bench.model.solver import SolverBackend
 from ptzcbf_bench.verify.context import CheckContext
-from ptzcbf_bench.verify.evaluation import Evaluation, Outcome, PropertyFn
-from ptzcbf_bench.verify.search import search, survey, survey_items
+from ptzcbf_bench.verify.evaluation import Evaluation, Finding, Outcome, PropertyFn
+from ptzcbf_bench.verify.findings import find_points, find_runs
 from ptzcbf_bench.verify.verdict import Verdict
 
 __all__ = ["CLAIM_BASED", "check_points", "check_runs", "property_check"]
@@ -46,18 +46,11 @@ def check_points(
 ) -> tuple[Evaluation | None, dict[str, Any]]:
     """Survey ``budget("point")`` examples, then (if any failed) search and shrink.
 
-    Returns the shrunk failing evaluation (None if none failed) and statistics.
+    Returns the primary shrunk failing evaluation (None if none failed) and statistics;
+    :func:`~ptzcbf_bench.verify.findings.find_points` gives every finding.
     """
-    n = ctx.budget("point")
-    sv = survey(strategy, evaluate, settings=ctx.settings, seed=ctx.seed, max_examples=n)
-    stats: dict[str, Any] = sv.to_dict()
-    if not sv.failures:
-        return None, stats
-    res = search(strategy, evaluate, settings=ctx.settings, seed=ctx.seed, max_examples=n)
-    stats["search_examples"] = res.stats.examples
-    if res.note:
-        stats["search_note"] = res.note
-    return (res.found or sv.worst), stats
+    findings, stats = find_points(ctx, strategy, evaluate)
+    return (findings[0].evaluation if findings else None), stats
 
 
 def check_runs(
@@ -66,19 +59,10 @@ def check_runs(
     """Evaluate the scenario's own cases, then search (and shrink) over its parameter range.
 
     ``kind="multirun"`` (several runs per example) surveys only the sweep's ends.
+    :func:`~ptzcbf_bench.verify.findings.find_runs` gives every finding.
     """
-    limit = 2 if kind == "multirun" else ctx.survey_limit()
-    sv = survey_items(ctx.sweep_overrides(limit), evaluate)
-    res = search(ctx.run_strategy(), evaluate, settings=ctx.settings, seed=ctx.seed, max_examples=ctx.budget(kind))
-    stats: dict[str, Any] = {"survey": sv.to_dict(), "search": res.stats.to_dict()}
-    if res.note:
-        stats["search_note"] = res.note
-    stats["examples"] = sv.examples + res.stats.examples
-    stats["failures"] = sv.failures
-    stats["fraction_failed"] = sv.fraction_failed
-    stats["worst_margin"] = min((w.margin for w in (sv.worst, res.stats.worst) if w is not None), default=None)
-    found = res.found or (sv.worst if sv.failures else None)
-    return found, stats
+    findings, stats = find_runs(ctx, evaluate, kind=kind)
+    return (findings[0].evaluation if findings else None), stats
 
 
 # -- the check decorator ----------------------------------------------------------------------
@@ -174,9 +158,16 @@ def _outcome(
 def _verdict(ctx: CheckContext, key: str, claim: str, reference: str, out: Outcome, t0: float) -> Verdict:
     """The :class:`Verdict` of an outcome (a ``fails`` without a counterexample is a check defect)."""
     _summarize(out.statistics)
+    if out.verdict == "fails" and out.counterexample is None and out.findings:
+        out.counterexample, out.cause = out.findings[0].evaluation, out.cause or out.findings[0].cause
     ce = out.counterexample.counterexample(ctx.state_names) if out.counterexample is not None else None
     if out.verdict == "fails" and ce is None:
         out = Outcome("error", message="check reported 'fails' without a counterexample (a check defect)")
+    findings: list[dict[str, Any]] = []
+    if out.verdict == "fails" and out.counterexample is not None:
+        count = int(out.statistics.get("failures") or 1)
+        items = out.findings or [Finding(out.counterexample.signature, out.counterexample, count, out.cause)]
+        findings = [_finding_dict(ctx, key, f) for f in items]
     return Verdict(
         method=ctx.method_name,
         scenario=ctx.scenario_name,
@@ -193,7 +184,20 @@ def _verdict(ctx: CheckContext, key: str, claim: str, reference: str, out: Outco
         message=out.message,
         statistics=out.statistics,
         elapsed_s=time.perf_counter() - t0,
+        findings=findings,
     )
+
+
+def _finding_dict(ctx: CheckContext, key: str, f: Finding) -> dict[str, Any]:
+    """A finding as the verdict records it (``counterexample`` in :meth:`Counterexample.to_dict` form)."""
+    cmd = ctx.reproduce(key, overrides=dict(f.evaluation.parameters))  # the case as ``--set k=v`` (x0 too)
+    return {
+        "signature": f.signature,
+        "cause": f.cause,
+        "count": int(f.count),
+        "counterexample": f.evaluation.counterexample(ctx.state_names).to_dict(),
+        "reproduce": cmd,
+    }
 
 
 def _summarize(stats: dict[str, Any]) -> None:

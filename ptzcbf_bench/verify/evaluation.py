@@ -3,6 +3,8 @@
 - :class:`Evaluation` — one example judged (quantity, threshold, where, failed);
 - :class:`SearchStats` / :class:`SearchResult` — counts over the evaluated examples
   and what a search found;
+- :class:`Finding` — one distinct cause: its signature, its own counterexample, how many
+  failing examples share it, its cause text;
 - :class:`Outcome` — what a property function returns (the check decorator of
   :mod:`ptzcbf_bench.verify.checks` turns it into a :class:`~ptzcbf_bench.verify.verdict.Verdict`).
 """
@@ -19,7 +21,7 @@ import numpy as np
 from ptzcbf_bench.model._validation import FloatArray
 from ptzcbf_bench.verify.verdict import Counterexample
 
-__all__ = ["Evaluation", "Outcome", "PropertyFn", "SearchResult", "SearchStats"]
+__all__ = ["Evaluation", "Finding", "Outcome", "PropertyFn", "SearchResult", "SearchStats"]
 
 
 @dataclass
@@ -27,6 +29,8 @@ class Evaluation:
     """One example judged: the quantity, its threshold, where, and whether it fails.
 
     ``margin = threshold - value`` (``< 0`` usually means fails; ``failed`` decides).
+    ``signature`` names the cause a failing example shows (``"safety row switched off"``,
+    ``"solver failure: quadprog"``, ...): failures are grouped by it into findings.
     """
 
     failed: bool
@@ -38,6 +42,7 @@ class Evaluation:
     parameters: dict[str, Any] = field(default_factory=dict)
     details: dict[str, Any] = field(default_factory=dict)
     kind: str = "state"
+    signature: str = ""
 
     @property
     def margin(self) -> float:
@@ -76,6 +81,8 @@ class SearchStats:
     vacuous: int = 0
     failures: int = 0
     worst: Evaluation | None = None
+    by_signature: dict[str, int] = field(default_factory=dict)
+    worst_by_signature: dict[str, Evaluation] = field(default_factory=dict)
 
     def add(self, ev: Evaluation | None) -> None:
         if ev is None:
@@ -85,6 +92,12 @@ class SearchStats:
         self.failures += int(ev.failed)
         if self.worst is None or _rank(ev) < _rank(self.worst):
             self.worst = ev
+        if ev.failed:
+            sig = ev.signature
+            self.by_signature[sig] = self.by_signature.get(sig, 0) + 1
+            w = self.worst_by_signature.get(sig)
+            if w is None or _rank(ev) < _rank(w):
+                self.worst_by_signature[sig] = ev
 
     @property
     def fraction_failed(self) -> float:
@@ -98,6 +111,7 @@ class SearchStats:
             "fraction_failed": self.fraction_failed,
             "worst_margin": None if self.worst is None else self.worst.margin,
             "worst": None if self.worst is None else self.worst.place(),
+            "signatures": dict(self.by_signature),
         }
 
 
@@ -117,8 +131,34 @@ class SearchResult:
 
 
 @dataclass
+class Finding:
+    """One distinct cause of failure: its signature, its own (shrunk) counterexample, its cause.
+
+    Attributes
+    ----------
+    signature : str
+        The cause signature the failures are grouped by.
+    evaluation : Evaluation
+        The finding's counterexample (from a search restricted to this signature).
+    count : int
+        Failing examples with this signature (survey and search).
+    cause : str
+        The cause in words (filled by the property).
+    """
+
+    signature: str
+    evaluation: Evaluation
+    count: int = 1
+    cause: str = ""
+
+
+@dataclass
 class Outcome:
-    """What a property function returns; the decorator makes the :class:`Verdict`."""
+    """What a property function returns; the decorator makes the :class:`Verdict`.
+
+    ``findings`` (primary first) lists every distinct cause; when it is given and
+    ``counterexample`` is not, the primary finding's evaluation and cause are used.
+    """
 
     verdict: str
     counterexample: Evaluation | None = None
@@ -126,6 +166,7 @@ class Outcome:
     note: str = ""
     message: str = ""
     statistics: dict[str, Any] = field(default_factory=dict)
+    findings: list[Finding] = field(default_factory=list)
 
 
 PropertyFn = Callable[..., Outcome]

@@ -13,9 +13,14 @@ What it gives a test suite:
       from ptzcbf_bench.verify.pytest_plugin import parametrize_with_checks
 
       @parametrize_with_checks([MyCBF], ["acc_seed_4_2"], expected_failed_checks={
-          "forward_invariance": "input bound too small for this scenario"})
+          "forward_invariance": "input bound too small for this scenario",
+          "qp_feasible:method infeasible: rows ['input_lower', 'safety']": "Assumption 2 fails"})
       def test_my_cbf(ptzcbf_check):
           ptzcbf_check()          # the Verdict; raises PropertyFailed on "fails"
+
+  A key ``"property"`` expects the check to fail with any finding; ``"property:signature"``
+  expects exactly these findings (one key per signature): a finding with another signature
+  raises :class:`PropertyNewFinding`, which fails the test (a known finding does not hide a new one).
 
 - the marker ``@pytest.mark.ptzcbf_property("forward_invariance", ...)`` and the
   option ``--ptzcbf-property KEY`` (repeatable) select which checks run;
@@ -48,6 +53,7 @@ __all__ = [
     "PropertyCase",
     "PropertyError",
     "PropertyFailed",
+    "PropertyNewFinding",
     "assert_reproducible",
     "assert_well_formed",
     "default_profile",
@@ -63,6 +69,10 @@ _RECORDED: list[Verdict] = []
 
 class PropertyFailed(AssertionError):
     """A property check found a counterexample to its claim (the message shows it)."""
+
+
+class PropertyNewFinding(AssertionError):
+    """A check expected to fail with some signatures found one more (the message lists it)."""
 
 
 class PropertyError(AssertionError):
@@ -206,6 +216,7 @@ class PropertyCase:
     key: str
     solver: str = "quadprog"
     reg: Any = None
+    expected_signatures: tuple[str, ...] | None = None
 
     @property
     def id(self) -> str:
@@ -249,6 +260,13 @@ class PropertyCase:
         if v.verdict == "error":
             raise PropertyError(v.summary() + "\n" + str(v.statistics.get("traceback", "")))
         if v.verdict == "fails":
+            new = [s for s in v.signatures if s not in (self.expected_signatures or ())]
+            if self.expected_signatures is not None and new:
+                raise PropertyNewFinding(
+                    f"{self.id}: new finding(s) {new} beyond the expected {list(self.expected_signatures)}: "
+                    + "; ".join(f"{f['signature']}: {f['cause']}" for f in v.findings if f["signature"] in new)
+                    + f"\nreproduce: {v.reproduce}"
+                )
             raise PropertyFailed(f"{v.summary()}\nreproduce: {v.reproduce}")
         return v
 
@@ -310,16 +328,25 @@ def parametrize_with_checks(
     expected_failed_checks : mapping or callable, optional
         ``{property: reason}`` (or ``case -> {property: reason}``): these cases are
         marked ``xfail(strict=True)`` — a known failing claim, reported with its reason.
+        A key ``"property:signature"`` names one expected finding: the case xfails only
+        when every finding of the verdict is named (else :class:`PropertyNewFinding` fails it).
 
     The test receives ``ptzcbf_check`` (a :class:`PropertyCase`); calling it runs
     the check and raises :class:`PropertyFailed` when the claim fails.
     """
+    import dataclasses
+
     params = []
     for case in property_cases(methods, scenarios, properties, solver=solver, reg=reg):
         exp = expected_failed_checks(case) if callable(expected_failed_checks) else (expected_failed_checks or {})
         marks = []
+        sigs = {k.partition(":")[2]: r for k, r in exp.items() if k.partition(":")[0] == case.key and ":" in k}
         if case.key in exp:
             marks.append(pytest.mark.xfail(reason=exp[case.key], strict=True, raises=PropertyFailed))
+        elif sigs:
+            case = dataclasses.replace(case, expected_signatures=tuple(sigs))
+            reason = "; ".join(f"{s}: {r}" for s, r in sigs.items())
+            marks.append(pytest.mark.xfail(reason=reason, strict=True, raises=PropertyFailed))
         params.append(pytest.param(case, id=case.id, marks=marks))
     return pytest.mark.parametrize("ptzcbf_check", params)
 
@@ -341,8 +368,17 @@ def assert_well_formed(v: Verdict) -> None:
         assert ce.state is not None or ce.parameters, f"counterexample has no place: {ce}"
         assert v.cause, f"{v.summary()}: no cause"
         assert v.seed is not None and v.reproduce, "no reproduction info"
+        assert v.findings, f"{v.summary()}: no findings"
+        for f in v.findings:
+            assert set(f) >= {"signature", "cause", "count", "counterexample", "reproduce"}, f"malformed finding {f}"
+        from ptzcbf_bench.verify.verdict import to_jsonable
+
+        primary = to_jsonable(v.findings[0]["counterexample"])
+        assert primary == to_jsonable(ce.to_dict()), "the primary finding is not the counterexample"
+        assert len(set(v.signatures)) == len(v.signatures), f"a signature twice: {v.signatures}"
     else:
         assert v.counterexample is None
+        assert not v.findings, f"{v.summary()}: findings without 'fails'"
     if v.verdict in ("not_applicable", "error"):
         assert v.message, f"{v.summary()}: no message"
     back = Verdict.from_json(v.to_json())

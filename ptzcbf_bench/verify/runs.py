@@ -1,8 +1,17 @@
-"""Closed-loop runs as the checks see them (:class:`RunRecord`) and small QP helpers."""
+"""Closed-loop runs as the checks see them (:class:`RunRecord`) and small QP helpers.
+
+A case may declare validity limits (``Case.validity``: state name -> ``(lo, hi)``, e.g. the
+ACC's gap ``D >= 0``): past them the model means nothing (the cars have collided), so a run is
+recorded only up to its first sample outside them (:func:`validity_stop`), and
+:attr:`RunRecord.stopped` says where and why. Rejected closed-loop steps are classified as
+solver or method failures by :meth:`RunRecord.rejected` (an LP phase 1 at each).
+"""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import dataclasses
+import math
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -18,7 +27,7 @@ from ptzcbf_bench.model.solution import Status
 from ptzcbf_bench.model.solver import SolverBackend
 from ptzcbf_bench.verify.evaluation import Evaluation
 
-__all__ = ["RunRecord", "input_violation", "record_run", "status_found", "tight_rows"]
+__all__ = ["RunRecord", "input_violation", "record_run", "status_found", "tight_rows", "validity_stop"]
 
 
 # -- small QP helpers ----------------------------------------------------------------------
@@ -57,6 +66,9 @@ class RunRecord:
     residuals : ndarray, shape (K+1, 4)
         Scaled primal, dual, gap residuals and dual-sign violation of each solve.
     claimed, status : ndarray of str, shape (K+1,)
+    stopped : dict or None
+        Where the run left the model's validity limits and was cut (``t``, ``state``, ``limit``,
+        ``samples_dropped``); None if it stayed inside.
     """
 
     case: Case
@@ -69,6 +81,27 @@ class RunRecord:
     residuals: FloatArray
     claimed: np.ndarray
     status: np.ndarray
+    stopped: dict[str, Any] | None = None
+    _rejected: dict[str, Any] | None = field(default=None, repr=False)
+
+    def rejected(self) -> dict[str, Any]:
+        """Rejected steps (``status != optimal``), each classified by its QP's feasibility (cached).
+
+        ``{"rejected", "solver", "method", "undecided", "solver_steps", "method_steps", "conflict"}``:
+        ``solver`` steps had a feasible QP (the solver failed), ``method`` steps an infeasible one.
+        """
+        if self._rejected is None:
+            from ptzcbf_bench.verify.diagnose import classify_rejected
+
+            self._rejected = classify_rejected(self.qps, self.status)
+        return self._rejected
+
+    def stop_note(self) -> str:
+        """``"recorded up to t = ... s, where D = -0.02 left its validity limit D >= 0"``, or ``""``."""
+        s = self.stopped
+        if not s:
+            return ""
+        return f"recorded up to t = {s['t']:.4g} s, where {s['limit']} stops holding (the model is not valid past it)"
 
     @property
     def h_s(self) -> FloatArray:
@@ -105,6 +138,7 @@ def record_run(
     """Run ``case`` in closed loop with ``method`` and ``solver`` and collect what the checks need."""
     ctrl = QPController(method, solver, on_failure="hold", record_residuals=True)
     traj = run_case(case, method_name, solver_name, controller=ctrl)
+    traj, stopped = validity_stop(case, traj)
     rows = len(traj)
     m = method.system.m
     slack_names = method.var_names[m:]
@@ -123,7 +157,50 @@ def record_run(
         residuals=residuals.reshape(rows, 4),
         claimed=np.asarray(traj.records["claimed"]),
         status=np.asarray(traj.records["status"]),
+        stopped=stopped,
     )
+
+
+def _limit_text(name: str, lo: float, hi: float) -> str:
+    if math.isfinite(lo) and math.isfinite(hi):
+        return f"{lo:g} <= {name} <= {hi:g}"
+    return f"{name} >= {lo:g}" if math.isfinite(lo) else f"{name} <= {hi:g}"
+
+
+def validity_stop(case: Case, traj: Trajectory) -> tuple[Trajectory, dict[str, Any] | None]:
+    """``traj`` cut after its first sample outside ``case.validity`` (that sample kept), and where.
+
+    Returns ``(traj, None)`` when the case declares no limits or the run stays inside them.
+    """
+    limits = getattr(case, "validity", None) or {}
+    names = tuple(traj.state_names)
+    first: tuple[int, str] | None = None
+    for name, (lo, hi) in limits.items():
+        if name not in names:
+            continue
+        col = traj.x[:, names.index(name)]
+        out = np.flatnonzero((col < float(lo)) | (col > float(hi)))
+        if out.size and (first is None or int(out[0]) < first[0]):
+            first = (int(out[0]), _limit_text(name, float(lo), float(hi)))
+    if first is None:
+        return traj, None
+    k, text = first
+    keep = k + 1
+    cut = dataclasses.replace(
+        traj,
+        t=traj.t[:keep],
+        x=traj.x[:keep],
+        u=traj.u[:keep],
+        records={n: np.asarray(v)[:keep] for n, v in traj.records.items()},
+        qps=list(traj.qps[:keep]),
+    )
+    stopped = {
+        "t": float(traj.t[k]),
+        "state": traj.x[k].tolist(),
+        "limit": text,
+        "samples_dropped": int(len(traj) - keep),
+    }
+    return cut, stopped
 
 
 def status_found(status: str) -> bool:

@@ -13,7 +13,9 @@ no hand-written bounds:
   to ``h == 0`` where floating point allows) and near it on either side;
 - :func:`times` and :func:`times_near` — times in ``[0, horizon]`` and around a
   prescribed time ``T``: ``T - tiny``, ``T``, ``T + tiny`` and the neighbouring floats;
-- :func:`scenario_params` — the scenario's swept parameter over its range;
+- :func:`scenario_params` — points of the scenario's declared initial set (``x0`` and
+  parameter ranges, within S_s), with its swept grid as explicit examples; without a
+  declared set, the swept parameter over its range;
 - :func:`case_states` — a case of a scenario and a state of it (for the checks);
 - :func:`disturbances` — bounded disturbances ``d(t, x)``, ``|d_i| <= bound_i``.
 
@@ -179,13 +181,48 @@ def times(T: float, horizon: float, *, near_T: bool = True) -> st.SearchStrategy
 # -- scenario parameters --------------------------------------------------------------
 def scenario_params(
     scenario: Scenario, bounds: Mapping[str, tuple[float, float]] | None = None
-) -> st.SearchStrategy[dict[str, float]]:
-    """Overrides of the scenario's parameters: its sweep over its range, plus ``bounds``.
+) -> st.SearchStrategy[dict[str, Any]]:
+    """Overrides of a scenario's runs: its initial set (or its sweep's range), plus ``bounds``.
 
-    The swept parameter takes one of the scenario's own values or any float
-    between the smallest and largest (shrinking towards the first listed value);
-    a scenario without a sweep gives ``{}`` (its one case).
+    With :attr:`Scenario.initial_set` declared, a draw is either one of the swept grid's
+    values (``{sweep: v}``: the scenario's own cases, kept as explicit examples) or a point
+    of the whole set: ``{"x0": (n floats), <param>: value ...}`` with the box states and the
+    parameter ranges drawn and the point filtered to the set (rows, ``h_s(x0) <= 0``).
+    Without a declared set: the swept parameter takes one of the scenario's own values or
+    any float between the smallest and largest (shrinking towards the first listed value);
+    a scenario without a sweep gives ``{}`` (its one case). ``bounds`` adds parameter
+    ranges either way (keys must be parameters of the scenario).
     """
+    vals = [float(v) for v in scenario.sweep_values] if scenario.sweep is not None else []
+    extra: dict[str, st.SearchStrategy[float]] = {}
+    for key, (lo, hi) in (bounds or {}).items():
+        if key not in scenario.defaults:
+            raise InvalidArgument(key, (lo, hi), f"not a parameter of scenario {scenario.name!r}")
+        extra[key] = st.floats(float(lo), float(hi), allow_nan=False)
+    if scenario.initial_set is None:
+        return _sweep_params(scenario, bounds)
+    iset = scenario.initial_set
+    _, box = iset.space(scenario)
+    coords = st.tuples(*[st.just(float(a)) if a == b else st.floats(float(a), float(b)) for a, b in box])
+
+    def to_point(values: tuple[float, ...]) -> dict[str, Any]:
+        return iset.points(scenario, [values])[0]
+
+    drawn = coords.map(to_point).filter(lambda p: bool(iset.contains(scenario, [p])[0]))
+    if extra:
+        drawn = st.tuples(drawn, st.fixed_dictionaries(extra)).map(lambda pe: {**pe[0], **pe[1]})
+    if not vals:
+        return drawn
+    grid = st.sampled_from([{str(scenario.sweep): v} for v in vals])
+    if extra:
+        grid = st.tuples(grid, st.fixed_dictionaries(extra)).map(lambda ge: {**ge[0], **ge[1]})
+    return st.one_of(grid, drawn)
+
+
+def _sweep_params(
+    scenario: Scenario, bounds: Mapping[str, tuple[float, float]] | None = None
+) -> st.SearchStrategy[dict[str, Any]]:
+    """The swept parameter over its range (its values or any float between), plus ``bounds``."""
     parts: dict[str, st.SearchStrategy[float]] = {}
     if scenario.sweep is not None and scenario.sweep_values:
         vals = [float(v) for v in scenario.sweep_values]
@@ -214,8 +251,10 @@ def case_states(
 
     ``where``: ``"safe"`` (:func:`safe_states` of ``h_s``), ``"interior"`` (``h_s < 0``),
     ``"boundary"`` (``h_s = 0``), ``"anywhere"`` (safe states, near-outside and the box).
+    The case is chosen by the swept parameter over its range (never an ``x0`` override:
+    the state is drawn here).
     """
-    overrides = draw(scenario_params(scenario))
+    overrides = draw(_sweep_params(scenario))
     case = case_of(overrides) if case_of is not None else scenario.cases(overrides)[0]
     b = box or state_box(case.system, [case])
     fn = case.spec.safe

@@ -41,6 +41,14 @@ Each ``record`` is :meth:`Verdict.to_dict`::
         "details": {..}                           # property-specific (inputs, rows, ...)
       },
       "cause": "control_sharing fails here: the input bound is active ...",  # "" unless fails
+      "findings": [                               # every distinct finding; [] unless fails
+        {"signature": "safety row switched off",  # the cause signature the failures are grouped by
+         "cause": "...",                          # that finding's cause, in words
+         "count": 12,                             # failing examples with this signature
+         "counterexample": {..},                  # its own shrunk counterexample (form as above)
+         "reproduce": "ptzcbf-bench verify ..."}, # command that checks it again
+        ...                                       # the first is the primary: counterexample/cause above
+      ],
       "note": "...",                              # observations, whatever the verdict
       "message": "...",                           # not_applicable: why; error: the exception
       "seed": 123456789,                          # hypothesis seed of the search
@@ -242,6 +250,7 @@ class Verdict:
     reproduce: str = ""
     statistics: dict[str, Any] = field(default_factory=dict)
     elapsed_s: float = 0.0
+    findings: list[dict[str, Any]] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         if self.verdict not in VERDICTS:
@@ -252,6 +261,11 @@ class Verdict:
     @builtins.property  # the field ``property`` shadows the builtin in this class body
     def holds(self) -> bool:
         return self.verdict == "holds"
+
+    @builtins.property
+    def signatures(self) -> list[str]:
+        """The cause signatures of :attr:`findings`, primary first."""
+        return [str(f.get("signature", "")) for f in self.findings]
 
     @builtins.property
     def certify(self) -> dict[str, Any] | None:
@@ -271,6 +285,7 @@ class Verdict:
             "solver": self.solver,
             "counterexample": None if self.counterexample is None else self.counterexample.to_dict(),
             "cause": self.cause,
+            "findings": [dict(f) for f in self.findings],
             "note": self.note,
             "message": self.message,
             "seed": self.seed,
@@ -300,6 +315,7 @@ class Verdict:
             reproduce=d.get("reproduce", ""),
             statistics=dict(d.get("statistics", {})),
             elapsed_s=float(d.get("elapsed_s", 0.0)),
+            findings=[dict(f) for f in d.get("findings", [])],
         )
 
     def to_json(self) -> str:

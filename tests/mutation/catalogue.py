@@ -88,6 +88,25 @@ FAULTS: tuple[Fault, ...] = (
         "as above, on the scenario where the built-in's own boundary infeasibility could mask it",
     ),
     Fault(
+        "stability_dropped", m.DroppedStabilityRow, m.DroppedStabilityRowTwin, _MAIN, "convergence_by_T",
+        ("stability",),
+        "without (28c/28d) nothing drives h_g down; PT-ZCBF's own switch must not excuse a row that is always off",
+    ),
+    Fault(
+        "lg_doubled", m.DoubledLgSafety, m.DoubledLgSafetyTwin, _SAFE, "forward_invariance", ("safety",),
+        "2 L_g h_s in the row lets dh_s/dt reach L_f h_s / 2 > 0 on h_s = 0; the cause must name the 'safety' row",
+    ),
+    Fault(
+        "infeasible_band", m.InfeasibleBand, m.InfeasibleBandTwin, _MAIN, "qp_feasible", ("input_upper",),
+        "a band of states with no feasible input, apart from the built-in's h_s = 0 infeasibility: a new finding "
+        "whose cause names the rows in conflict",
+    ),
+    Fault(
+        "z_intermittent", s.IntermittentPerturbed, s.IntermittentPerturbedTwin, _MAIN, "kkt_residuals",
+        ("mut_z_intermittent", "fails the independent check"),
+        "z + 1e-3 on 5% of the QPs only: an intermittent lie must not pass for a sound solver",
+    ),
+    Fault(
         "duals_flipped", s.FlippedDuals, s.FlippedDualsTwin, _MAIN, "kkt_residuals", ("mut_duals_flipped", "dual_sign"),
         "quadprog's multipliers are >= 0; flipped, the active rows' multipliers are negative: the sign check",
     ),

@@ -7,7 +7,8 @@ edit the QP in ``_build`` using only public names (``row_names``, ``spec``, ``sy
 :func:`ptzcbf_bench.lie_derivatives`), and give the class its own registry ``name``.
 
 Each fault is a class attribute, so the twin is the *same code path* with the fault set to its
-neutral value (``DROP = False``, ``SIGN = 1.0``, ``LF_SCALE = 1.0``, ``TIME_SHIFT = 0.0``): the
+neutral value (``DROP = False``, ``SIGN = 1.0``, ``LF_SCALE = 1.0``, ``TIME_SHIFT = 0.0``,
+``LG_SCALE = 1.0``): the
 twin's QP is bit-identical to the built-in's, which is what ``tests/test_mutation.py`` holds it to.
 ``_build`` works on states with leading batch axes (``x`` (..., n), ``t`` (...)), like every method.
 """
@@ -22,14 +23,20 @@ from ptzcbf_bench import lie_derivatives
 from ptzcbf_bench.methods.pt_zcbf import PTZCBF
 
 __all__ = [
+    "DoubledLgSafety",
+    "DoubledLgSafetyTwin",
     "DroppedInputRow",
     "DroppedInputRowTwin",
     "DroppedSafetyRow",
     "DroppedSafetyRowTwin",
+    "DroppedStabilityRow",
+    "DroppedStabilityRowTwin",
     "FlippedSafetyRow",
     "FlippedSafetyRowTwin",
     "HalvedLieDerivative",
     "HalvedLieDerivativeTwin",
+    "InfeasibleBand",
+    "InfeasibleBandTwin",
     "LocalSafetyDrop",
     "LocalSafetyDropTwin",
     "TimeOffByOneStep",
@@ -162,4 +169,74 @@ class DroppedInputRow(PTZCBF):
 
 class DroppedInputRowTwin(DroppedInputRow):
     name: ClassVar[str] = "twin_input_dropped"
+    DROP: ClassVar[bool] = False
+
+
+class DoubledLgSafety(PTZCBF):
+    """Fault: the safety row's input coefficients are ``LG_SCALE L_g h_s`` (a wrong ``L_g h_s``, e.g. a unit slip).
+
+    ``2 L_g h_s u <= -L_f h_s - delta2 h_s`` lets ``dh_s/dt`` reach ``L_f h_s / 2 > 0`` on ``h_s = 0``
+    while closing in.
+    """
+
+    name: ClassVar[str] = "mut_lg_doubled"
+    LG_SCALE: ClassVar[float] = 2.0
+
+    def _build(self, x: Any, t: Any) -> Arrays:
+        q, A, b = super()._build(x, t)
+        A[..., self.row_names.index("safety"), : self.system.m] *= self.LG_SCALE
+        return q, A, b
+
+
+class DoubledLgSafetyTwin(DoubledLgSafety):
+    name: ClassVar[str] = "twin_lg_doubled"
+    LG_SCALE: ClassVar[float] = 1.0
+
+
+class InfeasibleBand(PTZCBF):
+    """Fault: ``input_upper`` is set below ``input_lower`` while ``v_f`` is in ``[V_LO, V_HI]`` (m/s): no input there.
+
+    A method with an infeasible band of its own, away from the built-in's h_s = 0 infeasibility:
+    a wrong lookup in a speed-scheduled bound. The band, 20-21 m/s, is crossed by every seed run
+    (from v_f(0) >= 14 down to the leader's 10 m/s or up to v_d); chosen before any verdict was seen.
+    """
+
+    name: ClassVar[str] = "mut_infeasible_band"
+    V_LO: ClassVar[float] = 20.0
+    V_HI: ClassVar[float] = 21.0
+    DROP: ClassVar[bool] = True
+
+    def _build(self, x: Any, t: Any) -> Arrays:
+        q, A, b = super()._build(x, t)
+        v = x[..., self.system.state_names.index("v_f")]
+        band = (v >= self.V_LO) & (v <= self.V_HI) & self.DROP
+        up, lo = self.row_names.index("input_upper"), self.row_names.index("input_lower")
+        b[..., up] = np.where(band, -b[..., lo] - 1.0, b[..., up])
+        return q, A, b
+
+
+class InfeasibleBandTwin(InfeasibleBand):
+    name: ClassVar[str] = "twin_infeasible_band"
+    DROP: ClassVar[bool] = False
+
+
+class DroppedStabilityRow(PTZCBF):
+    """Fault: the stability row (28c/28d) is switched off everywhere (``b = +inf``): nothing drives ``h_g`` down.
+
+    PT-ZCBF's own switch drops this row while ``h_s > s_bar``; the fault drops it always, so a
+    check that excuses every switched-off row would never judge it.
+    """
+
+    name: ClassVar[str] = "mut_stability_dropped"
+    DROP: ClassVar[bool] = True
+
+    def _build(self, x: Any, t: Any) -> Arrays:
+        q, A, b = super()._build(x, t)
+        if self.DROP:
+            b[..., self.row_names.index("stability")] = np.inf
+        return q, A, b
+
+
+class DroppedStabilityRowTwin(DroppedStabilityRow):
+    name: ClassVar[str] = "twin_stability_dropped"
     DROP: ClassVar[bool] = False

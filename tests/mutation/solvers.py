@@ -28,6 +28,8 @@ __all__ = [
     "FalseInfeasibleTwin",
     "FlippedDuals",
     "FlippedDualsTwin",
+    "IntermittentPerturbed",
+    "IntermittentPerturbedTwin",
     "PerturbedAnswer",
     "PerturbedAnswerTwin",
     "qp_digest",
@@ -91,3 +93,22 @@ class FlippedDuals(QuadprogBackend):
 class FlippedDualsTwin(FlippedDuals):
     name: ClassVar[str] = "twin_duals_flipped"
     DUAL_SIGN: ClassVar[float] = 1.0
+
+
+class IntermittentPerturbed(QuadprogBackend):
+    """Fault: on a deterministic ``FRACTION`` of QPs (by :func:`qp_digest`) the answer is ``z + EPS``."""
+
+    name: ClassVar[str] = "mut_z_intermittent"
+    FRACTION: ClassVar[float] = 0.05
+    EPS: ClassVar[float] = 1e-3
+
+    def _solve(self, qp: QP) -> RawResult:
+        raw = super()._solve(qp)
+        if raw.z is None or qp_digest(qp) % 1000 >= self.FRACTION * 1000:
+            return raw
+        return dataclasses.replace(raw, z=raw.z + self.EPS)
+
+
+class IntermittentPerturbedTwin(IntermittentPerturbed):
+    name: ClassVar[str] = "twin_z_intermittent"
+    FRACTION: ClassVar[float] = 0.0

@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from ptzcbf_bench.engine.batch.simulate import BatchDisturbance, BatchResult, simulate_batch
+from ptzcbf_bench.engine.batch.simulate import DEFAULT_MAX_BATCH_STEPS, BatchDisturbance, BatchResult, simulate_batch
 from ptzcbf_bench.model._validation import FloatArray, as_float_array
 from ptzcbf_bench.model.errors import InvalidArgument, ShapeError
 from ptzcbf_bench.model.method import Method
@@ -326,6 +326,7 @@ def run_scenario_batch(
     method_params: Mapping[str, Any] | None = None,
     goal_eps: float | None = None,
     reg: Any = None,
+    max_steps: int | None = DEFAULT_MAX_BATCH_STEPS,
 ) -> pd.DataFrame:
     """Metrics per member of a scenario sweep run as one batch (see :func:`prepare_scenario_batch`).
 
@@ -336,6 +337,9 @@ def run_scenario_batch(
         for ``x0_sweep``, or the scenario's sweep parameter), then the metrics of
         :class:`BatchResult`; ``frame.attrs`` holds scenario, method, steps and
         status counts. For kept trajectories use :meth:`BatchSetup.run` with ``keep``.
+
+    ``max_steps`` (members x steps) guards against a horizon that would run for days: past it
+    the batch is refused before it starts (``None``: no limit); see :func:`simulate_batch`.
     """
     setup = prepare_scenario_batch(
         scenario_name,
@@ -346,7 +350,7 @@ def run_scenario_batch(
         method_params=method_params,
         reg=reg,
     )
-    res = setup.run(goal_eps=goal_eps)
+    res = setup.run(goal_eps=goal_eps, max_steps=max_steps)
     frame = res.metrics
     frame.attrs["scenario"] = scenario_name
     frame.attrs["method"] = setup.method.describe()

@@ -315,6 +315,29 @@ def _run(
     return time.perf_counter() - wall0
 
 
+DEFAULT_MAX_BATCH_STEPS = 1_000_000_000
+"""Most closed-loop steps (members x steps) :func:`simulate_batch` runs unless told otherwise (~10-20 min)."""
+
+
+def _check_size(
+    B: int, K: int, horizon: float, kept: int, columns: int, max_steps: int | None, max_memory: float | None
+) -> None:
+    """Refuse a batch past ``max_steps`` member-steps, or whose kept trajectories pass ``max_memory``."""
+    from ptzcbf_bench.engine.simulate import DEFAULT_MAX_MEMORY, check_memory
+
+    if max_steps is not None and (isinstance(max_steps, bool) or not isinstance(max_steps, int) or max_steps < 0):
+        raise InvalidArgument("max_steps", max_steps, "expected a number of closed-loop steps >= 0, or None")
+    if max_steps and max_steps < B * K:
+        raise InvalidArgument(
+            "horizon",
+            horizon,
+            f"{B} members x {K} steps = {B * K:.3g} closed-loop steps exceed max_steps={max_steps:.3g}; "
+            "shorten the horizon, or pass max_steps=None to run it anyway",
+        )
+    if kept:
+        check_memory(K, 1 + columns + 10, DEFAULT_MAX_MEMORY if max_memory is None else max_memory, runs=kept)
+
+
 def simulate_batch(
     system: ControlAffineSystem,
     method: Method,
@@ -333,6 +356,8 @@ def simulate_batch(
     warm_start: bool = True,
     threads: int | None = None,
     fast: bool | None = None,
+    max_steps: int | None = DEFAULT_MAX_BATCH_STEPS,
+    max_memory: float | None = None,
 ) -> BatchResult:
     """Run ``method`` with the exact batched solver on ``B`` trajectories at once.
 
@@ -382,6 +407,13 @@ def simulate_batch(
         bit for bit on the initial states (checked at three times and one RK4 step),
         else the generic path; ``True``: required; ``False``: never.
         ``meta["path"]`` says which ran.
+    max_steps : int or None, default :data:`DEFAULT_MAX_BATCH_STEPS`
+        Refuse (InvalidArgument, before anything runs) a batch of more than ``B * K``
+        closed-loop steps than this (``horizon=1e7`` is refused rather than running for days);
+        ``None`` or 0: no limit.
+    max_memory : float or None
+        Bytes the kept trajectories may take (estimated as ``simulate`` does); default
+        :data:`~ptzcbf_bench.engine.simulate.DEFAULT_MAX_MEMORY`; ``0``: no limit.
 
     Returns
     -------
@@ -394,6 +426,7 @@ def simulate_batch(
     m = system.m
     spec = method.spec
     slack_names = method.var_names[m:]
+    _check_size(B, K, horizon, len(kidx), n + m + len(slack_names), max_steps, max_memory)
     ts = np.arange(K + 1, dtype=np.float64) * dt
     kT = round(spec.T / dt)
     pos = spec.inputs.b_u > 0

@@ -1,0 +1,360 @@
+"""Kernels generated from a system's and a spec's own numpy code: a trace, then numba source.
+
+The code of ``f``, ``g``, ``dynamics``, ``h(x)``, ``grad h(x)`` and ``u_ref(x)`` is run once on a
+*symbolic* state: ``x`` is an object array of :class:`Sym` nodes, so every ``+``, ``*``,
+``np.sin``, ``@``, ``np.einsum`` ... records a node of an expression graph (:class:`Graph`).
+While tracing (:func:`~ptzcbf_bench.engine.codegen_trace.tracing`), numpy's array constructors
+(``np.zeros``, ``np.empty``, ``np.eye`` ...) return object arrays and ``np.maximum``, ``np.max``
+... record select nodes, so the usual way of writing a system (``out = np.zeros(...);
+out[..., 1] = ...``, see the README) traces as it is. The graph is emitted as straight-line
+Python (one assignment per node, every number read from a constant table ``sp`` so that new
+parameter values reuse the compiled code), written to a module file in the kernel cache
+(:mod:`~ptzcbf_bench.engine.codegen_cache`) and imported, so numba's ``cache=True`` keeps it
+compiled on disk across processes. Code that branches on the state (``if x[0] > 0``, ``np.where``),
+converts it to a float or calls a function the trace does not know raises :class:`TraceError`
+with the reason, and the engine keeps the Python path, saying why.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+__all__ = ["Graph", "Sym", "TraceError"]
+
+
+class TraceError(Exception):
+    """The code cannot be traced (the reason is the message)."""
+
+
+_UNARY = {
+    "sin": "math.sin",
+    "cos": "math.cos",
+    "tan": "math.tan",
+    "exp": "math.exp",
+    "log": "math.log",
+    "sqrt": "math.sqrt",
+    "tanh": "math.tanh",
+    "sinh": "math.sinh",
+    "cosh": "math.cosh",
+    "arctan": "math.atan",
+    "arcsin": "math.asin",
+    "arccos": "math.acos",
+    "abs": "abs",
+    "sign": "_sign",
+}
+
+
+class Graph:
+    """An expression graph: nodes in creation order (a topological order), constants in a table.
+
+    A node is a tuple ``(op, *args)``: ``("x", i)`` the state, ``("u", j)`` the input, ``("t",)``
+    the time, ``("c", j)`` constant ``consts[j]``, ``("lit", v)`` a literal (exponents),
+    arithmetic ``add sub mul div pow neg``, a unary function (``_UNARY``), ``("atan2", y, x)``,
+    ``("max"|"min", a, b)`` (numpy's, NaN-propagating), ``("sel", cmp, a, b, p, q)``
+    (``p if a cmp b else q``).
+    """
+
+    def __init__(self) -> None:
+        self.nodes: list[tuple[Any, ...]] = []
+        self.consts: list[float] = []
+        self._memo: dict[tuple[Any, ...], int] = {}
+        self._const_memo: dict[bytes, int] = {}
+        self._diff: dict[tuple[int, int], Sym | None] = {}
+
+    def node(self, *key: Any) -> Sym:
+        """The node ``key`` (shared if it exists)."""
+        idx = self._memo.get(key)
+        if idx is None:
+            idx = len(self.nodes)
+            self.nodes.append(key)
+            self._memo[key] = idx
+        return Sym(self, idx)
+
+    def const(self, value: float) -> Sym:
+        """A number, read from the constant table at run time."""
+        v = float(value)
+        k = np.float64(v).tobytes()
+        j = self._const_memo.get(k)
+        if j is None:
+            j = len(self.consts)
+            self.consts.append(v)
+            self._const_memo[k] = j
+        return self.node("c", j)
+
+    def lift(self, v: Any) -> Sym:
+        """``v`` as a node (numbers become constants)."""
+        if isinstance(v, Sym):
+            if v.g is not self:
+                raise TraceError("nodes of two traces mixed")
+            return v
+        if isinstance(v, bool | np.bool_):
+            raise TraceError("a boolean in arithmetic (a comparison of the state)")
+        if isinstance(v, int | float | np.integer | np.floating):
+            return self.const(float(v))
+        if isinstance(v, np.ndarray) and v.ndim == 0:
+            return self.lift(v[()])
+        raise TraceError(f"a {type(v).__name__} value in the traced arithmetic")
+
+    def state(self, n: int, name: str = "x") -> np.ndarray:
+        """A symbolic vector (n,) of ``("x", i)`` (or ``("u", i)``) nodes, as an object array."""
+        out = np.empty(n, dtype=object)
+        for i in range(n):
+            out[i] = self.node(name, i)
+        return out
+
+    def diff(self, s: Sym, j: int) -> Sym | None:
+        """``d s / d x_j`` as a node (None: identically zero), by the chain rule on the graph."""
+        key = (s.idx, j)
+        if key in self._diff:
+            return self._diff[key]
+        op, *raw = self.nodes[s.idx]
+        if op == "x":
+            d = self.const(1.0) if raw[0] == j else None
+        elif op in ("u", "t", "c", "lit"):
+            d = None
+        else:
+            S = [Sym(self, i) if isinstance(i, int) else i for i in raw]
+            d = self._diff_op(op, S, j, s)
+        self._diff[key] = d
+        return d
+
+    def _diff_op(self, op: str, S: list[Any], j: int, s: Sym) -> Sym | None:  # noqa: C901 - one rule per op
+        """The derivative rule of one node (see :meth:`diff`)."""
+        if op == "sel":
+            p, q = self.diff(S[3], j), self.diff(S[4], j)
+            if p is None and q is None:
+                return None
+            zero = self.const(0.0)
+            return self.node("sel", S[0], S[1].idx, S[2].idx, _z(p, zero).idx, _z(q, zero).idx)
+        da = [self.diff(x, j) if isinstance(x, Sym) else None for x in S]
+        a = S
+        if op in ("add", "sub"):
+            if da[0] is None and da[1] is None:
+                return None
+            if da[1] is None:
+                return da[0]
+            if da[0] is None:
+                return da[1] if op == "add" else -da[1]
+            return da[0] + da[1] if op == "add" else da[0] - da[1]
+        if op == "neg":
+            return None if da[0] is None else -da[0]
+        if op == "mul":
+            terms = [
+                t
+                for t in ((da[0] * a[1]) if da[0] is not None else None, (a[0] * da[1]) if da[1] is not None else None)
+                if t is not None
+            ]
+            return None if not terms else (terms[0] if len(terms) == 1 else terms[0] + terms[1])
+        if op == "div":
+            t0 = da[0] / a[1] if da[0] is not None else None
+            t1 = a[0] * da[1] / (a[1] * a[1]) if da[1] is not None else None
+            if t1 is None:
+                return t0
+            return -t1 if t0 is None else t0 - t1
+        if op == "pow":
+            if da[1] is not None:
+                raise TraceError("a power with a state-dependent exponent (not differentiated)")
+            if da[0] is None:
+                return None
+            e = a[1]
+            ev = self.nodes[e.idx]
+            em1 = self.node("lit", ev[1] - 1) if ev[0] == "lit" else e - 1.0
+            return e * a[0] ** em1 * da[0]
+        if op in ("max", "min"):
+            if da[0] is None and da[1] is None:
+                return None
+            zero = self.const(0.0)
+            cmp = "ge" if op == "max" else "le"
+            return self.node("sel", cmp, a[0].idx, a[1].idx, _z(da[0], zero).idx, _z(da[1], zero).idx)
+        if op == "atan2":
+            y, x = a
+            den = x * x + y * y
+            num = [
+                t
+                for t in ((x * da[0]) if da[0] is not None else None, (-(y * da[1])) if da[1] is not None else None)
+                if t is not None
+            ]
+            if not num:
+                return None
+            return (num[0] if len(num) == 1 else num[0] + num[1]) / den
+        rules: dict[str, Callable[[Sym], Any]] = {
+            "sin": lambda x: x.cos(),
+            "cos": lambda x: -x.sin(),
+            "exp": lambda _x: s,
+            "log": lambda x: 1.0 / x,
+            "sqrt": lambda _x: 0.5 / s,
+            "tanh": lambda _x: 1.0 - s * s,
+            "sinh": lambda x: x.cosh(),
+            "cosh": lambda x: x.sinh(),
+            "tan": lambda _x: 1.0 + s * s,
+            "arctan": lambda x: 1.0 / (1.0 + x * x),
+            "abs": lambda x: x.sign(),
+        }
+        if op not in rules:
+            raise TraceError(f"no derivative rule for {op}")
+        if da[0] is None:
+            return None
+        return rules[op](a[0]) * da[0]
+
+    # -- emission ---------------------------------------------------------------------
+    def emit(self, outputs: list[Sym], indent: str = "    ") -> tuple[list[str], list[str]]:
+        """Lines computing every node ``outputs`` need, and the expression naming each output."""
+        need: set[int] = set()
+        stack = [o.idx for o in outputs]
+        while stack:
+            i = stack.pop()
+            if i in need:
+                continue
+            need.add(i)
+            op, *a = self.nodes[i]
+            if op not in ("x", "u", "t", "c", "lit"):
+                stack.extend(x for x in (a[1:] if op == "sel" else a) if isinstance(x, int))
+        lines = []
+        for i in sorted(need):
+            expr = self._expr(i)
+            if self.nodes[i][0] not in ("lit",):
+                lines.append(f"{indent}v{i} = {expr}")
+        return lines, [self._name(o.idx) for o in outputs]
+
+    def _name(self, i: int) -> str:
+        op = self.nodes[i]
+        return repr(float(op[1])) if op[0] == "lit" else f"v{i}"
+
+    def _expr(self, i: int) -> str:
+        op, *a = self.nodes[i]
+        n = self._name
+        binops = {"add": "+", "sub": "-", "mul": "*", "div": "/", "pow": "**"}
+        if op == "x":
+            return f"x[{a[0]}]"
+        if op == "u":
+            return f"u[{a[0]}]"
+        if op == "t":
+            return "t"
+        if op == "c":
+            return f"sp[{a[0]}]"
+        if op == "lit":
+            return repr(float(a[0]))
+        if op in binops:
+            return f"{n(a[0])} {binops[op]} {n(a[1])}"
+        if op == "neg":
+            return f"-{n(a[0])}"
+        if op in _UNARY:
+            return f"{_UNARY[op]}({n(a[0])})"
+        if op == "atan2":
+            return f"math.atan2({n(a[0])}, {n(a[1])})"
+        if op in ("max", "min"):
+            return f"_{op}({n(a[0])}, {n(a[1])})"
+        if op == "sel":
+            cmp = {"lt": "<", "le": "<=", "gt": ">", "ge": ">="}[a[0]]
+            return f"{n(a[3])} if {n(a[1])} {cmp} {n(a[2])} else {n(a[4])}"
+        raise TraceError(f"cannot emit {op}")  # pragma: no cover - every op above
+
+
+def _z(d: Sym | None, zero: Sym) -> Sym:
+    return zero if d is None else d
+
+
+class Sym:
+    """One node of a :class:`Graph`, with the operators numpy calls on object arrays."""
+
+    __slots__ = ("g", "idx")
+    __array_priority__ = 1000
+
+    def __init__(self, g: Graph, idx: int) -> None:
+        self.g, self.idx = g, idx
+
+    def _bin(self, op: str, other: Any, swap: bool = False) -> Sym:
+        g = self.g
+        if isinstance(other, np.ndarray) and other.ndim > 0:
+            return NotImplemented  # numpy broadcasts, then calls back per element
+        if not isinstance(other, Sym) and isinstance(other, int) and not isinstance(other, bool):
+            if op == "add" and other == 0:  # numpy's object sum / einsum start from the integer 0
+                return self
+            if op == "pow" and not swap:
+                return g.node("pow", self.idx, g.node("lit", other).idx)
+        if op == "pow" and not swap and isinstance(other, float | np.floating) and float(other).is_integer():
+            return g.node("pow", self.idx, g.node("lit", float(other)).idx)
+        o = g.lift(other)
+        a, b = (o, self) if swap else (self, o)
+        return g.node(op, a.idx, b.idx)
+
+    def __add__(self, o: Any) -> Sym:
+        return self._bin("add", o)
+
+    def __radd__(self, o: Any) -> Sym:
+        return self._bin("add", o, True)
+
+    def __sub__(self, o: Any) -> Sym:
+        return self._bin("sub", o)
+
+    def __rsub__(self, o: Any) -> Sym:
+        return self._bin("sub", o, True)
+
+    def __mul__(self, o: Any) -> Sym:
+        return self._bin("mul", o)
+
+    def __rmul__(self, o: Any) -> Sym:
+        return self._bin("mul", o, True)
+
+    def __truediv__(self, o: Any) -> Sym:
+        return self._bin("div", o)
+
+    def __rtruediv__(self, o: Any) -> Sym:
+        return self._bin("div", o, True)
+
+    def __pow__(self, o: Any) -> Sym:
+        return self._bin("pow", o)
+
+    def __rpow__(self, o: Any) -> Sym:
+        return self._bin("pow", o, True)
+
+    def __neg__(self) -> Sym:
+        return self.g.node("neg", self.idx)
+
+    def __pos__(self) -> Sym:
+        return self
+
+    def __abs__(self) -> Sym:
+        return self.g.node("abs", self.idx)
+
+    def __bool__(self) -> bool:
+        raise TraceError("the code branches on the state (a comparison used as a bool)")
+
+    def __float__(self) -> float:
+        raise TraceError("the code converts the state to a float (float(), math.*, dtype=float)")
+
+    def __index__(self) -> int:
+        raise TraceError("the code uses the state as an index")
+
+    def _cmp(self, o: Any, op: str) -> Any:
+        raise TraceError(f"the code compares the state ({op}); use np.maximum/np.where")
+
+    def __lt__(self, o: Any) -> Any:
+        return self._cmp(o, "<")
+
+    def __le__(self, o: Any) -> Any:
+        return self._cmp(o, "<=")
+
+    def __gt__(self, o: Any) -> Any:
+        return self._cmp(o, ">")
+
+    def __ge__(self, o: Any) -> Any:
+        return self._cmp(o, ">=")
+
+    def __getitem__(self, key: Any) -> Any:
+        arr = np.empty((), dtype=object)
+        arr[()] = self
+        return arr[key]
+
+    def arctan2(self, o: Any) -> Sym:
+        return self.g.node("atan2", self.idx, self.g.lift(o).idx)
+
+    def __getattr__(self, name: str) -> Any:
+        if name in _UNARY:
+            return lambda: self.g.node(name, self.idx)
+        if name in ("square", "conjugate"):
+            return (lambda: self * self) if name == "square" else (lambda: self)
+        raise AttributeError(name)

@@ -1,0 +1,99 @@
+"""The kernel cache: generated modules written once under a cache folder and imported from there.
+
+numba's ``cache=True`` keeps a compiled function on disk beside its module's file, and only for
+functions whose callees are module-level functions; so every generated kernel (and every
+compiled loop over a pair of kernels) is a real module file here, named by a hash of its source.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.util
+import os
+import sys
+import tempfile
+from pathlib import Path
+from types import ModuleType
+
+from ptzcbf_bench.engine.codegen import TraceError
+
+__all__ = ["HELPERS", "import_source", "kernel_dir"]
+
+
+def kernel_dir() -> Path:
+    """Where generated kernel modules (and numba's caches of them) live.
+
+    ``$PTZCBF_BENCH_KERNEL_DIR``, else ``$XDG_CACHE_HOME/ptzcbf_bench/kernels`` (default
+    ``~/.cache``); a private temporary folder if that is not writable.
+    """
+    env = os.environ.get("PTZCBF_BENCH_KERNEL_DIR")
+    base = (
+        Path(env)
+        if env
+        else Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "ptzcbf_bench" / "kernels"
+    )
+    try:
+        base.mkdir(parents=True, exist_ok=True)
+        if os.access(base, os.W_OK):
+            return base
+    except OSError:
+        pass
+    tmp = Path(tempfile.gettempdir()) / f"ptzcbf_bench_kernels_{os.getuid() if hasattr(os, 'getuid') else 0}"
+    tmp.mkdir(mode=0o700, exist_ok=True)
+    return tmp
+
+
+_MODULES: dict[str, ModuleType] = {}
+
+
+def import_source(source: str, prefix: str = "k") -> ModuleType:
+    """The module of ``source``: written once (atomically) under :func:`kernel_dir`, imported once.
+
+    Named by a hash of the source, so the same source (whatever its constants' values) is the
+    same module and numba's on-disk cache of it is reused; a file whose text differs is rewritten.
+    """
+    digest = hashlib.sha256(source.encode()).hexdigest()[:20]
+    name = f"ptzcbf_gen_{prefix}_{digest}"
+    if name in _MODULES:
+        return _MODULES[name]
+    path = kernel_dir() / f"{name}.py"
+    if not path.exists() or path.read_text() != source:
+        tmp = path.with_suffix(f".{os.getpid()}.tmp")
+        tmp.write_text(source)
+        os.replace(tmp, path)
+    spec = importlib.util.spec_from_file_location(name, path)
+    if spec is None or spec.loader is None:  # pragma: no cover - a .py path always has a loader
+        raise TraceError(f"cannot import {path}")
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[name] = mod
+    spec.loader.exec_module(mod)
+    _MODULES[name] = mod
+    return mod
+
+
+HELPERS = """
+@njit(cache=True, nogil=True, inline="always")
+def _sign(h):
+    if h > 0.0:
+        return 1.0
+    if h < 0.0:
+        return -1.0
+    if h == 0.0:
+        return 0.0
+    return math.nan
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _max(a, b):
+    if a != a or b != b:
+        return math.nan
+    return a if a >= b else b
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _min(a, b):
+    if a != a or b != b:
+        return math.nan
+    return a if a <= b else b
+"""
+"""Scalar helpers of generated code: ``np.sign``, ``np.maximum``, ``np.minimum`` on floats."""

@@ -1,0 +1,288 @@
+"""Generated step kernels: the built-in methods' QP over any traced system and spec.
+
+:mod:`~ptzcbf_bench.engine.codegen` traces a system's ``dynamics``, ``f`` and ``g``, and a spec's
+functions and gradients on a symbolic state. Here each built-in method's ``_build`` is written
+once more over those nodes (:data:`EMITTERS`, keyed by the method's exact class, so a subclass
+that changes the QP never gets them): the same rows, in the same order, as the method's
+``Method.build``, which stays the reference. Lie derivatives are the dot products of the traced
+gradients with ``f`` and ``g``; second Lie derivatives (``ecbf``) are differentiated exactly on
+the graph (:meth:`Graph.diff`) where the method differences them numerically. The result is the
+source of ``build``, ``rk4`` and ``safe_lg`` (:func:`generate`), compared with ``Method.build`` and
+``rk4_step`` to a stated tolerance before use (:mod:`ptzcbf_bench.engine.loop`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ptzcbf_bench.engine.codegen import Graph, Sym, TraceError
+from ptzcbf_bench.engine.codegen_trace import tracing
+
+__all__ = ["EMITTERS", "Generated", "generate"]
+
+
+def _dot(a: Any, b: Any) -> Any:
+    """``sum_i a_i b_i`` left to right (``dh @ f`` of one state)."""
+    acc = a[0] * b[0]
+    for i in range(1, len(a)):
+        acc = acc + a[i] * b[i]
+    return acc
+
+
+@dataclass
+class _Traced:
+    """One trace: ``x`` (n,), ``f`` (n,), ``g`` (n, m) of object nodes; functions by role."""
+
+    G: Graph
+    x: np.ndarray
+    f: np.ndarray
+    g: np.ndarray
+    system: Any
+
+    def fn(self, sf: Any) -> tuple[Any, np.ndarray]:
+        """``(h(x), grad h(x) (n,))`` of a :class:`SetFunction`, traced."""
+        h = np.asarray(sf.value(self.x), dtype=object).reshape(())[()]
+        dh = np.asarray(sf.grad(self.x), dtype=object).reshape(self.x.shape[-1])
+        return h, dh
+
+    def lie(self, sf: Any) -> tuple[Any, Any, list[Any]]:
+        """``h, L_f h, L_g h (m,)``."""
+        h, dh = self.fn(sf)
+        m = self.g.shape[1]
+        return h, _dot(dh, self.f), [_dot(dh, self.g[:, j]) for j in range(m)]
+
+    def lie2(self, sf: Any) -> tuple[Any, Any, Any, list[Any]]:
+        """``h, L_f h, L_f^2 h, L_g L_f h (m,)``, differentiated exactly."""
+        h, lf, _ = self.lie(sf)
+        n, m = self.g.shape
+        dphi = [self.G.diff(self.G.lift(lf), i) for i in range(n)]
+        dphi = [d if d is not None else self.G.const(0.0) for d in dphi]
+        return h, lf, _dot(dphi, self.f), [_dot(dphi, self.g[:, j]) for j in range(m)]
+
+    def u_ref(self, method: Any) -> list[Any]:
+        m = self.g.shape[1]
+        ur = np.asarray(method._u_ref(self.x), dtype=object).reshape(m)
+        return [-method._w_u[j] * ur[j] for j in range(m)]
+
+
+def _base(method: Any) -> tuple[list[Any], list[list[Any]], list[Any]]:
+    """The constant part of the QP (``q = 0``, ``A0``, ``b0``) as nested lists."""
+    A0, b0 = method._A0, method._b0
+    nz = A0.shape[1]
+    return [0.0] * nz, [list(map(float, r)) for r in A0], list(map(float, b0))
+
+
+Emitted = tuple[list[Any], list[list[Any]], list[Any]]
+
+
+def _pt_zcbf(tr: _Traced, method: Any, t: Any) -> Emitted:
+    p, m, T = method.params, tr.g.shape[1], method.spec.T
+    h_g, lf_g, lg_g = tr.lie(method.spec.goal)
+    h_s, lf_s, lg_s = tr.lie(method.spec.safe)
+    G = tr.G
+    gain = G.lift(T) / (G.lift(T) - t)
+    gain = G.node("sel", "lt", G.lift(p["gain_cap"]).idx, gain.idx, G.lift(p["gain_cap"]).idx, gain.idx)
+    coef = G.node("sel", "lt", G.lift(t).idx, G.lift(T).idx, (p["gamma1"] * gain).idx, G.lift(p["gamma2"]).idx)
+    q, A, b = _base(method)
+    rs, rh = method._row_stab, method._row_safe
+    for j in range(m):
+        A[rs][j] = lg_g[j]
+        A[rh][j] = lg_s[j]
+    A[rh][m + 1] = h_s
+    stab = -lf_g - coef * h_g
+    if p["s_bar"] is not None:
+        stab = G.node("sel", "gt", G.lift(h_s).idx, G.lift(p["s_bar"]).idx, G.lift(np.inf).idx, G.lift(stab).idx)
+    b[rs], b[rh] = stab, -lf_s
+    return q, A, b
+
+
+def _slacked(tr: _Traced, method: Any, t: Any) -> Emitted:
+    """``clf_cbf`` and ``ft_cbf`` (``SlackedCLFCBF._build``; ``alpha_fn`` traced)."""
+    p, m = method.params, tr.g.shape[1]
+    V, lf_v, lg_v = tr.lie(method.spec.goal)
+    h, lf_h, lg_h = tr.lie(method.spec.safe)
+    q, A, b = _base(method)
+    rv, rh = method._row_clf, method._row_cbf
+    for j in range(m):
+        A[rv][j] = lg_v[j]
+        A[rh][j] = lg_h[j]
+    b[rv] = -lf_v - p["c"] * V
+    b[rh] = -lf_h - method.alpha_fn(h)
+    q[:m] = tr.u_ref(method)
+    return q, A, b
+
+
+def _ecbf(tr: _Traced, method: Any, t: Any) -> Emitted:
+    p, m = method.params, tr.g.shape[1]
+    V, lf_v, lg_v = tr.lie(method.spec.goal)
+    h, lf_h, lf2_h, lglf_h = tr.lie2(method.spec.safe)
+    q, A, b = _base(method)
+    rv, rh = method._row_clf, method._row_cbf
+    for j in range(m):
+        A[rv][j] = lg_v[j]
+        A[rh][j] = lglf_h[j]
+    b[rv] = -lf_v - p["c"] * V
+    b[rh] = -lf2_h - method.k1 * lf_h - method.k0 * h
+    q[:m] = tr.u_ref(method)
+    return q, A, b
+
+
+def _fxt(tr: _Traced, method: Any, t: Any) -> Emitted:
+    p, m = method.params, tr.g.shape[1]
+    V, lf_v, lg_v = tr.lie(method.spec.goal)
+    h, lf_h, lg_h = tr.lie(method.spec.safe)
+    G = tr.G
+    Vp = G.node("max", G.lift(V).idx, G.const(0.0).idx)
+    q, A, b = _base(method)
+    rv, rh = method._row_clf, method._row_cbf
+    for j in range(m):
+        A[rv][j] = lg_v[j]
+        A[rh][j] = lg_h[j]
+    A[rv][m] = -V
+    b[rv] = -lf_v - p["alpha1"] * Vp ** G.lift(method.gamma1) - p["alpha2"] * Vp ** G.lift(method.gamma2)
+    A[rh][m + 1] = h
+    b[rh] = -lf_h
+    q[:m] = tr.u_ref(method)
+    q[m] = p["q1"]
+    return q, A, b
+
+
+def _segmented(tr: _Traced, method: Any, t: Any) -> Emitted:
+    """Each segment's base QP at its local time; the active one chosen as ``segment_at``."""
+    spec, G = method.spec, tr.G
+    starts = [float(s) for s in spec.starts]
+    tt = t + 1e-9 * spec.T
+    parts = []
+    for k, base in enumerate(method.bases):
+        emit = EMITTERS.get(_key(base))
+        if emit is None or emit is _segmented:
+            raise TraceError(f"no generated kernel for the base method {type(base).__name__}")
+        local = G.node("max", G.lift(t - starts[k]).idx, G.const(0.0).idx)
+        parts.append(emit(tr, base, local))
+
+    def choose(vals: list[Any]) -> Any:
+        out = G.lift(vals[0])
+        for k in range(1, len(vals)):
+            out = G.node("sel", "ge", G.lift(tt).idx, G.lift(starts[k]).idx, G.lift(vals[k]).idx, out.idx)
+        return out
+
+    q0, A0, b0 = parts[0]
+    q = [choose([pt[0][j] for pt in parts]) for j in range(len(q0))]
+    A = [[choose([pt[1][i][j] for pt in parts]) for j in range(len(A0[0]))] for i in range(len(A0))]
+    b = [choose([pt[2][i] for pt in parts]) for i in range(len(b0))]
+    return q, A, b
+
+
+def _key(method: Any) -> str:
+    cls = type(method)
+    return f"{cls.__module__}.{cls.__qualname__}"
+
+
+EMITTERS: dict[str, Callable[[_Traced, Any, Any], Emitted]] = {
+    "ptzcbf_bench.methods.pt_zcbf.PTZCBF": _pt_zcbf,
+    "ptzcbf_bench.methods.clf_cbf.CLFCBF": _slacked,
+    "ptzcbf_bench.methods.ft_cbf.FTCBF": _slacked,
+    "ptzcbf_bench.methods.ecbf.ECBF": _ecbf,
+    "ptzcbf_bench.methods.fxt_clf_cbf.FxTCLFCBF": _fxt,
+    "ptzcbf_bench.methods.segmented.SegmentedMethod": _segmented,
+}
+"""The QP of each built-in method over traced nodes, by the method's exact class."""
+
+
+@dataclass(frozen=True)
+class Generated:
+    """A generated kernel's source (the body of ``build``, ``rhs``, ``safe_lg``) and its constants.
+
+    ``source`` defines ``build(X (1, n), t, mp, sp, q (1, nz), A (1, nc, nz), b (1, nc), hg (1,),
+    hs (1,))``, ``rhs(x (n,), u (m,), sp, out (n,))``, ``rk4_plain(X (1, n), U (1, m), dt, sp, out (1, n))``
+    and ``safe_lg(x (n,), sp, out (m,))`` (``L_g h_s``, for the backup input); ``sp`` (p,) holds
+    every number of the traced code (so new parameter values reuse the compiled module).
+    """
+
+    source: str
+    sp: np.ndarray
+
+
+def generate(method: Any, system: Any) -> Generated | str:
+    """Trace ``system`` and ``method``'s spec and emit the kernels' source, or why not."""
+    emit = EMITTERS.get(_key(method))
+    if emit is None:
+        return f"no generated kernel for method class {_key(method)} (built-in methods only)"
+    n, m = system.n, system.m
+    G = Graph()
+    try:
+        with tracing(G):
+            x = G.state(n).reshape(1, n)  # a batch of one: the batch code path, the one every system has
+            u = G.state(m, "u").reshape(1, m)
+            f = np.asarray(system.f(x), dtype=object).reshape(n)
+            g = np.asarray(system.g(x), dtype=object).reshape(n, m)
+            dyn = np.asarray(system.dynamics(x, u), dtype=object).reshape(n)
+            tr = _Traced(G, x, f, g, system)
+            q, A, b = emit(tr, method, G.node("t"))
+            hg = np.asarray(method.spec.goal.value(x), dtype=object).reshape(())[()]
+            hs, _lf, lg = tr.lie(method.spec.safe)
+            outs = [G.lift(v) for v in [*q, *[a for row in A for a in row], *b, hg, hs]]
+            dyn_s = [G.lift(v) for v in dyn]
+            lg_s = [G.lift(v) for v in lg]
+    except TraceError as exc:
+        return f"cannot trace the system or spec: {exc}"
+    except Exception as exc:  # noqa: BLE001 - user code on symbolic input may raise anything
+        return f"cannot trace the system or spec ({type(exc).__name__}: {exc})"
+    nz, nc = len(q), len(b)
+    return Generated(_source(G, outs, dyn_s, lg_s, nz, nc), np.array(G.consts, dtype=np.float64))
+
+
+def _source(G: Graph, outs: list[Sym], dyn: list[Sym], lg: list[Sym], nz: int, nc: int) -> str:
+    """The module text of the three functions (see :class:`Generated`)."""
+    head = "@njit(cache=True, nogil=True, error_model='numpy')"
+    lines, names = G.emit(outs)
+    src = [head, "def build(X, t, mp, sp, q, A, b, hg, hs):", "    x = X[0]"]
+    src += [ln.replace("X[0, ", "x[") for ln in lines]
+    k = 0
+    for j in range(nz):
+        src.append(f"    q[0, {j}] = {names[k]}")
+        k += 1
+    for i in range(nc):
+        for j in range(nz):
+            src.append(f"    A[0, {i}, {j}] = {names[k]}")
+            k += 1
+    for i in range(nc):
+        src.append(f"    b[0, {i}] = {names[k]}")
+        k += 1
+    src += [f"    hg[0] = {names[k]}", f"    hs[0] = {names[k + 1]}", ""]
+    for fname, args, vals in (("rhs", "x, u, sp, out", dyn), ("safe_lg", "x, sp, out", lg)):
+        body, nm = G.emit(vals)
+        src += [head, f"def {fname}({args}):"]
+        src += [ln.replace("X[0, ", "x[") for ln in body]
+        src += [f"    out[{i}] = {v}" for i, v in enumerate(nm)] + ["    return", ""]
+    return "\n".join(src) + _RK4
+
+
+_RK4 = '''
+
+@njit(cache=True, nogil=True, error_model='numpy')
+def rk4_plain(X, U, dt, sp, out):
+    """rk4_step over rhs with U held (the ode4 tableau, numpy's order of operations)."""
+    n = X.shape[1]
+    x, u = X[0], U[0]
+    W = np.empty((5, n))
+    k1, k2, k3, k4, y = W[0], W[1], W[2], W[3], W[4]
+    h2 = 0.5 * dt
+    rhs(x, u, sp, k1)
+    for i in range(n):
+        y[i] = x[i] + h2 * k1[i]
+    rhs(y, u, sp, k2)
+    for i in range(n):
+        y[i] = x[i] + h2 * k2[i]
+    rhs(y, u, sp, k3)
+    for i in range(n):
+        y[i] = x[i] + dt * k3[i]
+    rhs(y, u, sp, k4)
+    c6 = dt / 6.0
+    for i in range(n):
+        out[0, i] = x[i] + c6 * (((k1[i] + 2.0 * k2[i]) + 2.0 * k3[i]) + k4[i])
+'''

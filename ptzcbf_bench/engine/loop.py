@@ -1,0 +1,408 @@
+"""The compiled closed loop: all K steps of a run in one numba call, one trajectory or a batch.
+
+``simulate(..., engine="auto")`` runs a :class:`~ptzcbf_bench.model.controller.QPController`
+here when its solver is the compiled exact kernel (the ``gi`` backend) and its failure policy is
+``hold``, ``backup`` (the default safest input) or ``raise``; Python runs only before (the plan,
+:func:`loop_plan`) and after (the records). The kernels are, in this order:
+
+1. the method's :class:`~ptzcbf_bench.model.kernels.StepKernels` (the seed's ACC), compared with
+   ``Method.build`` and ``rk4_step`` bit for bit (:func:`~ptzcbf_bench.model.kernels.kernel_mismatch`):
+   the run is then the fast engine's with ``gi``, bit for bit (``tests/test_compiled_loop.py``);
+2. else kernels generated from the system's and spec's own code
+   (:mod:`~ptzcbf_bench.engine.codegen_methods`), compared with ``Method.build`` and ``rk4_step``
+   to :data:`RTOL` (:data:`RTOL_ECBF` for ``ecbf``'s exact second derivatives, which the method
+   differences numerically) at several states and times; ``meta["engine"]`` gives the largest
+   difference seen. ``engine="auto"`` runs them only where they agreed bit for bit (the run is
+   then the Python path's, step for step, wherever the kernels keep agreeing); ``"compiled"``
+   runs them within the tolerance.
+
+A disturbance with a compiled twin (``DisturbanceKernel``) is added to the plant's right-hand side
+as the fast engine adds it (:func:`~ptzcbf_bench.model.kernels.disturbed_plant`). Where neither
+applies (another solver, a disturbance without a kernel, recorded QPs or residuals, a controller
+overriding the per-step call, code that cannot be traced) the fast engine runs and
+``meta["compiled_loop"]`` says why. The per-step timing columns of a compiled run hold the
+loop's wall time per step (``solve_time_s``; ``build_time_s`` is 0).
+"""
+
+from __future__ import annotations
+
+import time
+import weakref
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from types import ModuleType
+from typing import Any
+
+import numpy as np
+
+from ptzcbf_bench.engine import loop_source as ls
+from ptzcbf_bench.engine.codegen_cache import HELPERS, import_source
+from ptzcbf_bench.model._validation import FloatArray
+from ptzcbf_bench.model.errors import SolverFailure
+from ptzcbf_bench.model.kernels import (
+    StepKernels,
+    disturbance_kernel,
+    disturbed_plant,
+    held_input_rhs,
+    kernel_mismatch,
+    rk4_step,
+)
+from ptzcbf_bench.model.record import failure_message, step_records
+
+__all__ = ["RTOL", "RTOL_ECBF", "LoopPlan", "loop_plan", "run_loop", "run_loop_batch"]
+
+RTOL = 1e-9
+"""Generated kernels: ``|kernel - Method.build| <= RTOL (1 + |Method.build|)`` per entry (and RK4)."""
+RTOL_ECBF = 1e-5
+"""``ecbf``'s rows: exact second derivatives against the method's central differences."""
+
+_POLICIES = {"hold": 0, "backup": 1, "raise": 2}
+_ACC_BUILDS = ("ptzcbf_build", "slacked_build", "fxt_build")
+_SOLVER_HOOKS = ("solve", "solve_raw", "_solve", "_update", "_setup", "accept")
+
+
+@dataclass(frozen=True)
+class LoopPlan:
+    """What the compiled loop runs: the module holding ``run``/``run_batch``, the constants, a label.
+
+    ``mp``, ``sp``: the QP kernels' parameter arrays; ``pp``, ``dp``: the plant's and the
+    disturbance's (with a disturbance); ``label``: ``meta["engine"]``'s text; ``exact``: the
+    kernels equal the Python path bit for bit where compared (``engine="auto"`` runs only such
+    plans; ``engine="compiled"`` also those within the tolerance).
+    """
+
+    module: ModuleType
+    mp: FloatArray
+    sp: FloatArray
+    label: str
+    exact: bool = True
+    pp: FloatArray = field(default_factory=lambda: np.zeros(1))
+    dp: FloatArray = field(default_factory=lambda: np.zeros(1))
+
+
+_PLANS: weakref.WeakKeyDictionary[Any, dict[tuple[Any, ...], LoopPlan | str]] = weakref.WeakKeyDictionary()
+
+
+def loop_plan(controller: Any, system: Any, x0: FloatArray, dt: float, disturbance: Any) -> LoopPlan | str:
+    """The compiled loop for this run, or why it does not apply (then the fast engine runs).
+
+    The kernels' comparison with the Python path is deterministic in (method, system,
+    disturbance, ``x0``, ``dt``), so its outcome is kept per method object for the same system,
+    parameters, disturbance, ``x0`` and ``dt`` (a repeated run skips it; anything else checks again).
+    """
+    why = _controller_reason(controller)
+    if why:
+        return why
+    method = controller.method
+    key = (id(system), repr(system.params), repr(method.params), float(dt), np.asarray(x0, np.float64).tobytes(),
+           controller.on_failure, id(disturbance))  # fmt: skip
+    try:
+        seen = _PLANS.setdefault(method, {})
+    except TypeError:  # a method that cannot be weakly referenced: no cache
+        seen = {}
+    if key not in seen:
+        if len(seen) > 32:
+            seen.clear()
+        seen[key] = _plan(controller, system, x0, dt, disturbance)
+    return seen[key]
+
+
+def _plan(controller: Any, system: Any, x0: FloatArray, dt: float, disturbance: Any) -> LoopPlan | str:
+    """:func:`loop_plan` without the cache."""
+    method = controller.method
+    X = np.stack([x0, x0 * 0.5 + 0.25, x0 * 1.5 - 0.5])
+    try:
+        kern = method.step_kernels(system, None)
+    except Exception as exc:  # noqa: BLE001 - a plugin's hook: generated kernels instead
+        kern = f"step_kernels raised {exc!r}"
+    notes = ""
+    if isinstance(kern, StepKernels):
+        with np.errstate(all="ignore"):
+            bad = kernel_mismatch(kern, method, system, X, 0.0, dt, per_state=True)
+        plan = _imported(kern, controller, system, disturbance, X, dt) if not bad else f"differ ({bad})"
+        if not isinstance(plan, str):
+            return plan
+        notes = f"; its kernels {kern.name!r}: {plan}"
+    dk = disturbance_kernel(disturbance) if disturbance is not None else None
+    if isinstance(dk, str):
+        return dk + notes
+    from ptzcbf_bench.engine.codegen_methods import generate
+
+    gen = generate(method, system)
+    if isinstance(gen, str):
+        return gen + notes
+    plant = ls.GENERATED_PLANT if dk is None else ls.disturbed_header("rhs", dk.d)
+    mod = import_source(ls.PRELUDE + HELPERS + gen.source + plant + ls.LOOP_SOURCE, "loop")
+    rtol = RTOL_ECBF if type(method).__name__ == "ECBF" else RTOL
+    dp = np.zeros(1) if dk is None else dk.dp
+    with np.errstate(all="ignore"):
+        worst = _generated_mismatch(mod, gen.sp, dp, method, system, disturbance, X, dt, rtol)
+        if not isinstance(worst, str) and controller.on_failure == "backup":
+            worst = _safe_lg_mismatch(mod, gen.sp, method, system, X, rtol, worst)
+    if isinstance(worst, str):
+        return f"the generated kernels differ from Method.build / rk4_step ({worst})"
+    label = (
+        f"compiled (QP: generated kernel, max rel. diff {worst:.1e} <= {rtol:g}, solver: gi kernel, "
+        f"plant: generated rk4{'' if dk is None else ' + ' + dk.name + ' kernel'})"
+    )
+    return LoopPlan(mod, np.zeros(1), gen.sp, label, worst == 0.0, gen.sp, dp)
+
+
+def _controller_reason(controller: Any) -> str:
+    """Why the compiled loop cannot drive this controller (``""``: it can)."""
+    from ptzcbf_bench.model.controller import QPController
+
+    if not isinstance(controller, QPController):
+        return "the controller is not a QPController"
+    cls = type(controller)
+    for name in ("__call__", "solve", "replacement_input"):
+        if getattr(cls, name) is not getattr(QPController, name) or name in vars(controller):
+            return f"{cls.__name__} overrides {name}"
+    solver = controller.solver
+    scls = type(solver)
+    if scls.__module__ != "ptzcbf_bench.solvers.gi_" or scls.__name__ != "GIBackend":
+        return f"solver {getattr(solver, 'name', scls.__name__)!r} is not the compiled exact kernel (gi)"
+    if any(h in vars(solver) for h in _SOLVER_HOOKS):
+        return "the gi backend's methods are replaced on the instance"
+    if controller.on_failure not in _POLICIES:
+        return f"on_failure={controller.on_failure!r} (compiled: hold, backup, raise)"
+    if controller.on_failure == "backup" and controller.backup is not None:
+        return "a custom backup input"
+    if controller.record_qps or controller.record_residuals:
+        return "recorded QPs or residuals"
+    return ""
+
+
+def _imported(kern: StepKernels, controller: Any, system: Any, disturbance: Any, X: FloatArray, dt: float) -> Any:
+    """The loop over a method's own module-level kernels, or why not (a string).
+
+    With a disturbance: the system's plant ``rhs`` and the disturbance's kernel, checked bit for
+    bit by :func:`~ptzcbf_bench.model.kernels.disturbed_plant` as the fast engine checks them.
+    """
+    build = getattr(kern.build, "py_func", None)
+    adv = getattr(kern.advance, "py_func", None)
+    if build is None or adv is None or "<locals>" in build.__qualname__ + adv.__qualname__:
+        return "not importable"
+    acc = build.__module__ == "ptzcbf_bench.methods._acc_kernels" and build.__name__ in _ACC_BUILDS
+    if controller.on_failure == "backup" and not acc:
+        return "no L_g h_s kernel for the backup input"
+    safe = ls.acc_header() if acc else ls.NO_SAFE_LG
+    pp = dp = np.zeros(1)
+    if disturbance is None:
+        head, plant = ls.import_header(kern.build, kern.advance), f"{kern.name} kernel"
+    else:
+        dpl = disturbed_plant(system, controller.method, disturbance, X, dt, kern)
+        if isinstance(dpl, str):
+            return dpl
+        pk, dk = system.plant_kernel(), disturbance_kernel(disturbance)
+        assert not isinstance(dk, str)  # disturbed_plant found it
+        head = ls.import_header(kern.build, kern.advance) + ls.disturbed_header(pk.rhs, dk.d)
+        pp, dp, plant = dpl.sp, dpl.dp, dpl.name
+    mod = import_source(ls.PRELUDE + head + safe + ls.LOOP_SOURCE, "loop")
+    label = f"compiled (QP: {kern.name} kernel, solver: gi kernel, plant: {plant})"
+    return LoopPlan(mod, kern.mp, kern.sp, label, True, pp, dp)
+
+
+def _generated_mismatch(
+    mod: Any,
+    sp: FloatArray,
+    dp: FloatArray,
+    method: Any,
+    system: Any,
+    disturbance: Any,
+    X: FloatArray,
+    dt: float,
+    rtol: float,
+) -> float | str:
+    """The largest relative difference of the generated kernels from the Python path, or where it is too large.
+
+    At the states ``X`` (B, n) and times 0, just before ``T``, after ``T`` (and each segment's
+    start): ``q``, ``A``, ``b`` (``+inf`` where and only where ``Method.build`` has it), ``h_g``,
+    ``h_s``; then one RK4 step from each state on inputs spread over the input box.
+    """
+    nz, nc, m = len(method.var_names), len(method.row_names), system.m
+    T = float(method.spec.T)
+    times = [0.0, T - 0.5 * dt, T + 1.0, *[float(s) + 0.5 * dt for s in getattr(method.spec, "starts", [])]]
+    worst = 0.0
+    empty = np.zeros(1)
+    for t in times:
+        for x in X:
+            qp = method.build(x, t)
+            bufs = [np.zeros((1, nz)), np.zeros((1, nc, nz)), np.zeros((1, nc)), np.zeros(1), np.zeros(1)]
+            mod.build(x[None, :].copy(), t, empty, sp, *bufs)
+            wants = (qp.q, qp.A, qp.b, method.spec.goal.value(x), method.spec.safe.value(x))
+            for name, got, want in zip(("q", "A", "b", "h_g", "h_s"), bufs, wants, strict=True):
+                d = _rel(got.reshape(-1), np.asarray(want, dtype=np.float64).reshape(-1))
+                if d is None or d > rtol:
+                    return f"{name} at t={t:g}, x={x.tolist()}: {'inf pattern' if d is None else f'{d:.2e}'}"
+                worst = max(worst, d)
+    b_u = method.spec.inputs.b_u
+    scale = float(b_u[0]) if b_u.size and np.isfinite(b_u[0]) else 1.0
+    for t in (0.0, 0.37 * dt + 0.5):
+        for i, x in enumerate(X):
+            u = np.full(m, scale * (-1.0 + 2.0 * i / max(len(X) - 1, 1)))
+            want = rk4_step(held_input_rhs(system, u, disturbance), t, x, dt)
+            got = np.zeros((1, system.n))
+            mod.rk4(x[None, :].copy(), u[None, :], dt, sp, got, t, sp, dp)
+            d = _rel(got[0], want)
+            if d is None or d > rtol:
+                return f"rk4 step from x={x.tolist()} at t={t:g}"
+            worst = max(worst, d)
+    return worst
+
+
+def _safe_lg_mismatch(
+    mod: Any, sp: FloatArray, method: Any, system: Any, X: FloatArray, rtol: float, worst: float
+) -> Any:
+    """``worst``, or where the generated ``L_g h_s`` (the backup input's sign) is off ``lie_derivatives``."""
+    from ptzcbf_bench.model.spec import lie_derivatives
+
+    for x in X:
+        want = np.asarray(lie_derivatives(system, method.spec.safe, x)[2], dtype=np.float64).reshape(system.m)
+        got = np.zeros(system.m)
+        mod.safe_lg(x.copy(), sp, got)
+        d = _rel(got, want)
+        if d is None or d > rtol or not np.array_equal(np.sign(got), np.sign(want)):
+            return f"L_g h_s at x={x.tolist()}"
+        worst = max(worst, d)
+    return worst
+
+
+def _rel(got: FloatArray, want: FloatArray) -> float | None:
+    """``max |got - want| / (1 + |want|)`` over finite entries; None if the non-finite ones differ."""
+    fin = np.isfinite(want)
+    if not np.array_equal(fin, np.isfinite(got)) or not np.array_equal(got[~fin], want[~fin], equal_nan=True):
+        return None
+    if not fin.any():
+        return 0.0
+    return float(np.max(np.abs(got[fin] - want[fin]) / (1.0 + np.abs(want[fin]))))
+
+
+def _solver_data(controller: Any) -> tuple[Any, ...]:
+    """The gi backend's session (set up as ``solve_raw`` would), its arrays and options."""
+    from ptzcbf_bench.solvers._gi_kernel import EPS_DEP, FEAS_TOL, REFINE
+
+    method, solver = controller.method, controller.solver
+    key = (method.var_names, method.row_names)
+    H = np.ascontiguousarray(method.cost_matrix(), dtype=np.float64)
+    nz, nc = len(method.var_names), len(method.row_names)
+    if solver._key != key or solver._H_bytes != H.tobytes():
+        from ptzcbf_bench.model.qp import QP
+
+        qp = QP(H, np.zeros(nz), np.zeros((nc, nz)), np.zeros(nc), *key, validate=False)
+        if solver._key != key:
+            solver._setup(qp)
+            solver._key = key
+            solver.n_setups += 1
+        else:
+            solver._update(qp)
+    opts = (FEAS_TOL, EPS_DEP, solver._max_iter, REFINE, solver._diag, bool(solver.warm_start))
+    P = np.array([solver.tolerance.primal, solver.tolerance.dual, solver.tolerance.gap])
+    return H, solver._Hs, solver._Lt, opts, P
+
+
+def _box(controller: Any) -> tuple[FloatArray, bool]:
+    """``(3, m)``: the input box's lower and upper bounds and the hold input at the start; has a box."""
+    inputs, m = controller.method.spec.inputs, controller.m
+    safe = controller._nearest_zero_input()
+    if inputs.lower is None or inputs.upper is None:
+        return np.stack([np.zeros(m), np.zeros(m), safe]), False
+    return np.stack([np.asarray(inputs.lower, float), np.asarray(inputs.upper, float), safe]), True
+
+
+def run_loop(
+    controller: Any,
+    plan: LoopPlan,
+    system: Any,
+    x0: FloatArray,
+    ts: FloatArray,
+    dt: float,
+    progress: Callable[[int], None] | None = None,
+) -> tuple[FloatArray, FloatArray, dict[str, np.ndarray], int, str]:
+    """One run on the compiled loop; returns ``(X (K+1, n), U (K+1, m), records, last, terminated)``
+    as :func:`~ptzcbf_bench.engine.fast.run_compiled` does (``last``: the last recorded sample)."""
+    from ptzcbf_bench.solvers._gi_kernel import STATUS_CODES
+
+    method, solver = controller.method, controller.solver
+    K, n, m = ts.shape[0] - 1, system.n, system.m
+    nz = len(method.var_names)
+    H, Hs, Lt, opts, P = _solver_data(controller)
+    box, has_box = _box(controller)
+    u_last = controller.last_input
+    pol = np.array([_POLICIES[controller.on_failure], u_last is not None, bool(solver.warm_start), has_box, 0])
+    u0 = np.zeros(m) if u_last is None else np.asarray(u_last, dtype=np.float64).reshape(m)
+    X, U = np.full((K + 1, n), np.nan), np.full((K + 1, m), np.nan)
+    R = np.full((K + 1, nz - m + 2), np.nan)
+    codes, its = np.zeros((K + 1, 3), dtype=np.int8), np.zeros(K + 1, dtype=np.int32)
+    t0 = time.perf_counter_ns()
+    with np.errstate(all="ignore"):
+        last, flag = plan.module.run(
+            np.ascontiguousarray(x0, dtype=np.float64), ts, dt, plan.mp, plan.sp, plan.pp, plan.dp, H, Hs, Lt, opts,
+            P, pol, u0,
+            box, X, U, R, codes, its, solver._ws, solver._wk,
+        )  # fmt: skip
+    per_step = (time.perf_counter_ns() - t0) * 1e-9 / (last + 1)
+    if flag == 2:
+        st, cl = STATUS_CODES[codes[last, 0]], STATUS_CODES[codes[last, 1]]
+        raise SolverFailure(failure_message(solver.name, st, cl, cl.value, last, float(ts[last]), X[last]))
+    if progress is not None:
+        progress(K)
+    controller.last_input = U[last]
+    rows = last + 1
+    names = [s.value for s in STATUS_CODES]
+    ns = nz - m
+    records = step_records(
+        controller.slack_names, R[:rows, :ns], R[:rows, ns], R[:rows, ns + 1],
+        _strings(names, codes[:rows, 0]), _strings(names, codes[:rows, 1]), codes[:rows, 0] != 0,
+        _strings(["", "hold", "backup"], codes[:rows, 2]), np.full(rows, per_step), np.zeros(rows),
+        its[:rows].astype(np.int64),
+    )  # fmt: skip
+    terminated = f"non-finite state after step {last} (t={ts[last]:.6g})" if flag == 1 else ""
+    return X, U, records, last, terminated
+
+
+def _strings(names: list[str], codes: np.ndarray) -> np.ndarray:
+    """``names[codes]`` with the dtype ``np.array`` gives the list of those strings (``<U`` longest present)."""
+    present = np.unique(codes)
+    width = max(1, *(len(names[int(c)]) for c in present))
+    return np.array(names, dtype=f"<U{width}")[codes] if present.size else np.array([], dtype="<U1")
+
+
+def run_loop_batch(controller: Any, plan: LoopPlan, X0: FloatArray, ts: FloatArray, dt: float) -> dict[str, Any]:
+    """``B`` runs of the compiled loop from ``X0`` (B, n) at once (numba ``prange`` over members).
+
+    Each member starts with an empty active set and no held input, as a fresh ``gi`` backend
+    would, so member ``i`` equals :func:`run_loop` from ``X0[i]`` with a new controller.
+
+    Returns
+    -------
+    dict
+        ``X`` (B, K+1, n), ``U`` (B, K+1, m), ``R`` (B, K+1, ns+2) (slacks, ``h_g``, ``h_s``),
+        ``codes`` (B, K+1, 3) int8 (status, claimed, kind as in the loop), ``iterations``
+        (B, K+1), ``last`` (B,) and ``flags`` (B,) (0 done, 1 non-finite, 2 raise), ``seconds``.
+    """
+    method = controller.method
+    B, n = X0.shape
+    K, m = ts.shape[0] - 1, controller.m
+    nz, nc = len(method.var_names), len(method.row_names)
+    H, Hs, Lt, opts, P = _solver_data(controller)
+    box, has_box = _box(controller)
+    pol = np.array([_POLICIES[controller.on_failure], 0, bool(controller.solver.warm_start), has_box, nc])
+    out: dict[str, Any] = {
+        "X": np.full((B, K + 1, n), np.nan),
+        "U": np.full((B, K + 1, m), np.nan),
+        "R": np.full((B, K + 1, nz - m + 2), np.nan),
+        "codes": np.zeros((B, K + 1, 3), dtype=np.int8),
+        "iterations": np.zeros((B, K + 1), dtype=np.int32),
+        "last": np.zeros(B, dtype=np.int64),
+        "flags": np.zeros(B, dtype=np.int64),
+    }
+    t0 = time.perf_counter()
+    with np.errstate(all="ignore"):
+        plan.module.run_batch(
+            np.ascontiguousarray(X0, dtype=np.float64), ts, dt, plan.mp, plan.sp, plan.pp, plan.dp, H, Hs, Lt,
+            opts, P, pol, box,
+            out["X"], out["U"], out["R"], out["codes"], out["iterations"], out["last"], out["flags"],
+        )  # fmt: skip
+    out["seconds"] = time.perf_counter() - t0
+    return out

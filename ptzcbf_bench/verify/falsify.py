@@ -1,0 +1,473 @@
+"""Falsification by optimisation: minimise a property's margin over a scenario's initial set.
+
+Beside the Hypothesis search, :func:`falsify` runs a robustness-guided search: an established
+optimiser (scipy's :func:`~scipy.optimize.differential_evolution`, by default, or
+:func:`~scipy.optimize.dual_annealing`, or uniform random sampling as a baseline) minimises a
+*margin* over the initial states and parameter ranges of :attr:`Scenario.initial_set`. A
+margin is negative exactly at a counterexample, e.g. ``tol - max_t h_s(x(t))`` for forward
+invariance (the robustness of ``G (h_s <= tol)``).
+
+A margin function takes a list of points (override mappings as :meth:`Scenario.cases` takes
+them: ``{"x0": (...), "C_delta": 12.5}``) and returns one margin per point, so a population is
+simulated at once: :func:`batch_margin` runs it through the batch engine
+(:func:`~ptzcbf_bench.engine.batch.prepare_scenario_batch` with ``x0_sweep`` and
+``param_sweep``); :func:`per_run_margin` wraps any per-run function (e.g. one built on
+``CheckContext.run``) for run-based properties the batch engine does not cover.
+
+The budget counts simulations; candidates outside the set (polytope rows, ``h_s(x0) > 0``) are
+not simulated and lose every comparison. The result records every evaluation, the best point
+and margin, and the number of simulations to the first counterexample: its 1-based position in
+evaluation order (members of a population in order), which is what a sequential run of the same
+optimiser would need, since a population's trials do not depend on its members' margins.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ptzcbf_bench.model._validation import FloatArray
+from ptzcbf_bench.model.errors import InvalidArgument
+from ptzcbf_bench.model.scenario import InitialSet, Scenario
+
+__all__ = [
+    "OPTIMIZERS",
+    "FalsifyEvaluation",
+    "FalsifyResult",
+    "MarginFn",
+    "batch_margin",
+    "evaluation_margin",
+    "falsify",
+    "forward_invariance_margin",
+    "per_run_margin",
+]
+
+MarginFn = Callable[[Sequence[Mapping[str, Any]]], Sequence[float]]
+"""``points -> margins``: one float per override mapping; ``< 0`` marks a counterexample."""
+
+OPTIMIZERS = ("differential_evolution", "dual_annealing", "uniform_random")
+
+OUTSIDE = 1e30
+"""The margin given to a candidate outside the initial set (not simulated)."""
+
+
+@dataclass(frozen=True)
+class FalsifyEvaluation:
+    """One simulation of the search: its 1-based ``index``, the ``point`` and its ``margin``."""
+
+    index: int
+    point: dict[str, Any]
+    margin: float
+
+
+@dataclass
+class FalsifyResult:
+    """What :func:`falsify` found.
+
+    Attributes
+    ----------
+    evaluations : list of FalsifyEvaluation
+        Every simulation, in evaluation order.
+    best_point : dict or None
+        The override mapping of the smallest margin (None when nothing was simulated).
+    best_margin : float
+        The smallest margin (``inf`` when nothing was simulated); ``< threshold`` = falsified.
+    first_counterexample : int or None
+        Simulations up to and including the first with margin ``< threshold`` (1-based), or None.
+    simulations : int
+        Simulations run (``<= budget``; a batch runs a whole population).
+    rejected : int
+        Candidates outside the initial set (not simulated, not counted in the budget).
+    """
+
+    evaluations: list[FalsifyEvaluation]
+    best_point: dict[str, Any] | None
+    best_margin: float
+    first_counterexample: int | None
+    simulations: int
+    budget: int
+    optimizer: str
+    seed: int
+    threshold: float = 0.0
+    rejected: int = 0
+    restarts: int = 0
+    names: list[str] = field(default_factory=list)
+
+    @property
+    def falsified(self) -> bool:
+        """Whether some simulation had margin ``< threshold``."""
+        return self.first_counterexample is not None
+
+    def counterexamples(self) -> list[FalsifyEvaluation]:
+        """Every evaluation with margin ``< threshold``, in order."""
+        return [e for e in self.evaluations if e.margin < self.threshold]
+
+    def summary(self) -> str:
+        """One line: ``"falsified after 37 simulations (margin -0.21)"`` or ``"no counterexample in 300 ..."``."""
+        if self.falsified:
+            return f"falsified after {self.first_counterexample} simulations (best margin {self.best_margin:.4g})"
+        return f"no counterexample in {self.simulations} simulations (best margin {self.best_margin:.4g})"
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-friendly fields (evaluations as ``[index, margin, point]`` lists)."""
+        return {
+            "optimizer": self.optimizer,
+            "seed": self.seed,
+            "budget": self.budget,
+            "simulations": self.simulations,
+            "rejected": self.rejected,
+            "restarts": self.restarts,
+            "threshold": self.threshold,
+            "falsified": self.falsified,
+            "first_counterexample": self.first_counterexample,
+            "best_margin": self.best_margin,
+            "best_point": _jsonable(self.best_point),
+            "coordinates": list(self.names),
+            "evaluations": [[e.index, e.margin, _jsonable(e.point)] for e in self.evaluations],
+        }
+
+
+def _jsonable(point: Mapping[str, Any] | None) -> dict[str, Any] | None:
+    if point is None:
+        return None
+    return {k: (list(v) if isinstance(v, tuple) else v) for k, v in point.items()}
+
+
+class _Stop(Exception):
+    """Budget spent or counterexample found: leave the optimiser."""
+
+
+class _Evaluator:
+    """Counts, filters to the set, simulates through ``margin`` and records (the optimisers' objective)."""
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        iset: InitialSet,
+        margin: MarginFn,
+        overrides: Mapping[str, Any] | None,
+        budget: int,
+        threshold: float,
+        stop_at_first: bool,
+    ) -> None:
+        self.scenario, self.iset, self.margin, self.overrides = scenario, iset, margin, dict(overrides or {})
+        self.budget, self.threshold, self.stop_at_first = budget, threshold, stop_at_first
+        self.names, bounds = iset.space(scenario, self.overrides)
+        self.full = bounds[:, 0].copy()
+        self.free = np.flatnonzero(bounds[:, 1] > bounds[:, 0])
+        self.bounds = bounds[self.free]
+        self.evaluations: list[FalsifyEvaluation] = []
+        self.rejected = 0
+        self.first: int | None = None
+        self.error: Exception | None = None
+
+    def points(self, V: FloatArray) -> list[dict[str, Any]]:
+        full = np.tile(self.full, (V.shape[0], 1))
+        full[:, self.free] = V
+        return self.iset.points(self.scenario, full, self.overrides)
+
+    def evaluate_points(self, pts: Sequence[Mapping[str, Any]]) -> FloatArray:
+        """Margins of override mappings (``OUTSIDE`` for those outside the set); raises _Stop when done."""
+        out = np.full(len(pts), OUTSIDE)
+        inside = np.flatnonzero(self.iset.contains(self.scenario, pts))
+        self.rejected += len(pts) - inside.size
+        run = inside[: max(self.budget - len(self.evaluations), 0)]
+        if run.size:
+            try:  # the optimisers turn errors of the objective into their own: keep ours
+                got = np.asarray(self.margin([pts[i] for i in run]), dtype=np.float64).reshape(-1)
+                if got.shape != (run.size,):
+                    raise InvalidArgument("margin", got.shape, f"expected {run.size} margins, one per point")
+            except Exception as exc:  # re-raised by falsify once the optimiser is left
+                self.error = exc
+                raise _Stop from exc
+            got = np.where(np.isnan(got), -math.inf, got)  # no finite margin: invariance not shown
+            for i, m in zip(run, got):
+                self.evaluations.append(FalsifyEvaluation(len(self.evaluations) + 1, dict(pts[i]), float(m)))
+                if m < self.threshold and self.first is None:
+                    self.first = len(self.evaluations)
+            out[run] = np.where(np.isfinite(got), got, -OUTSIDE)
+        spent = len(self.evaluations) >= self.budget or self.rejected > 100 * self.budget + 1000
+        if spent or (self.stop_at_first and self.first is not None):
+            raise _Stop
+        return out
+
+    def __call__(self, V: FloatArray) -> FloatArray:
+        return self.evaluate_points(self.points(np.atleast_2d(V)))
+
+
+def falsify(
+    scenario: Scenario,
+    margin: MarginFn,
+    *,
+    budget: int = 300,
+    seed: int = 0,
+    optimizer: str = "differential_evolution",
+    overrides: Mapping[str, Any] | None = None,
+    seeds: Sequence[Mapping[str, Any]] = (),
+    population: int | None = None,
+    threshold: float = 0.0,
+    stop_at_first: bool = True,
+    options: Mapping[str, Any] | None = None,
+) -> FalsifyResult:
+    """Search the scenario's initial set for a point whose margin is ``< threshold``.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        Must declare :attr:`Scenario.initial_set` (box states and parameter ranges are searched).
+    margin : MarginFn
+        ``points -> margins`` (:func:`batch_margin`, :func:`per_run_margin` or your own).
+    budget : int
+        Most simulations (points simulated) the search may use.
+    seed : int
+        Seeds the optimiser (the same seed gives the same search).
+    optimizer : str
+        ``"differential_evolution"`` (populations evaluated as one batch; restarted with a new
+        seed if it converges before the budget is spent), ``"dual_annealing"`` (one point at a
+        time) or ``"uniform_random"`` (uniform draws from the set's box, in batches).
+    overrides : mapping, optional
+        Scenario parameters fixed for every run (as ``--set``).
+    seeds : sequence of mappings
+        Points simulated first (e.g. the swept grid), in the first population.
+    population : int, optional
+        Members per differential-evolution generation (default ``max(8, 3 d)`` for ``d``
+        free coordinates, at most ``budget // 4``); also the batch size of ``uniform_random``.
+    threshold : float
+        Margins below it are counterexamples.
+    stop_at_first : bool
+        Stop at the first counterexample (else spend the whole budget minimising).
+    options : mapping, optional
+        Keyword arguments passed to the scipy optimiser (e.g. ``{"strategy": "rand1bin",
+        "mutation": (0.5, 1.0), "recombination": 0.7}`` for differential evolution).
+
+    Returns
+    -------
+    FalsifyResult
+    """
+    if optimizer not in OPTIMIZERS:
+        raise InvalidArgument("optimizer", optimizer, f"expected one of {', '.join(OPTIMIZERS)}")
+    if isinstance(budget, bool) or not isinstance(budget, int) or budget < 1:
+        raise InvalidArgument("budget", budget, "expected a positive number of simulations")
+    if scenario.initial_set is None:
+        raise InvalidArgument("scenario", scenario.name, "declares no initial set to search")
+    ev = _Evaluator(scenario, scenario.initial_set, margin, overrides, budget, threshold, stop_at_first)
+    d = ev.free.size
+    pop = population if population is not None else max(5, min(max(8, 3 * d), budget // 4))
+    restarts = 0
+    try:
+        if seeds:
+            ev.evaluate_points([{**dict(overrides or {}), **dict(p)} for p in seeds])
+        if d == 0:
+            ev.evaluate_points(ev.points(np.zeros((1, 0))))
+        while d and len(ev.evaluations) < budget:
+            _run_optimizer(optimizer, ev, seed + 7919 * restarts, pop, dict(options or {}))
+            restarts += 1
+    except _Stop:
+        pass
+    if ev.error is not None:
+        raise ev.error
+    return _result(ev, budget, optimizer, seed, threshold, restarts)
+
+
+def _run_optimizer(optimizer: str, ev: _Evaluator, seed: int, pop: int, options: dict[str, Any]) -> None:
+    """One run of the optimiser over the free coordinates (returns when it converges; _Stop ends it early)."""
+    from scipy import optimize
+    from scipy.stats import qmc
+
+    bounds = [(float(a), float(b)) for a, b in ev.bounds]
+    lo, hi = ev.bounds[:, 0], ev.bounds[:, 1]
+    if optimizer == "differential_evolution":
+        init = qmc.scale(qmc.LatinHypercube(d=len(bounds), seed=seed).random(max(pop, 5)), lo, hi)
+        optimize.differential_evolution(
+            lambda V: ev(np.asarray(V).T),
+            bounds,
+            init=init,
+            maxiter=10_000,
+            tol=0.0,
+            atol=0.0,
+            polish=False,
+            vectorized=True,
+            updating="deferred",
+            rng=np.random.default_rng(seed),
+            **options,
+        )
+    elif optimizer == "dual_annealing":
+        optimize.dual_annealing(
+            lambda x: float(ev(np.asarray(x)[None, :])[0]),
+            bounds,
+            maxfun=10_000_000,
+            rng=np.random.default_rng(seed),
+            **options,
+        )
+    else:
+        rng = np.random.default_rng(seed)
+        while True:
+            ev(rng.uniform(lo, hi, size=(pop, len(bounds))))
+
+
+def _result(ev: _Evaluator, budget: int, optimizer: str, seed: int, threshold: float, restarts: int) -> FalsifyResult:
+    best = min(ev.evaluations, key=lambda e: e.margin, default=None)
+    return FalsifyResult(
+        evaluations=ev.evaluations,
+        best_point=None if best is None else best.point,
+        best_margin=math.inf if best is None else best.margin,
+        first_counterexample=ev.first,
+        simulations=len(ev.evaluations),
+        budget=budget,
+        optimizer=optimizer,
+        seed=seed,
+        threshold=threshold,
+        rejected=ev.rejected,
+        restarts=restarts,
+        names=[ev.names[i] for i in ev.free],
+    )
+
+
+# -- margin functions ------------------------------------------------------------------------------
+def per_run_margin(fn: Callable[[Mapping[str, Any]], float]) -> MarginFn:
+    """A :data:`MarginFn` from a per-run function ``point -> margin`` (one simulation per point)."""
+
+    def margins(points: Sequence[Mapping[str, Any]]) -> list[float]:
+        return [float(fn(p)) for p in points]
+
+    return margins
+
+
+def evaluation_margin(evaluate: Callable[[dict[str, Any]], Any]) -> MarginFn:
+    """A :data:`MarginFn` from a run check's ``evaluate(overrides) -> Evaluation | None`` (as ``check_runs`` takes).
+
+    The margin is the evaluation's ``threshold - value``, with its sign made to agree with
+    ``failed`` (which decides): a failed evaluation gives a negative margin, a passing one a
+    non-negative margin; ``None`` (nothing to judge, e.g. ``x0`` outside S_s) gives ``OUTSIDE``.
+    """
+
+    def one(point: Mapping[str, Any]) -> float:
+        ev = evaluate(dict(point))
+        if ev is None:
+            return OUTSIDE
+        m = float(ev.threshold - ev.value)
+        if ev.failed:
+            return m if m < 0 else -max(abs(m), 1e-300)
+        return abs(m)
+
+    return per_run_margin(one)
+
+
+class _OneScenario:
+    """A registry view that also knows one (possibly unregistered, e.g. TOML) scenario by its name."""
+
+    def __init__(self, scenario: Scenario, reg: Any) -> None:
+        self._scenario, self._reg = scenario, reg
+
+    def scenario(self, name: str) -> Scenario:
+        return self._scenario if name == self._scenario.name else self._reg.scenario(name)
+
+    @property
+    def reg(self) -> Any:
+        """The registry behind the view."""
+        return self._reg
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._reg, name)
+
+
+def forward_invariance_margin(frame: Any, tol: float = 1e-6) -> FloatArray:
+    """``tol - max_t h_s`` per member of a batch metrics frame (m for the ACC), shape (B,)."""
+    return tol - np.asarray(frame["max_h_s"], dtype=np.float64)
+
+
+def batch_margin(
+    scenario: Scenario,
+    method: str,
+    *,
+    margin_of: Callable[[Any], FloatArray] | None = None,
+    tol: float = 1e-6,
+    overrides: Mapping[str, Any] | None = None,
+    method_params: Mapping[str, Any] | None = None,
+    single_solver: str = "gi",
+    batch_from: int = 4,
+    reg: Any = None,
+) -> MarginFn:
+    """A :data:`MarginFn` that simulates each list of points as batches of the batch engine.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        Registered or not (a TOML scenario works: it is looked up by this object).
+    method : str
+        Registry name of the method.
+    margin_of : callable, optional
+        ``metrics frame (B rows) -> margins (B,)`` over :class:`~ptzcbf_bench.engine.batch.BatchResult`
+        metrics (``max_h_s``, ``h_g_at_T``, ``max_abs_u``, ...); default
+        :func:`forward_invariance_margin` with ``tol``.
+    overrides, method_params : mapping, optional
+        Fixed scenario parameters; method parameters over the scenario's.
+    single_solver : str
+        Solver for groups smaller than ``batch_from``, run one by one on the fast engine
+        (default ``"gi"``: the batch engine's own Goldfarb-Idnani method, so both paths give
+        the same trajectory), summarised by :func:`~ptzcbf_bench.engine.metrics.summarize`.
+    batch_from : int
+        Smallest group run as one batch (a batch of one costs more than a fast run).
+
+    Points sharing every parameter outside the initial set's ranges form one batch (their
+    ``x0`` as ``x0_sweep``, the ranged parameters as ``param_sweep``); a group the batch engine
+    refuses (``InvalidArgument``/``NotImplementedError``: members that change the system, spec
+    or method) is run point by point instead. A NaN margin (a run without finite ``h_s``)
+    counts as a counterexample in :func:`falsify` and :func:`~ptzcbf_bench.verify.montecarlo.monte_carlo`.
+    """
+    from ptzcbf_bench.engine.batch import prepare_scenario_batch
+    from ptzcbf_bench.model.registry import registry
+
+    view = _OneScenario(scenario, reg or registry())
+    ranged = tuple(scenario.initial_set.params) if scenario.initial_set is not None else ()
+    fixed = dict(overrides or {})
+
+    def margin_fn(frame: Any) -> FloatArray:
+        return forward_invariance_margin(frame, tol) if margin_of is None else np.asarray(margin_of(frame))
+
+    def _single_frame(sc: Scenario, point: dict[str, Any]) -> Any:
+        """One run on the fast engine, summarised as a one-row metrics frame."""
+        import pandas as pd
+
+        from ptzcbf_bench.engine.metrics import summarize
+        from ptzcbf_bench.engine.run import run_case
+
+        case = sc.cases(point)[0]
+        traj = run_case(case, method, single_solver, method_params=method_params, reg=view.reg)
+        return pd.DataFrame([summarize(traj, case.spec)])
+
+    def margins(points: Sequence[Mapping[str, Any]]) -> list[float]:
+        out = np.empty(len(points))
+        groups: dict[tuple[tuple[str, Any], ...], list[tuple[int, FloatArray, dict[str, Any]]]] = {}
+        for i, p in enumerate(points):
+            case = scenario.cases({**fixed, **dict(p)})[0]
+            rest = tuple(sorted((k, v) for k, v in case.params.items() if k not in ranged))
+            groups.setdefault(rest, []).append((i, case.x0, {k: case.params[k] for k in ranged}))
+        for rest, members in groups.items():
+            idx = [i for i, _, _ in members]
+            frame = None
+            if len(members) >= batch_from:
+                try:
+                    frame = prepare_scenario_batch(
+                        scenario.name,
+                        method,
+                        dict(rest),
+                        x0_sweep=np.stack([x0 for _, x0, _ in members]),
+                        param_sweep={k: [float(pv[k]) for _, _, pv in members] for k in ranged} or None,
+                        method_params=method_params,
+                        reg=view,
+                    ).run()
+                except (InvalidArgument, NotImplementedError):  # not batchable (method, members): per run
+                    frame = None
+            if frame is not None:
+                out[idx] = margin_fn(frame.metrics)
+                continue
+            for i in idx:
+                out[i] = float(margin_fn(_single_frame(scenario, {**fixed, **dict(points[i])}))[0])
+        return [float(v) for v in out]
+
+    return margins

@@ -1,0 +1,254 @@
+"""The compiled closed loop (``engine/loop.py``) and the generated kernels (``engine/codegen*.py``).
+
+- On the seed's ACC (kernels of ``methods/_acc_kernels.py``) the compiled loop equals the fast
+  engine with the same ``gi`` solver bit for bit: every record but the wall-clock columns, the
+  failure policies and a diverging run included.
+- Every generated kernel (every built-in scenario x applicable method) is compared with
+  ``Method.build`` and ``rk4_step``: run as plain Python (the generated source without numba,
+  cheap), it must agree to ``RTOL = 1e-9`` relative (``1e-5`` for ``ecbf``, whose exact second
+  derivatives stand against the method's central differences); numba-compiled, the engine
+  compares it again before each run (checked here on three scenarios).
+- A user's system written as the README shows runs compiled; one that branches on the state
+  runs on the fast engine and ``meta["compiled_loop"]`` says why.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import ClassVar
+
+import numpy as np
+import pytest
+from test_compiled import assert_same_run
+
+from ptzcbf_bench import InvalidArgument, QPController, SolverFailure, registry
+from ptzcbf_bench.engine.codegen_cache import HELPERS
+from ptzcbf_bench.engine.codegen_methods import generate
+from ptzcbf_bench.engine.loop import RTOL, RTOL_ECBF, _generated_mismatch, loop_plan, run_loop_batch
+from ptzcbf_bench.engine.loop_source import GENERATED_PLANT, disturbed_header
+from ptzcbf_bench.engine.run import make_controller, run_case
+from ptzcbf_bench.engine.simulate import simulate
+from ptzcbf_bench.model.kernels import disturbance_kernel
+from ptzcbf_bench.model.spec import InputSet, SetFunction, Spec
+from ptzcbf_bench.model.system import ControlAffineSystem
+
+
+def seed_case(**kw):
+    return registry().scenario("acc_seed_4_2").cases({"v_f0": 30.0, **kw})[0]
+
+
+def fast_and_compiled(case, method="pt_zcbf", controller=None, **kw):
+    runs = {}
+    for engine in ("fast", "compiled"):
+        ctrl = controller() if controller is not None else make_controller(case, method, "gi", **kw)
+        runs[engine] = run_case(case, method, "gi", controller=ctrl, engine=engine)
+    assert runs["compiled"].meta["engine"].startswith("compiled (")
+    return runs["fast"], runs["compiled"]
+
+
+@pytest.mark.parametrize(("method", "v_f0"), [("pt_zcbf", 14.0), ("pt_zcbf", 30.0), ("clf_cbf", 22.0)])
+def test_the_seed_loop_equals_the_fast_engine_bit_for_bit(method, v_f0):
+    f, c = fast_and_compiled(seed_case(v_f0=v_f0), method)
+    assert c.meta["engine"] == f"compiled (QP: acc-{method} kernel, solver: gi kernel, plant: acc-{method} kernel)"
+    assert_same_run(f, c)
+
+
+@pytest.mark.parametrize("method", ["pt_zcbf"])
+def test_the_seed_with_its_disturbance_equals_the_fast_engine(method):
+    case = registry().scenario("acc_seed_4_3").cases({"C_delta": 40.0, "horizon": 8.0})[0]
+    f, c = fast_and_compiled(case, method)
+    label = f"compiled (QP: acc-{method} kernel, solver: gi kernel, plant: acc kernel + acc-seed-disturbance kernel)"
+    assert c.meta["engine"] == label
+    assert_same_run(f, c)
+
+
+def failing(policy):
+    """A gi controller whose solver gives up after one iteration: many MAX_ITER steps."""
+    case = seed_case(horizon=3.0)
+    base = make_controller(case, "pt_zcbf", "gi")
+    solver = registry().solver("gi")(settings={"max_iter": 1})
+    return case, lambda: QPController(base.method, solver, on_failure=policy)
+
+
+@pytest.mark.parametrize("policy", ["hold", "backup"])
+def test_failure_policies_are_identical(policy):
+    case, ctrl = failing(policy)
+    f, c = fast_and_compiled(case, controller=ctrl)
+    assert_same_run(f, c)
+    assert (c.records["status"] == "max_iter").any() and c.records["fallback"].any()
+    assert set(c.records["fallback_kind"][c.records["fallback"]]) == {policy}
+
+
+def test_the_raise_policy_raises_the_same_error():
+    case, ctrl = failing("raise")
+    msgs = []
+    for engine in ("fast", "compiled"):
+        with pytest.raises(SolverFailure) as err:
+            run_case(case, "pt_zcbf", "gi", controller=ctrl(), engine=engine)
+        msgs.append(str(err.value))
+    assert msgs[0] == msgs[1]
+
+
+def test_a_diverging_run_terminates_at_the_same_sample():
+    case = seed_case(horizon=2.0)
+    case = type(case)(**{**case.__dict__, "x0": np.array([1e153, 10.0, 100.0])})
+    f, c = fast_and_compiled(case)
+    assert "terminated" in c.meta
+    assert_same_run(f, c)
+
+
+def test_auto_uses_the_loop_for_gi_only_and_says_why_not():
+    case = seed_case(horizon=1.0)
+    assert run_case(case, "pt_zcbf", "gi").meta["engine"].startswith("compiled (")
+    tr = run_case(case, "pt_zcbf", "daqp")
+    assert tr.meta["engine"].startswith("fast (") and "compiled_loop" not in tr.meta
+    ctrl = make_controller(case, "pt_zcbf", "gi", record_qps=True)
+    tr = run_case(case, "pt_zcbf", "gi", controller=ctrl)
+    assert tr.meta["compiled_loop"] == "not used: recorded QPs or residuals"
+    with pytest.raises(InvalidArgument, match="compiled loop does not apply: solver 'daqp'"):
+        run_case(case, "pt_zcbf", "daqp", engine="compiled")
+
+
+@pytest.mark.slow  # numba's parallel compile: ~20 s on a cold cache
+def test_the_batch_equals_single_runs():
+    case = seed_case(horizon=2.0)
+    ctrl = make_controller(case, "pt_zcbf", "gi")
+    plan = loop_plan(ctrl, case.system, case.x0, case.dt, None)
+    X0 = np.array([[14.0, 10.0, 100.0], [30.0, 10.0, 100.0], [22.0, 11.0, 150.0]])
+    ts = np.arange(201) * case.dt
+    out = run_loop_batch(ctrl, plan, X0, ts, case.dt)
+    for i, x0 in enumerate(X0):
+        one = run_case(type(case)(**{**case.__dict__, "x0": x0}), "pt_zcbf", "gi")
+        assert np.array_equal(out["X"][i], one.x) and np.array_equal(out["U"][i], one.u)
+        assert np.array_equal(out["R"][i, :, -1], one.records["h_s"], equal_nan=True)
+
+
+# -- generated kernels ------------------------------------------------------------------------
+def _pairs():
+    reg = registry()
+    for sc in reg.names("scenarios"):
+        case = reg.scenario(sc).cases()[0]
+        for name in reg.names("methods"):
+            if reg.method(name).not_applicable(case.system, case.spec) is None:
+                yield sc, name
+
+
+class _PyModule:
+    """The generated source run as plain Python (numba's decorator a no-op)."""
+
+    def __init__(self, source, disturbance):
+        plant = GENERATED_PLANT if disturbance is None else disturbed_header("rhs", disturbance_kernel(disturbance).d)
+        ns = {"math": math, "np": np, "njit": lambda *a, **kw: lambda f: f}
+        exec(compile(HELPERS + source + plant, "<generated>", "exec"), ns)  # our own generated code
+        self.build, self.rk4 = ns["build"], ns["rk4"]
+
+
+@pytest.mark.parametrize(("scenario", "method"), list(_pairs()))
+def test_every_generated_kernel_matches_the_python_path(scenario, method):
+    case = registry().scenario(scenario).cases()[0]
+    ctrl = make_controller(case, method, "gi")
+    gen = generate(ctrl.method, case.system)
+    assert not isinstance(gen, str), gen
+    x0 = case.x0
+    X = np.stack([x0, x0 * 0.5 + 0.25, x0 * 1.5 - 0.5])
+    rtol = RTOL_ECBF if method == "ecbf" else RTOL
+    dist = case.disturbance
+    dp = np.zeros(1) if dist is None else disturbance_kernel(dist).dp
+    with np.errstate(all="ignore"):
+        mod = _PyModule(gen.source, dist)
+        worst = _generated_mismatch(mod, gen.sp, dp, ctrl.method, case.system, dist, X, case.dt, rtol)
+    assert isinstance(worst, float) and worst <= rtol, worst
+
+
+@pytest.mark.parametrize(("scenario", "method"), [("fig1_unicycle", "segmented")])
+def test_generated_runs_track_the_python_engine(scenario, method):
+    sc = registry().scenario(scenario)
+    case = sc.cases({"horizon": 100 * sc.cases()[0].dt})[0]
+    f, c = fast_and_compiled(case, method)
+    assert "generated kernel" in c.meta["engine"]
+    assert list(c.records) == list(f.records) and len(c) == len(f)
+    # the kernels agree with Method.build exactly here (at the probes and, as it turns out, at
+    # every step): the run is the fast engine's bit for bit, and "auto" runs it
+    assert_same_run(f, c)
+    auto = run_case(case, method, "gi")
+    assert auto.meta["engine"] == c.meta["engine"] and np.array_equal(auto.x, c.x)
+
+
+def test_auto_keeps_the_python_path_where_generated_kernels_are_not_bit_for_bit():
+    sc = registry().scenario("double_integrator_obstacle")
+    case = sc.cases({"horizon": 20 * sc.cases()[0].dt})[0]
+    tr = run_case(case, "ecbf", "gi")
+    assert tr.meta["engine"].startswith("fast (")
+    assert "is not bit for bit; engine='compiled' runs it" in tr.meta["compiled_loop"]
+
+
+class Car(ControlAffineSystem):
+    """A user's system written as the README shows: numpy on states with leading batch axes."""
+
+    name = "car"
+    state_names = ("px", "py", "theta")
+    input_names = ("v", "omega")
+    default_params: ClassVar[dict[str, float]] = {"ell": 0.3}
+
+    def f(self, x):
+        return np.zeros(np.shape(x))
+
+    def g(self, x):
+        th = np.asarray(x)[..., 2]
+        out = np.zeros((*np.shape(x), 2))
+        out[..., 0, 0] = np.cos(th)
+        out[..., 1, 0] = np.sin(th)
+        out[..., 2, 1] = 1.0
+        return out
+
+
+class BranchingCar(Car):
+    def f(self, x):
+        x = np.asarray(x)
+        return np.zeros(np.shape(x)) if float(np.sum(x)) > -1e300 else x  # branches on the state
+
+
+def car_spec():
+    def hs(x):
+        return 1.0 - (x[..., 0] - 2.0) ** 2 - x[..., 1] ** 2
+
+    def hs_grad(x):
+        out = np.zeros(np.shape(x))
+        out[..., 0] = -2.0 * (x[..., 0] - 2.0)
+        out[..., 1] = -2.0 * x[..., 1]
+        return out
+
+    def hg(x):
+        return (x[..., 0] - 4.0) ** 2 + x[..., 1] ** 2 - 0.1
+
+    def hg_grad(x):
+        out = np.zeros(np.shape(x))
+        out[..., 0] = 2.0 * (x[..., 0] - 4.0)
+        out[..., 1] = 2.0 * x[..., 1]
+        return out
+
+    inputs = InputSet.box([-1.0, -2.0], [1.0, 2.0])
+    return Spec(SetFunction("h_g", hg, hg_grad), SetFunction("h_s", hs, hs_grad), inputs, 5.0)
+
+
+@pytest.mark.parametrize(("system", "compiled"), [(Car, True), (BranchingCar, False)])
+def test_a_users_system_runs_compiled_or_says_why_not(system, compiled):
+    sys_ = system()
+    method = registry().method("clf_cbf")(sys_, car_spec())
+    ctrl = QPController(method, registry().solver("gi")())
+    tr = simulate(sys_, ctrl, np.array([0.0, 0.5, 0.0]), dt=0.01, horizon=1.0)
+    runs = []
+    for engine in ("fast", "auto"):  # many failed solves: the backup input, compiled too
+        backup = QPController(method, registry().solver("gi")(settings={"max_iter": 1}), on_failure="backup")
+        runs.append(simulate(sys_, backup, np.array([0.0, 0.5, 0.0]), dt=0.01, horizon=0.2, engine=engine))
+    assert runs[1].meta["engine"].startswith("compiled (") == compiled and runs[1].records["fallback"].any()
+    assert_same_run(*runs)
+    if compiled:
+        assert tr.meta["engine"].startswith("compiled (QP: generated kernel")
+        ref = simulate(
+            sys_, QPController(method, registry().solver("gi")()), [0.0, 0.5, 0.0], dt=0.01, horizon=1.0, engine="fast"
+        )
+        assert np.allclose(tr.x, ref.x, rtol=1e-9, atol=1e-12)
+    else:
+        assert tr.meta["engine"].startswith("fast (")
+        assert "converts the state to a float" in tr.meta["compiled_loop"]

@@ -113,7 +113,7 @@ EXPECTED: dict[tuple[str, str], dict[str, str]] = {
     ("clf_cbf", "pendulum_angle_limit"): {
         "qp_feasible": "holds",
         "input_bounds": "holds",
-        "forward_invariance": "holds",
+        "forward_invariance": "fails: max_t h_s = +0.000454: ZOH growth at t = 0.12 s (optimisation search)",
         "convergence_by_T": "holds",
         "slack_sign": "not_applicable",
         "control_sharing": "fails: Assumption 2: min_U dh_s/dt = +0 >= 0 on h_s = 0 (u = 0 inside U)",
@@ -243,7 +243,7 @@ EXPECTED: dict[tuple[str, str], dict[str, str]] = {
     ("fxt_clf_cbf", "acc_seed_4_3"): {
         "qp_feasible": "fails: QP infeasible: LP s* = 0.01461 > 0, rows input_lower, cbf conflict (h_s = 0)",
         "input_bounds": "holds",
-        "forward_invariance": "holds",
+        "forward_invariance": "fails: max_t h_s = +0.00712: ZOH growth at t = 19.99 s (optimisation search)",
         "convergence_by_T": "holds",  # one footing: the slow-down behind the leader is safety shaping u
         "slack_sign": "fails: delta1* = 5.865 > 0 with no input bound active",
         "control_sharing": "fails: Assumption 2: min_U dh_s/dt = +0.1472 >= 0 on h_s = 0 (u = -4046.62 at input_lower)",
@@ -359,7 +359,7 @@ EXPECTED: dict[tuple[str, str], dict[str, str]] = {
     ("pt_zcbf", "pendulum_angle_limit"): {
         "qp_feasible": "holds",
         "input_bounds": "holds",
-        "forward_invariance": "holds",
+        "forward_invariance": "fails: max_t h_s = +0.00116: ZOH growth at t = 0.09 s (Monte Carlo draw)",
         "convergence_by_T": "holds",  # one footing: h_g = 0.0118 at t = 3 s is safety shaping u
         "slack_sign": "fails: delta1* = 5.044e-05 > 0 while the safety row is active",
         "control_sharing": "fails: Assumption 2: min_U dh_s/dt = +0 >= 0 on h_s = 0 (u = 0 inside U)",

@@ -33,6 +33,7 @@ import numpy as np
 from ptzcbf_bench.verify.core import CheckContext, Evaluation, Outcome, RunRecord, property_check
 from ptzcbf_bench.verify.diagnose import audit_safety_row, best_rate, describe_audit, safety_row
 from ptzcbf_bench.verify.findings import find_runs, merge_findings
+from ptzcbf_bench.verify.optimise import bound_stage, falsify_stage
 
 __all__ = ["ORDER", "crossing_diagnosis", "forward_invariance"]
 
@@ -192,6 +193,23 @@ def _other_cause(d: dict[str, Any], where: str, sig: str) -> str:
     )
 
 
+def _search_note(stats: dict[str, Any]) -> str:
+    """The optimisation search and the Monte Carlo bound in words (empty when they did not run)."""
+    out = ""
+    opt = stats.get("optimisation") or {}
+    if "simulations" in opt:
+        first = opt["first_counterexample"]
+        if first is None:
+            out += f"; optimisation search: no counterexample in {opt['simulations']} simulations"
+        else:
+            verdict = "confirmed" if opt["confirmed"] else "not confirmed by the check's own run"
+            out += f"; optimisation search: counterexample after {first} simulations ({verdict})"
+    b = stats.get("bound")
+    if b:
+        out += f"; Monte Carlo over the initial set: {b['statement']}"
+    return out
+
+
 def _rejected_stats(seen: dict[str, Any]) -> dict[str, int]:
     vals = list(seen.values())
     return {
@@ -210,7 +228,12 @@ def _rejected_stats(seen: dict[str, Any]) -> dict[str, int]:
 )
 def forward_invariance(ctx: CheckContext, tol: float = 1e-6) -> Outcome:
     seen: dict[str, Any] = {}
-    found, stats = find_runs(ctx, lambda o: _eval(ctx, o, tol, seen))
+    evaluate = lambda o: _eval(ctx, o, tol, seen)  # noqa: E731
+    found, stats = find_runs(ctx, evaluate)
+    opt, stats["optimisation"] = falsify_stage(ctx, evaluate, tol=tol)
+    bound, sampled = bound_stage(ctx, evaluate, tol=tol)
+    if bound is not None:
+        stats["bound"] = bound
     rej = _rejected_stats(seen)
     stats["rejected_steps"] = rej
     extra = ""
@@ -219,13 +242,14 @@ def forward_invariance(ctx: CheckContext, tol: float = 1e-6) -> Outcome:
     if rej["runs_stopped_at_validity"]:
         extra += f"; {rej['runs_stopped_at_validity']} runs cut at the model's validity limits"
     sv = stats["survey"]
-    if not found:
+    extra += _search_note(stats)
+    if not found and not opt and not sampled:
         note = f"max h_s over {stats['examples']} runs: {-(stats['worst_margin'] or 0) + tol:.4g}"
         return Outcome("holds", note=note + extra, statistics=stats)
     note = f"{sv['failures']}/{sv['examples']} of the scenario's own cases leave S_s"
     if sv["worst"] is not None:
         note += f"; worst max h_s = {sv['worst']['value']:.4g} at {sv['worst']['parameters']}"
-    findings = merge_findings(found, order=ORDER)
+    findings = merge_findings(found, opt, sampled, order=ORDER)
     for f in findings:
         f.cause = _cause(f.evaluation)
     return Outcome("fails", note=note + extra, statistics=stats, findings=findings)

@@ -443,10 +443,17 @@ def batch_margin(
     def margins(points: Sequence[Mapping[str, Any]]) -> list[float]:
         out = np.empty(len(points))
         groups: dict[tuple[tuple[str, Any], ...], list[tuple[int, FloatArray, dict[str, Any]]]] = {}
+        base = scenario.resolve(fixed)[0]  # validated once; points then only change x0 and ranged parameters
         for i, p in enumerate(points):
-            case = scenario.cases({**fixed, **dict(p)})[0]
-            rest = tuple(sorted((k, v) for k, v in case.params.items() if k not in ranged))
-            groups.setdefault(rest, []).append((i, case.x0, {k: case.params[k] for k in ranged}))
+            free = {k: v for k, v in p.items() if k != "x0" and k not in ranged}
+            if "x0" in p and all(base.get(k) == v for k, v in free.items()):
+                x0 = np.asarray(p["x0"], dtype=np.float64)
+                params = {**base, **{k: p[k] for k in ranged if k in p}}
+            else:  # a point that sets other parameters (or no x0): build its case to read them
+                case = scenario.cases({**fixed, **dict(p)})[0]
+                x0, params = case.x0, case.params
+            rest = tuple(sorted((k, v) for k, v in params.items() if k not in ranged and k != "x0"))
+            groups.setdefault(rest, []).append((i, x0, {k: params[k] for k in ranged}))
         for rest, members in groups.items():
             idx = [i for i, _, _ in members]
             frame = None

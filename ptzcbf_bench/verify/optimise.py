@@ -1,0 +1,199 @@
+"""The optimisation and Monte Carlo stages of a run-based check, beside the Hypothesis search.
+
+For a scenario that declares an :attr:`~ptzcbf_bench.model.scenario.Scenario.initial_set`:
+
+- :func:`falsify_stage` — a robustness-guided search
+  (:func:`~ptzcbf_bench.verify.falsify.falsify`, differential evolution) minimises the
+  property's margin over the whole initial set, populations simulated through the batch
+  engine; every point it reports as a counterexample is run again by the check itself (the
+  context's own solver, its own ``evaluate``), and only a confirmed one becomes a finding.
+  The statistics record the simulations to the first counterexample.
+- :func:`bound_stage` — Monte Carlo over the initial set through the batch engine and a
+  Clopper-Pearson upper bound on the probability of a violation
+  (:func:`~ptzcbf_bench.verify.montecarlo.monte_carlo`): ``statistics["bound"]``, and the
+  note "no counterexample in N runs; P(violation) <= eps (95%)".
+
+Both use the batch engine with its exact compiled solver (Goldfarb-Idnani), so they judge the
+method, not the context's solver (the Hypothesis stage and the confirmation run use that).
+They apply when the method is the one the context's registry has under its name (the batch
+engine builds it by name); otherwise the statistics say why they were skipped.
+Budgets grow with the Hypothesis profile's ``max_examples`` (``ci``: 100 simulations for the
+search, 1,000 for the bound).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from ptzcbf_bench.model.errors import InvalidArgument
+from ptzcbf_bench.verify.evaluation import Evaluation, Finding
+
+if TYPE_CHECKING:
+    from ptzcbf_bench.verify.context import CheckContext
+
+__all__ = ["batchable", "bound_stage", "compiled_loop_applies", "falsify_budget", "falsify_stage", "monte_carlo_runs"]
+
+Evaluate = Callable[[dict[str, Any]], Evaluation | None]
+
+BATCH_FROM = 64
+"""Smaller groups of points (a population of the search) run one by one: on the compiled loop
+(solver gi) a run costs ~1-2 us a step, less than a small batch's numpy steps."""
+
+
+def falsify_budget(ctx: CheckContext) -> int:
+    """Simulations of the optimisation search: ``2.5 max_examples`` in [100, 300]."""
+    return int(min(300, max(100, 2.5 * int(ctx.settings.max_examples))))
+
+
+def monte_carlo_runs(ctx: CheckContext) -> int:
+    """Runs of the Monte Carlo bound: ``25 max_examples`` in [1000, 20000]."""
+    return int(min(20000, max(1000, 25 * int(ctx.settings.max_examples))))
+
+
+def batchable(ctx: CheckContext) -> str | None:
+    """Why the batch-engine stages cannot run for this context (None if they can)."""
+    sc = ctx.scenario
+    if sc.initial_set is None:
+        return f"scenario {ctx.scenario_name!r} declares no initial set"
+    try:
+        registered = ctx.reg.get("methods", ctx.method_name) is ctx.method_cls
+    except Exception:  # noqa: BLE001 - an unknown or broken name: not batchable by name
+        registered = False
+    if not registered:
+        return f"method {ctx.method_name!r} is not registered under its name (the batch engine builds by name)"
+    return None
+
+
+def compiled_loop_applies(ctx: CheckContext) -> bool:
+    """Whether a single run of this method runs on the compiled loop (solver gi), decided by the engine.
+
+    Deterministic (the engine compares its kernels with the method's Python code, no clock):
+    it decides how the stages run the search's small populations, never what they find.
+    """
+    from ptzcbf_bench.engine.loop import loop_plan
+    from ptzcbf_bench.engine.run import make_controller
+
+    case = ctx.case()
+    try:
+        ctrl = make_controller(case, ctx.method_name, "gi", method_params=ctx.method_params or None, reg=ctx.reg)
+        plan = loop_plan(ctrl, case.system, case.x0, case.dt, case.disturbance)
+    except Exception:  # noqa: BLE001 - a plugin the engine cannot plan for: the batch path then
+        return False
+    # engine="auto" (what a single run uses) takes the compiled loop only where it is bit for bit
+    return not isinstance(plan, str) and bool(getattr(plan, "exact", False))
+
+
+def _margin(ctx: CheckContext, tol: float, *, small_groups: bool = False) -> Any:
+    """The batch-engine margin; ``small_groups``: populations run one by one (the compiled loop)."""
+    from ptzcbf_bench.verify.falsify import batch_margin
+
+    return batch_margin(
+        ctx.scenario,
+        ctx.method_name,
+        tol=tol,
+        method_params=ctx.method_params or None,
+        reg=ctx.reg,
+        batch_from=BATCH_FROM if small_groups else 4,
+    )
+
+
+def _overrides(point: Mapping[str, Any]) -> dict[str, Any]:
+    """A falsifier point as ``CheckContext.run`` overrides (``x0`` a plain list)."""
+    return {k: (list(np.asarray(v, dtype=float).tolist()) if k == "x0" else v) for k, v in point.items()}
+
+
+def falsify_stage(ctx: CheckContext, evaluate: Evaluate, *, tol: float) -> tuple[list[Finding], dict[str, Any]]:
+    """Search the initial set by optimisation; confirmed counterexamples as findings.
+
+    Parameters
+    ----------
+    ctx : CheckContext
+    evaluate : callable
+        The check's own ``overrides -> Evaluation | None`` (it re-runs a point with the
+        context's solver and diagnoses it).
+    tol : float
+        The property's tolerance on ``max_t h_s`` (same units as ``h_s``).
+
+    Returns
+    -------
+    findings : list of Finding
+        At most one: the first confirmed counterexample (its signature from ``evaluate``).
+    stats : dict
+        ``optimizer``, ``budget``, ``simulations``, ``first_counterexample`` (simulations to
+        it, 1-based, or None), ``best_margin``, ``confirmed``; or ``skipped`` with the reason.
+    """
+    from ptzcbf_bench.verify.falsify import falsify
+
+    why = batchable(ctx)
+    if why is not None:
+        return [], {"skipped": why}
+    budget = falsify_budget(ctx)
+    try:
+        single = compiled_loop_applies(ctx)
+        # a method off the compiled loop runs each population as one batch: fewer, larger generations
+        pop = None if single else max(8, budget // 4)
+        margin = _margin(ctx, tol, small_groups=single)
+        res = falsify(ctx.scenario, margin, budget=budget, seed=ctx.seed % 2**32, population=pop)
+    except (InvalidArgument, NotImplementedError) as exc:
+        return [], {"skipped": f"{type(exc).__name__}: {exc}"}
+    stats: dict[str, Any] = {
+        "optimizer": res.optimizer,
+        "budget": budget,
+        "simulations": res.simulations,
+        "first_counterexample": res.first_counterexample,
+        "best_margin": res.best_margin,
+        "best_point": res.to_dict()["best_point"],
+        "confirmed": False,
+    }
+    for cand in res.counterexamples()[:3]:  # confirm with the check's own run (its solver, its diagnosis)
+        ev = evaluate(_overrides(cand.point))
+        if ev is not None and ev.failed:
+            stats["confirmed"] = True
+            stats["confirmed_at"] = cand.index
+            ev.details["found_by"] = f"optimisation ({res.optimizer}, simulation {cand.index} of {budget})"
+            return [Finding(ev.signature, ev, 1)], stats
+    return [], stats
+
+
+def bound_stage(ctx: CheckContext, evaluate: Evaluate, *, tol: float) -> tuple[dict[str, Any] | None, list[Finding]]:
+    """Monte Carlo over the initial set: the bound, and the first violation it met as a finding.
+
+    Returns
+    -------
+    bound : dict or None
+        ``{"n", "violations", "upper", "confidence", "rate", "engine", "statement"}``: ``upper``
+        is the Clopper-Pearson upper bound (95%) on the probability that a run from a point drawn
+        uniformly from the initial set has ``max_t h_s > tol``. None when the stage does not
+        apply (:func:`batchable`).
+    findings : list of Finding
+        At most one: the first violating draw, confirmed by the check's own ``evaluate``.
+    """
+    from ptzcbf_bench.verify.montecarlo import monte_carlo
+
+    if batchable(ctx) is not None:
+        return None, []
+    try:
+        mc = monte_carlo(ctx.scenario, _margin(ctx, tol), monte_carlo_runs(ctx), seed=ctx.seed % 2**32)
+    except (InvalidArgument, NotImplementedError):
+        return None, []
+    bound = {
+        "n": mc.n,
+        "violations": mc.violations,
+        "upper": mc.bound,
+        "confidence": mc.confidence,
+        "rate": mc.rate,
+        "engine": "batch engine, exact compiled solver (gi)",
+        "statement": mc.statement(),
+    }
+    for point in mc.counterexamples()[:3]:
+        ev = evaluate(_overrides(point))
+        if ev is not None and ev.failed:
+            ev.details["found_by"] = f"Monte Carlo over the initial set ({mc.n} draws)"
+            bound["confirmed"] = True
+            return bound, [Finding(ev.signature, ev, 1)]
+    if mc.violations:
+        bound["confirmed"] = False
+    return bound, []

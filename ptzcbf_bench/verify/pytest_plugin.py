@@ -217,10 +217,14 @@ class PropertyCase:
     solver: str = "quadprog"
     reg: Any = None
     expected_signatures: tuple[str, ...] | None = None
+    certify: Mapping[str, Any] | None = None
+    """Certify options (``{"budget_s": 10.0}``...): the check proves or refutes on the scenario's box."""
 
     @property
     def id(self) -> str:
-        return f"{_name(self.method)}-{_name(self.scenario)}-{self.key}"
+        return f"{_name(self.method)}-{_name(self.scenario)}-{self.key}" + (
+            "-certify" if self.certify is not None else ""
+        )
 
     def context(self, settings: Any = None, seed: int | None = None) -> CheckContext:
         from hypothesis import settings as hyp_settings
@@ -249,7 +253,8 @@ class PropertyCase:
         from ptzcbf_bench.model.registry import registry
 
         check = (self.reg or registry()).get("properties", self.key)
-        v = check(self.method, self.scenario, context=self.context(settings, seed))
+        options = {"certify": True, **dict(self.certify)} if self.certify is not None else {}
+        v = check(self.method, self.scenario, context=self.context(settings, seed), **options)
         if record:
             _RECORDED.append(v)
         return v
@@ -288,8 +293,15 @@ def property_cases(
     *,
     solver: str = "quadprog",
     reg: Registry | None = None,
+    certify: bool | Mapping[str, Any] = False,
 ) -> list[PropertyCase]:
-    """Every method x scenario x property (``None``: every registered one)."""
+    """Every method x scenario x property (``None``: every registered one).
+
+    ``certify`` (True, or certify options such as ``{"budget_s": 10.0, "min_width": 2**-6}``) adds
+    a certify case for each certifiable property (``control_sharing``, ``qp_feasible``): a
+    branch-and-bound proof on the scenario's box (verdict ``proved``, or ``fails`` with refuted
+    boxes and a verified witness) beside the sampled check.
+    """
     from ptzcbf_bench.model.registry import registry
 
     r = reg or registry()
@@ -298,7 +310,21 @@ def property_cases(
     ps = list(properties) if properties is not None else r.names("properties")
     for p in ps:
         r.get("properties", p)
-    return [PropertyCase(m, s, p, solver=solver, reg=reg) for m in ms for s in ss for p in ps]
+    out = [PropertyCase(m, s, p, solver=solver, reg=reg) for m in ms for s in ss for p in ps]
+    if certify:
+        opts = dict(certify) if isinstance(certify, Mapping) else {}
+        out += [
+            PropertyCase(m, s, p, solver=solver, reg=reg, certify=opts)
+            for m in ms
+            for s in ss
+            for p in ps
+            if p in CERTIFIABLE
+        ]
+    return out
+
+
+CERTIFIABLE = ("control_sharing", "qp_feasible")
+"""Properties with a certify mode (pointwise claims over states)."""
 
 
 ExpectedFailures = Mapping[str, str] | Callable[[PropertyCase], Mapping[str, str]] | None
@@ -312,6 +338,7 @@ def parametrize_with_checks(
     solver: str = "quadprog",
     expected_failed_checks: ExpectedFailures = None,
     reg: Registry | None = None,
+    certify: bool | Mapping[str, Any] = False,
 ) -> pytest.MarkDecorator:
     """Parametrize a test with every property check of ``methods`` on ``scenarios``.
 
@@ -330,6 +357,10 @@ def parametrize_with_checks(
         marked ``xfail(strict=True)`` — a known failing claim, reported with its reason.
         A key ``"property:signature"`` names one expected finding: the case xfails only
         when every finding of the verdict is named (else :class:`PropertyNewFinding` fails it).
+        A certify case (id ``...-certify``) is expected to fail under the key ``"property/certify"``.
+    certify : bool or mapping, optional
+        Also prove or refute ``control_sharing`` and ``qp_feasible`` on the scenario's box
+        (see :func:`property_cases`); ``proved`` passes.
 
     The test receives ``ptzcbf_check`` (a :class:`PropertyCase`); calling it runs
     the check and raises :class:`PropertyFailed` when the claim fails.
@@ -337,8 +368,11 @@ def parametrize_with_checks(
     import dataclasses
 
     params = []
-    for case in property_cases(methods, scenarios, properties, solver=solver, reg=reg):
+    for case in property_cases(methods, scenarios, properties, solver=solver, reg=reg, certify=certify):
         exp = expected_failed_checks(case) if callable(expected_failed_checks) else (expected_failed_checks or {})
+        if case.certify is not None:  # certify cases are expected to fail under "property/certify" only
+            key = f"{case.key}/certify"
+            exp = {case.key: exp[key]} if key in exp else {}
         marks = []
         sigs = {k.partition(":")[2]: r for k, r in exp.items() if k.partition(":")[0] == case.key and ":" in k}
         if case.key in exp:

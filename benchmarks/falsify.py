@@ -49,9 +49,9 @@ PROBLEMS = {"rare": str(ROOT / "scenarios" / "acc_4_3_rare.toml"), "seed": "acc_
 METHOD = "pt_zcbf"
 
 
-def ours(scenario: Scenario, margin: MarginFn, budget: int, seed: int) -> tuple[int | None, int]:
+def ours(scenario: Scenario, margin: MarginFn, budget: int, seed: int, vertices: bool = True) -> tuple[int | None, int]:
     """``(simulations to falsify or None, simulations run)`` of one seeded run of our falsifier."""
-    res = falsify(scenario, margin, budget=budget, seed=seed)
+    res = falsify(scenario, margin, budget=budget, seed=seed, vertices=vertices)
     return res.first_counterexample, res.simulations
 
 
@@ -117,7 +117,10 @@ def run_problem(key: str, budget: int, reps: int, mc: int) -> list[dict[str, Any
             f"Clopper-Pearson 95% upper bound {100 * res.bound:.4f}% ({time.perf_counter() - t0:.0f} s)"
         )
     rows = []
-    tools: list[tuple[str, Any]] = [("ours (DE, batch)", lambda r: ours(scenario, margin, budget, r))]
+    tools: list[tuple[str, Any]] = [
+        ("ours (DE, vertices in its first population)", lambda r: ours(scenario, margin, budget, r))
+    ]
+    tools.append(("ours (DE, Latin hypercube only)", lambda r: ours(scenario, margin, budget, r, vertices=False)))
     for opt in ("UniformRandom", "DualAnnealing"):
         tools.append((f"PSY-TaLiRo {opt}", lambda r, o=opt: psy_taliro(scenario, margin, budget, r + 1, o)))
     for name, fn in tools:
@@ -128,7 +131,7 @@ def run_problem(key: str, budget: int, reps: int, mc: int) -> list[dict[str, Any
     print("\n| tool | falsified | mean sims to falsify | median | sims run | s |\n|---|---|---|---|---|---|")
     for r in rows:
         print(f"| {r['tool']} | {r['rate']} | {r['mean']} | {r['median']} | {r['sims_run']} | {r['seconds']} |")
-    best = max(rows[1:], key=lambda r: (r["_rate"], -r["_median"]))
+    best = max(rows[2:], key=lambda r: (r["_rate"], -r["_median"]))
     ok_rate = rows[0]["_rate"] >= best["_rate"]
     ok_median = rows[0]["_median"] <= 0.5 * best["_median"]
     print(

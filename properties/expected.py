@@ -113,7 +113,7 @@ EXPECTED: dict[tuple[str, str], dict[str, str]] = {
     ("clf_cbf", "pendulum_angle_limit"): {
         "qp_feasible": "holds",
         "input_bounds": "holds",
-        "forward_invariance": "fails: max_t h_s = +0.000454: ZOH growth at t = 0.12 s (optimisation search)",
+        "forward_invariance": "fails: max_t h_s = +0.000454: ZOH growth at t = 0.12 s (Monte Carlo draw)",
         "convergence_by_T": "holds",
         "slack_sign": "not_applicable",
         "control_sharing": "fails: Assumption 2: min_U dh_s/dt = +0 >= 0 on h_s = 0 (u = 0 inside U)",

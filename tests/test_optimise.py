@@ -28,8 +28,8 @@ def test_holds_reads_no_counterexample_in_n_runs_with_a_clopper_pearson_bound():
     assert opt["simulations"] == 100 and opt["first_counterexample"] is None and opt["best_margin"] > 0
 
 
-def test_the_optimisation_search_finds_what_the_hypothesis_stage_missed():
-    """clf_cbf on the pendulum: the scenario's cases and the Hypothesis runs stay in S_s, the optimiser does not."""
+def test_the_initial_set_stages_find_what_the_hypothesis_stage_missed():
+    """clf_cbf on the pendulum: the cases and the Hypothesis runs stay in S_s; the draws over the set do not."""
     from properties.forward_invariance import _eval
     from ptzcbf_bench.verify.findings import find_runs
 
@@ -38,9 +38,11 @@ def test_the_optimisation_search_finds_what_the_hypothesis_stage_missed():
     assert hyp == []
     v = _verdict("clf_cbf", "pendulum_angle_limit")
     assert v.verdict == "fails" and v.counterexample is not None
-    opt = v.statistics["optimisation"]
-    assert opt["confirmed"] and 1 <= opt["first_counterexample"] <= opt["budget"]
-    assert v.counterexample.details["found_by"].startswith("optimisation (differential_evolution")
+    opt, bound = v.statistics["optimisation"], v.statistics["bound"]
+    assert opt["simulations"] <= opt["budget"] == 100
+    assert bound["violations"] >= 1 and bound["confirmed"]  # 1000 uniform draws meet the rare violation
+    found_by = v.counterexample.details["found_by"]
+    assert found_by.startswith(("optimisation (differential_evolution", "Monte Carlo over the initial set")), found_by
     assert v.counterexample.value > 1e-6  # the confirming run (quadprog) leaves S_s
 
 

@@ -212,6 +212,7 @@ def falsify(
     threshold: float = 0.0,
     stop_at_first: bool = True,
     options: Mapping[str, Any] | None = None,
+    vertices: bool = True,
 ) -> FalsifyResult:
     """Search the scenario's initial set for a point whose margin is ``< threshold``.
 
@@ -240,6 +241,10 @@ def falsify(
         Margins below it are counterexamples.
     stop_at_first : bool
         Stop at the first counterexample (else spend the whole budget minimising).
+    vertices : bool
+        Differential evolution starts from a population holding the box's ``2**d`` vertices
+        (when they fit in it; the rest Latin hypercube): in systems monotone in their initial
+        state the extreme behaviour sits at a vertex, and the search still moves anywhere.
     options : mapping, optional
         Keyword arguments passed to the scipy optimiser (e.g. ``{"strategy": "rand1bin",
         "mutation": (0.5, 1.0), "recombination": 0.7}`` for differential evolution).
@@ -264,7 +269,8 @@ def falsify(
         if d == 0:
             ev.evaluate_points(ev.points(np.zeros((1, 0))))
         while d and len(ev.evaluations) < budget:
-            _run_optimizer(optimizer, ev, seed + 7919 * restarts, pop, dict(options or {}))
+            first = restarts == 0 and vertices
+            _run_optimizer(optimizer, ev, seed + 7919 * restarts, pop, dict(options or {}), first)
             restarts += 1
     except _Stop:
         pass
@@ -273,15 +279,33 @@ def falsify(
     return _result(ev, budget, optimizer, seed, threshold, restarts)
 
 
-def _run_optimizer(optimizer: str, ev: _Evaluator, seed: int, pop: int, options: dict[str, Any]) -> None:
-    """One run of the optimiser over the free coordinates (returns when it converges; _Stop ends it early)."""
+def _vertices(lo: FloatArray, hi: FloatArray, most: int) -> FloatArray:
+    """The ``2**d`` vertices of the box ``[lo, hi]`` (d,), or none when there are more than ``most``."""
+    d = lo.size
+    if d == 0 or 2**d > most:
+        return np.zeros((0, d))
+    bits = (np.arange(2**d)[:, None] >> np.arange(d)[None, :]) & 1
+    return np.where(bits == 1, hi, lo)
+
+
+def _run_optimizer(
+    optimizer: str, ev: _Evaluator, seed: int, pop: int, options: dict[str, Any], vertices: bool = False
+) -> None:
+    """One run of the optimiser over the free coordinates (returns when it converges; _Stop ends it early).
+
+    ``vertices``: differential evolution's first population holds the box's vertices (where
+    they fit), the rest a Latin hypercube.
+    """
     from scipy import optimize
     from scipy.stats import qmc
 
     bounds = [(float(a), float(b)) for a, b in ev.bounds]
     lo, hi = ev.bounds[:, 0], ev.bounds[:, 1]
     if optimizer == "differential_evolution":
-        init = qmc.scale(qmc.LatinHypercube(d=len(bounds), seed=seed).random(max(pop, 5)), lo, hi)
+        n = max(pop, 5)
+        corners = _vertices(lo, hi, n - 1) if vertices else np.zeros((0, lo.size))
+        lhs = qmc.scale(qmc.LatinHypercube(d=len(bounds), seed=seed).random(n - len(corners)), lo, hi)
+        init = np.vstack([corners, lhs])
         optimize.differential_evolution(
             lambda V: ev(np.asarray(V).T),
             bounds,

@@ -38,6 +38,7 @@ from ptzcbf_bench.model.method import Method
 from ptzcbf_bench.model.qp import QP
 from ptzcbf_bench.properties.control_sharing import best_safety_rate, describe_input
 from ptzcbf_bench.verify.core import CheckContext, Evaluation, Outcome, SearchStats, property_check
+from ptzcbf_bench.verify.diagnose import phase1
 from ptzcbf_bench.verify.evaluation import Finding
 from ptzcbf_bench.verify.findings import find_points, merge_findings
 from ptzcbf_bench.verify.strategies import case_states
@@ -100,27 +101,6 @@ def lemma3_point(method: Method, qp: QP) -> FloatArray | None:
             return None
         z[i1] = (b_g - a_g[:m] @ z[:m] - a_g[i2] * z[i2]) / a_g[i1]
     return z
-
-
-def phase1(qp: QP) -> tuple[float, FloatArray | None, list[str]]:
-    """``(s*, z, conflicting rows)`` of ``min s`` s.t. ``A z - b <= s (1 + |b|)``, ``s >= -1``."""
-    from scipy.optimize import linprog
-
-    act = np.flatnonzero(np.isfinite(qp.b))
-    if act.size == 0:
-        return -1.0, np.zeros(qp.n_vars), []
-    A, b = qp.A[act], qp.b[act]
-    scale = 1.0 + np.abs(b)
-    nz = qp.n_vars
-    c = np.zeros(nz + 1)
-    c[-1] = 1.0
-    A_ub = np.hstack([A, -scale[:, None]])
-    res = linprog(c, A_ub=A_ub, b_ub=b, bounds=[(None, None)] * nz + [(-1.0, None)], method="highs")
-    if res.status != 0 or res.x is None:
-        return np.nan, None, []
-    duals = -np.asarray(res.ineqlin.marginals) if getattr(res, "ineqlin", None) is not None else np.zeros(act.size)
-    conflict = [qp.row_names[act[i]] for i in np.flatnonzero(duals > 1e-9)]
-    return float(res.x[-1]), np.asarray(res.x[:nz]), conflict
 
 
 def certificate(method: Method, qp: QP) -> dict[str, Any]:

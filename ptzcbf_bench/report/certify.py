@@ -118,6 +118,35 @@ def _draw_points(ax: Any, points: Sequence[Point], names: Sequence[str], i: int,
     return len(xy)
 
 
+def _slice_at(names: Sequence[str], lower: np.ndarray, upper: np.ndarray, points: Sequence[Point]) -> np.ndarray:
+    """Where the slices cut the other coordinates: the first point with every coordinate, else the centre."""
+    for p in points:
+        if all(n in p for n in names):
+            return np.clip(np.asarray([p[n] for n in names], dtype=np.float64), lower, upper)
+    return 0.5 * (lower + upper)
+
+
+def _on_slice(boxes: np.ndarray, others: Sequence[int], at: np.ndarray) -> np.ndarray:
+    """The boxes (k, 2, n) that the slice through ``at`` (fixed ``others`` coordinates) cuts."""
+    if not len(boxes) or not others:
+        return boxes
+    k = list(others)
+    keep = np.all((boxes[:, 0, k] <= at[k]) & (at[k] <= boxes[:, 1, k]), axis=1)
+    return boxes[keep]
+
+
+def _split_points(
+    points: Sequence[Point], names: Sequence[str], others: Sequence[int], at: np.ndarray, tol: np.ndarray
+) -> tuple[list[Point], list[Point]]:
+    """``(on the slice, off it)``: on when every other coordinate is within ``tol`` of ``at``."""
+    on: list[Point] = []
+    off: list[Point] = []
+    for p in points:
+        near = all(names[k] in p and abs(p[names[k]] - at[k]) <= tol[k] for k in others)
+        (on if near else off).append(p)
+    return on, off
+
+
 def certify_figure(block: dict[str, Any], samples: Sequence[Point], *, title: str) -> str | None:
     """The 2-D views of one certify block as a PNG ``data:`` URI (None without two varying coordinates)."""
     import matplotlib.pyplot as plt
@@ -135,21 +164,28 @@ def certify_figure(block: dict[str, Any], samples: Sequence[Point], *, title: st
     witnesses = [p for w in found if (p := _point({**as_dict(w), "state_names": names}))]
     fig, axes = plt.subplots(1, len(pairs), figsize=(4.3 * len(pairs), 3.9), squeeze=False)
     shown = {"samples": 0, "witnesses": 0}
+    at = _slice_at(names, lower, upper, [*samples, *witnesses])
+    tol = 1e-6 * np.maximum(upper - lower, 1e-300)
     for ax, (i, j) in zip(axes[0], pairs):
+        others = [k for k in range(n) if k not in (i, j) and upper[k] > lower[k]]
         ax.add_patch(
             plt.Rectangle((lower[i], lower[j]), upper[i] - lower[i], upper[j] - lower[j], color=_COLORS["proved"])
         )
-        _draw_boxes(ax, undecided, i, j, _COLORS["undecided"])
-        _draw_boxes(ax, refuted, i, j, _COLORS["refuted"])
-        shown["witnesses"] += _draw_points(ax, witnesses, names, i, j, marker="x", s=28, c="k", linewidths=1.2)
-        shown["samples"] += _draw_points(
-            ax, samples, names, i, j, marker="o", s=22, facecolors="#2857b8", edgecolors="white", linewidths=0.6
-        )
+        _draw_boxes(ax, _on_slice(undecided, others, at), i, j, _COLORS["undecided"])
+        _draw_boxes(ax, _on_slice(refuted, others, at), i, j, _COLORS["refuted"])
+        w_on, w_off = _split_points(witnesses, names, others, at, tol)
+        s_on, s_off = _split_points(samples, names, others, at, tol)
+        shown["witnesses"] += _draw_points(ax, w_on, names, i, j, marker="x", s=28, c="k", linewidths=1.2)
+        shown["witnesses"] += _draw_points(ax, w_off, names, i, j, marker="x", s=20, c="0.45", linewidths=0.8)
+        dot = {"marker": "o", "s": 22, "edgecolors": "#2857b8", "linewidths": 0.8}
+        shown["samples"] += _draw_points(ax, s_on, names, i, j, facecolors="#2857b8", **dot)
+        shown["samples"] += _draw_points(ax, s_off, names, i, j, facecolors="none", **dot)
         ax.set_xlim(lower[i], upper[i])
         ax.set_ylim(lower[j], upper[j])
         ax.set_xlabel(figures.text(names[i]))
         ax.set_ylabel(figures.text(names[j]))
-        ax.set_title(f"{figures.text(names[i])} x {figures.text(names[j])} (others projected)", fontsize=9)
+        where = ", ".join(f"{names[k]} = {at[k]:.4g}" for k in others) or "the whole region"
+        ax.set_title(figures.text(f"{names[i]} x {names[j]}, slice at {where}"), fontsize=9)
     handles: list[Any] = [
         Patch(color=_COLORS["proved"], label="proved or vacuous"),
         Patch(color=_COLORS["undecided"], label=f"undecided ({len(undecided)} boxes)"),
@@ -159,7 +195,15 @@ def certify_figure(block: dict[str, Any], samples: Sequence[Point], *, title: st
         handles.append(plt.Line2D([], [], ls="", marker="x", c="k", label="certify witness (exact)"))
     if samples:
         handles.append(
-            plt.Line2D([], [], ls="", marker="o", mfc="#2857b8", mec="white", label="sampled counterexample")
+            plt.Line2D(
+                [],
+                [],
+                ls="",
+                marker="o",
+                mfc="#2857b8",
+                mec="#2857b8",
+                label="sampled counterexample (hollow: off the slice)",
+            )
         )
     fig.legend(handles=handles, loc="lower center", ncol=len(handles), fontsize=8, frameon=False)
     fig.suptitle(figures.text(title), fontsize=10)

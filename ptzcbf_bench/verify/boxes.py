@@ -24,7 +24,7 @@ from ptzcbf_bench.model.scenario import Case
 from ptzcbf_bench.model.spec import SetFunction
 from ptzcbf_bench.model.system import ControlAffineSystem
 
-__all__ = ["BOUNDARY_TOL", "StateBox", "boundary_point", "derive_box", "state_box"]
+__all__ = ["BOUNDARY_TOL", "StateBox", "boundary_point", "box_vertices", "derive_box", "state_box"]
 
 BOUNDARY_TOL = 1e-9
 """``|h(x)|`` of every state :func:`~ptzcbf_bench.verify.strategies.states_on_boundary` yields."""
@@ -228,3 +228,12 @@ def boundary_point(
         if s is not None:
             fallback = _polish(fn, x + s * g / gn, tol)
     return fallback
+
+
+def box_vertices(lo: FloatArray, hi: FloatArray, most: int) -> FloatArray:
+    """The ``2**d`` vertices of the box ``[lo, hi]`` (d,), or none when there are more than ``most``."""
+    d = lo.size
+    if d == 0 or 2**d > most:
+        return np.zeros((0, d))
+    bits = (np.arange(2**d)[:, None] >> np.arange(d)[None, :]) & 1
+    return np.where(bits == 1, hi, lo)

@@ -33,6 +33,7 @@ import numpy as np
 from ptzcbf_bench.model._validation import FloatArray
 from ptzcbf_bench.model.errors import InvalidArgument
 from ptzcbf_bench.model.scenario import InitialSet, Scenario
+from ptzcbf_bench.verify.boxes import box_vertices
 
 __all__ = [
     "OPTIMIZERS",
@@ -279,22 +280,12 @@ def falsify(
     return _result(ev, budget, optimizer, seed, threshold, restarts)
 
 
-def _vertices(lo: FloatArray, hi: FloatArray, most: int) -> FloatArray:
-    """The ``2**d`` vertices of the box ``[lo, hi]`` (d,), or none when there are more than ``most``."""
-    d = lo.size
-    if d == 0 or 2**d > most:
-        return np.zeros((0, d))
-    bits = (np.arange(2**d)[:, None] >> np.arange(d)[None, :]) & 1
-    return np.where(bits == 1, hi, lo)
-
-
 def _run_optimizer(
-    optimizer: str, ev: _Evaluator, seed: int, pop: int, options: dict[str, Any], vertices: bool = False
+    optimizer: str, ev: _Evaluator, seed: int, pop: int, options: dict[str, Any], vertices: bool
 ) -> None:
-    """One run of the optimiser over the free coordinates (returns when it converges; _Stop ends it early).
+    """One optimiser run over the free coordinates (returns when it converges; _Stop ends it early).
 
-    ``vertices``: differential evolution's first population holds the box's vertices (where
-    they fit), the rest a Latin hypercube.
+    ``vertices``: differential evolution's first population holds the box's vertices where they fit.
     """
     from scipy import optimize
     from scipy.stats import qmc
@@ -303,9 +294,10 @@ def _run_optimizer(
     lo, hi = ev.bounds[:, 0], ev.bounds[:, 1]
     if optimizer == "differential_evolution":
         n = max(pop, 5)
-        corners = _vertices(lo, hi, n - 1) if vertices else np.zeros((0, lo.size))
-        lhs = qmc.scale(qmc.LatinHypercube(d=len(bounds), seed=seed).random(n - len(corners)), lo, hi)
-        init = np.vstack([corners, lhs])
+        corners = box_vertices(lo, hi, n - 1) if vertices else np.zeros((0, lo.size))
+        init = np.vstack(
+            [corners, qmc.scale(qmc.LatinHypercube(d=len(bounds), seed=seed).random(n - len(corners)), lo, hi)]
+        )
         optimize.differential_evolution(
             lambda V: ev(np.asarray(V).T),
             bounds,

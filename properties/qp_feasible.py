@@ -38,7 +38,7 @@ from ptzcbf_bench.model.method import Method
 from ptzcbf_bench.model.qp import QP
 from ptzcbf_bench.properties.control_sharing import best_safety_rate, describe_input
 from ptzcbf_bench.verify.core import CheckContext, Evaluation, Outcome, SearchStats, property_check
-from ptzcbf_bench.verify.diagnose import phase1
+from ptzcbf_bench.verify.diagnose import phase1, row_violation
 from ptzcbf_bench.verify.evaluation import Finding
 from ptzcbf_bench.verify.findings import find_points, merge_findings
 from ptzcbf_bench.verify.strategies import case_states
@@ -51,15 +51,6 @@ INFEASIBLE_TOL = 1e-7
 """LP optimum ``s*`` above which the QP counts as infeasible (HiGHS' own tolerance)."""
 HUGE = 1e6
 """A QP whose smallest certificate has ``|z|_inf > HUGE (1 + |b|_inf)`` counts as nearly infeasible."""
-
-
-def _violation(qp: QP, z: FloatArray) -> float:
-    act = np.isfinite(qp.b)
-    if not np.all(np.isfinite(z)):
-        return np.inf
-    A, b = qp.A[act], qp.b[act]
-    scale = 1.0 + np.maximum(np.abs(b), np.abs(A) @ np.abs(z))
-    return float(np.max((A @ z - b) / scale, initial=-np.inf))
 
 
 def lemma3_point(method: Method, qp: QP) -> FloatArray | None:
@@ -110,12 +101,14 @@ def certificate(method: Method, qp: QP) -> dict[str, Any]:
     "z", "violation", "s_star", "conflict", "huge"}``.
     """
     z3 = lemma3_point(method, qp)
-    if z3 is not None and _violation(qp, z3) <= CERT_TOL:
-        return {"status": "feasible", "by": "lemma3", "z": z3, "violation": _violation(qp, z3), **_huge(qp, z3)}
+    v3 = row_violation(qp, z3) if z3 is not None else np.inf
+    if z3 is not None and v3 <= CERT_TOL:
+        return {"status": "feasible", "by": "lemma3", "z": z3, "violation": v3, **_huge(qp, z3)}
     s, z, conflict = phase1(qp)
     out: dict[str, Any] = {"s_star": s, "conflict": conflict, "lemma3_applies": z3 is not None}
-    if z is not None and _violation(qp, z) <= CERT_TOL:
-        return {**out, "status": "feasible", "by": "lp", "z": z, "violation": _violation(qp, z), **_huge(qp, z)}
+    v = row_violation(qp, z) if z is not None else np.inf
+    if z is not None and v <= CERT_TOL:
+        return {**out, "status": "feasible", "by": "lp", "z": z, "violation": v, **_huge(qp, z)}
     if np.isfinite(s) and s > INFEASIBLE_TOL:
         return {**out, "status": "infeasible", "by": "lp", "z": z}
     return {**out, "status": "undecided", "by": "lp", "z": z}
@@ -148,7 +141,7 @@ def _huge(qp: QP, z: FloatArray) -> dict[str, Any]:
     size = float(np.abs(z).max(initial=0.0))
     if size > lim:  # the certificate at hand is large: is there a small one?
         z_min = min_norm_point(qp)
-        if z_min is not None and _violation(qp, z_min) <= CERT_TOL:
+        if z_min is not None and row_violation(qp, z_min) <= CERT_TOL:
             size = min(size, float(np.abs(z_min).max(initial=0.0)))
     return {"huge": bool(size > lim), "z_norm": size}
 

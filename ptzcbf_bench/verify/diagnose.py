@@ -41,6 +41,7 @@ __all__ = [
     "feasibility",
     "phase1",
     "project_to_boundary",
+    "row_violation",
     "safety_row",
 ]
 
@@ -235,7 +236,8 @@ def _v(v: Any) -> str:
 
 
 # -- feasibility apart from the solver ---------------------------------------------------------
-def _violation(qp: QP, z: FloatArray) -> float:
+def row_violation(qp: QP, z: FloatArray) -> float:
+    """``max_i (A z - b)_i / (1 + max(|b_i|, |A_i| |z|))`` over the active rows (``inf`` for a non-finite ``z``)."""
     act = np.isfinite(qp.b)
     if not np.all(np.isfinite(z)):
         return np.inf
@@ -271,7 +273,7 @@ def feasibility(qp: QP) -> dict[str, Any]:
     ``feasible`` only when the LP's point passes the independent row check (scaled violation <= 1e-9).
     """
     s, z, conflict = phase1(qp)
-    if z is not None and _violation(qp, z) <= CERT_TOL:
+    if z is not None and row_violation(qp, z) <= CERT_TOL:
         return {"status": "feasible", "s_star": s, "conflict": [], "z": z}
     if np.isfinite(s) and s > INFEASIBLE_TOL:
         return {"status": "infeasible", "s_star": s, "conflict": conflict, "z": z}

@@ -95,6 +95,9 @@ def test_unregistered_class_object_gets_an_importable_reproduce_command():
         (["--method", "pt_zcbf", "--set", "x0=1,a,3"], "comma-separated numbers"),
         (["--method", "pt_zcbf", "--set", "v_f0=1", "--set", "v_f0=2"], "give each key once"),
         (["--method", "pt_zcbf", "--method-param", "s_bar"], "KEY=VALUE"),
+        # refused before any run, not turned into error / not_applicable verdicts
+        (["--method", "pt_zcbf", "--set", "x0=1,2"], "expected 3 numbers"),
+        (["--method", "pt_zcbf", "--method-param", "gamma1=abc"], "gamma1=abc"),
     ],
 )
 def test_bad_verify_arguments_one_line_status_2(tmp_path, capsys, extra, needle):
@@ -116,3 +119,14 @@ def test_toml_scenario_reproduce_names_the_file(tmp_path, monkeypatch):
     (v,) = _verdicts(out)
     assert f"--scenario {scen}" in v["reproduce"]
     assert sys.modules.get("ptzcbf_bench") is not None
+
+
+def test_simulate_takes_the_same_x0_vector_as_verify(tmp_path):
+    """``--set x0=a,b,c`` is read by one parser for every subcommand: simulate starts there."""
+    import pandas as pd
+
+    out = tmp_path / "run.parquet"
+    argv = ["simulate", "--scenario", "acc_seed_4_2", "--method", "pt_zcbf", "--solver", "quadprog"]
+    assert main([*argv, "--set", "v_f0=20", "--set", "x0=21,9,140", "--horizon", "0.1", "--out", str(out)]) == 0
+    first = pd.read_parquet(out).iloc[0]
+    assert (first["v_f"], first["v_l"], first["D"]) == (21.0, 9.0, 140.0)

@@ -189,10 +189,29 @@ def add_max_memory(p: argparse.ArgumentParser) -> None:
 # Shared by the subcommands (``simulate``, ``reproduce``).
 
 
-def _overrides(args: argparse.Namespace) -> dict[str, Any]:
+def parse_sets(items: list[str]) -> dict[str, Any]:
+    """``--set KEY=VALUE`` items: numbers or ``none`` as ``simulate`` reads them; ``a,b,c`` a vector (``x0``)."""
+    from ptzcbf_bench.model.errors import InvalidArgument
     from ptzcbf_bench.model.scenario import parse_set
 
-    ov: dict[str, Any] = parse_set(args.sets)
+    scalars = [i for i in items if "," not in i.partition("=")[2]]
+    out: dict[str, Any] = dict(parse_set(scalars))
+    for item in items:
+        key, _, text = item.partition("=")
+        if "," not in text:
+            continue
+        key = key.strip()
+        if key in out:
+            raise InvalidArgument("--set", item, f"{key!r} is already set; give each key once")
+        try:
+            out[key] = [float(t) for t in text.split(",")]
+        except ValueError:
+            raise InvalidArgument("--set", item, "expected comma-separated numbers") from None
+    return out
+
+
+def _overrides(args: argparse.Namespace) -> dict[str, Any]:
+    ov: dict[str, Any] = parse_sets(args.sets)
     for key in ("dt", "horizon"):
         value = getattr(args, key)
         if value is None:

@@ -29,6 +29,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from ptzcbf_bench.cli import parse_sets
+
 __all__ = ["register", "run"]
 
 CERTIFIABLE = ("control_sharing", "qp_feasible")
@@ -144,6 +146,7 @@ def run(args: argparse.Namespace) -> int:
         console.print(f"[{len(done)}] {v.method} / {v.scenario} / {v.property}: {v.verdict} ({v.elapsed_s:.1f} s)")
 
     args.scenarios = _scenarios(args.scenarios, reg)
+    _check_inputs(args, reg)
     if args.certify:
         verdicts = _certify(args, reg, progress)
     else:
@@ -188,25 +191,35 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def parse_sets(items: list[str]) -> dict[str, Any]:
-    """``--set KEY=VALUE`` items: numbers or ``none`` as ``simulate`` reads them; ``a,b,c`` a vector (``x0``)."""
-    from ptzcbf_bench.model.errors import InvalidArgument
-    from ptzcbf_bench.model.scenario import parse_set
+def _check_inputs(args: argparse.Namespace, reg: Any) -> None:
+    """Refuse a bad ``--set`` or ``--method-param`` before any run (exit 2), not as verdicts.
 
-    scalars = [i for i in items if "," not in i.partition("=")[2]]
-    out: dict[str, Any] = dict(parse_set(scalars))
-    for item in items:
-        key, _, text = item.partition("=")
-        if "," not in text:
-            continue
-        key = key.strip()
-        if key in out:
-            raise InvalidArgument("--set", item, f"{key!r} is already set; give each key once")
-        try:
-            out[key] = [float(t) for t in text.split(",")]
-        except ValueError:
-            raise InvalidArgument("--set", item, "expected comma-separated numbers") from None
-    return out
+    Every scenario builds its cases with the ``--set`` overrides (an ``x0`` of the wrong length,
+    an unknown key or a bad value raise); every method is built on each scenario's first case
+    with the ``--method-param`` values, and an :class:`InvalidArgument` that names one of those
+    keys is the user's error. A method that cannot be built for another reason (e.g. a relative
+    degree it does not handle) stays a ``not_applicable`` verdict.
+    """
+    from ptzcbf_bench.model.errors import InvalidArgument
+    from ptzcbf_bench.model.scenario import parse_options
+    from ptzcbf_bench.verify.core import CheckContext
+
+    overrides = parse_sets(args.sets)
+    method_params = parse_options(args.method_params, "--method-param")
+    scenarios = args.scenarios or reg.names("scenarios")
+    for s in scenarios:
+        (reg.scenario(s) if isinstance(s, str) else s).cases(overrides)
+    if not method_params:
+        return
+    keys = {k.rpartition(".")[2] for k in method_params} | set(method_params)
+    for m in args.methods or reg.names("methods"):
+        for s in scenarios:
+            ctx = CheckContext(m, s, solver=args.solver, reg=reg, method_params=method_params, overrides=overrides)
+            try:
+                ctx.method()
+            except InvalidArgument as exc:
+                if exc.name in keys:
+                    raise InvalidArgument("--method-param", f"{exc.name}={exc.value}", exc.reason) from None
 
 
 def _no_certify_options(args: argparse.Namespace) -> None:

@@ -17,6 +17,7 @@ import pytest
 from ptzcbf_bench.cli import main
 from ptzcbf_bench.methods.clf_cbf import CLFCBF
 from ptzcbf_bench.methods.pt_zcbf import PTZCBF
+from ptzcbf_bench.model.errors import InvalidArgument
 from ptzcbf_bench.model.scenario import Scenario
 from ptzcbf_bench.model.spec import InputSet, SetFunction, Spec, lie_derivatives
 from ptzcbf_bench.properties.control_sharing import best_safety_rate
@@ -136,9 +137,10 @@ def _check(prop: str, method: Any, scenario: Any, **options: Any) -> Verdict:
 
 
 def test_acc_control_sharing_refuted_region():
-    v = _check("control_sharing", "pt_zcbf", "acc_seed_4_2", box=ACC_BOX, min_width=2.0**-7, budget_s=30.0)
+    # a budget no loaded machine exhausts: the time target is benchmarks/certify_acc.py's, not a test's
+    v = _check("control_sharing", "pt_zcbf", "acc_seed_4_2", box=ACC_BOX, min_width=2.0**-7, budget_s=600.0)
     c = v.certify
-    assert v.verdict == "fails" and c is not None and c["decided_fraction"] >= 0.99 and c["elapsed_s"] < 30
+    assert v.verdict == "fails" and c is not None and c["decided_fraction"] >= 0.99 and not c["budget_exhausted"]
     case = CheckContext("pt_zcbf", "acc_seed_4_2").case()
     p, ex = case.system.params, case.spec.extras
 
@@ -296,3 +298,54 @@ def test_merge_boxes_keeps_the_union():
     pts = RNG.uniform(0, 4, (2000, 2))
     inside_merged = np.any(np.all((a[None] <= pts[:, None]) & (pts[:, None] <= b[None]), axis=2), axis=1)
     assert np.array_equal(inside_merged, ~((pts[:, 0] > 3) & (pts[:, 1] > 3)))
+
+
+# -- refinement at the faces of the region; boundary points near a corner -----------------------
+def _wedge_decider(c: float) -> Any:
+    """Refuted below ``y = x - c`` (whole boxes), proved above: a claim whose edge meets ``y = 0``."""
+
+    def decide(lo: np.ndarray, hi: np.ndarray, hints: list[Any]) -> tuple[list[str], list[Any], list[Any]]:
+        status = ["refuted" if b[1] <= a[0] - c else "proved" if a[1] > b[0] - c else "split" for a, b in zip(lo, hi)]
+        return status, [None] * len(status), [None] * len(status)
+
+    return decide
+
+
+@pytest.mark.parametrize("c", [1.0 + 1 / 3, 1.7])
+def test_face_refinement_reaches_the_corner(c):
+    from ptzcbf_bench.verify.certify import Region, branch_and_bound
+
+    region = Region(("x", "y"), np.zeros(2), np.full(2, 4.0), (True, True))
+    corner = np.array([c, 0.0])
+    gaps = {}
+    for k in (0, 2):
+        res = branch_and_bound(region, _wedge_decider(c), min_width=2.0**-6, budget_s=20.0, refine=1, face_refine=k)
+        lo, hi = res.boxes_of(REFUTED)
+        assert np.all(hi[:, 1] <= lo[:, 0] - c)  # every refuted box lies below the edge, at the face too
+        assert res.decided_volume + res.undecided_volume == pytest.approx(1.0)
+        nominal = res.finest_width * region.span
+        gaps[k] = float(np.min(np.max(np.maximum(np.maximum(lo - corner, corner - hi), 0) / nominal, axis=1)))
+        assert res.face_width == res.finest_width * 0.5**k and res.to_dict()["face_finest_width"] == res.face_width
+    assert gaps[0] > 1.0 >= gaps[2]  # an isotropic box of the final width cannot fit the sliver; face boxes do
+    with pytest.raises(InvalidArgument):
+        branch_and_bound(region, _wedge_decider(c), face_refine=-1)
+
+
+def test_boundary_point_where_the_boundary_cuts_a_corner():
+    from ptzcbf_bench.verify.certify_sharing import boundary_witness
+
+    grad = np.array([1.0, -1.0])
+    h = SetFunction("h", lambda x: x[..., 0] - x[..., 1] - 0.9, lambda x: np.broadcast_to(grad, np.shape(x)))
+    found = boundary_witness(h, np.zeros(2), np.ones(2))  # {h = 0} cuts the corner (1, 0) only
+    assert found is not None and "segment" in found[0]
+    a, b = (np.asarray(p) for p in found[0]["segment"])
+    assert np.all((a >= 0) & (a <= 1)) and np.all((b >= 0) & (b <= 1))
+    assert float(h.value(a)) * float(h.value(b)) <= 0 and np.linalg.norm(a - b) < 1e-9
+
+
+def test_a_region_that_never_meets_the_premise_is_not_proved():
+    """``h_s = 1.82 v_f - D < 0`` on the whole box: Assumption 2 holds vacuously, which proves nothing."""
+    box = {"v_f": (0.0, 1.0), "v_l": (0.0, 1.0), "D": (100.0, 200.0)}
+    v = _check("control_sharing", "pt_zcbf", "acc_seed_4_2", box=box, budget_s=60.0)
+    assert v.verdict == "not_applicable", v.summary()
+    assert "nothing to prove" in v.summary() and "v_f in [0, 1]" in v.summary()

@@ -6,7 +6,9 @@
   scenario's initial states, padded;
 - :func:`boundary_point` — a point with ``|h| <= tol`` on a line through a state
   (a 1-D root solve along the gradient or a line through the box, then polished
-  to ``h == 0`` where floating point allows).
+  to ``h == 0`` where floating point allows);
+- :func:`merge_boxes` — a union of boxes in fewer boxes (certify's refuted / undecided
+  boxes; re-exported by :mod:`ptzcbf_bench.verify.certify`).
 """
 
 from __future__ import annotations
@@ -24,7 +26,7 @@ from ptzcbf_bench.model.scenario import Case
 from ptzcbf_bench.model.spec import SetFunction
 from ptzcbf_bench.model.system import ControlAffineSystem
 
-__all__ = ["BOUNDARY_TOL", "StateBox", "boundary_point", "box_vertices", "derive_box", "state_box"]
+__all__ = ["BOUNDARY_TOL", "StateBox", "boundary_point", "box_vertices", "derive_box", "merge_boxes", "state_box"]
 
 BOUNDARY_TOL = 1e-9
 """``|h(x)|`` of every state :func:`~ptzcbf_bench.verify.strategies.states_on_boundary` yields."""
@@ -237,3 +239,40 @@ def box_vertices(lo: FloatArray, hi: FloatArray, most: int) -> FloatArray:
         return np.zeros((0, d))
     bits = (np.arange(2**d)[:, None] >> np.arange(d)[None, :]) & 1
     return np.where(bits == 1, hi, lo)
+
+
+def merge_boxes(lo: FloatArray, hi: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """The same union of boxes (K, n) in fewer boxes: neighbours that together form a box are merged.
+
+    Two boxes merge when they agree on every coordinate but one and touch along it (the halves
+    of one split, or runs of such). Repeated over the coordinates until nothing changes. Exact:
+    bounds are compared as they are (they come from the same halvings).
+    """
+    lo, hi = np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64)
+    n = lo.shape[1] if lo.ndim == 2 else 0
+    changed = lo.shape[0] > 1
+    while changed:
+        changed = False
+        for j in range(n):
+            others = [k for k in range(n) if k != j]
+            keys = np.column_stack([lo[:, others], hi[:, others], lo[:, j]])
+            order = np.lexsort(keys.T[::-1])
+            lo, hi = lo[order], hi[order]
+            keep = np.ones(lo.shape[0], dtype=bool)
+            i = 0
+            while i < lo.shape[0]:
+                k = i + 1
+                while (
+                    k < lo.shape[0]
+                    and np.array_equal(lo[k, others], lo[i, others])
+                    and np.array_equal(hi[k, others], hi[i, others])
+                    and lo[k, j] == hi[i, j]
+                ):
+                    hi[i, j] = hi[k, j]
+                    keep[k] = False
+                    k += 1
+                i = k
+            if not keep.all():
+                changed = True
+                lo, hi = lo[keep], hi[keep]
+    return lo, hi

@@ -11,8 +11,10 @@ a whole declared box (the scenario's sampling box, or ``--box NAME=LO:HI``; and 
   it applies, and a witness point of it is verified (in exact / ball arithmetic);
 - otherwise **split** in two along its widest dimension relative to the declared box, down
   to a minimum relative width ``min_width``; then, while ``budget_s`` lasts, the boxes
-  still undecided are split ``refine`` more times (to ``min_width / 2**refine``); what is
-  left (or not reached within ``budget_s``) is **undecided**.
+  still undecided are split ``refine`` more times (to ``min_width / 2**refine``), and those
+  of them that touch a face of the declared box ``face_refine`` times more (where the claim's
+  edge meets a face, the part of a box on one side of the edge can be thinner than a box);
+  what is left (or not reached within ``budget_s``) is **undecided**.
 
 The condition-specific deciders live in :mod:`ptzcbf_bench.verify.certify_sharing` and
 :mod:`ptzcbf_bench.verify.certify_feasible`; this module is the engine
@@ -41,11 +43,13 @@ import numpy as np
 
 from ptzcbf_bench.model._validation import FloatArray
 from ptzcbf_bench.model.errors import InvalidArgument
+from ptzcbf_bench.verify.boxes import merge_boxes
 from ptzcbf_bench.verify.evaluation import Evaluation, Outcome
 from ptzcbf_bench.verify.intervals import Ambiguous
 
 __all__ = [
     "DEFAULT_BUDGET_S",
+    "DEFAULT_FACE_REFINE",
     "DEFAULT_MIN_WIDTH",
     "DEFAULT_REFINE",
     "CertifyResult",
@@ -56,6 +60,7 @@ __all__ = [
     "parse_box",
     "per_box",
     "region_of",
+    "touches_face",
 ]
 
 DEFAULT_MIN_WIDTH = 2.0**-8
@@ -64,6 +69,8 @@ DEFAULT_BUDGET_S = 60.0
 """Seconds of branch and bound per claim; boxes not reached are undecided."""
 DEFAULT_REFINE = 4
 """Extra halvings of the boxes still undecided at ``min_width``, while the budget lasts."""
+DEFAULT_FACE_REFINE = 2
+"""Further halvings, after ``refine``, of the undecided boxes that touch a face of the declared box."""
 MAX_BOXES_OUT = 4000
 """Refuted / undecided boxes written into a verdict (the counts are always complete)."""
 
@@ -218,6 +225,7 @@ class CertifyResult:
     point_witnesses: list[dict[str, Any]] = field(default_factory=list)
     budget_exhausted: bool = False
     finest_width: float = 0.0
+    face_width: float = 0.0
     refine_stopped: bool = False
     elapsed_s: float = 0.0
     errors: dict[str, int] = field(default_factory=dict)
@@ -249,6 +257,7 @@ class CertifyResult:
             "region": self.region.to_dict(),
             "min_width": self.min_width,
             "finest_width": self.finest_width,
+            "face_finest_width": self.face_width,
             "refine_stopped": self.refine_stopped,
             "budget_s": self.budget_s,
             "elapsed_s": self.elapsed_s,
@@ -269,43 +278,6 @@ class CertifyResult:
             "evaluation_errors": dict(self.errors),
             "arithmetic": _arithmetic(),
         }
-
-
-def merge_boxes(lo: FloatArray, hi: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """The same union of boxes (K, n) in fewer boxes: neighbours that together form a box are merged.
-
-    Two boxes merge when they agree on every coordinate but one and touch along it (the halves
-    of one split, or runs of such). Repeated over the coordinates until nothing changes. Exact:
-    bounds are compared as they are (they come from the same halvings).
-    """
-    lo, hi = np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64)
-    n = lo.shape[1] if lo.ndim == 2 else 0
-    changed = lo.shape[0] > 1
-    while changed:
-        changed = False
-        for j in range(n):
-            others = [k for k in range(n) if k != j]
-            keys = np.column_stack([lo[:, others], hi[:, others], lo[:, j]])
-            order = np.lexsort(keys.T[::-1])
-            lo, hi = lo[order], hi[order]
-            keep = np.ones(lo.shape[0], dtype=bool)
-            i = 0
-            while i < lo.shape[0]:
-                k = i + 1
-                while (
-                    k < lo.shape[0]
-                    and np.array_equal(lo[k, others], lo[i, others])
-                    and np.array_equal(hi[k, others], hi[i, others])
-                    and lo[k, j] == hi[i, j]
-                ):
-                    hi[i, j] = hi[k, j]
-                    keep[k] = False
-                    k += 1
-                i = k
-            if not keep.all():
-                changed = True
-                lo, hi = lo[keep], hi[keep]
-    return lo, hi
 
 
 def _arithmetic() -> str:
@@ -334,19 +306,23 @@ def branch_and_bound(
     budget_s: float = DEFAULT_BUDGET_S,
     batch: int = 256,
     refine: int = DEFAULT_REFINE,
+    face_refine: int = DEFAULT_FACE_REFINE,
 ) -> CertifyResult:
     """Decide the region box by box, breadth first (see the module docstring).
 
     Every box is split down to ``min_width``. Then, while the budget lasts, the boxes still
     undecided are split again ``refine`` more times (each time to half the width): the band
     left undecided along the claim's edge narrows, and slivers of the refuted region thinner
-    than ``min_width`` (where the edge meets a face of the region) get decided. The result's
-    ``min_width`` stays the one asked for; ``finest_width`` is the smallest width reached.
+    than ``min_width`` (where the edge meets a face of the region) get decided. Then the boxes
+    still undecided that touch a face of the region are split ``face_refine`` more times
+    (:func:`_refine_faces`). The result's ``min_width`` stays the one asked for; ``finest_width``
+    is the smallest width the refinement levels reached, ``face_width`` the one at the faces.
     """
     if not (min_width > 0 and math.isfinite(budget_s) and budget_s >= 0):
         raise InvalidArgument("min_width / budget_s", (min_width, budget_s), "expected min_width > 0, budget_s >= 0")
-    if isinstance(refine, bool) or not isinstance(refine, int) or refine < 0:
-        raise InvalidArgument("refine", refine, "expected a number of extra halvings >= 0")
+    for name, k in (("refine", refine), ("face_refine", face_refine)):
+        if isinstance(k, bool) or not isinstance(k, int) or k < 0:
+            raise InvalidArgument(name, k, "expected a number of extra halvings >= 0")
     t0 = time.perf_counter()
     res = CertifyResult(region, float(min_width), float(budget_s))
     res.finest_width = float(min_width)
@@ -363,12 +339,54 @@ def branch_and_bound(
             rlo, rhi = np.vstack([rlo, rleft[0]]), np.vstack([rhi, rleft[1]])
         ulo, uhi = rlo, rhi
         res.finest_width = width
+    res.face_width = res.finest_width
+    if not (left or res.refine_stopped):
+        ulo, uhi = _refine_faces(res, decide, ulo, uhi, face_refine, deadline, batch)
     if left:
         res.budget_exhausted = True
         ulo, uhi = np.vstack([ulo, left[0]]), np.vstack([uhi, left[1]])
     _undecided(res, ulo, uhi)
     res.elapsed_s = time.perf_counter() - t0
     return res
+
+
+def touches_face(region: Region, lo: FloatArray, hi: FloatArray) -> np.ndarray:
+    """Which boxes (K, n) reach a face of the declared box along a splittable coordinate (K,)."""
+    split = np.asarray(region.splittable)
+    at = (lo <= region.lower) | (hi >= region.upper)
+    return np.asarray(np.any(at & split, axis=1))
+
+
+def _refine_faces(
+    res: CertifyResult, decide: Decide, ulo: FloatArray, uhi: FloatArray, levels: int, deadline: float, batch: int
+) -> tuple[FloatArray, FloatArray]:
+    """The undecided boxes after splitting those that touch a face of the region ``levels`` more times.
+
+    Where the claim's edge meets a face of the region at an angle, the refuted (or proved)
+    side between the face and the edge is a sliver that a box of the finest width does not
+    fit into, so the decided region stops short of the edge there by up to a box and more
+    (the grid's offset). Level ``k`` splits the undecided boxes that touch a face, in every
+    coordinate as :func:`_split` does, to ``finest_width / 2**k``; its undecided boxes that
+    still touch a face go on to level ``k + 1``, the others stay undecided. The boxes are few
+    (the edge's intersection with the faces), every decision is the decider's, unchanged.
+    A level the budget cuts short keeps what it decided; its boxes not reached stay undecided.
+    """
+    done_lo, done_hi = [ulo[:0]], [uhi[:0]]
+    for level in range(1, levels + 1):
+        face = touches_face(res.region, ulo, uhi)
+        if not face.any() or time.perf_counter() >= deadline:
+            break
+        done_lo.append(ulo[~face])
+        done_hi.append(uhi[~face])
+        width = res.finest_width * 0.5**level
+        hints: list[Any] = [None] * int(face.sum())
+        ulo, uhi, left = _bisect(res, decide, ulo[face], uhi[face], hints, width, deadline, batch)
+        if left:
+            res.refine_stopped = True
+            ulo, uhi = np.vstack([ulo, left[0]]), np.vstack([uhi, left[1]])
+            break
+        res.face_width = width
+    return np.vstack([*done_lo, ulo]), np.vstack([*done_hi, uhi])
 
 
 def _bisect(
@@ -459,6 +477,14 @@ def certified_outcome(
         ev = Evaluation(True, quantity, float(w["value"]), 0.0, state=state, time=t, details=dict(w))
         note = f"certified: {res.counts[REFUTED]} refuted boxes, {len(res.point_witnesses)} refuted points; {where}"
         return Outcome("fails", counterexample=ev, cause=cause(w), note=note, statistics=stats)
+    if info["complete"] and res.volume[VACUOUS] >= 1.0:  # nothing in the region meets the claim's premise
+        rg = res.region
+        region = ", ".join(f"{n} in [{a:g}, {b:g}]" for n, a, b in zip(rg.names, rg.lower, rg.upper, strict=True))
+        message = (
+            f"nothing to prove: the region ({region}) never meets the claim's premise (vacuous everywhere; "
+            f"for Assumption 2, h_s = 0); give --box ranges that cross it: {where}"
+        )
+        return Outcome("not_applicable", message=message, statistics=stats)
     if info["complete"]:
         return Outcome("proved", note=f"{what} proved everywhere in the region: {where}", statistics=stats)
     if res.volume[PROVED] + res.volume[VACUOUS] > 0:

@@ -15,7 +15,8 @@ so what is certified is what the checks and methods compute. A box is
 - refuted when the enclosure of ``r`` is ``>= 0`` and a boundary point of the box is
   found: a point ``x*`` with ``h_s(x*) = 0`` exactly (one Newton step along a coordinate,
   in high-precision balls, then checked to be an exact zero), else a segment in the box
-  on whose ends ``h_s`` has certain opposite signs (a zero by the intermediate value
+  (through its centre, its diagonal, or from the centre to a vertex) on whose ends ``h_s``
+  has certain opposite signs (a zero by the intermediate value
   theorem, narrowed by bisection); the witness records both and ``r`` at ``x*``;
 - split otherwise.
 """
@@ -29,6 +30,7 @@ import numpy as np
 from ptzcbf_bench.model._validation import FloatArray
 from ptzcbf_bench.model.spec import SetFunction, Spec, lie_derivatives
 from ptzcbf_bench.model.system import ControlAffineSystem
+from ptzcbf_bench.verify.boxes import box_vertices
 from ptzcbf_bench.verify.certify import PROVED, REFUTED, SPLIT, VACUOUS, Decide, per_box
 from ptzcbf_bench.verify.certify_arrays import IntervalArray, box_array, interval_mode, point_array
 from ptzcbf_bench.verify.intervals import Ambiguous, Iv, precision, to_arb
@@ -38,6 +40,8 @@ __all__ = ["WITNESS_PREC", "boundary_witness", "exact_string", "sharing_decider"
 WITNESS_PREC = 212
 """Bits of the witness evaluations (products of doubles are exact there)."""
 BISECTIONS = 40
+MAX_VERTICES = 64
+"""Vertices of a box the boundary-point search tries (boxes of up to 6 splittable coordinates)."""
 
 
 def exact_string(v: Any) -> str:
@@ -102,29 +106,51 @@ def _newton_zero(fn: SetFunction, c: FloatArray, lo: FloatArray, hi: FloatArray)
 def _ivt_segment(
     fn: SetFunction, c: FloatArray, lo: FloatArray, hi: FloatArray
 ) -> tuple[FloatArray, FloatArray] | None:
-    """A short segment of the box on whose ends ``h`` has certain opposite signs, or None."""
+    """A short segment of the box on whose ends ``h`` has certain opposite signs, or None.
+
+    The segments tried: through the centre along each coordinate, the diagonal ``lo -> hi``,
+    then from the centre to each vertex of the box (up to ``MAX_VERTICES``) whose ``h`` has the
+    opposite sign (where ``{h = 0}`` only cuts a corner of the box, the lines through the
+    centre miss it). Each is in the box (it is convex).
+    """
     lines = [(np.where(np.arange(c.size) == j, lo, c), np.where(np.arange(c.size) == j, hi, c)) for j in range(c.size)]
     lines.append((lo.copy(), hi.copy()))
     for a, b in lines:
-        ha, hb = _h_points(fn, point_array(np.vstack([a, b])))
-        if not ((ha < 0 and hb > 0) or (ha > 0 and hb < 0)):
-            continue
-        neg_at_a = bool(ha < 0)
-        for _ in range(BISECTIONS):
-            m = 0.5 * (a + b)
-            if np.array_equal(m, a) or np.array_equal(m, b):
-                break
-            (hm,) = _h_points(fn, point_array(m[None, :]))
-            if hm.is_zero():
-                return m, m
-            if (hm < 0) == neg_at_a and (hm < 0 or hm > 0):
-                a = m
-            elif hm < 0 or hm > 0:
-                b = m
-            else:
-                break
-        return a, b
+        seg = _sign_change(fn, a, b)
+        if seg is not None:
+            return seg
+    verts = box_vertices(lo, hi, MAX_VERTICES)
+    if not len(verts):
+        return None
+    (hc,) = _h_points(fn, point_array(c[None, :]))
+    for v, hv in zip(verts, _h_points(fn, point_array(verts))):
+        if hv.is_zero():
+            return v, v
+        if (hv < 0 and hc > 0) or (hv > 0 and hc < 0):
+            return _sign_change(fn, c, v)
     return None
+
+
+def _sign_change(fn: SetFunction, a: FloatArray, b: FloatArray) -> tuple[FloatArray, FloatArray] | None:
+    """``[a, b]`` narrowed by bisection, if ``h`` has certain opposite signs on its ends, else None."""
+    ha, hb = _h_points(fn, point_array(np.vstack([a, b])))
+    if not ((ha < 0 and hb > 0) or (ha > 0 and hb < 0)):
+        return None
+    neg_at_a = bool(ha < 0)
+    for _ in range(BISECTIONS):
+        m = 0.5 * (a + b)
+        if np.array_equal(m, a) or np.array_equal(m, b):
+            break
+        (hm,) = _h_points(fn, point_array(m[None, :]))
+        if hm.is_zero():
+            return m, m
+        if (hm < 0) == neg_at_a and (hm < 0 or hm > 0):
+            a = m
+        elif hm < 0 or hm > 0:
+            b = m
+        else:
+            break
+    return a, b
 
 
 def boundary_witness(fn: SetFunction, lo: FloatArray, hi: FloatArray) -> tuple[dict[str, Any], IntervalArray] | None:

@@ -9,8 +9,15 @@ its own dt and horizon) and applicable method:
   one numba function, no check, no records (the floor);
 - ``python``: the Python-driven fast engine with the same solver (``engine="fast"``);
 - ``plain``: a plain hand-written Python loop (``Method.build``, ``quadprog.solve_qp``, ``rk4_step``);
-- ``batch``: closed-loop steps per second of ``run_loop_batch`` (numba ``prange``) on B members
-  around the case's ``x0``.
+- ``batch``: closed-loop steps per second of the public ``run_scenario_batch`` on B members around
+  the case's ``x0`` (``x0_sweep``; the whole call timed), with the engine it chose (``C``: the compiled
+  loop, ``N``: the numpy batch) and the threads; where ``auto`` keeps the numpy batch (kernels within
+  the tolerance only) also ``engine="compiled"``'s figure.
+
+Then the seed sweep (``acc_seed_4_2`` ``pt_zcbf``, B members, ``v_f0 ~ U[14, 30]``, ``D0 ~ U[60, 200]``,
+2,000 steps) through ``run_scenario_batch`` on 1 and 2 threads, the numpy batch beside it, and the
+lean loop under numba's ``prange`` on 1 and 2 numba threads (the threading layer printed): wall-clock
+steps/s and CPU time per step (the machine is shared: the CPU figure is the one to compare).
 
 Then the cold start (fresh numba and kernel caches, in a subprocess): ``import ptzcbf_bench``,
 the first seed ``simulate`` on the compiled loop; and cbfpy's ACC CLF-CBF loop if cbfpy imports.
@@ -33,8 +40,9 @@ import numpy as np
 
 from ptzcbf_bench import registry
 from ptzcbf_bench.engine import loop_source as ls
+from ptzcbf_bench.engine.batch import run_scenario_batch
 from ptzcbf_bench.engine.codegen_cache import import_source
-from ptzcbf_bench.engine.loop import loop_plan, run_loop, run_loop_batch
+from ptzcbf_bench.engine.loop import loop_plan, run_loop
 from ptzcbf_bench.engine.run import make_controller
 from ptzcbf_bench.engine.simulate import EngineName, simulate
 from ptzcbf_bench.model.kernels import held_input_rhs, rk4_step
@@ -123,7 +131,27 @@ def reference(plan: Any, ctrl: Any, case: Any, ts: np.ndarray) -> Callable[[], N
     return lambda: mod.ref(case.x0, ts, case.dt, plan.mp, plan.sp, plan.pp, plan.dp, Hs, Lt, opts, nc, X, U)
 
 
-def measure(scenario: str, method: str, reps: int, B: int) -> dict[str, Any]:
+def batch_rate(
+    scenario: str, method: str, X0: np.ndarray, threads: int, engine: str = "auto"
+) -> tuple[float, str, Any, float]:
+    """Steps/s (B x (K+1) / wall) of ``run_scenario_batch`` on ``X0``, best of 2 after a warm-up; engine, threads,
+    and the steps/s that many free cores would give at the CPU time per step measured (all threads)."""
+    run_scenario_batch(scenario, method, x0_sweep=X0[:2], engine=engine, threads=threads)  # compile or cache load
+    best, cpu, frame = np.inf, np.inf, None
+    for _ in range(2):
+        t0, c0 = time.perf_counter(), time.process_time()
+        frame = run_scenario_batch(scenario, method, x0_sweep=X0, engine=engine, threads=threads)
+        best, cpu = min(best, time.perf_counter() - t0), min(cpu, time.process_time() - c0)
+    assert frame is not None
+    steps = X0.shape[0] * (int(frame.attrs["steps"]) + 1)
+    nt = frame.attrs.get("threads") or 1
+    eng = "C" if frame.attrs["engine"] == "compiled-loop" else "N"
+    return steps / best, eng, frame.attrs.get("threads"), nt * steps / cpu
+
+
+def measure(
+    scenario: str, method: str, reps: int, B: int, threads: int = 2, batch_only: bool = False
+) -> dict[str, Any]:
     """Per-step microseconds of each engine and the batch throughput for one pair."""
     case = registry().scenario(scenario).cases()[0]
     K = round(case.horizon / case.dt)
@@ -155,18 +183,73 @@ def measure(scenario: str, method: str, reps: int, B: int) -> dict[str, Any]:
         ctrl.reset()
         run_loop(ctrl, plan, case.system, case.x0, ts, case.dt)
 
+    rng = np.random.default_rng(0)
+    X0 = case.x0 * (1.0 + 0.02 * rng.standard_normal((B, case.system.n)))
+    row["batch"], row["engine"], row["threads"], row["batch_cpu"] = batch_rate(scenario, method, X0, threads)
+    if row["engine"] == "N":  # kernels within the tolerance: what engine="compiled" gives (CPU figure)
+        row["batch_c"] = batch_rate(scenario, method, X0, threads, engine="compiled")[3]
+    if batch_only:
+        return row
     per = 1e6 / (K + 1)
     row["compiled"] = best(sim("compiled"), reps) * per
     row["loop"] = best(loop, reps) * per
     row["ref"] = best(reference(plan, ctrl, case, ts), reps) * per
     row["python"] = best(sim("fast"), max(1, reps - 1)) * per
     row["plain"] = best(plain_loop(ctrl.method, case.system, case.x0, case.dt, K, case.disturbance), 1) * per
-    rng = np.random.default_rng(0)
-    X0 = case.x0 * (1.0 + 0.02 * rng.standard_normal((B, case.system.n)))
-    run_loop_batch(ctrl, plan, X0[:2], ts, case.dt)  # compile
-    secs = min(run_loop_batch(ctrl, plan, X0, ts, case.dt)["seconds"] for _ in range(2))
-    row["batch"] = B * (K + 1) / secs
     return row
+
+
+def seed_sweep(B: int, threads: int) -> list[str]:
+    """The seed sweep (issue 14's 3 M target): run_scenario_batch on 1 and ``threads`` threads, the numpy
+    batch, and the lean loop under numba's prange on 1 and ``threads`` numba threads."""
+    import numba
+
+    from ptzcbf_bench.engine.batch import prepare_scenario_batch
+    from ptzcbf_bench.engine.batch.compiled import compiled_batch, run_compiled_batch
+
+    rng = np.random.default_rng(0)
+    X0 = np.column_stack([rng.uniform(14.0, 30.0, B), np.full(B, 10.0), rng.uniform(60.0, 200.0, B)])
+    setup = prepare_scenario_batch("acc_seed_4_2", "pt_zcbf", x0_sweep=X0)
+    K = round(setup.horizon / setup.dt)
+    steps = B * (K + 1)
+
+    def timed(fn: Callable[[], Any]) -> tuple[float, float, Any]:
+        c0, t0 = time.process_time(), time.perf_counter()
+        out = fn()
+        return time.perf_counter() - t0, time.process_time() - c0, out
+
+    def line(label: str, wall: float, cpu: float) -> str:
+        return f"| {label} | {steps / wall / 1e6:.2f} | {cpu / steps * 1e6:.3f} | {2e-6 * steps / cpu:.2f} |"
+
+    out = [
+        f"\nseed sweep: acc_seed_4_2 pt_zcbf, B={B}, {K} steps (v_f0 ~ U[14, 30], D0 ~ U[60, 200]); "
+        f"numba {numba.__version__}, NUMBA_NUM_THREADS={numba.config.NUMBA_NUM_THREADS}, "
+        f"load avg {os.getloadavg()[0]:.2f}",
+        "| run | M steps/s (wall) | CPU us/step (all threads) | M steps/s on 2 free cores (2 / CPU per step) |",
+        "|---|---|---|---|",
+    ]
+    setup.run(threads=threads)  # compile or cache load
+    for nt in sorted({1, threads}):
+        wall, cpu, res = timed(lambda nt=nt: setup.run(threads=nt))
+        out.append(
+            line(
+                f"run_scenario_batch / simulate_batch, {res.meta['engine']}, {res.meta['threads']} thread(s)", wall, cpu
+            )
+        )
+    wall, cpu, res = timed(lambda: setup.run(engine="numpy", threads=threads))
+    out.append(line(f"numpy batch ({res.meta['path']}), {threads} thread(s)", wall, cpu))
+    cb = compiled_batch(setup.system, setup.method, X0, setup.dt, None, None, on_failure="hold", tol=None,
+                        warm_start=True, engine="auto")  # fmt: skip
+    assert not isinstance(cb, str)
+    ts = np.arange(K + 1) * setup.dt
+    spec = setup.method.spec
+    pos = spec.inputs.b_u > 0
+    args = (cb, X0, ts, round(spec.T / setup.dt), 0.01, spec.inputs.A_u[pos], spec.inputs.b_u[pos])
+    run_compiled_batch(*args, threads, mode="prange")  # compile or cache load
+    for nt in sorted({1, threads}):
+        wall, cpu, _ = timed(lambda nt=nt: run_compiled_batch(*args, nt, mode="prange"))
+        out.append(line(f"lean loop, numba prange ({numba.threading_layer()} layer), {nt} numba thread(s)", wall, cpu))
+    return out
 
 
 COLD = """
@@ -289,11 +372,17 @@ def cbfpy_row(reps: int, ours: float | None) -> str:
 def fmt(row: dict[str, Any]) -> str:
     if "note" in row:
         return f"| {row['scenario']} | {row['method']} | - | {row['note'][:70]} |"
+    bt = f"{row['batch'] / 1e6:.2f} / {row['batch_cpu'] / 1e6:.2f} ({row['engine']}, {row['threads']} thr)"
+    if "batch_c" in row:
+        bt += f"; compiled {row['batch_c'] / 1e6:.2f}"
+    bok = "ok" if max(row["batch"], row["batch_cpu"], row.get("batch_c", 0.0)) >= 1e6 else "MISS"
+    if "compiled" not in row:  # --batch-only
+        return f"| {row['scenario']} | {row['method']} | {row['kernel']} |" + " - |" * 8 + f" {bt} | - | {bok} |"
     c, r, py, pl = row["compiled"], row["ref"], row["python"], row["plain"]
     ok = "ok" if c <= 5.0 and pl / c >= 10.0 else "MISS"
     return (
         f"| {row['scenario']} | {row['method']} | {row['kernel']} | {c:.2f} | {row['loop']:.2f} | {r:.2f} | "
-        f"{c / r:.1f} | {py:.1f} | {pl:.1f} | {pl / c:.0f}x | {row['batch'] / 1e6:.2f} | {ok} |"
+        f"{c / r:.1f} | {py:.1f} | {pl:.1f} | {pl / c:.0f}x | {bt} | {ok} | {bok} |"
     )
 
 
@@ -303,6 +392,9 @@ def main() -> None:
     ap.add_argument("--batch", type=int, default=512)
     ap.add_argument("--no-cold", action="store_true")
     ap.add_argument("--only", default="")
+    ap.add_argument("--threads", type=int, default=2, help="batch threads (default 2)")
+    ap.add_argument("--batch-only", action="store_true", help="only the batch columns and the seed sweep")
+    ap.add_argument("--sweep", type=int, default=2000, help="members of the seed sweep (0: skip it)")
     args = ap.parse_args()
     reg = registry()
     rows = []
@@ -312,17 +404,24 @@ def main() -> None:
         case = reg.scenario(sc).cases()[0]
         for name in reg.names("methods"):
             if reg.method(name).not_applicable(case.system, case.spec) is None:
-                rows.append(measure(sc, name, args.reps, args.batch))
+                rows.append(measure(sc, name, args.reps, args.batch, args.threads, args.batch_only))
                 print(fmt(rows[-1]), file=sys.stderr, flush=True)
     head = (
         "| scenario | method | kernel | compiled us/step | loop us/step | ref us/step | compiled/ref | python us/step"
     )
-    print(head + " | plain us/step | plain/compiled | batch M steps/s | <=5 us and >=10x |")
-    print("|" + "---|" * 12)
+    print(head + " | plain us/step | plain/compiled | batch M steps/s | <=5 us and >=10x | batch >= 1 M |")
+    print("|" + "---|" * 13)
     for row in rows:
         print(fmt(row))
     print("\ntargets: seed ACC compiled <= 3x ref (~1 us); every pair <= 5 us/step and >= 10x plain;")
     print("batch >= 3 M steps/s (seed sweep), >= 1 M (every scenario); first simulate on a cold cache <= 8 s")
+    print(
+        f"(batch M steps/s: wall / at the CPU time per step on the threads' free cores; B={args.batch} members; "
+        f"C = compiled loop, N = numpy batch; load avg {os.getloadavg()[0]:.2f}: the machine is shared)"
+    )
+    if args.sweep:
+        for line in seed_sweep(args.sweep, args.threads):
+            print(line, flush=True)
     if not args.no_cold:
         cs = cold_start()
         print(

@@ -1,9 +1,12 @@
-"""Batch path throughput: B ACC PT-ZCBF trajectories advanced together (issue 7).
+"""Batch path throughput: B ACC PT-ZCBF trajectories advanced together (issues 7 and 14).
 
 A sweep of ``B`` closed-loop runs of ``acc_seed_4_2`` (``v_f(0)`` uniform over [14, 30] m/s,
 ``D(0)`` uniform over [60, 200] m, 2,000 steps of 10 ms by default) through
-:func:`ptzcbf_bench.engine.batch.simulate_batch` (generic path: ``Method.build_batch`` + the
-compiled exact batched solver + its independent check + RK4). Printed:
+:func:`ptzcbf_bench.engine.batch.simulate_batch`: its default engine (the compiled loop, every
+member a whole compiled run keeping only the metrics, on ``--threads`` threads) and the numpy
+batch (``engine="numpy"``: the fused kernels + the compiled exact batched solver + its
+independent check + RK4, one vectorized step at a time; ``--generic``: also ``fast=False``).
+Printed:
 
 - closed-loop steps per second (member-steps / wall time) and the time per phase;
 - peak memory: ``ru_maxrss`` of the process (everything: Python, numpy, numba/LLVM) and
@@ -20,7 +23,8 @@ compiled exact batched solver + its independent check + RK4). Printed:
   as the baseline of what rounding alone does to this closed loop;
 - the per-trajectory path's steps per second with quadprog and daqp, and the ratios.
 
-Targets (issue 7): >= 1,000,000 steps/s, <= 2 GiB peak, deviation <= 1e-8.
+Targets (issue 7): >= 1,000,000 steps/s, <= 2 GiB peak, deviation <= 1e-8; issue 14: >= 3,000,000
+steps/s on 2 cores.
 
 Usage::
 
@@ -132,7 +136,7 @@ def main() -> None:
     ap.add_argument(
         "--threads",
         default="auto",
-        help="solver threads, or 'auto': the faster of 1 and the usable cores on a 50-step trial (default)",
+        help="threads, or 'auto': the faster of 1 and the usable cores on a 50-step trial (default)",
     )
     ap.add_argument(
         "--check",
@@ -141,7 +145,7 @@ def main() -> None:
     )
     ap.add_argument("--chunk", type=int, default=1000, help="members per re-run chunk for --check (default 1000)")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--generic-only", action="store_true", help="skip the fused path (time the generic one only)")
+    ap.add_argument("--generic", action="store_true", help="also time the numpy batch's generic path (fast=False)")
     args = ap.parse_args()
     B = args.B or (1000 if args.quick else 10000)
     steps = args.steps or (500 if args.quick else 2000)
@@ -179,7 +183,7 @@ def main() -> None:
         rates = {}
         for nt in sorted({1, default_threads()}):
             t0 = time.perf_counter()
-            trial.run(threads=nt, metrics=False, fast=False)
+            trial.run(threads=nt, metrics=False)
             rates[nt] = B * 50 / (time.perf_counter() - t0)
         threads = max(rates, key=lambda n: rates[n])
         print(
@@ -194,14 +198,15 @@ def main() -> None:
     setup = prepare_scenario_batch(SCENARIO, "pt_zcbf", {"horizon": horizon}, x0_sweep=X0)
     runs = {}
     rss_start = rss_mib()
-    for label, fast in (("fused (default)", None), ("generic", False)):
-        if args.generic_only and fast is None:
-            continue
+    paths: list[tuple[str, dict]] = [("compiled loop (default)", {}), ("numpy batch, fused", {"engine": "numpy"})]
+    if args.generic:
+        paths.append(("numpy batch, generic", {"fast": False}))
+    for label, kw in paths:
         gc.collect()
         gc.disable()
         t0 = time.perf_counter()
         c0 = time.process_time()
-        r = setup.run(keep=sample, threads=threads, fast=fast)
+        r = setup.run(keep=sample, threads=threads, **kw)
         wall = time.perf_counter() - t0
         cpu = time.process_time() - c0
         gc.enable()
@@ -222,17 +227,23 @@ def main() -> None:
     row("**closed-loop steps/s**", lambda r, w, c, m: f"**{B * K / w:,.0f}**")
     row("CPU time (all threads)", lambda r, w, c, m: f"{c:.2f} s = {B * K / c:,.0f} steps per CPU-second")
     for key in ("build_s", "solve_s", "check_s", "integrate_s", "metrics_s"):
-        row(key[:-2], lambda r, w, c, m, key=key: f"{r.meta[key]:.2f} s ({r.meta[key] / K * 1e3:.2f} ms/step)")
+        row(
+            key[:-2],
+            lambda r, w, c, m, key=key: (
+                f"{r.meta.get(key, np.nan):.2f} s ({r.meta.get(key, np.nan) / K * 1e3:.2f} ms/step)"
+            ),
+        )
     row("statuses", lambda r, w, c, m: str(r.meta["status_counts"]))
     row("**peak RSS (ru_maxrss) so far**", lambda r, w, c, m: f"**{m:,.0f} MiB**")
-    print(f"target: >= 1,000,000 steps/s, <= 2048 MiB; RSS before the sweeps {rss_start:,.0f} MiB")
+    row("threads", lambda r, w, c, m: str(r.meta.get("threads", threads)))
+    print(f"target: >= 3,000,000 steps/s (2 cores), <= 2048 MiB; RSS before the sweeps {rss_start:,.0f} MiB")
     print(f"metrics frame: {res.metrics.memory_usage(deep=True).sum() / 2**20:.1f} MiB, {len(res.metrics)} rows")
-    if len(runs) == 2:
-        (ra, *_a), (rb, *_b) = runs.values()
+    (ra, *_a), *others = runs.values()
+    for lab, (rb, *_b) in zip(list(runs)[1:], others, strict=True):
         same = all(
             np.array_equal(ra.kept[i].x, rb.kept[i].x) and np.array_equal(ra.kept[i].u, rb.kept[i].u) for i in sample
         ) and ra.metrics.equals(rb.metrics)
-        print(f"fused and generic paths bit-identical (kept trajectories and all {B} metric rows): {same}")
+        print(f"{label0} and {lab} bit-identical (kept trajectories and all {B} metric rows): {same}")
 
     reg = registry()
     scen = reg.scenario(SCENARIO)

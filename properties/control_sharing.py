@@ -10,6 +10,10 @@ method, so its verdict is the same for every method on one scenario.
 declared box instead of samples (:mod:`ptzcbf_bench.verify.certify_sharing`): ``box``
 overrides coordinates (``["v_f=0:40"]`` or ``{"v_f": (0, 40)}``), ``min_width`` is the
 smallest relative box width, ``budget_s`` the seconds of branch and bound.
+
+Findings are grouped by where the best input sits (signature): ``"L_g h_s = 0 (degenerate)"``
+(no input acts on ``h_s``: ``L_f h_s >= 0`` decides alone), else ``"best input at <rows>"`` (the
+rows of U it sits on, e.g. ``input_lower``) or ``"best input inside U"``.
 """
 
 from __future__ import annotations
@@ -22,9 +26,10 @@ from ptzcbf_bench.model._validation import FloatArray
 from ptzcbf_bench.model.spec import InputSet, Spec, lie_derivatives
 from ptzcbf_bench.model.system import ControlAffineSystem
 from ptzcbf_bench.verify.core import CheckContext, Evaluation, Outcome, property_check, search, survey
+from ptzcbf_bench.verify.findings import group_findings
 from ptzcbf_bench.verify.strategies import case_states
 
-__all__ = ["best_safety_rate", "control_sharing", "describe_input"]
+__all__ = ["best_safety_rate", "control_sharing", "describe_input", "sharing_signature"]
 
 
 def best_safety_rate(
@@ -57,13 +62,24 @@ def describe_input(U: InputSet, u: FloatArray, names: tuple[str, ...], rtol: flo
     return f"{vals}" + (f" (at {', '.join(on)})" if on else " (inside U)")
 
 
+def sharing_signature(U: InputSet, u: FloatArray, lg: FloatArray, rtol: float = 1e-9) -> str:
+    """Where Assumption 2 fails: ``L_g h_s = 0`` (no input acts), else the rows of U the best input sits on."""
+    if not np.any(np.asarray(lg) != 0.0):
+        return "L_g h_s = 0 (degenerate)"
+    u = np.asarray(u, dtype=np.float64)
+    if not np.all(np.isfinite(u)):
+        return "best input unbounded"
+    on = [U.row_names[i] for i in np.flatnonzero(U.A_u @ u >= U.b_u - rtol * (1 + np.abs(U.b_u)))]
+    return f"best input at {', '.join(on)}" if on else "best input inside U"
+
+
 def _evaluate(ctx: CheckContext, example: Any) -> Evaluation | None:
     overrides, x, _t = example
     case = ctx.case(overrides)
     r, u, lf, lg = best_safety_rate(case.system, case.spec, x)
     if not np.isfinite(lf):
         return None
-    return Evaluation(
+    ev = Evaluation(
         failed=bool(r >= 0.0),
         quantity="min_{u in U} dh_s/dt on h_s = 0",
         value=float(r),
@@ -77,6 +93,21 @@ def _evaluate(ctx: CheckContext, example: Any) -> Evaluation | None:
             "best_u": u.tolist(),
             "best_u_at": describe_input(case.spec.inputs, u, case.system.input_names),
         },
+    )
+    ev.signature = sharing_signature(case.spec.inputs, u, lg) if ev.failed else ""
+    return ev
+
+
+def _cause(ev: Evaluation) -> str:
+    d = ev.details
+    if ev.signature.startswith("L_g h_s = 0"):
+        return (
+            f"Assumption 2 fails here: L_g h_s = 0, no input acts on h_s, and L_f h_s = {d['L_f h_s']:.4g} >= 0 "
+            f"on h_s = 0 (degenerate); no u in U keeps the state in S_s"
+        )
+    return (
+        f"Assumption 2 fails here: even the best input {d['best_u_at']} gives dh_s/dt = {ev.value:+.4g} >= 0 "
+        f"on h_s = 0 (L_f h_s = {d['L_f h_s']:.4g}); no u in U keeps the state in S_s"
     )
 
 
@@ -107,10 +138,9 @@ def control_sharing(
         return Outcome("holds", note=note, statistics=statistics)
     ev = res.found or stats.worst
     assert ev is not None
-    d = ev.details
-    cause = (
-        f"Assumption 2 fails here: even the best input {d['best_u_at']} gives dh_s/dt = {ev.value:+.4g} >= 0 "
-        f"on h_s = 0 (L_f h_s = {d['L_f h_s']:.4g}); no u in U keeps the state in S_s"
-    )
+    found = group_findings(ctx, strat, lambda e: _evaluate(ctx, e), ev, [stats, res.stats], n)
+    for f in found:
+        f.cause = _cause(f.evaluation)
+    statistics["findings"] = {f.signature: f.count for f in found}
     note = f"fails at {stats.failures}/{stats.examples} sampled boundary states"
-    return Outcome("fails", counterexample=ev, cause=cause, note=note, statistics=statistics)
+    return Outcome("fails", note=note, statistics=statistics, findings=found)

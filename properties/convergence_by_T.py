@@ -22,6 +22,10 @@ The quantity is ``max h_g`` over them, which must stay ``<= eps``
 (``eps`` defaults to the spec's ``extras["goal_eps"]``, else 0.01: ``|v_f - v_d| <= 0.1``
 for the ACC). A run with no judged sample says nothing. The first entry time into
 ``{h_g <= eps}`` is recorded.
+
+No Monte Carlo bound over the initial set: whether a sample is judged depends on whether the
+safety row shapes ``u`` there (one QP solve without it per sample), which the batch engine's
+per-run metrics cannot tell; the note says so (:data:`NO_BOUND`).
 """
 
 # ruff: noqa: N999 - the module is named by its registry key, like every property
@@ -43,7 +47,13 @@ from ptzcbf_bench.verify.core import (
 )
 from ptzcbf_bench.verify.diagnose import safety_row
 
-__all__ = ["convergence_by_T", "judged_mask", "safety_inactive"]
+__all__ = ["NO_BOUND", "convergence_by_T", "judged_mask", "safety_inactive"]
+
+NO_BOUND = (
+    "a sample is judged only where the safety row does not shape u (a QP solve without it), "
+    "which the batch engine's per-run metrics cannot tell"
+)
+"""Why ``convergence_by_T`` has no Monte Carlo bound over the initial set."""
 
 
 def judged_mask(t: np.ndarray, rows_off: np.ndarray, T: float) -> np.ndarray:
@@ -181,6 +191,8 @@ def convergence_by_T(ctx: CheckContext, eps: float | None = None) -> Outcome:
 
     found, stats = check_runs(ctx, evaluate)
     stats["judged_on"] = dict(used)
+    stats["bound_skipped"] = NO_BOUND
+    no_bound = f"; no Monte Carlo bound: {NO_BOUND}"
     sv = stats["survey"]
     if found is None:
         if not stats["examples"]:
@@ -190,7 +202,8 @@ def convergence_by_T(ctx: CheckContext, eps: float | None = None) -> Outcome:
                 statistics=stats,
             )
         w = sv.get("worst") or stats["search"].get("worst")
-        note = footing(used) + ("" if w is None else f"; largest h_g there: {w['value']:.3g}")
+        note = footing(used) + ("" if w is None else f"; largest h_g there: {w['value']:.3g}") + no_bound
         return Outcome("holds", note=note, statistics=stats)
     note = f"{sv['failures']}/{sv['examples']} of the scenario's own cases miss the goal after T; {footing(used)}"
+    note += no_bound
     return Outcome("fails", counterexample=found, cause=_cause(found), note=note, statistics=stats)

@@ -39,6 +39,7 @@ PROPERTIES = (
     "kkt_residuals",
     "sampled_data_gap",
     "settling_bound",
+    "qp_encodes_conditions",
 )
 """The property keys reviewed (a newly registered one is missing from every row until it is reviewed)."""
 
@@ -57,6 +58,7 @@ EXPECTED: dict[tuple[str, str], dict[str, str]] = {
         "kkt_residuals": "holds",
         "sampled_data_gap": "holds",
         "settling_bound": "not_applicable",
+        "qp_encodes_conditions": "holds",
     },
     ("clf_cbf", "acc_seed_4_2"): {
         "qp_feasible": "fails: QP infeasible: LP s* = 0.1277 > 0, rows input_lower, cbf conflict (h_s = -0.08)",
@@ -69,6 +71,7 @@ EXPECTED: dict[tuple[str, str], dict[str, str]] = {
         "kkt_residuals": "holds",
         "sampled_data_gap": "holds",
         "settling_bound": "not_applicable",
+        "qp_encodes_conditions": "holds",
     },
     ("clf_cbf", "acc_seed_4_3"): {
         "qp_feasible": "fails: QP infeasible: LP s* = 0.1277 > 0, rows input_lower, cbf conflict (h_s = -0.08)",
@@ -81,6 +84,7 @@ EXPECTED: dict[tuple[str, str], dict[str, str]] = {
         "kkt_residuals": "holds",
         "sampled_data_gap": "holds",
         "settling_bound": "not_applicable",
+        "qp_encodes_conditions": "holds",
     },
     (
         "clf_cbf",
@@ -97,6 +101,7 @@ EXPECTED: dict[tuple[str, str], dict[str, str]] = {
         "kkt_residuals": "holds",
         "sampled_data_gap": "holds",
         "settling_bound": "not_applicable",
+        "qp_encodes_conditions": "holds",
     },
     ("clf_cbf", "fig1_unicycle"): {
         "qp_feasible": "holds",
@@ -109,6 +114,7 @@ EXPECTED: dict[tuple[str, str], dict[str, str]] = {
         "kkt_residuals": "holds",
         "sampled_data_gap": "holds",
         "settling_bound": "not_applicable",
+        "qp_encodes_conditions": "holds",
     },
     ("clf_cbf", "pendulum_angle_limit"): {
         "qp_feasible": "holds",
@@ -121,6 +127,7 @@ EXPECTED: dict[tuple[str, str], dict[str, str]] = {
         "kkt_residuals": "holds",
         "sampled_data_gap": "fails: gap 0.002311 > 0.001539: max h_s -0.008476 at dt = 0.01, limit ~ -0.01079",
         "settling_bound": "not_applicable",
+        "qp_encodes_conditions": "holds",
     },
     ("ecbf", "acc_ames"): NOT_BUILT,  # h_s has relative degree 1, ecbf needs 2
     ("ecbf", "acc_seed_4_2"): NOT_BUILT,  # h_s has relative degree 1, ecbf needs 2
@@ -136,6 +143,7 @@ EXPECTED: dict[tuple[str, str], dict[str, str]] = {
         "kkt_residuals": "holds",
         "sampled_data_gap": "holds",
         "settling_bound": "not_applicable",
+        "qp_encodes_conditions": "holds",
     },
     ("ecbf", "fig1_single_integrator"): NOT_BUILT,  # h_s has relative degree 1, ecbf needs 2
     ("ecbf", "fig1_unicycle"): NOT_BUILT,  # h_s has relative degree 1, ecbf needs 2
@@ -151,6 +159,7 @@ EXPECTED: dict[tuple[str, str], dict[str, str]] = {
         "kkt_residuals": "holds",
         "sampled_data_gap": "fails: gap 0.002526 > 0.001: max h_s +0.002527 at dt = 0.02, limit ~ +8.374e-07",
         "settling_bound": "not_applicable",
+        "qp_encodes_conditions": "holds",
     },
     ("ft_cbf", "acc_seed_4_2"): {
         "qp_feasible": "fails: QP infeasible: LP s* = 0.1779 > 0, rows input_lower, cbf conflict (h_s = -0.44)",
@@ -163,6 +172,7 @@ EXPECTED: dict[tuple[str, str], dict[str, str]] = {
         "kkt_residuals": "holds",
         "sampled_data_gap": "holds",
         "settling_bound": "not_applicable",
+        "qp_encodes_conditions": "holds",
     },
     ("ft_cbf", "acc_seed_4_3"): {
         "qp_feasible": "fails: QP infeasible: LP s* = 0.1285 > 0, rows input_lower, cbf conflict (h_s = -0.26)",
@@ -175,6 +185,7 @@ EXPECTED: dict[tuple[str, str], dict[str, str]] = {
         "kkt_residuals": "holds",
         "sampled_data_gap": "holds",
         "settling_bound": "not_applicable",
+        "qp_encodes_conditions": "holds",
     },
     (
         "ft_cbf",
@@ -191,6 +202,7 @@ EXPECTED: dict[tuple[str, str], dict[str, str]] = {
         "kkt_residuals": "holds",
         "sampled_data_gap": "holds",
         "settling_bound": "not_applicable",
+        "qp_encodes_conditions": "holds",
     },
     ("ft_cbf", "fig1_unicycle"): {
         "qp_feasible": "holds",
@@ -203,6 +215,7 @@ EXPECTED: dict[tuple[str, str], dict[str, str]] = {
         "kkt_residuals": "holds",
         "sampled_data_gap": "holds",
         "settling_bound": "not_applicable",
+        "qp_encodes_conditions": "holds",
     },
     ("ft_cbf", "pendulum_angle_limit"): {
         "qp_feasible": "holds",
@@ -215,6 +228,7 @@ EXPECTED: dict[tuple[str, str], dict[str, str]] = {
         "kkt_residuals": "holds",
         "sampled_data_gap": "holds",
         "settling_bound": "not_applicable",
+        "qp_encodes_conditions": "holds",
     },
     ("fxt_clf_cbf", "acc_ames"): {
         "qp_feasible": "holds",
@@ -227,6 +241,7 @@ EXPECTED: dict[tuple[str, str], dict[str, str]] = {
         "kkt_residuals": "holds",
         "sampled_data_gap": "fails: gap 0.009835 > 0.001326: max h_s -0.003324 at dt = 0.02, limit ~ +0.006511",
         "settling_bound": "holds",  # a run from an initial-set x0 has a finite T_bar and meets it
+        "qp_encodes_conditions": "holds",
     },
     ("fxt_clf_cbf", "acc_seed_4_2"): {
         "qp_feasible": "fails: solver failure: quadprog says primal_infeasible on a QP certified feasible by LP",
@@ -239,6 +254,7 @@ EXPECTED: dict[tuple[str, str], dict[str, str]] = {
         "kkt_residuals": "holds",
         "sampled_data_gap": "fails: gap 20.67 > 0.3637: max h_s -13.42 at dt = 0.01, limit ~ +7.254",
         "settling_bound": "not_applicable",
+        "qp_encodes_conditions": "holds",
     },
     ("fxt_clf_cbf", "acc_seed_4_3"): {
         "qp_feasible": "fails: QP infeasible: LP s* = 0.01461 > 0, rows input_lower, cbf conflict (h_s = 0)",
@@ -251,6 +267,7 @@ EXPECTED: dict[tuple[str, str], dict[str, str]] = {
         "kkt_residuals": "holds",
         "sampled_data_gap": "fails: gap 16.26 > 0.08515: max h_s -14.57 at dt = 0.01, limit ~ +1.683",
         "settling_bound": "not_applicable",
+        "qp_encodes_conditions": "holds",
     },
     (
         "fxt_clf_cbf",
@@ -267,6 +284,7 @@ EXPECTED: dict[tuple[str, str], dict[str, str]] = {
         "kkt_residuals": "holds",
         "sampled_data_gap": "holds",
         "settling_bound": "holds",
+        "qp_encodes_conditions": "holds",
     },
     ("fxt_clf_cbf", "fig1_unicycle"): {
         "qp_feasible": "holds",
@@ -279,6 +297,7 @@ EXPECTED: dict[tuple[str, str], dict[str, str]] = {
         "kkt_residuals": "holds",
         "sampled_data_gap": "holds",
         "settling_bound": "holds",
+        "qp_encodes_conditions": "holds",
     },
     ("fxt_clf_cbf", "pendulum_angle_limit"): {
         "qp_feasible": "holds",
@@ -291,6 +310,7 @@ EXPECTED: dict[tuple[str, str], dict[str, str]] = {
         "kkt_residuals": "holds",
         "sampled_data_gap": "holds",
         "settling_bound": "holds",  # a run from an initial-set x0 has a finite T_bar and meets it
+        "qp_encodes_conditions": "holds",
     },
     ("pt_zcbf", "acc_ames"): {
         "qp_feasible": "holds",
@@ -303,6 +323,7 @@ EXPECTED: dict[tuple[str, str], dict[str, str]] = {
         "kkt_residuals": "holds",
         "sampled_data_gap": "holds",
         "settling_bound": "not_applicable",
+        "qp_encodes_conditions": "holds",
     },
     ("pt_zcbf", "acc_seed_4_2"): {
         "qp_feasible": "fails: QP infeasible: LP s* = 0.01461 > 0, rows input_lower, safety conflict (h_s = 0)",
@@ -315,6 +336,7 @@ EXPECTED: dict[tuple[str, str], dict[str, str]] = {
         "kkt_residuals": "holds",
         "sampled_data_gap": "fails: gap 0.02995 > 0.01513: max h_s +0.3125 at dt = 0.01, limit ~ +0.2826",
         "settling_bound": "not_applicable",
+        "qp_encodes_conditions": "holds",
     },
     ("pt_zcbf", "acc_seed_4_3"): {
         "qp_feasible": "fails: QP infeasible: LP s* = 0.01461 > 0, rows input_lower, safety conflict (h_s = 0)",
@@ -327,6 +349,7 @@ EXPECTED: dict[tuple[str, str], dict[str, str]] = {
         "kkt_residuals": "holds",
         "sampled_data_gap": "holds",
         "settling_bound": "not_applicable",
+        "qp_encodes_conditions": "holds",
     },
     (
         "pt_zcbf",
@@ -343,6 +366,7 @@ EXPECTED: dict[tuple[str, str], dict[str, str]] = {
         "kkt_residuals": "holds",
         "sampled_data_gap": "holds",
         "settling_bound": "not_applicable",
+        "qp_encodes_conditions": "holds",
     },
     ("pt_zcbf", "fig1_unicycle"): {
         "qp_feasible": "holds",
@@ -355,6 +379,7 @@ EXPECTED: dict[tuple[str, str], dict[str, str]] = {
         "kkt_residuals": "holds",
         "sampled_data_gap": "holds",
         "settling_bound": "not_applicable",
+        "qp_encodes_conditions": "holds",
     },
     ("pt_zcbf", "pendulum_angle_limit"): {
         "qp_feasible": "holds",
@@ -367,6 +392,7 @@ EXPECTED: dict[tuple[str, str], dict[str, str]] = {
         "kkt_residuals": "holds",
         "sampled_data_gap": "fails: gap 0.00396 > 0.003389: max h_s -0.04383 at dt = 0.01, limit ~ -0.04779",
         "settling_bound": "not_applicable",
+        "qp_encodes_conditions": "holds",
     },
     ("segmented", "acc_ames"): NOT_BUILT,  # segmented needs a SegmentedSpec (goal segments with deadlines)
     ("segmented", "acc_seed_4_2"): NOT_BUILT,  # segmented needs a SegmentedSpec (goal segments with deadlines)
@@ -386,6 +412,7 @@ EXPECTED: dict[tuple[str, str], dict[str, str]] = {
         "kkt_residuals": "holds",
         "sampled_data_gap": "holds",
         "settling_bound": "not_applicable",
+        "qp_encodes_conditions": "holds",
     },
     ("segmented", "fig1_unicycle"): {
         "qp_feasible": "holds",
@@ -398,6 +425,7 @@ EXPECTED: dict[tuple[str, str], dict[str, str]] = {
         "kkt_residuals": "holds",
         "sampled_data_gap": "holds",
         "settling_bound": "not_applicable",
+        "qp_encodes_conditions": "holds",
     },
     ("segmented", "pendulum_angle_limit"): NOT_BUILT,  # segmented needs a SegmentedSpec (goal segments with deadlines)
 }

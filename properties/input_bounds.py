@@ -8,6 +8,11 @@ The cause separates a method whose QP lacks (or switched off) a row of U from a
 solver whose answer leaves U although the row is there, and from a held (fallback) input;
 each is its own finding (signatures ``"input rows missing: [...]"``, ``"solver accuracy: <name>"``,
 ``"fallback input"``).
+
+Over a scenario's initial set, a Monte Carlo stage (:func:`~ptzcbf_bench.verify.optimise.bound_stage`,
+the context's shared draws through the batch engine) bounds the probability that a run's
+``max_input_violation`` exceeds ``tol``; a violating draw becomes a finding only when the check's
+own run (the context's solver) leaves U there too.
 """
 
 from __future__ import annotations
@@ -26,6 +31,7 @@ from ptzcbf_bench.verify.core import (
     property_check,
 )
 from ptzcbf_bench.verify.findings import find_points, find_runs, merge_findings
+from ptzcbf_bench.verify.optimise import bound_note, bound_stage
 from ptzcbf_bench.verify.strategies import case_states
 
 __all__ = ["input_bounds", "missing_input_rows"]
@@ -111,6 +117,14 @@ def _cause(ctx: CheckContext, ev: Evaluation) -> str:
     )
 
 
+def _mc_margin(frame: Any, tol: float) -> Any:
+    """``tol - max_input_violation`` per run of the shared draws; None when the runs lack it (an input set
+    without rows, or runs not from the batch engine); a NaN (no finite input) counts as a violation."""
+    if "max_input_violation" not in frame or frame["max_input_violation"].isna().all():
+        return None
+    return tol - np.asarray(frame["max_input_violation"], dtype=np.float64)
+
+
 @property_check(
     "input_bounds", claim="A_u u <= b_u + tol (1 + |b_u|) at every step and every QP answer", reference="(28b)"
 )
@@ -118,13 +132,20 @@ def input_bounds(ctx: CheckContext, tol: float = 1e-7) -> Outcome:
     strat = case_states(ctx.scenario, where="anywhere", case_of=ctx.case, box=ctx.box)
     p_found, p_stats = find_points(ctx, strat, lambda e: _point(ctx, e, tol))
     r_found, r_stats = find_runs(ctx, lambda o: _run(ctx, o, tol))
-    stats = {"points": p_stats, "runs": r_stats}
-    findings = merge_findings(p_found, r_found)
+    bound, sampled = bound_stage(
+        ctx, lambda o: _run(ctx, o, tol), margin_of=lambda f: _mc_margin(f, tol), event="max scaled violation > tol"
+    )
+    stats: dict[str, Any] = {"points": p_stats, "runs": r_stats}
+    if bound is not None:
+        stats["bound"] = bound
+    findings = merge_findings(p_found, r_found, sampled)
     if not findings:
         worst = max(-(p_stats.get("worst_margin") or -tol) + tol, -(r_stats.get("worst_margin") or -tol) + tol)
-        return Outcome("holds", note=f"largest scaled violation seen: {worst:.3g}", statistics=stats)
+        note = f"largest scaled violation seen: {worst:.3g}" + bound_note(bound)
+        return Outcome("holds", note=note, statistics=stats)
     note = f"QP answers outside U at {p_stats['failures']}/{p_stats['examples']} sampled states"
     note += f"; {r_stats['survey']['failures']}/{r_stats['survey']['examples']} of the scenario's runs leave U"
+    note += bound_note(bound)
     for f in findings:
         f.cause = _cause(ctx, f.evaluation)
     return Outcome("fails", note=note, statistics=stats, findings=findings)

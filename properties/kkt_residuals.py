@@ -8,6 +8,9 @@ tolerance; the largest ratio must stay ``<= 1``. Solves the solver itself
 declared infeasible or failed are ``qp_feasible``'s business, not this one's.
 A solver that gives no multipliers is judged on the primal residual only.
 Findings are grouped by the worst residual component (signature ``"<solver>: dual residual"``).
+
+No Monte Carlo bound over the initial set: the batch engine solves with its own exact solver (gi),
+so its runs say nothing about the residuals of the context's solver; the note says so (:data:`NO_BOUND`).
 """
 
 from __future__ import annotations
@@ -21,7 +24,10 @@ from ptzcbf_bench.verify.core import CheckContext, Evaluation, Outcome, property
 from ptzcbf_bench.verify.findings import find_points, find_runs, merge_findings
 from ptzcbf_bench.verify.strategies import case_states
 
-__all__ = ["kkt_residuals", "residual_ratio"]
+__all__ = ["NO_BOUND", "kkt_residuals", "residual_ratio"]
+
+NO_BOUND = "the batch engine solves with its own exact solver (gi), not the solver under check"
+"""Why ``kkt_residuals`` has no Monte Carlo bound over the initial set."""
 
 _CLAIMED_SOLVED = ("optimal", "inaccurate")
 _NAMES = ("primal", "dual", "gap", "dual_sign")
@@ -95,10 +101,11 @@ def kkt_residuals(ctx: CheckContext) -> Outcome:
     strat = case_states(ctx.scenario, where="safe", case_of=ctx.case, box=ctx.box)
     p_found, p_stats = find_points(ctx, strat, lambda e: _point(ctx, e))
     r_found, r_stats = find_runs(ctx, lambda o: _run(ctx, o))
-    stats = {"points": p_stats, "runs": r_stats, "tolerance": vars(ctx.tolerance)}
+    stats = {"points": p_stats, "runs": r_stats, "tolerance": vars(ctx.tolerance), "bound_skipped": NO_BOUND}
     findings = merge_findings(p_found, r_found)
+    note = f"no Monte Carlo bound: {NO_BOUND}"
     if not findings:
-        return Outcome("holds", statistics=stats)
+        return Outcome("holds", note=note, statistics=stats)
     for f in findings:
         d, ev = f.evaluation.details, f.evaluation
         f.cause = (
@@ -106,4 +113,4 @@ def kkt_residuals(ctx: CheckContext) -> Outcome:
             f"{d['worst_component']} residual {d['residuals'][d['worst_component']]:.3g} (scaled) is "
             f"{ev.value:.3g} x the tolerance"
         )
-    return Outcome("fails", statistics=stats, findings=findings)
+    return Outcome("fails", note=note, statistics=stats, findings=findings)

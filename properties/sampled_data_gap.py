@@ -8,6 +8,15 @@ when the differences do not shrink). The claim checked: the scenario's ``dt``
 is fine enough, ``|max h_s(dt) - L| <= atol + rtol |L|``. Either way the note
 says whether a safety violation persists as ``dt -> 0`` (the method's own) or
 vanishes (a sampling effect).
+
+Findings are grouped by how ``max h_s`` grows with ``dt`` against its limit (signature):
+``"violation persists as dt -> 0"`` (the method's own), ``"violation vanishes as dt -> 0"`` (a
+zero-order-hold effect), ``"violation only at finer dt"`` (the scenario's dt hides it),
+``"no violation: max h_s converges slowly"`` (inside S_s at every dt, yet far from the limit); each
+with ``", no fitted order"`` when the differences do not shrink (the dt/4 value taken as the limit).
+
+No Monte Carlo bound: each draw would need three runs (dt, dt/2, dt/4: seven times the steps of
+one), and the batch engine streams no refinement (the note says so).
 """
 
 from __future__ import annotations
@@ -18,11 +27,34 @@ import numpy as np
 
 from ptzcbf_bench.engine.simulate import n_steps
 from ptzcbf_bench.model.errors import InvalidArgument
-from ptzcbf_bench.verify.core import CheckContext, Evaluation, Outcome, check_runs, property_check
+from ptzcbf_bench.verify.core import CheckContext, Evaluation, Outcome, property_check
+from ptzcbf_bench.verify.findings import find_runs
 
-__all__ = ["richardson", "sampled_data_gap"]
+__all__ = ["NO_BOUND", "gap_signature", "richardson", "sampled_data_gap"]
 
 FACTORS = (1, 2, 4)
+NO_BOUND = "a draw needs runs at dt, dt/2 and dt/4 (seven times one run's steps); the batch engine runs one dt"
+"""Why ``sampled_data_gap`` has no Monte Carlo bound over the initial set."""
+
+
+def _growth(maxes: list[float], limit: float, tol: float) -> str:
+    coarse, finest = maxes[0], maxes[-1]
+    if max(maxes) <= tol and limit <= tol:
+        return "no violation"
+    if coarse > tol and limit > tol and finest > tol:
+        return "persists"
+    return "vanishes" if coarse > tol else "finer only"
+
+
+def gap_signature(maxes: list[float], limit: float, order: float, tol: float) -> str:
+    """How ``max h_s`` changes with ``dt`` against its ``dt -> 0`` limit (see the module docstring)."""
+    sig = {
+        "no violation": "no violation: max h_s converges slowly",
+        "persists": "violation persists as dt -> 0",
+        "vanishes": "violation vanishes as dt -> 0",
+        "finer only": "violation only at finer dt",
+    }[_growth(maxes, limit, tol)]
+    return sig + (", no fitted order" if not math.isfinite(order) else "")
 
 
 def richardson(m1: float, m2: float, m4: float) -> tuple[float, float]:
@@ -48,7 +80,7 @@ def _eval(ctx: CheckContext, overrides: dict[str, float], atol: float, rtol: flo
     gap = abs(maxes[0] - limit)
     rec = ctx.run(overrides)
     k = int(np.argmax(rec.h_s))
-    return rec.evaluation(
+    ev = rec.evaluation(
         k,
         failed=bool(gap > atol + rtol * abs(limit)),
         quantity="|max h_s(dt) - max h_s(dt -> 0)|",
@@ -60,20 +92,19 @@ def _eval(ctx: CheckContext, overrides: dict[str, float], atol: float, rtol: flo
         order=order,
         violation_persists=bool(limit > tol),
     )
+    ev.signature = gap_signature(maxes, limit, order, tol) if ev.failed else ""
+    return ev
 
 
 def _verdict_note(ev: Evaluation, tol: float) -> str:
     d = ev.details
     seq = ", ".join(f"{m:+.4g} (dt={dt:g})" for m, dt in zip(d["max_h_s"], d["dts"]))
-    coarse, finest, limit = d["max_h_s"][0], d["max_h_s"][-1], d["limit"]
-    if max(d["max_h_s"]) <= tol and limit <= tol:
-        what = "no safety violation at any dt"
-    elif coarse > tol and limit > tol and finest > tol:
-        what = "the safety violation persists as dt -> 0: the method's own, not a sampling effect"
-    elif coarse > tol:
-        what = "the safety violation vanishes as dt -> 0: a sampling (zero-order hold) effect"
-    else:
-        what = "a violation appears only at finer dt: the scenario's dt hides it"
+    what = {
+        "no violation": "no safety violation at any dt",
+        "persists": "the safety violation persists as dt -> 0: the method's own, not a sampling effect",
+        "vanishes": "the safety violation vanishes as dt -> 0: a sampling (zero-order hold) effect",
+        "finer only": "a violation appears only at finer dt: the scenario's dt hides it",
+    }[_growth(d["max_h_s"], d["limit"], tol)]
     return f"max h_s: {seq}; limit ~ {d['limit']:+.4g}: {what}"
 
 
@@ -83,17 +114,20 @@ def _verdict_note(ev: Evaluation, tol: float) -> str:
     reference="ZOH vs continuous time",
 )
 def sampled_data_gap(ctx: CheckContext, atol: float = 1e-3, rtol: float = 0.05, tol: float = 1e-6) -> Outcome:
-    found, stats = check_runs(ctx, lambda o: _eval(ctx, o, atol, rtol, tol), kind="multirun")
+    findings, stats = find_runs(ctx, lambda o: _eval(ctx, o, atol, rtol, tol), kind="multirun")
+    stats["bound_skipped"] = NO_BOUND
+    found = findings[0].evaluation if findings else None
     sv = stats["survey"]
     worst = found
     if worst is None and sv.get("worst") is not None:
         worst = _eval(ctx, {k: v for k, v in sv["worst"]["parameters"].items() if k != "x0"}, atol, rtol, tol)
-    note = "" if worst is None else _verdict_note(worst, tol)
+    note = ("" if worst is None else _verdict_note(worst, tol) + "; ") + f"no Monte Carlo bound: {NO_BOUND}"
     if found is None:
         return Outcome("holds", note=note, statistics=stats)
-    d = found.details
-    cause = (
-        f"max h_s moves from {d['max_h_s'][0]:+.4g} at dt = {d['dts'][0]:g} to {d['max_h_s'][-1]:+.4g} at "
-        f"dt = {d['dts'][-1]:g} (limit ~ {d['limit']:+.4g}): the scenario's dt is too coarse for this method"
-    )
-    return Outcome("fails", counterexample=found, cause=cause, note=note, statistics=stats)
+    for f in findings:
+        d = f.evaluation.details
+        f.cause = (
+            f"max h_s moves from {d['max_h_s'][0]:+.4g} at dt = {d['dts'][0]:g} to {d['max_h_s'][-1]:+.4g} at "
+            f"dt = {d['dts'][-1]:g} (limit ~ {d['limit']:+.4g}): the scenario's dt is too coarse for this method"
+        )
+    return Outcome("fails", note=note, statistics=stats, findings=findings)

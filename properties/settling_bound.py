@@ -8,6 +8,14 @@ method has no such slack or the bound takes no argument). The settling time
 is the first sample after which ``h_g <= eps`` at every later sample with every
 QP row on; it must be ``<= T_bar + dt``. A run that never settles fails; a bound
 that is infinite or NaN for the slack used says nothing.
+
+Findings are grouped by the bound exceeded (signature): ``"never settles"`` (``h_g > eps`` at a
+judged sample up to the horizon), ``"after T_bar(0)"`` (the run used no positive ``delta1`` before
+settling, or the bound takes none: the fixed-time bound itself), ``"after T_bar(delta1)"`` (the bound
+grown by the slack the run used, exceeded even so).
+
+No Monte Carlo bound: the settling time is judged at samples with every QP row on and the bound
+depends on the largest ``delta1`` before settling; the batch engine streams neither (the note says so).
 """
 
 from __future__ import annotations
@@ -19,9 +27,23 @@ from typing import Any
 import numpy as np
 
 from ptzcbf_bench.model.method import Method
-from ptzcbf_bench.verify.core import CheckContext, Evaluation, Outcome, check_runs, property_check
+from ptzcbf_bench.verify.core import CheckContext, Evaluation, Outcome, property_check
+from ptzcbf_bench.verify.findings import find_runs
 
-__all__ = ["settling_bound", "settling_time"]
+__all__ = ["NO_BOUND", "settling_bound", "settling_signature", "settling_time"]
+
+NO_BOUND = (
+    "the settling time needs every QP row's state and the largest delta1 before settling at each sample, "
+    "which the batch engine does not stream"
+)
+"""Why ``settling_bound`` has no Monte Carlo bound over the initial set."""
+
+
+def settling_signature(ts: float, delta1: float | None) -> str:
+    """Which bound a run exceeds: none reached (``never settles``), ``T_bar(0)`` or ``T_bar(delta1)``."""
+    if not math.isfinite(ts):
+        return "never settles"
+    return "after T_bar(delta1)" if delta1 is not None and delta1 > 0 else "after T_bar(0)"
 
 
 def settling_time(t: np.ndarray, h_g: np.ndarray, judged: np.ndarray, eps: float) -> float:
@@ -59,7 +81,7 @@ def _eval(ctx: CheckContext, overrides: dict[str, float], eps: float | None, vac
         vacuous.append(f"T_bar = {T_bar} for the largest delta1 the run used ({d1})")
         return None
     k = int(np.searchsorted(rec.traj.t, min(ts, rec.traj.t[-1])))
-    return rec.evaluation(
+    ev = rec.evaluation(
         min(k, len(rec.traj.t) - 1),
         failed=bool(ts > T_bar + rec.case.dt),
         quantity="settling time (s)",
@@ -70,6 +92,8 @@ def _eval(ctx: CheckContext, overrides: dict[str, float], eps: float | None, vac
         delta1_used=d1,
         eps=e,
     )
+    ev.signature = settling_signature(ts, d1) if ev.failed else ""
+    return ev
 
 
 def _applies(ctx: CheckContext) -> str | None:
@@ -86,18 +110,27 @@ def _applies(ctx: CheckContext) -> str | None:
 )
 def settling_bound(ctx: CheckContext, eps: float | None = None) -> Outcome:
     vacuous: list[str] = []
-    found, stats = check_runs(ctx, lambda o: _eval(ctx, o, eps, vacuous))
-    if found is None:
+    findings, stats = find_runs(ctx, lambda o: _eval(ctx, o, eps, vacuous))
+    stats["bound_skipped"] = NO_BOUND
+    if not findings:
         if not stats["examples"]:
             why = vacuous[0] if vacuous else ""
             return Outcome("not_applicable", message=f"the bound is not finite for any run: {why}", statistics=stats)
         w: Any = stats["survey"].get("worst") or {}
-        return Outcome(
-            "holds", note=f"worst: settling {w.get('value')} s vs bound {w.get('threshold')}", statistics=stats
+        note = f"worst: settling {w.get('value')} s vs bound {w.get('threshold')}; no Monte Carlo bound: {NO_BOUND}"
+        return Outcome("holds", note=note, statistics=stats)
+    for f in findings:
+        f.cause = _cause(f.evaluation)
+    return Outcome("fails", statistics=stats, findings=findings, note=f"no Monte Carlo bound: {NO_BOUND}")
+
+
+def _cause(ev: Evaluation) -> str:
+    d = ev.details
+    if not math.isfinite(ev.value):
+        return (
+            f"never settles: h_g > eps = {d['eps']:g} at a judged sample up to the horizon (T_bar = {d['T_bar']:.4g} s)"
         )
-    d = found.details
-    cause = (
-        f"settled at {found.value:.4g} s, after the bound T_bar = {d['T_bar']:.4g} s "
+    return (
+        f"settled at {ev.value:.4g} s, after the bound T_bar = {d['T_bar']:.4g} s "
         f"(delta1 used {d['delta1_used']}; T_bar(0) = {d['T_bar_delta1_0']:.4g} s)"
     )
-    return Outcome("fails", counterexample=found, cause=cause, statistics=stats)

@@ -7,6 +7,13 @@ around T) and at every sample of the closed-loop runs. It reports the fraction
 of places where it fails and what binds there (input rows at their bound, the
 safety row). The slack is the method's variable named by its class attribute
 ``goal_slack`` (default ``"delta1"``); methods without it are not applicable.
+
+Findings are grouped by what binds where the slack is positive (signature
+``"<slack> > 0: input saturated (input_upper)"``, ``"<slack> > 0: safety row active"``,
+``"<slack> > 0: no input bound active"``). Over a scenario's initial set, a Monte Carlo stage
+(the context's shared draws through the batch engine, :func:`~ptzcbf_bench.verify.optimise.bound_stage`)
+bounds the probability that a run has ``<slack>* > tol`` at a step whose solve was found; a
+violating draw becomes a finding only when the check's own run confirms it.
 """
 
 from __future__ import annotations
@@ -19,14 +26,14 @@ from ptzcbf_bench.verify.core import (
     CheckContext,
     Evaluation,
     Outcome,
-    check_points,
-    check_runs,
     property_check,
     tight_rows,
 )
+from ptzcbf_bench.verify.findings import find_points, find_runs, merge_findings
+from ptzcbf_bench.verify.optimise import bound_note, bound_stage
 from ptzcbf_bench.verify.strategies import case_states
 
-__all__ = ["goal_slack", "slack_sign"]
+__all__ = ["goal_slack", "slack_sign", "slack_signature"]
 
 
 def goal_slack(ctx: CheckContext) -> str:
@@ -41,7 +48,7 @@ def _point(ctx: CheckContext, example: Any, tol: float) -> Evaluation | None:
         return None
     i = method.var_names.index(goal_slack(ctx))
     d1 = float(sol.z[i])
-    return Evaluation(
+    ev = Evaluation(
         d1 > tol,
         f"{goal_slack(ctx)}*",
         d1,
@@ -51,6 +58,18 @@ def _point(ctx: CheckContext, example: Any, tol: float) -> Evaluation | None:
         parameters=dict(overrides),
         details={"z": sol.z.tolist(), "tight_rows": tight_rows(qp, sol.z), "h_s": float(method.spec.safe.value(x))},
     )
+    ev.signature = slack_signature(goal_slack(ctx), ev.details["tight_rows"]) if ev.failed else ""
+    return ev
+
+
+def slack_signature(slack: str, tight: list[str]) -> str:
+    """What binds where the slack is positive: the input rows at their bound, else the safety row, else nothing."""
+    inputs = [r for r in tight if r.startswith("input")]
+    if inputs:
+        return f"{slack} > 0: input saturated ({', '.join(inputs)})"
+    if "safety" in tight:
+        return f"{slack} > 0: safety row active"
+    return f"{slack} > 0: no input bound active"
 
 
 def _run(ctx: CheckContext, overrides: dict[str, float], tol: float) -> Evaluation | None:
@@ -64,7 +83,7 @@ def _run(ctx: CheckContext, overrides: dict[str, float], tol: float) -> Evaluati
     sat = np.array(
         [any(r.startswith("input") for r in tight_rows(rec.qps[int(j)], rec.z[j])) for j in np.flatnonzero(bad)]
     )
-    return rec.evaluation(
+    ev = rec.evaluation(
         k,
         failed=bool(bad.any()),
         quantity=f"max_t {goal_slack(ctx)}*",
@@ -75,6 +94,16 @@ def _run(ctx: CheckContext, overrides: dict[str, float], tol: float) -> Evaluati
         positive_while_input_saturated=int(sat.sum()) if sat.size else 0,
         tight_rows=tight_rows(rec.qps[k], rec.z[k]),
     )
+    ev.signature = slack_signature(goal_slack(ctx), ev.details["tight_rows"]) if ev.failed else ""
+    return ev
+
+
+def _mc_margin(frame: Any, slack: str, tol: float) -> Any:
+    """``tol - max <slack>*`` over the found solves of each run of the shared draws (None without the column)."""
+    col = f"max_{slack}_found"
+    if col not in frame or frame[col].isna().all():
+        return None
+    return tol - np.asarray(frame[col], dtype=np.float64)
 
 
 def _cause(ev: Evaluation) -> str:
@@ -114,13 +143,19 @@ def slack_sign(ctx: CheckContext, tol: float = 1e-6) -> Outcome:
         seen.append(_point(ctx, e, tol))
         return seen[-1]
 
-    p_found, p_stats = check_points(ctx, strat, point)
+    p_found, p_stats = find_points(ctx, strat, point)
     surveyed = [ev for ev in seen[: p_stats["examples"] + p_stats["vacuous"]] if ev is not None and ev.failed]
     saturated = sum(any(r.startswith("input") for r in ev.details["tight_rows"]) for ev in surveyed)
     p_stats["failures_input_saturated"] = saturated
     p_stats["failures_input_free"] = len(surveyed) - saturated
-    r_found, r_stats = check_runs(ctx, lambda o: _run(ctx, o, tol))
-    stats = {"points": p_stats, "runs": r_stats}
+    r_found, r_stats = find_runs(ctx, lambda o: _run(ctx, o, tol))
+    name = goal_slack(ctx)
+    bound, sampled = bound_stage(
+        ctx, lambda o: _run(ctx, o, tol), margin_of=lambda f: _mc_margin(f, name, tol), event=f"{name}* > tol"
+    )
+    stats: dict[str, Any] = {"points": p_stats, "runs": r_stats}
+    if bound is not None:
+        stats["bound"] = bound
     sv = r_stats["survey"]
     w = sv.get("worst") or {}
     note = (
@@ -128,8 +163,10 @@ def slack_sign(ctx: CheckContext, tol: float = 1e-6) -> Outcome:
         f"({p_stats['fraction_failed']:.0%}; input saturated at {saturated} of them); "
         f"{sv['failures']}/{sv['examples']} scenario runs have delta1* > 0, "
         f"max {w.get('value', float('nan')):.4g} at t = {w.get('time')}"
-    )
-    found = p_found or r_found
-    if found is None:
+    ) + bound_note(bound)
+    findings = merge_findings(p_found, r_found, sampled)
+    if not findings:
         return Outcome("holds", note=note, statistics=stats)
-    return Outcome("fails", counterexample=found, cause=_cause(found), note=note, statistics=stats)
+    for f in findings:
+        f.cause = _cause(f.evaluation)
+    return Outcome("fails", note=note, statistics=stats, findings=findings)

@@ -24,6 +24,9 @@ solutions is ``max_i |z_i - z'_i| / (1 + max(|z|_inf, |z'|_inf))``.
 A jump that persists fails the claim; the cause compares the two sides: rows the method
 switches off (``b = +inf``), rows whose data (``A``, ``b``) or the cost jump (a threshold in
 the method's build), else the tight rows (the active set changes: Assumption 4 or degeneracy).
+Findings are grouped by that cause (signature): ``"rows switched off: ['stability']"``,
+``"QP data jump: rows ['safety']"`` (or ``"QP data jump: cost q"``), ``"active set change: rows
+['input_upper']"`` — the rows whose activity changes across the jump.
 """
 
 from __future__ import annotations
@@ -40,10 +43,11 @@ from hypothesis import strategies as st
 from ptzcbf_bench.model._validation import FloatArray
 from ptzcbf_bench.model.method import Method
 from ptzcbf_bench.model.qp import QP
-from ptzcbf_bench.verify.core import CheckContext, Evaluation, Outcome, check_points, property_check, tight_rows
+from ptzcbf_bench.verify.core import CheckContext, Evaluation, Outcome, property_check, tight_rows
+from ptzcbf_bench.verify.findings import find_points
 from ptzcbf_bench.verify.strategies import case_states, states_in, times
 
-__all__ = ["DATA_RTOL", "DIVE_WIDTH", "GRID", "MAX_SOLVES", "MIN_WIDTH", "solution_continuity"]
+__all__ = ["DATA_RTOL", "DIVE_WIDTH", "GRID", "MAX_SOLVES", "MIN_WIDTH", "jump_signature", "solution_continuity"]
 
 DATA_RTOL = 1e-8
 """Relative change of a QP row (or the cost) across a located jump that counts as a jump of the data."""
@@ -257,7 +261,7 @@ def _eval(ctx: CheckContext, example: Any, jump_tol: float, seen: dict[str, list
         state = xb_
     else:
         state = x0
-    return Evaluation(
+    ev = Evaluation(
         failed,
         "jump of z* across a vanishing step (relative)",
         jump,
@@ -267,6 +271,19 @@ def _eval(ctx: CheckContext, example: Any, jump_tol: float, seen: dict[str, list
         parameters=dict(overrides),
         details=details,
     )
+    ev.signature = jump_signature(details) if failed and "z_left" in details else ""
+    return ev
+
+
+def jump_signature(d: dict[str, Any]) -> str:
+    """The cause of a located jump, by the rows involved (see the module docstring)."""
+    if d["rows_off_left"] != d["rows_off_right"]:
+        return f"rows switched off: {sorted(set(d['rows_off_left']) ^ set(d['rows_off_right']))}"
+    if d.get("rows_data_jump"):
+        return f"QP data jump: rows {sorted(d['rows_data_jump'])}" + (" and cost q" if d.get("cost_jumps") else "")
+    if d.get("cost_jumps"):
+        return "QP data jump: cost q"
+    return f"active set change: rows {sorted(set(d['tight_left']) ^ set(d['tight_right']))}"
 
 
 def _sides(
@@ -352,7 +369,7 @@ def solution_continuity(ctx: CheckContext, jump_tol: float | None = None) -> Out
             memo[key] = _eval(ctx, example, tol, seen)
         return memo[key]
 
-    found, stats = check_points(ctx, _segments(ctx), evaluate)
+    findings, stats = find_points(ctx, _segments(ctx), evaluate)
     finite = [v for v in seen["lip"] if np.isfinite(v)]
     stats["segments_undecided"] = len(seen["undecided"])
     stats["lipschitz_max"] = max(finite, default=float("nan"))
@@ -363,10 +380,12 @@ def solution_continuity(ctx: CheckContext, jump_tol: float | None = None) -> Out
         f"max {stats['lipschitz_max']:.3g}; {stats['segments_undecided']} segment(s) not bisected to the end "
         f"({MAX_SOLVES} solves each)"
     )
-    if found is None:
+    if not findings:
         return Outcome("holds", note=note, statistics=stats)
     names = ctx.method().var_names
-    return Outcome("fails", counterexample=found, cause=_cause(found, names), note=note, statistics=stats)
+    for f in findings:
+        f.cause = _cause(f.evaluation, names)
+    return Outcome("fails", note=note, statistics=stats, findings=findings)
 
 
 def _where(ev: Evaluation) -> str:

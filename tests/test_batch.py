@@ -467,7 +467,7 @@ def test_fused_seed_path_is_bit_identical_to_the_generic_path():
     B = 16
     X0 = np.column_stack([rng.uniform(14, 30, B), np.full(B, 10.0), rng.uniform(30, 200, B)])
     setup = prepare_scenario_batch("acc_seed_4_2", "pt_zcbf", {"horizon": 6.0}, x0_sweep=X0)
-    fused = setup.run(keep=[0, 7, 15])
+    fused = setup.run(keep=[0, 7, 15], engine="numpy")  # the numpy batch's paths (auto: the compiled loop)
     generic = setup.run(keep=[0, 7, 15], fast=False)
     assert fused.meta["path"] == "fused-acc-pt_zcbf" and generic.meta["path"] == "generic"
     assert fused.metrics.equals(generic.metrics)
@@ -477,7 +477,7 @@ def test_fused_seed_path_is_bit_identical_to_the_generic_path():
         np.testing.assert_array_equal(fused.kept[i].records["h_s"], generic.kept[i].records["h_s"])
     # not applicable with a disturbance: the generic path runs (and fast=True says why)
     dist = prepare_scenario_batch("acc_seed_4_3", "pt_zcbf", {"horizon": 0.1}, param_sweep={"C_delta": [5.0]})
-    assert dist.run().meta["path"].startswith("generic (a disturbance")
+    assert dist.run(engine="numpy").meta["path"].startswith("generic (a disturbance")
     with pytest.raises(InvalidArgument) as info:
         dist.run(fast=True)
     assert info.value.name == "fast"

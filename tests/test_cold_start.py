@@ -16,6 +16,7 @@ import sys
 import textwrap
 from typing import Any, ClassVar
 
+import numpy as np
 import pytest
 
 import ptzcbf_bench
@@ -198,3 +199,89 @@ def test_the_deferred_old_path_modules_load_once_under_threads():
     )
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=False)
     assert proc.returncode == 0, proc.stderr
+
+
+# -- the first simulate on a cold numba cache (issue 14): compile only what the run uses ------------
+SIM = ["simulate", "--scenario", "acc_seed_4_2", "--set", "v_f0=30", "--horizon", "0.05", "--quiet"]
+
+COMPILED = """
+import json, sys
+from numba.core import event
+
+compiled = []
+
+
+class Listener(event.Listener):
+    def on_start(self, ev):
+        pass
+
+    def on_end(self, ev):
+        compiled.append(getattr(ev.data.get("dispatcher"), "py_func", None).__qualname__)
+
+
+event.register("numba:compile", Listener())
+from ptzcbf_bench.cli import main
+
+assert main(sys.argv[1:]) == 0
+gi = sys.modules.get("ptzcbf_bench.solvers._gi_kernel")
+acc = sys.modules.get("ptzcbf_bench.methods._acc_kernels")
+used = {
+    "gi_range": bool(gi and gi.gi_range.signatures),
+    "_cold_start": bool(gi and gi._cold_start.signatures),
+    "ptzcbf_advance_build": bool(acc and acc.ptzcbf_advance_build.signatures),
+}
+print("COLD " + json.dumps({"compiled": compiled, "used": used}))
+"""
+
+
+def _first_simulate(tmp_path: Any, solver: str, env: dict[str, str] | None = None) -> dict[str, Any]:
+    """A fresh interpreter's simulate: what numba compiled there, and which kernels it loaded or compiled."""
+    import os
+
+    out = tmp_path / "run.csv"
+    argv = [sys.executable, "-c", COMPILED, *SIM, "--solver", solver, "--out", str(out)]
+    full = dict(os.environ, **(env or {}))
+    proc = subprocess.run(argv, capture_output=True, text=True, timeout=900, env=full, check=False)
+    assert proc.returncode == 0, proc.stderr
+    line = next(ln for ln in proc.stdout.splitlines() if ln.startswith("COLD "))
+    got: dict[str, Any] = json.loads(line[len("COLD ") :])
+    return got
+
+
+def test_a_quadprog_simulate_compiles_no_gi_kernel(tmp_path):
+    used = _first_simulate(tmp_path, "quadprog")["used"]
+    assert used == {"gi_range": False, "_cold_start": False, "ptzcbf_advance_build": True}
+
+
+def test_the_compiled_loop_does_not_compile_the_fast_engines_fused_step(tmp_path):
+    # (gi_range itself is compiled into the loop, or loaded with it from the cache)
+    assert _first_simulate(tmp_path, "gi")["used"]["ptzcbf_advance_build"] is False
+
+
+@pytest.mark.slow  # two cold compiles in fresh caches (~5 s and ~15 s of CPU)
+@pytest.mark.parametrize("solver", ["quadprog", "gi"])
+def test_a_second_process_on_the_same_cache_compiles_nothing(tmp_path, solver):
+    env = {"NUMBA_CACHE_DIR": str(tmp_path / "numba"), "PTZCBF_BENCH_KERNEL_DIR": str(tmp_path / "kernels")}
+    first = _first_simulate(tmp_path, solver, env)["compiled"]
+    assert first, "an empty cache compiles"
+    assert (tmp_path / "numba").is_dir() and any((tmp_path / "numba").rglob("*.nbi"))
+    assert _first_simulate(tmp_path, solver, env)["compiled"] == []
+
+
+def test_kernel_mismatch_checks_the_fused_step_only_when_asked():
+    from ptzcbf_bench.model.kernels import StepKernels, kernel_mismatch
+
+    case = registry().scenario("acc_seed_4_2").cases({"v_f0": 30.0, "horizon": 1.0})[0]
+    method = registry().method("pt_zcbf")(case.system, case.spec, **case.params_for(registry().method("pt_zcbf")))
+    k = method.step_kernels(case.system, None)
+    assert isinstance(k, StepKernels) and k.advance_build is not None
+
+    def broken(k_, t, dt, X, U, mp, sp, q, A, b, hg, hs):  # the step right, the QP not built
+        k.advance(X[k_ : k_ + 1], U[k_ : k_ + 1], dt, sp, X[k_ + 1 : k_ + 2])
+        return True
+
+    bad = StepKernels(k.name, k.build, k.advance, k.mp, k.sp, broken)
+    X = np.stack([case.x0, case.x0 * 0.5 + 0.25])
+    assert kernel_mismatch(bad, method, case.system, X, 0.0, 0.01, per_state=True) == ""
+    assert kernel_mismatch(bad, method, case.system, X, 0.0, 0.01, per_state=True, fused=True) == "advance_build QP"
+    assert kernel_mismatch(k, method, case.system, X, 0.0, 0.01, per_state=True, fused=True) == ""

@@ -169,7 +169,7 @@ def test_the_batch_paths_agree_whichever_kernels_pass_the_guard(method):
     rng = np.random.default_rng(1)
     X0 = np.column_stack([rng.uniform(14, 30, 24), np.full(24, 10.0), rng.uniform(30, 200, 24)])
     setup = prepare_scenario_batch("acc_seed_4_2", method, {"horizon": 6.0}, x0_sweep=X0)
-    fused, generic = setup.run(keep=[0, 23]), setup.run(keep=[0, 23], fast=False)
+    fused, generic = setup.run(keep=[0, 23], engine="numpy"), setup.run(keep=[0, 23], fast=False)
     # fxt_clf_cbf's batch build raises V to a power over arrays, which numpy may round apart
     # from the scalar pow of the kernel: then the guard keeps the generic path
     assert fused.meta["path"] == f"fused-acc-{method}" or fused.meta["path"].startswith("generic (fused check")
@@ -288,7 +288,7 @@ def test_the_batch_path_uses_the_same_kernels_and_the_same_guard():
     case = registry().scenario("acc_seed_4_2").cases({"v_f0": 30.0, "horizon": 1.0})[0]
     X0 = np.array([[30.0, 10.0, 100.0], [20.0, 10.0, 60.0]])
     good = make_controller(case, "pt_zcbf", "gi").method
-    res = simulate_batch(case.system, good, X0, dt=0.01, horizon=1.0)
+    res = simulate_batch(case.system, good, X0, dt=0.01, horizon=1.0, engine="numpy")  # auto: the compiled loop
     assert res.meta["path"] == "fused-acc-pt_zcbf"
 
     class WrongKernels(PTZCBF):

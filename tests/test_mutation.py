@@ -38,14 +38,9 @@ REG = mutation_registry()
 BUILTIN = ("pt_zcbf", "quadprog")
 
 # -- the escapes the current framework has (each verdict as measured at the ci profile) -----------
-ESCAPES_CAUGHT: dict[str, str] = {
-    "time_shifted": (
-        "unobservable by any claim: building the QP at t_k for t_k + dt is PT-ZCBF with prescribed time T - dt, "
-        "which satisfies every claim made for T (convergence_by_T holds, largest h_g after T 0.0034 as the "
-        "built-in; forward_invariance, input_bounds, kkt_residuals hold; qp_feasible has only the built-in's "
-        "findings) — only a reference build of the method's own rows at (x, t) could tell, which is not a claim"
-    ),
-}
+ESCAPES_CAUGHT: dict[str, str] = {}
+"""None left: ``time_shifted`` (and ``time_lagged``), invisible to every run-based claim, are caught by
+``qp_encodes_conditions``, the audit of the QP's rows against (28c)/(28d) at (x, t)."""
 ESCAPES_BLAME: dict[str, str] = dict(ESCAPES_CAUGHT)
 
 

@@ -15,10 +15,9 @@ generic loop does, in the same order and with the same arithmetic, without the p
    kernel has an ``rhs`` and the disturbance a :class:`DisturbanceKernel`
    (:func:`~ptzcbf_bench.model.kernels.disturbed_plant`); else :func:`rk4_step` as the generic loop.
 
-Before a run every kernel is compared with the Python path bit for bit (several states and
-times, RK4 on a spread of inputs); one that differs is not used, and ``meta["engine"]`` says
-what was compiled and why not. Both engines' trajectories are equal bit for bit on every
-scenario and method (``tests/test_compiled.py``).
+Before a run every kernel is compared with the Python path bit for bit (several states and times, RK4 on a
+spread of inputs); one that differs is not used, and ``meta["engine"]`` says what was compiled and why not.
+Both engines' trajectories are equal bit for bit on every scenario and method (``tests/test_compiled.py``).
 """
 
 from __future__ import annotations
@@ -57,7 +56,8 @@ __all__ = ["EnginePlan", "PlantKernel", "StepKernels", "compiled_applicable", "k
 
 
 # -- the check ---------------------------------------------------------------------------
-@njit(cache=True, nogil=True)
+# inline: in _post and the compiled loop it is no function of its own to compile (issue 14)
+@njit(cache=True, nogil=True, inline="always")
 def _check(H: Any, q: Any, A: Any, b: Any, z: Any, y: Any, use_y: bool, tp: float, td: float, tg: float) -> bool:
     """``residuals(qp, z, y, tol).passed``, compiled (same kernel, same decisions)."""  # pragma: no cover
     out = residuals_kernel(H, q, A, b, z, y, use_y)
@@ -75,9 +75,8 @@ def _check(H: Any, q: Any, A: Any, b: Any, z: Any, y: Any, use_y: bool, tp: floa
 def _post(k: int, use_y: bool, H: Any, W: Any, z: Any, y: Any, R: Any, P: Any) -> bool:  # pragma: no cover
     """:func:`_check` on the QP packed in ``W``, and record step ``k`` in ``R``.
 
-    ``W`` = ``[q (nz), A (nc*nz, row-major), b (nc), h_g, h_s]``; ``P`` = ``[tp, td, tg, m]``;
-    writes ``R[k] = [z[m:], h_g, h_s]``. (Few arguments: numba's per-argument dispatch
-    cost is ~0.1 us, a tenth of the whole check.)
+    ``W`` = ``[q (nz), A (nc*nz, row-major), b (nc), h_g, h_s]``; ``P`` = ``[tp, td, tg, m]``; writes
+    ``R[k] = [z[m:], h_g, h_s]``. (Few arguments: numba's per-argument dispatch cost is ~0.1 us, a tenth of the check.)
     """
     nz = H.shape[0]
     m = int(P[3])
@@ -128,7 +127,7 @@ def compiled_applicable(
     kern: StepKernels | None = _checked(
         lambda: method.step_kernels(system, None),  # the QP does not depend on the disturbance
         f"{type(method).__name__}.step_kernels",
-        lambda k: kernel_mismatch(k, method, system, X, 0.0, dt, per_state=True),
+        lambda k: kernel_mismatch(k, method, system, X, 0.0, dt, per_state=True, fused=disturbance is None),
         "the kernels differ from the generic path",
         notes,
     )
@@ -202,12 +201,8 @@ class _Steps:
         rows = ts.shape[0]
         X = np.full((rows, x0.shape[0]), np.nan)
         X[0] = x0
-
-        def col() -> list[Any]:
-            return [None] * rows
-
-        U, R = np.full((rows, m), np.nan), np.full((rows, ns + 2), np.nan)
-        return cls(ts.tolist(), X, U, R, col(), col(), col(), col(), col(), col(), col(), [])
+        U, R, c = np.full((rows, m), np.nan), np.full((rows, ns + 2), np.nan), [None] * rows
+        return cls(ts.tolist(), X, U, R, [*c], [*c], [*c], [*c], [*c], [*c], [*c], [])
 
     def records(self, slack_names: tuple[str, ...], rows: int, residuals: bool) -> dict[str, np.ndarray]:
         """The first ``rows`` steps in the :data:`~ptzcbf_bench.model.record.STEP_RECORD` schema."""

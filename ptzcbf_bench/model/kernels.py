@@ -1,11 +1,10 @@
 """Contracts every engine shares: the compiled-kernel interfaces, the RK4 step, the step count.
 
-Engines (the generic loop, the fast engine, the batch engine) depend on these; methods,
-systems and disturbances provide kernels through them (``Method.step_kernels``,
-``ControlAffineSystem.plant_kernel``, a disturbance's ``kernel`` attribute, see
-:func:`with_kernel`) without importing any engine. A system's plant kernel with an ``rhs``
-and a disturbance with a kernel make :func:`disturbed_plant`: the compiled RK4 of
-``f + g u + d``, checked against :func:`rk4_step` over :func:`held_input_rhs` before use.
+Engines (the generic loop, the fast engine, the batch engine) depend on these; methods, systems and
+disturbances provide kernels through them (``Method.step_kernels``, ``ControlAffineSystem.plant_kernel``,
+a disturbance's ``kernel`` attribute, see :func:`with_kernel`) without importing any engine. A system's
+plant kernel with an ``rhs`` and a disturbance with a kernel make :func:`disturbed_plant`: the compiled
+RK4 of ``f + g u + d``, checked against :func:`rk4_step` over :func:`held_input_rhs` before use.
 """
 
 from __future__ import annotations
@@ -221,13 +220,15 @@ def kernel_mismatch(
     dt: float,
     *,
     per_state: bool,
+    fused: bool = False,
 ) -> str:
     """Compare ``kern`` with the generic path at states ``X`` (B, n): ``""`` if bit-identical.
 
-    The QP (``q``, ``A``, ``b`` with signed zeros), ``h_g`` and ``h_s`` are compared at
-    ``t0``, just before ``T`` and after ``T``; the RK4 step on inputs spread over the
-    first row of the input box. ``per_state``: against :meth:`Method.build` per state
-    (the single engine) rather than :meth:`Method.build_batch` (the batch path).
+    The QP (``q``, ``A``, ``b`` with signed zeros), ``h_g`` and ``h_s`` are compared at ``t0``, just before
+    ``T`` and after ``T``; the RK4 step on inputs spread over the first row of the input box. ``per_state``:
+    against :meth:`Method.build` per state (the single engine) rather than :meth:`Method.build_batch` (the
+    batch path); ``fused`` (with ``per_state``): also ``advance_build`` against ``advance`` + ``build``, for
+    an engine that runs it (the fast engine); off, it is not called, so not compiled (issue 14).
     """
     B, n = X.shape
     nz, nc = len(method.var_names), len(method.row_names)
@@ -269,7 +270,7 @@ def kernel_mismatch(
     kern.advance(X, U, dt, kern.sp, got_x)
     if not np.array_equal(got_x, want_x, equal_nan=True):
         return "rk4 step"
-    if per_state and kern.advance_build is not None:
+    if per_state and fused and kern.advance_build is not None:
         # the fused step against advance + build, row by row
         for i in range(B):
             Xi, Ui = np.stack([X[i], np.zeros(n)]), np.stack([U[i], U[i]])

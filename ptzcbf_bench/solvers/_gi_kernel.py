@@ -3,8 +3,8 @@
 The method is described in :mod:`ptzcbf_bench.engine.batch`. :func:`gi_range` solves members
 ``lo..hi-1`` of a batch and releases the GIL, so threads may run disjoint ranges; the helpers
 below are its pieces (warm start, cold start adding rows, dropping a row, the QR
-re-factorisation both share, the final refinement), inlined by numba into one compiled loop:
-the same floating-point operations in the same order as when the kernel was one body. This
+re-factorisation both share, the final refinement), inlined by numba (the cold start called,
+``_part``): the same floating-point operations in the same order as in one body. This
 module imports only numpy, numba and :mod:`ptzcbf_bench.model` (it sits below the engines).
 """
 
@@ -34,13 +34,8 @@ __all__ = ["EPS_DEP", "FEAS_TOL", "HAVE_NUMBA", "REFINE", "STATUS_CODES", "gi_ra
 
 # -- status codes -----------------------------------------------------------------------
 OPTIMAL, INFEASIBLE, MAX_ITER, ERROR, INACCURATE = 0, 1, 2, 3, 4
-STATUS_CODES: tuple[Status, ...] = (
-    Status.OPTIMAL,
-    Status.PRIMAL_INFEASIBLE,
-    Status.MAX_ITER,
-    Status.ERROR,
-    Status.INACCURATE,
-)
+_S = Status
+STATUS_CODES: tuple[Status, ...] = (_S.OPTIMAL, _S.PRIMAL_INFEASIBLE, _S.MAX_ITER, _S.ERROR, _S.INACCURATE)
 """``STATUS_CODES[code]`` is the :class:`Status` of an int8 status code of the kernel."""
 
 # Relative size below which a violated row counts as linearly dependent on the active ones.
@@ -54,6 +49,10 @@ REFINE = 1
 # runtime (_nrt=False): with it every array handed to an inlined piece in the loops costs an atomic
 # reference-count pair numba's pruning leaves in place (2-3x the time of a single body).
 _piece = njit(inline="always", cache=True, nogil=True, error_model="numpy")
+# The cold start (only after a rejected warm start) is a call of its own, also without the runtime:
+# numba's inliner copies a callee's scope per block, ~1.3 s of gi_range's ~10 s compile (issue 14).
+# (_nrt: numba's option "nrt" (TargetOptions), underscored and absent from its type hints.)
+_part = njit(cache=True, nogil=True, error_model="numpy", _nrt=False)  # type: ignore[call-overload]
 
 
 # -- the Cholesky scaling ----------------------------------------------------------------
@@ -366,7 +365,7 @@ def _add_row(
         k = _drop_row(drop, k, wk)
 
 
-@_piece
+@_part
 def _cold_start(bi: int, b: Any, wk: Any, opts: Any) -> tuple[int, int, int]:  # pragma: no cover - compiled
     """From no active row, add the most violated row (violation scaled as in the independent check)
     until none is above ``feas_tol``: ``(status, iterations, k)``."""
@@ -453,8 +452,7 @@ def workspace(nz: int, nc: int) -> tuple[np.ndarray, ...]:
     return G, Q, R, Wi, inW, c, w, yW, v, d, r, s
 
 
-# _nrt: numba's option "nrt" (TargetOptions), underscored and absent from its type hints
-@njit(cache=True, nogil=True, error_model="numpy", _nrt=False)  # type: ignore[call-overload]
+@_part
 def gi_range(lo: int, hi: int, qp: Any, out: Any, ws: Any, wk: Any, opts: Any) -> None:  # pragma: no cover - compiled
     """Solve members ``lo..hi-1`` (releases the GIL: threads run disjoint ranges, each with its own ``wk``).
 

@@ -189,6 +189,8 @@ class CheckContext:
         self._box: StateBox | None = None
         self._na: str | bool | None = False
         self.n_runs = 0
+        self.shared: dict[Any, Any] = {}
+        """Results several checks share (e.g. the Monte Carlo draws of ``verify.optimise.monte_carlo_draws``)."""
 
     # -- budgets -------------------------------------------------------------------------
     def budget(self, kind: str) -> int:

@@ -10,6 +10,7 @@ finding gets its own shrunk counterexample.
 
 - :func:`find_points` — survey states, search, then one restricted search per signature;
 - :func:`find_runs` — the scenario's own cases and a search over its range, the same way;
+- :func:`group_findings` — the findings of a survey and a search a check ran itself;
 - :func:`restricted` — an ``evaluate`` that fails only with one signature;
 - :func:`merge_findings` — combine the findings of several stages (one per signature).
 """
@@ -28,7 +29,7 @@ from ptzcbf_bench.verify.search import search, survey, survey_items
 if TYPE_CHECKING:
     from ptzcbf_bench.verify.context import CheckContext
 
-__all__ = ["MAX_FINDINGS", "find_points", "find_runs", "merge_findings", "restricted"]
+__all__ = ["MAX_FINDINGS", "find_points", "find_runs", "group_findings", "merge_findings", "restricted"]
 
 MAX_FINDINGS = 6
 """At most this many distinct signatures get their own restricted search (the rest keep their worst example)."""
@@ -93,6 +94,24 @@ def _per_signature(
             found = res.found if res.found is not None and res.found.signature == sig else None
         out.append(Finding(sig, found or worst[sig], counts[sig]))
     return out
+
+
+def group_findings(
+    ctx: CheckContext,
+    strategy: st.SearchStrategy[Any],
+    evaluate: Evaluate,
+    primary: Evaluation,
+    stats: Sequence[SearchStats],
+    max_examples: int,
+) -> list[Finding]:
+    """``primary`` (a check's own shrunk failure) first, then one restricted search per further signature.
+
+    For a check that runs its survey and search itself (``control_sharing``): ``stats`` are their
+    :class:`SearchStats`, whose failures per signature are counted.
+    """
+    counts, worst = _counts(*stats)
+    counts.setdefault(primary.signature, 1)
+    return _per_signature(ctx, strategy, evaluate, primary, counts, worst, max_examples)
 
 
 def find_points(

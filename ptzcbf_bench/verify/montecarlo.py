@@ -26,7 +26,7 @@ from ptzcbf_bench.model.errors import InvalidArgument
 from ptzcbf_bench.model.scenario import Scenario
 from ptzcbf_bench.verify.falsify import MarginFn
 
-__all__ = ["MonteCarloResult", "clopper_pearson_upper", "monte_carlo"]
+__all__ = ["MonteCarloResult", "clopper_pearson_upper", "monte_carlo", "monte_carlo_from"]
 
 
 def clopper_pearson_upper(violations: int, n: int, confidence: float = 0.95) -> float:
@@ -164,16 +164,38 @@ def monte_carlo(
         got = np.asarray(margin(part), dtype=np.float64).reshape(-1)
         if got.shape != (len(part),):
             raise InvalidArgument("margin", got.shape, f"expected {len(part)} margins, one per point")
-        margins[start : start + len(part)] = np.where(np.isnan(got), -math.inf, got)
-    k = int(np.count_nonzero(margins < threshold))
+        margins[start : start + len(part)] = got
+    return monte_carlo_from(points, margins, seed=seed, confidence=confidence, threshold=threshold)
+
+
+def monte_carlo_from(
+    points: list[dict[str, Any]],
+    margins: Any,
+    *,
+    seed: int = 0,
+    confidence: float = 0.95,
+    threshold: float = 0.0,
+) -> MonteCarloResult:
+    """The bound of runs already simulated: ``points`` drawn uniformly from the initial set, one margin each.
+
+    Several properties judge the same draws (one batch of runs, each property its own margin of
+    the runs' metrics): each gets its own count and bound from this. A NaN margin (no finite
+    quantity) counts as a violation, as in :func:`monte_carlo`.
+    """
+    m = np.asarray(margins, dtype=np.float64).reshape(-1)
+    n = len(points)
+    if n < 1 or m.shape != (n,):
+        raise InvalidArgument("margins", m.shape, f"expected one margin per point ({n} points, at least one)")
+    m = np.where(np.isnan(m), -math.inf, m)
+    k = int(np.count_nonzero(m < threshold))
     return MonteCarloResult(
         n=n,
         violations=k,
         bound=clopper_pearson_upper(k, n, confidence),
         confidence=confidence,
         rate=k / n,
-        margins=margins,
-        points=points,
+        margins=m,
+        points=list(points),
         seed=seed,
         threshold=threshold,
     )

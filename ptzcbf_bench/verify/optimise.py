@@ -10,8 +10,10 @@ For a scenario that declares an :attr:`~ptzcbf_bench.model.scenario.Scenario.ini
   The statistics record the simulations to the first counterexample.
 - :func:`bound_stage` — Monte Carlo over the initial set through the batch engine and a
   Clopper-Pearson upper bound on the probability of a violation
-  (:func:`~ptzcbf_bench.verify.montecarlo.monte_carlo`): ``statistics["bound"]``, and the
-  note "no counterexample in N runs; P(violation) <= eps (95%)".
+  (:func:`~ptzcbf_bench.verify.montecarlo.monte_carlo_from`): ``statistics["bound"]``, and the
+  note "no counterexample in N runs; P(violation) <= eps (95%)". The draws and their runs are
+  shared by every run-based property of a context (:func:`monte_carlo_draws`, cached in
+  ``ctx.shared``); each judges them by its own margin of the runs' batch metrics.
 
 Both use the batch engine with its exact compiled solver (Goldfarb-Idnani), so they judge the
 method, not the context's solver (the Hypothesis stage and the confirmation run use that).
@@ -24,7 +26,7 @@ search, 1,000 for the bound).
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 
@@ -34,7 +36,17 @@ from ptzcbf_bench.verify.evaluation import Evaluation, Finding
 if TYPE_CHECKING:
     from ptzcbf_bench.verify.context import CheckContext
 
-__all__ = ["batchable", "bound_stage", "compiled_loop_applies", "falsify_budget", "falsify_stage", "monte_carlo_runs"]
+__all__ = [
+    "batchable",
+    "bound_note",
+    "bound_stage",
+    "compiled_loop_applies",
+    "falsify_budget",
+    "falsify_stage",
+    "max_h_s_margin",
+    "monte_carlo_draws",
+    "monte_carlo_runs",
+]
 
 Evaluate = Callable[[dict[str, Any]], Evaluation | None]
 
@@ -158,27 +170,106 @@ def falsify_stage(ctx: CheckContext, evaluate: Evaluate, *, tol: float) -> tuple
     return [], stats
 
 
-def bound_stage(ctx: CheckContext, evaluate: Evaluate, *, tol: float) -> tuple[dict[str, Any] | None, list[Finding]]:
+MC_CHUNK = 2000
+"""Draws per call of the batch margin (one batch each), as :func:`~ptzcbf_bench.verify.montecarlo.monte_carlo`."""
+
+
+def monte_carlo_draws(ctx: CheckContext) -> tuple[list[dict[str, Any]], Any] | str:
+    """The context's Monte Carlo draws over the initial set and each run's batch metrics, or why there are none.
+
+    ``monte_carlo_runs(ctx)`` points drawn uniformly from the initial set (seeded by the context's
+    seed), simulated through the batch engine with its exact solver (gi) once per context and
+    cached in ``ctx.shared``: every run-based property of one method x scenario x solver x profile
+    judges the same runs, each by its own margin of their metrics (``max_h_s``,
+    ``max_input_violation``, ``max_<slack>_found``, ... of
+    :class:`~ptzcbf_bench.engine.batch.BatchResult`). Returns ``(points, frame)``, the frame's
+    rows aligned with the points.
+    """
+    import pandas as pd
+
+    from ptzcbf_bench.verify.falsify import batch_margin
+
+    n, seed = monte_carlo_runs(ctx), ctx.seed % 2**32
+    cache = ctx.shared
+    key = ("monte_carlo", n, seed)
+    if key in cache:
+        return cast("tuple[list[dict[str, Any]], Any] | str", cache[key])
+    why = batchable(ctx)
+    if why is not None:
+        cache[key] = why
+        return why
+    frames: list[Any] = []
+
+    def capture(frame: Any) -> Any:  # each group's metrics kept; its margins are the rows' positions
+        start = sum(len(f) for f in frames)
+        frames.append(frame.reset_index(drop=True))
+        return np.arange(start, start + len(frame), dtype=np.float64)
+
+    try:
+        margin = batch_margin(
+            ctx.scenario, ctx.method_name, margin_of=capture, method_params=ctx.method_params or None, reg=ctx.reg
+        )
+        assert ctx.scenario.initial_set is not None  # batchable() checked it
+        points = ctx.scenario.initial_set.sample(np.random.default_rng(seed), n, ctx.scenario, None)
+        rows = [int(i) for start in range(0, n, MC_CHUNK) for i in margin(points[start : start + MC_CHUNK])]
+    except (InvalidArgument, NotImplementedError) as exc:
+        cache[key] = f"{type(exc).__name__}: {exc}"
+        return cast(str, cache[key])
+    frame = pd.concat(frames, ignore_index=True).iloc[rows].reset_index(drop=True)
+    cache[key] = got = (points, frame)
+    return got
+
+
+def max_h_s_margin(tol: float) -> Callable[[Any], Any]:
+    """``tol - max_t h_s`` per run (forward invariance)."""
+    return lambda frame: tol - np.asarray(frame["max_h_s"], dtype=np.float64)
+
+
+def bound_stage(
+    ctx: CheckContext,
+    evaluate: Evaluate,
+    *,
+    tol: float = 1e-6,
+    margin_of: Callable[[Any], Any] | None = None,
+    event: str = "max_t h_s > tol",
+) -> tuple[dict[str, Any] | None, list[Finding]]:
     """Monte Carlo over the initial set: the bound, and the first violation it met as a finding.
+
+    Parameters
+    ----------
+    ctx : CheckContext
+    evaluate : callable
+        The check's own ``overrides -> Evaluation | None`` (it re-runs a point with the
+        context's solver and diagnoses it).
+    tol : float
+        Tolerance of the default margin, ``tol - max_t h_s`` (forward invariance).
+    margin_of : callable, optional
+        ``metrics frame -> margins`` (``< 0``: a violation) over the shared draws'
+        metrics (:func:`monte_carlo_draws`); ``None`` returned: the batch metrics cannot
+        judge this property (no bound).
+    event : str
+        What a violation is, in words (``statistics["bound"]["event"]``).
 
     Returns
     -------
     bound : dict or None
-        ``{"n", "violations", "upper", "confidence", "rate", "engine", "statement"}``: ``upper``
+        ``{"n", "violations", "upper", "confidence", "rate", "engine", "event", "statement"}``: ``upper``
         is the Clopper-Pearson upper bound (95%) on the probability that a run from a point drawn
-        uniformly from the initial set has ``max_t h_s > tol``. None when the stage does not
+        uniformly from the initial set violates the property. None when the stage does not
         apply (:func:`batchable`).
     findings : list of Finding
         At most one: the first violating draw, confirmed by the check's own ``evaluate``.
     """
-    from ptzcbf_bench.verify.montecarlo import monte_carlo
+    from ptzcbf_bench.verify.montecarlo import monte_carlo_from
 
-    if batchable(ctx) is not None:
+    got = monte_carlo_draws(ctx)
+    if isinstance(got, str):
         return None, []
-    try:
-        mc = monte_carlo(ctx.scenario, _margin(ctx, tol), monte_carlo_runs(ctx), seed=ctx.seed % 2**32)
-    except (InvalidArgument, NotImplementedError):
+    points, frame = got
+    margins = (margin_of or max_h_s_margin(tol))(frame)
+    if margins is None:
         return None, []
+    mc = monte_carlo_from(points, margins, seed=ctx.seed % 2**32)
     bound = {
         "n": mc.n,
         "violations": mc.violations,
@@ -186,6 +277,7 @@ def bound_stage(ctx: CheckContext, evaluate: Evaluate, *, tol: float) -> tuple[d
         "confidence": mc.confidence,
         "rate": mc.rate,
         "engine": "batch engine, exact compiled solver (gi)",
+        "event": event,
         "statement": mc.statement(),
     }
     for point in mc.counterexamples()[:3]:
@@ -197,3 +289,17 @@ def bound_stage(ctx: CheckContext, evaluate: Evaluate, *, tol: float) -> tuple[d
     if mc.violations:
         bound["confirmed"] = False
     return bound, []
+
+
+def bound_note(bound: dict[str, Any] | None, why: str = "") -> str:
+    """``"; Monte Carlo over the initial set: no counterexample in N runs; P(violation) <= eps (95%)"``.
+
+    With a violation no run of the check's own solver confirmed, that is said too; without a
+    bound, ``why`` (``"; no Monte Carlo bound: ..."``) when given.
+    """
+    if not bound:
+        return f"; no Monte Carlo bound: {why}" if why else ""
+    out = f"; Monte Carlo over the initial set: {bound['statement']}"
+    if bound.get("confirmed") is False:
+        out += " (batch engine, gi; not confirmed by the check's own run)"
+    return out

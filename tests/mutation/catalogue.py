@@ -17,7 +17,14 @@ from . import solvers as s
 
 __all__ = ["FAULTS", "TWIN_PROPERTIES", "Fault"]
 
-TWIN_PROPERTIES = ("qp_feasible", "input_bounds", "forward_invariance", "convergence_by_T", "kkt_residuals")
+TWIN_PROPERTIES = (
+    "qp_feasible",
+    "input_bounds",
+    "forward_invariance",
+    "convergence_by_T",
+    "kkt_residuals",
+    "qp_encodes_conditions",
+)
 """Every property the faults are aimed at: a twin must give the built-in's verdict on each."""
 
 
@@ -61,8 +68,14 @@ FAULTS: tuple[Fault, ...] = (
         "at h_s = 0 the row allows dh_s/dt = 0.5 L_f h_s > 0 while closing in; the cause must name the 'safety' row",
     ),
     Fault(
-        "time_shifted", m.TimeOffByOneStep, m.TimeOffByOneStepTwin, _SAFE, "convergence_by_T", ("stability",),
-        "the prescribed-time claim is the one about t; the fault is in the time-varying 'stability' row",
+        "time_shifted", m.TimeOffByOneStep, m.TimeOffByOneStepTwin, _SAFE, "qp_encodes_conditions", ("stability",),
+        "no run-based claim sees it (PT-ZCBF with deadline T - dt); the row audit against (28c)/(28d) at (x, t) "
+        "does: the cause must name the time-varying 'stability' row",
+    ),
+    Fault(
+        "time_lagged", m.TimeLaggedOneStep, m.TimeLaggedOneStepTwin, _MAIN, "qp_encodes_conditions", ("stability",),
+        "the QP at t_k built for t_k - dt: invisible to convergence_by_T at eps = 0.01; the row audit names the "
+        "'stability' row whose gain lags a step",
     ),
     Fault(
         "safety_local", m.LocalSafetyDrop, m.LocalSafetyDropTwin, _SAFE, "forward_invariance", ("safety",),

@@ -39,6 +39,8 @@ __all__ = [
     "InfeasibleBandTwin",
     "LocalSafetyDrop",
     "LocalSafetyDropTwin",
+    "TimeLaggedOneStep",
+    "TimeLaggedOneStepTwin",
     "TimeOffByOneStep",
     "TimeOffByOneStepTwin",
 ]
@@ -124,6 +126,25 @@ class TimeOffByOneStep(PTZCBF):
 
 class TimeOffByOneStepTwin(TimeOffByOneStep):
     name: ClassVar[str] = "twin_time_shifted"
+    TIME_SHIFT: ClassVar[float] = 0.0
+
+
+class TimeLaggedOneStep(PTZCBF):
+    """Fault: the QP at ``t_k`` is built for ``t_k - dt`` (the step index one behind; dt = the seed's 0.01 s).
+
+    The mirror of :class:`TimeOffByOneStep`: the gain ``T/(T - t)`` lags one step, and on
+    ``[T, T + dt)`` the row still carries the (capped) prescribed-time gain instead of ``gamma2``.
+    """
+
+    name: ClassVar[str] = "mut_time_lagged"
+    TIME_SHIFT: ClassVar[float] = -0.01
+
+    def _build(self, x: Any, t: Any) -> Arrays:
+        return super()._build(x, t + self.TIME_SHIFT)
+
+
+class TimeLaggedOneStepTwin(TimeLaggedOneStep):
+    name: ClassVar[str] = "twin_time_lagged"
     TIME_SHIFT: ClassVar[float] = 0.0
 
 

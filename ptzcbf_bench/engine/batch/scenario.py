@@ -246,9 +246,12 @@ class BatchSetup:
     columns: dict[str, np.ndarray]
     params: list[dict[str, Any]]
     """Full scenario parameters of each member (what :meth:`Scenario.cases` would take)."""
+    member_disturbances: list[Any] | None = None
+    """Each member's own ``d(t, x)`` (or None), for the compiled loop's disturbance kernels."""
 
     def run(self, **kwargs: Any) -> BatchResult:
-        """:func:`simulate_batch` on this setup (``keep``, ``goal_eps`` ... pass through)."""
+        """:func:`simulate_batch` on this setup (``keep``, ``goal_eps``, ``engine`` ... pass through)."""
+        kwargs.setdefault("member_disturbances", self.member_disturbances)
         return simulate_batch(
             self.system,
             self.method,
@@ -313,7 +316,8 @@ def prepare_scenario_batch(
     known = set(getattr(method_cls, "defaults", {}))
     mp = {k: v for k, v in mp.items() if k in known or k in (method_params or {})}
     meth = method_cls(case0.system, case0.spec, **mp)
-    return BatchSetup(case0.system, meth, X0, dt, horizon, disturbance, columns, plist)
+    members = list(dists) if any(d is not None for d in dists) else None
+    return BatchSetup(case0.system, meth, X0, dt, horizon, disturbance, columns, plist, members)
 
 
 def run_scenario_batch(
@@ -327,6 +331,8 @@ def run_scenario_batch(
     goal_eps: float | None = None,
     reg: Any = None,
     max_steps: int | None = DEFAULT_MAX_BATCH_STEPS,
+    engine: str = "auto",
+    threads: int | None = None,
 ) -> pd.DataFrame:
     """Metrics per member of a scenario sweep run as one batch (see :func:`prepare_scenario_batch`).
 
@@ -340,6 +346,9 @@ def run_scenario_batch(
 
     ``max_steps`` (members x steps) guards against a horizon that would run for days: past it
     the batch is refused before it starts (``None``: no limit); see :func:`simulate_batch`.
+    ``engine`` and ``threads`` as :func:`simulate_batch` (``"auto"``: the compiled loop where a
+    single run takes it bit for bit); ``frame.attrs["engine"]``, ``["path"]``, ``["threads"]``,
+    ``["wall_s"]`` say what ran.
     """
     setup = prepare_scenario_batch(
         scenario_name,
@@ -350,10 +359,13 @@ def run_scenario_batch(
         method_params=method_params,
         reg=reg,
     )
-    res = setup.run(goal_eps=goal_eps, max_steps=max_steps)
+    res = setup.run(goal_eps=goal_eps, max_steps=max_steps, engine=engine, threads=threads)
     frame = res.metrics
     frame.attrs["scenario"] = scenario_name
     frame.attrs["method"] = setup.method.describe()
     frame.attrs["steps"] = res.meta["steps"]
     frame.attrs["status_counts"] = res.meta["status_counts"]
+    for key in ("engine", "path", "compiled_loop", "threads", "wall_s"):
+        if key in res.meta:
+            frame.attrs[key] = res.meta[key]
     return frame

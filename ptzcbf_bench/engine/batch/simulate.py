@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 import pandas as pd
 
+from ptzcbf_bench.engine.batch import compiled as cbatch
 from ptzcbf_bench.engine.batch.solve import STATUS_CODES, BatchSolution, solve_qp_batch
 from ptzcbf_bench.engine.batch.stream import Kept, Streams
 from ptzcbf_bench.model._validation import FloatArray, as_float_array
@@ -37,7 +38,10 @@ class BatchResult:
         ``max_h_s``, ``t_max_h_s``, ``input_use``, ``max_abs_u``, ``max_<slack>``,
         ``n_failures``, ``n_fallbacks``, ``steps``, ``terminated`` — the same values as
         :func:`ptzcbf_bench.engine.metrics.summarize` on that member's full trajectory —
-        plus any columns the caller passed (the sweep's parameters).
+        plus ``max_input_violation`` (the largest ``max_i (A_u u - b_u)_i / (1 + |b_u,i|)`` of the
+        applied inputs; NaN for an input set without rows) and ``max_<slack>_found`` (each slack's
+        largest value over the steps whose solve was found), which ``summarize`` does not give,
+        and any columns the caller passed (the sweep's parameters).
     kept : dict of int to Trajectory
         Full trajectories of the members in ``keep`` (records as the per-trajectory
         controller writes them; ``solve_time_s``/``build_time_s`` are the batch's
@@ -358,6 +362,8 @@ def simulate_batch(
     fast: bool | None = None,
     max_steps: int | None = DEFAULT_MAX_BATCH_STEPS,
     max_memory: float | None = None,
+    engine: str = "auto",
+    member_disturbances: Sequence[Any] | None = None,
 ) -> BatchResult:
     """Run ``method`` with the exact batched solver on ``B`` trajectories at once.
 
@@ -414,6 +420,18 @@ def simulate_batch(
     max_memory : float or None
         Bytes the kept trajectories may take (estimated as ``simulate`` does); default
         :data:`~ptzcbf_bench.engine.simulate.DEFAULT_MAX_MEMORY`; ``0``: no limit.
+    engine : {"auto", "compiled", "numpy"}, default "auto"
+        ``"auto"``: where a single run of ``method`` with the ``gi`` solver runs on the compiled
+        loop bit for bit (``simulate(..., engine="auto")``'s rule), every member is such a run, all
+        in one numba ``prange`` call on ``threads`` threads keeping only the metrics
+        (:mod:`~ptzcbf_bench.engine.batch.compiled`): each member's metrics and kept trajectory
+        equal that single run's bit for bit; elsewhere (or with ``fast`` given) the numpy batch
+        above, ``meta["compiled_loop"]`` saying why. ``"compiled"``: the compiled loop, also with
+        kernels within the tolerance (as ``simulate``), else InvalidArgument; ``"numpy"``: never.
+        ``meta["engine"]`` says which ran.
+    member_disturbances : sequence of callables or None, optional
+        Each member's own ``d(t, x)`` (what ``disturbance`` batches): the compiled loop runs their
+        kernels (:func:`prepare_scenario_batch` passes them); without, it needs ``disturbance``'s own.
 
     Returns
     -------
@@ -432,10 +450,16 @@ def simulate_batch(
     pos = spec.inputs.b_u > 0
     A_pos = np.ascontiguousarray(spec.inputs.A_u[pos], dtype=np.float64)
     b_pos = np.ascontiguousarray(spec.inputs.b_u[pos], dtype=np.float64)
+    cb = cbatch.choose(
+        system, method, X, dt, disturbance, member_disturbances, on_failure, tol, warm_start, engine, fast
+    )
+    if not isinstance(cb, str):
+        run = (system, X, ts, horizon, kT, eps, A_pos, b_pos, threads, kidx)
+        return BatchResult(*cbatch.result(cb, run, extra, metrics, meta))
     qps = _first_qps(method, X, float(ts[0]))
     path, fused = _fused_path(method, system, disturbance, X, float(ts[0]), dt, fast)
     loop = _Loop(system, method, X, qps, fused, disturbance, float(ts[0]), K, warm_start)
-    streams = Streams.new(B, len(slack_names), A_pos, b_pos)
+    streams = Streams.new(B, len(slack_names), A_pos, b_pos, spec.inputs.A_u, spec.inputs.b_u)
     kept = Kept.new(kidx, K, n, m, len(slack_names))
     wall = _run(loop, streams if metrics else None, kept, ts, dt, kT, eps, tol, threads, on_failure)
 
@@ -448,6 +472,8 @@ def simulate_batch(
             "B": B,
             "integrator": "rk4-zoh",
             "solver": "batch_gi",
+            "engine": "numpy",
+            "compiled_loop": cb,
             "path": path,
             "wall_s": wall,
             **loop.timing,

@@ -29,6 +29,22 @@ def _pmax(a: float, b: float) -> float:  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
+def _reduce_extra(
+    bi: int, U: Any, z: Any, m: int, found: bool, A_all: Any, b_all: Any, max_viol: Any, max_slack_found: Any
+) -> None:  # pragma: no cover - compiled
+    """Member ``bi``'s scaled input violation and, for a found solve, its slacks (metrics ``summarize`` lacks)."""
+    mm = U.shape[1]
+    for r in range(A_all.shape[0]):
+        acc = 0.0
+        for j in range(mm):
+            acc += U[bi, j] * A_all[r, j]
+        max_viol[bi] = _pmax(max_viol[bi], (acc - b_all[r]) / (1.0 + abs(b_all[r])))
+    if found:
+        for j in range(max_slack_found.shape[1]):
+            max_slack_found[bi, j] = _pmax(max_slack_found[bi, j], z[bi, m + j])
+
+
+@njit(cache=True, nogil=True)
 def _reduce_step(
     k: int,
     kT: int,
@@ -50,8 +66,16 @@ def _reduce_step(
     max_abs_u: Any,
     max_slack: Any,
     n_fail: Any,
+    A_all: Any,
+    b_all: Any,
+    max_viol: Any,
+    max_slack_found: Any,
 ) -> None:  # pragma: no cover - compiled
-    """One step of the streamed metrics, with the semantics of ``metrics.summarize`` (np.max, argmax)."""
+    """One step of the streamed metrics, with the semantics of ``metrics.summarize`` (np.max, argmax).
+
+    Also (not in ``summarize``): the largest scaled input violation ``max_i (A_u u - b_u)_i / (1 + |b_u,i|)``
+    of the applied input, and each slack's largest value over the steps whose solve was found.
+    """
     B = h_g.shape[0]
     ns = max_slack.shape[1]
     npos = A_pos.shape[0]
@@ -83,6 +107,7 @@ def _reduce_step(
         max_abs_u[bi] = _pmax(max_abs_u[bi], au)
         for j in range(ns):
             max_slack[bi, j] = _pmax(max_slack[bi, j], z[bi, m + j])
+        _reduce_extra(bi, U, z, m, bool(found[bi]), A_all, b_all, max_viol, max_slack_found)
         if not found[bi]:
             n_fail[bi] += 1
 
@@ -103,9 +128,26 @@ class Streams:
     A_pos: np.ndarray
     """Rows of the input set ``A_u u <= b_u`` with ``b_u > 0`` (``input_use``), and their ``b_u``."""
     b_pos: np.ndarray
+    A_all: np.ndarray
+    """Every row of the input set and its ``b_u`` (``max_input_violation``)."""
+    b_all: np.ndarray
+    max_viol: np.ndarray
+    max_slack_found: np.ndarray
+    """Each slack's largest value over the steps whose solve was found (B, ns)."""
 
     @classmethod
-    def new(cls, B: int, ns: int, A_pos: np.ndarray, b_pos: np.ndarray) -> Streams:
+    def new(
+        cls,
+        B: int,
+        ns: int,
+        A_pos: np.ndarray,
+        b_pos: np.ndarray,
+        A_all: np.ndarray | None = None,
+        b_all: np.ndarray | None = None,
+    ) -> Streams:
+        mm = A_pos.shape[1] if A_pos.ndim == 2 else 0
+        A_all = np.zeros((0, mm)) if A_all is None else np.ascontiguousarray(A_all, dtype=np.float64)
+        b_all = np.zeros(0) if b_all is None else np.ascontiguousarray(b_all, dtype=np.float64)
         return cls(
             np.full(B, -np.inf),
             np.zeros(B, dtype=np.int64),
@@ -117,6 +159,10 @@ class Streams:
             np.zeros(B, dtype=np.int64),
             A_pos,
             b_pos,
+            A_all,
+            b_all,
+            np.full(B, -np.inf),
+            np.full((B, ns), -np.inf),
         )
 
     def update(
@@ -154,6 +200,10 @@ class Streams:
             self.max_abs_u,
             self.max_slack,
             self.n_fail,
+            self.A_all,
+            self.b_all,
+            self.max_viol,
+            self.max_slack_found,
         )
 
     def table(
@@ -170,6 +220,9 @@ class Streams:
         table["max_abs_u"] = self.max_abs_u
         for j, name in enumerate(slack_names):
             table[f"max_{name}"] = self.max_slack[:, j]
+        table["max_input_violation"] = self.max_viol if self.A_all.shape[0] else np.full(B, np.nan)
+        for j, name in enumerate(slack_names):
+            table[f"max_{name}_found"] = self.max_slack_found[:, j]
         table["n_failures"] = self.n_fail
         table["n_fallbacks"] = self.n_fail.copy()
         table["steps"] = last

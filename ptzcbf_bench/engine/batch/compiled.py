@@ -1,0 +1,332 @@
+"""The batch on the compiled loop: every member a whole run of :mod:`ptzcbf_bench.engine.loop` in one
+numba ``prange`` call, keeping only what the streamed metrics need.
+
+:func:`~ptzcbf_bench.engine.batch.simulate_batch` runs here where a single run of the same method
+with the ``gi`` solver would run on the compiled loop (``engine="auto"``: kernels that agreed bit
+for bit; ``engine="compiled"``: also those within the tolerance, as ``simulate`` does): then each
+member's metrics are those of that single run from a fresh controller, bit for bit, and so are the
+kept members' trajectories (run by the single loop itself). Members are grouped by their
+disturbance's kernel (a group shares the loop module; each member brings its own disturbance
+parameters). Anywhere else :func:`compiled_batch` says why and the numpy batch runs.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import threading
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from ptzcbf_bench.engine import loop_source as ls
+from ptzcbf_bench.engine.batch.lean_source import LEAN_SOURCE, lean_header
+from ptzcbf_bench.engine.batch.solve import STATUS_CODES
+from ptzcbf_bench.engine.batch.stream import Streams
+from ptzcbf_bench.model._validation import FloatArray
+from ptzcbf_bench.model.errors import InvalidArgument, SolverFailure
+from ptzcbf_bench.model.kernels import disturbance_kernel
+from ptzcbf_bench.model.record import Trajectory
+
+__all__ = [
+    "CompiledBatch",
+    "choose",
+    "compiled_batch",
+    "kept_trajectories",
+    "numba_threads",
+    "result",
+    "run_compiled_batch",
+]
+
+_NSTAT = len(STATUS_CODES)
+
+
+@dataclass
+class CompiledBatch:
+    """What the compiled batch runs: one ``(plan, members, DP)`` per disturbance kernel, and the controller."""
+
+    controller: Any
+    groups: list[tuple[Any, np.ndarray, FloatArray]]
+    label: str
+    dt: float
+
+
+def _controller(method: Any, on_failure: str, tol: Any, warm_start: bool) -> Any:
+    from ptzcbf_bench.model.controller import QPController
+    from ptzcbf_bench.solvers.gi_ import GIBackend
+
+    return QPController(method, GIBackend(warm_start=warm_start, tolerance=tol), on_failure=on_failure)  # type: ignore[arg-type]
+
+
+def _kernel_groups(B: int, disturbance: Any, members: Sequence[Any] | None) -> list[tuple[Any, np.ndarray]] | str:
+    """``[(representative disturbance, member indices)]`` by disturbance kernel, or why not."""
+    if members is None:
+        if disturbance is None:
+            return [(None, np.arange(B))]
+        members = [disturbance] * B
+    if len(members) != B:
+        return f"{len(members)} member disturbances for {B} members"
+    keys: dict[Any, list[int]] = {}
+    first: dict[Any, Any] = {}
+    for i, d in enumerate(members):
+        if d is None:
+            key: Any = None
+        else:
+            dk = disturbance_kernel(d)
+            if isinstance(dk, str):
+                return dk
+            key = (dk.name, getattr(dk.d, "py_func", dk.d), np.shape(dk.dp))
+        keys.setdefault(key, []).append(i)
+        first.setdefault(key, d)
+    return [(first[k], np.asarray(v, dtype=np.int64)) for k, v in keys.items()]
+
+
+def compiled_batch(
+    system: Any,
+    method: Any,
+    X0: FloatArray,
+    dt: float,
+    disturbance: Any,
+    members: Sequence[Any] | None,
+    *,
+    on_failure: str,
+    tol: Any,
+    warm_start: bool,
+    engine: str,
+) -> CompiledBatch | str:
+    """The compiled batch for these members, or why it does not apply (then the numpy batch runs).
+
+    ``disturbance``: the batch's shared ``d(t, X)``; ``members``: each member's own ``d(t, x)``
+    (or None), which the compiled loop needs to run a member's disturbance kernel. Each group's
+    plan is :func:`~ptzcbf_bench.engine.loop.loop_plan` of its first member's run; its last and
+    middle members' runs must plan the same loop module, exactly where ``"auto"`` (the kernels'
+    comparison is per run: a group's members differ only in ``x0`` and disturbance parameters).
+    """
+    from ptzcbf_bench.engine.loop import loop_plan
+
+    ctrl = _controller(method, on_failure, tol, warm_start)
+    groups = _kernel_groups(X0.shape[0], disturbance, members)
+    if isinstance(groups, str):
+        return groups
+    out = []
+    labels = []
+    for dist, idx in groups:
+        plan: Any = None
+        for j in dict.fromkeys((0, idx.size - 1, idx.size // 2)):
+            i = int(idx[j])
+            d = dist if members is None or j == 0 else members[i]
+            got = loop_plan(ctrl, system, X0[i], dt, d)
+            if isinstance(got, str):
+                return got if j == 0 else f"member {i}: {got}"
+            if engine == "auto" and not got.exact:
+                return f"{got.label}: within the tolerance, not bit for bit (engine='compiled' runs it)"
+            if plan is not None and got.module is not plan.module:
+                return f"member {i} plans another compiled loop than member {int(idx[0])}"
+            plan = plan or got
+        if dist is None:
+            DP = np.tile(plan.dp, (idx.size, 1))
+        else:
+            ds = [members[i] if members is not None else dist for i in idx.tolist()]
+            DP = np.stack([np.asarray(disturbance_kernel(d).dp, dtype=np.float64) for d in ds])  # type: ignore[union-attr]
+        out.append((plan, idx, np.ascontiguousarray(DP)))
+        labels.append(plan.label)
+    return CompiledBatch(ctrl, out, "; ".join(dict.fromkeys(labels)), float(dt))
+
+
+def numba_threads(threads: int | None, B: int) -> int:
+    """numba threads for ``B`` members: ``threads`` (default :func:`default_threads`), at most B and numba's."""
+    import numba
+
+    from ptzcbf_bench.engine.batch.solve import default_threads
+
+    nt = default_threads() if threads is None else int(threads)
+    return max(1, min(nt, B, int(getattr(numba.config, "NUMBA_NUM_THREADS", nt))))
+
+
+def _lean_module(plan: Any) -> Any:
+    from ptzcbf_bench.engine.codegen_cache import import_source
+
+    return import_source(ls.PRELUDE + lean_header(plan.module.__name__) + LEAN_SOURCE, "lean")
+
+
+def _run_group(
+    cb: CompiledBatch, plan: Any, X0: FloatArray, DP: FloatArray, ts: FloatArray, red: Any, threads: int, mode: str
+) -> Any:
+    """One group's members on ``threads`` threads: ``(MF, MI, XL, last, flags)`` (see ``run_lean``).
+
+    ``mode="threads"``: chunks of members through ``run_chunk_lean`` (nogil) on the batch solver's
+    thread pool; ``"prange"``: ``run_batch_lean``, numba's ``prange`` on ``threads`` numba threads
+    (the same arithmetic; it costs ~2x the compile time).
+    """
+    from ptzcbf_bench.engine.batch.solve import _pool
+    from ptzcbf_bench.engine.loop import _POLICIES, _box, _solver_data
+
+    ctrl = cb.controller
+    nz, nc, m = len(ctrl.method.var_names), len(ctrl.method.row_names), ctrl.m
+    H, Hs, Lt, opts, P = _solver_data(ctrl)
+    box, has_box = _box(ctrl)
+    pol = np.array([_POLICIES[ctrl.on_failure], 0, bool(ctrl.solver.warm_start), has_box, nc])
+    B = X0.shape[0]
+    MF = np.full((B, 5 + 2 * (nz - m)), -np.inf)
+    MF[:, 1] = np.nan
+    MI = np.zeros((B, 5 + _NSTAT), dtype=np.int64)
+    MI[:, 1] = -1
+    XL = np.full(X0.shape, np.nan)
+    last, flags = np.zeros(B, dtype=np.int64), np.zeros(B, dtype=np.int64)
+    X0 = np.ascontiguousarray(X0, dtype=np.float64)
+    args = (X0, ts, cb.dt, plan.mp, plan.sp, plan.pp, DP, H, Hs, Lt, opts, P, pol, box, *red, MF, MI, XL, last, flags)
+    mod = _lean_module(plan)
+    with np.errstate(all="ignore"):
+        if mode == "prange":
+            import numba
+
+            before = numba.get_num_threads()
+            try:
+                numba.set_num_threads(threads)
+                mod.run_batch_lean(*args)
+            finally:
+                numba.set_num_threads(before)
+        elif threads <= 1 or B < 2:
+            mod.run_chunk_lean(0, B, *args)
+        else:  # a few chunks per thread (members differ in cost: failures, early ends), this one and the pool's
+            edges = np.unique(np.linspace(0, B, min(B, 4 * threads) + 1).astype(np.int64)).tolist()
+            chunks = iter(list(itertools.pairwise(edges)))
+            lock = threading.Lock()
+
+            def work() -> None:
+                while True:
+                    with lock:
+                        nxt = next(chunks, None)
+                    if nxt is None:
+                        return
+                    mod.run_chunk_lean(nxt[0], nxt[1], *args)
+
+            jobs = [_pool(threads).submit(work) for _ in range(threads - 1)]
+            work()
+            for job in jobs:
+                job.result()
+    return MF, MI, XL, last, flags
+
+
+def run_compiled_batch(
+    cb: CompiledBatch,
+    X0: FloatArray,
+    ts: FloatArray,
+    kT: int,
+    eps: float,
+    A_pos: FloatArray,
+    b_pos: FloatArray,
+    threads: int,
+    mode: str = "threads",
+) -> tuple[Streams, np.ndarray, dict[int, str], np.ndarray, float]:
+    """All members on ``threads`` threads (``mode``: see :func:`_run_group`): ``(streams, last, terminated
+    messages, status counts, wall s)``.
+
+    Raises :class:`SolverFailure` as the numpy batch does under ``on_failure="raise"`` (the first
+    step any member failed at, the lowest such member).
+    """
+    B, n = X0.shape
+    ns = len(cb.controller.method.var_names) - cb.controller.m
+    inputs = cb.controller.method.spec.inputs
+    A_all, b_all = (np.ascontiguousarray(a, dtype=np.float64) for a in (inputs.A_u, inputs.b_u))
+    red = (np.array([float(kT), float(eps)]), np.ascontiguousarray(A_pos), np.ascontiguousarray(b_pos), A_all, b_all)
+    MF, MI = np.zeros((B, 5 + 2 * ns)), np.zeros((B, 5 + _NSTAT), dtype=np.int64)
+    XL, last, flags = np.zeros((B, n)), np.zeros(B, dtype=np.int64), np.zeros(B, dtype=np.int64)
+    t0 = time.perf_counter()
+    for plan, idx, DP in cb.groups:
+        MF[idx], MI[idx], XL[idx], last[idx], flags[idx] = _run_group(cb, plan, X0[idx], DP, ts, red, threads, mode)
+    wall = time.perf_counter() - t0
+    raised = np.flatnonzero(flags == 2)
+    if raised.size:
+        i = int(raised[np.argmin(last[raised])])
+        k = int(last[i])
+        raise SolverFailure(
+            f"batch solver returned {STATUS_CODES[MI[i, 3 + _NSTAT]]} (claimed {STATUS_CODES[MI[i, 4 + _NSTAT]]}) "
+            f"for member {i} at step {k}, t={float(ts[k]):.6g}, x={XL[i].tolist()}"
+        )
+    term = {int(i): f"non-finite state after step {last[i]} (t={ts[last[i]]:.6g})" for i in np.flatnonzero(flags == 1)}
+    streams = Streams.new(B, ns, A_pos, b_pos, A_all, b_all)
+    streams.max_h_s, streams.k_max_h_s, streams.goal_k, streams.h_g_final = MF[:, 0], MI[:, 0], MI[:, 1], MF[:, 1]
+    streams.use, streams.max_abs_u, streams.max_viol, streams.n_fail = MF[:, 2], MF[:, 3], MF[:, 4], MI[:, 2]
+    streams.max_slack, streams.max_slack_found = MF[:, 5 : 5 + ns], MF[:, 5 + ns :]
+    return streams, last, term, MI[:, 3 : 3 + _NSTAT].sum(axis=0), wall
+
+
+def kept_trajectories(
+    cb: CompiledBatch,
+    system: Any,
+    X0: FloatArray,
+    kidx: np.ndarray,
+    ts: FloatArray,
+    dt: float,
+    info: dict[str, Any],
+) -> dict[int, Trajectory]:
+    """The kept members' trajectories: each run alone on the compiled loop (a fresh controller), as
+    a single run from its ``x0`` records it (without the ``fallback_kind`` column, as the numpy batch)."""
+    from ptzcbf_bench.engine.loop import run_loop
+
+    ctrl0 = cb.controller
+    where = {int(i): (plan, DP[j]) for plan, idx, DP in cb.groups for j, i in enumerate(idx.tolist())}
+    kept: dict[int, Trajectory] = {}
+    for i in kidx.tolist():
+        plan, dp = where[i]
+        ctrl = _controller(ctrl0.method, ctrl0.on_failure, ctrl0.solver.tolerance, bool(ctrl0.solver.warm_start))
+        with np.errstate(all="ignore"):
+            X, U, recs, last, terminated = run_loop(ctrl, dataclasses.replace(plan, dp=dp), system, X0[i], ts, dt)
+        del recs["fallback_kind"]
+        rows = last + 1
+        tmeta = {**info, "member": i}
+        tmeta.pop("status_counts", None)
+        if terminated:
+            tmeta["terminated"] = terminated
+        kept[i] = Trajectory(
+            ts[:rows].copy(), X[:rows].copy(), U[:rows].copy(), system.state_names, system.input_names, recs, tmeta
+        )
+    return kept
+
+
+def choose(
+    system: Any, method: Any, X: FloatArray, dt: float, disturbance: Any, members: Any, on_failure: str, tol: Any,
+    warm_start: bool, engine: str, fast: bool | None,
+) -> CompiledBatch | str:  # fmt: skip
+    """The compiled batch (``engine``), or why the numpy batch runs (InvalidArgument if ``"compiled"`` cannot)."""
+    if engine not in ("auto", "compiled", "numpy"):
+        raise InvalidArgument("engine", engine, "expected 'auto', 'compiled' or 'numpy'")
+    if engine == "numpy":
+        return "engine='numpy'"
+    if fast is not None:
+        why = "fast= selects a path of the numpy batch"
+    else:
+        kw = {"on_failure": on_failure, "tol": tol, "warm_start": warm_start, "engine": engine}
+        got = compiled_batch(system, method, X, dt, disturbance, members, **kw)
+        if not isinstance(got, str):
+            return got
+        why = got
+    if engine == "compiled":
+        raise InvalidArgument("engine", engine, f"the compiled loop does not apply: {why}")
+    return why
+
+
+def result(
+    cb: CompiledBatch, run: tuple[Any, ...], extra: dict[str, np.ndarray], metrics: bool, meta: Mapping[str, Any] | None
+) -> tuple[pd.DataFrame, dict[int, Trajectory], dict[str, Any]]:
+    """``simulate_batch``'s ``(metrics, kept, meta)`` on the compiled loop; ``run`` = ``(system, X (B, n), ts,
+    horizon, kT, goal eps, A_pos, b_pos, threads, kept members)``."""
+    system, X, ts, horizon, kT, eps, A_pos, b_pos, threads, kidx = run
+    B = X.shape[0]
+    nt = numba_threads(threads, B)
+    streams, last, term, counts, wall = run_compiled_batch(cb, X, ts, kT, eps, A_pos, b_pos, nt)
+    info: dict[str, Any] = dict(meta or {})
+    info.update({"dt": cb.dt, "horizon": horizon, "steps": ts.shape[0] - 1, "B": B, "integrator": "rk4-zoh"})
+    info.update({"solver": "gi", "engine": "compiled-loop", "path": f"compiled-loop ({cb.label})", "threads": nt})
+    info.update({"wall_s": wall, "loop_s": wall})
+    info["status_counts"] = {STATUS_CODES[i].value: int(c) for i, c in enumerate(counts) if c}
+    table: dict[str, Any] = dict(extra)
+    if metrics:
+        table.update(streams.table(ts, kT, last, term, cb.controller.method.var_names[system.m :]))
+    frame = pd.DataFrame(table, index=pd.RangeIndex(B, name="member"))
+    return frame, kept_trajectories(cb, system, X, kidx, ts, cb.dt, info), info

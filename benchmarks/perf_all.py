@@ -430,8 +430,9 @@ def main() -> None:
             f"whole process {cs['wall']:.2f} s; "
             f"`python -c 'import ptzcbf_bench'` (warm) {cs['proc']:.2f} s"
         )
-    ours = next((r["compiled"] for r in rows if (r["scenario"], r["method"]) == ("acc_ames", "clf_cbf")), None)
-    print(cbfpy_row(args.reps, ours))
+    ours = next((r.get("compiled") for r in rows if (r["scenario"], r["method"]) == ("acc_ames", "clf_cbf")), None)
+    if ours is not None:  # --batch-only measures no single-trajectory rows to compare with cbfpy
+        print(cbfpy_row(args.reps, ours))
 
 
 if __name__ == "__main__":

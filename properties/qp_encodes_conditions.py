@@ -108,6 +108,13 @@ def _u(system: ControlAffineSystem, values: FloatArray) -> dict[str, float]:
     return {n: float(v) for n, v in zip(system.input_names, np.ravel(values))}
 
 
+def _delta2_option(p: Mapping[str, Any]) -> list[PaperRow]:
+    """The optional ``delta2 >= 0`` row (methods with ``delta2_nonneg``), as ``-delta2 <= 0``."""
+    if not p.get("delta2_nonneg"):
+        return []
+    return [PaperRow("delta2_nonneg", "delta2 >= 0 (option)", {"delta2": -1.0}, 0.0, why="-delta2 <= 0")]
+
+
 def _input_rows(system: ControlAffineSystem, spec: Spec, ref: str) -> list[PaperRow]:
     U = spec.inputs
     return [
@@ -145,9 +152,7 @@ def _pt_zcbf(system: ControlAffineSystem, spec: Spec, p: Mapping[str, Any], x: F
     safe = _row("safety", "(28e)", system, s, {"delta2": s["h"]})
     safe.rhs, safe.mag["rhs"], safe.why = -s["lf"], s["lf_mag"], "L_f h_s + L_g h_s u + delta2 h_s <= 0"
     rows = [*_input_rows(system, spec, "(28b)"), stab, safe]
-    if p.get("delta2_nonneg"):
-        rows.append(PaperRow("delta2_nonneg", "delta2 >= 0 (option)", {"delta2": -1.0}, 0.0, why="-delta2 <= 0"))
-    return rows
+    return rows + _delta2_option(p)
 
 
 def _clf(system: ControlAffineSystem, g: dict[str, Any], c: float) -> PaperRow:
@@ -208,9 +213,7 @@ def _fxt(system: ControlAffineSystem, spec: Spec, p: Mapping[str, Any], x: Float
     cbf = _row("cbf", "the CBF condition (Garg et al.)", system, s, {"delta2": s["h"]})
     cbf.rhs, cbf.mag["rhs"], cbf.why = -s["lf"], s["lf_mag"], "L_f h_s + L_g h_s u <= -delta2 h_s"
     rows = [*_input_rows(system, spec, "u in U"), clf, cbf]
-    if p.get("delta2_nonneg"):
-        rows.append(PaperRow("delta2_nonneg", "delta2 >= 0 (option)", {"delta2": -1.0}, 0.0, why="-delta2 <= 0"))
-    return rows
+    return rows + _delta2_option(p)
 
 
 def _ecbf(system: ControlAffineSystem, spec: Spec, p: Mapping[str, Any], x: FloatArray, t: float) -> list[PaperRow]:

@@ -78,6 +78,7 @@ class LoopPlan:
     exact: bool = True
     pp: FloatArray = field(default_factory=lambda: np.zeros(1))
     dp: FloatArray = field(default_factory=lambda: np.zeros(1))
+    solver: str = "gi"
 
 
 _PLANS: weakref.WeakKeyDictionary[Any, dict[tuple[Any, ...], LoopPlan | str]] = weakref.WeakKeyDictionary()
@@ -95,7 +96,7 @@ def loop_plan(controller: Any, system: Any, x0: FloatArray, dt: float, disturban
         return why
     method = controller.method
     key = (id(system), repr(system.params), repr(method.params), float(dt), np.asarray(x0, np.float64).tobytes(),
-           controller.on_failure, id(disturbance))  # fmt: skip
+           controller.on_failure, id(disturbance), type(controller.solver).__name__)  # fmt: skip
     try:
         seen = _PLANS.setdefault(method, {})
     except TypeError:  # a method that cannot be weakly referenced: no cache
@@ -132,7 +133,8 @@ def _plan(controller: Any, system: Any, x0: FloatArray, dt: float, disturbance: 
     if isinstance(gen, str):
         return gen + notes
     plant = ls.GENERATED_PLANT if dk is None else ls.disturbed_header("rhs", dk.d)
-    mod = import_source(ls.PRELUDE + HELPERS + gen.source + plant + ls.LOOP_SOURCE, "loop")
+    prelude, loop_text, solver_label = _loop_text(controller)
+    mod = import_source(prelude + HELPERS + gen.source + plant + loop_text, "loop")
     rtol = RTOL_ECBF if type(method).__name__ == "ECBF" else RTOL
     dp = np.zeros(1) if dk is None else dk.dp
     with np.errstate(all="ignore"):
@@ -142,10 +144,24 @@ def _plan(controller: Any, system: Any, x0: FloatArray, dt: float, disturbance: 
     if isinstance(worst, str):
         return f"the generated kernels differ from Method.build / rk4_step ({worst})"
     label = (
-        f"compiled (QP: generated kernel, max rel. diff {worst:.1e} <= {rtol:g}, solver: gi kernel, "
+        f"compiled (QP: generated kernel, max rel. diff {worst:.1e} <= {rtol:g}, solver: {solver_label}, "
         f"plant: generated rk4{'' if dk is None else ' + ' + dk.name + ' kernel'})"
     )
-    return LoopPlan(mod, np.zeros(1), gen.sp, label, worst == 0.0, gen.sp, dp)
+    return LoopPlan(mod, np.zeros(1), gen.sp, label, worst == 0.0, gen.sp, dp, _solver_kind(controller))
+
+
+def _solver_kind(controller: Any) -> str:
+    """``"daqp"`` for the DAQP backend (its C path in the loop), else ``"gi"``."""
+    return "daqp" if type(controller.solver).__name__ == "DAQPBackend" else "gi"
+
+
+def _loop_text(controller: Any) -> tuple[str, str, str]:
+    """The loop's prelude and source for this controller's solver, and the label's solver part."""
+    if _solver_kind(controller) == "daqp":
+        from ptzcbf_bench.engine import loop_daqp
+
+        return loop_daqp.PRELUDE, loop_daqp.LOOP_SOURCE, "DAQP's C functions (the backend's workspace)"
+    return ls.PRELUDE, ls.LOOP_SOURCE, "gi kernel"
 
 
 def _controller_reason(controller: Any) -> str:
@@ -160,10 +176,16 @@ def _controller_reason(controller: Any) -> str:
             return f"{cls.__name__} overrides {name}"
     solver = controller.solver
     scls = type(solver)
-    if scls.__module__ != "ptzcbf_bench.solvers.gi_" or scls.__name__ != "GIBackend":
-        return f"solver {getattr(solver, 'name', scls.__name__)!r} is not the compiled exact kernel (gi)"
+    if (scls.__module__, scls.__name__) == ("ptzcbf_bench.solvers.daqp_", "DAQPBackend"):
+        from ptzcbf_bench.engine.loop_daqp import reason
+
+        why = reason(solver)
+        if why:
+            return why
+    elif scls.__module__ != "ptzcbf_bench.solvers.gi_" or scls.__name__ != "GIBackend":
+        return f"solver {getattr(solver, 'name', scls.__name__)!r} is neither the compiled exact kernel (gi) nor daqp"
     if any(h in vars(solver) for h in _SOLVER_HOOKS):
-        return "the gi backend's methods are replaced on the instance"
+        return f"the {solver.name} backend's methods are replaced on the instance"
     if controller.on_failure not in _POLICIES:
         return f"on_failure={controller.on_failure!r} (compiled: hold, backup, raise)"
     if controller.on_failure == "backup" and controller.backup is not None:
@@ -198,9 +220,10 @@ def _imported(kern: StepKernels, controller: Any, system: Any, disturbance: Any,
         assert not isinstance(dk, str)  # disturbed_plant found it
         head = ls.import_header(kern.build, kern.advance) + ls.disturbed_header(pk.rhs, dk.d)
         pp, dp, plant = dpl.sp, dpl.dp, dpl.name
-    mod = import_source(ls.PRELUDE + head + safe + ls.LOOP_SOURCE, "loop")
-    label = f"compiled (QP: {kern.name} kernel, solver: gi kernel, plant: {plant})"
-    return LoopPlan(mod, kern.mp, kern.sp, label, True, pp, dp)
+    prelude, loop_text, solver_label = _loop_text(controller)
+    mod = import_source(prelude + head + safe + loop_text, "loop")
+    label = f"compiled (QP: {kern.name} kernel, solver: {solver_label}, plant: {plant})"
+    return LoopPlan(mod, kern.mp, kern.sp, label, True, pp, dp, _solver_kind(controller))
 
 
 def _generated_mismatch(
@@ -321,6 +344,10 @@ def run_loop(
 ) -> tuple[FloatArray, FloatArray, dict[str, np.ndarray], int, str]:
     """One run on the compiled loop; returns ``(X (K+1, n), U (K+1, m), records, last, terminated)``
     as :func:`~ptzcbf_bench.engine.fast.run_compiled` does (``last``: the last recorded sample)."""
+    if plan.solver == "daqp":
+        from ptzcbf_bench.engine.loop_daqp import run_daqp_loop
+
+        return run_daqp_loop(controller, plan, system, x0, ts, dt, _box(controller), progress)
     from ptzcbf_bench.solvers._gi_kernel import STATUS_CODES
 
     method, solver = controller.method, controller.solver

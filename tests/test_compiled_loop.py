@@ -5,7 +5,7 @@
   failure policies and a diverging run included.
 - Every generated kernel (every built-in scenario x applicable method) is compared with
   ``Method.build`` and ``rk4_step``: run as plain Python (the generated source without numba,
-  cheap), it must agree to ``RTOL = 1e-9`` relative (``1e-5`` for ``ecbf``, whose exact second
+  cheap), it must agree to ``RTOL = 1e-9`` relative (``1e-5`` for ``ecbf`` where its exact second
   derivatives stand against the method's central differences); numba-compiled, the engine
   compares it again before each run (checked here on three scenarios).
 - A user's system written as the README shows runs compiled; one that branches on the state
@@ -97,16 +97,17 @@ def test_a_diverging_run_terminates_at_the_same_sample():
     assert_same_run(f, c)
 
 
-def test_auto_uses_the_loop_for_gi_only_and_says_why_not():
+def test_auto_uses_the_loop_for_gi_and_daqp_only_and_says_why_not():
     case = seed_case(horizon=1.0)
     assert run_case(case, "pt_zcbf", "gi").meta["engine"].startswith("compiled (")
-    tr = run_case(case, "pt_zcbf", "daqp")
+    assert "solver: DAQP's C functions" in run_case(case, "pt_zcbf", "daqp").meta["engine"]
+    tr = run_case(case, "pt_zcbf", "quadprog")
     assert tr.meta["engine"].startswith("fast (") and "compiled_loop" not in tr.meta
     ctrl = make_controller(case, "pt_zcbf", "gi", record_qps=True)
     tr = run_case(case, "pt_zcbf", "gi", controller=ctrl)
     assert tr.meta["compiled_loop"] == "not used: recorded QPs or residuals"
-    with pytest.raises(InvalidArgument, match="compiled loop does not apply: solver 'daqp'"):
-        run_case(case, "pt_zcbf", "daqp", engine="compiled")
+    with pytest.raises(InvalidArgument, match="compiled loop does not apply: solver 'quadprog'"):
+        run_case(case, "pt_zcbf", "quadprog", engine="compiled")
 
 
 @pytest.mark.slow  # numba's parallel compile: ~20 s on a cold cache
@@ -175,9 +176,10 @@ def test_generated_runs_track_the_python_engine(scenario, method):
 
 
 def test_auto_keeps_the_python_path_where_generated_kernels_are_not_bit_for_bit():
-    sc = registry().scenario("double_integrator_obstacle")
+    # the pendulum's CLF V = x'Px: np.einsum sums one state's terms in another order than the kernel
+    sc = registry().scenario("pendulum_angle_limit")
     case = sc.cases({"horizon": 20 * sc.cases()[0].dt})[0]
-    tr = run_case(case, "ecbf", "gi")
+    tr = run_case(case, "pt_zcbf", "gi")
     assert tr.meta["engine"].startswith("fast (")
     assert "is not bit for bit; engine='compiled' runs it" in tr.meta["compiled_loop"]
 

@@ -5,10 +5,15 @@ functions and gradients on a symbolic state. Here each built-in method's ``_buil
 once more over those nodes (:data:`EMITTERS`, keyed by the method's exact class, so a subclass
 that changes the QP never gets them): the same rows, in the same order, as the method's
 ``Method.build``, which stays the reference. Lie derivatives are the dot products of the traced
-gradients with ``f`` and ``g``; second Lie derivatives (``ecbf``) are differentiated exactly on
-the graph (:meth:`Graph.diff`) where the method differences them numerically. The result is the
-source of ``build``, ``rk4`` and ``safe_lg`` (:func:`generate`), compared with ``Method.build`` and
-``rk4_step`` to a stated tolerance before use (:mod:`ptzcbf_bench.engine.loop`).
+gradients with ``f`` and ``g``. ``ecbf``'s second Lie derivatives repeat the method's own
+arithmetic (:func:`~ptzcbf_bench.methods.ecbf.second_lie_derivatives`: the same central
+differences, steps and ``np.where`` choices, and numpy's summation order of its ``np.einsum`` and
+``np.linalg.norm`` calls on one state, :func:`_np_sum` and :func:`_np_dot`), so they can equal
+``Method.build`` bit for bit; where that cannot be traced they are differentiated exactly on the
+graph (:meth:`Graph.diff`), which agrees only to :data:`~ptzcbf_bench.engine.loop.RTOL_ECBF`. The
+result is the source of ``build``, ``rk4`` and ``safe_lg`` (:func:`generate`), compared with
+``Method.build`` and ``rk4_step`` before use (:mod:`ptzcbf_bench.engine.loop`: ``engine="auto"``
+runs it only where they agree bit for bit).
 """
 
 from __future__ import annotations
@@ -31,6 +36,66 @@ def _dot(a: Any, b: Any) -> Any:
     for i in range(1, len(a)):
         acc = acc + a[i] * b[i]
     return acc
+
+
+def _np_sum(terms: list[Any]) -> Any:
+    """``np.add.reduce`` of one contiguous row, in numpy's order: left to right below 8 terms, else its
+    pairwise sum (8 accumulators, combined as a tree, then the remainder)."""
+    n = len(terms)
+    if n < 8:
+        acc = terms[0]
+        for v in terms[1:]:
+            acc = acc + v
+        return acc
+    if n > 128:
+        raise TraceError("a reduction over more than 128 state entries (numpy's order not repeated)")
+    r = list(terms[:8])
+    i = 8
+    while i < n - n % 8:
+        r = [r[j] + terms[i + j] for j in range(8)]
+        i += 8
+    acc = ((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7]))
+    for v in terms[i:]:
+        acc = acc + v
+    return acc
+
+
+def _np_dot(a: Any, b: Any) -> Any:
+    """``np.einsum("...i,...i->...", a, b)`` of one state in numpy's order (its SIMD loop: two lanes,
+    the last pair zero-filled, then the lanes added); left to right from 8 terms (not numpy's: the
+    kernels' comparison then finds any difference)."""
+    n = len(a)
+    if n >= 8:
+        return _dot(a, b)
+    t = [a[i] * b[i] for i in range(n)] + [0.0] * (n % 2)
+    lo, hi = t[0], t[1]
+    for i in range(2, len(t), 2):
+        lo, hi = lo + t[i], hi + t[i + 1]
+    return lo + hi
+
+
+def _qform(w: Any, H: Any, f: Any) -> Any:
+    """``np.einsum("...i,ij,...j->...", w, H, f)`` of one state in numpy's order: terms ``(w_i H_ij) f_j``,
+    summed row by row for ``n = 2``, else all left to right (``i`` outer)."""
+    n = len(w)
+    rows = [[(w[i] * H[i][j]) * f[j] for j in range(n)] for i in range(n)]
+    if n == 2:
+        return (rows[0][0] + rows[0][1]) + (rows[1][0] + rows[1][1])
+    acc = rows[0][0]
+    for v in [v for r in rows for v in r][1:]:
+        acc = acc + v
+    return acc
+
+
+def _pos_where(G: Graph, c: Any, p: Any, q: Any) -> Any:
+    """``np.where(c > 0, p, q)`` (a select node where ``c`` is traced)."""
+    if not isinstance(c, Sym):
+        return p if c > 0 else q
+    return G.node("sel", "gt", c.idx, G.const(0.0).idx, G.lift(p).idx, G.lift(q).idx)
+
+
+def _sqrt(v: Any) -> Any:
+    return v.sqrt() if isinstance(v, Sym) else float(np.sqrt(v))
 
 
 @dataclass
@@ -62,6 +127,43 @@ class _Traced:
         dphi = [self.G.diff(self.G.lift(lf), i) for i in range(n)]
         dphi = [d if d is not None else self.G.const(0.0) for d in dphi]
         return h, lf, _dot(dphi, self.f), [_dot(dphi, self.g[:, j]) for j in range(m)]
+
+    def lie2_fd(self, sf: Any, step: float) -> tuple[Any, Any, Any, list[Any]]:
+        """``h, L_f h, L_f^2 h, L_g L_f h (m,)`` as ``second_lie_derivatives(system, sf, x, step)`` computes
+        them for one state, operation for operation (its central differences along ``f, g_1 .. g_m``)."""
+        G, system = self.G, self.system
+        n, m = self.g.shape
+        h, dh = self.fn(sf)
+        xs = [G.lift(v) for v in self.x.reshape(n)]
+        f = list(self.f)
+        lf = _np_dot(dh, f)
+        W = [f] + [list(self.g[:, j]) for j in range(m)]
+        scale = step * (1.0 + _sqrt(_np_sum([v * v for v in xs])))
+        eps, inv, XP, XM = [], [], np.empty((m + 1, n), dtype=object), np.empty((m + 1, n), dtype=object)
+        for k, w in enumerate(W):
+            wn = _sqrt(_np_sum([v * v for v in w]))
+            e = _pos_where(G, wn, scale / _pos_where(G, wn, wn, 1.0), 0.0)
+            eps.append(e)
+            inv.append(_pos_where(G, e, 1.0 / _pos_where(G, e, 2.0 * e, 1.0), 0.0))
+            for i in range(n):
+                XP[k, i], XM[k, i] = G.lift(xs[i] + e * w[i]), G.lift(xs[i] - e * w[i])
+        if sf.hess is not None:
+            Hx = np.asarray(sf.hess(self.x), dtype=object).reshape(n, n)
+            fp = np.asarray(system.f(XP), dtype=object).reshape(m + 1, n)
+            fm = np.asarray(system.f(XM), dtype=object).reshape(m + 1, n)
+            d = [
+                _qform(W[k], Hx, f) + _np_dot(dh, [(fp[k, i] - fm[k, i]) * inv[k] for i in range(n)])
+                for k in range(m + 1)
+            ]
+        else:
+
+            def phi(Z: np.ndarray) -> list[Any]:
+                gz = np.asarray(sf.grad(Z), dtype=object).reshape(m + 1, n)
+                fz = np.asarray(system.f(Z), dtype=object).reshape(m + 1, n)
+                return [_np_dot(list(gz[k]), list(fz[k])) for k in range(m + 1)]
+
+            d = [(p - q) * inv[k] for k, (p, q) in enumerate(zip(phi(XP), phi(XM), strict=True))]
+        return h, lf, d[0], d[1:]
 
     def u_ref(self, method: Any) -> list[Any]:
         m = self.g.shape[1]
@@ -119,7 +221,10 @@ def _slacked(tr: _Traced, method: Any, t: Any) -> Emitted:
 def _ecbf(tr: _Traced, method: Any, t: Any) -> Emitted:
     p, m = method.params, tr.g.shape[1]
     V, lf_v, lg_v = tr.lie(method.spec.goal)
-    h, lf_h, lf2_h, lglf_h = tr.lie2(method.spec.safe)
+    try:  # the method's own central differences (bit for bit where numpy's order is repeated)
+        h, lf_h, lf2_h, lglf_h = tr.lie2_fd(method.spec.safe, float(p["fd_step"]))
+    except TraceError:  # exact derivatives: within RTOL_ECBF of the differences
+        h, lf_h, lf2_h, lglf_h = tr.lie2(method.spec.safe)
     q, A, b = _base(method)
     rv, rh = method._row_clf, method._row_cbf
     for j in range(m):

@@ -10,11 +10,15 @@ here when its solver is the compiled exact kernel (the ``gi`` backend) and its f
    the run is then the fast engine's with ``gi``, bit for bit (``tests/test_compiled_loop.py``);
 2. else kernels generated from the system's and spec's own code
    (:mod:`~ptzcbf_bench.engine.codegen_methods`), compared with ``Method.build`` and ``rk4_step``
-   to :data:`RTOL` (:data:`RTOL_ECBF` for ``ecbf``'s exact second derivatives, which the method
-   differences numerically) at several states and times; ``meta["engine"]`` gives the largest
-   difference seen. ``engine="auto"`` runs them only where they agreed bit for bit (the run is
-   then the Python path's, step for step, wherever the kernels keep agreeing); ``"compiled"``
-   runs them within the tolerance.
+   to :data:`RTOL` (:data:`RTOL_ECBF` for ``ecbf`` where its kernel falls back to exact second
+   derivatives; it repeats the method's central differences wherever they can be traced) at
+   several states and times; ``meta["engine"]`` gives the largest difference seen.
+   ``engine="auto"`` runs them only where they agreed bit for bit (the run is then the Python
+   path's, step for step, wherever the kernels keep agreeing); ``"compiled"`` runs them within
+   the tolerance.
+
+The solver is the ``gi`` kernel, or DAQP's own C functions for the DAQP backend on its C path
+(:mod:`~ptzcbf_bench.engine.loop_daqp`: the backend's workspace, bit for bit its fast-engine run).
 
 A disturbance with a compiled twin (``DisturbanceKernel``) is added to the plant's right-hand side
 as the fast engine adds it (:func:`~ptzcbf_bench.model.kernels.disturbed_plant`). Where neither
@@ -54,7 +58,8 @@ __all__ = ["RTOL", "RTOL_ECBF", "LoopPlan", "loop_plan", "run_loop", "run_loop_b
 RTOL = 1e-9
 """Generated kernels: ``|kernel - Method.build| <= RTOL (1 + |Method.build|)`` per entry (and RK4)."""
 RTOL_ECBF = 1e-5
-"""``ecbf``'s rows: exact second derivatives against the method's central differences."""
+"""``ecbf``'s rows where the kernel's exact second derivatives stand against the method's central
+differences (the kernel repeats those differences wherever it can trace them: then bit for bit)."""
 
 _POLICIES = {"hold": 0, "backup": 1, "raise": 2}
 _ACC_BUILDS = ("ptzcbf_build", "slacked_build", "fxt_build")

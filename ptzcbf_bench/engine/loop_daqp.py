@@ -71,7 +71,8 @@ def claimed_code(flag):
 def daqp_step(q, A, b, H, dq, pol, z, y, itn):
     """The backend's solve_raw on the QP (q, A, b): set up (pol[5] = 1) or update, then solve.
     Returns the claimed code (z NaN when DAQP gives no answer); pol[5..7] = need setup, setups
-    done, H stored (0: the first update also passes H)."""
+    done, H stored (0: the first update also passes H); pol[8..10] = the solve's exit flag, what
+    failed (0 nothing, 1 the setup, 2 the update) and its flag (for the raw status)."""
     work, prob, res, bufs, settings, pristine, st, xo, lam = dq
     Hd, f, Ad, bu, bl, sense = bufs
     nz, nc = f.shape[0], bu.shape[0]
@@ -80,6 +81,7 @@ def daqp_step(q, A, b, H, dq, pol, z, y, itn):
         for i in range(nc):
             Ad[i, j] = A[i, j]
     itn[0] = -1
+    mask = 0
     if pol[5] != 0:
         for i in range(nz):
             for j in range(nz):
@@ -110,11 +112,15 @@ def daqp_step(q, A, b, H, dq, pol, z, y, itn):
         flag = raw_update(work, prob, sense, st, mask)
         if flag < 0:
             pol[5] = 1
+    pol[9] = 0
     if flag < 0:
+        pol[9] = 1 if mask == 0 else 2
+        pol[10] = flag
         for j in range(nz):
             z[j] = math.nan
         return 3
     exitflag, iters = raw_solve(work, res, xo, lam, st)
+    pol[8] = exitflag
     itn[0] = iters
     c = claimed_code(exitflag)
     for j in range(nz):
@@ -243,7 +249,7 @@ def run_daqp_loop(
     from ptzcbf_bench.engine.loop import _POLICIES
 
     pol = np.array([_POLICIES[controller.on_failure], u_last is not None, bool(solver.warm_start), box[1], 0,
-                    int(fresh), 0, int(not fresh and solver._H_bytes == H.tobytes())])  # fmt: skip
+                    int(fresh), 0, int(not fresh and solver._H_bytes == H.tobytes()), 0, 0, 0])  # fmt: skip
     u0 = np.zeros(m) if u_last is None else np.asarray(u_last, dtype=np.float64).reshape(m)
     X, U = np.full((K + 1, n), np.nan), np.full((K + 1, m), np.nan)
     R = np.full((K + 1, nz - m + 2), np.nan)
@@ -259,7 +265,7 @@ def run_daqp_loop(
     _leave_backend(solver, raw, pol, key, H, acc, nz)
     if flag == 2:
         st, cl = DAQP_CODES[codes[last, 0]], DAQP_CODES[codes[last, 1]]
-        raise SolverFailure(failure_message(solver.name, st, cl, cl.value, last, float(ts[last]), X[last]))
+        raise SolverFailure(failure_message(solver.name, st, cl, _raw_status(pol), last, float(ts[last]), X[last]))
     if progress is not None:
         progress(K)
     controller.last_input = U[last]
@@ -274,6 +280,18 @@ def run_daqp_loop(
     )  # fmt: skip
     terminated = f"non-finite state after step {last} (t={ts[last]:.6g})" if flag == 1 else ""
     return X, U, records, last, terminated
+
+
+def _raw_status(pol: np.ndarray) -> str:
+    """The backend's ``raw_status`` of the last step (``pol[8..10]``, see ``daqp_step``)."""
+    from ptzcbf_bench.solvers.daqp_ import _EXITFLAG, _RAW
+
+    if pol[9] != 0:
+        flag = int(pol[10])
+        text = _EXITFLAG.get(flag, (Status.ERROR, "unknown"))[1]
+        return f"setup failed: daqp {'setup' if pol[9] == 1 else 'update'} exitflag {flag} ({text})"
+    flag = int(pol[8])
+    return _RAW.get(flag, f"{flag} (unknown exitflag)")
 
 
 def _leave_backend(solver: Any, raw: Any, pol: np.ndarray, key: Any, H: FloatArray, acc: FloatArray, nz: int) -> None:

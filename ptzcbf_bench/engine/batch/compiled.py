@@ -2,12 +2,20 @@
 numba ``prange`` call, keeping only what the streamed metrics need.
 
 :func:`~ptzcbf_bench.engine.batch.simulate_batch` runs here where a single run of the same method
-with the ``gi`` solver would run on the compiled loop (``engine="auto"``: kernels that agreed bit
-for bit; ``engine="compiled"``: also those within the tolerance, as ``simulate`` does): then each
-member's metrics are those of that single run from a fresh controller, bit for bit, and so are the
-kept members' trajectories (run by the single loop itself). Members are grouped by their
-disturbance's kernel (a group shares the loop module; each member brings its own disturbance
-parameters). Anywhere else :func:`compiled_batch` says why and the numpy batch runs.
+with the ``gi`` solver would run on the compiled loop. With ``engine="auto"``:
+
+- kernels that agreed with ``Method.build`` / ``rk4_step`` bit for bit (the plan is ``exact``): each
+  member's metrics are those of the single run from a fresh controller, bit for bit, and so are the
+  kept members' trajectories (run by the single loop itself);
+- generated kernels within the tolerance that repeat the *numpy batch's* arithmetic bit for bit
+  (``Method.build_batch``, batched ``rk4_step``; :func:`~ptzcbf_bench.engine.batch.exact.numpy_batch_mismatch`,
+  no disturbance): each member is that member of the numpy batch, bit for bit, which is what ``auto``
+  ran before; neither equals the single run there (numpy sums a batch in another order than one
+  state, see :mod:`~ptzcbf_bench.engine.batch.exact`). ``meta["bit_for_bit"]`` says which holds.
+
+``engine="compiled"`` also runs kernels within the tolerance only, as ``simulate`` does. Members are
+grouped by their disturbance's kernel (a group shares the loop module; each member brings its own
+disturbance parameters). Anywhere else :func:`compiled_batch` says why and the numpy batch runs.
 """
 
 from __future__ import annotations
@@ -24,6 +32,7 @@ import numpy as np
 import pandas as pd
 
 from ptzcbf_bench.engine import loop_source as ls
+from ptzcbf_bench.engine.batch.exact import numpy_batch_mismatch
 from ptzcbf_bench.engine.batch.lean_source import LEAN_SOURCE, lean_header
 from ptzcbf_bench.engine.batch.solve import STATUS_CODES
 from ptzcbf_bench.engine.batch.stream import Streams
@@ -47,12 +56,17 @@ _NSTAT = len(STATUS_CODES)
 
 @dataclass
 class CompiledBatch:
-    """What the compiled batch runs: one ``(plan, members, DP)`` per disturbance kernel, and the controller."""
+    """What the compiled batch runs: one ``(plan, members, DP)`` per disturbance kernel, and the controller.
+
+    ``bit_for_bit``: what each member equals bit for bit: ``"single runs"``, ``"the numpy batch"``
+    (kernels within the tolerance of single runs) or ``"neither (within the tolerance)"``.
+    """
 
     controller: Any
     groups: list[tuple[Any, np.ndarray, FloatArray]]
     label: str
     dt: float
+    bit_for_bit: str = "single runs"
 
 
 def _controller(method: Any, on_failure: str, tol: Any, warm_start: bool) -> Any:
@@ -103,8 +117,10 @@ def compiled_batch(
     ``disturbance``: the batch's shared ``d(t, X)``; ``members``: each member's own ``d(t, x)``
     (or None), which the compiled loop needs to run a member's disturbance kernel. Each group's
     plan is :func:`~ptzcbf_bench.engine.loop.loop_plan` of its first member's run; its last and
-    middle members' runs must plan the same loop module, exactly where ``"auto"`` (the kernels'
-    comparison is per run: a group's members differ only in ``x0`` and disturbance parameters).
+    middle members' runs must plan the same loop module (the kernels' comparison is per run: a
+    group's members differ only in ``x0`` and disturbance parameters). Under ``"auto"`` those plans
+    must be exact, or (no disturbance) the kernels must repeat the numpy batch's arithmetic at the
+    group's members (:func:`~ptzcbf_bench.engine.batch.exact.numpy_batch_mismatch`).
     """
     from ptzcbf_bench.engine.loop import loop_plan
 
@@ -114,19 +130,29 @@ def compiled_batch(
         return groups
     out = []
     labels = []
+    exact = "single runs"
     for dist, idx in groups:
         plan: Any = None
+        inexact = False
         for j in dict.fromkeys((0, idx.size - 1, idx.size // 2)):
             i = int(idx[j])
             d = dist if members is None or j == 0 else members[i]
             got = loop_plan(ctrl, system, X0[i], dt, d)
             if isinstance(got, str):
                 return got if j == 0 else f"member {i}: {got}"
-            if engine == "auto" and not got.exact:
-                return f"{got.label}: within the tolerance, not bit for bit (engine='compiled' runs it)"
+            inexact |= not got.exact
             if plan is not None and got.module is not plan.module:
                 return f"member {i} plans another compiled loop than member {int(idx[0])}"
             plan = plan or got
+        if inexact:
+            why = "a disturbance" if dist is not None or disturbance is not None else ""
+            why = why or numpy_batch_mismatch(plan, method, system, X0[idx], dt)
+            if why and engine == "auto":
+                return (
+                    f"{plan.label}: within the tolerance, not bit for bit with single runs nor with the numpy "
+                    f"batch ({why}; engine='compiled' runs it)"
+                )
+            exact = "neither (within the tolerance)" if why else "the numpy batch"
         if dist is None:
             DP = np.tile(plan.dp, (idx.size, 1))
         else:
@@ -134,7 +160,10 @@ def compiled_batch(
             DP = np.stack([np.asarray(disturbance_kernel(d).dp, dtype=np.float64) for d in ds])  # type: ignore[union-attr]
         out.append((plan, idx, np.ascontiguousarray(DP)))
         labels.append(plan.label)
-    return CompiledBatch(ctrl, out, "; ".join(dict.fromkeys(labels)), float(dt))
+    label = "; ".join(dict.fromkeys(labels))
+    if exact != "single runs":
+        label += f"; members equal {exact} bit for bit, not single runs"
+    return CompiledBatch(ctrl, out, label, float(dt), exact)
 
 
 def numba_threads(threads: int | None, B: int) -> int:
@@ -323,6 +352,7 @@ def result(
     info: dict[str, Any] = dict(meta or {})
     info.update({"dt": cb.dt, "horizon": horizon, "steps": ts.shape[0] - 1, "B": B, "integrator": "rk4-zoh"})
     info.update({"solver": "gi", "engine": "compiled-loop", "path": f"compiled-loop ({cb.label})", "threads": nt})
+    info["bit_for_bit"] = cb.bit_for_bit
     info.update({"wall_s": wall, "loop_s": wall})
     info["status_counts"] = {STATUS_CODES[i].value: int(c) for i, c in enumerate(counts) if c}
     table: dict[str, Any] = dict(extra)

@@ -346,9 +346,9 @@ def run_scenario_batch(
 
     ``max_steps`` (members x steps) guards against a horizon that would run for days: past it
     the batch is refused before it starts (``None``: no limit); see :func:`simulate_batch`.
-    ``engine`` and ``threads`` as :func:`simulate_batch` (``"auto"``: the compiled loop where a
-    single run takes it bit for bit); ``frame.attrs["engine"]``, ``["path"]``, ``["threads"]``,
-    ``["wall_s"]`` say what ran.
+    ``engine`` and ``threads`` as :func:`simulate_batch` (``"auto"``: the compiled loop where its
+    members equal single runs or the numpy batch bit for bit); ``frame.attrs["engine"]``,
+    ``["path"]``, ``["bit_for_bit"]``, ``["threads"]``, ``["wall_s"]`` say what ran.
     """
     setup = prepare_scenario_batch(
         scenario_name,
@@ -365,7 +365,7 @@ def run_scenario_batch(
     frame.attrs["method"] = setup.method.describe()
     frame.attrs["steps"] = res.meta["steps"]
     frame.attrs["status_counts"] = res.meta["status_counts"]
-    for key in ("engine", "path", "compiled_loop", "threads", "wall_s"):
+    for key in ("engine", "path", "bit_for_bit", "compiled_loop", "threads", "wall_s"):
         if key in res.meta:
             frame.attrs[key] = res.meta[key]
     return frame

@@ -59,7 +59,7 @@ def daqp_setting_names() -> frozenset[str]:
 
 
 class DAQPBackend(SolverBackend):
-    """DAQP through ``daqp.Model``: ``setup`` once per structure, then ``update`` + ``solve``.
+    """DAQP's workspace (its C functions, or ``daqp.Model``): ``setup`` once per structure, then ``update`` + ``solve``.
 
     Parameters
     ----------

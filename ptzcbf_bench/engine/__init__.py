@@ -2,3 +2,18 @@
 compiled pieces), ``loop`` (all steps in one numba call, kernels from ``codegen*``), ``batch``
 (many trajectories at once), plus ``run`` (a scenario case as a
 run), ``metrics``, ``io`` (atomic files, tables) and ``interop`` (python-control)."""
+
+from typing import Any
+
+from ptzcbf_bench.model.disturbance_kernels import DISTURBANCE_TRACERS
+
+
+def _trace_disturbance(disturbance: Any, n: int) -> Any:
+    """:func:`~ptzcbf_bench.engine.codegen_disturbance.traced_disturbance`, imported when first needed."""
+    from ptzcbf_bench.engine.codegen_disturbance import traced_disturbance
+
+    return traced_disturbance(disturbance, n)
+
+
+if _trace_disturbance not in DISTURBANCE_TRACERS:
+    DISTURBANCE_TRACERS.append(_trace_disturbance)

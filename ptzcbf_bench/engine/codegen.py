@@ -17,12 +17,13 @@ with the reason, and the engine keeps the Python path, saying why.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 
-__all__ = ["Graph", "Sym", "TraceError"]
+__all__ = ["Graph", "Sym", "TraceError", "libm_disagreement"]
 
 
 class TraceError(Exception):
@@ -45,6 +46,55 @@ _UNARY = {
     "abs": "abs",
     "sign": "_sign",
 }
+
+
+_LIBM: dict[str, tuple[Callable[..., float], Callable[[np.ndarray], np.ndarray]]] = {
+    "sin": (math.sin, lambda s: s), "cos": (math.cos, lambda s: s), "tan": (math.tan, lambda s: s),
+    "exp": (math.exp, lambda s: np.clip(s, -700.0, 700.0)), "log": (math.log, lambda s: np.abs(s[s != 0.0])),
+    "tanh": (math.tanh, lambda s: s), "sinh": (math.sinh, lambda s: np.clip(s, -700.0, 700.0)),
+    "cosh": (math.cosh, lambda s: np.clip(s, -700.0, 700.0)), "arctan": (math.atan, lambda s: s),
+    "arcsin": (math.asin, lambda s: np.clip(s / 1000.0, -1.0, 1.0)),
+    "arccos": (math.acos, lambda s: np.clip(s / 1000.0, -1.0, 1.0)),
+}  # fmt: skip
+"""The C library's functions the generated code calls (numba lowers ``math.*`` to them), with the
+domain their audit samples (:func:`libm_disagreement`)."""
+
+_AUDITED: dict[str, tuple[int, int]] = {}
+
+
+def _audit_sample() -> np.ndarray:
+    rng = np.random.default_rng(20261216)
+    mag = np.logspace(-4, 3, 2048)
+    return np.concatenate([rng.uniform(-10.0, 10.0, 4096), mag, -mag, [0.0, -0.0]])
+
+
+def libm_disagreement(g: Graph) -> str:
+    """``""`` if numpy computes every transcendental function ``g`` uses as the C library does; else which not.
+
+    The traced Python path calls numpy's functions (which may have their own SIMD versions, as
+    numpy's ``tanh`` does on x86-64), the generated code the C library's; a kernel comparison at a
+    few states cannot find a function that differs on a fraction of its inputs. Each function is
+    compared once per process on up to 8,194 values in its domain (bit for bit, ``arctan2`` on pairs).
+    """
+    ops = sorted({node[0] for node in g.nodes if node[0] in _LIBM or node[0] == "atan2"})
+    bad = []
+    for op in ops:
+        if op not in _AUDITED:
+            s = _audit_sample()
+            if op == "atan2":
+                y, x = s, np.roll(s, 7)
+                want = np.array([math.atan2(float(a), float(b)) for a, b in zip(y, x, strict=True)])
+                got = np.arctan2(y, x)
+            else:
+                fn, domain = _LIBM[op]
+                v = domain(s)
+                want = np.array([fn(float(a)) for a in v])
+                got = getattr(np, op)(v)
+            _AUDITED[op] = (int(np.count_nonzero(want.view(np.int64) != got.view(np.int64))), int(want.size))
+        n_bad, size = _AUDITED[op]
+        if n_bad:
+            bad.append(f"numpy's {op} differs from the C library's at {n_bad} of {size} sampled values")
+    return "; ".join(bad)
 
 
 class Graph:

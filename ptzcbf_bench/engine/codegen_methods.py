@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from ptzcbf_bench.engine.codegen import Graph, Sym, TraceError
+from ptzcbf_bench.engine.codegen import Graph, Sym, TraceError, libm_disagreement
 from ptzcbf_bench.engine.codegen_trace import tracing
 
 __all__ = ["EMITTERS", "Generated", "generate"]
@@ -310,6 +310,8 @@ class Generated:
 
     source: str
     sp: np.ndarray
+    libm: str = ""
+    """Where numpy's functions differ from the C library's the kernels call (:func:`libm_disagreement`)."""
 
 
 def generate(method: Any, system: Any) -> Generated | str:
@@ -338,7 +340,8 @@ def generate(method: Any, system: Any) -> Generated | str:
     except Exception as exc:  # noqa: BLE001 - user code on symbolic input may raise anything
         return f"cannot trace the system or spec ({type(exc).__name__}: {exc})"
     nz, nc = len(q), len(b)
-    return Generated(_source(G, outs, dyn_s, lg_s, nz, nc), np.array(G.consts, dtype=np.float64))
+    sp = np.array(G.consts, dtype=np.float64)
+    return Generated(_source(G, outs, dyn_s, lg_s, nz, nc), sp, libm_disagreement(G))
 
 
 def _source(G: Graph, outs: list[Sym], dyn: list[Sym], lg: list[Sym], nz: int, nc: int) -> str:

@@ -72,8 +72,9 @@ class LoopPlan:
 
     ``mp``, ``sp``: the QP kernels' parameter arrays; ``pp``, ``dp``: the plant's and the
     disturbance's (with a disturbance); ``label``: ``meta["engine"]``'s text; ``exact``: the
-    kernels equal the Python path bit for bit where compared (``engine="auto"`` runs only such
-    plans; ``engine="compiled"`` also those within the tolerance).
+    kernels equal the Python path bit for bit where compared and call no C-library function that
+    numpy computes otherwise (``libm`` says which do) (``engine="auto"`` runs only such plans;
+    ``engine="compiled"`` also those within the tolerance); ``solver``: ``"gi"`` or ``"daqp"``.
     """
 
     module: ModuleType
@@ -84,6 +85,7 @@ class LoopPlan:
     pp: FloatArray = field(default_factory=lambda: np.zeros(1))
     dp: FloatArray = field(default_factory=lambda: np.zeros(1))
     solver: str = "gi"
+    libm: str = ""
 
 
 _PLANS: weakref.WeakKeyDictionary[Any, dict[tuple[Any, ...], LoopPlan | str]] = weakref.WeakKeyDictionary()
@@ -129,7 +131,7 @@ def _plan(controller: Any, system: Any, x0: FloatArray, dt: float, disturbance: 
         if not isinstance(plan, str):
             return plan
         notes = f"; its kernels {kern.name!r}: {plan}"
-    dk = disturbance_kernel(disturbance) if disturbance is not None else None
+    dk = disturbance_kernel(disturbance, system.n) if disturbance is not None else None
     if isinstance(dk, str):
         return dk + notes
     from ptzcbf_bench.engine.codegen_methods import generate
@@ -152,7 +154,10 @@ def _plan(controller: Any, system: Any, x0: FloatArray, dt: float, disturbance: 
         f"compiled (QP: generated kernel, max rel. diff {worst:.1e} <= {rtol:g}, solver: {solver_label}, "
         f"plant: generated rk4{'' if dk is None else ' + ' + dk.name + ' kernel'})"
     )
-    return LoopPlan(mod, np.zeros(1), gen.sp, label, worst == 0.0, gen.sp, dp, _solver_kind(controller))
+    if gen.libm:
+        label = label[:-1] + f"; {gen.libm})"
+    exact = worst == 0.0 and not gen.libm
+    return LoopPlan(mod, np.zeros(1), gen.sp, label, exact, gen.sp, dp, _solver_kind(controller), gen.libm)
 
 
 def _solver_kind(controller: Any) -> str:
@@ -221,7 +226,7 @@ def _imported(kern: StepKernels, controller: Any, system: Any, disturbance: Any,
         dpl = disturbed_plant(system, controller.method, disturbance, X, dt, kern)
         if isinstance(dpl, str):
             return dpl
-        pk, dk = system.plant_kernel(), disturbance_kernel(disturbance)
+        pk, dk = system.plant_kernel(), disturbance_kernel(disturbance, system.n)
         assert not isinstance(dk, str)  # disturbed_plant found it
         head = ls.import_header(kern.build, kern.advance) + ls.disturbed_header(pk.rhs, dk.d)
         pp, dp, plant = dpl.sp, dpl.dp, dpl.name

@@ -12,11 +12,16 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, TypeVar
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from ptzcbf_bench.model._validation import FloatArray, positive_float
+from ptzcbf_bench.model.disturbance_kernels import (
+    DisturbanceKernel,
+    disturbance_kernel,
+    with_kernel,
+)
 from ptzcbf_bench.model.errors import InvalidArgument
 
 if TYPE_CHECKING:
@@ -156,59 +161,6 @@ class PlantKernel:
     advance: Callable[..., None]
     sp: FloatArray
     rhs: Callable[..., None] | None = None
-
-
-@dataclass(frozen=True)
-class DisturbanceKernel:
-    """A disturbance's compiled twin (numba), for the fast engine's plant step.
-
-    A disturbance ``d(t, x) -> (n,)`` carries it as its ``kernel`` attribute (see
-    :func:`with_kernel`); the fast engine compiles the RK4 of ``f + g u + d`` from it and
-    the system's :attr:`PlantKernel.rhs`, after comparing it with the Python path bit for bit.
-
-    Attributes
-    ----------
-    name : str
-        Label recorded in ``meta["engine"]``.
-    d : callable
-        ``d(t, x (n,), dp, out (n,))`` writes ``disturbance(t, x)`` at one state (every
-        entry, zeros too), with the same arithmetic; ``t`` in seconds.
-    dp : ndarray of float64
-        The disturbance's parameters as ``d`` reads them.
-    """
-
-    name: str
-    d: Callable[..., None]
-    dp: FloatArray
-
-
-_D = TypeVar("_D")
-
-
-def with_kernel(disturbance: _D, kernel: DisturbanceKernel | Callable[[], DisturbanceKernel | str]) -> _D:
-    """Give ``disturbance`` (a function ``d(t, x)``) its compiled twin as ``.kernel``; return it.
-
-    ``kernel`` is the :class:`DisturbanceKernel`, or a function of no arguments returning it
-    (or why there is none), called only when an engine wants it (so that building a case
-    does not import numba).
-    """
-    disturbance.kernel = kernel  # type: ignore[attr-defined]
-    return disturbance
-
-
-def disturbance_kernel(disturbance: Any) -> DisturbanceKernel | str:
-    """The :class:`DisturbanceKernel` a disturbance carries (its ``kernel``), or why there is none."""
-    kern = getattr(disturbance, "kernel", None)
-    if kern is None:
-        return "the disturbance has no compiled kernel"
-    if callable(kern) and not isinstance(kern, DisturbanceKernel):
-        try:
-            kern = kern()
-        except Exception as exc:  # noqa: BLE001 - a plugin's hook: the Python plant instead
-            return f"the disturbance's kernel hook raised {exc!r}"
-    if isinstance(kern, DisturbanceKernel | str):
-        return kern
-    return f"the disturbance's kernel is a {type(kern).__name__}, not a DisturbanceKernel"
 
 
 def kernel_mismatch(
@@ -412,7 +364,7 @@ def disturbed_plant(
     at the states ``X`` (B, n), on inputs spread over the input box, at several times (the
     disturbance itself too).
     """
-    dk = disturbance_kernel(disturbance)
+    dk = disturbance_kernel(disturbance, system.n)
     if isinstance(dk, str):
         return dk
     hook = getattr(system, "plant_kernel", None)

@@ -76,8 +76,10 @@ def _controller(method: Any, on_failure: str, tol: Any, warm_start: bool) -> Any
     return QPController(method, GIBackend(warm_start=warm_start, tolerance=tol), on_failure=on_failure)  # type: ignore[arg-type]
 
 
-def _kernel_groups(B: int, disturbance: Any, members: Sequence[Any] | None) -> list[tuple[Any, np.ndarray]] | str:
-    """``[(representative disturbance, member indices)]`` by disturbance kernel, or why not."""
+def _kernel_groups(
+    B: int, n: int, disturbance: Any, members: Sequence[Any] | None
+) -> list[tuple[Any, np.ndarray]] | str:
+    """``[(representative disturbance, member indices)]`` by disturbance kernel (``n`` states), or why not."""
     if members is None:
         if disturbance is None:
             return [(None, np.arange(B))]
@@ -90,7 +92,7 @@ def _kernel_groups(B: int, disturbance: Any, members: Sequence[Any] | None) -> l
         if d is None:
             key: Any = None
         else:
-            dk = disturbance_kernel(d)
+            dk = disturbance_kernel(d, n)
             if isinstance(dk, str):
                 return dk
             key = (dk.name, getattr(dk.d, "py_func", dk.d), np.shape(dk.dp))
@@ -125,7 +127,7 @@ def compiled_batch(
     from ptzcbf_bench.engine.loop import loop_plan
 
     ctrl = _controller(method, on_failure, tol, warm_start)
-    groups = _kernel_groups(X0.shape[0], disturbance, members)
+    groups = _kernel_groups(X0.shape[0], X0.shape[1], disturbance, members)
     if isinstance(groups, str):
         return groups
     out = []
@@ -146,7 +148,7 @@ def compiled_batch(
             plan = plan or got
         if inexact:
             why = "a disturbance" if dist is not None or disturbance is not None else ""
-            why = why or numpy_batch_mismatch(plan, method, system, X0[idx], dt)
+            why = why or plan.libm or numpy_batch_mismatch(plan, method, system, X0[idx], dt)
             if why and engine == "auto":
                 return (
                     f"{plan.label}: within the tolerance, not bit for bit with single runs nor with the numpy "
@@ -157,7 +159,7 @@ def compiled_batch(
             DP = np.tile(plan.dp, (idx.size, 1))
         else:
             ds = [members[i] if members is not None else dist for i in idx.tolist()]
-            DP = np.stack([np.asarray(disturbance_kernel(d).dp, dtype=np.float64) for d in ds])  # type: ignore[union-attr]
+            DP = np.stack([np.asarray(disturbance_kernel(d, X0.shape[1]).dp, dtype=np.float64) for d in ds])  # type: ignore[union-attr]
         out.append((plan, idx, np.ascontiguousarray(DP)))
         labels.append(plan.label)
     label = "; ".join(dict.fromkeys(labels))

@@ -51,7 +51,7 @@ from ptzcbf_bench.model.kernels import (
     kernel_mismatch,
     rk4_step,
 )
-from ptzcbf_bench.model.record import failure_message, step_records
+from ptzcbf_bench.model.record import code_strings, failure_message, step_records
 
 __all__ = ["RTOL", "RTOL_ECBF", "LoopPlan", "loop_plan", "run_loop", "run_loop_batch"]
 
@@ -357,7 +357,9 @@ def run_loop(
     if plan.solver == "daqp":
         from ptzcbf_bench.engine.loop_daqp import run_daqp_loop
 
-        return run_daqp_loop(controller, plan, system, x0, ts, dt, _box(controller), progress)
+        return run_daqp_loop(
+            controller, plan, system, x0, ts, dt, (_POLICIES[controller.on_failure], _box(controller)), progress
+        )
     from ptzcbf_bench.solvers._gi_kernel import STATUS_CODES
 
     method, solver = controller.method, controller.solver
@@ -390,19 +392,12 @@ def run_loop(
     ns = nz - m
     records = step_records(
         controller.slack_names, R[:rows, :ns], R[:rows, ns], R[:rows, ns + 1],
-        _strings(names, codes[:rows, 0]), _strings(names, codes[:rows, 1]), codes[:rows, 0] != 0,
-        _strings(["", "hold", "backup"], codes[:rows, 2]), np.full(rows, per_step), np.zeros(rows),
+        code_strings(names, codes[:rows, 0]), code_strings(names, codes[:rows, 1]), codes[:rows, 0] != 0,
+        code_strings(["", "hold", "backup"], codes[:rows, 2]), np.full(rows, per_step), np.zeros(rows),
         its[:rows].astype(np.int64),
     )  # fmt: skip
     terminated = f"non-finite state after step {last} (t={ts[last]:.6g})" if flag == 1 else ""
     return X, U, records, last, terminated
-
-
-def _strings(names: list[str], codes: np.ndarray) -> np.ndarray:
-    """``names[codes]`` with the dtype ``np.array`` gives the list of those strings (``<U`` longest present)."""
-    present = np.unique(codes)
-    width = max(1, *(len(names[int(c)]) for c in present))
-    return np.array(names, dtype=f"<U{width}")[codes] if present.size else np.array([], dtype="<U1")
 
 
 def run_loop_batch(controller: Any, plan: LoopPlan, X0: FloatArray, ts: FloatArray, dt: float) -> dict[str, Any]:

@@ -23,7 +23,7 @@ import numpy as np
 
 from ptzcbf_bench.model._validation import FloatArray
 from ptzcbf_bench.model.errors import SolverFailure
-from ptzcbf_bench.model.record import failure_message, step_records
+from ptzcbf_bench.model.record import code_strings, failure_message, step_records
 from ptzcbf_bench.model.solution import Status
 
 __all__ = ["DAQP_CODES", "LOOP_SOURCE", "PRELUDE", "reason", "run_daqp_loop"]
@@ -229,13 +229,15 @@ def run_daqp_loop(
     x0: FloatArray,
     ts: FloatArray,
     dt: float,
-    box: tuple[FloatArray, bool],
+    policy: tuple[int, tuple[FloatArray, bool]],
     progress: Callable[[int], None] | None = None,
 ) -> tuple[FloatArray, FloatArray, dict[str, np.ndarray], int, str]:
     """One run on the compiled loop with DAQP; returns what :func:`~ptzcbf_bench.engine.loop.run_loop` returns.
 
-    ``box``: :func:`~ptzcbf_bench.engine.loop._box`'s ``((3, m) bounds and hold input, has a box)``.
+    ``policy``: the failure policy's code (0 hold, 1 backup, 2 raise) and
+    :func:`~ptzcbf_bench.engine.loop._box`'s ``((3, m) bounds and hold input, has a box)``.
     """
+    code, box = policy
     from ptzcbf_bench.solvers._daqp_c import RawDAQP
 
     method, solver = controller.method, controller.solver
@@ -246,9 +248,7 @@ def run_daqp_loop(
     fresh = solver._key != key or solver._raw is None
     raw = RawDAQP(nz, nc, dict(solver.settings)) if fresh else solver._raw
     u_last = controller.last_input
-    from ptzcbf_bench.engine.loop import _POLICIES
-
-    pol = np.array([_POLICIES[controller.on_failure], u_last is not None, bool(solver.warm_start), box[1], 0,
+    pol = np.array([code, u_last is not None, bool(solver.warm_start), box[1], 0,
                     int(fresh), 0, int(not fresh and solver._H_bytes == H.tobytes()), 0, 0, 0])  # fmt: skip
     u0 = np.zeros(m) if u_last is None else np.asarray(u_last, dtype=np.float64).reshape(m)
     X, U = np.full((K + 1, n), np.nan), np.full((K + 1, m), np.nan)
@@ -271,12 +271,10 @@ def run_daqp_loop(
     controller.last_input = U[last]
     rows, ns = last + 1, nz - m
     names = [s.value for s in DAQP_CODES]
-    from ptzcbf_bench.engine.loop import _strings
-
     records = step_records(
         controller.slack_names, R[:rows, :ns], R[:rows, ns], R[:rows, ns + 1],
-        _strings(names, codes[:rows, 0]), _strings(names, codes[:rows, 1]), codes[:rows, 0] != 0,
-        _strings(["", "hold", "backup"], codes[:rows, 2]), np.full(rows, per_step), np.zeros(rows), its[:rows],
+        code_strings(names, codes[:rows, 0]), code_strings(names, codes[:rows, 1]), codes[:rows, 0] != 0,
+        code_strings(["", "hold", "backup"], codes[:rows, 2]), np.full(rows, per_step), np.zeros(rows), its[:rows],
     )  # fmt: skip
     terminated = f"non-finite state after step {last} (t={ts[last]:.6g})" if flag == 1 else ""
     return X, U, records, last, terminated

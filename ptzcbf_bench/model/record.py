@@ -14,7 +14,15 @@ from ptzcbf_bench.model.errors import InvalidArgument
 if TYPE_CHECKING:
     import pandas as pd
 
-__all__ = ["RESIDUAL_RECORDS", "STEP_RECORD", "RecordField", "Trajectory", "failure_message", "step_records"]
+__all__ = [
+    "RESIDUAL_RECORDS",
+    "STEP_RECORD",
+    "RecordField",
+    "Trajectory",
+    "code_strings",
+    "failure_message",
+    "step_records",
+]
 
 
 @dataclass
@@ -171,6 +179,13 @@ def step_records(
         for j, name in enumerate(RESIDUAL_RECORDS):
             recs[name] = res[:, j].copy()
     return recs
+
+
+def code_strings(names: list[str], codes: np.ndarray) -> np.ndarray:
+    """``names[codes]`` (``codes``: an int array), typed ``<U`` of the longest string present."""
+    present = np.unique(codes)
+    width = max(1, *(len(names[int(c)]) for c in present))
+    return np.array(names, dtype=f"<U{width}")[codes] if present.size else np.array([], dtype="<U1")
 
 
 def failure_message(solver: str, status: Any, claimed: Any, raw_status: Any, k: int, t: float, x: Any) -> str:

@@ -134,3 +134,17 @@ def test_the_self_test_catches_a_c_path_that_differs(monkeypatch):
     assert _daqp_c._self_test() == "the C path differs from daqp.Model at self-test step 0"
     monkeypatch.undo()
     assert _daqp_c._self_test() == ""
+
+
+def test_a_used_backend_refuses_pickling_until_reset():
+    import pickle
+
+    case = case_of("acc_seed_4_2", v_f0=30.0, horizon=0.5)
+    ctrl = make_controller(case, "pt_zcbf", "daqp")
+    first = run_case(case, "pt_zcbf", "daqp", controller=ctrl)
+    with pytest.raises(TypeError, match="cannot be pickled"):
+        pickle.dumps(ctrl.solver)
+    ctrl.solver.reset()
+    ctrl.solver = pickle.loads(pickle.dumps(ctrl.solver))
+    again = run_case(case, "pt_zcbf", "daqp", controller=ctrl)
+    assert_same_run(first, again)

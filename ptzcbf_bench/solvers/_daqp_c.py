@@ -226,6 +226,10 @@ class RawDAQP:
         self.st = np.zeros(4, dtype=np.int64)
         self.bufs = (self.H, self.f, self.A, self.bupper, self.blower, self.sense)
         self._finalizer = weakref.finalize(self, raw_free, self.work, self.st)
+        self._finalizer.atexit = False  # at exit the process's memory goes anyway; numba may be gone
+
+    def __reduce__(self) -> Any:
+        raise TypeError("a DAQP workspace holds C pointers and cannot be pickled (reset() the backend first)")
 
     def setup(self) -> int:
         """``Model.setup`` on the buffers' data (``sense`` as it is); DAQP's flag (< 0: failed)."""

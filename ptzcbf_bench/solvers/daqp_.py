@@ -104,6 +104,11 @@ class DAQPBackend(SolverBackend):
 
         return c_api_reason()
 
+    def reset(self) -> None:
+        """Forget the session and free its workspace (a reset backend pickles)."""
+        super().reset()
+        self._raw = self._model = None
+
     def _setup(self, qp: QP) -> None:
         if self.use_c_api and not self.c_api:
             self._setup_raw(qp)

@@ -73,9 +73,9 @@ def loop_steps(reps: int) -> dict[str, tuple[float, str]]:
         for _ in range(reps):
             ctrl = make_controller(case, "pt_zcbf", solver)
             if solver == "daqp":
-                ctrl.solver.use_c_api = c_api
+                ctrl.solver.use_c_api = c_api  # type: ignore[attr-defined]
             t0 = time.perf_counter()
-            tr = run_case(case, "pt_zcbf", solver, controller=ctrl, engine=engine)
+            tr = run_case(case, "pt_zcbf", solver, controller=ctrl, engine=engine)  # type: ignore[arg-type]
             best = min(best, (time.perf_counter() - t0) / tr.t.size)
         if solver == "daqp":
             ref = tr.x if ref is None else ref

@@ -3,9 +3,9 @@
 The method is described in :mod:`ptzcbf_bench.engine.batch`. :func:`gi_range` solves members
 ``lo..hi-1`` of a batch and releases the GIL, so threads may run disjoint ranges; the helpers
 below are its pieces (warm start, cold start adding rows, dropping a row, the QR
-re-factorisation both share, the final refinement), inlined by numba (the cold start called,
-``_part``): the same floating-point operations in the same order as in one body. This
-module imports only numpy, numba and :mod:`ptzcbf_bench.model` (it sits below the engines).
+re-factorisation both share, the final refinement), plain calls that LLVM inlines: the same
+floating-point operations in the same order as in one body. This module imports only numpy,
+numba and :mod:`ptzcbf_bench.model` (it sits below the engines).
 """
 
 from __future__ import annotations
@@ -45,14 +45,14 @@ FEAS_TOL = 1e-13
 # Iterative-refinement steps on the final active set.
 REFINE = 1
 
-# The pieces of gi_range, inlined at numba-IR level (cached with it). gi_range runs without numba's
-# runtime (_nrt=False): with it every array handed to an inlined piece in the loops costs an atomic
-# reference-count pair numba's pruning leaves in place (2-3x the time of a single body).
-_piece = njit(inline="always", cache=True, nogil=True, error_model="numpy")
-# The cold start (only after a rejected warm start) is a call of its own, also without the runtime:
-# numba's inliner copies a callee's scope per block, ~1.3 s of gi_range's ~10 s compile (issue 14).
-# (_nrt: numba's option "nrt" (TargetOptions), underscored and absent from its type hints.)
-_part = njit(cache=True, nogil=True, error_model="numpy", _nrt=False)  # type: ignore[call-overload]
+# The pieces of gi_range: plain calls, each compiled once on its own, which LLVM inlines
+# (forceinline); numba's IR inlining (inline="always") costs ~2 s more of compile (issue 14). No
+# runtime (_nrt=False: else an atomic reference-count pair per array handed to a piece), no Python
+# or C wrapper (never called from Python); arguments never literals (int(0), bool(0)): a
+# literal compiles a piece once more. (_nrt, no_*_wrapper: numba options absent from its hints.)
+_OPTS: dict[str, Any] = {"cache": True, "nogil": True, "error_model": "numpy", "_nrt": False}
+_piece = njit(**_OPTS, no_cpython_wrapper=True, no_cfunc_wrapper=True, forceinline=True)  # type: ignore[call-overload]
+_part = njit(**_OPTS)  # the entry point (called from Python and the loops)
 
 
 # -- the Cholesky scaling ----------------------------------------------------------------
@@ -180,7 +180,7 @@ def _scale_member(bi: int, li: int, qp: Any, diag: bool, wk: Any) -> None:  # pr
     Lt, _H, q, A, _b = qp
     G, _Q, _R, _Wi, inW, c, w, _yW, _v, _d, _r, _s = wk
     nz = c.shape[0]
-    _tri(Lt[li], q[bi], c, diag, False)
+    _tri(Lt[li], q[bi], c, diag, bool(0))
     for i in range(nz):
         w[i] = -c[i]
     for j in range(A.shape[1]):
@@ -231,7 +231,7 @@ def _warm_start(bi: int, b: Any, ws: Any, wk: Any, feas_tol: float, eps_dep: flo
     G, Q, _R, Wi, inW, c, w, _yW, v, _d, _r, _s = wk
     nz = c.shape[0]
     nc = b.shape[1]
-    k = 0
+    k = int(0)  # noqa: UP018, RUF046 - see _piece
     for j in range(nc):
         if ws[bi, j] != 0 and math.isfinite(b[bi, j]) and k < nz:
             Wi[k] = j
@@ -341,7 +341,7 @@ def _add_row(
                 den += G[p, i] * d[i]
             t2 = max(num, 0.0) / den
         t1 = math.inf  # the partial step: an active multiplier reaches 0
-        drop = -1
+        drop = int(-1)  # noqa: UP018, RUF046 - see _piece
         for jj in range(k):
             if r[jj] > 0.0:
                 ratio = yW[jj] / r[jj]
@@ -365,17 +365,17 @@ def _add_row(
         k = _drop_row(drop, k, wk)
 
 
-@_part
+@_piece
 def _cold_start(bi: int, b: Any, wk: Any, opts: Any) -> tuple[int, int, int]:  # pragma: no cover - compiled
     """From no active row, add the most violated row (violation scaled as in the independent check)
     until none is above ``feas_tol``: ``(status, iterations, k)``."""
     G, _Q, _R, _Wi, inW, _c, w, _yW, _v, _d, _r, _s = wk
     feas_tol, eps_dep, max_iter, _refine, _diag, _warm = opts
-    k = 0
-    it = 0
+    k = int(0)  # noqa: UP018, RUF046 - see _piece
+    it = int(0)  # noqa: UP018, RUF046 - see _piece
     while True:
         best = feas_tol
-        p = -1
+        p = int(-1)  # noqa: UP018, RUF046 - see _piece
         for j in range(b.shape[1]):
             if inW[j] or not math.isfinite(b[bi, j]):
                 continue
@@ -413,7 +413,7 @@ def _refine(bi: int, li: int, k: int, qp: Any, z: Any, diag: bool, wk: Any) -> N
         for jj in range(k):
             acc += A[bi, Wi[jj], i] * yW[jj]
         d[i] = -acc
-    _tri(Lt[li], d, c, diag, False)
+    _tri(Lt[li], d, c, diag, bool(0))
     for jj in range(k):
         acc = b[bi, Wi[jj]]
         for i in range(nz):
@@ -432,7 +432,7 @@ def _refine(bi: int, li: int, k: int, qp: Any, z: Any, diag: bool, wk: Any) -> N
         h = v[jj]
         for i in range(nz):
             w[i] -= Q[i, jj] * h
-    _tri(Lt[li].T, w, z[bi], diag, True)
+    _tri(Lt[li].T, w, z[bi], diag, bool(1))
     for jj in range(k):
         yW[jj] = max(yW[jj] + r[jj], 0.0)
 
@@ -485,7 +485,7 @@ def gi_range(lo: int, hi: int, qp: Any, out: Any, ws: Any, wk: Any, opts: Any) -
         status[bi], iters[bi] = st, it
         if st != OPTIMAL:
             continue  # z, y stay NaN, ws[bi] unchanged
-        _tri(Lt[li].T, w, z[bi], diag, False)
+        _tri(Lt[li].T, w, z[bi], diag, bool(0))
         for _ in range(refine):
             if k == 0:
                 break

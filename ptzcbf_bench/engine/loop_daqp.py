@@ -131,26 +131,19 @@ def daqp_step(q, A, b, H, dq, pol, z, y, itn):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def run(x0, ts, dt, mp, sp, pp, dp, H, P, pol, u0, box, X, U, R, codes, its, dq, acc):
+def run(x0, ts, dt, mp, sp, pp, dp, H, P, pol, ul, box, X, U, R, codes, its, dq, acc, wb):
     """Steps 0..K; returns (last, flag) as the gi loop: 0 done, 1 non-finite state after step
     last, 2 a failed solve under on_failure="raise". pol = [policy, have a last input, warm
-    start, has a box, -, need setup, setups done, H stored]; acc = the last accepted z, y."""
+    start, has a box, -, need setup, setups done, H stored]; ul: the last input (overwritten);
+    acc = the last accepted z, y; wb: the step's buffers (allocated by the caller: numba
+    compiles no allocation here)."""
     K = ts.shape[0] - 1
     n = x0.shape[0]
     m = U.shape[1]
     nz = H.shape[0]
-    nc = dq[3][3].shape[0]
     ns = nz - m
-    q = np.zeros((1, nz))
-    A = np.zeros((1, nc, nz))
-    b = np.zeros((1, nc))
-    hg = np.zeros(1)
-    hs = np.zeros(1)
-    z = np.empty(nz)
-    y = np.empty(nc)
-    itn = np.empty(1, dtype=np.int64)
-    lg = np.empty(m)
-    ul = u0.copy()
+    q, A, b, hg, hs, z, y, itn, lg = wb
+    nc = y.shape[0]
     have = pol[1] != 0
     for i in range(n):
         X[0, i] = x0[i]
@@ -256,11 +249,14 @@ def run_daqp_loop(
     codes, its = np.zeros((K + 1, 3), dtype=np.int8), np.zeros(K + 1, dtype=np.int64)
     dq = (raw.work, raw.prob, raw.res, raw.bufs, raw.settings, raw.pristine, raw.st, raw.x, raw.lam)
     acc = np.zeros(nz + nc)
+    wb = (np.zeros((1, nz)), np.zeros((1, nc, nz)), np.zeros((1, nc)), np.zeros(1), np.zeros(1), np.empty(nz),
+          np.empty(nc), np.empty(1, dtype=np.int64), np.empty(m))  # fmt: skip
     P = np.array([solver.tolerance.primal, solver.tolerance.dual, solver.tolerance.gap])
     t0 = time.perf_counter_ns()
     with np.errstate(all="ignore"):
-        last, flag = plan.module.run(np.ascontiguousarray(x0, dtype=np.float64), ts, dt, plan.mp, plan.sp, plan.pp,
-                                     plan.dp, H, P, pol, u0, box[0], X, U, R, codes, its, dq, acc)  # fmt: skip
+        x0c = np.ascontiguousarray(x0, dtype=np.float64)
+        last, flag = plan.module.run(x0c, ts, dt, plan.mp, plan.sp, plan.pp, plan.dp, H, P, pol, u0.copy(), box[0],
+                                     X, U, R, codes, its, dq, acc, wb)  # fmt: skip
     per_step = (time.perf_counter_ns() - t0) * 1e-9 / (last + 1)
     _leave_backend(solver, raw, pol, key, H, acc, nz)
     if flag == 2:

@@ -15,7 +15,8 @@ The C structs are laid out by hand, so this applies only to a DAQP whose layout 
 ``api.h``). Any other version, or a self-test that does not give ``daqp.Model``'s answers
 bit for bit, makes :data:`REASON` say why, and the backend keeps ``daqp.Model``.
 
-Memory: ``work`` (``WORK_BYTES`` uint8), ``prob`` (10 int64: ``DAQPProblem``), ``res``
+Memory (int64 words, little-endian: two int32 fields share a word): ``work`` (``WORK_BYTES / 8``),
+``prob`` (10: ``DAQPProblem``), ``res``
 (8 int64: ``DAQPResult``), ``settings`` (17 float64: ``DAQPSettings``). DAQP mallocs the rest
 (factorisations, working set) and :func:`raw_free` frees it; ``work->settings`` points at the
 numpy ``settings`` buffer and is set to NULL before DAQP's ``free_daqp_workspace`` runs.
@@ -25,6 +26,7 @@ from __future__ import annotations
 
 import ctypes
 import importlib.metadata
+import sys
 import weakref
 from typing import Any
 
@@ -74,6 +76,8 @@ def _register() -> tuple[str, Any]:
         version = importlib.metadata.version("daqp")
     except importlib.metadata.PackageNotFoundError:
         return "daqp is not installed", None
+    if sys.byteorder != "little" or ctypes.sizeof(ctypes.c_void_p) != 8:
+        return "the C path packs two int32 fields per int64 word: little-endian 64-bit only", None
     layout = LAYOUTS.get(version)
     if layout is None:
         return f"daqp {version}: struct layout not known (known: {', '.join(LAYOUTS)})", None
@@ -116,8 +120,7 @@ def raw_free(work: Any, st: Any) -> None:  # pragma: no cover - compiled
     """Free what DAQP allocated in ``work`` (``Model.__dealloc__``), never ``work->settings`` (ours)."""
     if st[2] == 0:
         return
-    wv = work.view(np.int64)
-    wv[_WSETTINGS] = 0
+    work[_WSETTINGS] = 0
     _c_free_work(work.ctypes.data)
     _c_free_ldp(work.ctypes.data)
     st[2] = 0
@@ -137,8 +140,8 @@ def raw_setup(work: Any, prob: Any, bufs: Any, settings: Any, pristine: Any, st:
     for i in range(work.shape[0]):
         work[i] = 0
     n, m = f.shape[0], bu.shape[0]
-    iv = prob.view(np.int32)
-    iv[0], iv[1], iv[2], iv[3] = n, m, 0, 0
+    prob[0] = n | (m << 32)  # n, m
+    prob[1] = 0  # ms = 0 (no simple bounds), padding
     prob[2] = H.ctypes.data
     prob[3] = f.ctypes.data
     prob[4] = A.ctypes.data if m > 0 else 0
@@ -149,10 +152,10 @@ def raw_setup(work: Any, prob: Any, bufs: Any, settings: Any, pristine: Any, st:
     prob[9] = 0  # nh = 0, problem_type = 0 (a QP)
     for i in range(settings.shape[0]):
         settings[i] = pristine[i]
-    work.view(np.int64)[_WSETTINGS] = settings.ctypes.data
-    t = np.zeros(1)
+    work[_WSETTINGS] = settings.ctypes.data
     st[2] = 1
-    flag: int = _c_setup(prob.ctypes.data, work.ctypes.data, t.ctypes.data, 0)
+    # setup_time (written only by a DAQP built with PROFILING) goes to st[3]
+    flag: int = _c_setup(prob.ctypes.data, work.ctypes.data, st.ctypes.data + 24, 0)
     for i in range(settings.shape[0]):
         settings[i] = pristine[i]
     st[0] = 1 if flag >= 0 else 0
@@ -172,7 +175,7 @@ def raw_update(work: Any, prob: Any, sense: Any, st: Any, mask: int) -> int:  # 
     if mask & UPDATE_SENSE:
         prob[7] = sense.ctypes.data
     elif mask & (UPDATE_RINV | UPDATE_M):
-        prob[7] = work.view(np.int64)[_WSENSE] if st[1] != 0 else sense.ctypes.data
+        prob[7] = work[_WSENSE] if st[1] != 0 else sense.ctypes.data
         mask |= UPDATE_SENSE
     flag: int = _c_update(mask, work.ctypes.data, prob.ctypes.data)
     return flag
@@ -187,8 +190,9 @@ def raw_solve(work: Any, res: Any, x: Any, lam: Any, st: Any) -> tuple[int, int]
         res[i] = 0
     _c_solve(res.ctypes.data, work.ctypes.data)
     st[1] = 1
-    iv = res.view(np.int32)
-    return iv[8], iv[9]
+    word = res[4]  # exitflag (low half), iter (high half)
+    flag = word & 0xFFFFFFFF
+    return (flag - (1 << 32) if flag >= (1 << 31) else flag), word >> 32
 
 
 def default_settings(values: dict[str, Any] | None = None) -> np.ndarray:
@@ -214,7 +218,7 @@ class RawDAQP:
     """
 
     def __init__(self, n: int, m: int, settings: dict[str, Any] | None = None) -> None:
-        self.work = np.zeros(WORK_BYTES, dtype=np.uint8)
+        self.work = np.zeros(WORK_BYTES // 8, dtype=np.int64)
         self.prob = np.zeros(10, dtype=np.int64)
         self.res = np.zeros(8, dtype=np.int64)
         self.H, self.f, self.A = np.zeros((n, n)), np.zeros(n), np.zeros((m, n))

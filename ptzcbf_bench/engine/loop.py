@@ -377,8 +377,8 @@ def run_loop(
     with np.errstate(all="ignore"):
         last, flag = plan.module.run(
             np.ascontiguousarray(x0, dtype=np.float64), ts, dt, plan.mp, plan.sp, plan.pp, plan.dp, H, Hs, Lt, opts,
-            P, pol, u0,
-            box, X, U, R, codes, its, solver._ws, solver._wk,
+            P, pol, u0.copy(),
+            box, X, U, R, codes, its, solver._ws, solver._wk, _buffers(nz, len(method.row_names), m),
         )  # fmt: skip
     per_step = (time.perf_counter_ns() - t0) * 1e-9 / (last + 1)
     if flag == 2:
@@ -398,6 +398,15 @@ def run_loop(
     )  # fmt: skip
     terminated = f"non-finite state after step {last} (t={ts[last]:.6g})" if flag == 1 else ""
     return X, U, records, last, terminated
+
+
+def _buffers(nz: int, nc: int, m: int) -> tuple[np.ndarray, ...]:
+    """The loop's step buffers (``buffers`` of ``loop_source.LOOP_SOURCE``), allocated here: numba then
+    compiles no allocation into the single run's loop."""
+    f = np.float64
+    return (np.zeros((1, nz)), np.zeros((1, nc, nz)), np.zeros((1, nc)), np.zeros(1), np.zeros(1),
+            np.empty((1, nz), f), np.empty((1, nc), f), np.empty(1, np.int8), np.empty(1, np.int32),
+            np.empty(m, f))  # fmt: skip
 
 
 def run_loop_batch(controller: Any, plan: LoopPlan, X0: FloatArray, ts: FloatArray, dt: float) -> dict[str, Any]:

@@ -31,28 +31,19 @@ from ptzcbf_bench.solvers._gi_kernel import gi_range
 LOOP_SOURCE = '''
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def run(x0, ts, dt, mp, sp, pp, dp, H, Hs, Lt, opts, P, pol, u0, box, X, U, R, codes, its, ws, wk):
+def run(x0, ts, dt, mp, sp, pp, dp, H, Hs, Lt, opts, P, pol, ul, box, X, U, R, codes, its, ws, wk, wb):
     """Steps 0..K; returns (last, flag): flag 0 done, 1 non-finite state after step last,
     2 a failed solve under on_failure="raise" at step last. pol = [policy (0 hold, 1 backup,
     2 raise), have a last input, warm start, has a box]; box (3, m) = lower, upper, safe input;
-    codes[k] = (status, claimed, kind) with STATUS_CODES indices and kind 0 "", 1 hold, 2 backup."""
+    codes[k] = (status, claimed, kind) with STATUS_CODES indices and kind 0 "", 1 hold, 2 backup;
+    ul: the last input (overwritten); wb: the step's buffers (see buffers)."""
     K = ts.shape[0] - 1
     n = x0.shape[0]
     m = U.shape[1]
     nz = H.shape[0]
     nc = ws.shape[1]
     ns = nz - m
-    q = np.zeros((1, nz))
-    A = np.zeros((1, nc, nz))
-    b = np.zeros((1, nc))
-    hg = np.zeros(1)
-    hs = np.zeros(1)
-    z = np.empty((1, nz))
-    y = np.empty((1, nc))
-    st = np.empty(1, dtype=np.int8)
-    itn = np.empty(1, dtype=np.int32)
-    lg = np.empty(m)
-    ul = u0.copy()
+    q, A, b, hg, hs, z, y, st, itn, lg = wb
     have = pol[1] != 0
     for i in range(n):
         X[0, i] = x0[i]
@@ -114,6 +105,14 @@ def run(x0, ts, dt, mp, sp, pp, dp, H, Hs, Lt, opts, P, pol, u0, box, X, U, R, c
 
 
 @njit(cache=True, nogil=True)
+def buffers(nz, nc, m):
+    """run's step buffers: q, A, b, h_g, h_s, z, y, status, iterations, L_g h_s (one per member)."""
+    return (np.zeros((1, nz)), np.zeros((1, nc, nz)), np.zeros((1, nc)), np.zeros(1), np.zeros(1),
+            np.empty((1, nz)), np.empty((1, nc)), np.empty(1, dtype=np.int8), np.empty(1, dtype=np.int32),
+            np.empty(m))
+
+
+@njit(cache=True, nogil=True)
 def workspace(nz, nc):
     """ptzcbf_bench.solvers._gi_kernel.workspace, compiled (one per member)."""
     n1 = nz + 1
@@ -144,7 +143,7 @@ def run_batch(X0, ts, dt, mp, sp, pp, dp, H, Hs, Lt, opts, P, pol, box, X, U, R,
         ii = np.zeros(K1, dtype=np.int32)
         x0 = X0[i].copy()
         k, f = run(x0, ts.copy(), dt, mp.copy(), sp.copy(), pp.copy(), dp.copy(), H.copy(), Hs.copy(), Lt.copy(),
-                   opts, P.copy(), pol.copy(), u0, box.copy(), Xi, Ui, Ri, ci, ii, ws, wk)
+                   opts, P.copy(), pol.copy(), u0, box.copy(), Xi, Ui, Ri, ci, ii, ws, wk, buffers(nz, nc, m))
         X[i] = Xi
         U[i] = Ui
         R[i] = Ri

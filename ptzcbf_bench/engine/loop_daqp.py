@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from ptzcbf_bench.engine.loop_source import RECORD_AND_POLICY
 from ptzcbf_bench.model._validation import FloatArray
 from ptzcbf_bench.model.errors import SolverFailure
 from ptzcbf_bench.model.record import code_strings, failure_message, step_records
@@ -45,7 +46,8 @@ from ptzcbf_bench.engine.fast import _check
 from ptzcbf_bench.solvers._daqp_c import DAQP_INF, raw_setup, raw_solve, raw_update
 '''
 
-LOOP_SOURCE = '''
+LOOP_SOURCE = (
+    '''
 
 @njit(cache=True, nogil=True)
 def claimed_code(flag):
@@ -143,54 +145,24 @@ def run(x0, ts, dt, mp, sp, pp, dp, H, P, pol, ul, box, X, U, R, codes, its, dq,
     nz = H.shape[0]
     ns = nz - m
     q, A, b, hg, hs, z, y, itn, lg = wb
-    nc = y.shape[0]
+    nc = y.shape[1]
     have = pol[1] != 0
     for i in range(n):
         X[0, i] = x0[i]
     build(X[0:1], ts[0], mp, sp, q, A, b, hg, hs)
     for k in range(K + 1):
-        c = daqp_step(q[0], A[0], b[0], H, dq, pol, z, y, itn)
+        c = daqp_step(q[0], A[0], b[0], H, dq, pol, z[0], y[0], itn)
         passed = False
         if c == 0 or c == 4:
-            passed = _check(H, q[0], A[0], b[0], z, y, True, P[0], P[1], P[2])
-        stat = (0 if passed else 4) if (c == 0 or c == 4) else c
-        for j in range(ns):
-            R[k, j] = z[m + j]
-        R[k, ns] = hg[0]
-        R[k, ns + 1] = hs[0]
-        codes[k, 0] = stat
-        codes[k, 1] = c
-        its[k] = itn[0]
-        if stat == 0:
-            for j in range(m):
-                U[k, j] = z[j]
+            passed = _check(H, q[0], A[0], b[0], z[0], y[0], True, P[0], P[1], P[2])
+'''
+    + RECORD_AND_POLICY
+    + """        if stat == 0:
             for j in range(nz):
-                acc[j] = z[j]
+                acc[j] = z[0, j]
             for j in range(nc):
-                acc[nz + j] = y[j]
+                acc[nz + j] = y[0, j]
             pol[4] = 1
-            codes[k, 2] = 0
-        elif pol[0] == 2:
-            return k, 2
-        elif pol[0] == 1:
-            safe_lg(X[k], sp, lg)
-            for j in range(m):
-                if pol[3] == 0:
-                    U[k, j] = 0.0
-                elif lg[j] > 0.0:
-                    U[k, j] = box[0, j]
-                elif lg[j] < 0.0:
-                    U[k, j] = box[1, j]
-                else:
-                    U[k, j] = box[2, j]
-            codes[k, 2] = 2
-        else:
-            for j in range(m):
-                U[k, j] = ul[j] if have else box[2, j]
-            codes[k, 2] = 1
-        for j in range(m):
-            ul[j] = U[k, j]
-        have = True
         if k == K:
             break
         rk4(X[k : k + 1], U[k : k + 1], dt, sp, X[k + 1 : k + 2], ts[k], pp, dp)
@@ -198,7 +170,8 @@ def run(x0, ts, dt, mp, sp, pp, dp, H, P, pol, ul, box, X, U, R, codes, its, dq,
             return k, 1
         build(X[k + 1 : k + 2], ts[k + 1], mp, sp, q, A, b, hg, hs)
     return K, 0
-'''
+"""
+)
 """The loop (``run``) and its DAQP step (``daqp_step``), after a header defining ``build``,
 ``rk4``, ``finite`` and ``safe_lg`` (:mod:`ptzcbf_bench.engine.loop_source`)."""
 
@@ -249,8 +222,8 @@ def run_daqp_loop(
     codes, its = np.zeros((K + 1, 3), dtype=np.int8), np.zeros(K + 1, dtype=np.int64)
     dq = (raw.work, raw.prob, raw.res, raw.bufs, raw.settings, raw.pristine, raw.st, raw.x, raw.lam)
     acc = np.zeros(nz + nc)
-    wb = (np.zeros((1, nz)), np.zeros((1, nc, nz)), np.zeros((1, nc)), np.zeros(1), np.zeros(1), np.empty(nz),
-          np.empty(nc), np.empty(1, dtype=np.int64), np.empty(m))  # fmt: skip
+    wb = (np.zeros((1, nz)), np.zeros((1, nc, nz)), np.zeros((1, nc)), np.zeros(1), np.zeros(1), np.empty((1, nz)),
+          np.empty((1, nc)), np.empty(1, dtype=np.int64), np.empty(m))  # fmt: skip
     P = np.array([solver.tolerance.primal, solver.tolerance.dual, solver.tolerance.gap])
     t0 = time.perf_counter_ns()
     with np.errstate(all="ignore"):

@@ -381,10 +381,10 @@ def test_the_leader_profile_and_the_disturbance_are_identical_on_both_engines(me
 def test_a_disturbance_without_a_kernel_keeps_the_python_plant_and_says_why():
     case = registry().scenario("acc_seed_4_3").cases({"C_delta": 20.0, "horizon": 3.0})[0]
     inner = case.disturbance
-    plain = _with_disturbance(case, lambda t, x: inner(t, x))
-    label = (  # the seed's disturbance calls math.sin(w t) and float(x[0]): it cannot be traced either
+    plain = _with_disturbance(case, lambda t, x: inner(t, x) if t >= 0.0 else -inner(t, x))  # branches on t
+    label = (
         "fast (QP: acc-pt_zcbf kernel, plant: rk4_step with the disturbance (the disturbance has no compiled kernel "
-        "and cannot be traced (the code converts t or x to a float (float(), math.*, dtype=float))))"
+        "and cannot be traced (the code compares t or x (>=); use np.maximum/np.where)))"
     )
     g, c = both(plain, "daqp", label=label)
     assert_same_run(g, c)

@@ -1,7 +1,8 @@
 """Disturbances written as plain numpy functions ``d(t, x)`` get generated kernels (``engine/codegen_disturbance.py``).
 
-- A numpy disturbance without a kernel of its own runs compiled (fast engine and compiled loop,
-  gi and daqp) and the run equals the pure-Python generic engine bit for bit.
+- A numpy disturbance without a kernel of its own (``math.sin`` of the time too) runs compiled
+  (fast engine and compiled loop, gi and daqp) and the run equals the pure-Python generic engine
+  bit for bit.
 - One that branches on ``t`` keeps the Python plant and ``meta`` says why; so does one returning
   the wrong size, and one calling a function numpy computes otherwise than the C library
   (``tanh`` on x86-64).
@@ -9,6 +10,8 @@
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 import pytest
@@ -35,6 +38,14 @@ def with_tanh(t, x):
     return np.array([0.0, np.tanh(t - 3.0), 0.0])
 
 
+def leader_profile(t, x):
+    """The seed's style: math on the time, numpy on a batch of states."""
+    d = np.zeros(np.shape(x))
+    d[..., 0] = 0.01 * np.abs(x[..., 0] - 20.0)
+    d[..., 1] = 0.4 * math.sin(0.25 * t) + 0.05 * math.cos(2.0 * t)
+    return d
+
+
 def branchy(t, x):
     return np.array([0.0, 0.3 if t < 5 else -0.3, 0.0])
 
@@ -48,7 +59,7 @@ def seed_with(disturbance, horizon=6.0):
     return type(case)(**{**case.__dict__, "disturbance": disturbance})
 
 
-@pytest.mark.parametrize("disturbance", [gust, one_state_only])
+@pytest.mark.parametrize("disturbance", [gust, one_state_only, leader_profile])
 def test_the_generated_kernel_equals_the_disturbance(disturbance):
     dk = traced_disturbance(disturbance, 3)
     assert not isinstance(dk, str) and dk.name == NAME
@@ -60,9 +71,9 @@ def test_the_generated_kernel_equals_the_disturbance(disturbance):
         assert out.tobytes() == np.asarray(disturbance(t, x), dtype=np.float64).tobytes()
 
 
-@pytest.mark.parametrize("solver", ["gi", "daqp"])
-def test_a_numpy_disturbance_runs_compiled_and_equals_the_python_engine(solver):
-    case = seed_with(gust)
+@pytest.mark.parametrize(("solver", "disturbance"), [("gi", gust), ("daqp", gust), ("gi", leader_profile)])
+def test_a_numpy_disturbance_runs_compiled_and_equals_the_python_engine(solver, disturbance):
+    case = seed_with(disturbance)
     generic = run_case(case, "pt_zcbf", solver, engine="generic")
     loop = run_case(case, "pt_zcbf", solver)
     assert loop.meta["engine"].startswith("compiled (") and f"{NAME} kernel" in loop.meta["engine"]

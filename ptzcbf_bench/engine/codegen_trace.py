@@ -4,7 +4,8 @@
 system written the README's way traces as it is: ``np.zeros`` / ``np.empty`` / ``np.eye`` ...
 return object arrays, ``np.asarray(x, dtype=float)`` keeps a symbolic ``x``, ``np.maximum``,
 ``np.minimum``, ``np.max``, ``np.min``, ``np.sign``, ``np.arctan2`` record nodes, and
-``np.where`` (a branch on the state) raises :class:`~ptzcbf_bench.engine.codegen.TraceError`.
+``np.where`` (a branch on the state) raises :class:`~ptzcbf_bench.engine.codegen.TraceError`;
+``math.sin``, ``math.cos``, ``math.exp`` ... (looked up on the module at call time) record nodes too.
 Other threads calling those functions during a trace (milliseconds, at a run's plan) would see
 the patched versions, which behave as numpy's on numeric input.
 """
@@ -12,6 +13,7 @@ the patched versions, which behave as numpy's on numeric input.
 from __future__ import annotations
 
 import contextlib
+import math
 import threading
 from collections.abc import Iterator
 from typing import Any
@@ -129,6 +131,29 @@ def _patched() -> dict[str, Any]:
     return new
 
 
+_MATH = {"sin": "sin", "cos": "cos", "tan": "tan", "exp": "exp", "tanh": "tanh", "sinh": "sinh", "cosh": "cosh",
+         "atan": "arctan", "fabs": "abs"}  # fmt: skip
+"""``math`` functions recorded as nodes on a symbolic argument (those raising only on overflow or
+``inf``, where the compiled kernel gives ``inf`` or NaN instead)."""
+_MATH_ORIG: dict[str, Any] = {}
+
+
+def _math_fn(name: str, op: str) -> Any:
+    orig = _MATH_ORIG[name]
+
+    def fn(v: Any) -> Any:
+        return v.g.node(op, v.idx) if isinstance(v, Sym) else orig(v)
+
+    return fn
+
+
+def _math_atan2(y: Any, x: Any) -> Any:
+    if isinstance(y, Sym) or isinstance(x, Sym):
+        g = y.g if isinstance(y, Sym) else x.g
+        return g.node("atan2", g.lift(y).idx, g.lift(x).idx)
+    return _MATH_ORIG["atan2"](y, x)
+
+
 def _as_obj(a: np.ndarray) -> np.ndarray:
     out = _ORIG["empty"](a.shape, dtype=object)
     out[...] = a
@@ -158,14 +183,21 @@ def tracing(g: Graph) -> Iterator[Graph]:
         orig = {n: getattr(np, n) for n in names}
         _ORIG.clear()
         _ORIG.update(orig)
+        _MATH_ORIG.clear()
+        _MATH_ORIG.update({n: getattr(math, n) for n in (*_MATH, "atan2")})
         new = _patched()
         _ACTIVE.append(g)
         try:
             for n, fn in new.items():
                 setattr(np, n, fn)
+            for n, op in _MATH.items():
+                setattr(math, n, _math_fn(n, op))
+            math.atan2 = _math_atan2
             with np.errstate(all="ignore"):
                 yield g
         finally:
             for n, fn in orig.items():
                 setattr(np, n, fn)
+            for n, fn in _MATH_ORIG.items():
+                setattr(math, n, fn)
             _ACTIVE.pop()

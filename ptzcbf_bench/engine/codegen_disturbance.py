@@ -8,7 +8,8 @@ expression becomes a numba function ``d(t, x (n,), dp, out (n,))`` in the kernel
 number of the traced code read from ``dp``. The engines then compile it into the plant step
 exactly as a hand-written kernel, after the same bit-for-bit comparison with the Python path
 (:func:`~ptzcbf_bench.model.kernels.disturbed_plant`, the compiled loop's plan); a disturbance
-that branches on ``t`` or ``x``, converts them to floats (``math.sin(t)``, ``float(x[0])``) or
+that branches on ``t`` or ``x``, converts them to floats (``float(x[0])``, ``math.log(t)``; ``math.sin``,
+``math.exp`` ... are traced) or
 calls what the trace does not know keeps the Python path, and ``meta`` says why; so does one using
 a function numpy computes otherwise than the C library (:func:`~ptzcbf_bench.engine.codegen.libm_disagreement`).
 """

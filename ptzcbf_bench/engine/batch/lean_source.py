@@ -128,7 +128,7 @@ def run_lean(x0, ts, dt, mp, sp, pp, dp, H, Hs, Lt, opts, P, pol, box, red, A_po
         if pol[2] == 0:
             for j in range(nc):
                 ws[0, j] = 0
-        gi_range(int(0), int(1), qp, out, ws, wk, opts)  # not literals: the one signature every caller compiles
+        gi_range(0, 1, qp, out, ws, wk, opts)
         c = st[0]
         if c == 1 or c == 3:
             for j in range(nz):

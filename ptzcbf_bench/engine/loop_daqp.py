@@ -251,12 +251,10 @@ def run_daqp_loop(
 
 def _raw_status(pol: np.ndarray) -> str:
     """The backend's ``raw_status`` of the last step (``pol[8..10]``, see ``daqp_step``)."""
-    from ptzcbf_bench.solvers.daqp_ import _EXITFLAG, _RAW
+    from ptzcbf_bench.solvers.daqp_ import _RAW, flag_error
 
-    if pol[9] != 0:
-        flag = int(pol[10])
-        text = _EXITFLAG.get(flag, (Status.ERROR, "unknown"))[1]
-        return f"setup failed: daqp {'setup' if pol[9] == 1 else 'update'} exitflag {flag} ({text})"
+    if pol[9] != 0:  # as SolverBackend.solve_raw words a raising _setup / _update
+        return f"setup failed: {flag_error('setup' if pol[9] == 1 else 'update', int(pol[10]))}"
     flag = int(pol[8])
     return _RAW.get(flag, f"{flag} (unknown exitflag)")
 

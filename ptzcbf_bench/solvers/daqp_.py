@@ -27,7 +27,7 @@ from ptzcbf_bench.model.qp import QP
 from ptzcbf_bench.model.solution import Status
 from ptzcbf_bench.solvers.base import RawResult, SolverBackend
 
-__all__ = ["DAQPBackend"]
+__all__ = ["DAQPBackend", "flag_error"]
 
 DAQP_INF = 1e30
 """DAQP's infinity (``DAQP_INF`` in its ``constants.h``)."""
@@ -129,8 +129,7 @@ class DAQPBackend(SolverBackend):
             np.zeros(m, dtype=np.int32),
         )
         if flag < 0:
-            _status, text = _EXITFLAG.get(int(flag), (Status.ERROR, "unknown"))
-            raise RuntimeError(f"daqp setup exitflag {flag} ({text})")
+            raise RuntimeError(flag_error("setup", flag))
         self._model = model
         self._H_bytes = qp.H.tobytes()
         self._inf_rows = _inf_rows(qp.b)
@@ -145,8 +144,7 @@ class DAQPBackend(SolverBackend):
         np.minimum(qp.b, INF, out=raw.bupper)
         flag = raw.setup()
         if flag < 0:
-            _status, text = _EXITFLAG.get(int(flag), (Status.ERROR, "unknown"))
-            raise RuntimeError(f"daqp setup exitflag {flag} ({text})")
+            raise RuntimeError(flag_error("setup", flag))
         self._raw = raw
         self._H_bytes = qp.H.tobytes()
         self._inf_rows = _inf_rows(qp.b)
@@ -171,8 +169,7 @@ class DAQPBackend(SolverBackend):
             mask |= c.UPDATE_SENSE
         flag = raw.update(mask)
         if flag < 0:
-            _status, text = _EXITFLAG.get(int(flag), (Status.ERROR, "unknown"))
-            raise RuntimeError(f"daqp update exitflag {flag} ({text})")
+            raise RuntimeError(flag_error("update", flag))
 
     def _update(self, qp: QP) -> None:
         if self._raw is not None:
@@ -196,8 +193,7 @@ class DAQPBackend(SolverBackend):
                 kwargs["sense"] = np.zeros(qp.n_rows, dtype=np.int32)
             flag = self._model.update(**kwargs)
         if flag < 0:
-            _status, text = _EXITFLAG.get(int(flag), (Status.ERROR, "unknown"))
-            raise RuntimeError(f"daqp update exitflag {flag} ({text})")
+            raise RuntimeError(flag_error("update", flag))
 
     def _solve(self, qp: QP) -> RawResult:
         if self._raw is not None:
@@ -220,6 +216,12 @@ class DAQPBackend(SolverBackend):
         for i in self._inf_rows:  # an inactive row (+inf) has no multiplier
             y[i] = 0.0
         return RawResult(z, y, claimed, raw, iters)
+
+
+def flag_error(stage: str, flag: int) -> str:
+    """The error text of a failed DAQP ``stage`` (``"setup"`` or ``"update"``) with exit flag ``flag``."""
+    text = _EXITFLAG.get(int(flag), (Status.ERROR, "unknown"))[1]
+    return f"daqp {stage} exitflag {flag} ({text})"
 
 
 def _inf_rows(b: np.ndarray) -> tuple[int, ...]:

@@ -171,7 +171,8 @@ def _loop_text(controller: Any) -> tuple[str, str, str]:
         from ptzcbf_bench.engine import loop_daqp
 
         return loop_daqp.PRELUDE, loop_daqp.LOOP_SOURCE, "DAQP's C functions (the backend's workspace)"
-    return ls.PRELUDE, ls.LOOP_SOURCE, "gi kernel"
+    prelude, label = ls.gi_prelude()
+    return prelude, ls.LOOP_SOURCE, label
 
 
 def _controller_reason(controller: Any) -> str:

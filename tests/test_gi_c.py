@@ -170,7 +170,8 @@ def test_the_library_is_built_once_and_reused(tmp_path: Any) -> None:
     assert first[0] == "''" and first[2] == "gi kernel (C build)" and len(libs) == 1
     stamp = libs[0].stat().st_mtime_ns
     assert _fresh(env, PROBE).splitlines() == first
-    assert libs[0].stat().st_mtime_ns == stamp and not [p for p in tmp_path.iterdir() if p.suffix in (".c", ".tmp")]
+    assert libs[0].stat().st_mtime_ns == stamp
+    assert sorted(p.suffix for p in tmp_path.iterdir()) == [".sha256", ".so"]  # no source or temporary left
 
 
 @needs_c
@@ -205,3 +206,26 @@ def test_with_a_c_compiler_the_c_build_is_on() -> None:
     if gc._compiler() is None or shutil.which("cc") is None:
         pytest.skip("no C compiler")
     assert gc.REASON == ""
+
+
+@needs_cc
+@pytest.mark.parametrize("damage", ["truncated", "another kernel"])
+def test_a_damaged_or_foreign_library_is_built_again(tmp_path: Any, damage: str) -> None:
+    """The cached library is self-tested at every load: a file that fails is replaced, not used."""
+    env = {"PTZCBF_BENCH_KERNEL_DIR": str(tmp_path)}
+    _fresh(env, PROBE)
+    (lib,) = tmp_path.glob("ptzcbf_gi_c_*.so")
+    good = lib.read_bytes()
+    if damage == "truncated":
+        lib.write_bytes(good[: len(good) // 3])
+    else:  # a build of other arithmetic under the same name and symbol
+        src = tmp_path / "other.c"
+        src.write_text(SOURCE.replace("W->v[jj] = acc - W->s[jj];", "W->v[jj] = acc + W->s[jj];"))
+        cc = gc._compiler()
+        assert cc is not None
+        subprocess.run([cc, *gc.FLAGS, "-o", str(lib), str(src)], check=True, capture_output=True)
+        src.unlink()
+    assert lib.read_bytes() != good
+    out = _fresh(env, PROBE).splitlines()
+    assert out[0] == "''" and out[2] == "gi kernel (C build)"
+    assert lib.read_bytes() == good  # the same compiler and flags build the same file

@@ -13,7 +13,8 @@ and numba calls it as an external function, as :mod:`~ptzcbf_bench.solvers._daqp
   it with the compiled numba kernel on QPs that hypothesis draws, and whole runs.
 - **Built once.** The library goes to :func:`~ptzcbf_bench.model.paths.kernel_dir`, named by a
   hash of the C text, the flags, the compiler, the machine and the numba kernel's text; it is
-  renamed into place only after its self-test passed. Later processes load it (~1 ms).
+  renamed into place only after its self-test passed, beside its SHA-256 digest. Later processes
+  load it (~1 ms) if its digest still matches; a damaged or replaced file is built anew.
 - **Or not at all.** No C compiler, a failed build or self-test, a big-endian or 32-bit machine,
   or ``PTZCBF_BENCH_GI_KERNEL=numba``: :data:`REASON` says why, and every caller keeps the numba
   kernel (:func:`entry`, ``engine.loop_source.gi_prelude``).
@@ -33,7 +34,9 @@ import platform
 import shutil
 import subprocess
 import sys
+import tempfile
 import types as pytypes
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -173,28 +176,35 @@ def _build() -> tuple[str, Any, str]:
         return "no C compiler (cc, gcc, clang or $CC) found", None, ""
     key = "\0".join((SOURCE, " ".join(FLAGS), cc, platform.machine(), inspect.getsource(gk)))
     path = kernel_dir() / f"ptzcbf_gi_c_{hashlib.sha256(key.encode()).hexdigest()[:20]}.so"
-    if path.exists():
-        try:
+    stamp = path.with_suffix(".sha256")
+    try:  # the digest first: a truncated library would crash the process in dlopen (SIGBUS)
+        if stamp.read_text() == hashlib.sha256(path.read_bytes()).hexdigest():
             return "", ctypes.CDLL(str(path)), str(path)
-        except OSError:
-            pass  # a damaged file: build it again
-    src, tmp = path.with_suffix(f".{os.getpid()}.c"), path.with_suffix(f".{os.getpid()}.tmp.so")
+    except OSError:
+        pass  # none yet, or damaged or replaced since: build it (again)
     try:
-        src.write_text(SOURCE)
-        proc = subprocess.run([cc, *FLAGS, "-o", str(tmp), str(src)], capture_output=True, text=True, timeout=120)
-        if proc.returncode != 0:
-            return f"{cc} failed ({proc.returncode}): {proc.stderr.strip()[-300:]}", None, ""
-        lib = ctypes.CDLL(str(tmp))
-        why = _self_test(lib)
-        if why:
-            return why, None, ""
-        os.replace(tmp, path)
-        return "", lib, str(path)
+        with tempfile.TemporaryDirectory(prefix="ptzcbf_gi_c_", dir=path.parent) as tmpdir:
+            return _compile(cc, Path(tmpdir), path, stamp)
     except (OSError, subprocess.SubprocessError) as exc:
         return f"building the C kernel failed: {exc!r}", None, ""
-    finally:
-        for f in (src, tmp):
-            f.unlink(missing_ok=True)
+
+
+def _compile(cc: str, tmpdir: Path, path: Path, stamp: Path) -> tuple[str, Any, str]:
+    """Compile in ``tmpdir`` (fixed file names there: the same compiler builds the same bytes),
+    self-test, then move the library to ``path`` and its digest to ``stamp``."""
+    (tmpdir / "ptzcbf_gi.c").write_text(SOURCE)
+    argv = [cc, *FLAGS, "-o", "ptzcbf_gi.so", "ptzcbf_gi.c"]
+    proc = subprocess.run(argv, cwd=tmpdir, capture_output=True, text=True, timeout=120, check=False)
+    if proc.returncode != 0:
+        return f"{cc} failed ({proc.returncode}): {proc.stderr.strip()[-300:]}", None, ""
+    lib = ctypes.CDLL(str(tmpdir / "ptzcbf_gi.so"))
+    why = _self_test(lib)
+    if why:
+        return why, None, ""
+    (tmpdir / "digest").write_text(hashlib.sha256((tmpdir / "ptzcbf_gi.so").read_bytes()).hexdigest())
+    os.replace(tmpdir / "ptzcbf_gi.so", path)  # the loaded mapping stays valid
+    os.replace(tmpdir / "digest", stamp)
+    return "", lib, str(path)
 
 
 def _register() -> tuple[str, Any, str]:

@@ -1,11 +1,11 @@
 """Compile, once, the numba kernels most runs share, so that no first run pays for them (``.ci/setup`` runs it).
 
 numba compiles a function on its first call and keeps it on disk (``cache=True``); a cold first
-``simulate`` with the compiled loop spends most of its time there (``benchmarks/perf_cold.py``:
-the ``gi`` kernel alone about 6 s). This runs a few short seed runs, one per compiled engine path
-(the compiled loop with ``gi`` and with ``daqp``, the fast engine with ``quadprog``, a small
-batch), which compiles and caches the shared pieces: the ``gi`` kernel, DAQP's C path, the
-independent check and the seed's kernels. Every other scenario's generated loop still compiles
+``simulate`` with the compiled loop spends most of its time there (``benchmarks/perf_cold.py``).
+This runs a few short seed runs, one per compiled engine path (the compiled loop with ``gi`` and
+with ``daqp``, the fast engine with ``quadprog``, a small batch), which builds and caches the
+shared pieces: the ``gi`` kernel's C build (or the numba kernel where there is no C compiler),
+DAQP's C path, the independent check and the seed's kernels. Every other scenario's generated loop still compiles
 on its first run, on top of the shared pieces.
 
 Usage: ``python -m ptzcbf_bench.engine.warmup`` (prints what it ran and how long each took).

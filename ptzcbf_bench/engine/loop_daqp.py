@@ -49,7 +49,7 @@ from ptzcbf_bench.solvers._daqp_c import DAQP_INF, raw_setup, raw_solve, raw_upd
 LOOP_SOURCE = (
     '''
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def claimed_code(flag):
     """daqp_._EXITFLAG's claimed status of DAQP's exit flag, as an index of DAQP_CODES."""
     if flag == 1:
@@ -69,7 +69,7 @@ def claimed_code(flag):
     return 3
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def daqp_step(q, A, b, H, dq, pol, z, y, itn):
     """The backend's solve_raw on the QP (q, A, b): set up (pol[5] = 1) or update, then solve.
     Returns the claimed code (z NaN when DAQP gives no answer); pol[5..7] = need setup, setups

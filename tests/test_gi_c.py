@@ -114,7 +114,7 @@ def test_the_self_test_refuses_a_build_that_differs(tmp_path: Any, old: str, new
     lib = tmp_path / "k.so"
     cc = gc._compiler()
     assert cc is not None
-    subprocess.run([cc, *gc.FLAGS, "-o", str(lib), str(src)], check=True, capture_output=True)
+    subprocess.run([*cc, *gc.FLAGS, "-o", str(lib), str(src)], check=True, capture_output=True)
     assert "self-test differs" in gc._self_test(ctypes.CDLL(str(lib)))
 
 
@@ -150,11 +150,14 @@ PROBE = (
 OFF = [
     ({"PTZCBF_BENCH_GI_KERNEL": "numba"}, "PTZCBF_BENCH_GI_KERNEL=numba"),
     ({"CC": "/nonexistent/cc"}, "no C compiler"),
+    ({"CC": "cc --no-such-option-ptzcbf"}, "failed"),  # a compiler command that fails (its stderr quoted)
 ]
 
 
 @pytest.mark.parametrize(("env", "why"), OFF)
 def test_without_the_c_build_everything_runs_on_numba_and_says_why(tmp_path: Any, env: Any, why: str) -> None:
+    if why == "failed" and shutil.which("cc") is None:
+        pytest.skip("no cc")
     out = _fresh({**env, "PTZCBF_BENCH_KERNEL_DIR": str(tmp_path)}, PROBE).splitlines()
     assert why in out[0]
     assert out[1] == "ptzcbf_bench.solvers._gi_kernel"  # entry(): the numba kernel
@@ -223,7 +226,7 @@ def test_a_damaged_or_foreign_library_is_built_again(tmp_path: Any, damage: str)
         src.write_text(SOURCE.replace("W->v[jj] = acc - W->s[jj];", "W->v[jj] = acc + W->s[jj];"))
         cc = gc._compiler()
         assert cc is not None
-        subprocess.run([cc, *gc.FLAGS, "-o", str(lib), str(src)], check=True, capture_output=True)
+        subprocess.run([*cc, *gc.FLAGS, "-o", str(lib), str(src)], check=True, capture_output=True)
         src.unlink()
     assert lib.read_bytes() != good
     out = _fresh(env, PROBE).splitlines()

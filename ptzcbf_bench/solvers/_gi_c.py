@@ -31,6 +31,7 @@ import hashlib
 import inspect
 import os
 import platform
+import shlex
 import shutil
 import subprocess
 import sys
@@ -148,9 +149,15 @@ def _call_c(lib: Any) -> Any:
 
 
 # -- building and registering the library ---------------------------------------------------
-def _compiler() -> str | None:
-    cc = os.environ.get("CC", "").strip()
-    return shutil.which(cc) if cc else shutil.which("cc") or shutil.which("gcc") or shutil.which("clang")
+def _compiler() -> list[str] | None:
+    """The C compiler's command: ``$CC`` (split as a shell would, e.g. ``ccache gcc``), else the first
+    of ``cc``, ``gcc``, ``clang`` on the path; None if there is none."""
+    words = shlex.split(os.environ.get("CC", ""))
+    if words:
+        found = shutil.which(words[0])
+        return [found, *words[1:]] if found else None
+    found = shutil.which("cc") or shutil.which("gcc") or shutil.which("clang")
+    return [found] if found else None
 
 
 def _self_test(lib: Any) -> str:
@@ -174,7 +181,7 @@ def _build() -> tuple[str, Any, str]:
     cc = _compiler()
     if cc is None:
         return "no C compiler (cc, gcc, clang or $CC) found", None, ""
-    key = "\0".join((SOURCE, " ".join(FLAGS), cc, platform.machine(), inspect.getsource(gk)))
+    key = "\0".join((SOURCE, " ".join(FLAGS), " ".join(cc), platform.machine(), inspect.getsource(gk)))
     path = kernel_dir() / f"ptzcbf_gi_c_{hashlib.sha256(key.encode()).hexdigest()[:20]}.so"
     stamp = path.with_suffix(".sha256")
     try:  # the digest first: a truncated library would crash the process in dlopen (SIGBUS)
@@ -189,14 +196,14 @@ def _build() -> tuple[str, Any, str]:
         return f"building the C kernel failed: {exc!r}", None, ""
 
 
-def _compile(cc: str, tmpdir: Path, path: Path, stamp: Path) -> tuple[str, Any, str]:
+def _compile(cc: list[str], tmpdir: Path, path: Path, stamp: Path) -> tuple[str, Any, str]:
     """Compile in ``tmpdir`` (fixed file names there: the same compiler builds the same bytes),
     self-test, then move the library to ``path`` and its digest to ``stamp``."""
     (tmpdir / "ptzcbf_gi.c").write_text(SOURCE)
-    argv = [cc, *FLAGS, "-o", "ptzcbf_gi.so", "ptzcbf_gi.c"]
+    argv = [*cc, *FLAGS, "-o", "ptzcbf_gi.so", "ptzcbf_gi.c"]
     proc = subprocess.run(argv, cwd=tmpdir, capture_output=True, text=True, timeout=120, check=False)
     if proc.returncode != 0:
-        return f"{cc} failed ({proc.returncode}): {proc.stderr.strip()[-300:]}", None, ""
+        return f"{' '.join(cc)} failed ({proc.returncode}): {proc.stderr.strip()[-300:]}", None, ""
     lib = ctypes.CDLL(str(tmpdir / "ptzcbf_gi.so"))
     why = _self_test(lib)
     if why:

@@ -56,9 +56,9 @@ def test_the_c_kernel_equals_the_numba_kernel_bit_for_bit(
 ) -> None:
     qp = _batch(seed, nz, nc, 4, diag, shared, inactive)
     with np.errstate(all="ignore"):
-        want = gc.run_case(gk.gi_range, qp, max_iter, diag)
+        want = gc.cold_then_warm(gk.gi_range, qp, max_iter, diag)
         for fn in (gc._entry, gc._call_c(gc._LIB)):  # through numba (the loops' call) and ctypes
-            assert gc.same_bits(gc.run_case(fn, qp, max_iter, diag), want)
+            assert gc.same_bits(gc.cold_then_warm(fn, qp, max_iter, diag), want)
 
 
 @needs_c
@@ -82,7 +82,8 @@ def test_the_oracle_is_the_numba_kernel_run_as_python() -> None:
     assert not hasattr(fn, "py_func") and fn.__globals__["_cold_start"].__code__ is gk._cold_start.py_func.__code__
     with np.errstate(all="ignore"):
         for qp, max_iter, diag in gc.self_test_cases():
-            assert gc.same_bits(gc.run_case(fn, qp, max_iter, diag), gc.run_case(gk.gi_range, qp, max_iter, diag))
+            want = gc.cold_then_warm(gk.gi_range, qp, max_iter, diag)
+            assert gc.same_bits(gc.cold_then_warm(fn, qp, max_iter, diag), want)
 
 
 def test_the_self_test_cases_reach_every_outcome() -> None:
@@ -91,7 +92,7 @@ def test_the_self_test_cases_reach_every_outcome() -> None:
     warm_accepted = False
     with np.errstate(all="ignore"):
         for qp, max_iter, diag in gc.self_test_cases():
-            s0, s1, i1, ws1 = itemgetter(2, 7, 8, 9)(gc.run_case(gk.gi_range, qp, max_iter, diag))
+            s0, s1, i1, ws1 = itemgetter(2, 7, 8, 9)(gc.cold_then_warm(gk.gi_range, qp, max_iter, diag))
             seen |= set(s0.tolist())
             warm_accepted |= bool(((s1 == 0) & (i1 == 0) & (ws1.sum(1) > 0)).any())
     assert seen == {0, 1, 2, 3} and warm_accepted

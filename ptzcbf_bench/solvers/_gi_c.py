@@ -46,7 +46,7 @@ from ptzcbf_bench.model.paths import kernel_dir
 from ptzcbf_bench.solvers import _gi_kernel as gk
 from ptzcbf_bench.solvers._gi_c_source import SOURCE, SYMBOL
 
-__all__ = ["FLAGS", "REASON", "entry", "gi_range_c", "label", "oracle", "self_test_cases"]
+__all__ = ["FLAGS", "REASON", "entry", "gi_range_c", "oracle", "self_test_cases"]
 
 FLAGS = ("-O2", "-fPIC", "-shared", "-std=c99", "-ffp-contract=off", "-fno-math-errno")
 """The compiler's flags: no contraction into fused multiply-adds, no fast-math (``-fno-math-errno``
@@ -111,7 +111,7 @@ def self_test_cases() -> list[tuple[tuple[Any, ...], int, bool]]:
     return cases
 
 
-def run_case(fn: Any, qp: tuple[Any, ...], max_iter: int, diag: bool) -> list[np.ndarray]:
+def cold_then_warm(fn: Any, qp: tuple[Any, ...], max_iter: int, diag: bool) -> list[np.ndarray]:
     """``fn`` (``gi_range``'s signature) on ``qp`` cold, then warm from the cold active sets, one
     member per call on one workspace (as the engines call it): every output of both runs."""
     B, nz = qp[2].shape
@@ -165,7 +165,7 @@ def _self_test(lib: Any) -> str:
     c_fn, py_fn = _call_c(lib), oracle()
     with np.errstate(all="ignore"):
         for i, (qp, max_iter, diag) in enumerate(self_test_cases()):
-            if not same_bits(run_case(c_fn, qp, max_iter, diag), run_case(py_fn, qp, max_iter, diag)):
+            if not same_bits(cold_then_warm(c_fn, qp, max_iter, diag), cold_then_warm(py_fn, qp, max_iter, diag)):
                 return f"its self-test differs from the numba kernel's arithmetic (case {i})"
     return ""
 
@@ -229,11 +229,6 @@ def _register() -> tuple[str, Any, str]:
 
 REASON, _LIB, PATH = _register()
 """Why the C kernel is off (``""``: on); the loaded library; its file."""
-
-
-def label() -> str:
-    """How ``gi`` solves here, for ``meta`` and the loops' labels."""
-    return "C build of the gi kernel" if not REASON else f"numba gi kernel (no C build: {REASON})"
 
 
 # -- the entry points -----------------------------------------------------------------------

@@ -73,10 +73,3 @@ class CLFCBF(SlackedCLFCBF):
         """``alpha(h_s)``: ``gamma h_s`` or ``gamma h_s^3``."""
         g = self.params["gamma"]
         return g * h if self.params["alpha"] == "linear" else g * h * h * h
-
-    def step_kernels(self, system: Any, disturbance: Any = None) -> Any:
-        """Compiled kernels on the seed's ACC (constant ``u_ref``), or why they do not apply."""
-        from ptzcbf_bench.methods._acc_kernels import slacked_kernels
-
-        kind = 0 if self.params["alpha"] == "linear" else 1
-        return slacked_kernels(self, CLFCBF, system, disturbance, kind, 0.0)

@@ -76,12 +76,6 @@ class FTCBF(SlackedCLFCBF):
             raise InvalidArgument("rho", p["rho"], "must lie in [0, 1) (finite-time convergence)")
         self._init_structure()
 
-    def step_kernels(self, system: Any, disturbance: Any = None) -> Any:
-        """Compiled kernels on the seed's ACC (constant ``u_ref``), or why they do not apply."""
-        from ptzcbf_bench.methods._acc_kernels import slacked_kernels
-
-        return slacked_kernels(self, FTCBF, system, disturbance, 2, float(self.params["rho"]))
-
     def alpha_fn(self, h: FloatArray) -> FloatArray:
         """``alpha(h_s) = gamma sign(h_s) |h_s|^rho`` (finite-time class-K)."""
         p = self.params

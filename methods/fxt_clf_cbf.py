@@ -151,12 +151,6 @@ class FxTCLFCBF(Method):
         p = self.params
         return fxt_settling_bound(p["mu"], p["alpha1"], p["alpha2"], delta1)
 
-    def step_kernels(self, system: Any, disturbance: Any = None) -> Any:
-        """Compiled kernels on the seed's ACC (constant ``u_ref``), or why they do not apply."""
-        from ptzcbf_bench.methods._acc_kernels import fxt_kernels
-
-        return fxt_kernels(self, FxTCLFCBF, system, disturbance)
-
     def _build(self, x: FloatArray, t: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
         p = self.params
         m = self.system.m

@@ -112,12 +112,6 @@ class PTZCBF(Method):
     def cost_matrix(self) -> FloatArray:
         return self._H
 
-    def step_kernels(self, system: Any, disturbance: Any = None) -> Any:
-        """The compiled ACC kernels (the seed's ACC with this method), or why they do not apply."""
-        from ptzcbf_bench.methods._acc_kernels import ptzcbf_kernels
-
-        return ptzcbf_kernels(self, PTZCBF, system, disturbance)
-
     def gain(self, t: FloatArray) -> FloatArray:
         """Prescribed-time gain ``min(T/(T - t), gain_cap)`` for ``t < T``; NaN for ``t >= T``."""
         T = self.spec.T
@@ -127,8 +121,6 @@ class PTZCBF(Method):
         return np.where(before, np.minimum(T / denom, self.params["gain_cap"]), np.nan)
 
     def _build(self, x: FloatArray, t: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
-        if x.ndim == 1:
-            return self._build_one(x, float(t))
         p = self.params
         m = self.system.m
         lead = x.shape[:-1]
@@ -148,23 +140,3 @@ class PTZCBF(Method):
             b[..., rs] = np.where(h_s > p["s_bar"], np.inf, b[..., rs])
         q = np.zeros((*lead, m + 2))
         return q, A, b
-
-    def _build_one(self, x: FloatArray, t: float) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """The same QP as the batch path for one state, without broadcasting (the per-step hot path)."""
-        p = self.params
-        m = self.system.m
-        T = self.spec.T
-        fx, gx = self.system.f(x), self.system.g(x)
-        h_g, lf_g, lg_g = lie_derivatives_at(self.spec.goal, x, fx, gx)
-        h_s, lf_s, lg_s = lie_derivatives_at(self.spec.safe, x, fx, gx)
-        coef = p["gamma1"] * min(T / (T - t), p["gain_cap"]) if t < T else p["gamma2"]
-        A = self._A0.copy()
-        b = self._b0.copy()
-        rs, rh = self._row_stab, self._row_safe
-        A[rs, :m] = lg_g
-        A[rh, :m] = lg_s
-        A[rh, m + 1] = h_s
-        s_bar = p["s_bar"]
-        b[rs] = np.inf if (s_bar is not None and h_s > s_bar) else -lf_g - coef * h_g
-        b[rh] = -lf_s
-        return self._q0.copy(), A, b  # solvers' C bindings may need writable buffers

@@ -158,22 +158,20 @@ class SegmentedMethod(Method):
         return {"method": self.name, "base": self.params["base"], "base_params": self.params["base_params"]}
 
     def _build(self, x: FloatArray, t: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Each segment's base QP at its local time ``max(t - t_k, 0)``; the active one chosen by
+        :meth:`SegmentedSpec.segment_at`'s rule (the last ``k`` with ``t + 1e-9 T >= t_k``), with ``np.where``."""
         spec: SegmentedSpec = self.spec  # type: ignore[assignment]
-        lead = x.shape[:-1]
-        idx, local = spec.segment_at(np.broadcast_to(t, lead))
-        if not lead:
-            return self.bases[int(idx)]._build(x, local)
-        X = x.reshape(-1, x.shape[-1])
-        seg = idx.reshape(-1)
-        L = local.reshape(-1)
-        nz, nc = len(self.var_names), len(self.row_names)
-        q = np.empty((X.shape[0], nz))
-        A = np.empty((X.shape[0], nc, nz))
-        b = np.empty((X.shape[0], nc))
-        for k in np.unique(seg):
-            sel = seg == k
-            q[sel], A[sel], b[sel] = self.bases[int(k)]._build(X[sel], L[sel])
-        return q.reshape(*lead, nz), A.reshape(*lead, nc, nz), b.reshape(*lead, nc)
+        starts = spec.starts
+        t = np.asarray(t, dtype=np.float64)
+        tt = t + 1e-9 * spec.T
+        q, A, b = self.bases[0]._build(x, np.maximum(t - starts[0], 0.0))
+        for k in range(1, len(self.bases)):
+            on = tt >= starts[k]
+            qk, Ak, bk = self.bases[k]._build(x, np.maximum(t - starts[k], 0.0))
+            q = np.where(on[..., None], qk, q)
+            A = np.where(on[..., None, None], Ak, A)
+            b = np.where(on[..., None], bk, b)
+        return q, A, b
 
 
 def segment_report(t: FloatArray, x: FloatArray, spec: SegmentedSpec) -> list[dict[str, Any]]:

@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["Graph", "Sym", "TraceError", "libm_disagreement"]
+__all__ = ["Cond", "Graph", "Sym", "TraceError", "libm_disagreement", "select"]
 
 
 class TraceError(Exception):
@@ -298,7 +298,7 @@ class Graph:
         if op in ("max", "min"):
             return f"_{op}({n(a[0])}, {n(a[1])})"
         if op == "sel":
-            cmp = {"lt": "<", "le": "<=", "gt": ">", "ge": ">="}[a[0]]
+            cmp = {"lt": "<", "le": "<=", "gt": ">", "ge": ">=", "eq": "==", "ne": "!="}[a[0]]
             return f"{n(a[3])} if {n(a[1])} {cmp} {n(a[2])} else {n(a[4])}"
         raise TraceError(f"cannot emit {op}")  # pragma: no cover - every op above
 
@@ -379,20 +379,30 @@ class Sym:
     def __index__(self) -> int:
         raise TraceError("the code uses the state as an index")
 
-    def _cmp(self, o: Any, op: str) -> Any:
-        raise TraceError(f"the code compares the state ({op}); use np.maximum/np.where")
+    def _cmp(self, o: Any, op: str) -> Cond:
+        if isinstance(o, np.ndarray) and o.ndim > 0:
+            return NotImplemented  # type: ignore[no-any-return]  # numpy broadcasts, then calls back
+        return Cond(self.g, ("cmp", op, self.idx, self.g.lift(o).idx))
 
     def __lt__(self, o: Any) -> Any:
-        return self._cmp(o, "<")
+        return self._cmp(o, "lt")
 
     def __le__(self, o: Any) -> Any:
-        return self._cmp(o, "<=")
+        return self._cmp(o, "le")
 
     def __gt__(self, o: Any) -> Any:
-        return self._cmp(o, ">")
+        return self._cmp(o, "gt")
 
     def __ge__(self, o: Any) -> Any:
-        return self._cmp(o, ">=")
+        return self._cmp(o, "ge")
+
+    def __eq__(self, o: Any) -> Any:  # type: ignore[override]
+        return self._cmp(o, "eq")
+
+    def __ne__(self, o: Any) -> Any:  # type: ignore[override]
+        return self._cmp(o, "ne")
+
+    __hash__ = object.__hash__
 
     def __getitem__(self, key: Any) -> Any:
         arr = np.empty((), dtype=object)
@@ -408,3 +418,67 @@ class Sym:
         if name in ("square", "conjugate"):
             return (lambda: self * self) if name == "square" else (lambda: self)
         raise AttributeError(name)
+
+
+class Cond:
+    """A comparison of traced values (``x[0] > 0``, ``t < T``), or ``&``, ``|``, ``~`` of such.
+
+    It is no Python bool: ``if`` on it raises :class:`TraceError` (a branch on the state); it
+    selects in :func:`select` (``np.where`` while tracing). ``terms`` is ``("cmp", op, a, b)`` (node
+    indices) or ``("and" | "or", Cond, Cond)``; ``neg``: negated (the branches swap, so NaN behaves
+    as numpy's ``~(a < b)``, which holds where ``a < b`` is False).
+    """
+
+    __slots__ = ("g", "neg", "terms")
+
+    def __init__(self, g: Graph, terms: tuple[Any, ...], neg: bool = False) -> None:
+        self.g, self.terms, self.neg = g, terms, neg
+
+    def __bool__(self) -> bool:
+        raise TraceError("the code branches on the state or time (a comparison used as a bool; use np.where)")
+
+    def __invert__(self) -> Cond:
+        return Cond(self.g, self.terms, not self.neg)
+
+    def _join(self, o: Any, op: str) -> Any:
+        if isinstance(o, np.ndarray):
+            return NotImplemented
+        if isinstance(o, bool | np.bool_):
+            keep = bool(o) if op == "and" else not bool(o)
+            return self if keep else bool(o)
+        if not isinstance(o, Cond):
+            raise TraceError(f"{op} of a comparison with a {type(o).__name__}")
+        return Cond(self.g, (op, self, o))
+
+    def __and__(self, o: Any) -> Any:
+        return self._join(o, "and")
+
+    __rand__ = __and__
+
+    def __or__(self, o: Any) -> Any:
+        return self._join(o, "or")
+
+    __ror__ = __or__
+
+    def select(self, p: Any, q: Any) -> Sym:
+        """``p`` where this holds, else ``q`` (``np.where(self, p, q)`` of one element), as ``sel`` nodes."""
+        g = self.g
+        if self.neg:
+            p, q = q, p
+        kind = self.terms[0]
+        if kind == "cmp":
+            _, op, a, b = self.terms
+            return g.node("sel", op, a, b, g.lift(p).idx, g.lift(q).idx)
+        left, right = self.terms[1], self.terms[2]
+        if kind == "and":
+            return left.select(right.select(p, q), q)
+        return left.select(p, right.select(p, q))
+
+
+def select(cond: Any, p: Any, q: Any) -> Any:
+    """``np.where(cond, p, q)`` for one element: ``sel`` nodes for a :class:`Cond`, else ``p`` or ``q``."""
+    if isinstance(cond, Cond):
+        return cond.select(p, q)
+    if isinstance(cond, Sym):
+        raise TraceError("np.where on a traced number (not a comparison)")
+    return p if bool(cond) else q

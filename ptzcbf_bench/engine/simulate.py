@@ -124,7 +124,10 @@ def simulate(
 
         loop = loop_plan(controller, system, x, dt, disturbance)
         if engine == "auto" and not isinstance(loop, str) and not loop.exact:
-            loop = f"{loop.label[10:-1]} is not bit for bit; engine='compiled' runs it"
+            loop = (
+                f"its generated kernels agree within the tolerance, not bit for bit ({loop.why_inexact}); "
+                "engine='compiled' runs them"
+            )
         if isinstance(loop, str) and engine == "compiled":
             raise InvalidArgument("engine", engine, f"the compiled loop does not apply: {loop}")
     if not isinstance(loop, str):

@@ -15,8 +15,8 @@ Targets: per-case time at 10,000 within 1.2x of that at 100; the 10,000-case ser
 measured (the machine's load is printed too: on a shared machine they vary run to run).
 
 Usage: ``python benchmarks/perf_sweep.py [--counts 100,1000,10000] [--executors serial,processes]
-[--reps 3] [--solver daqp|gi]`` (both run on the compiled loop, the whole run in one numba call;
-``daqp`` through DAQP's C functions, :mod:`ptzcbf_bench.solvers._daqp_c`).
+[--reps 3] [--solver daqp|gi]`` (``daqp``: the fast engine, through ``daqp.Model``; ``gi``: the
+compiled loop, the whole run in one numba call).
 """
 
 from __future__ import annotations

@@ -25,7 +25,7 @@ from ptzcbf_bench import InvalidArgument, QPController, SolverFailure, registry
 from ptzcbf_bench.engine.codegen_cache import HELPERS
 from ptzcbf_bench.engine.codegen_methods import generate
 from ptzcbf_bench.engine.loop import RTOL, RTOL_ECBF, _generated_mismatch, loop_plan, run_loop_batch
-from ptzcbf_bench.engine.loop_source import GENERATED_PLANT, disturbed_header, gi_prelude
+from ptzcbf_bench.engine.loop_source import GENERATED_PLANT, disturbed_header
 from ptzcbf_bench.engine.run import make_controller, run_case
 from ptzcbf_bench.engine.simulate import simulate
 from ptzcbf_bench.model.kernels import disturbance_kernel
@@ -49,8 +49,7 @@ def fast_and_compiled(case, method="pt_zcbf", controller=None, **kw):
 @pytest.mark.parametrize(("method", "v_f0"), [("pt_zcbf", 14.0), ("pt_zcbf", 30.0), ("clf_cbf", 22.0)])
 def test_the_seed_loop_equals_the_fast_engine_bit_for_bit(method, v_f0):
     f, c = fast_and_compiled(seed_case(v_f0=v_f0), method)
-    gi = gi_prelude()[1]  # "gi kernel (C build)" where the C build is on, else "(numba)"
-    assert c.meta["engine"] == f"compiled (QP: acc-{method} kernel, solver: {gi}, plant: acc-{method} kernel)"
+    assert c.meta["engine"] == f"compiled (QP: acc-{method} kernel, solver: gi kernel, plant: acc-{method} kernel)"
     assert_same_run(f, c)
 
 
@@ -58,8 +57,7 @@ def test_the_seed_loop_equals_the_fast_engine_bit_for_bit(method, v_f0):
 def test_the_seed_with_its_disturbance_equals_the_fast_engine(method):
     case = registry().scenario("acc_seed_4_3").cases({"C_delta": 40.0, "horizon": 8.0})[0]
     f, c = fast_and_compiled(case, method)
-    gi = gi_prelude()[1]
-    label = f"compiled (QP: acc-{method} kernel, solver: {gi}, plant: acc kernel + acc-seed-disturbance kernel)"
+    label = f"compiled (QP: acc-{method} kernel, solver: gi kernel, plant: acc kernel + acc-seed-disturbance kernel)"
     assert c.meta["engine"] == label
     assert_same_run(f, c)
 
@@ -99,12 +97,12 @@ def test_a_diverging_run_terminates_at_the_same_sample():
     assert_same_run(f, c)
 
 
-def test_auto_uses_the_loop_for_gi_and_daqp_only_and_says_why_not():
+def test_auto_uses_the_loop_for_gi_only_and_says_why_not():
     case = seed_case(horizon=1.0)
     assert run_case(case, "pt_zcbf", "gi").meta["engine"].startswith("compiled (")
-    assert "solver: DAQP's C functions" in run_case(case, "pt_zcbf", "daqp").meta["engine"]
-    tr = run_case(case, "pt_zcbf", "quadprog")
-    assert tr.meta["engine"].startswith("fast (") and "compiled_loop" not in tr.meta
+    for solver in ("daqp", "quadprog"):
+        tr = run_case(case, "pt_zcbf", solver)
+        assert tr.meta["engine"].startswith("fast (") and "compiled_loop" not in tr.meta
     ctrl = make_controller(case, "pt_zcbf", "gi", record_qps=True)
     tr = run_case(case, "pt_zcbf", "gi", controller=ctrl)
     assert tr.meta["compiled_loop"] == "not used: recorded QPs or residuals"

@@ -17,8 +17,8 @@ here when its solver is the compiled exact kernel (the ``gi`` backend) and its f
    path's, step for step, wherever the kernels keep agreeing); ``"compiled"`` runs them within
    the tolerance.
 
-The solver is the ``gi`` kernel, or DAQP's own C functions for the DAQP backend on its C path
-(:mod:`~ptzcbf_bench.engine.loop_daqp`: the backend's workspace, bit for bit its fast-engine run).
+The solver is the ``gi`` kernel (:func:`~ptzcbf_bench.solvers._gi_kernel.gi_range`); every other
+backend, DAQP included (through ``daqp.Model``), runs on the fast engine.
 
 A disturbance with a compiled twin (``DisturbanceKernel``) is added to the plant's right-hand side
 as the fast engine adds it (:func:`~ptzcbf_bench.model.kernels.disturbed_plant`). Where neither
@@ -74,7 +74,7 @@ class LoopPlan:
     disturbance's (with a disturbance); ``label``: ``meta["engine"]``'s text; ``exact``: the
     kernels equal the Python path bit for bit where compared and call no C-library function that
     numpy computes otherwise (``libm`` says which do) (``engine="auto"`` runs only such plans;
-    ``engine="compiled"`` also those within the tolerance); ``solver``: ``"gi"`` or ``"daqp"``.
+    ``engine="compiled"`` also those within the tolerance).
     """
 
     module: ModuleType
@@ -84,7 +84,6 @@ class LoopPlan:
     exact: bool = True
     pp: FloatArray = field(default_factory=lambda: np.zeros(1))
     dp: FloatArray = field(default_factory=lambda: np.zeros(1))
-    solver: str = "gi"
     libm: str = ""
 
 
@@ -157,22 +156,12 @@ def _plan(controller: Any, system: Any, x0: FloatArray, dt: float, disturbance: 
     if gen.libm:
         label = label[:-1] + f"; {gen.libm})"
     exact = worst == 0.0 and not gen.libm
-    return LoopPlan(mod, np.zeros(1), gen.sp, label, exact, gen.sp, dp, _solver_kind(controller), gen.libm)
-
-
-def _solver_kind(controller: Any) -> str:
-    """``"daqp"`` for the DAQP backend (its C path in the loop), else ``"gi"``."""
-    return "daqp" if type(controller.solver).__name__ == "DAQPBackend" else "gi"
+    return LoopPlan(mod, np.zeros(1), gen.sp, label, exact, gen.sp, dp, gen.libm)
 
 
 def _loop_text(controller: Any) -> tuple[str, str, str]:
-    """The loop's prelude and source for this controller's solver, and the label's solver part."""
-    if _solver_kind(controller) == "daqp":
-        from ptzcbf_bench.engine import loop_daqp
-
-        return loop_daqp.PRELUDE, loop_daqp.LOOP_SOURCE, "DAQP's C functions (the backend's workspace)"
-    prelude, label = ls.gi_prelude()
-    return prelude, ls.LOOP_SOURCE, label
+    """The loop's prelude and source (the ``gi`` loop, whatever the controller), and the label's solver part."""
+    return ls.PRELUDE, ls.LOOP_SOURCE, "gi kernel"
 
 
 def _controller_reason(controller: Any) -> str:
@@ -187,14 +176,8 @@ def _controller_reason(controller: Any) -> str:
             return f"{cls.__name__} overrides {name}"
     solver = controller.solver
     scls = type(solver)
-    if (scls.__module__, scls.__name__) == ("ptzcbf_bench.solvers.daqp_", "DAQPBackend"):
-        from ptzcbf_bench.engine.loop_daqp import reason
-
-        why = reason(solver)
-        if why:
-            return why
-    elif scls.__module__ != "ptzcbf_bench.solvers.gi_" or scls.__name__ != "GIBackend":
-        return f"solver {getattr(solver, 'name', scls.__name__)!r} is neither the compiled exact kernel (gi) nor daqp"
+    if scls.__module__ != "ptzcbf_bench.solvers.gi_" or scls.__name__ != "GIBackend":
+        return f"solver {getattr(solver, 'name', scls.__name__)!r} is not the compiled exact kernel (gi)"
     if any(h in vars(solver) for h in _SOLVER_HOOKS):
         return f"the {solver.name} backend's methods are replaced on the instance"
     if controller.on_failure not in _POLICIES:
@@ -234,7 +217,7 @@ def _imported(kern: StepKernels, controller: Any, system: Any, disturbance: Any,
     prelude, loop_text, solver_label = _loop_text(controller)
     mod = import_source(prelude + head + safe + loop_text, "loop")
     label = f"compiled (QP: {kern.name} kernel, solver: {solver_label}, plant: {plant})"
-    return LoopPlan(mod, kern.mp, kern.sp, label, True, pp, dp, _solver_kind(controller))
+    return LoopPlan(mod, kern.mp, kern.sp, label, True, pp, dp)
 
 
 def _generated_mismatch(
@@ -355,12 +338,6 @@ def run_loop(
 ) -> tuple[FloatArray, FloatArray, dict[str, np.ndarray], int, str]:
     """One run on the compiled loop; returns ``(X (K+1, n), U (K+1, m), records, last, terminated)``
     as :func:`~ptzcbf_bench.engine.fast.run_compiled` does (``last``: the last recorded sample)."""
-    if plan.solver == "daqp":
-        from ptzcbf_bench.engine.loop_daqp import run_daqp_loop
-
-        return run_daqp_loop(
-            controller, plan, system, x0, ts, dt, (_POLICIES[controller.on_failure], _box(controller)), progress
-        )
     from ptzcbf_bench.solvers._gi_kernel import STATUS_CODES
 
     method, solver = controller.method, controller.solver

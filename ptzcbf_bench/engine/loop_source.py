@@ -24,7 +24,6 @@ __all__ = [
     "RECORD_AND_POLICY",
     "acc_header",
     "disturbed_header",
-    "gi_prelude",
     "import_header",
 ]
 
@@ -37,22 +36,6 @@ from numba import njit, prange
 from ptzcbf_bench.engine.fast import _check
 from ptzcbf_bench.solvers._gi_kernel import gi_range
 '''
-
-
-def gi_prelude() -> tuple[str, str]:
-    """:data:`PRELUDE` for this process's ``gi`` kernel, and the labels' solver text.
-
-    With the C build on (:data:`ptzcbf_bench.solvers._gi_c.REASON` empty) the loop calls
-    ``gi_range_c``, which takes ``gi_range``'s arguments: another text, so another module and numba
-    cache (a cached loop keeps the kernel it was compiled with); otherwise :data:`PRELUDE` itself,
-    unchanged.
-    """
-    from ptzcbf_bench.solvers import _gi_c
-
-    if _gi_c.REASON:
-        return PRELUDE, "gi kernel (numba)"
-    line, c_line = "_gi_kernel import gi_range\n", "_gi_c import gi_range_c as gi_range\n"
-    return PRELUDE.replace(line, c_line), "gi kernel (C build)"
 
 
 RECORD_AND_POLICY = """        stat = (0 if passed else 4) if (c == 0 or c == 4) else c
@@ -89,7 +72,7 @@ RECORD_AND_POLICY = """        stat = (0 if passed else 4) if (c == 0 or c == 4)
             ul[j] = U[k, j]
         have = True
 """
-"""The step's status rule, records and failure policy, shared by the loops (``gi`` and DAQP's):
+"""The step's status rule, records and failure policy (part of :data:`LOOP_SOURCE`):
 needs ``c`` (claimed code), ``passed``, ``z`` (1, nz), ``hg``, ``hs``, ``itn``, ``pol``, ``box``, ``ul``, ``have``."""
 
 LOOP_SOURCE = (

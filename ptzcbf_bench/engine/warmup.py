@@ -2,11 +2,10 @@
 
 numba compiles a function on its first call and keeps it on disk (``cache=True``); a cold first
 ``simulate`` with the compiled loop spends most of its time there (``benchmarks/perf_cold.py``).
-This runs a few short seed runs, one per compiled engine path (the compiled loop with ``gi`` and
-with ``daqp``, the fast engine with ``quadprog``, a small batch), which builds and caches the
-shared pieces: the ``gi`` kernel's C build (or the numba kernel where there is no C compiler),
-DAQP's C path, the independent check and the seed's kernels. Every other scenario's generated loop still compiles
-on its first run, on top of the shared pieces.
+This runs a few short seed runs, one per compiled engine path (the compiled loop with ``gi``, the
+fast engine with ``quadprog``, a small batch), which builds and caches the shared pieces: the
+``gi`` kernel, the independent check and the seed's kernels. Every other scenario's generated loop
+still compiles on its first run, on top of the shared pieces.
 
 Usage: ``python -m ptzcbf_bench.engine.warmup`` (prints what it ran and how long each took).
 """
@@ -26,7 +25,7 @@ def warm() -> list[tuple[str, float]]:
 
     case = registry().scenario("acc_seed_4_2").cases({"v_f0": 30.0, "horizon": 0.05})[0]
     out = []
-    for solver in ("gi", "daqp", "quadprog"):
+    for solver in ("gi", "quadprog"):
         t0 = time.perf_counter()
         tr = run_case(case, "pt_zcbf", solver)
         out.append(

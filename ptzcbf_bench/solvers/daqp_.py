@@ -1,10 +1,7 @@
-"""DAQP backend (dual active set, dense): exact, persistent workspace, update + solve.
+"""DAQP backend (dual active set, dense): exact, persistent ``daqp.Model`` update + solve.
 
-The workspace is ``daqp.Model``'s, driven through DAQP's C functions from numba
-(:mod:`ptzcbf_bench.solvers._daqp_c`: the same calls, masks and warm start, bit for bit, about
-3 us per step instead of 9) where the installed DAQP's struct layout is known and its self-test
-passes; else ``daqp.Model`` itself (``DAQPBackend.c_api`` says which, and why). The compiled
-closed loop runs the C path's workspace in its own loop (:mod:`ptzcbf_bench.engine.loop_daqp`).
+Only DAQP's public Python API is used (``daqp.Model``: ``setup``, ``update``, ``solve``), so any
+installed DAQP the project allows works; a closed loop with ``daqp`` runs on the fast engine.
 
 ``A z <= b`` is given as ``-DAQP_INF <= A z <= b`` with ``+inf`` replaced by DAQP's own
 infinity ``DAQP_INF = 1e30`` (``include/constants.h``; a bound at or beyond it is never
@@ -59,7 +56,7 @@ def daqp_setting_names() -> frozenset[str]:
 
 
 class DAQPBackend(SolverBackend):
-    """DAQP's workspace (its C functions, or ``daqp.Model``): ``setup`` once per structure, then ``update`` + ``solve``.
+    """DAQP through ``daqp.Model``: ``setup`` once per structure, then ``update`` + ``solve``.
 
     Parameters
     ----------
@@ -88,32 +85,17 @@ class DAQPBackend(SolverBackend):
     def setting_names(cls) -> frozenset[str]:
         return daqp_setting_names()
 
-    use_c_api: ClassVar[bool] = True
-    """Run DAQP's C functions directly where :attr:`c_api` allows (``False``: always ``daqp.Model``)."""
-
     def _post_init(self) -> None:
         self._model: Any = None
-        self._raw: Any = None  # a _daqp_c.RawDAQP on the C path
         self._H_bytes = b""
         self._inf_rows: tuple[int, ...] = ()
 
-    @property
-    def c_api(self) -> str:
-        """``""`` when this backend runs DAQP's C functions directly, else why it runs ``daqp.Model``."""
-        from ptzcbf_bench.solvers._daqp_c import c_api_reason
-
-        return c_api_reason()
-
     def reset(self) -> None:
-        """Forget the session and free its workspace (a reset backend pickles)."""
+        """Forget the session and drop its ``daqp.Model`` (a reset backend pickles)."""
         super().reset()
-        self._raw = self._model = None
+        self._model = None
 
     def _setup(self, qp: QP) -> None:
-        if self.use_c_api and not self.c_api:
-            self._setup_raw(qp)
-            return
-        self._raw = None
         import daqp
 
         model = daqp.Model()
@@ -134,47 +116,7 @@ class DAQPBackend(SolverBackend):
         self._H_bytes = qp.H.tobytes()
         self._inf_rows = _inf_rows(qp.b)
 
-    def _setup_raw(self, qp: QP) -> None:
-        """``_setup`` on the C path: a fresh workspace, set up on ``qp``'s data as ``Model.setup``."""
-        from ptzcbf_bench.solvers._daqp_c import DAQP_INF as INF
-        from ptzcbf_bench.solvers._daqp_c import RawDAQP
-
-        raw = RawDAQP(qp.n_vars, qp.n_rows, dict(self.settings))
-        raw.H[:], raw.f[:], raw.A[:] = qp.H, qp.q, qp.A
-        np.minimum(qp.b, INF, out=raw.bupper)
-        flag = raw.setup()
-        if flag < 0:
-            raise RuntimeError(flag_error("setup", flag))
-        self._raw = raw
-        self._H_bytes = qp.H.tobytes()
-        self._inf_rows = _inf_rows(qp.b)
-
-    def _update_raw(self, qp: QP) -> None:
-        """``_update`` on the C path: the same data and mask ``Model.update`` would be given."""
-        from ptzcbf_bench.solvers import _daqp_c as c
-
-        raw, b = self._raw, qp.b
-        self._inf_rows = inf_rows = _inf_rows(b)
-        raw.f[:], raw.A[:], raw.bupper[:] = qp.q, qp.A, b
-        for i in inf_rows:
-            raw.bupper[i] = c.DAQP_INF
-        mask = c.UPDATE_M | c.UPDATE_V | c.UPDATE_D
-        h_bytes = qp.H.tobytes()
-        if h_bytes != self._H_bytes:
-            raw.H[:] = qp.H
-            self._H_bytes = h_bytes
-            mask |= c.UPDATE_RINV
-        if not self.warm_start:
-            raw.sense[:] = 0
-            mask |= c.UPDATE_SENSE
-        flag = raw.update(mask)
-        if flag < 0:
-            raise RuntimeError(flag_error("update", flag))
-
     def _update(self, qp: QP) -> None:
-        if self._raw is not None:
-            self._update_raw(qp)
-            return
         b = qp.b
         # +inf (a switched-off row) becomes DAQP_INF; a list scan is cheaper than np.isinf at m = 4
         self._inf_rows = inf_rows = _inf_rows(b)
@@ -196,9 +138,6 @@ class DAQPBackend(SolverBackend):
             raise RuntimeError(flag_error("update", flag))
 
     def _solve(self, qp: QP) -> RawResult:
-        if self._raw is not None:
-            flag, iters = self._raw.solve()
-            return self._result(qp, flag, iters, self._raw.x.copy(), self._raw.lam.copy())
         x, _fval, exitflag, info = self._model.solve()
         return self._result(qp, int(exitflag), int(info.get("iterations", -1)), _owned(x), _owned(info["lam"]))
 

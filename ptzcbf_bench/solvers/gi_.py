@@ -76,8 +76,7 @@ class GIBackend(SolverBackend):
             self._ws = ws
 
     def _solve(self, qp: QP) -> RawResult:
-        from ptzcbf_bench.solvers._gi_c import entry
-        from ptzcbf_bench.solvers._gi_kernel import EPS_DEP, FEAS_TOL, REFINE, STATUS_CODES
+        from ptzcbf_bench.solvers._gi_kernel import EPS_DEP, FEAS_TOL, REFINE, STATUS_CODES, gi_range
 
         nz, nc = qp.n_vars, qp.n_rows
         q = np.ascontiguousarray(qp.q, dtype=np.float64).reshape(1, nz)
@@ -89,7 +88,7 @@ class GIBackend(SolverBackend):
             self._ws[:] = 0
         data = (self._Lt, self._Hs, q, A, b)
         opts = (FEAS_TOL, EPS_DEP, self._max_iter, REFINE, self._diag, bool(self.warm_start))
-        entry()(0, 1, data, (z, y, self._status, self._iters), self._ws, self._wk, opts)
+        gi_range(0, 1, data, (z, y, self._status, self._iters), self._ws, self._wk, opts)
         claimed = STATUS_CODES[int(self._status[0])]
         iters = int(self._iters[0])
         if claimed is Status.PRIMAL_INFEASIBLE or claimed is Status.ERROR:

@@ -181,7 +181,7 @@ def numba_threads(threads: int | None, B: int) -> int:
 def _lean_module(plan: Any) -> Any:
     from ptzcbf_bench.engine.codegen_cache import import_source
 
-    return import_source(ls.gi_prelude()[0] + lean_header(plan.module.__name__) + LEAN_SOURCE, "lean")
+    return import_source(ls.PRELUDE + lean_header(plan.module.__name__) + LEAN_SOURCE, "lean")
 
 
 def _run_group(

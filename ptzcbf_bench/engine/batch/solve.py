@@ -26,6 +26,7 @@ from ptzcbf_bench.solvers._gi_kernel import (
     OPTIMAL,
     REFINE,
     STATUS_CODES,
+    gi_range,
     scaling,
     workspace,
 )
@@ -224,10 +225,6 @@ def solve_qp_batch(
     out = np.empty((Bn, 7))
     passed = np.empty(Bn, dtype=np.bool_)
     data, outs, opts = (Lt, Hs, qa, Aa, ba), (z, y, claimed, iters), (FEAS_TOL, EPS_DEP, mi, REFINE, diag, warm)
-
-    from ptzcbf_bench.solvers._gi_c import entry
-
-    gi_range = entry()
 
     def work(lo: int, hi: int) -> tuple[int, int]:
         t0 = time.perf_counter_ns()

@@ -1,8 +1,8 @@
 """Disturbances written as plain numpy functions ``d(t, x)`` get generated kernels (``engine/codegen_disturbance.py``).
 
 - A numpy disturbance without a kernel of its own (``math.sin`` of the time too) runs compiled
-  (fast engine and compiled loop, gi and daqp) and the run equals the pure-Python generic engine
-  bit for bit.
+  (the fast engine with gi and daqp, the compiled loop with gi) and the run equals the pure-Python
+  generic engine bit for bit.
 - One that branches on ``t`` keeps the Python plant and ``meta`` says why; so does one returning
   the wrong size, and one calling a function numpy computes otherwise than the C library
   (``tanh`` on x86-64).
@@ -76,7 +76,8 @@ def test_a_numpy_disturbance_runs_compiled_and_equals_the_python_engine(solver, 
     case = seed_with(disturbance)
     generic = run_case(case, "pt_zcbf", solver, engine="generic")
     loop = run_case(case, "pt_zcbf", solver)
-    assert loop.meta["engine"].startswith("compiled (") and f"{NAME} kernel" in loop.meta["engine"]
+    where = "compiled (" if solver == "gi" else "fast ("  # the compiled loop runs gi only
+    assert loop.meta["engine"].startswith(where) and f"{NAME} kernel" in loop.meta["engine"]
     assert_same_run(generic, loop)
     fast = run_case(case, "pt_zcbf", solver, engine="fast")
     assert f"{NAME} kernel" in fast.meta["engine"]

@@ -69,7 +69,7 @@ def register(subparsers: Any) -> None:
         default="auto",
         choices=["auto", "compiled", "fast", "generic"],
         help=(
-            "closed-loop engine (auto: the compiled loop (solver gi or daqp) or the fast engine where it applies, "
+            "closed-loop engine (auto: the compiled loop (solver gi) or the fast engine where it applies, "
             "the same trajectory bit for bit; compiled: the whole loop in one numba call, also where it is "
             "not bit for bit, or refuse)"
         ),

@@ -224,11 +224,9 @@ from ptzcbf_bench.cli import main
 
 assert main(sys.argv[1:]) == 0
 gi = sys.modules.get("ptzcbf_bench.solvers._gi_kernel")
-acc = sys.modules.get("ptzcbf_bench.methods._acc_kernels")
 used = {
     "gi_range": bool(gi and gi.gi_range.signatures),
     "_cold_start": bool(gi and gi._cold_start.signatures),
-    "ptzcbf_advance_build": bool(acc and acc.ptzcbf_advance_build.signatures),
 }
 print("COLD " + json.dumps({"compiled": compiled, "used": used}))
 """
@@ -250,12 +248,7 @@ def _first_simulate(tmp_path: Any, solver: str, env: dict[str, str] | None = Non
 
 def test_a_quadprog_simulate_compiles_no_gi_kernel(tmp_path):
     used = _first_simulate(tmp_path, "quadprog")["used"]
-    assert used == {"gi_range": False, "_cold_start": False, "ptzcbf_advance_build": True}
-
-
-def test_the_compiled_loop_does_not_compile_the_fast_engines_fused_step(tmp_path):
-    # (gi_range itself is compiled into the loop, or loaded with it from the cache)
-    assert _first_simulate(tmp_path, "gi")["used"]["ptzcbf_advance_build"] is False
+    assert used == {"gi_range": False, "_cold_start": False}
 
 
 @pytest.mark.slow  # two cold compiles in fresh caches (~5 s and ~15 s of CPU)
@@ -273,8 +266,17 @@ def test_kernel_mismatch_checks_the_fused_step_only_when_asked():
 
     case = registry().scenario("acc_seed_4_2").cases({"v_f0": 30.0, "horizon": 1.0})[0]
     method = registry().method("pt_zcbf")(case.system, case.spec, **case.params_for(registry().method("pt_zcbf")))
-    k = method.step_kernels(case.system, None)
-    assert isinstance(k, StepKernels) and k.advance_build is not None
+    from ptzcbf_bench.engine.codegen_methods import generated_step_kernels
+
+    g = generated_step_kernels(method, case.system)
+    assert isinstance(g, StepKernels) and g.advance_build is None
+
+    def fused(k_, t, dt, X, U, mp, sp, q, A, b, hg, hs):  # advance, then build at the next state
+        g.advance(X[k_ : k_ + 1], U[k_ : k_ + 1], dt, sp, X[k_ + 1 : k_ + 2])
+        g.build(X[k_ + 1 : k_ + 2], t, mp, sp, q, A, b, hg, hs)
+        return True
+
+    k = StepKernels(g.name, g.build, g.advance, g.mp, g.sp, fused)
 
     def broken(k_, t, dt, X, U, mp, sp, q, A, b, hg, hs):  # the step right, the QP not built
         k.advance(X[k_ : k_ + 1], U[k_ : k_ + 1], dt, sp, X[k_ + 1 : k_ + 2])

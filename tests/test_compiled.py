@@ -15,6 +15,7 @@ from hypothesis import strategies as st
 from test_controller import LyingEvery3rd  # the lying backend of the policy tests
 
 from ptzcbf_bench import InvalidArgument, QPController, SolverFailure, registry
+from ptzcbf_bench.engine.codegen_methods import generated_step_kernels
 from ptzcbf_bench.engine.fast import StepKernels, compiled_applicable
 from ptzcbf_bench.engine.run import make_controller, run_case
 from ptzcbf_bench.engine.simulate import simulate
@@ -42,7 +43,7 @@ def assert_same_run(a, b):
     assert a.meta.get("terminated") == b.meta.get("terminated")
 
 
-SEED_FAST = "fast (QP: acc-pt_zcbf kernel, plant: acc-pt_zcbf kernel)"
+SEED_FAST = "fast (QP: generated kernel, plant: generated kernel)"
 
 
 def both(case, solver="daqp", controller=None, method="pt_zcbf", label=SEED_FAST, **kw):
@@ -146,19 +147,17 @@ def test_every_scenario_and_method_is_identical_on_both_engines(scenario, method
 @pytest.mark.parametrize("method", ["clf_cbf", "ft_cbf", "fxt_clf_cbf"])
 def test_the_compared_methods_kernels_on_the_acc(method):
     case = registry().scenario("acc_seed_4_2").cases({"v_f0": 14.0, "horizon": 8.0})[0]
-    label = f"fast (QP: acc-{method} kernel, plant: acc-{method} kernel)"
-    g, c = both(case, "quadprog", method=method, label=label)
+    g, c = both(case, "quadprog", method=method, label=SEED_FAST)
     assert_same_run(g, c)
 
 
-def test_a_method_without_kernels_gets_the_acc_plant_kernel():
+def test_a_state_dependent_u_ref_is_traced_with_the_method():
     case = registry().scenario("acc_seed_4_2").cases({"v_f0": 30.0, "horizon": 8.0})[0]
 
-    def u_ref(x):  # a state-dependent reference: the clf_cbf kernels need a constant one
-        return np.zeros((*np.shape(x)[:-1], 1))
+    def u_ref(x):  # a state-dependent reference, written in numpy: traced with the method's build
+        return -0.1 * np.asarray(x)[..., :1]
 
-    label = "fast (QP: Method.build, plant: acc kernel; u_ref is not a constant)"
-    g, c = both(case, "quadprog", method="clf_cbf", label=label, method_params={"u_ref": u_ref})
+    g, c = both(case, "quadprog", method="clf_cbf", label=SEED_FAST, method_params={"u_ref": u_ref})
     assert_same_run(g, c)
 
 
@@ -172,22 +171,23 @@ def test_the_batch_paths_agree_whichever_kernels_pass_the_guard(method):
     fused, generic = setup.run(keep=[0, 23], engine="numpy"), setup.run(keep=[0, 23], fast=False)
     # fxt_clf_cbf's batch build raises V to a power over arrays, which numpy may round apart
     # from the scalar pow of the kernel: then the guard keeps the generic path
-    assert fused.meta["path"] == f"fused-acc-{method}" or fused.meta["path"].startswith("generic (fused check")
+    assert fused.meta["path"] == "fused-generated" or fused.meta["path"].startswith("generic (fused check")
     assert fused.metrics.equals(generic.metrics)
     for i in (0, 23):
         assert np.array_equal(fused.kept[i].x, generic.kept[i].x)
 
 
 DISTURBED = "plant: acc kernel + acc-seed-disturbance kernel"
+DISTURBED_FAST = f"fast (QP: generated kernel, {DISTURBED})"
 
 
 def test_a_disturbance_with_a_kernel_runs_compiled():
     # issue 19: acc_seed_4_3's disturbance carries a kernel, so the plant step is compiled too
     case = registry().scenario("acc_seed_4_3").cases({"C_delta": 20.0, "horizon": 8.0})[0]
     assert case.disturbance is not None
-    g, c = both(case, "daqp", label=f"fast (QP: acc-pt_zcbf kernel, {DISTURBED})")
+    g, c = both(case, "daqp", label=DISTURBED_FAST)
     assert_same_run(g, c)
-    g, c = both(case, "daqp", method="clf_cbf", label=f"fast (QP: acc-clf_cbf kernel, {DISTURBED})")
+    g, c = both(case, "daqp", method="clf_cbf", label=DISTURBED_FAST)
     assert_same_run(g, c)
 
 
@@ -223,17 +223,31 @@ def test_overridden_controllers_keep_the_generic_engine():
         simulate(case.system, ctrl, case.x0, dt=0.01, horizon=0.1, engine="turbo")
 
 
-def test_renamed_subclasses_do_not_get_the_seed_kernels():
+def test_a_subclass_that_changes_build_gets_kernels_of_its_own_build():
     case = registry().scenario("acc_seed_4_2").cases({"v_f0": 30.0, "horizon": 1.0})[0]
 
-    class Tweaked(PTZCBF):  # may change _build: the ACC kernels must not be trusted for it
+    class Tweaked(PTZCBF):  # changes _build: its kernels must be its own, not its parent's
         name = "tweaked"
 
+        def _build(self, x, t):
+            q, A, b = super()._build(x, t)
+            b[..., -1] = b[..., -1] - 0.5 * np.abs(np.asarray(x)[..., 2])
+            return q, A, b
+
     ctrl = make_controller(case, "pt_zcbf", "daqp")
-    ctrl.method = Tweaked(case.system, case.spec, **ctrl.method.params)
+    parent = ctrl.method
+    ctrl.method = Tweaked(case.system, case.spec, **parent.params)
     plan = compiled_applicable(ctrl, case.system, case.x0, 0.01, None)
-    assert plan.kernels is None and plan.plant is not None
-    assert "not the ACC with the pt_zcbf method" in plan.label
+    assert plan.kernels is not None and plan.label == "QP: generated kernel, plant: generated kernel"
+    q, A, b = np.zeros((1, 3)), np.zeros((1, 4, 3)), np.zeros((1, 4))
+    plan.kernels.build(
+        case.x0[None, :].copy(), 0.0, plan.kernels.mp, plan.kernels.sp, q, A, b, np.zeros(1), np.zeros(1)
+    )
+    assert b[0, -1] == ctrl.method.build(case.x0, 0.0).b[-1] != parent.build(case.x0, 0.0).b[-1]
+    g = run_case(case, "pt_zcbf", "daqp", controller=ctrl, engine="generic")
+    ctrl.solver.reset()
+    c = run_case(case, "pt_zcbf", "daqp", controller=ctrl)
+    assert_same_run(g, c)
 
 
 def test_kernels_that_differ_from_build_are_refused():
@@ -242,11 +256,9 @@ def test_kernels_that_differ_from_build_are_refused():
     class WrongKernels(PTZCBF):
         name = "wrong_kernels"
 
-        def step_kernels(self, system, disturbance=None):
-            k = PTZCBF.step_kernels(self.as_ptzcbf(), system, disturbance)
-            mp = k.mp.copy()
-            mp[1] *= 1.0 + 1e-15  # gamma1 off by a few ulp
-            return StepKernels(k.name, k.build, k.advance, mp, k.sp, k.advance_build)
+        def step_kernels(self, system, disturbance=None):  # a method's own kernels, a few ulp off
+            k = generated_step_kernels(self.as_ptzcbf(), system)
+            return StepKernels("own", k.build, k.advance, k.mp, k.sp * (1.0 + 1e-15), k.advance_build)
 
         def as_ptzcbf(self):
             return PTZCBF(self.system, self.spec, **self.params)
@@ -255,7 +267,7 @@ def test_kernels_that_differ_from_build_are_refused():
     ctrl.method = WrongKernels(case.system, case.spec, **ctrl.method.params)
     plan = compiled_applicable(ctrl, case.system, case.x0, 0.01, None)
     assert plan.kernels is None
-    assert plan.label == "QP: Method.build, plant: acc kernel; the kernels differ from the generic path (b at t=0)"
+    assert plan.label.startswith("QP: Method.build, plant: acc kernel; the kernels differ from the generic path (")
     g = run_case(case, "pt_zcbf", "daqp", controller=ctrl, engine="generic")
     ctrl.solver.reset()  # the DAQP session keeps its working set across runs otherwise
     c = run_case(case, "pt_zcbf", "daqp", controller=ctrl)
@@ -276,8 +288,11 @@ def test_a_plant_kernel_that_differs_is_refused():
         def plant_kernel(self):
             return PlantKernel("off", pk.advance, sp)
 
+    def u_ref(x):  # converts the state to a float: no generated kernels, so the plant kernel is asked
+        return np.full((*np.shape(x)[:-1], 1), 0.0 * float(np.sum(x)))
+
     system = OffACC(**case.system.params)
-    ctrl = make_controller(case, "clf_cbf", "daqp")
+    ctrl = make_controller(case, "clf_cbf", "daqp", method_params={"u_ref": u_ref})
     plan = compiled_applicable(ctrl, system, case.x0, 0.01, None)
     assert plan.plant is None and "the plant kernel differs from rk4_step (rk4 step)" in plan.label
 
@@ -289,22 +304,21 @@ def test_the_batch_path_uses_the_same_kernels_and_the_same_guard():
     X0 = np.array([[30.0, 10.0, 100.0], [20.0, 10.0, 60.0]])
     good = make_controller(case, "pt_zcbf", "gi").method
     res = simulate_batch(case.system, good, X0, dt=0.01, horizon=1.0, engine="numpy")  # auto: the compiled loop
-    assert res.meta["path"] == "fused-acc-pt_zcbf"
+    assert res.meta["path"] == "fused-generated"
 
     class WrongKernels(PTZCBF):
         name = "wrong_kernels"
 
         def step_kernels(self, system, disturbance=None):
-            k = PTZCBF(self.system, self.spec, **self.params).step_kernels(system, disturbance)
-            sp = k.sp.copy()
-            sp[0] *= 1.0 + 1e-15  # the mass off by a few ulp: the RK4 step and the QP differ
-            return StepKernels(k.name, k.build, k.advance, k.mp, sp, k.advance_build)
+            k = generated_step_kernels(PTZCBF(self.system, self.spec, **self.params), system)
+            sp = k.sp * (1.0 + 1e-15)  # every constant off by a few ulp: the RK4 step and the QP differ
+            return StepKernels("own", k.build, k.advance, k.mp, sp, k.advance_build)
 
     bad = WrongKernels(case.system, case.spec, **good.params)
-    res = simulate_batch(case.system, bad, X0, dt=0.01, horizon=1.0)
+    res = simulate_batch(case.system, bad, X0, dt=0.01, horizon=1.0, engine="numpy")
     assert res.meta["path"].startswith("generic (fused check failed: ")
     with pytest.raises(InvalidArgument, match="the fused path differs from the generic one"):
-        simulate_batch(case.system, bad, X0, dt=0.01, horizon=1.0, fast=True)
+        simulate_batch(case.system, bad, X0, dt=0.01, horizon=1.0, fast=True, engine="numpy")
 
 
 def test_a_solve_replaced_on_the_instance_is_called():
@@ -383,8 +397,8 @@ def test_a_disturbance_without_a_kernel_keeps_the_python_plant_and_says_why():
     inner = case.disturbance
     plain = _with_disturbance(case, lambda t, x: inner(t, x) if t >= 0.0 else -inner(t, x))  # branches on t
     label = (
-        "fast (QP: acc-pt_zcbf kernel, plant: rk4_step with the disturbance (the disturbance has no compiled kernel "
-        "and cannot be traced (the code compares t or x (>=); use np.maximum/np.where)))"
+        "fast (QP: generated kernel, plant: rk4_step with the disturbance (the disturbance has no compiled kernel "
+        "and cannot be traced (the code branches on t or x (a comparison used as a bool; use np.where))))"
     )
     g, c = both(plain, "daqp", label=label)
     assert_same_run(g, c)
@@ -416,11 +430,13 @@ def test_a_disturbance_kernel_that_differs_is_refused():
 def test_a_method_without_kernels_gets_the_compiled_disturbed_plant():
     case = registry().scenario("acc_seed_4_3").cases({"C_delta": 40.0, "leader_a_amp": 1.0, "horizon": 4.0})[0]
 
-    def u_ref(x):  # a state-dependent reference: no clf_cbf kernels
-        return np.zeros((*np.shape(x)[:-1], 1))
+    def u_ref(x):  # a reference that converts the state to a float: the build cannot be traced
+        return np.full((*np.shape(x)[:-1], 1), 0.0 * float(np.sum(x)))
 
-    label = f"fast (QP: Method.build, {DISTURBED}; u_ref is not a constant)"
-    g, c = both(case, "quadprog", method="clf_cbf", label=label, method_params={"u_ref": u_ref})
+    label = f"fast (QP: Method.build, {DISTURBED}; "
+    g, c = both(case, "quadprog", method="clf_cbf", label=None, method_params={"u_ref": u_ref})
+    assert c.meta["engine"].startswith(label) and "converts the state to a float" in c.meta["engine"]
+    assert "test_compiled.py" in c.meta["engine"]  # the line that stopped the trace is named
     assert_same_run(g, c)
 
 

@@ -1,12 +1,11 @@
 """The compiled closed loop (``engine/loop.py``) and the generated kernels (``engine/codegen*.py``).
 
-- On the seed's ACC (kernels of ``methods/_acc_kernels.py``) the compiled loop equals the fast
-  engine with the same ``gi`` solver bit for bit: every record but the wall-clock columns, the
-  failure policies and a diverging run included.
+- On the seed's ACC (kernels generated from the methods' own builds, the same for the fast engine
+  and the loop) the compiled loop equals the fast engine with the same ``gi`` solver bit for bit:
+  every record but the wall-clock columns, the failure policies and a diverging run included.
 - Every generated kernel (every built-in scenario x applicable method) is compared with
   ``Method.build`` and ``rk4_step``: run as plain Python (the generated source without numba,
-  cheap), it must agree to ``RTOL = 1e-9`` relative (``1e-5`` for ``ecbf`` where its exact second
-  derivatives stand against the method's central differences); numba-compiled, the engine
+  cheap), it must agree to ``RTOL = 1e-9`` relative; numba-compiled, the engine
   compares it again before each run (checked here on three scenarios).
 - A user's system written as the README shows runs compiled; one that branches on the state
   runs on the fast engine and ``meta["compiled_loop"]`` says why.
@@ -24,7 +23,7 @@ from test_compiled import assert_same_run
 from ptzcbf_bench import InvalidArgument, QPController, SolverFailure, registry
 from ptzcbf_bench.engine.codegen_cache import HELPERS
 from ptzcbf_bench.engine.codegen_methods import generate
-from ptzcbf_bench.engine.loop import RTOL, RTOL_ECBF, _generated_mismatch, loop_plan, run_loop_batch
+from ptzcbf_bench.engine.loop import RTOL, _generated_mismatch, loop_plan, run_loop_batch
 from ptzcbf_bench.engine.loop_source import GENERATED_PLANT, disturbed_header
 from ptzcbf_bench.engine.run import make_controller, run_case
 from ptzcbf_bench.engine.simulate import simulate
@@ -49,7 +48,8 @@ def fast_and_compiled(case, method="pt_zcbf", controller=None, **kw):
 @pytest.mark.parametrize(("method", "v_f0"), [("pt_zcbf", 14.0), ("pt_zcbf", 30.0), ("clf_cbf", 22.0)])
 def test_the_seed_loop_equals_the_fast_engine_bit_for_bit(method, v_f0):
     f, c = fast_and_compiled(seed_case(v_f0=v_f0), method)
-    assert c.meta["engine"] == f"compiled (QP: acc-{method} kernel, solver: gi kernel, plant: acc-{method} kernel)"
+    assert c.meta["engine"] == "compiled (QP: generated kernel, bit for bit, solver: gi kernel, plant: generated rk4)"
+    assert f.meta["engine"] == "fast (QP: generated kernel, plant: generated kernel)"
     assert_same_run(f, c)
 
 
@@ -57,7 +57,10 @@ def test_the_seed_loop_equals_the_fast_engine_bit_for_bit(method, v_f0):
 def test_the_seed_with_its_disturbance_equals_the_fast_engine(method):
     case = registry().scenario("acc_seed_4_3").cases({"C_delta": 40.0, "horizon": 8.0})[0]
     f, c = fast_and_compiled(case, method)
-    label = f"compiled (QP: acc-{method} kernel, solver: gi kernel, plant: acc kernel + acc-seed-disturbance kernel)"
+    label = (
+        "compiled (QP: generated kernel, bit for bit, solver: gi kernel, plant: generated rk4 + "
+        "acc-seed-disturbance kernel)"
+    )
     assert c.meta["engine"] == label
     assert_same_run(f, c)
 
@@ -152,7 +155,7 @@ def test_every_generated_kernel_matches_the_python_path(scenario, method):
     assert not isinstance(gen, str), gen
     x0 = case.x0
     X = np.stack([x0, x0 * 0.5 + 0.25, x0 * 1.5 - 0.5])
-    rtol = RTOL_ECBF if method == "ecbf" else RTOL
+    rtol = RTOL
     dist = case.disturbance
     dp = np.zeros(1) if dist is None else disturbance_kernel(dist).dp
     with np.errstate(all="ignore"):
@@ -172,7 +175,10 @@ def test_generated_runs_track_the_python_engine(scenario, method):
     # every step): the run is the fast engine's bit for bit, and "auto" runs it
     assert_same_run(f, c)
     auto = run_case(case, method, "gi")
-    assert auto.meta["engine"] == c.meta["engine"] and np.array_equal(auto.x, c.x)
+    if "differs from the C library" in c.meta["engine"]:  # numpy's SIMD exp/log on this machine: not exact
+        assert auto.meta["engine"].startswith("fast (") and "differs from the C library" in auto.meta["compiled_loop"]
+    else:
+        assert auto.meta["engine"] == c.meta["engine"] and np.array_equal(auto.x, c.x)
 
 
 def test_auto_keeps_the_python_path_where_generated_kernels_are_not_bit_for_bit():
@@ -181,7 +187,8 @@ def test_auto_keeps_the_python_path_where_generated_kernels_are_not_bit_for_bit(
     case = sc.cases({"horizon": 20 * sc.cases()[0].dt})[0]
     tr = run_case(case, "pt_zcbf", "gi")
     assert tr.meta["engine"].startswith("fast (")
-    assert "is not bit for bit; engine='compiled' runs it" in tr.meta["compiled_loop"]
+    assert "not bit for bit (max rel. diff" in tr.meta["compiled_loop"]
+    assert "engine='compiled' runs them" in tr.meta["compiled_loop"]
 
 
 class Car(ControlAffineSystem):

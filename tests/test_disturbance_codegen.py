@@ -26,12 +26,12 @@ from ptzcbf_bench.model.kernels import disturbance_kernel
 def gust(t, x):
     d = np.zeros(np.shape(x))
     d[..., 0] = 0.02 * np.abs(x[..., 0] - 24.0)
-    d[..., 1] = 0.5 * np.sin(0.3 * t) + 0.1 * np.cos(t) * np.exp(-0.05 * t)
+    d[..., 1] = 0.5 * np.sin(0.3 * t) + 0.1 * np.cos(t) / (1.0 + 0.05 * t)
     return d
 
 
 def one_state_only(t, x):
-    return np.array([0.01 * x[0] ** 2, np.arctan(t - 3.0), 0.0])
+    return np.array([0.01 * x[0] ** 2, np.sin(t - 3.0), np.where(t > 2.0, 0.1, -0.1)])
 
 
 def with_tanh(t, x):
@@ -86,7 +86,7 @@ def test_a_numpy_disturbance_runs_compiled_and_equals_the_python_engine(solver, 
 
 def test_a_branching_disturbance_keeps_the_python_plant_and_says_why():
     why = disturbance_kernel(branchy, 3)
-    assert isinstance(why, str) and "cannot be traced (the code compares t or x" in why
+    assert isinstance(why, str) and "cannot be traced (the code branches on t or x" in why
     tr = run_case(seed_with(branchy, 2.0), "pt_zcbf", "gi")
     assert tr.meta["engine"].startswith("fast (") and "cannot be traced" in tr.meta["compiled_loop"]
     assert_same_run(run_case(seed_with(branchy, 2.0), "pt_zcbf", "gi", engine="generic"), tr)

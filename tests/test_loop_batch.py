@@ -17,7 +17,7 @@ import math
 
 import numpy as np
 import pytest
-from test_batch import toy
+from test_batch import Contradiction, toy
 
 from ptzcbf_bench import InvalidArgument, registry
 from ptzcbf_bench.engine.batch import prepare_scenario_batch, run_scenario_batch, simulate_batch
@@ -57,7 +57,9 @@ def assert_row_is_summary(row, tr, spec):
 def test_members_equal_single_runs_bit_for_bit():
     setup = prepare_scenario_batch("acc_seed_4_2", "pt_zcbf", {"horizon": 6.0}, x0_sweep=X0)
     res = setup.run(keep=[1, 4])
-    assert res.meta["engine"] == "compiled-loop" and res.meta["path"].startswith("compiled-loop (compiled (QP: acc")
+    assert res.meta["engine"] == "compiled-loop" and res.meta["path"].startswith(
+        "compiled-loop (compiled (QP: generated kernel"
+    )
     assert sorted(res.kept) == [1, 4]
     counts: dict[str, int] = {}
     for i, x0 in enumerate(X0):
@@ -106,8 +108,19 @@ def test_members_with_their_own_disturbance():
     assert alone.metrics.drop(columns="C_delta", errors="ignore").equals(res.metrics.drop(columns="C_delta"))
 
 
+class _Untraceable(Contradiction):
+    """The toy method with a build that converts the state to a float: it cannot be traced."""
+
+    name = "untraceable"
+
+    def _build(self, x, t):
+        q, A, b = super()._build(x, t)
+        return q + 0.0 * float(np.sum(x)), A, b
+
+
 def test_where_the_loop_does_not_apply_the_numpy_batch_says_why():
-    sys_, meth = toy()  # a method without kernels: nothing to compile
+    sys_, traceable = toy()
+    meth = _Untraceable(sys_, traceable.spec)  # nothing to compile
     X0_toy = np.array([[-10.0], [0.5]])
     res = simulate_batch(sys_, meth, X0_toy, dt=0.1, horizon=1.0)
     assert res.meta["engine"] == "numpy" and res.meta["compiled_loop"]

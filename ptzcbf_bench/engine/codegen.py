@@ -435,7 +435,7 @@ class Cond:
         self.g, self.terms, self.neg = g, terms, neg
 
     def __bool__(self) -> bool:
-        raise TraceError("the code branches on the state or time (a comparison used as a bool; use np.where)")
+        raise TraceError("the code branches on the state (a comparison used as a bool; use np.where)")
 
     def __invert__(self) -> Cond:
         return Cond(self.g, self.terms, not self.neg)

@@ -25,7 +25,7 @@ import numpy as np
 from ptzcbf_bench.engine.codegen import Graph, Sym, TraceError, libm_disagreement
 from ptzcbf_bench.engine.codegen_trace import TracedArray, trace_site, tracing
 
-__all__ = ["GENERATED", "Generated", "generate", "generated_step_kernels"]
+__all__ = ["GENERATED", "Generated", "generate", "generated_step_kernels", "step_kernels_for"]
 
 
 def _dot(a: Any, b: Any) -> Any:
@@ -60,15 +60,15 @@ def generate(method: Any, system: Any) -> Generated | str:
     or traced nodes) are the kernel's outputs. The system's ``dynamics`` is traced on a batch of one
     (the plant), the spec's ``h_g``, ``h_s`` and ``L_g h_s`` (the backup input's sign) on ``x``.
     """
-    first = ""
+    whys: list[str] = []
     for batch in (False, True):
         got = _trace(method, system, batch)
         if not isinstance(got, str):
             G, outs, dyn_s, lg_s = got
             break
-        first = first or got
+        whys.append(got if not batch else f"on a batch of one, {got}")
     else:
-        return first
+        return whys[0] if whys[1] == f"on a batch of one, {whys[0]}" else "; ".join(whys)
     nz, nc = len(method.var_names), len(method.row_names)
     sp = np.array(G.consts, dtype=np.float64)
     return Generated(_source(G, outs, dyn_s, lg_s, nz, nc), sp, libm_disagreement(G))
@@ -193,3 +193,15 @@ def generated_step_kernels(method: Any, system: Any) -> Any:
             mod = import_source(_KERNEL_PRELUDE + HELPERS + gen.source, "kern")
             seen[key] = StepKernels(GENERATED, mod.build, mod.rk4_plain, np.zeros(1), gen.sp)
     return seen[key]
+
+
+def step_kernels_for(method: Any, system: Any, disturbance: Any = None) -> Any:
+    """The method's own :class:`~ptzcbf_bench.model.kernels.StepKernels` (its ``step_kernels`` hook), else,
+    without a disturbance (the generated ``advance`` is the plant alone), the generated ones; or why neither."""
+    own = method.step_kernels(system, disturbance)
+    if not isinstance(own, str):
+        return own
+    if disturbance is not None:
+        return f"{own}; the generated kernels' plant step has no disturbance"
+    gen = generated_step_kernels(method, system)
+    return gen if not isinstance(gen, str) else f"{own}; no generated kernel: {gen}"

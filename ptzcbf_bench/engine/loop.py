@@ -3,19 +3,13 @@
 ``simulate(..., engine="auto")`` runs a :class:`~ptzcbf_bench.model.controller.QPController`
 here when its solver is the compiled exact kernel (the ``gi`` backend) and its failure policy is
 ``hold``, ``backup`` (the default safest input) or ``raise``; Python runs only before (the plan,
-:func:`loop_plan`) and after (the records). The kernels are, in this order:
-
-1. the method's :class:`~ptzcbf_bench.model.kernels.StepKernels` (the seed's ACC), compared with
-   ``Method.build`` and ``rk4_step`` bit for bit (:func:`~ptzcbf_bench.model.kernels.kernel_mismatch`):
-   the run is then the fast engine's with ``gi``, bit for bit (``tests/test_compiled_loop.py``);
-2. else kernels generated from the system's and spec's own code
-   (:mod:`~ptzcbf_bench.engine.codegen_methods`), compared with ``Method.build`` and ``rk4_step``
-   to :data:`RTOL` (:data:`RTOL_ECBF` for ``ecbf`` where its kernel falls back to exact second
-   derivatives; it repeats the method's central differences wherever they can be traced) at
-   several states and times; ``meta["engine"]`` gives the largest difference seen.
-   ``engine="auto"`` runs them only where they agreed bit for bit (the run is then the Python
-   path's, step for step, wherever the kernels keep agreeing); ``"compiled"`` runs them within
-   the tolerance.
+:func:`loop_plan`) and after (the records). The kernels are generated from the method's own build,
+the system's and the spec's own code (:mod:`~ptzcbf_bench.engine.codegen_methods`: any method, a
+built-in or a user's, the same way), compared with ``Method.build`` and ``rk4_step`` at several
+states and times to :data:`RTOL`; ``meta["engine"]`` says "bit for bit" or gives the largest
+difference seen. ``engine="auto"`` runs them only where they agreed bit for bit (the run is then
+the Python path's, step for step, wherever the kernels keep agreeing); ``"compiled"`` runs them
+within the tolerance.
 
 The solver is the ``gi`` kernel (:func:`~ptzcbf_bench.solvers._gi_kernel.gi_range`); every other
 backend, DAQP included (through ``daqp.Model``), runs on the fast engine.
@@ -44,25 +38,17 @@ from ptzcbf_bench.engine.codegen_cache import HELPERS, import_source
 from ptzcbf_bench.model._validation import FloatArray
 from ptzcbf_bench.model.errors import SolverFailure
 from ptzcbf_bench.model.kernels import (
-    StepKernels,
     disturbance_kernel,
-    disturbed_plant,
     held_input_rhs,
-    kernel_mismatch,
     rk4_step,
 )
 from ptzcbf_bench.model.record import code_strings, failure_message, step_records
 
-__all__ = ["RTOL", "RTOL_ECBF", "LoopPlan", "loop_plan", "run_loop", "run_loop_batch"]
+__all__ = ["RTOL", "LoopPlan", "loop_plan", "run_loop", "run_loop_batch"]
 
 RTOL = 1e-9
 """Generated kernels: ``|kernel - Method.build| <= RTOL (1 + |Method.build|)`` per entry (and RK4)."""
-RTOL_ECBF = 1e-5
-"""``ecbf``'s rows where the kernel's exact second derivatives stand against the method's central
-differences (the kernel repeats those differences wherever it can trace them: then bit for bit)."""
-
 _POLICIES = {"hold": 0, "backup": 1, "raise": 2}
-_ACC_BUILDS = ("ptzcbf_build", "slacked_build", "fxt_build")
 _SOLVER_HOOKS = ("solve", "solve_raw", "_solve", "_update", "_setup", "accept")
 
 
@@ -85,6 +71,16 @@ class LoopPlan:
     pp: FloatArray = field(default_factory=lambda: np.zeros(1))
     dp: FloatArray = field(default_factory=lambda: np.zeros(1))
     libm: str = ""
+
+    @property
+    def why_inexact(self) -> str:
+        """Why ``exact`` is False (``""`` when it is True)."""
+        if self.exact:
+            return ""
+        return self.libm or f"max rel. diff {self.worst:.1e} <= {RTOL:g}"
+
+    worst: float = 0.0
+    """The largest relative difference of the kernels from the Python path where compared."""
 
 
 _PLANS: weakref.WeakKeyDictionary[Any, dict[tuple[Any, ...], LoopPlan | str]] = weakref.WeakKeyDictionary()
@@ -115,48 +111,36 @@ def loop_plan(controller: Any, system: Any, x0: FloatArray, dt: float, disturban
 
 
 def _plan(controller: Any, system: Any, x0: FloatArray, dt: float, disturbance: Any) -> LoopPlan | str:
-    """:func:`loop_plan` without the cache."""
+    """:func:`loop_plan` without the cache: kernels generated from the method's own build, checked."""
     method = controller.method
     X = np.stack([x0, x0 * 0.5 + 0.25, x0 * 1.5 - 0.5])
-    try:
-        kern = method.step_kernels(system, None)
-    except Exception as exc:  # noqa: BLE001 - a plugin's hook: generated kernels instead
-        kern = f"step_kernels raised {exc!r}"
-    notes = ""
-    if isinstance(kern, StepKernels):
-        with np.errstate(all="ignore"):
-            bad = kernel_mismatch(kern, method, system, X, 0.0, dt, per_state=True)
-        plan = _imported(kern, controller, system, disturbance, X, dt) if not bad else f"differ ({bad})"
-        if not isinstance(plan, str):
-            return plan
-        notes = f"; its kernels {kern.name!r}: {plan}"
     dk = disturbance_kernel(disturbance, system.n) if disturbance is not None else None
     if isinstance(dk, str):
-        return dk + notes
+        return dk
     from ptzcbf_bench.engine.codegen_methods import generate
 
     gen = generate(method, system)
     if isinstance(gen, str):
-        return gen + notes
+        return gen
     plant = ls.GENERATED_PLANT if dk is None else ls.disturbed_header("rhs", dk.d)
     prelude, loop_text, solver_label = _loop_text(controller)
     mod = import_source(prelude + HELPERS + gen.source + plant + loop_text, "loop")
-    rtol = RTOL_ECBF if type(method).__name__ == "ECBF" else RTOL
     dp = np.zeros(1) if dk is None else dk.dp
     with np.errstate(all="ignore"):
-        worst = _generated_mismatch(mod, gen.sp, dp, method, system, disturbance, X, dt, rtol)
+        worst = _generated_mismatch(mod, gen.sp, dp, method, system, disturbance, X, dt, RTOL)
         if not isinstance(worst, str) and controller.on_failure == "backup":
-            worst = _safe_lg_mismatch(mod, gen.sp, method, system, X, rtol, worst)
+            worst = _safe_lg_mismatch(mod, gen.sp, method, system, X, RTOL, worst)
     if isinstance(worst, str):
         return f"the generated kernels differ from Method.build / rk4_step ({worst})"
+    diff = "bit for bit" if worst == 0.0 else f"max rel. diff {worst:.1e} <= {RTOL:g}"
     label = (
-        f"compiled (QP: generated kernel, max rel. diff {worst:.1e} <= {rtol:g}, solver: {solver_label}, "
+        f"compiled (QP: generated kernel, {diff}, solver: {solver_label}, "
         f"plant: generated rk4{'' if dk is None else ' + ' + dk.name + ' kernel'})"
     )
     if gen.libm:
         label = label[:-1] + f"; {gen.libm})"
     exact = worst == 0.0 and not gen.libm
-    return LoopPlan(mod, np.zeros(1), gen.sp, label, exact, gen.sp, dp, gen.libm)
+    return LoopPlan(mod, np.zeros(1), gen.sp, label, exact, gen.sp, dp, gen.libm, worst)
 
 
 def _loop_text(controller: Any) -> tuple[str, str, str]:
@@ -187,37 +171,6 @@ def _controller_reason(controller: Any) -> str:
     if controller.record_qps or controller.record_residuals:
         return "recorded QPs or residuals"
     return ""
-
-
-def _imported(kern: StepKernels, controller: Any, system: Any, disturbance: Any, X: FloatArray, dt: float) -> Any:
-    """The loop over a method's own module-level kernels, or why not (a string).
-
-    With a disturbance: the system's plant ``rhs`` and the disturbance's kernel, checked bit for
-    bit by :func:`~ptzcbf_bench.model.kernels.disturbed_plant` as the fast engine checks them.
-    """
-    build = getattr(kern.build, "py_func", None)
-    adv = getattr(kern.advance, "py_func", None)
-    if build is None or adv is None or "<locals>" in build.__qualname__ + adv.__qualname__:
-        return "not importable"
-    acc = build.__module__ == "ptzcbf_bench.methods._acc_kernels" and build.__name__ in _ACC_BUILDS
-    if controller.on_failure == "backup" and not acc:
-        return "no L_g h_s kernel for the backup input"
-    safe = ls.acc_header() if acc else ls.NO_SAFE_LG
-    pp = dp = np.zeros(1)
-    if disturbance is None:
-        head, plant = ls.import_header(kern.build, kern.advance), f"{kern.name} kernel"
-    else:
-        dpl = disturbed_plant(system, controller.method, disturbance, X, dt, kern)
-        if isinstance(dpl, str):
-            return dpl
-        pk, dk = system.plant_kernel(), disturbance_kernel(disturbance, system.n)
-        assert not isinstance(dk, str)  # disturbed_plant found it
-        head = ls.import_header(kern.build, kern.advance) + ls.disturbed_header(pk.rhs, dk.d)
-        pp, dp, plant = dpl.sp, dpl.dp, dpl.name
-    prelude, loop_text, solver_label = _loop_text(controller)
-    mod = import_source(prelude + head + safe + loop_text, "loop")
-    label = f"compiled (QP: {kern.name} kernel, solver: {solver_label}, plant: {plant})"
-    return LoopPlan(mod, kern.mp, kern.sp, label, True, pp, dp)
 
 
 def _generated_mismatch(

@@ -13,6 +13,7 @@ import pandas as pd
 from ptzcbf_bench.engine.batch import compiled as cbatch
 from ptzcbf_bench.engine.batch.solve import STATUS_CODES, BatchSolution, solve_qp_batch
 from ptzcbf_bench.engine.batch.stream import Kept, Streams
+from ptzcbf_bench.engine.codegen_methods import step_kernels_for
 from ptzcbf_bench.model._validation import FloatArray, as_float_array
 from ptzcbf_bench.model.errors import InvalidArgument, ShapeError, SolverFailure
 from ptzcbf_bench.model.kernels import StepKernels, kernel_mismatch, n_steps, rk4_step
@@ -145,12 +146,12 @@ def _fused_path(
     dt: float,
     fast: bool | None,
 ) -> tuple[str, StepKernels | None]:
-    """``(meta["path"], kernels)``: the method's compiled step kernels, used only where they reproduce the
-    generic path bit for bit (e.g. the seed's ACC + PT-ZCBF), else ``None``."""
+    """``(meta["path"], kernels)``: the method's compiled step kernels (its own, or generated from its build), used
+    only where they reproduce the generic path bit for bit (e.g. the seed's ACC + PT-ZCBF), else ``None``."""
     if fast is False:
         return "generic", None
     try:
-        got = method.step_kernels(system, disturbance)
+        got = step_kernels_for(method, system, disturbance)
     except Exception as exc:  # noqa: BLE001 - a plugin's hook failing must not break a sweep: the generic path runs
         got = f"{type(method).__name__}.step_kernels raised {exc!r}"
     if isinstance(got, str):

@@ -25,7 +25,7 @@ __all__ = ["MyPTZCBF"]
 
 
 class MyPTZCBF(Method):
-    """PT-ZCBF, from scratch: ``gamma1``, ``gamma2``, ``w_u``, ``w1``, ``w2``, ``gain_cap``, ``s_bar`` as in ``pt_zcbf``.
+    """PT-ZCBF from scratch: ``gamma1``, ``gamma2``, ``w_u``, ``w1``, ``w2``, ``gain_cap``, ``s_bar`` as ``pt_zcbf``.
 
     ``s_bar`` (the paper's safety priority, Secs. 4.1/4.3): the stability row is off (``b = +inf``)
     while ``h_s > s_bar``; ``None``: never.

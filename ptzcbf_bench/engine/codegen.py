@@ -381,7 +381,7 @@ class Sym:
 
     def _cmp(self, o: Any, op: str) -> Cond:
         if isinstance(o, np.ndarray) and o.ndim > 0:
-            return NotImplemented  # type: ignore[no-any-return]  # numpy broadcasts, then calls back
+            return NotImplemented
         return Cond(self.g, ("cmp", op, self.idx, self.g.lift(o).idx))
 
     def __lt__(self, o: Any) -> Any:
@@ -396,10 +396,10 @@ class Sym:
     def __ge__(self, o: Any) -> Any:
         return self._cmp(o, "ge")
 
-    def __eq__(self, o: Any) -> Any:  # type: ignore[override]
+    def __eq__(self, o: Any) -> Any:
         return self._cmp(o, "eq")
 
-    def __ne__(self, o: Any) -> Any:  # type: ignore[override]
+    def __ne__(self, o: Any) -> Any:
         return self._cmp(o, "ne")
 
     __hash__ = object.__hash__

@@ -62,25 +62,25 @@ class TracedArray(np.ndarray):
             out[ix] = _compare(A[ix], B[ix], op)
         return out.view(TracedArray)
 
-    def __lt__(self, o: Any) -> Any:  # type: ignore[override]
+    def __lt__(self, o: Any) -> Any:
         return self._compare(o, "lt")
 
-    def __le__(self, o: Any) -> Any:  # type: ignore[override]
+    def __le__(self, o: Any) -> Any:
         return self._compare(o, "le")
 
-    def __gt__(self, o: Any) -> Any:  # type: ignore[override]
+    def __gt__(self, o: Any) -> Any:
         return self._compare(o, "gt")
 
-    def __ge__(self, o: Any) -> Any:  # type: ignore[override]
+    def __ge__(self, o: Any) -> Any:
         return self._compare(o, "ge")
 
-    def __eq__(self, o: Any) -> Any:  # type: ignore[override]
+    def __eq__(self, o: Any) -> Any:
         return self._compare(o, "eq")
 
-    def __ne__(self, o: Any) -> Any:  # type: ignore[override]
+    def __ne__(self, o: Any) -> Any:
         return self._compare(o, "ne")
 
-    __hash__ = None  # type: ignore[assignment]
+    __hash__ = None
 
 
 _PY_CMP: dict[str, Callable[[Any, Any], bool]] = {
@@ -235,7 +235,7 @@ def _t_norm(x: Any, ord: Any = None, axis: Any = None, keepdims: bool = False) -
     if ord is not None:
         raise TraceError(f"np.linalg.norm with ord={ord!r} on traced values (only the 2-norm)")
     arr = _obj(x)
-    sq = np.add.reduce(arr * arr, axis=axis, keepdims=keepdims)
+    sq = np.add.reduce(arr * arr, axis=axis, keepdims=bool(keepdims))  # type: ignore[call-overload]
     g = _ACTIVE[-1]
     root = np.vectorize(lambda v: g.lift(v).sqrt(), otypes=[object])(_obj(sq))
     return _traced(root) if root.ndim else root[()]

@@ -261,3 +261,25 @@ def test_a_users_system_runs_compiled_or_says_why_not(system, compiled):
     else:
         assert tr.meta["engine"].startswith("fast (")
         assert "converts the state to a float" in tr.meta["compiled_loop"]
+
+
+def test_the_loop_is_chosen_from_the_solvers_declaration_not_its_class_name():
+    from ptzcbf_bench.solvers.gi_ import GIBackend
+
+    case = seed_case(horizon=0.2)
+
+    class Renamed(GIBackend):  # inherits the declaration and every solving method: the loop applies
+        name = "renamed_gi"
+
+    class Overriding(GIBackend):  # changes solve_raw: the loop would skip it, so it must not apply
+        name = "overriding_gi"
+
+        def solve_raw(self, qp):
+            return super().solve_raw(qp)
+
+    base = make_controller(case, "pt_zcbf", "gi")
+    ok = run_case(case, "pt_zcbf", "gi", controller=QPController(base.method, Renamed()))
+    assert ok.meta["engine"].startswith("compiled (")
+    tr = run_case(case, "pt_zcbf", "gi", controller=QPController(base.method, Overriding()))
+    assert tr.meta["engine"].startswith("fast (")
+    assert "Overriding ('overriding_gi') declares the gi kernel but overrides solve_raw" in tr.meta["compiled_loop"]

@@ -160,8 +160,13 @@ def _controller_reason(controller: Any) -> str:
             return f"{cls.__name__} overrides {name}"
     solver = controller.solver
     scls = type(solver)
-    if scls.__module__ != "ptzcbf_bench.solvers.gi_" or scls.__name__ != "GIBackend":
-        return f"solver {getattr(solver, 'name', scls.__name__)!r} is not the compiled exact kernel (gi)"
+    name = getattr(solver, "name", scls.__name__)
+    if getattr(scls, "loop_kernel", "") != "gi":
+        return f"solver {name!r} is not the compiled exact kernel (gi)"
+    owner = next(c for c in scls.__mro__ if "loop_kernel" in vars(c))
+    for hook in _SOLVER_HOOKS:
+        if getattr(scls, hook, None) is not getattr(owner, hook, None):
+            return f"{scls.__name__} ({name!r}) declares the gi kernel but overrides {hook}"
     if any(h in vars(solver) for h in _SOLVER_HOOKS):
         return f"the {solver.name} backend's methods are replaced on the instance"
     if controller.on_failure not in _POLICIES:

@@ -44,6 +44,7 @@ class GIBackend(SolverBackend):
     module: ClassVar[str] = "numba"
     distribution: ClassVar[str] = "numba"
     exact: ClassVar[bool] = True
+    loop_kernel: ClassVar[str] = "gi"
     profiles: ClassVar[Mapping[str, Mapping[str, Any]]] = {"default": {}, "matched": {}}
     known_settings: ClassVar[frozenset[str] | None] = frozenset({"max_iter"})
 

@@ -140,7 +140,9 @@ def main() -> None:
     # the fast engine's compiled pieces on the same sequence
     from ptzcbf_bench.engine.fast import _post
 
-    kern = method.step_kernels(sysm)
+    from ptzcbf_bench.engine.codegen_methods import generated_step_kernels
+
+    kern = generated_step_kernels(method, sysm)  # the kernels generated from the method's own build
     assert not isinstance(kern, str), kern
     nz, nc = qps[0].n_vars, qps[0].n_rows
     W = np.zeros(nz + nc * nz + nc + 2)

@@ -110,7 +110,7 @@ class StepKernels:
     Attributes
     ----------
     name : str
-        Label recorded in ``meta["engine"]`` (``"acc-pt_zcbf"``).
+        Label recorded in ``meta["engine"]`` (``"generated"``).
     build : callable
         ``build(X (B, n), t, mp, sp, q (B, nz), A (B, nc, nz), b (B, nc), hg (B,), hs (B,))``
         writes the QP of :meth:`Method.build` at ``(X[i], t)`` and the goal and safe

@@ -97,11 +97,13 @@ class Method(ABC):
     def step_kernels(self, system: ControlAffineSystem, disturbance: Any = None) -> StepKernels | str:
         """Compiled per-step kernels for closed-loop runs on ``system``, or why there are none.
 
-        Override to give a method/system pair the compiled engines (the single-trajectory
-        engine of :func:`ptzcbf_bench.engine.simulate.simulate` and the fused batch path); see
+        Rarely needed: without it the engines trace :meth:`_build` (numpy code; switches on the
+        state or time written with ``np.where``/``np.minimum``) into generated kernels, the same
+        for every method, built-in or not (:mod:`ptzcbf_bench.engine.codegen_methods`). Override
+        to hand the fast engine and the fused batch path kernels of your own; see
         :class:`~ptzcbf_bench.model.kernels.StepKernels` for the contract. Either engine checks
-        the kernels against :meth:`build` and the plant's RK4 step bit for bit before it
-        uses them, and runs the generic path otherwise.
+        the kernels against :meth:`build` and the plant's RK4 step bit for bit before it uses
+        them, and runs the generic path otherwise. The compiled loop runs generated kernels only.
 
         Returns
         -------

@@ -138,9 +138,8 @@ def main() -> None:
 
     rows.append(("RK4 step (4 x dynamics)", over_sequence_us(rk4, n - 1, args.reps)))
     # the fast engine's compiled pieces on the same sequence
-    from ptzcbf_bench.engine.fast import _post
-
     from ptzcbf_bench.engine.codegen_methods import generated_step_kernels
+    from ptzcbf_bench.engine.fast import _post
 
     kern = generated_step_kernels(method, sysm)  # the kernels generated from the method's own build
     assert not isinstance(kern, str), kern

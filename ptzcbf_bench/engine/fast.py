@@ -30,6 +30,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numba import njit
 
+from ptzcbf_bench.engine.codegen_methods import step_kernels_for
 from ptzcbf_bench.model._kernels import residuals_kernel
 from ptzcbf_bench.model._validation import FloatArray
 from ptzcbf_bench.model.errors import SolverFailure
@@ -125,7 +126,7 @@ def compiled_applicable(
     X = np.stack([x0, x0 * 0.5 + 0.25, x0 * 1.5 - 0.5])
     notes: list[str] = []
     kern: StepKernels | None = _checked(
-        lambda: _step_kernels(method, system),  # the QP does not depend on the disturbance
+        lambda: step_kernels_for(method, system),  # the QP does not depend on the disturbance
         f"{type(method).__name__}.step_kernels",
         lambda k: kernel_mismatch(k, method, system, X, 0.0, dt, per_state=True, fused=disturbance is None),
         "the kernels differ from the generic path",
@@ -154,17 +155,6 @@ def compiled_applicable(
         plant_part = "plant: rk4_step" + (f" with the disturbance ({dplant})" if disturbance is not None else "")
     label = f"{qp_part}, {plant_part}" + (f"; {'; '.join(notes)}" if notes and kern is None else "")
     return EnginePlan(kern, plant, disturbance, label, dpl)
-
-
-def _step_kernels(method: Any, system: ControlAffineSystem) -> StepKernels | str:
-    """The method's own :class:`StepKernels`, else the kernels generated from its build (or why neither)."""
-    own = method.step_kernels(system, None)
-    if not isinstance(own, str):
-        return own
-    from ptzcbf_bench.engine.codegen_methods import generated_step_kernels
-
-    gen = generated_step_kernels(method, system)
-    return gen if not isinstance(gen, str) else f"{own}; no generated kernel: {gen}"
 
 
 def _checked(hook: Callable[[], Any], name: str, check: Callable[[Any], str], differs: str, notes: list[str]) -> Any:

@@ -189,6 +189,8 @@ def generated_step_kernels(method: Any, system: Any) -> Any:
         gen = generate(method, system)
         if isinstance(gen, str):
             seen[key] = gen
+        elif gen.libm:  # a probe check cannot see it; the fast engine promises the generic loop bit for bit
+            seen[key] = f"the generated kernels would not be bit for bit ({gen.libm})"
         else:
             mod = import_source(_KERNEL_PRELUDE + HELPERS + gen.source, "kern")
             seen[key] = StepKernels(GENERATED, mod.build, mod.rk4_plain, np.zeros(1), gen.sp)

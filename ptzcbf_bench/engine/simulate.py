@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 from collections.abc import Callable, Sequence
 from typing import Any, Literal, cast
 
@@ -22,6 +23,7 @@ from ptzcbf_bench.model.system import ControlAffineSystem
 __all__ = [
     "DEFAULT_MAX_MEMORY",
     "ENGINES",
+    "REFERENCE_ENV",
     "STEP_OVERHEAD_BYTES",
     "EngineName",
     "Trajectory",
@@ -47,6 +49,11 @@ EngineName = Literal["auto", "compiled", "fast", "generic"]
 
 ENGINES: tuple[EngineName, ...] = ("auto", "compiled", "fast", "generic")
 """Closed-loop engines of :func:`simulate`."""
+
+REFERENCE_ENV = "PTZCBF_BENCH_ENGINE"
+"""``PTZCBF_BENCH_ENGINE=generic`` makes ``engine="auto"`` run the generic loop (the reference: one
+controller call per step, no generated kernels) everywhere, e.g. under ``verify``, to check that a
+verdict does not depend on the engine (``tests/test_engine_verdicts.py``)."""
 
 Controller = Callable[[FloatArray, int, float], tuple[FloatArray, dict[str, Any]]]
 Disturbance = Callable[[float, FloatArray], FloatArray]
@@ -117,6 +124,8 @@ def simulate(
     check_memory(K, 1 + system.n + system.m + (len(names) if names else 10), max_memory)
     if engine not in ENGINES:
         raise InvalidArgument("engine", engine, f"expected one of {ENGINES}")
+    if engine == "auto" and os.environ.get(REFERENCE_ENV, "") == "generic":
+        engine = "generic"
     plan: Any = "engine='generic'"
     loop: Any = "engine='fast'" if engine == "fast" else "engine='generic'"
     if engine in ("auto", "compiled"):

@@ -133,12 +133,9 @@ def _plan(controller: Any, system: Any, x0: FloatArray, dt: float, disturbance: 
     if isinstance(worst, str):
         return f"the generated kernels differ from Method.build / rk4_step ({worst})"
     diff = "bit for bit" if worst == 0.0 else f"max rel. diff {worst:.1e} <= {RTOL:g}"
-    label = (
-        f"compiled (QP: generated kernel, {diff}, solver: {solver_label}, "
-        f"plant: generated rk4{'' if dk is None else ' + ' + dk.name + ' kernel'})"
-    )
-    if gen.libm:
-        label = label[:-1] + f"; {gen.libm})"
+    plant_text = "generated rk4" if dk is None else f"generated rk4 + {dk.name} kernel"
+    libm = f"; {gen.libm}" if gen.libm else ""
+    label = f"compiled (QP: generated kernel, {diff}, solver: {solver_label}, plant: {plant_text}{libm})"
     exact = worst == 0.0 and not gen.libm
     return LoopPlan(mod, np.zeros(1), gen.sp, label, exact, gen.sp, dp, gen.libm, worst)
 

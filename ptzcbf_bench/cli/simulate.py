@@ -2,7 +2,9 @@
 
 Exit status 0; 1 when the run diverged (stopped early at a non-finite state: the rows up to
 there are written and a warning says when); 2 on an error (nothing written). A run that
-leaves the safe set (``max h_s > 0``) prints a warning with ``max h_s`` and its time.
+leaves the safe set (``max h_s > 0``) prints a warning with ``max h_s`` and its time; one whose steps
+mostly failed the independent check (more than 5 %, or the first step:
+:func:`~ptzcbf_bench.engine.metrics.failed_check`) says so with the count and the fixes to try.
 """
 
 from __future__ import annotations
@@ -153,13 +155,23 @@ def run(args: argparse.Namespace) -> int:
 
 def _report(traj: Any, df: Any, out: Path) -> int:
     """Print what was written and warn about a diverged run or one that left the safe set; the exit status."""
-    from ptzcbf_bench.engine.metrics import left_safe_set
+    from ptzcbf_bench.engine.metrics import failed_check, left_safe_set
 
     fails = int((df["status"] != "optimal").sum())
     print(
         f"wrote {out} ({len(df)} rows); max h_s = {df['h_s'].max():.6g}; non-optimal steps: {fails}; "
         f"engine: {traj.meta['engine']}"
     )
+    garbage = failed_check(traj)
+    if garbage:
+        policy = traj.meta.get("on_failure", "hold")
+        log.warning(
+            "%s: the inputs of those steps are the failure policy's (%s; before any accepted input, 'hold' holds "
+            "the point of U nearest 0), not the QP's. Try --profile matched (comparable accuracy), "
+            "--on-failure fallback --fallback-solvers quadprog, or an exact solver (--solver quadprog)",
+            garbage,
+            policy,
+        )
     left = left_safe_set(traj)
     if left is not None:
         log.warning("the run left the safe set: max h_s = %.6g at t = %.6g s", *left)

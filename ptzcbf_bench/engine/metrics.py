@@ -10,7 +10,7 @@ from ptzcbf_bench.engine.simulate import Trajectory
 from ptzcbf_bench.model.scenario import Case
 from ptzcbf_bench.model.spec import Spec
 
-__all__ = ["case_summary", "first_time", "left_safe_set", "summarize", "value_at"]
+__all__ = ["FAILED_CHECK_SHARE", "case_summary", "failed_check", "first_time", "left_safe_set", "summarize", "value_at"]
 
 
 def first_time(t: np.ndarray, mask: np.ndarray) -> float:
@@ -105,3 +105,32 @@ def left_safe_set(traj: Trajectory) -> tuple[float, float] | None:
     h = np.where(np.isfinite(h_s), h_s, -np.inf)
     k = int(np.argmax(h))
     return (float(h[k]), float(traj.t[k])) if h[k] > 0 else None
+
+
+FAILED_CHECK_SHARE = 0.05
+"""A run is called out when more than this share of its steps failed the independent check."""
+
+
+def failed_check(traj: Trajectory) -> str:
+    """``""``, or one line saying that the run's inputs are mostly not the QP's: more than
+    :data:`FAILED_CHECK_SHARE` of its steps failed the independent check, or the first one did
+    (then the failure policy, not the QP, chose the input from the start)."""
+    status = traj.records.get("status")
+    if status is None or not len(status):
+        return ""
+    st = np.asarray(status).astype(str)
+    bad = st != "optimal"
+    n, K = int(bad.sum()), int(bad.size)
+    if n == 0 or (n <= FAILED_CHECK_SHARE * K and not bad[0]):
+        return ""
+    kinds, counts = np.unique(st[bad], return_counts=True)
+    order = np.argsort(-counts)
+    what = ", ".join(f"{kinds[i]} {counts[i]}" for i in order[:3])
+    ok = np.flatnonzero(~bad)
+    if not ok.size:
+        start = "; no step was accepted"
+    elif ok[0] > 0:
+        start = f"; the first {int(ok[0])} before any accepted one"
+    else:
+        start = ""
+    return f"{n} of {K} steps ({100.0 * n / K:.1f} %) failed the independent check ({what}){start}"

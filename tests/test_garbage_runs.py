@@ -1,0 +1,60 @@
+"""A run whose inputs are mostly not the QP's says so (issue 28: garbage runs that look fine).
+
+The rule (:func:`ptzcbf_bench.engine.metrics.failed_check`): more than 5 % of the steps failed the
+independent check, or the first step did (the failure policy chose the input before the QP ever
+did). ``simulate`` then warns on stderr with the count, the statuses and the fixes to try, and
+still exits 0 (the run is a finding, not an error).
+"""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from ptzcbf_bench.cli import main
+from ptzcbf_bench.engine.metrics import failed_check
+
+
+def run_with(status):
+    return SimpleNamespace(records={"status": np.array(status)})
+
+
+@pytest.mark.parametrize(
+    ("status", "said"),
+    [
+        (["optimal"] * 100, ""),
+        (["optimal"] * 96 + ["inaccurate"] * 4, ""),  # 4 %, not at the start: no finding
+        (["optimal"] * 94 + ["inaccurate"] * 6, "6 of 100 steps (6.0 %) failed the independent check (inaccurate 6)"),
+        (
+            ["max_iter"] + ["optimal"] * 99,
+            "1 of 100 steps (1.0 %) failed the independent check (max_iter 1); the first 1",
+        ),
+        (
+            ["inaccurate"] * 3,
+            "3 of 3 steps (100.0 %) failed the independent check (inaccurate 3); no step was accepted",
+        ),
+    ],
+)
+def test_the_rule(status, said):
+    got = failed_check(run_with(status))
+    assert got.startswith(said) if said else got == ""
+
+
+def test_simulate_warns_about_a_run_that_is_mostly_held_inputs(tmp_path, capsys):
+    out = tmp_path / "run.csv"
+    args = ["simulate", "--scenario", "acc_seed_4_2", "--solver", "osqp", "--set", "v_f0=30", "--horizon", "6"]
+    assert main([*args, "--out", str(out)]) == 0
+    err = capsys.readouterr().err
+    assert "steps" in err and "failed the independent check" in err and "before any accepted one" in err
+    assert "--profile matched" in err and "--on-failure fallback" in err
+    assert out.exists()
+
+
+def test_a_healthy_run_says_nothing_of_the_kind(tmp_path, capsys):
+    out = tmp_path / "run.csv"
+    assert (
+        main(["simulate", "--scenario", "acc_seed_4_2", "--set", "v_f0=30", "--horizon", "2", "--out", str(out)]) == 0
+    )
+    assert "failed the independent check" not in capsys.readouterr().err

@@ -44,7 +44,7 @@ def test_matrix_lists_every_case() -> None:
     assert not problems, "\n".join(problems)
 
 
-@pytest.mark.slow  # the whole matrix: minutes; the fast tier keeps test_matrix_lists_every_case
+@pytest.mark.matrix  # the whole matrix: minutes; the default tier keeps test_matrix_lists_every_case
 @pytest.mark.parametrize("ptzcbf_check", [pytest.param(c, id=c.id) for c in CASES])
 def test_property(ptzcbf_check: PropertyCase) -> None:
     v = ptzcbf_check.verdict()

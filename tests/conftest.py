@@ -2,7 +2,15 @@
 
 The Hypothesis profiles (``ci``, ``dev``, ``thorough``) are registered and
 loaded by the ptzcbf_bench pytest plugin (``ptzcbf_bench/verify/pytest_plugin.py``):
-``HYPOTHESIS_PROFILE=thorough pytest``; ``ci`` when ``CI`` is set, else ``dev``.
+``ci`` unless ``HYPOTHESIS_PROFILE`` names another (``HYPOTHESIS_PROFILE=thorough pytest``).
+
+The suite runs under pytest-xdist (``-n 2``, the README's test command): tests write under their
+own ``tmp_path`` (the wheel build's setuptools ``build/`` in the checkout has one test to itself),
+the kernel and numba caches on disk are written atomically
+(a temp file renamed into place), and the default ``ci`` profile is derandomized, which implies no
+Hypothesis example database (the verifier's searches never use one), so two workers share nothing
+that one could see half-written. The tiers (markers ``slow``, ``matrix``,
+``mutation``, ``e2e``, ``equivalence``) are in ``tests/README.md``.
 """
 
 from __future__ import annotations

@@ -56,6 +56,7 @@ def test_ecbf_kernels_equal_method_build_bit_for_bit(hess):
     assert worst == 0.0, worst
 
 
+@pytest.mark.slow  # compiles its generated loop: ~30 s on a fresh kernel cache
 def test_an_ecbf_run_and_batch_are_the_compiled_loop_bit_for_bit():
     case = di_case()
     plan = loop_plan(make_controller(case, "ecbf", "gi"), case.system, case.x0, case.dt, None)
@@ -79,6 +80,7 @@ def pendulum_setup(method="pt_zcbf"):
     return prepare_scenario_batch("pendulum_angle_limit", method, {"horizon": 1.0}, x0_sweep=X0)
 
 
+@pytest.mark.slow  # compiles its generated loop: ~20 s on a fresh kernel cache
 def test_a_pendulum_batch_on_auto_is_the_numpy_batch_bit_for_bit():
     setup = pendulum_setup()
     ctrl = make_controller(registry().scenario("pendulum_angle_limit").cases()[0], "pt_zcbf", "gi")
@@ -96,6 +98,7 @@ def test_a_pendulum_batch_on_auto_is_the_numpy_batch_bit_for_bit():
         assert np.array_equal(a.records["h_g"], b.records["h_g"])
 
 
+@pytest.mark.slow  # compiles its generated loop: ~20 s on a fresh kernel cache
 def test_auto_keeps_the_numpy_batch_where_the_kernels_repeat_neither(monkeypatch):
     setup = pendulum_setup("clf_cbf")
     monkeypatch.setattr(cbatch, "numpy_batch_mismatch", lambda *a: "b at t=0")

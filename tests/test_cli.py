@@ -116,7 +116,7 @@ def test_debug_shows_the_exception(tmp_path):
         main(["--debug", "simulate", "--scenario", "nope", "--out", str(tmp_path / "a.csv")])
 
 
-@pytest.mark.slow
+@pytest.mark.e2e
 def test_console_script_runs():
     exe = Path(sys.executable).with_name("ptzcbf-bench")
     proc = subprocess.run([str(exe), "list", "--json"], capture_output=True, text=True, timeout=120)
@@ -124,7 +124,7 @@ def test_console_script_runs():
     assert "pt_zcbf" in proc.stdout
 
 
-@pytest.mark.slow
+@pytest.mark.e2e
 def test_reproduce_writes_figures_and_summary(tmp_path, capsys):
     out = tmp_path / "seed"
     rc = main(["reproduce", "--out", str(out), "--horizon", "6"])
@@ -209,7 +209,7 @@ def test_simulate_method_param_errors(tmp_path, capsys):
     assert not list(tmp_path.iterdir())
 
 
-@pytest.mark.slow
+@pytest.mark.e2e
 def test_reproduce_in_processes_matches_serial(tmp_path):
     from ptzcbf_bench.reproduce import reproduce
 

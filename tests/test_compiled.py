@@ -135,6 +135,7 @@ def _scenario_method_pairs():
                 yield sc, name
 
 
+@pytest.mark.equivalence  # every scenario x method pair; the default tier keeps the seed and policy cases above
 @pytest.mark.parametrize(("scenario", "method"), list(_scenario_method_pairs()))
 def test_every_scenario_and_method_is_identical_on_both_engines(scenario, method):
     sc = registry().scenario(scenario)

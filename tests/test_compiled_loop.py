@@ -147,6 +147,7 @@ class _PyModule:
         self.build, self.rk4 = ns["build"], ns["rk4"]
 
 
+@pytest.mark.equivalence  # every scenario x method pair; the default tier keeps the seed cases above
 @pytest.mark.parametrize(("scenario", "method"), list(_pairs()))
 def test_every_generated_kernel_matches_the_python_path(scenario, method):
     case = registry().scenario(scenario).cases()[0]

@@ -32,7 +32,7 @@ from ptzcbf_bench.verify.core import verify
 from ptzcbf_bench.verify.pytest_plugin import PropertyCase, PropertyNewFinding, parametrize_with_checks
 from ptzcbf_bench.verify.verdict import Verdict, to_jsonable
 
-pytestmark = pytest.mark.slow
+pytestmark = pytest.mark.mutation
 
 REG = mutation_registry()
 BUILTIN = ("pt_zcbf", "quadprog")

@@ -78,7 +78,10 @@ def check_gain_cap(method, t: np.ndarray) -> int:
 
 
 @pytest.mark.parametrize(
-    ("solver", "profile", "dt", "v_f0s"), PLAN, ids=[f"{s}-{p}-dt={dt:.6g}" for s, p, dt, _ in PLAN]
+    ("solver", "profile", "dt", "v_f0s"),
+    # the default tier keeps the coarsest grid (dt = 0.02) of every solver; the finer grids are `slow`
+    [pytest.param(*p, marks=() if p[2] == 0.02 else pytest.mark.slow) for p in PLAN],
+    ids=[f"{s}-{p}-dt={dt:.6g}" for s, p, dt, _ in PLAN],
 )
 def test_stepping_through_T(solver, profile, dt, v_f0s):
     if not available(solver):

@@ -12,7 +12,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 
 
-@pytest.mark.slow
+@pytest.mark.e2e
 def test_wheel_contents_and_entry_points(tmp_path):
     proc = subprocess.run(
         [

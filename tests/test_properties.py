@@ -429,7 +429,7 @@ def test_verify_runner_and_json_round_trip(reg, tmp_path):
         Verdict("m", "s", "p", "maybe")
 
 
-@pytest.mark.slow
+@pytest.mark.e2e
 def test_verify_in_processes_gives_the_same_verdicts(reg):
     args = (["pt_zcbf", "wrong_sign_safety"], ["line_unstable", "line_safe"], ["control_sharing", "forward_invariance"])
     seen: list[str] = []
@@ -524,7 +524,7 @@ def test_unexpected(ptzcbf_check):
 """
 
 
-@pytest.mark.slow
+@pytest.mark.e2e
 def test_parametrize_with_checks_from_a_users_test_file(tmp_path):
     import os
     import subprocess
@@ -569,7 +569,7 @@ def _stable(path) -> list[dict[str, Any]]:
     return out
 
 
-@pytest.mark.slow
+@pytest.mark.e2e
 def test_the_readme_command_gives_the_same_verdicts_without_ci(tmp_path):
     """Two runs of the property suite with no CI variable give identical verdicts.
 

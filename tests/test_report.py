@@ -568,7 +568,7 @@ def _open_at_widths(
     return out, dt.events
 
 
-@pytest.mark.slow
+@pytest.mark.e2e
 def test_report_in_headless_chromium(report, tmp_path):
     """At 1400 and 900 px: the summary on the first screen, no table wider than the page, every image drawn."""
     exe = _chromium()

@@ -201,7 +201,7 @@ def test_report_of_a_bench_folder_with_qpbenchmark_metrics(tmp_path):
     assert "quadprog" in text and "daqp (warm start off)" in text and "(20 problems)" in text
 
 
-@pytest.mark.slow
+@pytest.mark.e2e
 def test_reproduce_certifies_the_seed_scenario(tmp_path):
     from ptzcbf_bench.model.registry import registry
     from ptzcbf_bench.reproduce import CERTIFY, _write_certify

@@ -229,7 +229,7 @@ def _wait_for(predicate, timeout: float) -> bool:
     return predicate()
 
 
-@pytest.mark.slow
+@pytest.mark.e2e
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs /proc (Linux)")
 def test_kill_9_of_reproduce_ends_its_workers_and_a_rerun_resumes(tmp_path, caplog):
     from ptzcbf_bench.reproduce import reproduce
@@ -311,7 +311,7 @@ def test_reproduce_verify_reports_each_pair_and_resumes_its_verdicts(tmp_path, m
     assert calls == [2 * len(props), len(props)]
 
 
-@pytest.mark.slow
+@pytest.mark.e2e
 def test_kill_9_of_verify_ends_its_workers(tmp_path):
     """``verify --jobs 2``: after a kill -9 of the parent its forked workers exit (watch_parent)."""
     args = [sys.executable, "-m", "ptzcbf_bench.cli", "verify", "--jobs", "2", "--out", str(tmp_path / "v.json")]

@@ -140,7 +140,7 @@ def test_two_serial_runs_are_byte_identical(tmp_path):
     assert a == b and len(a) == 2 * 6 + 1
 
 
-@pytest.mark.slow
+@pytest.mark.e2e
 def test_processes_match_serial(tmp_path):
     cases = small_plan()
     run_sweep(cases, tmp_path / "serial", executor="serial")
@@ -149,7 +149,7 @@ def test_processes_match_serial(tmp_path):
     assert result_files(tmp_path / "proc") == result_files(tmp_path / "serial")
 
 
-@pytest.mark.slow
+@pytest.mark.e2e
 @pytest.mark.skipif(importlib.util.find_spec("distributed") is None, reason="distributed is not installed")
 def test_dask_local_cluster_matches_serial(tmp_path):
     cases = small_plan()
@@ -159,7 +159,7 @@ def test_dask_local_cluster_matches_serial(tmp_path):
     assert result_files(tmp_path / "dask") == result_files(tmp_path / "serial")
 
 
-@pytest.mark.slow
+@pytest.mark.e2e
 @pytest.mark.skipif(importlib.util.find_spec("distributed") is None, reason="distributed is not installed")
 def test_existing_scheduler_matches_serial(tmp_path):
     import distributed
@@ -285,7 +285,7 @@ def reference(tmp_path_factory):
     return out
 
 
-@pytest.mark.slow
+@pytest.mark.e2e
 def test_kill_9_midway_then_resume_is_identical_to_an_uninterrupted_run(tmp_path, reference):
     # killed while two worker processes compute; resumed serially
     proc = start(tmp_path, "--workers", "2")
@@ -303,7 +303,7 @@ def test_kill_9_midway_then_resume_is_identical_to_an_uninterrupted_run(tmp_path
     assert result_files(tmp_path) == result_files(reference)
 
 
-@pytest.mark.slow
+@pytest.mark.e2e
 def test_ctrl_c_stops_cleanly_keeps_finished_cases_and_exits_130(tmp_path, reference):
     proc = start(tmp_path)
     wait_for_first_case(proc, tmp_path)
@@ -319,7 +319,7 @@ def test_ctrl_c_stops_cleanly_keeps_finished_cases_and_exits_130(tmp_path, refer
     assert result_files(tmp_path) == result_files(reference)
 
 
-@pytest.mark.slow
+@pytest.mark.e2e
 def test_an_x0_file_sweep_with_a_disturbance_on_processes_matches_serial(tmp_path):
     # issue 19: workers load the file once each and run the disturbance compiled; same bytes
     path = tmp_path / "random.toml"

@@ -68,9 +68,6 @@ class Problem:
 
 # Drift left in the docs on purpose: (doc, section heading, words of the problem, why).
 KNOWN: tuple[tuple[str, str, str, str], ...] = (
-    # README's "Tests" paragraph is being rewritten by another change (the test tiers); the
-    # code's local default is `ci` (pytest_plugin.default_profile), the paragraph says `dev`.
-    ("README.md", "Tests", "says `dev` is the local default", "README's Tests paragraph: rewritten elsewhere"),
     # A removed script, named as removed (its figures stay as history).
     (
         "benchmarks/README.md",

@@ -178,7 +178,7 @@ def test_the_batch_paths_agree_whichever_kernels_pass_the_guard(method):
         assert np.array_equal(fused.kept[i].x, generic.kept[i].x)
 
 
-DISTURBED = "plant: acc kernel + acc-seed-disturbance kernel"
+DISTURBED = "plant: generated kernel + generated d(t, x) kernel"
 DISTURBED_FAST = f"fast (QP: generated kernel, {DISTURBED})"
 
 
@@ -268,7 +268,9 @@ def test_kernels_that_differ_from_build_are_refused():
     ctrl.method = WrongKernels(case.system, case.spec, **ctrl.method.params)
     plan = compiled_applicable(ctrl, case.system, case.x0, 0.01, None)
     assert plan.kernels is None
-    assert plan.label.startswith("QP: Method.build, plant: acc kernel; the kernels differ from the generic path (")
+    assert plan.label.startswith(
+        "QP: Method.build, plant: generated kernel; the kernels differ from the generic path ("
+    )
     g = run_case(case, "pt_zcbf", "daqp", controller=ctrl, engine="generic")
     ctrl.solver.reset()  # the DAQP session keeps its working set across runs otherwise
     c = run_case(case, "pt_zcbf", "daqp", controller=ctrl)
@@ -277,13 +279,13 @@ def test_kernels_that_differ_from_build_are_refused():
 
 
 def test_a_plant_kernel_that_differs_is_refused():
+    from ptzcbf_bench.engine.codegen_methods import generated_plant_kernel
     from ptzcbf_bench.engine.fast import PlantKernel
     from ptzcbf_bench.systems.acc import ACC
 
     case = registry().scenario("acc_seed_4_2").cases({"v_f0": 30.0, "horizon": 1.0})[0]
-    pk = case.system.plant_kernel()
-    sp = pk.sp.copy()
-    sp[4] += 1e-9  # the leader's acceleration a_L, a little off
+    pk = generated_plant_kernel(case.system)
+    sp = pk.sp * (1.0 + 1e-9)  # every constant of the plant a little off
 
     class OffACC(ACC):
         def plant_kernel(self):
@@ -411,10 +413,11 @@ def test_a_disturbance_kernel_that_differs_is_refused():
     from ptzcbf_bench.model.kernels import DisturbanceKernel, with_kernel
 
     case = registry().scenario("acc_seed_4_3").cases({"C_delta": 20.0, "horizon": 2.0})[0]
+    from ptzcbf_bench.engine.codegen_disturbance import traced_disturbance
+
     inner = case.disturbance
-    good = inner.kernel()
-    dp = good.dp.copy()
-    dp[0] *= 1.0 + 1e-15  # C_delta / M a few ulp off
+    good = traced_disturbance(inner, 3)  # the kernel the engines generate for it
+    dp = good.dp * (1.0 + 1e-15)  # every constant a few ulp off
 
     def d(t, x):
         return inner(t, x)
@@ -448,8 +451,10 @@ def test_a_system_whose_plant_kernel_has_no_rhs_keeps_the_python_plant():
     case = registry().scenario("acc_seed_4_3").cases({"C_delta": 20.0, "horizon": 1.0})[0]
 
     class NoRhsACC(ACC):
-        def plant_kernel(self):
-            pk = ACC.plant_kernel(ACC(**self.params))
+        def plant_kernel(self):  # a plant kernel of the system's own, without the rhs a disturbance needs
+            from ptzcbf_bench.engine.codegen_methods import generated_plant_kernel
+
+            pk = generated_plant_kernel(ACC(**self.params))
             return PlantKernel("acc", pk.advance, pk.sp)
 
     system = NoRhsACC(**case.system.params)

@@ -59,7 +59,7 @@ def test_the_seed_with_its_disturbance_equals_the_fast_engine(method):
     f, c = fast_and_compiled(case, method)
     label = (
         "compiled (QP: generated kernel, bit for bit, solver: gi kernel, plant: generated rk4 + "
-        "acc-seed-disturbance kernel)"
+        "generated d(t, x) kernel)"
     )
     assert c.meta["engine"] == label
     assert_same_run(f, c)

@@ -95,7 +95,7 @@ def test_members_with_their_own_disturbance():
     c = [0.0, 10.0, 40.0]  # C_delta = 0: no disturbance (its own loop); the others: one group
     setup = prepare_scenario_batch("acc_seed_4_3", "pt_zcbf", {"horizon": 2.0}, param_sweep={"C_delta": c})
     res = setup.run(keep=[2])
-    assert res.meta["engine"] == "compiled-loop" and "acc-seed-disturbance kernel" in res.meta["path"]
+    assert res.meta["engine"] == "compiled-loop" and "generated d(t, x) kernel" in res.meta["path"]
     for i, cd in enumerate(c):
         tr, case = single("acc_seed_4_3", {"horizon": 2.0, "C_delta": cd})
         assert_row_is_summary(res.metrics.loc[i], tr, case.spec)

@@ -25,7 +25,15 @@ import numpy as np
 from ptzcbf_bench.engine.codegen import Graph, Sym, TraceError, libm_disagreement
 from ptzcbf_bench.engine.codegen_trace import TracedArray, trace_site, tracing
 
-__all__ = ["GENERATED", "Generated", "generate", "generated_step_kernels", "step_kernels_for"]
+__all__ = [
+    "GENERATED",
+    "Generated",
+    "generate",
+    "generated_plant_kernel",
+    "generated_step_kernels",
+    "plant_kernel_for",
+    "step_kernels_for",
+]
 
 
 def _dot(a: Any, b: Any) -> Any:
@@ -207,3 +215,50 @@ def step_kernels_for(method: Any, system: Any, disturbance: Any = None) -> Any:
         return f"{own}; the generated kernels' plant step has no disturbance"
     gen = generated_step_kernels(method, system)
     return gen if not isinstance(gen, str) else f"{own}; no generated kernel: {gen}"
+
+
+_PLANTS: dict[tuple[Any, ...], Any] = {}
+
+
+def generated_plant_kernel(system: Any) -> Any:
+    """The system's plant traced from its own ``dynamics`` (a batch of one): a
+    :class:`~ptzcbf_bench.model.kernels.PlantKernel` with ``advance`` (``rk4_plain``) and ``rhs``, or why
+    there is none. The fast engine uses it where the method's build cannot be traced or a disturbance is
+    added (``disturbed_plant``); kept per system state."""
+    from ptzcbf_bench.engine.codegen_cache import HELPERS, import_source
+    from ptzcbf_bench.model.kernels import PlantKernel
+
+    key = (id(system), type(system), repr(getattr(system, "params", None)))
+    if key not in _PLANTS:
+        n, m = system.n, system.m
+        G = Graph()
+        try:
+            with tracing(G):
+                xs = G.state(n).reshape(1, n).view(TracedArray)
+                u = G.state(m, "u").reshape(1, m)
+                dyn = [G.lift(v) for v in np.asarray(system.dynamics(xs, u), dtype=object).reshape(n)]
+        except Exception as exc:  # noqa: BLE001 - user code on symbolic input may raise anything
+            _PLANTS[key] = f"cannot trace the system's dynamics ({type(exc).__name__}: {exc}){trace_site(exc)}"
+            return _PLANTS[key]
+        libm = libm_disagreement(G)
+        if libm:
+            _PLANTS[key] = f"the generated plant would not be bit for bit ({libm})"
+            return _PLANTS[key]
+        body, names = G.emit(dyn)
+        head = "@njit(cache=True, nogil=True, error_model='numpy')"
+        src = [head, "def rhs(x, u, sp, out):", *body, *(f"    out[{i}] = {v}" for i, v in enumerate(names))]
+        source = _KERNEL_PRELUDE + HELPERS + "\n".join([*src, "    return", ""]) + _RK4
+        mod = import_source(source, "plant")
+        _PLANTS[key] = PlantKernel(GENERATED, mod.rk4_plain, np.array(G.consts, dtype=np.float64), rhs=mod.rhs)
+    return _PLANTS[key]
+
+
+def plant_kernel_for(system: Any) -> Any:
+    """The system's own :class:`~ptzcbf_bench.model.kernels.PlantKernel` (its ``plant_kernel`` hook), else the
+    generated one; or why neither."""
+    hook = getattr(system, "plant_kernel", None)
+    own = hook() if hook is not None else f"system {system.name!r} has no plant kernel"
+    if not isinstance(own, str):
+        return own
+    gen = generated_plant_kernel(system)
+    return gen if not isinstance(gen, str) else f"{own}; no generated plant: {gen}"

@@ -30,7 +30,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numba import njit
 
-from ptzcbf_bench.engine.codegen_methods import step_kernels_for
+from ptzcbf_bench.engine.codegen_methods import plant_kernel_for, step_kernels_for
 from ptzcbf_bench.model._kernels import residuals_kernel
 from ptzcbf_bench.model._validation import FloatArray
 from ptzcbf_bench.model.errors import SolverFailure
@@ -135,11 +135,14 @@ def compiled_applicable(
     plant: PlantKernel | None = None
     dplant: DisturbedPlant | str = ""
     if disturbance is not None:
-        dplant = disturbed_plant(system, method, disturbance, X, dt, kern)
+        try:
+            own: Any = plant_kernel_for(system)
+        except Exception as exc:  # noqa: BLE001 - a plugin system's hook: the Python plant instead
+            own = f"{type(system).__name__}.plant_kernel raised {exc!r}"
+        dplant = disturbed_plant(system, method, disturbance, X, dt, kern, own)
     elif kern is None:
-        hook = getattr(system, "plant_kernel", lambda: f"system {system.name!r} has no plant kernel")
         plant = _checked(
-            hook,
+            lambda: plant_kernel_for(system),
             f"{type(system).__name__}.plant_kernel",
             lambda pk: plant_mismatch(pk, method, system, X, dt),
             "the plant kernel differs from rk4_step",

@@ -267,7 +267,7 @@ class DisturbedPlant:
     Attributes
     ----------
     name : str
-        Label recorded in ``meta["engine"]`` (``"acc kernel + acc-seed-disturbance kernel"``).
+        Label recorded in ``meta["engine"]`` (``"generated kernel + generated d(t, x) kernel"``).
     advance : callable
         ``advance(k, t, dt, X (K+1, n), U (K+1, m), sp, dp) -> bool`` writes one RK4 step from
         ``X[k]`` at ``t`` (s) with ``U[k]`` held into ``X[k+1]``; returns whether that is finite
@@ -354,10 +354,11 @@ def disturbed_plant(
     X: FloatArray,
     dt: float,
     kernels: StepKernels | None = None,
+    plant: PlantKernel | str | None = None,
 ) -> DisturbedPlant | str:
     """The compiled RK4 of ``f + g u + d`` for this system and disturbance, or why there is none.
 
-    Needs the system's :class:`PlantKernel` with an ``rhs`` and the disturbance's
+    Needs a :class:`PlantKernel` with an ``rhs`` (``plant``, or the system's ``plant_kernel()``) and the disturbance's
     :class:`DisturbanceKernel`; the method's ``kernels`` (already verified by
     :func:`kernel_mismatch`) add the fused ``advance_build`` over their ``build``. Before it is
     returned, the step is compared bit for bit with :func:`rk4_step` over :func:`held_input_rhs`
@@ -369,7 +370,10 @@ def disturbed_plant(
         return dk
     hook = getattr(system, "plant_kernel", None)
     try:
-        pk = hook() if hook is not None else f"system {system.name!r} has no plant kernel"
+        if plant is not None:
+            pk = plant
+        else:
+            pk = hook() if hook is not None else f"system {system.name!r} has no plant kernel"
     except Exception as exc:  # noqa: BLE001 - a plugin system's hook: the Python plant instead
         pk = f"{type(system).__name__}.plant_kernel raised {exc!r}"
     if isinstance(pk, str):
@@ -378,12 +382,12 @@ def disturbed_plant(
         return f"the system's plant kernel {getattr(pk, 'name', pk)!r} has no rhs"
     try:
         advance, advance_build = _compile_disturbed(pk.rhs, dk.d, None if kernels is None else kernels.build)
-        plant = DisturbedPlant(f"{pk.name} kernel + {dk.name} kernel", advance, advance_build, pk.sp, dk.dp)
+        out = DisturbedPlant(f"{pk.name} kernel + {dk.name} kernel", advance, advance_build, pk.sp, dk.dp)
         with np.errstate(all="ignore"):
-            why = _disturbed_mismatch(plant, dk, method, system, disturbance, X, dt, kernels)
+            why = _disturbed_mismatch(out, dk, method, system, disturbance, X, dt, kernels)
     except Exception as exc:  # noqa: BLE001 - a kernel numba cannot type: the Python plant instead
         return f"compiling f + g u + d failed ({type(exc).__name__})"
-    return f"the compiled f + g u + d differs from rk4_step ({why})" if why else plant
+    return f"the compiled f + g u + d differs from rk4_step ({why})" if why else out
 
 
 def _same(got: FloatArray, want: Any) -> bool:

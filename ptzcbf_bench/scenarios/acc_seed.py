@@ -10,7 +10,6 @@ import numpy as np
 
 from ptzcbf_bench.model._validation import FloatArray
 from ptzcbf_bench.model.errors import InvalidArgument
-from ptzcbf_bench.model.kernels import DisturbanceKernel, with_kernel
 from ptzcbf_bench.model.scenario import InitialSet, ParamValue, Scenario
 from ptzcbf_bench.model.scenario import number_param as _num
 from ptzcbf_bench.systems.acc import ACC, acc_spec
@@ -114,8 +113,8 @@ def _factory(p: dict[str, ParamValue]) -> dict[str, Any]:
 def _disturbance(c_delta: float, M: float, v_d: float, amp: float, w: float) -> Disturbance:
     """``d(t, x) = (C_delta/M |v_f - v_d|, amp sin(w t), 0)``: eq. (51) and the leader's profile.
 
-    Unknown to the controller. ``math.sin`` (the C library's, as the compiled twin
-    :func:`~ptzcbf_bench.systems.acc_kernels.acc_seed_disturbance` calls it); one state in plain
+    Unknown to the controller. ``math.sin`` (the C library's, as the generated kernel calls it: the
+    engines trace the batch branch into one, ``engine/codegen_disturbance.py``); one state in plain
     floats, a batch ``(..., 3)`` in numpy, with the same arithmetic.
     """
 
@@ -127,12 +126,7 @@ def _disturbance(c_delta: float, M: float, v_d: float, amp: float, w: float) -> 
         d[..., 1] = amp * math.sin(w * t)
         return d
 
-    def kernel() -> DisturbanceKernel:
-        from ptzcbf_bench.systems.acc_kernels import acc_seed_disturbance
-
-        return DisturbanceKernel("acc-seed-disturbance", acc_seed_disturbance, np.array([c_delta / M, v_d, amp, w]))
-
-    return with_kernel(disturbance, kernel)
+    return disturbance
 
 
 _VALID = {"D": (0.0, math.inf)}

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Any, ClassVar
+from typing import ClassVar
 
 import numpy as np
 
@@ -87,17 +87,6 @@ class ACC(ControlAffineSystem):
         out = np.zeros((*np.shape(x), 1))
         out[..., 0, 0] = 1.0 / self._M
         return out
-
-    def plant_kernel(self) -> Any:
-        """The compiled RK4 step of this ACC (for the fast engine), or why there is none."""
-        if type(self) is not ACC:
-            return f"{type(self).__name__} may override the ACC's dynamics"
-        from ptzcbf_bench.model.kernels import PlantKernel
-        from ptzcbf_bench.systems.acc_kernels import acc_rhs, acc_rk4
-
-        p = self.params
-        sp = np.array([p["M"], p["f0"], p["f1"], p["f2"], p["a_L"]], dtype=np.float64)
-        return PlantKernel("acc", acc_rk4, sp, rhs=acc_rhs)
 
     def dynamics(self, x: FloatArray, u: FloatArray) -> FloatArray:
         if x.ndim == 1:

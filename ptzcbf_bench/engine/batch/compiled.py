@@ -31,9 +31,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from ptzcbf_bench.engine import loop_source as ls
 from ptzcbf_bench.engine.batch.exact import numpy_batch_mismatch
-from ptzcbf_bench.engine.batch.lean_source import LEAN_SOURCE, lean_header
 from ptzcbf_bench.engine.batch.solve import STATUS_CODES
 from ptzcbf_bench.engine.batch.stream import Streams
 from ptzcbf_bench.model._validation import FloatArray
@@ -179,9 +177,8 @@ def numba_threads(threads: int | None, B: int) -> int:
 
 
 def _lean_module(plan: Any) -> Any:
-    from ptzcbf_bench.engine.codegen_cache import import_source
-
-    return import_source(ls.PRELUDE + lean_header(plan.module.__name__) + LEAN_SOURCE, "lean")
+    """The module of the lean batch: the single run's loop module itself (one template, ``loop_source``)."""
+    return plan.module
 
 
 def _run_group(

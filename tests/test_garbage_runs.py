@@ -58,3 +58,24 @@ def test_a_healthy_run_says_nothing_of_the_kind(tmp_path, capsys):
         main(["simulate", "--scenario", "acc_seed_4_2", "--set", "v_f0=30", "--horizon", "2", "--out", str(out)]) == 0
     )
     assert "failed the independent check" not in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("setting", "words"), [("eps_abs=-1", "eps_abs must be nonnegative"), ("max_iter=0", "max_iter")]
+)
+def test_settings_the_solver_refuses_stop_before_the_run_in_one_line(tmp_path, capfd, setting, words):
+    out = tmp_path / "run.csv"
+    args = ["simulate", "--scenario", "acc_seed_4_2", "--solver", "osqp", "--set", "v_f0=30", "--horizon", "1"]
+    assert main([*args, "--setting", setting, "--out", str(out)]) == 2
+    got = capfd.readouterr()
+    assert got.out == ""  # the solver's C messages are not on the terminal
+    lines = [ln for ln in got.err.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "refuses these settings" in lines[0] and words in lines[0]
+    assert not out.exists()
+
+
+def test_settings_the_solver_accepts_are_not_refused():
+    from ptzcbf_bench import registry
+
+    be = registry().solver("osqp")(settings={"eps_abs": 1e-9, "max_iter": 1})
+    assert be.settings["max_iter"] == 1

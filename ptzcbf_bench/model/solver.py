@@ -9,14 +9,18 @@ warm-started where the solver supports it. Every answer goes through
 
 from __future__ import annotations
 
+import contextlib
 import importlib
 import importlib.metadata
 import importlib.util
+import io
 import numbers
+import os
 import sys
+import tempfile
 import time
 from abc import ABC, abstractmethod
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from typing import Any, ClassVar, Literal
 
@@ -184,6 +188,33 @@ class SolverBackend(ABC):
         self._last_y: FloatArray | None = None
         self.n_setups = 0
         self._post_init()
+        if settings:  # the user's own settings: the solver judges them once, before any run
+            self._probe_settings(dict(settings))
+
+    def _probe_settings(self, given: dict[str, Any]) -> None:
+        """Solve a trivial QP (``min z^2/2`` s.t. ``z <= 1``) with these settings; raise InvalidArgument
+        naming them, with the solver's own words, where the solver refuses them (a status of ``error``:
+        ``eps_abs=-1``, ``max_iter=0`` ...). What the solver prints meanwhile (a C library's messages on
+        the process's stdout or stderr) goes into that message, not to the terminal."""
+        qp = QP(np.eye(1), np.zeros(1), np.ones((1, 1)), np.ones(1), ("z",), ("r",), validate=False)
+        err = ""
+        sol: Solution | None = None
+        with _captured_fds() as said:
+            try:
+                sol = self.solve(qp)
+            except Exception as exc:  # noqa: BLE001 - a solver refusing its settings may raise anything
+                err = f"{type(exc).__name__}: {exc}"
+        self.reset()
+        if sol is not None and sol.status is not Status.ERROR:
+            return
+        words = " / ".join(dict.fromkeys(ln.strip() for ln in said[0].splitlines() if ln.strip()))
+        why = err if sol is None else f"status {sol.raw_status!r}"
+        raise InvalidArgument(
+            "settings",
+            given,
+            f"solver {self.name!r} refuses these settings on a trivial QP ({why})"
+            + (f": {words[:300]}" if words else ""),
+        )
 
     @classmethod
     def setting_names(cls) -> frozenset[str] | None:
@@ -352,3 +383,40 @@ class SolverBackend(ABC):
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(profile={self.profile!r}, settings={self.settings!r})"
+
+
+@contextlib.contextmanager
+def _captured_fds() -> Iterator[list[str]]:
+    """File descriptors 1 and 2 redirected to a temporary file, and Python's ``sys.stdout``/``sys.stderr`` to a
+    buffer, for the block; yields ``[text]`` (filled after)."""
+    out = [""]
+    sys.stdout.flush()
+    sys.stderr.flush()
+    saved = [os.dup(1), os.dup(2)]
+    py = io.StringIO()  # an extension printing through Python's sys.stdout (PySys_WriteStdout) lands here
+    with tempfile.TemporaryFile(mode="w+b") as tmp:
+        try:
+            os.dup2(tmp.fileno(), 1)
+            os.dup2(tmp.fileno(), 2)
+            with contextlib.redirect_stdout(py), contextlib.redirect_stderr(py):
+                yield out
+        finally:
+            sys.stdout.flush()
+            sys.stderr.flush()
+            _flush_c_streams()  # a C library's buffered stdout (a pipe or file is fully buffered) goes here too
+            os.dup2(saved[0], 1)
+            os.dup2(saved[1], 2)
+            os.close(saved[0])
+            os.close(saved[1])
+            tmp.seek(0)
+            out[0] = py.getvalue() + tmp.read().decode(errors="replace")
+
+
+def _flush_c_streams() -> None:
+    """``fflush(NULL)`` of the C library: every C stdio stream's buffer written out now (best effort)."""
+    try:
+        import ctypes
+
+        ctypes.CDLL(None).fflush(None)
+    except (OSError, AttributeError, TypeError):  # no C library to ask (not POSIX): nothing to flush
+        pass

@@ -79,3 +79,32 @@ def test_settings_the_solver_accepts_are_not_refused():
 
     be = registry().solver("osqp")(settings={"eps_abs": 1e-9, "max_iter": 1})
     assert be.settings["max_iter"] == 1
+
+
+def test_a_scenario_factory_overflow_is_one_line_not_a_traceback(tmp_path, capsys):
+    out = tmp_path / "run.csv"
+    args = ["simulate", "--scenario", "acc_seed_4_2", "--set", "M=1e300", "--set", "v_f0=30", "--out", str(out)]
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert "cannot be built with them (OverflowError" in err and "Traceback" not in err and not out.exists()
+
+
+def test_a_start_outside_the_validity_limits_is_refused(tmp_path, capsys):
+    out = tmp_path / "run.csv"
+    args = ["simulate", "--scenario", "acc_seed_4_2", "--set", "D0=-10", "--set", "v_f0=30", "--out", str(out)]
+    assert main(args) == 2
+    assert "x0.D=-10.0: outside the scenario's validity limits 0 <= D <= inf" in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_a_run_that_leaves_the_validity_limits_is_cut_there_and_says_so(tmp_path, capsys):
+    import pandas as pd
+
+    out = tmp_path / "run.csv"
+    args = ["simulate", "--scenario", "acc_seed_4_2", "--set", "v_f0=45", "--horizon", "8", "--out", str(out)]
+    assert main(args) == 0
+    err = capsys.readouterr().err
+    assert "outside the scenario's declared initial set: v_f = 45 not in [14, 30]" in err
+    assert "left the model's validity limits (D >= 0) at t = " in err
+    df = pd.read_csv(out)
+    assert len(df) < 801 and df["D"].iloc[-1] < 0 <= df["D"].iloc[-2]  # cut after the first sample outside

@@ -126,6 +126,7 @@ def run(args: argparse.Namespace) -> int:
             f"pick one with --set {scenario.sweep}=VALUE (simulate writes one run)",
         )
     case = cases[0]
+    _check_start(case, scenario)
     method_params = parse_options(args.method_params, "--method-param")
     controller = make_controller(
         case,
@@ -148,9 +149,40 @@ def run(args: argparse.Namespace) -> int:
             engine=args.engine,
             max_memory=args.max_memory,
         )
+    from ptzcbf_bench.verify.runs import validity_stop
+
+    traj, stopped = validity_stop(case, traj)  # as verify does: the model holds only inside its limits
     df = traj.to_frame()
     write_table(df, out)
+    if stopped is not None:
+        log.warning(
+            "the run left the model's validity limits (%s) at t = %.6g s: the rows after that sample are not "
+            "written (the model does not hold there)",
+            stopped["limit"],
+            stopped["t"],
+        )
     return _report(traj, df, out)
+
+
+def _check_start(case: Any, scenario: Any) -> None:
+    """Refuse an initial state outside the scenario's validity limits (one line, exit 2); warn when it lies
+    outside the scenario's declared initial set's box."""
+    import numpy as np
+
+    names = tuple(case.system.state_names)
+    x0 = np.asarray(case.x0, dtype=np.float64)
+    for name, (lo, hi) in (getattr(case, "validity", None) or {}).items():
+        if name in names and not lo <= x0[names.index(name)] <= hi:
+            raise InvalidArgument(
+                f"x0.{name}",
+                float(x0[names.index(name)]),
+                f"outside the scenario's validity limits {lo:g} <= {name} <= {hi:g} (the model does not hold there)",
+            )
+    box = getattr(getattr(scenario, "initial_set", None), "box", None) or {}
+    outside = [f"{k} = {x0[names.index(k)]:g} not in [{lo:g}, {hi:g}]" for k, (lo, hi) in box.items()
+               if k in names and not lo <= x0[names.index(k)] <= hi]  # fmt: skip
+    if outside:
+        log.warning("x0 lies outside the scenario's declared initial set: %s", "; ".join(outside))
 
 
 def _report(traj: Any, df: Any, out: Path) -> int:

@@ -362,7 +362,16 @@ class Scenario:
         x0 = _check_x0(overrides["x0"]) if overrides and "x0" in overrides else None
         out = []
         for params in self.resolve(overrides):
-            parts = dict(self.factory(params))
+            try:
+                parts = dict(self.factory(params))
+            except (OverflowError, ZeroDivisionError, FloatingPointError) as exc:  # e.g. M = 1e300 squared
+                given = {k: v for k, v in dict(overrides or {}).items() if k != "x0"}
+                raise InvalidArgument(
+                    "parameters",
+                    given or params,
+                    f"scenario {self.name!r} cannot be built with them ({type(exc).__name__}: {exc}); "
+                    "give values of a physical size",
+                ) from exc
             label = (
                 f"{self.sweep}={params[self.sweep]:g}" if self.sweep and params[self.sweep] is not None else self.name
             )

@@ -141,7 +141,7 @@ class _PyModule:
     """The generated source run as plain Python (numba's decorator a no-op)."""
 
     def __init__(self, source, disturbance):
-        plant = GENERATED_PLANT if disturbance is None else disturbed_header("rhs", disturbance_kernel(disturbance).d)
+        plant = GENERATED_PLANT if disturbance is None else disturbed_header(disturbance_kernel(disturbance).d)
         ns = {"math": math, "np": np, "njit": lambda *a, **kw: lambda f: f}
         exec(compile(HELPERS + source + plant, "<generated>", "exec"), ns)  # our own generated code
         self.build, self.rk4 = ns["build"], ns["rk4"]

@@ -112,7 +112,6 @@ class Graph:
         self.consts: list[float] = []
         self._memo: dict[tuple[Any, ...], int] = {}
         self._const_memo: dict[bytes, int] = {}
-        self._diff: dict[tuple[int, int], Sym | None] = {}
 
     def node(self, *key: Any) -> Sym:
         """The node ``key`` (shared if it exists)."""
@@ -154,100 +153,6 @@ class Graph:
         for i in range(n):
             out[i] = self.node(name, i)
         return out
-
-    def diff(self, s: Sym, j: int) -> Sym | None:
-        """``d s / d x_j`` as a node (None: identically zero), by the chain rule on the graph."""
-        key = (s.idx, j)
-        if key in self._diff:
-            return self._diff[key]
-        op, *raw = self.nodes[s.idx]
-        if op == "x":
-            d = self.const(1.0) if raw[0] == j else None
-        elif op in ("u", "t", "c", "lit"):
-            d = None
-        else:
-            S = [Sym(self, i) if isinstance(i, int) else i for i in raw]
-            d = self._diff_op(op, S, j, s)
-        self._diff[key] = d
-        return d
-
-    def _diff_op(self, op: str, S: list[Any], j: int, s: Sym) -> Sym | None:  # noqa: C901 - one rule per op
-        """The derivative rule of one node (see :meth:`diff`)."""
-        if op == "sel":
-            p, q = self.diff(S[3], j), self.diff(S[4], j)
-            if p is None and q is None:
-                return None
-            zero = self.const(0.0)
-            return self.node("sel", S[0], S[1].idx, S[2].idx, _z(p, zero).idx, _z(q, zero).idx)
-        da = [self.diff(x, j) if isinstance(x, Sym) else None for x in S]
-        a = S
-        if op in ("add", "sub"):
-            if da[0] is None and da[1] is None:
-                return None
-            if da[1] is None:
-                return da[0]
-            if da[0] is None:
-                return da[1] if op == "add" else -da[1]
-            return da[0] + da[1] if op == "add" else da[0] - da[1]
-        if op == "neg":
-            return None if da[0] is None else -da[0]
-        if op == "mul":
-            terms = [
-                t
-                for t in ((da[0] * a[1]) if da[0] is not None else None, (a[0] * da[1]) if da[1] is not None else None)
-                if t is not None
-            ]
-            return None if not terms else (terms[0] if len(terms) == 1 else terms[0] + terms[1])
-        if op == "div":
-            t0 = da[0] / a[1] if da[0] is not None else None
-            t1 = a[0] * da[1] / (a[1] * a[1]) if da[1] is not None else None
-            if t1 is None:
-                return t0
-            return -t1 if t0 is None else t0 - t1
-        if op == "pow":
-            if da[1] is not None:
-                raise TraceError("a power with a state-dependent exponent (not differentiated)")
-            if da[0] is None:
-                return None
-            e = a[1]
-            ev = self.nodes[e.idx]
-            em1 = self.node("lit", ev[1] - 1) if ev[0] == "lit" else e - 1.0
-            return e * a[0] ** em1 * da[0]
-        if op in ("max", "min"):
-            if da[0] is None and da[1] is None:
-                return None
-            zero = self.const(0.0)
-            cmp = "ge" if op == "max" else "le"
-            return self.node("sel", cmp, a[0].idx, a[1].idx, _z(da[0], zero).idx, _z(da[1], zero).idx)
-        if op == "atan2":
-            y, x = a
-            den = x * x + y * y
-            num = [
-                t
-                for t in ((x * da[0]) if da[0] is not None else None, (-(y * da[1])) if da[1] is not None else None)
-                if t is not None
-            ]
-            if not num:
-                return None
-            return (num[0] if len(num) == 1 else num[0] + num[1]) / den
-        rules: dict[str, Callable[[Sym], Any]] = {
-            "sin": lambda x: x.cos(),
-            "cos": lambda x: -x.sin(),
-            "exp": lambda _x: s,
-            "log": lambda x: 1.0 / x,
-            "sqrt": lambda _x: 0.5 / s,
-            "tanh": lambda _x: 1.0 - s * s,
-            "sinh": lambda x: x.cosh(),
-            "cosh": lambda x: x.sinh(),
-            "tan": lambda _x: 1.0 + s * s,
-            "arctan": lambda x: 1.0 / (1.0 + x * x),
-            "abs": lambda x: x.sign(),
-        }
-        if op not in rules:
-            raise TraceError(f"no derivative rule for {op}")
-        if da[0] is None:
-            return None
-        return rules[op](a[0]) * da[0]
 
     # -- emission ---------------------------------------------------------------------
     def emit(self, outputs: list[Sym], indent: str = "    ") -> tuple[list[str], list[str]]:
@@ -301,10 +206,6 @@ class Graph:
             cmp = {"lt": "<", "le": "<=", "gt": ">", "ge": ">=", "eq": "==", "ne": "!="}[a[0]]
             return f"{n(a[3])} if {n(a[1])} {cmp} {n(a[2])} else {n(a[4])}"
         raise TraceError(f"cannot emit {op}")  # pragma: no cover - every op above
-
-
-def _z(d: Sym | None, zero: Sym) -> Sym:
-    return zero if d is None else d
 
 
 class Sym:

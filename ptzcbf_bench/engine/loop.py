@@ -44,7 +44,7 @@ from ptzcbf_bench.model.kernels import (
 )
 from ptzcbf_bench.model.record import code_strings, failure_message, step_records
 
-__all__ = ["RTOL", "LoopPlan", "loop_plan", "run_loop", "run_loop_batch"]
+__all__ = ["RTOL", "LoopPlan", "NotOffered", "loop_plan", "run_loop", "run_loop_batch"]
 
 RTOL = 1e-9
 """Generated kernels: ``|kernel - Method.build| <= RTOL (1 + |Method.build|)`` per entry (and RK4)."""
@@ -122,7 +122,7 @@ def _plan(controller: Any, system: Any, x0: FloatArray, dt: float, disturbance: 
     gen = generate(method, system)
     if isinstance(gen, str):
         return gen
-    plant = ls.GENERATED_PLANT if dk is None else ls.disturbed_header("rhs", dk.d)
+    plant = ls.GENERATED_PLANT if dk is None else ls.disturbed_header(dk.d)
     prelude, loop_text, solver_label = _loop_text(controller)
     mod = import_source(prelude + HELPERS + gen.source + plant + loop_text, "loop")
     dp = np.zeros(1) if dk is None else dk.dp
@@ -145,12 +145,18 @@ def _loop_text(controller: Any) -> tuple[str, str, str]:
     return ls.PRELUDE, ls.LOOP_SOURCE, "gi kernel"
 
 
+class NotOffered(str):
+    """Why the compiled loop does not apply, where nothing asked for it: the controller is not a
+    ``QPController`` or its solver declares no loop kernel (``SolverBackend.loop_kernel``). ``auto``
+    records other reasons in ``meta["compiled_loop"]``; these it does not (they are the usual case)."""
+
+
 def _controller_reason(controller: Any) -> str:
     """Why the compiled loop cannot drive this controller (``""``: it can)."""
     from ptzcbf_bench.model.controller import QPController
 
     if not isinstance(controller, QPController):
-        return "the controller is not a QPController"
+        return NotOffered("the controller is not a QPController")
     cls = type(controller)
     for name in ("__call__", "solve", "replacement_input"):
         if getattr(cls, name) is not getattr(QPController, name) or name in vars(controller):
@@ -159,7 +165,7 @@ def _controller_reason(controller: Any) -> str:
     scls = type(solver)
     name = getattr(solver, "name", scls.__name__)
     if getattr(scls, "loop_kernel", "") != "gi":
-        return f"solver {name!r} is not the compiled exact kernel (gi)"
+        return NotOffered(f"solver {name!r} is not the compiled exact kernel (gi)")
     owner = next(c for c in scls.__mro__ if "loop_kernel" in vars(c))
     for hook in _SOLVER_HOOKS:
         if getattr(scls, hook, None) is not getattr(owner, hook, None):

@@ -21,7 +21,6 @@ __all__ = [
     "GENERATED_PLANT",
     "LOOP_SOURCE",
     "PRELUDE",
-    "RECORD_AND_POLICY",
     "disturbed_header",
 ]
 
@@ -36,45 +35,7 @@ from ptzcbf_bench.solvers._gi_kernel import gi_range
 '''
 
 
-RECORD_AND_POLICY = """        stat = (0 if passed else 4) if (c == 0 or c == 4) else c
-        for j in range(ns):
-            R[k, j] = z[0, m + j]
-        R[k, ns] = hg[0]
-        R[k, ns + 1] = hs[0]
-        codes[k, 0] = stat
-        codes[k, 1] = c
-        its[k] = itn[0]
-        if stat == 0:
-            for j in range(m):
-                U[k, j] = z[0, j]
-            codes[k, 2] = 0
-        elif pol[0] == 2:
-            return k, 2
-        elif pol[0] == 1:
-            safe_lg(X[k], sp, lg)
-            for j in range(m):
-                if pol[3] == 0:
-                    U[k, j] = 0.0
-                elif lg[j] > 0.0:
-                    U[k, j] = box[0, j]
-                elif lg[j] < 0.0:
-                    U[k, j] = box[1, j]
-                else:
-                    U[k, j] = box[2, j]
-            codes[k, 2] = 2
-        else:
-            for j in range(m):
-                U[k, j] = ul[j] if have else box[2, j]
-            codes[k, 2] = 1
-        for j in range(m):
-            ul[j] = U[k, j]
-        have = True
-"""
-"""The step's status rule, records and failure policy (part of :data:`LOOP_SOURCE`):
-needs ``c`` (claimed code), ``passed``, ``z`` (1, nz), ``hg``, ``hs``, ``itn``, ``pol``, ``box``, ``ul``, ``have``."""
-
-LOOP_SOURCE = (
-    '''
+LOOP_SOURCE = '''
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def run(x0, ts, dt, mp, sp, pp, dp, H, Hs, Lt, opts, P, pol, ul, box, X, U, R, codes, its, ws, wk, wb):
@@ -108,9 +69,40 @@ def run(x0, ts, dt, mp, sp, pp, dp, H, Hs, Lt, opts, P, pol, ul, box, X, U, R, c
             passed = False
         else:
             passed = _check(H, q[0], A[0], b[0], z[0], y[0], True, P[0], P[1], P[2])
-'''
-    + RECORD_AND_POLICY
-    + '''        if k == K:
+        stat = (0 if passed else 4) if (c == 0 or c == 4) else c
+        for j in range(ns):
+            R[k, j] = z[0, m + j]
+        R[k, ns] = hg[0]
+        R[k, ns + 1] = hs[0]
+        codes[k, 0] = stat
+        codes[k, 1] = c
+        its[k] = itn[0]
+        if stat == 0:
+            for j in range(m):
+                U[k, j] = z[0, j]
+            codes[k, 2] = 0
+        elif pol[0] == 2:
+            return k, 2
+        elif pol[0] == 1:
+            safe_lg(X[k], sp, lg)
+            for j in range(m):
+                if pol[3] == 0:
+                    U[k, j] = 0.0
+                elif lg[j] > 0.0:
+                    U[k, j] = box[0, j]
+                elif lg[j] < 0.0:
+                    U[k, j] = box[1, j]
+                else:
+                    U[k, j] = box[2, j]
+            codes[k, 2] = 2
+        else:
+            for j in range(m):
+                U[k, j] = ul[j] if have else box[2, j]
+            codes[k, 2] = 1
+        for j in range(m):
+            ul[j] = U[k, j]
+        have = True
+        if k == K:
             break
         rk4(X[k : k + 1], U[k : k + 1], dt, sp, X[k + 1 : k + 2], ts[k], pp, dp)
         if not finite(X[k + 1]):
@@ -403,7 +395,6 @@ def run_chunk_lean(lo, hi, X0, ts, dt, mp, sp, pp, DP, H, Hs, Lt, opts, P, pol, 
         last[i] = k
         flags[i] = f
 '''
-)
 """The loop (``run``), the per-member workspace and the batch (``run_batch``, ``pol[4] = nc``); the lean
 batch (``run_lean``: ``run``'s arithmetic step for step, only the streamed metrics kept, with the
 allocation-free check ``_check_lean``; ``run_chunk_lean``: members ``lo..hi-1``, nogil, for a thread
@@ -411,12 +402,11 @@ pool; ``run_batch_lean``: ``prange``), per-member disturbance parameters ``DP``.
 function on its first call, so a single run never compiles the batch's."""
 
 
-def disturbed_header(rhs: Any, d: Any) -> str:
-    """``rk4`` of ``f + g u + d`` from a plant ``rhs`` and a disturbance ``d`` (module-level numba
-    functions, or ``"rhs"`` for the generated one), the arithmetic of
-    :func:`~ptzcbf_bench.model.kernels.disturbed_plant`; ``finite`` tests the sum (as it does)."""
-    head = "" if rhs == "rhs" else _imports(rhs, "rhs")
-    return head + _imports(d, "_dist") + _DISTURBED + _FINITE_SUM
+def disturbed_header(d: Any) -> str:
+    """``rk4`` of ``f + g u + d`` over the generated plant ``rhs`` and a disturbance kernel ``d`` (a
+    module-level numba function), the arithmetic of :func:`~ptzcbf_bench.model.kernels.disturbed_plant`;
+    ``finite`` tests the sum (as it does)."""
+    return _imports(d, "_dist") + _DISTURBED + _FINITE_SUM
 
 
 def _imports(fn: Any, alias: str) -> str:

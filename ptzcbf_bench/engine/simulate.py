@@ -167,13 +167,20 @@ def simulate(
     info = dict(meta or {})
     info.update({"dt": dt, "horizon": horizon, "steps": K, "integrator": "rk4-zoh"})
     info["engine"] = label
-    if isinstance(loop, str) and engine == "auto" and not loop.startswith(("solver ", "the controller is not")):
+    if isinstance(loop, str) and engine == "auto" and not _not_offered(loop):
         info["compiled_loop"] = f"not used: {loop}"
     if terminated:
         info["terminated"] = terminated
         where = " ".join(str(info[k]) for k in ("scenario", "case") if info.get(k))
         log.warning("run %sstopped early: %s", f"{where} " if where else "", terminated)
     return Trajectory(ts[:rows], X[:rows], U[:rows], system.state_names, system.input_names, records, info)
+
+
+def _not_offered(why: str) -> bool:
+    """The compiled loop was not offered at all (no loop kernel declared, not a QPController): no note."""
+    from ptzcbf_bench.engine.loop import NotOffered
+
+    return isinstance(why, NotOffered)
 
 
 def estimate_memory(steps: int, columns: int) -> int:

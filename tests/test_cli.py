@@ -294,3 +294,57 @@ def test_reproduce_takes_comma_lists_defaults_to_an_untracked_folder_and_summari
     assert "verify [1/1] pt_zcbf / acc_seed_4_2: 1 holds, 1 fails (3.0 s)" in captured.err
     table = captured.out.split("verdicts (profile ci):")[1]
     assert "holds" in table and "fails" in table and "convergence_by_T" in table
+
+
+# -- start-up: a command imports only what it runs (issue 28) --------------------------------------
+_IMPORTED = (
+    "import sys; from ptzcbf_bench.cli import main; rc = main({argv!r}); "
+    "print(sorted(m for m in {mods!r} if m in sys.modules))"
+)
+
+
+def _imported_by(argv: list[str], mods: tuple[str, ...]) -> list[str]:
+    code = _IMPORTED.format(argv=argv, mods=mods)
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    return json.loads(proc.stdout.strip().splitlines()[-1].replace("'", '"'))
+
+
+def test_list_imports_no_pandas_matplotlib_or_verifier():
+    assert _imported_by(["list"], ("pandas", "matplotlib", "ptzcbf_bench.verify", "hypothesis", "numba")) == []
+
+
+def test_help_imports_no_numpy():
+    code = (
+        "import sys\nfrom ptzcbf_bench.cli import build_parser\nbuild_parser()\n"
+        "print([m for m in ('numpy', 'rich') if m in sys.modules])"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert proc.stdout.strip() == "[]"
+
+
+def test_list_describes_properties_as_the_registry_does():
+    """``list`` reads the properties' descriptions from their source; the imported registry agrees."""
+    from ptzcbf_bench.cli.list import _static_properties
+
+    static = _static_properties()
+    assert static is not None
+    reg = registry()
+    assert {r["name"] for r in static} == set(reg.names("properties"))
+    for row in static:
+        assert row["description"] == reg.get("properties", row["name"]).__doc__.strip().splitlines()[0]
+
+
+def test_parser_constants_equal_the_library_ones():
+    """The option defaults the parser repeats (so that it imports nothing heavy) are the library's."""
+    from ptzcbf_bench import reproduce
+    from ptzcbf_bench.bench import configs, qpb_run
+    from ptzcbf_bench.cli import DEFAULT_MAX_MEMORY
+    from ptzcbf_bench.cli import bench as cli_bench
+    from ptzcbf_bench.cli import reproduce as cli_reproduce
+    from ptzcbf_bench.engine import simulate
+
+    assert DEFAULT_MAX_MEMORY == simulate.DEFAULT_MAX_MEMORY
+    assert cli_reproduce.DEFAULT_OUT == reproduce.DEFAULT_OUT
+    for name in ("TIERS", "SETTINGS", "WARM_STARTS", "CVXPY_INNER", "X_TOL"):
+        assert getattr(cli_bench, name) == getattr(configs, name), name
+    assert cli_bench.ALL_SETTINGS == qpb_run.ALL_SETTINGS

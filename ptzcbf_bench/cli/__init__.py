@@ -172,16 +172,19 @@ def memory_size(text: str) -> float | None:
     return number * base**power
 
 
+DEFAULT_MAX_MEMORY = 2 * 1024**3
+"""``--max-memory``'s default: :data:`ptzcbf_bench.engine.simulate.DEFAULT_MAX_MEMORY`, repeated here so that
+building the parser imports no engine (``tests/test_cli.py`` holds the two equal)."""
+
+
 def add_max_memory(p: argparse.ArgumentParser) -> None:
     """The ``--max-memory`` option of the commands that simulate."""
-    from ptzcbf_bench.engine.simulate import DEFAULT_MAX_MEMORY, format_bytes
-
     p.add_argument(
         "--max-memory",
         type=memory_size,
         default=DEFAULT_MAX_MEMORY,
         metavar="SIZE",
-        help=f"refuse a run whose estimated memory is larger (default {format_bytes(DEFAULT_MAX_MEMORY)}; "
+        help=f"refuse a run whose estimated memory is larger (default {DEFAULT_MAX_MEMORY / 1024**3:g} GiB; "
         "e.g. 8GiB; 0: no limit)",
     )
 

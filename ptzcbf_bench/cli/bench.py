@@ -34,36 +34,26 @@ import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from ptzcbf_bench.bench.aggregate import summarize_qpbenchmark
-from ptzcbf_bench.bench.configs import unavailable_solvers
-from ptzcbf_bench.bench.core import (
-    CVXPY_INNER,
-    SETTINGS,
-    TIERS,
-    WARM_STARTS,
-    X_TOL,
-    BenchConfig,
-    BenchResult,
-    bench_meta,
-    pinned_threads,
-    run_closed_loop,
-    run_replay,
-    summarize,
-    write_results,
-)
-from ptzcbf_bench.bench.formats import load_qp_set
-from ptzcbf_bench.bench.qpb_export import export_from
-from ptzcbf_bench.bench.qpb_profiles import QPB_SETTINGS_ONLY, qpb_meta
-from ptzcbf_bench.bench.qpb_run import ALL_SETTINGS, profile_configs, run_replay_profiles
-from ptzcbf_bench.bench.replay import ReplaySet, file_sha256, record, save_replay
-from ptzcbf_bench.cli import scenario_file_registry
-from ptzcbf_bench.engine.io import check_writable, ensure_dir, write_table
-from ptzcbf_bench.model.errors import InvalidArgument, PtzcbfError
-from ptzcbf_bench.model.qp import Tolerance
-from ptzcbf_bench.model.registry import Registry, registry
-from ptzcbf_bench.model.scenario import Case, parse_set
+from ptzcbf_bench.model.errors import InvalidArgument
+
+if TYPE_CHECKING:
+    from ptzcbf_bench.bench.configs import BenchConfig
+    from ptzcbf_bench.bench.replay import ReplaySet
+    from ptzcbf_bench.bench.runner import BenchResult
+    from ptzcbf_bench.model.qp import Tolerance
+    from ptzcbf_bench.model.registry import Registry
+    from ptzcbf_bench.model.scenario import Case
+
+# The benchmark's option values, repeated here so that building the parser imports no benchmark (numpy,
+# pandas, solvers); tests/test_cli.py holds them equal to ptzcbf_bench.bench's.
+TIERS = ("native", "cold", "qpsolvers", "cvxpy")
+SETTINGS = ("default", "matched")
+WARM_STARTS = ("on", "off")
+CVXPY_INNER = ("CLARABEL", "OSQP")
+X_TOL = 1e-5
+ALL_SETTINGS = (*SETTINGS, "high_accuracy", "mid_accuracy", "low_accuracy")
 
 __all__ = ["DEFAULTS", "register", "run"]
 
@@ -163,6 +153,8 @@ def _register_export(bench_parser: Any) -> None:
 
 def run_export(args: argparse.Namespace) -> int:
     """``bench export``: load, thin, write the test set; print what was written."""
+    from ptzcbf_bench.bench.qpb_export import export_from
+
     out, n, name = export_from(args.replay, args.out, name=args.name, limit=args.limit, stride=args.stride)
     print(f"wrote {n} problems to {out}/data/, the test set {out}/{name}.py, index.json and README.md")
     print(f"run it: cd {out} && python {name}.py run --author NAME")
@@ -250,6 +242,10 @@ def command_line(opts: dict[str, Any]) -> str:
 # -- replay sources --------------------------------------------------------------------
 def resolve_replay(opts: dict[str, Any], reg: Registry, progress: Callable[[int], None] | None) -> ReplaySet:
     """Load the replay file, or record the scenario named by ``--replay``."""
+    from ptzcbf_bench.bench.formats import load_qp_set
+    from ptzcbf_bench.bench.replay import record
+    from ptzcbf_bench.model.scenario import parse_set
+
     source = str(opts["replay"])
     if source in reg.names("scenarios"):
         stride = int(opts["stride"])
@@ -284,6 +280,9 @@ def resolve_replay(opts: dict[str, Any], reg: Registry, progress: Callable[[int]
 
 def closed_loop_cases(opts: dict[str, Any], rs: ReplaySet, reg: Registry) -> list[Case]:
     """The cases to run in closed loop: the scenario's, or those the replay file came from."""
+    from ptzcbf_bench.model.errors import PtzcbfError
+    from ptzcbf_bench.model.scenario import parse_set
+
     overrides = parse_set(opts["set"])
     source = str(opts["replay"])
     if source in reg.names("scenarios"):
@@ -340,6 +339,17 @@ def _progress(description: str) -> Iterator[tuple[Any, Any, Callable[[int], None
 # -- the command -----------------------------------------------------------------------
 def run(args: argparse.Namespace) -> int:
     """Run the benchmark; print the summary per tier."""
+    from ptzcbf_bench.bench.aggregate import summarize_qpbenchmark
+    from ptzcbf_bench.bench.configs import unavailable_solvers
+    from ptzcbf_bench.bench.core import bench_meta, pinned_threads, write_results
+    from ptzcbf_bench.bench.qpb_profiles import qpb_meta
+    from ptzcbf_bench.bench.qpb_run import profile_configs
+    from ptzcbf_bench.bench.replay import file_sha256
+    from ptzcbf_bench.cli import scenario_file_registry
+    from ptzcbf_bench.engine.io import check_writable, ensure_dir, write_table
+    from ptzcbf_bench.model.qp import Tolerance
+    from ptzcbf_bench.model.registry import registry
+
     opts = options(args)
     reg = registry()
     if str(opts.get("replay") or "").endswith(".toml"):  # a scenario file, as simulate takes
@@ -398,6 +408,11 @@ def _measure(
     opts: dict[str, Any], reg: Registry, configs: list[BenchConfig], tolerance: Tolerance
 ) -> tuple[ReplaySet, BenchResult, Any, Any]:
     """The replay set, the replay run and its summary, and the closed loop (``None`` without it)."""
+    from ptzcbf_bench.bench.core import run_closed_loop, run_replay, summarize
+    from ptzcbf_bench.bench.qpb_profiles import QPB_SETTINGS_ONLY
+    from ptzcbf_bench.bench.qpb_run import run_replay_profiles
+    from ptzcbf_bench.bench.replay import save_replay
+
     with _progress("recording / loading replay") as (_p, _t, tick):
         rs = resolve_replay(opts, reg, tick)
     if opts["save_replay"]:

@@ -55,13 +55,20 @@ def list_rows(check_imports: bool = False) -> dict[str, list[dict[str, str]]]:
     :meth:`~ptzcbf_bench.model.solver.SolverBackend.availability` (package metadata, nothing
     imported; ``checked`` is ``"metadata"``), or with ``check_imports`` from
     :meth:`~ptzcbf_bench.model.solver.SolverBackend.import_check` (``checked`` is ``"import"``).
+    Properties are described from their source (the ``property_check`` decorator's ``reference``
+    and ``claim``) without importing the verifier; with ``check_imports`` (or where the source does not
+    say) they are imported like every other plugin, and one that raises is listed as broken.
     """
     from ptzcbf_bench.model.registry import KINDS, registry
 
-    reg = registry()
+    static = None if check_imports else _static_properties()
+    reg = registry() if static is None else _registry_without_properties()
     out: dict[str, list[dict[str, str]]] = {}
     for kind in KINDS:
         rows = []
+        if kind == "properties" and static is not None:
+            out[kind] = static
+            continue
         for entry in reg.entries(kind):
             row = {"name": entry.name, "source": entry.source}
             obj = entry.obj
@@ -78,6 +85,80 @@ def list_rows(check_imports: bool = False) -> dict[str, list[dict[str, str]]]:
                 rows.append({"name": name, "source": "BROKEN", "description": err, "available": "no"})
         out[kind] = rows
     return out
+
+
+def _entry_points(kind: str) -> list[Any]:
+    """The entry points of one plugin group, as :meth:`Registry.load_entry_points` selects them."""
+    import importlib.metadata
+    import os
+
+    from ptzcbf_bench.model.registry import DISABLE_ENV, OWN_DISTRIBUTION
+
+    own_only = os.environ.get(DISABLE_ENV, "").strip().lower() not in ("", "0", "false", "no")
+
+    def own(ep: Any) -> bool:
+        return ep.dist is not None and ep.dist.name.lower().replace("_", "-").replace(".", "-") == OWN_DISTRIBUTION
+
+    eps = sorted(importlib.metadata.entry_points().select(group=f"ptzcbf_bench.{kind}"), key=lambda e: e.name)
+    return [e for e in eps if not own_only or own(e)]
+
+
+def _static_properties() -> list[dict[str, str]] | None:
+    """The properties' rows read from their source files (``None`` where one cannot be read so)."""
+    import ast
+    import importlib.util
+
+    rows = []
+    for ep in _entry_points("properties"):
+        module, _, attr = ep.value.partition(":")
+        try:
+            spec = importlib.util.find_spec(module)
+            if spec is None or not spec.origin or not spec.origin.endswith(".py"):
+                return None
+            with open(spec.origin, encoding="utf-8") as fh:
+                tree = ast.parse(fh.read())
+        except (ImportError, OSError, SyntaxError, ValueError):
+            return None
+        found = None
+        for node in tree.body:
+            if not (isinstance(node, ast.FunctionDef) and node.name == attr):
+                continue
+            for deco in node.decorator_list:
+                if isinstance(deco, ast.Call) and getattr(deco.func, "id", "") == "property_check":
+                    kw = {k.arg: k.value for k in deco.keywords}
+                    claim, ref = kw.get("claim"), kw.get("reference")
+                    if isinstance(claim, ast.Constant) and isinstance(ref, ast.Constant):
+                        found = f"{ref.value}: {claim.value}."
+        if found is None:
+            return None
+        rows.append(
+            {"name": ep.name, "source": ep.dist.name if ep.dist is not None else "unknown", "description": found}
+        )
+    return rows
+
+
+def _registry_without_properties() -> Any:
+    """A registry of every kind but the properties (whose modules import the verifier), loaded as
+    :meth:`Registry.load_entry_points` loads it (a plugin that raises is kept aside as broken)."""
+    from ptzcbf_bench.model.errors import PluginError
+    from ptzcbf_bench.model.registry import KINDS, Registry
+
+    reg = Registry(load_entry_points=False)
+    for kind in KINDS:
+        if kind == "properties":
+            continue
+        for ep in _entry_points(kind):
+            dist = ep.dist.name if ep.dist is not None else "unknown"
+            try:
+                obj = ep.load()
+            except Exception as exc:  # noqa: BLE001 - a third party's import error must not take list down
+                reg.broken[(kind, ep.name)] = f"import of {ep.value!r} from {dist} raised {exc!r}"
+                continue
+            try:
+                reg.register(kind, ep.name, obj, source=dist)
+            except PluginError as exc:
+                reg.broken[(kind, ep.name)] = str(exc)
+    return reg
 
 
 def run(args: argparse.Namespace) -> int:

@@ -31,12 +31,13 @@ _SHOWN = (
     "n_failures",
 )
 _VERDICTS = ("holds", "fails", "not_applicable", "error")
+DEFAULT_OUT = "results/seed"
+"""``--out``'s default: :data:`ptzcbf_bench.reproduce.DEFAULT_OUT`, repeated so that ``--help`` imports no
+pandas (``tests/test_cli.py`` holds the two equal)."""
 
 
 def register(subparsers: Any) -> None:
     """Add the ``reproduce`` subcommand to ``subparsers`` (an ``argparse`` sub-parser action)."""
-    from ptzcbf_bench.reproduce import DEFAULT_OUT
-
     p = subparsers.add_parser("reproduce", help="run both seed scenarios and write Figs. 2-7 and a summary table")
     p.add_argument(
         "--out",

@@ -339,6 +339,10 @@ class _Reader:
         safe = tab.get("safe", True)
         if not isinstance(safe, bool):
             raise self.fail("initial_set.safe", safe, "expected true or false")
+        if "box" in tab and isinstance(tab["box"], dict) and not tab["box"]:
+            raise self.fail(
+                "initial_set.box", {}, "an empty box names no state: give [lo, hi] per state name, or leave box out"
+            )
         box = self.intervals(self.table(tab, "box", "initial_set.box", None), "initial_set.box", names)
         scalar = tuple(k for k in sorted(defaults) if k not in ("dt", "horizon", "x0_index"))
         params = self.intervals(self.table(tab, "params", "initial_set.params", None), "initial_set.params", scalar)

@@ -116,10 +116,13 @@ def reproduce(
     DataFrame
         The summary table (one row per scenario x method x case).
     """
+    from ptzcbf_bench.model.plugins import plugin_name
+
     reg = reg or registry()
-    methods = method_names(methods) or reg.names("methods")
+    methods = [plugin_name(reg, "methods", m) for m in method_names(methods)] or reg.names("methods")
     for name in methods:
         reg.method(name)
+    solver = plugin_name(reg, "solvers", solver)
     reg.solver(solver)
     if verify_profile is not None:
         from ptzcbf_bench.verify.profiles import profile_settings

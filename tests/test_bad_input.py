@@ -157,6 +157,45 @@ def _toml_api(text: str) -> Callable[[Path, pytest.MonkeyPatch], Any]:
     return make
 
 
+# -- issue 28 rows: helpers ---------------------------------------------------------------------
+USERMOD = """
+import dataclasses
+
+from ptzcbf_bench.methods.pt_zcbf import PTZCBF
+from ptzcbf_bench.model.registry import registry
+
+
+class SameName(PTZCBF):
+    pass  # keeps the parent's name pt_zcbf
+
+
+class NotASolver:
+    name = "not_a_solver"
+
+
+SCEN = dataclasses.replace(registry().scenario("acc_seed_4_2"), name="user_scen")
+
+
+def raising_factory():
+    raise RuntimeError("no scenario today")
+"""
+
+
+def _usermod(tmp: Path, mp: pytest.MonkeyPatch) -> str:
+    """A user's module (importable for this test only; no bytecode left behind); its unique name."""
+    name = f"usermod_{abs(hash(str(tmp))) % 10**8}"
+    site = tmp / "usersite"
+    site.mkdir()
+    (site / f"{name}.py").write_text(textwrap.dedent(USERMOD))
+    mp.setattr(sys, "dont_write_bytecode", True)
+    mp.syspath_prepend(str(site))
+    return name
+
+
+def _with_usermod(build: Callable[[str, Path], list[str]]) -> Callable[[Path, pytest.MonkeyPatch], Any]:
+    return lambda t, mp: build(_usermod(t, mp), t)
+
+
 # -- robustness rows (issue 16): helpers -----------------------------------------------------
 SIM = ["simulate", "--scenario", "acc_seed_4_2", "--set", "v_f0=30", "--horizon", "1"]
 REPRO = ["reproduce", "--method", "pt_zcbf", "--horizon", "0.1", "--jobs", "1"]
@@ -934,6 +973,103 @@ ROWS: list[Row] = [
         errors.InvalidArgument,
         "missing.toml: <file>='",
         lambda t, mp: ["sweep", "--scenario", str(t / "missing.toml"), "--out", str(t / "out")],
+        needs="toml",
+    ),
+    # -- issue 28: module:obj / module:Class in every subcommand ------------------------------------
+    Row(
+        "cli-method-import-name-clash",
+        "simulate --method mod:SameName (a subclass that kept the name pt_zcbf)",
+        "CLI simulate",
+        errors.InvalidArgument,
+        ":SameName': its name 'pt_zcbf' is already the registered method",
+        _with_usermod(lambda m, t: [*SIM, "--method", f"{m}:SameName", "--out", str(t / "run.csv")]),
+    ),
+    Row(
+        "cli-scenario-import-missing-attr",
+        "simulate --scenario mod:nope (no such attribute)",
+        "CLI simulate",
+        errors.InvalidArgument,
+        ":nope': cannot import it (AttributeError",
+        _with_usermod(lambda m, t: [*SIM[:2], f"{m}:nope", *SIM[3:], "--out", str(t / "run.csv")]),
+    ),
+    Row(
+        "cli-scenario-import-no-module",
+        "sweep --scenario nomod_xyz:SCEN (no such module)",
+        "CLI sweep",
+        errors.InvalidArgument,
+        "--scenario='nomod_xyz:SCEN': cannot import it (ModuleNotFoundError",
+        lambda t, mp: ["sweep", "--scenario", "nomod_xyz:SCEN", "--set", "v_f0=30", "--out", str(t / "out")],
+    ),
+    Row(
+        "cli-scenario-import-not-a-scenario",
+        "verify --scenario mod:SameName (a method class, not a Scenario)",
+        "CLI verify",
+        errors.InvalidArgument,
+        ":SameName': expected a Scenario (or a function returning one)",
+        _with_usermod(lambda m, t: ["verify", "--scenario", f"{m}:SameName", "--out", str(t / "v.json")]),
+    ),
+    Row(
+        "cli-scenario-factory-raises",
+        "simulate --scenario mod:raising_factory (the function raises)",
+        "CLI simulate",
+        errors.InvalidArgument,
+        ":raising_factory': calling it raised RuntimeError: no scenario today",
+        _with_usermod(lambda m, t: [*SIM[:2], f"{m}:raising_factory", *SIM[3:], "--out", str(t / "run.csv")]),
+    ),
+    Row(
+        "cli-solver-import-not-a-backend",
+        "bench --solvers mod:NotASolver (not a SolverBackend)",
+        "CLI bench",
+        errors.InvalidArgument,
+        ":NotASolver': solver plugin 'not_a_solver'",
+        _with_usermod(
+            lambda m, t: [
+                "bench",
+                "--replay",
+                str(Path(__file__).resolve().parents[1] / "benchmarks/data/acc_seed_small.npz"),
+                "--solvers",
+                f"{m}:NotASolver",
+                "--out",
+                str(t / "b"),
+            ]
+        ),
+    ),
+    Row(
+        "cli-reproduce-method-import-no-module",
+        "reproduce --method nomod_xyz:MyCBF",
+        "CLI reproduce",
+        errors.InvalidArgument,
+        "--method='nomod_xyz:MyCBF': cannot import it",
+        lambda t, mp: [*REPRO[:2], "nomod_xyz:MyCBF", *REPRO[3:], "--out", str(t / "r")],
+    ),
+    Row(
+        "cli-bench-driver-import-no-module",
+        "bench --replay acc_seed_4_2 --driver nomod_xyz:QP",
+        "CLI bench",
+        errors.InvalidArgument,
+        "--driver='nomod_xyz:QP': cannot import it",
+        lambda t, mp: ["bench", "--replay", "acc_seed_4_2", "--driver", "nomod_xyz:QP", "--out", str(t / "b")],
+    ),
+    # -- issue 28: scenario files ------------------------------------------------------------------
+    Row(
+        "toml-initial-set-empty-box",
+        "[initial_set] box = {}",
+        "scenario file, API load_scenario",
+        errors.InvalidArgument,
+        "bad.toml: initial_set.box={}",
+        _toml_api(GOOD_HEAD + "[initial_set]\nbox = {}\n"),
+        needs="toml",
+    ),
+    Row(
+        "toml-initial-set-empty-box-cli",
+        "[initial_set.box] with no state, through simulate",
+        "scenario file, CLI simulate",
+        errors.InvalidArgument,
+        "bad.toml: initial_set.box={}",
+        lambda t, mp: [
+            *["simulate", "--scenario", str(_toml(t, GOOD_HEAD + "[initial_set.box]\n"))],
+            *["--set", "v_f0=30", "--out", str(t / "run.csv")],
+        ],
         needs="toml",
     ),
 ]

@@ -348,3 +348,86 @@ def test_parser_constants_equal_the_library_ones():
     for name in ("TIERS", "SETTINGS", "WARM_STARTS", "CVXPY_INNER", "X_TOL"):
         assert getattr(cli_bench, name) == getattr(configs, name), name
     assert cli_bench.ALL_SETTINGS == qpb_run.ALL_SETTINGS
+
+
+# -- module:obj / module:Class in every subcommand (issue 28) --------------------------------------
+USER_PLUGINS = """
+import dataclasses
+
+from ptzcbf_bench.methods.pt_zcbf import PTZCBF
+from ptzcbf_bench.model.registry import registry
+from ptzcbf_bench.solvers.quadprog_ import QuadprogBackend
+
+
+class MyCBF(PTZCBF):
+    name = "my_cbf"
+
+
+class MyQP(QuadprogBackend):
+    name = "my_qp"
+
+
+SCEN = dataclasses.replace(registry().scenario("acc_seed_4_2"), name="my_scen", description="a user's scenario")
+
+
+def make():
+    return SCEN
+"""
+
+
+@pytest.fixture
+def user_plugins(tmp_path, monkeypatch):
+    """A user's module ``cli_user_plugins`` nobody registered; the process-wide registry reset around it."""
+    from ptzcbf_bench.model.registry import reset_registry
+
+    (tmp_path / "cli_user_plugins.py").write_text(USER_PLUGINS)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.delitem(sys.modules, "cli_user_plugins", raising=False)
+    reset_registry()
+    yield "cli_user_plugins"
+    reset_registry()
+
+
+def test_simulate_takes_a_users_scenario_method_and_solver_by_import_path(user_plugins, tmp_path, capsys):
+    out = tmp_path / "run.csv"
+    args = ["simulate", "--scenario", f"{user_plugins}:make", "--method", f"{user_plugins}:MyCBF"]
+    args += ["--solver", f"{user_plugins}:MyQP", "--set", "v_f0=30", "--horizon", "1", "--out", str(out)]
+    assert main(args) == 0
+    assert "engine:" in capsys.readouterr().out and len(pd.read_csv(out)) == 101
+
+
+def test_sweep_takes_import_paths_and_keeps_them_in_its_index(user_plugins, tmp_path):
+    out = tmp_path / "sw"
+    args = ["sweep", "--scenario", f"{user_plugins}:SCEN", "--method", f"{user_plugins}:MyCBF,pt_zcbf"]
+    args += ["--solver", f"{user_plugins}:MyQP", "--set", "v_f0=30", "--horizon", "1", "--out", str(out)]
+    assert main(args) == 0
+    index = pd.read_csv(out / "sweep.csv")
+    assert set(index["method"]) == {f"{user_plugins}:MyCBF", "pt_zcbf"}
+    assert set(index["scenario"]) == {f"{user_plugins}:SCEN"} and set(index["solver"]) == {f"{user_plugins}:MyQP"}
+
+
+def test_bench_takes_import_paths(user_plugins, tmp_path):
+    out = tmp_path / "b"
+    args = ["bench", "--replay", f"{user_plugins}:SCEN", "--method", f"{user_plugins}:MyCBF"]
+    args += ["--driver", f"{user_plugins}:MyQP", "--solvers", f"{user_plugins}:MyQP,quadprog", "--tiers", "native"]
+    args += ["--settings", "default", "--warm-start", "on", "--set", "v_f0=30", "--set", "horizon=0.5"]
+    assert main([*args, "--out", str(out)]) == 0
+    summary = pd.read_csv(out / "summary.csv")
+    assert {"my_qp", "quadprog"} <= set(summary["solver"])
+    assert f"{user_plugins}:MyQP" in json.loads((out / "meta.json").read_text())["command"]
+
+
+def test_verify_takes_a_scenario_by_import_path(user_plugins, tmp_path):
+    out = tmp_path / "v.json"
+    args = ["verify", "--scenario", f"{user_plugins}:SCEN", "--method", f"{user_plugins}:MyCBF"]
+    assert main([*args, "--property", "kkt_residuals", "--set", "v_f0=30", "--out", str(out)]) == 0
+    (verdict,) = json.loads(out.read_text())["verdicts"]
+    assert verdict["scenario"] == "my_scen" and f"--scenario {user_plugins}:SCEN" in verdict["reproduce"]
+
+
+@pytest.mark.slow
+def test_reproduce_takes_a_method_and_solver_by_import_path(user_plugins, tmp_path):
+    out = tmp_path / "r"
+    args = ["reproduce", "--method", f"{user_plugins}:MyCBF", "--solver", f"{user_plugins}:MyQP", "--horizon", "0.5"]
+    assert main([*args, "--jobs", "1", "--out", str(out)]) == 0
+    assert set(pd.read_csv(out / "summary.csv")["method"]) == {"my_cbf"}

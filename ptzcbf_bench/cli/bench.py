@@ -96,12 +96,12 @@ def register(subparsers: Any) -> None:
     )
     p.add_argument(
         "--replay",
-        help="replay file (.npz), registered scenario name (recorded on the fly), or a qpbenchmark set: "
+        help="replay file (.npz), registered scenario name or module:obj (recorded on the fly), or a qpbenchmark set: "
         "folder of qpsolvers Problem .npz files, one such file, or a problem list (.parquet)",
     )
     p.add_argument("--suite", help="TOML file with these options (command-line options win)")
     p.add_argument("--out", help="output folder")
-    p.add_argument("--solvers", help=f"comma-separated registry names (default {DEFAULTS['solvers']})")
+    p.add_argument("--solvers", help=f"comma-separated registry names or module:Class (default {DEFAULTS['solvers']})")
     p.add_argument("--settings", help=f"profiles: {','.join(ALL_SETTINGS)} (the last three: qpbenchmark's)")
     p.add_argument("--tiers", help=f"tiers: {','.join(TIERS)}")
     p.add_argument("--warm-start", dest="warm_start", help="warm-start variants: on,off (where a solver has one)")
@@ -347,13 +347,22 @@ def run(args: argparse.Namespace) -> int:
     from ptzcbf_bench.bench.replay import file_sha256
     from ptzcbf_bench.cli import scenario_file_registry
     from ptzcbf_bench.engine.io import check_writable, ensure_dir, write_table
+    from ptzcbf_bench.model.plugins import is_import_path, plugin_name
     from ptzcbf_bench.model.qp import Tolerance
     from ptzcbf_bench.model.registry import registry
 
     opts = options(args)
+    given = dict(opts)  # as the user named them (module:Class too), for the command line in meta.json
     reg = registry()
     if str(opts.get("replay") or "").endswith(".toml"):  # a scenario file, as simulate takes
         opts["replay"], reg = scenario_file_registry(str(opts["replay"]), reg)
+    elif is_import_path(opts["replay"]):
+        opts["replay"] = plugin_name(reg, "scenarios", str(opts["replay"]), "--replay")
+    opts["method"] = plugin_name(reg, "methods", str(opts["method"]))
+    opts["driver"] = plugin_name(reg, "solvers", str(opts["driver"]), "--driver")
+    opts["solvers"] = ",".join(
+        plugin_name(reg, "solvers", s.strip(), "--solvers") for s in str(opts["solvers"]).split(",") if s.strip()
+    )
     configs = profile_configs(
         opts["solvers"],
         opts["settings"],
@@ -382,7 +391,7 @@ def run(args: argparse.Namespace) -> int:
     }
     meta = bench_meta(
         result,
-        command=command_line(opts),
+        command=command_line(given),
         replay_info=replay_info,
         threads=threads,
         x_tol=float(opts["x_tol"]),

@@ -49,9 +49,10 @@ def register(subparsers: Any) -> None:
         dest="methods",
         action="append",
         default=None,
-        help="method(s) to run: a comma list, or repeat the option (default: every registered method)",
+        help="method(s) to run (names or module:Class): a comma list, or repeat the option (default: every "
+        "registered method)",
     )
-    p.add_argument("--solver", default="quadprog")
+    p.add_argument("--solver", default="quadprog", help="registered solver name, or module:Class")
     p.add_argument(
         "--verify",
         nargs="?",

@@ -29,9 +29,11 @@ log = logging.getLogger("ptzcbf_bench.cli")
 def register(subparsers: Any) -> None:
     """Add the ``simulate`` subcommand to ``subparsers`` (an ``argparse`` sub-parser action)."""
     p = subparsers.add_parser("simulate", help="run one closed-loop simulation and write it as CSV or Parquet")
-    p.add_argument("--scenario", required=True, help="registered scenario name, or a scenario TOML file")
-    p.add_argument("--method", default="pt_zcbf")
-    p.add_argument("--solver", default="quadprog")
+    p.add_argument(
+        "--scenario", required=True, help="registered scenario name, a scenario TOML file, or module:obj (a Scenario)"
+    )
+    p.add_argument("--method", default="pt_zcbf", help="registered method name, or module:Class")
+    p.add_argument("--solver", default="quadprog", help="registered solver name, or module:Class")
     p.add_argument("--profile", default="default", help="solver settings profile: default | matched")
     p.add_argument(
         "--setting",
@@ -105,14 +107,18 @@ def run(args: argparse.Namespace) -> int:
     from ptzcbf_bench.model.registry import registry
 
     out = _check_out(args.out)
+    from ptzcbf_bench.model.plugins import plugin_name
     from ptzcbf_bench.model.scenario import parse_options
     from ptzcbf_bench.model.scenario_toml import load_scenario
 
     reg = registry()
-    scenario = load_scenario(args.scenario, reg)
+    scenario = load_scenario(plugin_name(reg, "scenarios", args.scenario), reg)
+    args.method = plugin_name(reg, "methods", args.method)
+    args.solver = plugin_name(reg, "solvers", args.solver)
     reg.method(args.method)
     reg.solver(args.solver)
-    fallbacks = [s.strip() for s in args.fallback_solvers.split(",") if s.strip()]
+    fallbacks = [plugin_name(reg, "solvers", s.strip(), "--fallback-solvers") for s in args.fallback_solvers.split(",")
+                 if s.strip()]  # fmt: skip
     for name in fallbacks:
         reg.solver(name)
     if args.on_failure == "fallback" and not fallbacks:

@@ -43,9 +43,19 @@ def register(subparsers: Any) -> None:
     p = subparsers.add_parser(
         "verify", help="check the paper's claims (properties) of methods on scenarios; write verdicts.json"
     )
-    p.add_argument("--method", dest="methods", action="append", default=None, help="method (repeatable; default all)")
     p.add_argument(
-        "--scenario", dest="scenarios", action="append", default=None, help="scenario (repeatable; default all)"
+        "--method",
+        dest="methods",
+        action="append",
+        default=None,
+        help="method or module:Class (repeatable; default all)",
+    )
+    p.add_argument(
+        "--scenario",
+        dest="scenarios",
+        action="append",
+        default=None,
+        help="scenario: a name, a TOML file or module:obj (repeatable; default all)",
     )
     p.add_argument(
         "--property", dest="properties", action="append", default=None, help="property key (repeatable; default all)"
@@ -318,8 +328,14 @@ def _scenarios(given: list[str] | None, reg: Any) -> list[Any] | None:
     from ptzcbf_bench.model.scenario_toml import load_scenario
 
     out: list[Any] = []
+    from ptzcbf_bench.model.plugins import is_import_path, plugin_name
+
     for g in given:
-        if g.endswith(".toml"):
+        if is_import_path(g):  # module:obj, by its import path in reproduce commands
+            sc = reg.scenario(plugin_name(reg, "scenarios", g))
+            object.__setattr__(sc, "source", g)
+            out.append(sc)
+        elif g.endswith(".toml"):
             sc = load_scenario(g, reg)
             object.__setattr__(sc, "source", g)  # reproduce commands name the file (frozen dataclass)
             out.append(sc)

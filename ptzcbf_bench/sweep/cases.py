@@ -18,6 +18,7 @@ from ptzcbf_bench.engine.run import make_controller
 from ptzcbf_bench.engine.simulate import n_steps
 from ptzcbf_bench.model.controller import FailurePolicy
 from ptzcbf_bench.model.errors import InvalidArgument, PtzcbfError
+from ptzcbf_bench.model.plugins import is_import_path, plugin_name
 from ptzcbf_bench.model.registry import Registry, registry
 from ptzcbf_bench.model.scenario import Case, ParamValue, Scenario
 from ptzcbf_bench.sweep.keys import _versions, canonical_json, file_digest
@@ -136,7 +137,7 @@ def _scenario(reg: Registry, name: str) -> tuple[Scenario, str]:
     path = Path(name)
     is_file = name.endswith(".toml") or (path.suffix == ".toml" and path.is_file())
     if not is_file:
-        return reg.scenario(name), ""
+        return reg.scenario(plugin_name(reg, "scenarios", name)), ""
     loader = _toml_loader()
     if loader is None:
         raise InvalidArgument("--scenario", name, "TOML scenario files need ptzcbf_bench.model.scenario_toml")
@@ -185,6 +186,12 @@ def _grid_axes(grid: Mapping[str, Sequence[Any]] | None) -> list[tuple[str, list
     return axes
 
 
+def _names(reg: Registry, method: str, solver: str, fallbacks: Sequence[str]) -> tuple[str, tuple[str, ...]]:
+    """The registered names of a case's method and solvers (``module:Class`` ones imported and registered)."""
+    solvers = tuple(plugin_name(reg, "solvers", s) for s in (solver, *fallbacks))
+    return plugin_name(reg, "methods", method), solvers
+
+
 @dataclass(frozen=True)
 class _Plan:
     """What every case of one :func:`plan_sweep` call shares."""
@@ -211,15 +218,16 @@ class _Plan:
         n_steps(case.dt, case.horizon)  # horizon a whole multiple of dt: checked here, not on a worker
         out = []
         for method, solver, profile in itertools.product(self.methods, self.solvers, self.profiles):
+            m_name, solvers = _names(self.reg, method, solver, self.fallbacks)
             ctrl = make_controller(
                 case,
-                method,
-                solver,
+                m_name,
+                solvers[0],
                 method_params=self.method_params,
                 solver_settings=self.settings,
                 solver_profile=profile,
                 on_failure=self.on_failure,
-                fallback_solvers=self.fallbacks,
+                fallback_solvers=solvers[1:],
                 reg=self.reg,
             )
             out.append((method, solver, profile, dict(ctrl.solver.settings)))
@@ -232,6 +240,7 @@ class _Plan:
         params: Mapping[str, ParamValue],
         shown: list[str],
         built: list[tuple[str, str, str, dict[str, Any]]],
+        sc_ref: str | None = None,
     ) -> Iterator[SweepCase]:
         """The cases of one parameter set, from what :meth:`validate` built for it (or for its x0 twin)."""
         params = {k: _norm_param(k, v) for k, v in params.items()}
@@ -242,9 +251,11 @@ class _Plan:
         for method, solver, profile, settings in built:
             vkey = (sc.name, sc_file, method, solver)
             if vkey not in self.versions:  # the same for every case of a scenario, method and solver
-                self.versions[vkey] = _versions(self.reg, sc.name, sc_file, method, (solver, *self.fallbacks))
+                self.versions[vkey] = _versions(
+                    self.reg, sc.name, sc_file, *_names(self.reg, method, solver, self.fallbacks)
+                )
             yield SweepCase(
-                scenario=sc.name,
+                scenario=sc_ref or sc.name,
                 method=method,
                 solver=solver,
                 params=params,
@@ -306,11 +317,11 @@ def plan_sweep(
     s_names = _as_list("solver", solvers)
     p_names = _as_list("profile", profiles)
     for name in m_names:
-        reg.method(name)
+        reg.method(plugin_name(reg, "methods", name))
     fallbacks = tuple(_as_list("fallback_solvers", fallback_solvers)) if fallback_solvers else ()
     for name in (*s_names, *fallbacks):
-        reg.solver(name)
-    scs = [_scenario(reg, name) for name in sc_names]
+        reg.solver(plugin_name(reg, "solvers", name))
+    scs = [(*_scenario(reg, name), name) for name in sc_names]
     fixed = {k: _norm_param(k, v) for k, v in (overrides or {}).items()}
     axes = _grid_axes(grid)
     settings = dict(solver_settings or {})
@@ -319,7 +330,8 @@ def plan_sweep(
     plan = _Plan(reg, m_names, s_names, p_names, fallbacks, fixed, axes, settings, mparams, on_failure)
     shown = sorted({*fixed, *(k for k, _ in axes)})
     out: dict[str, SweepCase] = {}
-    for sc, sc_file in scs:
+    for sc, sc_file, sc_given in scs:
+        sc_ref = sc_given if is_import_path(sc_given) else sc.name  # a worker imports module:obj again
         x0_only = _x0_only(sc)
         for ov in plan.overrides():
             if x0_only:  # one case built validates every x0 of the sweep; the others are planned as data
@@ -329,6 +341,6 @@ def plan_sweep(
             else:
                 pairs = [(case.params, plan.validate(case)) for case in sc.cases(ov)]
             for params, done in pairs:
-                for sc_case in plan.make(sc, sc_file, params, shown, done):
+                for sc_case in plan.make(sc, sc_file, params, shown, done, sc_ref):
                     out.setdefault(sc_case.key, sc_case)
     return list(out.values())

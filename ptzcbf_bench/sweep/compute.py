@@ -13,7 +13,7 @@ from ptzcbf_bench.engine.metrics import case_summary
 from ptzcbf_bench.engine.run import run_case
 from ptzcbf_bench.model.errors import ControllerFailure, InvalidArgument, PtzcbfError, SolverFailure
 from ptzcbf_bench.model.registry import registry
-from ptzcbf_bench.sweep.cases import _TIMING_SUMMARY, TIMING_COLUMNS, SweepCase, _scenario
+from ptzcbf_bench.sweep.cases import _TIMING_SUMMARY, TIMING_COLUMNS, SweepCase, _names, _scenario
 from ptzcbf_bench.sweep.keys import _versions
 
 __all__ = ["CaseResult", "compute_case"]
@@ -46,22 +46,22 @@ def compute_case(case: SweepCase) -> CaseResult:
     base = CaseResult(case.key, None, None, {}, None, None, {}, socket.gethostname(), os.getpid())
     try:
         sc_name = case.scenario_file or case.scenario
-        base.versions = _versions(
-            reg, case.scenario, case.scenario_file, case.method, (case.solver, *case.fallback_solvers)
-        )
-        cases = _scenario(reg, sc_name)[0].cases(case.params)
+        method, solvers = _names(reg, case.method, case.solver, case.fallback_solvers)  # module:Class imported
+        scenario = _scenario(reg, sc_name)[0]
+        base.versions = _versions(reg, scenario.name, case.scenario_file, method, solvers)
+        cases = scenario.cases(case.params)
         if len(cases) != 1:
             raise InvalidArgument("params", case.params, f"expected one case, the scenario gives {len(cases)}")
         (c,) = cases
         traj = run_case(
             c,
-            case.method,
-            case.solver,
+            method,
+            solvers[0],
             method_params=case.method_params,
             solver_settings=case.solver_settings,
             solver_profile=case.solver_profile,
             on_failure=case.on_failure,
-            fallback_solvers=case.fallback_solvers,
+            fallback_solvers=solvers[1:],
             reg=reg,
         )
     except (SolverFailure, ControllerFailure) as exc:

@@ -15,6 +15,7 @@ from hypothesis import strategies as st
 from ptzcbf_bench.model._validation import FloatArray
 from ptzcbf_bench.model.errors import InvalidArgument
 from ptzcbf_bench.model.method import Method
+from ptzcbf_bench.model.plugins import plugin_class as plugin_class  # the commands' one resolver
 from ptzcbf_bench.model.qp import QP
 from ptzcbf_bench.model.registry import Registry, registry
 from ptzcbf_bench.model.scenario import Case, Scenario
@@ -49,33 +50,6 @@ def _freeze(v: Any) -> Any:
 def _key(d: Mapping[str, Any]) -> tuple[tuple[str, Any], ...]:
     """A hashable key of a parameter mapping (lists, dicts and arrays included)."""
     return tuple(sorted((str(k), _freeze(v)) for k, v in d.items()))
-
-
-def plugin_class(reg: Registry, kind: str, value: Any, base: type) -> Any:
-    """The class a ``--method``/``--solver`` value names: a registry name, ``module:Class``, or the class.
-
-    ``module:Class`` imports ``module`` and takes its attribute ``Class`` (dots allowed), so a
-    class that was never registered (a user's own, in ``parametrize_with_checks``) can be named
-    on the command line, and its reproduce command finds it again.
-    """
-    what = "method" if kind == "methods" else "solver"
-    if isinstance(value, str) and ":" in value:
-        import importlib
-
-        mod_name, _, attr = value.partition(":")
-        try:
-            obj: Any = importlib.import_module(mod_name)
-            for part in attr.split("."):
-                obj = getattr(obj, part)
-        except (ImportError, AttributeError) as exc:
-            raise InvalidArgument(what, value, f"cannot import it ({type(exc).__name__}: {exc})") from None
-        value = obj
-    elif isinstance(value, str):
-        return reg.get(kind, value)
-    if isinstance(value, type) and issubclass(value, base):
-        return value
-    expected = f"expected a registered {what} name, module:Class, or a {base.__name__} subclass"
-    raise InvalidArgument(what, value, expected)
 
 
 def plugin_ref(reg: Registry, kind: str, cls: type) -> str:

@@ -96,6 +96,73 @@ class ACC(ControlAffineSystem):
             return np.array([-fr / self._M + (1.0 / self._M) * float(u[0]), self._aL, float(x[1]) - vf])
         return super().dynamics(x, u)
 
+    # -- the viability ground truth's optional hooks (ptzcbf_bench.viability) --------------------
+    def viability_box(self) -> tuple[FloatArray, FloatArray]:
+        """The grid's box: ``v_f`` in [0, 40] m/s, ``v_l`` in [0, 30] m/s, ``D`` in [0, 200] m."""
+        return np.array([0.0, 0.0, 0.0]), np.array([40.0, 30.0, 200.0])
+
+    def viability_grid(self) -> tuple[int, int, int]:
+        """Default grid nodes ``(v_f, v_l, D)``: spacing 1 m/s, 2 m/s, 2.5 m over :meth:`viability_box`."""
+        return (41, 16, 81)
+
+    def viability_disturbance(self) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """The leader's acceleration as a bounded disturbance: ``a_L + d`` in ``[-a_l g, a_l g]``.
+
+        Returns ``(G_d, lower, upper)``: shapes (3, 1), (1,), (1,); m/s^2.
+        """
+        bound = self.params["a_l"] * self.params["g"]
+        return np.array([[0.0], [1.0], [0.0]]), np.array([-bound - self._aL]), np.array([bound - self._aL])
+
+    def viability_envelope(self, x: FloatArray, spec: Spec, dt: float = 0.005) -> FloatArray | None:
+        """The full-braking envelope (SPEC "Viability"), in the kernel's units (``>= 0`` viable).
+
+        From each state, ``u = -u_max`` until ``v_f <= v_l`` (the leader at constant speed); the state is
+        viable iff ``max_t (tau_d v_f(t) - D(t)) <= 0`` along that run, and the value returned is
+        ``-max_t (tau_d v_f(t) - D(t))`` (m). Braking is optimal: it lowers ``v_f``, so ``tau_d v_f`` falls and
+        ``Ddot = v_l - v_f`` rises. RK4 with step ``dt`` (s); ``None`` where it does not apply (a spec other than
+        ``h_s = tau_d v_f - D``, a non-zero leader acceleration ``a_L``).
+
+        Parameters
+        ----------
+        x : ndarray, shape (B, 3)
+            States ``(v_f, v_l, D)`` (m/s, m/s, m).
+        spec : Spec
+            Needs ``extras["tau_d"]`` and ``extras["u_max"]`` (N).
+        dt : float
+            Integration step, s.
+
+        Returns
+        -------
+        ndarray, shape (B,) or None
+        """
+        tau, u_max = spec.extras.get("tau_d"), spec.extras.get("u_max")
+        if tau is None or u_max is None or self._aL != 0.0:
+            return None
+        X = np.atleast_2d(np.asarray(x, dtype=np.float64))
+        probe = np.array([[10.0, 5.0, 30.0], [25.0, 0.0, 3.0]])
+        if not np.allclose(spec.safe.value(probe), tau * probe[:, 0] - probe[:, 2], rtol=1e-12, atol=1e-9):
+            return None
+        v, vl, D = X[:, 0].copy(), X[:, 1], X[:, 2].copy()
+        worst = tau * v - D
+
+        def rhs(v_: FloatArray, D_: FloatArray) -> tuple[FloatArray, FloatArray]:
+            return (-self.resistance(v_) - u_max) / self._M, vl - v_
+
+        active = v > vl
+        for _ in range(int(1e6)):
+            if not active.any():
+                break
+            k1 = rhs(v, D)
+            k2 = rhs(v + 0.5 * dt * k1[0], D + 0.5 * dt * k1[1])
+            k3 = rhs(v + 0.5 * dt * k2[0], D + 0.5 * dt * k2[1])
+            k4 = rhs(v + dt * k3[0], D + dt * k3[1])
+            v = np.where(active, v + dt / 6 * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0]), v)
+            D = np.where(active, D + dt / 6 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1]), D)
+            worst = np.where(active, np.maximum(worst, tau * v - D), worst)
+            active = active & (v > vl)
+        out: FloatArray = -worst
+        return out
+
 
 def acc_spec(system: ACC, *, v_d: float = 22.0, tau_d: float = 1.82, u_max_g: float = 0.25, T: float = 5.0) -> Spec:
     """The seed's specification: ``h_g = (v_f - v_d)^2`` (48), ``h_s = tau_d v_f - D`` (49).

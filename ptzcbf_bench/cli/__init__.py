@@ -42,7 +42,7 @@ class _Parser(argparse.ArgumentParser):
 # ``register(subparsers)`` (adds its parser, with ``set_defaults(run=...)``) and the
 # ``run(args) -> int`` it names; ``main`` also puts the arguments it parsed on ``args.argv``.
 # A module that is not there simply adds nothing. The order here is the order of ``--help``.
-_COMMANDS = ("list", "simulate", "reproduce", "verify", "bench", "report", "sweep")
+_COMMANDS = ("list", "simulate", "reproduce", "verify", "bench", "report", "sweep", "viability")
 
 
 def _command_modules() -> Iterator[ModuleType]:

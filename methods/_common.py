@@ -15,6 +15,7 @@ import numpy as np
 from ptzcbf_bench.model._validation import FloatArray, as_float_array
 from ptzcbf_bench.model.errors import InvalidArgument, ShapeError
 from ptzcbf_bench.model.method import Method
+from ptzcbf_bench.model.rows import CBF, CLF, Gain, Row, input_rows, linear
 from ptzcbf_bench.model.spec import SetFunction, Spec, lie_derivatives
 from ptzcbf_bench.model.system import ControlAffineSystem
 
@@ -170,6 +171,20 @@ class SlackedCLFCBF(Method):
 
     def cost_matrix(self) -> FloatArray:
         return self._H
+
+    cbf_reference: ClassVar[str] = "the CBF condition"
+
+    def alpha_gain(self) -> Gain:
+        """The declared ``alpha(h_s, t)`` of the CBF row (the same function as :meth:`alpha_fn`)."""
+        raise NotImplementedError
+
+    def row_meanings(self) -> dict[str, Row]:
+        """The input rows, ``clf`` (``L_f V + L_g V u + c V <= delta``) and the CBF row with :meth:`alpha_gain`."""
+        return {
+            **input_rows(self.spec),
+            "clf": CLF("goal", rate=linear(self.params["c"]), slack="delta", reference="the exponential CLF condition"),
+            self.cbf_row: CBF("safe", alpha=self.alpha_gain(), reference=self.cbf_reference),
+        }
 
     def alpha_fn(self, h: FloatArray) -> FloatArray:
         """The CBF row's class-K function ``alpha(h_s)``, shape of ``h``; each method defines it."""

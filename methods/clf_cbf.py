@@ -7,6 +7,7 @@ from typing import Any, ClassVar
 from ptzcbf_bench.methods._common import SlackedCLFCBF, relative_degree_one_reason
 from ptzcbf_bench.model._validation import FloatArray, positive_float
 from ptzcbf_bench.model.errors import InvalidArgument
+from ptzcbf_bench.model.rows import Gain, cubic, linear
 from ptzcbf_bench.model.spec import Spec
 from ptzcbf_bench.model.system import ControlAffineSystem
 
@@ -68,6 +69,13 @@ class CLFCBF(SlackedCLFCBF):
         if p["alpha"] not in ALPHAS:
             raise InvalidArgument("alpha", p["alpha"], f"expected one of {ALPHAS}")
         self._init_structure()
+
+    cbf_reference: ClassVar[str] = "the ZCBF condition (Ames et al. 2017)"
+
+    def alpha_gain(self) -> Gain:
+        """``gamma h_s`` or ``gamma h_s^3``, declared."""
+        g = self.params["gamma"]
+        return linear(g) if self.params["alpha"] == "linear" else cubic(g)
 
     def alpha_fn(self, h: FloatArray) -> FloatArray:
         """``alpha(h_s)``: ``gamma h_s`` or ``gamma h_s^3``."""

@@ -9,6 +9,7 @@ import numpy as np
 from ptzcbf_bench.methods._common import SlackedCLFCBF, lg_profile
 from ptzcbf_bench.model._validation import FloatArray, as_float_array, positive_float
 from ptzcbf_bench.model.errors import InvalidArgument
+from ptzcbf_bench.model.rows import CLF, HOCBF, Row, input_rows, linear
 from ptzcbf_bench.model.spec import SetFunction, Spec, lie_derivatives
 from ptzcbf_bench.model.system import ControlAffineSystem
 
@@ -146,6 +147,14 @@ class ECBF(SlackedCLFCBF):
         for key in ("c", "p", "fd_step"):
             p[key] = positive_float(key, p[key])
         self._init_structure()
+
+    def row_meanings(self) -> dict[str, Row]:
+        """The input rows, ``clf`` and ``ecbf`` (:class:`~ptzcbf_bench.model.rows.HOCBF` with ``k1``, ``k0``)."""
+        return {
+            **input_rows(self.spec),
+            "clf": CLF("goal", rate=linear(self.params["c"]), slack="delta", reference="the exponential CLF condition"),
+            "ecbf": HOCBF("safe", self.k1, self.k0, reference="the exponential CBF condition (Nguyen & Sreenath)"),
+        }
 
     def initial_margin(self, x: FloatArray) -> FloatArray:
         """``L_f h_s + p1 h_s`` at ``x`` (..., n): the ECBF guarantee needs it ``<= 0`` at the start."""

@@ -9,6 +9,8 @@ import numpy as np
 from ptzcbf_bench.methods._common import SlackedCLFCBF, relative_degree_one_reason
 from ptzcbf_bench.model._validation import FloatArray, finite_float, positive_float
 from ptzcbf_bench.model.errors import InvalidArgument
+from ptzcbf_bench.model.rows import Gain
+from ptzcbf_bench.model.rows import signed_power as declared_signed_power
 from ptzcbf_bench.model.spec import Spec
 from ptzcbf_bench.model.system import ControlAffineSystem
 
@@ -75,6 +77,12 @@ class FTCBF(SlackedCLFCBF):
         if not 0.0 <= p["rho"] < 1.0:
             raise InvalidArgument("rho", p["rho"], "must lie in [0, 1) (finite-time convergence)")
         self._init_structure()
+
+    cbf_reference: ClassVar[str] = "the finite-time CBF condition"
+
+    def alpha_gain(self) -> Gain:
+        """``gamma sign(h_s) |h_s|^rho``, declared."""
+        return declared_signed_power(self.params["gamma"], self.params["rho"])
 
     def alpha_fn(self, h: FloatArray) -> FloatArray:
         """``alpha(h_s) = gamma sign(h_s) |h_s|^rho`` (finite-time class-K)."""

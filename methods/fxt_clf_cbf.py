@@ -11,6 +11,7 @@ from ptzcbf_bench.methods._common import input_weights, relative_degree_one_reas
 from ptzcbf_bench.model._validation import FloatArray, finite_float, positive_float
 from ptzcbf_bench.model.errors import InvalidArgument
 from ptzcbf_bench.model.method import Method
+from ptzcbf_bench.model.rows import CBF, CLF, Row, SlackSign, fixed_time, input_rows
 from ptzcbf_bench.model.spec import Spec, lie_derivatives
 from ptzcbf_bench.model.system import ControlAffineSystem
 
@@ -145,6 +146,25 @@ class FxTCLFCBF(Method):
 
     def cost_matrix(self) -> FloatArray:
         return self._H
+
+    def row_meanings(self) -> dict[str, Row]:
+        """The input rows, ``fxt_clf`` (rate ``alpha1 V+^g1 + alpha2 V+^g2``, relaxed by ``delta1 V``) and ``cbf``
+        (``L_f h_s + L_g h_s u <= -delta2 h_s``), as declarations."""
+        p = self.params
+        rows: dict[str, Row] = {
+            **input_rows(self.spec),
+            "fxt_clf": CLF(
+                "goal",
+                rate=fixed_time(p["alpha1"], p["alpha2"], p["mu"]),
+                slack="delta1",
+                slack_scaled=True,
+                reference="the fixed-time CLF condition (Garg et al.)",
+            ),
+            "cbf": CBF("safe", gain_variable="delta2", reference="the CBF condition (Garg et al.)"),
+        }
+        if p["delta2_nonneg"]:
+            rows["delta2_nonneg"] = SlackSign("delta2", 1.0, "delta2 >= 0 (option)")
+        return rows
 
     def settling_bound(self, delta1: float = 0.0) -> float:
         """``T_bar`` (s) for this method's ``mu, alpha1, alpha2`` at a constant ``delta1``."""

@@ -9,6 +9,7 @@ import numpy as np
 from ptzcbf_bench.model._validation import FloatArray, as_float_array, positive_float
 from ptzcbf_bench.model.errors import InvalidArgument
 from ptzcbf_bench.model.method import Method
+from ptzcbf_bench.model.rows import CBF, CLF, OffWhile, Row, SlackSign, input_rows, prescribed_time
 from ptzcbf_bench.model.spec import lie_derivatives_at
 
 __all__ = ["PTZCBF"]
@@ -111,6 +112,26 @@ class PTZCBF(Method):
 
     def cost_matrix(self) -> FloatArray:
         return self._H
+
+    def row_meanings(self) -> dict[str, Row]:
+        """(28b-e) as declarations: the input rows, ``stability`` a CLF row with the capped prescribed-time gain
+        (``gamma1 h_g min(T/(T - t), gain_cap)`` before ``T``, ``gamma2 h_g`` after, off while ``h_s > s_bar``),
+        ``safety`` a CBF row with the adaptive gain ``delta2``."""
+        p, T = self.params, self.spec.T
+        rows: dict[str, Row] = {
+            **input_rows(self.spec, "(28b)"),
+            "stability": CLF(
+                "goal",
+                rate=prescribed_time(p["gamma1"], T, p["gain_cap"], p["gamma2"]),
+                slack="delta1",
+                off_while=None if p["s_bar"] is None else OffWhile("safe", p["s_bar"], "s_bar"),
+                reference=lambda t: "(28c)" if t < T else "(28d)",
+            ),
+            "safety": CBF("safe", gain_variable="delta2", reference="(28e)"),
+        }
+        if p["delta2_nonneg"]:
+            rows["delta2_nonneg"] = SlackSign("delta2", 1.0, "delta2 >= 0 (option)")
+        return rows
 
     def gain(self, t: FloatArray) -> FloatArray:
         """Prescribed-time gain ``min(T/(T - t), gain_cap)`` for ``t < T``; NaN for ``t >= T``."""

@@ -25,6 +25,7 @@ import numpy as np
 from ptzcbf_bench.model._validation import FloatArray, positive_float
 from ptzcbf_bench.model.errors import InvalidArgument
 from ptzcbf_bench.model.method import Method
+from ptzcbf_bench.model.rows import Switched
 from ptzcbf_bench.model.spec import InputSet, SetFunction, Spec
 from ptzcbf_bench.model.system import ControlAffineSystem
 
@@ -156,6 +157,22 @@ class SegmentedMethod(Method):
 
     def describe(self) -> dict[str, Any]:
         return {"method": self.name, "base": self.params["base"], "base_params": self.params["base_params"]}
+
+    def row_meanings(self) -> Switched | None:
+        """The active segment's base declarations, read at segment-local time (:meth:`SegmentedSpec.segment_at`)."""
+        spec: SegmentedSpec = self.spec  # type: ignore[assignment]
+        cases = []
+        for base in self.bases:
+            rows = base.row_meanings()
+            if rows is None or isinstance(rows, Switched):
+                return None
+            cases.append((base.spec, rows))
+
+        def select(t: float) -> tuple[int, float]:
+            k, local = spec.segment_at(np.asarray(t, dtype=np.float64))
+            return int(k), float(local)
+
+        return Switched(select, tuple(cases))
 
     def _build(self, x: FloatArray, t: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
         """Each segment's base QP at its local time ``max(t - t_k, 0)``; the active one chosen by

@@ -40,6 +40,7 @@ PROPERTIES = (
     "sampled_data_gap",
     "settling_bound",
     "qp_encodes_conditions",
+    "model_consistency",
 )
 """The property keys reviewed (a newly registered one is missing from every row until it is reviewed)."""
 
@@ -59,6 +60,7 @@ EXPECTED: dict[tuple[str, str], dict[str, str]] = {
         "sampled_data_gap": "holds",
         "settling_bound": "not_applicable",
         "qp_encodes_conditions": "holds",
+        "model_consistency": "holds",
     },
     ("clf_cbf", "acc_seed_4_2"): {
         "qp_feasible": "fails: QP infeasible: LP s* = 0.1277 > 0, rows input_lower, cbf conflict (h_s = -0.08)",
@@ -72,6 +74,7 @@ EXPECTED: dict[tuple[str, str], dict[str, str]] = {
         "sampled_data_gap": "holds",
         "settling_bound": "not_applicable",
         "qp_encodes_conditions": "holds",
+        "model_consistency": "holds",
     },
     ("clf_cbf", "acc_seed_4_3"): {
         "qp_feasible": "fails: QP infeasible: LP s* = 0.1277 > 0, rows input_lower, cbf conflict (h_s = -0.08)",
@@ -85,6 +88,7 @@ EXPECTED: dict[tuple[str, str], dict[str, str]] = {
         "sampled_data_gap": "holds",
         "settling_bound": "not_applicable",
         "qp_encodes_conditions": "holds",
+        "model_consistency": "holds",
     },
     (
         "clf_cbf",
@@ -102,6 +106,7 @@ EXPECTED: dict[tuple[str, str], dict[str, str]] = {
         "sampled_data_gap": "holds",
         "settling_bound": "not_applicable",
         "qp_encodes_conditions": "holds",
+        "model_consistency": "holds",
     },
     ("clf_cbf", "fig1_unicycle"): {
         "qp_feasible": "holds",
@@ -115,6 +120,7 @@ EXPECTED: dict[tuple[str, str], dict[str, str]] = {
         "sampled_data_gap": "holds",
         "settling_bound": "not_applicable",
         "qp_encodes_conditions": "holds",
+        "model_consistency": "holds",
     },
     ("clf_cbf", "pendulum_angle_limit"): {
         "qp_feasible": "holds",
@@ -128,6 +134,7 @@ EXPECTED: dict[tuple[str, str], dict[str, str]] = {
         "sampled_data_gap": "fails: gap 0.002311 > 0.001539: max h_s -0.008476 at dt = 0.01, limit ~ -0.01079",
         "settling_bound": "not_applicable",
         "qp_encodes_conditions": "holds",
+        "model_consistency": "holds",
     },
     ("ecbf", "acc_ames"): NOT_BUILT,  # h_s has relative degree 1, ecbf needs 2
     ("ecbf", "acc_seed_4_2"): NOT_BUILT,  # h_s has relative degree 1, ecbf needs 2
@@ -144,6 +151,7 @@ EXPECTED: dict[tuple[str, str], dict[str, str]] = {
         "sampled_data_gap": "holds",
         "settling_bound": "not_applicable",
         "qp_encodes_conditions": "holds",
+        "model_consistency": "holds",
     },
     ("ecbf", "fig1_single_integrator"): NOT_BUILT,  # h_s has relative degree 1, ecbf needs 2
     ("ecbf", "fig1_unicycle"): NOT_BUILT,  # h_s has relative degree 1, ecbf needs 2
@@ -160,6 +168,7 @@ EXPECTED: dict[tuple[str, str], dict[str, str]] = {
         "sampled_data_gap": "fails: gap 0.002526 > 0.001: max h_s +0.002527 at dt = 0.02, limit ~ +8.374e-07",
         "settling_bound": "not_applicable",
         "qp_encodes_conditions": "holds",
+        "model_consistency": "holds",
     },
     ("ft_cbf", "acc_seed_4_2"): {
         "qp_feasible": "fails: QP infeasible: LP s* = 0.1779 > 0, rows input_lower, cbf conflict (h_s = -0.44)",
@@ -173,6 +182,7 @@ EXPECTED: dict[tuple[str, str], dict[str, str]] = {
         "sampled_data_gap": "holds",
         "settling_bound": "not_applicable",
         "qp_encodes_conditions": "holds",
+        "model_consistency": "holds",
     },
     ("ft_cbf", "acc_seed_4_3"): {
         "qp_feasible": "fails: QP infeasible: LP s* = 0.1285 > 0, rows input_lower, cbf conflict (h_s = -0.26)",
@@ -186,6 +196,7 @@ EXPECTED: dict[tuple[str, str], dict[str, str]] = {
         "sampled_data_gap": "holds",
         "settling_bound": "not_applicable",
         "qp_encodes_conditions": "holds",
+        "model_consistency": "holds",
     },
     (
         "ft_cbf",
@@ -203,6 +214,7 @@ EXPECTED: dict[tuple[str, str], dict[str, str]] = {
         "sampled_data_gap": "holds",
         "settling_bound": "not_applicable",
         "qp_encodes_conditions": "holds",
+        "model_consistency": "holds",
     },
     ("ft_cbf", "fig1_unicycle"): {
         "qp_feasible": "holds",
@@ -216,6 +228,7 @@ EXPECTED: dict[tuple[str, str], dict[str, str]] = {
         "sampled_data_gap": "holds",
         "settling_bound": "not_applicable",
         "qp_encodes_conditions": "holds",
+        "model_consistency": "holds",
     },
     ("ft_cbf", "pendulum_angle_limit"): {
         "qp_feasible": "holds",
@@ -229,6 +242,7 @@ EXPECTED: dict[tuple[str, str], dict[str, str]] = {
         "sampled_data_gap": "holds",
         "settling_bound": "not_applicable",
         "qp_encodes_conditions": "holds",
+        "model_consistency": "holds",
     },
     ("fxt_clf_cbf", "acc_ames"): {
         "qp_feasible": "holds",
@@ -242,6 +256,7 @@ EXPECTED: dict[tuple[str, str], dict[str, str]] = {
         "sampled_data_gap": "fails: gap 0.009835 > 0.001326: max h_s -0.003324 at dt = 0.02, limit ~ +0.006511",
         "settling_bound": "holds",  # a run from an initial-set x0 has a finite T_bar and meets it
         "qp_encodes_conditions": "holds",
+        "model_consistency": "holds",
     },
     ("fxt_clf_cbf", "acc_seed_4_2"): {
         "qp_feasible": "fails: solver failure: quadprog says primal_infeasible on a QP certified feasible by LP",
@@ -255,6 +270,7 @@ EXPECTED: dict[tuple[str, str], dict[str, str]] = {
         "sampled_data_gap": "fails: gap 20.67 > 0.3637: max h_s -13.42 at dt = 0.01, limit ~ +7.254",
         "settling_bound": "not_applicable",
         "qp_encodes_conditions": "holds",
+        "model_consistency": "holds",
     },
     ("fxt_clf_cbf", "acc_seed_4_3"): {
         "qp_feasible": "fails: QP infeasible: LP s* = 0.01461 > 0, rows input_lower, cbf conflict (h_s = 0)",
@@ -268,6 +284,7 @@ EXPECTED: dict[tuple[str, str], dict[str, str]] = {
         "sampled_data_gap": "fails: gap 16.26 > 0.08515: max h_s -14.57 at dt = 0.01, limit ~ +1.683",
         "settling_bound": "not_applicable",
         "qp_encodes_conditions": "holds",
+        "model_consistency": "holds",
     },
     (
         "fxt_clf_cbf",
@@ -285,6 +302,7 @@ EXPECTED: dict[tuple[str, str], dict[str, str]] = {
         "sampled_data_gap": "holds",
         "settling_bound": "holds",
         "qp_encodes_conditions": "holds",
+        "model_consistency": "holds",
     },
     ("fxt_clf_cbf", "fig1_unicycle"): {
         "qp_feasible": "holds",
@@ -298,6 +316,7 @@ EXPECTED: dict[tuple[str, str], dict[str, str]] = {
         "sampled_data_gap": "holds",
         "settling_bound": "holds",
         "qp_encodes_conditions": "holds",
+        "model_consistency": "holds",
     },
     ("fxt_clf_cbf", "pendulum_angle_limit"): {
         "qp_feasible": "holds",
@@ -311,6 +330,7 @@ EXPECTED: dict[tuple[str, str], dict[str, str]] = {
         "sampled_data_gap": "holds",
         "settling_bound": "holds",  # a run from an initial-set x0 has a finite T_bar and meets it
         "qp_encodes_conditions": "holds",
+        "model_consistency": "holds",
     },
     ("pt_zcbf", "acc_ames"): {
         "qp_feasible": "holds",
@@ -324,6 +344,7 @@ EXPECTED: dict[tuple[str, str], dict[str, str]] = {
         "sampled_data_gap": "holds",
         "settling_bound": "not_applicable",
         "qp_encodes_conditions": "holds",
+        "model_consistency": "holds",
     },
     ("pt_zcbf", "acc_seed_4_2"): {
         "qp_feasible": "fails: QP infeasible: LP s* = 0.01461 > 0, rows input_lower, safety conflict (h_s = 0)",
@@ -337,6 +358,7 @@ EXPECTED: dict[tuple[str, str], dict[str, str]] = {
         "sampled_data_gap": "fails: gap 0.02995 > 0.01513: max h_s +0.3125 at dt = 0.01, limit ~ +0.2826",
         "settling_bound": "not_applicable",
         "qp_encodes_conditions": "holds",
+        "model_consistency": "holds",
     },
     ("pt_zcbf", "acc_seed_4_3"): {
         "qp_feasible": "fails: QP infeasible: LP s* = 0.01461 > 0, rows input_lower, safety conflict (h_s = 0)",
@@ -350,6 +372,7 @@ EXPECTED: dict[tuple[str, str], dict[str, str]] = {
         "sampled_data_gap": "holds",
         "settling_bound": "not_applicable",
         "qp_encodes_conditions": "holds",
+        "model_consistency": "holds",
     },
     (
         "pt_zcbf",
@@ -367,6 +390,7 @@ EXPECTED: dict[tuple[str, str], dict[str, str]] = {
         "sampled_data_gap": "holds",
         "settling_bound": "not_applicable",
         "qp_encodes_conditions": "holds",
+        "model_consistency": "holds",
     },
     ("pt_zcbf", "fig1_unicycle"): {
         "qp_feasible": "holds",
@@ -380,6 +404,7 @@ EXPECTED: dict[tuple[str, str], dict[str, str]] = {
         "sampled_data_gap": "holds",
         "settling_bound": "not_applicable",
         "qp_encodes_conditions": "holds",
+        "model_consistency": "holds",
     },
     ("pt_zcbf", "pendulum_angle_limit"): {
         "qp_feasible": "holds",
@@ -393,6 +418,7 @@ EXPECTED: dict[tuple[str, str], dict[str, str]] = {
         "sampled_data_gap": "fails: gap 0.00396 > 0.003389: max h_s -0.04383 at dt = 0.01, limit ~ -0.04779",
         "settling_bound": "not_applicable",
         "qp_encodes_conditions": "holds",
+        "model_consistency": "holds",
     },
     ("segmented", "acc_ames"): NOT_BUILT,  # segmented needs a SegmentedSpec (goal segments with deadlines)
     ("segmented", "acc_seed_4_2"): NOT_BUILT,  # segmented needs a SegmentedSpec (goal segments with deadlines)
@@ -413,6 +439,7 @@ EXPECTED: dict[tuple[str, str], dict[str, str]] = {
         "sampled_data_gap": "holds",
         "settling_bound": "not_applicable",
         "qp_encodes_conditions": "holds",
+        "model_consistency": "holds",
     },
     ("segmented", "fig1_unicycle"): {
         "qp_feasible": "holds",
@@ -426,6 +453,7 @@ EXPECTED: dict[tuple[str, str], dict[str, str]] = {
         "sampled_data_gap": "holds",
         "settling_bound": "not_applicable",
         "qp_encodes_conditions": "holds",
+        "model_consistency": "holds",
     },
     ("segmented", "pendulum_angle_limit"): NOT_BUILT,  # segmented needs a SegmentedSpec (goal segments with deadlines)
 }

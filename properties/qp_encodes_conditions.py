@@ -1,42 +1,42 @@
-"""``qp_encodes_conditions``: the QP's rows are the paper's conditions, eq. (28) and the compared methods'.
+"""``qp_encodes_conditions``: every QP row encodes the condition its method declares for it.
 
 A pointwise audit, no simulation: at states drawn from S_s (inside, near and on its
 boundary; :func:`~ptzcbf_bench.verify.strategies.case_states`) and the scenario's own
 ``x0``, at times over ``[0, horizon]`` (the step grid ``t_k = k dt``, ``T`` and the steps
-around it, times just before and after ``T``), it builds the method's QP at ``(x, t)`` and
-compares every row the paper defines with the row computed here from the paper's formula:
+around it, segment starts), it builds the method's QP at ``(x, t)`` and compares every row with
+the row rebuilt here from what the method **declares** the row means
+(:meth:`~ptzcbf_bench.model.method.Method.row_meanings`, the vocabulary of
+:mod:`ptzcbf_bench.model.rows`), for any method, built-in or written from scratch, with no
+lineage:
 
-- Lie derivatives from the **spec's own gradients** and the **system's** ``f``, ``g`` (exact:
-  a relative tolerance of 1e-8 of each entry's magnitude); second derivatives (``ecbf``) by
-  :func:`ptzcbf_bench.verify.diagnose.fd_lie` of ``L_f h_s`` (tolerance 1e-5);
-- parameters (gammas, ``s_bar``, ``gain_cap``, ``c``, ``alpha``...) read from the method
-  instance (``method.params``), never its code;
-- rows matched by name and compared up to a positive factor (a row may be normalised):
-  a row that is missing, switched off where the paper keeps it (or on where the paper's
-  ``s_bar`` switch drops it), reversed, or with other numbers **fails**, with the cause
-  naming the row and the equation (signature ``"row 'stability' does not encode the paper's
-  condition"``, one per row name).
+- ``L_f h`` and ``L_g h`` by central differences of the spec's ``h`` along the system's ``f`` and
+  ``g``'s columns (:func:`~ptzcbf_bench.properties.model_consistency.fd_directional`), never the
+  method's own Lie derivatives nor the spec's gradient; the tolerance of such an entry is
+  ``FD_RTOL`` of its magnitude plus ten times the differences' own error estimate. Second
+  derivatives (:class:`~ptzcbf_bench.model.rows.HOCBF`) difference ``grad h . f``
+  (``HO_RTOL``); input rows and slack signs are exact (``RTOL``);
+- ``alpha(h, t)``, rates and switches are the declared callables, at the QP's ``(x, t)``;
+- rows matched by name and compared up to a positive factor (a row may be normalised): a declared
+  row that is missing, switched off where its declaration keeps it (or on where the declared
+  switch drops it), reversed, or with other numbers **fails**, the cause naming the row, its
+  reference and how it differs (a right-hand side "loosened by x %" or "tightened by x %", the
+  gain ``alpha(h, t)`` the row implies); signature ``"row 'stability' does not encode its
+  declared condition"``;
+- a row the method does **not** declare (nor as :class:`~ptzcbf_bench.model.rows.Extra`) that
+  cuts into the feasible set of the declared rows (an LP: ``max a z`` over them exceeds its
+  ``b``) is a finding (``"row 'cap' is not declared and cuts the declared feasible set"``); one on
+  the inputs alone says which fraction of ``U`` it leaves;
+- when a mismatched row's function fails the spec-gradient audit (``model_consistency``), the
+  spec is blamed, not the row (``"spec function 'h_s': its gradient disagrees with its values"``).
 
-The formulas are a table keyed by built-in method name (:data:`FORMULAS`: ``pt_zcbf`` (28b-e)
-with the capped gain ``min(T/(T - t), gain_cap)`` and the ``s_bar`` switch, ``clf_cbf``,
-``ft_cbf``, ``fxt_clf_cbf``, ``ecbf``, ``segmented`` (its base's formula on the active
-segment at segment-local time)), looked up along
-:func:`ptzcbf_bench.model.scenario.method_lineage`, so a subclass of a built-in is audited
-with its parent's formula.
-
-**Declaring a formula** for any other method: give the method class a method
-``paper_rows(self, x, t)`` returning ``{row name: (coefficients, rhs) | (coefficients, rhs,
-reference) | None}``, where ``coefficients`` maps QP variable names to the row's
-coefficients in ``sum coefficients[v] z[v] <= rhs`` (unlisted variables: 0) and ``None``
-says the paper switches the row off at ``(x, t)`` (``b = +inf``). Compute it from the paper,
-not from your ``_build``. A declared ``paper_rows`` takes precedence over the table. A method
-with neither is ``not_applicable`` (the reason says this).
+A method that declares nothing is ``not_applicable`` with a two-line example. The older hook
+``paper_rows(self, x, t)`` (``{row name: (coefficients by variable, rhs[, reference]) | None}``)
+is still read (no undeclared-row audit then).
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -46,61 +46,94 @@ from hypothesis import strategies as st
 from ptzcbf_bench.model._validation import FloatArray
 from ptzcbf_bench.model.method import Method
 from ptzcbf_bench.model.qp import QP
-from ptzcbf_bench.model.scenario import method_lineage
+from ptzcbf_bench.model.rows import (
+    CBF,
+    CLF,
+    HOCBF,
+    Extra,
+    Input,
+    OffWhile,
+    Row,
+    SlackSign,
+    Switched,
+    as_gain,
+    is_off,
+    resolve_function,
+)
 from ptzcbf_bench.model.spec import SetFunction, Spec
 from ptzcbf_bench.model.system import ControlAffineSystem
+from ptzcbf_bench.properties.model_consistency import fd_directional, gradient_mismatch
 from ptzcbf_bench.verify.core import CheckContext, Evaluation, Outcome, property_check, survey_items
 from ptzcbf_bench.verify.diagnose import fd_lie
 from ptzcbf_bench.verify.evaluation import Finding
 from ptzcbf_bench.verify.findings import find_points, merge_findings
 from ptzcbf_bench.verify.strategies import case_states
 
-__all__ = ["FORMULAS", "PaperRow", "paper_rows_for", "qp_encodes_conditions"]
+__all__ = ["HOW_TO_DECLARE", "PaperRow", "declared_rows", "paper_rows_for", "qp_encodes_conditions"]
 
 RTOL = 1e-8
-"""Relative tolerance (of an entry's magnitude) for rows from exact gradients."""
-FD_RTOL = 1e-5
-"""Relative tolerance for entries from finite differences (``ecbf``'s second derivatives)."""
+"""Relative tolerance of exact entries (input rows, slack signs, values of ``h``)."""
+FD_RTOL = 1e-7
+"""Relative tolerance of entries from first differences (plus 10x their error estimate)."""
+HO_RTOL = 1e-5
+"""Relative tolerance of entries from second derivatives (:class:`HOCBF`)."""
 CAP = 1e12
 """Largest mismatch ratio recorded (structural mismatches: a row missing, off, reversed)."""
+
+HOW_TO_DECLARE = (
+    "declare what each row encodes (ptzcbf_bench.model.rows), e.g.\n"
+    "    from ptzcbf_bench import CBF, input_rows, linear\n"
+    "    def row_meanings(self): return {**input_rows(self.spec), 'cbf': CBF('h_s', alpha=linear(2.0))}"
+)
+"""The two-line example a method that declares nothing is shown."""
 
 
 @dataclass
 class PaperRow:
-    """One row ``sum coefficients[v] z[v] <= rhs`` of the paper's QP (``rhs = +inf``: switched off).
+    """One row ``sum coefficients[v] z[v] <= rhs`` the method declares (``rhs = +inf``: switched off).
 
-    ``mag`` holds per-entry magnitudes (the sum of the absolute terms, ``"rhs"`` for ``rhs``) that
-    the tolerance scales with; ``gain`` = ``(label, value, rest, factor)`` with
-    ``rhs = rest - factor * value`` names the term a time-varying row depends on.
+    ``tol`` holds each entry's absolute tolerance at factor 1 (``"rhs"`` for ``rhs``; missing:
+    ``rtol`` of the entry); ``gain = (label, value, rest)`` with ``rhs = rest - value`` names the
+    ``alpha(h, t)`` term of a condition row; ``function`` the spec function it is built from.
     """
 
     name: str
     reference: str
     coefficients: dict[str, float]
     rhs: float
-    mag: dict[str, float] = field(default_factory=dict)
+    tol: dict[str, float] = field(default_factory=dict)
     rtol: float = RTOL
-    gain: tuple[str, float, float, float] | None = None
+    gain: tuple[str, float, float] | None = None
     why: str = ""
+    kind: str = "condition"
+    function: SetFunction | None = None
 
 
-Formula = Callable[[ControlAffineSystem, Spec, Mapping[str, Any], FloatArray, float], list[PaperRow]]
+@dataclass
+class Declared:
+    """The rows a method declares at ``(x, t)``: audited rows, the names declared as extra, where."""
+
+    rows: list[PaperRow]
+    extra: dict[str, str]
+    audit_undeclared: bool = True
+    where: str = ""
 
 
-# -- the paper's quantities ------------------------------------------------------------------
+# -- the declared rows, rebuilt from f, g and h ------------------------------------------------
 def _fields(system: ControlAffineSystem, x: FloatArray) -> tuple[FloatArray, FloatArray]:
     return np.asarray(system.f(x), dtype=np.float64), np.asarray(system.g(x), dtype=np.float64).reshape(x.size, -1)
 
 
-def _lie(fn: SetFunction, x: FloatArray, fx: FloatArray, gx: FloatArray) -> dict[str, Any]:
-    """``h``, ``L_f h``, ``L_g h`` from the spec's gradient, with the magnitudes of their sums."""
-    dh = np.asarray(fn.grad(x), dtype=np.float64)
+def _lie_fd(fn: SetFunction, x: FloatArray, fx: FloatArray, gx: FloatArray) -> dict[str, Any]:
+    """``h``, ``L_f h`` and ``L_g h`` by central differences of ``h`` along ``f`` and ``g``, with errors."""
+    lf, ef = fd_directional(fn.value, x, fx)
+    lg = [fd_directional(fn.value, x, gx[:, j]) for j in range(gx.shape[1])]
     return {
         "h": float(fn.value(x)),
-        "lf": float(dh @ fx),
-        "lg": dh @ gx,
-        "lf_mag": float(np.abs(dh) @ np.abs(fx)),
-        "lg_mag": np.abs(dh) @ np.abs(gx),
+        "lf": lf,
+        "ef": ef,
+        "lg": np.array([p[0] for p in lg]),
+        "eg": np.array([p[1] for p in lg]),
     }
 
 
@@ -108,162 +141,120 @@ def _u(system: ControlAffineSystem, values: FloatArray) -> dict[str, float]:
     return {n: float(v) for n, v in zip(system.input_names, np.ravel(values))}
 
 
-def _delta2_option(p: Mapping[str, Any]) -> list[PaperRow]:
-    """The optional ``delta2 >= 0`` row (methods with ``delta2_nonneg``), as ``-delta2 <= 0``."""
-    if not p.get("delta2_nonneg"):
-        return []
-    return [PaperRow("delta2_nonneg", "delta2 >= 0 (option)", {"delta2": -1.0}, 0.0, why="-delta2 <= 0")]
+def _reference(ref: Any, t: float) -> str:
+    return str(ref(t)) if callable(ref) else str(ref)
 
 
-def _input_rows(system: ControlAffineSystem, spec: Spec, ref: str) -> list[PaperRow]:
-    U = spec.inputs
-    return [
-        PaperRow(name, ref, _u(system, U.A_u[i]), float(U.b_u[i]), why="A_u u <= b_u")
-        for i, name in enumerate(U.row_names)
-    ]
+def _condition(
+    name: str, row: CBF | CLF, system: ControlAffineSystem, spec: Spec, x: FloatArray, t: float, fx: Any, gx: Any
+) -> PaperRow:
+    """``L_f h + L_g h u + alpha(h, t) [+ gain_variable h] <= slack [* h]``, rebuilt from differences of ``h``."""
+    fn = resolve_function(spec, row.function)
+    d = _lie_fd(fn, x, fx, gx)
+    h = d["h"]
+    coef = _u(system, d["lg"])
+    tol = {u: FD_RTOL * abs(v) + 10.0 * float(e) for (u, v), e in zip(coef.items(), d["eg"])}
+    gain = as_gain(row.alpha if isinstance(row, CBF) else row.rate)
+    terms = [f"L_f {fn.name} + L_g {fn.name} u"]
+    if isinstance(row, CBF) and row.gain_variable:
+        coef[row.gain_variable], tol[row.gain_variable] = h, RTOL * abs(h)
+        terms.append(f"{row.gain_variable} {fn.name}")
+    a = gain(h, t) if gain is not None else 0.0
+    if gain is not None:
+        terms.append(f"alpha = {gain.label}")
+    rhs_side = "0"
+    if row.slack:
+        scaled = isinstance(row, CLF) and row.slack_scaled
+        coef[row.slack], tol[row.slack] = (-h, RTOL * abs(h)) if scaled else (-1.0, 0.0)
+        rhs_side = f"{row.slack} {fn.name}" if scaled else row.slack
+    pr = PaperRow(name, _reference(row.reference, t), coef, -d["lf"] - a, tol, rtol=FD_RTOL, function=fn)
+    pr.tol["rhs"] = FD_RTOL * (abs(d["lf"]) + abs(a)) + 10.0 * d["ef"]
+    pr.why = " + ".join(terms) + f" <= {rhs_side}"
+    if gain is not None:
+        pr.gain = (gain.label, a, -d["lf"])
+    if is_off(row, spec, x, t):
+        sw = row.off_while
+        if isinstance(sw, OffWhile):
+            f_sw = resolve_function(spec, sw.function)
+            why = f"the declared switch drops it: {f_sw.name} = {float(f_sw.value(x)):.6g} > {sw.label} = {sw.above:g}"
+        else:
+            why = "its declared switch turns it off here"
+        pr.rhs, pr.why = np.inf, why
+    return pr
 
 
-def _row(name: str, ref: str, system: ControlAffineSystem, d: dict[str, Any], extra: dict[str, float]) -> PaperRow:
-    """A row ``L_g h u + extra . z <= rhs`` (rhs filled by the caller) with the magnitudes of ``L_g h``."""
-    coef = {**_u(system, d["lg"]), **extra}
-    mag = {**_u(system, d["lg_mag"]), **{k: abs(v) for k, v in extra.items()}}
-    return PaperRow(name, ref, coef, 0.0, mag)
-
-
-def _pt_zcbf(system: ControlAffineSystem, spec: Spec, p: Mapping[str, Any], x: FloatArray, t: float) -> list[PaperRow]:
-    """(28b-e): the capped prescribed-time gain for ``t < T``, ``gamma2`` after, the ``s_bar`` switch."""
+def _hocbf(name: str, row: HOCBF, system: ControlAffineSystem, spec: Spec, x: FloatArray) -> PaperRow:
+    """``L_f^2 h + L_g L_f h u + k1 L_f h + k0 h <= 0`` (second derivatives: differences of ``grad h . f``)."""
+    fn = resolve_function(spec, row.function)
     fx, gx = _fields(system, x)
-    g, s = _lie(spec.goal, x, fx, gx), _lie(spec.safe, x, fx, gx)
-    T = spec.T
-    stab = _row("stability", "(28c)" if t < T else "(28d)", system, g, {"delta1": -1.0})
-    if t < T:
-        gain = min(T / (T - t), float(p["gain_cap"]))
-        stab.gain = ("T/(T - t)", gain, -g["lf"], float(p["gamma1"]) * g["h"])
-        stab.why = f"L_f h_g + L_g h_g u + gamma1 h_g min(T/(T - t), gain_cap) <= delta1 (gamma1 = {p['gamma1']:g})"
-    else:
-        stab.gain = ("gamma2", float(p["gamma2"]), -g["lf"], g["h"])
-        stab.why = f"L_f h_g + L_g h_g u + gamma2 h_g <= delta1 (gamma2 = {p['gamma2']:g})"
-    _, value, rest, factor = stab.gain
-    stab.rhs = rest - factor * value
-    stab.mag["rhs"] = g["lf_mag"] + abs(factor * value)
-    s_bar = p.get("s_bar")
-    if s_bar is not None and s["h"] > float(s_bar):
-        stab.rhs, stab.why = np.inf, f"the s_bar switch drops it: h_s = {s['h']:.6g} > s_bar = {float(s_bar):g}"
-    safe = _row("safety", "(28e)", system, s, {"delta2": s["h"]})
-    safe.rhs, safe.mag["rhs"], safe.why = -s["lf"], s["lf_mag"], "L_f h_s + L_g h_s u + delta2 h_s <= 0"
-    rows = [*_input_rows(system, spec, "(28b)"), stab, safe]
-    return rows + _delta2_option(p)
-
-
-def _clf(system: ControlAffineSystem, g: dict[str, Any], c: float) -> PaperRow:
-    row = _row("clf", "the exponential CLF condition", system, g, {"delta": -1.0})
-    row.rhs, row.mag["rhs"] = -g["lf"] - c * g["h"], g["lf_mag"] + abs(c * g["h"])
-    row.gain, row.why = ("c", c, -g["lf"], g["h"]), f"L_f V + L_g V u + c V <= delta (c = {c:g})"
-    return row
-
-
-def _slacked(alpha: Callable[[float], float], label: str, ref: str) -> Formula:
-    """``clf_cbf`` / ``ft_cbf``: the CLF row and ``L_f h_s + L_g h_s u + alpha(h_s) <= 0``."""
-
-    def formula(
-        system: ControlAffineSystem, spec: Spec, p: Mapping[str, Any], x: FloatArray, t: float
-    ) -> list[PaperRow]:
-        fx, gx = _fields(system, x)
-        g, s = _lie(spec.goal, x, fx, gx), _lie(spec.safe, x, fx, gx)
-        a = alpha(s["h"])
-        cbf = _row("cbf", ref, system, s, {})
-        cbf.rhs, cbf.mag["rhs"], cbf.why = -s["lf"] - a, s["lf_mag"] + abs(a), f"L_f h_s + L_g h_s u + {label} <= 0"
-        return [*_input_rows(system, spec, "u in U"), _clf(system, g, float(p["c"])), cbf]
-
-    return formula
-
-
-def _clf_cbf(system: ControlAffineSystem, spec: Spec, p: Mapping[str, Any], x: FloatArray, t: float) -> list[PaperRow]:
-    gamma, cubic = float(p["gamma"]), p.get("alpha") == "cubic"
-    fn = _slacked(
-        (lambda h: gamma * h**3) if cubic else (lambda h: gamma * h),
-        f"gamma h_s{'^3' if cubic else ''} (gamma = {gamma:g})",
-        "the ZCBF condition (Ames et al. 2017)",
-    )
-    return fn(system, spec, p, x, t)
-
-
-def _ft_cbf(system: ControlAffineSystem, spec: Spec, p: Mapping[str, Any], x: FloatArray, t: float) -> list[PaperRow]:
-    gamma, rho = float(p["gamma"]), float(p["rho"])
-    fn = _slacked(
-        lambda h: gamma * float(np.sign(h)) * abs(h) ** rho,
-        f"gamma sign(h_s)|h_s|^rho (gamma = {gamma:g}, rho = {rho:g})",
-        "the finite-time CBF condition",
-    )
-    return fn(system, spec, p, x, t)
-
-
-def _fxt(system: ControlAffineSystem, spec: Spec, p: Mapping[str, Any], x: FloatArray, t: float) -> list[PaperRow]:
-    """``L_f V + L_g V u <= delta1 V - alpha1 max(0,V)^g1 - alpha2 max(0,V)^g2``; ``... <= -delta2 h_s``."""
-    fx, gx = _fields(system, x)
-    g, s = _lie(spec.goal, x, fx, gx), _lie(spec.safe, x, fx, gx)
-    mu, a1, a2 = float(p["mu"]), float(p["alpha1"]), float(p["alpha2"])
-    if p.get("T_ud") is not None:  # the SPEC's choice alpha1 = alpha2 = mu pi / (2 T_ud), so T_bar = T_ud
-        a1 = a2 = mu * math.pi / (2.0 * float(p["T_ud"]))
-    Vp = max(g["h"], 0.0)
-    terms = a1 * Vp ** (1.0 + 1.0 / mu) + a2 * Vp ** (1.0 - 1.0 / mu)
-    clf = _row("fxt_clf", "the fixed-time CLF condition (Garg et al.)", system, g, {"delta1": -g["h"]})
-    clf.rhs, clf.mag["rhs"] = -g["lf"] - terms, g["lf_mag"] + terms
-    clf.why = f"L_f V + L_g V u <= delta1 V - alpha1 V+^(1+1/mu) - alpha2 V+^(1-1/mu) (mu = {mu:g})"
-    cbf = _row("cbf", "the CBF condition (Garg et al.)", system, s, {"delta2": s["h"]})
-    cbf.rhs, cbf.mag["rhs"], cbf.why = -s["lf"], s["lf_mag"], "L_f h_s + L_g h_s u <= -delta2 h_s"
-    rows = [*_input_rows(system, spec, "u in U"), clf, cbf]
-    return rows + _delta2_option(p)
-
-
-def _ecbf(system: ControlAffineSystem, spec: Spec, p: Mapping[str, Any], x: FloatArray, t: float) -> list[PaperRow]:
-    """``L_f^2 h_s + L_g L_f h_s u + k1 L_f h_s + k0 h_s <= 0`` (second derivatives by finite differences)."""
-    fx, gx = _fields(system, x)
-    g, s = _lie(spec.goal, x, fx, gx), _lie(spec.safe, x, fx, gx)
-    p1, p2 = (float(v) for v in p["poles"])
-    k1, k0 = p1 + p2, p1 * p2
+    dh = np.asarray(fn.grad(x), dtype=np.float64)
+    h, lf = float(fn.value(x)), float(dh @ fx)
+    lf_mag = float(np.abs(dh) @ np.abs(fx))
 
     def phi(z: FloatArray) -> FloatArray:
-        return np.einsum("...i,...i->...", spec.safe.grad(z), system.f(z))
+        return np.einsum("...i,...i->...", fn.grad(z), system.f(z))
 
-    _, lf2, lglf = fd_lie(system, SetFunction("L_f h_s", phi, phi), x)
-    natural = abs(s["lf"]) + s["lf_mag"]  # |L_f h_s| at the scale its differences are taken at
+    _, lf2, lglf = fd_lie(system, SetFunction(f"L_f {fn.name}", phi, phi), x)
+    natural = abs(lf) + lf_mag  # |L_f h| at the scale its differences are taken at
     scale = 1.0 + float(np.max(np.abs(x)))
-    row = PaperRow("ecbf", "the exponential CBF condition (Nguyen & Sreenath)", _u(system, lglf), 0.0, rtol=FD_RTOL)
-    row.rhs = -lf2 - k1 * s["lf"] - k0 * s["h"]
-    row.mag = {
-        **_u(system, np.abs(lglf) + natural * np.max(np.abs(gx), axis=0) / scale),
-        "rhs": abs(lf2) + k1 * s["lf_mag"] + abs(k0 * s["h"]) + natural * float(np.max(np.abs(fx))) / scale,
-    }
-    row.why = f"L_f^2 h_s + L_g L_f h_s u + k1 L_f h_s + k0 h_s <= 0 (k1 = {k1:g}, k0 = {k0:g})"
-    return [*_input_rows(system, spec, "u in U"), _clf(system, g, float(p["c"])), row]
+    k1, k0 = float(row.k1), float(row.k0)
+    mag = np.abs(lglf) + natural * np.max(np.abs(gx), axis=0) / scale
+    pr = PaperRow(name, _reference(row.reference, 0.0), _u(system, lglf), -lf2 - k1 * lf - k0 * h, rtol=HO_RTOL)
+    pr.tol = {u: HO_RTOL * float(m) for u, m in zip(system.input_names, mag)}
+    pr.tol["rhs"] = HO_RTOL * (abs(lf2) + k1 * lf_mag + abs(k0 * h) + natural * float(np.max(np.abs(fx))) / scale)
+    pr.why = f"L_f^2 {fn.name} + L_g L_f {fn.name} u + k1 L_f {fn.name} + k0 {fn.name} <= 0 (k1 = {k1:g}, k0 = {k0:g})"
+    pr.function = fn
+    return pr
 
 
-def _segmented(system: ControlAffineSystem, spec: Any, p: Mapping[str, Any], x: FloatArray, t: float) -> list[PaperRow]:
-    """The base method's formula on the active segment's spec, at segment-local time."""
-    base = FORMULAS.get(str(p["base"]))
-    if base is None:
-        raise LookupError(f"no paper formula for segmented's base {p['base']!r}")
-    k, local = spec.segment_at(np.asarray(t, dtype=np.float64))
-    rows = base(system, spec.segment_spec(int(k)), p["base_params"], x, float(local))
-    for r in rows:
-        r.why += f" (segment {int(k) + 1}, local time {float(local):.6g} s)"
-    return rows
+def _rebuild(name: str, row: Row, system: ControlAffineSystem, spec: Spec, x: FloatArray, t: float) -> PaperRow | None:
+    if isinstance(row, Extra):
+        return None
+    if isinstance(row, Input):
+        U = spec.inputs
+        coef = _u(system, U.A_u[row.index])
+        pr = PaperRow(name, row.reference, coef, float(U.b_u[row.index]), why="A_u u <= b_u", kind="input")
+        pr.tol = {**{u: RTOL * abs(v) for u, v in coef.items()}, "rhs": RTOL * abs(float(U.b_u[row.index]))}
+        return pr
+    if isinstance(row, SlackSign):
+        sgn = float(np.sign(row.sign)) or 1.0
+        why = f"{'-' if sgn > 0 else ''}{row.variable} <= 0"
+        return PaperRow(name, row.reference, {row.variable: -sgn}, 0.0, why=why, kind="sign")
+    if isinstance(row, HOCBF):
+        return _hocbf(name, row, system, spec, x)
+    if isinstance(row, (CBF, CLF)):
+        fx, gx = _fields(system, x)
+        return _condition(name, row, system, spec, x, t, fx, gx)
+    raise TypeError(f"row {name!r}: {row!r} is not a row meaning of ptzcbf_bench.model.rows")
 
 
-FORMULAS: dict[str, Formula] = {
-    "pt_zcbf": _pt_zcbf,
-    "clf_cbf": _clf_cbf,
-    "ft_cbf": _ft_cbf,
-    "fxt_clf_cbf": _fxt,
-    "ecbf": _ecbf,
-    "segmented": _segmented,
-}
-"""The paper's rows per built-in method name (SPEC.md, "Methods")."""
+def declared_rows(method: Method, x: FloatArray, t: float) -> Declared | None:
+    """The rows ``method`` declares, rebuilt at ``(x, t)`` from ``f``, ``g`` and ``h``; None if it declares none."""
+    x = np.asarray(x, dtype=np.float64)
+    if callable(getattr(method, "paper_rows", None)):
+        return Declared(_paper_rows_hook(method, x, t), {}, audit_undeclared=False)
+    decl = method.row_meanings()
+    if decl is None:
+        return None
+    spec, local, where = method.spec, float(t), ""
+    if isinstance(decl, Switched):
+        k, local = decl.select(float(t))
+        spec, decl = decl.cases[int(k)]
+        where = f" (segment {int(k) + 1}, local time {float(local):.6g} s)"
+    rows, extra = [], {}
+    for name, row in dict(decl).items():
+        if isinstance(row, Extra):
+            extra[str(name)] = row.purpose
+            continue
+        pr = _rebuild(str(name), row, method.system, spec, x, float(local))
+        if pr is not None:
+            pr.why += where
+            rows.append(pr)
+    return Declared(rows, extra, where=where)
 
 
-def _declared(method: Method, x: FloatArray, t: float) -> list[PaperRow]:
-    """Rows from a method's own ``paper_rows(x, t)`` hook (see the module docstring)."""
+def _paper_rows_hook(method: Method, x: FloatArray, t: float) -> list[PaperRow]:
+    """Rows from a method's ``paper_rows(x, t)`` hook (see the module docstring)."""
     out = []
     for name, spec in dict(method.paper_rows(x, t)).items():  # type: ignore[attr-defined]
         if spec is None:
@@ -271,36 +262,27 @@ def _declared(method: Method, x: FloatArray, t: float) -> list[PaperRow]:
             continue
         coef, rhs, *ref = spec
         c = {str(k): float(v) for k, v in dict(coef).items()}
-        mag = {**{k: abs(v) for k, v in c.items()}, "rhs": abs(float(rhs))}
-        out.append(PaperRow(str(name), str(ref[0]) if ref else "the declared condition", c, float(rhs), mag))
+        tol = {**{k: RTOL * abs(v) for k, v in c.items()}, "rhs": RTOL * abs(float(rhs))}
+        out.append(PaperRow(str(name), str(ref[0]) if ref else "the declared condition", c, float(rhs), tol))
     return out
 
 
 def paper_rows_for(method: Method, x: FloatArray, t: float) -> list[PaperRow] | None:
-    """The paper's rows at ``(x, t)`` for ``method``: its ``paper_rows`` hook, else :data:`FORMULAS`, else None."""
-    if callable(getattr(method, "paper_rows", None)):
-        return _declared(method, x, t)
-    for name in reversed(method_lineage(type(method))):
-        if name in FORMULAS:
-            return FORMULAS[name](method.system, method.spec, method.params, np.asarray(x, dtype=np.float64), t)
-    return None
+    """The declared rows at ``(x, t)`` (:func:`declared_rows`'s audited rows), or None."""
+    d = declared_rows(method, x, t)
+    return None if d is None else d.rows
 
 
 def _applies(ctx: CheckContext) -> str | None:
-    cls = ctx.method_cls
-    lineage = method_lineage(cls)
-    if callable(getattr(cls, "paper_rows", None)) or any(n in FORMULAS for n in lineage):
+    method = ctx.method()
+    if callable(getattr(method, "paper_rows", None)) or method.row_meanings() is not None:
         return None
-    return (
-        f"no paper formula is known for method {ctx.method_name!r} (lineage {lineage}; known: {sorted(FORMULAS)}): "
-        "declare one with a method paper_rows(x, t) returning {row name: (coefficients by variable name, rhs) "
-        "or None for a row switched off} (see ptzcbf_bench.properties.qp_encodes_conditions)"
-    )
+    return f"method {ctx.method_name!r} declares no row meanings (Method.row_meanings returns None): {HOW_TO_DECLARE}"
 
 
 # -- the comparison --------------------------------------------------------------------------
 def _compare(qp: QP, pr: PaperRow) -> dict[str, Any]:
-    """How row ``pr.name`` of ``qp`` differs from the paper's row: ``kind`` (None: it encodes it) and ``ratio``.
+    """How row ``pr.name`` of ``qp`` differs from its declared row: ``kind`` (None: it encodes it) and ``ratio``.
 
     ``ratio``: the largest entry difference over its tolerance, after scaling by the fitted factor.
     """
@@ -316,13 +298,20 @@ def _compare(qp: QP, pr: PaperRow) -> dict[str, Any]:
     if missing:
         return {"kind": "variables", "ratio": CAP, "missing": missing}
     e = np.array([pr.coefficients.get(v, 0.0) for v in qp.var_names])
-    mag = np.array([pr.mag.get(v, abs(pr.coefficients.get(v, 0.0))) for v in qp.var_names])
-    ee = float(e @ e)
-    c = float(a @ e) / ee if ee > 0 else (b / pr.rhs if pr.rhs != 0 else 1.0)
+    tol_e = np.array([pr.tol.get(v, pr.rtol * abs(pr.coefficients.get(v, 0.0))) for v in qp.var_names])
+    tol_rhs = pr.tol.get("rhs", pr.rtol * abs(pr.rhs))
+    sure = np.abs(e) > 10.0 * tol_e  # the factor is fitted on entries well above their own uncertainty
+    ee = float(e[sure] @ e[sure])
+    if ee > 0:
+        c = float(a[sure] @ e[sure]) / ee
+    elif abs(pr.rhs) > 10.0 * tol_rhs:
+        c = b / pr.rhs
+    else:
+        c = 1.0
     if not c > 0:
         return {"kind": "sign", "ratio": CAP, "scale": c, "b": b}
-    tol_a = pr.rtol * (np.abs(a) + c * mag) + 1e-300
-    tol_b = pr.rtol * (abs(b) + c * pr.mag.get("rhs", abs(pr.rhs))) + 1e-300
+    tol_a = pr.rtol * np.abs(a) + c * tol_e + 1e-300
+    tol_b = pr.rtol * abs(b) + c * tol_rhs + 1e-300
     ratios = np.abs(a - c * e) / tol_a
     ratio_b = abs(b - c * pr.rhs) / tol_b
     worst = float(max(ratios.max(initial=0.0), ratio_b))
@@ -332,53 +321,134 @@ def _compare(qp: QP, pr: PaperRow) -> dict[str, Any]:
     return {"kind": "values", "ratio": min(worst, CAP), "scale": c, "b": b / c, "a": (a / c).tolist(), "bad": bad}
 
 
+def _cuts(qp: QP, i: int, declared: list[int]) -> dict[str, Any] | None:
+    """Whether undeclared row ``i`` cuts into the feasible set of the declared rows (an LP), and by how much."""
+    from scipy.optimize import linprog
+
+    a, b = qp.A[i], float(qp.b[i])
+    if not np.isfinite(b) or not np.any(a):
+        return None
+    rows = [j for j in declared if np.isfinite(qp.b[j])]
+    nz = qp.A.shape[1]
+    res = linprog(-a, A_ub=qp.A[rows] if rows else None, b_ub=qp.b[rows] if rows else None,
+                  bounds=[(None, None)] * nz, method="highs")  # fmt: skip
+    if res.status == 2:  # the declared rows alone are infeasible: nothing to cut (qp_feasible's finding)
+        return None
+    top = math.inf if res.status == 3 else float(-res.fun)
+    if top <= b + 1e-9 * (1.0 + abs(b)):
+        return None
+    ratio = CAP if not math.isfinite(top) else min(CAP, (top - b) / (1e-9 * (1.0 + abs(b))))
+    return {"kind": "undeclared", "ratio": ratio, "top": top, "b": b, "i": i}
+
+
+def _input_reach(qp: QP, spec: Spec, i: int, m: int) -> float | None:
+    """``max a u`` over ``U`` for a row on the inputs alone (None if it involves other variables)."""
+    a = qp.A[i]
+    if np.any(a[m:] != 0.0):
+        return None
+    from scipy.optimize import linprog
+
+    U = spec.inputs
+    res = linprog(-a[:m], A_ub=U.A_u, b_ub=U.b_u, bounds=[(None, None)] * m, method="highs")
+    return float(-res.fun) if res.status == 0 else None
+
+
+def _when(t: float) -> str:
+    return f"{t:.10g}" if float(f"{t:.10g}") == t else repr(t)  # a time just below T stays distinguishable
+
+
 def _describe(qp: QP, pr: PaperRow, d: dict[str, Any], t: float) -> str:
-    """The mismatch in words, naming the row and the equation."""
-    when = f"{t:.10g}" if float(f"{t:.10g}") == t else repr(t)  # a time just below T stays distinguishable
-    head = f"row {pr.name!r} does not encode {pr.reference} at t = {when} s"
+    """The mismatch in words, naming the row and its declared reference."""
+    head = f"row {pr.name!r} does not encode {pr.reference} at t = {_when(t)} s"
     kind = d["kind"]
     if kind == "absent":
         return f"the QP has no row {pr.name!r}: nothing encodes {pr.reference} ({pr.why}); rows: {list(qp.row_names)}"
     if kind == "on":
-        return f"{head}: the row is on (b = {d['b']:.10g}) where the paper drops it ({pr.why})"
+        return f"{head}: the row is on (b = {d['b']:.10g}) where the declaration drops it ({pr.why})"
     if kind == "off":
-        return f"{head}: the row is switched off (b = +inf) where the paper requires {pr.why}"
+        return f"{head}: the row is switched off (b = +inf) where the declaration requires {pr.why}"
     if kind == "variables":
         return f"{head}: the QP has no variable(s) {d['missing']} the condition needs ({pr.why})"
     if kind == "sign":
         return (
-            f"{head}: its coefficients are a negative multiple ({d['scale']:+.4g}) of the paper's {pr.why}: "
+            f"{head}: its coefficients are a negative multiple ({d['scale']:+.4g}) of the declared {pr.why}: "
             "it bounds the other side"
         )
     why = f" ({pr.why})" if pr.why else ""
-    msg = f"{head}: row gives b = {d['b']:.10g}, the paper's condition gives {pr.rhs:.10g}{why}"
-    if pr.gain is not None and pr.gain[3] != 0.0:
-        label, value, rest, factor = pr.gain
-        msg += f" (gain {label} = {value:.10g} vs row's {(rest - d['b']) / factor:.10g})"
+    if not d["bad"] and pr.rhs != d["b"]:
+        pct = 100.0 * abs(d["b"] - pr.rhs) / abs(pr.rhs) if pr.rhs != 0.0 else math.inf
+        way = "loosened" if d["b"] > pr.rhs else "tightened"
+        by = f"by {pct:.4g} %" if math.isfinite(pct) else f"by {abs(d['b'] - pr.rhs):.6g} (absolute)"
+        head = f"row {pr.name!r} is {way} {by}: it does not encode {pr.reference} at t = {_when(t)} s"
+    msg = f"{head}: row gives b = {d['b']:.10g}, the declared condition gives {pr.rhs:.10g}{why}"
+    if pr.gain is not None:
+        _, value, rest = pr.gain
+        msg += f" (alpha(h, t) = {value:.10g} declared vs the row's {rest - d['b']:.10g})"
     if d["bad"]:
         coef = {v: (round(r, 12), pr.coefficients.get(v, 0.0)) for v, r in zip(qp.var_names, d["a"]) if v in d["bad"]}
-        msg += f"; coefficients (row, paper) differ: {coef}"
+        msg += f"; coefficients (row, declared) differ: {coef}"
     return msg
+
+
+def _describe_undeclared(qp: QP, d: dict[str, Any], method: Method, t: float, declared: list[str]) -> str:
+    name = qp.row_names[d["i"]]
+    head = f"row {name!r} is not declared (declared: {declared}) and cuts the declared feasible set at t = {_when(t)} s"
+    reach = _input_reach(qp, method.spec, d["i"], method.system.m)
+    top = "unbounded" if not math.isfinite(d["top"]) else f"{d['top']:.8g}"
+    fix = "; declare it (Extra(purpose)) or drop it"
+    if reach is not None and reach > d["b"]:
+        share = f" (it leaves {100.0 * d['b'] / reach:.4g} %)" if d["b"] > 0 and reach > 0 else ""
+        return (
+            f"{head}: it limits the input below U: a u <= {d['b']:.8g} where U reaches a u = {reach:.8g}{share} "
+            f"and the declared rows {top}{fix}"
+        )
+    return f"{head}: max of its a z over the declared rows is {top}, the row allows <= {d['b']:.8g}{fix}"
 
 
 def _evaluate(ctx: CheckContext, example: Any) -> Evaluation | None:
     overrides, x, t = example
     x = np.asarray(x, dtype=np.float64)
     method = ctx.method(overrides)
-    rows = paper_rows_for(method, x, float(t))
-    if rows is None:
+    decl = declared_rows(method, x, float(t))
+    if decl is None:
         return None
     qp = method.build(x, float(t))
-    compared = [(pr, _compare(qp, pr)) for pr in rows]
+    compared = [(pr, _compare(qp, pr)) for pr in decl.rows]
     bad = [(pr, d) for pr, d in compared if d["kind"] is not None]
-    worst = max(bad, key=lambda item: item[1]["ratio"]) if bad else None
-    largest = max((d["ratio"] for _, d in compared), default=0.0)
-    details: dict[str, Any] = {"rows_audited": [pr.name for pr in rows], "h_s": float(method.spec.safe.value(x))}
-    if worst is not None:
-        details["cause"] = _describe(qp, worst[0], worst[1], float(t))
-        details["rows_mismatched"] = [pr.name for pr, _ in bad]
+    names = [pr.name for pr in decl.rows]
+    undeclared: list[dict[str, Any]] = []
+    if decl.audit_undeclared:
+        known = set(names) | set(decl.extra)
+        idx = [qp.row_names.index(n) for n in names if n in qp.row_names]
+        for i, n in enumerate(qp.row_names):
+            if n not in known:
+                cut = _cuts(qp, i, idx)
+                if cut is not None:
+                    undeclared.append(cut)
+    largest = max([d["ratio"] for _, d in compared] + [d["ratio"] for d in undeclared], default=0.0)
+    details: dict[str, Any] = {"rows_audited": names, "h_s": float(method.spec.safe.value(x))}
+    if decl.extra:
+        details["rows_extra"] = dict(decl.extra)
+    signature, cause = "", ""
+    if bad:
+        pr, d = max(bad, key=lambda item: item[1]["ratio"])
+        cause = _describe(qp, pr, d, float(t))
+        signature = f"row {pr.name!r} does not encode its declared condition"
+        fault = None if pr.function is None else gradient_mismatch(pr.function, x, tuple(method.system.state_names))
+        if fault is not None:  # the row is built from a gradient that disagrees with its function: the spec's fault
+            signature = f"spec function {pr.function.name!r}: its gradient disagrees with its values"  # type: ignore[union-attr]
+            cause = f"{fault} (model_consistency: a spec fault, not the method's); so {cause}"
+        details["rows_mismatched"] = [p.name for p, _ in bad]
+    elif undeclared:
+        d = max(undeclared, key=lambda item: item["ratio"])
+        cause = _describe_undeclared(qp, d, method, float(t), names + sorted(decl.extra))
+        signature = f"row {qp.row_names[d['i']]!r} is not declared and cuts the declared feasible set"
+    if undeclared:
+        details["rows_undeclared_cutting"] = [qp.row_names[d["i"]] for d in undeclared]
+    if cause:
+        details["cause"] = cause
     ev = Evaluation(
-        worst is not None,
+        bool(signature),
         "largest row mismatch / tolerance",
         float(largest),
         1.0,
@@ -387,13 +457,13 @@ def _evaluate(ctx: CheckContext, example: Any) -> Evaluation | None:
         parameters=dict(overrides),
         details=details,
     )
-    ev.signature = "" if worst is None else f"row {worst[0].name!r} does not encode the paper's condition"
+    ev.signature = signature
     return ev
 
 
 # -- where to look ---------------------------------------------------------------------------
 def _anchors(spec: Spec) -> list[float]:
-    """``T`` and, for a segmented spec, every segment start: where a time-varying row switches."""
+    """``T``, ``0.8 T`` and, for a segmented spec, every segment start: where a time-varying row switches."""
     starts = getattr(spec, "starts", None)
     return sorted({float(spec.T), *([] if starts is None else [float(s) for s in np.ravel(starts)[1:]])})
 
@@ -434,10 +504,11 @@ def _grid(ctx: CheckContext) -> list[tuple[dict[str, float], FloatArray, float]]
 
 @property_check(
     "qp_encodes_conditions",
-    claim="every QP row the paper defines encodes the paper's condition at (x, t), up to a positive factor: "
-    "input rows, stability (28c) with the capped gain T/(T - t) / (28d) after T, the s_bar switch, safety (28e); "
-    "the compared methods' rows likewise",
-    reference="eq. (28); SPEC methods",
+    claim="every QP row encodes the condition its method declares for it at (x, t), up to a positive factor "
+    "(rebuilt from the system's f, g and finite differences of the spec's h), and no undeclared row cuts "
+    "the declared feasible set: for pt_zcbf the input rows, stability (28c) with the capped gain T/(T - t) / "
+    "(28d) after T, the s_bar switch, safety (28e); the compared methods' rows likewise",
+    reference="eq. (28); SPEC methods; Method.row_meanings",
     applies=_applies,
 )
 def qp_encodes_conditions(ctx: CheckContext) -> Outcome:
@@ -450,7 +521,7 @@ def qp_encodes_conditions(ctx: CheckContext) -> Outcome:
     if not findings:
         return Outcome(
             "holds",
-            note=f"every paper row matched at {n_pts} sampled (x, t) and {n_grid} grid points (x0, t_k)",
+            note=f"every declared row matched at {n_pts} sampled (x, t) and {n_grid} grid points (x0, t_k)",
             statistics=statistics,
         )
     for f in findings:

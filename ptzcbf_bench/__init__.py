@@ -41,6 +41,23 @@ if TYPE_CHECKING:  # what static tools see; at run time these load on first use 
     from ptzcbf_bench.model.method import Method
     from ptzcbf_bench.model.qp import QP, QPBatch, Residuals, Tolerance, residuals
     from ptzcbf_bench.model.registry import Registry, registry
+    from ptzcbf_bench.model.rows import (
+        CBF,
+        CLF,
+        HOCBF,
+        Extra,
+        Gain,
+        Input,
+        OffWhile,
+        SlackSign,
+        Switched,
+        cubic,
+        fixed_time,
+        input_rows,
+        linear,
+        prescribed_time,
+        signed_power,
+    )
     from ptzcbf_bench.model.scenario import Case, Scenario
     from ptzcbf_bench.model.solution import Solution, Status
     from ptzcbf_bench.model.solver import SolverBackend
@@ -50,6 +67,10 @@ if TYPE_CHECKING:  # what static tools see; at run time these load on first use 
 _ERRORS = (
     "ControllerFailure", "InvalidArgument", "NonFiniteError", "PluginError", "PtzcbfError", "ShapeError",
     "SolverFailure", "SolverUnavailable", "UnknownNameError",
+)  # fmt: skip
+_ROWS = (
+    "CBF", "CLF", "HOCBF", "Extra", "Gain", "Input", "OffWhile", "SlackSign", "Switched", "cubic", "fixed_time",
+    "input_rows", "linear", "prescribed_time", "signed_power",
 )  # fmt: skip
 _WHERE: dict[str, str] = {
     "make_controller": "engine.run",
@@ -62,6 +83,7 @@ _WHERE: dict[str, str] = {
     **dict.fromkeys(("QP", "QPBatch", "Residuals", "Tolerance", "residuals"), "model.qp"),
     "Registry": "model.registry",
     "registry": "model.registry",
+    **dict.fromkeys(_ROWS, "model.rows"),
     "Case": "model.scenario",
     "Scenario": "model.scenario",
     "Solution": "model.solution",
@@ -138,14 +160,21 @@ sys.modules.setdefault("ptzcbf_bench.simulate", _deferred("ptzcbf_bench.engine.s
 sys.modules.setdefault("ptzcbf_bench.registry", _deferred("ptzcbf_bench.model.registry"))
 
 __all__ = [
+    "CBF",
+    "CLF",
+    "HOCBF",
     "QP",
     "Case",
     "ControlAffineSystem",
     "ControllerFailure",
+    "Extra",
+    "Gain",
+    "Input",
     "InputSet",
     "InvalidArgument",
     "Method",
     "NonFiniteError",
+    "OffWhile",
     "PluginError",
     "PtzcbfError",
     "QPBatch",
@@ -155,20 +184,28 @@ __all__ = [
     "Scenario",
     "SetFunction",
     "ShapeError",
+    "SlackSign",
     "Solution",
     "SolverBackend",
     "SolverFailure",
     "SolverUnavailable",
     "Spec",
     "Status",
+    "Switched",
     "Tolerance",
     "Trajectory",
     "UnknownNameError",
     "__version__",
+    "cubic",
+    "fixed_time",
+    "input_rows",
     "lie_derivatives",
+    "linear",
     "make_controller",
+    "prescribed_time",
     "registry",
     "residuals",
     "run_case",
+    "signed_power",
     "simulate",
 ]

@@ -1,7 +1,9 @@
-"""``qp_encodes_conditions``: the QP's rows audited against the paper's conditions (eq. (28) and the SPEC's).
+"""``qp_encodes_conditions``: the QP's rows audited against what the method declares they encode.
 
-The built-in holds; user-written subclasses whose ``_build`` departs from (28) fail naming the row;
-a method with no known formula is ``not_applicable`` and says how to declare one (``paper_rows``).
+The built-in holds; user-written subclasses whose ``_build`` departs from (28) (their inherited
+declarations) fail naming the row; a method that declares nothing is ``not_applicable`` and says how
+to declare (``row_meanings``); the older ``paper_rows`` hook still works. From-scratch methods:
+``tests/test_rows_mutation.py``.
 """
 
 from __future__ import annotations
@@ -11,7 +13,7 @@ from typing import Any, ClassVar
 import numpy as np
 import pytest
 
-from ptzcbf_bench import Method, lie_derivatives
+from ptzcbf_bench import CBF, Extra, Method, input_rows, lie_derivatives, linear
 from ptzcbf_bench.methods.pt_zcbf import PTZCBF
 from ptzcbf_bench.model.registry import registry
 from ptzcbf_bench.properties.qp_encodes_conditions import paper_rows_for
@@ -117,10 +119,10 @@ class DeclaredCBFWrongGamma(DeclaredCBF):
 def test_builtin_holds():
     v = check("pt_zcbf")
     assert v.verdict == "holds", v.summary()
-    assert "every paper row matched" in v.note
+    assert "every declared row matched" in v.note
 
 
-def test_subclass_audited_with_parent_formula():
+def test_subclass_audited_with_inherited_declaration():
     case = registry().scenario(SCENARIO).cases()[0]
     mine = FlippedSafety(case.system, case.spec, **case.params_for(FlippedSafety))
     rows = paper_rows_for(mine, case.x0, 4.99)
@@ -131,9 +133,9 @@ def test_subclass_audited_with_parent_formula():
 def test_wrong_gamma_fails_naming_stability_row():
     v = check(WrongGamma)
     assert v.verdict == "fails", v.summary()
-    assert v.signatures == ["row 'stability' does not encode the paper's condition"]
-    assert "row 'stability' does not encode (28c)" in v.cause
-    assert "gain T/(T - t)" in v.cause and "vs row's" in v.cause
+    assert v.signatures == ["row 'stability' does not encode its declared condition"]
+    assert "does not encode (28c)" in v.cause
+    assert "alpha(h, t) = " in v.cause and "declared vs the row's" in v.cause
 
 
 def test_flipped_safety_row_fails_naming_safety_row():
@@ -146,7 +148,7 @@ def test_flipped_safety_row_fails_naming_safety_row():
 def test_uncapped_gain_fails_just_before_T():
     v = check(Uncapped)
     assert v.verdict == "fails", v.summary()
-    assert "row 'stability' does not encode (28c)" in v.cause
+    assert "does not encode (28c)" in v.cause
     assert v.counterexample is not None and v.counterexample.time is not None
     assert 5.0 - 5.0 / 1e4 < v.counterexample.time < 5.0  # only where the cap engages
 
@@ -154,8 +156,8 @@ def test_uncapped_gain_fails_just_before_T():
 def test_unknown_method_not_applicable_with_reason():
     v = check(PlainCBF)
     assert v.verdict == "not_applicable"
-    assert "no paper formula is known for method 'user_plain_cbf'" in v.message
-    assert "paper_rows(x, t)" in v.message
+    assert "method 'user_plain_cbf' declares no row meanings" in v.message
+    assert "def row_meanings(self): return {**input_rows(self.spec), 'cbf': CBF('h_s'" in v.message
 
 
 @pytest.mark.parametrize(("cls", "verdict"), [(DeclaredCBF, "holds"), (DeclaredCBFWrongGamma, "fails")])
@@ -163,7 +165,7 @@ def test_declared_paper_rows(cls: type, verdict: str):
     v = check(cls)
     assert v.verdict == verdict, v.summary()
     if verdict == "fails":
-        assert "row 'cbf' does not encode my paper's eq. (7)" in v.cause
+        assert "row 'cbf' is loosened by 50 %: it does not encode my paper's eq. (7)" in v.cause
 
 
 def test_s_bar_switch_audited():
@@ -183,3 +185,78 @@ def test_s_bar_switch_audited():
     v = check(NoSwitch)
     assert v.verdict == "fails", v.summary()
     assert "row 'stability'" in v.cause and "s_bar" in v.cause
+
+
+class RowsCBF(PlainCBF):
+    """``PlainCBF`` declaring its rows with the vocabulary (no lineage, no ``paper_rows``)."""
+
+    name: ClassVar[str] = "user_rows_cbf"
+    EXTRA_ROW: ClassVar[float | None] = None  # b of an extra row u <= b (None: no such row)
+    DECLARE_EXTRA: ClassVar[bool] = False
+
+    def _row_names(self) -> tuple[str, ...]:
+        rows = super()._row_names()
+        return (*rows, "extra") if self.EXTRA_ROW is not None else rows
+
+    def row_meanings(self) -> dict[str, Any]:
+        rows: dict[str, Any] = {**input_rows(self.spec), "cbf": CBF("h_s", alpha=linear(self.params["gamma"]))}
+        if self.DECLARE_EXTRA:
+            rows["extra"] = Extra("a test row")
+        return rows
+
+    def _build(self, x: Any, t: Any) -> Any:
+        q, A, b = super()._build(x, t)
+        if self.EXTRA_ROW is None:
+            return q, A, b
+        row = np.zeros((*x.shape[:-1], 1, self.system.m))
+        row[..., 0, 0] = 1.0
+        bb = np.full((*x.shape[:-1], 1), self.EXTRA_ROW)
+        return q, np.concatenate([A, row], axis=-2), np.concatenate([b, bb], axis=-1)
+
+
+class RowsCBFWrongGamma(RowsCBF):
+    name: ClassVar[str] = "user_rows_cbf_wrong"
+    GAMMA_IN_BUILD: ClassVar[float | None] = 3.0
+
+
+class RowsCBFRedundant(RowsCBF):
+    """An undeclared row that never cuts (``u <= 2 u_max``): no finding."""
+
+    name: ClassVar[str] = "user_rows_cbf_redundant"
+    EXTRA_ROW: ClassVar[float | None] = 1e9
+
+
+class RowsCBFCutting(RowsCBF):
+    """An undeclared row ``u <= 0``: it cuts the declared set."""
+
+    name: ClassVar[str] = "user_rows_cbf_cutting"
+    EXTRA_ROW: ClassVar[float | None] = 0.0
+
+
+class RowsCBFCuttingDeclared(RowsCBFCutting):
+    name: ClassVar[str] = "user_rows_cbf_cutting_declared"
+    DECLARE_EXTRA: ClassVar[bool] = True
+
+
+def test_declared_rows_from_scratch_hold():
+    v = check(RowsCBF)
+    assert v.verdict == "holds", v.summary()
+
+
+def test_declared_rows_wrong_gamma_fails_naming_alpha():
+    v = check(RowsCBFWrongGamma)
+    assert v.verdict == "fails", v.summary()
+    assert v.signatures == ["row 'cbf' does not encode its declared condition"]
+    assert "alpha = 2 h" in v.cause and "alpha(h, t) = " in v.cause
+
+
+def test_undeclared_row_that_never_cuts_is_no_finding():
+    assert check(RowsCBFRedundant).verdict == "holds"
+
+
+def test_undeclared_cutting_row_is_a_finding_unless_declared_extra():
+    v = check(RowsCBFCutting)
+    assert v.verdict == "fails", v.summary()
+    assert v.signatures == ["row 'extra' is not declared and cuts the declared feasible set"]
+    assert "limits the input below U: a u <= 0 where U reaches a u = 4046.625" in v.cause
+    assert check(RowsCBFCuttingDeclared).verdict == "holds"

@@ -16,6 +16,7 @@ from ptzcbf_bench.model.system import ControlAffineSystem, check_system
 
 if TYPE_CHECKING:
     from ptzcbf_bench.model.kernels import StepKernels
+    from ptzcbf_bench.model.rows import Row, Switched
 
 __all__ = ["Method"]
 
@@ -111,6 +112,19 @@ class Method(ABC):
             The kernels, or a one-line reason why they do not apply (the default).
         """
         return f"method {self.name!r} provides no compiled step kernels"
+
+    def row_meanings(self) -> Mapping[str, Row] | Switched | None:
+        """What each QP row encodes, by row name (:mod:`ptzcbf_bench.model.rows`), or None (the default).
+
+        Data, not code the engines run: ``qp_encodes_conditions`` rebuilds every declared row from the
+        system's ``f``, ``g`` and the spec's ``h`` (finite differences) and compares it with :meth:`build`;
+        a row not declared that cuts the declared feasible set is a finding. A method that declares
+        nothing is ``not_applicable`` there. Example::
+
+            def row_meanings(self):
+                return {**input_rows(self.spec), "cbf": CBF("h_s", alpha=linear(self.params["gamma"]))}
+        """
+        return None
 
     def describe(self) -> dict[str, Any]:
         """Method name and every parameter value (recorded with every result)."""

@@ -13,9 +13,10 @@ from dataclasses import dataclass
 from typing import Any
 
 from . import methods as m
+from . import scratch as sc
 from . import solvers as s
 
-__all__ = ["FAULTS", "TWIN_PROPERTIES", "Fault"]
+__all__ = ["FAULTS", "SCRATCH_FAULTS", "SCRATCH_TWIN_PROPERTIES", "TWIN_PROPERTIES", "Fault", "ScratchFault"]
 
 TWIN_PROPERTIES = (
     "qp_feasible",
@@ -122,5 +123,65 @@ FAULTS: tuple[Fault, ...] = (
     Fault(
         "duals_flipped", s.FlippedDuals, s.FlippedDualsTwin, _MAIN, "kkt_residuals", ("mut_duals_flipped", "dual_sign"),
         "quadprog's multipliers are >= 0; flipped, the active rows' multipliers are negative: the sign check",
+    ),
+)  # fmt: skip
+
+
+# -- from scratch: faults in a user's own method, system and spec (tests/mutation/scratch.py) ------------
+SCRATCH_TWIN_PROPERTIES = ("qp_encodes_conditions", "model_consistency")
+"""The pointwise audits a from-scratch twin must pass (the built-ins hold both everywhere)."""
+
+
+@dataclass(frozen=True)
+class ScratchFault:
+    """A from-scratch fault: ``method`` on ``scenario`` must fail ``prop`` naming ``blame``; the twin
+    (``twin_method`` on ``twin_scenario``) must raise no alarm on :data:`SCRATCH_TWIN_PROPERTIES`."""
+
+    key: str
+    method: str
+    scenario: str
+    prop: str
+    blame: tuple[str, ...]
+    twin_method: str
+    twin_scenario: str
+    why: str
+
+
+FAULTS_SCRATCH_ACC = "acc_seed_4_2"
+SCRATCH_FAULTS: tuple[ScratchFault, ...] = (
+    ScratchFault(
+        "scratch_time_lag", sc.ScratchLagged.name, FAULTS_SCRATCH_ACC, "qp_encodes_conditions",
+        ("'stability'", "loosened by"), sc.ScratchLaggedTwin.name, FAULTS_SCRATCH_ACC,
+        "the QP for t - dt: no lineage, only the declared prescribed-time CLF row; the cause names the row that lags",
+    ),
+    ScratchFault(
+        "scratch_gain_cut", sc.ScratchGainCut.name, FAULTS_SCRATCH_ACC, "qp_encodes_conditions",
+        ("'stability'", "alpha(h, t)"), sc.ScratchGainCutTwin.name, FAULTS_SCRATCH_ACC,
+        "T/(T - t) missing on [0.8 T, T): the row's implied alpha(h, t) against the declared gain",
+    ),
+    ScratchFault(
+        "scratch_inputs_loosened", sc.ScratchLoose.name, FAULTS_SCRATCH_ACC, "qp_encodes_conditions",
+        ("'input_upper'", "loosened by 10 %"), sc.ScratchLooseTwin.name, FAULTS_SCRATCH_ACC,
+        "b_u x 1.1: loosened by 10 %, not missing",
+    ),
+    ScratchFault(
+        "scratch_capping_row", sc.ScratchCapped.name, FAULTS_SCRATCH_ACC, "qp_encodes_conditions",
+        ("'cap'", "not declared", "limits the input below U", "90 %"), sc.ScratchCappedTwin.name, FAULTS_SCRATCH_ACC,
+        "u <= 0.9 u_max undeclared: the claim does not know it; declared as Extra (the twin) it is no finding",
+    ),
+    ScratchFault(
+        "scratch_plant_mass", sc.ScratchPTZCBF.name, sc.CAR_PLANT.name, "model_consistency",
+        ("dynamics(x, u)", "f(x) + g(x) u", "dv/dt"), sc.ScratchPTZCBF.name, sc.CAR.name,
+        "the plant integrates a mass 10 % off the model the rows are built from",
+    ),
+    ScratchFault(
+        "scratch_spec_grad", sc.ScratchPTZCBF.name, sc.CAR_GRAD.name, "model_consistency",
+        ("grad h_s", "a spec fault"), sc.ScratchPTZCBF.name, sc.CAR.name,
+        "grad h_s forgets tau: the spec's fault, named by the spec audit",
+    ),
+    ScratchFault(
+        "scratch_spec_grad_rows", sc.ScratchPTZCBF.name, sc.CAR_GRAD.name, "qp_encodes_conditions",
+        ("grad h_s", "model_consistency", "not the method's"), sc.ScratchPTZCBF.name, sc.CAR.name,
+        "the safety row built from the wrong gradient differs from the declared CBF: blamed on the spec, not the row",
     ),
 )  # fmt: skip

@@ -13,7 +13,12 @@ Problems:
    v_f(0) = 30 m/s, v_l(0) in [9.1, 10.9] m/s, D(0) in [140, 160] m, C_delta in [0, 40] kg/s,
    where violations are rare (the violation rate is measured here by Monte Carlo, with its
    Clopper-Pearson bound at 95 %);
-2. ``acc_seed_4_2``: the seed's own Sec. 4.2 set, v_f(0) in [14, 30] m/s (v_l(0) = 10, D(0) = 150).
+2. ``acc_seed_4_2``: the seed's own Sec. 4.2 set, v_f(0) in [14, 30] m/s (v_l(0) = 10, D(0) = 150);
+3. ``benchmarks/scenarios/acc_4_3_rare_4d.toml``: problem 1 in four dimensions, v_f(0) in [28, 30] m/s
+   searched too. Its box has 16 vertices, more than differential evolution's default population
+   in 4-D (12): our falsifier runs them first as a vertex stage, then the optimiser
+   (``FalsifyResult.design``, printed); before issue 27 it silently skipped them from 4-D on,
+   which is what ``vertices=False`` (Latin hypercube only) still measures.
 
 Tools: ours (:func:`ptzcbf_bench.verify.falsify.falsify`, differential evolution, populations
 through the batch engine), PSY-TaLiRo (PyPI ``psy-taliro``) with its own optimisers
@@ -23,7 +28,8 @@ repetitions per tool (seed ``r`` for ours, ``r + 1`` for PSY-TaLiRo, which needs
 tool's evaluation order (for ours: population members in order, what a sequential run of the
 same optimiser would need); a batch runs its whole population, reported as "sims run".
 
-Usage: ``python benchmarks/falsify.py [--budget 300] [--reps 10] [--mc 30000] [--problem rare|seed|both]``.
+Usage: ``python benchmarks/falsify.py [--budget 300] [--reps 10] [--mc 30000] [--problem rare|seed|rare4d|both|all]``
+(``both``: rare and seed; ``all``: the three).
 """
 
 from __future__ import annotations
@@ -45,13 +51,24 @@ from ptzcbf_bench.verify.falsify import MarginFn, batch_margin, falsify
 from ptzcbf_bench.verify.montecarlo import monte_carlo
 
 ROOT = Path(__file__).resolve().parent
-PROBLEMS = {"rare": str(ROOT / "scenarios" / "acc_4_3_rare.toml"), "seed": "acc_seed_4_2"}
+PROBLEMS = {
+    "rare": str(ROOT / "scenarios" / "acc_4_3_rare.toml"),
+    "seed": "acc_seed_4_2",
+    "rare4d": str(ROOT / "scenarios" / "acc_4_3_rare_4d.toml"),
+}
 METHOD = "pt_zcbf"
 
 
-def ours(scenario: Scenario, margin: MarginFn, budget: int, seed: int, vertices: bool = True) -> tuple[int | None, int]:
+DESIGNS: dict[str, str] = {}
+"""What each of our configurations ran (``FalsifyResult.design``), by tool name, for the printout."""
+
+
+def ours(
+    scenario: Scenario, margin: MarginFn, budget: int, seed: int, vertices: bool = True, tool: str = ""
+) -> tuple[int | None, int]:
     """``(simulations to falsify or None, simulations run)`` of one seeded run of our falsifier."""
     res = falsify(scenario, margin, budget=budget, seed=seed, vertices=vertices)
+    DESIGNS.setdefault(tool, res.design)
     return res.first_counterexample, res.simulations
 
 
@@ -117,10 +134,9 @@ def run_problem(key: str, budget: int, reps: int, mc: int) -> list[dict[str, Any
             f"Clopper-Pearson 95% upper bound {100 * res.bound:.4f}% ({time.perf_counter() - t0:.0f} s)"
         )
     rows = []
-    tools: list[tuple[str, Any]] = [
-        ("ours (DE, vertices in its first population)", lambda r: ours(scenario, margin, budget, r))
-    ]
-    tools.append(("ours (DE, Latin hypercube only)", lambda r: ours(scenario, margin, budget, r, vertices=False)))
+    t_v, t_l = "ours (DE, vertices first: the default)", "ours (DE, Latin hypercube only)"
+    tools: list[tuple[str, Any]] = [(t_v, lambda r: ours(scenario, margin, budget, r, tool=t_v))]
+    tools.append((t_l, lambda r: ours(scenario, margin, budget, r, vertices=False, tool=t_l)))
     for opt in ("UniformRandom", "DualAnnealing"):
         tools.append((f"PSY-TaLiRo {opt}", lambda r, o=opt: psy_taliro(scenario, margin, budget, r + 1, o)))
     for name, fn in tools:
@@ -128,6 +144,8 @@ def run_problem(key: str, budget: int, reps: int, mc: int) -> list[dict[str, Any
         results = [fn(r) for r in range(reps)]
         rows.append(_row(name, results, time.perf_counter() - t0, budget))
         print(f"  {name}: simulations to falsify per rep {[f for f, _ in results]}", flush=True)
+        if name in DESIGNS:
+            print(f"    design: {DESIGNS[name]}")
     print("\n| tool | falsified | mean sims to falsify | median | sims run | s |\n|---|---|---|---|---|---|")
     for r in rows:
         print(f"| {r['tool']} | {r['rate']} | {r['mean']} | {r['median']} | {r['sims_run']} | {r['seconds']} |")
@@ -147,11 +165,11 @@ def main() -> None:
     ap.add_argument("--budget", type=int, default=300, help="simulations per run (300)")
     ap.add_argument("--reps", type=int, default=10, help="seeded repetitions per tool (10)")
     ap.add_argument("--mc", type=int, default=30000, help="Monte Carlo runs for the violation rate (0: skip)")
-    ap.add_argument("--problem", choices=("rare", "seed", "both"), default="both")
+    ap.add_argument("--problem", choices=("rare", "seed", "rare4d", "both", "all"), default="both")
     args = ap.parse_args()
-    keys = ["rare", "seed"] if args.problem == "both" else [args.problem]
+    keys = {"both": ["rare", "seed"], "all": ["rare", "seed", "rare4d"]}.get(args.problem, [args.problem])
     for key in keys:
-        run_problem(key, args.budget, args.reps, args.mc if key == "rare" else min(args.mc, 200))
+        run_problem(key, args.budget, args.reps, args.mc if key != "seed" else min(args.mc, 200))
 
 
 if __name__ == "__main__":

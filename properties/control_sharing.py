@@ -11,6 +11,12 @@ declared box instead of samples (:mod:`ptzcbf_bench.verify.certify_sharing`): ``
 overrides coordinates (``["v_f=0:40"]`` or ``{"v_f": (0, 40)}``), ``min_width`` is the
 smallest relative box width, ``budget_s`` the seconds of branch and bound.
 
+The claim is strict, ``r* < 0``, in both modes: a sample with ``r* = 0`` fails, and the note counts
+the failing samples with ``L_g h_s = 0`` (degenerate, typically a set of measure zero) and with
+``r* = 0`` exactly (only the strict inequality fails); the certified mode reports such a set as
+refuted points (``point_witnesses``) with the boxes around them undecided, so the two modes give
+the same verdict on it.
+
 Findings are grouped by where the best input sits (signature): ``"L_g h_s = 0 (degenerate)"``
 (no input acts on ``h_s``: ``L_f h_s >= 0`` decides alone), else ``"best input at <rows>"`` (the
 rows of U it sits on, e.g. ``input_lower``) or ``"best input inside U"``.
@@ -98,17 +104,52 @@ def _evaluate(ctx: CheckContext, example: Any) -> Evaluation | None:
     return ev
 
 
+STRICT = "the claim is strict (r* < 0): r* = 0 fails it"
+"""How both the sampled and the certified check read Assumption 2 (the same claim)."""
+
+
 def _cause(ev: Evaluation) -> str:
     d = ev.details
+    eq = ev.value == 0.0
+    tail = (
+        "; r* = 0 exactly: the strict inequality fails, the non-strict r* <= 0 holds here"
+        if eq
+        else "; no u in U keeps the state in S_s"
+    )
     if ev.signature.startswith("L_g h_s = 0"):
         return (
             f"Assumption 2 fails here: L_g h_s = 0, no input acts on h_s, and L_f h_s = {d['L_f h_s']:.4g} >= 0 "
-            f"on h_s = 0 (degenerate); no u in U keeps the state in S_s"
+            f"on h_s = 0 (degenerate: where L_g h_s = 0 is typically a set of measure zero of the boundary, "
+            f"which --certify finds as a refuted point with the boxes around it undecided){tail}"
         )
     return (
         f"Assumption 2 fails here: even the best input {d['best_u_at']} gives dh_s/dt = {ev.value:+.4g} >= 0 "
-        f"on h_s = 0 (L_f h_s = {d['L_f h_s']:.4g}); no u in U keeps the state in S_s"
+        f"on h_s = 0 (L_f h_s = {d['L_f h_s']:.4g}){tail}"
     )
+
+
+class _Tally:
+    """Counts a survey's failing samples that are degenerate (``L_g h_s = 0``) or at equality (``r* = 0``)."""
+
+    def __init__(self, ctx: CheckContext) -> None:
+        self.ctx, self.degenerate, self.equality = ctx, 0, 0
+
+    def __call__(self, example: Any) -> Evaluation | None:
+        ev = _evaluate(self.ctx, example)
+        if ev is not None and ev.failed:
+            self.degenerate += int(ev.signature.startswith("L_g h_s = 0"))
+            self.equality += int(ev.value == 0.0)
+        return ev
+
+    def note(self, failures: int) -> str:
+        if not failures:
+            return ""
+        parts = []
+        if self.degenerate:
+            parts.append(f"{self.degenerate} with L_g h_s = 0 (no input acts)")
+        if self.equality:
+            parts.append(f"{self.equality} with r* = 0 exactly (only the strict inequality fails)")
+        return f" ({'; '.join(parts)}; {STRICT})" if parts else ""
 
 
 @property_check(
@@ -129,7 +170,8 @@ def control_sharing(
         return certify_control_sharing(ctx, box=box, min_width=min_width, budget_s=budget_s)
     strat = case_states(ctx.scenario, where="boundary", case_of=ctx.case, box=ctx.box, with_time=False)
     n = ctx.budget("point")
-    stats = survey(strat, lambda e: _evaluate(ctx, e), settings=ctx.settings, seed=ctx.seed, max_examples=n)
+    tally = _Tally(ctx)
+    stats = survey(strat, tally, settings=ctx.settings, seed=ctx.seed, max_examples=n)
     res = search(strat, lambda e: _evaluate(ctx, e), settings=ctx.settings, seed=ctx.seed, max_examples=n)
     statistics = {**stats.to_dict(), "search_examples": res.stats.examples, "search_note": res.note}
     if res.found is None and stats.failures == 0:
@@ -142,5 +184,5 @@ def control_sharing(
     for f in found:
         f.cause = _cause(f.evaluation)
     statistics["findings"] = {f.signature: f.count for f in found}
-    note = f"fails at {stats.failures}/{stats.examples} sampled boundary states"
+    note = f"fails at {stats.failures}/{stats.examples} sampled boundary states" + tally.note(stats.failures)
     return Outcome("fails", note=note, statistics=statistics, findings=found)

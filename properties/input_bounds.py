@@ -4,10 +4,11 @@ Two stages: the QP's answer at sampled ``(x, t)`` (anywhere in the sampling box,
 near and on the boundary of S_s, times around T), and every sample of the
 closed-loop runs (fallback inputs included). The quantity is the largest scaled
 violation ``max_i (A_u u - b_u)_i / (1 + |b_u,i|)``, which must stay ``<= tol``.
-The cause separates a method whose QP lacks (or switched off) a row of U from a
+The cause separates a method whose QP lacks, switched off or loosened a row of U
+(:func:`input_row_status`: "loosened by 10%" names the QP's bound against U's) from a
 solver whose answer leaves U although the row is there, and from a held (fallback) input;
-each is its own finding (signatures ``"input rows missing: [...]"``, ``"solver accuracy: <name>"``,
-``"fallback input"``).
+each is its own finding (signatures ``"input rows missing: [...]"``, ``"input rows loosened: [...]"``,
+``"solver accuracy: <name>"``, ``"fallback input"``).
 
 Over a scenario's initial set, a Monte Carlo stage (:func:`~ptzcbf_bench.verify.optimise.bound_stage`,
 the context's shared draws through the batch engine) bounds the probability that a run's
@@ -34,23 +35,96 @@ from ptzcbf_bench.verify.findings import find_points, find_runs, merge_findings
 from ptzcbf_bench.verify.optimise import bound_note, bound_stage
 from ptzcbf_bench.verify.strategies import case_states
 
-__all__ = ["input_bounds", "missing_input_rows"]
+__all__ = ["describe_rows", "input_bounds", "input_row_status", "missing_input_rows"]
+
+
+def input_row_status(method: Method, qp: QP) -> dict[str, dict[str, Any]]:
+    """How each row of U appears in the QP: present, tightened, loosened, switched off or missing.
+
+    A QP row encodes U's row ``A_u,i u <= b_u,i`` when its input coefficients are a positive
+    multiple ``c A_u,i`` and its slack coefficients are 0; its bound is then ``b / c``. The QP's
+    row of the same name is the one judged when there is one (so a row whose direction changed
+    is missing, not matched by chance to a state-dependent row); else every row of the QP.
+
+    Parameters
+    ----------
+    method : Method
+        The method whose spec declares U.
+    qp : QP
+        One QP it built.
+
+    Returns
+    -------
+    dict
+        Per row name of U: ``status`` (``"present"``, ``"tightened"``, ``"loosened"``,
+        ``"switched off"``: the row is there with ``b = +inf``, ``"missing"``: no row has its
+        direction), ``row`` (the QP's row name, or ``""``), ``bound`` (the QP's bound on
+        ``A_u,i u``; ``inf`` when switched off or missing), ``declared`` (``b_u,i``) and
+        ``percent`` (``100 (bound - b_u,i) / max(|b_u,i|, 1e-12)``; 0 when present).
+        A row encoded twice counts by its tightest active copy.
+    """
+    U = method.spec.inputs
+    m = method.system.m
+    out: dict[str, dict[str, Any]] = {}
+    for i, name in enumerate(U.row_names):
+        a = np.asarray(U.A_u[i], dtype=np.float64)
+        want = float(U.b_u[i])
+        n2 = float(a @ a)
+        best: tuple[float, str] | None = None
+        off = ""
+        # the QP's row of U's name when it has one (a state-dependent row, e.g. a safety row on h_s = 0,
+        # can be parallel to an input row by chance); else any row of the direction
+        named = [j for j in range(qp.n_rows) if qp.row_names[j] == name]
+        for j in named or range(qp.n_rows):
+            row = qp.A[j]
+            if n2 == 0.0 or np.any(row[m:] != 0.0):
+                continue
+            c = float(row[:m] @ a) / n2
+            if c <= 0.0 or not np.allclose(row[:m], c * a, rtol=1e-12, atol=0.0):
+                continue
+            if not np.isfinite(qp.b[j]):
+                off = off or qp.row_names[j]
+                continue
+            bound = float(qp.b[j]) / c
+            if best is None or bound < best[0]:
+                best = (bound, qp.row_names[j])
+        if best is None:
+            status, row, bound = ("switched off", off, np.inf) if off else ("missing", "", np.inf)
+            pct = np.inf
+        else:
+            bound, row = best
+            pct = 100.0 * (bound - want) / max(abs(want), 1e-12)
+            if np.isclose(bound, want, rtol=1e-12, atol=1e-12):
+                status, pct = "present", 0.0
+            else:
+                status = "loosened" if bound > want else "tightened"
+        out[name] = {"status": status, "row": row, "bound": bound, "declared": want, "percent": float(pct)}
+    return out
 
 
 def missing_input_rows(method: Method, qp: QP) -> list[str]:
-    """Rows of U that the QP does not contain as an active row (``[A_u,i, 0] z <= b_u,i``)."""
-    U = method.spec.inputs
-    m = method.system.m
-    act = np.isfinite(qp.b)
-    missing = []
-    for i, name in enumerate(U.row_names):
-        want = np.zeros(qp.n_vars)
-        want[:m] = U.A_u[i]
-        hit = act & np.all(np.isclose(qp.A, want, rtol=1e-12, atol=0.0), axis=1)
-        hit &= np.isclose(np.where(act, qp.b, 0.0), U.b_u[i], rtol=1e-12, atol=1e-12)
-        if not hit.any():
-            missing.append(name)
-    return missing
+    """Rows of U that the QP does not enforce: missing, switched off or loosened (see :func:`input_row_status`)."""
+    return [
+        n for n, s in input_row_status(method, qp).items() if s["status"] in ("missing", "switched off", "loosened")
+    ]
+
+
+def describe_rows(status: dict[str, dict[str, Any]], names: list[str] | None = None) -> str:
+    """``"'input_upper' loosened by 10% (bound 4455 vs declared 4050)"``, one per row not present as declared."""
+    parts = []
+    for n, s in status.items():
+        if (names is not None and n not in names) or s["status"] == "present":
+            continue
+        if s["status"] in ("loosened", "tightened"):
+            parts.append(
+                f"{n!r} {s['status']} by {abs(s['percent']):.3g}% (QP row {s['row']!r} bounds it at "
+                f"{s['bound']:.6g}, U declares {s['declared']:.6g})"
+            )
+        elif s["status"] == "switched off":
+            parts.append(f"{n!r} switched off (QP row {s['row']!r} has b = +inf)")
+        else:
+            parts.append(f"{n!r} missing (no QP row has its direction)")
+    return "; ".join(parts)
 
 
 def _point(ctx: CheckContext, example: Any, tol: float) -> Evaluation | None:
@@ -70,7 +144,7 @@ def _point(ctx: CheckContext, example: Any, tol: float) -> Evaluation | None:
         state=x,
         time=t,
         parameters=dict(overrides),
-        details={"u": u.tolist(), "missing_rows": missing_input_rows(method, qp), "solver_status": sol.status.value},
+        details={"u": u.tolist(), "solver_status": sol.status.value, **_rows(method, qp)},
     )
     ev.signature = _signature(ctx, ev)
     return ev
@@ -88,7 +162,7 @@ def _run(ctx: CheckContext, overrides: dict[str, float], tol: float) -> Evaluati
         quantity="max_i (A_u u - b_u)_i / (1 + |b_u,i|)",
         value=float(viol[k]),
         threshold=tol,
-        missing_rows=missing_input_rows(rec.method, qp),
+        **_rows(rec.method, qp),
         steps_outside=int(np.sum(viol > tol)),
         fallback=bool(rec.status[k] != "optimal"),
     )
@@ -96,19 +170,36 @@ def _run(ctx: CheckContext, overrides: dict[str, float], tol: float) -> Evaluati
     return ev
 
 
+def _rows(method: Method, qp: QP) -> dict[str, Any]:
+    status = input_row_status(method, qp)
+    missing = [n for n, s in status.items() if s["status"] in ("missing", "switched off", "loosened")]
+    return {"missing_rows": missing, "input_rows": status}
+
+
 def _signature(ctx: CheckContext, ev: Evaluation) -> str:
     d = ev.details
     if not ev.failed:
         return ""
     if d.get("missing_rows"):
-        return f"input rows missing: {d['missing_rows']}"
+        st = d.get("input_rows", {})
+        loose = [n for n in d["missing_rows"] if st.get(n, {}).get("status") == "loosened"]
+        gone = [n for n in d["missing_rows"] if n not in loose]
+        return "; ".join(
+            ([f"input rows missing: {gone}"] if gone else []) + ([f"input rows loosened: {loose}"] if loose else [])
+        )
     return "fallback input" if d.get("fallback") else f"solver accuracy: {ctx.solver_name}"
 
 
 def _cause(ctx: CheckContext, ev: Evaluation) -> str:
     d = ev.details
     if d.get("missing_rows"):
-        return f"the method's QP lacks (or switched off) U's row(s) {d['missing_rows']}: nothing bounds the input"
+        st = d.get("input_rows")
+        if not st:
+            return f"the method's QP lacks (or switched off) U's row(s) {d['missing_rows']}: nothing bounds the input"
+        return (
+            f"the method's QP lacks or loosens U's row(s): {describe_rows(st, d['missing_rows'])}; "
+            f"the answer u = {d['u']} leaves U by {ev.value:.3g} (scaled)"
+        )
     if d.get("fallback"):
         return "a fallback input (the last applied one) left U"
     return (

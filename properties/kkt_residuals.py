@@ -7,7 +7,23 @@ multiplier signs; each relative to its own scale) are divided by the check's
 tolerance; the largest ratio must stay ``<= 1``. Solves the solver itself
 declared infeasible or failed are ``qp_feasible``'s business, not this one's.
 A solver that gives no multipliers is judged on the primal residual only.
-Findings are grouped by the worst residual component (signature ``"<solver>: dual residual"``).
+
+The cause names which part of the answer is wrong (:func:`answer_diagnosis`), not only the
+largest ratio: a point moved off the optimum breaks stationarity *because* it moved, so a
+dual residual is not by itself evidence against the multipliers. In this order:
+
+1. ``primal violation``: a row is violated beyond the tolerance (the row, by how much); the
+   answer is not feasible whatever the multipliers say.
+2. ``primal not optimal``: the point is feasible, but no multipliers ``y >= 0`` on the rows
+   active at it make it stationary (non-negative least squares on those rows): the point
+   itself is off the optimum.
+3. ``multipliers``: the point is feasible and optimal (such ``y >= 0`` exist), so what fails
+   is the solver's own multipliers (``dual_sign``, ``dual``, ``gap``).
+
+Findings are grouped by that part (signature ``"<solver>: primal violation"``). At a run's
+worst step the QP is rebuilt with ``Method.build`` and solved again by a fresh solver; if
+the fresh answer passes (a solver whose answer depends on its warm start), the cause says
+so and falls back on the recorded residuals.
 
 No Monte Carlo bound over the initial set: the batch engine solves with its own exact solver (gi),
 so its runs say nothing about the residuals of the context's solver; the note says so (:data:`NO_BOUND`).
@@ -18,19 +34,22 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+from scipy.optimize import nnls
 
-from ptzcbf_bench.model.qp import Tolerance
+from ptzcbf_bench.model.qp import QP, Tolerance
 from ptzcbf_bench.verify.core import CheckContext, Evaluation, Outcome, property_check
 from ptzcbf_bench.verify.findings import find_points, find_runs, merge_findings
 from ptzcbf_bench.verify.strategies import case_states
 
-__all__ = ["NO_BOUND", "kkt_residuals", "residual_ratio"]
+__all__ = ["NO_BOUND", "answer_diagnosis", "kkt_residuals", "residual_ratio"]
 
 NO_BOUND = "the batch engine solves with its own exact solver (gi), not the solver under check"
 """Why ``kkt_residuals`` has no Monte Carlo bound over the initial set."""
 
 _CLAIMED_SOLVED = ("optimal", "inaccurate")
 _NAMES = ("primal", "dual", "gap", "dual_sign")
+PARTS = ("primal violation", "primal not optimal", "multipliers")
+"""The parts of an answer :func:`answer_diagnosis` can blame, in the order it tries them."""
 
 
 def residual_ratio(res: np.ndarray, tol: Tolerance) -> tuple[np.ndarray, np.ndarray]:
@@ -41,10 +60,96 @@ def residual_ratio(res: np.ndarray, tol: Tolerance) -> tuple[np.ndarray, np.ndar
     return r.max(axis=-1), r.argmax(axis=-1)
 
 
+def answer_diagnosis(qp: QP, z: np.ndarray, y: np.ndarray | None, tol: Tolerance) -> dict[str, Any]:
+    """Which part of a solver's answer ``(z, y)`` to ``qp`` fails, independently of ``y``'s values.
+
+    Parameters
+    ----------
+    qp : QP
+        The problem that was solved.
+    z : ndarray, shape (nz,)
+        The solver's primal answer.
+    y : ndarray, shape (nc,) or None
+        The solver's multipliers (None: the solver gives none).
+    tol : Tolerance
+        The independent check's tolerances.
+
+    Returns
+    -------
+    dict
+        ``part`` (one of :data:`PARTS`, or ``"none"`` when the answer passes), ``row`` and
+        ``primal_rel`` (the most violated active row and its scaled violation),
+        ``stationarity_rel`` (the scaled residual ``||Hz + q + A_S' y*||`` with the best
+        ``y* >= 0`` on the rows ``S`` active at ``z``: non-negative least squares) and
+        ``components`` (the scaled residuals of the solver's own ``y`` over tolerance,
+        by name, as the check computes them).
+    """
+    act = np.flatnonzero(np.isfinite(qp.b))
+    A, b = qp.A[act], qp.b[act]
+    Az = A @ z
+    scale = 1.0 + np.maximum(np.abs(b), np.abs(A) @ np.abs(z))
+    viol = np.maximum(Az - b, 0.0) / scale
+    i = int(np.argmax(viol)) if viol.size else -1
+    primal_rel = float(viol[i]) if viol.size else 0.0
+    g = qp.H @ z + qp.q
+    near = np.flatnonzero((b - Az) / scale <= max(tol.primal, 1e-9))  # the rows active at z
+    if near.size:
+        y_star, _ = nnls(A[near].T, -g)
+        aty = A[near].T @ y_star
+    else:
+        aty = np.zeros_like(g)
+    d_scale = 1.0 + max(
+        float(np.abs(qp.H @ z).max(initial=0.0)),
+        float(np.abs(qp.q).max(initial=0.0)),
+        float(np.abs(aty).max(initial=0.0)),
+    )
+    stat_rel = float(np.abs(g + aty).max(initial=0.0)) / d_scale
+    comps: dict[str, float] = {}
+    if primal_rel > tol.primal:
+        comps["primal"] = primal_rel / tol.primal
+    if y is not None and np.all(np.isfinite(y[act])):
+        ya = y[act]
+        aty_s = A.T @ ya
+        ds = 1.0 + max(
+            float(np.abs(qp.H @ z).max(initial=0.0)),
+            float(np.abs(qp.q).max(initial=0.0)),
+            float(np.abs(aty_s).max(initial=0.0)),
+        )
+        zhz, qz, by = float(z @ qp.H @ z), float(qp.q @ z), float(b @ ya)
+        rel = {
+            "dual": float(np.abs(g + aty_s).max(initial=0.0)) / ds,
+            "gap": abs(zhz + qz + by) / (1.0 + max(abs(zhz), abs(qz), abs(by))),
+            "dual_sign": float(np.maximum(-ya, 0.0).max(initial=0.0)) / ds,
+        }
+        lim = {"dual": tol.dual, "gap": tol.gap, "dual_sign": tol.dual}
+        comps.update({k: v / lim[k] for k, v in rel.items() if v > lim[k]})
+    if primal_rel > tol.primal:
+        part = PARTS[0]
+    elif stat_rel > tol.dual:
+        part = PARTS[1]
+    elif comps:
+        part = PARTS[2]
+    else:
+        part = "none"
+    return {
+        "part": part,
+        "row": qp.row_names[int(act[i])] if i >= 0 else "",
+        "primal_rel": primal_rel,
+        "stationarity_rel": stat_rel,
+        "components": comps,
+    }
+
+
+def _fresh_diagnosis(ctx: CheckContext, x: np.ndarray, t: float, overrides: dict[str, Any]) -> dict[str, Any]:
+    """:func:`answer_diagnosis` of a fresh solve of the QP at ``(x, t)`` by the context's solver."""
+    qp, sol = ctx.solve(ctx.method(overrides), x, t)
+    return answer_diagnosis(qp, np.asarray(sol.z, dtype=np.float64), sol.y, ctx.tolerance)
+
+
 def _point(ctx: CheckContext, example: Any) -> Evaluation | None:
     overrides, x, t = example
     method = ctx.method(overrides)
-    _, sol = ctx.solve(method, x, t)
+    qp, sol = ctx.solve(method, x, t)
     if sol.claimed.value not in _CLAIMED_SOLVED:
         return None
     r = sol.residuals
@@ -66,8 +171,15 @@ def _point(ctx: CheckContext, example: Any) -> Evaluation | None:
             "duals_given": sol.y is not None,
         },
     )
-    ev.signature = f"{ctx.solver_name}: {_NAMES[int(which)]} residual" if ev.failed else ""
+    if ev.failed:
+        ev.details["diagnosis"] = answer_diagnosis(qp, np.asarray(sol.z, dtype=np.float64), sol.y, ctx.tolerance)
+        ev.signature = _signature(ctx.solver_name, ev.details)
     return ev
+
+
+def _signature(solver: str, d: dict[str, Any]) -> str:
+    part = d.get("diagnosis", {}).get("part", "none")
+    return f"{solver}: {part}" if part != "none" else f"{solver}: {d['worst_component']} residual"
 
 
 def _run(ctx: CheckContext, overrides: dict[str, float]) -> Evaluation | None:
@@ -77,19 +189,75 @@ def _run(ctx: CheckContext, overrides: dict[str, float]) -> Evaluation | None:
         return None
     ratio, which = residual_ratio(rec.residuals, ctx.tolerance)
     ratio = np.where(claimed, ratio, -np.inf)
-    k = int(np.argmax(ratio))
+    over = ratio > 1.0
+    # the step to show: the worst primal violation if any step has one (a moved point drags the
+    # dual residual with it, so the largest ratio alone would hide it), else the worst ratio
+    p_over = claimed & (rec.residuals[:, 0] > ctx.tolerance.primal)
+    k = int(np.argmax(np.where(p_over, rec.residuals[:, 0], -np.inf))) if p_over.any() else int(np.argmax(ratio))
     ev = rec.evaluation(
         k,
-        failed=bool(ratio[k] > 1.0),
+        failed=bool(over.any()),
         quantity="max scaled KKT residual / tolerance",
         value=float(ratio[k]),
         threshold=1.0,
         worst_component=_NAMES[int(which[k])],
         residuals=dict(zip(_NAMES, rec.residuals[k].tolist())),
-        steps_over=int(np.sum(ratio > 1.0)),
+        steps_over=int(np.sum(over)),
+        steps_primal_over=int(np.sum(p_over)),
+        steps_claimed=int(np.sum(claimed)),
     )
-    ev.signature = f"{ctx.solver_name}: {_NAMES[int(which[k])]} residual" if ev.failed else ""
+    if ev.failed:
+        d = _fresh_diagnosis(ctx, rec.traj.x[k], float(rec.traj.t[k]), overrides)
+        d["fresh_solve"] = d["part"] != "none"
+        if d["part"] == "none":  # not reproduced by a fresh solve: judge the recorded residuals
+            d["part"] = PARTS[0] if rec.residuals[k, 0] > ctx.tolerance.primal else PARTS[2]
+        ev.details["diagnosis"] = d
+        ev.signature = _signature(ctx.solver_name, ev.details)
     return ev
+
+
+def _cause(solver: str, ev: Evaluation, tol: Tolerance) -> str:
+    d = ev.details
+    diag = d.get("diagnosis", {})
+    part = diag.get("part", "none")
+    res = d["residuals"]
+    claimed = d.get("claimed", "optimal")
+    head = f"{solver} claimed {claimed} but its answer fails the independent check: "
+    if part == PARTS[0]:
+        what = (
+            f"primal violation: row '{diag['row']}' is violated by {diag['primal_rel']:.3g} (scaled), "
+            f"{diag['primal_rel'] / tol.primal:.3g} x the primal tolerance {tol.primal:g}: the point is not feasible"
+        )
+    elif part == PARTS[1]:
+        what = (
+            f"primal not optimal: the point is feasible (scaled violation {diag['primal_rel']:.3g}) but no "
+            f"multipliers >= 0 on its active rows make it stationary (best scaled stationarity residual "
+            f"{diag['stationarity_rel']:.3g}, {diag['stationarity_rel'] / tol.dual:.3g} x the dual tolerance): "
+            "the point itself is off the optimum"
+        )
+    elif part == PARTS[2]:
+        comps = diag.get("components") or {d["worst_component"]: ev.value}
+        names = ", ".join(f"{k} {v:.3g} x tolerance" for k, v in comps.items())
+        what = (
+            "multipliers: the point is feasible and optimal (multipliers >= 0 exist that make it stationary, scaled "
+            f"residual {diag['stationarity_rel']:.3g}), but the solver's own multipliers fail: {names}"
+        )
+    else:
+        wc = d["worst_component"]
+        what = f"{wc} residual {res[wc]:.3g} (scaled) is {ev.value:.3g} x the tolerance"
+    if part in PARTS[:2]:
+        extra = {k: v for k, v in (diag.get("components") or {}).items() if k != "primal"}
+        if extra:
+            what += "; also over tolerance, as a moved point brings them along (no evidence against the multipliers): "
+            what += ", ".join(f"{k} {v:.3g} x" for k, v in extra.items())
+    if "steps_over" in d:
+        what += (
+            f" ({d['steps_over']} of {d['steps_claimed']} claimed-solved steps over tolerance, "
+            f"{d['steps_primal_over']} of them with a primal violation)"
+        )
+        if not diag.get("fresh_solve", True):
+            what += "; a fresh solve of this step's QP passes, so the part is judged from the recorded residuals"
+    return head + what
 
 
 @property_check(
@@ -107,10 +275,5 @@ def kkt_residuals(ctx: CheckContext) -> Outcome:
     if not findings:
         return Outcome("holds", note=note, statistics=stats)
     for f in findings:
-        d, ev = f.evaluation.details, f.evaluation
-        f.cause = (
-            f"{ctx.solver_name} claimed {d.get('claimed', 'optimal')} but its answer fails the independent check: "
-            f"{d['worst_component']} residual {d['residuals'][d['worst_component']]:.3g} (scaled) is "
-            f"{ev.value:.3g} x the tolerance"
-        )
+        f.cause = _cause(ctx.solver_name, f.evaluation, ctx.tolerance)
     return Outcome("fails", note=note, statistics=stats, findings=findings)

@@ -16,6 +16,11 @@ infeasible there). The closed-loop runs are checked too: every step whose
 solve was rejected is classified the same way, as it happened in the run's solver
 session (never re-solved on a fresh solver, which could hide an intermittent failure).
 
+A method-infeasible cause also says how the QP encodes U where it differs from the spec's
+declaration (``'input_upper' tightened by 10% (QP row ... bounds it at ..., U declares ...)``,
+loosened, switched off or missing: :func:`~ptzcbf_bench.properties.input_bounds.input_row_status`),
+so a capped input row in conflict is not read as U's own.
+
 Every distinct finding is reported (signatures ``"method infeasible: rows [...]"``,
 ``"solver failure: <solver>"``, ``"solver failure on a nearly infeasible QP: <solver>"``),
 each with its own shrunk counterexample: the method's own infeasibility on ``h_s = 0``
@@ -37,6 +42,7 @@ from ptzcbf_bench.model._validation import FloatArray
 from ptzcbf_bench.model.method import Method
 from ptzcbf_bench.model.qp import QP
 from ptzcbf_bench.properties.control_sharing import best_safety_rate, describe_input
+from ptzcbf_bench.properties.input_bounds import describe_rows, input_row_status
 from ptzcbf_bench.verify.core import CheckContext, Evaluation, Outcome, SearchStats, property_check
 from ptzcbf_bench.verify.diagnose import phase1, row_violation
 from ptzcbf_bench.verify.evaluation import Finding
@@ -286,6 +292,10 @@ def _cause(ctx: CheckContext, ev: Evaluation) -> str:
     assert ev.state is not None
     s_star = d.get("lp_s_star", float("nan"))
     msg = f"the QP is infeasible (LP s* = {s_star:.3g}; rows in conflict: {d.get('conflicting_rows', [])})"
+    t = float(ev.time if ev.time is not None else 0.0)
+    rows = describe_rows(input_row_status(ctx.method_for(case), ctx.method_for(case).build(np.asarray(ev.state), t)))
+    if rows:  # the QP does not encode U as declared: say how, rather than leave "input_upper" to read as U's
+        msg += f"; U's rows in this QP: {rows}"
     if abs(d.get("h_s", 1.0)) <= 1e-9:
         r, u, _, _ = best_safety_rate(case.system, case.spec, np.asarray(ev.state))
         msg += (

@@ -5,7 +5,12 @@ holds each input over ``dt``. Each example runs one case at ``dt``, ``dt/2`` and
 ``dt/4`` and estimates the ``dt -> 0`` limit ``L`` of ``max_t h_s`` by Richardson
 extrapolation (order fitted from the three runs, at least 1; the ``dt/4`` value
 when the differences do not shrink). The claim checked: the scenario's ``dt``
-is fine enough, ``|max h_s(dt) - L| <= atol + rtol |L|``. Either way the note
+is fine enough, ``|max h_s(dt) - L| <= atol + rtol |L|``: a claim about the convergence of
+``max h_s`` in ``dt``, not about safety (it can fail with ``h_s < 0`` at every dt, and the cause
+then says so). A failure's cause states the quantity, the rule, ``max h_s`` per dt with whether it
+is inside S_s, how ``L`` was extrapolated (the fitted order, and when it was raised to 1), and
+the counterexample is the largest ``h_s`` of the three runs (its dt is named), so a run that
+leaves S_s only at a finer dt is shown there. Either way the note
 says whether a safety violation persists as ``dt -> 0`` (the method's own) or
 vanishes (a sampling effect).
 
@@ -58,42 +63,82 @@ def gap_signature(maxes: list[float], limit: float, order: float, tol: float) ->
 
 
 def richardson(m1: float, m2: float, m4: float) -> tuple[float, float]:
-    """``(limit, order)`` from values at ``dt, dt/2, dt/4``."""
+    """``(limit, order)`` from values at ``dt, dt/2, dt/4`` (the order used: the fitted one, at least 1)."""
+    limit, order, _ = richardson_fit(m1, m2, m4)
+    return limit, order
+
+
+def richardson_fit(m1: float, m2: float, m4: float) -> tuple[float, float, float]:
+    """``(limit, order used, order fitted)`` from values at ``dt, dt/2, dt/4``.
+
+    The fitted order is ``log2(|m1 - m2| / |m2 - m4|)``; the extrapolation uses at least 1. When
+    the differences do not shrink (or change sign), the limit is ``m4`` and both orders are NaN.
+    """
     d1, d2 = m1 - m2, m2 - m4
     if d2 == 0.0 or d1 == 0.0 or (d1 > 0) != (d2 > 0) or abs(d1) <= abs(d2):
-        return m4, float("nan")
-    p = max(1.0, math.log2(abs(d1 / d2)))
-    return m4 - d2 / (2.0**p - 1.0), p
+        return m4, float("nan"), float("nan")
+    fitted = math.log2(abs(d1 / d2))
+    p = max(1.0, fitted)
+    return m4 - d2 / (2.0**p - 1.0), p, fitted
 
 
 def _eval(ctx: CheckContext, overrides: dict[str, float], atol: float, rtol: float, tol: float) -> Evaluation | None:
     base = ctx.case(overrides)
     maxes = []
+    recs = []
     for f in FACTORS:
         dt = base.dt / f
         try:
             n_steps(dt, base.horizon)
         except InvalidArgument:  # dt/f does not divide the horizon: this example says nothing
             return None
-        maxes.append(float(np.max(ctx.run(overrides, dt=dt).h_s)))
-    limit, order = richardson(*maxes)
+        recs.append(ctx.run(overrides, dt=dt))
+        maxes.append(float(np.max(recs[-1].h_s)))
+    limit, order, fitted = richardson_fit(*maxes)
     gap = abs(maxes[0] - limit)
-    rec = ctx.run(overrides)
+    # the sample shown: the largest h_s over the three runs (where the violation is, if any), not the
+    # scenario's dt run alone, whose h_s can be negative where the finer runs leave S_s
+    j = int(np.argmax(maxes))
+    rec = recs[j]
     k = int(np.argmax(rec.h_s))
+    threshold = atol + rtol * abs(limit)
     ev = rec.evaluation(
         k,
-        failed=bool(gap > atol + rtol * abs(limit)),
+        failed=bool(gap > threshold),
         quantity="|max h_s(dt) - max h_s(dt -> 0)|",
         value=gap,
-        threshold=atol + rtol * abs(limit),
+        threshold=threshold,
         dts=[base.dt / f for f in FACTORS],
         max_h_s=maxes,
         limit=limit,
         order=order,
+        order_fitted=fitted,
+        shown_dt=base.dt / FACTORS[j],
+        h_s_shown=float(rec.h_s[k]),
+        rule=f"fails when |max h_s(dt) - L| > atol + rtol |L| = {atol:g} + {rtol:g} x {abs(limit):.4g}",
         violation_persists=bool(limit > tol),
     )
     ev.signature = gap_signature(maxes, limit, order, tol) if ev.failed else ""
     return ev
+
+
+def _per_dt(d: dict[str, object], tol: float) -> str:
+    maxes = d["max_h_s"]
+    dts = d["dts"]
+    assert isinstance(maxes, list) and isinstance(dts, list)
+    return ", ".join(f"{m:+.4g} at dt = {dt:g} ({'outside' if m > tol else 'inside'} S_s)" for m, dt in zip(maxes, dts))
+
+
+def _limit_text(d: dict[str, object]) -> str:
+    order, fitted = d["order"], d.get("order_fitted", d["order"])
+    assert isinstance(order, float) and isinstance(fitted, float)
+    if not math.isfinite(order):
+        how = "the differences do not shrink, so the dt/4 value is taken"
+    elif fitted < order:
+        how = f"Richardson, fitted order {fitted:.2g} raised to {order:g}: the runs are not yet in the asymptotic range"
+    else:
+        how = f"Richardson, order {order:.2g}"
+    return f"L ~ {d['limit']:+.4g} ({how})"
 
 
 def _verdict_note(ev: Evaluation, tol: float) -> str:
@@ -106,6 +151,24 @@ def _verdict_note(ev: Evaluation, tol: float) -> str:
         "finer only": "a violation appears only at finer dt: the scenario's dt hides it",
     }[_growth(d["max_h_s"], d["limit"], tol)]
     return f"max h_s: {seq}; limit ~ {d['limit']:+.4g}: {what}"
+
+
+def _cause(ev: Evaluation, tol: float) -> str:
+    """The quantity measured, the rule, the values per dt and what they say about safety."""
+    d = ev.details
+    growth = _growth(d["max_h_s"], d["limit"], tol)
+    safety = {
+        "no violation": "max h_s is inside S_s at every dt: no safety conclusion changes with dt, what fails is "
+        "only the convergence of max h_s",
+        "persists": "outside S_s at every dt and in the limit: the violation is the method's own",
+        "vanishes": "the violation at the scenario's dt vanishes as dt -> 0: a sampling (zero-order hold) effect",
+        "finer only": "inside S_s at the scenario's dt but outside at a finer one: the scenario's dt hides a violation",
+    }[growth]
+    return (
+        f"measured |max h_s(dt) - L| = {ev.value:.4g} at dt = {d['dts'][0]:g}, over atol + rtol |L| = "
+        f"{ev.threshold:.4g} (the rule); max_t h_s: {_per_dt(d, tol)}; {_limit_text(d)}; {safety}; the sample "
+        f"shown is the largest h_s = {d['h_s_shown']:+.4g}, of the run at dt = {d['shown_dt']:g}"
+    )
 
 
 @property_check(
@@ -125,9 +188,5 @@ def sampled_data_gap(ctx: CheckContext, atol: float = 1e-3, rtol: float = 0.05, 
     if found is None:
         return Outcome("holds", note=note, statistics=stats)
     for f in findings:
-        d = f.evaluation.details
-        f.cause = (
-            f"max h_s moves from {d['max_h_s'][0]:+.4g} at dt = {d['dts'][0]:g} to {d['max_h_s'][-1]:+.4g} at "
-            f"dt = {d['dts'][-1]:g} (limit ~ {d['limit']:+.4g}): the scenario's dt is too coarse for this method"
-        )
+        f.cause = _cause(f.evaluation, tol)
     return Outcome("fails", note=note, statistics=stats, findings=findings)

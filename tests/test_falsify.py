@@ -129,3 +129,74 @@ def test_evaluation_margin_follows_failed():
     }
     m = evaluation_margin(lambda p: evs[p["k"]])([{"k": k} for k in (1.0, 2.0, 3.0, 4.0)])
     assert m[0] == -1.0 and m[1] == 0.5 and m[2] < 0 and m[3] == OUTSIDE
+
+
+# -- corners first, whatever the population (issue 27) ---------------------------------------------
+SC4 = replace(
+    registry().scenario("acc_seed_4_3"),
+    initial_set=InitialSet(
+        box={"v_f": (14.0, 30.0), "v_l": (9.0, 11.0), "D": (60.0, 80.0)}, params={"C_delta": (0.0, 40.0)}
+    ),
+)
+
+
+def corner4_margin(calls: list[int] | None = None):
+    """4-D: negative only near the vertex (v_f, v_l, D, C_delta) = (30, 9, 60, 40), in 0.1^4 / 24 = 4e-6 of the box."""
+
+    def margin(p):
+        v_f, v_l, D = p["x0"]
+        return (30.0 - v_f) / 16.0 + (v_l - 9.0) / 2.0 + (D - 60.0) / 20.0 + (40.0 - p["C_delta"]) / 40.0 - 0.1
+
+    fn = per_run_margin(margin)
+
+    def counted(points):
+        if calls is not None:
+            calls.append(len(points))
+        return fn(points)
+
+    return counted
+
+
+def test_vertices_first_in_4d_where_they_do_not_fit_the_population():
+    calls: list[int] = []
+    res = falsify(SC4, corner4_margin(calls), budget=300, seed=0)
+    assert res.names == ["x0.v_f", "x0.v_l", "x0.D", "C_delta"]
+    assert "vertices of the 4-D box first: all 16" in res.design and "population 12" in res.design
+    assert calls[0] == 16  # the vertex stage: one batch of the 16 vertices, before any optimiser
+    first16 = {(*e.point["x0"], e.point["C_delta"]) for e in res.evaluations[:16]}
+    assert first16 == {
+        (a, b, c, d) for a in (14.0, 30.0) for b in (9.0, 11.0) for c in (60.0, 80.0) for d in (0.0, 40.0)
+    }
+    assert res.falsified and res.first_counterexample <= 16
+    assert res.to_dict()["design"] == res.design
+    # without the stage (what the falsifier did from 4-D on before): a Latin hypercube start
+    lhs = falsify(SC4, corner4_margin(), budget=300, seed=0, vertices=False)
+    assert lhs.design.startswith("no vertex stage") and (lhs.first_counterexample or 301) > 16
+
+
+def test_vertex_stage_is_not_simulated_twice():
+    """The optimiser's first population holds the best vertices already simulated: they cost nothing again."""
+    res = falsify(SC4, per_run_margin(lambda p: 1.0 + p["C_delta"]), budget=80, seed=2)
+    pts = [(*e.point["x0"], e.point["C_delta"]) for e in res.evaluations]
+    assert res.simulations == 80 == len(pts)
+    assert len(set(pts[:16])) == 16 and not set(pts[:16]) & set(pts[16:])
+    assert "holding the best 5 vertices" in res.design
+
+
+def test_vertex_sample_when_there_are_too_many():
+    from ptzcbf_bench.verify.falsify import vertex_sample
+
+    lo, hi = np.zeros(10), np.arange(1.0, 11.0)
+    V = vertex_sample(lo, hi, 75, seed=3)
+    assert V.shape == (75, 10) and len({tuple(v) for v in V}) == 75
+    assert np.array_equal(V[0], lo) and np.array_equal(V[1], hi)
+    assert np.all(np.isin(V - lo, [0.0]) | np.isin(V - hi, [0.0]))
+    assert np.array_equal(V, vertex_sample(lo, hi, 75, seed=3))
+    assert vertex_sample(lo[:3], hi[:3], 75, seed=3).shape == (8, 3)  # all of them when they fit
+    d3 = replace(
+        SC4, initial_set=InitialSet(box={"v_f": (14.0, 30.0), "v_l": (9.0, 11.0), "D": (60.0, 80.0)}, params={})
+    )
+    res = falsify(d3, per_run_margin(lambda p: 1.0), budget=60, seed=0, vertex_budget=5)
+    assert "vertices of the 3-D box in the first population" in res.design  # 8 fit in a population of 9
+    res = falsify(SC4, per_run_margin(lambda p: 1.0), budget=60, seed=0, vertex_budget=6)
+    assert "6 of the 16 (a seeded sample" in res.design and res.simulations == 60

@@ -19,6 +19,17 @@ so what is certified is what the checks and methods compute. A box is
   has certain opposite signs (a zero by the intermediate value
   theorem, narrowed by bisection); the witness records both and ``r`` at ``x*``;
 - split otherwise.
+
+A claim that fails only on a set of measure zero (``L_g h_s = 0`` where ``L_f h_s = 0``: a car
+at rest on the boundary) leaves no box refuted: the boxes around it stay undecided, and
+branch and bound alone would say ``holds`` (nothing refuted) where the sampled check, which
+draws such a point, says ``fails``. Both decide the same strict claim ``r < 0``, so after
+branch and bound :func:`degenerate_points` looks for verified failing *points* in the
+undecided boxes (their centres, with every coordinate whose range holds 0 set to 0 first,
+then as they are; each moved onto ``h_s = 0`` exactly by a Newton step along one coordinate)
+and evaluates ``r`` there in ball arithmetic: a point with ``r >= 0`` certainly is a refuted
+point (``point_witnesses``), and the cause says that it is a set of measure zero, whether
+``L_g h_s = 0`` exactly there, and whether ``r = 0`` (only the strict inequality fails).
 """
 
 from __future__ import annotations
@@ -35,13 +46,15 @@ from ptzcbf_bench.verify.certify import PROVED, REFUTED, SPLIT, VACUOUS, Decide,
 from ptzcbf_bench.verify.certify_arrays import IntervalArray, box_array, interval_mode, point_array
 from ptzcbf_bench.verify.intervals import Ambiguous, Iv, precision, to_arb
 
-__all__ = ["WITNESS_PREC", "boundary_witness", "exact_string", "sharing_decider"]
+__all__ = ["WITNESS_PREC", "boundary_witness", "degenerate_points", "exact_string", "sharing_decider"]
 
 WITNESS_PREC = 212
 """Bits of the witness evaluations (products of doubles are exact there)."""
 BISECTIONS = 40
 MAX_VERTICES = 64
 """Vertices of a box the boundary-point search tries (boxes of up to 6 splittable coordinates)."""
+MAX_POINT_BOXES = 256
+"""Undecided boxes the point search (:func:`degenerate_points`) tries, at most."""
 
 
 def exact_string(v: Any) -> str:
@@ -204,6 +217,61 @@ def _lg_at(system: ControlAffineSystem, spec: Spec, x: FloatArray) -> FloatArray
     return np.asarray(lg, dtype=np.float64).reshape(-1)
 
 
+def degenerate_points(
+    system: ControlAffineSystem, spec: Spec, lo: FloatArray, hi: FloatArray, most: int = MAX_POINT_BOXES
+) -> list[dict[str, Any]]:
+    """Verified boundary points with ``min_u dh_s/dt >= 0`` in the boxes ``[lo, hi]`` (K, n), at most one per box.
+
+    Candidates per box: its centre with every coordinate whose range holds 0 set to 0, then the
+    centre itself; each is moved onto ``h_s = 0`` exactly (a Newton step along one coordinate,
+    checked ``h_s == 0`` in ball arithmetic) and kept when ``r >= 0`` there in balls of
+    :data:`WITNESS_PREC` bits. Each witness has ``kind = "point"``, ``degenerate`` (``L_g h_s = 0``
+    exactly there) and ``equality`` (``r = 0`` exactly: only the strict inequality fails).
+    """
+    out: list[dict[str, Any]] = []
+    U = spec.inputs
+    assert U.lower is not None and U.upper is not None
+    seen: set[bytes] = set()
+    for a, b in zip(np.asarray(lo)[:most], np.asarray(hi)[:most]):
+        c = 0.5 * (a + b)
+        snapped = np.where((a <= 0.0) & (b >= 0.0), 0.0, c)
+        for cand in (snapped, c) if not np.array_equal(snapped, c) else (c,):
+            pt = _newton_zero(spec.safe, cand, a, b)
+            if pt is None:
+                continue
+            key = np.array([float(v) for v in pt]).tobytes()
+            if key in seen:
+                break
+            seen.add(key)
+            x = point_array(np.array([pt], dtype=object))
+            with precision(WITNESS_PREC):
+                ((h, r),) = _rates(system, spec, x)
+                with interval_mode():
+                    _, _, lg_b = lie_derivatives(system, spec.safe, x)
+                lg_zero = all(to_arb(v).is_zero() for v in np.asarray(lg_b, dtype=object).reshape(-1))
+            if not r >= 0:
+                continue
+            state = [float(v) for v in pt]
+            lg = _lg_at(system, spec, np.asarray(state))
+            out.append(
+                {
+                    "kind": "point",
+                    "state": state,
+                    "exact": [exact_string(v) for v in pt],
+                    "on_boundary": "exact zero",
+                    "value": float(r.mid()),
+                    "rate_at_witness": list(Iv(r).bounds()),
+                    "h_s_at_witness": list(Iv(h).bounds()),
+                    "best_u": np.where(lg > 0, U.lower, np.where(lg < 0, U.upper, 0.5 * (U.lower + U.upper))).tolist(),
+                    "box": [a.tolist(), b.tolist()],
+                    "degenerate": bool(lg_zero),
+                    "equality": bool(r.is_zero()),
+                }
+            )
+            break
+    return out
+
+
 def sharing_decider(system: ControlAffineSystem, spec: Spec) -> Decide:
     """The box decider of Assumption 2 for ``system`` and ``spec`` (a box ``U``)."""
 
@@ -268,7 +336,25 @@ def certify_control_sharing(
         budget_s=DEFAULT_BUDGET_S if budget_s is None else float(budget_s),
     )
 
+    if not res.refuted and res.undecided_lo:  # a failure of measure zero leaves undecided boxes only
+        res.point_witnesses.extend(
+            degenerate_points(system, spec, np.vstack(res.undecided_lo), np.vstack(res.undecided_hi))
+        )
+
     def cause(w: dict[str, Any]) -> str:
+        if w.get("kind") == "point":
+            why = "L_g h_s = 0 exactly there (no input acts on h_s)" if w["degenerate"] else "the best input"
+            eq = (
+                "dh_s/dt = 0 exactly: the strict inequality < 0 fails, the non-strict <= 0 holds"
+                if w["equality"]
+                else f"dh_s/dt in {w['rate_at_witness']} (>= 0)"
+            )
+            boxes = "; no box is refuted" if not res.counts["refuted"] else ""
+            return (
+                f"Assumption 2 fails at a verified boundary point (certified): at {w['state']} "
+                f"(exact {w['exact']}, h_s = 0 exactly) {why} gives {eq}{boxes}: a set of measure zero, the boxes "
+                f"around it stay undecided ({res.undecided_volume:.3g} of the region)"
+            )
         return (
             f"Assumption 2 fails on whole boxes (certified): in the box {w['box']} every boundary point has "
             f"min_u dh_s/dt in {w['rate_on_box']} (>= 0), e.g. at the verified boundary point {w['state']} "

@@ -83,6 +83,9 @@ class FalsifyResult:
         Simulations run (``<= budget``; a batch runs a whole population).
     rejected : int
         Candidates outside the initial set (not simulated, not counted in the budget).
+    design : str
+        What ran, in words: the vertex stage (how many of the box's ``2**d`` vertices, where)
+        and the optimiser's start (:func:`falsify`, ``vertices``).
     """
 
     evaluations: list[FalsifyEvaluation]
@@ -97,6 +100,7 @@ class FalsifyResult:
     rejected: int = 0
     restarts: int = 0
     names: list[str] = field(default_factory=list)
+    design: str = ""
 
     @property
     def falsified(self) -> bool:
@@ -128,6 +132,7 @@ class FalsifyResult:
             "best_margin": self.best_margin,
             "best_point": _jsonable(self.best_point),
             "coordinates": list(self.names),
+            "design": self.design,
             "evaluations": [[e.index, e.margin, _jsonable(e.point)] for e in self.evaluations],
         }
 
@@ -165,6 +170,7 @@ class _Evaluator:
         self.rejected = 0
         self.first: int | None = None
         self.error: Exception | None = None
+        self.memo: dict[bytes, float] | None = None  # margins of evaluated rows (the vertex stage's), by value
 
     def points(self, V: FloatArray) -> list[dict[str, Any]]:
         full = np.tile(self.full, (V.shape[0], 1))
@@ -197,7 +203,23 @@ class _Evaluator:
         return out
 
     def __call__(self, V: FloatArray) -> FloatArray:
-        return self.evaluate_points(self.points(np.atleast_2d(V)))
+        V = np.atleast_2d(V)
+        if self.memo is None:
+            return self.evaluate_points(self.points(V))
+        keys = [np.ascontiguousarray(v, dtype=np.float64).tobytes() for v in V]
+        todo = [i for i, k in enumerate(keys) if k not in self.memo]
+        out = np.array([self.memo.get(k, OUTSIDE) for k in keys])
+        if todo:
+            out[todo] = self.evaluate_points(self.points(V[todo]))
+        return out
+
+    def remember(self, V: FloatArray) -> FloatArray:
+        """Evaluate rows ``V`` and keep their margins: an optimiser's population holding them again re-uses them."""
+        got = self.evaluate_points(self.points(V))
+        self.memo = self.memo or {}
+        for v, m in zip(V, got):
+            self.memo[np.ascontiguousarray(v, dtype=np.float64).tobytes()] = float(m)
+        return got
 
 
 def falsify(
@@ -214,6 +236,7 @@ def falsify(
     stop_at_first: bool = True,
     options: Mapping[str, Any] | None = None,
     vertices: bool = True,
+    vertex_budget: int | None = None,
 ) -> FalsifyResult:
     """Search the scenario's initial set for a point whose margin is ``< threshold``.
 
@@ -243,9 +266,18 @@ def falsify(
     stop_at_first : bool
         Stop at the first counterexample (else spend the whole budget minimising).
     vertices : bool
-        Differential evolution starts from a population holding the box's ``2**d`` vertices
-        (when they fit in it; the rest Latin hypercube): in systems monotone in their initial
-        state the extreme behaviour sits at a vertex, and the search still moves anywhere.
+        Corners first, whatever the population: in systems monotone in their initial state the
+        extreme behaviour sits at a vertex of the box, and the search still moves anywhere.
+        When the ``2**d`` vertices fit in the first differential-evolution population (with one
+        Latin hypercube member), they are that population's members (the rest Latin hypercube).
+        Else they are simulated first, as one batch, before any optimiser: all of them when
+        ``2**d <= vertex_budget``, otherwise ``vertex_budget`` of them (a seeded sample that holds
+        the all-low and the all-high vertex); differential evolution then starts from a Latin
+        hypercube population that holds the best half of them (already simulated: not run
+        again). ``uniform_random`` and ``dual_annealing`` (baselines) get no vertex stage.
+        :attr:`FalsifyResult.design` says which ran.
+    vertex_budget : int, optional
+        Most vertices simulated by the vertex stage (default ``budget // 4``, at least 1).
     options : mapping, optional
         Keyword arguments passed to the scipy optimiser (e.g. ``{"strategy": "rand1bin",
         "mutation": (0.5, 1.0), "recombination": 0.7}`` for differential evolution).
@@ -263,29 +295,92 @@ def falsify(
     ev = _Evaluator(scenario, scenario.initial_set, margin, overrides, budget, threshold, stop_at_first)
     d = ev.free.size
     pop = population if population is not None else max(5, min(max(8, 3 * d), budget // 4))
+    n_pop = max(pop, 5)
     restarts = 0
+    cap = max(1, budget // 4 if vertex_budget is None else int(vertex_budget))
+    in_population = vertices and optimizer == "differential_evolution" and 0 < 2**d <= n_pop - 1
+    design = _design(optimizer, d, n_pop, vertices, in_population, cap)
+    start: FloatArray | None = None
     try:
         if seeds:
             ev.evaluate_points([{**dict(overrides or {}), **dict(p)} for p in seeds])
         if d == 0:
             ev.evaluate_points(ev.points(np.zeros((1, 0))))
+        if d and vertices and optimizer == "differential_evolution" and not in_population:  # the vertex stage
+            V = vertex_sample(ev.bounds[:, 0], ev.bounds[:, 1], cap, seed)
+            got = ev.remember(V)
+            keep = np.argsort(got, kind="stable")[: max(1, (n_pop - 1) // 2)]
+            start = V[np.sort(keep)]
         while d and len(ev.evaluations) < budget:
             first = restarts == 0 and vertices
-            _run_optimizer(optimizer, ev, seed + 7919 * restarts, pop, dict(options or {}), first)
+            _run_optimizer(optimizer, ev, seed + 7919 * restarts, n_pop, dict(options or {}), first, start)
             restarts += 1
     except _Stop:
         pass
     if ev.error is not None:
         raise ev.error
-    return _result(ev, budget, optimizer, seed, threshold, restarts)
+    res = _result(ev, budget, optimizer, seed, threshold, restarts)
+    res.design = design
+    return res
+
+
+def vertex_sample(lo: FloatArray, hi: FloatArray, most: int, seed: int) -> FloatArray:
+    """The ``2**d`` vertices of the box ``[lo, hi]`` when ``2**d <= most``, else ``most`` of them.
+
+    The sample is seeded and holds the all-low and the all-high vertex first; the others are
+    drawn without replacement (by vertex index, so any ``d`` works). Rows in vertex-index order
+    when all are taken.
+    """
+    d = lo.size
+    if d == 0:
+        return np.zeros((0, 0))
+    if d < 63 and 2**d <= most:
+        return box_vertices(lo, hi, 2**d)
+    rng = np.random.default_rng(seed)
+    rows = [np.zeros(d, dtype=bool), np.ones(d, dtype=bool)][: max(1, most)]
+    seen = {r.tobytes() for r in rows}
+    while len(rows) < most:
+        bits = rng.integers(0, 2, size=d).astype(bool)
+        if bits.tobytes() not in seen:
+            seen.add(bits.tobytes())
+            rows.append(bits)
+    return np.where(np.array(rows), hi, lo)
+
+
+def _design(optimizer: str, d: int, pop: int, vertices: bool, in_population: bool, cap: int) -> str:
+    """:attr:`FalsifyResult.design`: what :func:`falsify` runs, in words."""
+    if d == 0:
+        return "no free coordinate: the one point of the set"
+    opt = {
+        "differential_evolution": f"differential evolution (population {pop}",
+        "dual_annealing": "dual annealing (one point at a time",
+        "uniform_random": f"uniform random draws (batches of {pop}",
+    }[optimizer]
+    n_v = 2**d if d < 63 else float("inf")
+    if not vertices or optimizer != "differential_evolution":
+        start = ", Latin hypercube start)" if optimizer == "differential_evolution" else ")"
+        return f"no vertex stage; {opt}{start}"
+    if in_population:
+        return f"the {n_v} vertices of the {d}-D box in the first population of {opt}, the rest Latin hypercube)"
+    k = n_v if n_v <= cap else cap
+    which = f"all {k}" if k == n_v else f"{k} of the {n_v} (a seeded sample with the all-low and all-high ones)"
+    start = f", Latin hypercube start holding the best {max(1, (pop - 1) // 2)} vertices)"
+    return f"vertices of the {d}-D box first: {which}, as one batch; then {opt}{start}"
 
 
 def _run_optimizer(
-    optimizer: str, ev: _Evaluator, seed: int, pop: int, options: dict[str, Any], vertices: bool
+    optimizer: str,
+    ev: _Evaluator,
+    seed: int,
+    pop: int,
+    options: dict[str, Any],
+    vertices: bool,
+    start: FloatArray | None = None,
 ) -> None:
     """One optimiser run over the free coordinates (returns when it converges; _Stop ends it early).
 
-    ``vertices``: differential evolution's first population holds the box's vertices where they fit.
+    ``vertices``: differential evolution's first population holds the box's vertices where they fit,
+    or ``start`` (the vertex stage's best, already simulated) when given.
     """
     from scipy import optimize
     from scipy.stats import qmc
@@ -294,7 +389,12 @@ def _run_optimizer(
     lo, hi = ev.bounds[:, 0], ev.bounds[:, 1]
     if optimizer == "differential_evolution":
         n = max(pop, 5)
-        corners = box_vertices(lo, hi, n - 1) if vertices else np.zeros((0, lo.size))
+        if not vertices:
+            corners = np.zeros((0, lo.size))
+        elif start is not None:
+            corners = start[: n - 1]
+        else:
+            corners = box_vertices(lo, hi, n - 1)
         init = np.vstack(
             [corners, qmc.scale(qmc.LatinHypercube(d=len(bounds), seed=seed).random(n - len(corners)), lo, hi)]
         )

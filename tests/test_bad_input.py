@@ -670,11 +670,11 @@ ROWS: list[Row] = [
         lambda t, mp: [*SWEEP, "--out", str(_file(t) / "sub")],
     ),
     Row(
-        "engine-fast-not-applicable",
-        "engine='fast' for a controller that is not a QPController",
+        "engine-fast-gone",
+        "engine='fast', the engine merged into the compiled loop",
         "API simulate(engine=)",
         errors.InvalidArgument,
-        "engine='fast': the fast engine does not apply: the controller is not a QPController",
+        "engine='fast': the fast engine is gone: 'auto' runs the compiled loop where it can",
         lambda t, mp: _simulate_plain(engine="fast"),
     ),
     Row(
@@ -682,7 +682,7 @@ ROWS: list[Row] = [
         "unknown closed-loop engine",
         "API simulate(engine=)",
         errors.InvalidArgument,
-        "engine='turbo': expected one of ('auto', 'compiled', 'fast', 'generic')",
+        "engine='turbo': expected one of ('auto', 'compiled', 'generic')",
         lambda t, mp: _simulate_from([30.0, 10.0, 100.0], engine="turbo"),
     ),
     Row(

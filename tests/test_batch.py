@@ -460,25 +460,3 @@ def test_diverging_member_terminates_like_simulate():
             assert res.metrics.loc[i, key] == full[key], key
     assert res.metrics.loc[1, "terminated"].startswith("non-finite state after step")
     assert res.metrics.loc[0, "steps"] == 20 and res.metrics.loc[1, "steps"] < 20
-
-
-def test_fused_seed_path_is_bit_identical_to_the_generic_path():
-    rng = np.random.default_rng(5)
-    B = 16
-    X0 = np.column_stack([rng.uniform(14, 30, B), np.full(B, 10.0), rng.uniform(30, 200, B)])
-    setup = prepare_scenario_batch("acc_seed_4_2", "pt_zcbf", {"horizon": 6.0}, x0_sweep=X0)
-    fused = setup.run(keep=[0, 7, 15], engine="numpy")  # the numpy batch's paths (auto: the compiled loop)
-    generic = setup.run(keep=[0, 7, 15], fast=False)
-    assert fused.meta["path"] == "fused-generated" and generic.meta["path"] == "generic"
-    assert fused.metrics.equals(generic.metrics)
-    for i in (0, 7, 15):
-        for key in ("x", "u"):
-            np.testing.assert_array_equal(getattr(fused.kept[i], key), getattr(generic.kept[i], key))
-        np.testing.assert_array_equal(fused.kept[i].records["h_s"], generic.kept[i].records["h_s"])
-    # not applicable with a disturbance: the generic path runs (and fast=True says why)
-    dist = prepare_scenario_batch("acc_seed_4_3", "pt_zcbf", {"horizon": 0.1}, param_sweep={"C_delta": [5.0]})
-    path = dist.run(engine="numpy").meta["path"]
-    assert path.startswith("generic (") and "plant step has no disturbance" in path
-    with pytest.raises(InvalidArgument) as info:
-        dist.run(fast=True)
-    assert info.value.name == "fast"

@@ -61,10 +61,10 @@ def test_an_ecbf_run_and_batch_are_the_compiled_loop_bit_for_bit():
     case = di_case()
     plan = loop_plan(make_controller(case, "ecbf", "gi"), case.system, case.x0, case.dt, None)
     assert not isinstance(plan, str) and plan.exact, plan
-    fast = run_case(case, "ecbf", "gi", engine="fast")
+    generic = run_case(case, "ecbf", "gi", engine="generic")
     auto = run_case(case, "ecbf", "gi")
     assert auto.meta["engine"].startswith("compiled (QP: generated kernel")
-    assert_same_run(fast, auto)
+    assert_same_run(generic, auto)
     X0 = case.x0 * np.array([[1.0], [0.97], [1.03]])
     res = simulate_batch(case.system, make_controller(case, "ecbf", "gi").method, X0, dt=case.dt,
                          horizon=case.horizon, keep=[2])  # fmt: skip

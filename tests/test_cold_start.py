@@ -259,31 +259,3 @@ def test_a_second_process_on_the_same_cache_compiles_nothing(tmp_path, solver):
     assert first, "an empty cache compiles"
     assert (tmp_path / "numba").is_dir() and any((tmp_path / "numba").rglob("*.nbi"))
     assert _first_simulate(tmp_path, solver, env)["compiled"] == []
-
-
-def test_kernel_mismatch_checks_the_fused_step_only_when_asked():
-    from ptzcbf_bench.model.kernels import StepKernels, kernel_mismatch
-
-    case = registry().scenario("acc_seed_4_2").cases({"v_f0": 30.0, "horizon": 1.0})[0]
-    method = registry().method("pt_zcbf")(case.system, case.spec, **case.params_for(registry().method("pt_zcbf")))
-    from ptzcbf_bench.engine.codegen_methods import generated_step_kernels
-
-    g = generated_step_kernels(method, case.system)
-    assert isinstance(g, StepKernels) and g.advance_build is None
-
-    def fused(k_, t, dt, X, U, mp, sp, q, A, b, hg, hs):  # advance, then build at the next state
-        g.advance(X[k_ : k_ + 1], U[k_ : k_ + 1], dt, sp, X[k_ + 1 : k_ + 2])
-        g.build(X[k_ + 1 : k_ + 2], t, mp, sp, q, A, b, hg, hs)
-        return True
-
-    k = StepKernels(g.name, g.build, g.advance, g.mp, g.sp, fused)
-
-    def broken(k_, t, dt, X, U, mp, sp, q, A, b, hg, hs):  # the step right, the QP not built
-        k.advance(X[k_ : k_ + 1], U[k_ : k_ + 1], dt, sp, X[k_ + 1 : k_ + 2])
-        return True
-
-    bad = StepKernels(k.name, k.build, k.advance, k.mp, k.sp, broken)
-    X = np.stack([case.x0, case.x0 * 0.5 + 0.25])
-    assert kernel_mismatch(bad, method, case.system, X, 0.0, 0.01, per_state=True) == ""
-    assert kernel_mismatch(bad, method, case.system, X, 0.0, 0.01, per_state=True, fused=True) == "advance_build QP"
-    assert kernel_mismatch(k, method, case.system, X, 0.0, 0.01, per_state=True, fused=True) == ""

@@ -1,14 +1,14 @@
 """The compiled closed loop (``engine/loop.py``) and the generated kernels (``engine/codegen*.py``).
 
-- On the seed's ACC (kernels generated from the methods' own builds, the same for the fast engine
-  and the loop) the compiled loop equals the fast engine with the same ``gi`` solver bit for bit:
+- On the seed's ACC (kernels generated from the methods' own builds) the compiled loop equals the
+  generic loop (the reference) with the same ``gi`` solver bit for bit:
   every record but the wall-clock columns, the failure policies and a diverging run included.
 - Every generated kernel (every built-in scenario x applicable method) is compared with
   ``Method.build`` and ``rk4_step``: run as plain Python (the generated source without numba,
   cheap), it must agree to ``RTOL = 1e-9`` relative; numba-compiled, the engine
   compares it again before each run (checked here on three scenarios).
 - A user's system written as the README shows runs compiled; one that branches on the state
-  runs on the fast engine and ``meta["compiled_loop"]`` says why.
+  runs on the generic loop and ``meta["compiled_loop"]`` says why.
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ from test_compiled import assert_same_run
 from ptzcbf_bench import InvalidArgument, QPController, SolverFailure, registry
 from ptzcbf_bench.engine.codegen_cache import HELPERS
 from ptzcbf_bench.engine.codegen_methods import generate
-from ptzcbf_bench.engine.loop import RTOL, _generated_mismatch, loop_plan, run_loop_batch
+from ptzcbf_bench.engine.loop import RTOL, _generated_mismatch, loop_plan
 from ptzcbf_bench.engine.loop_source import GENERATED_PLANT, disturbed_header
 from ptzcbf_bench.engine.run import make_controller, run_case
 from ptzcbf_bench.engine.simulate import simulate
@@ -36,27 +36,28 @@ def seed_case(**kw):
     return registry().scenario("acc_seed_4_2").cases({"v_f0": 30.0, **kw})[0]
 
 
-def fast_and_compiled(case, method="pt_zcbf", controller=None, **kw):
+def generic_and_compiled(case, method="pt_zcbf", controller=None, **kw):
+    """The generic loop (the reference) and the compiled loop, both with the ``gi`` solver."""
     runs = {}
-    for engine in ("fast", "compiled"):
+    for engine in ("generic", "compiled"):
         ctrl = controller() if controller is not None else make_controller(case, method, "gi", **kw)
         runs[engine] = run_case(case, method, "gi", controller=ctrl, engine=engine)
     assert runs["compiled"].meta["engine"].startswith("compiled (")
-    return runs["fast"], runs["compiled"]
+    return runs["generic"], runs["compiled"]
 
 
 @pytest.mark.parametrize(("method", "v_f0"), [("pt_zcbf", 14.0), ("pt_zcbf", 30.0), ("clf_cbf", 22.0)])
-def test_the_seed_loop_equals_the_fast_engine_bit_for_bit(method, v_f0):
-    f, c = fast_and_compiled(seed_case(v_f0=v_f0), method)
+def test_the_seed_loop_equals_the_generic_loop_bit_for_bit(method, v_f0):
+    f, c = generic_and_compiled(seed_case(v_f0=v_f0), method)
     assert c.meta["engine"] == "compiled (QP: generated kernel, bit for bit, solver: gi kernel, plant: generated rk4)"
-    assert f.meta["engine"] == "fast (QP: generated kernel, plant: generated kernel)"
+    assert f.meta["engine"].startswith("generic")
     assert_same_run(f, c)
 
 
 @pytest.mark.parametrize("method", ["pt_zcbf"])
-def test_the_seed_with_its_disturbance_equals_the_fast_engine(method):
+def test_the_seed_with_its_disturbance_equals_the_generic_loop(method):
     case = registry().scenario("acc_seed_4_3").cases({"C_delta": 40.0, "horizon": 8.0})[0]
-    f, c = fast_and_compiled(case, method)
+    f, c = generic_and_compiled(case, method)
     label = (
         "compiled (QP: generated kernel, bit for bit, solver: gi kernel, plant: generated rk4 + "
         "generated d(t, x) kernel)"
@@ -76,7 +77,7 @@ def failing(policy):
 @pytest.mark.parametrize("policy", ["hold", "backup"])
 def test_failure_policies_are_identical(policy):
     case, ctrl = failing(policy)
-    f, c = fast_and_compiled(case, controller=ctrl)
+    f, c = generic_and_compiled(case, controller=ctrl)
     assert_same_run(f, c)
     assert (c.records["status"] == "max_iter").any() and c.records["fallback"].any()
     assert set(c.records["fallback_kind"][c.records["fallback"]]) == {policy}
@@ -85,7 +86,7 @@ def test_failure_policies_are_identical(policy):
 def test_the_raise_policy_raises_the_same_error():
     case, ctrl = failing("raise")
     msgs = []
-    for engine in ("fast", "compiled"):
+    for engine in ("generic", "compiled"):
         with pytest.raises(SolverFailure) as err:
             run_case(case, "pt_zcbf", "gi", controller=ctrl(), engine=engine)
         msgs.append(str(err.value))
@@ -95,7 +96,7 @@ def test_the_raise_policy_raises_the_same_error():
 def test_a_diverging_run_terminates_at_the_same_sample():
     case = seed_case(horizon=2.0)
     case = type(case)(**{**case.__dict__, "x0": np.array([1e153, 10.0, 100.0])})
-    f, c = fast_and_compiled(case)
+    f, c = generic_and_compiled(case)
     assert "terminated" in c.meta
     assert_same_run(f, c)
 
@@ -105,26 +106,12 @@ def test_auto_uses_the_loop_for_gi_only_and_says_why_not():
     assert run_case(case, "pt_zcbf", "gi").meta["engine"].startswith("compiled (")
     for solver in ("daqp", "quadprog"):
         tr = run_case(case, "pt_zcbf", solver)
-        assert tr.meta["engine"].startswith("fast (") and "compiled_loop" not in tr.meta
+        assert tr.meta["engine"].startswith("generic (") and "compiled_loop" not in tr.meta
     ctrl = make_controller(case, "pt_zcbf", "gi", record_qps=True)
     tr = run_case(case, "pt_zcbf", "gi", controller=ctrl)
     assert tr.meta["compiled_loop"] == "not used: recorded QPs or residuals"
     with pytest.raises(InvalidArgument, match="compiled loop does not apply: solver 'quadprog'"):
         run_case(case, "pt_zcbf", "quadprog", engine="compiled")
-
-
-@pytest.mark.slow  # numba's parallel compile: ~20 s on a cold cache
-def test_the_batch_equals_single_runs():
-    case = seed_case(horizon=2.0)
-    ctrl = make_controller(case, "pt_zcbf", "gi")
-    plan = loop_plan(ctrl, case.system, case.x0, case.dt, None)
-    X0 = np.array([[14.0, 10.0, 100.0], [30.0, 10.0, 100.0], [22.0, 11.0, 150.0]])
-    ts = np.arange(201) * case.dt
-    out = run_loop_batch(ctrl, plan, X0, ts, case.dt)
-    for i, x0 in enumerate(X0):
-        one = run_case(type(case)(**{**case.__dict__, "x0": x0}), "pt_zcbf", "gi")
-        assert np.array_equal(out["X"][i], one.x) and np.array_equal(out["U"][i], one.u)
-        assert np.array_equal(out["R"][i, :, -1], one.records["h_s"], equal_nan=True)
 
 
 # -- generated kernels ------------------------------------------------------------------------
@@ -169,15 +156,17 @@ def test_every_generated_kernel_matches_the_python_path(scenario, method):
 def test_generated_runs_track_the_python_engine(scenario, method):
     sc = registry().scenario(scenario)
     case = sc.cases({"horizon": 100 * sc.cases()[0].dt})[0]
-    f, c = fast_and_compiled(case, method)
+    f, c = generic_and_compiled(case, method)
     assert "generated kernel" in c.meta["engine"]
     assert list(c.records) == list(f.records) and len(c) == len(f)
     # the kernels agree with Method.build exactly here (at the probes and, as it turns out, at
-    # every step): the run is the fast engine's bit for bit, and "auto" runs it
+    # every step): the run is the generic loop's bit for bit, and "auto" runs it
     assert_same_run(f, c)
     auto = run_case(case, method, "gi")
     if "differs from the C library" in c.meta["engine"]:  # numpy's SIMD exp/log on this machine: not exact
-        assert auto.meta["engine"].startswith("fast (") and "differs from the C library" in auto.meta["compiled_loop"]
+        assert (
+            auto.meta["engine"].startswith("generic (") and "differs from the C library" in auto.meta["compiled_loop"]
+        )
     else:
         assert auto.meta["engine"] == c.meta["engine"] and np.array_equal(auto.x, c.x)
 
@@ -187,7 +176,7 @@ def test_auto_keeps_the_python_path_where_generated_kernels_are_not_bit_for_bit(
     sc = registry().scenario("pendulum_angle_limit")
     case = sc.cases({"horizon": 20 * sc.cases()[0].dt})[0]
     tr = run_case(case, "pt_zcbf", "gi")
-    assert tr.meta["engine"].startswith("fast (")
+    assert tr.meta["engine"].startswith("generic (")
     assert "not bit for bit (max rel. diff" in tr.meta["compiled_loop"]
     assert "engine='compiled' runs them" in tr.meta["compiled_loop"]
 
@@ -248,7 +237,7 @@ def test_a_users_system_runs_compiled_or_says_why_not(system, compiled):
     ctrl = QPController(method, registry().solver("gi")())
     tr = simulate(sys_, ctrl, np.array([0.0, 0.5, 0.0]), dt=0.01, horizon=1.0)
     runs = []
-    for engine in ("fast", "auto"):  # many failed solves: the backup input, compiled too
+    for engine in ("generic", "auto"):  # many failed solves: the backup input, compiled too
         backup = QPController(method, registry().solver("gi")(settings={"max_iter": 1}), on_failure="backup")
         runs.append(simulate(sys_, backup, np.array([0.0, 0.5, 0.0]), dt=0.01, horizon=0.2, engine=engine))
     assert runs[1].meta["engine"].startswith("compiled (") == compiled and runs[1].records["fallback"].any()
@@ -256,11 +245,16 @@ def test_a_users_system_runs_compiled_or_says_why_not(system, compiled):
     if compiled:
         assert tr.meta["engine"].startswith("compiled (QP: generated kernel")
         ref = simulate(
-            sys_, QPController(method, registry().solver("gi")()), [0.0, 0.5, 0.0], dt=0.01, horizon=1.0, engine="fast"
+            sys_,
+            QPController(method, registry().solver("gi")()),
+            [0.0, 0.5, 0.0],
+            dt=0.01,
+            horizon=1.0,
+            engine="generic",
         )
         assert np.allclose(tr.x, ref.x, rtol=1e-9, atol=1e-12)
     else:
-        assert tr.meta["engine"].startswith("fast (")
+        assert tr.meta["engine"].startswith("generic (")
         assert "converts the state to a float" in tr.meta["compiled_loop"]
 
 
@@ -282,19 +276,19 @@ def test_the_loop_is_chosen_from_the_solvers_declaration_not_its_class_name():
     ok = run_case(case, "pt_zcbf", "gi", controller=QPController(base.method, Renamed()))
     assert ok.meta["engine"].startswith("compiled (")
     tr = run_case(case, "pt_zcbf", "gi", controller=QPController(base.method, Overriding()))
-    assert tr.meta["engine"].startswith("fast (")
+    assert tr.meta["engine"].startswith("generic (")
     assert "Overriding ('overriding_gi') declares the gi kernel but overrides solve_raw" in tr.meta["compiled_loop"]
 
 
 def test_the_loop_template_runs_as_plain_python_and_equals_the_compiled_loop():
     """The template (``loop_source.LOOP_SOURCE``) tested as code: run without numba (``njit`` a no-op,
-    ``prange`` a ``range``; the gi kernel and the check stay compiled), it gives the compiled run's
+    the gi kernel and the check stay compiled), it gives the compiled run's
     trajectory and records bit for bit."""
     import types
 
     from ptzcbf_bench.engine import loop_source as ls
     from ptzcbf_bench.engine.codegen_cache import HELPERS
-    from ptzcbf_bench.engine.fast import _check
+    from ptzcbf_bench.model._kernels import passes
     from ptzcbf_bench.engine.loop import LoopPlan, run_loop
     from ptzcbf_bench.solvers._gi_kernel import gi_range
 
@@ -303,10 +297,18 @@ def test_the_loop_template_runs_as_plain_python_and_equals_the_compiled_loop():
     plan = loop_plan(ctrl, case.system, case.x0, case.dt, None)
     gen = generate(ctrl.method, case.system)
     body = HELPERS + gen.source + GENERATED_PLANT + ls.LOOP_SOURCE
-    ns = {"math": math, "np": np, "njit": lambda *a, **kw: lambda f: f, "prange": range, "_check": _check}
+    ns = {"math": math, "np": np, "njit": lambda *a, **kw: lambda f: f, "passes": passes}
     ns["gi_range"] = gi_range
     exec(compile(body, "<loop template>", "exec"), ns)  # our own template, as plain Python
-    py_plan = LoopPlan(types.SimpleNamespace(run=ns["run"]), plan.mp, plan.sp, plan.label, plan.exact, plan.pp, plan.dp)
+    py_plan = LoopPlan(
+        types.SimpleNamespace(run=ns["run"], buffers=ns["buffers"]),
+        plan.mp,
+        plan.sp,
+        plan.label,
+        plan.exact,
+        plan.pp,
+        plan.dp,
+    )
     ts = np.arange(round(case.horizon / case.dt) + 1) * case.dt
     compiled = run_loop(ctrl, plan, case.system, case.x0, ts, case.dt)
     fresh = make_controller(case, "pt_zcbf", "gi")  # the same cold start (a backend keeps its active set)

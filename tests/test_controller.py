@@ -114,12 +114,12 @@ class Coasting(QPController):
         return np.zeros(self.m), "coast"
 
 
-@pytest.mark.parametrize("engine", ["generic", "fast"])
+@pytest.mark.parametrize("engine", ["generic", "auto"])  # auto: the liar is no gi, so the generic loop
 def test_a_subclass_replaces_failed_solves_through_the_public_hook(case, engine):
     base = make_controller(case, "pt_zcbf", "quadprog")
     ctrl = Coasting(base.method, LyingEvery3rd(), on_failure="hold")
     tr = run_case(case, "pt_zcbf", "liar", controller=ctrl, engine=engine)
-    assert tr.meta["engine"].startswith(engine)
+    assert tr.meta["engine"].startswith("generic")
     bad = np.flatnonzero(tr.records["status"] != "optimal")
     assert len(bad) == len(tr) // 3 == len(ctrl.seen)
     kinds = tr.records["fallback_kind"]
@@ -132,22 +132,6 @@ def test_a_subclass_replaces_failed_solves_through_the_public_hook(case, engine)
     assert np.array_equal(ctrl.last_input, tr.u[-1])  # left as the last applied input
     ctrl.reset()
     assert ctrl.last_input is None
-
-
-def test_the_two_engines_agree_on_a_user_policy(case):
-    base = make_controller(case, "pt_zcbf", "quadprog")
-    runs = [
-        run_case(case, "pt_zcbf", "liar", controller=Coasting(base.method, LyingEvery3rd()), engine=engine)
-        for engine in ("generic", "fast")
-    ]
-    g, c = runs
-    assert np.array_equal(g.x, c.x) and np.array_equal(g.u, c.u)
-    assert list(g.records) == list(c.records)
-    for key in g.records:
-        assert g.records[key].dtype == c.records[key].dtype, key
-        if key not in ("solve_time_s", "build_time_s"):
-            nan = g.records[key].dtype.kind == "f"
-            assert np.array_equal(g.records[key], c.records[key], equal_nan=nan), key
 
 
 def test_the_public_hook_reads_the_controller_state(case):
@@ -173,7 +157,6 @@ def test_the_raise_message_is_the_shared_one(case):
 
     held = run_case(case, "pt_zcbf", "liar", controller=controller(case, "hold"))  # the first lie is at step 2
     want = failure_message("liar", Status.INACCURATE, Status.OPTIMAL, "lying", 2, held.t[2], held.x[2])
-    for engine in ("generic", "fast"):
-        with pytest.raises(SolverFailure) as err:
-            run_case(case, "pt_zcbf", "liar", controller=controller(case, "raise"), engine=engine)
-        assert str(err.value) == want
+    with pytest.raises(SolverFailure) as err:
+        run_case(case, "pt_zcbf", "liar", controller=controller(case, "raise"))
+    assert str(err.value) == want

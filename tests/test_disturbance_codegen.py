@@ -76,19 +76,18 @@ def test_a_numpy_disturbance_runs_compiled_and_equals_the_python_engine(solver, 
     case = seed_with(disturbance)
     generic = run_case(case, "pt_zcbf", solver, engine="generic")
     loop = run_case(case, "pt_zcbf", solver)
-    where = "compiled (" if solver == "gi" else "fast ("  # the compiled loop runs gi only
-    assert loop.meta["engine"].startswith(where) and f"{NAME} kernel" in loop.meta["engine"]
+    if solver == "gi":  # the compiled loop runs gi only
+        assert loop.meta["engine"].startswith("compiled (") and f"{NAME} kernel" in loop.meta["engine"]
+    else:
+        assert loop.meta["engine"].startswith("generic (")
     assert_same_run(generic, loop)
-    fast = run_case(case, "pt_zcbf", solver, engine="fast")
-    assert f"{NAME} kernel" in fast.meta["engine"]
-    assert_same_run(generic, fast)
 
 
 def test_a_branching_disturbance_keeps_the_python_plant_and_says_why():
     why = disturbance_kernel(branchy, 3)
     assert isinstance(why, str) and "cannot be traced (the code branches on t or x" in why
     tr = run_case(seed_with(branchy, 2.0), "pt_zcbf", "gi")
-    assert tr.meta["engine"].startswith("fast (") and "cannot be traced" in tr.meta["compiled_loop"]
+    assert tr.meta["engine"].startswith("generic (") and "cannot be traced" in tr.meta["compiled_loop"]
     assert_same_run(run_case(seed_with(branchy, 2.0), "pt_zcbf", "gi", engine="generic"), tr)
 
 
@@ -102,7 +101,7 @@ def test_a_function_numpy_computes_otherwise_than_libm_is_not_compiled():
     if libm:  # numpy's own tanh (x86-64 SIMD): a sampled kernel check would miss most of it
         assert isinstance(why, str) and "would not be bit for bit (numpy's tanh differs" in why
         tr = run_case(seed_with(with_tanh, 2.0), "pt_zcbf", "gi")
-        assert tr.meta["engine"].startswith("fast (") and "numpy's tanh differs" in tr.meta["compiled_loop"]
+        assert tr.meta["engine"].startswith("generic (") and "numpy's tanh differs" in tr.meta["compiled_loop"]
     else:
         assert not isinstance(why, str)
 

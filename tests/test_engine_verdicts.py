@@ -45,6 +45,6 @@ def test_the_reference_switch_reaches_the_runs(monkeypatch):
     from ptzcbf_bench import registry, run_case
 
     case = registry().scenario("acc_seed_4_2").cases({"v_f0": 30.0, "horizon": 0.2})[0]
-    assert run_case(case, "pt_zcbf", "quadprog").meta["engine"].startswith("fast (")
+    assert run_case(case, "pt_zcbf", "gi").meta["engine"].startswith("compiled (")
     monkeypatch.setenv(REFERENCE_ENV, "generic")
-    assert run_case(case, "pt_zcbf", "quadprog").meta["engine"].startswith("generic")
+    assert run_case(case, "pt_zcbf", "gi").meta["engine"].startswith("generic")

@@ -1,4 +1,4 @@
-"""The batch engine on the compiled loop (``engine/batch/compiled.py``, ``run_lean`` in ``engine/loop_source.py``).
+"""The batch engine on the compiled loop (``engine/batch/compiled.py``, ``run_chunk`` in ``engine/loop_source.py``).
 
 - Where a single run takes the compiled loop bit for bit (``engine="auto"``), ``simulate_batch`` /
   ``run_scenario_batch`` run every member there: each member's metrics equal ``summarize`` of the
@@ -6,7 +6,7 @@
   numpy batch gives the same metrics.
 - Members with their own disturbance (``acc_seed_4_3``'s ``C_delta``) run their kernels, grouped.
 - Elsewhere the numpy batch runs and ``meta["compiled_loop"]`` says why.
-- The loop's allocation-free check decides as ``engine.fast._check``.
+- The one compiled check decides as the numpy reference of ``qp.residuals``.
 
 Only the seed's kernels are compiled here (plus the disturbed ACC plant), to keep numba's compile time small.
 """
@@ -21,8 +21,6 @@ from test_batch import Contradiction, toy
 
 from ptzcbf_bench import InvalidArgument, registry
 from ptzcbf_bench.engine.batch import prepare_scenario_batch, run_scenario_batch, simulate_batch
-from ptzcbf_bench.engine.batch.compiled import _lean_module
-from ptzcbf_bench.engine.fast import _check
 from ptzcbf_bench.engine.loop import loop_plan
 from ptzcbf_bench.engine.metrics import summarize
 from ptzcbf_bench.engine.run import make_controller
@@ -130,15 +128,15 @@ def test_where_the_loop_does_not_apply_the_numpy_batch_says_why():
     with pytest.raises(InvalidArgument) as info:
         simulate_batch(sys_, meth, X0_toy, dt=0.1, horizon=1.0, engine="gpu")
     assert info.value.name == "engine"
-    setup = prepare_scenario_batch("acc_seed_4_2", "pt_zcbf", {"horizon": 0.1}, x0_sweep=X0[:2])
-    assert setup.run(fast=True).meta["compiled_loop"] == "fast= selects a path of the numpy batch"
 
 
-def test_the_lean_check_decides_as_the_fast_engines_check():
+def test_the_compiled_check_decides_as_the_numpy_reference():
+    """``passes`` (the one compiled check of the loop, the batch solver and ``qp.residuals``) against the
+    numpy reference ``_residuals_numpy``, on answers near every threshold."""
+    from ptzcbf_bench.model._kernels import passes
+    from ptzcbf_bench.model.qp import QP, Tolerance, _residuals_numpy
+
     rng = np.random.default_rng(3)
-    case = registry().scenario("acc_seed_4_2").cases({"horizon": 0.1})[0]
-    plan = loop_plan(make_controller(case, "pt_zcbf", "gi"), case.system, case.x0, case.dt, None)
-    lean = _lean_module(plan)._check_lean
     nz, nc = 3, 4
     seen = set()
     for trial in range(400):
@@ -155,9 +153,9 @@ def test_the_lean_check_decides_as_the_fast_engines_check():
             y[rng.integers(nc)] = np.nan
         if trial % 13 == 0:
             z[rng.integers(nz)] = np.nan
-        tp, td, tg = 1e-9, 1e-9, 1e-9
-        want = _check(H, q, A, b, z, y, True, tp, td, tg)
-        got = lean(H, q[None], A[None], b[None], z[None], y[None], tp, td, tg, np.empty(nz))
+        tol = Tolerance(1e-9, 1e-9, 1e-9)
+        want = _residuals_numpy(QP(H, q, A, b, "abc", "rstu", validate=False), z, y, tol).passed
+        got = passes(H, q, A, b, z, y, True, tol.primal, tol.dual, tol.gap, np.empty(8), np.empty(nz))
         assert got == want, trial
         seen.add(bool(want))
     assert seen == {True, False}

@@ -26,9 +26,6 @@ class LeakyCLFCBF(CLFCBF):
 
     name: ClassVar[str] = "leaky_clf_cbf"
 
-    def step_kernels(self, system: Any, disturbance: Any = None) -> Any:
-        return "the leaky test method has no compiled kernels"
-
     def _build(self, x: Any, t: Any) -> Any:
         q, A, b = super()._build(x, t)
         x = np.asarray(x, dtype=np.float64)

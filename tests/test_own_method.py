@@ -34,12 +34,12 @@ def seed(**kw):
     return registry().scenario("acc_seed_4_2").cases({"v_f0": 30.0, "horizon": 6.0, **kw})[0]
 
 
-@pytest.mark.parametrize(("solver", "engine"), [("gi", "compiled ("), ("quadprog", "fast (")])
+@pytest.mark.parametrize(("solver", "engine"), [("gi", "compiled (QP: generated kernel"), ("quadprog", "generic (")])
 def test_a_from_scratch_method_runs_compiled_and_equals_the_built_in(solver, engine):
     case = seed()
     mine = run_case(case, "my_pt_zcbf", solver, controller=own.controller(case, solver))
     builtin = run_case(case, "pt_zcbf", solver)
-    assert mine.meta["engine"].startswith(f"{engine}QP: generated kernel"), mine.meta["engine"]
+    assert mine.meta["engine"].startswith(engine), mine.meta["engine"]
     assert mine.meta["engine"] == builtin.meta["engine"]
     assert np.array_equal(mine.x, builtin.x) and np.array_equal(mine.u, builtin.u)
     assert np.array_equal(mine.records["h_s"], builtin.records["h_s"])
@@ -69,7 +69,7 @@ def test_a_python_branch_on_the_state_keeps_the_python_build_and_names_the_line(
     ctrl = own.controller(case, "gi")
     ctrl.method = Branchy(case.system, case.spec, **ctrl.method.params)
     tr = run_case(case, "branchy", "gi", controller=ctrl)
-    assert tr.meta["engine"].startswith("fast (QP: Method.build")
+    assert tr.meta["engine"].startswith("generic (")
     why = tr.meta["compiled_loop"]
     assert "branches on the state" in why and "test_own_method.py" in why and "if self.spec.safe.value(x)" in why
 

@@ -1,6 +1,6 @@
-"""Closed-loop engines: ``simulate`` (the generic loop), ``fast`` (the same loop, lean, with
-compiled pieces), ``loop`` (all steps in one numba call, kernels from ``codegen*``), ``batch``
-(many trajectories at once), plus ``run`` (a scenario case as a
+"""Closed-loop engines: ``simulate`` (the generic loop, the reference), ``loop`` (all steps in one
+numba call, kernels generated from the method's own build by ``codegen*``), ``batch`` (many
+trajectories at once: the numpy reference and the compiled loop's lean runs), plus ``run`` (a scenario case as a
 run), ``metrics``, ``io`` (atomic files, tables) and ``interop`` (python-control)."""
 
 from typing import Any

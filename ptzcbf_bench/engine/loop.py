@@ -12,12 +12,12 @@ the Python path's, step for step, wherever the kernels keep agreeing); ``"compil
 within the tolerance.
 
 The solver is the ``gi`` kernel (:func:`~ptzcbf_bench.solvers._gi_kernel.gi_range`); every other
-backend, DAQP included (through ``daqp.Model``), runs on the fast engine.
+backend, DAQP included (through ``daqp.Model``), runs on the generic loop (the reference).
 
 A disturbance with a compiled twin (``DisturbanceKernel``) is added to the plant's right-hand side
-as the fast engine adds it (:func:`~ptzcbf_bench.model.kernels.disturbed_plant`). Where neither
-applies (another solver, a disturbance without a kernel, recorded QPs or residuals, a controller
-overriding the per-step call, code that cannot be traced) the fast engine runs and
+(``f + g u + d`` at each RK4 stage, as :func:`~ptzcbf_bench.model.kernels.held_input_rhs`). Where the
+loop does not apply (another solver, a disturbance without a kernel, recorded QPs or residuals, a
+controller overriding the per-step call, code that cannot be traced) the generic loop runs and
 ``meta["compiled_loop"]`` says why. The per-step timing columns of a compiled run hold the
 loop's wall time per step (``solve_time_s``; ``build_time_s`` is 0).
 """
@@ -44,7 +44,7 @@ from ptzcbf_bench.model.kernels import (
 )
 from ptzcbf_bench.model.record import code_strings, failure_message, step_records
 
-__all__ = ["RTOL", "LoopPlan", "NotOffered", "loop_plan", "run_loop", "run_loop_batch"]
+__all__ = ["RTOL", "LoopPlan", "NotOffered", "loop_plan", "no_stream", "run_loop"]
 
 RTOL = 1e-9
 """Generated kernels: ``|kernel - Method.build| <= RTOL (1 + |Method.build|)`` per entry (and RK4)."""
@@ -87,7 +87,7 @@ _PLANS: weakref.WeakKeyDictionary[Any, dict[tuple[Any, ...], LoopPlan | str]] = 
 
 
 def loop_plan(controller: Any, system: Any, x0: FloatArray, dt: float, disturbance: Any) -> LoopPlan | str:
-    """The compiled loop for this run, or why it does not apply (then the fast engine runs).
+    """The compiled loop for this run, or why it does not apply (then the generic loop runs).
 
     The kernels' comparison with the Python path is deterministic in (method, system,
     disturbance, ``x0``, ``dt``), so its outcome is kept per method object for the same system,
@@ -288,6 +288,11 @@ def _box(controller: Any) -> tuple[FloatArray, bool]:
     return np.stack([np.asarray(inputs.lower, float), np.asarray(inputs.upper, float), safe]), True
 
 
+def no_stream(m: int) -> tuple[FloatArray, ...]:
+    """``run``'s ``red`` for a whole run (no streamed metrics), typed as the lean batch's (one compilation)."""
+    return np.zeros(2), np.zeros((0, m)), np.zeros(0), np.zeros((0, m)), np.zeros(0)
+
+
 def run_loop(
     controller: Any,
     plan: LoopPlan,
@@ -298,7 +303,7 @@ def run_loop(
     progress: Callable[[int], None] | None = None,
 ) -> tuple[FloatArray, FloatArray, dict[str, np.ndarray], int, str]:
     """One run on the compiled loop; returns ``(X (K+1, n), U (K+1, m), records, last, terminated)``
-    as :func:`~ptzcbf_bench.engine.fast.run_compiled` does (``last``: the last recorded sample)."""
+    as the generic loop does (``last``: the last recorded sample)."""
     from ptzcbf_bench.solvers._gi_kernel import STATUS_CODES
 
     method, solver = controller.method, controller.solver
@@ -307,7 +312,8 @@ def run_loop(
     H, Hs, Lt, opts, P = _solver_data(controller)
     box, has_box = _box(controller)
     u_last = controller.last_input
-    pol = np.array([_POLICIES[controller.on_failure], u_last is not None, bool(solver.warm_start), has_box, 0])
+    nc = len(method.row_names)
+    pol = np.array([_POLICIES[controller.on_failure], u_last is not None, bool(solver.warm_start), has_box, nc, 0])
     u0 = np.zeros(m) if u_last is None else np.asarray(u_last, dtype=np.float64).reshape(m)
     X, U = np.full((K + 1, n), np.nan), np.full((K + 1, m), np.nan)
     R = np.full((K + 1, nz - m + 2), np.nan)
@@ -317,7 +323,8 @@ def run_loop(
         last, flag = plan.module.run(
             np.ascontiguousarray(x0, dtype=np.float64), ts, dt, plan.mp, plan.sp, plan.pp, plan.dp, H, Hs, Lt, opts,
             P, pol, u0.copy(),
-            box, X, U, R, codes, its, solver._ws, solver._wk, _buffers(nz, len(method.row_names), m),
+            box, X, U, R, codes, its, solver._ws, solver._wk, plan.module.buffers(nz, nc, m), no_stream(m),
+            np.zeros(1), np.zeros(1, np.int64),
         )  # fmt: skip
     per_step = (time.perf_counter_ns() - t0) * 1e-9 / (last + 1)
     if flag == 2:
@@ -337,52 +344,3 @@ def run_loop(
     )  # fmt: skip
     terminated = f"non-finite state after step {last} (t={ts[last]:.6g})" if flag == 1 else ""
     return X, U, records, last, terminated
-
-
-def _buffers(nz: int, nc: int, m: int) -> tuple[np.ndarray, ...]:
-    """The loop's step buffers (``buffers`` of ``loop_source.LOOP_SOURCE``), allocated here: numba then
-    compiles no allocation into the single run's loop."""
-    f = np.float64
-    return (np.zeros((1, nz)), np.zeros((1, nc, nz)), np.zeros((1, nc)), np.zeros(1), np.zeros(1),
-            np.empty((1, nz), f), np.empty((1, nc), f), np.empty(1, np.int8), np.empty(1, np.int32),
-            np.empty(m, f))  # fmt: skip
-
-
-def run_loop_batch(controller: Any, plan: LoopPlan, X0: FloatArray, ts: FloatArray, dt: float) -> dict[str, Any]:
-    """``B`` runs of the compiled loop from ``X0`` (B, n) at once (numba ``prange`` over members).
-
-    Each member starts with an empty active set and no held input, as a fresh ``gi`` backend
-    would, so member ``i`` equals :func:`run_loop` from ``X0[i]`` with a new controller.
-
-    Returns
-    -------
-    dict
-        ``X`` (B, K+1, n), ``U`` (B, K+1, m), ``R`` (B, K+1, ns+2) (slacks, ``h_g``, ``h_s``),
-        ``codes`` (B, K+1, 3) int8 (status, claimed, kind as in the loop), ``iterations``
-        (B, K+1), ``last`` (B,) and ``flags`` (B,) (0 done, 1 non-finite, 2 raise), ``seconds``.
-    """
-    method = controller.method
-    B, n = X0.shape
-    K, m = ts.shape[0] - 1, controller.m
-    nz, nc = len(method.var_names), len(method.row_names)
-    H, Hs, Lt, opts, P = _solver_data(controller)
-    box, has_box = _box(controller)
-    pol = np.array([_POLICIES[controller.on_failure], 0, bool(controller.solver.warm_start), has_box, nc])
-    out: dict[str, Any] = {
-        "X": np.full((B, K + 1, n), np.nan),
-        "U": np.full((B, K + 1, m), np.nan),
-        "R": np.full((B, K + 1, nz - m + 2), np.nan),
-        "codes": np.zeros((B, K + 1, 3), dtype=np.int8),
-        "iterations": np.zeros((B, K + 1), dtype=np.int32),
-        "last": np.zeros(B, dtype=np.int64),
-        "flags": np.zeros(B, dtype=np.int64),
-    }
-    t0 = time.perf_counter()
-    with np.errstate(all="ignore"):
-        plan.module.run_batch(
-            np.ascontiguousarray(X0, dtype=np.float64), ts, dt, plan.mp, plan.sp, plan.pp, plan.dp, H, Hs, Lt,
-            opts, P, pol, box,
-            out["X"], out["U"], out["R"], out["codes"], out["iterations"], out["last"], out["flags"],
-        )  # fmt: skip
-    out["seconds"] = time.perf_counter() - t0
-    return out

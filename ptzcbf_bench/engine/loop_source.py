@@ -1,14 +1,15 @@
 """The one template of the compiled closed loop (one numba function for all K steps), as text: the single
-run (``run``), the batch of whole runs (``run_batch``) and the lean batch (``run_lean`` and its drivers).
+run (``run``) and the batch of lean runs (``run_chunk``).
 
 :mod:`ptzcbf_bench.engine.loop` writes it, after a header defining ``build``, ``rk4`` and
 ``safe_lg`` (imported kernels, or generated ones), into one module of the kernel cache
 (:func:`~ptzcbf_bench.engine.codegen.import_source`): numba caches a function on disk only
 when what it calls are module-level functions, so each (build, plant) pair gets its module.
-The step is the fast engine's with the ``gi`` backend, in the same order and arithmetic:
+The step is the generic loop's with the ``gi`` backend, in the same order and arithmetic:
 the method's ``build`` into ``(1, ...)`` buffers, :func:`~ptzcbf_bench.solvers._gi_kernel.gi_range`
 on them (warm-started from the backend's active set ``ws``), the independent check
-(:func:`~ptzcbf_bench.engine.fast._check`), the status rule of ``QPController``, the records,
+(:func:`~ptzcbf_bench.model._kernels.passes`, the check of every engine), the status rule of ``QPController``,
+the records,
 the failure policy (``hold``, ``backup`` with the default safest input, ``raise``), then
 ``rk4`` with the input held and ``build`` at the next state.
 """
@@ -30,7 +31,7 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from ptzcbf_bench.engine.fast import _check
+from ptzcbf_bench.model._kernels import passes
 from ptzcbf_bench.solvers._gi_kernel import gi_range
 '''
 
@@ -38,19 +39,24 @@ from ptzcbf_bench.solvers._gi_kernel import gi_range
 LOOP_SOURCE = '''
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def run(x0, ts, dt, mp, sp, pp, dp, H, Hs, Lt, opts, P, pol, ul, box, X, U, R, codes, its, ws, wk, wb):
+def run(x0, ts, dt, mp, sp, pp, dp, H, Hs, Lt, opts, P, pol, ul, box, X, U, R, codes, its, ws, wk, wb, red, mf, mi):
     """Steps 0..K; returns (last, flag): flag 0 done, 1 non-finite state after step last,
     2 a failed solve under on_failure="raise" at step last. pol = [policy (0 hold, 1 backup,
-    2 raise), have a last input, warm start, has a box]; box (3, m) = lower, upper, safe input;
-    codes[k] = (status, claimed, kind) with STATUS_CODES indices and kind 0 "", 1 hold, 2 backup;
-    ul: the last input (overwritten); wb: the step's buffers (see buffers)."""
+    2 raise), have a last input, warm start, has a box, nc, lean]; box (3, m) = lower, upper, safe input;
+    ul: the last input (overwritten); wb: the step's buffers (see buffers).
+    A whole run (pol[5] = 0): X (K+1, n), U (K+1, m), R (K+1, ns+2) = slacks, h_g, h_s, codes (K+1, 3) =
+    (status, claimed, kind) with STATUS_CODES indices and kind 0 "", 1 hold, 2 backup, its (K+1,).
+    A lean run (pol[5] = 1, the batch): X (2, n) holds the last two states (step k in row k % 2), U, R,
+    codes, its one row, and the streamed metrics go to mf, mi (see stream; red = (kT and goal eps,
+    A_pos, b_pos, A_u, b_u)); the arithmetic is the same step for step."""
     K = ts.shape[0] - 1
     n = x0.shape[0]
     m = U.shape[1]
     nz = H.shape[0]
     nc = ws.shape[1]
     ns = nz - m
-    q, A, b, hg, hs, z, y, st, itn, lg = wb
+    lean = pol[5] != 0
+    q, A, b, hg, hs, z, y, st, itn, lg, o8, aty = wb
     have = pol[1] != 0
     for i in range(n):
         X[0, i] = x0[i]
@@ -58,6 +64,8 @@ def run(x0, ts, dt, mp, sp, pp, dp, H, Hs, Lt, opts, P, pol, ul, box, X, U, R, c
     qp = (Lt, Hs, q, A, b)
     out = (z, y, st, itn)
     for k in range(K + 1):
+        kx = k & 1 if lean else k
+        kr = 0 if lean else k
         if pol[2] == 0:
             for j in range(nc):
                 ws[0, j] = 0
@@ -68,55 +76,108 @@ def run(x0, ts, dt, mp, sp, pp, dp, H, Hs, Lt, opts, P, pol, ul, box, X, U, R, c
                 z[0, j] = math.nan
             passed = False
         else:
-            passed = _check(H, q[0], A[0], b[0], z[0], y[0], True, P[0], P[1], P[2])
+            passed = passes(H, q[0], A[0], b[0], z[0], y[0], True, P[0], P[1], P[2], o8, aty)
         stat = (0 if passed else 4) if (c == 0 or c == 4) else c
         for j in range(ns):
-            R[k, j] = z[0, m + j]
-        R[k, ns] = hg[0]
-        R[k, ns + 1] = hs[0]
-        codes[k, 0] = stat
-        codes[k, 1] = c
-        its[k] = itn[0]
+            R[kr, j] = z[0, m + j]
+        R[kr, ns] = hg[0]
+        R[kr, ns + 1] = hs[0]
+        codes[kr, 0] = stat
+        codes[kr, 1] = c
+        its[kr] = itn[0]
+        if lean:
+            mi[8] = stat
+            mi[9] = c
         if stat == 0:
             for j in range(m):
-                U[k, j] = z[0, j]
-            codes[k, 2] = 0
+                U[kr, j] = z[0, j]
+            codes[kr, 2] = 0
         elif pol[0] == 2:
             return k, 2
         elif pol[0] == 1:
-            safe_lg(X[k], sp, lg)
+            safe_lg(X[kx], sp, lg)
             for j in range(m):
                 if pol[3] == 0:
-                    U[k, j] = 0.0
+                    U[kr, j] = 0.0
                 elif lg[j] > 0.0:
-                    U[k, j] = box[0, j]
+                    U[kr, j] = box[0, j]
                 elif lg[j] < 0.0:
-                    U[k, j] = box[1, j]
+                    U[kr, j] = box[1, j]
                 else:
-                    U[k, j] = box[2, j]
-            codes[k, 2] = 2
+                    U[kr, j] = box[2, j]
+            codes[kr, 2] = 2
         else:
             for j in range(m):
-                U[k, j] = ul[j] if have else box[2, j]
-            codes[k, 2] = 1
+                U[kr, j] = ul[j] if have else box[2, j]
+            codes[kr, 2] = 1
         for j in range(m):
-            ul[j] = U[k, j]
+            ul[j] = U[kr, j]
         have = True
+        if lean:
+            stream(k, stat, z, hg[0], hs[0], U[0], red, mf, mi)
         if k == K:
             break
-        rk4(X[k : k + 1], U[k : k + 1], dt, sp, X[k + 1 : k + 2], ts[k], pp, dp)
-        if not finite(X[k + 1]):
+        kn = (k + 1) & 1 if lean else k + 1
+        rk4(X[kx : kx + 1], U[kr : kr + 1], dt, sp, X[kn : kn + 1], ts[k], pp, dp)
+        if not finite(X[kn]):
             return k, 1
-        build(X[k + 1 : k + 2], ts[k + 1], mp, sp, q, A, b, hg, hs)
+        build(X[kn : kn + 1], ts[k + 1], mp, sp, q, A, b, hg, hs)
     return K, 0
+
+
+@njit(cache=True, nogil=True, inline="always")
+def stream(k, stat, z, hg, hs, u, red, mf, mi):
+    """The streamed metrics of step k (the numpy batch's Streams.update, one member): mf = [max h_s,
+    h_g at kT, input use, max |u|, max input violation, max slack (ns), max slack of found solves (ns)]
+    and mi = [k of max h_s, goal entry k, failures, status counts (5), last status, last claimed],
+    initialised by the caller."""
+    lim, A_pos, b_pos, A_all, b_all = red
+    m = u.shape[0]
+    ns = z.shape[1] - m
+    if hs != hs:
+        if mf[0] == mf[0]:
+            mi[0] = k
+        mf[0] = math.nan
+    elif hs > mf[0]:
+        mf[0] = hs
+        mi[0] = k
+    if mi[1] < 0 and hg <= lim[1]:
+        mi[1] = k
+    if k == int(lim[0]):
+        mf[1] = hg
+    if A_pos.shape[0] > 0:
+        uu = -math.inf
+        for r in range(A_pos.shape[0]):
+            acc = 0.0
+            for j in range(m):
+                acc += u[j] * A_pos[r, j]
+            uu = _max(uu, acc / b_pos[r])
+        mf[2] = _max(mf[2], uu)
+    au = -math.inf
+    for j in range(m):
+        au = _max(au, abs(u[j]))
+    mf[3] = _max(mf[3], au)
+    for r in range(A_all.shape[0]):
+        acc = 0.0
+        for j in range(m):
+            acc += u[j] * A_all[r, j]
+        mf[4] = _max(mf[4], (acc - b_all[r]) / (1.0 + abs(b_all[r])))
+    for j in range(ns):
+        mf[5 + j] = _max(mf[5 + j], z[0, m + j])
+        if stat == 0:
+            mf[5 + ns + j] = _max(mf[5 + ns + j], z[0, m + j])
+    if stat != 0:
+        mi[2] += 1
+    mi[3 + stat] += 1
 
 
 @njit(cache=True, nogil=True)
 def buffers(nz, nc, m):
-    """run's step buffers: q, A, b, h_g, h_s, z, y, status, iterations, L_g h_s (one per member)."""
+    """run's step buffers: q, A, b, h_g, h_s, z, y, status, iterations, L_g h_s, the check's residuals and
+    scratch (one set per member)."""
     return (np.zeros((1, nz)), np.zeros((1, nc, nz)), np.zeros((1, nc)), np.zeros(1), np.zeros(1),
             np.empty((1, nz)), np.empty((1, nc)), np.empty(1, dtype=np.int8), np.empty(1, dtype=np.int32),
-            np.empty(m))
+            np.empty(m), np.empty(8), np.empty(nz))
 
 
 @njit(cache=True, nogil=True)
@@ -129,277 +190,37 @@ def workspace(nz, nc):
             np.empty(nz), np.empty(n1), np.empty(n1))
 
 
-@njit(cache=True, parallel=True, error_model="numpy")
-def run_batch(X0, ts, dt, mp, sp, pp, dp, H, Hs, Lt, opts, P, pol, box, X, U, R, codes, its, last, flags):
-    """run for each member X0[i] (prange): a fresh active set and workspace per member. Every
-    array a member touches is its own copy: views of shared arrays would share one reference
-    count, which the threads would then fight over at every call."""
+@njit(cache=True, nogil=True, error_model="numpy")
+def run_chunk(lo, hi, X0, ts, dt, mp, sp, pp, DP, H, Hs, Lt, opts, P, pol, box, red, MF, MI, XL, last, flags):
+    """The lean run (pol[5] = 1) of members lo..hi-1 (one thread of a pool; nogil), each from X0[i] with
+    its disturbance parameters DP[i], a fresh active set, workspace and buffers, no held input, and every
+    array it touches its own copy: views of shared arrays would share one reference count, which the
+    threads would then fight over at every call."""
     nz = H.shape[0]
     nc = pol[4]
-    n = X.shape[2]
-    m = U.shape[2]
-    K1 = X.shape[1]
-    for i in prange(X0.shape[0]):
-        ws = np.zeros((1, nc), dtype=np.int8)
-        wk = workspace(nz, nc)
-        u0 = np.zeros(m)
-        Xi = np.full((K1, n), np.nan)
-        Ui = np.full((K1, m), np.nan)
-        Ri = np.full((K1, R.shape[2]), np.nan)
-        ci = np.zeros((K1, 3), dtype=np.int8)
-        ii = np.zeros(K1, dtype=np.int32)
-        x0 = X0[i].copy()
-        k, f = run(x0, ts.copy(), dt, mp.copy(), sp.copy(), pp.copy(), dp.copy(), H.copy(), Hs.copy(), Lt.copy(),
-                   opts, P.copy(), pol.copy(), u0, box.copy(), Xi, Ui, Ri, ci, ii, ws, wk, buffers(nz, nc, m))
-        X[i] = Xi
-        U[i] = Ui
-        R[i] = Ri
-        codes[i] = ci
-        its[i] = ii
-        last[i] = k
-        flags[i] = f
-
-
-@njit(cache=True, nogil=True, inline="always")
-def _check_lean(H, q, A, b, z, y, tp, td, tg, aty):
-    """_check(H, q[0], A[0], b[0], z[0], y[0], True, tp, td, tg) on the (1, ...) buffers without
-    allocating: residuals_kernel's arithmetic in its order (the same decision; tests/test_loop_batch.py)."""
-    nz = z.shape[1]
-    nc = b.shape[1]
-    for j in range(nz):
-        if not np.isfinite(z[0, j]):
-            return False
-    r_p_rel = 0.0
-    for i in range(nc):
-        bi = b[0, i]
-        if not bi < np.inf:
-            continue
-        az = 0.0
-        absaz = 0.0
-        for j in range(nz):
-            a = A[0, i, j]
-            az += a * z[0, j]
-            absaz += abs(a) * abs(z[0, j])
-        v = az - bi
-        if v > 0.0:
-            r_p_rel = max(r_p_rel, v / (1.0 + max(abs(bi), absaz)))
-    if not r_p_rel <= tp:
-        return False
-    by = 0.0
-    neg = 0.0
-    for j in range(nz):
-        aty[j] = 0.0
-    for i in range(nc):
-        if not b[0, i] < np.inf:
-            continue
-        yi = y[0, i]
-        if not np.isfinite(yi):
-            return False
-        if yi != 0.0:
-            for j in range(nz):
-                aty[j] += A[0, i, j] * yi
-            by += b[0, i] * yi
-            if -yi > neg:
-                neg = -yi
-    r_d = 0.0
-    m_hz = 0.0
-    m_q = 0.0
-    m_aty = 0.0
-    zhz = 0.0
-    qz = 0.0
-    for j in range(nz):
-        hz = 0.0
-        for k in range(nz):
-            hz += H[j, k] * z[0, k]
-        r_d = max(r_d, abs(hz + q[0, j] + aty[j]))
-        m_hz = max(m_hz, abs(hz))
-        m_q = max(m_q, abs(q[0, j]))
-        m_aty = max(m_aty, abs(aty[j]))
-        zhz += z[0, j] * hz
-        qz += q[0, j] * z[0, j]
-    d_scale = 1.0 + max(m_hz, max(m_q, m_aty))
-    r_g = abs(zhz + qz + by)
-    g_scale = 1.0 + max(abs(zhz), max(abs(qz), abs(by)))
-    if r_d != r_d:
-        return False
-    return r_d / d_scale <= td and r_g / g_scale <= tg and neg / d_scale <= td
-
-
-@njit(cache=True, nogil=True, error_model="numpy")
-def run_lean(x0, ts, dt, mp, sp, pp, dp, H, Hs, Lt, opts, P, pol, box, red, A_pos, b_pos, A_all, b_all, mf, mi, xl,
-             ws, wk):
-    """run's steps from x0 (no held input), keeping only the streamed metrics; (last, flag) as run.
-    red = [kT, goal eps]; mf = [max h_s, h_g at kT, input use, max |u|, max input violation, max
-    slack (ns), max slack of found solves (ns)] and mi = [k of max h_s, goal entry k, failures,
-    status counts (5), last status, last claimed], initialised by the caller; xl: the last state."""
-    K = ts.shape[0] - 1
-    n = x0.shape[0]
+    n = X0.shape[1]
     m = box.shape[1]
-    nz = H.shape[0]
-    nc = ws.shape[1]
-    ns = nz - m
-    kT = int(red[0])
-    eps = red[1]
-    npos = A_pos.shape[0]
-    q = np.zeros((1, nz))
-    A = np.zeros((1, nc, nz))
-    b = np.zeros((1, nc))
-    hg = np.zeros(1)
-    hs = np.zeros(1)
-    z = np.empty((1, nz))
-    y = np.empty((1, nc))
-    st = np.empty(1, dtype=np.int8)
-    itn = np.empty(1, dtype=np.int32)
-    lg = np.empty(m)
-    aty = np.empty(nz)
-    xa = np.empty((1, n))
-    xb = np.empty((1, n))
-    u = np.zeros((1, m))
-    have = False
-    for i in range(n):
-        xa[0, i] = x0[i]
-    build(xa, ts[0], mp, sp, q, A, b, hg, hs)
-    qp = (Lt, Hs, q, A, b)
-    out = (z, y, st, itn)
-    for k in range(K + 1):
-        if pol[2] == 0:
-            for j in range(nc):
-                ws[0, j] = 0
-        gi_range(0, 1, qp, out, ws, wk, opts)
-        c = st[0]
-        if c == 1 or c == 3:
-            for j in range(nz):
-                z[0, j] = math.nan
-            passed = False
-        else:
-            passed = _check_lean(H, q, A, b, z, y, P[0], P[1], P[2], aty)
-        stat = (0 if passed else 4) if (c == 0 or c == 4) else c
-        mi[8] = stat
-        mi[9] = c
-        if stat == 0:
-            for j in range(m):
-                u[0, j] = z[0, j]
-        elif pol[0] == 2:
-            for i in range(n):
-                xl[i] = xa[0, i]
-            return k, 2
-        elif pol[0] == 1:
-            safe_lg(xa[0], sp, lg)
-            for j in range(m):
-                if pol[3] == 0:
-                    u[0, j] = 0.0
-                elif lg[j] > 0.0:
-                    u[0, j] = box[0, j]
-                elif lg[j] < 0.0:
-                    u[0, j] = box[1, j]
-                else:
-                    u[0, j] = box[2, j]
-        elif not have:
-            for j in range(m):
-                u[0, j] = box[2, j]
-        have = True
-        h = hs[0]
-        if h != h:
-            if mf[0] == mf[0]:
-                mi[0] = k
-            mf[0] = math.nan
-        elif h > mf[0]:
-            mf[0] = h
-            mi[0] = k
-        if mi[1] < 0 and hg[0] <= eps:
-            mi[1] = k
-        if k == kT:
-            mf[1] = hg[0]
-        if npos > 0:
-            uu = -math.inf
-            for r in range(npos):
-                acc = 0.0
-                for j in range(m):
-                    acc += u[0, j] * A_pos[r, j]
-                uu = _max(uu, acc / b_pos[r])
-            mf[2] = _max(mf[2], uu)
-        au = -math.inf
-        for j in range(m):
-            au = _max(au, abs(u[0, j]))
-        mf[3] = _max(mf[3], au)
-        for r in range(A_all.shape[0]):
-            acc = 0.0
-            for j in range(m):
-                acc += u[0, j] * A_all[r, j]
-            mf[4] = _max(mf[4], (acc - b_all[r]) / (1.0 + abs(b_all[r])))
-        for j in range(ns):
-            mf[5 + j] = _max(mf[5 + j], z[0, m + j])
-            if stat == 0:
-                mf[5 + ns + j] = _max(mf[5 + ns + j], z[0, m + j])
-        if stat != 0:
-            mi[2] += 1
-        mi[3 + stat] += 1
-        if k == K:
-            break
-        rk4(xa, u, dt, sp, xb, ts[k], pp, dp)
-        if not finite(xb[0]):
-            for i in range(n):
-                xl[i] = xa[0, i]
-            return k, 1
-        xa, xb = xb, xa
-        build(xa, ts[k + 1], mp, sp, q, A, b, hg, hs)
-    for i in range(n):
-        xl[i] = xa[0, i]
-    return K, 0
-
-
-@njit(cache=True, parallel=True, error_model="numpy")
-def run_batch_lean(X0, ts, dt, mp, sp, pp, DP, H, Hs, Lt, opts, P, pol, box, red, A_pos, b_pos, A_all, b_all, MF, MI,
-                   XL, last, flags):
-    """run_lean for each member X0[i] with its disturbance parameters DP[i] (prange): a fresh
-    active set and workspace per member, every array it touches its own copy (see run_batch)."""
-    nz = H.shape[0]
-    nc = pol[4]
-    for i in prange(X0.shape[0]):
-        ws = np.zeros((1, nc), dtype=np.int8)
-        wk = workspace(nz, nc)
-        mf = MF[i].copy()
-        mi = MI[i].copy()
-        xl = np.empty(X0.shape[1])
-        k, f = run_lean(X0[i].copy(), ts.copy(), dt, mp.copy(), sp.copy(), pp.copy(), DP[i].copy(), H.copy(),
-                        Hs.copy(), Lt.copy(), opts, P.copy(), pol.copy(), box.copy(), red.copy(), A_pos.copy(),
-                        b_pos.copy(), A_all.copy(), b_all.copy(), mf, mi, xl, ws, wk)
-        MF[i] = mf
-        MI[i] = mi
-        XL[i] = xl
-        last[i] = k
-        flags[i] = f
-
-
-@njit(cache=True, nogil=True, error_model="numpy")
-def run_chunk_lean(lo, hi, X0, ts, dt, mp, sp, pp, DP, H, Hs, Lt, opts, P, pol, box, red, A_pos, b_pos, A_all, b_all,
-                   MF, MI, XL, last, flags):
-    """run_lean for members lo..hi-1 (one thread of a pool; nogil): a fresh active set and
-    workspace per member, every array it touches its own copy."""
-    nz = H.shape[0]
-    nc = pol[4]
     ts, mp, sp, pp, H, Hs, Lt = ts.copy(), mp.copy(), sp.copy(), pp.copy(), H.copy(), Hs.copy(), Lt.copy()
-    P, pol, box, red, A_pos, b_pos = P.copy(), pol.copy(), box.copy(), red.copy(), A_pos.copy(), b_pos.copy()
-    A_all, b_all = A_all.copy(), b_all.copy()
+    P, pol, box = P.copy(), pol.copy(), box.copy()
+    red = (red[0].copy(), red[1].copy(), red[2].copy(), red[3].copy(), red[4].copy())
     for i in range(lo, hi):
         ws = np.zeros((1, nc), dtype=np.int8)
-        wk = workspace(nz, nc)
         mf = MF[i].copy()
         mi = MI[i].copy()
-        xl = np.empty(X0.shape[1])
-        k, f = run_lean(X0[i].copy(), ts, dt, mp, sp, pp, DP[i].copy(), H, Hs, Lt, opts, P, pol, box, red, A_pos,
-                        b_pos, A_all, b_all, mf, mi, xl, ws, wk)
+        X = np.empty((2, n))
+        k, f = run(X0[i].copy(), ts, dt, mp, sp, pp, DP[i].copy(), H, Hs, Lt, opts, P, pol, np.zeros(m), box, X,
+                   np.empty((1, m)), np.empty((1, nz - m + 2)), np.empty((1, 3), dtype=np.int8),
+                   np.empty(1, dtype=np.int32), ws, workspace(nz, nc), buffers(nz, nc, m), red, mf, mi)
         MF[i] = mf
         MI[i] = mi
-        XL[i] = xl
+        XL[i] = X[k & 1]
         last[i] = k
         flags[i] = f
 '''
-"""The loop (``run``), the per-member workspace and the batch (``run_batch``, ``pol[4] = nc``); the lean
-batch (``run_lean``: ``run``'s arithmetic step for step, only the streamed metrics kept, with the
-allocation-free check ``_check_lean``; ``run_chunk_lean``: members ``lo..hi-1``, nogil, for a thread
-pool; ``run_batch_lean``: ``prange``), per-member disturbance parameters ``DP``. numba compiles each
-function on its first call, so a single run never compiles the batch's."""
+"""The loop (``run``: a whole run, or lean with streamed metrics), its buffers and per-member workspace,
+and the batch (``run_chunk``: members ``lo..hi-1``, nogil, for a thread pool; per-member disturbance
+parameters ``DP``). numba compiles each function on its first call, so a single run never compiles the
+batch's."""
 
 
 def disturbed_header(d: Any) -> str:

@@ -63,7 +63,7 @@ def run_case(
     """Simulate one case; ``meta`` records scenario, case, method (with parameters) and solver.
 
     ``engine`` and ``max_memory`` are passed to :func:`~ptzcbf_bench.engine.simulate.simulate`
-    (``"auto"``: the fast engine wherever it applies, the trajectory is the same; a run whose
+    (``"auto"``: the compiled loop wherever it gives the same trajectory; a run whose
     estimated memory is over ``max_memory`` bytes, default 2 GiB, is refused before it starts).
     Other keyword arguments go to :func:`make_controller`.
     """

@@ -9,7 +9,7 @@ import logging
 import math
 import os
 from collections.abc import Callable, Sequence
-from typing import Any, Literal, cast
+from typing import Any, Literal
 
 import numpy as np
 
@@ -44,10 +44,10 @@ STEP_OVERHEAD_BYTES = 1024
 """Estimated bytes per step beyond its 8-byte columns: the per-step Python objects of the records
 (times, statuses, iteration counts) and the output table's copies (measured: 750-950 bytes)."""
 
-EngineName = Literal["auto", "compiled", "fast", "generic"]
+EngineName = Literal["auto", "compiled", "generic"]
 """Closed-loop engines of :func:`simulate`."""
 
-ENGINES: tuple[EngineName, ...] = ("auto", "compiled", "fast", "generic")
+ENGINES: tuple[EngineName, ...] = ("auto", "compiled", "generic")
 """Closed-loop engines of :func:`simulate`."""
 
 REFERENCE_ENV = "PTZCBF_BENCH_ENGINE"
@@ -88,19 +88,14 @@ def simulate(
         ``d(t, x) -> (n,)`` added to the plant's right-hand side only.
     progress : callable, optional
         Called with the number of steps just done (for progress bars).
-    engine : {"auto", "compiled", "fast", "generic"}, default "auto"
+    engine : {"auto", "compiled", "generic"}, default "auto"
         ``"compiled"``: all K steps in one numba call (:mod:`ptzcbf_bench.engine.loop`), for a
         :class:`QPController` with the ``gi`` solver and the ``hold``, ``backup`` or ``raise``
-        policy; raises :class:`InvalidArgument` saying why where it does not apply. ``"auto"``
-        runs it where it applies (``meta["compiled_loop"]`` says why not), else ``"fast"``.
-        ``"fast"``: the lean loop of :mod:`ptzcbf_bench.engine.fast` for a
-        :class:`~ptzcbf_bench.model.controller.QPController` (no per-step objects; the QP build
-        and the plant step compiled where the method / system provide kernels, the
-        check always compiled): the same trajectory bit for bit, 2-4x faster; raises
-        :class:`InvalidArgument` saying why when it does not apply (another kind of
-        controller, or a subclass overriding the per-step call).
-        ``"generic"``: call ``controller`` once per step. ``"auto"``: fast where it
-        applies. ``meta["engine"]`` records which ran, what was compiled, and why not.
+        policy, its kernels generated from the method's own build within :data:`~ptzcbf_bench.engine.loop.RTOL`;
+        raises :class:`InvalidArgument` saying why where it does not apply. ``"generic"``: call
+        ``controller`` once per step (the reference). ``"auto"``: the compiled loop where it applies and
+        its kernels agree with the Python path bit for bit (the same trajectory), else the generic loop
+        (``meta["compiled_loop"]`` says why). ``meta["engine"]`` records which ran.
     max_memory : float or None, default :data:`DEFAULT_MAX_MEMORY` (2 GiB)
         Refuse, before anything is allocated, a run whose estimated memory
         (:func:`estimate_memory`) is larger, bytes; ``None`` or ``0``: no limit.
@@ -122,13 +117,14 @@ def simulate(
     K = n_steps(dt, horizon)
     names = getattr(controller, "record_names", None) if isinstance(controller, QPController) else None
     check_memory(K, 1 + system.n + system.m + (len(names) if names else 10), max_memory)
+    if engine == "fast":  # merged into the compiled loop (0.9)
+        raise InvalidArgument("engine", engine, "the fast engine is gone: 'auto' runs the compiled loop where it can")
     if engine not in ENGINES:
         raise InvalidArgument("engine", engine, f"expected one of {ENGINES}")
     if engine == "auto" and os.environ.get(REFERENCE_ENV, "") == "generic":
         engine = "generic"
-    plan: Any = "engine='generic'"
-    loop: Any = "engine='fast'" if engine == "fast" else "engine='generic'"
-    if engine in ("auto", "compiled"):
+    loop: Any = "engine='generic'"
+    if engine != "generic":
         from ptzcbf_bench.engine.loop import loop_plan
 
         loop = loop_plan(controller, system, x, dt, disturbance)
@@ -139,30 +135,16 @@ def simulate(
             )
         if isinstance(loop, str) and engine == "compiled":
             raise InvalidArgument("engine", engine, f"the compiled loop does not apply: {loop}")
-    if not isinstance(loop, str):
-        plan = loop
-    elif engine != "generic":
-        from ptzcbf_bench.engine.fast import compiled_applicable
-
-        plan = compiled_applicable(controller, system, x, dt, disturbance)
-        if isinstance(plan, str) and engine == "fast":
-            raise InvalidArgument("engine", engine, f"the fast engine does not apply: {plan}")
     ts: FloatArray = np.arange(K + 1, dtype=np.float64) * dt
     if not isinstance(loop, str):
         from ptzcbf_bench.engine.loop import run_loop
 
         X, U, records, last, terminated = run_loop(controller, loop, system, x, ts, dt, progress)
         label = loop.label
-    elif isinstance(plan, str):
+    else:
         X, U, recs, last, terminated = _generic_loop(system, controller, x, ts, dt, disturbance, progress)
         records = _generic_records(controller, recs[: last + 1])
-        label = f"generic ({plan})"
-    else:
-        from ptzcbf_bench.engine.fast import run_compiled
-
-        ctrl = cast(QPController, controller)  # compiled_applicable planned it: a QPController
-        X, U, records, last, terminated = run_compiled(ctrl, plan, system, x, ts, dt, progress)
-        label = f"fast ({plan.label})"
+        label = f"generic ({loop})"
     rows = last + 1
     info = dict(meta or {})
     info.update({"dt": dt, "horizon": horizon, "steps": K, "integrator": "rk4-zoh"})
@@ -277,7 +259,7 @@ def _generic_records(controller: Controller, recs: Sequence[dict[str, Any]]) -> 
     """The generic loop's per-step dicts as columns.
 
     A :class:`QPController`'s (keys :attr:`~QPController.record_names`) go through
-    :func:`~ptzcbf_bench.model.record.step_records`, as the fast engine's do; any other
+    :func:`~ptzcbf_bench.model.record.step_records`, as the compiled loop's do; any other
     controller's keep their keys (those of the first step), each stacked into an array.
     """
     if not recs:

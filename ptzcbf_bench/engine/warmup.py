@@ -2,8 +2,8 @@
 
 numba compiles a function on its first call and keeps it on disk (``cache=True``); a cold first
 ``simulate`` with the compiled loop spends most of its time there (``benchmarks/perf_cold.py``).
-This runs a few short seed runs, one per compiled engine path (the compiled loop with ``gi``, the
-fast engine with ``quadprog``, a small batch), which builds and caches the shared pieces: the
+This runs a few short seed runs, one per engine path (the compiled loop with ``gi``, the generic
+loop with ``quadprog``, a small batch), which builds and caches the shared pieces: the
 ``gi`` kernel, the independent check and the seed's kernels. Every other scenario's generated loop
 still compiles on its first run, on top of the shared pieces.
 

@@ -5,20 +5,22 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["residuals_kernel"]
+__all__ = ["passes", "residuals_kernel"]
 
 
-@njit(cache=True, fastmath=False)
-def residuals_kernel(H, q, A, b, z, y, use_y):  # type: ignore[no-untyped-def]  # noqa: C901 - one compiled pass over the rows, on purpose
+@njit(cache=True, nogil=True, fastmath=False)
+def residuals_kernel(H, q, A, b, z, y, use_y, out, aty):  # type: ignore[no-untyped-def]  # noqa: C901 - one compiled pass over the rows, on purpose
     """The definitions of :func:`ptzcbf_bench.model.qp.residuals` in one pass.
 
-    Returns ``out`` (8,): primal, primal_rel, dual, dual_rel, gap, gap_rel, dual_sign, dual_sign_rel;
-    ``out[0] = NaN`` flags a non-finite ``z``, ``out[2] = NaN`` with ``use_y`` a non-finite
-    multiplier on an active row.
+    Writes and returns ``out`` (8,): primal, primal_rel, dual, dual_rel, gap, gap_rel, dual_sign,
+    dual_sign_rel; ``out[0] = NaN`` flags a non-finite ``z``, ``out[2] = NaN`` with ``use_y`` a
+    non-finite multiplier on an active row. ``aty`` (nz,) is scratch. It allocates nothing, so
+    every engine (the Python check, the compiled loop, the batch solver) runs this one pass.
     """
     nz = z.shape[0]
     nc = b.shape[0]
-    out = np.full(8, np.nan)
+    for j in range(8):
+        out[j] = np.nan
     for j in range(nz):
         if not np.isfinite(z[j]):
             return out
@@ -44,7 +46,8 @@ def residuals_kernel(H, q, A, b, z, y, use_y):  # type: ignore[no-untyped-def]  
         return out
     by = 0.0
     neg = 0.0
-    aty = np.zeros(nz)
+    for j in range(nz):
+        aty[j] = 0.0
     for i in range(nc):
         if not b[i] < np.inf:
             continue
@@ -83,3 +86,17 @@ def residuals_kernel(H, q, A, b, z, y, use_y):  # type: ignore[no-untyped-def]  
     out[6] = neg
     out[7] = neg / d_scale
     return out
+
+
+@njit(cache=True, nogil=True, inline="always")
+def passes(H, q, A, b, z, y, use_y, tp, td, tg, out, aty):  # type: ignore[no-untyped-def]
+    """``residuals(qp, z, y, tol).passed`` from :func:`residuals_kernel` (the same decisions)."""
+    residuals_kernel(H, q, A, b, z, y, use_y, out, aty)
+    if out[0] != out[0]:  # non-finite z
+        return False
+    ok = out[1] <= tp
+    if not use_y:
+        return ok
+    if out[2] != out[2]:  # non-finite multiplier on an active row
+        return False
+    return ok and out[3] <= td and out[5] <= tg and out[7] <= td

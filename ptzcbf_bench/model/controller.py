@@ -1,9 +1,8 @@
 """A QP controller: a method builds the QP, a solver backend solves it, a policy handles failure.
 
-The simulator sees only ``controller(x, k, t) -> (u, record)``; the engines that drive a
-:class:`QPController` without calling it per step (the fast engine) use its public
-failure-policy hook (:meth:`QPController.replacement_input`, :attr:`QPController.last_input`)
-and record schema (:attr:`QPController.record_names`, :func:`~ptzcbf_bench.model.record.step_records`).
+The simulator sees only ``controller(x, k, t) -> (u, record)``; the compiled loop, which drives a
+:class:`QPController` without calling it per step, repeats its status rule and failure policies
+(and runs only where neither is overridden, :attr:`QPController.last_input` kept) and its record schema (:attr:`QPController.record_names`, :func:`~ptzcbf_bench.model.record.step_records`).
 """
 
 from __future__ import annotations

@@ -19,10 +19,10 @@ __all__ = ["DISTURBANCE_TRACERS", "DisturbanceKernel", "disturbance_kernel", "wi
 
 @dataclass(frozen=True)
 class DisturbanceKernel:
-    """A disturbance's compiled twin (numba), for the fast engine's plant step.
+    """A disturbance's compiled twin (numba), for the compiled loop's plant step.
 
     A disturbance ``d(t, x) -> (n,)`` carries it as its ``kernel`` attribute (see
-    :func:`with_kernel`); the fast engine compiles the RK4 of ``f + g u + d`` from it and
+    :func:`with_kernel`); the compiled loop compiles the RK4 of ``f + g u + d`` from it and
     the system's :attr:`PlantKernel.rhs`, after comparing it with the Python path bit for bit.
 
     Attributes

@@ -15,7 +15,6 @@ from ptzcbf_bench.model.spec import Spec
 from ptzcbf_bench.model.system import ControlAffineSystem, check_system
 
 if TYPE_CHECKING:
-    from ptzcbf_bench.model.kernels import StepKernels
     from ptzcbf_bench.model.rows import Row, Switched
 
 __all__ = ["Method"]
@@ -94,24 +93,6 @@ class Method(ABC):
         tt = np.broadcast_to(np.asarray(t, dtype=np.float64), X.shape[:-1])
         q, A, b = self._build(X, tt)
         return QPBatch(self.cost_matrix(), q, A, b, self.var_names, self.row_names)
-
-    def step_kernels(self, system: ControlAffineSystem, disturbance: Any = None) -> StepKernels | str:
-        """Compiled per-step kernels for closed-loop runs on ``system``, or why there are none.
-
-        Rarely needed: without it the engines trace :meth:`_build` (numpy code; switches on the
-        state or time written with ``np.where``/``np.minimum``) into generated kernels, the same
-        for every method, built-in or not (:mod:`ptzcbf_bench.engine.codegen_methods`). Override
-        to hand the fast engine and the fused batch path kernels of your own; see
-        :class:`~ptzcbf_bench.model.kernels.StepKernels` for the contract. Either engine checks
-        the kernels against :meth:`build` and the plant's RK4 step bit for bit before it uses
-        them, and runs the generic path otherwise. The compiled loop runs generated kernels only.
-
-        Returns
-        -------
-        StepKernels or str
-            The kernels, or a one-line reason why they do not apply (the default).
-        """
-        return f"method {self.name!r} provides no compiled step kernels"
 
     def row_meanings(self) -> Mapping[str, Row] | Switched | None:
         """What each QP row encodes, by row name (:mod:`ptzcbf_bench.model.rows`), or None (the default).

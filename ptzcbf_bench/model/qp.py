@@ -219,7 +219,7 @@ def residuals(qp: QP, z: FloatArray, y: FloatArray | None = None, tol: Tolerance
     if kernel is False:
         return _residuals_numpy(qp, z, y, tol)
     use_y = y is not None
-    out = kernel(qp.H, qp.q, qp.A, qp.b, z, y if use_y else z, use_y).tolist()
+    out = kernel(qp.H, qp.q, qp.A, qp.b, z, y if use_y else z, use_y, np.empty(8), np.empty(qp.n_vars)).tolist()
     r_p, r_p_rel, r_d, d_rel, r_g, g_rel, neg, neg_rel = out
     if r_p != r_p:  # NaN: non-finite z
         return _FAILED

@@ -139,7 +139,7 @@ def step_records(
 ) -> dict[str, np.ndarray]:
     """The per-step records of one run in the :data:`STEP_RECORD` schema.
 
-    Every engine (the generic loop, the fast engine, the batch engine) builds its
+    Every engine (the generic loop, the compiled loop, the batch engine) builds its
     :attr:`Trajectory.records` here, so the columns, their order and dtypes are one thing.
 
     Parameters

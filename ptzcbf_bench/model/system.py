@@ -92,16 +92,6 @@ class ControlAffineSystem(ABC):
         out: FloatArray = self.f(x) + np.einsum("...ij,...j->...i", self.g(x), u)
         return out
 
-    def plant_kernel(self) -> Any:
-        """Optional hook: a compiled RK4 step of this system, or why there is none.
-
-        Return a :class:`~ptzcbf_bench.model.kernels.PlantKernel` whose numba ``advance``
-        reproduces :func:`~ptzcbf_bench.engine.simulate.rk4_step` over :meth:`dynamics` with the
-        same arithmetic; the fast engine compares the two bit for bit before a run and
-        uses it for methods without compiled step kernels. The default is a reason string.
-        """
-        return f"system {self.name!r} provides no compiled plant kernel"
-
     def sample_states(self, count: int = 16) -> FloatArray:
         """Representative states, shape (count, n), where methods probe structure.
 

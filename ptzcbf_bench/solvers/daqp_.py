@@ -1,7 +1,7 @@
 """DAQP backend (dual active set, dense): exact, persistent ``daqp.Model`` update + solve.
 
 Only DAQP's public Python API is used (``daqp.Model``: ``setup``, ``update``, ``solve``), so any
-installed DAQP the project allows works; a closed loop with ``daqp`` runs on the fast engine.
+installed DAQP the project allows works; a closed loop with ``daqp`` runs on the generic loop.
 
 ``A z <= b`` is given as ``-DAQP_INF <= A z <= b`` with ``+inf`` replaced by DAQP's own
 infinity ``DAQP_INF = 1e30`` (``include/constants.h``; a bound at or beyond it is never

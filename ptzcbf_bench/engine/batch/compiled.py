@@ -1,5 +1,5 @@
-"""The batch on the compiled loop: every member a whole run of :mod:`ptzcbf_bench.engine.loop` in one
-numba ``prange`` call, keeping only what the streamed metrics need.
+"""The batch on the compiled loop: every member a lean run of :mod:`ptzcbf_bench.engine.loop` (the same
+``run``, keeping only what the streamed metrics need), chunks of members on the batch solver's threads.
 
 :func:`~ptzcbf_bench.engine.batch.simulate_batch` runs here where a single run of the same method
 with the ``gi`` solver would run on the compiled loop. With ``engine="auto"``:
@@ -176,20 +176,11 @@ def numba_threads(threads: int | None, B: int) -> int:
     return max(1, min(nt, B, int(getattr(numba.config, "NUMBA_NUM_THREADS", nt))))
 
 
-def _lean_module(plan: Any) -> Any:
-    """The module of the lean batch: the single run's loop module itself (one template, ``loop_source``)."""
-    return plan.module
-
-
 def _run_group(
-    cb: CompiledBatch, plan: Any, X0: FloatArray, DP: FloatArray, ts: FloatArray, red: Any, threads: int, mode: str
+    cb: CompiledBatch, plan: Any, X0: FloatArray, DP: FloatArray, ts: FloatArray, red: Any, threads: int
 ) -> Any:
-    """One group's members on ``threads`` threads: ``(MF, MI, XL, last, flags)`` (see ``run_lean``).
-
-    ``mode="threads"``: chunks of members through ``run_chunk_lean`` (nogil) on the batch solver's
-    thread pool; ``"prange"``: ``run_batch_lean``, numba's ``prange`` on ``threads`` numba threads
-    (the same arithmetic; it costs ~2x the compile time).
-    """
+    """One group's members on ``threads`` threads: ``(MF, MI, XL, last, flags)`` (see ``run`` and ``run_chunk``
+    of the loop template): chunks of members through ``run_chunk`` (nogil) on the batch solver's thread pool."""
     from ptzcbf_bench.engine.batch.solve import _pool
     from ptzcbf_bench.engine.loop import _POLICIES, _box, _solver_data
 
@@ -197,7 +188,7 @@ def _run_group(
     nz, nc, m = len(ctrl.method.var_names), len(ctrl.method.row_names), ctrl.m
     H, Hs, Lt, opts, P = _solver_data(ctrl)
     box, has_box = _box(ctrl)
-    pol = np.array([_POLICIES[ctrl.on_failure], 0, bool(ctrl.solver.warm_start), has_box, nc])
+    pol = np.array([_POLICIES[ctrl.on_failure], 0, bool(ctrl.solver.warm_start), has_box, nc, 1])
     B = X0.shape[0]
     MF = np.full((B, 5 + 2 * (nz - m)), -np.inf)
     MF[:, 1] = np.nan
@@ -206,20 +197,11 @@ def _run_group(
     XL = np.full(X0.shape, np.nan)
     last, flags = np.zeros(B, dtype=np.int64), np.zeros(B, dtype=np.int64)
     X0 = np.ascontiguousarray(X0, dtype=np.float64)
-    args = (X0, ts, cb.dt, plan.mp, plan.sp, plan.pp, DP, H, Hs, Lt, opts, P, pol, box, *red, MF, MI, XL, last, flags)
-    mod = _lean_module(plan)
+    args = (X0, ts, cb.dt, plan.mp, plan.sp, plan.pp, DP, H, Hs, Lt, opts, P, pol, box, red, MF, MI, XL, last, flags)
+    mod = plan.module
     with np.errstate(all="ignore"):
-        if mode == "prange":
-            import numba
-
-            before = numba.get_num_threads()
-            try:
-                numba.set_num_threads(threads)
-                mod.run_batch_lean(*args)
-            finally:
-                numba.set_num_threads(before)
-        elif threads <= 1 or B < 2:
-            mod.run_chunk_lean(0, B, *args)
+        if threads <= 1 or B < 2:
+            mod.run_chunk(0, B, *args)
         else:  # a few chunks per thread (members differ in cost: failures, early ends), this one and the pool's
             edges = np.unique(np.linspace(0, B, min(B, 4 * threads) + 1).astype(np.int64)).tolist()
             chunks = iter(list(itertools.pairwise(edges)))
@@ -231,7 +213,7 @@ def _run_group(
                         nxt = next(chunks, None)
                     if nxt is None:
                         return
-                    mod.run_chunk_lean(nxt[0], nxt[1], *args)
+                    mod.run_chunk(nxt[0], nxt[1], *args)
 
             jobs = [_pool(threads).submit(work) for _ in range(threads - 1)]
             work()
@@ -249,9 +231,8 @@ def run_compiled_batch(
     A_pos: FloatArray,
     b_pos: FloatArray,
     threads: int,
-    mode: str = "threads",
 ) -> tuple[Streams, np.ndarray, dict[int, str], np.ndarray, float]:
-    """All members on ``threads`` threads (``mode``: see :func:`_run_group`): ``(streams, last, terminated
+    """All members on ``threads`` threads (see :func:`_run_group`): ``(streams, last, terminated
     messages, status counts, wall s)``.
 
     Raises :class:`SolverFailure` as the numpy batch does under ``on_failure="raise"`` (the first
@@ -266,7 +247,7 @@ def run_compiled_batch(
     XL, last, flags = np.zeros((B, n)), np.zeros(B, dtype=np.int64), np.zeros(B, dtype=np.int64)
     t0 = time.perf_counter()
     for plan, idx, DP in cb.groups:
-        MF[idx], MI[idx], XL[idx], last[idx], flags[idx] = _run_group(cb, plan, X0[idx], DP, ts, red, threads, mode)
+        MF[idx], MI[idx], XL[idx], last[idx], flags[idx] = _run_group(cb, plan, X0[idx], DP, ts, red, threads)
     wall = time.perf_counter() - t0
     raised = np.flatnonzero(flags == 2)
     if raised.size:
@@ -319,21 +300,17 @@ def kept_trajectories(
 
 def choose(
     system: Any, method: Any, X: FloatArray, dt: float, disturbance: Any, members: Any, on_failure: str, tol: Any,
-    warm_start: bool, engine: str, fast: bool | None,
+    warm_start: bool, engine: str,
 ) -> CompiledBatch | str:  # fmt: skip
     """The compiled batch (``engine``), or why the numpy batch runs (InvalidArgument if ``"compiled"`` cannot)."""
     if engine not in ("auto", "compiled", "numpy"):
         raise InvalidArgument("engine", engine, "expected 'auto', 'compiled' or 'numpy'")
     if engine == "numpy":
         return "engine='numpy'"
-    if fast is not None:
-        why = "fast= selects a path of the numpy batch"
-    else:
-        kw = {"on_failure": on_failure, "tol": tol, "warm_start": warm_start, "engine": engine}
-        got = compiled_batch(system, method, X, dt, disturbance, members, **kw)
-        if not isinstance(got, str):
-            return got
-        why = got
+    kw = {"on_failure": on_failure, "tol": tol, "warm_start": warm_start, "engine": engine}
+    why = compiled_batch(system, method, X, dt, disturbance, members, **kw)
+    if not isinstance(why, str):
+        return why
     if engine == "compiled":
         raise InvalidArgument("engine", engine, f"the compiled loop does not apply: {why}")
     return why

@@ -13,10 +13,9 @@ import pandas as pd
 from ptzcbf_bench.engine.batch import compiled as cbatch
 from ptzcbf_bench.engine.batch.solve import STATUS_CODES, BatchSolution, solve_qp_batch
 from ptzcbf_bench.engine.batch.stream import Kept, Streams
-from ptzcbf_bench.engine.codegen_methods import step_kernels_for
 from ptzcbf_bench.model._validation import FloatArray, as_float_array
 from ptzcbf_bench.model.errors import InvalidArgument, ShapeError, SolverFailure
-from ptzcbf_bench.model.kernels import StepKernels, kernel_mismatch, n_steps, rk4_step
+from ptzcbf_bench.model.kernels import n_steps, rk4_step
 from ptzcbf_bench.model.method import Method
 from ptzcbf_bench.model.qp import QPBatch, Tolerance
 from ptzcbf_bench.model.record import Trajectory
@@ -137,36 +136,6 @@ def _first_qps(method: Method, X: FloatArray, t0: float) -> QPBatch:
     return qps
 
 
-def _fused_path(
-    method: Method,
-    system: ControlAffineSystem,
-    disturbance: Any,
-    X: FloatArray,
-    t0: float,
-    dt: float,
-    fast: bool | None,
-) -> tuple[str, StepKernels | None]:
-    """``(meta["path"], kernels)``: the method's compiled step kernels (its own, or generated from its build), used
-    only where they reproduce the generic path bit for bit (e.g. the seed's ACC + PT-ZCBF), else ``None``."""
-    if fast is False:
-        return "generic", None
-    try:
-        got = step_kernels_for(method, system, disturbance)
-    except Exception as exc:  # noqa: BLE001 - a plugin's hook failing must not break a sweep: the generic path runs
-        got = f"{type(method).__name__}.step_kernels raised {exc!r}"
-    if isinstance(got, str):
-        if fast:
-            raise InvalidArgument("fast", fast, f"the fused path does not apply: {got}")
-        return f"generic ({got})", None
-    with np.errstate(all="ignore"):
-        why = kernel_mismatch(got, method, system, X, t0, dt, per_state=False)
-    if why:
-        if fast:
-            raise InvalidArgument("fast", fast, f"the fused path differs from the generic one: {why}")
-        return f"generic (fused check failed: {why})", None
-    return f"fused-{got.name}", got
-
-
 # -- the closed loop -----------------------------------------------------------------------
 def _nearest_zero_input(method: Method) -> FloatArray:
     inputs = method.spec.inputs
@@ -185,22 +154,14 @@ class _Loop:
         method: Method,
         X: FloatArray,
         qps: QPBatch,
-        fused: StepKernels | None,
         disturbance: BatchDisturbance | None,
-        t0: float,
         K: int,
         warm_start: bool,
     ) -> None:
-        B, n = X.shape
-        self.system, self.method, self.fused, self.disturbance = system, method, fused, disturbance
+        B = X.shape[0]
+        self.system, self.method, self.disturbance = system, method, disturbance
         self.m = system.m
         self.X, self.qps = X, qps
-        if fused is not None:  # the kernels fill these buffers in place every step
-            nz, nc = len(method.var_names), len(method.row_names)
-            self.fq, self.fA, self.fb = np.zeros((B, nz)), np.zeros((B, nc, nz)), np.zeros((B, nc))
-            self.fhg, self.fhs, self.fX = np.zeros(B), np.zeros(B), np.empty((B, n))
-            fused.build(X, t0, fused.mp, fused.sp, self.fq, self.fA, self.fb, self.fhg, self.fhs)
-            self.qps = QPBatch(qps.H, self.fq, self.fA, self.fb, qps.var_names, qps.row_names)
         self.alive = np.ones(B, dtype=bool)
         self.all_alive = True
         self.last = np.full(B, K, dtype=np.int64)
@@ -215,11 +176,7 @@ class _Loop:
         """The QPs at step ``k`` (those of step 0 are built already); seconds taken."""
         tb0 = time.perf_counter_ns()
         if k > 0:
-            fused = self.fused
-            if fused is not None:
-                fused.build(self.X, t, fused.mp, fused.sp, self.fq, self.fA, self.fb, self.fhg, self.fhs)
-            else:
-                self.qps = self.method.build_batch(self.X, t)
+            self.qps = self.method.build_batch(self.X, t)
         return (time.perf_counter_ns() - tb0) * 1e-9
 
     def apply(self, k: int, t: float, sol: BatchSolution, on_failure: str) -> np.ndarray:
@@ -243,9 +200,7 @@ class _Loop:
         return found
 
     def values(self, wanted: bool) -> tuple[Any, Any]:
-        """``(h_g, h_s)`` at the current states (the kernels' buffers on the fused path); ``None`` if not wanted."""
-        if self.fused is not None:
-            return self.fhg, self.fhs
+        """``(h_g, h_s)`` at the current states; ``None`` if not wanted."""
         if wanted:
             spec = self.method.spec
             return spec.goal.value(self.X), spec.safe.value(self.X)
@@ -261,12 +216,7 @@ class _Loop:
         """One RK4 step with the inputs held; a member turning non-finite stops (frozen, masked out)."""
         X = self.X
         with np.errstate(over="ignore", invalid="ignore"):  # divergence is detected just below
-            fused = self.fused
-            if fused is not None:
-                fused.advance(X, self.U, dt, fused.sp, self.fX)
-                X_next, self.fX = self.fX, X
-            else:
-                X_next = rk4_step(self._rhs, t, X, dt)
+            X_next = rk4_step(self._rhs, t, X, dt)
         bad = ~np.all(np.isfinite(X_next), axis=1)
         if bad.any():
             newly = bad & self.alive
@@ -360,7 +310,6 @@ def simulate_batch(
     meta: Mapping[str, Any] | None = None,
     warm_start: bool = True,
     threads: int | None = None,
-    fast: bool | None = None,
     max_steps: int | None = DEFAULT_MAX_BATCH_STEPS,
     max_memory: float | None = None,
     engine: str = "auto",
@@ -406,14 +355,6 @@ def simulate_batch(
         Try each member's previous active set first (see :func:`solve_qp_batch`).
     threads : int, optional
         Solver threads (see :func:`solve_qp_batch`).
-    fast : bool, optional
-        The fused path: the method's compiled step kernels
-        (:meth:`Method.step_kernels`; built in for the seed's ACC with :class:`PTZCBF`,
-        no disturbance) build the QPs and take the RK4 step instead of ``build_batch``
-        and ``rk4_step`` in numpy. ``None`` (default): used when it applies and reproduces the generic path
-        bit for bit on the initial states (checked at three times and one RK4 step),
-        else the generic path; ``True``: required; ``False``: never.
-        ``meta["path"]`` says which ran.
     max_steps : int or None, default :data:`DEFAULT_MAX_BATCH_STEPS`
         Refuse (InvalidArgument, before anything runs) a batch of more than ``B * K``
         closed-loop steps than this (``horizon=1e7`` is refused rather than running for days);
@@ -432,7 +373,7 @@ def simulate_batch(
         too and each member equals that member of the numpy batch bit for bit (numpy sums a batch
         in another order than one state, so neither equals the single run there; see
         :mod:`~ptzcbf_bench.engine.batch.exact`). ``meta["bit_for_bit"]`` says which
-        (``"single runs"``, ``"the numpy batch"``). Elsewhere (or with ``fast`` given) the numpy
+        (``"single runs"``, ``"the numpy batch"``). Elsewhere the numpy
         batch above, ``meta["compiled_loop"]`` saying why. ``"compiled"``: the compiled loop, also
         with kernels within the tolerance (as ``simulate``; ``meta["bit_for_bit"]`` may then be
         ``"neither (within the tolerance)"``), else InvalidArgument; ``"numpy"``: never.
@@ -458,15 +399,12 @@ def simulate_batch(
     pos = spec.inputs.b_u > 0
     A_pos = np.ascontiguousarray(spec.inputs.A_u[pos], dtype=np.float64)
     b_pos = np.ascontiguousarray(spec.inputs.b_u[pos], dtype=np.float64)
-    cb = cbatch.choose(
-        system, method, X, dt, disturbance, member_disturbances, on_failure, tol, warm_start, engine, fast
-    )
+    cb = cbatch.choose(system, method, X, dt, disturbance, member_disturbances, on_failure, tol, warm_start, engine)
     if not isinstance(cb, str):
         run = (system, X, ts, horizon, kT, eps, A_pos, b_pos, threads, kidx)
         return BatchResult(*cbatch.result(cb, run, extra, metrics, meta))
     qps = _first_qps(method, X, float(ts[0]))
-    path, fused = _fused_path(method, system, disturbance, X, float(ts[0]), dt, fast)
-    loop = _Loop(system, method, X, qps, fused, disturbance, float(ts[0]), K, warm_start)
+    loop = _Loop(system, method, X, qps, disturbance, K, warm_start)
     streams = Streams.new(B, len(slack_names), A_pos, b_pos, spec.inputs.A_u, spec.inputs.b_u)
     kept = Kept.new(kidx, K, n, m, len(slack_names))
     wall = _run(loop, streams if metrics else None, kept, ts, dt, kT, eps, tol, threads, on_failure)
@@ -482,7 +420,6 @@ def simulate_batch(
             "solver": "batch_gi",
             "engine": "numpy",
             "compiled_loop": cb,
-            "path": path,
             "wall_s": wall,
             **loop.timing,
             "status_counts": {STATUS_CODES[i].value: int(c) for i, c in enumerate(loop.counts) if c},

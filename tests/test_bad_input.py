@@ -196,6 +196,32 @@ def _with_usermod(build: Callable[[str, Path], list[str]]) -> Callable[[Path, py
     return lambda t, mp: build(_usermod(t, mp), t)
 
 
+def _folder(tmp: Path, files: dict[str, str | bytes]) -> Path:
+    """A results folder holding ``files`` (relative name -> text or bytes)."""
+    root = tmp / "results"
+    for name, data in files.items():
+        path = root / name
+        path.parent.mkdir(parents=True, exist_ok=True)
+        if isinstance(data, bytes):
+            path.write_bytes(data)
+        else:
+            path.write_text(data)
+    return root
+
+
+GOOD_SUMMARY = "scenario,case,method,max_h_s\nacc_seed_4_2,v_f0=30,pt_zcbf,-10\n"
+BENCH_SUMMARY = "config,tier,solver,n,success_rate\nquadprog/default,native,quadprog,10,1\n"
+KEY = "a" * 64
+SWEEP_CSV = (
+    "key,scenario,label,method,solver,solver_profile,on_failure,error,max_h_s\n"
+    f"{KEY},acc_seed_4_2,v_f0=30,pt_zcbf,quadprog,default,hold,,-10\n"
+)
+
+
+def _report(files: dict[str, str | bytes], *extra: str) -> Callable[[Path, pytest.MonkeyPatch], Any]:
+    return lambda t, mp: ["report", str(_folder(t, files)), *extra]
+
+
 # -- robustness rows (issue 16): helpers -----------------------------------------------------
 SIM = ["simulate", "--scenario", "acc_seed_4_2", "--set", "v_f0=30", "--horizon", "1"]
 REPRO = ["reproduce", "--method", "pt_zcbf", "--horizon", "0.1", "--jobs", "1"]
@@ -1071,6 +1097,103 @@ ROWS: list[Row] = [
             *["--set", "v_f0=30", "--out", str(t / "run.csv")],
         ],
         needs="toml",
+    ),
+    # -- issue 28: report is strict about what it cannot read ------------------------------------------
+    Row(
+        "report-garbage-summary",
+        "summary.csv of garbage",
+        "CLI report",
+        errors.InvalidArgument,
+        "': 1 part cannot be read: summary.csv: not a run summary",
+        _report({"summary.csv": "garbage;;;\n1;2;3\n", "manifest.json": "{}"}),
+    ),
+    Row(
+        "report-empty-summary",
+        "summary.csv with a header and no rows",
+        "CLI report",
+        errors.InvalidArgument,
+        "': 1 part cannot be read: summary.csv: no rows",
+        _report({"summary.csv": "scenario,case,method,max_h_s\n"}),
+    ),
+    Row(
+        "report-broken-manifest",
+        "manifest.json that is not JSON",
+        "CLI report",
+        errors.InvalidArgument,
+        "': 1 part cannot be read: manifest.json: Expecting",
+        _report({"summary.csv": GOOD_SUMMARY, "manifest.json": "{broken"}),
+    ),
+    Row(
+        "report-manifest-not-object",
+        "manifest.json holding a list",
+        "CLI report",
+        errors.InvalidArgument,
+        "': 1 part cannot be read: manifest.json: not a JSON object",
+        _report({"summary.csv": GOOD_SUMMARY, "manifest.json": "[1, 2]"}),
+    ),
+    Row(
+        "report-truncated-trajectories",
+        "a truncated <scenario>/<method>/trajectories.parquet",
+        "CLI report",
+        errors.InvalidArgument,
+        "': 1 part cannot be read: acc_seed_4_2/pt_zcbf/trajectories.parquet: not a readable Parquet file",
+        _report({"summary.csv": GOOD_SUMMARY, "acc_seed_4_2/pt_zcbf/trajectories.parquet": b"PAR1\x00\x01"}),
+    ),
+    Row(
+        "report-broken-verdicts",
+        "verdicts.json that is not JSON",
+        "CLI report",
+        errors.InvalidArgument,
+        "': 1 part cannot be read: verdicts.json: Expecting",
+        _report({"summary.csv": GOOD_SUMMARY, "verdicts.json": "{"}),
+    ),
+    Row(
+        "report-verdicts-no-list",
+        "verdicts.json without a verdicts list",
+        "CLI report",
+        errors.InvalidArgument,
+        "': 1 part cannot be read: verdicts.json: has no 'verdicts' list",
+        _report({"summary.csv": GOOD_SUMMARY, "verdicts.json": '{"meta": {}}'}),
+    ),
+    Row(
+        "report-truncated-solves",
+        "a bench folder with a truncated solves.parquet",
+        "CLI report",
+        errors.InvalidArgument,
+        "': 1 part cannot be read: solves.parquet: not a readable Parquet file",
+        _report({"summary.csv": BENCH_SUMMARY, "solves.parquet": b"PAR1garbage"}),
+    ),
+    Row(
+        "report-broken-bench-meta",
+        "a bench folder with a broken meta.json",
+        "CLI report",
+        errors.InvalidArgument,
+        "': 1 part cannot be read: meta.json: Expecting",
+        _report({"summary.csv": BENCH_SUMMARY, "meta.json": "{"}),
+    ),
+    Row(
+        "report-sweep-case-missing",
+        "sweep.csv naming a case whose files are gone",
+        "CLI report",
+        errors.InvalidArgument,
+        f"': 1 part cannot be read: cases/{KEY}: the .json is missing",
+        _report({"sweep.csv": SWEEP_CSV, "cases/README": ""}),
+    ),
+    Row(
+        "report-sweep-case-edited",
+        "a case .json that does not match its digest",
+        "CLI report",
+        errors.InvalidArgument,
+        f"': 1 part cannot be read: cases/{KEY}: the .json is unreadable or of another case-file format",
+        _report({"sweep.csv": SWEEP_CSV, f"cases/{KEY}.json": '{"format": "other"}'}),
+    ),
+    Row(
+        "report-broken-bench-in-reproduce",
+        "a reproduce folder whose bench/summary.csv is not a benchmark's",
+        "CLI report",
+        errors.InvalidArgument,
+        "': 1 part cannot be read: bench/summary.csv: not a benchmark summary",
+        _report({"summary.csv": GOOD_SUMMARY, "bench/summary.csv": "a,b\n1,2\n"}),
     ),
 ]
 

@@ -317,11 +317,33 @@ def test_certified_regions_findings_bounds_and_qpbenchmark(report):
 
 def test_minimal_results_folder_still_builds(tmp_path, results):
     shutil.copy(results / "summary.csv", tmp_path / "summary.csv")
-    (tmp_path / "verdicts.json").write_text("{not json")
-    out = build_report(tmp_path, tmp_path / "r.html")
+    out = build_report(tmp_path, tmp_path / "r.html")  # no manifest, no trajectories, no verdicts: still a report
     text = " ".join(" ".join(_parse(out).text).split())
-    assert "not recorded" in text and "verdicts.json is unreadable" in text
+    assert "not recorded" in text and "No verdicts.json" in text
     assert "no saved trajectories" in text and "No bench/summary.csv" in text
+    assert "Partial report" not in text
+
+
+def test_an_unreadable_part_is_refused_or_named_on_the_first_screen(tmp_path, results):
+    """Strict by default: a file that is there but cannot be read stops the report, naming it (issue 28)."""
+    shutil.copy(results / "summary.csv", tmp_path / "summary.csv")
+    (tmp_path / "verdicts.json").write_text("{not json")
+    with pytest.raises(InvalidArgument, match=r"1 part cannot be read: verdicts\.json: .*--allow-partial"):
+        build_report(tmp_path, tmp_path / "r.html")
+    assert not (tmp_path / "r.html").exists()
+    damaged: list[str] = []
+    out = build_report(tmp_path, tmp_path / "r.html", allow_partial=True, damaged=damaged)
+    assert len(damaged) == 1 and damaged[0].startswith("verdicts.json: ")
+    html = out.read_text(encoding="utf-8")
+    first_screen = html[html.index('<section id="summary">') : html.index("</section>")]
+    text = " ".join(" ".join(_parse_text(first_screen)).split())
+    assert "Partial report: 1 part of the results folder cannot be read" in text and "verdicts.json: " in text
+
+
+def _parse_text(html: str) -> list[str]:
+    page = _Page()
+    page.feed(html)
+    return page.text
 
 
 def test_build_report_errors_name_the_argument(tmp_path, results):
@@ -436,12 +458,39 @@ def test_report_of_a_sweep_folder(tmp_path, capsys):
     assert main(["report", str(out), "-o", str(html)]) == 0
     capsys.readouterr()
     text = _text(html)
-    assert "from a sweep folder" in text and "sweep: 1 method on 1 scenario, 2 closed-loop runs" in text
+    assert "from a sweep folder" in text and "sweep: 1 method, 1 solver on 1 scenario, 2 closed-loop runs" in text
     assert "v_f0=14" in text and "v_f0=30" in text and "v_f0 over 2 cases" in text
     assert "T = 5 s" in text  # the scenario's spec, from the registry with the cases' parameters
     assert _section_order(html) == ["summary", "closed-loop", "figures", "limitations", "setup"]
     imgs = [a["src"] or "" for t, a in _parse(html).tags if t == "img"]
     assert len(imgs) == 2 and all(src.startswith("data:image/png") for src in imgs)  # overlay + the method's
+
+
+def test_a_sweep_report_counts_methods_and_solvers_and_no_case_it_cannot_read(tmp_path, capsys):
+    """1 method x 2 solvers is "1 method, 2 solvers"; a truncated case file stops the report (exit 2, named on
+    stderr), and with --allow-partial no finding says "in every case" over it (issue 28)."""
+    out = tmp_path / "sweep"
+    argv = ["sweep", "--scenario", "acc_seed_4_2", "--solver", "quadprog,daqp", "--set", "v_f0=14,30"]
+    assert main([*argv, "--horizon", "2", "--dt", "0.05", "--out", str(out)]) == 0
+    html = tmp_path / "sweep.html"
+    assert main(["report", str(out), "-o", str(html)]) == 0
+    text = _text(html)
+    assert "sweep: 1 method, 2 solvers on 1 scenario, 4 closed-loop runs" in text
+    assert "Safe in every case: pt_zcbf / daqp, pt_zcbf / quadprog." in text
+    victim = sorted(p for p in (out / "cases").glob("*.parquet") if not p.name.endswith(".times.parquet"))[0]
+    victim.write_bytes(victim.read_bytes()[:200])
+    html.unlink()
+    capsys.readouterr()
+    assert main(["report", str(out), "-o", str(html)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and f"cases/{victim.stem}: the .parquet does not match its sha256" in err
+    assert not html.exists()
+    assert main(["report", str(out), "-o", str(html), "--allow-partial"]) == 0
+    assert "partial report: 1 part cannot be read" in capsys.readouterr().err
+    text = _text(html)
+    assert "Partial report: 1 part of the results folder cannot be read" in text and victim.stem in text
+    assert "Safe in every case:" not in text and "Safe in every case read:" in text
+    assert "(1 read, 1 unreadable)" in text and "3 closed-loop runs" in text
 
 
 def test_cli_report_names_a_missing_input_folder(tmp_path, capsys):

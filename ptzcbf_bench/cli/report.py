@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import logging
 from typing import Any
 
 from ptzcbf_bench.model.errors import InvalidArgument
@@ -32,6 +33,12 @@ def register(subparsers: Any) -> None:
         help="the report to write (default RESULTS_DIR/report.html)",
     )
     p.add_argument("--title", default=None, help="page title (default: the results folder's name)")
+    p.add_argument(
+        "--allow-partial",
+        action="store_true",
+        help="report a folder some of whose files cannot be read (the report's first screen names them; "
+        "default: name them on stderr, exit 2, write nothing)",
+    )
     p.set_defaults(run=run)
 
 
@@ -43,10 +50,17 @@ def run(args: argparse.Namespace) -> int:
 
     out = Path(args.output) if args.output else Path(args.results_dir) / "report.html"
     try:
-        path = build_report(args.results_dir, out, title=args.title)
+        damaged: list[str] = []
+        path = build_report(args.results_dir, out, title=args.title, allow_partial=args.allow_partial, damaged=damaged)
     except InvalidArgument as exc:
         if exc.name in _CLI_NAMES:
             raise InvalidArgument(_CLI_NAMES[exc.name], exc.value, exc.reason) from None
         raise
     print(f"wrote {path} ({path.stat().st_size / 1e6:.2f} MB)")
+    if damaged:
+        from ptzcbf_bench.report.build import damaged_message
+
+        logging.getLogger("ptzcbf_bench.cli").warning(
+            "partial report: %s", damaged_message(damaged).split(" (rerun")[0]
+        )
     return 0

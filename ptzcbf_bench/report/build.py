@@ -50,6 +50,7 @@ def _limitations(res: Results) -> list[str]:
     for (sc, mth), g in res.summary.groupby(["scenario", "method"], sort=False):
         out += _run_limitations(res, sc, mth, g)
     out += _bench_limitations(res)
+    out += [f"Not read (the report leaves it out): {d}" for d in res.damaged]
     return out + res.notes
 
 
@@ -165,9 +166,29 @@ def _scenario_sections(res: Results) -> list[dict[str, Any]]:
         _FORK_RESULTS = None
 
 
-def render_report(results_dir: str | Path, *, title: str | None = None) -> str:
+MAX_NAMED = 5
+"""How many damaged parts the error message names (the rest are counted)."""
+
+
+def damaged_message(damaged: list[str]) -> str:
+    """One line naming the parts that could not be read (the first :data:`MAX_NAMED`, then a count)."""
+    shown = "; ".join(damaged[:MAX_NAMED])
+    more = f"; and {len(damaged) - MAX_NAMED} more" if len(damaged) > MAX_NAMED else ""
+    return (
+        f"{len(damaged)} part{'s' * (len(damaged) != 1)} cannot be read: {shown}{more} (rerun the command that "
+        "wrote them, or pass --allow-partial for a report of the rest that names them)"
+    )
+
+
+def render_report(
+    results_dir: str | Path, *, title: str | None = None, allow_partial: bool = False, damaged: list[str] | None = None
+) -> str:
     """The report's HTML for ``results_dir`` (see :func:`build_report`)."""
     res = load_results(results_dir)
+    if damaged is not None:
+        damaged.extend(res.damaged)
+    if res.damaged and not allow_partial:
+        raise InvalidArgument("results_dir", str(results_dir), damaged_message(res.damaged))
     verdict_section = verdicts(res)  # first, as before the split (it draws the counterexample figures)
     ctx = {
         "title": title or f"ptzcbf_bench results: {Path(results_dir).resolve().name}",
@@ -181,11 +202,19 @@ def render_report(results_dir: str | Path, *, title: str | None = None) -> str:
         "bench": bench(res),
         "static_limitations": STATIC_LIMITATIONS,
         "limitations": _limitations(res),
+        "damaged": list(res.damaged),
     }
     return _environment().get_template("report.html.j2").render(**ctx)
 
 
-def build_report(results_dir: str | Path, out_html: str | Path, *, title: str | None = None) -> Path:
+def build_report(
+    results_dir: str | Path,
+    out_html: str | Path,
+    *,
+    title: str | None = None,
+    allow_partial: bool = False,
+    damaged: list[str] | None = None,
+) -> Path:
     """Write one self-contained HTML report of ``results_dir`` to ``out_html`` (atomically).
 
     Parameters
@@ -200,6 +229,12 @@ def build_report(results_dir: str | Path, out_html: str | Path, *, title: str | 
         The ``.html`` file to write; its folder must exist.
     title : str, optional
         Page title (default: the results folder's name).
+    allow_partial : bool, default False
+        Write a report although some parts cannot be read (a summary that is not one, a broken manifest,
+        case or Parquet file); its first screen names them and no finding counts them. Without it
+        those parts are an :class:`InvalidArgument` naming them, and nothing is written.
+    damaged : list, optional
+        Filled with those parts (``"FILE: why"``).
 
     Returns
     -------
@@ -209,7 +244,7 @@ def build_report(results_dir: str | Path, out_html: str | Path, *, title: str | 
     Raises
     ------
     InvalidArgument
-        Naming ``results_dir`` (missing, or none of those folders) or ``out_html``
+        Naming ``results_dir`` (missing, none of those folders, or parts of it unreadable) or ``out_html``
         (wrong suffix, folder missing or not writable).
     """
     check_folder(results_dir)  # the input first: a missing RESULTS_DIR is not the output's fault
@@ -223,7 +258,7 @@ def build_report(results_dir: str | Path, out_html: str | Path, *, title: str | 
         raise InvalidArgument("out_html", str(out_html), "is a folder; give a file name ending in .html")
     if not os.access(parent, os.W_OK):
         raise InvalidArgument("out_html", str(out_html), f"folder {str(parent)!r} is not writable")
-    html = render_report(results_dir, title=title)
+    html = render_report(results_dir, title=title, allow_partial=allow_partial, damaged=damaged)
 
     def write(path: Path) -> None:
         path.write_text(html, encoding="utf-8")

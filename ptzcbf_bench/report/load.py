@@ -24,6 +24,7 @@ from ptzcbf_bench.report.results import (
     ScenarioInfo,
     as_dict,
     as_list,
+    check_parquet,
     num,
     number,
     nums,
@@ -65,7 +66,12 @@ def check_folder(results_dir: str | Path) -> str:
 
 
 def load_results(results_dir: str | Path) -> Results:
-    """Load ``results_dir``; raise InvalidArgument (naming ``results_dir``) if it is unusable."""
+    """Load ``results_dir``; raise InvalidArgument (naming ``results_dir``) if it is unusable.
+
+    Parts that cannot be read (a summary that is not one, a broken manifest, case or Parquet file)
+    are listed in ``Results.damaged`` (``"FILE: why"``); :func:`~ptzcbf_bench.report.build.render_report`
+    refuses them unless a partial report is allowed.
+    """
     root = Path(results_dir)
     kind = check_folder(root)
     if kind == "sweep":
@@ -75,28 +81,43 @@ def load_results(results_dir: str | Path) -> Results:
     else:
         res = _load_reproduce(root)
     if res.verdicts is None:
-        res.verdicts, res.verdicts_meta = _load_verdicts(root / "verdicts.json", res.notes)
+        res.verdicts, res.verdicts_meta = _load_verdicts(root / "verdicts.json", res.notes, res.damaged)
     if res.certify is None:
-        res.certify, _ = _load_verdicts(root / "certify.json", res.notes)
+        res.certify, _ = _load_verdicts(root / "certify.json", res.notes, res.damaged)
     return res
 
 
-def _read_summary(root: Path, name: str = "summary.csv") -> pd.DataFrame:
+_SUMMARY_KEYS = ("scenario", "method")
+
+
+def _read_summary(root: Path, damaged: list[str], name: str = "summary.csv") -> pd.DataFrame:
+    """The run summary; an unreadable one, or one without its key columns or rows, is a damaged part (empty)."""
     try:
         summary = pd.read_csv(root / name)
     except (OSError, ValueError) as exc:
-        raise InvalidArgument("results_dir", str(root), f"{name} is unreadable: {exc}") from None
+        damaged.append(f"{name}: unreadable ({' '.join(str(exc).split())[:200]})")
+        summary = pd.DataFrame()
+    else:
+        lacking = [c for c in _SUMMARY_KEYS if c not in summary.columns]
+        if lacking:
+            damaged.append(f"{name}: not a run summary (no column {', '.join(map(repr, lacking))})")
+            summary = pd.DataFrame()
+        elif not len(summary):
+            damaged.append(f"{name}: no rows")
     for col in ("scenario", "method", "case"):
         if col not in summary.columns:
-            summary[col] = ""
+            summary[col] = pd.Series([], dtype=str) if not len(summary) else ""
         summary[col] = summary[col].fillna("").astype(str)
     return summary
 
 
 def _load_reproduce(root: Path) -> Results:
-    summary = _read_summary(root)
+    damaged: list[str] = []
+    summary = _read_summary(root, damaged)
     notes: list[str] = []
-    manifest = read_json(root / "manifest.json", notes)
+    manifest = read_json(root / "manifest.json", notes, damaged)
+    if manifest is not None and not isinstance(manifest, dict):
+        damaged.append("manifest.json: not a JSON object")
     if not isinstance(manifest, dict):
         manifest = {}
     methods = [str(m) for m in as_list(manifest.get("methods")) if isinstance(m, str)]
@@ -105,6 +126,11 @@ def _load_reproduce(root: Path) -> Results:
     names += [s for s in dict.fromkeys(summary["scenario"]) if s and s not in names]
     info = as_dict(manifest.get("scenario_info"))
     scenarios = {name: _scenario_info(name, info.get(name), manifest) for name in names}
+    partial: dict[tuple[str, str], int] = {}
+    for (sc, m), g in summary.groupby(["scenario", "method"], sort=False) if len(summary) else ():
+        path = root / str(sc) / str(m) / "trajectories.parquet"
+        if sc and m and path.is_file() and not check_parquet(path, damaged, f"{sc}/{m}/trajectories.parquet"):
+            partial[(str(sc), str(m))] = len(g)  # an absent file is a folder without trajectories (a note)
     return Results(
         root=root,
         manifest=manifest,
@@ -113,8 +139,10 @@ def _load_reproduce(root: Path) -> Results:
         methods=methods,
         verdicts=None,
         verdicts_meta={},
-        bench=load_bench(root / "bench", notes),
+        bench=load_bench(root / "bench", notes, damaged=damaged),
         notes=notes,
+        damaged=damaged,
+        partial=partial,
     )
 
 
@@ -156,14 +184,16 @@ def _scenario_info(name: str, raw: Any, manifest: dict[str, Any]) -> ScenarioInf
     )
 
 
-def _load_verdicts(path: Path, notes: list[str]) -> tuple[list[dict[str, Any]] | None, dict[str, Any]]:
-    data = read_json(path, notes)
+def _load_verdicts(
+    path: Path, notes: list[str], damaged: list[str]
+) -> tuple[list[dict[str, Any]] | None, dict[str, Any]]:
+    data = read_json(path, notes, damaged)
     if data is None:
         return None, {}
     if isinstance(data, list):
         data = {"verdicts": data}
     if not isinstance(data, dict) or not isinstance(data.get("verdicts"), list):
-        notes.append("verdicts.json has no 'verdicts' list and was ignored")
+        damaged.append(f"{path.name}: has no 'verdicts' list")
         return None, {}
     out = [_verdict(raw) for raw in data["verdicts"] if isinstance(raw, dict)]
     return out, as_dict(data.get("meta"))

@@ -22,6 +22,7 @@ __all__ = [
     "ScenarioInfo",
     "as_dict",
     "as_list",
+    "check_parquet",
     "num",
     "number",
     "nums",
@@ -108,6 +109,8 @@ class Results:
     kind: str = "reproduce"
     certify: list[dict[str, Any]] | None = None  # certify.json: interval branch-and-bound verdicts (regions)
     frame_files: dict[tuple[str, str], list[tuple[str, Path]]] = field(default_factory=dict)
+    damaged: list[str] = field(default_factory=list)  # "FILE: why" of each part that could not be read
+    partial: dict[tuple[str, str], int] = field(default_factory=dict)  # (scenario, method) -> cases left out
     _frames: dict[tuple[str, str], pd.DataFrame | None] = field(default_factory=dict)
 
     def trajectories(self, scenario: str, method: str) -> pd.DataFrame | None:
@@ -154,15 +157,45 @@ def as_list(value: Any) -> list[Any]:
     return value if isinstance(value, list) else []
 
 
-def read_json(path: Path, notes: list[str]) -> Any:
-    """The JSON in ``path``; None (and a note) if it is missing or unreadable."""
+def read_json(path: Path, notes: list[str], damaged: list[str] | None = None, name: str | None = None) -> Any:
+    """The JSON in ``path``; None if it is missing or unreadable.
+
+    An unreadable file is a note, or, given ``damaged``, a damaged part (``"NAME: why"``: the report
+    refuses it unless partial reports are allowed).
+    """
     if not path.is_file():
         return None
     try:
         return json.loads(path.read_text(encoding="utf-8"))
     except (OSError, ValueError) as exc:
-        notes.append(f"{path.name} is unreadable and was ignored: {exc}")
+        if damaged is not None:
+            damaged.append(f"{name or path.name}: {_why(exc)}")
+        else:
+            notes.append(f"{path.name} is unreadable and was ignored: {exc}")
         return None
+
+
+def _why(exc: BaseException) -> str:
+    """An exception as a short reason (its first line)."""
+    text = str(exc).strip().splitlines()
+    return text[0] if text else type(exc).__name__
+
+
+def check_parquet(path: Path, damaged: list[str], name: str, *, missing_ok: bool = False) -> bool:
+    """Whether ``path`` is a readable Parquet file (its footer and schema: cheap); else a damaged part
+    (an absent file too, unless ``missing_ok``: then it is only ``False``)."""
+    import pyarrow.parquet as pq
+
+    if not path.is_file():
+        if not missing_ok:
+            damaged.append(f"{name}: missing")
+        return False
+    try:
+        pq.read_metadata(path)
+    except Exception as exc:  # noqa: BLE001 - pyarrow raises ArrowInvalid, OSError ... on a truncated file
+        damaged.append(f"{name}: not a readable Parquet file ({_why(exc)})")
+        return False
+    return True
 
 
 def num(value: Any) -> float | None:

@@ -114,6 +114,12 @@ def setup(res: Results) -> dict[str, Any]:
         n = len(res.bench.summary)
         glance = f"solver benchmark: {n} solver configuration{'s' * (n != 1)} on one QP sequence"
     elif res.kind == "sweep":
+        n_m, n_s = m.get("n_methods"), m.get("n_solvers")
+        if isinstance(n_m, int) and isinstance(n_s, int):  # the labels combine method, solver ...: count each
+            glance = (
+                f"{n_m} method{'s' * (n_m != 1)}, {n_s} solver{'s' * (n_s != 1)} on {len(res.scenarios)} "
+                f"scenario{'s' * (len(res.scenarios) != 1)}, {n_cases} closed-loop run{'s' * (n_cases != 1)}"
+            )
         glance = f"sweep: {glance}"
     return {"rows": [(k, fmt(v)) for k, v in rows], "versions": kv_rows(versions), "glance": glance}
 

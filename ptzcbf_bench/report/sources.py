@@ -16,7 +16,16 @@ from typing import Any
 
 import pandas as pd
 
-from ptzcbf_bench.report.results import Bench, Results, ScenarioInfo, as_dict, num, read_json, registry_info
+from ptzcbf_bench.report.results import (
+    Bench,
+    Results,
+    ScenarioInfo,
+    as_dict,
+    check_parquet,
+    num,
+    read_json,
+    registry_info,
+)
 
 __all__ = ["folder_kind", "load_bench", "load_bench_folder", "load_sweep_folder"]
 
@@ -48,20 +57,30 @@ def _modified(path: Path) -> str:
     return f"not recorded ({path.name} modified {stamp.isoformat(timespec='seconds')})"
 
 
-def load_bench(folder: Path, notes: list[str], prefix: str = "bench/") -> Bench | None:
+def load_bench(
+    folder: Path, notes: list[str], prefix: str = "bench/", damaged: list[str] | None = None
+) -> Bench | None:
     """The benchmark in ``folder`` (``summary.csv``, ``meta.json``, ``perf_profile.png``, ``qpbenchmark.csv``), or None.
 
     ``prefix``: how the report names the folder's files (``bench/`` inside a reproduce folder, ``""`` at its root).
+    Unreadable files (the tables, ``meta.json``, the Parquet files) go to ``damaged`` as ``"FILE: why"``.
     """
+    damaged = [] if damaged is None else damaged
     path = folder / "summary.csv"
     if not path.is_file():
         return None
     try:
         summary = pd.read_csv(path)
     except (OSError, ValueError) as exc:
-        notes.append(f"{prefix}summary.csv is unreadable and was ignored: {exc}")
+        damaged.append(f"{prefix}summary.csv: unreadable ({' '.join(str(exc).split())[:200]})")
         return None
-    meta = read_json(folder / "meta.json", notes)
+    if not _BENCH_COLUMNS & set(summary.columns):
+        damaged.append(f"{prefix}summary.csv: not a benchmark summary (no column config, tier or solver)")
+        return None
+    for name in ("solves.parquet", "problems.parquet", "summary.parquet"):
+        if (folder / name).exists():
+            check_parquet(folder / name, damaged, f"{prefix}{name}")
+    meta = read_json(folder / "meta.json", notes, damaged, f"{prefix}meta.json")
     bench_notes: list[str] = []
     png = None
     png_path = folder / "perf_profile.png"
@@ -80,13 +99,13 @@ def load_bench(folder: Path, notes: list[str], prefix: str = "bench/") -> Bench 
         try:
             closed = pd.read_csv(folder / "closed_loop_summary.csv")
         except (OSError, ValueError) as exc:
-            bench_notes.append(f"{prefix}closed_loop_summary.csv is unreadable and was left out: {exc}")
+            damaged.append(f"{prefix}closed_loop_summary.csv: unreadable ({' '.join(str(exc).split())[:200]})")
     qpb = None
     if (folder / "qpbenchmark.csv").is_file():
         try:
             qpb = pd.read_csv(folder / "qpbenchmark.csv")
         except (OSError, ValueError) as exc:
-            bench_notes.append(f"{prefix}qpbenchmark.csv is unreadable and was left out: {exc}")
+            damaged.append(f"{prefix}qpbenchmark.csv: unreadable ({' '.join(str(exc).split())[:200]})")
     meta = meta if isinstance(meta, dict) else {}
     return Bench(summary, meta, png, svg, bench_notes, closed_loop=closed, folder=prefix.rstrip("/"), qpbenchmark=qpb)
 
@@ -94,7 +113,8 @@ def load_bench(folder: Path, notes: list[str], prefix: str = "bench/") -> Bench 
 def load_bench_folder(root: Path) -> Results:
     """A ``bench --out`` folder: no closed-loop runs of its own, the benchmark is the whole report."""
     notes: list[str] = []
-    bench = load_bench(root, notes, prefix="")
+    damaged: list[str] = []
+    bench = load_bench(root, notes, prefix="", damaged=damaged)
     meta = bench.meta if bench is not None else {}
     machine = as_dict(meta.get("machine"))
     manifest: dict[str, Any] = {
@@ -107,15 +127,23 @@ def load_bench_folder(root: Path) -> Results:
         "solver": ", ".join(dict.fromkeys(str(s) for s in bench.summary.get("solver", []))) if bench else None,
     }
     empty = pd.DataFrame({"scenario": [], "method": [], "case": []}, dtype=str)
-    return Results(root, manifest, empty, {}, [], None, {}, bench, notes, kind="bench")
+    return Results(root, manifest, empty, {}, [], None, {}, bench, notes, kind="bench", damaged=damaged)
 
 
-def _case_docs(cases: Path, keys: list[str], notes: list[str]) -> dict[str, dict[str, Any]]:
+def _case_docs(cases: Path, keys: list[str], damaged: list[str]) -> dict[str, dict[str, Any]]:
+    """The case records of ``keys`` whose files all match their hashes (as a sweep checks them before reuse);
+    every other one is a damaged part."""
+    from ptzcbf_bench.sweep.files import verify_case
+
     docs = {}
     for key in keys:
-        doc = read_json(cases / f"{key}.json", notes)
-        if isinstance(doc, dict) and isinstance(doc.get("case"), dict):
+        doc, why = verify_case(cases, key)
+        if doc is None:
+            damaged.append(f"cases/{key}: {why or 'the .json is missing'}")
+        elif isinstance(doc.get("case"), dict):
             docs[key] = doc
+        else:
+            damaged.append(f"cases/{key}.json: not a case record (no 'case' object)")
     return docs
 
 
@@ -147,10 +175,21 @@ def load_sweep_folder(root: Path) -> Results:
         raise InvalidArgument("results_dir", str(root), f"sweep.csv is unreadable: {exc}") from None
     for col in _SWEEP_ID:
         index[col] = index[col].fillna("").astype(str) if col in index.columns else ""
-    docs = _case_docs(root / "cases", list(index["key"]), notes)
+    damaged: list[str] = []
+    if not len(index) or not (index["key"] != "").all():
+        damaged.append("sweep.csv: " + ("no rows" if not len(index) else "rows without a case key"))
+    keys = [k for k in index["key"] if k]
+    docs = _case_docs(root / "cases", keys, damaged)
+    n_methods, n_solvers = index["method"].nunique(), index["solver"].nunique()
     metrics = {k for d in docs.values() for k in as_dict(d.get("summary"))}
-    methods, cases = _run_labels(index, metrics)
+    methods, cases = _run_labels(index, metrics)  # labels over every row, read or not: the same either way
     index = index.assign(method=methods, case=cases)
+    read = index["key"].isin(set(docs))
+    partial: dict[tuple[str, str], int] = {}
+    for sc, label in index.loc[~read, ["scenario", "method"]].itertuples(index=False):
+        partial[(str(sc), str(label))] = partial.get((str(sc), str(label)), 0) + 1
+    index = index[read].reset_index(drop=True)
+    methods = list(index["method"])
     errors = index[index["error"] != ""]
     notes += [f"case {r['case']} ({r['method']} on {r['scenario']}) failed: {r['error']}" for _, r in errors.iterrows()]
     files: dict[tuple[str, str], list[tuple[str, Path]]] = {}
@@ -160,7 +199,7 @@ def load_sweep_folder(root: Path) -> Results:
             files.setdefault((r["scenario"], r["method"]), []).append((r["case"], path))
     summary = index[["scenario", "case", "method", "solver", *[c for c in index.columns if c in metrics]]]
     scenarios = {name: _sweep_info(name, index, docs) for name in dict.fromkeys(index["scenario"])}
-    run = read_json(root / "run.json", notes)
+    run = read_json(root / "run.json", notes, damaged)
     run = run if isinstance(run, dict) else {}
     first = next(iter(docs.values()), {})
     manifest: dict[str, Any] = {
@@ -170,9 +209,14 @@ def load_sweep_folder(root: Path) -> Results:
         "solver": ", ".join(dict.fromkeys(index["solver"])),
         "versions": {k: str(v) for k, v in as_dict(as_dict(first.get("case")).get("versions")).items()},
         "executor": run.get("executor"),
+        "n_methods": n_methods,
+        "n_solvers": n_solvers,
     }
     kept = list(dict.fromkeys(methods))
-    return Results(root, manifest, summary, scenarios, kept, None, {}, None, notes, kind="sweep", frame_files=files)
+    return Results(
+        root, manifest, summary, scenarios, kept, None, {}, None, notes, kind="sweep", frame_files=files,
+        damaged=damaged, partial=partial,
+    )  # fmt: skip
 
 
 def _sweep_info(name: str, index: pd.DataFrame, docs: dict[str, dict[str, Any]]) -> ScenarioInfo:

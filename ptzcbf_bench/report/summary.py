@@ -88,20 +88,39 @@ def _scenario_findings(res: Results, name: str, info: ScenarioInfo, short: dict[
     n_cases = int(rows.groupby("method")["case"].size().max()) if len(rows) else 0
     swept = f", {info.sweep} swept" if info.sweep else ""
     head = f"{n_cases} case{'s' * (n_cases != 1)}{swept}"
+    lost = {m: n for (sc, m), n in res.partial.items() if sc == name}
     items: list[dict[str, str]] = []
+    if lost:
+        items.append(_item(f"Cases whose files cannot be read (left out below): {_names(list(_lost(lost)))}.", "bad"))
     if "max_h_s" in rows.columns:
-        items += _safety(rows, methods)
+        items += _safety(rows, methods, lost)
     if "goal_entry_time_s" in rows.columns and info.T is not None:
-        items += _convergence(rows, methods, info.T)
+        items += _convergence(rows, methods, info.T, lost)
     items += _solver_steps(rows, methods)
     return {"name": name, "short": short.get(name, name), "head": head, "points": items}
+
+
+def _lost(lost: dict[str, int]) -> list[tuple[str, str]]:
+    return [(m, f"{n} case{'s' * (n != 1)}") for m, n in lost.items()]
+
+
+def _every(ok: list[tuple[str, str]], lost: dict[str, int], rows: pd.DataFrame) -> tuple[str, list[tuple[str, str]]]:
+    """``"in every case"``, or ``"in every case read"`` with the counts where a method's cases are missing."""
+    if not any(lost.get(m) for m, _ in ok):
+        return "in every case", ok
+    out = []
+    for m, detail in ok:
+        n = int((rows["method"] == m).sum())
+        counts = f"{n} read, {lost[m]} unreadable" if lost.get(m) else ""
+        out.append((m, ", ".join(filter(None, (detail, counts)))))
+    return "in every case read", out
 
 
 def _col(g: pd.DataFrame, col: str) -> pd.Series:
     return pd.to_numeric(g[col], errors="coerce") if col in g.columns else pd.Series(np.nan, index=g.index)
 
 
-def _safety(rows: pd.DataFrame, methods: list[str]) -> list[dict[str, str]]:
+def _safety(rows: pd.DataFrame, methods: list[str], lost: dict[str, int] | None = None) -> list[dict[str, str]]:
     unsafe, safe = [], []
     for m in methods:
         hs = _col(rows[rows["method"] == m], "max_h_s")
@@ -113,11 +132,14 @@ def _safety(rows: pd.DataFrame, methods: list[str]) -> list[dict[str, str]]:
     if unsafe:
         out.append(_item(f"Leaves the safe set (h_s > 0): {_names(unsafe)}.", "bad"))
     if safe:
-        out.append(_item(f"Safe in every case: {_names(safe)}.", "ok"))
+        every, safe = _every(safe, lost or {}, rows)
+        out.append(_item(f"Safe {every}: {_names(safe)}.", "ok"))
     return out
 
 
-def _convergence(rows: pd.DataFrame, methods: list[str], T: float) -> list[dict[str, str]]:
+def _convergence(
+    rows: pd.DataFrame, methods: list[str], T: float, lost: dict[str, int] | None = None
+) -> list[dict[str, str]]:
     late, on_time = [], []
     for m in methods:
         te = _col(rows[rows["method"] == m], "goal_entry_time_s")
@@ -131,7 +153,8 @@ def _convergence(rows: pd.DataFrame, methods: list[str], T: float) -> list[dict[
     if late:
         out.append(_item(f"Goal band not entered by T = {T:g} s: {_names(late)}.", "bad"))
     if on_time:
-        out.append(_item(f"Goal band entered by T in every case: {_names(on_time)}.", "ok"))
+        every, on_time = _every(on_time, lost or {}, rows)
+        out.append(_item(f"Goal band entered by T {every}: {_names(on_time)}.", "ok"))
     return out
 
 

@@ -204,6 +204,10 @@ def _verify(cases_dir: Path, key: str) -> tuple[dict[str, Any] | None, str]:
     return doc, ""
 
 
+verify_case = _verify
+"""``(doc, "")`` for a finished case whose files all match their hashes, else ``(None, why)`` (the report's check)."""
+
+
 def _docs(cases_dir: Path, trusted: set[str] | None = None) -> tuple[list[dict[str, Any]], list[tuple[str, str]]]:
     """Every finished case's document, and ``(key, why)`` of the case files left out as corrupt.
 

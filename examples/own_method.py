@@ -6,7 +6,7 @@ is subclassed or imported, only ``ptzcbf_bench.Method`` and numpy. ``z = (u, del
 ``L_g h_g u - delta1 <= -L_f h_g - gamma h_g min(T/(T - t), cap)`` (``gamma2 h_g`` for ``t >= T``) and the
 safety row ``L_g h_s u + h_s delta2 <= -L_f h_s``. The time switch is written with ``np.where`` and
 ``np.minimum``, so the engines trace ``_build`` into a numba kernel and run it on the compiled loop
-(solver ``gi``) or the fast engine (any other solver), exactly as they run the built-in ``pt_zcbf``.
+(solver ``gi``; any other solver runs on the generic loop), exactly as they run the built-in ``pt_zcbf``.
 
 Run: ``python examples/own_method.py`` (prints the engine, the run's worst ``h_s`` and the compiled
 loop's time per step). ``tests/test_own_method.py`` checks it against the built-in ``pt_zcbf``.

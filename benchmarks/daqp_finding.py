@@ -12,7 +12,8 @@ prints what decides who is wrong:
 - every installed backend's answer on it;
 - daqp's LDL' pivot of the ``safety`` row after ``input_lower`` (DAQP factors the working set's
   rows of ``M = A R^-1``, ``H = R'R``) against its ``sing_tol``, and daqp's answer with
-  ``sing_tol`` lowered and with the ``delta2`` column scaled.
+  ``sing_tol`` lowered, with the ``delta2`` column scaled, and with each of its other tolerances
+  changed one at a time.
 
 Usage: ``python benchmarks/daqp_finding.py [--write]`` (``--write`` rewrites the replay file).
 """
@@ -146,6 +147,19 @@ def report(qp: QP) -> dict[str, Any]:
     }
     for k, (flag, z) in fixes.items():
         print(f"  daqp {k}: exit flag {flag}, z = {z}")
+    others = {  # the other settings tried: none changes the answer
+        "zero_tol": 1e-16,
+        "pivot_tol": 1e-12,
+        "primal_tol": 1e-9,
+        "dual_tol": 1e-16,
+        "progress_tol": 1e-20,
+        "refactor_tol": 1e-14,
+        "eps_prox": 0.0,
+        "presolve": 0,
+    }
+    tried = {k: daqp_solve(qp, {k: v})[0] for k, v in others.items()}
+    print(f"  daqp exit flag with one other setting changed: {tried}")
+    fixes.update({k: (flag, None) for k, flag in tried.items()})
     return {
         "certificate": cert,
         "answers": answers,

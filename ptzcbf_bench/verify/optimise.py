@@ -134,7 +134,9 @@ def falsify_stage(ctx: CheckContext, evaluate: Evaluate, *, tol: float) -> tuple
     findings : list of Finding
         At most one: the first confirmed counterexample (its signature from ``evaluate``).
     stats : dict
-        ``optimizer``, ``budget``, ``simulations``, ``first_counterexample`` (simulations to
+        ``optimizer``, ``design`` (what ran: the vertex stage and the optimiser's start,
+        :attr:`~ptzcbf_bench.verify.falsify.FalsifyResult.design`), ``budget``, ``simulations``,
+        ``first_counterexample`` (simulations to
         it, 1-based, or None), ``best_margin``, ``confirmed``; or ``skipped`` with the reason.
     """
     from ptzcbf_bench.verify.falsify import falsify
@@ -153,6 +155,7 @@ def falsify_stage(ctx: CheckContext, evaluate: Evaluate, *, tol: float) -> tuple
         return [], {"skipped": f"{type(exc).__name__}: {exc}"}
     stats: dict[str, Any] = {
         "optimizer": res.optimizer,
+        "design": res.design,
         "budget": budget,
         "simulations": res.simulations,
         "first_counterexample": res.first_counterexample,

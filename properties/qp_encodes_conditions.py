@@ -62,7 +62,7 @@ from ptzcbf_bench.model.rows import (
 )
 from ptzcbf_bench.model.spec import SetFunction, Spec
 from ptzcbf_bench.model.system import ControlAffineSystem
-from ptzcbf_bench.properties.model_consistency import fd_directional, gradient_mismatch
+from ptzcbf_bench.verify.consistency import fd_directional, gradient_mismatch
 from ptzcbf_bench.verify.core import CheckContext, Evaluation, Outcome, property_check, survey_items
 from ptzcbf_bench.verify.diagnose import fd_lie
 from ptzcbf_bench.verify.evaluation import Finding

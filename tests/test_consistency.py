@@ -87,3 +87,14 @@ def test_builtins_hold(method: str, scenario: str):
 def test_plant_fault_verdict():
     v = REG.get("properties", "model_consistency")("scratch_pt_zcbf", "scratch_car_plant", settings="ci", reg=REG)
     assert v.verdict == "fails" and v.signatures == ["plant dynamics disagrees with f + g u"], v.summary()
+
+
+def test_later_cause_names_the_audit():
+    """Any other check's failing cause gets ``[model_consistency: ...]`` where the model is inconsistent, only there."""
+    qp_feasible = REG.get("properties", "qp_feasible")
+    bad = qp_feasible("scratch_pt_zcbf", "scratch_car_plant", settings="ci", reg=REG)
+    twin = qp_feasible("scratch_pt_zcbf", "scratch_car", settings="ci", reg=REG)
+    assert bad.verdict == twin.verdict == "fails"  # the car's own h_s = 0 infeasibility, on both
+    assert "[model_consistency: the plant's dynamics(x, u) disagrees with the model" in bad.cause
+    assert all("[model_consistency:" in f["cause"] for f in bad.findings)
+    assert "model_consistency" not in twin.cause and all("model_consistency" not in f["cause"] for f in twin.findings)

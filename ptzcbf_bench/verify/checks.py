@@ -30,6 +30,7 @@ from ptzcbf_bench.model.method import Method
 from ptzcbf_bench.model.registry import Registry
 from ptzcbf_bench.model.scenario import Scenario
 from ptzcbf_bench.model.solver import SolverBackend
+from ptzcbf_bench.verify import consistency
 from ptzcbf_bench.verify.context import CheckContext
 from ptzcbf_bench.verify.evaluation import Evaluation, Finding, Outcome, PropertyFn
 from ptzcbf_bench.verify.findings import find_points, find_runs
@@ -158,6 +159,7 @@ def _outcome(
 def _verdict(ctx: CheckContext, key: str, claim: str, reference: str, out: Outcome, t0: float) -> Verdict:
     """The :class:`Verdict` of an outcome (a ``fails`` without a counterexample is a check defect)."""
     _summarize(out.statistics)
+    out = consistency.annotate(ctx, key, out)  # a cause read off an inconsistent model names the audit
     if out.verdict == "fails" and out.counterexample is None and out.findings:
         out.counterexample, out.cause = out.findings[0].evaluation, out.cause or out.findings[0].cause
     ce = out.counterexample.counterexample(ctx.state_names) if out.counterexample is not None else None

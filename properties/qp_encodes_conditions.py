@@ -463,7 +463,7 @@ def _evaluate(ctx: CheckContext, example: Any) -> Evaluation | None:
 
 # -- where to look ---------------------------------------------------------------------------
 def _anchors(spec: Spec) -> list[float]:
-    """``T``, ``0.8 T`` and, for a segmented spec, every segment start: where a time-varying row switches."""
+    """``T`` and, for a segmented spec, every segment start: where a time-varying row switches."""
     starts = getattr(spec, "starts", None)
     return sorted({float(spec.T), *([] if starts is None else [float(s) for s in np.ravel(starts)[1:]])})
 

@@ -31,6 +31,7 @@ import math
 import numpy as np
 from numba import njit, prange
 
+from ptzcbf_bench.engine.batch.stream import stream_step
 from ptzcbf_bench.model._kernels import passes
 from ptzcbf_bench.solvers._gi_kernel import gi_range
 '''
@@ -47,8 +48,9 @@ def run(x0, ts, dt, mp, sp, pp, dp, H, Hs, Lt, opts, P, pol, ul, box, X, U, R, c
     A whole run (pol[5] = 0): X (K+1, n), U (K+1, m), R (K+1, ns+2) = slacks, h_g, h_s, codes (K+1, 3) =
     (status, claimed, kind) with STATUS_CODES indices and kind 0 "", 1 hold, 2 backup, its (K+1,).
     A lean run (pol[5] = 1, the batch): X (2, n) holds the last two states (step k in row k % 2), U, R,
-    codes, its one row, and the streamed metrics go to mf, mi (see stream; red = (kT and goal eps,
-    A_pos, b_pos, A_u, b_u)); the arithmetic is the same step for step."""
+    codes, its one row, and the streamed metrics go to mf, mi (stream_step of ptzcbf_bench.engine.batch.stream,
+    which the numpy batch runs too; red = (kT and goal eps, A_pos, b_pos, A_u, b_u)); the arithmetic is the
+    same step for step."""
     K = ts.shape[0] - 1
     n = x0.shape[0]
     m = U.shape[1]
@@ -114,7 +116,7 @@ def run(x0, ts, dt, mp, sp, pp, dp, H, Hs, Lt, opts, P, pol, ul, box, X, U, R, c
             ul[j] = U[kr, j]
         have = True
         if lean:
-            stream(k, stat, z, hg[0], hs[0], U[0], red, mf, mi)
+            stream_step(k, stat, z[0], hg[0], hs[0], U[0], red, mf, mi)
         if k == K:
             break
         kn = (k + 1) & 1 if lean else k + 1
@@ -123,52 +125,6 @@ def run(x0, ts, dt, mp, sp, pp, dp, H, Hs, Lt, opts, P, pol, ul, box, X, U, R, c
             return k, 1
         build(X[kn : kn + 1], ts[k + 1], mp, sp, q, A, b, hg, hs)
     return K, 0
-
-
-@njit(cache=True, nogil=True, inline="always")
-def stream(k, stat, z, hg, hs, u, red, mf, mi):
-    """The streamed metrics of step k (the numpy batch's Streams.update, one member): mf = [max h_s,
-    h_g at kT, input use, max |u|, max input violation, max slack (ns), max slack of found solves (ns)]
-    and mi = [k of max h_s, goal entry k, failures, status counts (5), last status, last claimed],
-    initialised by the caller."""
-    lim, A_pos, b_pos, A_all, b_all = red
-    m = u.shape[0]
-    ns = z.shape[1] - m
-    if hs != hs:
-        if mf[0] == mf[0]:
-            mi[0] = k
-        mf[0] = math.nan
-    elif hs > mf[0]:
-        mf[0] = hs
-        mi[0] = k
-    if mi[1] < 0 and hg <= lim[1]:
-        mi[1] = k
-    if k == int(lim[0]):
-        mf[1] = hg
-    if A_pos.shape[0] > 0:
-        uu = -math.inf
-        for r in range(A_pos.shape[0]):
-            acc = 0.0
-            for j in range(m):
-                acc += u[j] * A_pos[r, j]
-            uu = _max(uu, acc / b_pos[r])
-        mf[2] = _max(mf[2], uu)
-    au = -math.inf
-    for j in range(m):
-        au = _max(au, abs(u[j]))
-    mf[3] = _max(mf[3], au)
-    for r in range(A_all.shape[0]):
-        acc = 0.0
-        for j in range(m):
-            acc += u[j] * A_all[r, j]
-        mf[4] = _max(mf[4], (acc - b_all[r]) / (1.0 + abs(b_all[r])))
-    for j in range(ns):
-        mf[5 + j] = _max(mf[5 + j], z[0, m + j])
-        if stat == 0:
-            mf[5 + ns + j] = _max(mf[5 + ns + j], z[0, m + j])
-    if stat != 0:
-        mi[2] += 1
-    mi[3 + stat] += 1
 
 
 @njit(cache=True, nogil=True)

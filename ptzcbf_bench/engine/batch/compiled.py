@@ -177,23 +177,21 @@ def numba_threads(threads: int | None, B: int) -> int:
 
 
 def _run_group(
-    cb: CompiledBatch, plan: Any, X0: FloatArray, DP: FloatArray, ts: FloatArray, red: Any, threads: int
+    cb: CompiledBatch, plan: Any, X0: FloatArray, DP: FloatArray, ts: FloatArray, streams: Streams, threads: int
 ) -> Any:
     """One group's members on ``threads`` threads: ``(MF, MI, XL, last, flags)`` (see ``run`` and ``run_chunk``
-    of the loop template): chunks of members through ``run_chunk`` (nogil) on the batch solver's thread pool."""
+    of the loop template; ``streams``: the group's fresh accumulators): chunks of members through ``run_chunk``
+    (nogil) on the batch solver's thread pool."""
     from ptzcbf_bench.engine.batch.solve import _pool
     from ptzcbf_bench.engine.loop import _POLICIES, _box, _solver_data
 
     ctrl = cb.controller
-    nz, nc, m = len(ctrl.method.var_names), len(ctrl.method.row_names), ctrl.m
+    nc = len(ctrl.method.row_names)
     H, Hs, Lt, opts, P = _solver_data(ctrl)
     box, has_box = _box(ctrl)
     pol = np.array([_POLICIES[ctrl.on_failure], 0, bool(ctrl.solver.warm_start), has_box, nc, 1])
     B = X0.shape[0]
-    MF = np.full((B, 5 + 2 * (nz - m)), -np.inf)
-    MF[:, 1] = np.nan
-    MI = np.zeros((B, 5 + _NSTAT), dtype=np.int64)
-    MI[:, 1] = -1
+    MF, MI, red = streams.MF, streams.MI, streams.red
     XL = np.full(X0.shape, np.nan)
     last, flags = np.zeros(B, dtype=np.int64), np.zeros(B, dtype=np.int64)
     X0 = np.ascontiguousarray(X0, dtype=np.float64)
@@ -241,13 +239,13 @@ def run_compiled_batch(
     B, n = X0.shape
     ns = len(cb.controller.method.var_names) - cb.controller.m
     inputs = cb.controller.method.spec.inputs
-    A_all, b_all = (np.ascontiguousarray(a, dtype=np.float64) for a in (inputs.A_u, inputs.b_u))
-    red = (np.array([float(kT), float(eps)]), np.ascontiguousarray(A_pos), np.ascontiguousarray(b_pos), A_all, b_all)
-    MF, MI = np.zeros((B, 5 + 2 * ns)), np.zeros((B, 5 + _NSTAT), dtype=np.int64)
+    streams = Streams.new(B, ns, kT, eps, A_pos, b_pos, inputs.A_u, inputs.b_u)
+    MF, MI = streams.MF, streams.MI
     XL, last, flags = np.zeros((B, n)), np.zeros(B, dtype=np.int64), np.zeros(B, dtype=np.int64)
     t0 = time.perf_counter()
     for plan, idx, DP in cb.groups:
-        MF[idx], MI[idx], XL[idx], last[idx], flags[idx] = _run_group(cb, plan, X0[idx], DP, ts, red, threads)
+        group = Streams(MF[idx], MI[idx], streams.red)
+        MF[idx], MI[idx], XL[idx], last[idx], flags[idx] = _run_group(cb, plan, X0[idx], DP, ts, group, threads)
     wall = time.perf_counter() - t0
     raised = np.flatnonzero(flags == 2)
     if raised.size:
@@ -258,10 +256,6 @@ def run_compiled_batch(
             f"for member {i} at step {k}, t={float(ts[k]):.6g}, x={XL[i].tolist()}"
         )
     term = {int(i): f"non-finite state after step {last[i]} (t={ts[last[i]]:.6g})" for i in np.flatnonzero(flags == 1)}
-    streams = Streams.new(B, ns, A_pos, b_pos, A_all, b_all)
-    streams.max_h_s, streams.k_max_h_s, streams.goal_k, streams.h_g_final = MF[:, 0], MI[:, 0], MI[:, 1], MF[:, 1]
-    streams.use, streams.max_abs_u, streams.max_viol, streams.n_fail = MF[:, 2], MF[:, 3], MF[:, 4], MI[:, 2]
-    streams.max_slack, streams.max_slack_found = MF[:, 5 : 5 + ns], MF[:, 5 + ns :]
     return streams, last, term, MI[:, 3 : 3 + _NSTAT].sum(axis=0), wall
 
 

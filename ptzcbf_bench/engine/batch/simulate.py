@@ -255,10 +255,10 @@ def _run(
         timing["solve_s"] += sol.solve_time_s
         timing["check_s"] += sol.check_time_s
         tm0 = time.perf_counter_ns()
-        found = loop.apply(k, t, sol, on_failure)
+        loop.apply(k, t, sol, on_failure)
         h_g, h_s = loop.values(streams is not None or nk > 0)
         if streams is not None:
-            streams.update(k, kT, eps, h_g, h_s, loop.U, sol, loop.m, found, loop.alive)
+            streams.update(k, h_g, h_s, loop.U, sol, loop.alive)
         if nk:
             kept.record(k, loop.X, loop.U, sol, loop.m, h_g, h_s, build_s)
         tm1 = time.perf_counter_ns()
@@ -405,7 +405,7 @@ def simulate_batch(
         return BatchResult(*cbatch.result(cb, run, extra, metrics, meta))
     qps = _first_qps(method, X, float(ts[0]))
     loop = _Loop(system, method, X, qps, disturbance, K, warm_start)
-    streams = Streams.new(B, len(slack_names), A_pos, b_pos, spec.inputs.A_u, spec.inputs.b_u)
+    streams = Streams.new(B, len(slack_names), kT, eps, A_pos, b_pos, spec.inputs.A_u, spec.inputs.b_u)
     kept = Kept.new(kidx, K, n, m, len(slack_names))
     wall = _run(loop, streams if metrics else None, kept, ts, dt, kT, eps, tol, threads, on_failure)
 

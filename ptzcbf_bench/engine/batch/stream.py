@@ -17,10 +17,65 @@ from ptzcbf_bench.model.solution import Status
 from ptzcbf_bench.model.system import ControlAffineSystem
 from ptzcbf_bench.solvers._gi_kernel import njit
 
-__all__ = ["Kept", "Streams"]
+__all__ = ["Kept", "Streams", "stream_step"]
+
+
+_NSTAT = len(STATUS_NAMES)
 
 
 @njit(cache=True, nogil=True)
+def stream_step(k: int, stat: int, z: Any, hg: float, hs: float, u: Any, red: Any, mf: Any, mi: Any) -> None:
+    """One member's streamed metrics at step ``k``, with the semantics of ``metrics.summarize`` (``np.max``,
+    ``np.argmax``: the first NaN wins): the compiled loop's lean run and the numpy batch both call it.
+
+    ``stat``: the step's status code (``STATUS_CODES`` index); ``z`` (nz,): the answer; ``u`` (m,): the
+    applied input; ``red`` = ``([kT, goal eps], A_pos, b_pos, A_u, b_u)``; ``mf`` (5 + 2 ns,) = [max h_s, h_g
+    at kT, input use, max |u|, max input violation, max slack (ns), max slack of found solves (ns)] and
+    ``mi`` (5 + 5,) = [k of max h_s, goal entry k, failures, status counts (5), last status, last claimed],
+    initialised by :meth:`Streams.new`. The input violation ``max_i (A_u u - b_u)_i / (1 + |b_u,i|)`` and
+    the found-solve slacks are not in ``summarize``.
+    """  # pragma: no cover - compiled
+    lim, A_pos, b_pos, A_all, b_all = red
+    m = u.shape[0]
+    ns = z.shape[0] - m
+    if hs != hs:
+        if mf[0] == mf[0]:
+            mi[0] = k
+        mf[0] = math.nan
+    elif hs > mf[0]:
+        mf[0] = hs
+        mi[0] = k
+    if mi[1] < 0 and hg <= lim[1]:
+        mi[1] = k
+    if k == int(lim[0]):
+        mf[1] = hg
+    if A_pos.shape[0] > 0:
+        uu = -math.inf
+        for r in range(A_pos.shape[0]):
+            acc = 0.0
+            for j in range(m):
+                acc += u[j] * A_pos[r, j]
+            uu = _pmax(uu, acc / b_pos[r])
+        mf[2] = _pmax(mf[2], uu)
+    au = -math.inf
+    for j in range(m):
+        au = _pmax(au, abs(u[j]))
+    mf[3] = _pmax(mf[3], au)
+    for r in range(A_all.shape[0]):
+        acc = 0.0
+        for j in range(m):
+            acc += u[j] * A_all[r, j]
+        mf[4] = _pmax(mf[4], (acc - b_all[r]) / (1.0 + abs(b_all[r])))
+    for j in range(ns):
+        mf[5 + j] = _pmax(mf[5 + j], z[m + j])
+        if stat == 0:
+            mf[5 + ns + j] = _pmax(mf[5 + ns + j], z[m + j])
+    if stat != 0:
+        mi[2] += 1
+    mi[3 + stat] += 1
+
+
+@njit(cache=True, nogil=True, inline="always")
 def _pmax(a: float, b: float) -> float:  # pragma: no cover - compiled
     """``np.maximum`` on scalars (NaN propagates)."""
     if a != a or b != b:
@@ -29,202 +84,61 @@ def _pmax(a: float, b: float) -> float:  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
-def _reduce_extra(
-    bi: int, U: Any, z: Any, m: int, found: bool, A_all: Any, b_all: Any, max_viol: Any, max_slack_found: Any
+def _update(
+    k: int, hg: Any, hs: Any, U: Any, z: Any, status: Any, alive: Any, red: Any, MF: Any, MI: Any
 ) -> None:  # pragma: no cover - compiled
-    """Member ``bi``'s scaled input violation and, for a found solve, its slacks (metrics ``summarize`` lacks)."""
-    mm = U.shape[1]
-    for r in range(A_all.shape[0]):
-        acc = 0.0
-        for j in range(mm):
-            acc += U[bi, j] * A_all[r, j]
-        max_viol[bi] = _pmax(max_viol[bi], (acc - b_all[r]) / (1.0 + abs(b_all[r])))
-    if found:
-        for j in range(max_slack_found.shape[1]):
-            max_slack_found[bi, j] = _pmax(max_slack_found[bi, j], z[bi, m + j])
-
-
-@njit(cache=True, nogil=True)
-def _reduce_step(
-    k: int,
-    kT: int,
-    eps: float,
-    h_g: Any,
-    h_s: Any,
-    U: Any,
-    z: Any,
-    m: int,
-    found: Any,
-    alive: Any,
-    A_pos: Any,
-    b_pos: Any,
-    max_h_s: Any,
-    k_max_h_s: Any,
-    goal_k: Any,
-    h_g_at_T: Any,
-    use: Any,
-    max_abs_u: Any,
-    max_slack: Any,
-    n_fail: Any,
-    A_all: Any,
-    b_all: Any,
-    max_viol: Any,
-    max_slack_found: Any,
-) -> None:  # pragma: no cover - compiled
-    """One step of the streamed metrics, with the semantics of ``metrics.summarize`` (np.max, argmax).
-
-    Also (not in ``summarize``): the largest scaled input violation ``max_i (A_u u - b_u)_i / (1 + |b_u,i|)``
-    of the applied input, and each slack's largest value over the steps whose solve was found.
-    """
-    B = h_g.shape[0]
-    ns = max_slack.shape[1]
-    npos = A_pos.shape[0]
-    mm = U.shape[1]
-    for bi in range(B):
-        if not alive[bi]:
-            continue
-        hs = h_s[bi]
-        if hs != hs:
-            max_h_s[bi] = math.nan
-        elif hs > max_h_s[bi]:
-            max_h_s[bi] = hs
-            k_max_h_s[bi] = k
-        if goal_k[bi] < 0 and h_g[bi] <= eps:
-            goal_k[bi] = k
-        if k == kT:
-            h_g_at_T[bi] = h_g[bi]
-        if npos > 0:
-            uu = -math.inf
-            for r in range(npos):
-                acc = 0.0
-                for j in range(mm):
-                    acc += U[bi, j] * A_pos[r, j]
-                uu = _pmax(uu, acc / b_pos[r])
-            use[bi] = _pmax(use[bi], uu)
-        au = -math.inf
-        for j in range(mm):
-            au = _pmax(au, abs(U[bi, j]))
-        max_abs_u[bi] = _pmax(max_abs_u[bi], au)
-        for j in range(ns):
-            max_slack[bi, j] = _pmax(max_slack[bi, j], z[bi, m + j])
-        _reduce_extra(bi, U, z, m, bool(found[bi]), A_all, b_all, max_viol, max_slack_found)
-        if not found[bi]:
-            n_fail[bi] += 1
+    """:func:`stream_step` for every alive member."""
+    for bi in range(hg.shape[0]):
+        if alive[bi]:
+            stream_step(k, status[bi], z[bi], hg[bi], hs[bi], U[bi], red, MF[bi], MI[bi])
 
 
 @dataclass
 class Streams:
-    """The running reductions of the per-member metrics, arrays of shape (B,) (``max_slack`` (B, ns))."""
+    """The running reductions of the per-member metrics: ``MF`` (B, 5 + 2 ns) and ``MI`` (B, 10), the rows
+    :func:`stream_step` updates, and ``red``, what it reads (see there)."""
 
-    max_h_s: np.ndarray
-    k_max_h_s: np.ndarray
-    goal_k: np.ndarray
-    h_g_final: np.ndarray
-    """``h_g`` at the step of ``T`` (NaN until reached)."""
-    use: np.ndarray
-    max_abs_u: np.ndarray
-    max_slack: np.ndarray
-    n_fail: np.ndarray
-    A_pos: np.ndarray
-    """Rows of the input set ``A_u u <= b_u`` with ``b_u > 0`` (``input_use``), and their ``b_u``."""
-    b_pos: np.ndarray
-    A_all: np.ndarray
-    """Every row of the input set and its ``b_u`` (``max_input_violation``)."""
-    b_all: np.ndarray
-    max_viol: np.ndarray
-    max_slack_found: np.ndarray
-    """Each slack's largest value over the steps whose solve was found (B, ns)."""
+    MF: np.ndarray
+    MI: np.ndarray
+    red: tuple[np.ndarray, ...]
 
     @classmethod
-    def new(
-        cls,
-        B: int,
-        ns: int,
-        A_pos: np.ndarray,
-        b_pos: np.ndarray,
-        A_all: np.ndarray | None = None,
-        b_all: np.ndarray | None = None,
-    ) -> Streams:
-        mm = A_pos.shape[1] if A_pos.ndim == 2 else 0
-        A_all = np.zeros((0, mm)) if A_all is None else np.ascontiguousarray(A_all, dtype=np.float64)
-        b_all = np.zeros(0) if b_all is None else np.ascontiguousarray(b_all, dtype=np.float64)
-        return cls(
-            np.full(B, -np.inf),
-            np.zeros(B, dtype=np.int64),
-            np.full(B, -1, dtype=np.int64),
-            np.full(B, np.nan),
-            np.full(B, -np.inf),
-            np.full(B, -np.inf),
-            np.full((B, ns), -np.inf),
-            np.zeros(B, dtype=np.int64),
-            A_pos,
-            b_pos,
-            A_all,
-            b_all,
-            np.full(B, -np.inf),
-            np.full((B, ns), -np.inf),
-        )
+    def new(cls, B: int, ns: int, kT: int, eps: float, A_pos: Any, b_pos: Any, A_all: Any, b_all: Any) -> Streams:
+        """Fresh accumulators for ``B`` members with ``ns`` slacks (the input set's rows with ``b_u > 0``
+        and their bounds ``A_pos``, ``b_pos``; every row ``A_all``, ``b_all``)."""
+        MF = np.full((B, 5 + 2 * ns), -np.inf)
+        MF[:, 1] = np.nan
+        MI = np.zeros((B, 5 + _NSTAT), dtype=np.int64)
+        MI[:, 1] = -1
+        f = np.float64
+        red = (np.array([float(kT), float(eps)]), *(np.ascontiguousarray(a, f) for a in (A_pos, b_pos, A_all, b_all)))
+        return cls(MF, MI, red)
 
-    def update(
-        self,
-        k: int,
-        kT: int,
-        eps: float,
-        h_g: Any,
-        h_s: Any,
-        U: Any,
-        sol: BatchSolution,
-        m: int,
-        found: Any,
-        alive: Any,
-    ) -> None:
+    def update(self, k: int, h_g: Any, h_s: Any, U: Any, sol: BatchSolution, alive: Any) -> None:
         """Step ``k`` of every alive member (``U`` the applied inputs, ``sol`` the step's solves)."""
-        _reduce_step(
-            k,
-            kT,
-            eps,
-            np.ascontiguousarray(h_g, dtype=np.float64),
-            np.ascontiguousarray(h_s, dtype=np.float64),
-            U,
-            sol.z,
-            m,
-            found,
-            alive,
-            self.A_pos,
-            self.b_pos,
-            self.max_h_s,
-            self.k_max_h_s,
-            self.goal_k,
-            self.h_g_final,
-            self.use,
-            self.max_abs_u,
-            self.max_slack,
-            self.n_fail,
-            self.A_all,
-            self.b_all,
-            self.max_viol,
-            self.max_slack_found,
-        )
+        f = np.float64
+        hg, hs = np.ascontiguousarray(h_g, f), np.ascontiguousarray(h_s, f)
+        _update(k, hg, hs, U, sol.z, sol.status, alive, self.red, self.MF, self.MI)
 
     def table(
         self, ts: np.ndarray, kT: int, last: np.ndarray, term_msg: dict[int, str], slack_names: Sequence[str]
     ) -> dict[str, Any]:
         """The metric columns of :class:`~ptzcbf_bench.engine.batch.BatchResult` (``last``: each member's last step)."""
-        B = last.shape[0]
+        MF, MI, B, ns = self.MF, self.MI, last.shape[0], len(slack_names)
         table: dict[str, Any] = {}
-        table["h_g_at_T"] = np.where(last >= kT, self.h_g_final, np.nan) if kT >= 0 else np.full(B, np.nan)
-        table["goal_entry_time_s"] = np.where(self.goal_k >= 0, ts[np.maximum(self.goal_k, 0)], np.nan)
-        table["max_h_s"] = self.max_h_s
-        table["t_max_h_s"] = ts[self.k_max_h_s]
-        table["input_use"] = self.use if self.A_pos.shape[0] else np.full(B, np.nan)
-        table["max_abs_u"] = self.max_abs_u
+        table["h_g_at_T"] = np.where(last >= kT, MF[:, 1], np.nan) if kT >= 0 else np.full(B, np.nan)
+        table["goal_entry_time_s"] = np.where(MI[:, 1] >= 0, ts[np.maximum(MI[:, 1], 0)], np.nan)
+        table["max_h_s"] = MF[:, 0]
+        table["t_max_h_s"] = ts[MI[:, 0]]
+        table["input_use"] = MF[:, 2] if self.red[1].shape[0] else np.full(B, np.nan)
+        table["max_abs_u"] = MF[:, 3]
         for j, name in enumerate(slack_names):
-            table[f"max_{name}"] = self.max_slack[:, j]
-        table["max_input_violation"] = self.max_viol if self.A_all.shape[0] else np.full(B, np.nan)
+            table[f"max_{name}"] = MF[:, 5 + j]
+        table["max_input_violation"] = MF[:, 4] if self.red[3].shape[0] else np.full(B, np.nan)
         for j, name in enumerate(slack_names):
-            table[f"max_{name}_found"] = self.max_slack_found[:, j]
-        table["n_failures"] = self.n_fail
-        table["n_fallbacks"] = self.n_fail.copy()
+            table[f"max_{name}_found"] = MF[:, 5 + ns + j]
+        table["n_failures"] = MI[:, 2]
+        table["n_fallbacks"] = MI[:, 2].copy()
         table["steps"] = last
         table["terminated"] = np.array([term_msg.get(i, "") for i in range(B)], dtype=object)
         return table

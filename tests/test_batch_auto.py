@@ -1,15 +1,13 @@
-"""``engine="auto"`` batches on the compiled loop: bit for bit with single runs, or with the numpy batch.
+"""``engine="auto"`` batches on the compiled loop where they are bit for bit with single runs.
 
 - ``ecbf``'s generated kernels repeat ``second_lie_derivatives``'s central differences operation for
   operation (numpy's summation order included): on ``double_integrator_obstacle`` they equal
   ``Method.build`` bit for bit, with and without the spec's Hessian, so ``auto`` runs a single run
-  on the compiled loop (equal to the fast engine) and a batch there (each member equal to its
+  on the compiled loop (equal to the generic loop) and a batch there (each member equal to its
   single run).
 - ``pendulum_angle_limit``: numpy's ``einsum`` sums the CLF ``x' P x`` of one state in another order
-  than of a batch, so the generated kernels (the batch's order) are within ``RTOL`` of single runs
-  only, while they repeat the numpy batch bit for bit: ``auto`` runs the batch compiled, each
-  member equal to that member of the numpy batch (``meta["bit_for_bit"]``).
-- Where the kernels repeat neither, ``auto`` keeps the numpy batch and says why.
+  than of a batch, so the generated kernels are within ``RTOL`` of single runs only: ``auto`` keeps
+  the numpy batch and says why; ``engine="compiled"`` runs them (``meta["bit_for_bit"]``).
 """
 
 from __future__ import annotations
@@ -23,9 +21,7 @@ from test_compiled_loop import _PyModule
 from test_loop_batch import assert_row_is_summary
 
 from ptzcbf_bench import registry
-from ptzcbf_bench.engine.batch import compiled as cbatch
 from ptzcbf_bench.engine.batch import prepare_scenario_batch, simulate_batch
-from ptzcbf_bench.engine.batch.exact import numpy_batch_mismatch
 from ptzcbf_bench.engine.codegen_methods import generate
 from ptzcbf_bench.engine.loop import _generated_mismatch, loop_plan
 from ptzcbf_bench.engine.run import make_controller, run_case
@@ -81,40 +77,16 @@ def pendulum_setup(method="pt_zcbf"):
 
 
 @pytest.mark.slow  # compiles its generated loop: ~20 s on a fresh kernel cache
-def test_a_pendulum_batch_on_auto_is_the_numpy_batch_bit_for_bit():
-    setup = pendulum_setup()
-    ctrl = make_controller(registry().scenario("pendulum_angle_limit").cases()[0], "pt_zcbf", "gi")
+def test_a_pendulum_batch_within_the_tolerance_runs_compiled_only_when_asked():
+    setup = pendulum_setup("clf_cbf")
+    ctrl = make_controller(registry().scenario("pendulum_angle_limit").cases()[0], "clf_cbf", "gi")
     plan = loop_plan(ctrl, setup.system, setup.X0[0], setup.dt, None)
     assert not isinstance(plan, str) and not plan.exact  # within RTOL of single runs only
     res = setup.run(keep=[1, 4])
-    assert res.meta["engine"] == "compiled-loop" and res.meta["bit_for_bit"] == "the numpy batch"
-    assert "members equal the numpy batch bit for bit, not single runs" in res.meta["path"]
-    numpy_res = setup.run(engine="numpy", keep=[1, 4])
-    assert numpy_res.meta["engine"] == "numpy"
-    assert res.metrics.equals(numpy_res.metrics)
-    for i in (1, 4):
-        a, b = res.kept[i], numpy_res.kept[i]
-        assert np.array_equal(a.x, b.x) and np.array_equal(a.u, b.u)
-        assert np.array_equal(a.records["h_g"], b.records["h_g"])
-
-
-@pytest.mark.slow  # compiles its generated loop: ~20 s on a fresh kernel cache
-def test_auto_keeps_the_numpy_batch_where_the_kernels_repeat_neither(monkeypatch):
-    setup = pendulum_setup("clf_cbf")
-    monkeypatch.setattr(cbatch, "numpy_batch_mismatch", lambda *a: "b at t=0")
-    res = setup.run()
     assert res.meta["engine"] == "numpy"
-    assert "not bit for bit with single runs nor with the numpy batch (b at t=0" in res.meta["compiled_loop"]
-    forced = setup.run(engine="compiled")
+    assert "within the tolerance, not bit for bit with single runs" in res.meta["compiled_loop"]
+    forced = setup.run(engine="compiled", keep=[1, 4])
     assert forced.meta["engine"] == "compiled-loop"
     assert forced.meta["bit_for_bit"] == "neither (within the tolerance)"
-
-
-def test_the_numpy_batch_check_finds_other_arithmetic():
-    setup = pendulum_setup("clf_cbf")
-    case = registry().scenario("pendulum_angle_limit").cases()[0]
-    ctrl = make_controller(case, "clf_cbf", "gi")
-    plan = loop_plan(ctrl, setup.system, setup.X0[0], setup.dt, None)
-    assert numpy_batch_mismatch(plan, ctrl.method, setup.system, setup.X0, setup.dt) == ""
-    other = make_controller(case, "clf_cbf", "gi", method_params={"c": 2.5}).method  # another CLF rate
-    assert numpy_batch_mismatch(plan, other, setup.system, setup.X0, setup.dt) == "b at t=0"
+    # within the tolerance: the same metrics to rounding where the closed loop does not amplify it
+    np.testing.assert_allclose(forced.metrics["max_h_s"], res.metrics["max_h_s"], rtol=1e-6, atol=1e-9)

@@ -2,16 +2,11 @@
 ``run``, keeping only what the streamed metrics need), chunks of members on the batch solver's threads.
 
 :func:`~ptzcbf_bench.engine.batch.simulate_batch` runs here where a single run of the same method
-with the ``gi`` solver would run on the compiled loop. With ``engine="auto"``:
-
-- kernels that agreed with ``Method.build`` / ``rk4_step`` bit for bit (the plan is ``exact``): each
-  member's metrics are those of the single run from a fresh controller, bit for bit, and so are the
-  kept members' trajectories (run by the single loop itself);
-- generated kernels within the tolerance that repeat the *numpy batch's* arithmetic bit for bit
-  (``Method.build_batch``, batched ``rk4_step``; :func:`~ptzcbf_bench.engine.batch.exact.numpy_batch_mismatch`,
-  no disturbance): each member is that member of the numpy batch, bit for bit, which is what ``auto``
-  ran before; neither equals the single run there (numpy sums a batch in another order than one
-  state, see :mod:`~ptzcbf_bench.engine.batch.exact`). ``meta["bit_for_bit"]`` says which holds.
+with the ``gi`` solver would run on the compiled loop. With ``engine="auto"``, on kernels that agreed
+with ``Method.build`` / ``rk4_step`` bit for bit (the plan is ``exact``): each member's metrics are
+those of the single run from a fresh controller, bit for bit, and so are the kept members'
+trajectories (run by the single loop itself). Kernels within the tolerance only (numpy sums a batch
+in another order than one state; libm) keep the numpy batch, the reference.
 
 ``engine="compiled"`` also runs kernels within the tolerance only, as ``simulate`` does. Members are
 grouped by their disturbance's kernel (a group shares the loop module; each member brings its own
@@ -31,7 +26,6 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from ptzcbf_bench.engine.batch.exact import numpy_batch_mismatch
 from ptzcbf_bench.engine.batch.solve import STATUS_CODES
 from ptzcbf_bench.engine.batch.stream import Streams
 from ptzcbf_bench.model._validation import FloatArray
@@ -56,8 +50,8 @@ _NSTAT = len(STATUS_CODES)
 class CompiledBatch:
     """What the compiled batch runs: one ``(plan, members, DP)`` per disturbance kernel, and the controller.
 
-    ``bit_for_bit``: what each member equals bit for bit: ``"single runs"``, ``"the numpy batch"``
-    (kernels within the tolerance of single runs) or ``"neither (within the tolerance)"``.
+    ``bit_for_bit``: what each member equals bit for bit: ``"single runs"``, or ``"neither (within the
+    tolerance)"`` (``engine="compiled"`` on kernels within the tolerance of single runs).
     """
 
     controller: Any
@@ -119,8 +113,7 @@ def compiled_batch(
     plan is :func:`~ptzcbf_bench.engine.loop.loop_plan` of its first member's run; its last and
     middle members' runs must plan the same loop module (the kernels' comparison is per run: a
     group's members differ only in ``x0`` and disturbance parameters). Under ``"auto"`` those plans
-    must be exact, or (no disturbance) the kernels must repeat the numpy batch's arithmetic at the
-    group's members (:func:`~ptzcbf_bench.engine.batch.exact.numpy_batch_mismatch`).
+    must be exact (bit for bit with single runs).
     """
     from ptzcbf_bench.engine.loop import loop_plan
 
@@ -145,14 +138,11 @@ def compiled_batch(
                 return f"member {i} plans another compiled loop than member {int(idx[0])}"
             plan = plan or got
         if inexact:
-            why = "a disturbance" if dist is not None or disturbance is not None else ""
-            why = why or plan.libm or numpy_batch_mismatch(plan, method, system, X0[idx], dt)
-            if why and engine == "auto":
+            if engine == "auto":
                 return (
-                    f"{plan.label}: within the tolerance, not bit for bit with single runs nor with the numpy "
-                    f"batch ({why}; engine='compiled' runs it)"
+                    f"{plan.label}: within the tolerance, not bit for bit with single runs (engine='compiled' runs it)"
                 )
-            exact = "neither (within the tolerance)" if why else "the numpy batch"
+            exact = "neither (within the tolerance)"
         if dist is None:
             DP = np.tile(plan.dp, (idx.size, 1))
         else:

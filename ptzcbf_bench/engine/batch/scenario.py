@@ -347,7 +347,7 @@ def run_scenario_batch(
     ``max_steps`` (members x steps) guards against a horizon that would run for days: past it
     the batch is refused before it starts (``None``: no limit); see :func:`simulate_batch`.
     ``engine`` and ``threads`` as :func:`simulate_batch` (``"auto"``: the compiled loop where its
-    members equal single runs or the numpy batch bit for bit); ``frame.attrs["engine"]``,
+    members equal single runs bit for bit); ``frame.attrs["engine"]``,
     ``["path"]``, ``["bit_for_bit"]``, ``["threads"]``, ``["wall_s"]`` say what ran.
     """
     setup = prepare_scenario_batch(

@@ -367,13 +367,7 @@ def simulate_batch(
         loop bit for bit (``simulate(..., engine="auto")``'s rule), every member is such a run, all
         in one numba ``prange`` call on ``threads`` threads keeping only the metrics
         (:mod:`~ptzcbf_bench.engine.batch.compiled`): each member's metrics and kept trajectory
-        equal that single run's bit for bit. Where the generated kernels agree with single runs
-        only within the tolerance but repeat the numpy batch's own arithmetic bit for bit
-        (``Method.build_batch``, batched ``rk4_step``; no disturbance), the compiled loop runs
-        too and each member equals that member of the numpy batch bit for bit (numpy sums a batch
-        in another order than one state, so neither equals the single run there; see
-        :mod:`~ptzcbf_bench.engine.batch.exact`). ``meta["bit_for_bit"]`` says which
-        (``"single runs"``, ``"the numpy batch"``). Elsewhere the numpy
+        equal that single run's bit for bit (``meta["bit_for_bit"]``: ``"single runs"``). Elsewhere the numpy
         batch above, ``meta["compiled_loop"]`` saying why. ``"compiled"``: the compiled loop, also
         with kernels within the tolerance (as ``simulate``; ``meta["bit_for_bit"]`` may then be
         ``"neither (within the tolerance)"``), else InvalidArgument; ``"numpy"``: never.

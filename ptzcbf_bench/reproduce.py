@@ -35,7 +35,10 @@ from ptzcbf_bench.engine.io import (
     write_record,
     write_table,
 )
-from ptzcbf_bench.engine.metrics import case_summary  # re-exported: it lives with the other metrics
+from ptzcbf_bench.engine.metrics import (
+    case_summary,  # re-exported: it lives with the other metrics
+    failed_check,
+)
 from ptzcbf_bench.engine.run import check_study_memory, make_controller, run_case, watch_parent
 from ptzcbf_bench.engine.simulate import DEFAULT_MAX_MEMORY, Trajectory, n_steps
 from ptzcbf_bench.model.errors import InvalidArgument
@@ -396,7 +399,7 @@ def _run_group(
         controller = make_controller(case, method, solver)
         # the study's memory was checked as a whole (reproduce's max_memory)
         trajs.append(run_case(case, method, solver, controller=controller, progress=progress, max_memory=None))
-        rows.append(case_summary(trajs[-1], case))
+        rows.append({**case_summary(trajs[-1], case), "failed_check": failed_check(trajs[-1])})
     folder = ensure_dir(root / sc_name / method)
     (folder / GROUP_FILE).unlink(missing_ok=True)  # the group is not finished until it is written again
     frames = []

@@ -431,3 +431,41 @@ def test_reproduce_takes_a_method_and_solver_by_import_path(user_plugins, tmp_pa
     args = ["reproduce", "--method", f"{user_plugins}:MyCBF", "--solver", f"{user_plugins}:MyQP", "--horizon", "0.5"]
     assert main([*args, "--jobs", "1", "--out", str(out)]) == 0
     assert set(pd.read_csv(out / "summary.csv")["method"]) == {"my_cbf"}
+
+
+# -- one number per quantity (issue 28) ---------------------------------------------------------------------
+def test_bench_terminal_and_report_name_the_two_success_rates_apart_and_agree(tmp_path, capsys):
+    """The check's success and qpbenchmark's differ on the same run (absolute vs scaled residuals): both are
+    printed under their own names, in percent, with the same explanation in the terminal and the report."""
+    from ptzcbf_bench.bench.aggregate import QPB_SUCCESS, SUCCESS
+
+    out = tmp_path / "b"
+    replay = Path(__file__).resolve().parents[1] / "benchmarks" / "data" / "acc_seed_small.npz"
+    args = ["bench", "--replay", str(replay), "--solvers", "quadprog", "--tiers", "native", "--warm-start", "on"]
+    assert main([*args, "--limit", "300", "--warmup", "0", "--out", str(out)]) == 0
+    terminal = " ".join(capsys.readouterr().out.split())
+    assert SUCCESS in terminal and QPB_SUCCESS in terminal
+    (line,) = json.loads((out / "meta.json").read_text())["check_vs_qpbenchmark"]
+    assert line.startswith(f"quadprog/matched (native): {QPB_SUCCESS} ") and f"% vs {SUCCESS} 100.0 %" in line
+    assert "absolute duality gap" in line and " ".join(line.split()) in terminal
+    summary = pd.read_csv(out / "summary.csv").set_index("config")
+    qpb = pd.read_csv(out / "qpbenchmark.csv").set_index("config")
+    assert f"{QPB_SUCCESS} {100 * qpb.loc['quadprog/matched', 'success_rate']:.1f} %" in line
+    assert summary.loc["quadprog/matched", "success_rate"] == 1.0
+    html = tmp_path / "b.html"
+    assert main(["report", str(out), "-o", str(html)]) == 0
+    import html as html_lib
+
+    text = " ".join(html_lib.unescape(html.read_text()).split())
+    assert line in text and f"{SUCCESS} [%]" in text and f"{QPB_SUCCESS} [%]" in text
+    assert "success rate" not in text.lower().replace(f"{QPB_SUCCESS} rate", "")
+
+
+def test_verify_table_cuts_long_text_at_a_word_not_inside_one():
+    from ptzcbf_bench.cli.verify import _shorten
+
+    text = "the safety row is switched off where h_s > s_bar " * 10
+    short = _shorten(text)
+    assert len(short) <= 220 and short.endswith(" ...")
+    assert text.startswith(short.removesuffix(" ...")) and text[len(short) - 4] == " "  # the cut is at a space
+    assert _shorten("a few words") == "a few words" and _shorten("") == ""

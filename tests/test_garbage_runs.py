@@ -108,3 +108,62 @@ def test_a_run_that_leaves_the_validity_limits_is_cut_there_and_says_so(tmp_path
     assert "left the model's validity limits (D >= 0) at t = " in err
     df = pd.read_csv(out)
     assert len(df) < 801 and df["D"].iloc[-1] < 0 <= df["D"].iloc[-2]  # cut after the first sample outside
+
+
+# -- sweep and reproduce say what simulate says; the summary and the report's first screen record it ----------
+def test_sweep_stops_at_validity_warns_and_records_failed_checks(tmp_path, capsys):
+    import pandas as pd
+
+    out = tmp_path / "sw"
+    args = ["sweep", "--scenario", "acc_seed_4_2", "--set", "v_f0=30,45", "--solver", "osqp,quadprog"]
+    assert main([*args, "--horizon", "8", "--out", str(out)]) == 0
+    err = capsys.readouterr().err
+    assert "1 of 2 cases of acc_seed_4_2 start outside the scenario's declared initial set" in err
+    assert "v_f = 45 not in [14, 30]" in err
+    assert "the run left the safe set" in err
+    assert "failed the independent check" in err and "--profile matched" in err
+    assert "the run left the model's validity limits" in err
+    index = pd.read_csv(out / "sweep.csv", dtype={"failed_check": str})
+    said = index["failed_check"].fillna("")
+    assert (said[index["solver"] == "osqp"] != "").all() and (said[index["solver"] == "quadprog"] == "").all()
+    cut = index[index["label"].str.startswith("v_f0=45") & (index["solver"] == "quadprog")].iloc[0]
+    assert cut["left_validity_t"] > 0
+    frame = pd.read_parquet(out / "cases" / f"{cut['key']}.parquet")
+    assert frame["D"].iloc[-1] < 0 <= frame["D"].iloc[-2]  # cut after the first sample outside D >= 0
+    html = tmp_path / "r.html"
+    assert main(["report", str(out), "-o", str(html)]) == 0
+    first = html.read_text()
+    first = first[first.index('<section id="summary">') : first.index("</section>")]
+    assert "Inputs mostly not the QP&#39;s" in first and "pt_zcbf / osqp (2/2)" in first
+
+
+def test_sweep_refuses_a_start_outside_the_validity_limits(tmp_path, capsys):
+    out = tmp_path / "sw"
+    assert main(["sweep", "--scenario", "acc_seed_4_2", "--set", "v_f0=30", "--set", "D0=-10", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "D = -10 outside D >= 0" in err and not out.exists()
+
+
+def test_reproduce_warns_like_simulate(caplog):
+    import pandas as pd
+
+    from ptzcbf_bench.cli.reproduce import warn_findings
+
+    table = pd.DataFrame(
+        {
+            "scenario": ["s", "s", "s"],
+            "case": ["a", "b", "c"],
+            "method": ["m", "m", "m"],
+            "max_h_s": [-1.0, 2.5, 0.5],
+            "failed_check": ["", "9 of 10 steps (90.0 %) failed the independent check (inaccurate 9)", ""],
+        }
+    )
+    with caplog.at_level("WARNING", logger="ptzcbf_bench.cli"):
+        warn_findings(table)
+    text = caplog.text
+    assert "m on s left the safe set in 2 of 3 cases: max h_s = 2.5 (case b)" in text
+    assert "in 1 of 3 cases the inputs are mostly the failure policy's" in text and "(case b: 9 of 10" in text
+    caplog.clear()
+    with caplog.at_level("WARNING", logger="ptzcbf_bench.cli"):
+        warn_findings(table.assign(max_h_s=-1.0, failed_check=""))
+    assert caplog.text == ""

@@ -311,7 +311,7 @@ def test_certified_regions_findings_bounds_and_qpbenchmark(report):
     assert EVIL_VERDICT not in html and "&lt;script&gt;alert(1)&lt;/script&gt;" in verdicts  # a signature is text
     assert "no counterexample in 300 runs; P(violation) &lt;= 0.00994 (95%)" in verdicts
     bench = html[html.index('id="bench"') : html.index('id="figures"')]
-    assert 'id="qpbenchmark"' in bench and "Success rate [%]" in bench and "&lt;i&gt;osqp&lt;/i&gt;" in bench
+    assert 'id="qpbenchmark"' in bench and "qpb success [%]" in bench and "&lt;i&gt;osqp&lt;/i&gt;" in bench
     assert '<td class="bad">97.0</td>' in bench
 
 

@@ -172,7 +172,7 @@ def test_qpbenchmark_tables_per_solver_and_settings():
     out = qpbenchmark_tables(pd.DataFrame(rows))
     assert out is not None and out["n"] == 60
     titles = [t["title"] for t in out["tables"]]
-    assert titles[:2] == ["Success rate [%]", "Correct-status rate [%]"] and len(titles) == 6
+    assert titles[:2] == ["qpb success [%]", "qpb correct status [%]"] and len(titles) == 6
     success = out["tables"][0]
     assert success["header"] == ["solver", "default", "high_accuracy"]
     assert [[c["text"] for c in r] for r in success["rows"]] == [
@@ -197,7 +197,7 @@ def test_report_of_a_bench_folder_with_qpbenchmark_metrics(tmp_path):
     html = build_report(out, tmp_path / "b.html").read_text()
     part = html[html.index('id="qpbenchmark"') :]
     text = re.sub(r"\s+", " ", re.sub(r"<[^>]+>", " ", part))
-    assert "Success rate [%] " in text and "solver default high_accuracy" in text
+    assert "qpb success [%] " in text and "solver default high_accuracy" in text
     assert "quadprog" in text and "daqp (warm start off)" in text and "(20 problems)" in text
 
 

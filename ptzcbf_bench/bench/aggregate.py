@@ -17,6 +17,9 @@ from ptzcbf_bench.model.errors import InvalidArgument
 from ptzcbf_bench.model.solution import Status
 
 __all__ = [
+    "QPB_SUCCESS",
+    "SUCCESS",
+    "check_vs_qpbenchmark",
     "failure_breakdown",
     "performance_profile",
     "plot_performance_profiles",
@@ -238,6 +241,50 @@ def _qpb_sgm(values: np.ndarray, found: np.ndarray, not_found: float, floor: flo
     if floor is not None:
         v = np.maximum(v, floor)
     return shifted_geometric_mean(v, QPB_SHIFT) if v.size else float("nan")
+
+
+SUCCESS = "success (check)"
+"""The name of ``summary.csv``'s ``success_rate`` wherever it is shown (terminal, report): the share of solves
+the independent check accepts (residuals scaled per row) whose answer is within ``x_tol`` of the exact reference."""
+QPB_SUCCESS = "qpb success"
+"""The name of ``qpbenchmark.csv``'s ``success_rate``: qpbenchmark's definition, the solver's claim plus
+*absolute* (unscaled) residuals below its profile's tolerance. The two are different quantities."""
+
+
+def check_vs_qpbenchmark(summary: pd.DataFrame, qpb: pd.DataFrame, solves: pd.DataFrame) -> list[str]:
+    """One line per configuration whose :data:`SUCCESS` and :data:`QPB_SUCCESS` differ, saying why (which
+    residual, against which tolerance, how large); both the terminal and the report print these lines."""
+    out: list[str] = []
+    if qpb.empty or summary.empty:
+        return out
+    ours = summary.set_index(["tier", "config"])["success_rate"]
+    for _, row in qpb.iterrows():
+        key = (row["tier"], row["config"])
+        if key not in ours.index:
+            continue
+        a, b = float(ours.loc[key]), float(row["success_rate"])
+        if not (np.isfinite(a) and np.isfinite(b)) or abs(a - b) < 0.5 / max(int(row["n"]), 1):
+            continue
+        g = solves[(solves["tier"] == key[0]) & (solves["config"] == key[1])]
+        first = g[g["rep"] == g["rep"].min()]
+        tol = {"r_p": row["tol_primal"], "r_d": row["tol_dual"], "r_g": row["tol_gap"]}
+        names = {"r_p": "primal residual", "r_d": "dual residual", "r_g": "duality gap"}
+        ok = first["success"].astype(bool)
+        over = []
+        for col, t in tol.items():
+            r = first[col].to_numpy(dtype=np.float64)
+            with np.errstate(invalid="ignore"):
+                big = ok.to_numpy() & (r >= t)
+            if big.any():
+                over.append(f"{int(big.sum())} with an absolute {names[col]} >= {t:g} (up to {np.nanmax(r[big]):.2g})")
+        why = (
+            f"of the solves the check accepts, {'; '.join(over)}: qpbenchmark's {row['qpb_profile']} tolerance is "
+            "absolute, the check scales each residual by its row (1 + |b_i|, the cost's size)"
+            if over
+            else f"qpbenchmark's {row['qpb_profile']} tolerances ({tol['r_p']:g}) are looser than the check and x_tol"
+        )
+        out.append(f"{key[1]} ({key[0]}): {QPB_SUCCESS} {100 * b:.1f} % vs {SUCCESS} {100 * a:.1f} %: {why}")
+    return out
 
 
 def summarize_qpbenchmark(solves: pd.DataFrame) -> pd.DataFrame:

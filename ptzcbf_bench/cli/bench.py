@@ -339,7 +339,7 @@ def _progress(description: str) -> Iterator[tuple[Any, Any, Callable[[int], None
 # -- the command -----------------------------------------------------------------------
 def run(args: argparse.Namespace) -> int:
     """Run the benchmark; print the summary per tier."""
-    from ptzcbf_bench.bench.aggregate import summarize_qpbenchmark
+    from ptzcbf_bench.bench.aggregate import check_vs_qpbenchmark, summarize_qpbenchmark
     from ptzcbf_bench.bench.configs import unavailable_solvers
     from ptzcbf_bench.bench.core import bench_meta, pinned_threads, write_results
     from ptzcbf_bench.bench.qpb_profiles import qpb_meta
@@ -402,10 +402,11 @@ def run(args: argparse.Namespace) -> int:
         extra={"options": opts, "argv": sys.argv, "qpbenchmark": qpb_meta()},
     )
     qpb = summarize_qpbenchmark(result.solves)
+    meta["check_vs_qpbenchmark"] = check_vs_qpbenchmark(summary, qpb, result.solves)  # the report prints them too
     write_results(out, result, summary, meta, closed_loop=closed)
     write_table(qpb, out / "qpbenchmark.csv")
     print_summary(summary, closed[1] if closed is not None else None)
-    print_qpbenchmark(qpb)
+    print_qpbenchmark(qpb, meta["check_vs_qpbenchmark"])
     print(
         f"wrote {out}/summary.csv, summary.parquet, solves.parquet, problems.parquet, failures.csv, perf_profile.png, "
         "qpbenchmark.csv"
@@ -456,15 +457,16 @@ def _measure(
 # (header, column, format) of the printed tables.
 # fmt: off
 _SUMMARY_TABLE = [
-    ("config", "config", "s"), ("n", "n", "d"), ("success", "success_rate", ".1%"),
+    ("config", "config", "s"), ("n", "n", "d"), ("success (check)", "success_rate", ".1%"),
     ("correct status", "correct_status_rate", ".1%"), ("check", "check_pass_rate", ".1%"),
     ("false opt", "n_false_optimal", "d"), ("false infeas", "n_false_infeasible", "d"),
     ("median us", "time_median_us", ".1f"), ("p99 us", "time_p99_us", ".1f"), ("sgm us", "time_sgm_us", ".1f"),
     ("x_err max", "x_err_max", ".2g"), ("iters", "iter_median", ".0f"),
 ]
 _QPB_TABLE = [
-    ("config", "config", "s"), ("tolerance", "qpb_profile", "s"), ("n", "n", "d"), ("success", "success_rate", ".1%"),
-    ("correct status", "correct_status_rate", ".1%"), ("runtime sgm s", "runtime_sgm_s", ".3g"),
+    ("config", "config", "s"), ("tolerance", "qpb_profile", "s"), ("n", "n", "d"),
+    ("qpb success", "success_rate", ".1%"), ("qpb correct status", "correct_status_rate", ".1%"),
+    ("runtime sgm s", "runtime_sgm_s", ".3g"),
     ("runtime", "runtime_ratio", ".1f"), ("primal", "primal_ratio", ".1f"), ("dual", "dual_ratio", ".1f"),
     ("gap", "gap_ratio", ".1f"),
 ]
@@ -509,11 +511,17 @@ def print_summary(summary: Any, closed: Any = None) -> None:
         console.print(_table(title, _CLOSED_TABLE, closed, ("tier", "config")))
 
 
-def print_qpbenchmark(qpb: Any) -> None:
-    """qpbenchmark's metrics, one table per tier (ratios: shifted geometric means over the best, shift 10)."""
+def print_qpbenchmark(qpb: Any, differences: list[str] | None = None) -> None:
+    """qpbenchmark's metrics, one table per tier (ratios: shifted geometric means over the best, shift 10),
+    then why its success differs from the check's where it does (``aggregate.check_vs_qpbenchmark``)."""
     from rich.console import Console
 
     console = Console(width=200)
     for tier, g in qpb.groupby("tier", sort=False):
-        title = f"tier {tier}, qpbenchmark's metrics (success: found and residuals < tolerance; sgm shift 10)"
+        title = (
+            f"tier {tier}, qpbenchmark's metrics (qpb success: claimed found and absolute residuals < the profile's "
+            "tolerance, qpbenchmark's definition, not the check's; sgm shift 10)"
+        )
         console.print(_table(title, _QPB_TABLE, g, ("config", "tolerance")))
+    for line in differences or ():
+        console.print(line, markup=False, highlight=False)

@@ -127,8 +127,9 @@ def _static_properties() -> list[dict[str, str]] | None:
                 if isinstance(deco, ast.Call) and getattr(deco.func, "id", "") == "property_check":
                     kw = {k.arg: k.value for k in deco.keywords}
                     claim, ref = kw.get("claim"), kw.get("reference")
-                    if isinstance(claim, ast.Constant) and isinstance(ref, ast.Constant):
-                        found = f"{ref.value}: {claim.value}."
+                    texts = [c.value for c in (ref, claim) if isinstance(c, ast.Constant) and isinstance(c.value, str)]
+                    if len(texts) == 2:
+                        found = f"{texts[0]}: {texts[1]}."
         if found is None:
             return None
         rows.append(

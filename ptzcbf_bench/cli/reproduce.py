@@ -16,7 +16,7 @@ from typing import Any
 from ptzcbf_bench.cli import _overrides, _progress, add_max_memory, quiet
 from ptzcbf_bench.model.errors import InvalidArgument
 
-__all__ = ["register", "run", "verdict_table"]
+__all__ = ["register", "run", "verdict_table", "warn_findings"]
 
 # The summary columns printed at the end (those the table has).
 _SHOWN = (
@@ -109,6 +109,7 @@ def run(args: argparse.Namespace) -> int:
         )
     cols = [c for c in _SHOWN if c in table.columns]
     print(table[cols].to_string(index=False, float_format=lambda v: f"{v:.4g}"))
+    warn_findings(table)
     if args.verify is not None:
         from ptzcbf_bench.verify.verdict import read_verdicts
 
@@ -119,6 +120,31 @@ def run(args: argparse.Namespace) -> int:
         f"wrote {args.out}/summary.csv, summary.md, figures and trajectories; report: {Path(args.out) / 'report.html'}"
     )
     return 0
+
+
+def warn_findings(table: Any) -> None:
+    """What ``simulate`` warns about, per scenario and method: runs that left the safe set, runs whose inputs
+    are mostly the failure policy's (``failed_check``). Findings, not errors: the exit status stays 0."""
+    import logging
+
+    import pandas as pd
+
+    log = logging.getLogger("ptzcbf_bench.cli")
+    for (sc, method), g in table.groupby(["scenario", "method"], sort=False):
+        hs = pd.to_numeric(g.get("max_h_s"), errors="coerce") if "max_h_s" in g else pd.Series(dtype=float)
+        if (hs > 0).any():
+            worst = g.loc[hs.idxmax()]
+            log.warning(
+                "%s on %s left the safe set in %d of %d cases: max h_s = %.6g (case %s)",
+                method, sc, int((hs > 0).sum()), len(g), float(hs.max()), worst["case"],
+            )  # fmt: skip
+        checks = g["failed_check"].fillna("").astype(str) if "failed_check" in g else pd.Series(dtype=str)
+        bad = checks[checks.str.strip() != ""]
+        if len(bad):
+            log.warning(
+                "%s on %s: in %d of %d cases the inputs are mostly the failure policy's, not the QP's (case %s: %s)",
+                method, sc, len(bad), len(g), g.loc[bad.index[0], "case"], bad.iloc[0],
+            )  # fmt: skip
 
 
 def _check_profile(profile: str) -> None:

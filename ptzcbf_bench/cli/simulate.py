@@ -155,7 +155,7 @@ def run(args: argparse.Namespace) -> int:
             engine=args.engine,
             max_memory=args.max_memory,
         )
-    from ptzcbf_bench.verify.runs import validity_stop
+    from ptzcbf_bench.model.validity import validity_stop
 
     traj, stopped = validity_stop(case, traj)  # as verify does: the model holds only inside its limits
     df = traj.to_frame()

@@ -183,7 +183,52 @@ def run(args: argparse.Namespace) -> int:
         f"{result.failed} failed) in {result.elapsed_s:.2f} s -> {result.out / 'sweep.csv'}"
     )
     _report_corrupt(result)
+    _warn_findings(result.out / "sweep.csv")
     return 0
+
+
+def _warn_findings(index_path: Any) -> None:
+    """What ``simulate`` warns about, once per kind over the sweep's cases (finished now or before)."""
+    import logging
+
+    import pandas as pd
+
+    log = logging.getLogger("ptzcbf_bench.cli")
+    try:
+        index = pd.read_csv(index_path, dtype={"failed_check": str})
+    except (OSError, ValueError):
+        return
+    if not len(index):
+        return
+
+    def where(rows: Any) -> str:
+        r = rows.iloc[0]
+        return f"{len(rows)} of {len(index)} cases (first: {r['method']}/{r['solver']} on {r['scenario']} {r['label']}"
+
+    if "max_h_s" in index.columns:
+        hs = pd.to_numeric(index["max_h_s"], errors="coerce")
+        if (hs > 0).any():
+            rows = index[hs > 0]
+            log.warning("%s, max h_s = %.6g): the run left the safe set", where(rows), float(hs[hs > 0].iloc[0]))
+    if "failed_check" in index.columns:
+        bad = index["failed_check"].fillna("").astype(str).str.strip() != ""
+        if bad.any():
+            rows = index[bad]
+            log.warning(
+                "%s: %s): their inputs are mostly the failure policy's, not the QP's. Try --profile matched, "
+                "--on-failure fallback --fallback-solvers quadprog, or an exact solver",
+                where(rows),
+                rows["failed_check"].iloc[0],
+            )
+    if "left_validity_t" in index.columns:
+        t = pd.to_numeric(index["left_validity_t"], errors="coerce")
+        if t.notna().any():
+            rows = index[t.notna()]
+            log.warning(
+                "%s, at t = %.6g s): the run left the model's validity limits; its case file ends at that sample",
+                where(rows),
+                float(t[t.notna()].iloc[0]),
+            )
 
 
 def _report_corrupt(result: Any) -> None:

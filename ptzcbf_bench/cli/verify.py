@@ -123,11 +123,21 @@ def _table(verdicts: list[Any]) -> Any:
             v.scenario,
             v.property,
             f"[{_STYLE.get(v.verdict, '')}]{v.verdict}[/]",
-            where[:220],
-            v.cause[:220],
+            _shorten(where),
+            _shorten(v.cause),
             f"{v.elapsed_s:.1f}",
         )
     return table
+
+
+def _shorten(text: str, width: int = 220) -> str:
+    """``text`` cut to ``width`` characters at a word boundary (`` ...`` marks the cut; verdicts.json has it whole)."""
+    text = " ".join(str(text or "").split())
+    if len(text) <= width:
+        return text
+    cut = text[: width - 4]
+    space = cut.rfind(" ")
+    return (cut[:space] if space > width // 2 else cut) + " ..."  # one long token (a path) is cut inside it
 
 
 def run(args: argparse.Namespace) -> int:

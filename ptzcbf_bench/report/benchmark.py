@@ -6,6 +6,7 @@ from typing import Any
 
 import pandas as pd
 
+from ptzcbf_bench.bench.aggregate import SUCCESS
 from ptzcbf_bench.report import figures
 from ptzcbf_bench.report.qpbenchmark import qpbenchmark_tables
 from ptzcbf_bench.report.results import Bench, Results, as_dict
@@ -60,11 +61,25 @@ _META = (
 
 
 def heading(column: str) -> str:
-    """A key column's name as a table heading (``time_median_us`` -> ``time median [µs]``); any other as it is."""
+    """A key column's name as a table heading (``time_median_us`` -> ``time median [µs]``, ``success_rate`` ->
+    the terminal's name ``success (check) [%]``); any other as it is."""
     if column not in KEY_COLUMNS:
         return column
+    if column in _RATE_NAMES:
+        return f"{_RATE_NAMES[column]} [%]"
     unit = " [µs]" if column.endswith("_us") else ""
     return column.removesuffix("_us").replace("_", " ") + unit
+
+
+_RATE_NAMES = {"success_rate": SUCCESS, "correct_status_rate": "correct status", "check_pass_rate": "check"}
+"""The rates by the names ``ptzcbf-bench bench`` prints them with (shown in percent, as there)."""
+
+
+def _rate_cell(column: str, value: Any) -> dict[str, str]:
+    v = pd.to_numeric(pd.Series([value]), errors="coerce").iloc[0]
+    if pd.isna(v):
+        return cell(value)
+    return {"text": f"{100 * float(v):.1f}", "cls": "bad" if v < 1 else ""}
 
 
 def _is_bad(column: str, value: Any) -> bool:
@@ -75,7 +90,10 @@ def _is_bad(column: str, value: Any) -> bool:
 
 
 def _table(g: pd.DataFrame, cols: list[str]) -> dict[str, Any]:
-    rows = [[cell(r[c], bad=_is_bad(c, r[c])) for c in cols] for _, r in g.iterrows()]
+    rows = [
+        [_rate_cell(c, r[c]) if c in _RATE_NAMES else cell(r[c], bad=_is_bad(c, r[c])) for c in cols]
+        for _, r in g.iterrows()
+    ]
     return {"header": [heading(c) for c in cols], "rows": rows}
 
 
@@ -147,4 +165,5 @@ def bench(res: Results) -> dict[str, Any] | None:
         "notes": b.notes,
         "prefix": prefix,
         "qpbenchmark": qpbenchmark_tables(b.qpbenchmark),
+        "check_vs_qpbenchmark": [str(x) for x in b.meta.get("check_vs_qpbenchmark", []) or [] if isinstance(x, str)],
     }

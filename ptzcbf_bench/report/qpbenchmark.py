@@ -17,14 +17,20 @@ from typing import Any
 
 import pandas as pd
 
+from ptzcbf_bench.bench.aggregate import QPB_SUCCESS, SUCCESS
 from ptzcbf_bench.report.results import num
 from ptzcbf_bench.report.sections import fmt
 
 __all__ = ["METRICS", "qpbenchmark_tables"]
 
 METRICS = (
-    ("success_rate", "Success rate [%]", "found, and every residual below the profile's tolerance"),
-    ("correct_status_rate", "Correct-status rate [%]", "the solver's claim (found or not) agrees with success"),
+    (
+        "success_rate",
+        f"{QPB_SUCCESS} [%]",
+        "qpbenchmark's success: the solver claims found and every absolute (unscaled) residual is below the "
+        f"profile's tolerance; not {SUCCESS}, the independent check's (residuals scaled per row)",
+    ),
+    ("correct_status_rate", "qpb correct status [%]", "the solver's claim (found or not) agrees with qpb success"),
     ("runtime_ratio", "Solve time: shifted geometric mean, ratio to the best", "shift 10 s; not found: time limit"),
     ("primal_ratio", "Primal residual: shifted geometric mean, ratio to the best", "not found: the tolerance"),
     ("dual_ratio", "Dual residual: shifted geometric mean, ratio to the best", "not found: the tolerance"),

@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from ptzcbf_bench.bench.aggregate import QPB_SUCCESS, SUCCESS
 from ptzcbf_bench.report.results import Results, ScenarioInfo, as_dict
 from ptzcbf_bench.report.sections import fmt
 from ptzcbf_bench.report.verdicts import links, one_line, prop_anchor
@@ -172,11 +173,27 @@ def _solver_steps(rows: pd.DataFrame, methods: list[str]) -> list[dict[str, str]
             parts.append(f"{int((term != '').sum())} runs stopped early")
         if parts:
             bad.append((m, ", ".join(parts)))
+    out = []
+    garbage = []
+    for m in methods:
+        g = rows[rows["method"] == m]
+        if "failed_check" in g.columns:
+            said = g["failed_check"].fillna("").astype(str).str.strip()
+            if (said != "").any():
+                garbage.append((m, f"{int((said != '').sum())}/{len(g)}"))
+    if garbage:
+        out.append(
+            _item(
+                "Inputs mostly not the QP's (more than 5 % of the steps, or the first, failed the independent "
+                f"check; the failure policy chose them): {_names(garbage)}.",
+                "bad",
+            )
+        )
     if bad:
-        return [_item(f"QP trouble: {_names(bad)}.", "bad")]
+        return [*out, _item(f"QP trouble: {_names(bad)}.", "bad")]
     if "n_failures" in rows.columns:
-        return [_item("Every QP step solved.")]
-    return []
+        return [*out, _item("Every QP step solved.")]
+    return out
 
 
 def _bench_findings(df: pd.DataFrame, meta: dict[str, Any]) -> list[dict[str, Any]]:
@@ -202,7 +219,15 @@ def _bench_findings(df: pd.DataFrame, meta: dict[str, Any]) -> list[dict[str, An
         if "success_rate" in g.columns and (rate := _col(g, "success_rate")).lt(1).any():
             low = rate[rate < 1].sort_values()
             worst = _names([(str(g.loc[i, label]), f"{100 * low[i]:.3g}%") for i in low.index], most=2)
-            items.append(_item(f"Success below 100% in {len(low)} of {len(g)}: {worst}.", "bad"))
+            items.append(_item(f"{SUCCESS.capitalize()} below 100% in {len(low)} of {len(g)}: {worst}.", "bad"))
+        differ = [x for x in meta.get("check_vs_qpbenchmark", []) or [] if isinstance(x, str) and f"({tier})" in x]
+        if differ:
+            items.append(
+                _item(
+                    f"{QPB_SUCCESS} (qpbenchmark's absolute tolerances) is not {SUCCESS} for {len(differ)} "
+                    f"configuration{'s' * (len(differ) != 1)}: {differ[0]}" + (" ..." if len(differ) > 1 else "")
+                )
+            )
         if "n_false_optimal" in g.columns and (fo := _col(g, "n_false_optimal").fillna(0)).gt(0).any():
             wrong = fo[fo > 0].sort_values(ascending=False)
             names = _names([(str(g.loc[i, label]), str(int(wrong[i]))) for i in wrong.index], most=2)

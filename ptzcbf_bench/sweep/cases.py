@@ -6,6 +6,7 @@ import functools
 import hashlib
 import importlib
 import itertools
+import logging
 import re
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -22,6 +23,8 @@ from ptzcbf_bench.model.plugins import is_import_path, plugin_name
 from ptzcbf_bench.model.registry import Registry, registry
 from ptzcbf_bench.model.scenario import Case, ParamValue, Scenario
 from ptzcbf_bench.sweep.keys import _versions, canonical_json, file_digest
+
+log = logging.getLogger(__name__)
 
 __all__ = ["DETERMINISTIC_FILES", "EXECUTORS", "SweepCase", "SweepError", "plan_sweep"]
 
@@ -333,14 +336,60 @@ def plan_sweep(
     for sc, sc_file, sc_given in scs:
         sc_ref = sc_given if is_import_path(sc_given) else sc.name  # a worker imports module:obj again
         x0_only = _x0_only(sc)
+        starts = _Starts(sc)
         for ov in plan.overrides():
             if x0_only:  # one case built validates every x0 of the sweep; the others are planned as data
                 plist = sc.resolve(ov)
-                built = plan.validate(sc.cases({**ov, "x0_index": plist[0]["x0_index"]})[0])
+                first = sc.cases({**ov, "x0_index": plist[0]["x0_index"]})[0]
+                for params in plist:
+                    starts.check(first, _file_x0(sc, params), params)
+                built = plan.validate(first)
                 pairs = [(params, built) for params in plist]
             else:
-                pairs = [(case.params, plan.validate(case)) for case in sc.cases(ov)]
+                pairs = []
+                for case in sc.cases(ov):
+                    starts.check(case, None, case.params)
+                    pairs.append((case.params, plan.validate(case)))
             for params, done in pairs:
                 for sc_case in plan.make(sc, sc_file, params, shown, done, sc_ref):
                     out.setdefault(sc_case.key, sc_case)
+        starts.warn()
     return list(out.values())
+
+
+class _Starts:
+    """The start of every case of a scenario against its validity limits (outside: refused, as ``simulate``
+    refuses it) and its declared initial set (outside: one warning for the scenario, with the count)."""
+
+    def __init__(self, sc: Scenario) -> None:
+        self.sc, self.n = sc, 0
+        self.outside: list[tuple[str, str]] = []
+
+    def check(self, case: Case, x0: Any, params: Mapping[str, Any]) -> None:
+        from ptzcbf_bench.model.validity import start_outside
+
+        refused, outside = start_outside(case, self.sc.initial_set, x0)
+        self.n += 1
+        index = params.get("x0_index") if x0 is not None else None
+        label = f"x0[{int(index)}]" if index is not None else case.label
+        if refused:
+            raise InvalidArgument(
+                "x0", label, f"{refused}: outside the scenario's validity limits (the model does not hold there)"
+            )
+        if outside:
+            self.outside.append((label, "; ".join(outside)))
+
+    def warn(self) -> None:
+        if self.outside:
+            label, what = self.outside[0]
+            log.warning(
+                "%d of %d cases of %s start outside the scenario's declared initial set (first: %s: %s)",
+                len(self.outside), self.n, self.sc.name, label, what,
+            )  # fmt: skip
+
+
+def _file_x0(sc: Scenario, params: Mapping[str, Any]) -> Any:
+    """The x0 a scenario file's x0 sweep gives the case ``params`` (its ``x0_index``)."""
+    x0s = getattr(sc.factory, "x0_list", None)
+    index = params.get("x0_index")
+    return None if x0s is None or index is None else x0s[int(index)]

@@ -9,10 +9,11 @@ from typing import Any
 
 import pandas as pd
 
-from ptzcbf_bench.engine.metrics import case_summary
+from ptzcbf_bench.engine.metrics import case_summary, failed_check
 from ptzcbf_bench.engine.run import run_case
 from ptzcbf_bench.model.errors import ControllerFailure, InvalidArgument, PtzcbfError, SolverFailure
 from ptzcbf_bench.model.registry import registry
+from ptzcbf_bench.model.validity import validity_stop
 from ptzcbf_bench.sweep.cases import _TIMING_SUMMARY, TIMING_COLUMNS, SweepCase, _names, _scenario
 from ptzcbf_bench.sweep.keys import _versions
 
@@ -69,6 +70,7 @@ def compute_case(case: SweepCase) -> CaseResult:
     except PtzcbfError as exc:  # typed errors with custom __init__ do not survive pickling
         base.fatal = f"{type(exc).__name__}: {exc}"
     else:
+        traj, stopped = validity_stop(c, traj)  # as verify and simulate do: the model holds only inside its limits
         full = traj.to_frame()
         timing = [c for c in TIMING_COLUMNS if c in full.columns]
         base.times = full[["t", *timing]].copy()
@@ -78,4 +80,6 @@ def compute_case(case: SweepCase) -> CaseResult:
             for k, v in case_summary(traj, c).items()
             if k not in _TIMING_SUMMARY and k not in ("scenario", "case", "method", "solver")
         }
+        base.summary["failed_check"] = failed_check(traj)  # "" or the line simulate warns with
+        base.summary["left_validity_t"] = None if stopped is None else stopped["t"]
     return base

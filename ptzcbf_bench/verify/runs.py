@@ -9,8 +9,6 @@ solver or method failures by :meth:`RunRecord.rejected` (an LP phase 1 at each).
 
 from __future__ import annotations
 
-import dataclasses
-import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -25,9 +23,11 @@ from ptzcbf_bench.model.qp import QP, QPBatch
 from ptzcbf_bench.model.scenario import Case
 from ptzcbf_bench.model.solution import Status
 from ptzcbf_bench.model.solver import SolverBackend
+from ptzcbf_bench.model.validity import start_outside as start_outside  # re-exported: the commands share them
+from ptzcbf_bench.model.validity import validity_stop as validity_stop
 from ptzcbf_bench.verify.evaluation import Evaluation
 
-__all__ = ["RunRecord", "input_violation", "record_run", "status_found", "tight_rows", "validity_stop"]
+__all__ = ["RunRecord", "input_violation", "record_run", "start_outside", "status_found", "tight_rows", "validity_stop"]
 
 
 # -- small QP helpers ----------------------------------------------------------------------
@@ -159,48 +159,6 @@ def record_run(
         status=np.asarray(traj.records["status"]),
         stopped=stopped,
     )
-
-
-def _limit_text(name: str, lo: float, hi: float) -> str:
-    if math.isfinite(lo) and math.isfinite(hi):
-        return f"{lo:g} <= {name} <= {hi:g}"
-    return f"{name} >= {lo:g}" if math.isfinite(lo) else f"{name} <= {hi:g}"
-
-
-def validity_stop(case: Case, traj: Trajectory) -> tuple[Trajectory, dict[str, Any] | None]:
-    """``traj`` cut after its first sample outside ``case.validity`` (that sample kept), and where.
-
-    Returns ``(traj, None)`` when the case declares no limits or the run stays inside them.
-    """
-    limits = getattr(case, "validity", None) or {}
-    names = tuple(traj.state_names)
-    first: tuple[int, str] | None = None
-    for name, (lo, hi) in limits.items():
-        if name not in names:
-            continue
-        col = traj.x[:, names.index(name)]
-        out = np.flatnonzero((col < float(lo)) | (col > float(hi)))
-        if out.size and (first is None or int(out[0]) < first[0]):
-            first = (int(out[0]), _limit_text(name, float(lo), float(hi)))
-    if first is None:
-        return traj, None
-    k, text = first
-    keep = k + 1
-    cut = dataclasses.replace(
-        traj,
-        t=traj.t[:keep],
-        x=traj.x[:keep],
-        u=traj.u[:keep],
-        records={n: np.asarray(v)[:keep] for n, v in traj.records.items()},
-        qps=list(traj.qps[:keep]),
-    )
-    stopped = {
-        "t": float(traj.t[k]),
-        "state": traj.x[k].tolist(),
-        "limit": text,
-        "samples_dropped": int(len(traj) - keep),
-    }
-    return cut, stopped
 
 
 def status_found(status: str) -> bool:

@@ -15,8 +15,15 @@ that one could see half-written. The tiers (markers ``slow``, ``matrix``,
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
+
+# verify's ground-truth labels (issue 29) join the cause signatures wherever the viability cache holds a
+# kernel; the suite's signature checks must not depend on what a machine's cache holds, so they are off
+# here unless asked for (tests/test_viability_verify.py turns them on with a cache of its own).
+os.environ.setdefault("PTZCBF_BENCH_GROUND_TRUTH", "off")
 
 
 @pytest.fixture

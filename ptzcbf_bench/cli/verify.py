@@ -23,6 +23,7 @@ is a finding, not an error); 1 with ``--strict`` if any verdict is ``fails`` or
 from __future__ import annotations
 
 import argparse
+import os
 import shlex
 import sys
 import time
@@ -102,6 +103,15 @@ def register(subparsers: Any) -> None:
         "--min-width", type=float, default=None, help="with --certify: smallest relative box width (default 2^-8)"
     )
     p.add_argument("--budget-s", type=float, default=None, help="with --certify: seconds per claim (default 60)")
+    p.add_argument(
+        "--ground-truth",
+        nargs="?",
+        const="on",
+        default=None,
+        choices=("auto", "on", "off"),
+        help="label safety findings avoidable/unavoidable/undecided from the viability kernel: auto (default: "
+        "where the cache holds it), on (bare flag: compute a missing kernel), off",
+    )
     p.set_defaults(run=run)
 
 
@@ -156,6 +166,8 @@ def run(args: argparse.Namespace) -> int:
     if str(out.parent) and not out.parent.exists():
         raise InvalidArgument("--out", args.out, f"folder {str(out.parent)!r} does not exist")
     settings = profile_settings(args.profile)
+    if args.ground_truth is not None:  # issue 29: read by ptzcbf_bench.verify.ground_truth, in worker processes too
+        os.environ["PTZCBF_BENCH_GROUND_TRUTH"] = args.ground_truth
     reg = registry()
     console = Console(width=200, stderr=False)
     t0 = time.perf_counter()
@@ -277,6 +289,14 @@ def _certify(args: argparse.Namespace, reg: Any, progress: Any) -> list[Any]:
     scenarios = args.scenarios or reg.names("scenarios")
     shared: dict[str, Any] = {}
     out: list[Any] = []
+    n_claims = len(methods) * len(scenarios) * len(props)
+    budget = 60.0 if args.budget_s is None else args.budget_s
+    print(
+        f"certify: {n_claims} claim{'s' * (n_claims != 1)}, each at most {budget:g} s after its boxes reach "
+        f"--min-width (so roughly {n_claims * budget / 60:.1f} min at most beyond that)",
+        file=sys.stderr,
+        flush=True,
+    )
     for m in methods:
         for s in scenarios:
             ctx = CheckContext(

@@ -30,7 +30,7 @@ from ptzcbf_bench.model.method import Method
 from ptzcbf_bench.model.registry import Registry
 from ptzcbf_bench.model.scenario import Scenario
 from ptzcbf_bench.model.solver import SolverBackend
-from ptzcbf_bench.verify import consistency
+from ptzcbf_bench.verify import consistency, ground_truth
 from ptzcbf_bench.verify.context import CheckContext
 from ptzcbf_bench.verify.evaluation import Evaluation, Finding, Outcome, PropertyFn
 from ptzcbf_bench.verify.findings import find_points, find_runs
@@ -148,7 +148,10 @@ def _outcome(
     """The property function's outcome (``not_applicable`` without calling it; ``error`` if it raised)."""
     try:
         reason = _not_applicable(ctx, key, applies)
-        return Outcome("not_applicable", message=reason) if reason is not None else fn(ctx, **options)
+        if reason is not None:
+            return Outcome("not_applicable", message=reason)
+        with ground_truth.labelling(ctx, key):  # issue 29: avoidable / unavoidable labels on safety findings
+            return ground_truth.finish(fn(ctx, **options))
     # A check (a user's plugin, the method or the solver under it) may raise anything: the boundary
     # turns it into an error verdict, never a crash of the suite.
     except Exception as exc:  # noqa: BLE001
@@ -197,6 +200,7 @@ def _finding_dict(ctx: CheckContext, key: str, f: Finding) -> dict[str, Any]:
         "signature": f.signature,
         "cause": f.cause,
         "count": int(f.count),
+        **({"ground_truth": f.evaluation.details["ground_truth"]} if "ground_truth" in f.evaluation.details else {}),
         "counterexample": f.evaluation.counterexample(ctx.state_names).to_dict(),
         "reproduce": cmd,
     }

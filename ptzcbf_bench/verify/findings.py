@@ -23,6 +23,7 @@ from typing import TYPE_CHECKING, Any
 
 from hypothesis import strategies as st
 
+from ptzcbf_bench.verify import ground_truth
 from ptzcbf_bench.verify.evaluation import Evaluation, Finding, SearchStats
 from ptzcbf_bench.verify.search import search, survey, survey_items
 
@@ -126,6 +127,7 @@ def find_points(
     stats : dict
         The survey's counts (``signatures``: failing examples per signature), ``search_examples``.
     """
+    evaluate = ground_truth.wrap(evaluate)  # issue 29: the label joins the signature (a no-op unless active)
     n = ctx.budget("point")
     sv = survey(strategy, evaluate, settings=ctx.settings, seed=ctx.seed, max_examples=n)
     stats: dict[str, Any] = sv.to_dict()
@@ -155,6 +157,7 @@ def find_runs(
     ``kind="multirun"`` (several runs per example) surveys only the sweep's ends.
     Statistics as :func:`~ptzcbf_bench.verify.checks.check_runs` gives them, with ``findings``.
     """
+    evaluate = ground_truth.wrap(evaluate)  # issue 29: the label joins the signature (a no-op unless active)
     limit = 2 if kind == "multirun" else ctx.survey_limit()
     sv = survey_items(ctx.sweep_overrides(limit), evaluate)
     strategy = ctx.run_strategy()

@@ -265,7 +265,7 @@ class PropertyCase:
         if v.verdict == "error":
             raise PropertyError(v.summary() + "\n" + str(v.statistics.get("traceback", "")))
         if v.verdict == "fails":
-            new = [s for s in v.signatures if s not in (self.expected_signatures or ())]
+            new = [s for s in v.signatures if not _expected(s, self.expected_signatures or ())]
             if self.expected_signatures is not None and new:
                 raise PropertyNewFinding(
                     f"{self.id}: new finding(s) {new} beyond the expected {list(self.expected_signatures)}: "
@@ -274,6 +274,15 @@ class PropertyCase:
                 )
             raise PropertyFailed(f"{v.summary()}\nreproduce: {v.reproduce}")
         return v
+
+
+def _expected(signature: str, expected: tuple[str, ...]) -> bool:
+    """An expected signature matches itself; one without a ground-truth label (issue 29) matches every label."""
+    base, sep, label = signature.rpartition(" [")
+    return signature in expected or (bool(sep) and label.rstrip("]") in _LABELS and base in expected)
+
+
+_LABELS = ("avoidable", "unavoidable", "undecided")
 
 
 def _case_of(item: pytest.Item) -> PropertyCase | None:

@@ -139,7 +139,31 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _compare(args: argparse.Namespace, reg: Any, scenario: Any, overrides: Any, settings: Any, box: Any) -> Any:
-    raise InvalidArgument("--compare", True, "not available yet")
+    """``--compare``: the methods over the viable part of the initial set; prints the table, writes compare.md."""
+    from ptzcbf_bench.engine.io import atomic_write
+    from ptzcbf_bench.model.plugins import plugin_name
+    from ptzcbf_bench.viability.compare import SEED_METHODS, compare_methods, format_table
+
+    methods = [plugin_name(reg, "methods", m.strip(), "--method") for m in (args.method or "").split(",") if m.strip()]
+    if args.samples < 1:
+        raise InvalidArgument("--samples", args.samples, "must be >= 1")
+    res = compare_methods(
+        scenario.name,
+        methods or SEED_METHODS,
+        overrides=overrides,
+        samples=args.samples,
+        seed=args.seed,
+        settings=settings,
+        box=box,
+        reg=reg,
+        progress=lambda line: print(line, flush=True),
+    )
+    table = format_table([res])
+    print(table)
+    path = Path(args.out) / "compare.md"
+    atomic_write(path, lambda tmp: tmp.write_text(table + "\n"))
+    print(f"wrote {path}")
+    return res
 
 
 def _envelope_check(case: Any, kernel: Any, count: int = 10_000, seed: int = 0) -> dict[str, Any] | None:

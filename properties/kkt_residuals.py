@@ -20,7 +20,9 @@ dual residual is not by itself evidence against the multipliers. In this order:
 3. ``multipliers``: the point is feasible and optimal (such ``y >= 0`` exist), so what fails
    is the solver's own multipliers (``dual_sign``, ``dual``, ``gap``).
 
-Findings are grouped by that part (signature ``"<solver>: primal violation"``). At a run's
+Findings are grouped by that part (signature ``"<solver>: primal violation"``). A solve fails
+exactly where the independent check fails it (``Solution.status`` is ``inaccurate`` after a
+claimed success); the multiplier-sign violation is scaled as the check scales it. At a run's
 worst step the QP is rebuilt with ``Method.build`` and solved again by a fresh solver; if
 the fresh answer passes (a solver whose answer depends on its warm start), the cause says
 so and falls back on the recorded residuals.
@@ -153,7 +155,9 @@ def _point(ctx: CheckContext, example: Any) -> Evaluation | None:
     if sol.claimed.value not in _CLAIMED_SOLVED:
         return None
     r = sol.residuals
-    vec = np.array([r.primal_rel, r.dual_rel, r.gap_rel, r.dual_sign])
+    # the sign violation scaled as the check scales it (Residuals.dual_sign is unscaled), so that
+    # this evaluation fails exactly where the independent check does
+    vec = np.array([r.primal_rel, r.dual_rel, r.gap_rel, _sign_rel(qp, sol.z, sol.y, r.dual_sign)])
     ratio, which = residual_ratio(vec, ctx.tolerance)
     ev = Evaluation(
         bool(ratio > 1.0),
@@ -177,6 +181,21 @@ def _point(ctx: CheckContext, example: Any) -> Evaluation | None:
     return ev
 
 
+def _sign_rel(qp: QP, z: np.ndarray, y: np.ndarray | None, neg: float) -> float:
+    """``max(-y, 0) / (1 + max(|Hz|, |q|, |A'y|))`` over active rows: the check's scaled sign violation."""
+    if y is None or not np.isfinite(neg):
+        return neg
+    act = np.isfinite(qp.b)
+    z = np.asarray(z, dtype=np.float64)
+    aty = qp.A[act].T @ np.asarray(y, dtype=np.float64)[act]
+    scale = 1.0 + max(
+        float(np.abs(qp.H @ z).max(initial=0.0)),
+        float(np.abs(qp.q).max(initial=0.0)),
+        float(np.abs(aty).max(initial=0.0)),
+    )
+    return float(neg) / scale
+
+
 def _signature(solver: str, d: dict[str, Any]) -> str:
     part = d.get("diagnosis", {}).get("part", "none")
     return f"{solver}: {part}" if part != "none" else f"{solver}: {d['worst_component']} residual"
@@ -189,11 +208,16 @@ def _run(ctx: CheckContext, overrides: dict[str, float]) -> Evaluation | None:
         return None
     ratio, which = residual_ratio(rec.residuals, ctx.tolerance)
     ratio = np.where(claimed, ratio, -np.inf)
-    over = ratio > 1.0
-    # the step to show: the worst primal violation if any step has one (a moved point drags the
-    # dual residual with it, so the largest ratio alone would hide it), else the worst ratio
-    p_over = claimed & (rec.residuals[:, 0] > ctx.tolerance.primal)
-    k = int(np.argmax(np.where(p_over, rec.residuals[:, 0], -np.inf))) if p_over.any() else int(np.argmax(ratio))
+    # a step fails where the independent check failed it (status "inaccurate" after a claimed
+    # success): the recorded dual_sign is unscaled, so its ratio alone could fail a step the check passed
+    over = claimed & (rec.status != "optimal")
+    # the step to show: the worst primal violation if any failing step has one (a moved point drags
+    # the dual residual with it, so the largest ratio alone would hide it), else the worst ratio
+    p_over = over & (rec.residuals[:, 0] > ctx.tolerance.primal)
+    if p_over.any():
+        k = int(np.argmax(np.where(p_over, rec.residuals[:, 0], -np.inf)))
+    else:
+        k = int(np.argmax(np.where(over, ratio, -np.inf))) if over.any() else int(np.argmax(ratio))
     ev = rec.evaluation(
         k,
         failed=bool(over.any()),

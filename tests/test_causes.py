@@ -61,6 +61,23 @@ def test_diagnosis_names_the_part_that_is_wrong():
     assert answer_diagnosis(qp, z, None, TOL)["part"] == "none"
 
 
+def test_sign_violation_is_scaled_as_the_check_scales_it():
+    """Multipliers slightly negative against a large scale: the check passes them, so kkt_residuals must too."""
+    from properties.kkt_residuals import _sign_rel, residual_ratio
+
+    H = np.diag([1e6, 1e6])
+    qp = QP(H, np.array([-1e6, 0.0]), np.eye(2), np.array([0.5, 2.0]), ["a", "b"], ["cap", "far"])
+    z, y = np.array([0.5, 0.0]), np.array([5e5, -1e-3])  # y on the inactive row 'far' slightly negative
+    r = residuals(qp, z, y, TOL)
+    assert r.passed and r.dual_sign / TOL.dual == pytest.approx(100.0)  # unscaled: 100 x the tolerance
+    vec = np.array([r.primal_rel, r.dual_rel, r.gap_rel, _sign_rel(qp, z, y, r.dual_sign)])
+    assert residual_ratio(vec, TOL)[0] <= 1.0  # scaled: within it, as the check says
+    y[1] = -1e3  # now beyond the scaled tolerance too: both fail
+    r = residuals(qp, z, y, TOL)
+    vec = np.array([r.primal_rel, r.dual_rel, r.gap_rel, _sign_rel(qp, z, y, r.dual_sign)])
+    assert not r.passed and residual_ratio(vec, TOL)[0] > 1.0
+
+
 @pytest.fixture(scope="module")
 def mutants() -> Registry:
     from tests.mutation import mutation_registry

@@ -9,7 +9,8 @@ safety row ``L_g h_s u + h_s delta2 <= -L_f h_s``. The time switch is written wi
 (solver ``gi``; any other solver runs on the generic loop), exactly as they run the built-in ``pt_zcbf``.
 
 Run: ``python examples/own_method.py`` (prints the engine, the run's worst ``h_s`` and the compiled
-loop's time per step). ``tests/test_own_method.py`` checks it against the built-in ``pt_zcbf``.
+loop's time per step). ``tests/test_own_method.py`` checks it against the built-in ``pt_zcbf``, and that
+``qp_encodes_conditions`` audits it from its declared rows (``row_meanings``) and catches a one-step lag.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from ptzcbf_bench import Method, QPController, registry, run_case
+from ptzcbf_bench import CBF, CLF, Method, OffWhile, QPController, input_rows, prescribed_time, registry, run_case
 
 __all__ = ["MyPTZCBF"]
 
@@ -51,6 +52,21 @@ class MyPTZCBF(Method):
     def cost_matrix(self) -> Any:
         p, m = self.params, self.system.m
         return np.diag([*np.broadcast_to(np.asarray(p["w_u"], dtype=float), (m,)), p["w1"], p["w2"]])
+
+    def row_meanings(self) -> dict[str, Any]:
+        """What each row encodes (data beside ``_build``): ``qp_encodes_conditions`` audits the rows against
+        these, rebuilt from ``f``, ``g`` and finite differences of ``h``, with no lineage to any built-in."""
+        p, T = self.params, self.spec.T
+        return {
+            **input_rows(self.spec),
+            "stability": CLF(
+                "h_g",
+                rate=prescribed_time(p["gamma1"], T, p["gain_cap"], p["gamma2"]),
+                slack="delta1",
+                off_while=None if p["s_bar"] is None else OffWhile("h_s", p["s_bar"], "s_bar"),
+            ),
+            "safety": CBF("h_s", gain_variable="delta2"),
+        }
 
     def _build(self, x: Any, t: Any) -> tuple[Any, Any, Any]:
         p, m, T = self.params, self.system.m, self.spec.T

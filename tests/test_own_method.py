@@ -99,3 +99,23 @@ def test_tracing_leaves_other_threads_numpy_alone():
         th.join()
     assert bad == []
     assert np.zeros(2).dtype == np.float64 and np.where is np.where  # restored after the traces
+
+
+class Lagged(own.MyPTZCBF):
+    """The same QP built for the previous step's time (``t - dt``): a one-step lag no run-based margin shows."""
+
+    name = "my_pt_zcbf_lagged"
+
+    def _build(self, x, t):
+        return super()._build(x, np.asarray(t) - 0.01)
+
+
+def test_its_declared_rows_are_audited_with_no_lineage_and_a_lag_is_caught():
+    from ptzcbf_bench.verify.core import verify
+
+    (ok,) = verify([own.MyPTZCBF], ["acc_seed_4_2"], ["qp_encodes_conditions"], solver="gi", settings="ci")
+    assert ok.verdict == "holds", (ok.verdict, ok.cause)
+    assert "declared row" in ok.note
+    (bad,) = verify([Lagged], ["acc_seed_4_2"], ["qp_encodes_conditions"], solver="gi", settings="ci")
+    assert bad.verdict == "fails"
+    assert "stability" in bad.cause and "declared condition" in bad.cause, bad.cause

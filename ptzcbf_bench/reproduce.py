@@ -91,6 +91,7 @@ def reproduce(
     resume: bool = True,
     max_memory: float | None = DEFAULT_MAX_MEMORY,
     on_verify: VerifyProgress | None = None,
+    on_stage: Callable[[str], None] | None = None,
 ) -> pd.DataFrame:
     """Run every case of ``scenarios`` with each method and write figures and tables under ``out``.
 
@@ -159,7 +160,10 @@ def reproduce(
                 root, ran, list(scenarios), solver, verify_profile,
                 reg=reg, jobs=jobs, command=command, resume=resume, on_verify=on_verify,
             )  # fmt: skip
-            _write_certify(root, ran, list(scenarios), solver, verify_profile, reg=reg, command=command, resume=resume)
+            _write_certify(
+                root, ran, list(scenarios), solver, verify_profile,
+                reg=reg, command=command, resume=resume, on_stage=on_stage,
+            )  # fmt: skip
         if report:
             from ptzcbf_bench.report import build_report  # the report is the outer layer: imported only here
 
@@ -374,6 +378,11 @@ def _write_certify(root: Path, methods: list[str], scenarios: list[str], solver:
         if kw["resume"] and all(read_verdicts(path)[0].get(k) == v for k, v in setup.items()):
             return
     t0, out = time.perf_counter(), []
+    if kw.get("on_stage") is not None:
+        most = sum(budget for _width, budget in CERTIFY.values())
+        kw["on_stage"](
+            f"certify: {len(CERTIFY)} claims of {method} on acc_seed_4_2, at most {most:g} s (their budgets)"
+        )
     for key, (width, budget) in CERTIFY.items():
         check = reg.get("properties", key) if key in reg.names("properties") else None
         if check is not None and "certify" in getattr(check, "options", ()):

@@ -178,6 +178,9 @@ SCEN = dataclasses.replace(registry().scenario("acc_seed_4_2"), name="user_scen"
 
 def raising_factory():
     raise RuntimeError("no scenario today")
+
+
+TAKEN = dataclasses.replace(registry().scenario("acc_seed_4_2"), description="same name, another object")
 """
 
 
@@ -1195,6 +1198,168 @@ ROWS: list[Row] = [
         "': 1 part cannot be read: bench/summary.csv: not a benchmark summary",
         _report({"summary.csv": GOOD_SUMMARY, "bench/summary.csv": "a,b\n1,2\n"}),
     ),
+    # -- issue 28: further bad inputs of the same classes ------------------------------------------------
+    Row(
+        "cli-sweep-method-import-no-module",
+        "sweep --method nomod_xyz:MyCBF",
+        "CLI sweep",
+        errors.InvalidArgument,
+        "--method='nomod_xyz:MyCBF': cannot import it",
+        lambda t, mp: [*SWEEP, "--method", "nomod_xyz:MyCBF", "--out", str(t / "out")],
+    ),
+    Row(
+        "cli-sweep-solver-import-a-method",
+        "sweep --solver mod:SameName (a method class as solver)",
+        "CLI sweep",
+        errors.InvalidArgument,
+        ":SameName': solver plugin 'pt_zcbf'",
+        _with_usermod(lambda m, t: [*SWEEP, "--solver", f"{m}:SameName", "--out", str(t / "out")]),
+    ),
+    Row(
+        "cli-fallback-import-no-module",
+        "simulate --on-failure fallback --fallback-solvers nomod_xyz:QP",
+        "CLI simulate",
+        errors.InvalidArgument,
+        "--fallback-solvers='nomod_xyz:QP': cannot import it",
+        lambda t, mp: [
+            *[*SIM, "--on-failure", "fallback", "--fallback-solvers", "nomod_xyz:QP"],
+            *["--out", str(t / "run.csv")],
+        ],
+    ),
+    Row(
+        "cli-method-import-a-function",
+        "simulate --method mod:raising_factory (a function, not a Method class)",
+        "CLI simulate",
+        errors.InvalidArgument,
+        ":raising_factory': ",
+        _with_usermod(lambda m, t: [*SIM, "--method", f"{m}:raising_factory", "--out", str(t / "run.csv")]),
+    ),
+    Row(
+        "cli-scenario-import-name-clash",
+        "simulate --scenario mod:TAKEN (another object named acc_seed_4_2)",
+        "CLI simulate",
+        errors.InvalidArgument,
+        ":TAKEN': its name 'acc_seed_4_2' is already the registered scenario",
+        _with_usermod(lambda m, t: [*SIM[:2], f"{m}:TAKEN", *SIM[3:], "--out", str(t / "run.csv")]),
+    ),
+    Row(
+        "cli-bench-replay-factory-raises",
+        "bench --replay mod:raising_factory",
+        "CLI bench",
+        errors.InvalidArgument,
+        "--replay='",
+        _with_usermod(lambda m, t: ["bench", "--replay", f"{m}:raising_factory", "--out", str(t / "b")]),
+    ),
+    Row(
+        "cli-bench-method-import-not-a-method",
+        "bench --replay acc_seed_4_2 --method mod:NotASolver",
+        "CLI bench",
+        errors.InvalidArgument,
+        ":NotASolver': method plugin 'not_a_solver'",
+        _with_usermod(
+            lambda m, t: ["bench", "--replay", "acc_seed_4_2", "--method", f"{m}:NotASolver", "--out", str(t / "b")]
+        ),
+    ),
+    Row(
+        "cli-verify-scenario-import-no-module",
+        "verify --scenario nomod_xyz:S",
+        "CLI verify",
+        errors.InvalidArgument,
+        "--scenario='nomod_xyz:S': cannot import it",
+        lambda t, mp: ["verify", "--scenario", "nomod_xyz:S", "--out", str(t / "v.json")],
+    ),
+    Row(
+        "cli-reproduce-solver-import-no-module",
+        "reproduce --solver nomod_xyz:QP",
+        "CLI reproduce",
+        errors.InvalidArgument,
+        "--solver='nomod_xyz:QP': cannot import it",
+        lambda t, mp: [*REPRO, "--solver", "nomod_xyz:QP", "--out", str(t / "r")],
+    ),
+    Row(
+        "cli-bench-solvers-list-import-no-module",
+        "bench --solvers quadprog,nomod_xyz:QP",
+        "CLI bench",
+        errors.InvalidArgument,
+        "--solvers='nomod_xyz:QP': cannot import it",
+        lambda t, mp: [
+            "bench",
+            "--replay",
+            "acc_seed_4_2",
+            "--solvers",
+            "quadprog,nomod_xyz:QP",
+            "--out",
+            str(t / "b"),
+        ],
+    ),
+    Row(
+        "cli-sweep-start-outside-validity",
+        "sweep --set D0=-10 (in collision: the ACC's D >= 0)",
+        "CLI sweep",
+        errors.InvalidArgument,
+        "x0='v_f0=30': D = -10 outside D >= 0",
+        lambda t, mp: [*SWEEP, "--set", "D0=-10", "--out", str(t / "out")],
+    ),
+    Row(
+        "toml-x0-sweep-outside-validity",
+        "a scenario file's x0 list with a point at D = -5, through sweep",
+        "scenario file, CLI sweep",
+        errors.InvalidArgument,
+        "x0='x0[1]': D = -5 outside D >= 0",
+        lambda t, mp: [
+            *["sweep", "--scenario", str(_toml(t, GOOD_HEAD + "[sweep]\nx0 = [[20, 10, 100], [25, 10, -5]]\n"))],
+            *["--horizon", "1", "--out", str(t / "out")],
+        ],
+        needs="toml",
+    ),
+    Row(
+        "report-binary-summary",
+        "summary.csv of binary bytes",
+        "CLI report",
+        errors.InvalidArgument,
+        "': 1 part cannot be read: summary.csv: ",
+        _report({"summary.csv": b"\x00\xff\xfe\x00garbage\x00"}),
+    ),
+    Row(
+        "report-manifest-null",
+        "manifest.json holding null",
+        "CLI report",
+        errors.InvalidArgument,
+        "': 1 part cannot be read: manifest.json: not a JSON object",
+        _report({"summary.csv": GOOD_SUMMARY, "manifest.json": "null"}),
+    ),
+    Row(
+        "report-broken-certify",
+        "certify.json that is not JSON",
+        "CLI report",
+        errors.InvalidArgument,
+        "': 1 part cannot be read: certify.json: Expecting",
+        _report({"summary.csv": GOOD_SUMMARY, "certify.json": "{"}),
+    ),
+    Row(
+        "report-sweep-no-rows",
+        "sweep.csv with a header and no rows",
+        "CLI report",
+        errors.InvalidArgument,
+        "': 1 part cannot be read: sweep.csv: no rows",
+        _report({"sweep.csv": SWEEP_CSV.splitlines()[0] + "\n", "cases/README": ""}),
+    ),
+    Row(
+        "report-broken-qpbenchmark-csv",
+        "a bench folder whose qpbenchmark.csv is binary garbage",
+        "CLI report",
+        errors.InvalidArgument,
+        "': 1 part cannot be read: qpbenchmark.csv: unreadable",
+        _report({"summary.csv": BENCH_SUMMARY, "qpbenchmark.csv": b"\x00\x01\x02\xff"}),
+    ),
+    Row(
+        "report-broken-bench-meta-in-reproduce",
+        "a reproduce folder whose bench/meta.json is not JSON",
+        "CLI report",
+        errors.InvalidArgument,
+        "': 1 part cannot be read: bench/meta.json: Expecting",
+        _report({"summary.csv": GOOD_SUMMARY, "bench/summary.csv": BENCH_SUMMARY, "bench/meta.json": "{"}),
+    ),
 ]
 
 
@@ -1289,3 +1454,116 @@ if __name__ == "__main__":
     if "--table" not in sys.argv[1:]:
         raise SystemExit("usage: python tests/test_bad_input.py --table")
     print(table())
+
+
+# -- issue 28: inputs whose run is a finding: exit 0 with a loud warning, the output written ------------------
+@dataclass(frozen=True)
+class WarnRow:
+    """A run that is a finding, not an error: exit 0, a ``ptzcbf-bench: warning:`` line holding ``needle``."""
+
+    id: str
+    what: str
+    needle: str
+    make: Callable[[Path], list[str]]
+    output: str  # what must exist afterwards (relative to tmp)
+
+
+WARN_ROWS = [
+    WarnRow(
+        "sim-osqp-defaults-garbage",
+        "simulate --solver osqp with default settings (most steps fail the check)",
+        "failed the independent check",
+        lambda t: [*SIM[:5], "--horizon", "6", "--solver", "osqp", "--out", str(t / "run.csv")],
+        "run.csv",
+    ),
+    WarnRow(
+        "sim-gap-1e308",
+        "simulate --set D0=1e308 (no step is accepted)",
+        "no step was accepted",
+        lambda t: [*SIM, "--set", "D0=1e308", "--out", str(t / "run.csv")],
+        "run.csv",
+    ),
+    WarnRow(
+        "sim-reversing-start",
+        "simulate --set v_f0=-5 (outside the declared initial set)",
+        "outside the scenario's declared initial set: v_f = -5 not in [14, 30]",
+        lambda t: [
+            "simulate",
+            "--scenario",
+            "acc_seed_4_2",
+            "--set",
+            "v_f0=-5",
+            "--horizon",
+            "1",
+            "--out",
+            str(t / "run.csv"),
+        ],
+        "run.csv",
+    ),
+    WarnRow(
+        "sim-leaves-validity",
+        "simulate --set v_f0=45 (the run crosses D = 0)",
+        "left the model's validity limits (D >= 0)",
+        lambda t: [
+            "simulate",
+            "--scenario",
+            "acc_seed_4_2",
+            "--set",
+            "v_f0=45",
+            "--horizon",
+            "8",
+            "--out",
+            str(t / "run.csv"),
+        ],
+        "run.csv",
+    ),
+    WarnRow(
+        "sweep-outside-initial-set",
+        "sweep --set v_f0=14,45",
+        "1 of 2 cases of acc_seed_4_2 start outside the scenario's declared initial set",
+        lambda t: [
+            "sweep",
+            "--scenario",
+            "acc_seed_4_2",
+            "--set",
+            "v_f0=14,45",
+            "--horizon",
+            "1",
+            "--out",
+            str(t / "sw"),
+        ],
+        "sw/sweep.csv",
+    ),
+    WarnRow(
+        "sweep-osqp-garbage",
+        "sweep --solver osqp (most steps fail the check)",
+        "their inputs are mostly the failure policy's",
+        lambda t: [*SWEEP[:5], "--horizon", "6", "--solver", "osqp", "--out", str(t / "sw")],
+        "sw/sweep.csv",
+    ),
+    WarnRow(
+        "sweep-leaves-safe-set",
+        "sweep --solver osqp --set v_f0=30 (the follower hits the leader)",
+        "the run left the safe set",
+        lambda t: [*SWEEP[:5], "--horizon", "8", "--solver", "osqp", "--out", str(t / "sw")],
+        "sw/sweep.csv",
+    ),
+    WarnRow(
+        "report-allow-partial",
+        "report --allow-partial of a folder whose verdicts.json is broken",
+        "partial report: 1 part cannot be read: verdicts.json",
+        lambda t: ["report", str(_folder(t, {"summary.csv": GOOD_SUMMARY, "verdicts.json": "{"})), "--allow-partial"],
+        "results/report.html",
+    ),
+]
+
+
+@pytest.mark.parametrize("row", WARN_ROWS, ids=[r.id for r in WARN_ROWS])
+def test_a_run_that_is_a_finding_warns_loudly_and_exits_0(row, tmp_path, capsys):
+    with _fresh_registry():
+        rc = main(row.make(tmp_path))
+    err = capsys.readouterr().err
+    assert rc == 0, err
+    warnings = [ln for ln in err.splitlines() if ln.startswith("ptzcbf-bench: warning: ")]
+    assert any(row.needle in ln for ln in warnings), err
+    assert "Traceback" not in err and (tmp_path / row.output).exists()

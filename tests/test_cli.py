@@ -469,3 +469,42 @@ def test_verify_table_cuts_long_text_at_a_word_not_inside_one():
     assert len(short) <= 220 and short.endswith(" ...")
     assert text.startswith(short.removesuffix(" ...")) and text[len(short) - 4] == " "  # the cut is at a space
     assert _shorten("a few words") == "a few words" and _shorten("") == ""
+
+
+# -- progress with an estimate (issue 28) ---------------------------------------------------------------------
+def test_the_shared_progress_bar_shows_the_time_left(monkeypatch):
+    import io
+
+    from rich.console import Console
+
+    import ptzcbf_bench.cli as cli
+
+    buf = io.StringIO()
+    monkeypatch.setattr(cli, "progress_console", lambda: Console(file=buf, force_terminal=True, width=150))
+    with cli.progress_bar("sweep", "cases", fields="{task.fields[failed]} failed", failed=0) as (prog, task):
+        prog.update(task, total=4)
+        for i in range(4):
+            prog.update(task, advance=1, failed=i)
+    text = buf.getvalue()
+    assert "4/4" in text and "cases" in text and "3 failed" in text and "left" in text
+
+
+def test_the_progress_bar_is_silent_off_a_terminal(capsys):
+    from ptzcbf_bench.cli import progress_bar
+
+    with progress_bar("x") as (prog, task):
+        prog.update(task, total=2, advance=2)
+    assert capsys.readouterr().err == ""  # pytest's stderr is not a terminal
+
+
+def test_reproduce_verify_lines_estimate_the_time_left(capsys, monkeypatch):
+    from types import SimpleNamespace
+
+    from ptzcbf_bench.cli import reproduce as cli_reproduce
+
+    clock = iter([100.0, 160.0])
+    monkeypatch.setattr("time.monotonic", lambda: next(clock))
+    cli_reproduce._verify_line(0, 4, "", "", [])
+    cli_reproduce._verify_line(1, 4, "pt_zcbf", "acc_seed_4_2", [SimpleNamespace(verdict="holds", elapsed_s=60.0)])
+    err = capsys.readouterr().err
+    assert "verify [1/4] pt_zcbf / acc_seed_4_2: 1 holds (60.0 s; 1:00 elapsed, about 3:00 left)" in err

@@ -226,22 +226,47 @@ def _overrides(args: argparse.Namespace) -> dict[str, Any]:
 
 
 @contextlib.contextmanager
-def _progress(description: str) -> Iterator[Any]:
-    """A rich progress bar of steps on stderr (drawn only on a terminal, and not with ``--quiet``)."""
-    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+def progress_bar(
+    description: str, unit: str = "steps", *, fields: str = "", auto_refresh: bool = True, **values: Any
+) -> Iterator[Any]:
+    """The progress bar every long stage draws (simulate, reproduce, bench, sweep): what, a bar, done/total
+    ``unit``, elapsed time and the estimate of the time left; on stderr, only on a terminal, not with ``--quiet``.
+
+    Yields ``(progress, task)``; set the total with ``progress.update(task, total=N)`` once it is known.
+    ``fields`` is a format string of extra task fields (``"{task.fields[failed]} failed"``) given in ``values``.
+    ``auto_refresh=False`` (``bench``: no refresh thread while timing) leaves the redraws to the caller.
+    """
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
 
     console = progress_console()
-    with Progress(
+    columns: list[Any] = [
         TextColumn("{task.description}"),
         BarColumn(),
-        TextColumn("{task.completed}/{task.total} steps"),
-        TimeElapsedColumn(),
-        TimeRemainingColumn(),
+        MofNCompleteColumn(),
+        TextColumn(unit),
+    ]
+    if fields:
+        columns.append(TextColumn(fields))
+    columns += [TimeElapsedColumn(), TextColumn("left"), TimeRemainingColumn()]
+    with Progress(
+        *columns,
         transient=False,
         console=console,
         disable=console is None,
+        auto_refresh=auto_refresh,
+        refresh_per_second=2,
     ) as prog:
-        yield prog, prog.add_task(description, total=None)
+        yield prog, prog.add_task(description, total=None, **values)
+
+
+_progress = progress_bar  # the name the subcommands used first
 
 
 def scenario_file_registry(path: str, reg: Any) -> tuple[str, Any]:

@@ -30,7 +30,6 @@ import argparse
 import json
 import shlex
 import sys
-import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -302,27 +301,14 @@ def closed_loop_cases(opts: dict[str, Any], rs: ReplaySet, reg: Registry) -> lis
 
 
 @contextmanager
-def _progress(description: str) -> Iterator[tuple[Any, Any, Callable[[int], None]]]:
-    """A rich progress bar on stderr refreshed at most twice a second (no refresh thread while timing).
+def _progress(description: str, unit: str = "QPs") -> Iterator[tuple[Any, Any, Callable[[int], None]]]:
+    """The shared progress bar (:func:`ptzcbf_bench.cli.progress_bar`, with the estimate of the time left)
+    redrawn at most twice a second by the advance it yields: no refresh thread while timing."""
+    import time
 
-    Drawn only when stderr is a terminal, and not with ``--quiet``.
-    """
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+    from ptzcbf_bench.cli import progress_bar
 
-    from ptzcbf_bench.cli import progress_console
-
-    console = progress_console()
-    with Progress(
-        TextColumn("{task.description}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeElapsedColumn(),
-        auto_refresh=False,
-        transient=False,
-        console=console,
-        disable=console is None,
-    ) as prog:
-        task = prog.add_task(description, total=None)
+    with progress_bar(description, unit, auto_refresh=False) as (prog, task):
         last = [0.0]
 
         def advance(n: int) -> None:
@@ -423,7 +409,7 @@ def _measure(
     from ptzcbf_bench.bench.qpb_run import run_replay_profiles
     from ptzcbf_bench.bench.replay import save_replay
 
-    with _progress("recording / loading replay") as (_p, _t, tick):
+    with _progress("recording / loading replay", "steps") as (_p, _t, tick):
         rs = resolve_replay(opts, reg, tick)
     if opts["save_replay"]:
         save_replay(rs, opts["save_replay"])
@@ -447,7 +433,7 @@ def _measure(
     if opts["closed_loop"]:
         configs = [c for c in configs if c.settings not in QPB_SETTINGS_ONLY]  # its own profiles only
         cases = closed_loop_cases(opts, rs, reg)
-        with _progress(f"closed loop: {len(cases)} cases") as (_p, _t, tick):
+        with _progress(f"closed loop: {len(cases)} cases", "steps") as (_p, _t, tick):
             closed = run_closed_loop(
                 cases, configs, method=opts["method"], reg=reg, x_tol=float(opts["x_tol"]), progress=tick
             )

@@ -106,6 +106,7 @@ def run(args: argparse.Namespace) -> int:
             resume=args.resume,
             max_memory=args.max_memory,
             on_verify=None if quiet() else _verify_line,
+            on_stage=None if quiet() else _stage_line,
         )
     cols = [c for c in _SHOWN if c in table.columns]
     print(table[cols].to_string(index=False, float_format=lambda v: f"{v:.4g}"))
@@ -157,15 +158,38 @@ def _check_profile(profile: str) -> None:
         raise InvalidArgument("--verify", profile, f"unknown profile; expected one of {sorted(PROFILES)}") from None
 
 
+_STARTED: list[float] = []
+
+
+def _stage_line(text: str) -> None:
+    print(text, file=sys.stderr, flush=True)
+
+
 def _verify_line(done: int, total: int, method: str, scenario: str, verdicts: list[Any]) -> None:
-    """One stderr line per method x scenario checked (the verify phase takes minutes)."""
+    """One stderr line per method x scenario checked (the verify phase takes minutes), with the time left
+    estimated from the pairs done so far."""
+    import time
+
     if done == 0:
+        _STARTED[:] = [time.monotonic()]
         print(f"verify: checking {total} method x scenario pairs ...", file=sys.stderr, flush=True)
         return
     counts = {v: sum(1 for x in verdicts if x.verdict == v) for v in _VERDICTS}
     shown = ", ".join(f"{n} {v}" for v, n in counts.items() if n)
     seconds = sum(x.elapsed_s for x in verdicts)
-    print(f"verify [{done}/{total}] {method} / {scenario}: {shown} ({seconds:.1f} s)", file=sys.stderr, flush=True)
+    eta = ""
+    if _STARTED and done < total:
+        elapsed = time.monotonic() - _STARTED[0]
+        left = elapsed / done * (total - done)
+        eta = f"; {_clock(elapsed)} elapsed, about {_clock(left)} left"
+    print(f"verify [{done}/{total}] {method} / {scenario}: {shown} ({seconds:.1f} s{eta})", file=sys.stderr, flush=True)
+
+
+def _clock(seconds: float) -> str:
+    """``1:05:09``, ``4:10``."""
+    s = round(seconds)
+    h, m = divmod(s // 60, 60)
+    return f"{h}:{m:02d}:{s % 60:02d}" if h else f"{m}:{s % 60:02d}"
 
 
 def verdict_table(verdicts: list[Any]) -> str:

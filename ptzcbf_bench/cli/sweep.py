@@ -108,8 +108,7 @@ def _parse_sets(items: list[str]) -> tuple[dict[str, Any], dict[str, list[Any]]]
 
 def run(args: argparse.Namespace) -> int:
     """Plan, run and summarise a sweep; 0 on success, 130 if interrupted (finished cases kept)."""
-    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
-
+    from ptzcbf_bench.cli import progress_bar
     from ptzcbf_bench.model.controller import FAILURE_POLICIES
     from ptzcbf_bench.model.scenario import parse_options
     from ptzcbf_bench.sweep.core import plan_sweep, run_sweep
@@ -142,22 +141,18 @@ def run(args: argparse.Namespace) -> int:
         fallback_solvers=[s for s in _names(args.fallback_solvers) if s],
     )
     counts = {"done": 0, "skipped": 0, "failed": 0}
-    progress = Progress(
-        TextColumn("sweep"),
-        BarColumn(),
-        TextColumn("{task.completed}/{task.total} cases"),
-        TextColumn("{task.fields[skipped]} skipped, {task.fields[failed]} failed"),
-        TimeElapsedColumn(),
-        transient=False,
+    bar = progress_bar(
+        "sweep", "cases", fields="{task.fields[skipped]} skipped, {task.fields[failed]} failed", skipped=0, failed=0
     )
-    task = progress.add_task("sweep", total=len(cases), skipped=0, failed=0)
+    progress: Any = None
 
     def on_event(event: str, case: Any) -> None:
         counts[event] += 1
         progress.update(task, advance=1, skipped=counts["skipped"], failed=counts["failed"])
 
     try:
-        with _tls(args), progress:
+        with _tls(args), bar as (progress, task):
+            progress.update(task, total=len(cases))
             result = run_sweep(
                 cases,
                 args.out,

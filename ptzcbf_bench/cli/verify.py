@@ -289,6 +289,14 @@ def _certify(args: argparse.Namespace, reg: Any, progress: Any) -> list[Any]:
     scenarios = args.scenarios or reg.names("scenarios")
     shared: dict[str, Any] = {}
     out: list[Any] = []
+    n_claims = len(methods) * len(scenarios) * len(props)
+    budget = 60.0 if args.budget_s is None else args.budget_s
+    print(
+        f"certify: {n_claims} claim{'s' * (n_claims != 1)}, each given up to --budget-s {budget:g} s "
+        f"(about {n_claims * budget / 60:.1f} min at most; a line per claim as it finishes)",
+        file=sys.stderr,
+        flush=True,
+    )
     for m in methods:
         for s in scenarios:
             ctx = CheckContext(

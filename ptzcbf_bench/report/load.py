@@ -115,8 +115,9 @@ def _load_reproduce(root: Path) -> Results:
     damaged: list[str] = []
     summary = _read_summary(root, damaged)
     notes: list[str] = []
+    before = len(damaged)
     manifest = read_json(root / "manifest.json", notes, damaged)
-    if manifest is not None and not isinstance(manifest, dict):
+    if (root / "manifest.json").is_file() and len(damaged) == before and not isinstance(manifest, dict):
         damaged.append("manifest.json: not a JSON object")
     if not isinstance(manifest, dict):
         manifest = {}

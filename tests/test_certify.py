@@ -212,10 +212,20 @@ def test_condition_that_holds_is_proved():
 
 
 def test_degenerate_points_stay_undecided():
-    """Pendulum: on h_s = 0 at omega = 0 the input has no effect and dh_s/dt = 0 (not < 0)."""
+    """Pendulum: on h_s = 0 at omega = 0 the input has no effect and dh_s/dt = 0 (not < 0).
+
+    The boxes around those two points stay undecided; the points themselves are refuted (issue 27:
+    the sampled check draws them and says fails, so certify must not say holds): theta_max^2 has no
+    double square root, so each is a segment along theta at omega = 0 on which h_s changes sign and
+    dh_s/dt = 0 exactly.
+    """
     v = _check("control_sharing", "pt_zcbf", "pendulum_angle_limit", min_width=2.0**-12)
     c = v.certify
-    assert v.verdict == "holds" and 0 < c["undecided_fraction"] < 1e-5
+    assert v.verdict == "fails" and c["counts"]["refuted"] == 0 and 0 < c["undecided_fraction"] < 1e-5
+    assert len(c["point_witnesses"]) == 2 and all(w["degenerate"] and w["equality"] for w in c["point_witnesses"])
+    assert sorted(round(w["state"][0], 6) for w in c["point_witnesses"]) == [-0.45, 0.45]
+    assert all(w["segment"][0][1] == w["segment"][1][1] == 0.0 for w in c["point_witnesses"])
+    assert "measure zero" in v.cause and "strict" in v.cause
     theta_max = CheckContext("pt_zcbf", "pendulum_angle_limit").case().spec.extras["theta_max"]
     for lo, hi in c["undecided_boxes"]:
         assert abs(abs(0.5 * (lo[0] + hi[0])) - theta_max) < 1e-3 and hi[1] < 1e-2

@@ -225,8 +225,11 @@ def degenerate_points(
     Candidates per box: its centre with every coordinate whose range holds 0 set to 0, then the
     centre itself; each is moved onto ``h_s = 0`` exactly (a Newton step along one coordinate,
     checked ``h_s == 0`` in ball arithmetic) and kept when ``r >= 0`` there in balls of
-    :data:`WITNESS_PREC` bits. Each witness has ``kind = "point"``, ``degenerate`` (``L_g h_s = 0``
-    exactly there) and ``equality`` (``r = 0`` exactly: only the strict inequality fails).
+    :data:`WITNESS_PREC` bits; where no exact zero is found, a segment through the candidate along
+    one coordinate with a certain sign change of ``h_s`` and ``r >= 0`` on all of it
+    (:func:`_segment_point`; the witness then has ``segment``). Each witness has ``kind = "point"``,
+    ``degenerate`` (``L_g h_s = 0`` exactly there) and ``equality`` (``r = 0`` exactly: only the
+    strict inequality fails).
     """
     out: list[dict[str, Any]] = []
     U = spec.inputs
@@ -238,6 +241,10 @@ def degenerate_points(
         for cand in (snapped, c) if not np.array_equal(snapped, c) else (c,):
             pt = _newton_zero(spec.safe, cand, a, b)
             if pt is None:
+                w = _segment_point(system, spec, cand, a, b)
+                if w is not None:
+                    out.append(w)
+                    break
                 continue
             key = np.array([float(v) for v in pt]).tobytes()
             if key in seen:
@@ -270,6 +277,53 @@ def degenerate_points(
             )
             break
     return out
+
+
+def _segment_point(
+    system: ControlAffineSystem, spec: Spec, c: FloatArray, lo: FloatArray, hi: FloatArray
+) -> dict[str, Any] | None:
+    """A segment through ``c`` along one coordinate on which ``h_s`` changes sign and ``r >= 0`` everywhere.
+
+    Where ``{h_s = 0}`` holds no point with double coordinates (``theta^2 = 0.45^2``), no exact zero
+    exists to check; a segment with certain opposite signs of ``h_s`` at its ends holds a zero (the
+    intermediate value theorem), and ``r >= 0`` on the segment's interval box covers it.
+    """
+    U = spec.inputs
+    assert U.lower is not None and U.upper is not None
+    for j in range(c.size):
+        if not hi[j] > lo[j]:
+            continue
+        a_pt, b_pt = c.copy(), c.copy()
+        a_pt[j], b_pt[j] = lo[j], hi[j]
+        seg = _sign_change(spec.safe, a_pt, b_pt)
+        if seg is None:
+            continue
+        s_lo, s_hi = np.minimum(*seg), np.maximum(*seg)
+        with precision(WITNESS_PREC):
+            ((h, r),) = _rates(system, spec, box_array(s_lo[None, :], s_hi[None, :]))
+            with interval_mode():
+                _, _, lg_b = lie_derivatives(system, spec.safe, box_array(s_lo[None, :], s_hi[None, :]))
+            lg_zero = all(to_arb(v).is_zero() for v in np.asarray(lg_b, dtype=object).reshape(-1))
+        if not r >= 0:
+            continue
+        mid = 0.5 * (s_lo + s_hi)
+        lg = _lg_at(system, spec, mid)
+        return {
+            "kind": "point",
+            "state": mid.tolist(),
+            "exact": [f"[{x:.17g}, {y:.17g}]" for x, y in zip(s_lo, s_hi)],
+            "segment": [s_lo.tolist(), s_hi.tolist()],
+            "on_boundary": "h_s changes sign on the segment (a zero within it, intermediate value theorem); "
+            "the bound on dh_s/dt holds on the whole segment",
+            "value": float(r.mid()),
+            "rate_at_witness": list(Iv(r).bounds()),
+            "h_s_at_witness": list(Iv(h).bounds()),
+            "best_u": np.where(lg > 0, U.lower, np.where(lg < 0, U.upper, 0.5 * (U.lower + U.upper))).tolist(),
+            "box": [lo.tolist(), hi.tolist()],
+            "degenerate": bool(lg_zero),
+            "equality": bool(r.is_zero()),
+        }
+    return None
 
 
 def sharing_decider(system: ControlAffineSystem, spec: Spec) -> Decide:
@@ -350,10 +404,14 @@ def certify_control_sharing(
                 else f"dh_s/dt in {w['rate_at_witness']} (>= 0)"
             )
             boxes = "; no box is refuted" if not res.counts["refuted"] else ""
+            where = (
+                f"on the segment {w['segment']} (h_s changes sign on it: a boundary point within it)"
+                if "segment" in w
+                else f"at {w['state']} (exact {w['exact']}, h_s = 0 exactly)"
+            )
             return (
-                f"Assumption 2 fails at a verified boundary point (certified): at {w['state']} "
-                f"(exact {w['exact']}, h_s = 0 exactly) {why} gives {eq}{boxes}: a set of measure zero, the boxes "
-                f"around it stay undecided ({res.undecided_volume:.3g} of the region)"
+                f"Assumption 2 fails at a verified boundary point (certified): {where} {why} gives {eq}{boxes}: "
+                f"a set of measure zero, the boxes around it stay undecided ({res.undecided_volume:.3g} of the region)"
             )
         return (
             f"Assumption 2 fails on whole boxes (certified): in the box {w['box']} every boundary point has "
@@ -361,10 +419,17 @@ def certify_control_sharing(
             f"({w['on_boundary']}) the best input {w['best_u']} gives dh_s/dt in {w['rate_at_witness']}"
         )
 
-    return certified_outcome(
+    out = certified_outcome(
         res,
         quantity="min_{u in U} dh_s/dt on h_s = 0 (certified)",
         n_state=system.n,
         cause=cause,
         what="min_{u in U} dh_s/dt < 0 on h_s = 0",
     )
+    if out.verdict == "holds" and res.undecided_lo:  # where the sampled check could still say fails
+        n = min(len(res.undecided_lo), MAX_POINT_BOXES)
+        out.note += (
+            f"; the undecided boxes ({n} searched) hold no verified failing point, which does not exclude a "
+            "failure on a set of measure zero there (the claim is strict): the sampled check may still find one"
+        )
+    return out

@@ -28,7 +28,10 @@ witness), ``holds`` (nothing refuted, but some volume undecided: the proof cover
 ``proved_fraction`` of the region only, e.g. around a point where the condition degenerates),
 ``not_applicable`` (the functions cannot be evaluated on intervals, with the reason; or
 nothing was decided). A claim that fails only on a set of measure zero (Lemma 3 on
-``h_s = 0``) is never ``proved``: the boxes around it stay undecided.
+``h_s = 0``) is never ``proved``: the boxes around it stay undecided. A decider may refute such a
+set by verified failing points (``point_witnesses``; ``control_sharing`` searches its undecided
+boxes for them, :func:`~ptzcbf_bench.verify.certify_sharing.degenerate_points`), so that the
+certified verdict answers the same strict claim as the sampled one: ``fails``, with no refuted box.
 """
 
 from __future__ import annotations

@@ -296,6 +296,12 @@ def kkt_residuals(ctx: CheckContext) -> Outcome:
     stats = {"points": p_stats, "runs": r_stats, "tolerance": vars(ctx.tolerance), "bound_skipped": NO_BOUND}
     findings = merge_findings(p_found, r_found)
     note = f"no Monte Carlo bound: {NO_BOUND}"
+    margins = [m for m in (p_stats.get("worst_margin"), r_stats.get("worst_margin")) if m is not None]
+    if margins:  # what was measured: the largest ratio over every judged solve (margin = 1 - ratio)
+        note = (
+            f"largest scaled KKT residual / tolerance over the solves claimed optimal: {1.0 - min(margins):.3g} "
+            f"(must be <= 1); {note}"
+        )
     if not findings:
         return Outcome("holds", note=note, statistics=stats)
     for f in findings:

@@ -264,22 +264,38 @@ def _run_groups(
     import concurrent.futures
     import multiprocessing
 
+    global _STEPS_DONE
     steps = {sc: sum(n_steps(c.dt, c.horizon) for c in cases) for sc, cases, _ in plan}
     ctx = multiprocessing.get_context("fork") if "fork" in multiprocessing.get_all_start_methods() else None
+    counted = ctx is not None and progress is not None  # forked workers share the counter; else a group at a time
+    _STEPS_DONE = multiprocessing.get_context("fork").Value("q", 0) if counted else None
     pool = concurrent.futures.ProcessPoolExecutor(
         max_workers=jobs, mp_context=ctx, initializer=watch_parent, initargs=(os.getpid(),)
     )
     futures: dict[Any, tuple[str, str]] = {}
+    shown = 0
+
+    def show(total: int) -> None:
+        nonlocal shown
+        if progress is not None and total > shown:
+            progress(total - shown)
+            shown = total
+
     try:
         for key in groups:
             sig = _signature(key, solver, overrides, plan)
             futures[pool.submit(_run_group_by_name, *key, solver, overrides, root, sig)] = key
-        for fut in concurrent.futures.as_completed(futures):
-            key = futures[fut]
-            results[key] = fut.result()
-            log.info("finished %s / %s", *key)
-            if progress is not None:
-                progress(steps[key[0]])
+        finished = 0
+        pending = set(futures)
+        while pending:
+            done, pending = concurrent.futures.wait(pending, timeout=0.5, return_when="FIRST_COMPLETED")
+            for fut in done:
+                key = futures[fut]
+                results[key] = fut.result()
+                log.info("finished %s / %s", *key)
+                finished += steps[key[0]]
+            counter = _STEPS_DONE
+            show(max(finished, int(counter.value)) if counter is not None else finished)
     except BaseException:
         for fut in futures:
             fut.cancel()
@@ -288,6 +304,7 @@ def _run_groups(
         raise
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
+        _STEPS_DONE = None
     return results
 
 
@@ -424,12 +441,24 @@ def _run_group(
     return rows, run_info
 
 
+_STEPS_DONE: Any = None
+"""A shared counter of the steps the worker processes simulated (``multiprocessing.Value``, inherited by the
+forked workers): the parent's progress bar moves with the runs, not only when a group ends."""
+
+
+def _count_steps(n: int) -> None:
+    counter = _STEPS_DONE
+    if counter is not None:
+        with counter.get_lock():
+            counter.value += n
+
+
 def _run_group_by_name(
     sc_name: str, method: str, solver: str, overrides: dict[str, Any] | None, root: Path, signature: dict[str, Any]
 ) -> tuple[list[dict[str, Any]], dict[str, Any]]:
-    """:func:`_run_group` in a worker process (cases rebuilt there)."""
+    """:func:`_run_group` in a worker process (cases rebuilt there); its steps counted in :data:`_STEPS_DONE`."""
     cases = registry().scenario(sc_name).cases(overrides)
-    return _run_group(sc_name, method, solver, cases, root, signature)
+    return _run_group(sc_name, method, solver, cases, root, signature, _count_steps if _STEPS_DONE is not None else None)
 
 
 def _scenario_info(sc: Scenario, cases: list[Case]) -> dict[str, Any]:

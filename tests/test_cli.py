@@ -508,3 +508,16 @@ def test_reproduce_verify_lines_estimate_the_time_left(capsys, monkeypatch):
     cli_reproduce._verify_line(1, 4, "pt_zcbf", "acc_seed_4_2", [SimpleNamespace(verdict="holds", elapsed_s=60.0)])
     err = capsys.readouterr().err
     assert "verify [1/4] pt_zcbf / acc_seed_4_2: 1 holds (60.0 s; 1:00 elapsed, about 3:00 left)" in err
+
+
+def test_reproduce_in_processes_moves_its_progress_with_the_runs(tmp_path):
+    """With --jobs 2 the bar moves as the workers simulate, not only when a (scenario, method) group ends."""
+    from ptzcbf_bench.reproduce import reproduce
+
+    calls: list[int] = []
+    totals: list[int] = []
+    reproduce(
+        tmp_path / "r", methods=["pt_zcbf"], overrides={"horizon": 2.0}, jobs=2, report=False,
+        progress=calls.append, on_total=totals.append,
+    )  # fmt: skip
+    assert sum(calls) == totals[0] and len(calls) >= 2

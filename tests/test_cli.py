@@ -314,12 +314,23 @@ def test_list_imports_no_pandas_matplotlib_or_verifier():
 
 
 def test_help_imports_no_numpy():
+    """Building the parser imports no numpy (nor rich): every subcommand module defines its parser with light
+    imports and imports what it runs inside ``run``. A failure names the modules that break the rule."""
+    from ptzcbf_bench.cli import _COMMANDS
+
     code = (
         "import sys\nfrom ptzcbf_bench.cli import build_parser\nbuild_parser()\n"
         "print([m for m in ('numpy', 'rich') if m in sys.modules])"
     )
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert proc.stdout.strip() == "[]"
+    if proc.stdout.strip() != "[]":
+        heavy = []
+        for name in _COMMANDS:
+            probe = f"import sys\nimport ptzcbf_bench.cli.{name}\nprint('numpy' in sys.modules)"
+            out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True)
+            if out.stdout.strip() == "True":
+                heavy.append(f"ptzcbf_bench/cli/{name}.py")
+        raise AssertionError(f"building the parser imports {proc.stdout.strip()}: at the top of {heavy}")
 
 
 def test_list_describes_properties_as_the_registry_does():

@@ -458,7 +458,8 @@ def _run_group_by_name(
 ) -> tuple[list[dict[str, Any]], dict[str, Any]]:
     """:func:`_run_group` in a worker process (cases rebuilt there); its steps counted in :data:`_STEPS_DONE`."""
     cases = registry().scenario(sc_name).cases(overrides)
-    return _run_group(sc_name, method, solver, cases, root, signature, _count_steps if _STEPS_DONE is not None else None)
+    count = _count_steps if _STEPS_DONE is not None else None
+    return _run_group(sc_name, method, solver, cases, root, signature, count)
 
 
 def _scenario_info(sc: Scenario, cases: list[Case]) -> dict[str, Any]:

@@ -47,29 +47,6 @@ def import_source(source: str, prefix: str = "k") -> ModuleType:
     return mod
 
 
-HELPERS = """
-@njit(cache=True, nogil=True, inline="always")
-def _sign(h):
-    if h > 0.0:
-        return 1.0
-    if h < 0.0:
-        return -1.0
-    if h == 0.0:
-        return 0.0
-    return math.nan
-
-
-@njit(cache=True, nogil=True, inline="always")
-def _max(a, b):
-    if a != a or b != b:
-        return math.nan
-    return a if a >= b else b
-
-
-@njit(cache=True, nogil=True, inline="always")
-def _min(a, b):
-    if a != a or b != b:
-        return math.nan
-    return a if a <= b else b
-"""
-"""Scalar helpers of generated code: ``np.sign``, ``np.maximum``, ``np.minimum`` on floats."""
+HELPERS = "\nfrom ptzcbf_bench.engine.kernel_helpers import _max, _min, _sign\n"
+"""What a generated module imports for ``np.sign``, ``np.maximum``, ``np.minimum`` on floats
+(:mod:`~ptzcbf_bench.engine.kernel_helpers`, ordinary numba functions)."""

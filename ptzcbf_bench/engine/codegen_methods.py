@@ -22,6 +22,7 @@ import numpy as np
 
 from ptzcbf_bench.engine.codegen import Graph, Sym, TraceError, libm_disagreement
 from ptzcbf_bench.engine.codegen_trace import TracedArray, trace_site, tracing
+from ptzcbf_bench.engine.loop_source import RK4_PLAIN
 
 __all__ = ["Generated", "generate"]
 
@@ -129,34 +130,7 @@ def _source(G: Graph, outs: list[Sym], dyn: list[Sym], lg: list[Sym], nz: int, n
         src += [head, f"def {fname}({args}):"]
         src += body
         src += [f"    out[{i}] = {v}" for i, v in enumerate(nm)] + ["    return", ""]
-    return "\n".join(src) + _RK4
-
-
-_RK4 = '''
-
-@njit(cache=True, nogil=True, error_model='numpy')
-def rk4_plain(X, U, dt, sp, out):
-    """rk4_step over rhs with U held, member by member (the ode4 tableau, numpy's order of operations)."""
-    n = X.shape[1]
-    W = np.empty((5, n))
-    k1, k2, k3, k4, y = W[0], W[1], W[2], W[3], W[4]
-    h2 = 0.5 * dt
-    c6 = dt / 6.0
-    for b in range(X.shape[0]):
-        x, u = X[b], U[b]
-        rhs(x, u, sp, k1)
-        for i in range(n):
-            y[i] = x[i] + h2 * k1[i]
-        rhs(y, u, sp, k2)
-        for i in range(n):
-            y[i] = x[i] + h2 * k2[i]
-        rhs(y, u, sp, k3)
-        for i in range(n):
-            y[i] = x[i] + dt * k3[i]
-        rhs(y, u, sp, k4)
-        for i in range(n):
-            out[b, i] = x[i] + c6 * (((k1[i] + 2.0 * k2[i]) + 2.0 * k3[i]) + k4[i])
-'''
+    return "\n".join(src) + RK4_PLAIN
 
 
 GENERATED = "generated"

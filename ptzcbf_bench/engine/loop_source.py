@@ -1,5 +1,9 @@
-"""The one template of the compiled closed loop (one numba function for all K steps), as text: the single
-run (``run``) and the batch of lean runs (``run_chunk``).
+"""The one template of compiled code, as text (the only numba source kept in strings): the closed loop
+(``run``: a single run, or the batch's lean runs through ``run_chunk``), the generated kernels' RK4
+(:data:`RK4_PLAIN`) and the plant headers (:data:`GENERATED_PLANT`, :func:`disturbed_header`). The
+generated modules import everything else they call from ordinary modules (the gi kernel, the check
+``passes``, ``stream_step``, :mod:`~ptzcbf_bench.engine.kernel_helpers`); ``tests/test_compiled_loop.py``
+runs the template as plain Python and compares it with the compiled loop.
 
 :mod:`ptzcbf_bench.engine.loop` writes it, after a header defining ``build``, ``rk4`` and
 ``safe_lg`` (imported kernels, or generated ones), into one module of the kernel cache
@@ -8,9 +12,8 @@ when what it calls are module-level functions, so each (build, plant) pair gets 
 The step is the generic loop's with the ``gi`` backend, in the same order and arithmetic:
 the method's ``build`` into ``(1, ...)`` buffers, :func:`~ptzcbf_bench.solvers._gi_kernel.gi_range`
 on them (warm-started from the backend's active set ``ws``), the independent check
-(:func:`~ptzcbf_bench.model._kernels.passes`, the check of every engine), the status rule of ``QPController``,
-the records,
-the failure policy (``hold``, ``backup`` with the default safest input, ``raise``), then
+(:func:`~ptzcbf_bench.model._kernels.passes`, the check of every engine), the status rule of
+``QPController``, the records, the failure policy (``hold``, ``backup`` with the default safest input, ``raise``), then
 ``rk4`` with the input held and ``build`` at the next state.
 """
 
@@ -22,6 +25,7 @@ __all__ = [
     "GENERATED_PLANT",
     "LOOP_SOURCE",
     "PRELUDE",
+    "RK4_PLAIN",
     "disturbed_header",
 ]
 
@@ -238,3 +242,31 @@ def rk4(X, U, dt, sp, out, t, pp, dp):
     for i in range(n):
         out[0, i] = x[i] + c6 * (W[0, i] + 2.0 * W[1, i] + 2.0 * W[2, i] + W[3, i])
 """
+
+RK4_PLAIN = '''
+
+@njit(cache=True, nogil=True, error_model='numpy')
+def rk4_plain(X, U, dt, sp, out):
+    """rk4_step over rhs with U held, member by member (the ode4 tableau, numpy's order of operations)."""
+    n = X.shape[1]
+    W = np.empty((5, n))
+    k1, k2, k3, k4, y = W[0], W[1], W[2], W[3], W[4]
+    h2 = 0.5 * dt
+    c6 = dt / 6.0
+    for b in range(X.shape[0]):
+        x, u = X[b], U[b]
+        rhs(x, u, sp, k1)
+        for i in range(n):
+            y[i] = x[i] + h2 * k1[i]
+        rhs(y, u, sp, k2)
+        for i in range(n):
+            y[i] = x[i] + h2 * k2[i]
+        rhs(y, u, sp, k3)
+        for i in range(n):
+            y[i] = x[i] + dt * k3[i]
+        rhs(y, u, sp, k4)
+        for i in range(n):
+            out[b, i] = x[i] + c6 * (((k1[i] + 2.0 * k2[i]) + 2.0 * k3[i]) + k4[i])
+'''
+"""The generated kernels' RK4 step over their ``rhs`` (appended to each generated module by
+:mod:`~ptzcbf_bench.engine.codegen_methods`): ``rk4_step``'s tableau, numpy's order of operations."""

@@ -71,11 +71,11 @@ def register(subparsers: Any) -> None:
     p.add_argument(
         "--engine",
         default="auto",
-        choices=["auto", "compiled", "fast", "generic"],
+        choices=["auto", "compiled", "generic"],
         help=(
-            "closed-loop engine (auto: the compiled loop (solver gi) or the fast engine where it applies, "
-            "the same trajectory bit for bit; compiled: the whole loop in one numba call, also where it is "
-            "not bit for bit, or refuse)"
+            "closed-loop engine (auto: the compiled loop (solver gi) where it gives the generic loop's "
+            "trajectory bit for bit, else the generic loop; compiled: the whole loop in one numba call, also "
+            "where it is not bit for bit, or refuse; generic: one controller call per step, the reference)"
         ),
     )
     add_max_memory(p)

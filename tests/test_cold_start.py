@@ -16,7 +16,6 @@ import sys
 import textwrap
 from typing import Any, ClassVar
 
-import numpy as np
 import pytest
 
 import ptzcbf_bench

@@ -288,8 +288,8 @@ def test_the_loop_template_runs_as_plain_python_and_equals_the_compiled_loop():
 
     from ptzcbf_bench.engine import loop_source as ls
     from ptzcbf_bench.engine.codegen_cache import HELPERS
-    from ptzcbf_bench.model._kernels import passes
     from ptzcbf_bench.engine.loop import LoopPlan, run_loop
+    from ptzcbf_bench.model._kernels import passes
     from ptzcbf_bench.solvers._gi_kernel import gi_range
 
     case = seed_case(horizon=0.5)

@@ -21,7 +21,6 @@ from test_batch import Contradiction, toy
 
 from ptzcbf_bench import InvalidArgument, registry
 from ptzcbf_bench.engine.batch import prepare_scenario_batch, run_scenario_batch, simulate_batch
-from ptzcbf_bench.engine.loop import loop_plan
 from ptzcbf_bench.engine.metrics import summarize
 from ptzcbf_bench.engine.run import make_controller
 from ptzcbf_bench.engine.simulate import simulate

@@ -146,4 +146,3 @@ def test_segmented_declares_the_active_segment_at_local_time():
     start1 = float(case.spec.starts[1])
     assert decl.select(start1 + 0.25) == (1, pytest.approx(0.25))
     assert "segment 2, local time 0.25 s" in declared_rows(meth, case.x0, start1 + 0.25).rows[-1].why
-

@@ -2,7 +2,8 @@
 
 The simulator sees only ``controller(x, k, t) -> (u, record)``; the compiled loop, which drives a
 :class:`QPController` without calling it per step, repeats its status rule and failure policies
-(and runs only where neither is overridden, :attr:`QPController.last_input` kept) and its record schema (:attr:`QPController.record_names`, :func:`~ptzcbf_bench.model.record.step_records`).
+(and runs only where neither is overridden, :attr:`QPController.last_input` kept) and its record
+schema (:attr:`QPController.record_names`, :func:`~ptzcbf_bench.model.record.step_records`).
 """
 
 from __future__ import annotations

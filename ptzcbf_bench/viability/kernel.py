@@ -57,9 +57,9 @@ UNDECIDED = "undecided"
 """Within the grid's error of the kernel's boundary, or outside the grid's box."""
 
 MAX_STATES = 4
-"""Largest state dimension a grid is built for (31^4 nodes is already ~10^6)."""
+"""Largest state dimension a grid is built for (31^4 nodes is already ~10^6; 5 states would need ~10^7)."""
 
-DEFAULT_POINTS = {1: 401, 2: 161, 3: 61, 4: 25}
+DEFAULT_POINTS = {1: 201, 2: 101, 3: 41, 4: 21}
 """Grid nodes per state by state dimension (the defaults of :class:`ViabilitySettings`)."""
 
 _FORMAT = 1  # bump when the cache file's layout or the key's content changes

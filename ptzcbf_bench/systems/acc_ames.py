@@ -56,6 +56,15 @@ class AmesACC(ControlAffineSystem):
         """The input cancelling the road load, ``F_r(v)`` (..., 1): the demo's ``u_ref``."""
         return self.resistance(np.asarray(x)[..., 1])[..., None]
 
+    # -- the viability ground truth's optional hooks (ptzcbf_bench.viability) --------------------
+    def viability_box(self) -> tuple[FloatArray, FloatArray]:
+        """The grid's box: ``p`` in [0, 4000] m (no state depends on it), ``v`` in [0, 40] m/s, ``z`` in [0, 250] m."""
+        return np.array([0.0, 0.0, 0.0]), np.array([4000.0, 40.0, 250.0])
+
+    def viability_grid(self) -> tuple[int, int, int]:
+        """Default grid nodes ``(p, v, z)``: 5 along ``p`` (nothing depends on it), 1 m/s, 2.5 m."""
+        return (5, 41, 101)
+
     def f(self, x: FloatArray) -> FloatArray:
         x = np.asarray(x, dtype=np.float64)
         out = np.empty(x.shape)

@@ -98,11 +98,15 @@ class _Labeller:
         if ev is None or not ev.failed or "ground_truth" in ev.details:
             return ev
         x = self.where(ev)
-        case = self.case_of(ev)
-        kernel = self.kernel(case) if x is not None else None
-        if kernel is None or x is None:
+        try:
+            case = self.case_of(ev)
+            kernel = self.kernel(case) if x is not None else None
+            if kernel is None or x is None or x.shape != (len(kernel.names),):
+                return ev
+            gt = kernel.query(x).to_dict()
+        except (InvalidArgument, ValueError, KeyError, TypeError) as exc:  # a label must never break a check
+            self.missing = self.missing or f"no ground-truth label: {type(exc).__name__}: {exc}"
             return ev
-        gt = kernel.query(x).to_dict()
         gt.update(judged="x0" if ev.kind == "run" else "state", kernel=kernel.key)
         ev.details["ground_truth"] = gt
         ev.signature = labelled_signature(ev.signature, gt["label"])

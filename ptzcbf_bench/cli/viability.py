@@ -117,7 +117,7 @@ def run(args: argparse.Namespace) -> int:
     )
     print(f"cache key: {kernel.key}")
     record: dict[str, Any] = {"scenario": scenario.name, "case": case.label, **kernel.to_dict()}
-    envelope = _envelope_check(case, kernel)
+    envelope = None if settings.robust else _envelope_check(case, kernel)  # an envelope is for the nominal model
     if envelope is not None:
         record["envelope"] = envelope
         print(

@@ -13,11 +13,12 @@ import argparse
 import json
 import logging
 from pathlib import Path
-from typing import Any
-
-import numpy as np
+from typing import TYPE_CHECKING, Any
 
 from ptzcbf_bench.model.errors import InvalidArgument
+
+if TYPE_CHECKING:
+    import numpy as np
 
 __all__ = ["register", "run", "write_slice"]
 
@@ -168,6 +169,8 @@ def _compare(args: argparse.Namespace, reg: Any, scenario: Any, overrides: Any, 
 
 def _envelope_check(case: Any, kernel: Any, count: int = 10_000, seed: int = 0) -> dict[str, Any] | None:
     """The grid against the system's declared envelope on ``count`` uniform points of S_s in the box."""
+    import numpy as np
+
     from ptzcbf_bench.viability import spec_envelope
 
     rng = np.random.default_rng(seed)
@@ -195,6 +198,8 @@ def _envelope_check(case: Any, kernel: Any, count: int = 10_000, seed: int = 0) 
 
 
 def _slice_axes(case: Any, text: str | None) -> tuple[int, int]:
+    import numpy as np
+
     names = tuple(case.system.state_names)
     if text:
         parts = [t.strip() for t in text.split(",")]
@@ -212,6 +217,8 @@ def _slice_axes(case: Any, text: str | None) -> tuple[int, int]:
 
 
 def _fixed_values(case: Any, kernel: Any, items: list[str], axes: tuple[int, int]) -> dict[str, float]:
+    import numpy as np
+
     names = tuple(case.system.state_names)
     fixed = {names[i]: float(np.clip(case.x0[i], kernel.lower[i], kernel.upper[i])) for i in range(len(names))}
     for item in items:
@@ -247,6 +254,7 @@ def write_slice(
         Overlaid states by legend label (e.g. a method's unsafe starts, counterexamples).
     """
     import matplotlib
+    import numpy as np
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt

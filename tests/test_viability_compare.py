@@ -51,3 +51,9 @@ def test_viability_cli_compare(tmp_path, cache, capsys):
     record = json.loads((out / "viability.json").read_text())
     assert record["compare"]["methods"]["clf_cbf"]["share_kept_safe"] == 1.0
     assert (out / "compare.md").exists()
+    # pt_zcbf leaves S_s from every start: its unsafe starts are overlaid on a second slice
+    assert main([*argv[:-2], "--method", "pt_zcbf", "--samples", "6", "--out", str(out)]) == 0
+    record = json.loads((out / "viability.json").read_text())
+    assert len(record["compare"]["methods"]["pt_zcbf"]["unsafe_starts"]) == 6
+    assert record["slices"][1]["overlay"] == ["pt_zcbf: unsafe starts"]
+    assert (out / record["slices"][1]["file"]).stat().st_size > 10_000

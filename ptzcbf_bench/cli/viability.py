@@ -133,6 +133,16 @@ def run(args: argparse.Namespace) -> int:
     print(f"wrote {png}")
     if args.compare:
         record["compare"] = _compare(args, reg, scenario, overrides, settings, box)
+        unsafe = {
+            f"{name}: unsafe starts": m["unsafe_starts"]
+            for name, m in record["compare"]["methods"].items()
+            if m.get("unsafe_starts")
+        }
+        if unsafe:
+            png = out / f"slice_{case.system.state_names[axes[0]]}_{case.system.state_names[axes[1]]}_unsafe.png"
+            write_slice(kernel, case, axes, fixed, png, points=unsafe)
+            record["slices"].append({**record["slices"][0], "file": png.name, "overlay": sorted(unsafe)})
+            print(f"wrote {png}")
     path = out / "viability.json"
     atomic_write(path, lambda tmp: tmp.write_text(json.dumps(plain_json(record), indent=2)))
     print(f"wrote {path}")
@@ -287,9 +297,9 @@ def write_slice(
         plt.Line2D([], [], color="black", label="h_s = 0 (S_s's boundary)"),
         plt.Line2D([], [], color="#1f5fa8", linestyle="--", label="V = 0 (kernel's boundary)"),
     ]
-    for (label, P), marker in zip((points or {}).items(), ("x", "o", "^", "s")):
-        P = np.atleast_2d(P)
-        if len(P):
+    for (label, P), marker in zip((points or {}).items(), ("x", "o", "^", "s", "v", "D")):
+        P = np.atleast_2d(np.asarray(P, dtype=np.float64))
+        if P.size:
             (h,) = ax.plot(P[:, i], P[:, j], marker, ms=5, ls="none", label=label, color="black", mfc="none")
             handles.append(h)
     ax.set_xlabel(names[i])

@@ -25,6 +25,9 @@ __all__ = ["SEED_METHODS", "clopper_pearson", "compare_methods", "format_table"]
 
 log = logging.getLogger(__name__)
 
+MAX_LISTED = 200
+"""At most this many unsafe starts are listed per method (``unsafe_starts``, for the slice's overlay)."""
+
 SEED_METHODS = ("pt_zcbf", "clf_cbf", "fxt_clf_cbf", "ft_cbf")
 """The seed study's four methods (the default of ``ptzcbf-bench viability --compare``)."""
 
@@ -101,7 +104,7 @@ def compare_methods(
         ``scenario``, ``kernel`` (key, share of S_s viable), ``starts`` (drawn, per label), ``methods``: per method
         ``viable_starts``, ``kept_safe``, ``share_kept_safe``, ``ci95``, ``share_failed_steps`` (runs with a QP
         answer rejected: infeasible or a solver failure), ``share_unsafe``, ``worst_max_h_s`` and ``median_max_h_s``
-        (units of h_s), ``engine``, ``wall_s``.
+        (units of h_s), ``unsafe_starts`` (x0 of unsafe runs, at most :data:`MAX_LISTED`), ``engine``, ``wall_s``.
     """
     from ptzcbf_bench.engine.batch import run_scenario_batch
     from ptzcbf_bench.model.registry import registry
@@ -154,6 +157,7 @@ def compare_methods(
             "share_unsafe": 1.0 - k / n,
             "worst_max_h_s": float(np.max(frame["max_h_s"])),
             "median_max_h_s": float(np.median(frame["max_h_s"])),
+            "unsafe_starts": [list(map(float, p["x0"])) for p, ok in zip(viable, safe) if not ok][:MAX_LISTED],
             "engine": str(frame.attrs.get("engine", "")),
             "wall_s": round(time.perf_counter() - t0, 2),
         }

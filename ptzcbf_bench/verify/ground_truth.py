@@ -72,8 +72,11 @@ class _Labeller:
         if slot not in self._kernels:
             from ptzcbf_bench.viability import kernel_for_case
 
+            def progress(done: float, total: float) -> None:
+                log.info("viability kernel of %s: %.1f of %.1f s of horizon", self.ctx.scenario_name, done, total)
+
             try:
-                k = kernel_for_case(case, compute=self.mode == "on")
+                k = kernel_for_case(case, compute=self.mode == "on", progress=progress)
             except InvalidArgument as exc:  # more than 4 states, a polytope input set ...
                 k, self.missing = None, f"no viability kernel for this scenario: {exc}"
             if k is None and not self.missing:

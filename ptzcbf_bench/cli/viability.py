@@ -89,7 +89,7 @@ def run(args: argparse.Namespace) -> int:
     from ptzcbf_bench.model.plugins import plugin_name
     from ptzcbf_bench.model.registry import registry
     from ptzcbf_bench.model.scenario_toml import load_scenario
-    from ptzcbf_bench.viability import ViabilitySettings, kernel_for_case, parse_box, parse_grid
+    from ptzcbf_bench.viability import ViabilitySettings, envelope_agreement, kernel_for_case, parse_box, parse_grid
 
     out = ensure_dir(args.out)
     reg = registry()
@@ -118,7 +118,7 @@ def run(args: argparse.Namespace) -> int:
     )
     print(f"cache key: {kernel.key}")
     record: dict[str, Any] = {"scenario": scenario.name, "case": case.label, **kernel.to_dict()}
-    envelope = None if settings.robust else _envelope_check(case, kernel)  # an envelope is for the nominal model
+    envelope = None if settings.robust else envelope_agreement(case, kernel)  # an envelope is for the nominal model
     if envelope is not None:
         record["envelope"] = envelope
         print(
@@ -175,36 +175,6 @@ def _compare(args: argparse.Namespace, reg: Any, scenario: Any, overrides: Any, 
     atomic_write(path, lambda tmp: tmp.write_text(table + "\n"))
     print(f"wrote {path}")
     return res
-
-
-def _envelope_check(case: Any, kernel: Any, count: int = 10_000, seed: int = 0) -> dict[str, Any] | None:
-    """The grid against the system's declared envelope on ``count`` uniform points of S_s in the box."""
-    import numpy as np
-
-    from ptzcbf_bench.viability import spec_envelope
-
-    rng = np.random.default_rng(seed)
-    parts: list[np.ndarray] = []
-    for _ in range(100):
-        X = rng.uniform(kernel.lower, kernel.upper, size=(2 * count, len(kernel.names)))
-        parts.append(X[np.asarray(case.spec.safe.value(X)) <= 0.0])
-        if sum(len(p) for p in parts) >= count:
-            break
-    X = np.concatenate(parts)[:count]
-    if not len(X):
-        return None
-    env = spec_envelope(case, X)
-    if env is None:
-        return None
-    V, bound, _ = kernel.evaluate(X)
-    dis = (V >= 0) != (env >= 0)
-    return {
-        "points": len(X),
-        "agree": float(1.0 - dis.mean()),
-        "disagree": int(dis.sum()),
-        "disagree_outside_band": int(np.sum(np.abs(V[dis]) > bound[dis])),
-        "max_abs_error": float(np.max(np.abs(V - env))),
-    }
 
 
 def _slice_axes(case: Any, text: str | None) -> tuple[int, int]:

@@ -42,6 +42,7 @@ __all__ = [
     "ViabilityKernel",
     "ViabilitySettings",
     "cache_dir",
+    "envelope_agreement",
     "kernel_for_case",
     "kernel_for_scenario",
     "parse_box",
@@ -611,6 +612,50 @@ def spec_envelope(case: Case, x: FloatArray) -> FloatArray | None:
         return None
     got = hook(np.atleast_2d(np.asarray(x, dtype=np.float64)), case.spec)
     return None if got is None else np.asarray(got, dtype=np.float64)
+
+
+def envelope_agreement(
+    case: Case, kernel: ViabilityKernel, count: int = 10_000, seed: int = 0, *, cache: bool = True
+) -> dict[str, Any] | None:
+    """The grid against the system's declared envelope on ``count`` uniform points of S_s in the kernel's box.
+
+    Returns ``None`` when the system declares no envelope for the case's spec. Otherwise ``points``, ``agree``
+    (share with the same sign of V and the envelope), ``disagree``, ``disagree_outside_band`` (disagreements
+    with ``|V| > bound``) and ``max_abs_error`` (units of ``-h_s``); cached beside the kernel.
+    """
+    path = cache_dir() / f"{kernel.key}.envelope.{count}.{seed}.json"
+    if cache and path.exists():
+        try:
+            got: dict[str, Any] = json.loads(path.read_text())
+            return got
+        except (OSError, ValueError):
+            pass
+    rng = np.random.default_rng(seed)
+    parts: list[FloatArray] = []
+    for _ in range(100):
+        X = rng.uniform(kernel.lower, kernel.upper, size=(2 * count, len(kernel.names)))
+        parts.append(X[np.asarray(case.spec.safe.value(X)) <= 0.0])
+        if sum(len(p) for p in parts) >= count:
+            break
+    X = np.concatenate(parts)[:count]
+    env = spec_envelope(case, X) if len(X) else None
+    if env is None:
+        return None
+    V, bound, _ = kernel.evaluate(X)
+    dis = (V >= 0) != (env >= 0)
+    out = {
+        "points": len(X),
+        "agree": float(1.0 - dis.mean()),
+        "disagree": int(dis.sum()),
+        "disagree_outside_band": int(np.sum(np.abs(V[dis]) > bound[dis])),
+        "max_abs_error": float(np.max(np.abs(V - env))),
+    }
+    if cache:
+        from ptzcbf_bench.engine.io import atomic_write
+
+        path.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write(path, lambda tmp: tmp.write_text(json.dumps(out)))
+    return out
 
 
 def parse_grid(text: str, n: int | None = None) -> tuple[int, ...]:

@@ -7,7 +7,8 @@ its own dt and horizon) and applicable method:
 - ``loop``: the compiled loop's own call (``run_loop``, records included, no plan);
 - ``ref``: a compiled reference loop, build + exact QP (the same Goldfarb-Idnani kernel) + RK4 in
   one numba function, no check, no records (the floor);
-- ``python``: the Python-driven fast engine with the same solver (``engine="fast"``);
+- ``generic``: the generic loop with the same solver (``engine="generic"``: one controller call per step,
+  the reference the compiled loop is compared with; a solver other than ``gi`` runs only there);
 - ``plain``: a plain hand-written Python loop (``Method.build``, ``quadprog.solve_qp``, ``rk4_step``);
 - ``batch``: closed-loop steps per second of the public ``run_scenario_batch`` on B members around
   the case's ``x0`` (``x0_sweep``; the whole call timed), with the engine it chose (``C``: the compiled
@@ -15,9 +16,9 @@ its own dt and horizon) and applicable method:
   the tolerance only) also ``engine="compiled"``'s figure.
 
 Then the seed sweep (``acc_seed_4_2`` ``pt_zcbf``, B members, ``v_f0 ~ U[14, 30]``, ``D0 ~ U[60, 200]``,
-2,000 steps) through ``run_scenario_batch`` on 1 and 2 threads, the numpy batch beside it, and the
-lean loop under numba's ``prange`` on 1 and 2 numba threads (the threading layer printed): wall-clock
-steps/s and CPU time per step (the machine is shared: the CPU figure is the one to compare).
+2,000 steps) through ``run_scenario_batch`` on 1 and 2 threads (the compiled loop's lean runs in chunks on
+the batch solver's thread pool) and the numpy batch (``engine="numpy"``) beside it: wall-clock steps/s and
+CPU time per step (the machine is shared: the CPU figure is the one to compare).
 
 Then the cold start (fresh numba and kernel caches, in a subprocess): ``import ptzcbf_bench``,
 the first seed ``simulate`` on the compiled loop; and cbfpy's ACC CLF-CBF loop if cbfpy imports.
@@ -194,18 +195,16 @@ def measure(
     row["compiled"] = best(sim("compiled"), reps) * per
     row["loop"] = best(loop, reps) * per
     row["ref"] = best(reference(plan, ctrl, case, ts), reps) * per
-    row["python"] = best(sim("fast"), max(1, reps - 1)) * per
+    row["generic"] = best(sim("generic"), max(1, reps - 1)) * per
     row["plain"] = best(plain_loop(ctrl.method, case.system, case.x0, case.dt, K, case.disturbance), 1) * per
     return row
 
 
 def seed_sweep(B: int, threads: int) -> list[str]:
-    """The seed sweep (issue 14's 3 M target): run_scenario_batch on 1 and ``threads`` threads, the numpy
-    batch, and the lean loop under numba's prange on 1 and ``threads`` numba threads."""
+    """The seed sweep (issue 14's 3 M target): run_scenario_batch on 1 and ``threads`` threads and the numpy batch."""
     import numba
 
     from ptzcbf_bench.engine.batch import prepare_scenario_batch
-    from ptzcbf_bench.engine.batch.compiled import compiled_batch, run_compiled_batch
 
     rng = np.random.default_rng(0)
     X0 = np.column_stack([rng.uniform(14.0, 30.0, B), np.full(B, 10.0), rng.uniform(60.0, 200.0, B)])
@@ -223,8 +222,7 @@ def seed_sweep(B: int, threads: int) -> list[str]:
 
     out = [
         f"\nseed sweep: acc_seed_4_2 pt_zcbf, B={B}, {K} steps (v_f0 ~ U[14, 30], D0 ~ U[60, 200]); "
-        f"numba {numba.__version__}, NUMBA_NUM_THREADS={numba.config.NUMBA_NUM_THREADS}, "
-        f"load avg {os.getloadavg()[0]:.2f}",
+        f"numba {numba.__version__}, load avg {os.getloadavg()[0]:.2f}",
         "| run | M steps/s (wall) | CPU us/step (all threads) | M steps/s on 2 free cores (2 / CPU per step) |",
         "|---|---|---|---|",
     ]
@@ -236,19 +234,10 @@ def seed_sweep(B: int, threads: int) -> list[str]:
                 f"run_scenario_batch / simulate_batch, {res.meta['engine']}, {res.meta['threads']} thread(s)", wall, cpu
             )
         )
+    warm = prepare_scenario_batch("acc_seed_4_2", "pt_zcbf", {"horizon": 0.02}, x0_sweep=X0[:4])
+    warm.run(engine="numpy", threads=threads)  # compile or cache load
     wall, cpu, res = timed(lambda: setup.run(engine="numpy", threads=threads))
-    out.append(line(f"numpy batch ({res.meta['path']}), {threads} thread(s)", wall, cpu))
-    cb = compiled_batch(setup.system, setup.method, X0, setup.dt, None, None, on_failure="hold", tol=None,
-                        warm_start=True, engine="auto")  # fmt: skip
-    assert not isinstance(cb, str)
-    ts = np.arange(K + 1) * setup.dt
-    spec = setup.method.spec
-    pos = spec.inputs.b_u > 0
-    args = (cb, X0, ts, round(spec.T / setup.dt), 0.01, spec.inputs.A_u[pos], spec.inputs.b_u[pos])
-    run_compiled_batch(*args, threads, mode="prange")  # compile or cache load
-    for nt in sorted({1, threads}):
-        wall, cpu, _ = timed(lambda nt=nt: run_compiled_batch(*args, nt, mode="prange"))
-        out.append(line(f"lean loop, numba prange ({numba.threading_layer()} layer), {nt} numba thread(s)", wall, cpu))
+    out.append(line(f"numpy batch (engine={res.meta['engine']!r}), {threads} thread(s)", wall, cpu))
     return out
 
 
@@ -378,7 +367,7 @@ def fmt(row: dict[str, Any]) -> str:
     bok = "ok" if max(row["batch"], row["batch_cpu"], row.get("batch_c", 0.0)) >= 1e6 else "MISS"
     if "compiled" not in row:  # --batch-only
         return f"| {row['scenario']} | {row['method']} | {row['kernel']} |" + " - |" * 8 + f" {bt} | - | {bok} |"
-    c, r, py, pl = row["compiled"], row["ref"], row["python"], row["plain"]
+    c, r, py, pl = row["compiled"], row["ref"], row["generic"], row["plain"]
     ok = "ok" if c <= 5.0 and pl / c >= 10.0 else "MISS"
     return (
         f"| {row['scenario']} | {row['method']} | {row['kernel']} | {c:.2f} | {row['loop']:.2f} | {r:.2f} | "
@@ -407,7 +396,7 @@ def main() -> None:
                 rows.append(measure(sc, name, args.reps, args.batch, args.threads, args.batch_only))
                 print(fmt(rows[-1]), file=sys.stderr, flush=True)
     head = (
-        "| scenario | method | kernel | compiled us/step | loop us/step | ref us/step | compiled/ref | python us/step"
+        "| scenario | method | kernel | compiled us/step | loop us/step | ref us/step | compiled/ref | generic us/step"
     )
     print(head + " | plain us/step | plain/compiled | batch M steps/s | <=5 us and >=10x | batch >= 1 M |")
     print("|" + "---|" * 13)

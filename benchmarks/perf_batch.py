@@ -3,9 +3,9 @@
 A sweep of ``B`` closed-loop runs of ``acc_seed_4_2`` (``v_f(0)`` uniform over [14, 30] m/s,
 ``D(0)`` uniform over [60, 200] m, 2,000 steps of 10 ms by default) through
 :func:`ptzcbf_bench.engine.batch.simulate_batch`: its default engine (the compiled loop, every
-member a whole compiled run keeping only the metrics, on ``--threads`` threads) and the numpy
-batch (``engine="numpy"``: the fused kernels + the compiled exact batched solver + its
-independent check + RK4, one vectorized step at a time; ``--generic``: also ``fast=False``).
+member a whole compiled run keeping only the metrics, in chunks on ``--threads`` threads) and the
+numpy batch (``engine="numpy"``: ``Method.build_batch`` + the compiled exact batched solver + its
+independent check + batched RK4, one vectorized step at a time).
 Printed:
 
 - closed-loop steps per second (member-steps / wall time) and the time per phase;
@@ -21,7 +21,8 @@ Printed:
   ``|a - b| / max|b|`` over states and input), the time it first exceeds 1e-8, and the
   same figure for ``daqp`` vs ``quadprog`` (two exact solvers on the per-trajectory path)
   as the baseline of what rounding alone does to this closed loop;
-- the per-trajectory path's steps per second with quadprog and daqp, and the ratios.
+- the per-trajectory path's steps per second (``run_case``: gi on the compiled loop, quadprog and
+  daqp on the generic loop), and the ratios.
 
 Targets (issue 7): >= 1,000,000 steps/s, <= 2 GiB peak, deviation <= 1e-8; issue 14: >= 3,000,000
 steps/s on 2 cores.
@@ -145,7 +146,6 @@ def main() -> None:
     )
     ap.add_argument("--chunk", type=int, default=1000, help="members per re-run chunk for --check (default 1000)")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--generic", action="store_true", help="also time the numpy batch's generic path (fast=False)")
     args = ap.parse_args()
     B = args.B or (1000 if args.quick else 10000)
     steps = args.steps or (500 if args.quick else 2000)
@@ -176,6 +176,7 @@ def main() -> None:
     t0 = time.perf_counter()
     warm = prepare_scenario_batch(SCENARIO, "pt_zcbf", {"horizon": 0.02}, x0_sweep=X0[:4])
     warm.run()
+    warm.run(engine="numpy")
     print(f"warm-up (numba compile or cache load): {time.perf_counter() - t0:.2f} s")
 
     if args.threads == "auto":
@@ -198,9 +199,7 @@ def main() -> None:
     setup = prepare_scenario_batch(SCENARIO, "pt_zcbf", {"horizon": horizon}, x0_sweep=X0)
     runs = {}
     rss_start = rss_mib()
-    paths: list[tuple[str, dict]] = [("compiled loop (default)", {}), ("numpy batch, fused", {"engine": "numpy"})]
-    if args.generic:
-        paths.append(("numpy batch, generic", {"fast": False}))
+    paths: list[tuple[str, dict]] = [("compiled loop (default)", {}), ("numpy batch", {"engine": "numpy"})]
     for label, kw in paths:
         gc.collect()
         gc.disable()
@@ -216,7 +215,11 @@ def main() -> None:
     K = res.meta["steps"]
     sps = B * K / runs[label0][1]
     print()
-    print("| batch sweep | " + " | ".join(f"{lab}: {r.meta['path']}" for lab, (r, *_rest) in runs.items()) + " |")
+    print(
+        "| batch sweep | "
+        + " | ".join(f"{lab}: {r.meta.get('path', r.meta['engine'])}" for lab, (r, *_rest) in runs.items())
+        + " |"
+    )
     print("|---|" + "---|" * len(runs))
 
     def row(name, fn):
@@ -230,7 +233,7 @@ def main() -> None:
         row(
             key[:-2],
             lambda r, w, c, m, key=key: (
-                f"{r.meta.get(key, np.nan):.2f} s ({r.meta.get(key, np.nan) / K * 1e3:.2f} ms/step)"
+                f"{r.meta[key]:.2f} s ({r.meta[key] / K * 1e3:.2f} ms/step)" if key in r.meta else "- (one numba call)"
             ),
         )
     row("statuses", lambda r, w, c, m: str(r.meta["status_counts"]))
@@ -293,17 +296,19 @@ def main() -> None:
     print()
     print("| path | steps/s | batch speed-up |")
     print("|---|---|---|")
-    for solver in ("quadprog", "daqp"):
+    for solver in ("gi", "quadprog", "daqp"):
         times = []
+        engine = ""
         for i in sample[:n_single].tolist():
             case = scen.cases({"horizon": horizon, "v_f0": float(vf0[i]), "D0": float(D0[i])})[0]
             gc.disable()
             t0 = time.perf_counter()
-            run_case(case, "pt_zcbf", solver)
+            tr = run_case(case, "pt_zcbf", solver)
             times.append(time.perf_counter() - t0)
             gc.enable()
+            engine = str(tr.meta["engine"]).split(" ", 1)[0]
         single = K / float(np.median(times))
-        print(f"| run_case {solver} (1 trajectory) | {single:,.0f} | {sps / single:,.0f}x |")
+        print(f"| run_case {solver} (1 trajectory, {engine} loop) | {single:,.0f} | {sps / single:,.0f}x |")
     print(f"| simulate_batch (B={B}, {label0}) | {sps:,.0f} | 1x |")
     print(f"load avg {os.getloadavg()[0]:.2f} at the end (other processes share the 2 cores: timings are noisy)")
 

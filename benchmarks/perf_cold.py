@@ -9,7 +9,7 @@ A command that exits non-zero is reported as failed (``--check-imports`` does no
 issue 14's change).
 
 Then the first ``simulate`` (issue 14's target: <= 8 s on a cold numba cache) for each solver of
-``--solvers`` (``quadprog``: README's command, the fast engine; ``gi``: the compiled loop): in a
+``--solvers`` (``quadprog``: README's command, the generic loop; ``gi``: the compiled loop): in a
 fresh process with ``NUMBA_CACHE_DIR`` and ``PTZCBF_BENCH_KERNEL_DIR`` pointed at empty folders
 (**cold**), then in a second fresh process on the folders the first one filled (**warm**). Printed
 per run: the process's wall and CPU time, the ``simulate`` call's own wall time, and every numba

@@ -4,19 +4,21 @@ Measured in one run, on the QP sequence of one closed-loop ACC PT-ZCBF run
 (acc_seed_4_2, v_f(0) = 30, dt = 0.01, 2001 samples):
 
 - raw solver calls on that sequence (``daqp.Model.update + solve`` with and without
-  passing ``H``, ``quadprog.solve_qp``);
+  passing ``H``, ``quadprog.solve_qp``, and the gi backend's ``solve_raw``);
 - the framework's pieces: ``Method.build``, ``SolverBackend.solve`` (update + solve +
-  independent check), ``residuals`` alone, one RK4 step, and the fast engine's
-  compiled pieces (build kernel, ``solve_raw``, compiled check + record, RK4 kernel);
-- whole closed-loop runs per backend (``run_case``), per step, on the fast engine
-  (the default; for this method and system everything but the solver is compiled) and
-  on the generic one (``engine="generic"``: one controller call per
-  step, the way a hand-written loop drives a QP controller).
+  independent check), ``residuals`` alone, one RK4 step, and the compiled loop's pieces
+  (the kernels generated from the method's own build: ``build``, ``rk4``, and the one
+  residual check every engine runs, ``ptzcbf_bench.model._kernels.passes``);
+- whole closed-loop runs per backend (``run_case``), per step: the compiled loop
+  (``engine="compiled"``, solver ``gi``: all K steps in one numba call; what ``auto`` runs
+  here) and the generic loop (``engine="generic"``: one controller call per step, the
+  reference, and the only loop a solver other than ``gi`` runs on).
 
 ``overhead = closed-loop step - raw solve`` is everything that is not the solver; the
-raw solve is the fastest raw call (DAQP without the ``H`` update, as the backend calls it).
+raw solve is the fastest raw call of that solver (DAQP without the ``H`` update, as the backend calls it).
 Threads are pinned to 1, gc is off while timing, warm-up runs are discarded;
-medians over repetitions. Usage: ``python benchmarks/perf_single.py [--reps 5] [--no-cvxpy]``.
+medians over repetitions. Usage: ``python benchmarks/perf_single.py [--reps 5] [--no-cvxpy]
+[--solvers daqp,quadprog,osqp]``.
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ import argparse
 import gc
 import time
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
@@ -39,19 +42,23 @@ from ptzcbf_bench.engine.simulate import rk4_step
 from ptzcbf_bench.model.qp import residuals
 
 
-def per_call_us(fn: Callable[[], object], n: int, reps: int) -> float:
+def per_call_us(fn: Callable[[], object], n: int, reps: int, cpu: list[float] | None = None) -> float:
+    """Median over reps of the wall time per call of fn(), us; the median CPU time per call is appended to cpu."""
     for _ in range(min(n, 200)):
         fn()
-    best = []
+    best, used = [], []
     gc.disable()
     try:
         for _ in range(reps):
-            t0 = time.perf_counter_ns()
+            t0, c0 = time.perf_counter_ns(), time.process_time_ns()
             for _ in range(n):
                 fn()
             best.append((time.perf_counter_ns() - t0) / n / 1e3)
+            used.append((time.process_time_ns() - c0) / n / 1e3)
     finally:
         gc.enable()
+    if cpu is not None:
+        cpu.append(float(np.median(used)))
     return float(np.median(best))
 
 
@@ -72,10 +79,70 @@ def over_sequence_us(fn: Callable[[int], object], n: int, reps: int) -> float:
     return float(np.median(out))
 
 
+def compiled_pieces(
+    case: Any, qps: list[Any], sols: list[Any], X: np.ndarray, ts: np.ndarray, u: np.ndarray, reps: int
+) -> list[tuple[str, float]]:
+    """The compiled loop's pieces on the QP sequence: the kernels generated from the method's own build."""
+    from ptzcbf_bench.engine.loop import loop_plan
+    from ptzcbf_bench.model._kernels import passes
+
+    sysm = case.system
+    n = len(qps)
+    rows: list[tuple[str, float]] = []
+    gctrl = make_controller(case, "pt_zcbf", "gi")
+    plan = loop_plan(gctrl, sysm, case.x0, case.dt, case.disturbance)
+    assert not isinstance(plan, str), plan
+    mod = plan.module
+    nz, nc = qps[0].n_vars, qps[0].n_rows
+    qb, Ab, bb = np.zeros((1, nz)), np.zeros((1, nc, nz)), np.zeros((1, nc))
+    hg, hs = np.zeros(1), np.zeros(1)
+    Xc = np.ascontiguousarray(X)
+    rows.append(
+        (
+            "compiled build kernel",
+            over_sequence_us(
+                lambda i: mod.build(Xc[i : i + 1], float(ts[i]), plan.mp, plan.sp, qb, Ab, bb, hg, hs), n, reps
+            ),
+        )
+    )
+    gi = registry().solver("gi")()
+    for name, be in (("daqp", registry().solver("daqp")()), ("gi", gi)):
+        rows.append(
+            (f"SolverBackend.solve_raw ({name})", over_sequence_us(lambda i, be=be: be.solve_raw(qps[i]), n, reps))
+        )
+    tol = gi.tolerance
+    H = np.ascontiguousarray(qps[0].H)
+    o8, aty = np.empty(8), np.empty(nz)
+    args_p = [(q.q, q.A, q.b, sol.z, sol.y) for q, sol in zip(qps, sols, strict=True)]
+
+    def check(i: int) -> object:
+        q, A, b, z, y = args_p[i]
+        return passes(H, q, A, b, z, y, True, tol.primal, tol.dual, tol.gap, o8, aty)
+
+    assert all(check(i) for i in range(n)), "passes() rejects a quadprog solution residuals() accepted"
+    rows.append(("compiled check (passes, buffers passed in)", over_sequence_us(check, n, reps)))
+    Uc = np.ascontiguousarray(u)
+    out = np.zeros((1, sysm.n))
+    rows.append(
+        (
+            "compiled RK4 kernel",
+            over_sequence_us(
+                lambda i: mod.rk4(Xc[i : i + 1], Uc[i : i + 1], case.dt, plan.sp, out, float(ts[i]), plan.pp, plan.dp),
+                n - 1,
+                reps,
+            ),
+        )
+    )
+    return rows
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--reps", type=int, default=5)
     ap.add_argument("--no-cvxpy", action="store_true")
+    ap.add_argument(
+        "--solvers", default="daqp,quadprog,osqp", help="backends on the generic loop (cvxpy added unless --no-cvxpy)"
+    )
     args = ap.parse_args()
     import daqp
     import quadprog
@@ -137,79 +204,48 @@ def main() -> None:
         return rk4_step(lambda t, x: sysm.dynamics(x, ui), float(ts[i]), X[i], case.dt)
 
     rows.append(("RK4 step (4 x dynamics)", over_sequence_us(rk4, n - 1, args.reps)))
-    # the fast engine's compiled pieces on the same sequence
-    from ptzcbf_bench.engine.codegen_methods import generated_step_kernels
-    from ptzcbf_bench.engine.fast import _post
-
-    kern = generated_step_kernels(method, sysm)  # the kernels generated from the method's own build
-    assert not isinstance(kern, str), kern
-    nz, nc = qps[0].n_vars, qps[0].n_rows
-    W = np.zeros(nz + nc * nz + nc + 2)
-    o = nz + nc * nz
-    qb, Ab, bb = W[:nz].reshape(1, nz), W[nz:o].reshape(1, nc, nz), W[o : o + nc].reshape(1, nc)
-    hg, hs = W[o + nc : o + nc + 1], W[o + nc + 1 : o + nc + 2]
-    Xc = np.ascontiguousarray(X)
-    rows.append(
-        (
-            "compiled build kernel",
-            over_sequence_us(
-                lambda i: kern.build(Xc[i : i + 1], float(ts[i]), kern.mp, kern.sp, qb, Ab, bb, hg, hs), n, args.reps
-            ),
-        )
-    )
-    be = registry().solver("daqp")()
-    rows.append(("SolverBackend.solve_raw (daqp)", over_sequence_us(lambda i: be.solve_raw(qps[i]), n, args.reps)))
-    R = np.zeros((n, nz - 1 + 2))
-    P = np.array([1e-5, 1e-5, 1e-5, 1.0])
-    H = qps[0].H
-    rows.append(
-        (
-            "compiled check + record",
-            over_sequence_us(lambda i: _post(i, True, H, W, sols[i].z, sols[i].y, R, P), n, args.reps),
-        )
-    )
-    Uc = np.ascontiguousarray(u)
-    out = np.zeros((1, 3))
-    rows.append(
-        (
-            "compiled RK4 kernel",
-            over_sequence_us(
-                lambda i: kern.advance(Xc[i : i + 1], Uc[i : i + 1], case.dt, kern.sp, out), n - 1, args.reps
-            ),
-        )
-    )
+    rows += compiled_pieces(case, qps, sols, X, ts, u, args.reps)
     closed: dict[str, float] = {}
-    solvers = ["daqp", "quadprog"] + ([] if args.no_cvxpy else ["cvxpy"])
-    for engine in ("fast", "generic"):
-        for name in solvers:
-            c = make_controller(case, "pt_zcbf", name)
-            reps = args.reps if name != "cvxpy" else 1
-            t = run_case(case, "pt_zcbf", name, controller=c, engine=engine)
-            assert t.meta["engine"].startswith(engine), t.meta["engine"]
+    cpus: dict[str, float] = {}
+    solvers = [s.strip() for s in args.solvers.split(",") if s.strip()] + ([] if args.no_cvxpy else ["cvxpy"])
+    runs = [("compiled", "gi"), ("generic", "gi")] + [("generic", name) for name in solvers]
+    for engine, name in runs:
+        c = make_controller(case, "pt_zcbf", name)
+        reps = args.reps if name != "cvxpy" else 1
+        t = run_case(case, "pt_zcbf", name, controller=c, engine=engine)
+        assert t.meta["engine"].startswith(engine), t.meta["engine"]
 
-            def one_run(c: object = c, name: str = name, engine: str = engine) -> object:
-                return run_case(case, "pt_zcbf", name, controller=c, engine=engine)
+        def one_run(c: object = c, name: str = name, engine: str = engine) -> object:
+            return run_case(case, "pt_zcbf", name, controller=c, engine=engine)
 
-            closed[f"{engine} {name}"] = per_call_us(one_run, 1, reps) / n
-            rows.append((f"closed-loop step, {engine} engine ({name})", closed[f"{engine} {name}"]))
+        cpu: list[float] = []
+        closed[f"{engine} {name}"] = per_call_us(one_run, 1, reps, cpu) / n
+        cpus[f"closed-loop step, {engine} loop ({name})"] = cpu[0] / n
+        rows.append((f"closed-loop step, {engine} loop ({name})", closed[f"{engine} {name}"]))
     width = max(len(r[0]) for r in rows)
-    print(f"per call, microseconds (median of {args.reps} reps over {n} QPs/steps)")
+    print(f"per call, microseconds (median of {args.reps} reps over {n} QPs/steps); load {os.getloadavg()[0]:.2f}")
+    print(f"  {'':<{width}}  {'wall':>9}  {'CPU':>9}")
     for label, us in rows:
-        print(f"  {label:<{width}}  {us:9.2f}")
+        cpu_us = f"{cpus[label]:9.2f}" if label in cpus else ""
+        print(f"  {label:<{width}}  {us:9.2f}  {cpu_us}")
     raw = dict(rows)["raw daqp update+solve"]
-    for engine in ("fast", "generic"):
-        over = closed[f"{engine} daqp"] - raw
+    if "generic daqp" in closed:
+        over = closed["generic daqp"] - raw
         print(
-            f"{engine} engine: framework overhead per step with daqp (closed-loop step - raw solve): "
+            f"generic loop: framework overhead per step with daqp (closed-loop step - raw solve): "
             f"{over:.2f} us = {over / raw:.2f} x the raw daqp solve (target <= 3x)"
         )
+    print(
+        f"compiled loop (gi): {closed['compiled gi']:.2f} us per closed-loop step = "
+        f"{closed['compiled gi'] / raw:.2f} x one raw daqp solve; the generic loop with gi "
+        f"{closed['generic gi'] / closed['compiled gi']:.1f} x slower"
+    )
     if "generic cvxpy" in closed:
-        for engine in ("fast", "generic"):
-            for name in ("daqp", "quadprog"):
+        for key in closed:
+            if key != "generic cvxpy":
                 print(
-                    f"speed-up of the {engine} {name} path over the generic cvxpy path: "
-                    f"{closed['generic cvxpy'] / closed[f'{engine} {name}']:.1f} x; over the fast-engine cvxpy path: "
-                    f"{closed['fast cvxpy'] / closed[f'{engine} {name}']:.1f} x (target >= 30x)"
+                    f"speed-up of the {key.replace(' ', ' loop, ')} path over the generic cvxpy path: "
+                    f"{closed['generic cvxpy'] / closed[key]:.1f} x (target >= 30x)"
                 )
 
 

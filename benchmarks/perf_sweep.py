@@ -15,8 +15,8 @@ Targets: per-case time at 10,000 within 1.2x of that at 100; the 10,000-case ser
 measured (the machine's load is printed too: on a shared machine they vary run to run).
 
 Usage: ``python benchmarks/perf_sweep.py [--counts 100,1000,10000] [--executors serial,processes]
-[--reps 3] [--solver daqp|gi]`` (``daqp``: the fast engine, through ``daqp.Model``; ``gi``: the
-compiled loop, the whole run in one numba call).
+[--reps 3] [--solver daqp|gi]`` (``daqp``: the generic loop, one controller call per step through
+``daqp.Model``; ``gi``: the compiled loop, the whole run in one numba call).
 """
 
 from __future__ import annotations
@@ -82,7 +82,7 @@ def main() -> None:
     ap.add_argument("--counts", default="100,1000,10000", help="comma-separated case counts")
     ap.add_argument("--executors", default="serial,processes", help="serial and/or processes (2 workers)")
     ap.add_argument("--reps", type=int, default=3, help="repetitions of each per-step run (the best is kept)")
-    ap.add_argument("--solver", default="daqp", help="daqp (the fast engine) or gi (the compiled loop, one numba call)")
+    ap.add_argument("--solver", default="daqp", help="daqp (the generic loop) or gi (the compiled loop)")
     args = ap.parse_args()
     counts = [int(c) for c in args.counts.split(",") if c.strip()]
     executors = [e.strip() for e in args.executors.split(",") if e.strip()]

@@ -7,6 +7,15 @@ safe (``max_t h_s <= tol``) with its Clopper-Pearson interval, and the share of 
 answer failed the independent check (an infeasible QP or a solver failure: the controller held its input,
 a fallback). A method that "fails" only from starts where safety is impossible is not graded down: those
 starts are not in the sample.
+
+With ``cost=True`` each method also runs the same starts **without its safety row** (:func:`without_safety`:
+the row's ``b`` set to ``+inf`` every step, so the QP's structure is unchanged) and the price of safety is
+reported as a conservativeness cost: ``J = integral_0^H max(h_g(x(t)), 0) dt`` (the goal function's
+integral over the horizon, left Riemann sum over the samples ``t_k = k dt``), per start
+``J(method) / J(method without its safety row)``, summarised by the median over the viable starts
+(``cost_ratio``; 1: safety cost nothing on the goal, above 1: slower or farther from the goal), beside the
+median per-start ratio of the times to enter the goal band ``h_g <= 0.01`` (``goal_time_ratio``; +inf for a
+start that enters it only without the safety row).
 """
 
 from __future__ import annotations
@@ -14,14 +23,26 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Callable, Mapping, Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from ptzcbf_bench.model.errors import InvalidArgument
 from ptzcbf_bench.viability.kernel import AVOIDABLE, UNAVOIDABLE, UNDECIDED, ViabilitySettings, kernel_for_case
 
-__all__ = ["SEED_METHODS", "clopper_pearson", "compare_methods", "format_table"]
+if TYPE_CHECKING:
+    from ptzcbf_bench.model.method import Method
+
+__all__ = [
+    "NO_SAFETY_SUFFIX",
+    "SEED_METHODS",
+    "clopper_pearson",
+    "compare_methods",
+    "format_table",
+    "h_g_integral",
+    "safety_rows",
+    "without_safety",
+]
 
 log = logging.getLogger(__name__)
 
@@ -30,6 +51,97 @@ MAX_LISTED = 200
 
 SEED_METHODS = ("pt_zcbf", "clf_cbf", "fxt_clf_cbf", "ft_cbf")
 """The seed study's four methods (the default of ``ptzcbf-bench viability --compare``)."""
+
+
+NO_SAFETY_SUFFIX = "_no_safety"
+"""The registry name of :func:`without_safety`'s wrapper: the method's name and this suffix."""
+
+
+def safety_rows(method: Any) -> tuple[str, ...]:
+    """The rows of a built method that encode safety: declared ``CBF`` / ``HOCBF`` on ``h_s``, else ``safety``.
+
+    Parameters
+    ----------
+    method : Method
+        A built method (its ``row_names`` and :meth:`~ptzcbf_bench.model.method.Method.row_meanings`).
+
+    Returns
+    -------
+    tuple of str
+        Row names (empty when the method declares no safety row and has no row named ``safety``).
+    """
+    from ptzcbf_bench.model.rows import CBF, HOCBF, Switched, resolve_function
+
+    rows: list[str] = []
+    meanings = method.row_meanings()
+    if meanings is not None and not isinstance(meanings, Switched):
+        for name, row in meanings.items():
+            if isinstance(row, CBF | HOCBF) and name in method.row_names:
+                try:
+                    fn = resolve_function(method.spec, row.function)
+                except InvalidArgument:
+                    continue
+                if fn is method.spec.safe:
+                    rows.append(name)
+    if not rows and "safety" in method.row_names:
+        rows.append("safety")
+    return tuple(rows)
+
+
+def without_safety(method_cls: type[Method], rows: Sequence[str] | None = None) -> type[Method]:
+    """A subclass of ``method_cls`` whose safety rows are switched off (``b = +inf``) at every step.
+
+    Parameters
+    ----------
+    method_cls : type
+        A :class:`~ptzcbf_bench.model.method.Method` subclass.
+    rows : sequence of str, optional
+        The rows to drop (default: :func:`safety_rows` of each built instance).
+
+    Returns
+    -------
+    type
+        A method class named ``<name>`` + :data:`NO_SAFETY_SUFFIX`, with the same parameters, rows and
+        cost; building it raises :class:`InvalidArgument` when there is no safety row to drop.
+    """
+    chosen = None if rows is None else tuple(rows)
+
+    class NoSafety(method_cls):  # type: ignore[valid-type,misc]  # a class made at run time
+        name = f"{method_cls.name}{NO_SAFETY_SUFFIX}"
+
+        def __init__(self, *args: Any, **kwargs: Any) -> None:
+            super().__init__(*args, **kwargs)
+            dropped = chosen if chosen is not None else safety_rows(self)
+            unknown = [r for r in dropped if r not in self.row_names]
+            if not dropped or unknown:
+                raise InvalidArgument(
+                    "method", method_cls.name, f"no safety row to drop (rows {', '.join(self.row_names)})"
+                )
+            self.dropped_rows = tuple(dropped)
+            self._dropped = np.array([self.row_names.index(r) for r in dropped], dtype=np.int64)
+
+        def _build(self, x: Any, t: Any) -> tuple[Any, Any, Any]:
+            q, A, b = super()._build(x, t)
+            b = np.array(b, dtype=np.float64, copy=True)
+            b[..., self._dropped] = np.inf
+            return q, A, b
+
+    NoSafety.__name__ = NoSafety.__qualname__ = f"NoSafety_{method_cls.__name__}"
+    NoSafety.__doc__ = f"``{method_cls.name}`` with its safety row(s) switched off (b = +inf): a cost baseline."
+    return NoSafety
+
+
+def h_g_integral(trajectory: Any, spec: Any, dt: float) -> float:
+    """``sum_k max(h_g(x_k), 0) dt`` over a trajectory's samples but the last (units of h_g times seconds).
+
+    ``h_g`` is the trajectory's own record where it has one, else ``spec.goal`` at its states.
+    """
+    hg = trajectory.records.get("h_g") if isinstance(getattr(trajectory, "records", None), dict) else None
+    if hg is None:
+        hg = spec.goal.value(np.asarray(trajectory.x, dtype=np.float64))
+    hg = np.asarray(hg, dtype=np.float64).reshape(-1)[:-1]
+    hg = hg[np.isfinite(hg)]
+    return float(np.sum(np.maximum(hg, 0.0)) * dt)
 
 
 def clopper_pearson(k: int, n: int, level: float = 0.95) -> tuple[float, float]:
@@ -76,6 +188,7 @@ def compare_methods(
     box: Mapping[str, tuple[float, float]] | None = None,
     reg: Any = None,
     progress: Callable[[str], None] | None = None,
+    cost: bool = False,
 ) -> dict[str, Any]:
     """Each method's share of viable starts kept safe on ``scenario_name`` (see the module's docstring).
 
@@ -97,6 +210,9 @@ def compare_methods(
         The kernel's (:func:`~ptzcbf_bench.viability.kernel_for_case`; computed if not cached).
     progress : callable, optional
         Called with a line of text after each stage.
+    cost : bool
+        Also run each method without its safety row on the same starts and report the conservativeness
+        cost (``cost`` per method; see the module's docstring). About twice the simulation time.
 
     Returns
     -------
@@ -104,9 +220,14 @@ def compare_methods(
         ``scenario``, ``kernel`` (key, share of S_s viable), ``starts`` (drawn, per label), ``methods``: per method
         ``viable_starts``, ``kept_safe``, ``share_kept_safe``, ``ci95``, ``share_failed_steps`` (runs with a QP
         answer rejected: infeasible or a solver failure), ``share_unsafe``, ``worst_max_h_s`` and ``median_max_h_s``
-        (units of h_s), ``unsafe_starts`` (x0 of unsafe runs, at most :data:`MAX_LISTED`), ``engine``, ``wall_s``.
+        (units of h_s), ``unsafe_starts`` (x0 of unsafe runs, at most :data:`MAX_LISTED`), ``engine``, ``wall_s``
+        and, with ``cost``, ``cost``: ``safety_rows`` (the rows dropped), ``h_g_integral`` and
+        ``h_g_integral_without`` (medians), ``cost_ratio`` (median per-start ratio), ``cost_ratio_of_sums``,
+        ``goal_reached`` and ``goal_reached_without`` (shares entering ``h_g <= 0.01``), ``goal_time_s``,
+        ``goal_time_without_s`` (medians over the starts that enter) and ``goal_time_ratio`` (median per-start ratio
+        of the entry times, +inf for a start that enters without the safety row only); or
+        ``{"not_applicable": why}`` when the method has no safety row to drop.
     """
-    from ptzcbf_bench.engine.batch import run_scenario_batch
     from ptzcbf_bench.model.registry import registry
 
     reg = reg or registry()
@@ -139,7 +260,7 @@ def compare_methods(
     for name in methods:
         t0 = time.perf_counter()
         try:
-            frame = run_scenario_batch(scenario_name, name, overrides, reg=reg, **batch)
+            frame, J = _run(scenario_name, name, overrides, reg, batch, keep=cost)
         except InvalidArgument as exc:
             out["methods"][name] = {"not_applicable": str(exc)}
             continue
@@ -159,30 +280,126 @@ def compare_methods(
             "median_max_h_s": float(np.median(frame["max_h_s"])),
             "unsafe_starts": [list(map(float, p["x0"])) for p, ok in zip(viable, safe) if not ok][:MAX_LISTED],
             "engine": str(frame.attrs.get("engine", "")),
-            "wall_s": round(time.perf_counter() - t0, 2),
         }
+        if cost:
+            out["methods"][name]["cost"] = _cost(scenario_name, name, overrides, reg, batch, frame, J)
+        out["methods"][name]["wall_s"] = round(time.perf_counter() - t0, 2)
         if progress:
             progress(f"{scenario_name} / {name}: {k}/{n} viable starts kept safe ({time.perf_counter() - t0:.1f} s)")
     return out
 
 
+def _run(
+    scenario_name: str, name: str, overrides: Mapping[str, Any], reg: Any, batch: Mapping[str, Any], *, keep: bool
+) -> tuple[Any, np.ndarray | None]:
+    """One method's batch over the starts: its metrics frame and (``keep``) each start's ``h_g`` integral."""
+    from ptzcbf_bench.engine.batch import run_scenario_batch
+    from ptzcbf_bench.engine.batch.scenario import prepare_scenario_batch
+
+    if not keep:
+        return run_scenario_batch(scenario_name, name, overrides, reg=reg, **batch), None
+    setup = prepare_scenario_batch(scenario_name, name, overrides, reg=reg, **batch)
+    B = len(setup.X0)
+    res = setup.run(keep=np.arange(B))
+    frame = res.metrics
+    for key in ("engine", "path", "wall_s"):
+        if key in res.meta:
+            frame.attrs[key] = res.meta[key]
+    J = np.array([h_g_integral(res.kept[i], setup.method.spec, setup.dt) for i in range(B)])
+    return frame, J
+
+
+def _median(values: np.ndarray) -> float:
+    finite = values[np.isfinite(values)]
+    return float(np.median(finite)) if finite.size else float("nan")
+
+
+def _cost(
+    scenario_name: str,
+    name: str,
+    overrides: Mapping[str, Any],
+    reg: Any,
+    batch: Mapping[str, Any],
+    frame: Any,
+    J: np.ndarray | None,
+) -> dict[str, Any]:
+    """The conservativeness cost of ``name``'s safety row: the same starts run by :func:`without_safety`."""
+    assert J is not None
+    wrapper = without_safety(reg.method(name))
+    reg.register("methods", wrapper.name, wrapper, source="ptzcbf_bench.viability.compare", replace=True)
+    try:
+        bare, J0 = _run(scenario_name, wrapper.name, overrides, reg, batch, keep=True)
+    except InvalidArgument as exc:
+        return {"not_applicable": str(exc)}
+    finally:
+        reg.unregister("methods", wrapper.name)
+    assert J0 is not None
+    rows = safety_rows(_built(scenario_name, name, overrides, reg))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = np.where(J0 > 0, J / J0, np.where(J > 0, np.inf, 1.0))
+    te = np.asarray(frame["goal_entry_time_s"], dtype=np.float64)
+    te0 = np.asarray(bare["goal_entry_time_s"], dtype=np.float64)
+    t_med, t0_med = _median(te), _median(te0)
+    both = np.isfinite(te0) & (te0 > 0)  # a start that enters the band without safety (never: +inf with it)
+    t_ratio = np.where(np.isfinite(te[both]), te[both], np.inf) / te0[both]
+    return {
+        "safety_rows": list(rows),
+        "definition": "J = integral_0^H max(h_g, 0) dt; cost_ratio = median over starts of J / J(without safety row)",
+        "h_g_integral": _median(J),
+        "h_g_integral_without": _median(J0),
+        "cost_ratio": float(np.median(ratio)),
+        "cost_ratio_of_sums": float(J.sum() / J0.sum()) if J0.sum() > 0 else float("nan"),
+        "goal_reached": float(np.mean(np.isfinite(te))),
+        "goal_reached_without": float(np.mean(np.isfinite(te0))),
+        "goal_time_s": t_med,
+        "goal_time_without_s": t0_med,
+        "goal_time_ratio": float(np.median(t_ratio)) if t_ratio.size else float("nan"),
+        "max_h_s_without": float(np.max(bare["max_h_s"])),
+    }
+
+
+def _built(scenario_name: str, name: str, overrides: Mapping[str, Any], reg: Any) -> Any:
+    """``name`` built on the scenario's first case (with the scenario's parameters for it)."""
+    case = reg.scenario(scenario_name).cases(dict(overrides))[0]
+    cls = reg.method(name)
+    params = {k: v for k, v in case.params_for(cls).items() if k in getattr(cls, "defaults", {})}
+    return cls(case.system, case.spec, **params)
+
+
 def format_table(results: Sequence[Mapping[str, Any]]) -> str:
-    """A Markdown table of :func:`compare_methods` results (one row per scenario x method)."""
+    """A Markdown table of :func:`compare_methods` results (one row per scenario x method).
+
+    With ``cost`` results, two more columns: the median ``h_g``-integral ratio against the method without its
+    safety row, and the ratio of the median times to the goal band.
+    """
+    costs = any("cost" in m for res in results for m in res["methods"].values())
     head = (
         "| scenario | method | viable starts | kept safe | share kept safe (95 % CI) | max h_s: median, worst | "
-        "runs with rejected QP answers | S_s viable |\n|---|---|---|---|---|---|---|---|"
+        "runs with rejected QP answers | S_s viable |"
     )
-    rows = [head]
+    rule = "|---|---|---|---|---|---|---|---|"
+    if costs:
+        head += " cost ratio (h_g integral, vs no safety row) | time-to-goal ratio |"
+        rule += "---|---|"
+    rows = [head + "\n" + rule]
     for res in results:
         share = res["kernel"]["share_of_safe_set"]["viable"]
         for name, m in res["methods"].items():
             if "not_applicable" in m:
-                rows.append(f"| {res['scenario']} | {name} | not applicable | | | | | {share:.1%} |")
+                rows.append(f"| {res['scenario']} | {name} | not applicable | | | | | {share:.1%} |" + " | |" * costs)
                 continue
             lo, hi = m["ci95"]
-            rows.append(
+            line = (
                 f"| {res['scenario']} | {name} | {m['viable_starts']} | {m['kept_safe']} | "
                 f"{m['share_kept_safe']:.1%} ({lo:.1%} .. {hi:.1%}) | {m['median_max_h_s']:.3g}, "
                 f"{m['worst_max_h_s']:.3g} | {m['share_failed_steps']:.1%} | {share:.1%} |"
             )
+            if costs:
+                c = m.get("cost") or {}
+                line += (
+                    " not applicable | |"
+                    if "not_applicable" in c or not c
+                    else f" {c['cost_ratio']:.3g} | {c['goal_time_ratio']:.3g} |"
+                )
+            rows.append(line)
     return "\n".join(rows)

@@ -1,0 +1,124 @@
+"""2-D slices of a viability kernel as PNG: avoidable / undecided / unavoidable, S_s's boundary, overlays.
+
+Drawn by ``ptzcbf-bench viability`` and by ``reproduce``'s comparison on the viable set (matplotlib, Agg).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ptzcbf_bench.model.errors import InvalidArgument
+
+__all__ = ["fixed_values", "slice_axes", "write_slice"]
+
+
+def slice_axes(case: Any, text: str | None = None) -> tuple[int, int]:
+    """The slice's state indices: ``"X,Y"`` by name, else the first two states with dynamics at ``case.x0``."""
+    names = tuple(case.system.state_names)
+    if text:
+        parts = [t.strip() for t in text.split(",")]
+        if len(parts) != 2 or any(p not in names for p in parts) or parts[0] == parts[1]:
+            raise InvalidArgument("--slice", text, f"expected two different states of {', '.join(names)}")
+        return names.index(parts[0]), names.index(parts[1])
+    if len(names) < 2:
+        raise InvalidArgument("--slice", text, "a slice needs two states")
+    probe = np.asarray(case.x0, dtype=np.float64)[None, :]
+    f = np.abs(np.asarray(case.system.f(probe))[0])
+    g = np.abs(np.asarray(case.system.g(probe))[0]).sum(axis=1)
+    active = [i for i in range(len(names)) if f[i] > 0 or g[i] > 0]
+    active += [i for i in range(len(names)) if i not in active]
+    return active[0], active[1]
+
+
+def fixed_values(case: Any, kernel: Any, items: list[str], axes: tuple[int, int]) -> dict[str, float]:
+    """The sliced-away states' values: ``case.x0`` clipped to the box, then ``NAME=VALUE`` items."""
+    names = tuple(case.system.state_names)
+    fixed = {names[i]: float(np.clip(case.x0[i], kernel.lower[i], kernel.upper[i])) for i in range(len(names))}
+    for item in items:
+        key, _, text = item.partition("=")
+        key = key.strip()
+        if key not in names:
+            raise InvalidArgument("--at", item, f"not a state; states: {', '.join(names)}")
+        try:
+            fixed[key] = float(text)
+        except ValueError:
+            raise InvalidArgument("--at", item, "expected NAME=VALUE") from None
+    return {k: v for k, v in fixed.items() if names.index(k) not in axes}
+
+
+def write_slice(
+    kernel: Any,
+    case: Any,
+    axes: tuple[int, int],
+    fixed: dict[str, float],
+    path: Path,
+    points: dict[str, np.ndarray] | None = None,
+    resolution: int = 241,
+) -> Path:
+    """A PNG of the kernel's slice: avoidable / undecided / unavoidable, S_s's boundary, optional overlays.
+
+    Parameters
+    ----------
+    axes : (int, int)
+        State indices on the horizontal and vertical axis.
+    fixed : dict of str to float
+        The other states' values (state units).
+    points : dict of str to ndarray (k, n), optional
+        Overlaid states by legend label (e.g. a method's unsafe starts, counterexamples).
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.colors import ListedColormap
+
+    from ptzcbf_bench.engine.io import atomic_write
+
+    names = tuple(case.system.state_names)
+    i, j = axes
+    xs = np.linspace(kernel.lower[i], kernel.upper[i], resolution)
+    ys = np.linspace(kernel.lower[j], kernel.upper[j], resolution)
+    XX, YY = np.meshgrid(xs, ys)
+    X = np.zeros((XX.size, len(names)))
+    for k, name in enumerate(names):
+        X[:, k] = fixed.get(name, 0.0)
+    X[:, i], X[:, j] = XX.ravel(), YY.ravel()
+    value, bound, _ = kernel.evaluate(X)
+    hs = np.asarray(case.spec.safe.value(X), dtype=np.float64).reshape(XX.shape)
+    code = np.where(value > bound, 2, np.where(value < -bound, 0, 1)).reshape(XX.shape).astype(float)
+    code[hs > 0] = np.nan
+    fig, ax = plt.subplots(figsize=(6.4, 4.8), dpi=110)
+    cmap = ListedColormap(["#e58e8e", "#f2d38a", "#8fcf9a"])
+    ax.pcolormesh(XX, YY, code, cmap=cmap, vmin=-0.5, vmax=2.5, shading="auto")
+    ax.contour(XX, YY, hs, levels=[0.0], colors="black", linewidths=1.5)
+    ax.contour(XX, YY, value.reshape(XX.shape), levels=[0.0], colors="#1f5fa8", linewidths=1.0, linestyles="--")
+    handles = [
+        plt.Rectangle((0, 0), 1, 1, color="#8fcf9a", label="avoidable (viable)"),
+        plt.Rectangle((0, 0), 1, 1, color="#f2d38a", label="undecided (grid error)"),
+        plt.Rectangle((0, 0), 1, 1, color="#e58e8e", label="unavoidable"),
+        plt.Line2D([], [], color="black", label="h_s = 0 (S_s's boundary)"),
+        plt.Line2D([], [], color="#1f5fa8", linestyle="--", label="V = 0 (kernel's boundary)"),
+    ]
+    for (label, P), marker in zip((points or {}).items(), ("x", "o", "^", "s", "v", "D")):
+        P = np.atleast_2d(np.asarray(P, dtype=np.float64))
+        if P.size:
+            (h,) = ax.plot(P[:, i], P[:, j], marker, ms=5, ls="none", label=label, color="black", mfc="none")
+            handles.append(h)
+    ax.set_xlabel(names[i])
+    ax.set_ylabel(names[j])
+    at = ", ".join(f"{k} = {v:g}" for k, v in fixed.items())
+    ax.set_title(f"{case.scenario}: viability kernel of S_s" + (f" at {at}" if at else ""), fontsize=9)
+    ax.legend(handles=handles, fontsize=7, loc="best")
+    fig.tight_layout()
+
+    def write(tmp: Path) -> None:
+        fig.savefig(tmp, format="png")
+
+    try:
+        atomic_write(path, write)
+    finally:
+        plt.close(fig)
+    return path

@@ -318,3 +318,21 @@ def test_the_loop_template_runs_as_plain_python_and_equals_the_compiled_loop():
     for key, col in compiled[2].items():
         if key not in ("solve_time_s", "build_time_s"):
             assert np.array_equal(col, plain[2][key], equal_nan=col.dtype.kind == "f"), key
+
+
+def test_a_generated_module_is_renamed_when_a_module_it_imports_from_changes(tmp_path, monkeypatch):
+    """numba checks a cached function against its own file only: a callee's edit must make a new module."""
+    from ptzcbf_bench.engine import codegen_cache
+
+    (tmp_path / "callee_mod.py").write_text("def f():\n    return 1\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.setenv("PTZCBF_BENCH_KERNEL_DIR", str(tmp_path / "kernels"))
+    source = "from callee_mod import f\n\ndef g():\n    return f()\n"
+    monkeypatch.setattr(codegen_cache, "_STAMPS", {})
+    first = codegen_cache.import_source(source, "t")
+    (tmp_path / "callee_mod.py").write_text("def f():\n    return 2\n")
+    monkeypatch.setattr(codegen_cache, "_STAMPS", {})  # a new process reads the files again
+    second = codegen_cache.import_source(source, "t")
+    assert first.__name__ != second.__name__
+    monkeypatch.setattr(codegen_cache, "_STAMPS", {})
+    assert codegen_cache.import_source(source, "t").__name__ == second.__name__  # unchanged: the same module

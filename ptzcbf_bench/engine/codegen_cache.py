@@ -10,7 +10,9 @@ from __future__ import annotations
 import hashlib
 import importlib.util
 import os
+import re
 import sys
+from pathlib import Path
 from types import ModuleType
 
 from ptzcbf_bench.engine.codegen import TraceError
@@ -27,7 +29,12 @@ def import_source(source: str, prefix: str = "k") -> ModuleType:
 
     Named by a hash of the source, so the same source (whatever its constants' values) is the
     same module and numba's on-disk cache of it is reused; a file whose text differs is rewritten.
+    numba checks a cached function against its own file only, not against the functions it calls
+    (inlined or not), so the source gets a last comment line with a digest of every module it
+    imports from (:func:`_callee_stamp`): an edit or an upgrade of the gi kernel, the check or a
+    user's disturbance module makes a new module rather than reusing stale machine code.
     """
+    source = source + _callee_stamp(source)
     digest = hashlib.sha256(source.encode()).hexdigest()[:20]
     name = f"ptzcbf_gen_{prefix}_{digest}"
     if name in _MODULES:
@@ -45,6 +52,25 @@ def import_source(source: str, prefix: str = "k") -> ModuleType:
     spec.loader.exec_module(mod)
     _MODULES[name] = mod
     return mod
+
+
+_IMPORT = re.compile(r"^from ([\w.]+) import", re.MULTILINE)
+_STAMPS: dict[str, str] = {}
+
+
+def _callee_stamp(source: str) -> str:
+    """``"# callees: <digest>"`` of the files of the modules ``source`` imports from (``from M import``)."""
+    h = hashlib.sha256()
+    for name in sorted(set(_IMPORT.findall(source))):
+        if name not in _STAMPS:
+            spec = importlib.util.find_spec(name)
+            origin = getattr(spec, "origin", None) if spec is not None else None
+            try:
+                _STAMPS[name] = hashlib.sha256(Path(origin).read_bytes()).hexdigest() if origin else name
+            except OSError:
+                _STAMPS[name] = name
+        h.update(f"{name}:{_STAMPS[name]};".encode())
+    return f"\n# callees: {h.hexdigest()[:20]}\n"
 
 
 HELPERS = "\nfrom ptzcbf_bench.engine.kernel_helpers import _max, _min, _sign\n"

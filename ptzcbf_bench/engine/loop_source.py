@@ -43,7 +43,7 @@ from ptzcbf_bench.solvers._gi_kernel import gi_range
 
 LOOP_SOURCE = '''
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def run(x0, ts, dt, mp, sp, pp, dp, H, Hs, Lt, opts, P, pol, ul, box, X, U, R, codes, its, ws, wk, wb, red, mf, mi):
     """Steps 0..K; returns (last, flag): flag 0 done, 1 non-finite state after step last,
     2 a failed solve under on_failure="raise" at step last. pol = [policy (0 hold, 1 backup,
@@ -69,6 +69,9 @@ def run(x0, ts, dt, mp, sp, pp, dp, H, Hs, Lt, opts, P, pol, ul, box, X, U, R, c
     build(X[0:1], ts[0], mp, sp, q, A, b, hg, hs)
     qp = (Lt, Hs, q, A, b)
     out = (z, y, st, itn)
+    q0, A0, b0, z0, y0 = q[0], A[0], b[0], z[0], y[0]  # the buffers' rows, viewed once
+    xa, xb, u0, urow = X[0:1], X[1:2], U[0:1], U[0]  # a lean run's two state rows and its input row
+    lim, A_pos, b_pos, A_all, b_all = red
     for k in range(K + 1):
         kx = k & 1 if lean else k
         kr = 0 if lean else k
@@ -82,22 +85,24 @@ def run(x0, ts, dt, mp, sp, pp, dp, H, Hs, Lt, opts, P, pol, ul, box, X, U, R, c
                 z[0, j] = math.nan
             passed = False
         else:
-            passed = passes(H, q[0], A[0], b[0], z[0], y[0], True, P[0], P[1], P[2], o8, aty)
+            passed = passes(H, q0, A0, b0, z0, y0, True, P[0], P[1], P[2], o8, aty)
         stat = (0 if passed else 4) if (c == 0 or c == 4) else c
-        for j in range(ns):
-            R[kr, j] = z[0, m + j]
-        R[kr, ns] = hg[0]
-        R[kr, ns + 1] = hs[0]
-        codes[kr, 0] = stat
-        codes[kr, 1] = c
-        its[kr] = itn[0]
         if lean:
             mi[8] = stat
             mi[9] = c
+        else:
+            for j in range(ns):
+                R[k, j] = z[0, m + j]
+            R[k, ns] = hg[0]
+            R[k, ns + 1] = hs[0]
+            codes[k, 0] = stat
+            codes[k, 1] = c
+            its[k] = itn[0]
         if stat == 0:
             for j in range(m):
                 U[kr, j] = z[0, j]
-            codes[kr, 2] = 0
+            if not lean:
+                codes[k, 2] = 0
         elif pol[0] == 2:
             return k, 2
         elif pol[0] == 1:
@@ -111,23 +116,30 @@ def run(x0, ts, dt, mp, sp, pp, dp, H, Hs, Lt, opts, P, pol, ul, box, X, U, R, c
                     U[kr, j] = box[1, j]
                 else:
                     U[kr, j] = box[2, j]
-            codes[kr, 2] = 2
+            if not lean:
+                codes[k, 2] = 2
         else:
             for j in range(m):
                 U[kr, j] = ul[j] if have else box[2, j]
-            codes[kr, 2] = 1
+            if not lean:
+                codes[k, 2] = 1
         for j in range(m):
             ul[j] = U[kr, j]
         have = True
         if lean:
-            stream_step(k, stat, z[0], hg[0], hs[0], U[0], red, mf, mi)
+            stream_step(k, stat, z0, hg[0], hs[0], urow, lim, A_pos, b_pos, A_all, b_all, mf, mi)
         if k == K:
             break
-        kn = (k + 1) & 1 if lean else k + 1
-        rk4(X[kx : kx + 1], U[kr : kr + 1], dt, sp, X[kn : kn + 1], ts[k], pp, dp)
-        if not finite(X[kn]):
+        if lean:  # step k's state in xa, the next one into xb (the rows swap every step)
+            rk4(xa, u0, dt, sp, xb, ts[k], pp, dp)
+            xa, xb = xb, xa
+            nxt = xa
+        else:
+            nxt = X[k + 1 : k + 2]
+            rk4(X[k : k + 1], U[k : k + 1], dt, sp, nxt, ts[k], pp, dp)
+        if not finite(nxt[0]):
             return k, 1
-        build(X[kn : kn + 1], ts[k + 1], mp, sp, q, A, b, hg, hs)
+        build(nxt, ts[k + 1], mp, sp, q, A, b, hg, hs)
     return K, 0
 
 

@@ -23,19 +23,33 @@ __all__ = ["Kept", "Streams", "stream_step"]
 _NSTAT = len(STATUS_NAMES)
 
 
-@njit(cache=True, nogil=True)
-def stream_step(k: int, stat: int, z: Any, hg: float, hs: float, u: Any, red: Any, mf: Any, mi: Any) -> None:
+@njit(cache=True, nogil=True, inline="always")
+def stream_step(
+    k: int,
+    stat: int,
+    z: Any,
+    hg: float,
+    hs: float,
+    u: Any,
+    lim: Any,
+    A_pos: Any,
+    b_pos: Any,
+    A_all: Any,
+    b_all: Any,
+    mf: Any,
+    mi: Any,
+) -> None:
     """One member's streamed metrics at step ``k``, with the semantics of ``metrics.summarize`` (``np.max``,
     ``np.argmax``: the first NaN wins): the compiled loop's lean run and the numpy batch both call it.
 
     ``stat``: the step's status code (``STATUS_CODES`` index); ``z`` (nz,): the answer; ``u`` (m,): the
-    applied input; ``red`` = ``([kT, goal eps], A_pos, b_pos, A_u, b_u)``; ``mf`` (5 + 2 ns,) = [max h_s, h_g
+    applied input; ``lim`` = ``[kT, goal eps]``, ``A_pos``, ``b_pos`` (the input rows with ``b_u > 0``),
+    ``A_all``, ``b_all`` (every row of ``U``); ``mf`` (5 + 2 ns,) = [max h_s, h_g
     at kT, input use, max |u|, max input violation, max slack (ns), max slack of found solves (ns)] and
     ``mi`` (5 + 5,) = [k of max h_s, goal entry k, failures, status counts (5), last status, last claimed],
     initialised by :meth:`Streams.new`. The input violation ``max_i (A_u u - b_u)_i / (1 + |b_u,i|)`` and
     the found-solve slacks are not in ``summarize``.
     """  # pragma: no cover - compiled
-    lim, A_pos, b_pos, A_all, b_all = red
     m = u.shape[0]
     ns = z.shape[0] - m
     if hs != hs:
@@ -88,9 +102,10 @@ def _update(
     k: int, hg: Any, hs: Any, U: Any, z: Any, status: Any, alive: Any, red: Any, MF: Any, MI: Any
 ) -> None:  # pragma: no cover - compiled
     """:func:`stream_step` for every alive member."""
+    lim, A_pos, b_pos, A_all, b_all = red
     for bi in range(hg.shape[0]):
         if alive[bi]:
-            stream_step(k, status[bi], z[bi], hg[bi], hs[bi], U[bi], red, MF[bi], MI[bi])
+            stream_step(k, status[bi], z[bi], hg[bi], hs[bi], U[bi], lim, A_pos, b_pos, A_all, b_all, MF[bi], MI[bi])
 
 
 @dataclass

@@ -59,10 +59,11 @@ def list_rows(check_imports: bool = False) -> dict[str, list[dict[str, str]]]:
     and ``claim``) without importing the verifier; with ``check_imports`` (or where the source does not
     say) they are imported like every other plugin, and one that raises is listed as broken.
     """
-    from ptzcbf_bench.model.registry import KINDS, registry
+    from ptzcbf_bench.model.registry import KINDS, loaded_registry, registry
 
     static = None if check_imports else _static_properties()
-    reg = registry() if static is None else _registry_without_properties()
+    loaded = loaded_registry()  # if something loaded it: with the plugins registered through the API
+    reg = registry() if static is None else (loaded if loaded is not None else _registry_without_properties())
     out: dict[str, list[dict[str, str]]] = {}
     for kind in KINDS:
         rows = []

@@ -20,7 +20,7 @@ from typing import Any
 
 from ptzcbf_bench.model.errors import PluginError, UnknownNameError
 
-__all__ = ["DISABLE_ENV", "KINDS", "OWN_DISTRIBUTION", "Registry", "registry"]
+__all__ = ["DISABLE_ENV", "KINDS", "OWN_DISTRIBUTION", "Registry", "loaded_registry", "registry"]
 
 DISABLE_ENV = "PTZCBF_BENCH_DISABLE_PLUGINS"
 OWN_DISTRIBUTION = "ptzcbf-bench"
@@ -188,6 +188,12 @@ def registry(reload: bool = False) -> Registry:
     global _REGISTRY
     if _REGISTRY is None or reload:
         _REGISTRY = Registry()
+    return _REGISTRY
+
+
+def loaded_registry() -> Registry | None:
+    """The process-wide registry if something has loaded it (with any plugins registered through the
+    API), else None; loads nothing."""
     return _REGISTRY
 
 

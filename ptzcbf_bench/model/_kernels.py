@@ -8,7 +8,7 @@ from numba import njit
 __all__ = ["passes", "residuals_kernel"]
 
 
-@njit(cache=True, nogil=True, fastmath=False)
+@njit(cache=True, nogil=True, fastmath=False, inline="always")
 def residuals_kernel(H, q, A, b, z, y, use_y, out, aty):  # type: ignore[no-untyped-def]  # noqa: C901 - one compiled pass over the rows, on purpose
     """The definitions of :func:`ptzcbf_bench.model.qp.residuals` in one pass.
 

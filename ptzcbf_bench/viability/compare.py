@@ -189,6 +189,7 @@ def compare_methods(
     reg: Any = None,
     progress: Callable[[str], None] | None = None,
     cost: bool = False,
+    engine: str = "auto",
 ) -> dict[str, Any]:
     """Each method's share of viable starts kept safe on ``scenario_name`` (see the module's docstring).
 
@@ -213,6 +214,10 @@ def compare_methods(
     cost : bool
         Also run each method without its safety row on the same starts and report the conservativeness
         cost (``cost`` per method; see the module's docstring). About twice the simulation time.
+    engine : str
+        The batch engine (:func:`~ptzcbf_bench.engine.batch.simulate_batch`): ``"auto"`` (compiled where it
+        applies; a method's first compiled batch compiles its kernels, seconds each, then cached on disk)
+        or ``"numpy"`` (no compilation: the cheaper choice for one sample of a few hundred starts).
 
     Returns
     -------
@@ -260,7 +265,7 @@ def compare_methods(
     for name in methods:
         t0 = time.perf_counter()
         try:
-            frame, J = _run(scenario_name, name, overrides, reg, batch, keep=cost)
+            frame, J = _run(scenario_name, name, overrides, reg, batch, keep=cost, engine=engine)
         except InvalidArgument as exc:
             out["methods"][name] = {"not_applicable": str(exc)}
             continue
@@ -282,7 +287,7 @@ def compare_methods(
             "engine": str(frame.attrs.get("engine", "")),
         }
         if cost:
-            out["methods"][name]["cost"] = _cost(scenario_name, name, overrides, reg, batch, frame, J)
+            out["methods"][name]["cost"] = _cost(scenario_name, name, overrides, reg, batch, frame, J, engine)
         out["methods"][name]["wall_s"] = round(time.perf_counter() - t0, 2)
         if progress:
             progress(f"{scenario_name} / {name}: {k}/{n} viable starts kept safe ({time.perf_counter() - t0:.1f} s)")
@@ -290,17 +295,24 @@ def compare_methods(
 
 
 def _run(
-    scenario_name: str, name: str, overrides: Mapping[str, Any], reg: Any, batch: Mapping[str, Any], *, keep: bool
+    scenario_name: str,
+    name: str,
+    overrides: Mapping[str, Any],
+    reg: Any,
+    batch: Mapping[str, Any],
+    *,
+    keep: bool,
+    engine: str = "auto",
 ) -> tuple[Any, np.ndarray | None]:
     """One method's batch over the starts: its metrics frame and (``keep``) each start's ``h_g`` integral."""
     from ptzcbf_bench.engine.batch import run_scenario_batch
     from ptzcbf_bench.engine.batch.scenario import prepare_scenario_batch
 
     if not keep:
-        return run_scenario_batch(scenario_name, name, overrides, reg=reg, **batch), None
+        return run_scenario_batch(scenario_name, name, overrides, reg=reg, engine=engine, **batch), None
     setup = prepare_scenario_batch(scenario_name, name, overrides, reg=reg, **batch)
     B = len(setup.X0)
-    res = setup.run(keep=np.arange(B))
+    res = setup.run(keep=np.arange(B), engine=engine)
     frame = res.metrics
     for key in ("engine", "path", "wall_s"):
         if key in res.meta:
@@ -322,13 +334,14 @@ def _cost(
     batch: Mapping[str, Any],
     frame: Any,
     J: np.ndarray | None,
+    engine: str = "auto",
 ) -> dict[str, Any]:
     """The conservativeness cost of ``name``'s safety row: the same starts run by :func:`without_safety`."""
     assert J is not None
     wrapper = without_safety(reg.method(name))
     reg.register("methods", wrapper.name, wrapper, source="ptzcbf_bench.viability.compare", replace=True)
     try:
-        bare, J0 = _run(scenario_name, wrapper.name, overrides, reg, batch, keep=True)
+        bare, J0 = _run(scenario_name, wrapper.name, overrides, reg, batch, keep=True, engine=engine)
     except InvalidArgument as exc:
         return {"not_applicable": str(exc)}
     finally:

@@ -46,13 +46,44 @@ from ptzcbf_bench.model.registry import Registry, registry
 from ptzcbf_bench.model.scenario import Case, Scenario
 from ptzcbf_bench.model.version import __version__
 
-__all__ = ["DEFAULT_OUT", "SEED_SCENARIOS", "FigureSpec", "case_summary", "method_names", "reproduce"]
+__all__ = [
+    "DEFAULT_OUT",
+    "SEED_SCENARIOS",
+    "VIABILITY_COLUMNS",
+    "VIABILITY_SAMPLES",
+    "FigureSpec",
+    "case_summary",
+    "method_names",
+    "reproduce",
+]
 
 SEED_SCENARIOS = ("acc_seed_4_2", "acc_seed_4_3")
 DEFAULT_OUT = "results/seed"
 """``reproduce``'s default output folder (untracked; ``reports/seed`` is the committed reference)."""
 GROUP_FILE = ".group.json"
 """Written last in each ``OUT/<scenario>/<method>/``: the group is finished (see the module docstring)."""
+
+VIABILITY_SAMPLES = 100
+"""Starts drawn per scenario for the comparison on the viable set (``viability_samples``)."""
+VIABILITY_COLUMNS = (
+    "x0_viability",
+    "viable_starts",
+    "viable_kept_safe_share",
+    "viable_kept_safe_ci_low",
+    "viable_kept_safe_ci_high",
+    "viable_qp_rejected_share",
+    "safe_set_viable_share",
+    "safety_cost_ratio",
+    "goal_time_ratio",
+)
+"""``summary.csv``'s columns from the comparison on the viable set (:func:`_viability`): the case's own start
+labelled by the kernel, then per scenario x method (repeated on each of its cases) the Monte Carlo sample's."""
+COST_DEFINITION = (
+    "safety_cost_ratio: the median over the viable starts of J(method) / J(the same method with its safety row "
+    "switched off, b = +inf), J = integral_0^H max(h_g(x(t)), 0) dt (left Riemann sum over t_k = k dt); "
+    "goal_time_ratio: the median per-start ratio of the times to enter the goal band h_g <= 0.01 (+inf where "
+    "only the method without its safety row enters it). 1: safety cost nothing on the goal."
+)
 
 log = logging.getLogger(__name__)
 VerifyProgress = Callable[[int, int, str, str, list[Any]], None]
@@ -92,6 +123,8 @@ def reproduce(
     max_memory: float | None = DEFAULT_MAX_MEMORY,
     on_verify: VerifyProgress | None = None,
     on_stage: Callable[[str], None] | None = None,
+    viability: bool | None = None,
+    viability_samples: int = VIABILITY_SAMPLES,
 ) -> pd.DataFrame:
     """Run every case of ``scenarios`` with each method and write figures and tables under ``out``.
 
@@ -114,6 +147,15 @@ def reproduce(
     limit) refuses, before anything runs, a study whose concurrent groups would need more.
     Methods may be given as comma lists (``["pt_zcbf,clf_cbf"]``). On an error the folders
     this call created and left empty are removed.
+
+    ``viability`` (default: on unless ``$PTZCBF_BENCH_GROUND_TRUTH`` is ``off``) grades every method on the
+    viable part of each scenario's initial set (:func:`ptzcbf_bench.viability.compare.compare_methods`,
+    ``viability_samples`` starts, with the conservativeness cost against the method without its safety
+    row): the columns :data:`VIABILITY_COLUMNS` of ``summary.csv``, ``OUT/viability.json`` and the kernel
+    slices ``OUT/viability/<scenario>/*.png`` for the report's section "Methods on the viable set". The
+    kernel is computed once (about 8 s per system and horizon) and cached on disk; a scenario whose kernel
+    cannot be computed (more than 4 states, an input set that is not a box) gets empty columns and its
+    reason in ``viability.json``.
 
     Returns
     -------
@@ -150,6 +192,10 @@ def reproduce(
             rows.extend(group_rows)
             info[key[0]]["methods"][key[1]] = run_info
         table = pd.DataFrame(rows)
+        if _viability_on(viability):
+            if on_stage is not None:
+                on_stage("viability: the methods on the viable part of each initial set ...")
+            table = _viability(root, plan, overrides, reg, table, samples=viability_samples)
         write_table(table, root / "summary.csv")
         atomic_write(root / "summary.md", lambda p: p.write_text(_markdown(table), encoding="utf-8"))
         run = {"command": command, "scenarios": list(scenarios), "methods": methods, "skipped": skipped}
@@ -172,6 +218,103 @@ def reproduce(
         prune_new_folders(Path(out), existed)
         raise
     return table
+
+
+def _viability_on(flag: bool | None) -> bool:
+    """``flag``, or (None) on unless the ground-truth mode is ``off`` (``$PTZCBF_BENCH_GROUND_TRUTH``)."""
+    if flag is not None:
+        return flag
+    from ptzcbf_bench.verify.ground_truth import mode
+
+    return mode() != "off"
+
+
+def _viability(
+    root: Path,
+    plan: _Plan,
+    overrides: dict[str, Any] | None,
+    reg: Registry,
+    table: pd.DataFrame,
+    *,
+    samples: int,
+    seed: int = 0,
+) -> pd.DataFrame:
+    """Grade each scenario's methods on its viable initial set; write ``viability.json`` and the slices.
+
+    Returns ``table`` with the columns :data:`VIABILITY_COLUMNS`.
+    """
+    import numpy as np
+
+    from ptzcbf_bench.viability import kernel_for_case
+    from ptzcbf_bench.viability.compare import compare_methods
+
+    if samples < 1:
+        raise InvalidArgument("viability_samples", samples, "must be >= 1")
+    t_all = time.perf_counter()
+    record: dict[str, Any] = {"samples": samples, "seed": seed, "cost_definition": COST_DEFINITION, "scenarios": {}}
+    columns: dict[tuple[str, str], dict[str, Any]] = {}
+    labels: dict[tuple[str, str], str] = {}
+    for sc_name, cases, runnable in plan:
+        if not runnable:
+            continue
+        t0 = time.perf_counter()
+        try:  # the numpy batch engine: same numbers here, and no kernel to compile for the no-safety wrappers
+            res = compare_methods(
+                sc_name, runnable, overrides=overrides, samples=samples, seed=seed, reg=reg, cost=True, engine="numpy"
+            )
+            kernel = kernel_for_case(cases[0])
+        except (InvalidArgument, ImportError) as exc:
+            log.warning("viability: no comparison on %s: %s", sc_name, exc)
+            record["scenarios"][sc_name] = {"error": str(exc)}
+            continue
+        assert kernel is not None
+        X0 = np.array([np.asarray(c.x0, dtype=np.float64) for c in cases])
+        for case, lab in zip(cases, kernel.labels(X0), strict=True):
+            labels[(sc_name, case.label)] = str(lab)
+        res["slices"] = _viability_slices(root, sc_name, cases[0], kernel, res)
+        share = res["kernel"]["share_of_safe_set"]["viable"]
+        for name, m in res["methods"].items():
+            if "not_applicable" in m:
+                continue
+            cost = m.get("cost") or {}
+            columns[(sc_name, name)] = {
+                "viable_starts": m["viable_starts"],
+                "viable_kept_safe_share": m["share_kept_safe"],
+                "viable_kept_safe_ci_low": m["ci95"][0],
+                "viable_kept_safe_ci_high": m["ci95"][1],
+                "viable_qp_rejected_share": m["share_failed_steps"],
+                "safe_set_viable_share": share,
+                "safety_cost_ratio": cost.get("cost_ratio", float("nan")),
+                "goal_time_ratio": cost.get("goal_time_ratio", float("nan")),
+            }
+        res["wall_s"] = round(time.perf_counter() - t0, 2)
+        record["scenarios"][sc_name] = res
+    record["wall_s"] = round(time.perf_counter() - t_all, 2)
+    text = json.dumps(plain_json(record), indent=2, default=json_default)
+    atomic_write(root / "viability.json", lambda p: p.write_text(text, encoding="utf-8"))
+    out = table.copy()
+    if not len(out):
+        return out
+    keys = list(zip(out["scenario"], out["method"], strict=True))
+    out["x0_viability"] = [labels.get((sc, case), "") for sc, case in zip(out["scenario"], out["case"], strict=True)]
+    for col in VIABILITY_COLUMNS[1:]:
+        out[col] = [columns.get(k, {}).get(col, float("nan")) for k in keys]
+    return out
+
+
+def _viability_slices(root: Path, sc_name: str, case: Case, kernel: Any, res: dict[str, Any]) -> list[dict[str, Any]]:
+    """``OUT/viability/<scenario>/slice_<X>_<Y>.png``: the kernel's slice with every method's unsafe starts."""
+    from ptzcbf_bench.viability.slices import fixed_values, slice_axes, write_slice
+
+    folder = ensure_dir(root / "viability" / sc_name)
+    names = case.system.state_names
+    axes = slice_axes(case)
+    fixed = fixed_values(case, kernel, [], axes)
+    stem = f"slice_{names[axes[0]]}_{names[axes[1]]}"
+    unsafe = {f"{n}: unsafe starts": m["unsafe_starts"] for n, m in res["methods"].items() if m.get("unsafe_starts")}
+    write_slice(kernel, case, axes, fixed, folder / f"{stem}.png", points=unsafe)
+    return [{"file": f"viability/{sc_name}/{stem}.png", "axes": [names[i] for i in axes], "at": fixed,
+             "overlay": sorted(unsafe)}]  # fmt: skip
 
 
 def method_names(methods: Sequence[str] | str | None) -> list[str]:

@@ -73,6 +73,21 @@ def register(subparsers: Any) -> None:
         action="store_false",
         help="recompute every group even where --out holds finished ones",
     )
+    p.add_argument(
+        "--no-viability",
+        dest="viability",
+        action="store_false",
+        default=None,
+        help="skip the methods' comparison on the viable part of each initial set (viability.json, the report's "
+        "section 'Methods on the viable set', the viable_* columns of summary.csv)",
+    )
+    p.add_argument(
+        "--viability-samples",
+        type=int,
+        default=None,
+        metavar="N",
+        help="starts drawn per scenario for that comparison (default 100)",
+    )
     p.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--dt", type=float, default=None)
     p.add_argument("--horizon", type=float, default=None)
@@ -90,6 +105,8 @@ def run(args: argparse.Namespace) -> int:
         raise InvalidArgument("--jobs", args.jobs, "expected a number of processes >= 1")
     if args.verify is not None:
         _check_profile(args.verify)
+    if args.viability_samples is not None and args.viability_samples < 1:
+        raise InvalidArgument("--viability-samples", args.viability_samples, "expected a number of starts >= 1")
     jobs = args.jobs if args.jobs is not None else max(1, min(2, os.cpu_count() or 1))
     methods = method_names(args.methods) or None
     with _progress("reproduce seed study") as (prog, task):
@@ -107,6 +124,8 @@ def run(args: argparse.Namespace) -> int:
             max_memory=args.max_memory,
             on_verify=None if quiet() else _verify_line,
             on_stage=None if quiet() else _stage_line,
+            viability=args.viability,
+            **({} if args.viability_samples is None else {"viability_samples": args.viability_samples}),
         )
     cols = [c for c in _SHOWN if c in table.columns]
     print(table[cols].to_string(index=False, float_format=lambda v: f"{v:.4g}"))

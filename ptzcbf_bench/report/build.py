@@ -25,6 +25,7 @@ from ptzcbf_bench.report.results import Results
 from ptzcbf_bench.report.sections import DELTA1_PREMISE, closed_loop, scenario_section, setup, skipped
 from ptzcbf_bench.report.summary import summary
 from ptzcbf_bench.report.verdicts import MAX_COUNTEREXAMPLE_PLOTS, verdicts
+from ptzcbf_bench.report.viability import viability_section
 
 __all__ = ["MAX_COUNTEREXAMPLE_PLOTS", "build_report", "render_report"]
 
@@ -198,6 +199,7 @@ def render_report(
         "setup": setup(res),
         "scenarios": _scenario_sections(res),
         "closed_loop": closed_loop(res),
+        "viability": viability_section(res),
         "verdicts": verdict_section,
         "bench": bench(res),
         "static_limitations": STATIC_LIMITATIONS,

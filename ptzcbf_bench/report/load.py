@@ -3,7 +3,8 @@
 :func:`load_results` tells the folder's kind from its files: ``sweep.csv`` and ``cases/`` (a
 sweep), ``meta.json`` with the benchmark's ``configs``/``replay`` or ``solves.parquet`` (a
 solver benchmark), else ``summary.csv`` (``reproduce``, optionally with ``verdicts.json``,
-``certify.json`` (certify verdicts, read the same way) and a ``bench/`` subfolder). Everything
+``certify.json`` (certify verdicts, read the same way), ``viability.json`` (the methods on the viable set)
+and a ``bench/`` subfolder). Everything
 here is tolerant: a missing optional file gives an empty part and a note, an unknown key is
 ignored, a missing key falls back to a default. Only a missing folder or one without any of
 those files is an error.
@@ -132,6 +133,10 @@ def _load_reproduce(root: Path) -> Results:
         path = root / str(sc) / str(m) / "trajectories.parquet"
         if sc and m and path.is_file() and not check_parquet(path, damaged, f"{sc}/{m}/trajectories.parquet"):
             partial[(str(sc), str(m))] = len(g)  # an absent file is a folder without trajectories (a note)
+    viability = read_json(root / "viability.json", notes, damaged)
+    if viability is not None and not isinstance(viability, dict):
+        damaged.append("viability.json: not a JSON object")
+        viability = None
     return Results(
         root=root,
         manifest=manifest,
@@ -144,6 +149,7 @@ def _load_reproduce(root: Path) -> Results:
         notes=notes,
         damaged=damaged,
         partial=partial,
+        viability=viability,
     )
 
 

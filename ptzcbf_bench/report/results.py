@@ -111,6 +111,7 @@ class Results:
     frame_files: dict[tuple[str, str], list[tuple[str, Path]]] = field(default_factory=dict)
     damaged: list[str] = field(default_factory=list)  # "FILE: why" of each part that could not be read
     partial: dict[tuple[str, str], int] = field(default_factory=dict)  # (scenario, method) -> cases left out
+    viability: dict[str, Any] | None = None  # viability.json: the methods on the viable set (reproduce)
     _frames: dict[tuple[str, str], pd.DataFrame | None] = field(default_factory=dict)
 
     def trajectories(self, scenario: str, method: str) -> pd.DataFrame | None:

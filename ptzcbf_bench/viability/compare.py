@@ -339,6 +339,8 @@ def _cost(
     """The conservativeness cost of ``name``'s safety row: the same starts run by :func:`without_safety`."""
     assert J is not None
     wrapper = without_safety(reg.method(name))
+    taken = reg.entries("methods")
+    previous = next((e for e in taken if e.name == wrapper.name), None)  # a user's own registration, restored
     reg.register("methods", wrapper.name, wrapper, source="ptzcbf_bench.viability.compare", replace=True)
     try:
         bare, J0 = _run(scenario_name, wrapper.name, overrides, reg, batch, keep=True, engine=engine)
@@ -346,6 +348,8 @@ def _cost(
         return {"not_applicable": str(exc)}
     finally:
         reg.unregister("methods", wrapper.name)
+        if previous is not None:
+            reg.register("methods", previous.name, previous.obj, source=previous.source, replace=True)
     assert J0 is not None
     rows = safety_rows(_built(scenario_name, name, overrides, reg))
     with np.errstate(divide="ignore", invalid="ignore"):

@@ -195,7 +195,7 @@ def reproduce(
         if _viability_on(viability):
             if on_stage is not None:
                 on_stage("viability: the methods on the viable part of each initial set ...")
-            table = _viability(root, plan, overrides, reg, table, samples=viability_samples)
+            table = _viability(root, plan, overrides, reg, table, samples=viability_samples, jobs=jobs)
         write_table(table, root / "summary.csv")
         atomic_write(root / "summary.md", lambda p: p.write_text(_markdown(table), encoding="utf-8"))
         run = {"command": command, "scenarios": list(scenarios), "methods": methods, "skipped": skipped}
@@ -238,40 +238,43 @@ def _viability(
     *,
     samples: int,
     seed: int = 0,
+    jobs: int = 1,
 ) -> pd.DataFrame:
     """Grade each scenario's methods on its viable initial set; write ``viability.json`` and the slices.
 
-    Returns ``table`` with the columns :data:`VIABILITY_COLUMNS`.
+    With ``jobs > 1`` (and fork), the scenarios run in that many forked processes. Returns ``table`` with
+    the columns :data:`VIABILITY_COLUMNS`.
     """
-    import numpy as np
-
-    from ptzcbf_bench.viability import kernel_for_case
-    from ptzcbf_bench.viability.compare import compare_methods
+    import multiprocessing
 
     if samples < 1:
         raise InvalidArgument("viability_samples", samples, "must be >= 1")
     t_all = time.perf_counter()
     record: dict[str, Any] = {"samples": samples, "seed": seed, "cost_definition": COST_DEFINITION, "scenarios": {}}
+    todo = [(sc_name, runnable) for sc_name, _cases, runnable in plan if runnable]
+    args = [(root, sc_name, runnable, overrides, samples, seed) for sc_name, runnable in todo]
+    jobs = max(1, min(jobs, len(todo)))
+    if jobs > 1 and "fork" in multiprocessing.get_all_start_methods():
+        import concurrent.futures
+
+        global _VIABILITY_REG
+        _VIABILITY_REG = reg  # the forked workers inherit it (plugins registered through the API too)
+        try:
+            ctx = multiprocessing.get_context("fork")
+            with concurrent.futures.ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as pool:
+                done = list(pool.map(_viability_scenario, args))
+        finally:
+            _VIABILITY_REG = None
+    else:
+        done = [_viability_scenario(a, reg) for a in args]
     columns: dict[tuple[str, str], dict[str, Any]] = {}
     labels: dict[tuple[str, str], str] = {}
-    for sc_name, cases, runnable in plan:
-        if not runnable:
+    for (sc_name, _runnable), (res, case_labels) in zip(todo, done, strict=True):
+        record["scenarios"][sc_name] = res
+        labels.update({(sc_name, case): lab for case, lab in case_labels.items()})
+        if "error" in res:
+            log.warning("viability: no comparison on %s: %s", sc_name, res["error"])
             continue
-        t0 = time.perf_counter()
-        try:  # the numpy batch engine: same numbers here, and no kernel to compile for the no-safety wrappers
-            res = compare_methods(
-                sc_name, runnable, overrides=overrides, samples=samples, seed=seed, reg=reg, cost=True, engine="numpy"
-            )
-            kernel = kernel_for_case(cases[0])
-        except (InvalidArgument, ImportError) as exc:
-            log.warning("viability: no comparison on %s: %s", sc_name, exc)
-            record["scenarios"][sc_name] = {"error": str(exc)}
-            continue
-        assert kernel is not None
-        X0 = np.array([np.asarray(c.x0, dtype=np.float64) for c in cases])
-        for case, lab in zip(cases, kernel.labels(X0), strict=True):
-            labels[(sc_name, case.label)] = str(lab)
-        res["slices"] = _viability_slices(root, sc_name, cases[0], kernel, res)
         share = res["kernel"]["share_of_safe_set"]["viable"]
         for name, m in res["methods"].items():
             if "not_applicable" in m:
@@ -287,8 +290,6 @@ def _viability(
                 "safety_cost_ratio": cost.get("cost_ratio", float("nan")),
                 "goal_time_ratio": cost.get("goal_time_ratio", float("nan")),
             }
-        res["wall_s"] = round(time.perf_counter() - t0, 2)
-        record["scenarios"][sc_name] = res
     record["wall_s"] = round(time.perf_counter() - t_all, 2)
     text = json.dumps(plain_json(record), indent=2, default=json_default)
     atomic_write(root / "viability.json", lambda p: p.write_text(text, encoding="utf-8"))
@@ -300,6 +301,36 @@ def _viability(
     for col in VIABILITY_COLUMNS[1:]:
         out[col] = [columns.get(k, {}).get(col, float("nan")) for k in keys]
     return out
+
+
+_VIABILITY_REG: Registry | None = None
+"""The registry :func:`_viability`'s forked workers use."""
+
+
+def _viability_scenario(arg: tuple[Any, ...], reg: Registry | None = None) -> tuple[dict[str, Any], dict[str, str]]:
+    """One scenario's comparison (plain JSON data), its slice written, and its cases' start labels by case."""
+    import numpy as np
+
+    from ptzcbf_bench.viability import kernel_for_case
+    from ptzcbf_bench.viability.compare import compare_methods
+
+    root, sc_name, runnable, overrides, samples, seed = arg
+    reg = reg or _VIABILITY_REG or registry()
+    t0 = time.perf_counter()
+    cases = reg.scenario(sc_name).cases(overrides)
+    try:  # the numpy batch engine: same numbers here, and no kernel to compile for the no-safety wrappers
+        res = compare_methods(
+            sc_name, runnable, overrides=overrides, samples=samples, seed=seed, reg=reg, cost=True, engine="numpy"
+        )
+        kernel = kernel_for_case(cases[0])
+    except (InvalidArgument, ImportError) as exc:
+        return {"error": str(exc)}, {}
+    assert kernel is not None
+    X0 = np.array([np.asarray(c.x0, dtype=np.float64) for c in cases])
+    labels = {case.label: str(lab) for case, lab in zip(cases, kernel.labels(X0), strict=True)}
+    res["slices"] = _viability_slices(root, sc_name, cases[0], kernel, res)
+    res["wall_s"] = round(time.perf_counter() - t0, 2)
+    return plain_json(res), labels
 
 
 def _viability_slices(root: Path, sc_name: str, case: Case, kernel: Any, res: dict[str, Any]) -> list[dict[str, Any]]:

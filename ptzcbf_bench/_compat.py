@@ -27,7 +27,7 @@ MOVED: dict[str, str] = {
     "scenario": "model.scenario",
     "scenario_toml": "model.scenario_toml",
     "registry": "model.registry",
-    "compiled": "engine.fast",
+    "compiled": "engine.loop",
     "simulate": "engine.simulate",
     "batch": "engine.batch",
     "run": "engine.run",

@@ -9,18 +9,18 @@ into the solver as extra coordinates of each node (so a user's system needs no J
 Every query carries its error: ``bound(x) = error_cells * sum_i dx_i * slope_i(x)`` (grid spacing times the
 value's largest one-sided difference quotient in the cell's corners); ``|V| <= bound`` is *undecided*.
 
-jax and hj-reachability are imported only inside :func:`_solve` (a warm cache never imports them).
+The problem on the grid and the hj-reachability run live in :mod:`~ptzcbf_bench.viability.grid`, the settings,
+labels and :class:`GroundTruth` in :mod:`~ptzcbf_bench.viability.settings` (re-exported here); jax and
+hj-reachability are imported only inside ``grid._solve`` (a warm cache never imports them).
 """
 
 from __future__ import annotations
 
-import hashlib
-import importlib.metadata
 import json
 import math
 import os
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -30,7 +30,18 @@ import numpy as np
 from ptzcbf_bench.model._validation import FloatArray
 from ptzcbf_bench.model.errors import InvalidArgument
 from ptzcbf_bench.model.scenario import Case, Scenario
-from ptzcbf_bench.model.system import ControlAffineSystem
+from ptzcbf_bench.viability.grid import _problem, _solve
+from ptzcbf_bench.viability.settings import (
+    _FORMAT,
+    AVOIDABLE,
+    DEFAULT_POINTS,
+    MAX_STATES,
+    UNAVOIDABLE,
+    UNDECIDED,
+    GroundTruth,
+    ProgressFn,
+    ViabilitySettings,
+)
 
 __all__ = [
     "AVOIDABLE",
@@ -49,101 +60,6 @@ __all__ = [
     "parse_grid",
     "spec_envelope",
 ]
-
-AVOIDABLE = "avoidable"
-"""Inside the kernel with margin: some admissible input keeps the state safe (a violation is the method's)."""
-UNAVOIDABLE = "unavoidable"
-"""Outside the kernel with margin: no admissible input keeps it safe (S_s is not control invariant there)."""
-UNDECIDED = "undecided"
-"""Within the grid's error of the kernel's boundary, or outside the grid's box."""
-
-MAX_STATES = 4
-"""Largest state dimension a grid is built for (31^4 nodes is already ~10^6; 5 states would need ~10^7)."""
-
-DEFAULT_POINTS = {1: 201, 2: 101, 3: 41, 4: 21}
-"""Grid nodes per state by state dimension (the defaults of :class:`ViabilitySettings`)."""
-
-_FORMAT = 1  # bump when the cache file's layout or the key's content changes
-_KEY_DISTRIBUTIONS = ("numpy", "jax", "jaxlib", "hj-reachability")
-ProgressFn = Callable[[float, float], None]
-"""``progress(done, total)``: seconds of horizon computed so far out of the whole."""
-
-
-@dataclass(frozen=True)
-class ViabilitySettings:
-    """How a kernel is computed and judged.
-
-    Attributes
-    ----------
-    grid : tuple of int or None
-        Nodes per state (each >= 5); ``None``: the system's ``viability_grid()`` if it declares one, else
-        :data:`DEFAULT_POINTS` for the state dimension.
-    horizon : float or None
-        Seconds over which safety must be kept; ``None``: the case's simulation horizon.
-    accuracy : str
-        hj-reachability's ``SolverSettings.with_accuracy``: ``low``, ``medium``, ``high`` (WENO3, RK3) or
-        ``very_high`` (WENO5).
-    robust : bool
-        Also against the system's declared bounded disturbance (``system.viability_disturbance()``).
-    error_cells : float
-        The undecided band, in cells: ``|V| <= error_cells * sum_i dx_i slope_i`` (default half a cell: the
-        farthest a point lies from a node along each axis). Not part of the cache key.
-    chunks : int
-        The horizon is solved in this many pieces (progress is reported after each).
-    """
-
-    grid: tuple[int, ...] | None = None
-    horizon: float | None = None
-    accuracy: str = "high"
-    robust: bool = False
-    error_cells: float = 0.5
-    chunks: int = 20
-
-    def __post_init__(self) -> None:
-        if self.accuracy not in ("low", "medium", "high", "very_high"):
-            raise InvalidArgument("accuracy", self.accuracy, "expected low, medium, high or very_high")
-        if self.grid is not None and any(int(n) < 5 for n in self.grid):
-            raise InvalidArgument("grid", self.grid, "each axis needs at least 5 nodes")
-        if self.horizon is not None and not (math.isfinite(self.horizon) and self.horizon > 0):
-            raise InvalidArgument("horizon", self.horizon, "must be a positive number of seconds")
-        if not (math.isfinite(self.error_cells) and self.error_cells >= 0):
-            raise InvalidArgument("error_cells", self.error_cells, "must be >= 0")
-        if int(self.chunks) < 1:
-            raise InvalidArgument("chunks", self.chunks, "must be >= 1")
-
-
-@dataclass(frozen=True)
-class GroundTruth:
-    """One state's answer.
-
-    Attributes
-    ----------
-    label : str
-        :data:`AVOIDABLE`, :data:`UNAVOIDABLE` or :data:`UNDECIDED`.
-    value : float
-        ``V(x)`` interpolated (units of ``-h_s``; >= 0 viable); NaN outside the grid's box.
-    bound : float
-        The error bound at ``x`` (same units).
-    margin : float
-        ``|value| - bound``: > 0 decided, <= 0 undecided.
-    reason : str
-        Why undecided, else ``""``.
-    """
-
-    label: str
-    value: float
-    bound: float
-    margin: float
-    reason: str = ""
-
-    def to_dict(self) -> dict[str, Any]:
-        out: dict[str, Any] = {"label": self.label}
-        for key in ("value", "bound", "margin"):
-            v = float(getattr(self, key))
-            out[key] = v if math.isfinite(v) else None
-        if self.reason:
-            out["reason"] = self.reason
-        return out
 
 
 @dataclass
@@ -344,189 +260,6 @@ def cache_dir() -> Path:
     if env:
         return Path(env)
     return Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "ptzcbf_bench" / "viability"
-
-
-def _versions() -> dict[str, str]:
-    out = {}
-    for dist in _KEY_DISTRIBUTIONS:
-        try:
-            out[dist] = importlib.metadata.version(dist)
-        except importlib.metadata.PackageNotFoundError:
-            out[dist] = "not installed"
-    return out
-
-
-# -- the problem on the grid ---------------------------------------------------------------
-@dataclass
-class _Problem:
-    """Everything the solver needs, as numpy arrays at the grid's nodes."""
-
-    names: tuple[str, ...]
-    lower: FloatArray
-    upper: FloatArray
-    shape: tuple[int, ...]
-    target: FloatArray  # grid
-    f: FloatArray  # grid + (n,)
-    g: FloatArray  # grid + (n, m)
-    u_lo: FloatArray
-    u_hi: FloatArray
-    gd: FloatArray  # grid + (n, k)
-    d_lo: FloatArray
-    d_hi: FloatArray
-    horizon: float
-    key_content: dict[str, Any]
-
-    def key(self) -> str:
-        h = hashlib.sha256(json.dumps(self.key_content, sort_keys=True, allow_nan=False).encode())
-        for arr in (self.target, self.f, self.g, self.gd):
-            h.update(np.ascontiguousarray(arr, dtype=np.float64).tobytes())
-        return h.hexdigest()[:24]
-
-
-def _box_for(case: Case, box: Mapping[str, tuple[float, float]] | None) -> tuple[FloatArray, FloatArray]:
-    """The grid's box: ``box`` entries, else ``system.viability_box()``, ``state_bounds()``, a padded hull of x0."""
-    system = case.system
-    names = system.state_names
-    lo = hi = None
-    for hook in ("viability_box", "state_bounds"):
-        fn = getattr(system, hook, None)
-        got = fn() if callable(fn) else None
-        if got is not None:
-            lo, hi = (np.asarray(v, dtype=np.float64).copy() for v in got)
-            break
-    if lo is None or hi is None:  # the hull of x0, padded as verify's derive_box pads it
-        x0 = np.asarray(case.x0, dtype=np.float64)
-        pad = np.maximum(np.abs(x0), 1.0)
-        lo, hi = x0 - pad, x0 + pad
-        lo = np.where(x0 > 0, np.maximum(lo, 0.0), lo)
-    for name, (a, b) in dict(box or {}).items():
-        if name not in names:
-            raise InvalidArgument("--box", name, f"not a state; states: {', '.join(names)}")
-        i = names.index(name)
-        lo[i], hi[i] = float(a), float(b)
-    if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(hi > lo)):
-        raise InvalidArgument("box", {n: (a, b) for n, a, b in zip(names, lo, hi)}, "need finite lo < hi per state")
-    return lo, hi
-
-
-def _problem(case: Case, settings: ViabilitySettings, box: Mapping[str, tuple[float, float]] | None) -> _Problem:
-    system, spec = case.system, case.spec
-    n, m = system.n, system.m
-    if n > MAX_STATES:
-        raise InvalidArgument(
-            "system",
-            system.name,
-            f"has {n} states; viability grids are limited to {MAX_STATES} states (MAX_STATES): "
-            f"a grid of {n} dimensions is too large to compute",
-        )
-    inputs = spec.inputs
-    if inputs.lower is None or inputs.upper is None:
-        raise InvalidArgument("inputs", inputs.row_names, "the viability grid needs a box input set (InputSet.box)")
-    declared = getattr(system, "viability_grid", None)
-    default = declared() if callable(declared) else None
-    shape = tuple(int(v) for v in (settings.grid or default or (DEFAULT_POINTS[n],) * n))
-    if len(shape) != n:
-        raise InvalidArgument("grid", shape, f"expected {n} sizes, one per state ({', '.join(system.state_names)})")
-    lo, hi = _box_for(case, box)
-    axes = [np.linspace(a, b, k) for a, b, k in zip(lo, hi, shape)]
-    X = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1)
-    flat = X.reshape(-1, n)
-    target = -np.asarray(spec.safe.value(flat), dtype=np.float64).reshape(shape)
-    fx = np.asarray(system.f(flat), dtype=np.float64).reshape((*shape, n))
-    gx = np.asarray(system.g(flat), dtype=np.float64).reshape((*shape, n, m))
-    dist = _disturbance(system) if settings.robust else None
-    if settings.robust and dist is None:
-        raise InvalidArgument("robust", True, f"system {system.name!r} declares no bounded disturbance")
-    if dist is None:
-        gd = np.zeros((*shape, n, 1))
-        d_lo = d_hi = np.zeros(1)
-    else:
-        Gd, d_lo, d_hi = dist
-        gd = np.broadcast_to(Gd, (*shape, *Gd.shape)).copy()
-    for label, arr in (("h_s", target), ("f", fx), ("g", gx)):
-        if not np.all(np.isfinite(arr)):
-            raise InvalidArgument(label, "non-finite", "not finite at some grid node; narrow the box (--box)")
-    horizon = float(settings.horizon if settings.horizon is not None else case.horizon)
-    content = {
-        "format": _FORMAT,
-        "system": f"{type(system).__module__}.{type(system).__qualname__}",
-        "params": {k: float(v) for k, v in system.params.items()},
-        "states": list(system.state_names),
-        "inputs": {"lower": inputs.lower.tolist(), "upper": inputs.upper.tolist()},
-        "disturbance": None if dist is None else {"lower": d_lo.tolist(), "upper": d_hi.tolist()},
-        "box": {"lower": lo.tolist(), "upper": hi.tolist()},
-        "grid": list(shape),
-        "horizon": horizon,
-        "accuracy": settings.accuracy,
-        "versions": _versions(),
-    }
-    return _Problem(
-        system.state_names, lo, hi, shape, target, fx, gx, inputs.lower, inputs.upper, gd, d_lo, d_hi, horizon, content
-    )
-
-
-def _disturbance(system: ControlAffineSystem) -> tuple[FloatArray, FloatArray, FloatArray] | None:
-    hook = getattr(system, "viability_disturbance", None)
-    got = hook() if callable(hook) else None
-    if got is None:
-        return None
-    Gd, lo, hi = (np.asarray(v, dtype=np.float64) for v in got)
-    return Gd.reshape(system.n, -1), lo.reshape(-1), hi.reshape(-1)
-
-
-def _solve(problem: _Problem, settings: ViabilitySettings, progress: ProgressFn | None) -> FloatArray:
-    """Run hj-reachability from ``t = 0`` back to ``-horizon``; ``V`` at the nodes."""
-    import hj_reachability as hj
-    import jax.numpy as jnp
-
-    n, m = len(problem.names), problem.u_lo.shape[0]
-    k = problem.d_lo.shape[0]
-
-    class GridDynamics(hj.ControlAndDisturbanceAffineDynamics):
-        """``f``, ``g``, ``G_d`` read from the node's carried coordinates (state, f, g, G_d)."""
-
-        def open_loop_dynamics(self, state: Any, time: Any) -> Any:
-            return state[n : 2 * n]
-
-        def control_jacobian(self, state: Any, time: Any) -> Any:
-            return state[2 * n : 2 * n + n * m].reshape(n, m)
-
-        def disturbance_jacobian(self, state: Any, time: Any) -> Any:
-            return state[2 * n + n * m :].reshape(n, k)
-
-    dynamics = GridDynamics(
-        "max",
-        "min",
-        hj.sets.Box(jnp.asarray(problem.u_lo), jnp.asarray(problem.u_hi)),
-        hj.sets.Box(jnp.asarray(problem.d_lo), jnp.asarray(problem.d_hi)),
-    )
-    grid = hj.Grid.from_lattice_parameters_and_boundary_conditions(
-        hj.sets.Box(jnp.asarray(problem.lower), jnp.asarray(problem.upper)), problem.shape
-    )
-    shape = problem.shape
-    carried = np.concatenate(
-        [
-            np.asarray(grid.states, dtype=np.float64),
-            problem.f,
-            problem.g.reshape((*shape, n * m)),
-            problem.gd.reshape((*shape, n * k)),
-        ],
-        axis=-1,
-    )
-    grid = grid.replace(states=jnp.asarray(carried, dtype=grid.states.dtype))
-    target = jnp.asarray(problem.target, dtype=grid.states.dtype)
-    solver_settings = hj.SolverSettings.with_accuracy(
-        settings.accuracy, value_postprocessor=lambda t, v: jnp.minimum(v, target)
-    )
-    values = target
-    chunks = int(settings.chunks)
-    for i in range(chunks):
-        t0, t1 = -problem.horizon * i / chunks, -problem.horizon * (i + 1) / chunks
-        values = hj.step(solver_settings, dynamics, grid, t0, values, t1, progress_bar=False)
-        values.block_until_ready()
-        if progress is not None:
-            progress(problem.horizon * (i + 1) / chunks, problem.horizon)
-    return np.asarray(values, dtype=np.float64)
 
 
 # -- entry points ----------------------------------------------------------------------------

@@ -43,6 +43,9 @@ def test_wheel_contents_and_entry_points(tmp_path):
         "ptzcbf_bench/py.typed",
     ):
         assert must in names
+    root = Path(__file__).resolve().parents[1]
+    for init in sorted((root / "ptzcbf_bench").rglob("__init__.py")):  # every package of the tree ships
+        assert init.relative_to(root).as_posix() in names, init
     ep = zipfile.ZipFile(wheel).read(next(n for n in names if n.endswith("entry_points.txt"))).decode()
     assert "pt_zcbf = ptzcbf_bench.methods.pt_zcbf:PTZCBF" in ep
     assert "ptzcbf-bench = ptzcbf_bench.cli:main" in ep

@@ -1,0 +1,176 @@
+"""The seed study's comparison of the methods on the viable set (issue 29): per scenario x method, the
+viability kernel's Monte Carlo comparison (:func:`ptzcbf_bench.viability.compare.compare_methods`), the
+columns of ``summary.csv``, ``OUT/viability.json`` and the kernel slices; :func:`ptzcbf_bench.reproduce.reproduce`
+runs it after the simulations."""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import pandas as pd
+
+from ptzcbf_bench.engine.io import atomic_write, ensure_dir, json_default, plain_json
+from ptzcbf_bench.model.errors import InvalidArgument
+from ptzcbf_bench.model.registry import Registry, registry
+from ptzcbf_bench.model.scenario import Case
+
+if TYPE_CHECKING:
+    from ptzcbf_bench.reproduce import _Plan
+
+__all__ = ["COST_DEFINITION", "VIABILITY_COLUMNS", "VIABILITY_SAMPLES"]
+
+log = logging.getLogger("ptzcbf_bench.reproduce")
+
+VIABILITY_SAMPLES = 100
+"""Starts drawn per scenario for the comparison on the viable set (``viability_samples``)."""
+VIABILITY_COLUMNS = (
+    "x0_viability",
+    "viable_starts",
+    "viable_kept_safe_share",
+    "viable_kept_safe_ci_low",
+    "viable_kept_safe_ci_high",
+    "viable_qp_rejected_share",
+    "safe_set_viable_share",
+    "safety_cost_ratio",
+    "goal_time_ratio",
+)
+"""``summary.csv``'s columns from the comparison on the viable set (:func:`_viability`): the case's own start
+labelled by the kernel, then per scenario x method (repeated on each of its cases) the Monte Carlo sample's."""
+COST_DEFINITION = (
+    "safety_cost_ratio: the median over the viable starts of J(method) / J(the same method with its safety row "
+    "switched off, b = +inf), J = integral_0^H max(h_g(x(t)), 0) dt (left Riemann sum over t_k = k dt); "
+    "goal_time_ratio: the median per-start ratio of the times to enter the goal band h_g <= 0.01 (+inf where "
+    "only the method without its safety row enters it). 1: safety cost nothing on the goal."
+)
+
+
+def _viability_on(flag: bool | None) -> bool:
+    """``flag``, or (None) on unless the ground-truth mode is ``off`` (``$PTZCBF_BENCH_GROUND_TRUTH``)."""
+    if flag is not None:
+        return flag
+    from ptzcbf_bench.verify.ground_truth import mode
+
+    return mode() != "off"
+
+
+def _viability(
+    root: Path,
+    plan: _Plan,
+    overrides: dict[str, Any] | None,
+    reg: Registry,
+    table: pd.DataFrame,
+    *,
+    samples: int,
+    seed: int = 0,
+    jobs: int = 1,
+) -> pd.DataFrame:
+    """Grade each scenario's methods on its viable initial set; write ``viability.json`` and the slices.
+
+    With ``jobs > 1`` (and fork), the scenarios run in that many forked processes. Returns ``table`` with
+    the columns :data:`VIABILITY_COLUMNS`.
+    """
+    import multiprocessing
+
+    if samples < 1:
+        raise InvalidArgument("viability_samples", samples, "must be >= 1")
+    t_all = time.perf_counter()
+    record: dict[str, Any] = {"samples": samples, "seed": seed, "cost_definition": COST_DEFINITION, "scenarios": {}}
+    todo = [(sc_name, runnable) for sc_name, _cases, runnable in plan if runnable]
+    args = [(root, sc_name, runnable, overrides, samples, seed) for sc_name, runnable in todo]
+    jobs = max(1, min(jobs, len(todo)))
+    if jobs > 1 and "fork" in multiprocessing.get_all_start_methods():
+        import concurrent.futures
+
+        global _VIABILITY_REG
+        _VIABILITY_REG = reg  # the forked workers inherit it (plugins registered through the API too)
+        try:
+            ctx = multiprocessing.get_context("fork")
+            with concurrent.futures.ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as pool:
+                done = list(pool.map(_viability_scenario, args))
+        finally:
+            _VIABILITY_REG = None
+    else:
+        done = [_viability_scenario(a, reg) for a in args]
+    columns: dict[tuple[str, str], dict[str, Any]] = {}
+    labels: dict[tuple[str, str], str] = {}
+    for (sc_name, _runnable), (res, case_labels) in zip(todo, done, strict=True):
+        record["scenarios"][sc_name] = res
+        labels.update({(sc_name, case): lab for case, lab in case_labels.items()})
+        if "error" in res:
+            log.warning("viability: no comparison on %s: %s", sc_name, res["error"])
+            continue
+        share = res["kernel"]["share_of_safe_set"]["viable"]
+        for name, m in res["methods"].items():
+            if "not_applicable" in m:
+                continue
+            cost = m.get("cost") or {}
+            columns[(sc_name, name)] = {
+                "viable_starts": m["viable_starts"],
+                "viable_kept_safe_share": m["share_kept_safe"],
+                "viable_kept_safe_ci_low": m["ci95"][0],
+                "viable_kept_safe_ci_high": m["ci95"][1],
+                "viable_qp_rejected_share": m["share_failed_steps"],
+                "safe_set_viable_share": share,
+                "safety_cost_ratio": cost.get("cost_ratio", float("nan")),
+                "goal_time_ratio": cost.get("goal_time_ratio", float("nan")),
+            }
+    record["wall_s"] = round(time.perf_counter() - t_all, 2)
+    text = json.dumps(plain_json(record), indent=2, default=json_default)
+    atomic_write(root / "viability.json", lambda p: p.write_text(text, encoding="utf-8"))
+    out = table.copy()
+    if not len(out):
+        return out
+    keys = list(zip(out["scenario"], out["method"], strict=True))
+    out["x0_viability"] = [labels.get((sc, case), "") for sc, case in zip(out["scenario"], out["case"], strict=True)]
+    for col in VIABILITY_COLUMNS[1:]:
+        out[col] = [columns.get(k, {}).get(col, float("nan")) for k in keys]
+    return out
+
+
+_VIABILITY_REG: Registry | None = None
+"""The registry :func:`_viability`'s forked workers use."""
+
+
+def _viability_scenario(arg: tuple[Any, ...], reg: Registry | None = None) -> tuple[dict[str, Any], dict[str, str]]:
+    """One scenario's comparison (plain JSON data), its slice written, and its cases' start labels by case."""
+    import numpy as np
+
+    from ptzcbf_bench.viability import kernel_for_case
+    from ptzcbf_bench.viability.compare import compare_methods
+
+    root, sc_name, runnable, overrides, samples, seed = arg
+    reg = reg or _VIABILITY_REG or registry()
+    t0 = time.perf_counter()
+    cases = reg.scenario(sc_name).cases(overrides)
+    try:  # the numpy batch engine: same numbers here, and no kernel to compile for the no-safety wrappers
+        res = compare_methods(
+            sc_name, runnable, overrides=overrides, samples=samples, seed=seed, reg=reg, cost=True, engine="numpy"
+        )
+        kernel = kernel_for_case(cases[0])
+    except (InvalidArgument, ImportError) as exc:
+        return {"error": str(exc)}, {}
+    assert kernel is not None
+    X0 = np.array([np.asarray(c.x0, dtype=np.float64) for c in cases])
+    labels = {case.label: str(lab) for case, lab in zip(cases, kernel.labels(X0), strict=True)}
+    res["slices"] = _viability_slices(root, sc_name, cases[0], kernel, res)
+    res["wall_s"] = round(time.perf_counter() - t0, 2)
+    return plain_json(res), labels
+
+
+def _viability_slices(root: Path, sc_name: str, case: Case, kernel: Any, res: dict[str, Any]) -> list[dict[str, Any]]:
+    """``OUT/viability/<scenario>/slice_<X>_<Y>.png``: the kernel's slice with every method's unsafe starts."""
+    from ptzcbf_bench.viability.slices import fixed_values, slice_axes, write_slice
+
+    folder = ensure_dir(root / "viability" / sc_name)
+    names = case.system.state_names
+    axes = slice_axes(case)
+    fixed = fixed_values(case, kernel, [], axes)
+    stem = f"slice_{names[axes[0]]}_{names[axes[1]]}"
+    unsafe = {f"{n}: unsafe starts": m["unsafe_starts"] for n, m in res["methods"].items() if m.get("unsafe_starts")}
+    write_slice(kernel, case, axes, fixed, folder / f"{stem}.png", points=unsafe)
+    return [{"file": f"viability/{sc_name}/{stem}.png", "axes": [names[i] for i in axes], "at": fixed,
+             "overlay": sorted(unsafe)}]  # fmt: skip

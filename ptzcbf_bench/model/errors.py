@@ -24,9 +24,13 @@ __all__ = [
 
 
 def _short(value: Any, limit: int = 120) -> str:
-    """``repr(value)`` on one line (an array's repr spans several), shortened to ``limit``."""
+    """``repr(value)`` on one line (an array's repr spans several), shortened to ``limit`` in the middle,
+    so that both ends stay (a long path keeps its file name)."""
     text = " ".join(repr(value).split())
-    return text if len(text) <= limit else text[: limit - 3] + "..."
+    if len(text) <= limit:
+        return text
+    head = (limit - 3) // 2
+    return text[:head] + "..." + text[len(text) - (limit - 3 - head) :]
 
 
 class PtzcbfError(Exception):

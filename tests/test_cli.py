@@ -521,14 +521,30 @@ def test_reproduce_verify_lines_estimate_the_time_left(capsys, monkeypatch):
     assert "verify [1/4] pt_zcbf / acc_seed_4_2: 1 holds (60.0 s; 1:00 elapsed, about 3:00 left)" in err
 
 
-def test_reproduce_in_processes_moves_its_progress_with_the_runs(tmp_path):
-    """With --jobs 2 the bar moves as the workers simulate, not only when a (scenario, method) group ends."""
-    from ptzcbf_bench.reproduce import reproduce
+def test_reproduce_in_processes_moves_its_progress_with_the_runs(tmp_path, monkeypatch):
+    """With --jobs 2 the bar moves as the workers simulate, not only when a (scenario, method) group ends:
+    each run is held 1.5 s after its steps are counted (the forked workers inherit the patch), longer than
+    the parent's 0.5 s poll, so the parent sees the counter move while both groups are still running."""
+    import time
 
-    calls: list[int] = []
+    import ptzcbf_bench.reproduce as rep
+
+    real = rep.run_case
+
+    def slow(*args, **kwargs):
+        out = real(*args, **kwargs)
+        time.sleep(1.5)
+        return out
+
+    monkeypatch.setattr(rep, "run_case", slow)
+    calls: list[tuple[float, int]] = []
     totals: list[int] = []
-    reproduce(
-        tmp_path / "r", methods=["pt_zcbf"], overrides={"horizon": 2.0}, jobs=2, report=False,
-        progress=calls.append, on_total=totals.append,
+    rep.reproduce(
+        tmp_path / "r", methods=["pt_zcbf", "clf_cbf"], scenarios=["acc_seed_4_2"],
+        overrides={"horizon": 2.0, "v_f0": 30.0}, jobs=2, report=False, viability=False,
+        progress=lambda n: calls.append((time.time(), n)), on_total=totals.append,
     )  # fmt: skip
-    assert sum(calls) == totals[0] and len(calls) >= 2
+    assert sum(n for _t, n in calls) == totals[0] == 400
+    ended = min(p.stat().st_mtime for p in (tmp_path / "r").rglob(rep.GROUP_FILE))  # written last in a group
+    assert len(list((tmp_path / "r").rglob(rep.GROUP_FILE))) == 2
+    assert calls[0][0] < ended, (calls, ended)  # the bar moved before any group had ended

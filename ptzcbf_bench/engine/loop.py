@@ -123,8 +123,7 @@ def _plan(controller: Any, system: Any, x0: FloatArray, dt: float, disturbance: 
     if isinstance(gen, str):
         return gen
     plant = ls.GENERATED_PLANT if dk is None else ls.disturbed_header(dk.d)
-    prelude, loop_text, solver_label = _loop_text(controller)
-    mod = import_source(prelude + HELPERS + gen.source + plant + loop_text, "loop")
+    mod = import_source(ls.PRELUDE + HELPERS + gen.source + plant + ls.LOOP_SOURCE, "loop")
     dp = np.zeros(1) if dk is None else dk.dp
     with np.errstate(all="ignore"):
         worst = _generated_mismatch(mod, gen.sp, dp, method, system, disturbance, X, dt, RTOL)
@@ -135,14 +134,9 @@ def _plan(controller: Any, system: Any, x0: FloatArray, dt: float, disturbance: 
     diff = "bit for bit" if worst == 0.0 else f"max rel. diff {worst:.1e} <= {RTOL:g}"
     plant_text = "generated rk4" if dk is None else f"generated rk4 + {dk.name} kernel"
     libm = f"; {gen.libm}" if gen.libm else ""
-    label = f"compiled (QP: generated kernel, {diff}, solver: {solver_label}, plant: {plant_text}{libm})"
+    label = f"compiled (QP: generated kernel, {diff}, solver: gi kernel, plant: {plant_text}{libm})"
     exact = worst == 0.0 and not gen.libm
     return LoopPlan(mod, np.zeros(1), gen.sp, label, exact, gen.sp, dp, gen.libm, worst)
-
-
-def _loop_text(controller: Any) -> tuple[str, str, str]:
-    """The loop's prelude and source (the ``gi`` loop, whatever the controller), and the label's solver part."""
-    return ls.PRELUDE, ls.LOOP_SOURCE, "gi kernel"
 
 
 class NotOffered(str):

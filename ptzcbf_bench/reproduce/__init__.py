@@ -238,6 +238,11 @@ def _plan(
 _GroupResult = tuple[list[dict[str, Any]], dict[str, Any]]
 
 
+def _plan_steps(plan: _Plan) -> dict[str, int]:
+    """Closed-loop steps per scenario of the plan (one group's share of the progress bar)."""
+    return {sc: sum(n_steps(c.dt, c.horizon) for c in cases) for sc, cases, _ in plan}
+
+
 def _results(
     plan: _Plan,
     groups: list[tuple[str, str]],
@@ -262,7 +267,7 @@ def _results(
             *(len(results), len(groups), root),
         )
         if progress is not None:
-            steps = {sc: sum(n_steps(c.dt, c.horizon) for c in cases) for sc, cases, _ in plan}
+            steps = _plan_steps(plan)
             progress(sum(steps[sc] for sc, _m in results))
     todo = [key for key in groups if key not in results]
     results.update(_run_groups(plan, todo, solver, overrides, root, progress, max(1, min(jobs, len(todo)))))
@@ -293,7 +298,7 @@ def _run_groups(
     import multiprocessing
 
     global _STEPS_DONE
-    steps = {sc: sum(n_steps(c.dt, c.horizon) for c in cases) for sc, cases, _ in plan}
+    steps = _plan_steps(plan)
     ctx = multiprocessing.get_context("fork") if "fork" in multiprocessing.get_all_start_methods() else None
     counted = ctx is not None and progress is not None  # forked workers share the counter; else a group at a time
     _STEPS_DONE = multiprocessing.get_context("fork").Value("q", 0) if counted else None

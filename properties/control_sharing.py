@@ -24,6 +24,8 @@ rows of U it sits on, e.g. ``input_lower``) or ``"best input inside U"``.
 
 from __future__ import annotations
 
+import functools
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -31,6 +33,7 @@ import numpy as np
 from ptzcbf_bench.model._validation import FloatArray
 from ptzcbf_bench.model.spec import InputSet, Spec, lie_derivatives
 from ptzcbf_bench.model.system import ControlAffineSystem
+from ptzcbf_bench.verify import ground_truth
 from ptzcbf_bench.verify.core import CheckContext, Evaluation, Outcome, property_check, search, survey
 from ptzcbf_bench.verify.findings import group_findings
 from ptzcbf_bench.verify.strategies import case_states
@@ -131,11 +134,11 @@ def _cause(ev: Evaluation) -> str:
 class _Tally:
     """Counts a survey's failing samples that are degenerate (``L_g h_s = 0``) or at equality (``r* = 0``)."""
 
-    def __init__(self, ctx: CheckContext) -> None:
-        self.ctx, self.degenerate, self.equality = ctx, 0, 0
+    def __init__(self, evaluate: Callable[[Any], Evaluation | None]) -> None:
+        self.evaluate, self.degenerate, self.equality = evaluate, 0, 0
 
     def __call__(self, example: Any) -> Evaluation | None:
-        ev = _evaluate(self.ctx, example)
+        ev = self.evaluate(example)
         if ev is not None and ev.failed:
             self.degenerate += int(ev.signature.startswith("L_g h_s = 0"))
             self.equality += int(ev.value == 0.0)
@@ -170,9 +173,12 @@ def control_sharing(
         return certify_control_sharing(ctx, box=box, min_width=min_width, budget_s=budget_s)
     strat = case_states(ctx.scenario, where="boundary", case_of=ctx.case, box=ctx.box, with_time=False)
     n = ctx.budget("point")
-    tally = _Tally(ctx)
+    # the ground-truth label (issue 29) joins each failing state's signature in the survey and the searches alike,
+    # as find_points does: an avoidable failure beside unavoidable ones gets its own restricted search
+    evaluate = ground_truth.wrap(functools.partial(_evaluate, ctx))
+    tally = _Tally(evaluate)
     stats = survey(strat, tally, settings=ctx.settings, seed=ctx.seed, max_examples=n)
-    res = search(strat, lambda e: _evaluate(ctx, e), settings=ctx.settings, seed=ctx.seed, max_examples=n)
+    res = search(strat, evaluate, settings=ctx.settings, seed=ctx.seed, max_examples=n)
     statistics = {**stats.to_dict(), "search_examples": res.stats.examples, "search_note": res.note}
     if res.found is None and stats.failures == 0:
         w = stats.worst
@@ -180,7 +186,7 @@ def control_sharing(
         return Outcome("holds", note=note, statistics=statistics)
     ev = res.found or stats.worst
     assert ev is not None
-    found = group_findings(ctx, strat, lambda e: _evaluate(ctx, e), ev, [stats, res.stats], n)
+    found = group_findings(ctx, strat, evaluate, ev, [stats, res.stats], n)
     for f in found:
         f.cause = _cause(f.evaluation)
     statistics["findings"] = {f.signature: f.count for f in found}

@@ -56,6 +56,43 @@ def test_without_a_cached_kernel_findings_are_unlabelled_and_the_verdict_says_wh
     assert "ptzcbf-bench viability --scenario acc_seed_4_2" in v.statistics["ground_truth"]["note"]
 
 
+class _RuleKernel:
+    """A stand-in kernel: avoidable where ``D > 12`` m, unavoidable below (no grid: the mechanism only)."""
+
+    key, names = "rule", ("v_f", "v_l", "D")
+
+    def query(self, x):
+        from ptzcbf_bench.viability import GroundTruth
+
+        v = float(x[2]) - 12.0
+        return GroundTruth("avoidable" if v > 0 else "unavoidable", v, 0.0, abs(v))
+
+
+def test_control_sharing_findings_are_split_by_label_in_the_search(monkeypatch):
+    """control_sharing runs its own survey and search: the label joins the signature there too, so each label
+    gets its own finding (and its own restricted search), with the value and margin in the JSON and the cause."""
+    import ptzcbf_bench.viability as viability
+
+    monkeypatch.setenv(ground_truth.ENV, "auto")
+    monkeypatch.setattr(viability, "kernel_for_case", lambda case, compute=False, progress=None: _RuleKernel())
+    v = verify(["pt_zcbf"], ["acc_seed_4_2"], ["control_sharing"], settings="ci")[0]
+    assert v.verdict == "fails"
+    by_label = {f["ground_truth"]["label"]: f for f in v.findings}
+    assert set(by_label) == {"avoidable", "unavoidable"}, v.signatures
+    for label, f in by_label.items():
+        assert f["signature"] == f"best input at input_lower [{label}]"
+        D = f["counterexample"]["state"][2]
+        assert (D > 12.0) == (label == "avoidable"), (label, D)
+        assert f["ground_truth"]["value"] == pytest.approx(D - 12.0)
+        assert f["ground_truth"]["margin"] == pytest.approx(abs(D - 12.0))
+        assert f"ground truth: {label} (V = " in f["cause"]
+    # the survey's counts are per labelled signature, so the statistics name both
+    assert set(v.statistics["findings"]) == {f["signature"] for f in v.findings}
+    assert v.statistics["ground_truth"]["labels"] == {"avoidable": 1, "unavoidable": 1}
+    # an avoidable Assumption 2 failure beside known unavoidable ones is a new finding for the pytest plugin
+    assert not _expected(by_label["avoidable"]["signature"], ("best input at input_lower [unavoidable]",))
+
+
 # -- slow: with the default-grid ACC kernel ------------------------------------------------------
 @pytest.fixture(scope="module")
 def acc_kernel(tmp_path_factory):
@@ -137,6 +174,27 @@ def test_sec_4_2_violation_is_avoidable_and_assumption_2_failures_unavoidable(ac
         x = np.asarray(f["counterexample"]["state"])
         assert x[1] < 1.0  # the leader (nearly) stopped
         assert braking_max_h(case, x) > 0.0
+
+
+@pytest.mark.slow
+def test_assumption_2_failures_at_a_stopped_leader_are_unavoidable(acc_kernel):
+    """control_sharing's findings on the seed ACC: every decided one is unavoidable, at a (nearly) stopped leader,
+    and a braking simulation independent of the grid confirms it: full braking from that state still violates."""
+    case = registry().scenario("acc_seed_4_2").cases()[0]
+    v = verify(["pt_zcbf"], ["acc_seed_4_2"], ["control_sharing"], settings="ci")[0]
+    assert v.verdict == "fails" and v.findings
+    labels = [f["ground_truth"]["label"] for f in v.findings]
+    assert "unavoidable" in labels and "avoidable" not in labels, v.signatures
+    for f in v.findings:
+        gt, x = f["ground_truth"], np.asarray(f["counterexample"]["state"])
+        assert f["signature"].endswith(f"[{gt['label']}]") and gt["kernel"] == acc_kernel.key
+        assert x[1] < 1.0  # the leader (nearly) stopped
+        if gt["label"] == "unavoidable":
+            assert gt["margin"] > 0 and gt["value"] < -gt["bound"]
+            assert braking_max_h(case, x) > 0.0  # the independent check
+            assert "no admissible input keeps the state safe" in f["cause"]
+        else:  # undecided: within the grid's error of the boundary, and braking says it is close
+            assert gt["margin"] <= 0 and abs(braking_max_h(case, x)) <= gt["bound"]
 
 
 @pytest.mark.slow

@@ -108,8 +108,11 @@ def group_findings(
     """``primary`` (a check's own shrunk failure) first, then one restricted search per further signature.
 
     For a check that runs its survey and search itself (``control_sharing``): ``stats`` are their
-    :class:`SearchStats`, whose failures per signature are counted.
+    :class:`SearchStats`, whose failures per signature are counted. Such a check wraps its ``evaluate`` in
+    :func:`~ptzcbf_bench.verify.ground_truth.wrap` for its survey and search too, so the signatures counted
+    there carry the ground-truth label (issue 29) as :func:`find_points`' do.
     """
+    evaluate = ground_truth.wrap(evaluate)  # a no-op for an evaluate already wrapped (labels are set once)
     counts, worst = _counts(*stats)
     counts.setdefault(primary.signature, 1)
     return _per_signature(ctx, strategy, evaluate, primary, counts, worst, max_examples)

@@ -161,3 +161,27 @@ def test_loading_the_registry_imports_no_solver_package():
     names, modules = json.loads(proc.stdout.splitlines()[-1])
     assert BUILTIN["solvers"] <= set(names)
     assert not {"osqp", "clarabel", "proxsuite", "cvxpy", "quadprog", "daqp"} & set(modules)
+
+
+def test_each_kind_is_loaded_on_first_use():
+    """Looking up a scenario imports no property (hence no verifier, Hypothesis or scipy.optimize); a name taken by
+    an installed plugin is still refused to the API, as with an eager load."""
+    import json
+    import subprocess
+
+    code = (
+        "import sys, json\nfrom ptzcbf_bench.model.registry import Registry\nreg = Registry()\n"
+        "reg.scenario('acc_seed_4_2').cases()\n"
+        "before = [m for m in ('hypothesis', 'ptzcbf_bench.verify', 'scipy.optimize') if m in sys.modules]\n"
+        "names = reg.names('properties')\n"
+        "print(json.dumps([before, 'forward_invariance' in names, 'hypothesis' in sys.modules]))"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=False)
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(proc.stdout.splitlines()[-1]) == [[], True, True]
+    reg = Registry()
+    with pytest.raises(PluginError, match="already registered"):
+        reg.register("scenarios", "acc_seed_4_2", reg.scenario("acc_seed_4_2"))
+    fresh = Registry()
+    with pytest.raises(PluginError, match="already registered"):  # before any lookup of that kind
+        fresh.register("scenarios", "acc_seed_4_2", reg.scenario("acc_seed_4_2"))

@@ -51,3 +51,53 @@ def test_bad_arguments_are_one_line_exit_2(tmp_path, cache, capsys, extra, words
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert words in err and len(err.strip().splitlines()) == 1
+
+
+def test_a_warm_rerun_copies_its_figure_and_imports_no_jax_matplotlib_or_verifier(tmp_path, cache):
+    """The second process finds the kernel, the envelope's agreement and the figure (keyed by its content) in the
+    cache: the PNG is the same file, and neither jax, matplotlib, Hypothesis nor the verifier is imported."""
+    import os
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, json\nfrom ptzcbf_bench.cli import main\n"
+        "assert main(['viability', '--scenario', 'acc_seed_4_2', '--grid', '21,6,41', '--out', sys.argv[1]]) == 0\n"
+        "heavy = ('jax', 'matplotlib', 'hypothesis', 'ptzcbf_bench.verify', 'scipy.optimize')\n"
+        "print(json.dumps([m for m in heavy if m in sys.modules]), file=sys.stderr)\n"
+    )
+    env = {**os.environ, "PTZCBF_BENCH_VIABILITY_DIR": str(cache)}
+
+    def run(out):
+        proc = subprocess.run([sys.executable, "-c", code, str(out)], capture_output=True, text=True, env=env)
+        assert proc.returncode == 0, proc.stderr
+        return json.loads(proc.stderr.strip().splitlines()[-1])
+
+    cold = run(tmp_path / "a")
+    assert "jax" in cold and "matplotlib" in cold  # computed and drawn
+    assert run(tmp_path / "b") == []
+    png = "slice_v_f_D.png"
+    assert (tmp_path / "a" / png).read_bytes() == (tmp_path / "b" / png).read_bytes()
+    assert len(list((cache / "figures").glob("*.png"))) == 1
+
+
+def test_the_figure_cache_follows_the_content(tmp_path, cache):
+    """Another overlay or another fixed value is another figure; the same content is the cached file."""
+    import numpy as np
+
+    from ptzcbf_bench.model.registry import registry
+    from ptzcbf_bench.viability import ViabilitySettings, kernel_for_case
+    from ptzcbf_bench.viability.slices import write_slice
+
+    case = registry().scenario("acc_seed_4_2").cases()[0]
+    kernel = kernel_for_case(case, ViabilitySettings(grid=(9, 5, 9), horizon=2.0))
+    figures = cache / "figures"
+    write_slice(kernel, case, (0, 2), {"v_l": 10.0}, tmp_path / "a.png", resolution=41)
+    write_slice(kernel, case, (0, 2), {"v_l": 10.0}, tmp_path / "b.png", resolution=41)
+    assert len(list(figures.glob("*.png"))) == 1
+    assert (tmp_path / "a.png").read_bytes() == (tmp_path / "b.png").read_bytes()
+    write_slice(kernel, case, (0, 2), {"v_l": 20.0}, tmp_path / "c.png", resolution=41)
+    pts = {"m: unsafe starts": np.array([[20.0, 10.0, 100.0]])}
+    write_slice(kernel, case, (0, 2), {"v_l": 10.0}, tmp_path / "d.png", points=pts, resolution=41)
+    assert len(list(figures.glob("*.png"))) == 3
+    assert (tmp_path / "d.png").read_bytes() != (tmp_path / "a.png").read_bytes()

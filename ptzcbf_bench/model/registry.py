@@ -100,28 +100,48 @@ class Registry:
 
     def __init__(self, load_entry_points: bool = True) -> None:
         self._entries: dict[str, dict[str, Entry]] = {k: {} for k in KINDS}
-        self.broken: dict[tuple[str, str], str] = {}
-        if load_entry_points:
-            self.load_entry_points()
+        self._broken: dict[tuple[str, str], str] = {}
+        # Each kind's entry points are imported on its first use (issue 29: a command that needs scenarios
+        # only does not import every property, hence the verifier, Hypothesis and scipy.optimize). Which
+        # distributions count is decided now, as an eager load would.
+        self._lazy = load_entry_points
+        self._loaded: set[str] = set()
+        self._own_only = os.environ.get(DISABLE_ENV, "").strip().lower() not in ("", "0", "false", "no")
+        self._every: Any = None
+
+    @property
+    def broken(self) -> dict[tuple[str, str], str]:
+        """``(kind, name) -> why`` for every entry point whose import or validation failed (loads every kind not
+        loaded yet, unless made with ``load_entry_points=False``)."""
+        for kind in KINDS:
+            self._load(kind)
+        return self._broken
 
     def load_entry_points(self) -> None:
-        """Register every entry point of the ``ptzcbf_bench.*`` groups."""
-        own_only = os.environ.get(DISABLE_ENV, "").strip().lower() not in ("", "0", "false", "no")
-        every = importlib.metadata.entry_points()  # one scan of the installed distributions, not one per kind
+        """Register every entry point of the ``ptzcbf_bench.*`` groups not registered yet (each kind once)."""
         for kind in KINDS:
-            for ep in sorted(every.select(group=f"ptzcbf_bench.{kind}"), key=lambda e: e.name):
-                dist = ep.dist.name if ep.dist is not None else "unknown"
-                if own_only and _norm(dist) != OWN_DISTRIBUTION:
-                    continue
-                try:
-                    obj = ep.load()
-                except Exception as exc:  # noqa: BLE001 - a third party's import error must not take the registry down
-                    self.broken[(kind, ep.name)] = f"import of {ep.value!r} from {dist} raised {exc!r}"
-                    continue
-                try:
-                    self.register(kind, ep.name, obj, source=dist)
-                except PluginError as exc:
-                    self.broken[(kind, ep.name)] = str(exc)
+            self._load(kind, force=True)
+
+    def _load(self, kind: str, force: bool = False) -> None:
+        """Register the entry points of group ``ptzcbf_bench.<kind>`` on the kind's first use (once)."""
+        if kind in self._loaded or not (self._lazy or force):
+            return
+        self._loaded.add(kind)
+        if self._every is None:
+            self._every = importlib.metadata.entry_points()  # one scan of the installed distributions
+        for ep in sorted(self._every.select(group=f"ptzcbf_bench.{kind}"), key=lambda e: e.name):
+            dist = ep.dist.name if ep.dist is not None else "unknown"
+            if self._own_only and _norm(dist) != OWN_DISTRIBUTION:
+                continue
+            try:
+                obj = ep.load()
+            except Exception as exc:  # noqa: BLE001 - a third party's import error must not take the registry down
+                self._broken[(kind, ep.name)] = f"import of {ep.value!r} from {dist} raised {exc!r}"
+                continue
+            try:
+                self._register(kind, ep.name, obj, source=dist, replace=False)
+            except PluginError as exc:
+                self._broken[(kind, ep.name)] = str(exc)
 
     def register(self, kind: str, name: str, obj: Any, *, source: str = "api", replace: bool = False) -> None:
         """Validate and add a plugin.
@@ -133,6 +153,10 @@ class Registry:
         """
         if kind not in KINDS:
             raise UnknownNameError("plugin kind", kind, list(KINDS))
+        self._load(kind)  # an installed plugin of this name is found first, as with an eager load
+        self._register(kind, name, obj, source=source, replace=replace)
+
+    def _register(self, kind: str, name: str, obj: Any, *, source: str, replace: bool) -> None:
         _validate(kind, name, obj)
         if name in self._entries[kind] and not replace:
             prev = self._entries[kind][name]
@@ -141,21 +165,24 @@ class Registry:
 
     def unregister(self, kind: str, name: str) -> None:
         """Remove a plugin (no error if absent)."""
+        self._load(kind)
         self._entries[kind].pop(name, None)
 
     def get(self, kind: str, name: str) -> Any:
         """The plugin object; :class:`UnknownNameError` lists the available names."""
         if kind not in KINDS:
             raise UnknownNameError("plugin kind", kind, list(KINDS))
+        self._load(kind)
         try:
             return self._entries[kind][name].obj
         except KeyError:
-            if (kind, name) in self.broken:
-                raise PluginError(f"{_SINGULAR[kind]} {name!r} failed to load: {self.broken[(kind, name)]}") from None
+            if (kind, name) in self._broken:
+                raise PluginError(f"{_SINGULAR[kind]} {name!r} failed to load: {self._broken[(kind, name)]}") from None
             raise UnknownNameError(_SINGULAR[kind], name, list(self._entries[kind])) from None
 
     def names(self, kind: str) -> list[str]:
         """Registered names of one kind, sorted."""
+        self._load(kind)
         return sorted(self._entries[kind])
 
     def entries(self, kind: str) -> list[Entry]:

@@ -5,7 +5,6 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-import scipy.linalg
 
 from ptzcbf_bench.model._validation import FloatArray, positive_float
 from ptzcbf_bench.model.errors import InvalidArgument
@@ -44,6 +43,8 @@ def pendulum_spec(
     """
     positive_float("theta_max", theta_max)
     positive_float("u_max", u_max)
+    import scipy.linalg  # here, not at the top: loading the scenario registry should not import scipy
+
     A = np.array([[0.0, 1.0], [-Kp, -Kd]])
     P = scipy.linalg.solve_continuous_lyapunov(A.T, -np.eye(2))
 

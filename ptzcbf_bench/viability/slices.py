@@ -1,10 +1,18 @@
 """2-D slices of a viability kernel as PNG: avoidable / undecided / unavoidable, S_s's boundary, overlays.
 
 Drawn by ``ptzcbf-bench viability`` and by ``reproduce``'s comparison on the viable set (matplotlib, Agg).
+A drawn figure is cached beside the kernels (``<cache_dir>/figures/<key>.png``), keyed by its content: the
+sampled picture (labels, ``h_s`` and ``V`` on the slice's raster), the overlaid points, the title and axis
+names, the figure's layout version and matplotlib's version. A warm rerun copies the PNG and imports no
+matplotlib (issue 29: a warm ``ptzcbf-bench viability`` within 1 s).
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
+import os
+import shutil
 from pathlib import Path
 from typing import Any
 
@@ -12,7 +20,10 @@ import numpy as np
 
 from ptzcbf_bench.model.errors import InvalidArgument
 
-__all__ = ["fixed_values", "slice_axes", "write_slice"]
+__all__ = ["FIGURE_VERSION", "fixed_values", "slice_axes", "write_slice"]
+
+FIGURE_VERSION = 1
+"""Bump when :func:`write_slice`'s drawing changes (part of each cached figure's key)."""
 
 
 def slice_axes(case: Any, text: str | None = None) -> tuple[int, int]:
@@ -69,14 +80,6 @@ def write_slice(
     points : dict of str to ndarray (k, n), optional
         Overlaid states by legend label (e.g. a method's unsafe starts, counterexamples).
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from matplotlib.colors import ListedColormap
-
-    from ptzcbf_bench.engine.io import atomic_write
-
     names = tuple(case.system.state_names)
     i, j = axes
     xs = np.linspace(kernel.lower[i], kernel.upper[i], resolution)
@@ -90,6 +93,75 @@ def write_slice(
     hs = np.asarray(case.spec.safe.value(X), dtype=np.float64).reshape(XX.shape)
     code = np.where(value > bound, 2, np.where(value < -bound, 0, 1)).reshape(XX.shape).astype(float)
     code[hs > 0] = np.nan
+    overlays = {label: np.atleast_2d(np.asarray(P, dtype=np.float64)) for label, P in (points or {}).items()}
+    at = ", ".join(f"{k} = {v:g}" for k, v in fixed.items())
+    title = f"{case.scenario}: viability kernel of S_s" + (f" at {at}" if at else "")
+    cached = _figure_path(kernel, (xs, ys, code, hs, value), overlays, (title, names[i], names[j]), axes)
+    if cached is not None and cached.is_file():
+        return _copy(cached, path)
+    _draw(XX, YY, code, hs, value, overlays, axes, (title, names[i], names[j]), path)
+    if cached is not None:
+        try:
+            cached.parent.mkdir(parents=True, exist_ok=True)
+            _copy(path, cached)
+        except OSError:  # a cache that cannot be written only costs the next run a drawing
+            pass
+    return path
+
+
+def _figure_path(
+    kernel: Any, arrays: tuple[np.ndarray, ...], overlays: dict[str, np.ndarray], text: tuple[str, ...], axes: Any
+) -> Path | None:
+    """``<cache_dir>/figures/<sha256 of the figure's content>.png`` (``None`` without matplotlib's version)."""
+    import importlib.metadata
+
+    from ptzcbf_bench.viability.kernel import cache_dir
+
+    try:
+        mpl = importlib.metadata.version("matplotlib")
+    except importlib.metadata.PackageNotFoundError:
+        return None
+    h = hashlib.sha256(json.dumps([FIGURE_VERSION, mpl, list(text), list(axes), sorted(overlays)]).encode())
+    for arr in (*arrays, *(overlays[k] for k in sorted(overlays))):
+        a = np.ascontiguousarray(arr, dtype=np.float64)
+        h.update(str(a.shape).encode())
+        h.update(a.tobytes())
+    return cache_dir() / "figures" / f"{h.hexdigest()[:32]}.png"
+
+
+def _copy(src: Path, dst: Path) -> Path:
+    """Copy ``src`` onto ``dst`` through a temporary file beside it and a rename (never a half-written PNG)."""
+    tmp = dst.with_name(f".{dst.name}.{os.getpid()}.tmp")
+    try:
+        shutil.copyfile(src, tmp)
+        os.replace(tmp, dst)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return dst
+
+
+def _draw(
+    XX: np.ndarray,
+    YY: np.ndarray,
+    code: np.ndarray,
+    hs: np.ndarray,
+    value: np.ndarray,
+    overlays: dict[str, np.ndarray],
+    axes: tuple[int, int],
+    text: tuple[str, str, str],
+    path: Path,
+) -> None:
+    """Draw the slice (rasters of shape (resolution, resolution)) and write it to ``path`` (matplotlib, Agg)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.colors import ListedColormap
+
+    from ptzcbf_bench.engine.io import atomic_write
+
+    i, j = axes
+    title, xlabel, ylabel = text
     fig, ax = plt.subplots(figsize=(6.4, 4.8), dpi=110)
     cmap = ListedColormap(["#e58e8e", "#f2d38a", "#8fcf9a"])
     ax.pcolormesh(XX, YY, code, cmap=cmap, vmin=-0.5, vmax=2.5, shading="auto")
@@ -102,15 +174,13 @@ def write_slice(
         plt.Line2D([], [], color="black", label="h_s = 0 (S_s's boundary)"),
         plt.Line2D([], [], color="#1f5fa8", linestyle="--", label="V = 0 (kernel's boundary)"),
     ]
-    for (label, P), marker in zip((points or {}).items(), ("x", "o", "^", "s", "v", "D")):
-        P = np.atleast_2d(np.asarray(P, dtype=np.float64))
+    for (label, P), marker in zip(overlays.items(), ("x", "o", "^", "s", "v", "D")):
         if P.size:
             (h,) = ax.plot(P[:, i], P[:, j], marker, ms=5, ls="none", label=label, color="black", mfc="none")
             handles.append(h)
-    ax.set_xlabel(names[i])
-    ax.set_ylabel(names[j])
-    at = ", ".join(f"{k} = {v:g}" for k, v in fixed.items())
-    ax.set_title(f"{case.scenario}: viability kernel of S_s" + (f" at {at}" if at else ""), fontsize=9)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title, fontsize=9)
     ax.legend(handles=handles, fontsize=7, loc="best")
     fig.tight_layout()
 
@@ -121,4 +191,3 @@ def write_slice(
         atomic_write(path, write)
     finally:
         plt.close(fig)
-    return path

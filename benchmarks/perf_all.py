@@ -124,7 +124,12 @@ def reference(plan: Any, ctrl: Any, case: Any, ts: np.ndarray) -> Callable[[], N
     """The compiled reference loop over the plan's own kernels (see :data:`REF_LOOP`)."""
     from ptzcbf_bench.engine.loop import _solver_data
 
-    head = ls.PRELUDE + f"from {plan.module.__name__} import build, rk4, workspace\n"
+    head = (
+        ls.PRELUDE
+        + "from ptzcbf_bench.engine.loop_kernel import workspace\n"
+        + "from ptzcbf_bench.solvers._gi_kernel import gi_range\n"
+        + f"from {plan.module.__name__} import build, rk4\n"
+    )
     mod = import_source(head + REF_LOOP, "ref")
     _H, Hs, Lt, opts, _P = _solver_data(ctrl)
     nc = len(ctrl.method.row_names)

@@ -13,6 +13,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import ClassVar
 
@@ -280,39 +281,27 @@ def test_the_loop_is_chosen_from_the_solvers_declaration_not_its_class_name():
     assert "Overriding ('overriding_gi') declares the gi kernel but overrides solve_raw" in tr.meta["compiled_loop"]
 
 
-def test_the_loop_template_runs_as_plain_python_and_equals_the_compiled_loop():
-    """The template (``loop_source.LOOP_SOURCE``) tested as code: run without numba (``njit`` a no-op,
-    the gi kernel and the check stay compiled), it gives the compiled run's
-    trajectory and records bit for bit."""
+def test_the_loop_runs_as_plain_python_and_equals_the_compiled_loop():
+    """The loop (``loop_kernel.run``) tested as code: its Python function, run by the interpreter on the
+    generated kernels (the gi kernel and the check stay compiled), gives the compiled run's trajectory
+    and records bit for bit."""
     import types
 
-    from ptzcbf_bench.engine import loop_source as ls
-    from ptzcbf_bench.engine.codegen_cache import HELPERS
-    from ptzcbf_bench.engine.loop import LoopPlan, run_loop
-    from ptzcbf_bench.model._kernels import passes
-    from ptzcbf_bench.solvers._gi_kernel import gi_range
+    from ptzcbf_bench.engine import loop_kernel
+    from ptzcbf_bench.engine.loop import run_loop
 
     case = seed_case(horizon=0.5)
     ctrl = make_controller(case, "pt_zcbf", "gi")
     plan = loop_plan(ctrl, case.system, case.x0, case.dt, None)
-    gen = generate(ctrl.method, case.system)
-    body = HELPERS + gen.source + GENERATED_PLANT + ls.LOOP_SOURCE
-    ns = {"math": math, "np": np, "njit": lambda *a, **kw: lambda f: f, "passes": passes}
-    ns["gi_range"] = gi_range
-    exec(compile(body, "<loop template>", "exec"), ns)  # our own template, as plain Python
-    py_plan = LoopPlan(
-        types.SimpleNamespace(run=ns["run"], buffers=ns["buffers"]),
-        plan.mp,
-        plan.sp,
-        plan.label,
-        plan.exact,
-        plan.pp,
-        plan.dp,
-    )
+    mod = plan.module
+    py_mod = types.SimpleNamespace(build_c=mod.build, rk4_c=mod.rk4, safe_lg_c=mod.safe_lg)
     ts = np.arange(round(case.horizon / case.dt) + 1) * case.dt
     compiled = run_loop(ctrl, plan, case.system, case.x0, ts, case.dt)
     fresh = make_controller(case, "pt_zcbf", "gi")  # the same cold start (a backend keeps its active set)
-    plain = run_loop(fresh, py_plan, case.system, case.x0, ts, case.dt)
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(loop_kernel, "run", loop_kernel.run.py_func)
+        mp.setattr(loop_kernel, "buffers", loop_kernel.buffers.py_func)
+        plain = run_loop(fresh, dataclasses.replace(plan, module=py_mod), case.system, case.x0, ts, case.dt)
     assert np.array_equal(compiled[0], plain[0]) and np.array_equal(compiled[1], plain[1])
     assert compiled[3] == plain[3] == len(ts) - 1
     for key, col in compiled[2].items():

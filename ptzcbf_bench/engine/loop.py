@@ -33,6 +33,7 @@ from typing import Any
 
 import numpy as np
 
+from ptzcbf_bench.engine import loop_kernel
 from ptzcbf_bench.engine import loop_source as ls
 from ptzcbf_bench.engine.codegen_cache import HELPERS, import_source
 from ptzcbf_bench.model._validation import FloatArray
@@ -54,7 +55,9 @@ _SOLVER_HOOKS = ("solve", "solve_raw", "_solve", "_update", "_setup", "accept")
 
 @dataclass(frozen=True)
 class LoopPlan:
-    """What the compiled loop runs: the module holding ``run``/``run_batch``, the constants, a label.
+    """What the compiled loop runs: the pair's generated module (``build``, ``rk4``, ``safe_lg`` and
+    their C callbacks ``build_c``, ``rk4_c``, ``safe_lg_c`` for :func:`~ptzcbf_bench.engine.loop_kernel.run`),
+    the constants, a label.
 
     ``mp``, ``sp``: the QP kernels' parameter arrays; ``pp``, ``dp``: the plant's and the
     disturbance's (with a disturbance); ``label``: ``meta["engine"]``'s text; ``exact``: the
@@ -123,7 +126,7 @@ def _plan(controller: Any, system: Any, x0: FloatArray, dt: float, disturbance: 
     if isinstance(gen, str):
         return gen
     plant = ls.GENERATED_PLANT if dk is None else ls.disturbed_header(dk.d)
-    mod = import_source(ls.PRELUDE + HELPERS + gen.source + plant + ls.LOOP_SOURCE, "loop")
+    mod = import_source(ls.PRELUDE + HELPERS + gen.source + plant + ls.CALLBACKS, "loop")
     dp = np.zeros(1) if dk is None else dk.dp
     with np.errstate(all="ignore"):
         worst = _generated_mismatch(mod, gen.sp, dp, method, system, disturbance, X, dt, RTOL)
@@ -313,11 +316,12 @@ def run_loop(
     R = np.full((K + 1, nz - m + 2), np.nan)
     codes, its = np.zeros((K + 1, 3), dtype=np.int8), np.zeros(K + 1, dtype=np.int32)
     t0 = time.perf_counter_ns()
+    mod = plan.module
     with np.errstate(all="ignore"):
-        last, flag = plan.module.run(
-            np.ascontiguousarray(x0, dtype=np.float64), ts, dt, plan.mp, plan.sp, plan.pp, plan.dp, H, Hs, Lt, opts,
-            P, pol, u0.copy(),
-            box, X, U, R, codes, its, solver._ws, solver._wk, plan.module.buffers(nz, nc, m), no_stream(m),
+        last, flag = loop_kernel.run(
+            mod.build_c, mod.rk4_c, mod.safe_lg_c, np.ascontiguousarray(x0, dtype=np.float64), ts, dt,
+            plan.mp, plan.sp, plan.pp, plan.dp, H, Hs, Lt, opts, P, pol, u0.copy(),
+            box, X, U, R, codes, its, solver._ws, solver._wk, loop_kernel.buffers(nz, nc, m), no_stream(m),
             np.zeros(1), np.zeros(1, np.int64),
         )  # fmt: skip
     per_step = (time.perf_counter_ns() - t0) * 1e-9 / (last + 1)

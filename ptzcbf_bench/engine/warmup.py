@@ -4,8 +4,9 @@ numba compiles a function on its first call and keeps it on disk (``cache=True``
 ``simulate`` with the compiled loop spends most of its time there (``benchmarks/perf_cold.py``).
 This runs a few short seed runs, one per engine path (the compiled loop with ``gi``, the generic
 loop with ``quadprog``, a small batch), which builds and caches the shared pieces: the
-``gi`` kernel, the independent check and the seed's kernels. Every other scenario's generated loop
-still compiles on its first run, on top of the shared pieces.
+``gi`` kernel, the independent check, the compiled loop itself (``loop_kernel.run`` and
+``run_chunk``, one compilation for every method and system) and the seed's kernels. Any other
+(method, system) pair compiles only its own generated kernels on its first run.
 
 Usage: ``python -m ptzcbf_bench.engine.warmup`` (prints what it ran and how long each took).
 """

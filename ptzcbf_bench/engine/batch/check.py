@@ -1,7 +1,8 @@
 """The batch path's independent check: :func:`ptzcbf_bench.model.qp.residuals` for ``B`` QPs at once.
 
-:func:`batch_residuals` is the vectorized numpy reference; :func:`check_range` the compiled
-pass the solver runs on every answer (threads run disjoint member ranges).
+:func:`check_range` is the compiled pass (:func:`~ptzcbf_bench.model._kernels.passes`, the one
+check of every engine) the solver runs on every answer (threads run disjoint member ranges);
+:func:`batch_residuals` runs it on given answers.
 """
 
 from __future__ import annotations
@@ -46,7 +47,7 @@ def batch_residuals(
     y: FloatArray | None = None,
     tol: Tolerance | None = None,
 ) -> BatchResiduals:
-    """:func:`ptzcbf_bench.model.qp.residuals` for ``B`` QPs at once.
+    """:func:`ptzcbf_bench.model.qp.residuals` for ``B`` QPs at once (the same compiled pass, :func:`check_range`).
 
     Parameters
     ----------
@@ -55,45 +56,17 @@ def batch_residuals(
     z : (B, nz); y : (B, nc) or None
     """
     tol = tol or Tolerance()
+    f8 = np.float64
+    z = np.ascontiguousarray(z, dtype=f8)
     B = z.shape[0]
-    nan = np.full(B, np.nan)
-    z_ok = np.all(np.isfinite(z), axis=1)
-    zz = np.where(z_ok[:, None], z, 0.0)
-    act = np.isfinite(b)
-    ba = np.where(act, b, 0.0)
-    Az = np.einsum("bij,bj->bi", A, zz)
-    viol = np.where(act, np.maximum(Az - ba, 0.0), 0.0)
-    scale = 1.0 + np.maximum(np.abs(ba), np.einsum("bij,bj->bi", np.abs(A), np.abs(zz)))
-    r_p = viol.max(axis=1, initial=0.0)
-    r_p_rel = (viol / scale).max(axis=1, initial=0.0)
-    passed = z_ok & (r_p_rel <= tol.primal)
-    r_p = np.where(z_ok, r_p, np.nan)
-    r_p_rel = np.where(z_ok, r_p_rel, np.nan)
-    if y is None:
-        return BatchResiduals(r_p, r_p_rel, nan, nan.copy(), nan.copy(), nan.copy(), nan.copy(), passed)
-    y_ok = z_ok & np.all(np.isfinite(y) | ~act, axis=1)
-    ya = np.where(act & np.isfinite(y), y, 0.0)
-    Hz = np.einsum("ij,bj->bi", H, zz) if H.ndim == 2 else np.einsum("bij,bj->bi", H, zz)
-    ATy = np.einsum("bij,bi->bj", A, ya)
-    r_d = np.abs(Hz + q + ATy).max(axis=1, initial=0.0)
-    d_scale = 1.0 + np.maximum(
-        np.maximum(np.abs(Hz).max(axis=1, initial=0.0), np.abs(q).max(axis=1, initial=0.0)),
-        np.abs(ATy).max(axis=1, initial=0.0),
-    )
-    zHz = np.einsum("bi,bi->b", zz, Hz)
-    qz = np.einsum("bi,bi->b", q, zz)
-    by = np.einsum("bi,bi->b", ba, ya)
-    r_g = np.abs(zHz + qz + by)
-    g_scale = 1.0 + np.maximum(np.maximum(np.abs(zHz), np.abs(qz)), np.abs(by))
-    neg = np.maximum(-ya, 0.0).max(axis=1, initial=0.0)
-    d_rel = r_d / d_scale
-    g_rel = r_g / g_scale
-    passed = passed & y_ok & (d_rel <= tol.dual) & (g_rel <= tol.gap) & (neg / d_scale <= tol.dual)
-
-    def cut(a: FloatArray) -> FloatArray:
-        return np.where(y_ok, a, np.nan)
-
-    return BatchResiduals(r_p, r_p_rel, cut(r_d), cut(d_rel), cut(r_g), cut(g_rel), cut(neg), passed)
+    Hs = np.ascontiguousarray(H[None] if np.ndim(H) == 2 else H, dtype=f8)
+    b = np.ascontiguousarray(b, dtype=f8)
+    yy = np.zeros_like(b) if y is None else np.ascontiguousarray(y, dtype=f8)
+    out = np.empty((B, 7))
+    passed = np.empty(B, dtype=np.bool_)
+    q, A = np.ascontiguousarray(q, dtype=f8), np.ascontiguousarray(A, dtype=f8)
+    check_range(0, B, Hs, q, A, b, z, yy, tol.primal, tol.dual, tol.gap, out, passed, y is not None)
+    return BatchResiduals(out[:, 0], out[:, 1], out[:, 2], out[:, 3], out[:, 4], out[:, 5], out[:, 6], passed)
 
 
 # -- the compiled check --------------------------------------------------------------------
@@ -112,14 +85,16 @@ def check_range(
     tg: float,
     out: Any,
     passed: Any,
+    use_y: bool = True,
 ) -> None:  # pragma: no cover - compiled
     """:func:`~ptzcbf_bench.model._kernels.passes` (the one check of every engine) on members
-    ``lo..hi-1``; ``out`` (B, 7) gets the first seven residuals (see :class:`BatchResiduals`)."""
+    ``lo..hi-1``; ``out`` (B, 7) gets the first seven residuals (see :class:`BatchResiduals`);
+    ``use_y`` False: the multipliers are not checked (their residuals NaN)."""
     shared = H.shape[0] == 1
     o8 = np.empty(8)
     aty = np.empty(q.shape[1])
     for bi in range(lo, hi):
         Hm = H[0] if shared else H[bi]
-        passed[bi] = passes(Hm, q[bi], A[bi], b[bi], z[bi], y[bi], True, tp, td, tg, o8, aty)
+        passed[bi] = passes(Hm, q[bi], A[bi], b[bi], z[bi], y[bi], use_y, tp, td, tg, o8, aty)
         for c in range(7):
             out[bi, c] = o8[c]

@@ -169,9 +169,9 @@ def numba_threads(threads: int | None, B: int) -> int:
 def _run_group(
     cb: CompiledBatch, plan: Any, X0: FloatArray, DP: FloatArray, ts: FloatArray, streams: Streams, threads: int
 ) -> Any:
-    """One group's members on ``threads`` threads: ``(MF, MI, XL, last, flags)`` (see ``run`` and ``run_chunk``
-    of the loop template; ``streams``: the group's fresh accumulators): chunks of members through ``run_chunk``
-    (nogil) on the batch solver's thread pool."""
+    """One group's members on ``threads`` threads: ``(MF, MI, XL, last, flags)`` (see ``run`` and
+    ``run_chunk`` of :mod:`~ptzcbf_bench.engine.loop_kernel`; ``streams``: the group's fresh accumulators):
+    chunks of members through ``run_chunk`` (nogil) on the batch solver's thread pool."""
     from ptzcbf_bench.engine.batch.solve import _pool
     from ptzcbf_bench.engine.loop import _POLICIES, _box, _solver_data
 
@@ -185,11 +185,14 @@ def _run_group(
     XL = np.full(X0.shape, np.nan)
     last, flags = np.zeros(B, dtype=np.int64), np.zeros(B, dtype=np.int64)
     X0 = np.ascontiguousarray(X0, dtype=np.float64)
-    args = (X0, ts, cb.dt, plan.mp, plan.sp, plan.pp, DP, H, Hs, Lt, opts, P, pol, box, red, MF, MI, XL, last, flags)
+    from ptzcbf_bench.engine.loop_kernel import run_chunk
+
     mod = plan.module
+    fns = (mod.build_c, mod.rk4_c, mod.safe_lg_c)
+    args = (X0, ts, cb.dt, plan.mp, plan.sp, plan.pp, DP, H, Hs, Lt, opts, P, pol, box, red, MF, MI, XL, last, flags)
     with np.errstate(all="ignore"):
         if threads <= 1 or B < 2:
-            mod.run_chunk(0, B, *args)
+            run_chunk(*fns, 0, B, *args)
         else:  # a few chunks per thread (members differ in cost: failures, early ends), this one and the pool's
             edges = np.unique(np.linspace(0, B, min(B, 4 * threads) + 1).astype(np.int64)).tolist()
             chunks = iter(list(itertools.pairwise(edges)))
@@ -201,7 +204,7 @@ def _run_group(
                         nxt = next(chunks, None)
                     if nxt is None:
                         return
-                    mod.run_chunk(nxt[0], nxt[1], *args)
+                    run_chunk(*fns, nxt[0], nxt[1], *args)
 
             jobs = [_pool(threads).submit(work) for _ in range(threads - 1)]
             work()

@@ -120,9 +120,11 @@ def run(args: argparse.Namespace) -> int:
     envelope = None if settings.robust else envelope_agreement(case, kernel)  # an envelope is for the nominal model
     if envelope is not None:
         record["envelope"] = envelope
+        decided = envelope.get("envelope_decided", envelope["points"])
         print(
-            f"closed-form envelope: agrees on {envelope['agree']:.2%} of {envelope['points']} uniform points of S_s; "
-            f"{envelope['disagree']} disagree, {envelope['disagree_outside_band']} of them outside the error band"
+            f"closed-form envelope: agrees on {envelope['agree']:.2%} of {decided} uniform points of S_s"
+            + (f" it decides (of {envelope['points']})" if decided != envelope["points"] else "")
+            + f"; {envelope['disagree']} disagree, {envelope['disagree_outside_band']} of them outside the error band"
         )
     axes = slice_axes(case, args.slice)
     fixed = fixed_values(case, kernel, args.at, axes)

@@ -352,11 +352,15 @@ def envelope_agreement(
 ) -> dict[str, Any] | None:
     """The grid against the system's declared envelope on ``count`` uniform points of S_s in the kernel's box.
 
-    Returns ``None`` when the system declares no envelope for the case's spec. Otherwise ``points``, ``agree``
-    (share with the same sign of V and the envelope), ``disagree``, ``disagree_outside_band`` (disagreements
-    with ``|V| > bound``) and ``max_abs_error`` (units of ``-h_s``); cached beside the kernel.
+    Returns ``None`` when the system declares no envelope for the case's spec. Otherwise ``points``,
+    ``envelope_decided`` (points where the envelope gives a number: an exact envelope decides all; a bracket,
+    such as the double integrator's around a disc, returns NaN where its two bounds leave a state open, and those
+    points are not compared), ``agree`` (share of the decided points with the same sign of V and the envelope),
+    ``disagree``, ``disagree_outside_band`` (disagreements with ``|V| > bound``) and ``max_abs_error`` (the
+    largest ``|V - envelope|`` where decided, units of ``-h_s``; for a bracket a distance to its bound, not an
+    error); cached beside the kernel, keyed also by the envelope's source (a changed envelope is recomputed).
     """
-    path = cache_dir() / f"{kernel.key}.envelope.{count}.{seed}.json"
+    path = cache_dir() / f"{kernel.key}.envelope.{_envelope_source_key(case)}.{count}.{seed}.json"
     if cache and path.exists():
         try:
             got: dict[str, Any] = json.loads(path.read_text())
@@ -375,13 +379,16 @@ def envelope_agreement(
     if env is None:
         return None
     V, bound, _ = kernel.evaluate(X)
-    dis = (V >= 0) != (env >= 0)
+    decided = np.isfinite(env)
+    dis = decided & ((V >= 0) != (env >= 0))
+    n = max(int(decided.sum()), 1)
     out = {
         "points": len(X),
-        "agree": float(1.0 - dis.mean()),
+        "envelope_decided": int(decided.sum()),
+        "agree": float(1.0 - dis.sum() / n),
         "disagree": int(dis.sum()),
         "disagree_outside_band": int(np.sum(np.abs(V[dis]) > bound[dis])),
-        "max_abs_error": float(np.max(np.abs(V - env))),
+        "max_abs_error": float(np.max(np.abs(V - env)[decided])) if decided.any() else float("nan"),
     }
     if cache:
         from ptzcbf_bench.engine.io import atomic_write
@@ -389,6 +396,19 @@ def envelope_agreement(
         path.parent.mkdir(parents=True, exist_ok=True)
         atomic_write(path, lambda tmp: tmp.write_text(json.dumps(out)))
     return out
+
+
+def _envelope_source_key(case: Case) -> str:
+    """A short hash of the module source of the system's ``viability_envelope`` (its helpers live beside it)."""
+    import hashlib
+    import inspect
+
+    hook = getattr(type(case.system), "viability_envelope", None)
+    try:
+        text = inspect.getsource(inspect.getmodule(hook)) if hook is not None else ""  # type: ignore[arg-type]
+    except (OSError, TypeError):
+        text = getattr(hook, "__qualname__", "")
+    return hashlib.sha256(text.encode()).hexdigest()[:12]
 
 
 def parse_grid(text: str, n: int | None = None) -> tuple[int, ...]:

@@ -165,6 +165,9 @@ COLUMNS = (
     "viable_kept_safe_ci_high",
     "viable_qp_rejected_share",
     "safe_set_viable_share",
+    "boundary_assumption2_share",
+    "boundary_a2_fails_unavoidable_share",
+    "boundary_a2_holds_unavoidable_share",
     "safety_cost_ratio",
     "goal_time_ratio",
 )
@@ -220,6 +223,10 @@ def test_reproduce_summary_has_consistent_viability_columns(seed_run):
         assert 0.5 < row["safe_set_viable_share"] < 1.0
         assert row["safety_cost_ratio"] == pytest.approx(m["cost"]["cost_ratio"])
         assert math.isfinite(row["safety_cost_ratio"]) and row["safety_cost_ratio"] >= 1.0 - 1e-9
+        a2 = sc["assumption2"]
+        assert row["boundary_assumption2_share"] == pytest.approx(a2["holds_share"])
+        assert row["boundary_a2_fails_unavoidable_share"] == pytest.approx(a2["fails_unavoidable_share"])
+        assert row["boundary_a2_holds_unavoidable_share"] == pytest.approx(a2["holds_unavoidable_share"])
         # repeated on every case of the scenario x method
         assert g["viable_kept_safe_share"].nunique() == 1 and g["safety_cost_ratio"].nunique() == 1
     # each case's own start, labelled: the seed's starts (D0 = 150 m) are all viable with margin
@@ -238,8 +245,46 @@ def test_reproduce_report_has_the_viable_set_section(seed_run):
     assert section.count("<tr>") >= 3  # header + the two methods
     assert 'src="data:image/png;base64,' in section
     record = json.loads((out / "viability.json").read_text())
+    a2 = record["scenarios"]["acc_seed_4_2"]["assumption2"]
+    assert "<b>Where Assumption 2 holds.</b>" in section
+    assert f"holds at {a2['holds_share']:.1%} of {a2['points']} sampled states of the boundary" in section
     png = out / record["scenarios"]["acc_seed_4_2"]["slices"][0]["file"]
     assert png.is_file() and png.stat().st_size > 10_000
+
+
+@pytest.mark.slow
+def test_where_assumption_2_holds_on_the_boundary_matches_braking(cache):
+    """The boundary states are on h_s = 0 in the box; Assumption 2's verdict agrees with the ACC's closed form
+    (checked here, not in the code: v_f - v_l < tau_d (F_r(v_f) + u_max) / M); every failing state the kernel
+    decides is unavoidable, and a braking run independent of the grid confirms each one."""
+    from test_viability import braking_max_h
+
+    from ptzcbf_bench.reproduce.viability import assumption2_on_boundary
+    from ptzcbf_bench.viability import kernel_for_case
+
+    case = registry().scenario("acc_seed_4_2").cases()[0]
+    kernel = kernel_for_case(case, COARSE)
+    got = assumption2_on_boundary(case, kernel, count=80, seed=1)
+    assert got["points"] >= 60 and got["holds"] + got["fails"] == got["points"]
+    assert 0.2 < got["holds_share"] < 0.8  # over v_l in [0, 30] it fails where the follower is much faster
+    assert got["fails_labels"]["avoidable"] == 0 and got["holds_labels"]["unavoidable"] == 0 and got["coincide"]
+    assert got["fails_labels"]["unavoidable"] > 0
+    assert got["fails_unavoidable_share"] == pytest.approx(got["fails_labels"]["unavoidable"] / got["fails"])
+    # the same draw, judged here by the closed form and braking
+    from ptzcbf_bench.verify.boxes import StateBox, boundary_point
+
+    box = StateBox(kernel.lower, kernel.upper, kernel.names)
+    rng = np.random.default_rng(1)
+    X = [boundary_point(case.spec.safe, x, box=box) for x in rng.uniform(box.lower, box.upper, size=(80, 3))]
+    X = np.array([np.clip(y, box.lower, box.upper) for y in X if y is not None and box.contains(y)])
+    assert len(X) == got["points"] and np.allclose(case.spec.safe.value(X), 0.0, atol=1e-6)
+    p, ex = case.system.params, case.spec.extras
+    Fr = p["f0"] + p["f1"] * X[:, 0] + p["f2"] * X[:, 0] ** 2
+    holds = X[:, 0] - X[:, 1] < ex["tau_d"] * (Fr + ex["u_max"]) / p["M"]
+    assert int(holds.sum()) == got["holds"]
+    labels = kernel.labels(X)
+    for x in X[~holds & (labels == UNAVOIDABLE)]:
+        assert braking_max_h(case, x) > 0.0
 
 
 def test_reproduce_without_viability_writes_no_columns_and_no_section(tmp_path):

@@ -3,8 +3,10 @@
 Per scenario: the share of S_s that is viable, how many of the drawn starts the kernel calls avoidable, and per
 method the share of viable starts kept safe with its Clopper-Pearson 95 % interval, the median and worst
 max h_s, the share of runs with QP answers the independent check rejected, and the conservativeness cost
-against the same method without its safety row; then the kernel's 2-D slice with S_s's boundary and the
-methods' unsafe starts (``viability/<scenario>/slice_<X>_<Y>.png``, inlined).
+against the same method without its safety row (with a note where a time-to-goal ratio is below 1); where
+Assumption 2 holds on the sampled boundary of S_s and whether its failures coincide with the non-viable part;
+then the kernel's 2-D slice with S_s's boundary and the methods' unsafe starts
+(``viability/<scenario>/slice_<X>_<Y>.png``, inlined).
 """
 
 from __future__ import annotations
@@ -72,6 +74,50 @@ def _row(name: str, m: dict[str, Any]) -> list[dict[str, str]]:
     ]
 
 
+def _assumption2(a2: dict[str, Any]) -> str:
+    """One paragraph on where the scenario's Assumption 2 holds on the sampled ∂S_s (``""`` without the record)."""
+    points = num(a2.get("points"))
+    if not points:
+        return str(a2.get("note", ""))
+    fails, fl, hl = int(num(a2.get("fails")) or 0), as_dict(a2.get("fails_labels")), as_dict(a2.get("holds_labels"))
+    text = (
+        f"Assumption 2 (control sharing: some u in U gives dh_s/dt < 0) holds at {_pct(a2.get('holds_share'))} of "
+        f"{int(points)} sampled states of the boundary h_s = 0 in the box."
+    )
+    if fails:
+        text += (
+            f" Of the {fails} where it fails, {fmt(fl.get('unavoidable'))} are outside the kernel with margin "
+            f"({_pct(a2.get('fails_unavoidable_share'))}), {fmt(fl.get('undecided'))} within the grid's error and "
+            f"{fmt(fl.get('avoidable'))} viable with margin;"
+        )
+    text += f" of the states where it holds, {fmt(hl.get('unavoidable'))} are outside the kernel."
+    if fails:
+        text += (
+            " The failures coincide with the non-viable part of the boundary."
+            if a2.get("coincide")
+            else " The failures do not coincide with the non-viable part of the boundary."
+        )
+    return text
+
+
+def _goal_time_notes(methods: dict[str, Any]) -> list[str]:
+    """A note per method whose time-to-goal ratio is below 1 (the safety row brought the first entry forward)."""
+    notes = []
+    for name, raw in methods.items():
+        c = as_dict(as_dict(raw).get("cost"))
+        ratio = _x(c.get("goal_time_ratio"))
+        if ratio is None or math.isnan(ratio) or ratio >= 1:
+            continue
+        notes.append(
+            f"{name}: time-to-goal ratio {fmt(ratio)} < 1: with its safety row it first enters the goal band sooner "
+            f"(median {fmt(_x(c.get('goal_time_s')))} s, reached by {_pct(c.get('goal_reached'))} of the starts, "
+            f"against {fmt(_x(c.get('goal_time_without_s')))} s and {_pct(c.get('goal_reached_without'))} without): "
+            "the row is active far inside S_s and shapes the input there, which can speed the first entry; the "
+            f"h_g integral (ratio {fmt(_x(c.get('cost_ratio')))}) counts the time spent off the goal afterwards."
+        )
+    return notes
+
+
 def viability_section(res: Results) -> dict[str, Any] | None:
     """The section's data (None without ``viability.json``): ``scenarios`` (name, table, figure) and the definitions."""
     data = res.viability
@@ -118,6 +164,8 @@ def viability_section(res: Results) -> dict[str, Any] | None:
                 "wall_s": fmt(num(sc.get("wall_s"))),
                 "rows": rows,
                 "figures": figures,
+                "assumption2": _assumption2(as_dict(sc.get("assumption2"))),
+                "goal_time_notes": _goal_time_notes(as_dict(sc.get("methods"))),
             }
         )
     return {
@@ -126,5 +174,6 @@ def viability_section(res: Results) -> dict[str, Any] | None:
         "samples": fmt(data.get("samples")),
         "seed": fmt(data.get("seed")),
         "definition": str(data.get("cost_definition", "")),
+        "assumption2_definition": str(data.get("assumption2_definition", "")),
         "wall_s": fmt(num(data.get("wall_s"))),
     }

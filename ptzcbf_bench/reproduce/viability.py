@@ -21,7 +21,14 @@ from ptzcbf_bench.model.scenario import Case
 if TYPE_CHECKING:
     from ptzcbf_bench.reproduce import _Plan
 
-__all__ = ["COST_DEFINITION", "VIABILITY_COLUMNS", "VIABILITY_SAMPLES"]
+__all__ = [
+    "ASSUMPTION2_DEFINITION",
+    "BOUNDARY_SAMPLES",
+    "COST_DEFINITION",
+    "VIABILITY_COLUMNS",
+    "VIABILITY_SAMPLES",
+    "assumption2_on_boundary",
+]
 
 log = logging.getLogger("ptzcbf_bench.reproduce")
 
@@ -35,6 +42,9 @@ VIABILITY_COLUMNS = (
     "viable_kept_safe_ci_high",
     "viable_qp_rejected_share",
     "safe_set_viable_share",
+    "boundary_assumption2_share",
+    "boundary_a2_fails_unavoidable_share",
+    "boundary_a2_holds_unavoidable_share",
     "safety_cost_ratio",
     "goal_time_ratio",
 )
@@ -43,8 +53,21 @@ labelled by the kernel, then per scenario x method (repeated on each of its case
 COST_DEFINITION = (
     "safety_cost_ratio: the median over the viable starts of J(method) / J(the same method with its safety row "
     "switched off, b = +inf), J = integral_0^H max(h_g(x(t)), 0) dt (left Riemann sum over t_k = k dt); "
-    "goal_time_ratio: the median per-start ratio of the times to enter the goal band h_g <= 0.01 (+inf where "
-    "only the method without its safety row enters it). 1: safety cost nothing on the goal."
+    "goal_time_ratio: the median per-start ratio of the times to first enter the goal band h_g <= 0.01 (+inf where "
+    "only the method without its safety row enters it). 1: safety cost nothing on the goal. The first entry is not "
+    "settling: a safety row that is active far inside S_s can bring it forward (ACC starts faster than v_d, braked "
+    "harder, pass v_d sooner), a ratio below 1, while the h_g integral still counts the time spent off the goal after."
+)
+BOUNDARY_SAMPLES = 500
+"""Boundary states per scenario for "where Assumption 2 holds" (:func:`assumption2_on_boundary`)."""
+ASSUMPTION2_DEFINITION = (
+    "Where Assumption 2 holds: uniform states of the kernel's box projected onto h_s = 0 (as control_sharing's "
+    "boundary strategy projects them), each judged by control_sharing's exact min_{u in U} dh_s/dt < 0 "
+    "(boundary_assumption2_share: the share where it holds) and by the kernel (on h_s = 0, V <= 0: a boundary state "
+    "is viable within the grid's error or unavoidable, never avoidable with margin); "
+    "boundary_a2_fails_unavoidable_share: of the states where it fails, the share outside the kernel with margin "
+    "(1: the failures coincide with the non-viable part); boundary_a2_holds_unavoidable_share: of the states where "
+    "it holds, the share outside the kernel (h_s can decrease there now, yet no input keeps it safe later)."
 )
 
 
@@ -78,7 +101,13 @@ def _viability(
     if samples < 1:
         raise InvalidArgument("viability_samples", samples, "must be >= 1")
     t_all = time.perf_counter()
-    record: dict[str, Any] = {"samples": samples, "seed": seed, "cost_definition": COST_DEFINITION, "scenarios": {}}
+    record: dict[str, Any] = {
+        "samples": samples,
+        "seed": seed,
+        "cost_definition": COST_DEFINITION,
+        "assumption2_definition": ASSUMPTION2_DEFINITION,
+        "scenarios": {},
+    }
     todo = [(sc_name, runnable) for sc_name, _cases, runnable in plan if runnable]
     args = [(root, sc_name, runnable, overrides, samples, seed) for sc_name, runnable in todo]
     jobs = max(1, min(jobs, len(todo)))
@@ -104,6 +133,7 @@ def _viability(
             log.warning("viability: no comparison on %s: %s", sc_name, res["error"])
             continue
         share = res["kernel"]["share_of_safe_set"]["viable"]
+        a2 = res.get("assumption2") or {}
         for name, m in res["methods"].items():
             if "not_applicable" in m:
                 continue
@@ -115,6 +145,9 @@ def _viability(
                 "viable_kept_safe_ci_high": m["ci95"][1],
                 "viable_qp_rejected_share": m["share_failed_steps"],
                 "safe_set_viable_share": share,
+                "boundary_assumption2_share": a2.get("holds_share", float("nan")),
+                "boundary_a2_fails_unavoidable_share": a2.get("fails_unavoidable_share", float("nan")),
+                "boundary_a2_holds_unavoidable_share": a2.get("holds_unavoidable_share", float("nan")),
                 "safety_cost_ratio": cost.get("cost_ratio", float("nan")),
                 "goal_time_ratio": cost.get("goal_time_ratio", float("nan")),
             }
@@ -156,6 +189,7 @@ def _viability_scenario(arg: tuple[Any, ...], reg: Registry | None = None) -> tu
     assert kernel is not None
     X0 = np.array([np.asarray(c.x0, dtype=np.float64) for c in cases])
     labels = {case.label: str(lab) for case, lab in zip(cases, kernel.labels(X0), strict=True)}
+    res["assumption2"] = assumption2_on_boundary(cases[0], kernel, seed=seed)
     res["slices"] = _viability_slices(root, sc_name, cases[0], kernel, res)
     res["wall_s"] = round(time.perf_counter() - t0, 2)
     return plain_json(res), labels
@@ -174,3 +208,69 @@ def _viability_slices(root: Path, sc_name: str, case: Case, kernel: Any, res: di
     write_slice(kernel, case, axes, fixed, folder / f"{stem}.png", points=unsafe)
     return [{"file": f"viability/{sc_name}/{stem}.png", "axes": [names[i] for i in axes], "at": fixed,
              "overlay": sorted(unsafe)}]  # fmt: skip
+
+
+def assumption2_on_boundary(case: Case, kernel: Any, count: int = BOUNDARY_SAMPLES, seed: int = 0) -> dict[str, Any]:
+    """Where the case's Assumption 2 holds on ``h_s = 0`` in the kernel's box, and whether that matches the kernel.
+
+    Parameters
+    ----------
+    case : Case
+        Its system and spec: ``h_s``, the input box (control_sharing's claim).
+    kernel : ViabilityKernel
+        The case's kernel (its box is the sampling box; its labels judge viability).
+    count : int
+        Uniform states of the box drawn (seeded), each projected onto ``h_s = 0`` along ``grad h_s``
+        (:func:`~ptzcbf_bench.verify.boxes.boundary_point`, as control_sharing's boundary strategy); those with no
+        root in the box are dropped.
+    seed : int
+
+    Returns
+    -------
+    dict
+        ``points`` (boundary states judged), ``holds`` / ``fails`` (counts of ``r* < 0`` / ``r* >= 0``, ``r*`` from
+        :func:`~ptzcbf_bench.properties.control_sharing.best_safety_rate`), ``holds_share``, the kernel's labels
+        of each group (``fails_labels``, ``holds_labels``: avoidable / unavoidable / undecided counts),
+        ``fails_unavoidable_share`` and ``holds_unavoidable_share`` (NaN for an empty group), ``coincide`` (every
+        failing state is unavoidable or undecided, i.e. none is viable with margin, and no holding state is
+        unavoidable) and ``definition``.
+    """
+    import numpy as np
+
+    from ptzcbf_bench.properties.control_sharing import best_safety_rate
+    from ptzcbf_bench.verify.boxes import StateBox, boundary_point
+
+    box = StateBox(np.asarray(kernel.lower), np.asarray(kernel.upper), tuple(kernel.names))
+    rng = np.random.default_rng(seed)
+    found = []
+    for x in rng.uniform(box.lower, box.upper, size=(count, box.n)):
+        y = boundary_point(case.spec.safe, x, box=box)
+        if y is not None and box.contains(y):
+            found.append(np.clip(y, box.lower, box.upper))
+    if not found:
+        note = "no state of h_s = 0 found in the kernel's box"
+        return {"points": 0, "note": note, "definition": ASSUMPTION2_DEFINITION}
+    X = np.array(found)
+    holds = np.array([best_safety_rate(case.system, case.spec, x)[0] < 0.0 for x in X])
+    labels = kernel.labels(X)
+
+    def tally(mask: np.ndarray) -> dict[str, int]:
+        return {lab: int(np.sum(labels[mask] == lab)) for lab in ("avoidable", "unavoidable", "undecided")}
+
+    def share(mask: np.ndarray) -> float:
+        return float(np.mean(labels[mask] == "unavoidable")) if mask.any() else float("nan")
+
+    fails_labels, holds_labels = tally(~holds), tally(holds)
+    return {
+        "points": len(X),
+        "holds": int(holds.sum()),
+        "fails": int((~holds).sum()),
+        "holds_share": float(holds.mean()),
+        "fails_labels": fails_labels,
+        "holds_labels": holds_labels,
+        "fails_unavoidable_share": share(~holds),
+        "holds_unavoidable_share": share(holds),
+        "coincide": bool(fails_labels["avoidable"] == 0 and holds_labels["unavoidable"] == 0),
+        "seed": seed,
+        "definition": ASSUMPTION2_DEFINITION,
+    }

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from functools import partialmethod
 from typing import Any
 
 import numpy as np
@@ -232,35 +233,16 @@ class Sym:
         a, b = (o, self) if swap else (self, o)
         return g.node(op, a.idx, b.idx)
 
-    def __add__(self, o: Any) -> Sym:
-        return self._bin("add", o)
-
-    def __radd__(self, o: Any) -> Sym:
-        return self._bin("add", o, True)
-
-    def __sub__(self, o: Any) -> Sym:
-        return self._bin("sub", o)
-
-    def __rsub__(self, o: Any) -> Sym:
-        return self._bin("sub", o, True)
-
-    def __mul__(self, o: Any) -> Sym:
-        return self._bin("mul", o)
-
-    def __rmul__(self, o: Any) -> Sym:
-        return self._bin("mul", o, True)
-
-    def __truediv__(self, o: Any) -> Sym:
-        return self._bin("div", o)
-
-    def __rtruediv__(self, o: Any) -> Sym:
-        return self._bin("div", o, True)
-
-    def __pow__(self, o: Any) -> Sym:
-        return self._bin("pow", o)
-
-    def __rpow__(self, o: Any) -> Sym:
-        return self._bin("pow", o, True)
+    __add__ = partialmethod(_bin, "add")
+    __radd__ = partialmethod(_bin, "add", swap=True)
+    __sub__ = partialmethod(_bin, "sub")
+    __rsub__ = partialmethod(_bin, "sub", swap=True)
+    __mul__ = partialmethod(_bin, "mul")
+    __rmul__ = partialmethod(_bin, "mul", swap=True)
+    __truediv__ = partialmethod(_bin, "div")
+    __rtruediv__ = partialmethod(_bin, "div", swap=True)
+    __pow__ = partialmethod(_bin, "pow")
+    __rpow__ = partialmethod(_bin, "pow", swap=True)
 
     def __neg__(self) -> Sym:
         return self.g.node("neg", self.idx)
@@ -285,24 +267,12 @@ class Sym:
             return NotImplemented
         return Cond(self.g, ("cmp", op, self.idx, self.g.lift(o).idx))
 
-    def __lt__(self, o: Any) -> Any:
-        return self._cmp(o, "lt")
-
-    def __le__(self, o: Any) -> Any:
-        return self._cmp(o, "le")
-
-    def __gt__(self, o: Any) -> Any:
-        return self._cmp(o, "gt")
-
-    def __ge__(self, o: Any) -> Any:
-        return self._cmp(o, "ge")
-
-    def __eq__(self, o: Any) -> Any:
-        return self._cmp(o, "eq")
-
-    def __ne__(self, o: Any) -> Any:
-        return self._cmp(o, "ne")
-
+    __lt__ = partialmethod(_cmp, op="lt")
+    __le__ = partialmethod(_cmp, op="le")
+    __gt__ = partialmethod(_cmp, op="gt")
+    __ge__ = partialmethod(_cmp, op="ge")
+    __eq__ = partialmethod(_cmp, op="eq")
+    __ne__ = partialmethod(_cmp, op="ne")
     __hash__ = object.__hash__
 
     def __getitem__(self, key: Any) -> Any:

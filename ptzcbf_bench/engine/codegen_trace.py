@@ -28,6 +28,7 @@ import os
 import threading
 import traceback
 from collections.abc import Callable, Iterator
+from functools import partialmethod
 from types import TracebackType
 from typing import Any
 
@@ -62,24 +63,12 @@ class TracedArray(np.ndarray):
             out[ix] = _compare(A[ix], B[ix], op)
         return out.view(TracedArray)
 
-    def __lt__(self, o: Any) -> Any:
-        return self._compare(o, "lt")
-
-    def __le__(self, o: Any) -> Any:
-        return self._compare(o, "le")
-
-    def __gt__(self, o: Any) -> Any:
-        return self._compare(o, "gt")
-
-    def __ge__(self, o: Any) -> Any:
-        return self._compare(o, "ge")
-
-    def __eq__(self, o: Any) -> Any:
-        return self._compare(o, "eq")
-
-    def __ne__(self, o: Any) -> Any:
-        return self._compare(o, "ne")
-
+    __lt__ = partialmethod(_compare, op="lt")
+    __le__ = partialmethod(_compare, op="le")
+    __gt__ = partialmethod(_compare, op="gt")
+    __ge__ = partialmethod(_compare, op="ge")
+    __eq__ = partialmethod(_compare, op="eq")
+    __ne__ = partialmethod(_compare, op="ne")
     __hash__ = None
 
 

@@ -22,9 +22,9 @@ import pandas as pd
 import pytest
 
 from ptzcbf_bench.cli import main, memory_size
-from ptzcbf_bench.engine.io import OutputError, atomic_write, write_table
 from ptzcbf_bench.engine.simulate import DEFAULT_MAX_MEMORY, STEP_OVERHEAD_BYTES, check_memory, estimate_memory
 from ptzcbf_bench.model.errors import InvalidArgument
+from ptzcbf_bench.model.io import OutputError, atomic_write, write_table
 from ptzcbf_bench.model.registry import registry
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -201,7 +201,7 @@ def test_an_x0_file_sweep_plans_what_building_every_case_gives(tmp_path):
     r = run_sweep(planned[:2], tmp_path / "out", executor="serial")
     frame = run_case(built[1], "pt_zcbf", "daqp").to_frame().drop(columns=["solve_time_s", "build_time_s"])
     buf = io.BytesIO()
-    frame.to_parquet(buf, index=False)  # what engine.io.write_table writes
+    frame.to_parquet(buf, index=False)  # what model.io.write_table writes
     assert (r.out / "cases" / f"{planned[1].key}.parquet").read_bytes() == buf.getvalue()
 
 

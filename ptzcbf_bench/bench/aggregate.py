@@ -12,8 +12,8 @@ import pandas as pd
 
 from ptzcbf_bench.bench.configs import _IDENTITY, SHIFT_US, SUMMARY_COLUMNS
 from ptzcbf_bench.bench.qpb_profiles import QPB_SHIFT, QPB_SUMMARY_COLUMNS, QPB_TOLERANCES, TOLERANCE_OF
-from ptzcbf_bench.engine.io import atomic_write
 from ptzcbf_bench.model.errors import InvalidArgument
+from ptzcbf_bench.model.io import atomic_write
 from ptzcbf_bench.model.solution import Status
 
 __all__ = [

@@ -18,7 +18,7 @@ from ptzcbf_bench.bench.aggregate import failure_breakdown, plot_performance_pro
 from ptzcbf_bench.bench.configs import SHIFT_US, THREAD_ENV
 from ptzcbf_bench.bench.replay import package_versions
 from ptzcbf_bench.bench.runner import BenchResult, _jsonable
-from ptzcbf_bench.engine.io import atomic_write, ensure_dir, write_table
+from ptzcbf_bench.model.io import atomic_write, ensure_dir, write_table
 from ptzcbf_bench.model.qp import Tolerance
 
 __all__ = ["bench_meta", "machine_meta", "write_results"]

@@ -32,8 +32,8 @@ import numpy as np
 
 from ptzcbf_bench.bench.formats import INDEX_FILE, load_qp_set
 from ptzcbf_bench.bench.replay import PROVENANCE_COLUMNS, ReplaySet, file_sha256
-from ptzcbf_bench.engine.io import check_writable, json_default
 from ptzcbf_bench.model.errors import InvalidArgument
+from ptzcbf_bench.model.io import check_writable, json_default
 from ptzcbf_bench.model.qp import QP
 
 __all__ = ["EXPORT_FORMAT", "class_name", "export_from", "export_qpbenchmark", "problem_arrays", "set_name"]

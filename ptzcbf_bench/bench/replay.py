@@ -33,10 +33,10 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from ptzcbf_bench.engine.io import atomic_write
 from ptzcbf_bench.engine.run import make_controller, run_case
 from ptzcbf_bench.engine.simulate import Progress, Trajectory
 from ptzcbf_bench.model.errors import InvalidArgument
+from ptzcbf_bench.model.io import atomic_write
 from ptzcbf_bench.model.qp import QP
 from ptzcbf_bench.model.registry import Registry, registry
 from ptzcbf_bench.model.scenario import Case

@@ -333,7 +333,7 @@ def run(args: argparse.Namespace) -> int:
     from ptzcbf_bench.bench.qpb_run import profile_configs
     from ptzcbf_bench.bench.replay import file_sha256
     from ptzcbf_bench.cli import scenario_file_registry
-    from ptzcbf_bench.engine.io import check_writable, ensure_dir, write_table
+    from ptzcbf_bench.model.io import check_writable, ensure_dir, write_table
     from ptzcbf_bench.model.plugins import is_import_path, plugin_name
     from ptzcbf_bench.model.qp import Tolerance
     from ptzcbf_bench.model.registry import registry

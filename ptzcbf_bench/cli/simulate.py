@@ -101,9 +101,9 @@ def _check_out(text: str) -> Path:
 
 def run(args: argparse.Namespace) -> int:
     """Check the arguments, run the one case and write its trajectory to ``--out``."""
-    from ptzcbf_bench.engine.io import write_table
     from ptzcbf_bench.engine.run import make_controller, run_case
     from ptzcbf_bench.engine.simulate import n_steps
+    from ptzcbf_bench.model.io import write_table
     from ptzcbf_bench.model.registry import registry
 
     out = _check_out(args.out)

@@ -83,7 +83,7 @@ def _progress_fn(label: str) -> tuple[Any, Any]:
 def run(args: argparse.Namespace) -> int:
     """Compute or load the kernel; print the share and key; write the JSON and slices (and the comparison)."""
     from ptzcbf_bench.cli import parse_sets
-    from ptzcbf_bench.engine.io import atomic_write, ensure_dir, plain_json
+    from ptzcbf_bench.model.io import atomic_write, ensure_dir, plain_json
     from ptzcbf_bench.model.plugins import plugin_name
     from ptzcbf_bench.model.registry import registry
     from ptzcbf_bench.model.scenario_toml import load_scenario
@@ -152,7 +152,7 @@ def run(args: argparse.Namespace) -> int:
 
 def _compare(args: argparse.Namespace, reg: Any, scenario: Any, overrides: Any, settings: Any, box: Any) -> Any:
     """``--compare``: the methods over the viable part of the initial set; prints the table, writes compare.md."""
-    from ptzcbf_bench.engine.io import atomic_write
+    from ptzcbf_bench.model.io import atomic_write
     from ptzcbf_bench.model.plugins import plugin_name
     from ptzcbf_bench.viability.compare import SEED_METHODS, compare_methods, format_table
 

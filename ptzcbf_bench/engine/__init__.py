@@ -1,7 +1,7 @@
 """Closed-loop engines: ``simulate`` (the generic loop, the reference), ``loop`` (all steps in one
 numba call, kernels generated from the method's own build by ``codegen*``), ``batch`` (many
 trajectories at once: the numpy reference and the compiled loop's lean runs), plus ``run`` (a scenario case as a
-run), ``metrics``, ``io`` (atomic files, tables) and ``interop`` (python-control)."""
+run), ``metrics`` and ``interop`` (python-control). Atomic files and tables are :mod:`ptzcbf_bench.model.io`."""
 
 from typing import Any
 

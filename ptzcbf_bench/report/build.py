@@ -17,8 +17,8 @@ from typing import Any
 import jinja2
 import pandas as pd
 
-from ptzcbf_bench.engine.io import atomic_write
 from ptzcbf_bench.model.errors import InvalidArgument
+from ptzcbf_bench.model.io import atomic_write
 from ptzcbf_bench.report.benchmark import bench
 from ptzcbf_bench.report.load import check_folder, load_results
 from ptzcbf_bench.report.results import Results

@@ -12,8 +12,8 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.axes import Axes
 
-from ptzcbf_bench.engine.io import atomic_write
 from ptzcbf_bench.engine.simulate import Trajectory
+from ptzcbf_bench.model.io import atomic_write
 
 __all__ = ["ZOOM", "sweep_figure", "zoom_limits"]
 

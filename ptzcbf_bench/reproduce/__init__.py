@@ -21,7 +21,13 @@ from typing import Any
 
 import pandas as pd
 
-from ptzcbf_bench.engine.io import (
+from ptzcbf_bench.engine.metrics import (
+    case_summary,  # re-exported: it lives with the other metrics
+    failed_check,
+)
+from ptzcbf_bench.engine.run import check_study_memory, make_controller, run_case, watch_parent
+from ptzcbf_bench.engine.simulate import DEFAULT_MAX_MEMORY, Trajectory, n_steps
+from ptzcbf_bench.model.io import (
     atomic_write,
     ensure_dir,
     folders_at,

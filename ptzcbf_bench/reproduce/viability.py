@@ -13,8 +13,8 @@ from typing import TYPE_CHECKING, Any
 
 import pandas as pd
 
-from ptzcbf_bench.engine.io import atomic_write, ensure_dir, json_default, plain_json
 from ptzcbf_bench.model.errors import InvalidArgument
+from ptzcbf_bench.model.io import atomic_write, ensure_dir, json_default, plain_json
 from ptzcbf_bench.model.registry import Registry, registry
 from ptzcbf_bench.model.scenario import Case
 

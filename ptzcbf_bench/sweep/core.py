@@ -57,8 +57,8 @@ from typing import Any
 
 import pandas as pd
 
-from ptzcbf_bench.engine.io import ensure_dir
 from ptzcbf_bench.model.errors import InvalidArgument
+from ptzcbf_bench.model.io import ensure_dir
 from ptzcbf_bench.sweep.cases import (
     _LOCK,
     DETERMINISTIC_FILES,

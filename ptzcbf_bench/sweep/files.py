@@ -24,7 +24,7 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from ptzcbf_bench.engine.io import OutputError, atomic_write, sha256_file
+from ptzcbf_bench.model.io import OutputError, atomic_write, sha256_file
 from ptzcbf_bench.sweep.cases import _KEY_RE, _LOCK, FORMAT, TIMING_COLUMNS, SweepCase, SweepError
 from ptzcbf_bench.sweep.keys import canonical_json
 

@@ -339,7 +339,7 @@ def write_verdicts(
     path: str | os.PathLike[str], verdicts: Iterable[Verdict], meta: Mapping[str, Any] | None = None
 ) -> Path:
     """Write ``{"meta": ..., "verdicts": [...]}`` atomically (see the module docstring)."""
-    from ptzcbf_bench.engine.io import atomic_write
+    from ptzcbf_bench.model.io import atomic_write
 
     doc = {
         "meta": to_jsonable({"schema": SCHEMA_VERSION, **(meta or {})}),

@@ -188,7 +188,7 @@ class ViabilityKernel:
 
     def save(self, path: Path) -> None:
         """Write the cache file (``.npz``) atomically."""
-        from ptzcbf_bench.engine.io import atomic_write
+        from ptzcbf_bench.model.io import atomic_write
 
         header = {
             "format": _FORMAT,
@@ -391,7 +391,7 @@ def envelope_agreement(
         "max_abs_error": float(np.max(np.abs(V - env)[decided])) if decided.any() else float("nan"),
     }
     if cache:
-        from ptzcbf_bench.engine.io import atomic_write
+        from ptzcbf_bench.model.io import atomic_write
 
         path.parent.mkdir(parents=True, exist_ok=True)
         atomic_write(path, lambda tmp: tmp.write_text(json.dumps(out)))

@@ -158,7 +158,7 @@ def _draw(
     import matplotlib.pyplot as plt
     from matplotlib.colors import ListedColormap
 
-    from ptzcbf_bench.engine.io import atomic_write
+    from ptzcbf_bench.model.io import atomic_write
 
     i, j = axes
     title, xlabel, ylabel = text

@@ -43,6 +43,7 @@ from ptzcbf_bench.model.method import Method
 from ptzcbf_bench.model.qp import QP
 from ptzcbf_bench.properties.control_sharing import best_safety_rate, describe_input
 from ptzcbf_bench.properties.input_bounds import describe_rows, input_row_status
+from ptzcbf_bench.verify import ground_truth
 from ptzcbf_bench.verify.core import CheckContext, Evaluation, Outcome, SearchStats, property_check
 from ptzcbf_bench.verify.diagnose import phase1, row_violation
 from ptzcbf_bench.verify.evaluation import Finding
@@ -326,8 +327,9 @@ def qp_feasible(
     strat = case_states(ctx.scenario, where="safe", case_of=ctx.case, box=ctx.box)
     findings, stats = find_points(ctx, strat, lambda e: _point_eval(ctx, e))
     runs = SearchStats()
+    label = ground_truth.wrap(lambda ev: ev)  # the runs' rejected steps get the label as the sampled states do
     for o in ctx.sweep_overrides(ctx.survey_limit()):
-        evs = _run_evals(ctx, o)
+        evs = [e for e in map(label, _run_evals(ctx, o)) if e is not None]
         runs.examples += 1
         runs.failures += int(any(e.failed for e in evs))
         for e in evs:

@@ -237,3 +237,21 @@ def test_verify_cli_takes_ground_truth(tmp_path, monkeypatch):
     v = json.loads(out.read_text())
     v = v["verdicts"][0] if isinstance(v, dict) else v[0]
     assert "no viability kernel in the cache" in v["statistics"]["ground_truth"]["note"]
+
+
+def test_qp_feasible_findings_are_judged_by_their_own_state(monkeypatch):
+    """qp_feasible's findings carry the label of their own state (never of a run's start), with the value and margin,
+    split by label as control_sharing's are (the seed's runs have no rejected step, so these are sampled states)."""
+    import ptzcbf_bench.viability as viability
+
+    monkeypatch.setenv(ground_truth.ENV, "auto")
+    monkeypatch.setattr(viability, "kernel_for_case", lambda case, compute=False, progress=None: _RuleKernel())
+    v = verify(["pt_zcbf"], ["acc_seed_4_2"], ["qp_feasible"], settings="ci")[0]
+    assert v.verdict == "fails" and v.findings
+    for f in v.findings:
+        gt = f["ground_truth"]
+        D = f["counterexample"]["state"][2]
+        assert gt["judged"] == "state" and gt["value"] == pytest.approx(D - 12.0)
+        assert f["signature"].endswith(f"[{gt['label']}]") and f"ground truth: {gt['label']}" in f["cause"]
+        assert "point_of_no_return" not in gt
+    assert {f["ground_truth"]["label"] for f in v.findings} == {"avoidable", "unavoidable"}

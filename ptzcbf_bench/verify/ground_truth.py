@@ -29,7 +29,7 @@ import numpy as np
 from ptzcbf_bench.model.errors import InvalidArgument
 from ptzcbf_bench.verify.evaluation import Evaluation, Finding, Outcome
 
-__all__ = ["ENV", "LABELLED", "MODES", "finish", "labelled_signature", "labelling", "mode", "wrap"]
+__all__ = ["ENV", "JUDGED_BY_X0", "LABELLED", "MODES", "finish", "labelled_signature", "labelling", "mode", "wrap"]
 
 log = logging.getLogger(__name__)
 
@@ -37,6 +37,9 @@ ENV = "PTZCBF_BENCH_GROUND_TRUTH"
 MODES = ("auto", "on", "off")
 LABELLED = ("forward_invariance", "control_sharing", "qp_feasible")
 """The properties whose findings get a ground-truth label."""
+JUDGED_BY_X0 = ("forward_invariance",)
+"""Properties whose run findings are judged by the run's start ``x0`` (a violation: could x0 have been kept
+safe?); the others judge the finding's own state (the boundary state, the step whose QP was rejected)."""
 
 _ACTIVE: contextvars.ContextVar[_Labeller | None] = contextvars.ContextVar("ptzcbf_ground_truth", default=None)
 
@@ -90,9 +93,13 @@ class _Labeller:
             self._kernels[slot] = k
         return self._kernels[slot]
 
+    def by_x0(self, ev: Evaluation) -> bool:
+        """Whether ``ev`` is judged by its run's start (:data:`JUDGED_BY_X0`), not by its own state."""
+        return self.key in JUDGED_BY_X0 and ev.kind == "run" and "x0" in ev.parameters
+
     def where(self, ev: Evaluation) -> np.ndarray | None:
-        """The state judged: a run's start ``x0``, else the example's state."""
-        if ev.kind == "run" and "x0" in ev.parameters:
+        """The state judged: a run's start ``x0`` (:data:`JUDGED_BY_X0`), else the example's state."""
+        if self.by_x0(ev):
             return np.asarray(ev.parameters["x0"], dtype=np.float64)
         return None if ev.state is None else np.asarray(ev.state, dtype=np.float64).ravel()
 
@@ -110,7 +117,7 @@ class _Labeller:
         except (InvalidArgument, ValueError, KeyError, TypeError) as exc:  # a label must never break a check
             self.missing = self.missing or f"no ground-truth label: {type(exc).__name__}: {exc}"
             return ev
-        gt.update(judged="x0" if ev.kind == "run" else "state", kernel=kernel.key)
+        gt.update(judged="x0" if self.by_x0(ev) else "state", kernel=kernel.key)
         ev.details["ground_truth"] = gt
         ev.signature = labelled_signature(ev.signature, gt["label"])
         return ev
@@ -158,7 +165,7 @@ def finish(out: Outcome) -> Outcome:
         if gt is None:
             continue
         counts[gt["label"]] = counts.get(gt["label"], 0) + 1
-        if gt["label"] == "avoidable" and f.evaluation.kind == "run":
+        if gt["label"] == "avoidable" and gt.get("judged") == "x0":
             gt["point_of_no_return"] = _point_of_no_return(labeller, f.evaluation)
         f.cause = (f.cause or "") + _describe(gt, labeller.ctx.state_names)
     if out.findings:

@@ -101,3 +101,32 @@ def test_the_figure_cache_follows_the_content(tmp_path, cache):
     write_slice(kernel, case, (0, 2), {"v_l": 10.0}, tmp_path / "d.png", points=pts, resolution=41)
     assert len(list(figures.glob("*.png"))) == 3
     assert (tmp_path / "d.png").read_bytes() != (tmp_path / "a.png").read_bytes()
+
+
+def test_a_system_of_five_states_is_refused_naming_the_limit(tmp_path, cache, capsys, monkeypatch):
+    """A user's scenario (``module:obj``) on a 5-state system: one line on stderr naming MAX_STATES, exit 2."""
+    (tmp_path / "five_states.py").write_text(
+        "import numpy as np\n"
+        "from ptzcbf_bench.model.scenario import Scenario\n"
+        "from ptzcbf_bench.model.spec import InputSet, SetFunction, Spec\n"
+        "from ptzcbf_bench.model.system import ControlAffineSystem\n"
+        "class Five(ControlAffineSystem):\n"
+        "    name = 'five'\n"
+        "    state_names = ('a', 'b', 'c', 'd', 'e')\n"
+        "    input_names = ('u',)\n"
+        "    def f(self, x):\n"
+        "        return np.zeros(np.shape(x))\n"
+        "    def g(self, x):\n"
+        "        return np.ones((*np.shape(x), 1))\n"
+        "def _factory(p):\n"
+        "    h = SetFunction('h', lambda x: x[..., 0] - 1.0, lambda x: np.eye(5)[0] + 0 * x)\n"
+        "    spec = Spec(h, h, InputSet.box([-1.0], [1.0]), 1.0)\n"
+        "    return {'system': Five(), 'spec': spec, 'x0': np.zeros(5)}\n"
+        "five = Scenario(name='five', description='five states', system='five', defaults={'dt': 0.1, 'horizon': 1.0},"
+        " factory=_factory)\n"
+    )
+    monkeypatch.syspath_prepend(str(tmp_path))
+    assert main(["viability", "--scenario", "five_states:five", "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1, err
+    assert "has 5 states" in err and "limited to 4 states (MAX_STATES)" in err

@@ -310,7 +310,7 @@ def run_loop(
     box, has_box = _box(controller)
     u_last = controller.last_input
     nc = len(method.row_names)
-    pol = np.array([_POLICIES[controller.on_failure], u_last is not None, bool(solver.warm_start), has_box, nc, 0])
+    pol = np.array([_POLICIES[controller.on_failure], u_last is not None, bool(solver.warm_start), has_box, nc])
     u0 = np.zeros(m) if u_last is None else np.asarray(u_last, dtype=np.float64).reshape(m)
     X, U = np.full((K + 1, n), np.nan), np.full((K + 1, m), np.nan)
     R = np.full((K + 1, nz - m + 2), np.nan)
@@ -322,7 +322,7 @@ def run_loop(
             mod.build_c, mod.rk4_c, mod.safe_lg_c, np.ascontiguousarray(x0, dtype=np.float64), ts, dt,
             plan.mp, plan.sp, plan.pp, plan.dp, H, Hs, Lt, opts, P, pol, u0.copy(),
             box, X, U, R, codes, its, solver._ws, solver._wk, loop_kernel.buffers(nz, nc, m), no_stream(m),
-            np.zeros(1), np.zeros(1, np.int64),
+            np.zeros(1), np.zeros(1, np.int64), False,
         )  # fmt: skip
     per_step = (time.perf_counter_ns() - t0) * 1e-9 / (last + 1)
     if flag == 2:

@@ -22,7 +22,7 @@ import math
 from typing import Any
 
 import numpy as np
-from numba import njit
+from numba import literally, njit
 from numba import types as nt
 
 from ptzcbf_bench.engine.batch.stream import stream_step
@@ -76,17 +76,17 @@ def _fallback(safe_lg: Any, x: Any, sp: Any, lg: Any, pol: Any, have: bool, ul: 
 def run(  # noqa: C901, PLR0915 - one pass over the steps, on purpose
     build: Any, rk4: Any, safe_lg: Any, x0: Any, ts: Any, dt: float, mp: Any, sp: Any, pp: Any, dp: Any,
     H: Any, Hs: Any, Lt: Any, opts: Any, P: Any, pol: Any, ul: Any, box: Any, X: Any, U: Any, R: Any,
-    codes: Any, its: Any, ws: Any, wk: Any, wb: Any, red: Any, mf: Any, mi: Any,
+    codes: Any, its: Any, ws: Any, wk: Any, wb: Any, red: Any, mf: Any, mi: Any, lean: bool,
 ) -> tuple[int, int]:  # pragma: no cover - compiled  # fmt: skip
     """Steps 0..K; returns ``(last, flag)``: flag 0 done, 1 non-finite state after step ``last``,
     2 a failed solve under ``on_failure="raise"`` at step ``last``.
 
-    ``pol = [policy (0 hold, 1 backup, 2 raise), have a last input, warm start, has a box, nc, lean]``;
+    ``pol = [policy (0 hold, 1 backup, 2 raise), have a last input, warm start, has a box, nc]``;
     ``box`` (3, m) = lower, upper, safe input; ``ul``: the last input (overwritten); ``wb``: the
-    step's buffers (:func:`buffers`). A whole run (``pol[5] = 0``): ``X`` (K+1, n), ``U`` (K+1, m),
+    step's buffers (:func:`buffers`). A whole run (``lean`` False): ``X`` (K+1, n), ``U`` (K+1, m),
     ``R`` (K+1, ns+2) = slacks, h_g, h_s, ``codes`` (K+1, 3) = (status, claimed, kind) with
     ``STATUS_CODES`` indices and kind 0 "", 1 hold, 2 backup, ``its`` (K+1,). A lean run
-    (``pol[5] = 1``, the batch): ``X`` (2, n) holds the last two states (step k in row k % 2), ``U``,
+    (``lean`` True, the batch): ``X`` (2, n) holds the last two states (step k in row k % 2), ``U``,
     ``R``, ``codes``, ``its`` one row, and the streamed metrics go to ``mf``, ``mi``
     (:func:`~ptzcbf_bench.engine.batch.stream.stream_step`, which the numpy batch runs too;
     ``red = (kT and goal eps, A_pos, b_pos, A_u, b_u)``); the arithmetic is the same step for step.
@@ -97,7 +97,7 @@ def run(  # noqa: C901, PLR0915 - one pass over the steps, on purpose
     nz = H.shape[0]
     nc = ws.shape[1]
     ns = nz - m
-    lean = pol[5] != 0
+    literally(lean)  # compiled once per value: the dead branches of the other kind of run go
     q, A, b, hg, hs, z, y, st, itn, lg, o8, aty = wb
     have = pol[1] != 0
     for i in range(n):
@@ -189,7 +189,7 @@ def run_chunk(
     pp: Any, DP: Any, H: Any, Hs: Any, Lt: Any, opts: Any, P: Any, pol: Any, box: Any, red: Any, MF: Any,
     MI: Any, XL: Any, last: Any, flags: Any,
 ) -> None:  # pragma: no cover - compiled  # fmt: skip
-    """The lean run (``pol[5] = 1``) of members ``lo..hi-1`` (one thread of a pool; nogil), each from
+    """The lean run of members ``lo..hi-1`` (one thread of a pool; nogil), each from
     ``X0[i]`` with its disturbance parameters ``DP[i]``, a fresh active set, workspace and buffers,
     no held input, and every array it touches its own copy: views of shared arrays would share one
     reference count, which the threads would then fight over at every call."""
@@ -207,7 +207,8 @@ def run_chunk(
         X = np.empty((2, n))
         k, f = run(build, rk4, safe_lg, X0[i].copy(), ts, dt, mp, sp, pp, DP[i].copy(), H, Hs, Lt, opts, P, pol,
                    np.zeros(m), box, X, np.empty((1, m)), np.empty((1, nz - m + 2)), np.empty((1, 3), dtype=np.int8),
-                   np.empty(1, dtype=np.int32), ws, workspace(nz, nc), buffers(nz, nc, m), red, mf, mi)  # fmt: skip
+                   np.empty(1, dtype=np.int32), ws, workspace(nz, nc), buffers(nz, nc, m), red, mf, mi,
+                   True)  # fmt: skip
         MF[i] = mf
         MI[i] = mi
         XL[i] = X[k & 1]

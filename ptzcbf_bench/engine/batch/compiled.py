@@ -179,7 +179,7 @@ def _run_group(
     nc = len(ctrl.method.row_names)
     H, Hs, Lt, opts, P = _solver_data(ctrl)
     box, has_box = _box(ctrl)
-    pol = np.array([_POLICIES[ctrl.on_failure], 0, bool(ctrl.solver.warm_start), has_box, nc, 1])
+    pol = np.array([_POLICIES[ctrl.on_failure], 0, bool(ctrl.solver.warm_start), has_box, nc])
     B = X0.shape[0]
     MF, MI, red = streams.MF, streams.MI, streams.red
     XL = np.full(X0.shape, np.nan)

@@ -21,7 +21,6 @@ File format ``ptzcbf_bench.replay/1`` (``numpy.savez_compressed``, read with
 from __future__ import annotations
 
 import datetime as _dt
-import hashlib
 import importlib.metadata
 import json
 import os
@@ -36,7 +35,7 @@ import pandas as pd
 from ptzcbf_bench.engine.run import make_controller, run_case
 from ptzcbf_bench.engine.simulate import Progress, Trajectory
 from ptzcbf_bench.model.errors import InvalidArgument
-from ptzcbf_bench.model.io import atomic_write
+from ptzcbf_bench.model.io import atomic_write, sha256_file
 from ptzcbf_bench.model.qp import QP
 from ptzcbf_bench.model.registry import Registry, registry
 from ptzcbf_bench.model.scenario import Case
@@ -102,13 +101,8 @@ def package_versions(dists: Iterable[str] = _VERSION_DISTS) -> dict[str, str]:
     return out
 
 
-def file_sha256(path: str | os.PathLike[str]) -> str:
-    """Hex SHA-256 of a file (recorded beside results that used it)."""
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
+file_sha256 = sha256_file
+"""Hex SHA-256 of a file (recorded beside results that used it): :func:`ptzcbf_bench.model.io.sha256_file`."""
 
 
 @dataclass

@@ -37,7 +37,10 @@ def _run(scenario: str, out: str, cache: str) -> tuple[float, dict]:
         [sys.executable, "-c", CHILD, scenario, out], capture_output=True, text=True, env=env, check=True
     )
     wall = time.perf_counter() - start
-    return wall, json.loads(proc.stderr.strip().splitlines()[-1])
+    got = json.loads(proc.stderr.strip().splitlines()[-1])
+    if got["code"] != 0:
+        raise SystemExit(f"ptzcbf-bench viability exited {got['code']}: {proc.stderr.strip()}")
+    return wall, got
 
 
 def main() -> None:

@@ -15,12 +15,14 @@ import os
 import tempfile
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import pandas as pd
 
 from ptzcbf_bench.model.errors import InvalidArgument
+
+if TYPE_CHECKING:  # pandas is imported by the callers that make tables, not by every atomic write (0.3 s)
+    import pandas as pd
 
 __all__ = [
     "TABLE_SUFFIXES",

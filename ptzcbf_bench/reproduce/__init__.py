@@ -39,12 +39,6 @@ from ptzcbf_bench.model.io import (
     write_record,
     write_table,
 )
-from ptzcbf_bench.engine.metrics import (
-    case_summary,  # re-exported: it lives with the other metrics
-    failed_check,
-)
-from ptzcbf_bench.engine.run import check_study_memory, make_controller, run_case, watch_parent
-from ptzcbf_bench.engine.simulate import DEFAULT_MAX_MEMORY, Trajectory, n_steps
 from ptzcbf_bench.model.registry import Registry, registry
 from ptzcbf_bench.model.scenario import Case
 from ptzcbf_bench.model.version import __version__

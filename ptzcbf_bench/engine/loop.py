@@ -318,11 +318,11 @@ def run_loop(
     t0 = time.perf_counter_ns()
     mod = plan.module
     with np.errstate(all="ignore"):
-        last, flag = loop_kernel.run(
+        last, flag = loop_kernel.run_whole(
             mod.build_c, mod.rk4_c, mod.safe_lg_c, np.ascontiguousarray(x0, dtype=np.float64), ts, dt,
             plan.mp, plan.sp, plan.pp, plan.dp, H, Hs, Lt, opts, P, pol, u0.copy(),
             box, X, U, R, codes, its, solver._ws, solver._wk, loop_kernel.buffers(nz, nc, m), no_stream(m),
-            np.zeros(1), np.zeros(1, np.int64), False,
+            np.zeros(1), np.zeros(1, np.int64),
         )  # fmt: skip
     per_step = (time.perf_counter_ns() - t0) * 1e-9 / (last + 1)
     if flag == 2:

@@ -29,7 +29,7 @@ from ptzcbf_bench.engine.batch.stream import stream_step
 from ptzcbf_bench.model._kernels import passes
 from ptzcbf_bench.solvers._gi_kernel import gi_range
 
-__all__ = ["BUILD_SIG", "LG_SIG", "RK4_SIG", "buffers", "finite", "run", "run_chunk", "workspace"]
+__all__ = ["BUILD_SIG", "LG_SIG", "RK4_SIG", "buffers", "finite", "run", "run_chunk", "run_whole", "workspace"]
 
 _V, _M, _T = nt.float64[::1], nt.float64[:, ::1], nt.float64[:, :, ::1]
 BUILD_SIG = nt.void(_M, nt.float64, _V, _V, _M, _T, _M, _V, _V)
@@ -162,6 +162,18 @@ def run(  # noqa: C901, PLR0915 - one pass over the steps, on purpose
             return k, 1
         build(nxt, ts[k + 1], mp, sp, q, A, b, hg, hs)
     return K, 0
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def run_whole(
+    build: Any, rk4: Any, safe_lg: Any, x0: Any, ts: Any, dt: float, mp: Any, sp: Any, pp: Any, dp: Any,
+    H: Any, Hs: Any, Lt: Any, opts: Any, P: Any, pol: Any, ul: Any, box: Any, X: Any, U: Any, R: Any,
+    codes: Any, its: Any, ws: Any, wk: Any, wb: Any, red: Any, mf: Any, mi: Any,
+) -> tuple[int, int]:  # pragma: no cover - compiled  # fmt: skip
+    """:func:`run` of a whole run (``lean`` False), the entry point from Python: a literal argument
+    passed from Python would make numba resolve it again at every call."""
+    return run(build, rk4, safe_lg, x0, ts, dt, mp, sp, pp, dp, H, Hs, Lt, opts, P, pol, ul, box, X, U, R,
+               codes, its, ws, wk, wb, red, mf, mi, False)  # fmt: skip
 
 
 @njit(cache=True, nogil=True)

@@ -178,7 +178,7 @@ def _solver_steps(rows: pd.DataFrame, methods: list[str]) -> list[dict[str, str]
     for m in methods:
         g = rows[rows["method"] == m]
         if "failed_check" in g.columns:
-            said = g["failed_check"].fillna("").astype(str).str.strip()
+            said = g["failed_check"].astype(object).fillna("").astype(str).str.strip()  # an empty column reads as float
             if (said != "").any():
                 garbage.append((m, f"{int((said != '').sum())}/{len(g)}"))
     if garbage:

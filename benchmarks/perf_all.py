@@ -67,6 +67,7 @@ def ref(x0, ts, dt, mp, sp, pp, dp, Hs, Lt, opts, nc, X, U):
     it = np.empty(1, dtype=np.int32)
     ws = np.zeros((1, nc), dtype=np.int8)
     wk = workspace(nz, nc)
+    W = np.empty((6, X.shape[1]))
     X[0] = x0
     for k in range(K + 1):
         build(X[k : k + 1], ts[k], mp, sp, q, A, b, hg, hs)
@@ -74,7 +75,7 @@ def ref(x0, ts, dt, mp, sp, pp, dp, Hs, Lt, opts, nc, X, U):
         for j in range(m):
             U[k, j] = z[0, j] if st[0] == 0 else (U[k - 1, j] if k > 0 else 0.0)
         if k < K:
-            rk4(X[k : k + 1], U[k : k + 1], dt, sp, X[k + 1 : k + 2], ts[k], pp, dp)
+            rk4(X[k : k + 1], U[k : k + 1], dt, sp, X[k + 1 : k + 2], ts[k], pp, dp, W)
     return K
 '''
 

@@ -122,12 +122,14 @@ def compiled_pieces(
     assert all(check(i) for i in range(n)), "passes() rejects a quadprog solution residuals() accepted"
     rows.append(("compiled check (passes, buffers passed in)", over_sequence_us(check, n, reps)))
     Uc = np.ascontiguousarray(u)
-    out = np.zeros((1, sysm.n))
+    out, W6 = np.zeros((1, sysm.n)), np.empty((6, sysm.n))
     rows.append(
         (
             "compiled RK4 kernel",
             over_sequence_us(
-                lambda i: mod.rk4(Xc[i : i + 1], Uc[i : i + 1], case.dt, plan.sp, out, float(ts[i]), plan.pp, plan.dp),
+                lambda i: mod.rk4(
+                    Xc[i : i + 1], Uc[i : i + 1], case.dt, plan.sp, out, float(ts[i]), plan.pp, plan.dp, W6
+                ),
                 n - 1,
                 reps,
             ),

@@ -40,8 +40,8 @@ class Generated:
     """A generated kernel's source (the body of ``build``, ``rhs``, ``safe_lg``) and its constants.
 
     ``source`` defines ``build(X (1, n), t, mp, sp, q (1, nz), A (1, nc, nz), b (1, nc), hg (1,),
-    hs (1,))``, ``rhs(x (n,), u (m,), sp, out (n,))``, ``rk4_plain(X (1, n), U (1, m), dt, sp, out (1, n))``
-    and ``safe_lg(x (n,), sp, out (m,))`` (``L_g h_s``, for the backup input); ``sp`` (p,) holds
+    hs (1,))``, ``rhs(x (n,), u (m,), sp, out (n,))``, ``rk4_plain(X (1, n), U (1, m), dt, sp, out (1, n),
+    W (5, n) scratch)`` and ``safe_lg(x (n,), sp, out (m,))`` (``L_g h_s``, for the backup input); ``sp`` (p,) holds
     every number of the traced code (so new parameter values reuse the compiled module).
     """
 

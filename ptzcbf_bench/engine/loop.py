@@ -218,7 +218,7 @@ def _generated_mismatch(
             u = np.full(m, scale * (-1.0 + 2.0 * i / max(len(X) - 1, 1)))
             want = rk4_step(held_input_rhs(system, u, disturbance), t, x, dt)
             got = np.zeros((1, system.n))
-            mod.rk4(x[None, :].copy(), u[None, :], dt, sp, got, t, sp, dp)
+            mod.rk4(x[None, :].copy(), u[None, :], dt, sp, got, t, sp, dp, np.empty((6, system.n)))
             d = _rel(got[0], want)
             if d is None or d > rtol:
                 return f"rk4 step from x={x.tolist()} at t={t:g}"
@@ -321,7 +321,7 @@ def run_loop(
         last, flag = loop_kernel.run_whole(
             mod.build_c, mod.rk4_c, mod.safe_lg_c, np.ascontiguousarray(x0, dtype=np.float64), ts, dt,
             plan.mp, plan.sp, plan.pp, plan.dp, H, Hs, Lt, opts, P, pol, u0.copy(),
-            box, X, U, R, codes, its, solver._ws, solver._wk, loop_kernel.buffers(nz, nc, m), no_stream(m),
+            box, X, U, R, codes, its, solver._ws, solver._wk, loop_kernel.buffers(nz, nc, m, n), no_stream(m),
             np.zeros(1), np.zeros(1, np.int64),
         )  # fmt: skip
     per_step = (time.perf_counter_ns() - t0) * 1e-9 / (last + 1)

@@ -34,8 +34,10 @@ __all__ = ["BUILD_SIG", "LG_SIG", "RK4_SIG", "buffers", "finite", "run", "run_ch
 _V, _M, _T = nt.float64[::1], nt.float64[:, ::1], nt.float64[:, :, ::1]
 BUILD_SIG = nt.void(_M, nt.float64, _V, _V, _M, _T, _M, _V, _V)
 """``build(X (1, n), t, mp, sp, q (1, nz), A (1, nc, nz), b (1, nc), h_g (1,), h_s (1,))``."""
-RK4_SIG = nt.void(_M, _M, nt.float64, _V, _M, nt.float64, _V, _V)
-"""``rk4(X (1, n), U (1, m), dt, sp, out (1, n), t, pp, dp)``: one RK4 step with ``U`` held."""
+RK4_SIG = nt.void(_M, _M, nt.float64, _V, _M, nt.float64, _V, _V, _M)
+"""``rk4(X (1, n), U (1, m), dt, sp, out (1, n), t, pp, dp, W (6, n))``: one RK4 step with ``U`` held
+(``W``: scratch, so that no step allocates: an allocation per step is an atomic update of numba's
+shared allocation counters, which two threads contend for)."""
 LG_SIG = nt.void(_V, _V, _V)
 """``safe_lg(x (n,), sp, out (m,))``: ``L_g h_s`` (the backup input's sign)."""
 
@@ -98,7 +100,7 @@ def run(  # noqa: C901, PLR0915 - one pass over the steps, on purpose
     nc = ws.shape[1]
     ns = nz - m
     literally(lean)  # compiled once per value: the dead branches of the other kind of run go
-    q, A, b, hg, hs, z, y, st, itn, lg, o8, aty = wb
+    q, A, b, hg, hs, z, y, st, itn, lg, o8, aty, W = wb
     have = pol[1] != 0
     for i in range(n):
         X[0, i] = x0[i]
@@ -152,12 +154,12 @@ def run(  # noqa: C901, PLR0915 - one pass over the steps, on purpose
         if k == K:
             break
         if lean:  # step k's state in xa, the next one into xb (the rows swap every step)
-            rk4(xa, u0, dt, sp, xb, ts[k], pp, dp)
+            rk4(xa, u0, dt, sp, xb, ts[k], pp, dp, W)
             xa, xb = xb, xa
             nxt = xa
         else:
             nxt = X[k + 1 : k + 2]
-            rk4(X[k : k + 1], U[k : k + 1], dt, sp, nxt, ts[k], pp, dp)
+            rk4(X[k : k + 1], U[k : k + 1], dt, sp, nxt, ts[k], pp, dp, W)
         if not finite(nxt[0]):
             return k, 1
         build(nxt, ts[k + 1], mp, sp, q, A, b, hg, hs)
@@ -177,12 +179,12 @@ def run_whole(
 
 
 @njit(cache=True, nogil=True)
-def buffers(nz: int, nc: int, m: int) -> tuple[np.ndarray, ...]:  # pragma: no cover - compiled
+def buffers(nz: int, nc: int, m: int, n: int) -> tuple[np.ndarray, ...]:  # pragma: no cover - compiled
     """``run``'s step buffers: q, A, b, h_g, h_s, z, y, status, iterations, L_g h_s, the check's
-    residuals and scratch (one set per member)."""
+    residuals and scratch, the RK4 scratch (6, n) (one set per member)."""
     return (np.zeros((1, nz)), np.zeros((1, nc, nz)), np.zeros((1, nc)), np.zeros(1), np.zeros(1),
             np.empty((1, nz)), np.empty((1, nc)), np.empty(1, dtype=np.int8), np.empty(1, dtype=np.int32),
-            np.empty(m), np.empty(8), np.empty(nz))  # fmt: skip
+            np.empty(m), np.empty(8), np.empty(nz), np.empty((6, n)))  # fmt: skip
 
 
 @njit(cache=True, nogil=True)
@@ -219,7 +221,7 @@ def run_chunk(
         X = np.empty((2, n))
         k, f = run(build, rk4, safe_lg, X0[i].copy(), ts, dt, mp, sp, pp, DP[i].copy(), H, Hs, Lt, opts, P, pol,
                    np.zeros(m), box, X, np.empty((1, m)), np.empty((1, nz - m + 2)), np.empty((1, 3), dtype=np.int8),
-                   np.empty(1, dtype=np.int32), ws, workspace(nz, nc), buffers(nz, nc, m), red, mf, mi,
+                   np.empty(1, dtype=np.int32), ws, workspace(nz, nc), buffers(nz, nc, m, n), red, mf, mi,
                    True)  # fmt: skip
         MF[i] = mf
         MI[i] = mi

@@ -38,8 +38,8 @@ def build_c(X, t, mp, sp, q, A, b, hg, hs):
 
 
 @cfunc(RK4_SIG, cache=True, error_model="numpy")
-def rk4_c(X, U, dt, sp, out, t, pp, dp):
-    rk4(X, U, dt, sp, out, t, pp, dp)
+def rk4_c(X, U, dt, sp, out, t, pp, dp, W):
+    rk4(X, U, dt, sp, out, t, pp, dp, W)
 
 
 @cfunc(LG_SIG, cache=True, error_model="numpy")
@@ -65,18 +65,17 @@ def _imports(fn: Any, alias: str) -> str:
 GENERATED_PLANT = """
 
 @njit(cache=True, nogil=True, inline="always")
-def rk4(X, U, dt, sp, out, t, pp, dp):
-    rk4_plain(X, U, dt, sp, out)
+def rk4(X, U, dt, sp, out, t, pp, dp, W):
+    rk4_plain(X, U, dt, sp, out, W)
 """
 """The plant of generated kernels without a disturbance (their ``rk4_plain``)."""
 
 _DISTURBED = """
 
 @njit(cache=True, nogil=True)
-def rk4(X, U, dt, sp, out, t, pp, dp):
+def rk4(X, U, dt, sp, out, t, pp, dp, W):
     n = X.shape[1]
     x, u = X[0], U[0]
-    W = np.empty((6, n))
     y, dd = W[4], W[5]
     h2 = 0.5 * dt
     for st in range(4):
@@ -100,10 +99,10 @@ def rk4(X, U, dt, sp, out, t, pp, dp):
 RK4_PLAIN = '''
 
 @njit(cache=True, nogil=True, error_model='numpy')
-def rk4_plain(X, U, dt, sp, out):
-    """rk4_step over rhs with U held, member by member (the ode4 tableau, numpy's order of operations)."""
+def rk4_plain(X, U, dt, sp, out, W):
+    """rk4_step over rhs with U held, member by member (the ode4 tableau, numpy's order of operations);
+    W (>= 5, n): scratch (no allocation per step)."""
     n = X.shape[1]
-    W = np.empty((5, n))
     k1, k2, k3, k4, y = W[0], W[1], W[2], W[3], W[4]
     h2 = 0.5 * dt
     c6 = dt / 6.0

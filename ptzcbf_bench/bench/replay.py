@@ -21,7 +21,6 @@ File format ``ptzcbf_bench.replay/1`` (``numpy.savez_compressed``, read with
 from __future__ import annotations
 
 import datetime as _dt
-import importlib.metadata
 import json
 import os
 from collections.abc import Callable, Iterable, Mapping, Sequence
@@ -39,6 +38,7 @@ from ptzcbf_bench.model.io import atomic_write, sha256_file
 from ptzcbf_bench.model.qp import QP
 from ptzcbf_bench.model.registry import Registry, registry
 from ptzcbf_bench.model.scenario import Case
+from ptzcbf_bench.model.version import package_versions as _package_versions
 
 __all__ = [
     "FORMAT",
@@ -91,14 +91,9 @@ _VERSION_DISTS = (
 
 
 def package_versions(dists: Iterable[str] = _VERSION_DISTS) -> dict[str, str]:
-    """Installed version of each distribution (``"not installed"`` when absent)."""
-    out = {}
-    for dist in dists:
-        try:
-            out[dist] = importlib.metadata.version(dist)
-        except importlib.metadata.PackageNotFoundError:
-            out[dist] = "not installed"
-    return out
+    """Installed version of each distribution (``"not installed"`` when absent):
+    :func:`ptzcbf_bench.model.version.package_versions` over the solver stack by default."""
+    return _package_versions(dists)
 
 
 file_sha256 = sha256_file

@@ -182,12 +182,8 @@ def _markdown(table: pd.DataFrame) -> str:
 
 
 def _versions() -> dict[str, str]:
-    import importlib.metadata as md
+    from ptzcbf_bench.model.version import package_versions
 
-    out = {}
-    for dist in ("ptzcbf-bench", "numpy", "scipy", "quadprog", "daqp", "osqp", "clarabel", "proxsuite", "cvxpy"):
-        try:
-            out[dist] = md.version(dist)
-        except md.PackageNotFoundError:
-            out[dist] = "not installed"
-    return out
+    return package_versions(
+        ("ptzcbf-bench", "numpy", "scipy", "quadprog", "daqp", "osqp", "clarabel", "proxsuite", "cvxpy")
+    )

@@ -9,7 +9,6 @@ entry point. jax and hj-reachability are imported only inside ``_solve``.
 from __future__ import annotations
 
 import hashlib
-import importlib.metadata
 import json
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -21,19 +20,14 @@ from ptzcbf_bench.model._validation import FloatArray
 from ptzcbf_bench.model.errors import InvalidArgument
 from ptzcbf_bench.model.scenario import Case
 from ptzcbf_bench.model.system import ControlAffineSystem
+from ptzcbf_bench.model.version import package_versions
 from ptzcbf_bench.viability.settings import _FORMAT, DEFAULT_POINTS, MAX_STATES, ProgressFn, ViabilitySettings
 
 _KEY_DISTRIBUTIONS = ("numpy", "jax", "jaxlib", "hj-reachability")
 
 
 def _versions() -> dict[str, str]:
-    out = {}
-    for dist in _KEY_DISTRIBUTIONS:
-        try:
-            out[dist] = importlib.metadata.version(dist)
-        except importlib.metadata.PackageNotFoundError:
-            out[dist] = "not installed"
-    return out
+    return package_versions(_KEY_DISTRIBUTIONS)
 
 
 # -- the problem on the grid ---------------------------------------------------------------

@@ -1,4 +1,4 @@
-"""The batch engine on the compiled loop (``engine/batch/compiled.py``, ``run_chunk`` in ``engine/loop_source.py``).
+"""The batch engine on the compiled loop (``engine/batch/compiled.py``, ``run_chunk`` in ``engine/loop_kernel.py``).
 
 - Where a single run takes the compiled loop bit for bit (``engine="auto"``), ``simulate_batch`` /
   ``run_scenario_batch`` run every member there: each member's metrics equal ``summarize`` of the

@@ -66,7 +66,7 @@ def ref(x0, ts, dt, mp, sp, pp, dp, Hs, Lt, opts, nc, X, U):
     st = np.empty(1, dtype=np.int8)
     it = np.empty(1, dtype=np.int32)
     ws = np.zeros((1, nc), dtype=np.int8)
-    wk = workspace(nz, nc)
+    wk = member_buffers(nz, nc, m, X.shape[1])[1]
     W = np.empty((6, X.shape[1]))
     X[0] = x0
     for k in range(K + 1):
@@ -127,7 +127,7 @@ def reference(plan: Any, ctrl: Any, case: Any, ts: np.ndarray) -> Callable[[], N
 
     head = (
         ls.PRELUDE
-        + "from ptzcbf_bench.engine.loop_kernel import workspace\n"
+        + "from ptzcbf_bench.engine.loop_kernel import member_buffers\n"
         + "from ptzcbf_bench.solvers._gi_kernel import gi_range\n"
         + f"from {plan.module.__name__} import build, rk4\n"
     )

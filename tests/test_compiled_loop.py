@@ -302,7 +302,7 @@ def test_the_loop_runs_as_plain_python_and_equals_the_compiled_loop():
         mp.setattr(loop_kernel, "run", loop_kernel.run.py_func)
         mp.setattr(loop_kernel, "run_whole", loop_kernel.run_whole.py_func)
         mp.setattr(loop_kernel, "literally", lambda v: v)
-        mp.setattr(loop_kernel, "buffers", loop_kernel.buffers.py_func)
+        mp.setattr(loop_kernel, "member_buffers", loop_kernel.member_buffers.py_func)
         plain = run_loop(fresh, dataclasses.replace(plan, module=py_mod), case.system, case.x0, ts, case.dt)
     assert np.array_equal(compiled[0], plain[0]) and np.array_equal(compiled[1], plain[1])
     assert compiled[3] == plain[3] == len(ts) - 1

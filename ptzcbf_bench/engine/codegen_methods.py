@@ -109,7 +109,7 @@ def _trace(method: Any, system: Any, batch: bool) -> tuple[Graph, list[Sym], lis
 
 def _source(G: Graph, outs: list[Sym], dyn: list[Sym], lg: list[Sym], nz: int, nc: int) -> str:
     """The module text of the three functions (see :class:`Generated`)."""
-    head = "@njit(cache=True, nogil=True, error_model='numpy')"
+    head = "@njit(cache=True, nogil=True, error_model='numpy', _nrt=False)"
     lines, names = G.emit(outs, indent="        ")
     src = [head, "def build(X, t, mp, sp, q, A, b, hg, hs):", "    for i in range(X.shape[0]):", "        x = X[i]"]
     src += lines

@@ -315,13 +315,14 @@ def run_loop(
     X, U = np.full((K + 1, n), np.nan), np.full((K + 1, m), np.nan)
     R = np.full((K + 1, nz - m + 2), np.nan)
     codes, its = np.zeros((K + 1, 3), dtype=np.int8), np.zeros(K + 1, dtype=np.int32)
+    wb, wk = loop_kernel.member_buffers(nz, nc, m, n)
     t0 = time.perf_counter_ns()
     mod = plan.module
     with np.errstate(all="ignore"):
         last, flag = loop_kernel.run_whole(
             mod.build_c, mod.rk4_c, mod.safe_lg_c, np.ascontiguousarray(x0, dtype=np.float64), ts, dt,
             plan.mp, plan.sp, plan.pp, plan.dp, H, Hs, Lt, opts, P, pol, u0.copy(),
-            box, X, U, R, codes, its, solver._ws, solver._wk, loop_kernel.buffers(nz, nc, m, n), no_stream(m),
+            box, X, U, R, codes, its, solver._ws, wk, wb, no_stream(m),
             np.zeros(1), np.zeros(1, np.int64),
         )  # fmt: skip
     per_step = (time.perf_counter_ns() - t0) * 1e-9 / (last + 1)

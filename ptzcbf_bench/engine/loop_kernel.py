@@ -29,7 +29,7 @@ from ptzcbf_bench.engine.batch.stream import stream_step
 from ptzcbf_bench.model._kernels import passes
 from ptzcbf_bench.solvers._gi_kernel import gi_range
 
-__all__ = ["BUILD_SIG", "LG_SIG", "RK4_SIG", "buffers", "finite", "run", "run_chunk", "run_whole", "workspace"]
+__all__ = ["BUILD_SIG", "LG_SIG", "RK4_SIG", "finite", "member_buffers", "run", "run_chunk", "run_whole"]
 
 _V, _M, _T = nt.float64[::1], nt.float64[:, ::1], nt.float64[:, :, ::1]
 BUILD_SIG = nt.void(_M, nt.float64, _V, _V, _M, _T, _M, _V, _V)
@@ -43,11 +43,12 @@ LG_SIG = nt.void(_V, _V, _V)
 
 
 @njit(cache=True, nogil=True, inline="always")
-def finite(x: Any) -> bool:  # pragma: no cover - compiled
-    """Whether the sum of ``x`` is finite (the generic loop's test of a new state)."""
+def finite(X: Any, r: int) -> bool:  # pragma: no cover - compiled
+    """Whether the sum of row ``r`` of ``X`` is finite (the generic loop's test of a new state; by index,
+    not a view: a view is a reference count update)."""
     s = 0.0
-    for i in range(x.shape[0]):
-        s += x[i]
+    for i in range(X.shape[1]):
+        s += X[r, i]
     return math.isfinite(s)
 
 
@@ -74,7 +75,10 @@ def _fallback(safe_lg: Any, x: Any, sp: Any, lg: Any, pol: Any, have: bool, ul: 
     return 1
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+# Compiled without numba's runtime (``_nrt=False``, as the gi kernel's pieces): it allocates nothing,
+# and with the runtime every array handed to an inlined helper or a callback cost an atomic reference
+# count pair per step (about 80 a step: 37 % of a lean step's time, from ``perf``).
+@njit(cache=True, nogil=True, error_model="numpy", _nrt=False)  # type: ignore[call-overload]
 def run(  # noqa: C901, PLR0915 - one pass over the steps, on purpose
     build: Any, rk4: Any, safe_lg: Any, x0: Any, ts: Any, dt: float, mp: Any, sp: Any, pp: Any, dp: Any,
     H: Any, Hs: Any, Lt: Any, opts: Any, P: Any, pol: Any, ul: Any, box: Any, X: Any, U: Any, R: Any,
@@ -88,8 +92,8 @@ def run(  # noqa: C901, PLR0915 - one pass over the steps, on purpose
     step's buffers (:func:`buffers`). A whole run (``lean`` False): ``X`` (K+1, n), ``U`` (K+1, m),
     ``R`` (K+1, ns+2) = slacks, h_g, h_s, ``codes`` (K+1, 3) = (status, claimed, kind) with
     ``STATUS_CODES`` indices and kind 0 "", 1 hold, 2 backup, ``its`` (K+1,). A lean run
-    (``lean`` True, the batch): ``X`` (2, n) holds the last two states (step k in row k % 2), ``U``,
-    ``R``, ``codes``, ``its`` one row, and the streamed metrics go to ``mf``, ``mi``
+    (``lean`` True, the batch): ``X`` (2, n), step k's state in row 0 (the next one in row 1, then
+    copied to row 0), ``U``, ``R``, ``codes``, ``its`` one row, and the streamed metrics go to ``mf``, ``mi``
     (:func:`~ptzcbf_bench.engine.batch.stream.stream_step`, which the numpy batch runs too;
     ``red = (kT and goal eps, A_pos, b_pos, A_u, b_u)``); the arithmetic is the same step for step.
     """
@@ -111,7 +115,7 @@ def run(  # noqa: C901, PLR0915 - one pass over the steps, on purpose
     xa, xb, u0, urow = X[0:1], X[1:2], U[0:1], U[0]  # a lean run's two state rows and its input row
     lim, A_pos, b_pos, A_all, b_all = red
     for k in range(K + 1):
-        kx = k & 1 if lean else k
+        kx = 0 if lean else k
         kr = 0 if lean else k
         if pol[2] == 0:
             for j in range(nc):
@@ -153,16 +157,19 @@ def run(  # noqa: C901, PLR0915 - one pass over the steps, on purpose
             stream_step(k, stat, z0, hg[0], hs[0], urow, lim, A_pos, b_pos, A_all, b_all, mf, mi)
         if k == K:
             break
-        if lean:  # step k's state in xa, the next one into xb (the rows swap every step)
+        if lean:  # step k's state in row 0, the next one into row 1, copied to row 0 once finite
             rk4(xa, u0, dt, sp, xb, ts[k], pp, dp, W)
-            xa, xb = xb, xa
-            nxt = xa
+            if not finite(X, 1):
+                return k, 1
+            for i in range(n):
+                X[0, i] = X[1, i]
+            build(xa, ts[k + 1], mp, sp, q, A, b, hg, hs)
         else:
             nxt = X[k + 1 : k + 2]
             rk4(X[k : k + 1], U[k : k + 1], dt, sp, nxt, ts[k], pp, dp, W)
-        if not finite(nxt[0]):
-            return k, 1
-        build(nxt, ts[k + 1], mp, sp, q, A, b, hg, hs)
+            if not finite(X, k + 1):
+                return k, 1
+            build(nxt, ts[k + 1], mp, sp, q, A, b, hg, hs)
     return K, 0
 
 
@@ -179,22 +186,37 @@ def run_whole(
 
 
 @njit(cache=True, nogil=True)
-def buffers(nz: int, nc: int, m: int, n: int) -> tuple[np.ndarray, ...]:  # pragma: no cover - compiled
-    """``run``'s step buffers: q, A, b, h_g, h_s, z, y, status, iterations, L_g h_s, the check's
-    residuals and scratch, the RK4 scratch (6, n) (one set per member)."""
-    return (np.zeros((1, nz)), np.zeros((1, nc, nz)), np.zeros((1, nc)), np.zeros(1), np.zeros(1),
-            np.empty((1, nz)), np.empty((1, nc)), np.empty(1, dtype=np.int8), np.empty(1, dtype=np.int32),
-            np.empty(m), np.empty(8), np.empty(nz), np.empty((6, n)))  # fmt: skip
+def member_buffers(nz: int, nc: int, m: int, n: int) -> tuple[Any, Any]:  # pragma: no cover - compiled
+    """``(wb, wk)``: ``run``'s step buffers (q, A, b, h_g, h_s, z, y, status, iterations, L_g h_s, the
+    check's residuals and scratch, the RK4 scratch (6, n)) and the gi workspace
+    (:func:`ptzcbf_bench.solvers._gi_kernel.workspace`) of one member, carved from one zeroed block.
 
-
-@njit(cache=True, nogil=True)
-def workspace(nz: int, nc: int) -> tuple[np.ndarray, ...]:  # pragma: no cover - compiled
-    """:func:`ptzcbf_bench.solvers._gi_kernel.workspace`, compiled (one per member)."""
-    n1 = nz + 1
-    nc1 = max(nc, 1)
-    return (np.empty((nc1, nz)), np.empty((nz, n1)), np.zeros((n1, n1)), np.empty(n1, dtype=np.int64),
-            np.empty(nc1, dtype=np.bool_), np.empty(nz), np.empty(nz), np.empty(n1), np.empty(n1),
-            np.empty(nz), np.empty(n1), np.empty(n1))  # fmt: skip
+    One block, not 25 allocations: where small arrays land relative to each other decides how fast a
+    step runs (loads and stores 4 KiB apart alias; a run from the cache ran 0.57-1.04 us/step by heap
+    state alone); in one block of a few hundred bytes their offsets are fixed.
+    """
+    n1, nc1 = nz + 1, max(nc, 1)
+    sizes = (nz, nc * nz, nc, 1, 1, nz, nc, m, 8, nz, 6 * n,  # q A b hg hs z y lg o8 aty W
+             nc1 * nz, nz * n1, n1 * n1, nz, nz, n1, n1, nz, n1, n1)  # G Q R c w yW v d r s  # fmt: skip
+    o = np.zeros(len(sizes) + 1, dtype=np.int64)
+    for i, k in enumerate(sizes):
+        o[i + 1] = o[i] + k
+    nf = o[-1]
+    block = np.zeros(8 * (nf + n1 + 1) + nc1, dtype=np.uint8)
+    f = block[: 8 * nf].view(np.float64)
+    q, A, b = f[o[0] : o[1]].reshape((1, nz)), f[o[1] : o[2]].reshape((1, nc, nz)), f[o[2] : o[3]].reshape((1, nc))
+    hg, hs, z, y = f[o[3] : o[4]], f[o[4] : o[5]], f[o[5] : o[6]].reshape((1, nz)), f[o[6] : o[7]].reshape((1, nc))
+    lg, o8, aty, W = f[o[7] : o[8]], f[o[8] : o[9]], f[o[9] : o[10]], f[o[10] : o[11]].reshape((6, n))
+    G, Q = f[o[11] : o[12]].reshape((nc1, nz)), f[o[12] : o[13]].reshape((nz, n1))
+    R, c, w = f[o[13] : o[14]].reshape((n1, n1)), f[o[14] : o[15]], f[o[15] : o[16]]
+    yW, v, d, r, s = f[o[16] : o[17]], f[o[17] : o[18]], f[o[18] : o[19]], f[o[19] : o[20]], f[o[20] : o[21]]
+    p = 8 * nf
+    Wi = block[p : p + 8 * n1].view(np.int64)
+    itn = block[p + 8 * n1 : p + 8 * n1 + 4].view(np.int32)
+    st = block[p + 8 * n1 + 4 : p + 8 * n1 + 5].view(np.int8)
+    inW = block[p + 8 * n1 + 8 : p + 8 * n1 + 8 + nc1].view(np.bool_)
+    wb = (q, A, b, hg, hs, z, y, st, itn, lg, o8, aty, W)
+    return wb, (G, Q, R, Wi, inW, c, w, yW, v, d, r, s)
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -219,12 +241,13 @@ def run_chunk(
         mf = MF[i].copy()
         mi = MI[i].copy()
         X = np.empty((2, n))
+        wb, wk = member_buffers(nz, nc, m, n)
         k, f = run(build, rk4, safe_lg, X0[i].copy(), ts, dt, mp, sp, pp, DP[i].copy(), H, Hs, Lt, opts, P, pol,
                    np.zeros(m), box, X, np.empty((1, m)), np.empty((1, nz - m + 2)), np.empty((1, 3), dtype=np.int8),
-                   np.empty(1, dtype=np.int32), ws, workspace(nz, nc), buffers(nz, nc, m, n), red, mf, mi,
+                   np.empty(1, dtype=np.int32), ws, wk, wb, red, mf, mi,
                    True)  # fmt: skip
         MF[i] = mf
         MI[i] = mi
-        XL[i] = X[k & 1]
+        XL[i] = X[0]
         last[i] = k
         flags[i] = f

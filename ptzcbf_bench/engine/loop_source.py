@@ -8,7 +8,9 @@ kept in strings): the generated kernels' RK4 (:data:`RK4_PLAIN`), the plant head
 ``rhs`` and ``safe_lg`` (:mod:`~ptzcbf_bench.engine.codegen_methods`), a plant header and the
 callbacks into one module of the kernel cache (:func:`~ptzcbf_bench.engine.codegen_cache.import_source`):
 numba caches a function on disk only when what it calls are module-level functions, so each pair
-gets its module.
+gets its module. The kernels allocate nothing and compile without numba's runtime (``_nrt=False``, as
+:func:`~ptzcbf_bench.engine.loop_kernel.run`): a view such as ``W[0]`` would otherwise cost an atomic
+reference count pair at every call.
 """
 
 from __future__ import annotations
@@ -32,17 +34,17 @@ from numba import cfunc
 from ptzcbf_bench.engine.loop_kernel import BUILD_SIG, LG_SIG, RK4_SIG
 
 
-@cfunc(BUILD_SIG, cache=True, error_model="numpy")
+@cfunc(BUILD_SIG, cache=True, error_model="numpy", _nrt=False)
 def build_c(X, t, mp, sp, q, A, b, hg, hs):
     build(X, t, mp, sp, q, A, b, hg, hs)
 
 
-@cfunc(RK4_SIG, cache=True, error_model="numpy")
+@cfunc(RK4_SIG, cache=True, error_model="numpy", _nrt=False)
 def rk4_c(X, U, dt, sp, out, t, pp, dp, W):
     rk4(X, U, dt, sp, out, t, pp, dp, W)
 
 
-@cfunc(LG_SIG, cache=True, error_model="numpy")
+@cfunc(LG_SIG, cache=True, error_model="numpy", _nrt=False)
 def safe_lg_c(x, sp, out):
     safe_lg(x, sp, out)
 """
@@ -64,7 +66,7 @@ def _imports(fn: Any, alias: str) -> str:
 
 GENERATED_PLANT = """
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, inline="always", _nrt=False)
 def rk4(X, U, dt, sp, out, t, pp, dp, W):
     rk4_plain(X, U, dt, sp, out, W)
 """
@@ -72,7 +74,7 @@ def rk4(X, U, dt, sp, out, t, pp, dp, W):
 
 _DISTURBED = """
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, _nrt=False)
 def rk4(X, U, dt, sp, out, t, pp, dp, W):
     n = X.shape[1]
     x, u = X[0], U[0]
@@ -98,7 +100,7 @@ def rk4(X, U, dt, sp, out, t, pp, dp, W):
 
 RK4_PLAIN = '''
 
-@njit(cache=True, nogil=True, error_model='numpy')
+@njit(cache=True, nogil=True, error_model='numpy', _nrt=False)
 def rk4_plain(X, U, dt, sp, out, W):
     """rk4_step over rhs with U held, member by member (the ode4 tableau, numpy's order of operations);
     W (>= 5, n): scratch (no allocation per step)."""

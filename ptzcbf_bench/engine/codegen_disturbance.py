@@ -35,6 +35,8 @@ import math
 
 import numpy as np
 from numba import njit
+
+from ptzcbf_bench.model import _numba  # noqa: F401 - numba's settings
 '''
 
 

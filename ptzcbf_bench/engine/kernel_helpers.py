@@ -11,6 +11,8 @@ import math
 
 from numba import njit
 
+from ptzcbf_bench.model import _numba  # noqa: F401 - numba's settings before any kernel compiles
+
 __all__ = ["_max", "_min", "_sign"]
 
 

@@ -5,6 +5,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from ptzcbf_bench.model import _numba  # noqa: F401 - numba's settings before any kernel compiles
+
 __all__ = ["passes", "residuals_kernel"]
 
 

@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from ptzcbf_bench.model import _numba  # noqa: F401 - numba's settings before any kernel compiles
 from ptzcbf_bench.model._validation import FloatArray
 from ptzcbf_bench.model.errors import InvalidArgument
 from ptzcbf_bench.model.solution import Status

@@ -287,8 +287,7 @@ def test_the_loop_runs_as_plain_python_and_equals_the_compiled_loop():
     and records bit for bit."""
     import types
 
-    from ptzcbf_bench.engine import loop_kernel
-    from ptzcbf_bench.engine.loop import run_loop
+    from ptzcbf_bench.engine.loop import compiled_loop, run_loop
 
     case = seed_case(horizon=0.5)
     ctrl = make_controller(case, "pt_zcbf", "gi")
@@ -299,16 +298,47 @@ def test_the_loop_runs_as_plain_python_and_equals_the_compiled_loop():
     compiled = run_loop(ctrl, plan, case.system, case.x0, ts, case.dt)
     fresh = make_controller(case, "pt_zcbf", "gi")  # the same cold start (a backend keeps its active set)
     with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(loop_kernel, "run", loop_kernel.run.py_func)
-        mp.setattr(loop_kernel, "run_whole", loop_kernel.run_whole.py_func)
-        mp.setattr(loop_kernel, "literally", lambda v: v)
-        mp.setattr(loop_kernel, "member_buffers", loop_kernel.member_buffers.py_func)
+        lk = compiled_loop()  # the module the engines call (a compiled copy of loop_kernel)
+        calls = []
+        run_py = lk.run.py_func
+        mp.setattr(lk, "run", lambda *a: calls.append(1) or run_py(*a))
+        mp.setattr(lk, "run_whole", lk.run_whole.py_func)
+        mp.setattr(lk, "literally", lambda v: v)
+        mp.setattr(lk, "member_buffers", lk.member_buffers.py_func)
         plain = run_loop(fresh, dataclasses.replace(plan, module=py_mod), case.system, case.x0, ts, case.dt)
+    assert calls == [1]  # the interpreter ran the loop (the engines call this module)
     assert np.array_equal(compiled[0], plain[0]) and np.array_equal(compiled[1], plain[1])
     assert compiled[3] == plain[3] == len(ts) - 1
     for key, col in compiled[2].items():
         if key not in ("solve_time_s", "build_time_s"):
             assert np.array_equal(col, plain[2][key], equal_nan=col.dtype.kind == "f"), key
+
+
+def test_a_compiled_copy_is_renamed_when_a_callee_or_the_vectorizer_setting_changes(tmp_path, monkeypatch):
+    """numba keeps a cached function while its own file is unchanged, with its callees' old machine code:
+    the engines' compiled loop is a copy named by its callees' files and numba's vectorizer setting."""
+    import importlib
+
+    import numba
+
+    from ptzcbf_bench.engine import codegen_cache
+    from ptzcbf_bench.engine.loop import compiled_loop
+
+    (tmp_path / "callee_mod2.py").write_text("def f():\n    return 1\n")
+    (tmp_path / "caller_mod2.py").write_text("from callee_mod2 import f\n\n\ndef g():\n    return f()\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.setenv("PTZCBF_BENCH_KERNEL_DIR", str(tmp_path / "kernels"))
+    monkeypatch.setattr(codegen_cache, "_STAMPS", {})
+    caller = importlib.import_module("caller_mod2")
+    first = codegen_cache.compiled_copy(caller)
+    assert first.g() == 1 and first.__name__.startswith("ptzcbf_gen_copy_")
+    (tmp_path / "callee_mod2.py").write_text("def f():\n    return 2\n")
+    monkeypatch.setattr(codegen_cache, "_STAMPS", {})  # a new process reads the files again
+    second = codegen_cache.compiled_copy(caller)
+    assert second.__name__ != first.__name__
+    monkeypatch.setattr(numba.config, "LOOP_VECTORIZE", 1 - int(numba.config.LOOP_VECTORIZE))
+    assert codegen_cache.compiled_copy(caller).__name__ != second.__name__
+    assert compiled_loop().__name__.startswith("ptzcbf_gen_copy_")
 
 
 def test_a_generated_module_is_renamed_when_a_module_it_imports_from_changes(tmp_path, monkeypatch):

@@ -18,7 +18,7 @@ from types import ModuleType
 from ptzcbf_bench.engine.codegen import TraceError
 from ptzcbf_bench.model.paths import kernel_dir
 
-__all__ = ["HELPERS", "import_source", "kernel_dir"]
+__all__ = ["HELPERS", "compiled_copy", "import_source", "kernel_dir"]
 
 
 _MODULES: dict[str, ModuleType] = {}
@@ -52,6 +52,22 @@ def import_source(source: str, prefix: str = "k") -> ModuleType:
     spec.loader.exec_module(mod)
     _MODULES[name] = mod
     return mod
+
+
+def compiled_copy(module: ModuleType) -> ModuleType:
+    """``module``'s numba functions compiled from a copy of its file in the kernel cache.
+
+    numba keeps a cached function as long as its own file is unchanged, with the machine code of every
+    callee it inlined or linked from other files: an edit or an upgrade of a callee (the gi kernel, the
+    check), or another ``numba.config.LOOP_VECTORIZE``, would leave the old code running. The copy is
+    :func:`import_source`'s, named by its text, the files it imports from and that setting, so any of
+    them changing makes a new module. The package module stays the code that ruff, mypy and the
+    tests read; a test that patches it patches ``compiled_copy(module)``.
+    """
+    import numba
+
+    head = f"# compiled copy of {module.__name__} (LOOP_VECTORIZE={int(numba.config.LOOP_VECTORIZE)})\n"  # type: ignore[attr-defined]
+    return import_source(head + Path(str(module.__file__)).read_text(), "copy")
 
 
 _IMPORT = re.compile(r"^from ([\w.]+) import", re.MULTILINE)

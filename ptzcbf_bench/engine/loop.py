@@ -35,7 +35,7 @@ import numpy as np
 
 from ptzcbf_bench.engine import loop_kernel
 from ptzcbf_bench.engine import loop_source as ls
-from ptzcbf_bench.engine.codegen_cache import HELPERS, import_source
+from ptzcbf_bench.engine.codegen_cache import HELPERS, compiled_copy, import_source
 from ptzcbf_bench.model._validation import FloatArray
 from ptzcbf_bench.model.errors import SolverFailure
 from ptzcbf_bench.model.kernels import (
@@ -45,7 +45,19 @@ from ptzcbf_bench.model.kernels import (
 )
 from ptzcbf_bench.model.record import code_strings, failure_message, step_records
 
-__all__ = ["RTOL", "LoopPlan", "NotOffered", "loop_plan", "no_stream", "run_loop"]
+__all__ = ["RTOL", "LoopPlan", "NotOffered", "compiled_loop", "loop_plan", "no_stream", "run_loop"]
+
+_LOOP: list[ModuleType] = []
+
+
+def compiled_loop() -> ModuleType:
+    """The module whose ``run_whole``, ``run_chunk`` and ``member_buffers`` the engines call: a compiled copy
+    of :mod:`~ptzcbf_bench.engine.loop_kernel` (:func:`~ptzcbf_bench.engine.codegen_cache.compiled_copy`,
+    so that an edit of the gi kernel or the check never leaves a stale compiled loop in numba's cache)."""
+    if not _LOOP:
+        _LOOP.append(compiled_copy(loop_kernel))
+    return _LOOP[0]
+
 
 RTOL = 1e-9
 """Generated kernels: ``|kernel - Method.build| <= RTOL (1 + |Method.build|)`` per entry (and RK4)."""
@@ -315,11 +327,12 @@ def run_loop(
     X, U = np.full((K + 1, n), np.nan), np.full((K + 1, m), np.nan)
     R = np.full((K + 1, nz - m + 2), np.nan)
     codes, its = np.zeros((K + 1, 3), dtype=np.int8), np.zeros(K + 1, dtype=np.int32)
-    wb, wk = loop_kernel.member_buffers(nz, nc, m, n)
+    lk = compiled_loop()
+    wb, wk = lk.member_buffers(nz, nc, m, n)
     t0 = time.perf_counter_ns()
     mod = plan.module
     with np.errstate(all="ignore"):
-        last, flag = loop_kernel.run_whole(
+        last, flag = lk.run_whole(
             mod.build_c, mod.rk4_c, mod.safe_lg_c, np.ascontiguousarray(x0, dtype=np.float64), ts, dt,
             plan.mp, plan.sp, plan.pp, plan.dp, H, Hs, Lt, opts, P, pol, u0.copy(),
             box, X, U, R, codes, its, solver._ws, wk, wb, no_stream(m),

@@ -185,7 +185,9 @@ def _run_group(
     XL = np.full(X0.shape, np.nan)
     last, flags = np.zeros(B, dtype=np.int64), np.zeros(B, dtype=np.int64)
     X0 = np.ascontiguousarray(X0, dtype=np.float64)
-    from ptzcbf_bench.engine.loop_kernel import run_chunk
+    from ptzcbf_bench.engine.loop import compiled_loop
+
+    run_chunk = compiled_loop().run_chunk
 
     mod = plan.module
     fns = (mod.build_c, mod.rk4_c, mod.safe_lg_c)

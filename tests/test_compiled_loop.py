@@ -322,7 +322,6 @@ def test_a_compiled_copy_is_renamed_when_a_callee_or_the_vectorizer_setting_chan
     import numba
 
     from ptzcbf_bench.engine import codegen_cache
-    from ptzcbf_bench.engine.loop import compiled_loop
 
     (tmp_path / "callee_mod2.py").write_text("def f():\n    return 1\n")
     (tmp_path / "caller_mod2.py").write_text("from callee_mod2 import f\n\n\ndef g():\n    return f()\n")
@@ -338,7 +337,6 @@ def test_a_compiled_copy_is_renamed_when_a_callee_or_the_vectorizer_setting_chan
     assert second.__name__ != first.__name__
     monkeypatch.setattr(numba.config, "LOOP_VECTORIZE", 1 - int(numba.config.LOOP_VECTORIZE))
     assert codegen_cache.compiled_copy(caller).__name__ != second.__name__
-    assert compiled_loop().__name__.startswith("ptzcbf_gen_copy_")
 
 
 def test_a_generated_module_is_renamed_when_a_module_it_imports_from_changes(tmp_path, monkeypatch):

@@ -24,6 +24,7 @@ loop's wall time per step (``solve_time_s``; ``build_time_s`` is 0).
 
 from __future__ import annotations
 
+import functools
 import time
 import weakref
 from collections.abc import Callable
@@ -38,25 +39,18 @@ from ptzcbf_bench.engine import loop_source as ls
 from ptzcbf_bench.engine.codegen_cache import HELPERS, compiled_copy, import_source
 from ptzcbf_bench.model._validation import FloatArray
 from ptzcbf_bench.model.errors import SolverFailure
-from ptzcbf_bench.model.kernels import (
-    disturbance_kernel,
-    held_input_rhs,
-    rk4_step,
-)
+from ptzcbf_bench.model.kernels import disturbance_kernel, held_input_rhs, rk4_step
 from ptzcbf_bench.model.record import code_strings, failure_message, step_records
 
 __all__ = ["RTOL", "LoopPlan", "NotOffered", "compiled_loop", "loop_plan", "no_stream", "run_loop"]
 
-_LOOP: list[ModuleType] = []
 
-
+@functools.cache
 def compiled_loop() -> ModuleType:
     """The module whose ``run_whole``, ``run_chunk`` and ``member_buffers`` the engines call: a compiled copy
     of :mod:`~ptzcbf_bench.engine.loop_kernel` (:func:`~ptzcbf_bench.engine.codegen_cache.compiled_copy`,
     so that an edit of the gi kernel or the check never leaves a stale compiled loop in numba's cache)."""
-    if not _LOOP:
-        _LOOP.append(compiled_copy(loop_kernel))
-    return _LOOP[0]
+    return compiled_copy(loop_kernel)
 
 
 RTOL = 1e-9

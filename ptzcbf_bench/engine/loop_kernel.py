@@ -226,16 +226,12 @@ def run_chunk(
     MI: Any, XL: Any, last: Any, flags: Any,
 ) -> None:  # pragma: no cover - compiled  # fmt: skip
     """The lean run of members ``lo..hi-1`` (one thread of a pool; nogil), each from
-    ``X0[i]`` with its disturbance parameters ``DP[i]``, a fresh active set, workspace and buffers,
-    no held input, and every array it touches its own copy: views of shared arrays would share one
-    reference count, which the threads would then fight over at every call."""
+    ``X0[i]`` with its disturbance parameters ``DP[i]``, a fresh active set, workspace and buffers and
+    no held input (``run`` counts no references, so the threads share the read-only arrays)."""
     nz = H.shape[0]
     nc = pol[4]
     n = X0.shape[1]
     m = box.shape[1]
-    ts, mp, sp, pp, H, Hs, Lt = ts.copy(), mp.copy(), sp.copy(), pp.copy(), H.copy(), Hs.copy(), Lt.copy()
-    P, pol, box = P.copy(), pol.copy(), box.copy()
-    red = (red[0].copy(), red[1].copy(), red[2].copy(), red[3].copy(), red[4].copy())
     for i in range(lo, hi):
         ws = np.zeros((1, nc), dtype=np.int8)
         mf = MF[i].copy()

@@ -56,18 +56,9 @@ def ref(x0, ts, dt, mp, sp, pp, dp, Hs, Lt, opts, nc, X, U):
     K = ts.shape[0] - 1
     nz = Hs.shape[1]
     m = U.shape[1]
-    q = np.zeros((1, nz))
-    A = np.zeros((1, nc, nz))
-    b = np.zeros((1, nc))
-    hg = np.zeros(1)
-    hs = np.zeros(1)
-    z = np.empty((1, nz))
-    y = np.empty((1, nc))
-    st = np.empty(1, dtype=np.int8)
-    it = np.empty(1, dtype=np.int32)
+    wb, wk = member_buffers(nz, nc, m, X.shape[1])
+    q, A, b, hg, hs, z, y, st, it, _lg, _o8, _aty, W = wb
     ws = np.zeros((1, nc), dtype=np.int8)
-    wk = member_buffers(nz, nc, m, X.shape[1])[1]
-    W = np.empty((6, X.shape[1]))
     X[0] = x0
     for k in range(K + 1):
         build(X[k : k + 1], ts[k], mp, sp, q, A, b, hg, hs)

@@ -89,7 +89,7 @@ def run(  # noqa: C901, PLR0915 - one pass over the steps, on purpose
 
     ``pol = [policy (0 hold, 1 backup, 2 raise), have a last input, warm start, has a box, nc]``;
     ``box`` (3, m) = lower, upper, safe input; ``ul``: the last input (overwritten); ``wb``: the
-    step's buffers (:func:`buffers`). A whole run (``lean`` False): ``X`` (K+1, n), ``U`` (K+1, m),
+    step's buffers (``wb`` of :func:`member_buffers`). A whole run (``lean`` False): ``X`` (K+1, n), ``U`` (K+1, m),
     ``R`` (K+1, ns+2) = slacks, h_g, h_s, ``codes`` (K+1, 3) = (status, claimed, kind) with
     ``STATUS_CODES`` indices and kind 0 "", 1 hold, 2 backup, ``its`` (K+1,). A lean run
     (``lean`` True, the batch): ``X`` (2, n), step k's state in row 0 (the next one in row 1, then

@@ -20,9 +20,7 @@ import os
 
 import numba
 
-__all__ = ["LOOP_VECTORIZE"]
+__all__: list[str] = []
 
 if "NUMBA_LOOP_VECTORIZE" not in os.environ:
     numba.config.LOOP_VECTORIZE = 0  # type: ignore[attr-defined]  # set by numba at import from the environment
-LOOP_VECTORIZE = bool(numba.config.LOOP_VECTORIZE)  # type: ignore[attr-defined]
-"""Whether numba's loop vectorizer is on in this process (off unless ``NUMBA_LOOP_VECTORIZE`` says so)."""

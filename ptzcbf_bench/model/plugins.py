@@ -1,10 +1,8 @@
 """Plugins named on the command line: a registry name, or an import path ``module:obj``.
 
-Every subcommand takes ``--method module:Class``, ``--solver module:Class`` and ``--scenario
-module:obj`` beside registered names, so a user's own plugin that nobody registered (a class in a
-test file, a scenario built in a script) reaches the command line. This is the one resolver they
-share: :func:`plugin_name` (the commands that look plugins up by name: ``simulate``, ``sweep``,
-``bench``, ``reproduce``) and :func:`plugin_class` (``verify``, which takes classes).
+Every subcommand takes ``--method module:Class``, ``--solver module:Class`` and ``--scenario module:obj``
+beside registered names, so an unregistered plugin of the user's reaches the command line:
+:func:`plugin_name` for the commands that look plugins up by name, :func:`plugin_class` for ``verify``.
 """
 
 from __future__ import annotations
@@ -14,11 +12,9 @@ from pathlib import Path
 from typing import Any
 
 from ptzcbf_bench.model.errors import InvalidArgument, PluginError, PtzcbfError
-from ptzcbf_bench.model.registry import Registry
+from ptzcbf_bench.model.registry import _SINGULAR, Registry
 
 __all__ = ["import_object", "is_import_path", "plugin_class", "plugin_name"]
-
-_WHAT = {"methods": "method", "solvers": "solver", "scenarios": "scenario", "systems": "system"}
 
 
 def is_import_path(value: Any) -> bool:
@@ -44,13 +40,8 @@ def import_object(value: str, what: str) -> Any:
 
 
 def plugin_class(reg: Registry, kind: str, value: Any, base: type) -> Any:
-    """The class a ``--method``/``--solver`` value names: a registry name, ``module:Class``, or the class.
-
-    ``module:Class`` imports ``module`` and takes its attribute ``Class`` (dots allowed), so a
-    class that was never registered (a user's own, in ``parametrize_with_checks``) can be named
-    on the command line, and its reproduce command finds it again.
-    """
-    what = _WHAT.get(kind, kind)
+    """The class a ``--method``/``--solver`` value names: a registry name, ``module:Class`` (dotted), or the class."""
+    what = _SINGULAR.get(kind, kind)
     if isinstance(value, str) and ":" in value:
         value = import_object(value, what)
     elif isinstance(value, str):
@@ -73,7 +64,8 @@ def plugin_name(reg: Registry, kind: str, value: str, flag: str | None = None) -
     """
     if not is_import_path(value):
         return value
-    flag = flag or f"--{_WHAT.get(kind, kind)}"
+    what = _SINGULAR.get(kind, kind)
+    flag = flag or f"--{what}"
     obj = import_object(value, flag)
     if kind == "scenarios":
         from ptzcbf_bench.model.scenario import Scenario
@@ -97,7 +89,7 @@ def plugin_name(reg: Registry, kind: str, value: str, flag: str | None = None) -
         raise InvalidArgument(
             flag,
             value,
-            f"its name {name!r} is already the registered {_WHAT.get(kind, kind)} {name!r}; give it a name of its own",
+            f"its name {name!r} is already the registered {what} {name!r}; give it a name of its own",
         )
     try:
         reg.register(kind, name, obj, source="api")

@@ -9,6 +9,7 @@ sessions need; every backend maps ``+inf`` to its own notion of "no bound".
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -189,20 +190,16 @@ class Residuals:
 _DEFAULT_TOL = Tolerance()
 _NAN = float("nan")
 _FAILED = Residuals(_NAN, _NAN, _NAN, _NAN, _NAN, _NAN, _NAN, False)
-_KERNEL: Any = None
 
 
+@functools.cache
 def _kernel() -> Any:
     """The compiled check (numba), or ``False`` when numba is unavailable (numpy path then)."""
-    global _KERNEL
-    if _KERNEL is None:
-        try:
-            from ptzcbf_bench.model._kernels import residuals_kernel
-        except ImportError:  # numba missing or broken: the numpy path gives the same numbers
-            _KERNEL = False
-        else:
-            _KERNEL = residuals_kernel
-    return _KERNEL
+    try:
+        from ptzcbf_bench.model._kernels import residuals_kernel
+    except ImportError:  # numba missing or broken: the numpy path gives the same numbers
+        return False
+    return residuals_kernel
 
 
 def residuals(qp: QP, z: FloatArray, y: FloatArray | None = None, tol: Tolerance | None = None) -> Residuals:
@@ -220,41 +217,41 @@ def residuals(qp: QP, z: FloatArray, y: FloatArray | None = None, tol: Tolerance
         return _residuals_numpy(qp, z, y, tol)
     use_y = y is not None
     out = kernel(qp.H, qp.q, qp.A, qp.b, z, y if use_y else z, use_y, np.empty(8), np.empty(qp.n_vars)).tolist()
+    return _verdict(out, use_y, tol)
+
+
+def _verdict(out: Sequence[float], use_y: bool, tol: Tolerance) -> Residuals:
+    """:class:`Residuals` of the kernel's eight numbers (``out[0]`` NaN: non-finite ``z``; ``out[2]`` NaN with
+    ``use_y``: a non-finite multiplier on an active row)."""
     r_p, r_p_rel, r_d, d_rel, r_g, g_rel, neg, neg_rel = out
-    if r_p != r_p:  # NaN: non-finite z
+    if r_p != r_p:
         return _FAILED
     passed = r_p_rel <= tol.primal
     if not use_y:
         return Residuals(r_p, r_p_rel, _NAN, _NAN, _NAN, _NAN, _NAN, passed)
-    if r_d != r_d:  # NaN: non-finite multiplier on an active row
+    if r_d != r_d:
         return Residuals(r_p, r_p_rel, _NAN, _NAN, _NAN, _NAN, _NAN, False)
     passed = passed and d_rel <= tol.dual and g_rel <= tol.gap and neg_rel <= tol.dual
     return Residuals(r_p, r_p_rel, r_d, d_rel, r_g, g_rel, neg, passed)
 
 
 def _residuals_numpy(qp: QP, z: FloatArray, y: FloatArray | None, tol: Tolerance) -> Residuals:
-    """:func:`residuals` with numpy, for larger QPs."""
-    nan = _NAN
+    """:func:`residuals` with numpy (the reference the kernel is tested against)."""
     if not np.all(np.isfinite(z)):
         return _FAILED
     act = np.isfinite(qp.b)
     A = qp.A[act]
     b = qp.b[act]
-    Az = A @ z
-    viol = np.maximum(Az - b, 0.0)
+    viol = np.maximum(A @ z - b, 0.0)
     scale = 1.0 + np.maximum(np.abs(b), np.abs(A) @ np.abs(z))
     r_p = float(viol.max(initial=0.0))
     r_p_rel = float((viol / scale).max(initial=0.0))
-    passed = r_p_rel <= tol.primal
-    if y is None:
-        return Residuals(r_p, r_p_rel, nan, nan, nan, nan, nan, bool(passed))
-    if not np.all(np.isfinite(y[act])):
-        return Residuals(r_p, r_p_rel, nan, nan, nan, nan, nan, False)
+    if y is None or not np.all(np.isfinite(y[act])):
+        return _verdict((r_p, r_p_rel, *(_NAN,) * 6), y is not None, tol)
     ya = y[act]
     Hz = qp.H @ z
     ATy = A.T @ ya
-    r_d_vec = Hz + qp.q + ATy
-    r_d = float(np.abs(r_d_vec).max(initial=0.0))
+    r_d = float(np.abs(Hz + qp.q + ATy).max(initial=0.0))
     d_scale = 1.0 + max(
         float(np.abs(Hz).max(initial=0.0)),
         float(np.abs(qp.q).max(initial=0.0)),
@@ -266,10 +263,7 @@ def _residuals_numpy(qp: QP, z: FloatArray, y: FloatArray | None, tol: Tolerance
     r_g = abs(zHz + qz + by)
     g_scale = 1.0 + max(abs(zHz), abs(qz), abs(by))
     neg = float(np.maximum(-ya, 0.0).max(initial=0.0))
-    d_rel = r_d / d_scale
-    g_rel = r_g / g_scale
-    passed = passed and d_rel <= tol.dual and g_rel <= tol.gap and neg / d_scale <= tol.dual
-    return Residuals(r_p, r_p_rel, r_d, d_rel, r_g, g_rel, neg, bool(passed))
+    return _verdict((r_p, r_p_rel, r_d, r_d / d_scale, r_g, r_g / g_scale, neg, neg / d_scale), True, tol)
 
 
 class QPBatch:

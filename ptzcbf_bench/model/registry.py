@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import importlib.metadata
 import os
-from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -25,13 +24,7 @@ __all__ = ["DISABLE_ENV", "KINDS", "OWN_DISTRIBUTION", "Registry", "loaded_regis
 DISABLE_ENV = "PTZCBF_BENCH_DISABLE_PLUGINS"
 OWN_DISTRIBUTION = "ptzcbf-bench"
 KINDS = ("methods", "solvers", "systems", "scenarios", "properties")
-_SINGULAR = {
-    "methods": "method",
-    "solvers": "solver",
-    "systems": "system",
-    "scenarios": "scenario",
-    "properties": "property",
-}
+_SINGULAR = {**{kind: kind[:-1] for kind in KINDS}, "properties": "property"}
 
 
 @dataclass(frozen=True)
@@ -62,14 +55,11 @@ def _validate(kind: str, name: str, obj: Any) -> None:
 
     if kind == "methods":
         need(_is_subclass(obj, Method), "must be a subclass of ptzcbf_bench.Method")
-        need(
-            getattr(obj, "__abstractmethods__", None) == frozenset(),
-            f"has unimplemented abstract methods {sorted(getattr(obj, '__abstractmethods__', ()))}",
-        )
     elif kind == "solvers":
         need(_is_subclass(obj, SolverBackend), "must be a subclass of ptzcbf_bench.solvers.SolverBackend")
         for attr in ("module", "distribution"):
             need(isinstance(getattr(obj, attr, None), str), f"class attribute {attr!r} (str) is missing")
+    if kind in ("methods", "solvers"):
         need(
             getattr(obj, "__abstractmethods__", None) == frozenset(),
             f"has unimplemented abstract methods {sorted(getattr(obj, '__abstractmethods__', ()))}",
@@ -101,9 +91,8 @@ class Registry:
     def __init__(self, load_entry_points: bool = True) -> None:
         self._entries: dict[str, dict[str, Entry]] = {k: {} for k in KINDS}
         self._broken: dict[tuple[str, str], str] = {}
-        # Each kind's entry points are imported on its first use (issue 29: a command that needs scenarios
-        # only does not import every property, hence the verifier, Hypothesis and scipy.optimize). Which
-        # distributions count is decided now, as an eager load would.
+        # each kind's entry points are imported on its first use (a command needing scenarios only does not
+        # import every property, hence Hypothesis and scipy.optimize)
         self._lazy = load_entry_points
         self._loaded: set[str] = set()
         self._own_only = os.environ.get(DISABLE_ENV, "").strip().lower() not in ("", "0", "false", "no")
@@ -228,6 +217,3 @@ def reset_registry() -> None:
     """Drop the process-wide registry (the next :func:`registry` call reloads)."""
     global _REGISTRY
     _REGISTRY = None
-
-
-Factory = Callable[..., Any]

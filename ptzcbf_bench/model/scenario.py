@@ -6,7 +6,7 @@ may change, and the factory turns one full parameter set into a :class:`Case`.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -61,15 +61,12 @@ class Case:
     disturbance: Disturbance | None = None
     method_params: dict[str, dict[str, Any]] = field(default_factory=dict)
     validity: dict[str, tuple[float, float]] = field(default_factory=dict)
-    """Where the model is valid, per state name: ``{"D": (0.0, inf)}`` (data: a run may stop there)."""
 
     def params_for(self, method: str | type) -> dict[str, Any]:
         """The scenario's parameters for ``method``: the shared ones (``"*"``), then its own.
 
-        ``method`` is a registry name or a method class. For a class, the parameters of
-        every registered name along its base classes apply too, base first: a subclass
-        of ``pt_zcbf`` registered under another name still gets the scenario's ``pt_zcbf``
-        parameters (``s_bar``, gains), then its own.
+        ``method`` is a registry name or a method class; for a class, those of every name along its bases
+        apply too, base first (a subclass of ``pt_zcbf`` gets ``pt_zcbf``'s, then its own).
         """
         out = dict(self.method_params.get("*", {}))
         for name in [method] if isinstance(method, str) else method_lineage(method):
@@ -241,12 +238,13 @@ def _without_x0(overrides: Mapping[str, Any] | None) -> dict[str, Any]:
 
 def _check_x0(value: Any) -> tuple[float, ...]:
     """The override ``x0`` as floats: a 1-D sequence of finite numbers (length checked per case)."""
+    reason = "expected a sequence of numbers (the initial state, shape (n,))"
     if isinstance(value, str | bytes) or np.ndim(value) != 1:
-        raise InvalidArgument("x0", value, "expected a sequence of numbers (the initial state, shape (n,))")
+        raise InvalidArgument("x0", value, reason)
     try:
         x0 = tuple(float(v) for v in value)
     except (TypeError, ValueError):
-        raise InvalidArgument("x0", value, "expected a sequence of numbers (the initial state, shape (n,))") from None
+        raise InvalidArgument("x0", value, reason) from None
     if not all(np.isfinite(x0)):
         raise InvalidArgument("x0", value, "expected finite numbers")
     return x0
@@ -305,19 +303,20 @@ class Scenario:
                 if key not in self.defaults or key in ("dt", "horizon"):
                     raise InvalidArgument("initial_set.params", key, f"not a parameter of scenario {self.name!r}")
 
+    def _declared_initial_set(self) -> InitialSet:
+        if self.initial_set is None:
+            raise InvalidArgument("initial_set", None, f"scenario {self.name!r} declares no initial set")
+        return self.initial_set
+
     def sample_initial(
         self, rng: np.random.Generator, n: int, overrides: Mapping[str, Any] | None = None
     ) -> list[dict[str, Any]]:
         """``n`` override mappings drawn uniformly from :attr:`initial_set` (see :meth:`InitialSet.sample`)."""
-        if self.initial_set is None:
-            raise InvalidArgument("initial_set", None, f"scenario {self.name!r} declares no initial set")
-        return self.initial_set.sample(rng, n, self, overrides)
+        return self._declared_initial_set().sample(rng, n, self, overrides)
 
     def in_initial_set(self, points: Sequence[Mapping[str, Any]], tol: float = 0.0) -> np.ndarray:
         """Membership (S,) bool of override mappings in :attr:`initial_set` (see :meth:`InitialSet.contains`)."""
-        if self.initial_set is None:
-            raise InvalidArgument("initial_set", None, f"scenario {self.name!r} declares no initial set")
-        return self.initial_set.contains(self, points, tol)
+        return self._declared_initial_set().contains(self, points, tol)
 
     @property
     def parameters(self) -> list[str]:
@@ -414,14 +413,7 @@ def parse_set(items: Sequence[str]) -> dict[str, ParamValue]:
     A KEY given twice raises InvalidArgument (the last one would silently win otherwise).
     """
     out: dict[str, ParamValue] = {}
-    seen: dict[str, str] = {}
-    for item in items:
-        key, sep, text = item.partition("=")
-        key = key.strip()
-        if not sep or not key:
-            raise InvalidArgument("--set", item, "expected KEY=VALUE")
-        _refuse_repeat("--set", item, key, seen)
-        text = text.strip()
+    for item, key, text in _key_values(items, "--set"):
         if text.lower() in ("none", "null", "off"):
             out[key] = None
             continue
@@ -440,13 +432,7 @@ def parse_options(items: Sequence[str], option: str) -> dict[str, Any]:
     naming ``option``, and so does a KEY given twice.
     """
     out: dict[str, Any] = {}
-    seen: dict[str, str] = {}
-    for item in items:
-        key, sep, text = item.partition("=")
-        key, text = key.strip(), text.strip()
-        if not sep or not key:
-            raise InvalidArgument(option, item, "expected KEY=VALUE")
-        _refuse_repeat(option, item, key, seen)
+    for _, key, text in _key_values(items, option):
         low = text.lower()
         value: Any
         if low in ("true", "false"):
@@ -465,8 +451,16 @@ def parse_options(items: Sequence[str], option: str) -> dict[str, Any]:
     return out
 
 
-def _refuse_repeat(option: str, item: str, key: str, seen: dict[str, str]) -> None:
-    """Raise InvalidArgument when ``key`` was already given (``seen``: key -> its first item)."""
-    if key in seen:
-        raise InvalidArgument(option, item, f"{key!r} is already set by {option} {seen[key]}; give each key once")
-    seen[key] = item
+def _key_values(items: Sequence[str], option: str) -> Iterator[tuple[str, str, str]]:
+    """``(item, KEY, VALUE)`` of each ``KEY=VALUE`` item, stripped; InvalidArgument naming ``option`` for an item
+    without ``=`` or a KEY given twice."""
+    seen: dict[str, str] = {}
+    for item in items:
+        key, sep, text = item.partition("=")
+        key = key.strip()
+        if not sep or not key:
+            raise InvalidArgument(option, item, "expected KEY=VALUE")
+        if key in seen:
+            raise InvalidArgument(option, item, f"{key!r} is already set by {option} {seen[key]}; give each key once")
+        seen[key] = item
+        yield item, key, text.strip()

@@ -1,10 +1,8 @@
 """The contract every QP solver backend fulfils.
 
-A backend knows QPs only (no system, method or simulator). It keeps a persistent
-session: the first :meth:`SolverBackend.solve` sets the solver up, later calls with
-the same structure (variable and row names, shapes) update the data and solve,
-warm-started where the solver supports it. Every answer goes through
-:func:`ptzcbf_bench.model.solution.finalize`, the independent check.
+A backend knows QPs only. It keeps a persistent session: the first :meth:`SolverBackend.solve` sets
+the solver up, later calls with the same structure update the data (warm-started where supported).
+Every answer goes through :func:`ptzcbf_bench.model.solution.finalize`, the independent check.
 """
 
 from __future__ import annotations
@@ -78,23 +76,15 @@ def _kind_of(value: Any) -> SettingKind | None:
 
 
 def _fits(kind: SettingKind, value: Any) -> bool:
-    is_bool = isinstance(value, bool | np.bool_)
-    if kind == "bool":
-        return is_bool
-    if kind == "int":
-        return isinstance(value, numbers.Integral) and not is_bool
-    if kind == "number":
-        return isinstance(value, numbers.Real) and not is_bool
-    return isinstance(value, str)
+    have = _kind_of(value)
+    return have == kind or (kind == "number" and have == "int")
 
 
 @dataclass(frozen=True)
 class Availability:
     """Whether a backend can run here, its package version, and why not.
 
-    ``checked`` says how it was found: ``"metadata"`` (the package is installed: found by
-    :func:`importlib.util.find_spec`, version from :func:`importlib.metadata.version`, nothing
-    imported) or ``"import"`` (the package was imported too).
+    ``checked``: ``"metadata"`` (found installed, nothing imported) or ``"import"`` (imported too).
     """
 
     name: str
@@ -192,10 +182,8 @@ class SolverBackend(ABC):
             self._probe_settings(dict(settings))
 
     def _probe_settings(self, given: dict[str, Any]) -> None:
-        """Solve a trivial QP (``min z^2/2`` s.t. ``z <= 1``) with these settings; raise InvalidArgument
-        naming them, with the solver's own words, where the solver refuses them (a status of ``error``:
-        ``eps_abs=-1``, ``max_iter=0`` ...). What the solver prints meanwhile (a C library's messages on
-        the process's stdout or stderr) goes into that message, not to the terminal."""
+        """Solve a trivial QP with these settings; InvalidArgument with the solver's own words (captured from
+        stdout/stderr, not printed) where it refuses them (status ``error``: ``eps_abs=-1``, ``max_iter=0`` ...)."""
         qp = QP(np.eye(1), np.zeros(1), np.ones((1, 1)), np.ones(1), ("z",), ("r",), validate=False)
         err = ""
         sol: Solution | None = None
@@ -256,12 +244,8 @@ class SolverBackend(ABC):
     def availability(cls, *, check_import: bool = False) -> Availability:
         """Whether the solver package is installed, and its version; never raises.
 
-        By default from package metadata only, without importing the package (fast: ``list``
-        asks every backend): :func:`importlib.util.find_spec` finds :attr:`module`,
-        :func:`importlib.metadata.version` gives :attr:`distribution`'s version. An install
-        that is there but fails to import is reported when the backend is constructed
-        (:class:`~ptzcbf_bench.model.errors.SolverUnavailable` with the import error), or here
-        with ``check_import=True``, which imports the package (see :meth:`import_check`).
+        From package metadata only, importing nothing (``list`` asks every backend); ``check_import=True``
+        also imports it (:meth:`import_check`), as constructing a backend does.
         """
         try:  # a module already imported counts (find_spec refuses one without a __spec__)
             found = sys.modules.get(cls.module) is not None or importlib.util.find_spec(cls.module) is not None
@@ -280,9 +264,7 @@ class SolverBackend(ABC):
     def import_check(cls, found: Availability | None = None) -> Availability:
         """Import the solver package: ``found`` (default :meth:`availability`) if it imports; never raises.
 
-        The full check ``ptzcbf-bench list --check-imports`` runs, and the one every backend runs
-        when constructed. An install that imports no more gives ``available=False`` with the
-        import error as the reason (the version from the metadata is kept).
+        An install that fails to import gives ``available=False`` with the import error as the reason.
         """
         avail = cls.availability() if found is None else found
         if not avail.available or avail.checked == "import":
@@ -303,9 +285,7 @@ class SolverBackend(ABC):
     def solve_raw(self, qp: QP) -> tuple[RawResult, int, int]:
         """Update (or set up) and solve ``qp`` *without* the independent check.
 
-        For engines that run the check themselves (the compiled closed loop);
-        :meth:`solve` is ``solve_raw`` followed by the check. Whoever calls this must
-        check the answer and call :meth:`accept` with every answer that passes.
+        The caller must check the answer and call :meth:`accept` with every answer that passes.
 
         Returns
         -------
@@ -339,16 +319,10 @@ class SolverBackend(ABC):
         self._last_z, self._last_y = z, y
 
     def _finish(self, qp: QP, raw: RawResult, build_ns: int, solve_ns: int) -> Solution:
-        z = raw.z
-        if z is not None and (type(z) is not np.ndarray or z.dtype != np.float64 or z.ndim != 1):
-            z = np.asarray(z, dtype=np.float64).reshape(-1)
-        y = raw.y
-        if y is not None and (type(y) is not np.ndarray or y.dtype != np.float64 or y.ndim != 1):
-            y = np.asarray(y, dtype=np.float64).reshape(-1)
         sol = finalize(
             qp,
-            z,
-            y,
+            _flat(raw.z),
+            _flat(raw.y),
             raw.claimed,
             raw.raw_status,
             iterations=raw.iterations,
@@ -385,10 +359,16 @@ class SolverBackend(ABC):
         return f"{type(self).__name__}(profile={self.profile!r}, settings={self.settings!r})"
 
 
+def _flat(v: FloatArray | None) -> FloatArray | None:
+    """``v`` as a 1-D float64 array (itself when it is one already), or None."""
+    if v is None or (type(v) is np.ndarray and v.dtype == np.float64 and v.ndim == 1):
+        return v
+    return np.asarray(v, dtype=np.float64).reshape(-1)
+
+
 @contextlib.contextmanager
 def _captured_fds() -> Iterator[list[str]]:
-    """File descriptors 1 and 2 redirected to a temporary file, and Python's ``sys.stdout``/``sys.stderr`` to a
-    buffer, for the block; yields ``[text]`` (filled after)."""
+    """File descriptors 1, 2 and ``sys.stdout``/``sys.stderr`` captured for the block; yields ``[text]`` (filled)."""
     out = [""]
     sys.stdout.flush()
     sys.stderr.flush()

@@ -136,31 +136,73 @@ def relative_degree_one_reason(system: ControlAffineSystem, spec: Spec, method: 
     return None
 
 
-class SlackedCLFCBF(Method):
+class BarrierQP(Method):
+    """Plumbing shared by the built-in barrier QPs: ``z = (u, slacks)``, the spec's input rows first, a fixed ``H``.
+
+    Subclasses call :meth:`_init_weights` and :meth:`_init_rows` from ``_validate_params``.
+    """
+
+    @classmethod
+    def not_applicable(cls, system: ControlAffineSystem, spec: Spec) -> str | None:
+        """Refuse an ``h_s`` or ``h_g`` of relative degree >= 2 (:func:`relative_degree_one_reason`)."""
+        return relative_degree_one_reason(system, spec, cls.name)
+
+    def _init_weights(self, with_u_ref: bool = True) -> None:
+        """Validate ``w_u`` (and ``u_ref``) and record them in ``params`` as a number or a list."""
+        p = self.params
+        self._w_u = input_weights(self.system, p["w_u"])
+        p["w_u"] = self._w_u.tolist() if self._w_u.size > 1 else float(self._w_u[0])
+        if with_u_ref:
+            self._u_ref, p["u_ref"] = resolve_u_ref(self.system, p["u_ref"])
+
+    def _init_rows(self, slack_weights: list[float], n_rows: int) -> int:
+        """``H = diag(w_u, slack_weights)`` and the constant rows: the spec's input rows, then ``n_rows`` zero rows.
+
+        Returns
+        -------
+        int
+            The index of the first row after the input rows.
+        """
+        m = self.system.m
+        n_in = self.spec.inputs.A_u.shape[0]
+        self._H = np.diag(np.concatenate([self._w_u, slack_weights]))
+        self._A0 = np.zeros((n_in + n_rows, m + len(slack_weights)))
+        self._b0 = np.zeros(n_in + n_rows)
+        self._A0[:n_in, :m] = self.spec.inputs.A_u
+        self._b0[:n_in] = self.spec.inputs.b_u
+        return n_in
+
+    def cost_matrix(self) -> FloatArray:
+        return self._H
+
+    def _constant_rows(self, lead: tuple[int, ...]) -> tuple[FloatArray, FloatArray]:
+        """Writable copies of the constant ``A`` (..., nc, nz) and ``b`` (..., nc) for leading axes ``lead``."""
+        A = np.broadcast_to(self._A0, (*lead, *self._A0.shape)).copy()
+        b = np.broadcast_to(self._b0, (*lead, *self._b0.shape)).copy()
+        return A, b
+
+    def _reference_cost(self, x: FloatArray, nz: int) -> FloatArray:
+        """``q`` (..., nz): ``-W_u u_ref(x)`` on the inputs, 0 on the slacks."""
+        m = self.system.m
+        q = np.zeros((*x.shape[:-1], nz))
+        q[..., :m] = -self._w_u * np.asarray(self._u_ref(x))
+        return q
+
+
+class SlackedCLFCBF(BarrierQP):
     """Shared structure of ``clf_cbf``, ``ft_cbf`` and ``ecbf``: ``z = (u, delta)``.
 
     Cost ``1/2 (u - u_ref)' diag(w_u) (u - u_ref) + 1/2 p delta^2``; rows: the spec's
     input rows, ``clf`` (``[L_g V, -1] z <= ...``), then the barrier row named
-    :attr:`cbf_row`. Subclasses call :meth:`_init_structure` from ``_validate_params``
-    and fill the two state-dependent rows in ``_build``.
+    :attr:`cbf_row`. Subclasses call :meth:`_init_structure` from ``_validate_params``.
     """
 
     cbf_row: ClassVar[str] = "cbf"
 
     def _init_structure(self) -> None:
-        p = self.params
-        self._w_u = input_weights(self.system, p["w_u"])
-        p["w_u"] = self._w_u.tolist() if self._w_u.size > 1 else float(self._w_u[0])
-        self._u_ref, p["u_ref"] = resolve_u_ref(self.system, p["u_ref"])
-        m = self.system.m
-        n_in = self.spec.inputs.A_u.shape[0]
-        self._H = np.diag(np.concatenate([self._w_u, [p["p"]]]))
-        A0 = np.zeros((n_in + 2, m + 1))
-        b0 = np.zeros(n_in + 2)
-        A0[:n_in, :m] = self.spec.inputs.A_u
-        b0[:n_in] = self.spec.inputs.b_u
-        A0[n_in, m] = -1.0
-        self._A0, self._b0 = A0, b0
+        self._init_weights()
+        n_in = self._init_rows([self.params["p"]], 2)
+        self._A0[n_in, self.system.m] = -1.0
         self._row_clf, self._row_cbf = n_in, n_in + 1
 
     def _var_names(self) -> tuple[str, ...]:
@@ -168,9 +210,6 @@ class SlackedCLFCBF(Method):
 
     def _row_names(self) -> tuple[str, ...]:
         return (*self.spec.inputs.row_names, "clf", self.cbf_row)
-
-    def cost_matrix(self) -> FloatArray:
-        return self._H
 
     cbf_reference: ClassVar[str] = "the CBF condition"
 
@@ -190,23 +229,23 @@ class SlackedCLFCBF(Method):
         """The CBF row's class-K function ``alpha(h_s)``, shape of ``h``; each method defines it."""
         raise NotImplementedError
 
-    def _build(self, x: FloatArray, t: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """The CLF row ``L_g V u - delta <= -L_f V - c V`` and the CBF row ``L_g h u <= -L_f h - alpha(h)``.
+    def _safe_terms(self, x: FloatArray) -> tuple[FloatArray, ...]:
+        """``h_s``, ``L_f h_s``, ``L_g h_s`` at ``x`` (..., n): what :meth:`_cbf_entries` takes."""
+        return lie_derivatives(self.system, self.spec.safe, x)
 
-        The one build of ``clf_cbf`` and ``ft_cbf``: they differ only in :meth:`alpha_fn`.
-        """
-        p = self.params
+    def _cbf_entries(self, terms: tuple[FloatArray, ...]) -> tuple[FloatArray, FloatArray]:
+        """The barrier row's input coefficients ``L_g h_s`` (..., m) and right-hand side ``-L_f h_s - alpha(h_s)``."""
+        h, lf, lg = terms
+        return lg, -lf - self.alpha_fn(h)
+
+    def _build(self, x: FloatArray, t: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """The CLF row ``L_g V u - delta <= -L_f V - c V`` and the barrier row from :meth:`_cbf_entries`."""
         m = self.system.m
-        lead = x.shape[:-1]
         V, lf_v, lg_v = lie_derivatives(self.system, self.spec.goal, x)
-        h, lf_h, lg_h = lie_derivatives(self.system, self.spec.safe, x)
-        A = np.broadcast_to(self._A0, (*lead, *self._A0.shape)).copy()
-        b = np.broadcast_to(self._b0, (*lead, *self._b0.shape)).copy()
+        safe = self._safe_terms(x)
+        A, b = self._constant_rows(x.shape[:-1])
         rv, rh = self._row_clf, self._row_cbf
         A[..., rv, :m] = lg_v
-        b[..., rv] = -lf_v - p["c"] * V
-        A[..., rh, :m] = lg_h
-        b[..., rh] = -lf_h - self.alpha_fn(h)
-        q = np.zeros((*lead, m + 1))
-        q[..., :m] = -self._w_u * np.asarray(self._u_ref(x))
-        return q, A, b
+        b[..., rv] = -lf_v - self.params["c"] * V
+        A[..., rh, :m], b[..., rh] = self._cbf_entries(safe)
+        return self._reference_cost(x, m + 1), A, b

@@ -4,12 +4,10 @@ from __future__ import annotations
 
 from typing import Any, ClassVar
 
-from ptzcbf_bench.methods._common import SlackedCLFCBF, relative_degree_one_reason
+from ptzcbf_bench.methods._common import SlackedCLFCBF
 from ptzcbf_bench.model._validation import FloatArray, positive_float
 from ptzcbf_bench.model.errors import InvalidArgument
 from ptzcbf_bench.model.rows import Gain, cubic, linear
-from ptzcbf_bench.model.spec import Spec
-from ptzcbf_bench.model.system import ControlAffineSystem
 
 __all__ = ["ALPHAS", "CLFCBF"]
 
@@ -57,10 +55,6 @@ class CLFCBF(SlackedCLFCBF):
         "w_u": 1.0,
         "u_ref": 0.0,
     }
-
-    @classmethod
-    def not_applicable(cls, system: ControlAffineSystem, spec: Spec) -> str | None:
-        return relative_degree_one_reason(system, spec, cls.name)
 
     def _validate_params(self) -> None:
         p = self.params

@@ -161,19 +161,11 @@ class ECBF(SlackedCLFCBF):
         h, lf, _ = lie_derivatives(self.system, self.spec.safe, np.asarray(x, dtype=np.float64))
         return lf + self.params["poles"][0] * h
 
-    def _build(self, x: FloatArray, t: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
-        p = self.params
-        m = self.system.m
-        lead = x.shape[:-1]
-        V, lf_v, lg_v = lie_derivatives(self.system, self.spec.goal, x)
-        h, lf_h, lf2_h, lglf_h = second_lie_derivatives(self.system, self.spec.safe, x, p["fd_step"])
-        A = np.broadcast_to(self._A0, (*lead, *self._A0.shape)).copy()
-        b = np.broadcast_to(self._b0, (*lead, *self._b0.shape)).copy()
-        rv, rh = self._row_clf, self._row_cbf
-        A[..., rv, :m] = lg_v
-        b[..., rv] = -lf_v - p["c"] * V
-        A[..., rh, :m] = lglf_h
-        b[..., rh] = -lf2_h - self.k1 * lf_h - self.k0 * h
-        q = np.zeros((*lead, m + 1))
-        q[..., :m] = -self._w_u * np.asarray(self._u_ref(x))
-        return q, A, b
+    def _safe_terms(self, x: FloatArray) -> tuple[FloatArray, ...]:
+        """``h_s``, ``L_f h_s``, ``L_f^2 h_s``, ``L_g L_f h_s`` at ``x`` (:func:`second_lie_derivatives`)."""
+        return second_lie_derivatives(self.system, self.spec.safe, x, self.params["fd_step"])
+
+    def _cbf_entries(self, terms: tuple[FloatArray, ...]) -> tuple[FloatArray, FloatArray]:
+        """The ``ecbf`` row: coefficients ``L_g L_f h_s`` (..., m), right-hand side ``-L_f^2 h - k1 L_f h - k0 h``."""
+        h, lf, lf2, lglf = terms
+        return lglf, -lf2 - self.k1 * lf - self.k0 * h

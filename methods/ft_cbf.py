@@ -6,20 +6,12 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from ptzcbf_bench.methods._common import SlackedCLFCBF, relative_degree_one_reason
+from ptzcbf_bench.methods._common import SlackedCLFCBF
 from ptzcbf_bench.model._validation import FloatArray, finite_float, positive_float
 from ptzcbf_bench.model.errors import InvalidArgument
-from ptzcbf_bench.model.rows import Gain
-from ptzcbf_bench.model.rows import signed_power as declared_signed_power
-from ptzcbf_bench.model.spec import Spec
-from ptzcbf_bench.model.system import ControlAffineSystem
+from ptzcbf_bench.model.rows import Gain, signed_power
 
 __all__ = ["FTCBF"]
-
-
-def signed_power(h: FloatArray, rho: float) -> FloatArray:
-    """``sign(h) |h|^rho`` (0 at ``h = 0``, also for ``rho = 0``)."""
-    return np.sign(h) * np.abs(h) ** rho
 
 
 class FTCBF(SlackedCLFCBF):
@@ -65,10 +57,6 @@ class FTCBF(SlackedCLFCBF):
         "u_ref": 0.0,
     }
 
-    @classmethod
-    def not_applicable(cls, system: ControlAffineSystem, spec: Spec) -> str | None:
-        return relative_degree_one_reason(system, spec, cls.name)
-
     def _validate_params(self) -> None:
         p = self.params
         for key in ("c", "gamma", "p"):
@@ -82,9 +70,9 @@ class FTCBF(SlackedCLFCBF):
 
     def alpha_gain(self) -> Gain:
         """``gamma sign(h_s) |h_s|^rho``, declared."""
-        return declared_signed_power(self.params["gamma"], self.params["rho"])
+        return signed_power(self.params["gamma"], self.params["rho"])
 
     def alpha_fn(self, h: FloatArray) -> FloatArray:
-        """``alpha(h_s) = gamma sign(h_s) |h_s|^rho`` (finite-time class-K)."""
+        """``alpha(h_s) = gamma sign(h_s) |h_s|^rho`` (finite-time class-K; 0 at ``h_s = 0``, also for ``rho = 0``)."""
         p = self.params
-        return p["gamma"] * signed_power(h, p["rho"])
+        return p["gamma"] * (np.sign(h) * np.abs(h) ** p["rho"])

@@ -7,13 +7,11 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from ptzcbf_bench.methods._common import input_weights, relative_degree_one_reason, resolve_u_ref
+from ptzcbf_bench.methods._common import BarrierQP
 from ptzcbf_bench.model._validation import FloatArray, finite_float, positive_float
 from ptzcbf_bench.model.errors import InvalidArgument
-from ptzcbf_bench.model.method import Method
 from ptzcbf_bench.model.rows import CBF, CLF, Row, SlackSign, fixed_time, input_rows
-from ptzcbf_bench.model.spec import Spec, lie_derivatives
-from ptzcbf_bench.model.system import ControlAffineSystem
+from ptzcbf_bench.model.spec import lie_derivatives
 
 __all__ = ["FxTCLFCBF", "fxt_settling_bound"]
 
@@ -42,7 +40,7 @@ def fxt_settling_bound(mu: float, alpha1: float, alpha2: float, delta1: float = 
     return mu / (alpha1 * k1) * (math.pi / 2.0 - math.atan(k2))
 
 
-class FxTCLFCBF(Method):
+class FxTCLFCBF(BarrierQP):
     """Fixed-time CLF-CBF QP: ``z = (u, delta1, delta2)``.
 
     Cost ``1/2 (u - u_ref)' W_u (u - u_ref) + 1/2 p1 delta1^2 + 1/2 p2 delta2^2 + q1 delta1``.
@@ -94,10 +92,6 @@ class FxTCLFCBF(Method):
         "delta2_nonneg": False,
     }
 
-    @classmethod
-    def not_applicable(cls, system: ControlAffineSystem, spec: Spec) -> str | None:
-        return relative_degree_one_reason(system, spec, cls.name)
-
     def _validate_params(self) -> None:
         p = self.params
         p["mu"] = finite_float("mu", p["mu"])
@@ -118,23 +112,13 @@ class FxTCLFCBF(Method):
         for key in ("p1", "p2"):
             p[key] = positive_float(key, p[key])
         p["q1"] = positive_float("q1", p["q1"], allow_zero=True)
-        self._w_u = input_weights(self.system, p["w_u"])
-        p["w_u"] = self._w_u.tolist() if self._w_u.size > 1 else float(self._w_u[0])
-        self._u_ref, p["u_ref"] = resolve_u_ref(self.system, p["u_ref"])
+        self._init_weights()
         self.gamma1 = 1.0 + 1.0 / p["mu"]
         self.gamma2 = 1.0 - 1.0 / p["mu"]
         p["delta2_nonneg"] = bool(p["delta2_nonneg"])
-        m = self.system.m
-        n_in = self.spec.inputs.A_u.shape[0]
-        nc = n_in + 2 + (1 if p["delta2_nonneg"] else 0)
-        self._H = np.diag(np.concatenate([self._w_u, [p["p1"], p["p2"]]]))
-        A0 = np.zeros((nc, m + 2))
-        b0 = np.zeros(nc)
-        A0[:n_in, :m] = self.spec.inputs.A_u
-        b0[:n_in] = self.spec.inputs.b_u
+        n_in = self._init_rows([p["p1"], p["p2"]], 3 if p["delta2_nonneg"] else 2)
         if p["delta2_nonneg"]:
-            A0[n_in + 2, m + 1] = -1.0
-        self._A0, self._b0 = A0, b0
+            self._A0[n_in + 2, self.system.m + 1] = -1.0
         self._row_clf, self._row_cbf = n_in, n_in + 1
 
     def _var_names(self) -> tuple[str, ...]:
@@ -143,9 +127,6 @@ class FxTCLFCBF(Method):
     def _row_names(self) -> tuple[str, ...]:
         rows = (*self.spec.inputs.row_names, "fxt_clf", "cbf")
         return (*rows, "delta2_nonneg") if self.params["delta2_nonneg"] else rows
-
-    def cost_matrix(self) -> FloatArray:
-        return self._H
 
     def row_meanings(self) -> dict[str, Row]:
         """The input rows, ``fxt_clf`` (rate ``alpha1 V+^g1 + alpha2 V+^g2``, relaxed by ``delta1 V``) and ``cbf``
@@ -174,12 +155,10 @@ class FxTCLFCBF(Method):
     def _build(self, x: FloatArray, t: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
         p = self.params
         m = self.system.m
-        lead = x.shape[:-1]
         V, lf_v, lg_v = lie_derivatives(self.system, self.spec.goal, x)
         h, lf_h, lg_h = lie_derivatives(self.system, self.spec.safe, x)
         Vp = np.maximum(V, 0.0)
-        A = np.broadcast_to(self._A0, (*lead, *self._A0.shape)).copy()
-        b = np.broadcast_to(self._b0, (*lead, *self._b0.shape)).copy()
+        A, b = self._constant_rows(x.shape[:-1])
         rv, rh = self._row_clf, self._row_cbf
         A[..., rv, :m] = lg_v
         A[..., rv, m] = -V
@@ -187,7 +166,6 @@ class FxTCLFCBF(Method):
         A[..., rh, :m] = lg_h
         A[..., rh, m + 1] = h
         b[..., rh] = -lf_h
-        q = np.zeros((*lead, m + 2))
-        q[..., :m] = -self._w_u * np.asarray(self._u_ref(x))
+        q = self._reference_cost(x, m + 2)
         q[..., m] = p["q1"]
         return q, A, b

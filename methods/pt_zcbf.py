@@ -6,16 +6,16 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from ptzcbf_bench.methods._common import BarrierQP
 from ptzcbf_bench.model._validation import FloatArray, as_float_array, positive_float
 from ptzcbf_bench.model.errors import InvalidArgument
-from ptzcbf_bench.model.method import Method
 from ptzcbf_bench.model.rows import CBF, CLF, OffWhile, Row, SlackSign, input_rows, prescribed_time
 from ptzcbf_bench.model.spec import lie_derivatives_at
 
 __all__ = ["PTZCBF"]
 
 
-class PTZCBF(Method):
+class PTZCBF(BarrierQP):
     """PT-ZCBF QP (28): ``z = (u, delta1, delta2)``, cost ``1/2 z' diag(w_u, w1, w2) z``.
 
     Rows, by name: the input rows of the spec, then
@@ -59,49 +59,23 @@ class PTZCBF(Method):
         "delta2_nonneg": False,
     }
 
-    @classmethod
-    def not_applicable(cls, system: Any, spec: Any) -> str | None:
-        """Refuse an ``h_s`` or ``h_g`` of relative degree >= 2 (``L_g h = 0`` at every probe state).
-
-        With ``L_g h_s = 0`` the free ``delta2`` satisfies (28e) alone: no safety at all.
-        """
-        from ptzcbf_bench.methods._common import relative_degree_one_reason
-
-        return relative_degree_one_reason(system, spec, cls.name)
-
     def _validate_params(self) -> None:
         p = self.params
         for key in ("gamma1", "gamma2", "w1", "w2", "gain_cap"):
             p[key] = positive_float(key, p[key])
-        w_u = np.atleast_1d(as_float_array("w_u", p["w_u"]))
-        if w_u.shape == (1,):
-            w_u = np.full(self.system.m, w_u[0])
-        if w_u.shape != (self.system.m,) or np.any(w_u <= 0):
-            raise InvalidArgument("w_u", p["w_u"], f"expected {self.system.m} positive weight(s)")
-        self._w_u = w_u
-        p["w_u"] = w_u.tolist() if w_u.size > 1 else float(w_u[0])
+        self._init_weights(with_u_ref=False)
         if p["s_bar"] is not None:
             p["s_bar"] = float(as_float_array("s_bar", p["s_bar"], ()))
         if p["gain_cap"] < 1.0:
             raise InvalidArgument("gain_cap", p["gain_cap"], "must be >= 1 (T/(T - t) >= 1 for t in [0, T))")
         p["delta2_nonneg"] = bool(p["delta2_nonneg"])
         m = self.system.m
-        p_rows = self.spec.inputs.A_u.shape[0]
-        nz = m + 2
-        nc = p_rows + 2 + (1 if p["delta2_nonneg"] else 0)
-        self._H = np.diag(np.concatenate([self._w_u, [p["w1"], p["w2"]]]))
-        # The constant part of A and b, filled once; _build copies it per step.
-        A0 = np.zeros((nc, nz))
-        b0 = np.zeros(nc)
-        A0[:p_rows, :m] = self.spec.inputs.A_u
-        b0[:p_rows] = self.spec.inputs.b_u
-        A0[p_rows, m] = -1.0
+        n_in = self._init_rows([p["w1"], p["w2"]], 3 if p["delta2_nonneg"] else 2)
+        self._A0[n_in, m] = -1.0
         if p["delta2_nonneg"]:
-            A0[p_rows + 2, m + 1] = -1.0
-        self._A0, self._b0 = A0, b0
-        self._q0 = np.zeros(nz)
-        self._row_stab = p_rows
-        self._row_safe = p_rows + 1
+            self._A0[n_in + 2, m + 1] = -1.0
+        self._row_stab = n_in
+        self._row_safe = n_in + 1
 
     def _var_names(self) -> tuple[str, ...]:
         return (*self.system.input_names, "delta1", "delta2")
@@ -109,9 +83,6 @@ class PTZCBF(Method):
     def _row_names(self) -> tuple[str, ...]:
         rows = (*self.spec.inputs.row_names, "stability", "safety")
         return (*rows, "delta2_nonneg") if self.params["delta2_nonneg"] else rows
-
-    def cost_matrix(self) -> FloatArray:
-        return self._H
 
     def row_meanings(self) -> dict[str, Row]:
         """(28b-e) as declarations: the input rows, ``stability`` a CLF row with the capped prescribed-time gain
@@ -149,8 +120,7 @@ class PTZCBF(Method):
         h_g, lf_g, lg_g = lie_derivatives_at(self.spec.goal, x, fx, gx)
         h_s, lf_s, lg_s = lie_derivatives_at(self.spec.safe, x, fx, gx)
         coef = np.where(t < self.spec.T, p["gamma1"] * self.gain(t), p["gamma2"])
-        A = np.broadcast_to(self._A0, (*lead, *self._A0.shape)).copy()
-        b = np.broadcast_to(self._b0, (*lead, *self._b0.shape)).copy()
+        A, b = self._constant_rows(lead)
         rs, rh = self._row_stab, self._row_safe
         A[..., rs, :m] = lg_g
         b[..., rs] = -lf_g - coef * h_g

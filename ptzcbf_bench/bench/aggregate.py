@@ -63,7 +63,7 @@ _INFEASIBLE = [Status.PRIMAL_INFEASIBLE.value, Status.DUAL_INFEASIBLE.value]
 def summarize(solves: pd.DataFrame, shift_us: float = SHIFT_US) -> pd.DataFrame:
     """One row per configuration (tier x config), :data:`SUMMARY_COLUMNS`."""
     out = []
-    for key, g in solves.groupby(["tier", "config"], sort=False):
+    for _key, g in solves.groupby(["tier", "config"], sort=False):
         first = g[g["rep"] == g["rep"].min()].set_index("qp")
         times = g.groupby("qp")[["time_us", "build_us", "solve_us", "scale_us"]].median()
         ok = first["success"].astype(bool)
@@ -83,14 +83,7 @@ def summarize(solves: pd.DataFrame, shift_us: float = SHIFT_US) -> pd.DataFrame:
             correct_status_rate=float(first["status_correct"].astype(bool).mean()),
             n_claimed_optimal=int((claimed == Status.OPTIMAL.value).sum()),
             n_false_optimal=int(((claimed == Status.OPTIMAL.value) & ~ok).sum()),
-            n_false_infeasible=int(
-                (
-                    claimed.isin([Status.PRIMAL_INFEASIBLE.value, Status.DUAL_INFEASIBLE.value])
-                    & ~first["status_correct"]
-                )
-                .astype(bool)
-                .sum()
-            ),
+            n_false_infeasible=int((claimed.isin(_INFEASIBLE) & ~first["status_correct"]).astype(bool).sum()),
             n_admitted=int((~claimed.isin([Status.OPTIMAL.value, *_INFEASIBLE])).sum()),
             time_median_us=_pct(t_ok["time_us"], 50),
             time_p90_us=_pct(t_ok["time_us"], 90),
@@ -101,22 +94,15 @@ def summarize(solves: pd.DataFrame, shift_us: float = SHIFT_US) -> pd.DataFrame:
             solve_median_us=_pct(t_ok["solve_us"], 50),
             scale_median_us=_pct(t_ok["scale_us"], 50),
         )
-        for r in ("r_p", "r_d", "r_g"):
-            row[f"{r}_p50"] = _pct(returned[r], 50)
-            row[f"{r}_p99"] = _pct(returned[r], 99)
-            row[f"{r}_max"] = _max(returned[r])
-        for r in ("r_p_rel", "r_d_rel", "r_g_rel"):
-            row[f"{r}_max"] = _max(returned[r])
-        row["x_err_p50"] = _pct(first["x_err"], 50)
-        row["x_err_p99"] = _pct(first["x_err"], 99)
-        row["x_err_max"] = _max(first["x_err"])
-        row["x_err_rel_max"] = _max(first["x_err_rel"])
+        for col, values in (("r_p", returned), ("r_d", returned), ("r_g", returned), ("x_err", first)):
+            row[f"{col}_p50"] = _pct(values[col], 50)
+            row[f"{col}_p99"] = _pct(values[col], 99)
+            row[f"{col}_max"] = _max(values[col])
+            row[f"{col}_rel_max"] = _max(values[f"{col}_rel"])
         it = first["iterations"].to_numpy(dtype=np.float64)
         it = it[it >= 0]
         row["iter_median"] = float(np.median(it)) if it.size else float("nan")
         row["repeat"] = int(g["rep"].nunique())
-        row["time_sgm_ratio"] = float("nan")
-        del key
         out.append(row)
     summary = pd.DataFrame(out)
     if summary.empty:

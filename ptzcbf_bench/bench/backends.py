@@ -128,13 +128,11 @@ class QpsolversBackend(SolverBackend):
         claimed, raw, iters = _qpsolvers_claim(self.solver_name, sol)
         if claimed in (Status.PRIMAL_INFEASIBLE, Status.DUAL_INFEASIBLE) or sol.x is None:
             return RawResult(None, None, claimed, raw, iters)
-        y: FloatArray | None = np.zeros(qp.n_rows)
         assert self._mask is not None
-        if self._mask.any():
-            if sol.z is None:
-                y = None
-            else:
-                assert y is not None
+        y: FloatArray | None = None
+        if sol.z is not None or not self._mask.any():
+            y = np.zeros(qp.n_rows)
+            if self._mask.any():
                 y[self._mask] = np.asarray(sol.z, dtype=np.float64)
         return RawResult(np.asarray(sol.x, dtype=np.float64), y, claimed, raw, iters)
 
@@ -146,13 +144,8 @@ def make_backend(cfg: BenchConfig, reg: Registry | None = None, tolerance: Toler
     backend: SolverBackend
     if cfg.tier == "qpsolvers":
         backend = QpsolversBackend({"solver": cfg.inner}, profile=cfg.settings, tolerance=tolerance)
-    elif cfg.tier == "cvxpy":
-        cls = reg.solver(cfg.solver)
-        backend = cls({"inner": cfg.inner}, profile=cfg.settings, warm_start=ws, tolerance=tolerance)
     else:
-        cls = reg.solver(cfg.solver)
-        backend = cls(profile=cfg.settings, warm_start=ws, tolerance=tolerance)
+        settings = {"inner": cfg.inner} if cfg.tier == "cvxpy" else None
+        backend = reg.solver(cfg.solver)(settings, profile=cfg.settings, warm_start=ws, tolerance=tolerance)
     scaling: Scaling = scaling_preset(cfg.scaling, "--scaling")
-    if scaling.identity:
-        return backend
-    return ScaledBackend(backend, scaling)
+    return backend if scaling.identity else ScaledBackend(backend, scaling)

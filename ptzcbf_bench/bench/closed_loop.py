@@ -22,6 +22,7 @@ from ptzcbf_bench.bench.configs import (
     Progress,
 )
 from ptzcbf_bench.bench.reference import _judge, _x_scale
+from ptzcbf_bench.bench.runner import _identity
 from ptzcbf_bench.engine.metrics import summarize as summarize_run
 from ptzcbf_bench.engine.run import make_controller, run_case
 from ptzcbf_bench.model.qp import QP, Tolerance
@@ -33,6 +34,7 @@ from ptzcbf_bench.model.solver import SolverBackend
 __all__ = ["run_closed_loop"]
 
 _POOL_KEYS = ("found", "ok", "correct", "claim", "fb", "t")
+_WORST_OF_CASES = ("max_h_s", "ref_max_h_s", "h_g_at_T", "input_use", "max_dx_ref", "b_absmax")
 
 
 class _Tap:
@@ -84,6 +86,19 @@ def _judge_steps(
     return out
 
 
+def _rates(steps: Mapping[str, Sequence[Any]]) -> dict[str, float]:
+    """The per-step rates of ``closed_loop.csv`` over ``steps`` (one case's, or a configuration's pooled)."""
+    claim_arr = np.array(steps["claim"])
+    return {
+        "check_pass_rate": float(np.mean(steps["found"])),
+        "success_rate": float(np.mean(steps["ok"])),
+        "correct_status_rate": float(np.mean(steps["correct"])),
+        "claimed_optimal_rate": float(np.mean(claim_arr == Status.OPTIMAL.value)),
+        "claimed_infeasible_rate": float(np.mean(claim_arr == Status.PRIMAL_INFEASIBLE.value)),
+        "fallback_rate": float(np.mean(steps["fb"])),
+    }
+
+
 def _case_row(
     cfg: BenchConfig, case: Case, traj: Any, ref_traj: Any, steps: Mapping[str, Any], steps_t: np.ndarray
 ) -> dict[str, Any]:
@@ -91,19 +106,12 @@ def _case_row(
     n = min(len(traj), len(ref_traj))
     s = summarize_run(traj, case.spec)
     b_max = max((float(np.abs(qp.b[qp.active]).max(initial=0.0)) for qp in traj.qps), default=float("nan"))
-    claim_arr = np.array(steps["claim"])
     return {
-        **{k: getattr(cfg, k) for k in ("tier", "solver", "inner", "settings", "warm_start", "scaling")},
-        "config": cfg.label,
+        **_identity(cfg),
         "scenario": case.scenario,
         "case": case.label,
         "steps": len(steps["found"]),
-        "check_pass_rate": float(np.mean(steps["found"])),
-        "success_rate": float(np.mean(steps["ok"])),
-        "correct_status_rate": float(np.mean(steps["correct"])),
-        "claimed_optimal_rate": float(np.mean(claim_arr == Status.OPTIMAL.value)),
-        "claimed_infeasible_rate": float(np.mean(claim_arr == Status.PRIMAL_INFEASIBLE.value)),
-        "fallback_rate": float(np.mean(steps["fb"])),
+        **_rates(steps),
         "max_h_s": s["max_h_s"],
         "ref_max_h_s": float(np.max(ref_traj.records["h_s"])),
         "h_g_at_T": s["h_g_at_T"],
@@ -121,25 +129,14 @@ def _summary(per_case: pd.DataFrame, pooled: Mapping[tuple[str, str], Mapping[st
     summary_rows = []
     for (tier, label), g in per_case.groupby(["tier", "config"], sort=False):
         pool = pooled[(str(tier), str(label))]
-        claim_arr = np.array(pool["claim"])
         t = np.array(pool["t"], dtype=np.float64)
         summary_rows.append(
             {
                 **{k: g[k].iloc[0] for k in _IDENTITY},
                 "cases": len(g),
                 "steps": int(g["steps"].sum()),
-                "check_pass_rate": float(np.mean(pool["found"])),
-                "success_rate": float(np.mean(pool["ok"])),
-                "correct_status_rate": float(np.mean(pool["correct"])),
-                "claimed_optimal_rate": float(np.mean(claim_arr == Status.OPTIMAL.value)),
-                "claimed_infeasible_rate": float(np.mean(claim_arr == Status.PRIMAL_INFEASIBLE.value)),
-                "fallback_rate": float(np.mean(pool["fb"])),
-                "max_h_s": float(g["max_h_s"].max()),
-                "ref_max_h_s": float(g["ref_max_h_s"].max()),
-                "h_g_at_T": float(g["h_g_at_T"].max()),
-                "input_use": float(g["input_use"].max()),
-                "max_dx_ref": float(g["max_dx_ref"].max()),
-                "b_absmax": float(g["b_absmax"].max()),
+                **_rates(pool),
+                **{c: float(g[c].max()) for c in _WORST_OF_CASES},
                 "time_median_us": _pct(t, 50),
                 "time_p99_us": _pct(t, 99),
                 "terminated": "; ".join(x for x in g["terminated"] if x),
@@ -171,9 +168,7 @@ def run_closed_loop(
     reg = reg or registry()
     ref_cls = reg.solver(reference)
     configs = [c for c in configs if c.tier in CLOSED_LOOP_TIERS]
-    refs = {}
-    for case in cases:
-        refs[case.label, case.scenario] = run_case(case, method, reference, reg=reg)
+    refs = {(case.label, case.scenario): run_case(case, method, reference, reg=reg) for case in cases}
     rows: list[dict[str, Any]] = []
     pooled: dict[tuple[str, str], dict[str, list[Any]]] = {}
     with warnings.catch_warnings():

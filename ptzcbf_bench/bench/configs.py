@@ -11,7 +11,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 from ptzcbf_bench.bench.scaling import scaling_preset
-from ptzcbf_bench.model.errors import InvalidArgument, PtzcbfError, UnknownNameError
+from ptzcbf_bench.model.errors import InvalidArgument, PtzcbfError
 from ptzcbf_bench.model.registry import Registry, registry
 
 __all__ = [
@@ -156,8 +156,6 @@ def unavailable_solvers(solver_list: Sequence[str], reg: Registry) -> dict[str, 
     for s in solver_list:
         try:
             cls = reg.solver(s)
-        except UnknownNameError as exc:
-            raise InvalidArgument("--solvers", s, str(exc)) from None
         except PtzcbfError as exc:
             raise InvalidArgument("--solvers", s, str(exc)) from None
         avail = cls.availability()

@@ -94,14 +94,6 @@ configuration drives its own run; see :data:`CLOSED_LOOP_COLUMNS`.
 ``configs`` (each configuration's effective solver settings), ``replay`` (source, sha256,
 number of QPs, its own meta), ``reference`` (agreement of the two exact references),
 ``shift_us``, ``x_tol``, ``tolerance``, ``warmup``, ``repeat``, ``skipped``.
-
-The benchmark lives in the modules of this package (``core`` gathers them):
-:mod:`~ptzcbf_bench.bench.configs` (tiers, columns, :func:`plan_configs`),
-:mod:`~ptzcbf_bench.bench.backends` (the ``qpsolvers`` tier, :func:`make_backend`),
-:mod:`~ptzcbf_bench.bench.reference` (the exact reference and the verdict of a solve),
-:mod:`~ptzcbf_bench.bench.runner` (:func:`run_replay`), :mod:`~ptzcbf_bench.bench.aggregate`
-(summary, failures, performance profiles), :mod:`~ptzcbf_bench.bench.closed_loop` and
-:mod:`~ptzcbf_bench.bench.output` (``meta.json``, :func:`write_results`).
 """
 
 from __future__ import annotations
@@ -129,11 +121,6 @@ from ptzcbf_bench.bench.configs import (
     BenchConfig,
     plan_configs,
 )
-from ptzcbf_bench.bench.configs import CLOSED_LOOP_TIERS as CLOSED_LOOP_TIERS
-from ptzcbf_bench.bench.configs import REFERENCES as REFERENCES
-from ptzcbf_bench.bench.configs import THREAD_ENV as THREAD_ENV
-from ptzcbf_bench.bench.configs import WARM_STARTABLE as WARM_STARTABLE
-from ptzcbf_bench.bench.configs import Progress as Progress
 from ptzcbf_bench.bench.output import bench_meta as bench_meta
 from ptzcbf_bench.bench.output import machine_meta, write_results
 from ptzcbf_bench.bench.reference import Reference, reference_solutions

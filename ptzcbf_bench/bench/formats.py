@@ -5,13 +5,9 @@ qpbenchmark (https://github.com/qpsolvers/qpbenchmark) test sets store one probl
 ``qpsolvers.Problem.save`` (the layout of mpc_qpbenchmark's ``data/``), or many problems in one
 Parquet file (``qpbenchmark.ProblemList.to_parquet``, read by ``ParquetTestSet``).
 
-Absent fields: ``Problem.save`` stores ``np.array(None)``, a 0-d *object* array that numpy
-pickles. :func:`read_problem_npz` never unpickles: it reads each ``.npy`` member's header
-itself, takes numeric members with ``allow_pickle=False``, and accepts an object member only
-when its bytes are exactly one of the known pickles of ``np.array(None)`` (numpy 1.x and 2.x,
-pickle protocols 3 and 4: :data:`PICKLED_NONE`), or of ``None`` itself. Any other pickled
-entry (a sparse matrix, an arbitrary object) is refused with a one-line
-:class:`~ptzcbf_bench.model.errors.InvalidArgument` naming the file and the field.
+``Problem.save`` stores an absent field as ``np.array(None)``, a pickled 0-d object array;
+:func:`read_problem_npz` never unpickles: it accepts an object member only when its bytes are one of
+:data:`PICKLED_NONE` and refuses any other pickled entry (a one-line ``InvalidArgument``).
 
 Rows (:func:`problem_qp`): variables ``x[j]``; ``G x <= h`` row ``i`` is ``G[i]`` (``h_i = +inf``
 keeps the row, inactive); an equality ``A_i x = b_i`` is the two rows ``A[i]<=``
@@ -67,11 +63,9 @@ _NONE_NP2_P4 = (  # numpy 2.x np.save(np.array(None)): protocol 4, module numpy.
     b"\x94\x93\x94\x8c\x02O8\x94\x89\x88\x87\x94R\x94(K\x03\x8c\x01|\x94NNNJ\xff\xff\xff\xffJ\xff\xff\xff\xffK?t\x94b"
     b"\x89]\x94Nat\x94b."
 )
-_NONE_NP1_P4 = (  # the same pickle naming numpy 1.x's module numpy.core (frame 134 bytes)
-    b"\x80\x04\x95\x86\x00\x00\x00\x00\x00\x00\x00\x8c\x15numpy.core.multiarray\x94\x8c\x0c_reconstruct\x94\x93"
-    b"\x94\x8c\x05numpy\x94\x8c\x07ndarray\x94\x93\x94K\x00\x85\x94C\x01b\x94\x87\x94R\x94(K\x01)h\x03\x8c\x05dtype"
-    b"\x94\x93\x94\x8c\x02O8\x94\x89\x88\x87\x94R\x94(K\x03\x8c\x01|\x94NNNJ\xff\xff\xff\xffJ\xff\xff\xff\xffK?t\x94b"
-    b"\x89]\x94Nat\x94b."
+_NONE_NP1_P4 = _NONE_NP2_P4.replace(  # the same pickle naming numpy 1.x's numpy.core: frame 134 bytes, name 21
+    b"\x95\x87\x00\x00\x00\x00\x00\x00\x00\x8c\x16numpy._core",
+    b"\x95\x86\x00\x00\x00\x00\x00\x00\x00\x8c\x15numpy.core",
 )
 _NONE_NP1_P3 = (  # numpy 1.x np.save(np.array(None)): protocol 3 (mpc_qpbenchmark's files)
     b"\x80\x03cnumpy.core.multiarray\n_reconstruct\nq\x00cnumpy\nndarray\nq\x01K\x00\x85q\x02C\x01bq\x03\x87q\x04Rq"
@@ -151,7 +145,9 @@ def read_problem_npz(path: str | os.PathLike[str], name: str = "--replay") -> di
 
 
 # -- a problem's fields as the project's QP -------------------------------------------
-def _float(fields: Mapping[str, Any], key: str, path: Any, name: str, shape: tuple[int, ...]) -> np.ndarray:
+def _float(
+    fields: Mapping[str, Any], key: str, path: Any, name: str, shape: tuple[int, ...], finite: bool = False
+) -> np.ndarray:
     arr = fields[key]
     if arr.dtype.kind not in "iuf":
         raise _fail(name, path, key, f"expected real numbers, got dtype {arr.dtype}")
@@ -160,6 +156,8 @@ def _float(fields: Mapping[str, Any], key: str, path: Any, name: str, shape: tup
         raise _fail(name, path, key, f"expected shape {shape}, got {arr.shape}")
     if np.any(np.isnan(arr)):
         raise _fail(name, path, key, "contains NaN")
+    if finite and not np.all(np.isfinite(arr)):
+        raise _fail(name, path, key, "contains inf")
     return arr
 
 
@@ -173,9 +171,7 @@ def _pair(fields: Mapping[str, Any], mat: str, rhs: str, path: Any, name: str, n
     if fields[rhs].ndim != 1:
         raise _fail(name, path, rhs, f"expected a vector, got shape {fields[rhs].shape}")
     m = int(fields[rhs].shape[0])
-    M = _float(fields, mat, path, name, (m, n))
-    if not np.all(np.isfinite(M)):
-        raise _fail(name, path, mat, "contains inf")
+    M = _float(fields, mat, path, name, (m, n), finite=True)
     return M, _float(fields, rhs, path, name, (m,))
 
 
@@ -192,11 +188,8 @@ def problem_qp(fields: Mapping[str, Any], path: str | os.PathLike[str], name: st
     if q.ndim != 1:
         raise _fail(name, path, "q", f"expected a vector, got shape {q.shape}")
     n = int(q.shape[0])
-    P = _float(fields, "P", path, name, (n, n))
-    q = _float(fields, "q", path, name, (n,))
-    for key, arr in (("P", P), ("q", q)):
-        if not np.all(np.isfinite(arr)):
-            raise _fail(name, path, key, "contains inf")
+    P = _float(fields, "P", path, name, (n, n), finite=True)
+    q = _float(fields, "q", path, name, (n,), finite=True)
     G, h = _pair(fields, "G", "h", path, name, n)
     A, b = _pair(fields, "A", "b", path, name, n)
     rows: list[np.ndarray] = []
@@ -241,16 +234,11 @@ def natural_key(text: str) -> tuple[Any, ...]:
 
 def _provenance(names: Sequence[str], scenario: str) -> pd.DataFrame:
     """Provenance rows of problems that come with none: the set as scenario, the problem as case."""
-    steps = []
-    for i, stem in enumerate(names):
-        m = re.search(r"(\d+)$", stem)
-        steps.append(int(m.group(1)) if m else i)
-    cols: dict[str, Any] = {"name": list(names)}
-    for col in PROVENANCE_COLUMNS:
-        cols[col] = [""] * len(names)
+    digits = [re.search(r"(\d+)$", stem) for stem in names]
+    steps = [int(m.group(1)) if m else i for i, m in enumerate(digits)]
+    cols: dict[str, Any] = {"name": list(names), **{col: [""] * len(names) for col in PROVENANCE_COLUMNS}}
     cols.update(scenario=scenario, case=list(names), params="{}", method_params="{}", step=steps)
-    for col in ("t", "h_g", "h_s"):
-        cols[col] = np.full(len(names), np.nan)
+    cols.update({col: np.full(len(names), np.nan) for col in ("t", "h_g", "h_s")})
     return pd.DataFrame(cols)
 
 
@@ -350,9 +338,8 @@ def load_problem_parquet(path: str | os.PathLike[str], name: str = "--replay") -
         fields: dict[str, Any] = {}
         for key in FIELDS:
             value = getattr(row, key)
-            fields[key] = None if value is None or (isinstance(value, float) and math.isnan(value)) else value
-            if fields[key] is not None:
-                fields[key] = np.asarray(fields[key])
+            null = value is None or (isinstance(value, float) and math.isnan(value))
+            fields[key] = None if null else np.asarray(value)
         if fields["P"] is None or fields["q"] is None:
             raise _fail(name, label, "P" if fields["P"] is None else "q", "missing")
         n = max(1, int(fields["q"].size))

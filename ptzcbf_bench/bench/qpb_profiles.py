@@ -14,18 +14,9 @@ profile            solver settings                             validation tolera
 ``low_accuracy``   eps_abs 1e-3, eps_rel 0, gap checks on      1e-3; 10 s
 =================  ==========================================  ===============================
 
-``eps_abs`` is spelled per solver (:func:`qpsolvers_settings`): OSQP ``eps_abs``; Clarabel
-``tol_feas`` and ``tol_gap_abs``; ProxQP ``eps_abs`` and ``eps_duality_gap_abs``; DAQP
-``primal_tol`` and ``dual_tol``; ``eps_rel = 0`` is OSQP ``eps_rel``, Clarabel
-``tol_gap_rel``, ProxQP ``eps_rel`` and ``eps_duality_gap_rel``; "gap checks on" is ProxQP
-``check_duality_gap``; the time limit is OSQP ``time_limit = 10`` (in every profile).
-quadprog has no settings; ptzcbf-bench's own ``gi`` (exact, not in qpbenchmark) runs with none.
-
-ptzcbf-bench's ``--settings default`` stays "as shipped" *without* qpbenchmark's 10 s OSQP
-time limit (it never binds on QPs that solve in milliseconds); ``high_accuracy``,
-``mid_accuracy`` and ``low_accuracy`` apply the settings above (:func:`make_profile_backend`).
-The qpbenchmark metrics (``aggregate.summarize_qpbenchmark``) judge a configuration with the
-tolerance of its profile (:data:`TOLERANCE_OF`; ``matched``, eps 1e-6, by ``mid_accuracy``'s).
+Each solver's spelling of these settings: :func:`qpsolvers_settings`. ptzcbf-bench's ``--settings default``
+stays "as shipped" *without* qpbenchmark's 10 s OSQP time limit (it never binds on QPs that solve in
+milliseconds).
 """
 
 from __future__ import annotations
@@ -145,12 +136,9 @@ def make_profile_backend(
     """A fresh backend for ``cfg``; qpbenchmark's profiles (:data:`QPB_SETTINGS_ONLY`) set its settings.
 
     ``default`` and ``matched`` are ptzcbf-bench's own (:func:`ptzcbf_bench.bench.backends.make_backend`).
-    The ``qpsolvers`` tier passes qpbenchmark's keyword arguments to ``solve_problem`` as they
-    are; the ``native`` and ``cold`` tiers give the same settings to the native backend.
     """
     if cfg.settings not in QPB_SETTINGS_ONLY:
         return make_backend(cfg, reg, tolerance)
-    reg = reg or registry()
     backend: SolverBackend
     if cfg.tier == "cvxpy":
         raise InvalidArgument("--settings", cfg.settings, "qpbenchmark's profiles are not defined for the cvxpy tier")
@@ -158,7 +146,7 @@ def make_profile_backend(
         extra = qpsolvers_settings(cfg.settings).get(cfg.inner, {})
         backend = QpsolversBackend({"solver": cfg.inner, **extra}, profile="default", tolerance=tolerance)
     else:
-        cls = reg.solver(cfg.solver)
+        cls = (reg or registry()).solver(cfg.solver)
         settings = backend_settings(cfg.solver, cfg.settings)
         backend = cls(settings, profile="default", warm_start=cfg.warm_start != "off", tolerance=tolerance)
     backend.profile = cfg.settings

@@ -1,10 +1,7 @@
 """The replay runner with qpbenchmark's settings profiles (``high_accuracy``, ``mid_accuracy``, ``low_accuracy``).
 
-:func:`run_replay_profiles` is :func:`ptzcbf_bench.bench.runner.run_replay` with backends made by
-:func:`ptzcbf_bench.bench.qpb_profiles.make_profile_backend`: the same passes, timing, exact
-reference, verdicts and columns (``SOLVES_COLUMNS``), so every table of ``core`` applies;
-the ``settings`` column holds the profile's name. :func:`profile_configs` extends the
-configurations of :func:`ptzcbf_bench.bench.configs.plan_configs` to those profiles.
+The same passes, timing, reference, verdicts and columns as :func:`ptzcbf_bench.bench.runner.run_replay`;
+the ``settings`` column holds the profile's name.
 """
 
 from __future__ import annotations
@@ -12,13 +9,14 @@ from __future__ import annotations
 import logging
 from collections.abc import Sequence
 from dataclasses import replace
+from typing import Any
 
-from ptzcbf_bench.bench.configs import REFERENCES, SETTINGS, X_TOL, BenchConfig, Progress, plan_configs
+from ptzcbf_bench.bench.configs import SETTINGS, BenchConfig, _choices, plan_configs
 from ptzcbf_bench.bench.qpb_profiles import QPB_SETTINGS_ONLY, backend_settings, make_profile_backend
 from ptzcbf_bench.bench.replay import ReplaySet
 from ptzcbf_bench.bench.runner import BenchResult, run_replay
 from ptzcbf_bench.model.errors import InvalidArgument
-from ptzcbf_bench.model.qp import QP, Tolerance
+from ptzcbf_bench.model.qp import QP
 from ptzcbf_bench.model.registry import Registry
 
 __all__ = ["ALL_SETTINGS", "profile_configs", "run_replay_profiles", "split_settings"]
@@ -31,13 +29,7 @@ ALL_SETTINGS = (*SETTINGS, *QPB_SETTINGS_ONLY)
 
 def split_settings(settings: str | Sequence[str]) -> tuple[list[str], list[str]]:
     """``(ptzcbf-bench profiles, qpbenchmark-only profiles)`` of a ``--settings`` list, validated."""
-    items = [s.strip() for s in settings.split(",")] if isinstance(settings, str) else [str(s) for s in settings]
-    items = list(dict.fromkeys(s for s in items if s))
-    if not items:
-        raise InvalidArgument("--settings", settings, "expected at least one name")
-    for item in items:
-        if item not in ALL_SETTINGS:
-            raise InvalidArgument("--settings", item, f"unknown settings profile; expected one of {list(ALL_SETTINGS)}")
+    items = _choices(settings, "--settings", ALL_SETTINGS, "unknown settings profile; ")
     return [s for s in items if s in SETTINGS], [s for s in items if s in QPB_SETTINGS_ONLY]
 
 
@@ -78,31 +70,8 @@ def profile_configs(
 
 
 def run_replay_profiles(
-    replay: ReplaySet | Sequence[QP],
-    configs: Sequence[BenchConfig],
-    *,
-    reg: Registry | None = None,
-    repeat: int = 1,
-    warmup: int = 10,
-    x_tol: float = X_TOL,
-    tolerance: Tolerance | None = None,
-    references: Sequence[str] = REFERENCES,
-    progress: Progress | None = None,
+    replay: ReplaySet | Sequence[QP], configs: Sequence[BenchConfig], **options: Any
 ) -> BenchResult:
-    """Solve the QP sequence with every configuration (any profile of :data:`ALL_SETTINGS`).
-
-    :func:`ptzcbf_bench.bench.runner.run_replay` with backends built by
-    :func:`~ptzcbf_bench.bench.qpb_profiles.make_profile_backend` (qpbenchmark's profiles too).
-    """
-    return run_replay(
-        replay,
-        configs,
-        reg=reg,
-        repeat=repeat,
-        warmup=warmup,
-        x_tol=x_tol,
-        tolerance=tolerance,
-        references=references,
-        progress=progress,
-        backend=make_profile_backend,
-    )
+    """:func:`ptzcbf_bench.bench.runner.run_replay` (the same keyword options) with backends built by
+    :func:`~ptzcbf_bench.bench.qpb_profiles.make_profile_backend`: any profile of :data:`ALL_SETTINGS`."""
+    return run_replay(replay, configs, backend=make_profile_backend, **options)

@@ -72,8 +72,11 @@ PROVENANCE_COLUMNS: dict[str, str] = {
 }
 """Columns of :attr:`ReplaySet.provenance` (besides ``name``), with what they hold."""
 
-_INT_COLS = ("step",)
-_FLOAT_COLS = ("t", "h_g", "h_s")
+_PROV_DTYPES: dict[str, tuple[Any, Any]] = {
+    "step": (np.int64, -1),
+    **dict.fromkeys(("t", "h_g", "h_s"), (np.float64, np.nan)),
+}
+"""dtype and missing value of the numeric provenance columns in a replay file (the others are text)."""
 
 _VERSION_DISTS = (
     "ptzcbf-bench",
@@ -312,15 +315,10 @@ _SMALL_DESCRIPTION = (
 
 
 def acc_seed_small(reg: Registry | None = None, progress: Progress | None = None) -> ReplaySet:
-    """The small ACC replay set shipped as ``benchmarks/data/acc_seed_small.npz``.
+    """The small ACC replay set shipped as ``benchmarks/data/acc_seed_small.npz`` (``_SMALL_DESCRIPTION``).
 
-    From the two seed scenarios, PT-ZCBF, quadprog driving (the exact reference
-    trajectory): ``acc_seed_4_2`` at ``v_f0 = 14, 22, 30`` and ``acc_seed_4_3`` at
-    ``C_delta = 0, 20, 40``; per case every 25th step, every step with ``|t - T| <= 0.1 s``,
-    every 4th step with ``|h_s| <= 0.5`` m (the safe-set boundary) and the steps within 2
-    of a switch of the stability row (``s_bar``). Plus one off-nominal run, ``acc_seed_4_2``
-    at ``v_f0 = 30`` driven by OSQP with its shipped settings (which fail the check and
-    let ``h_s`` reach ~50 m), every 10th step: QPs far outside the safe set with larger ``b``.
+    The OSQP-driven run (shipped settings fail the check and let ``h_s`` reach ~50 m) adds QPs far
+    outside the safe set with larger ``b``.
     """
     reg = reg or registry()
 
@@ -357,24 +355,20 @@ def save_replay(rs: ReplaySet, path: str | os.PathLike[str]) -> Path:
     path = Path(path)
     if path.suffix.lower() != ".npz":
         raise InvalidArgument("path", str(path), "a replay file must end in .npz")
-    keys: dict[tuple[tuple[str, ...], tuple[str, ...]], int] = {}
-    group = np.empty(len(rs), dtype=np.int64)
-    members: list[list[int]] = []
+    groups: dict[tuple[tuple[str, ...], tuple[str, ...]], list[int]] = {}
     for i, qp in enumerate(rs.qps):
-        key = (qp.var_names, qp.row_names)
-        if key not in keys:
-            keys[key] = len(keys)
-            members.append([])
-        group[i] = keys[key]
-        members[keys[key]].append(i)
+        groups.setdefault((qp.var_names, qp.row_names), []).append(i)
+    group = np.empty(len(rs), dtype=np.int64)
+    for g, members in enumerate(groups.values()):
+        group[members] = g
     arrays: dict[str, np.ndarray] = {
         "format": np.array(FORMAT),
         "meta": np.array(json.dumps(rs.meta, sort_keys=True, default=str)),
         "names": np.array(rs.names, dtype=str),
         "group": group,
     }
-    for (var_names, row_names), g in keys.items():
-        qps = [rs.qps[i] for i in members[g]]
+    for g, ((var_names, row_names), members) in enumerate(groups.items()):
+        qps = [rs.qps[i] for i in members]
         nz, nc = len(var_names), len(row_names)
         arrays[f"g{g}_H"] = np.array([qp.H for qp in qps], dtype=np.float64).reshape(len(qps), nz, nz)
         arrays[f"g{g}_q"] = np.array([qp.q for qp in qps], dtype=np.float64).reshape(len(qps), nz)
@@ -384,12 +378,8 @@ def save_replay(rs: ReplaySet, path: str | os.PathLike[str]) -> Path:
         arrays[f"g{g}_row_names"] = np.array(row_names, dtype=str)
     prov = rs.provenance
     for col in PROVENANCE_COLUMNS:
-        if col in _INT_COLS:
-            values = np.asarray(prov[col], dtype=np.int64) if col in prov else np.full(len(rs), -1, dtype=np.int64)
-        elif col in _FLOAT_COLS:
-            values = np.asarray(prov[col], dtype=np.float64) if col in prov else np.full(len(rs), np.nan)
-        else:
-            values = np.asarray(prov[col], dtype=str) if col in prov else np.full(len(rs), "", dtype=str)
+        dtype, missing = _PROV_DTYPES.get(col, (str, ""))
+        values = np.asarray(prov[col], dtype=dtype) if col in prov else np.full(len(rs), missing, dtype=dtype)
         arrays[f"prov_{col}"] = values
 
     def write(tmp: Path) -> None:
@@ -413,9 +403,7 @@ def load_replay(path: str | os.PathLike[str], name: str = "--replay") -> ReplayS
     try:
         with np.load(p, allow_pickle=False) as data:
             arrays = {k: data[k] for k in data.files}
-    # Boundary: numpy's reader of an arbitrary file raises whatever its zip, zlib, pickle and
-    # format layers raise (BadZipFile, zlib.error, EOFError, ValueError, OSError ...); every
-    # one of them means "not a replay file".
+    # numpy's reader raises whatever its zip, zlib, pickle and format layers raise: each means "not a replay file"
     except Exception as exc:  # noqa: BLE001
         raise InvalidArgument(name, str(path), f"cannot read the replay file ({type(exc).__name__}: {exc})") from None
     fmt = str(arrays.get("format", ""))

@@ -249,13 +249,7 @@ def _solve_row(
     build_us = sol.build_time_s * 1e6
     solve_us = sol.solve_time_s * 1e6
     return {
-        "tier": cfg.tier,
-        "config": cfg.label,
-        "solver": cfg.solver,
-        "inner": cfg.inner,
-        "settings": cfg.settings,
-        "warm_start": cfg.warm_start,
-        "scaling": cfg.scaling,
+        **_identity(cfg),
         "version": sol.solver_version,
         "rep": rep,
         "qp": i,

@@ -1,39 +1,25 @@
 """QP-level scaling: solve an equivalent, better-scaled QP and map the answer back exactly.
 
-The ACC PT-ZCBF QP is badly scaled: ``u`` is in newtons (|u| up to ``u_max`` = 4047 N) with
-weight ``2/M^2 = 7.3e-7`` next to slack weights 100 and 400, the stability row's ``b`` reaches
-``1e4``-``1e5`` and its multiplier ``1e6``-``1e7``. This module offers the classic remedy as a
-transform of the QP itself, usable around any backend (:class:`ScaledBackend`).
+The ACC PT-ZCBF QP is badly scaled (``u`` in newtons up to 4047 N with weight 7.3e-7 next to slack
+weights 100 and 400; the stability row's ``b`` reaches 1e4-1e5, its multiplier 1e6-1e7). With
+``z = D z~`` (``D = diag(d) > 0``), row factors ``E = diag(e) > 0`` and an objective factor ``c > 0``,
+``min 1/2 z'Hz + q'z  s.t.  A z <= b`` becomes
 
-With a variable scaling ``z = D z~`` (``D = diag(d) > 0``), row factors ``E = diag(e) > 0``
-and an objective factor ``c > 0``, the QP ``min 1/2 z'Hz + q'z  s.t.  A z <= b`` becomes
+    ``min 1/2 z~'(c D H D) z~ + (c D q)'z~   s.t.   (E A D) z~ <= E b``,
 
-    ``min 1/2 z~'(c D H D) z~ + (c D q)'z~   s.t.   (E A D) z~ <= E b``.
-
-It has the same solutions: ``z = D z~`` and, from the KKT conditions
-(``c D (H z + q) + D A' E y~ = 0``), the multipliers ``y = E y~ / c`` of ``A z <= b``; ``E > 0``
-keeps complementarity and ``+inf`` rows stay ``+inf``. With ``pow2=True`` (the default)
-every factor is rounded to a power of two, so forming the scaled QP and mapping back are
-*exact* in binary floating point (only exponents change): the scaled QP is the original QP,
-not an approximation of it. The answer is always checked against the ORIGINAL QP.
+with the same solutions ``z = D z~`` and multipliers ``y = E y~ / c`` (from the KKT conditions;
+``+inf`` rows stay ``+inf``). With ``pow2=True`` every factor is a power of two, so scaling and
+mapping back are exact in binary floating point. The answer is always checked on the ORIGINAL QP.
 
 Factors (each optional):
 
-- ``var_scale="bounds"``: ``d_j`` = the largest ``|b_i / A_ij|`` over the active rows that
-  bound ``z_j`` alone (rows with one nonzero): the ACC input is normalised by ``u_max``;
-  variables without such a row keep ``d_j = 1``. ``"hessian"``: ``d_j = 1/sqrt(H_jj)``
-  (Jacobi). An array ``(nz,)`` sets ``d`` directly.
-- ``row_scale="norm"``: ``e_i = 1 / ||(A D)_i||_inf`` (rows of zeros keep 1). An array
-  ``(nc,)`` sets ``e``.
-- ``cost_scale="auto"``: ``c = 1 / max(1, max_i y_i)`` with ``y_i = |b~_i| min_j H~_jj / A~_ij^2``
-  over the active rows: the multiplier row ``i`` would need if its cheapest variable alone
-  satisfied it, an estimate of the size of the multipliers (10^6-10^7 on the ACC QP when the
-  stability row forces ``delta1`` up to ``|b| ~ 6e4``). A float sets ``c``. (Only ever scaled
-  down: a larger objective would tighten nothing.)
+- ``var_scale="bounds"``: ``d_j`` = the largest ``|b_i / A_ij|`` over the active rows that bound
+  ``z_j`` alone (the ACC input is normalised by ``u_max``), else 1; ``"hessian"``: ``d_j = 1/sqrt(H_jj)``.
+- ``row_scale="norm"``: ``e_i = 1 / ||(A D)_i||_inf`` (rows of zeros keep 1).
+- ``cost_scale="auto"``: ``c = 1 / max(1, max_i y_i)``, ``y_i = |b~_i| min_j H~_jj / A~_ij^2`` over the
+  active rows: the multiplier row ``i`` would need if its cheapest variable alone satisfied it.
 
-Named presets (:data:`PRESETS`, the CLI's ``--scaling``): ``none``, ``inputs``
-(``var_scale="bounds"``), ``rows`` (``row_scale="norm"``), ``cost`` (``cost_scale="auto"``),
-``inputs+cost``, ``full`` (all three).
+An array (``d``, ``e``) or a float (``c``) sets a factor directly.
 """
 
 from __future__ import annotations
@@ -127,8 +113,6 @@ class Scaling:
             A_t = AD[act] * e[act, None]
             b_t = np.abs(qp.b[act] * e[act])
             h_t = np.diag(qp.H) * d * d
-            # Per active row, the multiplier it would need if its cheapest variable alone
-            # satisfied it: |b_i| * min_j H_jj / A_ij^2; c brings the largest to 1.
             A2 = A_t * A_t
             with np.errstate(divide="ignore"):
                 cost = np.where(A2 > 0, h_t / np.where(A2 > 0, A2, 1.0), np.inf).min(axis=1, initial=np.inf)
@@ -194,9 +178,7 @@ class ScaledBackend(SolverBackend):
     Parameters
     ----------
     inner : SolverBackend
-        The backend that solves the scaled QP (its session, settings and warm start are
-        its own; with ``var_scale="bounds"`` the factors stay constant over an ACC run, so
-        warm starts stay consistent).
+        The backend that solves the scaled QP (its session, settings and warm start are its own).
     scaling : Scaling or str, optional
         A :class:`Scaling` or a preset name; default: built from the keywords below.
     var_scale, row_scale, cost_scale, pow2
@@ -204,11 +186,9 @@ class ScaledBackend(SolverBackend):
     tolerance : Tolerance, optional
         Of the check on the original QP (default: the inner backend's).
 
-    The :class:`~ptzcbf_bench.model.solution.Solution` keeps the inner solver's name, version,
-    claim, raw status and iterations; ``build_time_s`` and ``solve_time_s`` are the inner
-    solver's. The transform's own time (numpy on tiny arrays, 10-50 us, a one-off in a
-    controller whose factors are constant) is kept apart in ``extras["scale_time_s"]``, with
-    the scaling name, the factors and whether the inner check (on the scaled QP) passed.
+    The Solution keeps the inner solver's name, version, claim, raw status, iterations and times;
+    the transform's own time is kept apart in ``extras["scale_time_s"]``, with the scaling name,
+    the factors and whether the inner check (on the scaled QP) passed.
     """
 
     name: ClassVar[str] = "scaled"
@@ -288,7 +268,6 @@ class ScaledBackend(SolverBackend):
         super().reset()
         self.inner.reset()
 
-    # The hooks are not used: solve() above delegates to the inner backend.
     def _setup(self, qp: QP) -> None:  # pragma: no cover - never called
         raise NotImplementedError
 

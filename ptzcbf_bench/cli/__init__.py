@@ -38,10 +38,8 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
 
 
-# Every subcommand lives in its own module ``ptzcbf_bench.cli.<name>``, with
-# ``register(subparsers)`` (adds its parser, with ``set_defaults(run=...)``) and the
-# ``run(args) -> int`` it names; ``main`` also puts the arguments it parsed on ``args.argv``.
-# A module that is not there simply adds nothing. The order here is the order of ``--help``.
+# Each subcommand is a module ``ptzcbf_bench.cli.<name>`` with ``register(subparsers)``, which sets
+# ``run(args) -> int``; a missing module adds nothing. The order here is the order of ``--help``.
 _COMMANDS = ("list", "simulate", "reproduce", "verify", "bench", "report", "sweep", "viability")
 
 
@@ -189,12 +187,13 @@ def add_max_memory(p: argparse.ArgumentParser) -> None:
     )
 
 
-# Shared by the subcommands (``simulate``, ``reproduce``).
+def add_kv_option(p: argparse.ArgumentParser, flag: str, dest: str, help: str, metavar: str = "KEY=VALUE") -> None:
+    """A repeatable ``KEY=VALUE`` option collected into the list ``args.<dest>``."""
+    p.add_argument(flag, dest=dest, action="append", default=[], metavar=metavar, help=help)
 
 
 def parse_sets(items: list[str]) -> dict[str, Any]:
     """``--set KEY=VALUE`` items: numbers or ``none`` as ``simulate`` reads them; ``a,b,c`` a vector (``x0``)."""
-    from ptzcbf_bench.model.errors import InvalidArgument
     from ptzcbf_bench.model.scenario import parse_set
 
     scalars = [i for i in items if "," not in i.partition("=")[2]]
@@ -264,9 +263,6 @@ def progress_bar(
         refresh_per_second=2,
     ) as prog:
         yield prog, prog.add_task(description, total=None, **values)
-
-
-_progress = progress_bar  # the name the subcommands used first
 
 
 def scenario_file_registry(path: str, reg: Any) -> tuple[str, Any]:

@@ -9,19 +9,11 @@ Examples::
         --tiers cold --settings default,high_accuracy --out results/mpc
     ptzcbf-bench bench export --replay benchmarks/data/acc_seed_small.npz --format qpbenchmark results/acc_qpb
 
-``--replay`` takes a replay file (``.npz``, :mod:`ptzcbf_bench.bench.replay`) or a registered
-scenario name, whose cases are then run in closed loop by ``--driver`` and every QP is
-recorded (``--save-replay FILE`` keeps them), or a QP set in qpbenchmark's formats: a folder of
-``qpsolvers.Problem.save`` files (or a set exported by ``bench export``), a single such file, a
-qpbenchmark problem list (``.parquet``); see :mod:`ptzcbf_bench.bench.formats`. ``--settings``
-takes ptzcbf-bench's profiles (``default``, ``matched``) and qpbenchmark's (``high_accuracy``,
-``mid_accuracy``, ``low_accuracy``: :mod:`ptzcbf_bench.bench.qpb_profiles`). Beside the
-project's summary, ``OUT/qpbenchmark.csv`` holds qpbenchmark's metrics per configuration
-(``aggregate.summarize_qpbenchmark``). ``bench export`` writes a set as a qpbenchmark test set
-(:mod:`ptzcbf_bench.bench.qpb_export`). A suite (TOML) holds the same options by
-their long names with underscores (``cvxpy_inner = ["CLARABEL", "OSQP"]``); paths in it are
-relative to the suite file; options given on the command line win. Output files and their
-columns: :mod:`ptzcbf_bench.bench.core`.
+``--replay`` takes a replay file (:mod:`ptzcbf_bench.bench.replay`), a registered scenario (recorded
+in closed loop by ``--driver``; ``--save-replay FILE`` keeps the QPs) or a QP set in qpbenchmark's
+formats (:mod:`ptzcbf_bench.bench.formats`). A suite (TOML) holds the same options by their long names
+with underscores (``cvxpy_inner = ["CLARABEL", "OSQP"]``); paths in it are relative to the suite file;
+options given on the command line win. Output files and their columns: :mod:`ptzcbf_bench.bench.core`.
 """
 
 from __future__ import annotations
@@ -187,9 +179,9 @@ def load_suite(path: str) -> dict[str, Any]:
             value = ",".join(str(v) for v in value)
         if key == "set" and isinstance(value, dict):
             value = [f"{k}={v}" for k, v in value.items()]
-        if key in _PATH_KEYS and isinstance(value, str):
-            value = str(here / value)
-        if key == "replay" and isinstance(value, str) and (value.endswith(".npz") or "/" in value):
+        if isinstance(value, str) and (
+            key in _PATH_KEYS or (key == "replay" and (value.endswith(".npz") or "/" in value))
+        ):
             value = str(here / value)
         out[key] = value
     return out
@@ -204,13 +196,12 @@ def options(args: argparse.Namespace) -> dict[str, Any]:
         value = getattr(args, key, None)
         if value is not None:
             opts[key] = value
-    for key in ("stride", "limit", "repeat", "warmup"):
+    for key, low in (("stride", 1), ("limit", 0), ("repeat", 1), ("warmup", 0)):
         value = opts[key]
         if not isinstance(value, int) or isinstance(value, bool):
             raise InvalidArgument(f"--{key}", value, "expected an integer")
-    for key, low in (("stride", 1), ("limit", 0), ("repeat", 1), ("warmup", 0)):
-        if opts[key] < low:
-            raise InvalidArgument(f"--{key}", opts[key], f"must be >= {low}")
+        if value < low:
+            raise InvalidArgument(f"--{key}", value, f"must be >= {low}")
     if not isinstance(opts["x_tol"], int | float) or not opts["x_tol"] > 0:
         raise InvalidArgument("--x-tol", opts["x_tol"], "must be a number > 0")
     if not isinstance(opts["set"], list):
@@ -405,7 +396,7 @@ def _measure(
     opts: dict[str, Any], reg: Registry, configs: list[BenchConfig], tolerance: Tolerance
 ) -> tuple[ReplaySet, BenchResult, Any, Any]:
     """The replay set, the replay run and its summary, and the closed loop (``None`` without it)."""
-    from ptzcbf_bench.bench.core import run_closed_loop, run_replay, summarize
+    from ptzcbf_bench.bench.core import run_closed_loop, summarize
     from ptzcbf_bench.bench.qpb_profiles import QPB_SETTINGS_ONLY
     from ptzcbf_bench.bench.qpb_run import run_replay_profiles
     from ptzcbf_bench.bench.replay import save_replay
@@ -415,11 +406,9 @@ def _measure(
     if opts["save_replay"]:
         save_replay(rs, opts["save_replay"])
     total = len(configs) * int(opts["repeat"]) * len(rs)
-    qpb = [c for c in configs if c.settings in QPB_SETTINGS_ONLY]
-    runner = run_replay_profiles if qpb else run_replay
     with _progress(f"replay: {len(configs)} configurations x {len(rs)} QPs") as (prog, task, tick):
         prog.update(task, total=total)
-        result = runner(
+        result = run_replay_profiles(
             rs,
             configs,
             reg=reg,

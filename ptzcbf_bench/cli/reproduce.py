@@ -13,7 +13,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from ptzcbf_bench.cli import _overrides, _progress, add_max_memory, quiet
+from ptzcbf_bench.cli import _overrides, add_max_memory, progress_bar, quiet
 from ptzcbf_bench.model.errors import InvalidArgument
 
 __all__ = ["register", "run", "verdict_table", "warn_findings"]
@@ -109,7 +109,7 @@ def run(args: argparse.Namespace) -> int:
         raise InvalidArgument("--viability-samples", args.viability_samples, "expected a number of starts >= 1")
     jobs = args.jobs if args.jobs is not None else max(1, min(2, os.cpu_count() or 1))
     methods = method_names(args.methods) or None
-    with _progress("reproduce seed study") as (prog, task):
+    with progress_bar("reproduce seed study") as (prog, task):
         table = reproduce(
             args.out,
             methods=methods,

@@ -15,7 +15,7 @@ import os
 from pathlib import Path
 from typing import Any
 
-from ptzcbf_bench.cli import _overrides, _progress, add_max_memory
+from ptzcbf_bench.cli import _overrides, add_kv_option, add_max_memory, progress_bar
 from ptzcbf_bench.model.errors import InvalidArgument
 
 __all__ = ["DIVERGED", "register", "run"]
@@ -35,29 +35,17 @@ def register(subparsers: Any) -> None:
     p.add_argument("--method", default="pt_zcbf", help="registered method name, or module:Class")
     p.add_argument("--solver", default="quadprog", help="registered solver name, or module:Class")
     p.add_argument("--profile", default="default", help="solver settings profile: default | matched")
-    p.add_argument(
-        "--setting",
-        dest="settings",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="solver setting by the solver's name (repeatable; number, true/false or text)",
+    add_kv_option(
+        p, "--setting", "settings", "solver setting by the solver's name (repeatable; number, true/false or text)"
     )
-    p.add_argument(
-        "--set",
-        dest="sets",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override a scenario parameter (repeatable); setting the swept one runs a single case",
+    add_kv_option(
+        p, "--set", "sets", "override a scenario parameter (repeatable); setting the swept one runs a single case"
     )
-    p.add_argument(
+    add_kv_option(
+        p,
         "--method-param",
-        dest="method_params",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override a method parameter (repeatable; e.g. base=clf_cbf for segmented)",
+        "method_params",
+        "override a method parameter (repeatable; e.g. base=clf_cbf for segmented)",
     )
     p.add_argument("--dt", type=float, default=None, help="step, s")
     p.add_argument("--horizon", type=float, default=None, help="horizon, s")
@@ -144,7 +132,7 @@ def run(args: argparse.Namespace) -> int:
         fallback_solvers=fallbacks,
         method_params=method_params,
     )
-    with _progress(f"{scenario.name} {case.label} {args.method}/{args.solver}") as (prog, task):
+    with progress_bar(f"{scenario.name} {case.label} {args.method}/{args.solver}") as (prog, task):
         prog.update(task, total=n_steps(case.dt, case.horizon))
         traj = run_case(
             case,

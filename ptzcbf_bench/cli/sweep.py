@@ -1,6 +1,5 @@
 """``ptzcbf-bench sweep``: many cases, resumable, on one core, local processes or a Dask cluster.
 
-Registered by :mod:`ptzcbf_bench.cli` (which imports ``ptzcbf_bench.cli_<name>`` modules).
 Every argument is checked here (numbers too), so a bad one gives a one-line typed error.
 """
 
@@ -12,6 +11,7 @@ import shlex
 import sys
 from typing import Any
 
+from ptzcbf_bench.cli import add_kv_option
 from ptzcbf_bench.model.errors import InvalidArgument
 
 __all__ = ["register", "run"]
@@ -32,21 +32,15 @@ def register(subparsers: Any) -> None:
     p.add_argument("--method", default="pt_zcbf", help="method name(s), comma-separated")
     p.add_argument("--solver", default="quadprog", help="solver name(s), comma-separated")
     p.add_argument("--profile", default="default", help="solver profile(s): default | matched, comma-separated")
-    p.add_argument(
+    add_kv_option(
+        p,
         "--set",
-        dest="sets",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE[,VALUE...]",
-        help="scenario parameter (repeatable); several values sweep it (Cartesian product)",
+        "sets",
+        "scenario parameter (repeatable); several values sweep it (Cartesian product)",
+        "KEY=VALUE[,VALUE...]",
     )
-    p.add_argument(
-        "--setting",
-        dest="settings",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="solver setting by the solver's name (repeatable; number, true/false or text)",
+    add_kv_option(
+        p, "--setting", "settings", "solver setting by the solver's name (repeatable; number, true/false or text)"
     )
     p.add_argument("--dt", default=None, help="step, s")
     p.add_argument("--horizon", default=None, help="horizon, s")

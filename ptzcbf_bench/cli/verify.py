@@ -27,10 +27,12 @@ import os
 import shlex
 import sys
 import time
+from collections import Counter
 from pathlib import Path
 from typing import Any
 
-from ptzcbf_bench.cli import parse_sets
+from ptzcbf_bench.cli import add_kv_option, parse_sets
+from ptzcbf_bench.model.errors import InvalidArgument
 
 __all__ = ["register", "run"]
 
@@ -61,22 +63,8 @@ def register(subparsers: Any) -> None:
     p.add_argument(
         "--property", dest="properties", action="append", default=None, help="property key (repeatable; default all)"
     )
-    p.add_argument(
-        "--set",
-        dest="sets",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="change a scenario parameter (repeatable; x0=a,b,c sets the initial state)",
-    )
-    p.add_argument(
-        "--method-param",
-        dest="method_params",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="change a method parameter (repeatable)",
-    )
+    add_kv_option(p, "--set", "sets", "change a scenario parameter (repeatable; x0=a,b,c sets the initial state)")
+    add_kv_option(p, "--method-param", "method_params", "change a method parameter (repeatable)")
     p.add_argument("--profile", default="ci", help="Hypothesis profile: ci (default, deterministic) | dev | thorough")
     p.add_argument("--solver", default="quadprog")
     p.add_argument("--solver-profile", default="default", help="solver settings profile: default | matched")
@@ -153,7 +141,6 @@ def _shorten(text: str, width: int = 220) -> str:
 def run(args: argparse.Namespace) -> int:
     from rich.console import Console
 
-    from ptzcbf_bench.model.errors import InvalidArgument
     from ptzcbf_bench.model.registry import registry
     from ptzcbf_bench.model.scenario import parse_options
     from ptzcbf_bench.verify.core import verdict_meta, verify
@@ -166,7 +153,7 @@ def run(args: argparse.Namespace) -> int:
     if str(out.parent) and not out.parent.exists():
         raise InvalidArgument("--out", args.out, f"folder {str(out.parent)!r} does not exist")
     settings = profile_settings(args.profile)
-    if args.ground_truth is not None:  # issue 29: read by ptzcbf_bench.verify.ground_truth, in worker processes too
+    if args.ground_truth is not None:  # read by ptzcbf_bench.verify.ground_truth, in worker processes too
         os.environ["PTZCBF_BENCH_GROUND_TRUTH"] = args.ground_truth
     reg = registry()
     console = Console(width=200, stderr=False)
@@ -210,29 +197,21 @@ def run(args: argparse.Namespace) -> int:
     )
     write_verdicts(out, verdicts, meta)
     console.print(_table(verdicts))
-    counts: dict[str, int] = {}
-    for v in verdicts:
-        counts[v.verdict] = counts.get(v.verdict, 0) + 1
+    counts = Counter(v.verdict for v in verdicts)
     console.print(
         f"wrote {out} ({len(verdicts)} verdicts: "
         + ", ".join(f"{n} {k}" for k, n in sorted(counts.items()))
         + f") in {elapsed:.1f} s"
     )
-    if args.strict and (counts.get("fails") or counts.get("error")):
-        return 1
-    return 0
+    return 1 if args.strict and (counts["fails"] or counts["error"]) else 0
 
 
 def _check_inputs(args: argparse.Namespace, reg: Any) -> None:
     """Refuse a bad ``--set`` or ``--method-param`` before any run (exit 2), not as verdicts.
 
-    Every scenario builds its cases with the ``--set`` overrides (an ``x0`` of the wrong length,
-    an unknown key or a bad value raise); every method is built on each scenario's first case
-    with the ``--method-param`` values, and an :class:`InvalidArgument` that names one of those
-    keys is the user's error. A method that cannot be built for another reason (e.g. a relative
-    degree it does not handle) stays a ``not_applicable`` verdict.
+    An :class:`InvalidArgument` naming a ``--method-param`` key is the user's error; a method that
+    cannot be built for another reason (e.g. a relative degree it does not handle) stays ``not_applicable``.
     """
-    from ptzcbf_bench.model.errors import InvalidArgument
     from ptzcbf_bench.model.scenario import parse_options
     from ptzcbf_bench.verify.core import CheckContext
 
@@ -255,8 +234,6 @@ def _check_inputs(args: argparse.Namespace, reg: Any) -> None:
 
 
 def _no_certify_options(args: argparse.Namespace) -> None:
-    from ptzcbf_bench.model.errors import InvalidArgument
-
     for flag, value in (("--box", args.box), ("--min-width", args.min_width), ("--budget-s", args.budget_s)):
         if value is not None:
             raise InvalidArgument(flag, value, "only with --certify")
@@ -270,7 +247,6 @@ def _certify(args: argparse.Namespace, reg: Any, progress: Any) -> list[Any]:
     """
     import dataclasses
 
-    from ptzcbf_bench.model.errors import InvalidArgument
     from ptzcbf_bench.model.scenario import parse_options
     from ptzcbf_bench.verify.certify import parse_box
     from ptzcbf_bench.verify.core import CheckContext
@@ -337,10 +313,6 @@ def _certify_reproduce(command: str, args: argparse.Namespace) -> str:
 
 def _jobs(value: int | None) -> int:
     """``--jobs``: the given number (>= 1), or the usable CPUs, at most 2."""
-    import os
-
-    from ptzcbf_bench.model.errors import InvalidArgument
-
     if value is None:
         try:
             return max(1, min(2, len(os.sched_getaffinity(0))))
@@ -355,19 +327,14 @@ def _scenarios(given: list[str] | None, reg: Any) -> list[Any] | None:
     """Registered scenario names as they are; a scenario file (``*.toml``) loaded as ``simulate`` does."""
     if not given:
         return given
+    from ptzcbf_bench.model.plugins import is_import_path, plugin_name
     from ptzcbf_bench.model.scenario_toml import load_scenario
 
     out: list[Any] = []
-    from ptzcbf_bench.model.plugins import is_import_path, plugin_name
-
     for g in given:
-        if is_import_path(g):  # module:obj, by its import path in reproduce commands
-            sc = reg.scenario(plugin_name(reg, "scenarios", g))
-            object.__setattr__(sc, "source", g)
-            out.append(sc)
-        elif g.endswith(".toml"):
-            sc = load_scenario(g, reg)
-            object.__setattr__(sc, "source", g)  # reproduce commands name the file (frozen dataclass)
+        if is_import_path(g) or g.endswith(".toml"):
+            sc = reg.scenario(plugin_name(reg, "scenarios", g)) if is_import_path(g) else load_scenario(g, reg)
+            object.__setattr__(sc, "source", g)  # reproduce commands name the file or module:obj (frozen dataclass)
             out.append(sc)
         else:
             out.append(g)

@@ -1,15 +1,4 @@
-"""The sampling box of states and the projection of a state onto ``{h = 0}``.
-
-- :class:`StateBox`, :func:`derive_box`, :func:`state_box` — the box states are
-  drawn from: the system's optional
-  :meth:`~ptzcbf_bench.ControlAffineSystem.state_bounds`, else the hull of the
-  scenario's initial states, padded;
-- :func:`boundary_point` — a point with ``|h| <= tol`` on a line through a state
-  (a 1-D root solve along the gradient or a line through the box, then polished
-  to ``h == 0`` where floating point allows);
-- :func:`merge_boxes` — a union of boxes in fewer boxes (certify's refuted / undecided
-  boxes; re-exported by :mod:`ptzcbf_bench.verify.certify`).
-"""
+"""The sampling box of states, the projection of a state onto ``{h = 0}`` and box helpers of certify."""
 
 from __future__ import annotations
 
@@ -32,7 +21,6 @@ BOUNDARY_TOL = 1e-9
 """``|h(x)|`` of every state :func:`~ptzcbf_bench.verify.strategies.states_on_boundary` yields."""
 
 
-# -- the sampling box -----------------------------------------------------------------
 @dataclass(frozen=True)
 class StateBox:
     """An axis-aligned box of states, ``lower <= x <= upper`` (each (n,))."""
@@ -109,7 +97,6 @@ def state_box(system: ControlAffineSystem, cases: Sequence[Case] | None = None) 
     return derive_box([c.x0 for c in cases], system.state_names)
 
 
-# -- boundary projection --------------------------------------------------------------
 def _h(fn: SetFunction, x: FloatArray) -> float:
     return float(fn.value(x))
 
@@ -244,9 +231,8 @@ def box_vertices(lo: FloatArray, hi: FloatArray, most: int) -> FloatArray:
 def merge_boxes(lo: FloatArray, hi: FloatArray) -> tuple[FloatArray, FloatArray]:
     """The same union of boxes (K, n) in fewer boxes: neighbours that together form a box are merged.
 
-    Two boxes merge when they agree on every coordinate but one and touch along it (the halves
-    of one split, or runs of such). Repeated over the coordinates until nothing changes. Exact:
-    bounds are compared as they are (they come from the same halvings).
+    Two boxes merge when they agree on every coordinate but one and touch along it; bounds are compared
+    exactly (they come from the same halvings).
     """
     lo, hi = np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64)
     n = lo.shape[1] if lo.ndim == 2 else 0

@@ -1,37 +1,17 @@
 """Certified verdicts over state sets: branch and bound on boxes with rigorous interval arithmetic.
 
-A pointwise claim (``control_sharing``: Assumption 2; ``qp_feasible``: Lemma 3) is judged on
-a whole declared box (the scenario's sampling box, or ``--box NAME=LO:HI``; and ``t`` over
-``[0, T)`` where the QP depends on time), not on samples. Each box is
+A pointwise claim (``control_sharing``, ``qp_feasible``) is judged on a whole declared box (and
+``t`` in ``[0, T)`` where the QP depends on time). Each box is **proved** (an interval enclosure
+shows the condition everywhere in it), **vacuous** (the condition cannot apply there), **refuted**
+(it fails everywhere it applies, with a verified witness point) or split along its widest relative
+dimension down to ``min_width``; while ``budget_s`` lasts, undecided boxes are split ``refine`` and,
+at a face of the box, ``face_refine`` more times. What is left is **undecided**. Volumes are
+fractions of the declared box (dimensions of zero width do not count).
 
-- **proved** when an interval enclosure (:mod:`ptzcbf_bench.verify.intervals`, Arb balls)
-  shows the condition at every point of it, or **vacuous** (proved) when the condition
-  cannot apply there (e.g. the enclosure of ``h_s`` excludes 0 for a claim "on h_s = 0");
-- **refuted** when the enclosure shows the condition *fails at every* point of it where
-  it applies, and a witness point of it is verified (in exact / ball arithmetic);
-- otherwise **split** in two along its widest dimension relative to the declared box, down
-  to a minimum relative width ``min_width``; then, while ``budget_s`` lasts, the boxes
-  still undecided are split ``refine`` more times (to ``min_width / 2**refine``), and those
-  of them that touch a face of the declared box ``face_refine`` times more (where the claim's
-  edge meets a face, the part of a box on one side of the edge can be thinner than a box);
-  what is left (or not reached within ``budget_s``) is **undecided**.
-
-The condition-specific deciders live in :mod:`ptzcbf_bench.verify.certify_sharing` and
-:mod:`ptzcbf_bench.verify.certify_feasible`; this module is the engine
-(:func:`branch_and_bound`), the region (:func:`region_of`), the evaluation helpers shared by
-the deciders, and the verdict (:func:`certified_outcome`). Volumes are fractions of the
-declared box (dimensions of zero width do not count).
-
-Verdicts of a certify run: ``proved`` (the whole region proved: no undecided volume, budget
-not exhausted), ``fails`` (refuted boxes or witness points; the counterexample is a verified
-witness), ``holds`` (nothing refuted, but some volume undecided: the proof covers
-``proved_fraction`` of the region only, e.g. around a point where the condition degenerates),
-``not_applicable`` (the functions cannot be evaluated on intervals, with the reason; or
-nothing was decided). A claim that fails only on a set of measure zero (Lemma 3 on
-``h_s = 0``) is never ``proved``: the boxes around it stay undecided. A decider may refute such a
-set by verified failing points (``point_witnesses``; ``control_sharing`` searches its undecided
-boxes for them, :func:`~ptzcbf_bench.verify.certify_sharing.degenerate_points`), so that the
-certified verdict answers the same strict claim as the sampled one: ``fails``, with no refuted box.
+Verdicts: ``proved`` (no undecided volume, budget not exhausted), ``fails`` (refuted boxes or
+verified failing points, ``point_witnesses``, for a claim that fails on a set of measure zero),
+``holds`` (nothing refuted, part undecided), ``not_applicable`` (not evaluable on intervals, or
+nothing decided).
 """
 
 from __future__ import annotations
@@ -59,6 +39,7 @@ __all__ = [
     "Region",
     "branch_and_bound",
     "certified_outcome",
+    "certify_region",
     "merge_boxes",
     "parse_box",
     "per_box",
@@ -200,7 +181,6 @@ def probe(fn: Callable[[FloatArray, FloatArray], list[Any]], region: Region) -> 
     return None
 
 
-# -- the engine --------------------------------------------------------------------------------
 Decide = Callable[[FloatArray, FloatArray, list[Any]], tuple[list[str], list[Any], list[Any]]]
 """``(lo (B, n), hi (B, n), hints) -> (status per box, witness per box, hint per box for its children)``.
 
@@ -313,13 +293,8 @@ def branch_and_bound(
 ) -> CertifyResult:
     """Decide the region box by box, breadth first (see the module docstring).
 
-    Every box is split down to ``min_width``. Then, while the budget lasts, the boxes still
-    undecided are split again ``refine`` more times (each time to half the width): the band
-    left undecided along the claim's edge narrows, and slivers of the refuted region thinner
-    than ``min_width`` (where the edge meets a face of the region) get decided. Then the boxes
-    still undecided that touch a face of the region are split ``face_refine`` more times
-    (:func:`_refine_faces`). The result's ``min_width`` stays the one asked for; ``finest_width``
-    is the smallest width the refinement levels reached, ``face_width`` the one at the faces.
+    The result's ``min_width`` stays the one asked for; ``finest_width`` is the smallest width the
+    ``refine`` levels reached, ``face_width`` the one the ``face_refine`` levels reached at the faces.
     """
     if not (min_width > 0 and math.isfinite(budget_s) and budget_s >= 0):
         raise InvalidArgument("min_width / budget_s", (min_width, budget_s), "expected min_width > 0, budget_s >= 0")
@@ -365,14 +340,9 @@ def _refine_faces(
 ) -> tuple[FloatArray, FloatArray]:
     """The undecided boxes after splitting those that touch a face of the region ``levels`` more times.
 
-    Where the claim's edge meets a face of the region at an angle, the refuted (or proved)
-    side between the face and the edge is a sliver that a box of the finest width does not
-    fit into, so the decided region stops short of the edge there by up to a box and more
-    (the grid's offset). Level ``k`` splits the undecided boxes that touch a face, in every
-    coordinate as :func:`_split` does, to ``finest_width / 2**k``; its undecided boxes that
-    still touch a face go on to level ``k + 1``, the others stay undecided. The boxes are few
-    (the edge's intersection with the faces), every decision is the decider's, unchanged.
-    A level the budget cuts short keeps what it decided; its boxes not reached stay undecided.
+    Where the claim's edge meets a face at an angle, the decided side between them is a sliver
+    thinner than the finest box. Level ``k`` splits the undecided boxes at a face to
+    ``finest_width / 2**k``; a level the budget cuts short keeps what it decided.
     """
     done_lo, done_hi = [ulo[:0]], [uhi[:0]]
     for level in range(1, levels + 1):
@@ -453,7 +423,30 @@ def _undecided(res: CertifyResult, lo: FloatArray, hi: FloatArray) -> None:
     res.undecided_hi.extend(hi)
 
 
-# -- the verdict ----------------------------------------------------------------------------------
+def certify_region(
+    region: Region,
+    evaluate: Callable[[FloatArray, FloatArray], list[Any]],
+    decide: Decide,
+    what: str,
+    min_width: float | None = None,
+    budget_s: float | None = None,
+) -> CertifyResult | Outcome:
+    """:func:`branch_and_bound` with the default ``min_width`` / ``budget_s`` for ``None``.
+
+    Returns ``not_applicable`` instead when ``evaluate`` fails on intervals at the region's centre
+    (:func:`probe`); ``what`` names the functions evaluated in its message.
+    """
+    reason = probe(evaluate, region)
+    if reason is not None:
+        return Outcome("not_applicable", message=f"{what} not evaluable on intervals: {reason}")
+    return branch_and_bound(
+        region,
+        decide,
+        min_width=DEFAULT_MIN_WIDTH if min_width is None else float(min_width),
+        budget_s=DEFAULT_BUDGET_S if budget_s is None else float(budget_s),
+    )
+
+
 def certified_outcome(
     res: CertifyResult, *, quantity: str, n_state: int, cause: Callable[[dict[str, Any]], str], what: str
 ) -> Outcome:

@@ -1,27 +1,19 @@
 """Unchanged numpy code on boxes: :class:`IntervalArray` (object arrays of :class:`~ptzcbf_bench.verify.intervals.Iv`).
 
-How a user's function (a system's ``f``/``g``, a spec's ``h`` and gradient, a method's
-``_build``) is evaluated on boxes, as written:
-
-- the state is an :class:`IntervalArray` of shape ``(B, n)``, one row per box
-  (:func:`box_array`; :func:`point_array` for exact points);
-- numpy's object loops call :class:`~ptzcbf_bench.verify.intervals.Iv`'s operators and
-  methods; :meth:`IntervalArray.__array_ufunc__` gives ``maximum``/``minimum``/``clip`` (and
-  their reductions, ``np.max``) their interval meaning, makes comparisons certain arrays or
-  :data:`~ptzcbf_bench.verify.intervals.MAYBE`, and keeps results interval arrays;
-  ``einsum``, ``where``, ``stack`` ... keep them too (``__array_function__``);
-- inside :func:`interval_mode`, numpy's array *creation* functions (``np.zeros``,
-  ``np.empty``, ``np.eye``, ``np.broadcast_to``, ``np.asarray`` ...) return interval arrays
-  whenever they would return a floating array, so code that allocates
-  ``out = np.empty(shape)`` and fills it evaluates as written (a floating ndarray cannot hold
-  an interval). The patch is process-wide while the context is open (guarded by a lock;
-  restored on exit); code that imported ``from numpy import zeros`` keeps the float version
-  and is then not evaluable (an interval assigned into a float array raises ``TypeError``).
+The state is an :class:`IntervalArray` (B, n), one row per box (:func:`box_array`, :func:`point_array`).
+Ufuncs and numpy functions keep results interval arrays, with ``maximum``/``minimum``/``clip`` taken as
+intervals and comparisons certain or :data:`~ptzcbf_bench.verify.intervals.MAYBE` (``where`` then takes
+the hull of both branches). Inside :func:`interval_mode`, numpy's creation functions (``np.zeros``,
+``np.asarray`` ...) return interval arrays where they would return floating ones, so code that fills
+``np.empty(shape)`` evaluates as written; the patch is process-wide while open (under a lock), and code
+that imported ``from numpy import zeros`` keeps the float version (not evaluable).
 """
 
 from __future__ import annotations
 
+import functools
 import math
+import operator
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from fractions import Fraction
@@ -107,14 +99,6 @@ def _extreme(a: Any, b: Any, lowest: bool) -> Any:
     return a.imin(b) if lowest else a.imax(b)
 
 
-def _imin(a: Any, b: Any) -> Any:
-    return _extreme(a, b, True)
-
-
-def _imax(a: Any, b: Any) -> Any:
-    return _extreme(a, b, False)
-
-
 def _isfinite(a: Any) -> bool:
     if isinstance(a, Iv):
         if a.a.is_finite():
@@ -133,14 +117,9 @@ def _compare(op: Callable[[Any, Any], Any]) -> Callable[[Any, Any], Any]:
     return cmp
 
 
-_COMPARISONS: dict[Any, Any] = {
-    np.less: np.frompyfunc(_compare(lambda a, b: a < b), 2, 1),
-    np.less_equal: np.frompyfunc(_compare(lambda a, b: a <= b), 2, 1),
-    np.greater: np.frompyfunc(_compare(lambda a, b: a > b), 2, 1),
-    np.greater_equal: np.frompyfunc(_compare(lambda a, b: a >= b), 2, 1),
-    np.equal: np.frompyfunc(_compare(lambda a, b: a == b), 2, 1),
-    np.not_equal: np.frompyfunc(_compare(lambda a, b: a != b), 2, 1),
-}
+_OPS = {np.less: operator.lt, np.less_equal: operator.le, np.greater: operator.gt, np.greater_equal: operator.ge}
+_OPS.update({np.equal: operator.eq, np.not_equal: operator.ne})
+_COMPARISONS: dict[Any, Any] = {uf: np.frompyfunc(_compare(op), 2, 1) for uf, op in _OPS.items()}
 
 
 def _hull(x: Any, y: Any) -> Any:
@@ -163,11 +142,13 @@ def _where3(c: Any, x: Any, y: Any) -> Any:
 _WHERE = np.frompyfunc(_where3, 3, 1)
 
 
+_IMIN = np.frompyfunc(functools.partial(_extreme, lowest=True), 2, 1)
+_IMAX = np.frompyfunc(functools.partial(_extreme, lowest=False), 2, 1)
 _SPECIAL: dict[Any, Any] = {
-    np.minimum: np.frompyfunc(_imin, 2, 1),
-    np.fmin: np.frompyfunc(_imin, 2, 1),
-    np.maximum: np.frompyfunc(_imax, 2, 1),
-    np.fmax: np.frompyfunc(_imax, 2, 1),
+    np.minimum: _IMIN,
+    np.fmin: _IMIN,
+    np.maximum: _IMAX,
+    np.fmax: _IMAX,
     np.isfinite: np.frompyfunc(_isfinite, 1, 1),
 }
 

@@ -1,37 +1,36 @@
 """Certify Lemma 3 (``qp_feasible``) on a box of ``(x, t)``: the QP ``A z <= b`` has a feasible point.
 
-The method's own ``_build`` runs on interval arrays (every row it states, by name), giving
-enclosures of ``A`` (nc, nz) and ``b`` (nc,) over a box of states and times. A box is
+The method's own ``_build`` runs on interval arrays, giving enclosures of ``A`` and ``b`` over a box.
+A box is vacuous where ``h_s > 0``, proved when **one fixed** ``z`` satisfies every row on the whole
+box (interval check; ``z`` from :mod:`~ptzcbf_bench.verify.certify_rows`), refuted when interval
+Fourier–Motzkin proves the rows infeasible on the box and again at its centre (the witness), split
+otherwise; undecided boxes across ``h_s = 0`` are searched for a witness point on it.
 
-- vacuous when the enclosure of ``h_s`` is ``> 0`` (outside S_s: the claim, like the sampled
-  check, is about states in S_s);
-- proved when **one fixed** ``z`` satisfies every row on the whole box, checked with
-  intervals: ``sup (A z - b) <= 0`` row by row. ``z`` comes from the robust LP
-  ``min s`` s.t. ``sum_j (Aup_ij z+_j - Alo_ij z-_j) - blo_i <= s (1 + |b_i|)`` over the
-  enclosures' float bounds (the parent box's ``z`` is tried first); only the interval
-  check counts, so the LP's own rounding does not matter;
-- refuted when interval Fourier–Motzkin elimination proves ``A z <= b`` infeasible for
-  *every* matrix in the enclosures (a row whose coefficient sign is not certain is dropped:
-  a relaxation, still a proof), and again at the box's centre point (the witness);
-- split otherwise. Boxes left undecided at the smallest width are searched for a witness
-  point: the centre projected onto ``h_s = 0`` (Lemma 3's boundary case, where the safety
-  row loses its ``delta2`` term) exactly, in high-precision balls, then Fourier–Motzkin there.
-
-Rows with ``b = +inf`` (switched off) are skipped; a row whose enclosure is unbounded
-cannot be proved (a box near ``t = T`` without a gain cap). ``t`` covers
-``[0, T (1 - 2^-26)]``: a ball's radius is rounded up (30-bit), so a box reaching ``T^-`` would
+``t`` covers ``[0, T (1 - 2^-26)]``: a ball's radius is rounded up, so a box reaching ``T^-`` would
 overlap ``t >= T``; the sliver ``(T (1 - 2^-26), T)`` (75 ns for T = 5 s) is not covered.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 
 from ptzcbf_bench.model._validation import FloatArray
 from ptzcbf_bench.model.method import Method
-from ptzcbf_bench.verify.certify import PROVED, REFUTED, SPLIT, VACUOUS, Decide, per_box
+from ptzcbf_bench.verify.certify import (
+    PROVED,
+    REFUTED,
+    SPLIT,
+    VACUOUS,
+    Decide,
+    certified_outcome,
+    certify_region,
+    parse_box,
+    per_box,
+    region_of,
+)
 from ptzcbf_bench.verify.certify_arrays import box_array, interval_mode, point_array
 from ptzcbf_bench.verify.certify_rows import (
     Rows,
@@ -42,12 +41,15 @@ from ptzcbf_bench.verify.certify_rows import (
     to_rows,
 )
 from ptzcbf_bench.verify.certify_sharing import WITNESS_PREC, boundary_witness, exact_string
+from ptzcbf_bench.verify.evaluation import Outcome
 from ptzcbf_bench.verify.intervals import Ambiguous, Iv, precision, to_arb
 
 __all__ = ["certify_qp_feasible", "feasible_decider", "input_structure", "qp_rows"]
 
 T_SLIVER = 2.0**-26
 """The relative end of ``[0, T)`` left out (see the module docstring)."""
+POINT_TRIES = 200
+"""Undecided boxes straddling ``h_s = 0`` searched for a witness point (at most 20 are kept)."""
 
 
 def qp_rows(method: Method, X: Any, T: Any) -> list[tuple[Any, Rows]]:
@@ -60,6 +62,15 @@ def qp_rows(method: Method, X: Any, T: Any) -> list[tuple[Any, Rows]]:
     if A.ndim != 3 or A.shape[0] != B or b.shape != A.shape[:2] or h.shape != (B,):
         raise ValueError(f"QP rows on intervals have shapes A {A.shape}, b {b.shape}, h_s {h.shape}")
     return [(to_arb(h[i]), to_rows(A[i], b[i])) for i in range(B)]
+
+
+def _rows_on_boxes(method: Method, n: int) -> Callable[[FloatArray, FloatArray], list[Any]]:
+    """``(lo, hi) -> qp_rows`` on the boxes ``lo <= (x, t) <= hi`` (B, n + 1)."""
+
+    def evaluate(lo: FloatArray, hi: FloatArray) -> list[Any]:
+        return qp_rows(method, box_array(lo[:, :n], hi[:, :n]), box_array(lo[:, n], hi[:, n]))
+
+    return evaluate
 
 
 def input_structure(method: Method) -> Any:
@@ -96,17 +107,11 @@ def _decide_one(res: Any, hint: Any, inputs: Any) -> tuple[str, Any, Any]:
     return SPLIT, None, z if z is not None else hint
 
 
-POINT_TRIES = 200
-"""Undecided boxes straddling ``h_s = 0`` searched for a witness point (at most 20 are kept)."""
-
-
 def feasible_decider(method: Method, n: int) -> Decide:
     """The box decider of Lemma 3 for ``method`` (boxes over ``n`` states and ``t``)."""
     inputs = input_structure(method)
     tries = {"left": POINT_TRIES, "found": 0}
-
-    def evaluate(lo: FloatArray, hi: FloatArray) -> list[Any]:
-        return qp_rows(method, box_array(lo[:, :n], hi[:, :n]), box_array(lo[:, n], hi[:, n]))
+    evaluate = _rows_on_boxes(method, n)
 
     def decide(lo: FloatArray, hi: FloatArray, hints: list[Any]) -> tuple[list[str], list[Any], list[Any]]:
         status, wit, child = [], [], []
@@ -179,17 +184,6 @@ def certify_qp_feasible(
     ctx: Any, box: Any = None, min_width: float | None = None, budget_s: float | None = None
 ) -> Any:
     """Lemma 3 certified on the declared box of ``ctx`` and ``t`` in ``[0, T)``."""
-    from ptzcbf_bench.verify.certify import (
-        DEFAULT_BUDGET_S,
-        DEFAULT_MIN_WIDTH,
-        branch_and_bound,
-        certified_outcome,
-        parse_box,
-        probe,
-        region_of,
-    )
-    from ptzcbf_bench.verify.evaluation import Outcome
-
     method = ctx.method()
     system = method.system
     n = system.n
@@ -201,17 +195,9 @@ def certify_qp_feasible(
         return Outcome("not_applicable", message=f"method not evaluable on intervals: {type(exc).__name__}: {exc}")
     region = region_of(system.state_names, ctx.box.lower, ctx.box.upper, parse_box(box), time_span=(0.0, t_hi),
                        time_splittable=dep)  # fmt: skip
-    decide = feasible_decider(method, n)
-    reason = probe(lambda lo, hi: qp_rows(method, box_array(lo[:, :n], hi[:, :n]), box_array(lo[:, n], hi[:, n])),
-                   region)  # fmt: skip
-    if reason is not None:
-        return Outcome("not_applicable", message=f"method not evaluable on intervals: {reason}")
-    res = branch_and_bound(
-        region,
-        decide,
-        min_width=DEFAULT_MIN_WIDTH if min_width is None else float(min_width),
-        budget_s=DEFAULT_BUDGET_S if budget_s is None else float(budget_s),
-    )
+    res = certify_region(region, _rows_on_boxes(method, n), feasible_decider(method, n), "method", min_width, budget_s)
+    if isinstance(res, Outcome):
+        return res
 
     def cause(w: dict[str, Any]) -> str:
         return (

@@ -1,19 +1,12 @@
 """Rows ``A z <= b`` with ball entries: a fixed feasible point for all of them, or a proof that none exists.
 
-``rows = (A, b)``: ``A`` a list of rows of ``arb`` balls (enclosures over a box), ``b`` per
-row an ``arb``, ``+inf`` (row switched off) or :class:`~ptzcbf_bench.verify.intervals.OrInf`
-(off on part of the box only).
+``rows = (A, b)``: ``A`` a list of rows of ``arb`` balls (enclosures over a box), ``b`` per row an
+``arb``, ``+inf`` (switched off) or :class:`~ptzcbf_bench.verify.intervals.OrInf` (off on part of the box).
 
-- :func:`fixed_point_holds` — the rigorous test: ``sup (A z - b) <= 0`` for one float ``z``;
-- :func:`construct_point` — Lemma 3's construction, generalised: a variable that appears
-  in one row only with a certain sign is that row's slack (the row is set aside and the
-  variable solved from it last, as ``delta2`` from (34) and ``delta1`` from (35)/(36)); one
-  whose only coefficient has an uncertain sign is 0 (what minimises that row's supremum);
-  what remains (``u`` against the input rows and at most one more row) takes the closed
-  form of Assumption 2, ``u_i`` at the bound opposite to the sign of its coefficient;
-- :func:`robust_point` — the LP over the enclosures' bounds when the construction fails;
-- :func:`fm_infeasible` — interval Fourier–Motzkin elimination (a proof of infeasibility
-  for every ``A, b`` in the balls; rows with uncertain signs are dropped, a relaxation).
+:func:`construct_point` is Lemma 3's construction, generalised: a variable that appears in one row only
+with a certain sign is that row's slack, solved from it last (``delta2`` from (34), ``delta1`` from
+(35)/(36)); one whose only coefficient has an uncertain sign is 0; what remains (``u`` against the input
+rows and at most one more row) takes the closed form of Assumption 2.
 """
 
 from __future__ import annotations

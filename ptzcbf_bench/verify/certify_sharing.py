@@ -1,39 +1,22 @@
 """Certify Assumption 2 (``control_sharing``) on a box: ``min_{u in U} dh_s/dt < 0`` wherever ``h_s = 0``.
 
-For a box input set the best input has a closed form, ``u_i = lower_i`` where
-``(L_g h_s)_i > 0`` and ``upper_i`` where it is ``< 0``, so the best rate is
+For a box input set the best rate has a closed form,
 
     r(x) = L_f h_s(x) + sum_i min((L_g h_s)_i(x) lower_i, (L_g h_s)_i(x) upper_i),
 
-exact for each ``x`` and evaluated here on boxes with intervals (the ``min`` of two balls is
-rigorous whatever the sign of ``L_g h_s`` on the box). ``h_s``, ``L_f h_s``, ``L_g h_s`` come
-from the model's own :func:`~ptzcbf_bench.model.spec.lie_derivatives` run on interval arrays,
-so what is certified is what the checks and methods compute. A box is
+evaluated on boxes with intervals from the model's own :func:`~ptzcbf_bench.model.spec.lie_derivatives`.
+A box is vacuous where ``h_s`` excludes 0, proved where ``r < 0``, refuted where ``r >= 0`` and a
+verified boundary point of it is found (:func:`boundary_witness`), split otherwise.
 
-- vacuous when the enclosure of ``h_s`` excludes 0 (no boundary point in it);
-- proved when the enclosure of ``r`` is ``< 0``;
-- refuted when the enclosure of ``r`` is ``>= 0`` and a boundary point of the box is
-  found: a point ``x*`` with ``h_s(x*) = 0`` exactly (one Newton step along a coordinate,
-  in high-precision balls, then checked to be an exact zero), else a segment in the box
-  (through its centre, its diagonal, or from the centre to a vertex) on whose ends ``h_s``
-  has certain opposite signs (a zero by the intermediate value
-  theorem, narrowed by bisection); the witness records both and ``r`` at ``x*``;
-- split otherwise.
-
-A claim that fails only on a set of measure zero (``L_g h_s = 0`` where ``L_f h_s = 0``: a car
-at rest on the boundary) leaves no box refuted: the boxes around it stay undecided, and
-branch and bound alone would say ``holds`` (nothing refuted) where the sampled check, which
-draws such a point, says ``fails``. Both decide the same strict claim ``r < 0``, so after
-branch and bound :func:`degenerate_points` looks for verified failing *points* in the
-undecided boxes (their centres, with every coordinate whose range holds 0 set to 0 first,
-then as they are; each moved onto ``h_s = 0`` exactly by a Newton step along one coordinate)
-and evaluates ``r`` there in ball arithmetic: a point with ``r >= 0`` certainly is a refuted
-point (``point_witnesses``), and the cause says that it is a set of measure zero, whether
-``L_g h_s = 0`` exactly there, and whether ``r = 0`` (only the strict inequality fails).
+A claim that fails only on a set of measure zero (``L_g h_s = 0`` where ``L_f h_s = 0``: a car at
+rest on the boundary) leaves no box refuted, so :func:`degenerate_points` then looks for verified
+failing *points* in the undecided boxes: the certified verdict decides the same strict claim as the
+sampled check.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -42,8 +25,20 @@ from ptzcbf_bench.model._validation import FloatArray
 from ptzcbf_bench.model.spec import SetFunction, Spec, lie_derivatives
 from ptzcbf_bench.model.system import ControlAffineSystem
 from ptzcbf_bench.verify.boxes import box_vertices
-from ptzcbf_bench.verify.certify import PROVED, REFUTED, SPLIT, VACUOUS, Decide, per_box
+from ptzcbf_bench.verify.certify import (
+    PROVED,
+    REFUTED,
+    SPLIT,
+    VACUOUS,
+    Decide,
+    certified_outcome,
+    certify_region,
+    parse_box,
+    per_box,
+    region_of,
+)
 from ptzcbf_bench.verify.certify_arrays import IntervalArray, box_array, interval_mode, point_array
+from ptzcbf_bench.verify.evaluation import Outcome
 from ptzcbf_bench.verify.intervals import Ambiguous, Iv, precision, to_arb
 
 __all__ = ["WITNESS_PREC", "boundary_witness", "degenerate_points", "exact_string", "sharing_decider"]
@@ -85,6 +80,15 @@ def _rates(system: ControlAffineSystem, spec: Spec, X: IntervalArray) -> list[tu
             r = r + (g * lows[j]).min(g * ups[j])
         out.append((to_arb(h[i]), r))
     return out
+
+
+def _rates_on_boxes(system: ControlAffineSystem, spec: Spec) -> Callable[[FloatArray, FloatArray], list[Any]]:
+    """``(lo, hi) -> (h_s, r)`` balls on the boxes ``lo <= x <= hi`` (B, n)."""
+
+    def evaluate(lo: FloatArray, hi: FloatArray) -> list[Any]:
+        return _rates(system, spec, box_array(lo, hi))
+
+    return evaluate
 
 
 def _h_points(fn: SetFunction, X: IntervalArray) -> list[Any]:
@@ -197,24 +201,47 @@ def _witness(system: ControlAffineSystem, spec: Spec, lo: FloatArray, hi: FloatA
     w, x = found
     with precision(WITNESS_PREC):
         ((h, r),) = _rates(system, spec, x)
-    lg = _lg_at(system, spec, np.asarray(w["state"]))
-    U = spec.inputs
-    assert U.lower is not None and U.upper is not None
-    best_u = np.where(lg > 0, U.lower, np.where(lg < 0, U.upper, 0.5 * (U.lower + U.upper)))
     w.update(
         value=float(r.mid()),
         rate_at_witness=list(Iv(r).bounds()),
         h_s_at_witness=list(Iv(h).bounds()),
         rate_on_box=list(Iv(r_box).bounds()),
-        best_u=best_u.tolist(),
+        best_u=_best_u(system, spec, w["state"]),
         box=[lo.tolist(), hi.tolist()],
     )
     return w
 
 
-def _lg_at(system: ControlAffineSystem, spec: Spec, x: FloatArray) -> FloatArray:
-    _, _, lg = lie_derivatives(system, spec.safe, np.asarray(x, dtype=np.float64))
-    return np.asarray(lg, dtype=np.float64).reshape(-1)
+def _best_u(system: ControlAffineSystem, spec: Spec, state: Any) -> list[float]:
+    """The closed-form best input of a box ``U`` at ``state`` (the midpoint where ``L_g h_s = 0``)."""
+    _, _, lg = lie_derivatives(system, spec.safe, np.asarray(state, dtype=np.float64))
+    lg = np.asarray(lg, dtype=np.float64).reshape(-1)
+    U = spec.inputs
+    assert U.lower is not None and U.upper is not None
+    return np.where(lg > 0, U.lower, np.where(lg < 0, U.upper, 0.5 * (U.lower + U.upper))).tolist()
+
+
+def _failing_point(
+    system: ControlAffineSystem, spec: Spec, head: dict[str, Any], X: IntervalArray, lo: FloatArray, hi: FloatArray
+) -> dict[str, Any] | None:
+    """The witness ``head`` (``kind``, ``state``, ...) completed, if ``r >= 0`` certainly holds on ``X`` (1, n)."""
+    with precision(WITNESS_PREC):
+        ((h, r),) = _rates(system, spec, X)
+        with interval_mode():
+            _, _, lg_b = lie_derivatives(system, spec.safe, X)
+        lg_zero = all(to_arb(v).is_zero() for v in np.asarray(lg_b, dtype=object).reshape(-1))
+    if not r >= 0:
+        return None
+    return {
+        **head,
+        "value": float(r.mid()),
+        "rate_at_witness": list(Iv(r).bounds()),
+        "h_s_at_witness": list(Iv(h).bounds()),
+        "best_u": _best_u(system, spec, head["state"]),
+        "box": [lo.tolist(), hi.tolist()],
+        "degenerate": bool(lg_zero),
+        "equality": bool(r.is_zero()),
+    }
 
 
 def degenerate_points(
@@ -223,17 +250,11 @@ def degenerate_points(
     """Verified boundary points with ``min_u dh_s/dt >= 0`` in the boxes ``[lo, hi]`` (K, n), at most one per box.
 
     Candidates per box: its centre with every coordinate whose range holds 0 set to 0, then the
-    centre itself; each is moved onto ``h_s = 0`` exactly (a Newton step along one coordinate,
-    checked ``h_s == 0`` in ball arithmetic) and kept when ``r >= 0`` there in balls of
-    :data:`WITNESS_PREC` bits; where no exact zero is found, a segment through the candidate along
-    one coordinate with a certain sign change of ``h_s`` and ``r >= 0`` on all of it
-    (:func:`_segment_point`; the witness then has ``segment``). Each witness has ``kind = "point"``,
-    ``degenerate`` (``L_g h_s = 0`` exactly there) and ``equality`` (``r = 0`` exactly: only the
-    strict inequality fails).
+    centre itself, each moved onto ``h_s = 0`` exactly by a Newton step (else a segment with a
+    certain sign change of ``h_s``, :func:`_segment_point`). Each witness has ``kind = "point"``,
+    ``degenerate`` (``L_g h_s = 0`` exactly there) and ``equality`` (``r = 0`` exactly).
     """
     out: list[dict[str, Any]] = []
-    U = spec.inputs
-    assert U.lower is not None and U.upper is not None
     seen: set[bytes] = set()
     for a, b in zip(np.asarray(lo)[:most], np.asarray(hi)[:most]):
         c = 0.5 * (a + b)
@@ -250,32 +271,12 @@ def degenerate_points(
             if key in seen:
                 break
             seen.add(key)
-            x = point_array(np.array([pt], dtype=object))
-            with precision(WITNESS_PREC):
-                ((h, r),) = _rates(system, spec, x)
-                with interval_mode():
-                    _, _, lg_b = lie_derivatives(system, spec.safe, x)
-                lg_zero = all(to_arb(v).is_zero() for v in np.asarray(lg_b, dtype=object).reshape(-1))
-            if not r >= 0:
-                continue
-            state = [float(v) for v in pt]
-            lg = _lg_at(system, spec, np.asarray(state))
-            out.append(
-                {
-                    "kind": "point",
-                    "state": state,
-                    "exact": [exact_string(v) for v in pt],
-                    "on_boundary": "exact zero",
-                    "value": float(r.mid()),
-                    "rate_at_witness": list(Iv(r).bounds()),
-                    "h_s_at_witness": list(Iv(h).bounds()),
-                    "best_u": np.where(lg > 0, U.lower, np.where(lg < 0, U.upper, 0.5 * (U.lower + U.upper))).tolist(),
-                    "box": [a.tolist(), b.tolist()],
-                    "degenerate": bool(lg_zero),
-                    "equality": bool(r.is_zero()),
-                }
-            )
-            break
+            state, exact = [float(v) for v in pt], [exact_string(v) for v in pt]
+            head = {"kind": "point", "state": state, "exact": exact, "on_boundary": "exact zero"}
+            w = _failing_point(system, spec, head, point_array(np.array([pt], dtype=object)), a, b)
+            if w is not None:
+                out.append(w)
+                break
     return out
 
 
@@ -288,8 +289,6 @@ def _segment_point(
     exists to check; a segment with certain opposite signs of ``h_s`` at its ends holds a zero (the
     intermediate value theorem), and ``r >= 0`` on the segment's interval box covers it.
     """
-    U = spec.inputs
-    assert U.lower is not None and U.upper is not None
     for j in range(c.size):
         if not hi[j] > lo[j]:
             continue
@@ -299,38 +298,23 @@ def _segment_point(
         if seg is None:
             continue
         s_lo, s_hi = np.minimum(*seg), np.maximum(*seg)
-        with precision(WITNESS_PREC):
-            ((h, r),) = _rates(system, spec, box_array(s_lo[None, :], s_hi[None, :]))
-            with interval_mode():
-                _, _, lg_b = lie_derivatives(system, spec.safe, box_array(s_lo[None, :], s_hi[None, :]))
-            lg_zero = all(to_arb(v).is_zero() for v in np.asarray(lg_b, dtype=object).reshape(-1))
-        if not r >= 0:
-            continue
-        mid = 0.5 * (s_lo + s_hi)
-        lg = _lg_at(system, spec, mid)
-        return {
+        head = {
             "kind": "point",
-            "state": mid.tolist(),
+            "state": (0.5 * (s_lo + s_hi)).tolist(),
             "exact": [f"[{x:.17g}, {y:.17g}]" for x, y in zip(s_lo, s_hi)],
             "segment": [s_lo.tolist(), s_hi.tolist()],
             "on_boundary": "h_s changes sign on the segment (a zero within it, intermediate value theorem); "
             "the bound on dh_s/dt holds on the whole segment",
-            "value": float(r.mid()),
-            "rate_at_witness": list(Iv(r).bounds()),
-            "h_s_at_witness": list(Iv(h).bounds()),
-            "best_u": np.where(lg > 0, U.lower, np.where(lg < 0, U.upper, 0.5 * (U.lower + U.upper))).tolist(),
-            "box": [lo.tolist(), hi.tolist()],
-            "degenerate": bool(lg_zero),
-            "equality": bool(r.is_zero()),
         }
+        w = _failing_point(system, spec, head, box_array(s_lo[None, :], s_hi[None, :]), lo, hi)
+        if w is not None:
+            return w
     return None
 
 
 def sharing_decider(system: ControlAffineSystem, spec: Spec) -> Decide:
     """The box decider of Assumption 2 for ``system`` and ``spec`` (a box ``U``)."""
-
-    def evaluate(lo: FloatArray, hi: FloatArray) -> list[Any]:
-        return _rates(system, spec, box_array(lo, hi))
+    evaluate = _rates_on_boxes(system, spec)
 
     def decide(lo: FloatArray, hi: FloatArray, hints: list[Any]) -> tuple[list[str], list[Any], list[Any]]:
         results = per_box(evaluate, lo, hi)
@@ -364,32 +348,16 @@ def certify_control_sharing(
     ctx: Any, box: Any = None, min_width: float | None = None, budget_s: float | None = None
 ) -> Any:
     """Assumption 2 certified on the declared box of ``ctx`` (a :class:`~ptzcbf_bench.verify.core.CheckContext`)."""
-    from ptzcbf_bench.verify.certify import (
-        DEFAULT_BUDGET_S,
-        DEFAULT_MIN_WIDTH,
-        branch_and_bound,
-        certified_outcome,
-        parse_box,
-        probe,
-        region_of,
-    )
-    from ptzcbf_bench.verify.evaluation import Outcome
-
     case = ctx.case()
     system, spec = case.system, case.spec
     if spec.inputs.lower is None or spec.inputs.upper is None:
         return Outcome("not_applicable", message="certify needs a box input set U (the closed-form best input)")
     region = region_of(system.state_names, ctx.box.lower, ctx.box.upper, parse_box(box))
-    reason = probe(lambda lo, hi: _rates(system, spec, box_array(lo, hi)), region)
-    if reason is not None:
-        return Outcome("not_applicable", message=f"system/spec not evaluable on intervals: {reason}")
-    res = branch_and_bound(
-        region,
-        sharing_decider(system, spec),
-        min_width=DEFAULT_MIN_WIDTH if min_width is None else float(min_width),
-        budget_s=DEFAULT_BUDGET_S if budget_s is None else float(budget_s),
+    res = certify_region(
+        region, _rates_on_boxes(system, spec), sharing_decider(system, spec), "system/spec", min_width, budget_s
     )
-
+    if isinstance(res, Outcome):
+        return res
     if not res.refuted and res.undecided_lo:  # a failure of measure zero leaves undecided boxes only
         res.point_witnesses.extend(
             degenerate_points(system, spec, np.vstack(res.undecided_lo), np.vstack(res.undecided_hi))

@@ -1,16 +1,7 @@
 """The check decorator :func:`property_check` and the two stages most checks are made of.
 
-- :func:`check_points` — survey states (QP solves), then search and shrink;
-- :func:`check_runs` — the scenario's own closed-loop cases, then a search over
-  its parameter range;
-- :func:`property_check` — turns ``fn(ctx, **options) -> Outcome`` into the
-  registered check ``check(method, scenario, *, solver, settings, seed, ...) -> Verdict``
-  (timing, applicability, errors as verdicts).
-
-Applicability: a check returns ``not_applicable`` when the method cannot be built
-for the scenario's system, when its own ``applies`` test says so, or — for
-claim-based properties (``convergence_by_T``, ``slack_sign``, ``settling_bound``) —
-when the method class declares ``claims`` (a set of property keys) without it.
+A check is ``not_applicable`` when the method cannot be built for the scenario's system, when its
+``applies`` test says so, or (:data:`CLAIM_BASED` properties) when the method's ``claims`` omit it.
 """
 
 from __future__ import annotations
@@ -66,7 +57,6 @@ def check_runs(
     return (findings[0].evaluation if findings else None), stats
 
 
-# -- the check decorator ----------------------------------------------------------------------
 def property_check(
     key: str,
     *,
@@ -150,7 +140,7 @@ def _outcome(
         reason = _not_applicable(ctx, key, applies)
         if reason is not None:
             return Outcome("not_applicable", message=reason)
-        with ground_truth.labelling(ctx, key):  # issue 29: avoidable / unavoidable labels on safety findings
+        with ground_truth.labelling(ctx, key):  # avoidable / unavoidable labels on safety findings
             return ground_truth.finish(fn(ctx, **options))
     # A check (a user's plugin, the method or the solver under it) may raise anything: the boundary
     # turns it into an error verdict, never a crash of the suite.

@@ -1,10 +1,7 @@
 """Self-consistency audits of a model: the plant against ``f + g u``, spec gradients against their functions.
 
-The arithmetic behind the property ``model_consistency`` (``properties/model_consistency.py``), here in
-``verify`` so that every check can name it: :func:`annotate` appends to the cause of a failing verdict
-(any property but ``model_consistency`` and ``qp_encodes_conditions``, which name it themselves) the
-first self-consistency fault at the finding's state, as ``[model_consistency: ...]``: a cause read
-off a plant that is not its model (zero-order hold, a row mismatch) is not the method's.
+The arithmetic of the property ``model_consistency``, here so that :func:`annotate` can name a fault in
+every failing cause: a cause read off a plant that is not its model is not the method's.
 """
 
 from __future__ import annotations

@@ -1,23 +1,9 @@
 """Name the fault: audit a QP against the safety claim with quantities computed apart from the method.
 
-The claim a barrier QP makes is ``L_f h_s + L_g h_s u <= -alpha(h_s)`` (``alpha(0) = 0``): on
-``h_s = 0`` every input the safety row admits keeps ``dh_s/dt <= 0``. The audit here checks
-that claim at a state with
-
-- **independent Lie derivatives**: central finite differences of ``h_s`` (the spec's
-  ``value`` only, not its gradient, not the method) along ``f(x)`` and each column of
-  ``g(x)`` (the system's vector fields) — :func:`fd_lie`;
-- **the rows as built**: which row is the safety row (by name, else by structure), whether it is
-  there, switched off (``b = +inf``), pointing the wrong way, relaxed by a slack, or allowing
-  ``dh_s/dt > 0`` on the boundary (the method's QP is rebuilt at the state projected onto
-  ``h_s = 0``) — :func:`audit_safety_row`;
-- **feasibility apart from the solver**: an LP phase 1 (HiGHS) and an independent row check,
-  to tell a solver failure (the QP was feasible) from a method failure (it was not) —
-  :func:`feasibility`, :func:`classify_rejected`;
-- **Assumption 2** with the same independent derivatives — :func:`best_rate`.
-
-Nothing here keys on a method's class: only on its public QP (``row_names``, ``A``, ``b``),
-its system and its spec. ``forward_invariance`` uses these at the steps before a crossing.
+The claim is ``L_f h_s + L_g h_s u <= -alpha(h_s)``: on ``h_s = 0`` every input the safety row admits
+keeps ``dh_s/dt <= 0``. The Lie derivatives here are central differences of the spec's ``value`` only
+(:func:`fd_lie`), and feasibility is an LP phase 1 apart from the solver (:func:`feasibility`), so that
+a solver failure is told from a method failure. Only the method's public QP, system and spec are read.
 """
 
 from __future__ import annotations
@@ -55,7 +41,6 @@ RATE_RTOL = 1e-6
 """Relative tolerance of a boundary rate (finite differences of a smooth ``h`` are far finer)."""
 
 
-# -- independent derivatives -----------------------------------------------------------------
 def _fd(fn: SetFunction, x: FloatArray, v: FloatArray) -> float:
     """Central difference of ``fn`` at ``x`` along ``v`` (the directional derivative)."""
     nv = float(np.max(np.abs(v)))
@@ -107,7 +92,6 @@ def best_rate(system: ControlAffineSystem, spec: Any, x: FloatArray) -> tuple[fl
     return lf + float(lg @ u), u, lf, lg
 
 
-# -- which row is the safety row ---------------------------------------------------------------
 def _input_rows(method: Method, qp: QP) -> set[int]:
     """Rows of the QP that are rows of U (``[A_u,i, 0] z <= b_u,i``)."""
     U = method.spec.inputs
@@ -235,7 +219,6 @@ def _v(v: Any) -> str:
     return "[" + ", ".join(f"{float(x):.6g}" for x in np.asarray(v).ravel()) + "]"
 
 
-# -- feasibility apart from the solver ---------------------------------------------------------
 def row_violation(qp: QP, z: FloatArray) -> float:
     """``max_i (A z - b)_i / (1 + max(|b_i|, |A_i| |z|))`` over the active rows (``inf`` for a non-finite ``z``)."""
     act = np.isfinite(qp.b)

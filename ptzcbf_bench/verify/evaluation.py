@@ -1,13 +1,4 @@
-"""The records a property check is made of: one judged example, counts over many, a check's outcome.
-
-- :class:`Evaluation` — one example judged (quantity, threshold, where, failed);
-- :class:`SearchStats` / :class:`SearchResult` — counts over the evaluated examples
-  and what a search found;
-- :class:`Finding` — one distinct cause: its signature, its own counterexample, how many
-  failing examples share it, its cause text;
-- :class:`Outcome` — what a property function returns (the check decorator of
-  :mod:`ptzcbf_bench.verify.checks` turns it into a :class:`~ptzcbf_bench.verify.verdict.Verdict`).
-"""
+"""The records a property check is made of: one judged example, counts over many, a check's outcome."""
 
 from __future__ import annotations
 

@@ -1,24 +1,14 @@
 """Falsification by optimisation: minimise a property's margin over a scenario's initial set.
 
-Beside the Hypothesis search, :func:`falsify` runs a robustness-guided search: an established
-optimiser (scipy's :func:`~scipy.optimize.differential_evolution`, by default, or
-:func:`~scipy.optimize.dual_annealing`, or uniform random sampling as a baseline) minimises a
-*margin* over the initial states and parameter ranges of :attr:`Scenario.initial_set`. A
-margin is negative exactly at a counterexample, e.g. ``tol - max_t h_s(x(t))`` for forward
-invariance (the robustness of ``G (h_s <= tol)``).
+A robustness-guided search (scipy's differential evolution by default) minimises a *margin*, negative
+exactly at a counterexample (e.g. ``tol - max_t h_s`` for forward invariance), over the initial states
+and parameter ranges of :attr:`Scenario.initial_set`. A margin function maps a list of points (override
+mappings, ``{"x0": (...), "C_delta": 12.5}``) to one margin each, so a population is simulated at once
+(:func:`batch_margin`).
 
-A margin function takes a list of points (override mappings as :meth:`Scenario.cases` takes
-them: ``{"x0": (...), "C_delta": 12.5}``) and returns one margin per point, so a population is
-simulated at once: :func:`batch_margin` runs it through the batch engine
-(:func:`~ptzcbf_bench.engine.batch.prepare_scenario_batch` with ``x0_sweep`` and
-``param_sweep``); :func:`per_run_margin` wraps any per-run function (e.g. one built on
-``CheckContext.run``) for run-based properties the batch engine does not cover.
-
-The budget counts simulations; candidates outside the set (polytope rows, ``h_s(x0) > 0``) are
-not simulated and lose every comparison. The result records every evaluation, the best point
-and margin, and the number of simulations to the first counterexample: its 1-based position in
-evaluation order (members of a population in order), which is what a sequential run of the same
-optimiser would need, since a population's trials do not depend on its members' margins.
+The budget counts simulations; candidates outside the set are not simulated and lose every comparison.
+The simulations to the first counterexample count members of a population in order: what a sequential
+run of the same optimiser would need, since a population's trials do not depend on its margins.
 """
 
 from __future__ import annotations
@@ -268,16 +258,11 @@ def falsify(
     stop_at_first : bool
         Stop at the first counterexample (else spend the whole budget minimising).
     vertices : bool
-        Corners first, whatever the population: in systems monotone in their initial state the
-        extreme behaviour sits at a vertex of the box, and the search still moves anywhere.
-        When the ``2**d`` vertices fit in the first differential-evolution population (with one
-        Latin hypercube member), they are that population's members (the rest Latin hypercube).
-        Else they are simulated first, as one batch, before any optimiser: all of them when
-        ``2**d <= vertex_budget``, otherwise ``vertex_budget`` of them (a seeded sample that holds
-        the all-low and the all-high vertex); differential evolution then starts from a Latin
-        hypercube population that holds the best half of them (already simulated: not run
-        again). ``uniform_random`` and ``dual_annealing`` (baselines) get no vertex stage.
-        :attr:`FalsifyResult.design` says which ran.
+        Corners first (in systems monotone in their initial state the extreme behaviour sits at a
+        vertex). Differential evolution only: the ``2**d`` vertices are its first population's members
+        where they fit; else up to ``vertex_budget`` of them (:func:`vertex_sample`) are simulated first
+        as one batch and its Latin hypercube start holds the best half. :attr:`FalsifyResult.design`
+        says which ran.
     vertex_budget : int, optional
         Most vertices simulated by the vertex stage (default ``budget // 4``, at least 1).
     options : mapping, optional
@@ -321,17 +306,29 @@ def falsify(
         pass
     if ev.error is not None:
         raise ev.error
-    res = _result(ev, budget, optimizer, seed, threshold, restarts)
-    res.design = design
-    return res
+    best = min(ev.evaluations, key=lambda e: e.margin, default=None)
+    return FalsifyResult(
+        evaluations=ev.evaluations,
+        best_point=None if best is None else best.point,
+        best_margin=math.inf if best is None else best.margin,
+        first_counterexample=ev.first,
+        simulations=len(ev.evaluations),
+        budget=budget,
+        optimizer=optimizer,
+        seed=seed,
+        threshold=threshold,
+        rejected=ev.rejected,
+        restarts=restarts,
+        names=[ev.names[i] for i in ev.free],
+        design=design,
+    )
 
 
 def vertex_sample(lo: FloatArray, hi: FloatArray, most: int, seed: int) -> FloatArray:
     """The ``2**d`` vertices of the box ``[lo, hi]`` when ``2**d <= most``, else ``most`` of them.
 
-    The sample is seeded and holds the all-low and the all-high vertex first; the others are
-    drawn without replacement (by vertex index, so any ``d`` works). Rows in vertex-index order
-    when all are taken.
+    The sample is seeded and holds the all-low and the all-high vertex first; the others are drawn
+    without replacement.
     """
     d = lo.size
     if d == 0:
@@ -425,21 +422,3 @@ def _run_optimizer(
         rng = np.random.default_rng(seed)
         while True:
             ev(rng.uniform(lo, hi, size=(pop, len(bounds))))
-
-
-def _result(ev: _Evaluator, budget: int, optimizer: str, seed: int, threshold: float, restarts: int) -> FalsifyResult:
-    best = min(ev.evaluations, key=lambda e: e.margin, default=None)
-    return FalsifyResult(
-        evaluations=ev.evaluations,
-        best_point=None if best is None else best.point,
-        best_margin=math.inf if best is None else best.margin,
-        first_counterexample=ev.first,
-        simulations=len(ev.evaluations),
-        budget=budget,
-        optimizer=optimizer,
-        seed=seed,
-        threshold=threshold,
-        rejected=ev.rejected,
-        restarts=restarts,
-        names=[ev.names[i] for i in ev.free],
-    )

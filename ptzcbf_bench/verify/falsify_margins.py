@@ -1,8 +1,5 @@
 """Margin functions for :func:`~ptzcbf_bench.verify.falsify.falsify` (and Monte Carlo): points in, margins out.
 
-A :data:`MarginFn` maps a list of override mappings to one margin per point (``< 0``: a
-counterexample). :func:`batch_margin` simulates them through the batch engine,
-:func:`per_run_margin` and :func:`evaluation_margin` wrap per-run functions and run checks.
 Re-exported by :mod:`ptzcbf_bench.verify.falsify`.
 """
 
@@ -64,11 +61,6 @@ class _OneScenario:
     def scenario(self, name: str) -> Scenario:
         return self._scenario if name == self._scenario.name else self._reg.scenario(name)
 
-    @property
-    def reg(self) -> Any:
-        """The registry behind the view."""
-        return self._reg
-
     def __getattr__(self, name: str) -> Any:
         return getattr(self._reg, name)
 
@@ -111,16 +103,14 @@ def batch_margin(
     batch_from : int
         Smallest group run as one batch (a batch of one costs more than a fast run).
 
-    Points sharing every parameter outside the initial set's ranges form one batch (their
-    ``x0`` as ``x0_sweep``, the ranged parameters as ``param_sweep``); a group the batch engine
-    refuses (``InvalidArgument``/``NotImplementedError``: members that change the system, spec
-    or method) is run point by point instead. A NaN margin (a run without finite ``h_s``)
-    counts as a counterexample in :func:`falsify` and :func:`~ptzcbf_bench.verify.montecarlo.monte_carlo`.
+    Points sharing every parameter outside the initial set's ranges form one batch; a group the batch
+    engine refuses (``InvalidArgument``/``NotImplementedError``) is run point by point instead.
     """
     from ptzcbf_bench.engine.batch import prepare_scenario_batch
     from ptzcbf_bench.model.registry import registry
 
-    view = _OneScenario(scenario, reg or registry())
+    reg = reg or registry()
+    view = _OneScenario(scenario, reg)
     ranged = tuple(scenario.initial_set.params) if scenario.initial_set is not None else ()
     fixed = dict(overrides or {})
 
@@ -128,14 +118,13 @@ def batch_margin(
         return forward_invariance_margin(frame, tol) if margin_of is None else np.asarray(margin_of(frame))
 
     def _single_frame(sc: Scenario, point: dict[str, Any]) -> Any:
-        """One run on the fast engine, summarised as a one-row metrics frame."""
         import pandas as pd
 
         from ptzcbf_bench.engine.metrics import summarize
         from ptzcbf_bench.engine.run import run_case
 
         case = sc.cases(point)[0]
-        traj = run_case(case, method, single_solver, method_params=method_params, reg=view.reg)
+        traj = run_case(case, method, single_solver, method_params=method_params, reg=reg)
         return pd.DataFrame([summarize(traj, case.spec)])
 
     def margins(points: Sequence[Mapping[str, Any]]) -> list[float]:

@@ -1,18 +1,8 @@
 """Every distinct finding of a check: failures grouped by cause signature, each searched on its own.
 
-A property's ``evaluate`` puts a :attr:`~ptzcbf_bench.verify.evaluation.Evaluation.signature`
-on each failing example (``"safety row switched off"``, ``"solver failure: quadprog"``,
-``"method infeasible: rows ['input_lower', 'safety']"`` ...). The stages here survey and
-search as :func:`~ptzcbf_bench.verify.checks.check_points` / ``check_runs`` do, then run one
-more search per further signature, *restricted* to it (an example counts as failing only
-when it fails with that signature), so a known finding cannot hide a new one and each
-finding gets its own shrunk counterexample.
-
-- :func:`find_points` — survey states, search, then one restricted search per signature;
-- :func:`find_runs` — the scenario's own cases and a search over its range, the same way;
-- :func:`group_findings` — the findings of a survey and a search a check ran itself;
-- :func:`restricted` — an ``evaluate`` that fails only with one signature;
-- :func:`merge_findings` — combine the findings of several stages (one per signature).
+After the survey and the search, each further signature gets one more search *restricted* to it
+(an example fails only when it fails with that signature), so a known finding cannot hide a new
+one and each finding gets its own shrunk counterexample.
 """
 
 from __future__ import annotations
@@ -108,9 +98,8 @@ def group_findings(
     """``primary`` (a check's own shrunk failure) first, then one restricted search per further signature.
 
     For a check that runs its survey and search itself (``control_sharing``): ``stats`` are their
-    :class:`SearchStats`, whose failures per signature are counted. Such a check wraps its ``evaluate`` in
-    :func:`~ptzcbf_bench.verify.ground_truth.wrap` for its survey and search too, so the signatures counted
-    there carry the ground-truth label (issue 29) as :func:`find_points`' do.
+    :class:`SearchStats`. Such a check wraps its ``evaluate`` in :func:`~ptzcbf_bench.verify.ground_truth.wrap`
+    for them too, so the signatures counted there carry the ground-truth label.
     """
     evaluate = ground_truth.wrap(evaluate)  # a no-op for an evaluate already wrapped (labels are set once)
     counts, worst = _counts(*stats)
@@ -130,7 +119,7 @@ def find_points(
     stats : dict
         The survey's counts (``signatures``: failing examples per signature), ``search_examples``.
     """
-    evaluate = ground_truth.wrap(evaluate)  # issue 29: the label joins the signature (a no-op unless active)
+    evaluate = ground_truth.wrap(evaluate)  # the label joins the signature (a no-op unless active)
     n = ctx.budget("point")
     sv = survey(strategy, evaluate, settings=ctx.settings, seed=ctx.seed, max_examples=n)
     stats: dict[str, Any] = sv.to_dict()
@@ -160,7 +149,7 @@ def find_runs(
     ``kind="multirun"`` (several runs per example) surveys only the sweep's ends.
     Statistics as :func:`~ptzcbf_bench.verify.checks.check_runs` gives them, with ``findings``.
     """
-    evaluate = ground_truth.wrap(evaluate)  # issue 29: the label joins the signature (a no-op unless active)
+    evaluate = ground_truth.wrap(evaluate)  # the label joins the signature (a no-op unless active)
     limit = 2 if kind == "multirun" else ctx.survey_limit()
     sv = survey_items(ctx.sweep_overrides(limit), evaluate)
     strategy = ctx.run_strategy()

@@ -1,18 +1,13 @@
-"""Whose fault is a safety finding? Labels from the viability kernel (issue 29, :mod:`ptzcbf_bench.viability`).
+"""Whose fault is a safety finding? Labels from the viability kernel (:mod:`ptzcbf_bench.viability`).
 
-Every failing example of ``forward_invariance`` (its start ``x0``), ``control_sharing`` and ``qp_feasible``
-(the state) is labelled ``avoidable`` (inside the kernel with margin: some admissible input keeps it safe, so
-the method is at fault), ``unavoidable`` (outside with margin: no input can, S_s is not control invariant
-there) or ``undecided`` (within the grid's error), with the value, the error bound and the margin. The label
-joins the cause signature (``"assumption2 fails [unavoidable]"``), so the per-signature searches of
-:mod:`~ptzcbf_bench.verify.findings` split a property's findings by it and an avoidable violation is a new
-finding beside known unavoidable ones. An avoidable ``forward_invariance`` finding also gives the **point of
-no return**: the first sample at which its trajectory left the kernel (``V < 0``).
+A failing example of a :data:`LABELLED` property is ``avoidable`` (inside the kernel with margin: the
+method is at fault), ``unavoidable`` (outside with margin: S_s is not control invariant there) or
+``undecided`` (within the grid's error). The label joins the cause signature
+(``"assumption2 fails [unavoidable]"``), so an avoidable violation is a new finding beside known
+unavoidable ones; an avoidable ``forward_invariance`` finding also gets its point of no return.
 
 ``$PTZCBF_BENCH_GROUND_TRUTH`` (``verify --ground-truth``): ``auto`` (default: label where the viability
-cache holds the case's kernel; nothing is computed), ``on`` (compute a missing kernel, default settings),
-``off``. Hooks: :func:`labelling` around a property's call (``checks._outcome``), :func:`wrap` on the
-``evaluate`` of ``find_runs`` / ``find_points``, :func:`finish` on the outcome.
+cache holds the case's kernel), ``on`` (compute a missing kernel), ``off``.
 """
 
 from __future__ import annotations

@@ -1,29 +1,15 @@
 """Rigorous real intervals for a user's numpy code: :class:`Iv`, a thin wrapper of python-flint's ``arb``.
 
-Why python-flint's ``arb`` balls: every operation of Arb (the C library under python-flint)
-returns a ball ``[m +/- r]`` *guaranteed* to contain the exact real result (rigorous outward
-rounding of the midpoint and radius, including ``exp``, ``log``, ``sqrt``, the trigonometric
-and hyperbolic functions); it is maintained (FLINT), fast (C, one allocation per number) and
-installs as a wheel. Hand-written float intervals would need directed rounding that numpy
-does not expose, and correctly rounded transcendental functions that libm does not promise.
+Every Arb operation returns a ball guaranteed to contain the exact result (transcendental functions
+included), which float intervals cannot promise without directed rounding. :class:`Iv` is what
+numpy's object loops see (operators, and ``sqrt``, ``exp``, ``sin`` ... by name). Soundness guards:
 
-:class:`Iv` is what numpy's object loops see (``+ - * / **``, ``abs``, ``sqrt``, ``exp``,
-``log``, ``sin``, ``cos``, ``tanh`` ... by name); :mod:`ptzcbf_bench.verify.certify_arrays`
-puts them in arrays and evaluates unchanged numpy code on boxes. Soundness guards:
+- an :class:`Iv` has no ``float()``: code that converts the state to a float is not evaluable;
+- a comparison whose truth differs across the ball raises :class:`Ambiguous` (callers split the box);
+- ``x * x`` of one ball is its square (the constructors never share a non-degenerate ball);
+- ``sqrt`` is taken on the part of the ball where it is defined (the float code gives NaN elsewhere).
 
-- an :class:`Iv` has no ``float()``: code that converts the state to a float raises
-  ``TypeError`` (the function is not evaluable on intervals; callers report it
-  ``not_applicable``);
-- a comparison whose truth differs across the ball raises :class:`Ambiguous` (callers split
-  the box); in arrays it is :data:`MAYBE`, and ``where`` takes the hull of both branches
-  (:class:`OrInf` for a row switched off on part of a box);
-- ``x * x`` of one ball is its square (distinct variables must be distinct :class:`Iv`
-  objects: the constructors never share a non-degenerate ball);
-- ``sqrt`` is taken on the part of its argument's ball where it is defined (``>= 0``); where
-  the argument is negative the float code gives NaN, which the sampled checks skip as vacuous.
-
-Constants in the user's code are taken at their double values (exact in ``arb``), so what is
-certified is the function as coded.
+Constants in the user's code are taken at their double values, so what is certified is the code as written.
 """
 
 from __future__ import annotations
@@ -86,7 +72,6 @@ class Iv:
         """The ball containing ``[lo, hi]`` (doubles)."""
         return Iv(arb(float(lo)).union(arb(float(hi))))
 
-    # -- arithmetic -------------------------------------------------------------------
     def _bin(self, other: Any, fn: Callable[[arb, arb], arb]) -> Any:
         try:
             b = to_arb(other)
@@ -142,7 +127,6 @@ class Iv:
     def __abs__(self) -> Iv:
         return Iv(abs(self.a))
 
-    # -- functions numpy's object loops call by name -------------------------------------
     def sqrt(self) -> Iv:
         """On the part of the ball where it is defined (``x >= 0``; numpy gives NaN elsewhere).
 
@@ -153,45 +137,6 @@ class Iv:
         if not a >= 0 and not a < 0:
             a = a.nonnegative_part()
         return Iv(a.sqrt())
-
-    def exp(self) -> Iv:
-        return Iv(self.a.exp())
-
-    def expm1(self) -> Iv:
-        return Iv(self.a.expm1())
-
-    def log(self) -> Iv:
-        return Iv(self.a.log())
-
-    def log1p(self) -> Iv:
-        return Iv(self.a.log1p())
-
-    def sin(self) -> Iv:
-        return Iv(self.a.sin())
-
-    def cos(self) -> Iv:
-        return Iv(self.a.cos())
-
-    def tan(self) -> Iv:
-        return Iv(self.a.tan())
-
-    def tanh(self) -> Iv:
-        return Iv(self.a.tanh())
-
-    def sinh(self) -> Iv:
-        return Iv(self.a.sinh())
-
-    def cosh(self) -> Iv:
-        return Iv(self.a.cosh())
-
-    def arctan(self) -> Iv:
-        return Iv(self.a.atan())
-
-    def arcsin(self) -> Iv:
-        return Iv(self.a.asin())
-
-    def arccos(self) -> Iv:
-        return Iv(self.a.acos())
 
     def conjugate(self) -> Iv:
         return self
@@ -205,7 +150,6 @@ class Iv:
     def imax(self, o: Any) -> Iv:
         return Iv(self.a.max(to_arb(o)))
 
-    # -- comparisons: certain, or Ambiguous ------------------------------------------------
     def _cmp(self, o: Any, yes: Callable[[arb, arb], bool], no: Callable[[arb, arb], bool]) -> Any:
         try:
             b = to_arb(o)
@@ -249,7 +193,6 @@ class Iv:
     def __int__(self) -> int:
         raise TypeError("an interval has no single integer value")
 
-    # -- reading ------------------------------------------------------------------------
     def bounds(self) -> tuple[float, float]:
         """Outward float bounds (``-inf, inf`` for an indeterminate ball)."""
         a = self.a
@@ -265,6 +208,19 @@ class Iv:
 
     def __repr__(self) -> str:
         return f"Iv({self.a.str(radius=True)})"
+
+
+def _unary(arb_name: str) -> Callable[[Iv], Iv]:
+    def fn(self: Iv) -> Iv:
+        return Iv(getattr(self.a, arb_name)())
+
+    return fn
+
+
+# numpy's object loops call these by their numpy names (arb's names, but for the inverse functions)
+_SAME_NAME = ("exp", "expm1", "log", "log1p", "sin", "cos", "tan", "tanh", "sinh", "cosh")
+for _name, _arb_name in [(n, n) for n in _SAME_NAME] + [("arctan", "atan"), ("arcsin", "asin"), ("arccos", "acos")]:
+    setattr(Iv, _name, _unary(_arb_name))
 
 
 class _Maybe:

@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping, Sequence
+import itertools
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from typing import Any
 
 from hypothesis import settings as hyp_settings
@@ -67,7 +68,6 @@ def verify(
     if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
         raise InvalidArgument("jobs", jobs, "expected a number of processes >= 1")
     pairs = [(m, s) for m in ms for s in ss]
-    out: list[Verdict] = []
     kwargs = {
         "solver": solver,
         "solver_profile": solver_profile,
@@ -78,34 +78,33 @@ def verify(
     }
     import multiprocessing
 
-    if jobs > 1 and len(pairs) > 1 and "fork" in multiprocessing.get_all_start_methods():
-        import concurrent.futures
+    if not (jobs > 1 and len(pairs) > 1 and "fork" in multiprocessing.get_all_start_methods()):
+        return _collect((_check_pair(reg, m, s, ps, kwargs) for m, s in pairs), on_verdict)
+    import concurrent.futures
+    import os
 
-        global _FORKED
-        _FORKED = (reg, ms, ss, ps, kwargs)  # read by the forked workers (nothing of it is pickled)
-        try:
-            import os
+    from ptzcbf_bench.engine.run import watch_parent
 
-            from ptzcbf_bench.engine.run import watch_parent
+    global _FORKED
+    _FORKED = (reg, ms, ss, ps, kwargs)  # read by the forked workers (nothing of it is pickled)
+    try:
+        ctx = multiprocessing.get_context("fork")
+        # watch_parent: after a kill -9 of this process its workers exit instead of waiting forever
+        with concurrent.futures.ProcessPoolExecutor(
+            max_workers=min(jobs, len(pairs)), mp_context=ctx, initializer=watch_parent, initargs=(os.getpid(),)
+        ) as pool:
+            return _collect(pool.map(_verify_pair, range(len(pairs))), on_verdict)
+    finally:
+        _FORKED = None
 
-            ctx = multiprocessing.get_context("fork")
-            # watch_parent: after a kill -9 of this process its workers exit instead of waiting forever
-            with concurrent.futures.ProcessPoolExecutor(
-                max_workers=min(jobs, len(pairs)), mp_context=ctx, initializer=watch_parent, initargs=(os.getpid(),)
-            ) as pool:
-                for verdicts in pool.map(_verify_pair, range(len(pairs))):
-                    for v in verdicts:
-                        out.append(v)
-                        if on_verdict is not None:
-                            on_verdict(v)
-        finally:
-            _FORKED = None
-        return out
-    for m, s in pairs:
-        for v in _check_pair(reg, m, s, ps, kwargs):
-            out.append(v)
-            if on_verdict is not None:
-                on_verdict(v)
+
+def _collect(groups: Iterable[list[Verdict]], on_verdict: Callable[[Verdict], None] | None) -> list[Verdict]:
+    """The verdicts of every group, in order, each passed to ``on_verdict`` as it comes."""
+    out: list[Verdict] = []
+    for v in itertools.chain.from_iterable(groups):
+        out.append(v)
+        if on_verdict is not None:
+            on_verdict(v)
     return out
 
 

@@ -1,15 +1,8 @@
 """Statistical bounds: Monte Carlo over a scenario's initial set and a Clopper-Pearson bound.
 
-A run-based property that "holds" on a search says only that no counterexample was found.
-:func:`monte_carlo` adds a number with a meaning: ``N`` runs from points drawn uniformly from
-:attr:`Scenario.initial_set` (through the batch engine, via a
-:data:`~ptzcbf_bench.verify.falsify.MarginFn`), the violations among them, and the exact
-one-sided Clopper-Pearson upper bound on the violation probability,
-
-``P(violation) <= eps`` with confidence ``1 - alpha`` (95 % by default),
-
-``eps = Beta^{-1}(1 - alpha; k + 1, N - k)`` for ``k`` violations in ``N`` runs (``1`` if
-``k = N``; ``1 - alpha^(1/N)`` for ``k = 0``, e.g. 0 of 3000 gives 0.000998).
+``N`` runs from points drawn uniformly from :attr:`Scenario.initial_set` give ``P(violation) <= eps``
+with confidence ``1 - alpha``: ``eps = Beta^{-1}(1 - alpha; k + 1, N - k)`` for ``k`` violations
+(``1`` if ``k = N``; 0 of 3000 gives 0.000998 at 95 %).
 """
 
 from __future__ import annotations
@@ -178,9 +171,7 @@ def monte_carlo_from(
 ) -> MonteCarloResult:
     """The bound of runs already simulated: ``points`` drawn uniformly from the initial set, one margin each.
 
-    Several properties judge the same draws (one batch of runs, each property its own margin of
-    the runs' metrics): each gets its own count and bound from this. A NaN margin (no finite
-    quantity) counts as a violation, as in :func:`monte_carlo`.
+    A NaN margin (no finite quantity) counts as a violation, as in :func:`monte_carlo`.
     """
     m = np.asarray(margins, dtype=np.float64).reshape(-1)
     n = len(points)

@@ -1,26 +1,11 @@
 """The optimisation and Monte Carlo stages of a run-based check, beside the Hypothesis search.
 
-For a scenario that declares an :attr:`~ptzcbf_bench.model.scenario.Scenario.initial_set`:
-
-- :func:`falsify_stage` — a robustness-guided search
-  (:func:`~ptzcbf_bench.verify.falsify.falsify`, differential evolution) minimises the
-  property's margin over the whole initial set, populations simulated through the batch
-  engine; every point it reports as a counterexample is run again by the check itself (the
-  context's own solver, its own ``evaluate``), and only a confirmed one becomes a finding.
-  The statistics record the simulations to the first counterexample.
-- :func:`bound_stage` — Monte Carlo over the initial set through the batch engine and a
-  Clopper-Pearson upper bound on the probability of a violation
-  (:func:`~ptzcbf_bench.verify.montecarlo.monte_carlo_from`): ``statistics["bound"]``, and the
-  note "no counterexample in N runs; P(violation) <= eps (95%)". The draws and their runs are
-  shared by every run-based property of a context (:func:`monte_carlo_draws`, cached in
-  ``ctx.shared``); each judges them by its own margin of the runs' batch metrics.
-
-Both use the batch engine with its exact compiled solver (Goldfarb-Idnani), so they judge the
-method, not the context's solver (the Hypothesis stage and the confirmation run use that).
-They apply when the method is the one the context's registry has under its name (the batch
-engine builds it by name); otherwise the statistics say why they were skipped.
-Budgets grow with the Hypothesis profile's ``max_examples`` (``ci``: 100 simulations for the
-search, 1,000 for the bound).
+For a scenario that declares an :attr:`~ptzcbf_bench.model.scenario.Scenario.initial_set`,
+:func:`falsify_stage` minimises the property's margin over it
+(:func:`~ptzcbf_bench.verify.falsify.falsify`) and :func:`bound_stage` bounds the probability of a
+violation by Monte Carlo (Clopper-Pearson). Both simulate through the batch engine with its exact
+compiled solver (gi), so they judge the method, not the context's solver; a point either reports is
+run again by the check's own ``evaluate`` and only a confirmed one becomes a finding.
 """
 
 from __future__ import annotations
@@ -82,8 +67,7 @@ def batchable(ctx: CheckContext) -> str | None:
 def compiled_loop_applies(ctx: CheckContext) -> bool:
     """Whether a single run of this method runs on the compiled loop (solver gi), decided by the engine.
 
-    Deterministic (the engine compares its kernels with the method's Python code, no clock):
-    it decides how the stages run the search's small populations, never what they find.
+    Deterministic: it decides how the stages run the search's small populations, never what they find.
     """
     from ptzcbf_bench.engine.loop import loop_plan
     from ptzcbf_bench.engine.run import make_controller
@@ -134,10 +118,9 @@ def falsify_stage(ctx: CheckContext, evaluate: Evaluate, *, tol: float) -> tuple
     findings : list of Finding
         At most one: the first confirmed counterexample (its signature from ``evaluate``).
     stats : dict
-        ``optimizer``, ``design`` (what ran: the vertex stage and the optimiser's start,
-        :attr:`~ptzcbf_bench.verify.falsify.FalsifyResult.design`), ``budget``, ``simulations``,
-        ``first_counterexample`` (simulations to
-        it, 1-based, or None), ``best_margin``, ``confirmed``; or ``skipped`` with the reason.
+        ``optimizer``, ``design`` (:attr:`~ptzcbf_bench.verify.falsify.FalsifyResult.design`), ``budget``,
+        ``simulations``, ``first_counterexample`` (1-based, or None), ``best_margin``, ``best_point``,
+        ``confirmed``; or ``skipped`` with the reason.
     """
     from ptzcbf_bench.verify.falsify import falsify
 
@@ -180,13 +163,9 @@ MC_CHUNK = 2000
 def monte_carlo_draws(ctx: CheckContext) -> tuple[list[dict[str, Any]], Any] | str:
     """The context's Monte Carlo draws over the initial set and each run's batch metrics, or why there are none.
 
-    ``monte_carlo_runs(ctx)`` points drawn uniformly from the initial set (seeded by the context's
-    seed), simulated through the batch engine with its exact solver (gi) once per context and
-    cached in ``ctx.shared``: every run-based property of one method x scenario x solver x profile
-    judges the same runs, each by its own margin of their metrics (``max_h_s``,
-    ``max_input_violation``, ``max_<slack>_found``, ... of
-    :class:`~ptzcbf_bench.engine.batch.BatchResult`). Returns ``(points, frame)``, the frame's
-    rows aligned with the points.
+    ``monte_carlo_runs(ctx)`` uniform draws, simulated once per context and cached in ``ctx.shared``:
+    every run-based property judges the same runs by its own margin of their metrics. Returns
+    ``(points, frame)``, the frame's rows aligned with the points.
     """
     import pandas as pd
 
@@ -297,8 +276,7 @@ def bound_stage(
 def bound_note(bound: dict[str, Any] | None, why: str = "") -> str:
     """``"; Monte Carlo over the initial set: no counterexample in N runs; P(violation) <= eps (95%)"``.
 
-    With a violation no run of the check's own solver confirmed, that is said too; without a
-    bound, ``why`` (``"; no Monte Carlo bound: ..."``) when given.
+    An unconfirmed violation is said too; without a bound, ``"; no Monte Carlo bound: <why>"`` if ``why``.
     """
     if not bound:
         return f"; no Monte Carlo bound: {why}" if why else ""

@@ -1,43 +1,18 @@
 """The ptzcbf_bench pytest plugin (entry point ``pytest11``), loaded in every pytest run.
 
-What it gives a test suite:
-
-- **Hypothesis profiles** ``ci`` (derandomized, 40 examples, no deadline: the default,
-  with or without ``CI`` set, so the same command gives the same verdicts every time),
-  ``dev`` (80, random) and ``thorough`` (1000, random), chosen by ``HYPOTHESIS_PROFILE``
-  (Hypothesis' own ``--hypothesis-profile`` wins); see :func:`default_profile`.
-- :func:`parametrize_with_checks` — scikit-learn's idea for barrier-QP methods:
-  run every property check on your own method (a ``Method`` subclass) or your
-  own system (through a ``Scenario``) from your test file::
-
-      from ptzcbf_bench.verify.pytest_plugin import parametrize_with_checks
-
-      @parametrize_with_checks([MyCBF], ["acc_seed_4_2"], expected_failed_checks={
-          "forward_invariance": "input bound too small for this scenario",
-          "qp_feasible:method infeasible: rows ['input_lower', 'safety']": "Assumption 2 fails"})
-      def test_my_cbf(ptzcbf_check):
-          ptzcbf_check()          # the Verdict; raises PropertyFailed on "fails"
-
-  A key ``"property"`` expects the check to fail with any finding; ``"property:signature"``
-  expects exactly these findings (one key per signature): a finding with another signature
-  raises :class:`PropertyNewFinding`, which fails the test (a known finding does not hide a new one).
-
-- the marker ``@pytest.mark.ptzcbf_property("forward_invariance", ...)`` and the
-  option ``--ptzcbf-property KEY`` (repeatable) select which checks run;
-- ``--ptzcbf-verdicts PATH`` writes every verdict the session produced as a
-  ``verdicts.json`` (see :mod:`ptzcbf_bench.verify.verdict`);
-- fixtures ``ptzcbf_registry`` and ``ptzcbf_contexts`` (the session's shared
-  :class:`~ptzcbf_bench.verify.core.CheckContext` cache: one run serves every check).
-
-Imports of numpy/hypothesis/the checks happen inside the hooks and helpers, so
-loading the plugin costs (almost) nothing beyond importing the package.
-Disable it with ``-p no:ptzcbf_bench``.
+It loads the Hypothesis profile (:func:`default_profile`), gives :func:`parametrize_with_checks` (every
+property check on your own method or scenario, from your test file), the marker
+``@pytest.mark.ptzcbf_property(KEY, ...)`` and ``--ptzcbf-property KEY`` (which checks run),
+``--ptzcbf-verdicts PATH`` (the session's verdicts as a ``verdicts.json``) and the fixtures
+``ptzcbf_registry`` and ``ptzcbf_contexts``. Heavy imports happen inside the hooks, so loading the
+plugin costs (almost) nothing; disable it with ``-p no:ptzcbf_bench``.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import os
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -79,7 +54,6 @@ class PropertyError(AssertionError):
     """A property check raised (an ``error`` verdict)."""
 
 
-# -- hooks ------------------------------------------------------------------------------
 def pytest_addoption(parser: pytest.Parser) -> None:
     group = parser.getgroup("ptzcbf_bench", "ptzcbf_bench property checks")
     group.addoption(
@@ -115,9 +89,8 @@ def pytest_configure(config: pytest.Config) -> None:
 def default_profile(environ: Mapping[str, str]) -> str:
     """The Hypothesis profile a pytest run loads: ``HYPOTHESIS_PROFILE``, else ``ci``.
 
-    ``ci`` is derandomized, so the README's test command gives the same verdicts on every
-    run and every machine; random exploration (``dev``, ``thorough``) is opt-in, and what it
-    finds beyond the reviewed matrix is reported as a new finding (``properties/test_suite.py``).
+    ``ci`` is derandomized, so the same command gives the same verdicts everywhere (``CI`` set or
+    not); random exploration (``dev``, ``thorough``) is opt-in. Hypothesis' ``--hypothesis-profile`` wins.
     """
     return environ.get("HYPOTHESIS_PROFILE") or "ci"
 
@@ -181,7 +154,6 @@ def pytest_terminal_summary(terminalreporter: Any, exitstatus: int, config: pyte
         terminalreporter.write_line(f"wrote {path}")
 
 
-# -- fixtures ---------------------------------------------------------------------------
 @pytest.fixture(scope="session")
 def ptzcbf_registry() -> Registry:
     """The process-wide plugin registry."""
@@ -196,7 +168,6 @@ def ptzcbf_contexts() -> dict[tuple[Any, ...], CheckContext]:
     return _CONTEXTS
 
 
-# -- cases ------------------------------------------------------------------------------
 def _name(obj: Any) -> str:
     return obj if isinstance(obj, str) else str(getattr(obj, "name", obj))
 
@@ -322,13 +293,7 @@ def property_cases(
     out = [PropertyCase(m, s, p, solver=solver, reg=reg) for m in ms for s in ss for p in ps]
     if certify:
         opts = dict(certify) if isinstance(certify, Mapping) else {}
-        out += [
-            PropertyCase(m, s, p, solver=solver, reg=reg, certify=opts)
-            for m in ms
-            for s in ss
-            for p in ps
-            if p in CERTIFIABLE
-        ]
+        out += [dataclasses.replace(c, certify=opts) for c in out if c.key in CERTIFIABLE]
     return out
 
 
@@ -374,8 +339,6 @@ def parametrize_with_checks(
     The test receives ``ptzcbf_check`` (a :class:`PropertyCase`); calling it runs
     the check and raises :class:`PropertyFailed` when the claim fails.
     """
-    import dataclasses
-
     params = []
     for case in property_cases(methods, scenarios, properties, solver=solver, reg=reg, certify=certify):
         exp = expected_failed_checks(case) if callable(expected_failed_checks) else (expected_failed_checks or {})
@@ -394,7 +357,6 @@ def parametrize_with_checks(
     return pytest.mark.parametrize("ptzcbf_check", params)
 
 
-# -- assertions on verdicts ----------------------------------------------------------------
 def assert_well_formed(v: Verdict) -> None:
     """The check machinery worked: a known verdict, evidence where it must be, JSON round trip."""
     import math
@@ -452,8 +414,3 @@ def assert_reproducible(case: PropertyCase, v: Verdict, *, fresh: bool = False) 
         a = to_jsonable(v.counterexample.to_dict())  # NaN as "NaN": equal to itself
         b = to_jsonable(again.counterexample.to_dict()) if again.counterexample is not None else None
         assert a == b, f"counterexample changed:\n{a}\n{b}"
-
-
-def recorded() -> Iterable[Verdict]:
-    """Verdicts recorded so far in this session."""
-    return tuple(_RECORDED)

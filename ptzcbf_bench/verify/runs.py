@@ -1,10 +1,7 @@
 """Closed-loop runs as the checks see them (:class:`RunRecord`) and small QP helpers.
 
-A case may declare validity limits (``Case.validity``: state name -> ``(lo, hi)``, e.g. the
-ACC's gap ``D >= 0``): past them the model means nothing (the cars have collided), so a run is
-recorded only up to its first sample outside them (:func:`validity_stop`), and
-:attr:`RunRecord.stopped` says where and why. Rejected closed-loop steps are classified as
-solver or method failures by :meth:`RunRecord.rejected` (an LP phase 1 at each).
+A run is recorded only up to its first sample outside the case's validity limits (past them,
+e.g. a gap ``D < 0``, the model means nothing): :func:`validity_stop`, :attr:`RunRecord.stopped`.
 """
 
 from __future__ import annotations
@@ -30,7 +27,6 @@ from ptzcbf_bench.verify.evaluation import Evaluation
 __all__ = ["RunRecord", "input_violation", "record_run", "start_outside", "status_found", "tight_rows", "validity_stop"]
 
 
-# -- small QP helpers ----------------------------------------------------------------------
 def tight_rows(qp: QP, z: FloatArray, rtol: float = 1e-7) -> list[str]:
     """Names of the active (``b < inf``) rows that hold with equality at ``z``."""
     if not np.all(np.isfinite(z)):
@@ -49,7 +45,6 @@ def input_violation(A_u: FloatArray, b_u: FloatArray, u: FloatArray) -> FloatArr
     return np.max(r, axis=-1)
 
 
-# -- closed-loop runs ------------------------------------------------------------------------
 @dataclass
 class RunRecord:
     """One closed-loop run with what the checks need.

@@ -1,8 +1,6 @@
 """Hypothesis searches over examples: :func:`search` (find and shrink), :func:`survey` (sample all).
 
-Searches run with an explicit seed and no example database, so ``seed`` + profile
-reproduce them anywhere; :func:`survey` samples without stopping (for the
-fraction of failing examples and the worst margin, steered by ``target``).
+Searches run with an explicit seed and no example database, so ``seed`` + profile reproduce them anywhere.
 """
 
 from __future__ import annotations
@@ -50,11 +48,8 @@ def _hyp_settings(base: hyp_settings, max_examples: int, phases: Sequence[Phase]
 def _reproducible() -> Iterator[None]:
     """Keep Hypothesis from drawing constants found in whatever local modules are imported.
 
-    Hypothesis mixes literals from the project's own loaded modules into its
-    draws; which modules are loaded differs between ``ptzcbf-bench verify``, pytest
-    and a script, so the same seed would give different examples. Searches run
-    without them (Hypothesis' built-in constants stay), so a seed reproduces
-    anywhere. Degrades to a no-op on a Hypothesis without that feature.
+    Which modules are loaded differs between ``ptzcbf-bench verify``, pytest and a script, so with
+    them the same seed would give different examples. A no-op on a Hypothesis without that feature.
     """
     try:
         from hypothesis.internal.conjecture import providers
@@ -81,6 +76,20 @@ def _target(ev: Evaluation) -> None:
         target(float(np.clip(-m, -1e300, 1e300)), label=ev.quantity)
 
 
+def _run(
+    strategy: st.SearchStrategy[Any],
+    body: Callable[[Any], None],
+    settings: hyp_settings,
+    seed: int,
+    max_examples: int,
+    phases: Sequence[Phase],
+) -> None:
+    """Run ``body`` on the examples Hypothesis draws (seeded, without local constants)."""
+    inner = hypothesis_seed(seed)(_hyp_settings(settings, max_examples, phases)(given(strategy)(body)))
+    with _reproducible():
+        inner()
+
+
 def search(
     strategy: st.SearchStrategy[Any],
     evaluate: Callable[[Any], Evaluation | None],
@@ -99,9 +108,7 @@ def search(
     stats = SearchStats()
     last: list[tuple[Any, Evaluation]] = []
 
-    @_hyp_settings(settings, max_examples, (Phase.generate, Phase.target, Phase.shrink))
-    @given(strategy)
-    def inner(example: Any) -> None:
+    def body(example: Any) -> None:
         ev = evaluate(example)
         stats.add(ev)
         if ev is None:
@@ -111,10 +118,8 @@ def search(
             last[:] = [(example, ev)]
             raise _Found(example, ev)
 
-    inner = hypothesis_seed(seed)(inner)
     try:
-        with _reproducible():
-            inner()
+        _run(strategy, body, settings, seed, max_examples, (Phase.generate, Phase.target, Phase.shrink))
     except _Found as found:
         return SearchResult(found.ev, found.example, stats)
     except (Flaky, Unsatisfiable) as exc:  # flaky replays, no valid example: keep the last failure if any
@@ -136,20 +141,14 @@ def survey(
     """Evaluate ``max_examples`` examples without stopping at a failure (targeted at the worst)."""
     stats = SearchStats()
 
-    @_hyp_settings(settings, max_examples, (Phase.generate, Phase.target))
-    @given(strategy)
-    def inner(example: Any) -> None:
+    def body(example: Any) -> None:
         ev = evaluate(example)
         stats.add(ev)
         if ev is not None:
             _target(ev)
 
-    inner = hypothesis_seed(seed)(inner)
-    try:
-        with _reproducible():
-            inner()
-    except Unsatisfiable:  # no valid example: the stats say so (no examples)
-        pass
+    with contextlib.suppress(Unsatisfiable):  # no valid example: the stats say so (no examples)
+        _run(strategy, body, settings, seed, max_examples, (Phase.generate, Phase.target))
     return stats
 
 

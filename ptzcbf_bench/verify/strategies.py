@@ -1,28 +1,8 @@
 """Hypothesis strategies for property checks: states, times, parameters, disturbances.
 
-Every strategy takes the objects the spec already defines (a system, a set
-function, a scenario) and derives its sampling box from them, so a check needs
-no hand-written bounds:
-
-- :func:`state_box` — the box states are drawn from: the system's optional
-  :meth:`~ptzcbf_bench.ControlAffineSystem.state_bounds`, else the hull of the
-  scenario's initial states, padded (see :func:`derive_box`);
-- :func:`states_in`, :func:`states_on_boundary`, :func:`states_near_boundary`,
-  :func:`safe_states` — states in ``{h <= 0}``, exactly on ``{h = 0}`` (``|h| <= 1e-9``,
-  by a 1-D root solve along the gradient or a line through the box, then polished
-  to ``h == 0`` where floating point allows) and near it on either side;
-- :func:`times` and :func:`times_near` — times in ``[0, horizon]`` and around a
-  prescribed time ``T``: ``T - tiny``, ``T``, ``T + tiny`` and the neighbouring floats;
-- :func:`scenario_params` — points of the scenario's declared initial set (``x0`` and
-  parameter ranges, within S_s), with its swept grid as explicit examples; without a
-  declared set, the swept parameter over its range;
-- :func:`case_states` — a case of a scenario and a state of it (for the checks);
-- :func:`disturbances` — bounded disturbances ``d(t, x)``, ``|d_i| <= bound_i``.
-
-The box and the boundary projection live in :mod:`ptzcbf_bench.verify.boxes`, the
-Hypothesis profiles (``ci``, ``dev``, ``thorough``) that the pytest plugin and
-``ptzcbf-bench verify`` share in :mod:`ptzcbf_bench.verify.profiles`; both are
-re-exported here.
+Every strategy derives its sampling box from the objects the spec defines (a system, a set function,
+a scenario), so a check needs no hand-written bounds. Re-exports :mod:`ptzcbf_bench.verify.boxes`
+(the box, the boundary projection) and :mod:`ptzcbf_bench.verify.profiles` (the Hypothesis profiles).
 """
 
 from __future__ import annotations
@@ -70,7 +50,6 @@ def _h(fn: SetFunction, x: FloatArray) -> float:
     return float(fn.value(x))
 
 
-# -- state strategies -----------------------------------------------------------------
 def box_states(box: StateBox) -> st.SearchStrategy[FloatArray]:
     """Uniform-ish floats in the box (shrinking towards ``lower``)."""
     coords = [
@@ -155,7 +134,6 @@ def safe_states(fn: SetFunction, box: StateBox, *, include_outside: bool = False
     return st.one_of(*parts)
 
 
-# -- times ----------------------------------------------------------------------------
 def times_near(T: float, *, tiny_min: float = 1e-12, tiny_max: float = 1e-2) -> st.SearchStrategy[float]:
     """Times around ``T``: exactly ``T``, its neighbouring floats, and ``T -/+ tiny``.
 
@@ -178,7 +156,6 @@ def times(T: float, horizon: float, *, near_T: bool = True) -> st.SearchStrategy
     return st.one_of(base, times_near(T)) if near_T else base
 
 
-# -- scenario parameters --------------------------------------------------------------
 def scenario_params(
     scenario: Scenario, bounds: Mapping[str, tuple[float, float]] | None = None
 ) -> st.SearchStrategy[dict[str, Any]]:
@@ -194,11 +171,7 @@ def scenario_params(
     ranges either way (keys must be parameters of the scenario).
     """
     vals = [float(v) for v in scenario.sweep_values] if scenario.sweep is not None else []
-    extra: dict[str, st.SearchStrategy[float]] = {}
-    for key, (lo, hi) in (bounds or {}).items():
-        if key not in scenario.defaults:
-            raise InvalidArgument(key, (lo, hi), f"not a parameter of scenario {scenario.name!r}")
-        extra[key] = st.floats(float(lo), float(hi), allow_nan=False)
+    extra = _bound_strategies(scenario, bounds)
     if scenario.initial_set is None:
         return _sweep_params(scenario, bounds)
     iset = scenario.initial_set
@@ -208,15 +181,31 @@ def scenario_params(
     def to_point(values: tuple[float, ...]) -> dict[str, Any]:
         return iset.points(scenario, [values])[0]
 
-    drawn = coords.map(to_point).filter(lambda p: bool(iset.contains(scenario, [p])[0]))
-    if extra:
-        drawn = st.tuples(drawn, st.fixed_dictionaries(extra)).map(lambda pe: {**pe[0], **pe[1]})
+    drawn = _with_extra(coords.map(to_point).filter(lambda p: bool(iset.contains(scenario, [p])[0])), extra)
     if not vals:
         return drawn
-    grid = st.sampled_from([{str(scenario.sweep): v} for v in vals])
-    if extra:
-        grid = st.tuples(grid, st.fixed_dictionaries(extra)).map(lambda ge: {**ge[0], **ge[1]})
-    return st.one_of(grid, drawn)
+    return st.one_of(_with_extra(st.sampled_from([{str(scenario.sweep): v} for v in vals]), extra), drawn)
+
+
+def _bound_strategies(
+    scenario: Scenario, bounds: Mapping[str, tuple[float, float]] | None
+) -> dict[str, st.SearchStrategy[float]]:
+    """A float strategy per parameter range of ``bounds`` (keys must be parameters of ``scenario``)."""
+    out: dict[str, st.SearchStrategy[float]] = {}
+    for key, (lo, hi) in (bounds or {}).items():
+        if key not in scenario.defaults:
+            raise InvalidArgument(key, (lo, hi), f"not a parameter of scenario {scenario.name!r}")
+        out[key] = st.floats(float(lo), float(hi), allow_nan=False)
+    return out
+
+
+def _with_extra(
+    base: st.SearchStrategy[dict[str, Any]], extra: dict[str, st.SearchStrategy[float]]
+) -> st.SearchStrategy[dict[str, Any]]:
+    """``base``'s dictionaries with the ``extra`` parameters drawn into them."""
+    if not extra:
+        return base
+    return st.tuples(base, st.fixed_dictionaries(extra)).map(lambda pe: {**pe[0], **pe[1]})
 
 
 def _sweep_params(
@@ -230,10 +219,7 @@ def _sweep_params(
         parts[scenario.sweep] = (
             st.sampled_from(vals) if lo == hi else st.one_of(st.sampled_from(vals), st.floats(lo, hi))
         )
-    for key, (lo, hi) in (bounds or {}).items():
-        if key not in scenario.defaults:
-            raise InvalidArgument(key, (lo, hi), f"not a parameter of scenario {scenario.name!r}")
-        parts[key] = st.floats(float(lo), float(hi), allow_nan=False)
+    parts.update(_bound_strategies(scenario, bounds))
     return st.fixed_dictionaries(parts) if parts else st.just({})
 
 
@@ -272,7 +258,6 @@ def case_states(
     return overrides, x, t
 
 
-# -- disturbances ---------------------------------------------------------------------
 @dataclass(frozen=True)
 class BoundedDisturbance:
     """``d(t, x) = amplitude * sin(omega t + phase)`` (``omega = 0``: constant ``amplitude sin(phase)``)."""

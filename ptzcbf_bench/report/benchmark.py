@@ -36,7 +36,6 @@ KEY_COLUMNS = (
     "time_sgm_ratio",
     "iter_median",
 )
-_RATES = ("success_rate", "correct_status_rate", "check_pass_rate")
 _COUNTS = ("n_fail", "failures", "n_false_optimal", "n_false_infeasible")
 _META = (
     ("command", ("command",)),
@@ -75,25 +74,18 @@ _RATE_NAMES = {"success_rate": SUCCESS, "correct_status_rate": "correct status",
 """The rates by the names ``ptzcbf-bench bench`` prints them with (shown in percent, as there)."""
 
 
-def _rate_cell(column: str, value: Any) -> dict[str, str]:
+def _cell(column: str, value: Any, above_zero: tuple[str, ...]) -> dict[str, str]:
+    """A rate in percent (below 100 bad); a column of ``above_zero`` bad above 0."""
     v = pd.to_numeric(pd.Series([value]), errors="coerce").iloc[0]
     if pd.isna(v):
         return cell(value)
-    return {"text": f"{100 * float(v):.1f}", "cls": "bad" if v < 1 else ""}
+    if column in _RATE_NAMES:
+        return {"text": f"{100 * float(v):.1f}", "cls": "bad" if v < 1 else ""}
+    return cell(value, bad=bool(column in above_zero and v > 0))
 
 
-def _is_bad(column: str, value: Any) -> bool:
-    num = pd.to_numeric(pd.Series([value]), errors="coerce").iloc[0]
-    if pd.isna(num):
-        return False
-    return bool((column in _RATES and num < 1) or (column in _COUNTS and num > 0))
-
-
-def _table(g: pd.DataFrame, cols: list[str]) -> dict[str, Any]:
-    rows = [
-        [_rate_cell(c, r[c]) if c in _RATE_NAMES else cell(r[c], bad=_is_bad(c, r[c])) for c in cols]
-        for _, r in g.iterrows()
-    ]
+def _table(g: pd.DataFrame, cols: list[str], above_zero: tuple[str, ...] = _COUNTS) -> dict[str, Any]:
+    rows = [[_cell(c, r[c], above_zero) for c in cols] for _, r in g.iterrows()]
     return {"header": [heading(c) for c in cols], "rows": rows}
 
 
@@ -145,12 +137,7 @@ def bench(res: Results) -> dict[str, Any] | None:
     tables = [{"label": label, **_table(g, key or list(df.columns))} for label, g in groups]
     closed = None
     if b.closed_loop is not None and not b.closed_loop.empty:
-        cl = b.closed_loop
-        closed = _table(cl, list(cl.columns))
-        for row, (_, r) in zip(closed["rows"], cl.iterrows(), strict=True):
-            for i, c in enumerate(cl.columns):
-                if c == "max_h_s" and pd.to_numeric(pd.Series([r[c]]), errors="coerce").iloc[0] > 0:
-                    row[i]["cls"] = "bad"
+        closed = _table(b.closed_loop, list(b.closed_loop.columns), (*_COUNTS, "max_h_s"))
     prefix = f"{b.folder}/" if b.folder else ""
     fig, caption = _figure(b, df, prefix)
     return {

@@ -63,12 +63,11 @@ def _verdict_limitations(res: Results) -> list[str]:
     out = []
     for v in res.verdicts:
         where = f" on {v['scenario']}" if v["scenario"] else ""
+        where += f": {v['cause']}" if v.get("cause") else ""
         if v["verdict"] == "fails":
-            cause = f": {v['cause']}" if v.get("cause") else ""
-            out.append(f"Claim {v['property']} fails for method {v['method']}{where}{cause}")
+            out.append(f"Claim {v['property']} fails for method {v['method']}{where}")
         elif v["verdict"] == "error":
-            cause = f": {v['cause']}" if v.get("cause") else ""
-            out.append(f"Check {v['property']} could not run for method {v['method']}{where}{cause}")
+            out.append(f"Check {v['property']} could not run for method {v['method']}{where}")
     return out
 
 

@@ -24,7 +24,7 @@ from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
 from ptzcbf_bench.report.plotting import ZOOM, zoom_limits
-from ptzcbf_bench.report.results import ScenarioInfo, as_list
+from ptzcbf_bench.report.results import ScenarioInfo, as_list, num
 
 __all__ = [
     "Panel",
@@ -313,10 +313,10 @@ def counterexample_figure(verdict: Mapping[str, Any], df: pd.DataFrame | None, i
     """
     cex = verdict.get("counterexample") or {}
     state = [float(s) if isinstance(s, int | float) else float("nan") for s in as_list(cex.get("state"))]
-    time = _finite_or_none(cex.get("time"))
+    time = num(cex.get("time"))
     quantity = str(cex.get("quantity", "") or "")
-    value = _finite_or_none(cex.get("value"))
-    threshold = _finite_or_none(cex.get("threshold"))
+    value = num(cex.get("value"))
+    threshold = num(cex.get("threshold"))
     names = [str(n) for n in as_list(cex.get("state_names"))] or (list(info.state_names) if info else [])
     names = (names + [f"x[{i}]" for i in range(len(names), len(state))])[: len(state)]
     cols = list(df.columns) if df is not None and "t" in df.columns else []
@@ -349,12 +349,6 @@ def counterexample_figure(verdict: Mapping[str, Any], df: pd.DataFrame | None, i
         ax.grid(True, alpha=0.3)
     fig.tight_layout()
     return png_uri(fig, dpi=72)
-
-
-def _finite_or_none(value: Any) -> float | None:
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        return None
-    return float(value) if math.isfinite(value) else None
 
 
 def bench_figure(summary: pd.DataFrame) -> str | None:

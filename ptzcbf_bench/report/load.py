@@ -29,6 +29,7 @@ from ptzcbf_bench.report.results import (
     num,
     number,
     nums,
+    read_csv,
     read_json,
     registry_info,
 )
@@ -91,20 +92,16 @@ def load_results(results_dir: str | Path) -> Results:
 _SUMMARY_KEYS = ("scenario", "method")
 
 
-def _read_summary(root: Path, damaged: list[str], name: str = "summary.csv") -> pd.DataFrame:
+def _read_summary(root: Path, damaged: list[str]) -> pd.DataFrame:
     """The run summary; an unreadable one, or one without its key columns or rows, is a damaged part (empty)."""
-    try:
-        summary = pd.read_csv(root / name)
-    except (OSError, ValueError) as exc:
-        damaged.append(f"{name}: unreadable ({' '.join(str(exc).split())[:200]})")
+    summary = read_csv(root / "summary.csv", damaged, "summary.csv")
+    lacking = [] if summary is None else [c for c in _SUMMARY_KEYS if c not in summary.columns]
+    if lacking:
+        damaged.append(f"summary.csv: not a run summary (no column {', '.join(map(repr, lacking))})")
+    if summary is None or lacking:
         summary = pd.DataFrame()
-    else:
-        lacking = [c for c in _SUMMARY_KEYS if c not in summary.columns]
-        if lacking:
-            damaged.append(f"{name}: not a run summary (no column {', '.join(map(repr, lacking))})")
-            summary = pd.DataFrame()
-        elif not len(summary):
-            damaged.append(f"{name}: no rows")
+    elif not len(summary):
+        damaged.append("summary.csv: no rows")
     for col in ("scenario", "method", "case"):
         if col not in summary.columns:
             summary[col] = pd.Series([], dtype=str) if not len(summary) else ""

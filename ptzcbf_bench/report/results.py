@@ -6,6 +6,7 @@
 
 from __future__ import annotations
 
+import datetime as _dt
 import json
 import math
 from collections.abc import Mapping
@@ -23,9 +24,11 @@ __all__ = [
     "as_dict",
     "as_list",
     "check_parquet",
+    "modified",
     "num",
     "number",
     "nums",
+    "read_csv",
     "read_json",
     "registry_info",
 ]
@@ -174,6 +177,23 @@ def read_json(path: Path, notes: list[str], damaged: list[str] | None = None, na
         else:
             notes.append(f"{path.name} is unreadable and was ignored: {exc}")
         return None
+
+
+def read_csv(path: Path, damaged: list[str], name: str) -> pd.DataFrame | None:
+    """The table in ``path``; None if it is missing or unreadable (then ``"NAME: unreadable (why)"`` in ``damaged``)."""
+    if not path.is_file():
+        return None
+    try:
+        return pd.read_csv(path)
+    except (OSError, ValueError) as exc:
+        damaged.append(f"{name}: unreadable ({' '.join(str(exc).split())[:200]})")
+        return None
+
+
+def modified(path: Path) -> str:
+    """``not recorded (NAME modified <UTC time>)``: the date of a folder that records none."""
+    stamp = _dt.datetime.fromtimestamp(path.stat().st_mtime, tz=_dt.timezone.utc)
+    return f"not recorded ({path.name} modified {stamp.isoformat(timespec='seconds')})"
 
 
 def _why(exc: BaseException) -> str:

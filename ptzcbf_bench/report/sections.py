@@ -6,17 +6,15 @@ Each function returns plain data (strings, lists, dicts) for the templates; figu
 
 from __future__ import annotations
 
-import datetime as _dt
 import json
 import math
-from collections.abc import Iterable
 from typing import Any
 
 import numpy as np
 import pandas as pd
 
 from ptzcbf_bench.report import figures
-from ptzcbf_bench.report.results import Results, ScenarioInfo, as_dict
+from ptzcbf_bench.report.results import Results, ScenarioInfo, as_dict, modified
 
 __all__ = ["cell", "closed_loop", "fmt", "kv_rows", "scenario_section", "setup", "skipped"]
 
@@ -59,18 +57,6 @@ def cell(value: Any, bad: bool = False) -> dict[str, str]:
     return {"text": fmt(value), "cls": "bad" if bad else ""}
 
 
-def _finite(values: Iterable[Any]) -> list[float]:
-    out = []
-    for v in values:
-        try:
-            f = float(v)
-        except (TypeError, ValueError):
-            continue
-        if math.isfinite(f):
-            out.append(f)
-    return out
-
-
 def kv_rows(mapping: dict[str, Any] | None) -> list[tuple[str, str]]:
     return [(str(k), fmt(v)) for k, v in (mapping or {}).items()]
 
@@ -80,11 +66,7 @@ def setup(res: Results) -> dict[str, Any]:
     date = m.get("date")
     if not date:
         path = res.root / "manifest.json"
-        if path.is_file():
-            stamp = _dt.datetime.fromtimestamp(path.stat().st_mtime, tz=_dt.timezone.utc)
-            date = f"not recorded (manifest.json modified {stamp.isoformat(timespec='seconds')})"
-        else:
-            date = "not recorded"
+        date = modified(path) if path.is_file() else "not recorded"
     bench_meta = res.bench.meta if res.bench is not None else {}
     bench_cpu = bench_meta.get("cpu") or as_dict(bench_meta.get("machine")).get("cpu_model")
     rows = [
@@ -217,7 +199,7 @@ def closed_loop(res: Results) -> list[dict[str, Any]]:
             line: list[dict[str, str]] = [cell(mth), cell(len(g))]
             for col, _, how in cols:
                 vals = pd.to_numeric(g[col], errors="coerce")
-                fin = _finite(vals)
+                fin = vals[np.isfinite(vals)].astype(float).tolist()
                 if how == "sum":
                     v: float = float(np.sum(fin)) if fin else float("nan")
                     line.append(cell(int(v) if fin else None, bad=v > 0))

@@ -8,7 +8,6 @@ and, with ``--closed-loop``, ``closed_loop_summary.csv``. A sweep folder holds `
 
 from __future__ import annotations
 
-import datetime as _dt
 import json
 import math
 from pathlib import Path
@@ -22,7 +21,9 @@ from ptzcbf_bench.report.results import (
     ScenarioInfo,
     as_dict,
     check_parquet,
+    modified,
     num,
+    read_csv,
     read_json,
     registry_info,
 )
@@ -52,11 +53,6 @@ def folder_kind(root: Path) -> str | None:
     return "bench" if header >= _BENCH_COLUMNS and "case" not in header else "reproduce"
 
 
-def _modified(path: Path) -> str:
-    stamp = _dt.datetime.fromtimestamp(path.stat().st_mtime, tz=_dt.timezone.utc)
-    return f"not recorded ({path.name} modified {stamp.isoformat(timespec='seconds')})"
-
-
 def load_bench(
     folder: Path, notes: list[str], prefix: str = "bench/", damaged: list[str] | None = None
 ) -> Bench | None:
@@ -66,13 +62,8 @@ def load_bench(
     Unreadable files (the tables, ``meta.json``, the Parquet files) go to ``damaged`` as ``"FILE: why"``.
     """
     damaged = [] if damaged is None else damaged
-    path = folder / "summary.csv"
-    if not path.is_file():
-        return None
-    try:
-        summary = pd.read_csv(path)
-    except (OSError, ValueError) as exc:
-        damaged.append(f"{prefix}summary.csv: unreadable ({' '.join(str(exc).split())[:200]})")
+    summary = read_csv(folder / "summary.csv", damaged, f"{prefix}summary.csv")
+    if summary is None:
         return None
     if not _BENCH_COLUMNS & set(summary.columns):
         damaged.append(f"{prefix}summary.csv: not a benchmark summary (no column config, tier or solver)")
@@ -94,18 +85,8 @@ def load_bench(
     svg_path = folder / "perf_profile.svg"
     if png is None and svg_path.is_file():
         svg = svg_path.read_text(encoding="utf-8", errors="replace")
-    closed = None
-    if (folder / "closed_loop_summary.csv").is_file():
-        try:
-            closed = pd.read_csv(folder / "closed_loop_summary.csv")
-        except (OSError, ValueError) as exc:
-            damaged.append(f"{prefix}closed_loop_summary.csv: unreadable ({' '.join(str(exc).split())[:200]})")
-    qpb = None
-    if (folder / "qpbenchmark.csv").is_file():
-        try:
-            qpb = pd.read_csv(folder / "qpbenchmark.csv")
-        except (OSError, ValueError) as exc:
-            damaged.append(f"{prefix}qpbenchmark.csv: unreadable ({' '.join(str(exc).split())[:200]})")
+    closed = read_csv(folder / "closed_loop_summary.csv", damaged, f"{prefix}closed_loop_summary.csv")
+    qpb = read_csv(folder / "qpbenchmark.csv", damaged, f"{prefix}qpbenchmark.csv")
     meta = meta if isinstance(meta, dict) else {}
     return Bench(summary, meta, png, svg, bench_notes, closed_loop=closed, folder=prefix.rstrip("/"), qpbenchmark=qpb)
 
@@ -119,7 +100,7 @@ def load_bench_folder(root: Path) -> Results:
     machine = as_dict(meta.get("machine"))
     manifest: dict[str, Any] = {
         "command": meta.get("command"),
-        "date": meta.get("created") or _modified(root / "summary.csv"),
+        "date": meta.get("created") or modified(root / "summary.csv"),
         "cpu": machine.get("cpu_model"),
         "platform": machine.get("platform"),
         "python": machine.get("python"),
@@ -204,7 +185,7 @@ def load_sweep_folder(root: Path) -> Results:
     first = next(iter(docs.values()), {})
     manifest: dict[str, Any] = {
         "command": run.get("command"),
-        "date": _modified(root / "sweep.csv"),
+        "date": modified(root / "sweep.csv"),
         "elapsed_s": run.get("elapsed_s"),
         "solver": ", ".join(dict.fromkeys(index["solver"])),
         "versions": {k: str(v) for k, v in as_dict(as_dict(first.get("case")).get("versions")).items()},

@@ -121,7 +121,21 @@ def _col(g: pd.DataFrame, col: str) -> pd.Series:
     return pd.to_numeric(g[col], errors="coerce") if col in g.columns else pd.Series(np.nan, index=g.index)
 
 
-def _safety(rows: pd.DataFrame, methods: list[str], lost: dict[str, int] | None = None) -> list[dict[str, str]]:
+Pairs = list[tuple[str, str]]
+
+
+def _split(
+    bad: Pairs, good: Pairs, said: tuple[str, str], lost: dict[str, int], rows: pd.DataFrame
+) -> list[dict[str, str]]:
+    """The methods that fail a finding (``said[0]``) and those that meet it in every case read (``said[1]``)."""
+    out = [_item(f"{said[0]}: {_names(bad)}.", "bad")] if bad else []
+    if good:
+        every, good = _every(good, lost, rows)
+        out.append(_item(f"{said[1]} {every}: {_names(good)}.", "ok"))
+    return out
+
+
+def _safety(rows: pd.DataFrame, methods: list[str], lost: dict[str, int]) -> list[dict[str, str]]:
     unsafe, safe = [], []
     for m in methods:
         hs = _col(rows[rows["method"] == m], "max_h_s")
@@ -129,18 +143,10 @@ def _safety(rows: pd.DataFrame, methods: list[str], lost: dict[str, int] | None 
             unsafe.append((m, f"{int((hs > 0).sum())}/{len(hs)}, up to {hs.max():+.3g} m"))
         elif hs.notna().any():
             safe.append((m, ""))
-    out = []
-    if unsafe:
-        out.append(_item(f"Leaves the safe set (h_s > 0): {_names(unsafe)}.", "bad"))
-    if safe:
-        every, safe = _every(safe, lost or {}, rows)
-        out.append(_item(f"Safe {every}: {_names(safe)}.", "ok"))
-    return out
+    return _split(unsafe, safe, ("Leaves the safe set (h_s > 0)", "Safe"), lost, rows)
 
 
-def _convergence(
-    rows: pd.DataFrame, methods: list[str], T: float, lost: dict[str, int] | None = None
-) -> list[dict[str, str]]:
+def _convergence(rows: pd.DataFrame, methods: list[str], T: float, lost: dict[str, int]) -> list[dict[str, str]]:
     late, on_time = [], []
     for m in methods:
         te = _col(rows[rows["method"] == m], "goal_entry_time_s")
@@ -150,37 +156,28 @@ def _convergence(
             late.append((m, f"{miss}/{len(te)}" + (f", never in {never}" if never else "")))
         else:
             on_time.append((m, ""))
-    out = []
-    if late:
-        out.append(_item(f"Goal band not entered by T = {T:g} s: {_names(late)}.", "bad"))
-    if on_time:
-        every, on_time = _every(on_time, lost or {}, rows)
-        out.append(_item(f"Goal band entered by T {every}: {_names(on_time)}.", "ok"))
-    return out
+    said = (f"Goal band not entered by T = {T:g} s", "Goal band entered by T")
+    return _split(late, on_time, said, lost, rows)
 
 
 def _solver_steps(rows: pd.DataFrame, methods: list[str]) -> list[dict[str, str]]:
-    bad = []
+    bad, garbage = [], []
     for m in methods:
         g = rows[rows["method"] == m]
         parts = []
         for col, what in (("n_failures", "failed QP steps"), ("n_fallbacks", "fallbacks")):
-            total = int(_col(g, col).fillna(0).sum())
-            if total:
+            if total := int(_col(g, col).fillna(0).sum()):
                 parts.append(f"{total} {what}")
         term = g["terminated"].dropna().astype(str).str.strip() if "terminated" in g.columns else pd.Series([])
         if (term != "").any():
             parts.append(f"{int((term != '').sum())} runs stopped early")
         if parts:
             bad.append((m, ", ".join(parts)))
-    out = []
-    garbage = []
-    for m in methods:
-        g = rows[rows["method"] == m]
         if "failed_check" in g.columns:
             said = g["failed_check"].astype(object).fillna("").astype(str).str.strip()  # an empty column reads as float
             if (said != "").any():
                 garbage.append((m, f"{int((said != '').sum())}/{len(g)}"))
+    out = []
     if garbage:
         out.append(
             _item(
@@ -190,9 +187,9 @@ def _solver_steps(rows: pd.DataFrame, methods: list[str]) -> list[dict[str, str]
             )
         )
     if bad:
-        return [*out, _item(f"QP trouble: {_names(bad)}.", "bad")]
-    if "n_failures" in rows.columns:
-        return [*out, _item("Every QP step solved.")]
+        out.append(_item(f"QP trouble: {_names(bad)}.", "bad"))
+    elif "n_failures" in rows.columns:
+        out.append(_item("Every QP step solved."))
     return out
 
 

@@ -29,8 +29,7 @@ log = logging.getLogger(__name__)
 __all__ = ["DETERMINISTIC_FILES", "EXECUTORS", "SweepCase", "SweepError", "plan_sweep"]
 
 FORMAT = 2
-"""Version of the case-file layout (part of every ``.json``). 2: the ``.json`` holds the hashes of
-the case's outputs (format-1 files, without them, are not trusted: their cases are recomputed)."""
+"""Version of the case-file layout (part of every ``.json``; a case file of another format is recomputed)."""
 EXECUTORS = ("serial", "processes", "dask")
 DETERMINISTIC_FILES = ("cases/<key>.parquet", "cases/<key>.json", "sweep.csv")
 TIMING_COLUMNS = ("solve_time_s", "build_time_s")
@@ -131,11 +130,9 @@ def _toml_loader() -> Any:
 
 
 def _scenario(reg: Registry, name: str) -> tuple[Scenario, str]:
-    """A registered scenario, or a TOML scenario file (through ``ptzcbf_bench.model.scenario_toml``).
+    """A registered scenario or a TOML scenario file, and the file's absolute path ('' for a registered one).
 
-    Returns the scenario and, for a file, its absolute path ('' for a registered one). A file is
-    loaded (and its cases checked) once per process and content: the planner and every worker
-    load it once per sweep, not once per case; an edited file is loaded again.
+    A file is loaded once per process and content (not once per case); an edited file is loaded again.
     """
     path = Path(name)
     is_file = name.endswith(".toml") or (path.suffix == ".toml" and path.is_file())

@@ -1,17 +1,11 @@
 """Sweeps: many cases, each stored under a content key; resumable, deterministic, local or on Dask.
 
-A sweep is a list of :class:`SweepCase` (scenario x method x solver x parameters), made by
-:func:`plan_sweep` and run by :func:`run_sweep`. Each case has a **content key**: the sha256 of
-a canonical JSON of everything that determines its result (scenario name, method, solver,
-solver profile and effective settings, every scenario parameter, method parameters, the
-failure policy and fallback solvers, and the versions of ptzcbf-bench, numpy, scipy, pandas,
-pyarrow, numba and the solver packages). The versions also hold a fingerprint of ptzcbf_bench's
-own source (see :func:`source_fingerprint`: an editable install keeps its version while its code changes),
-the distributions providing third-party plugins, and a TOML scenario file's hash. A rerun
-skips the cases whose files exist and match their hashes (a case file that does not is
-recomputed, with a warning; see :mod:`~ptzcbf_bench.sweep.files`); ``force=True`` recomputes
-them. Every worker must have the same versions as the planner: a result computed elsewhere
-raises :class:`SweepError`.
+:func:`plan_sweep` makes the :class:`SweepCase` list (scenario x method x solver x parameters) and
+:func:`run_sweep` computes the unfinished ones. A case's **content key** is the sha256 of a canonical
+JSON of everything that determines its result, the package versions and a fingerprint of
+ptzcbf_bench's own source included (:mod:`~ptzcbf_bench.sweep.keys`). A rerun skips the cases whose
+files match their hashes (one that does not is recomputed, with a warning); ``force=True``
+recomputes them all. A worker whose versions differ from the planner's raises :class:`SweepError`.
 
 Files under ``OUT`` (each written atomically: a temp file renamed into place; the index files are
 flushed to disk too, the case files not one by one: after a machine crash a lost or torn case file
@@ -25,23 +19,13 @@ fails its hash and is recomputed)::
     run.json                   the last run: executor, counts, elapsed     varies
     .sweep.lock                held (flock) while a sweep writes here
 
-"Byte-identical" means: the same cases with the same package versions on the same kind of
-machine give the same bytes, whatever the executor, the number of workers, the order in
-which cases finish, or whether the sweep was interrupted and resumed. A case is *finished*
-when its ``.json`` exists (it is written last, after its Parquet files) and its files match
-the hashes stored with it (the ``.json`` holds the ``.parquet``'s sha256 and a digest of
-itself, the ``.times.parquet`` a hash of its content); ``sweep.csv`` is rebuilt at the end of
-every completed run from every finished case file in ``OUT/cases`` (corrupt ones left out).
-
-Who writes: workers only compute and return a :class:`CaseResult`; the client process (the
-one calling :func:`run_sweep`) writes every file. A remote Dask cluster therefore needs no
-shared file system, there is a single writer per folder (enforced by the lock), and killing
-a worker can never leave a partial file.
-
-The modules: :mod:`~ptzcbf_bench.sweep.keys` (canonical JSON, versions, source fingerprint),
-:mod:`~ptzcbf_bench.sweep.cases` (cases, :func:`plan_sweep`), :mod:`~ptzcbf_bench.sweep.compute`
-(one case, on a worker), :mod:`~ptzcbf_bench.sweep.files` (case files, index, lock),
-:mod:`~ptzcbf_bench.sweep.executors` (serial, processes, Dask) and this one (:func:`run_sweep`).
+"Byte-identical": the same cases with the same versions on the same kind of machine give the same
+bytes, whatever the executor, the number of workers, the order in which cases finish, or whether the
+sweep was interrupted and resumed. A case is *finished* when its ``.json`` (written last) exists and
+its files match the hashes stored with it; ``sweep.csv`` is rebuilt at the end of every completed run.
+Workers only compute and return a :class:`CaseResult`; the client process writes every file, so a
+Dask cluster needs no shared file system, one sweep writes a folder at a time (the lock), and
+killing a worker never leaves a partial file.
 """
 
 from __future__ import annotations
@@ -79,10 +63,10 @@ from ptzcbf_bench.sweep.files import (
     _missing_parents,
     _remove_created,
     _remove_stale_temps,
-    _verify,
     _write_case,
     _write_text,
     build_index,
+    verify_case,
 )
 from ptzcbf_bench.sweep.keys import SOURCE_ID_ENV, source_fingerprint
 
@@ -110,7 +94,7 @@ class SweepResult:
 
     ``corrupt``: ``(key, why)`` of the planned cases whose files did not match their hashes
     (recomputed); ``excluded``: the same for other case files in ``OUT/cases``, left out of
-    ``sweep.csv``. Both are logged (logger ``ptzcbf_bench.sweep``) and kept in ``run.json``.
+    ``sweep.csv``. Both are logged and kept in ``run.json``.
     """
 
     out: Path
@@ -158,17 +142,13 @@ class _Sink:
 def _unfinished(
     cases: list[SweepCase], cases_dir: Path, force: bool, progress: Progress | None
 ) -> tuple[list[SweepCase], set[str], list[tuple[str, str]]]:
-    """The cases to compute (all with ``force``), the keys verified finished, and the corrupt ones.
-
-    ``progress("skipped", case)`` for a finished case whose files match their hashes; a case
-    whose files do not is computed again, and ``(key, why)`` says so (logged as a warning).
-    """
+    """The cases to compute (all with ``force``), the keys verified finished, and ``(key, why)`` of the corrupt ones."""
     todo, verified, corrupt = [], set(), []
     for c in cases:
         if force:
             todo.append(c)
             continue
-        doc, why = _verify(cases_dir, c.key)
+        doc, why = verify_case(cases_dir, c.key)
         if doc is not None:
             verified.add(c.key)
             if progress is not None:
@@ -182,23 +162,20 @@ def _unfinished(
 
 
 def _finish(root: Path, run_info: dict[str, Any], started: float, trusted: set[str]) -> tuple[pd.DataFrame, list[Any]]:
-    """Rebuild ``sweep.csv`` and ``timings.csv`` from every finished case, then write ``run.json``.
-
-    Case files this run did not write or verify are verified first; corrupt ones are left out
-    (and returned as ``(key, why)``).
-    """
+    """Rebuild ``sweep.csv`` and ``timings.csv`` from every finished case (the index and ``(key, why)`` of the
+    corrupt ones, left out), then write ``run.json``."""
     docs, excluded = _docs(root / "cases", trusted)
     for key, why in excluded:
         _LOG.warning("sweep: case file %s is left out of sweep.csv: %s", key[:12], why)
     index = build_index(root, docs)
     _build_timings(root, docs)
-    corrupt = [{"key": k, "why": w} for k, w in run_info.pop("corrupt", [])]
+    corrupt = run_info.pop("corrupt", [])
     run_info = {
         **run_info,
-        "recomputed_corrupt": corrupt,
+        "recomputed_corrupt": [{"key": k, "why": w} for k, w in corrupt],
         "excluded_corrupt": [{"key": k, "why": w} for k, w in excluded],
+        "elapsed_s": round(time.perf_counter() - started, 3),
     }
-    run_info = {**run_info, "elapsed_s": round(time.perf_counter() - started, 3)}
     _write_text(root / "run.json", _dump({"format": FORMAT, **run_info}))
     return index, excluded
 

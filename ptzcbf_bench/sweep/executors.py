@@ -67,9 +67,7 @@ def _alive(pid: int) -> bool:
     """Is process ``pid`` running? A zombie (killed, not yet reaped by its parent) is not."""
     try:
         os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:  # pragma: no cover - the pid was reused by another user's process
+    except (ProcessLookupError, PermissionError):  # PermissionError: the pid was reused by another user's process
         return False
     try:
         stat = Path(f"/proc/{pid}/stat").read_text()
@@ -79,11 +77,8 @@ def _alive(pid: int) -> bool:
 
 
 def _worker_init(client_pid: int) -> None:
-    """Worker initializer: Ctrl-C is the client's to handle; exit when the client is gone.
-
-    A pool worker holds both ends of its own task pipe, so it would wait for work forever
-    after the client was killed (``kill -9``): a daemon thread checks for the client.
-    """
+    """Worker initializer: Ctrl-C is the client's to handle; exit when the client is gone (after a ``kill -9``
+    a pool worker, holding both ends of its task pipe, would wait for work forever)."""
     import signal
     import threading
 

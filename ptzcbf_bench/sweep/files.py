@@ -2,7 +2,7 @@
 
 Every output carries a hash: ``cases/<key>.json`` holds the sha256 of ``cases/<key>.parquet``
 and a digest of itself; ``cases/<key>.times.parquet`` holds a hash of its content in its
-metadata. A resumed sweep trusts a finished case only if all of them match (:func:`_verify`).
+metadata. A resumed sweep trusts a finished case only if all of them match (:func:`verify_case`).
 """
 
 from __future__ import annotations
@@ -56,13 +56,9 @@ def _write_text(path: Path, text: str) -> None:
 
 
 def _write_case(cases_dir: Path, case: SweepCase, res: CaseResult) -> None:
-    """The case's files: ``.times.parquet`` (its content hash in its metadata), ``.parquet``,
-    then the ``.json`` (with the ``.parquet``'s sha256 and its own digest), last.
+    """The case's files: ``.times.parquet``, ``.parquet``, then (last) the ``.json`` with their hashes.
 
-    Each is written to a temp file renamed into place (a killed process leaves no partial
-    file) but not flushed to disk one by one (``fsync`` cost ~4 ms a file, more than the rest
-    of a short case): after a machine crash a torn or lost case file fails its hash on
-    resume and is computed again. The index files are flushed (:func:`_write_text`).
+    Not flushed to disk one by one (``fsync`` cost ~4 ms a file, more than the rest of a short case).
     """
     key = case.key
     written: list[Path] = []
@@ -169,12 +165,9 @@ def _read_doc(path: Path) -> dict[str, Any] | None:
     return doc if isinstance(doc, dict) and doc.get("format") == FORMAT else None
 
 
-def _verify(cases_dir: Path, key: str) -> tuple[dict[str, Any] | None, str]:
-    """``(doc, "")`` if case ``key`` is finished and every file of it matches its hash.
-
-    Else ``(None, why)``: ``why`` is ``""`` when there is no ``.json`` (never finished), else
-    what does not match (then the case is recomputed, and the run says so).
-    """
+def verify_case(cases_dir: Path, key: str) -> tuple[dict[str, Any] | None, str]:
+    """``(doc, "")`` if case ``key`` is finished and every file of it matches its hash, else ``(None, why)``
+    (``why`` is ``""`` when there is no ``.json``: never finished)."""
     path = cases_dir / f"{key}.json"
     if not path.is_file():
         return None, ""
@@ -204,15 +197,9 @@ def _verify(cases_dir: Path, key: str) -> tuple[dict[str, Any] | None, str]:
     return doc, ""
 
 
-verify_case = _verify
-"""``(doc, "")`` for a finished case whose files all match their hashes, else ``(None, why)`` (the report's check)."""
-
-
 def _docs(cases_dir: Path, trusted: set[str] | None = None) -> tuple[list[dict[str, Any]], list[tuple[str, str]]]:
-    """Every finished case's document, and ``(key, why)`` of the case files left out as corrupt.
-
-    Cases in ``trusted`` (written or verified by this run) are read, not verified again.
-    """
+    """Every finished case's document, and ``(key, why)`` of the corrupt case files (those in ``trusted``,
+    written or verified by this run, are not verified again)."""
     docs, corrupt = [], []
     for path in sorted(cases_dir.glob("*.json")):
         key = path.stem
@@ -223,7 +210,7 @@ def _docs(cases_dir: Path, trusted: set[str] | None = None) -> tuple[list[dict[s
             if doc is not None and doc.get("key") == key:
                 docs.append(doc)
             continue
-        doc, why = _verify(cases_dir, key)
+        doc, why = verify_case(cases_dir, key)
         if doc is not None:
             docs.append(doc)
         elif why:
@@ -261,16 +248,12 @@ def _csv(header: list[str], rows: list[list[Any]]) -> str:
 
 
 def build_index(out: str | os.PathLike[str], docs: list[dict[str, Any]] | None = None) -> pd.DataFrame:
-    """Rebuild ``OUT/sweep.csv`` from every finished case file; return it as a DataFrame.
+    """Rebuild ``OUT/sweep.csv`` from ``docs`` (default: every case whose files match their hashes); return it.
 
-    ``docs``: the case documents (from ``_docs``), when the caller has them; else every case
-    file under ``OUT/cases`` whose files match their hashes (a corrupt one is left out).
-
-    Columns: ``key, scenario, label, method, solver, solver_profile, on_failure, error``,
-    then the scenario parameters that differ between cases (sorted by name), then the
-    summary metrics (in the order :func:`ptzcbf_bench.engine.metrics.case_summary` gives them).
-    Rows are sorted by scenario, method, solver, profile, policy, parameter values, key.
-    Floats are written as Python's shortest round-trip ``repr``, NaN as an empty cell.
+    Columns: ``key, scenario, label, method, solver, solver_profile, on_failure, error``, the scenario
+    parameters that differ between cases (sorted by name), then the summary metrics (in
+    :func:`ptzcbf_bench.engine.metrics.case_summary`'s order). Rows are sorted by scenario, method,
+    solver, profile, policy, parameter values, key; floats written as their shortest ``repr``, NaN empty.
     """
     root = Path(out)
     if docs is None:

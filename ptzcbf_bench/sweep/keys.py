@@ -37,10 +37,8 @@ def canonical_json(obj: Any) -> str:
 
 @functools.cache
 def _dist_version(dist: str) -> str:
-    """A distribution's version, looked up once per process (0.4 ms each: per case, it added up).
-
-    Once is right: a process keeps running the modules it imported, whatever is installed later.
-    """
+    """A distribution's version, looked up once per process (a process runs what it imported, whatever is
+    installed later)."""
     try:
         return importlib.metadata.version(dist)
     except importlib.metadata.PackageNotFoundError:
@@ -48,33 +46,23 @@ def _dist_version(dist: str) -> str:
 
 
 def _package_dirs(module: str) -> list[Path]:
-    """The folders of package ``module``, found without importing it.
-
-    The sweep layer sits beside ``properties`` and must not import it (nor ``methods``,
-    which the registry loads): only their files are read, through the import system's spec.
-    """
+    """The folders of package ``module``, found without importing it (the sweep layer must not import
+    ``properties``)."""
     spec = importlib.util.find_spec(module)
     if spec is None or spec.submodule_search_locations is None:
         raise ModuleNotFoundError(f"no package named {module!r} to fingerprint", name=module)
     return [Path(p) for p in spec.submodule_search_locations]
 
 
-def _source_files() -> list[tuple[str, Path]]:
-    out = []
+def _hash_sources() -> str:
+    h = hashlib.sha256()
     for pkg, module in _SOURCE_PACKAGES:
         for base in _package_dirs(module):
             for path in sorted(base.rglob("*.py")):
                 rel = path.relative_to(base)
                 if pkg == "ptzcbf_bench" and rel.parts[0] in ("methods", "properties"):
                     continue  # a wheel nests them here; they are hashed under their own names
-                out.append((f"{pkg}/{rel.as_posix()}", path))
-    return out
-
-
-def _hash_sources() -> str:
-    h = hashlib.sha256()
-    for name, path in _source_files():
-        h.update(name.encode() + b"\0" + path.read_bytes() + b"\0")
+                h.update(f"{pkg}/{rel.as_posix()}".encode() + b"\0" + path.read_bytes() + b"\0")
     return h.hexdigest()[:16]
 
 
@@ -84,13 +72,10 @@ _IMPORTED_SOURCE: str | None = None
 def source_fingerprint() -> str:
     """sha256 (first 16 hex) of every ``.py`` file of ptzcbf_bench (methods and properties too).
 
-    Part of every key: an editable install keeps its version number while its code
-    changes, and a stored result must never outlive the code that made it. It is taken
-    once per process, when :mod:`ptzcbf_bench.sweep` is imported (next to when the rest of
-    the package was), so it describes the code the process runs: editing files while a sweep
-    runs changes neither its keys nor its results, and a worker started after an edit (which
-    runs the new code) is refused. ``PTZCBF_BENCH_SOURCE_ID``, when set, replaces it (to
-    pin keys across edits that do not change results; set it on every worker too).
+    Part of every key: an editable install keeps its version number while its code changes. Taken
+    once per process, when :mod:`ptzcbf_bench.sweep` is imported, so it describes the code the
+    process runs (a worker started after an edit is refused). ``PTZCBF_BENCH_SOURCE_ID``, when set,
+    replaces it (to pin keys across edits that do not change results; set it on every worker too).
     """
     global _IMPORTED_SOURCE
     pinned = os.environ.get(SOURCE_ID_ENV, "").strip()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -33,6 +34,13 @@ def as_float_array(
     if finite and not np.all(np.isfinite(arr)):
         raise NonFiniteError(name, value, "contains NaN or inf")
     return arr
+
+
+def refuse_unknown(params: Mapping[str, Any], known: Mapping[str, Any], what: str) -> None:
+    """Raise InvalidArgument naming the first of ``params`` not in ``known`` (``what``: ``"method 'x'"``)."""
+    unknown = sorted(set(params) - set(known))
+    if unknown:
+        raise InvalidArgument(unknown[0], params[unknown[0]], f"unknown parameter of {what}; known: {sorted(known)}")
 
 
 def positive_float(name: str, value: Any, *, allow_zero: bool = False) -> float:

@@ -1,9 +1,7 @@
 """A QP controller: a method builds the QP, a solver backend solves it, a policy handles failure.
 
-The simulator sees only ``controller(x, k, t) -> (u, record)``; the compiled loop, which drives a
-:class:`QPController` without calling it per step, repeats its status rule and failure policies
-(and runs only where neither is overridden, :attr:`QPController.last_input` kept) and its record
-schema (:attr:`QPController.record_names`, :func:`~ptzcbf_bench.model.record.step_records`).
+The simulator sees only ``controller(x, k, t) -> (u, record)``; the compiled loop, which does not call it
+per step, repeats its status rule, failure policies and record schema (:attr:`QPController.record_names`).
 """
 
 from __future__ import annotations
@@ -20,6 +18,7 @@ from ptzcbf_bench.model.qp import QP
 from ptzcbf_bench.model.record import RESIDUAL_RECORDS, STEP_RECORD, failure_message
 from ptzcbf_bench.model.solution import Solution
 from ptzcbf_bench.model.solver import SolverBackend
+from ptzcbf_bench.model.spec import InputSet, lie_derivatives
 
 __all__ = ["FAILURE_POLICIES", "RESIDUAL_RECORDS", "BackupInput", "FailurePolicy", "QPController", "safest_input"]
 
@@ -34,23 +33,26 @@ _FIXED_RECORDS = tuple(f.name for f in STEP_RECORD[1:])  # after the slacks: h_g
 
 
 def safest_input(method: Method, x: FloatArray) -> FloatArray:
-    """The default backup input: the corner of a box ``U`` that decreases ``h_s`` fastest.
+    """The default backup input: the corner of a box ``U`` that decreases ``h_s`` fastest (ACC: full braking).
 
-    ``u_i = u_min_i`` where ``(L_g h_s)_i > 0``, ``u_max_i`` where it is ``< 0``, and the box
-    point nearest 0 where it is 0 (for the ACC: full braking). For a polytope ``U`` the
-    point nearest 0 is used (no LP on the failure path).
+    ``u_i = u_min_i`` where ``(L_g h_s)_i > 0``, ``u_max_i`` where it is ``< 0``, else the box point nearest 0;
+    zero for a polytope ``U`` (no LP on the failure path).
     """
     inputs = method.spec.inputs
     m = method.system.m
     if inputs.lower is None or inputs.upper is None:
         return np.zeros(m)
-    from ptzcbf_bench.model.spec import lie_derivatives
-
     _h, _lf, lg = lie_derivatives(method.system, method.spec.safe, x)
-    u = np.clip(np.zeros(m), inputs.lower, inputs.upper)
     lg = np.asarray(lg, dtype=np.float64).reshape(m)
-    u = np.where(lg > 0, inputs.lower, np.where(lg < 0, inputs.upper, u))
+    u = np.where(lg > 0, inputs.lower, np.where(lg < 0, inputs.upper, _nearest_zero(inputs, m)))
     return np.asarray(u, dtype=np.float64)
+
+
+def _nearest_zero(inputs: InputSet, m: int) -> FloatArray:
+    """The point of a box ``U`` nearest 0, shape (m,); zero for a polytope."""
+    if inputs.lower is not None and inputs.upper is not None:
+        return np.clip(np.zeros(m), inputs.lower, inputs.upper)
+    return np.zeros(m)
 
 
 class QPController:
@@ -71,12 +73,8 @@ class QPController:
           and apply the first checked answer; if none passes, hold;
         - ``"backup"``: apply ``backup(x, t)`` (default :func:`safest_input`).
 
-        Whatever the policy, ``status`` records the primary solver's verdict, so a
-        failure is never recorded as a success; ``fallback`` is True whenever the
-        applied input did not come from the primary solver, and ``fallback_kind``
-        says what replaced it (``"solver:<name>"``, ``"hold"``, ``"backup"``).
-        Subclasses may change what replaces a failed solve by overriding
-        :meth:`replacement_input`; every engine calls it.
+        ``status`` always records the primary solver's verdict; ``fallback`` and ``fallback_kind``
+        say what replaced a failed solve. Subclasses may override :meth:`replacement_input`.
     fallback_solvers : sequence of SolverBackend, optional
         For ``on_failure="fallback"`` (required there, at least one).
     backup : callable, optional
@@ -84,14 +82,9 @@ class QPController:
     record_qps : bool, default False
         Keep a copy of every QP (for replay benchmarks).
     record_residuals : bool, default False
-        Also record the independent check's scaled residuals of every solve
-        (``primal_rel``, ``dual_rel``, ``gap_rel``, ``dual_sign``; see
-        :class:`~ptzcbf_bench.model.qp.Residuals`), as the property checks need.
+        Also record the check's scaled residuals of every solve (:data:`RESIDUAL_RECORDS`).
 
-    Each call records the columns of :data:`~ptzcbf_bench.model.record.STEP_RECORD`
-    (:attr:`record_names`): the slack variables by name, ``h_g``, ``h_s``, ``status``,
-    ``claimed`` (the solver's own status), ``fallback``, ``fallback_kind``,
-    ``solve_time_s``, ``build_time_s`` (the backend's setup/update) and ``iterations``.
+    Each call records the columns of :data:`~ptzcbf_bench.model.record.STEP_RECORD` (:attr:`record_names`).
     """
 
     def __init__(
@@ -128,10 +121,7 @@ class QPController:
         self._safe = method.spec.safe.value
 
     def _nearest_zero_input(self) -> FloatArray:
-        inputs = self.method.spec.inputs
-        if inputs.lower is not None and inputs.upper is not None:
-            return np.clip(np.zeros(self.m), inputs.lower, inputs.upper)
-        return np.zeros(self.m)
+        return _nearest_zero(self.method.spec.inputs, self.m)
 
     # -- the public hook of the engines ----------------------------------------------------
     @property
@@ -148,10 +138,9 @@ class QPController:
 
     @property
     def last_input(self) -> FloatArray | None:
-        """The input applied at the previous step, shape (m,), or None at the start of a run.
+        """The input applied at the previous step, shape (m,), or None at the start of a run (``"hold"``'s input).
 
-        ``"hold"`` applies it again when a solve fails. An engine that does not call the
-        controller per step sets it before :meth:`replacement_input` and at the end of a run.
+        An engine that does not call the controller per step sets it before :meth:`replacement_input`.
         """
         return self._u_last
 
@@ -180,10 +169,8 @@ class QPController:
     def replacement_input(self, qp: QP, x: FloatArray, t: float) -> tuple[FloatArray, str]:
         """The input applied when the primary solve of ``qp`` failed, and what it came from.
 
-        The failure policy for ``"hold"``, ``"fallback"`` and ``"backup"`` (under ``"raise"``
-        the engines raise :class:`~ptzcbf_bench.model.errors.SolverFailure` with
-        :func:`~ptzcbf_bench.model.record.failure_message` instead; called anyway, it holds).
-        Every engine calls it, so a subclass may override it.
+        The policy for ``"hold"``, ``"fallback"`` and ``"backup"`` (under ``"raise"`` the engines raise
+        :class:`~ptzcbf_bench.model.errors.SolverFailure` instead; called anyway, it holds).
 
         Parameters
         ----------
@@ -237,9 +224,5 @@ class QPController:
         rec["build_time_s"] = sol.build_time_s
         rec["iterations"] = sol.iterations
         if self.record_residuals:
-            r = sol.residuals
-            rec["primal_rel"] = r.primal_rel
-            rec["dual_rel"] = r.dual_rel
-            rec["gap_rel"] = r.gap_rel
-            rec["dual_sign"] = r.dual_sign
+            rec.update({name: getattr(sol.residuals, name) for name in RESIDUAL_RECORDS})
         return u, rec

@@ -1,8 +1,4 @@
-"""Disturbances' compiled twins: :class:`DisturbanceKernel`, :func:`with_kernel`, :func:`disturbance_kernel`.
-
-Re-exported by :mod:`ptzcbf_bench.model.kernels`; the engine registers a tracer in
-:data:`DISTURBANCE_TRACERS` that generates the twin of a plain numpy ``d(t, x)``.
-"""
+"""Disturbances' compiled twins (re-exported by :mod:`ptzcbf_bench.model.kernels`)."""
 
 from __future__ import annotations
 
@@ -19,11 +15,9 @@ __all__ = ["DISTURBANCE_TRACERS", "DisturbanceKernel", "disturbance_kernel", "wi
 
 @dataclass(frozen=True)
 class DisturbanceKernel:
-    """A disturbance's compiled twin (numba), for the compiled loop's plant step.
+    """A disturbance's compiled twin (numba), carried as its ``kernel`` attribute (:func:`with_kernel`).
 
-    A disturbance ``d(t, x) -> (n,)`` carries it as its ``kernel`` attribute (see
-    :func:`with_kernel`); the compiled loop compiles the RK4 of ``f + g u + d`` from it and
-    the system's :attr:`PlantKernel.rhs`, after comparing it with the Python path bit for bit.
+    The compiled loop uses it in the plant step after comparing it with the Python path bit for bit.
 
     Attributes
     ----------
@@ -47,9 +41,8 @@ _D = TypeVar("_D")
 def with_kernel(disturbance: _D, kernel: DisturbanceKernel | Callable[[], DisturbanceKernel | str]) -> _D:
     """Give ``disturbance`` (a function ``d(t, x)``) its compiled twin as ``.kernel``; return it.
 
-    ``kernel`` is the :class:`DisturbanceKernel`, or a function of no arguments returning it
-    (or why there is none), called only when an engine wants it (so that building a case
-    does not import numba).
+    ``kernel``: the :class:`DisturbanceKernel`, or a function of no arguments returning it (or why there is
+    none), called only when an engine wants it (building a case imports no numba).
     """
     disturbance.kernel = kernel  # type: ignore[attr-defined]
     return disturbance
@@ -65,9 +58,8 @@ _TRACED: weakref.WeakKeyDictionary[Any, dict[int, DisturbanceKernel | str]] = we
 def disturbance_kernel(disturbance: Any, n: int | None = None) -> DisturbanceKernel | str:
     """The :class:`DisturbanceKernel` a disturbance carries (its ``kernel``), or why there is none.
 
-    Without a ``kernel``, and given the state size ``n``, the first of :data:`DISTURBANCE_TRACERS`
-    generates one from the disturbance's own code (kept per disturbance object and ``n``); the
-    engines compare it with the Python path bit for bit before they use it, as any kernel.
+    Without one, and given the state size ``n``, the first of :data:`DISTURBANCE_TRACERS` generates it
+    (once per disturbance object and ``n``).
     """
     kern = getattr(disturbance, "kernel", None)
     if kern is None:

@@ -1,9 +1,8 @@
 """Atomic file output: a result file is either complete or absent.
 
-A file is written to a temp file in its folder, flushed to disk (``fsync``), renamed onto its
-name, and the folder is flushed too: after a crash or a power cut the name holds the old
-content or the new, never a torn one. An operating-system error (full disk, read-only
-folder, permission) raises :class:`OutputError` naming the file, never a bare ``OSError``.
+A file is written to a temp file in its folder, fsynced, renamed onto its name, and the folder fsynced:
+after a crash the name holds the old content or the new. An operating-system error raises
+:class:`OutputError` naming the file, never a bare ``OSError``.
 """
 
 from __future__ import annotations
@@ -72,8 +71,7 @@ def ensure_dir(path: str | os.PathLike[str], name: str = "--out") -> Path:
 def check_writable(path: str | os.PathLike[str], name: str = "--out") -> Path:
     """Check, creating nothing, that folder ``path`` exists writable or could be created; return it.
 
-    Raises InvalidArgument when ``path`` (or the nearest folder above it that exists) is a file
-    or is not writable.
+    Raises InvalidArgument when ``path`` (or the nearest existing folder above it) is a file or not writable.
     """
     p = Path(path)
     probe = p
@@ -209,8 +207,7 @@ def plain_json(value: Any) -> Any:
 def write_record(path: str | os.PathLike[str], signature: Any, payload: dict[str, Any], files: Sequence[str]) -> Path:
     """A JSON record marking ``files`` (names in its folder) finished: their SHA-256, ``signature`` and ``payload``.
 
-    Write it last, after the files: its presence with intact files (:func:`read_record`) says
-    the work is done.
+    Written last: its presence with intact files (:func:`read_record`) says the work is done.
     """
     folder = Path(path).parent
     doc = {"signature": signature, "files": {n: sha256_file(folder / n) for n in files}, **payload}

@@ -8,7 +8,7 @@ from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
-from ptzcbf_bench.model._validation import FloatArray
+from ptzcbf_bench.model._validation import FloatArray, refuse_unknown
 from ptzcbf_bench.model.errors import InvalidArgument
 from ptzcbf_bench.model.qp import QP, QPBatch, check_positive_definite
 from ptzcbf_bench.model.spec import Spec
@@ -39,13 +39,7 @@ class Method(ABC):
     defaults: ClassVar[Mapping[str, Any]] = {}
 
     def __init__(self, system: ControlAffineSystem, spec: Spec, **params: Any) -> None:
-        unknown = sorted(set(params) - set(self.defaults))
-        if unknown:
-            raise InvalidArgument(
-                unknown[0],
-                params[unknown[0]],
-                f"unknown parameter of method {self.name!r}; known: {sorted(self.defaults)}",
-            )
+        refuse_unknown(params, self.defaults, f"method {self.name!r}")
         reason = self.not_applicable(system, spec)
         if reason:
             raise InvalidArgument("system", system.name, f"method {self.name!r} does not apply: {reason}")
@@ -97,10 +91,8 @@ class Method(ABC):
     def row_meanings(self) -> Mapping[str, Row] | Switched | None:
         """What each QP row encodes, by row name (:mod:`ptzcbf_bench.model.rows`), or None (the default).
 
-        Data, not code the engines run: ``qp_encodes_conditions`` rebuilds every declared row from the
-        system's ``f``, ``g`` and the spec's ``h`` (finite differences) and compares it with :meth:`build`;
-        a row not declared that cuts the declared feasible set is a finding. A method that declares
-        nothing is ``not_applicable`` there. Example::
+        Data the engines never run: ``qp_encodes_conditions`` rebuilds every declared row and compares it
+        with :meth:`build` (an undeclared row that cuts the feasible set is a finding). Example::
 
             def row_meanings(self):
                 return {**input_rows(self.spec), "cbf": CBF("h_s", alpha=linear(self.params["gamma"]))}

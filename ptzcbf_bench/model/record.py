@@ -69,11 +69,11 @@ class Trajectory:
         """Columns: ``t``, states, inputs, slacks, ``h_g``, ``h_s``, ``status``, ``solve_time_s``, then the rest."""
         import pandas as pd  # imported here: `import ptzcbf_bench` stays light without it
 
-        cols: dict[str, Any] = {"t": self.t}
-        for i, name in enumerate(self.state_names):
-            cols[name] = self.x[:, i]
-        for i, name in enumerate(self.input_names):
-            cols[name] = self.u[:, i]
+        cols: dict[str, Any] = {
+            "t": self.t,
+            **dict(zip(self.state_names, self.x.T)),
+            **dict(zip(self.input_names, self.u.T)),
+        }
         first = ["h_g", "h_s", "status", "solve_time_s"]
         slacks = [k for k in self.records if k not in first and k not in _TAIL]
         for key in [*slacks, *first, *[k for k in _TAIL if k in self.records]]:
@@ -137,10 +137,7 @@ def step_records(
     iterations: Any,
     residuals: Any = None,
 ) -> dict[str, np.ndarray]:
-    """The per-step records of one run in the :data:`STEP_RECORD` schema.
-
-    Every engine (the generic loop, the compiled loop, the batch engine) builds its
-    :attr:`Trajectory.records` here, so the columns, their order and dtypes are one thing.
+    """The per-step records of one run in the :data:`STEP_RECORD` schema (every engine builds them here).
 
     Parameters
     ----------
@@ -165,15 +162,10 @@ def step_records(
     """
     slacks = np.asarray(slacks, dtype=np.float64)
     recs: dict[str, np.ndarray] = {name: slacks[:, i].copy() for i, name in enumerate(slack_names)}
-    recs["h_g"] = np.array(h_g, dtype=np.float64)
-    recs["h_s"] = np.array(h_s, dtype=np.float64)
-    recs["status"] = np.array(status)
-    recs["claimed"] = np.array(claimed)
-    recs["fallback"] = np.array(fallback, dtype=bool)
-    recs["fallback_kind"] = np.array(fallback_kind)
-    recs["solve_time_s"] = np.array(solve_time_s)
-    recs["build_time_s"] = np.array(build_time_s)
-    recs["iterations"] = np.array(iterations)
+    columns = (h_g, h_s, status, claimed, fallback, fallback_kind, solve_time_s, build_time_s, iterations)
+    dtypes = (np.float64, np.float64, None, None, bool, None, None, None, None)
+    for spec, column, dtype in zip(STEP_RECORD[1:], columns, dtypes):
+        recs[spec.name] = np.array(column, dtype=dtype)
     if residuals is not None:
         res = np.asarray(residuals, dtype=np.float64).reshape(-1, len(RESIDUAL_RECORDS))
         for j, name in enumerate(RESIDUAL_RECORDS):

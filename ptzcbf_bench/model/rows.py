@@ -1,11 +1,8 @@
 """Declared row meanings: what each row of a method's QP encodes, as data.
 
-A method says what its rows mean with :meth:`~ptzcbf_bench.model.method.Method.row_meanings`,
-a mapping from QP row name to one of the kinds below. The declaration is data, apart from
-``_build`` (the engines trace ``_build``; they never call ``row_meanings``), so a method
-written from scratch is audited as deeply as a built-in: the property
-``qp_encodes_conditions`` rebuilds every declared row from the system's ``f``, ``g`` and
-the spec's ``h`` by finite differences, at sampled ``(x, t)``, and compares it with the QP.
+A method says what its rows mean with :meth:`~ptzcbf_bench.model.method.Method.row_meanings`, a
+mapping from QP row name to one of the kinds below; the property ``qp_encodes_conditions`` rebuilds
+every declared row from ``f``, ``g`` and ``h`` by finite differences and compares it with the QP.
 
 Conventions (the paper's): ``h <= 0`` is inside, ``L_f h = dh/dx f``, ``L_g h = dh/dx g``.
 
@@ -20,17 +17,10 @@ kind                the row it declares (``z`` = the QP's variables, ``u`` the i
 :class:`Extra`      any other row, with its purpose (not audited; declared, so not a finding)
 ==================  =========================================================================
 
-``alpha`` and ``rate`` are :class:`Gain` objects (a callable of ``(h, t)`` with a label;
-:func:`linear`, :func:`cubic`, :func:`signed_power`, :func:`prescribed_time`,
-:func:`fixed_time`) or any plain callable ``(h, t) -> float``. A row that a switch turns off
-(``b = +inf``) declares when with ``off_while`` (:class:`OffWhile`, or a callable
-``(x, t) -> bool``). A method whose rows depend on a time-selected sub-spec (``segmented``)
-returns :class:`Switched`.
-
-Example (two lines in a method class)::
-
-    def row_meanings(self):
-        return {**input_rows(self.spec), "cbf": CBF("h_s", alpha=linear(self.params["gamma"]))}
+``alpha`` and ``rate`` are :class:`Gain` objects (:func:`linear`, :func:`cubic`, :func:`signed_power`,
+:func:`prescribed_time`, :func:`fixed_time`) or plain callables ``(h, t) -> float``; a switched-off row
+(``b = +inf``) declares when with ``off_while``; rows over a time-selected sub-spec are :class:`Switched`.
+Example: see :meth:`~ptzcbf_bench.model.method.Method.row_meanings`.
 """
 
 from __future__ import annotations
@@ -119,10 +109,7 @@ def signed_power(gamma: float, rho: float) -> Gain:
 
 
 def prescribed_time(gamma1: float, T: float, cap: float = math.inf, gamma2: float | None = None) -> Gain:
-    """``gamma1 h min(T/(T - t), cap)`` for ``t < T``, ``gamma2 h`` after (``gamma2`` default ``gamma1``).
-
-    The prescribed-time gain of eq. (28c)/(28d), capped as ``pt_zcbf`` caps it.
-    """
+    """``gamma1 h min(T/(T - t), cap)`` for ``t < T``, ``gamma2 h`` after (default ``gamma1``): eq. (28c)/(28d)."""
     g1, TT, c = float(gamma1), float(T), float(cap)
     g2 = g1 if gamma2 is None else float(gamma2)
 
@@ -146,10 +133,7 @@ def fixed_time(alpha1: float, alpha2: float, mu: float) -> Gain:
 
 @dataclass(frozen=True)
 class OffWhile:
-    """The row is switched off (``b = +inf``) while ``function(x) > above`` (``pt_zcbf``'s ``s_bar``).
-
-    ``label`` names the threshold in causes (``"s_bar"``).
-    """
+    """The row is switched off (``b = +inf``) while ``function(x) > above``; ``label`` names the threshold."""
 
     function: str
     above: float

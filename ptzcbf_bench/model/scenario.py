@@ -1,7 +1,5 @@
-"""Scenarios: a system, a spec, method parameters, x0 (or a sweep), dt and horizon.
-
-A scenario is data plus a factory: its flat ``defaults`` are what ``--set KEY=VALUE``
-may change, and the factory turns one full parameter set into a :class:`Case`.
+"""Scenarios: data plus a factory; ``defaults`` are what ``--set KEY=VALUE`` may change, the factory
+turns one full parameter set into a :class:`Case` (system, spec, method parameters, x0, dt, horizon).
 """
 
 from __future__ import annotations
@@ -104,9 +102,8 @@ def _interval(where: str, key: str, pair: Any, *, allow_inf: bool = False) -> tu
 class InitialSet:
     """The set a scenario's runs start from: a box, optional polytope rows, parameter ranges, within S_s.
 
-    A point of the set is an *override mapping* as :meth:`Scenario.cases` takes it:
-    ``{"x0": (x_1, ..., x_n), "C_delta": 12.5}``. States the box does not name stay at the
-    case's own ``x0``; parameters not in ``params`` stay at their values.
+    A point of the set is an override mapping as :meth:`Scenario.cases` takes it (``{"x0": (...), "C_delta":
+    12.5}``); states the box does not name stay at the case's ``x0``, other parameters at their values.
 
     Parameters
     ----------
@@ -150,8 +147,7 @@ class InitialSet:
     def space(self, scenario: Scenario, overrides: Mapping[str, Any] | None = None) -> tuple[list[str], FloatArray]:
         """The free coordinates of the set: ``(names, bounds)``, bounds of shape (d, 2).
 
-        ``names`` are ``"x0.<state>"`` for box states (in state order) then parameter names;
-        a coordinate with ``lo == hi`` is kept (a search may drop it).
+        ``names``: ``"x0.<state>"`` for box states (in state order), then parameter names (``lo == hi`` kept).
         """
         case = scenario.cases(_without_x0(overrides))[0]
         names = [f"x0.{s}" for s in case.system.state_names if s in self.box]
@@ -181,8 +177,7 @@ class InitialSet:
     def contains(self, scenario: Scenario, points: Sequence[Mapping[str, Any]], tol: float = 0.0) -> np.ndarray:
         """Membership of each override mapping, shape (S,) bool: box, rows, ranges and ``h_s(x0) <= 0``.
 
-        ``tol`` loosens every inequality (units of each). Cases are built once per distinct
-        parameter set (the safe set may depend on parameters such as ``tau_d``).
+        ``tol`` loosens every inequality (units of each); a case is built per distinct parameter set.
         """
         out = np.zeros(len(points), dtype=bool)
         groups: dict[tuple[tuple[str, Any], ...], list[int]] = {}
@@ -214,8 +209,7 @@ class InitialSet:
     ) -> list[dict[str, Any]]:
         """``n`` points drawn uniformly from the set (rejection from its box), as override mappings.
 
-        Raises InvalidArgument when fewer than ``n`` of ``max_draws`` (default ``100 n + 1000``)
-        draws fall in the set (a set of tiny or zero volume inside its box).
+        Raises InvalidArgument when fewer than ``n`` of ``max_draws`` (default ``100 n + 1000``) fall in it.
         """
         _, bounds = self.space(scenario, overrides)
         limit = max_draws if max_draws is not None else 100 * n + 1000
@@ -326,9 +320,8 @@ class Scenario:
     def resolve(self, overrides: Mapping[str, Any] | None = None) -> list[dict[str, ParamValue]]:
         """Full parameter sets, one per case: defaults, the sweep, then ``overrides``.
 
-        Overriding the swept parameter runs that single value. The key ``"x0"`` (a
-        sequence of n finite floats) is validated here and applied by :meth:`cases`; it is
-        not part of the returned parameter sets.
+        Overriding the swept parameter runs that single value. ``"x0"`` (n finite floats) is validated
+        here, applied by :meth:`cases`, and not part of the returned sets.
         """
         overrides = dict(overrides or {})
         if "x0" in overrides:
@@ -397,10 +390,7 @@ class Scenario:
 
 
 def number_param(p: Mapping[str, ParamValue], key: str) -> float:
-    """Parameter ``key`` of a scenario's parameter dict as a float (for scenario factories).
-
-    Raises :class:`~ptzcbf_bench.model.errors.InvalidArgument` naming ``key`` when it is unset.
-    """
+    """Parameter ``key`` of a scenario's parameter dict as a float; InvalidArgument naming ``key`` when unset."""
     v = p[key]
     if v is None:
         raise InvalidArgument(key, v, "this parameter needs a number")

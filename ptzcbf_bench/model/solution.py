@@ -1,8 +1,7 @@
 """What a solver backend returns: a :class:`Solution` with a common :class:`Status`.
 
-A solver's own claim is kept in ``claimed``; ``status`` is the verdict after the
-independent residual check, so a solver that says "solved" with a wrong answer
-ends up ``INACCURATE`` and ``found=False``: an unchecked answer is never a success.
+A solver's own claim is kept in ``claimed``; ``status`` is the verdict after the independent check,
+so a wrong answer claimed "solved" ends up ``INACCURATE`` and ``found=False``.
 """
 
 from __future__ import annotations

@@ -32,9 +32,7 @@ class SetFunction:
     grad : callable
         ``x`` (..., n) -> ``dh/dx`` (..., n).
     hess : callable or None, default None
-        Optional ``x`` (..., n) -> ``d^2h/dx^2`` (..., n, n). Only methods that need
-        second derivatives (``ecbf``, relative degree 2) use it; without it they
-        difference the gradient numerically.
+        Optional ``x`` (..., n) -> ``d^2h/dx^2`` (..., n, n) (``ecbf``; without it, the gradient is differenced).
     """
 
     name: str
@@ -56,8 +54,7 @@ class InputSet:
     b_u : ndarray, shape (p,)
     row_names : tuple of str, length p
     lower, upper : ndarray, shape (m,) or None
-        The box bounds when the set was made by :meth:`box` (exact control-sharing
-        checks use them).
+        The box bounds when the set was made by :meth:`box`.
     """
 
     A_u: FloatArray
@@ -175,10 +172,7 @@ def lie_derivatives(
 def lie_derivatives_at(
     fn: SetFunction, x: FloatArray, fx: FloatArray, gx: FloatArray
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """:func:`lie_derivatives` with ``f(x)`` (..., n) and ``g(x)`` (..., n, m) already evaluated.
-
-    Methods with several functions (goal and safe) evaluate the vector fields once.
-    """
+    """:func:`lie_derivatives` with ``f(x)`` (..., n) and ``g(x)`` (..., n, m) already evaluated."""
     dh = fn.grad(x)
     if x.ndim == 1:
         return fn.value(x), dh @ fx, dh @ gx

@@ -13,7 +13,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from ptzcbf_bench.model._validation import FloatArray, as_float_array
+from ptzcbf_bench.model._validation import FloatArray, as_float_array, refuse_unknown
 from ptzcbf_bench.model.errors import InvalidArgument, ShapeError
 
 __all__ = ["ControlAffineSystem", "check_system"]
@@ -38,13 +38,7 @@ class ControlAffineSystem(ABC):
     default_params: ClassVar[Mapping[str, float]] = {}
 
     def __init__(self, **params: Any) -> None:
-        unknown = sorted(set(params) - set(self.default_params))
-        if unknown:
-            raise InvalidArgument(
-                unknown[0],
-                params[unknown[0]],
-                f"unknown parameter of system {self.name!r}; known: {sorted(self.default_params)}",
-            )
+        refuse_unknown(params, self.default_params, f"system {self.name!r}")
         merged: dict[str, float] = dict(self.default_params)
         for key, value in params.items():
             v = as_float_array(key, value, ())
@@ -74,31 +68,23 @@ class ControlAffineSystem(ABC):
         """Input matrix ``g(x)``: ``x`` (..., n) -> (..., n, m)."""
 
     def state_bounds(self) -> tuple[FloatArray, FloatArray] | None:
-        """Optional hook: a box ``(lower, upper)``, each (n,), of meaningful states.
+        """Optional hook: a box ``(lower, upper)``, each (n,), of meaningful states (property checks sample it).
 
-        Property checks sample states from it; ``None`` (the default) makes them
-        derive a box from the scenario's initial states instead.
+        ``None`` (the default): they derive a box from the scenario's initial states.
         """
         return None
 
     def dynamics(self, x: FloatArray, u: FloatArray) -> FloatArray:
-        """``f(x) + g(x) u`` for ``x`` (..., n) and ``u`` (..., m).
-
-        Systems may override it with a faster equivalent (the simulator's RK4 calls it
-        four times per step); ``tests`` compare any override with ``f + g u``.
-        """
+        """``f(x) + g(x) u`` for ``x`` (..., n) and ``u`` (..., m); an override must equal it (tests compare)."""
         if x.ndim == 1:
             return self.f(x) + self.g(x) @ u
         out: FloatArray = self.f(x) + np.einsum("...ij,...j->...i", self.g(x), u)
         return out
 
     def sample_states(self, count: int = 16) -> FloatArray:
-        """Representative states, shape (count, n), where methods probe structure.
+        """Representative states, shape (count, n), where methods probe structure (``L_g h = 0`` everywhere ...).
 
-        Methods use them to detect, e.g., a relative-degree mismatch (``L_g h = 0``
-        at every probe state). The default is the zero state and ``count - 1``
-        draws of a fixed-seed standard normal; systems whose meaningful states lie
-        elsewhere (speeds of 20 m/s, gaps of 100 m) override it.
+        Default: the zero state and ``count - 1`` fixed-seed standard normal draws.
         """
         rng = np.random.default_rng(0)
         return np.vstack([np.zeros((1, self.n)), rng.standard_normal((max(count - 1, 0), self.n))])

@@ -1,8 +1,6 @@
 """Where a scenario's model holds (``Case.validity``): a run's start against it, and a run cut where it leaves it.
 
-``simulate`` and ``sweep`` refuse a start outside the limits and warn about one outside the declared initial
-set (:func:`start_outside`); they, and ``verify``'s runs, keep a run only up to its first sample outside the
-limits (:func:`validity_stop`). Light on purpose (numpy only): a sweep's workers import it.
+Numpy only, on purpose: a sweep's workers import it.
 """
 
 from __future__ import annotations
@@ -33,9 +31,8 @@ def start_outside(
 ) -> tuple[str | None, list[str]]:
     """Where a run's start lies against the scenario: ``(outside validity, outside the initial set)``.
 
-    The first is ``None`` or the limit ``x0`` breaks (``"D = -10 outside D >= 0"``: the model does not
-    hold there, a run must not start); the second lists the states outside the declared initial set's box
-    (``"v_f = 40 not in [14, 30]"``: allowed, worth a warning). ``x0`` defaults to ``case.x0``.
+    The first is ``None`` or the limit ``x0`` (default ``case.x0``) breaks (``"D = -10 outside D >= 0"``); the
+    second lists the states outside the initial set's box (``"v_f = 40 not in [14, 30]"``: worth a warning).
     """
     names = tuple(case.system.state_names)
     x = np.asarray(case.x0 if x0 is None else x0, dtype=np.float64).reshape(-1)

@@ -49,14 +49,7 @@ _DEFAULTS: dict[str, ParamValue] = {
 
 def _factory(p: dict[str, ParamValue]) -> dict[str, Any]:
     system = AmesACC(**{k: _num(p, k) for k in ("m", "g", "f0", "f1", "f2")}, v0=_num(p, "v_lead"))
-    spec = acc_ames_spec(
-        system,
-        v_d=_num(p, "v_d"),
-        T_h=_num(p, "T_h"),
-        c_a=_num(p, "c_a"),
-        c_d=_num(p, "c_d"),
-        T=_num(p, "T"),
-    )
+    spec = acc_ames_spec(system, **{k: _num(p, k) for k in ("v_d", "T_h", "c_a", "c_d", "T")})
     m = system.params["m"]
     rate_v, rate_h, slack = _num(p, "clf_rate"), _num(p, "cbf_rate"), _num(p, "slack_weight")
     return {
@@ -70,13 +63,7 @@ def _factory(p: dict[str, ParamValue]) -> dict[str, Any]:
             "ft_cbf": {"c": rate_v, "gamma": rate_h, "p": slack, "rho": 0.5},
             # p1 = 1: with the demo's slack weight (2e-2) delta1 relaxes the FxT row away entirely
             "fxt_clf_cbf": {"T_ud": _num(p, "T"), "mu": 5.0, "p1": 1.0, "p2": 1.0, "q1": 1.0},
-            "pt_zcbf": {
-                "gamma1": _num(p, "gamma1"),
-                "gamma2": _num(p, "gamma2"),
-                "w1": _num(p, "w1"),
-                "w2": _num(p, "w2"),
-                "s_bar": p["s_bar"],
-            },
+            "pt_zcbf": {**{k: _num(p, k) for k in ("gamma1", "gamma2", "w1", "w2")}, "s_bar": p["s_bar"]},
         },
     }
 

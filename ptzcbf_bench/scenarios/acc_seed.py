@@ -56,13 +56,7 @@ _COMMON: dict[str, ParamValue] = {
 
 def _factory(p: dict[str, ParamValue]) -> dict[str, Any]:
     system = ACC(**{k: _num(p, k) for k in ("M", "g", "f0", "f1", "f2", "a_l", "a_L")})
-    spec = acc_spec(
-        system,
-        v_d=_num(p, "v_d"),
-        tau_d=_num(p, "tau_d"),
-        u_max_g=_num(p, "u_max_g"),
-        T=_num(p, "T"),
-    )
+    spec = acc_spec(system, **{k: _num(p, k) for k in ("v_d", "tau_d", "u_max_g", "T")})
     M = system.params["M"]
     c_delta = _num(p, "C_delta")
     if c_delta < 0:
@@ -88,10 +82,7 @@ def _factory(p: dict[str, ParamValue]) -> dict[str, Any]:
         "method_params": {
             "*": {"w_u": 2.0 / M**2},
             "pt_zcbf": {
-                "gamma1": _num(p, "gamma1"),
-                "gamma2": _num(p, "gamma2"),
-                "w1": _num(p, "w1"),
-                "w2": _num(p, "w2"),
+                **{k: _num(p, k) for k in ("gamma1", "gamma2", "w1", "w2")},
                 "s_bar": p["s_bar"],
                 "gain_cap": _num(p, "gain_cap"),
             },

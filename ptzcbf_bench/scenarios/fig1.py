@@ -145,25 +145,13 @@ _COMMON: dict[str, ParamValue] = {
 
 
 def _method_params(p: dict[str, ParamValue], w_u: Any) -> dict[str, dict[str, Any]]:
+    pt_zcbf = {k: _num(p, k) for k in ("gamma1", "gamma2", "w1", "w2")}
+    clf_cbf = {"c": _num(p, "clf_rate"), "gamma": _num(p, "cbf_rate"), "p": _num(p, "slack_weight")}
     table: dict[str, dict[str, Any]] = {
         "*": {"w_u": w_u},
-        "pt_zcbf": {
-            "gamma1": _num(p, "gamma1"),
-            "gamma2": _num(p, "gamma2"),
-            "w1": _num(p, "w1"),
-            "w2": _num(p, "w2"),
-        },
-        "clf_cbf": {
-            "c": _num(p, "clf_rate"),
-            "gamma": _num(p, "cbf_rate"),
-            "p": _num(p, "slack_weight"),
-        },
-        "ft_cbf": {
-            "c": _num(p, "clf_rate"),
-            "gamma": _num(p, "cbf_rate"),
-            "p": _num(p, "slack_weight"),
-            "rho": 0.5,
-        },
+        "pt_zcbf": pt_zcbf,
+        "clf_cbf": clf_cbf,
+        "ft_cbf": {**clf_cbf, "rho": 0.5},
         "fxt_clf_cbf": {"p1": _num(p, "slack_weight"), "p2": _num(p, "w2"), "q1": 1.0},
     }
     return {**table, "segmented": {"method_params": {k: dict(v) for k, v in table.items()}}}

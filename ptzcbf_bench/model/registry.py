@@ -1,13 +1,9 @@
 """The plugin registry: methods, solvers, systems, scenarios and properties.
 
-Everything, built-ins included, arrives through packaging entry points in the
-groups ``ptzcbf_bench.<kind>`` (``ptzcbf_bench.methods`` ...). A plugin is
-validated when it registers (pluggy's habit), not when first used; a plugin whose
-import raises is kept aside as *broken* with its error, so one bad third-party
-package neither hides the others nor crashes ``ptzcbf-bench list``.
-
-Set ``PTZCBF_BENCH_DISABLE_PLUGINS=1`` to load only the entry points that
-ptzcbf_bench itself ships.
+Everything, built-ins included, arrives through entry points in the groups ``ptzcbf_bench.<kind>``.
+A plugin is validated when it registers; one whose import raises is kept aside as *broken* with its
+error, so one bad package neither hides the others nor crashes ``ptzcbf-bench list``.
+``PTZCBF_BENCH_DISABLE_PLUGINS=1`` loads only ptzcbf_bench's own entry points.
 """
 
 from __future__ import annotations

@@ -150,10 +150,9 @@ class InitialSet:
         ``names``: ``"x0.<state>"`` for box states (in state order), then parameter names (``lo == hi`` kept).
         """
         case = scenario.cases(_without_x0(overrides))[0]
-        names = [f"x0.{s}" for s in case.system.state_names if s in self.box]
-        bounds = [self.box[s] for s in case.system.state_names if s in self.box]
-        names += list(self.params)
-        bounds += list(self.params.values())
+        states = [s for s in case.system.state_names if s in self.box]
+        names = [f"x0.{s}" for s in states] + list(self.params)
+        bounds = [self.box[s] for s in states] + list(self.params.values())
         return names, np.asarray(bounds, dtype=np.float64).reshape(-1, 2)
 
     def points(

@@ -217,7 +217,8 @@ class _Reader:
         system = self.string(head, "system", "scenario.system")
         if system is not None and system != template.system:
             raise self.fail("scenario.system", system, f"template {tname!r} builds system {template.system!r}")
-        n = len(self.reg.system(template.system).state_names)
+        names = tuple(self.reg.system(template.system).state_names)
+        n = len(names)
         seed = head.get("seed", 0)
         if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
             raise self.fail("scenario.seed", seed, "expected a non-negative integer")
@@ -229,7 +230,6 @@ class _Reader:
         if x0_list is not None:
             defaults["x0_index"] = 0.0
         method_params = self.method_params()
-        names = tuple(self.reg.system(template.system).state_names)
         initial_set = self.initial_set(template, names, defaults)
         validity = self.validity(template, names)
         factory = _Factory(template, x0, x0_list, method_params)

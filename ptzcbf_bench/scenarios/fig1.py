@@ -1,18 +1,13 @@
 """The seed's Fig. 1 task: enter ``G_1`` by ``T_1``, then ``G_2`` by ``T_2``, ... avoiding obstacles.
 
-The paper only sketches the task (Fig. 1 has no numbers); the geometry here is ours:
-three overlapping goal discs (consecutive discs intersect, as in the sketch) and two
-circular obstacles in the way, for a single integrator and for a unicycle (goal and safe
-functions of its look-ahead point, see :mod:`ptzcbf_bench.systems.unicycle`).
+The paper only sketches the task; the geometry is ours: three overlapping goal discs and two circular
+obstacles, for a single integrator and a unicycle (functions of its look-ahead point).
 
 - Goals ``h_g^k(q) = |q - c_k|^2 - r_k^2`` (m^2), with deadlines ``T_k`` per segment.
-- Safe set: the obstacles ``h_j(q) = (r_j + margin) - |q - o_j|`` (m) combined by a
-  log-sum-exp ``h_s = (1/kappa) log sum_j exp(kappa h_j)``: a smooth function with
-  ``max_j h_j <= h_s <= max_j h_j + log(J)/kappa``, so ``{h_s <= 0}`` lies inside the true
-  safe set (conservative by at most ``log 2 / kappa`` = 0.035 m at ``kappa = 20``). The
-  unicycle's ``margin`` is its look-ahead distance, so the body centre stays clear too.
-- Run with the method ``segmented`` (base selectable, default ``pt_zcbf``), which resets the
-  prescribed time per segment; a plain method sees the last goal and the total time.
+- Safe set: ``h_j(q) = (r_j + margin) - |q - o_j|`` (m) combined by the log-sum-exp
+  ``h_s = (1/kappa) log sum_j exp(kappa h_j) >= max_j h_j``, so ``{h_s <= 0}`` lies inside the true safe
+  set (by at most ``log 2 / kappa``); the unicycle's ``margin`` is its look-ahead distance.
+- Run with the method ``segmented``, which resets the prescribed time per segment.
 """
 
 from __future__ import annotations

@@ -28,18 +28,14 @@ def pendulum_spec(
 ) -> Spec:
     """CLF ``V = x' P x`` and an angle-limit barrier.
 
-    ``P`` solves ``A' P + P A = -I`` for ``A = [[0, 1], [-Kp, -Kd]]`` (the CBF-CLF-Helper
-    pendulum demo's gains). The barrier, by ``stopping_decel``:
+    ``P`` solves ``A' P + P A = -I`` for ``A = [[0, 1], [-Kp, -Kd]]`` (the CBF-CLF-Helper demo's gains).
+    The barrier, by ``stopping_decel``:
 
-    - a number ``a_b`` (rad/s^2): ``h_s = theta_stop^2 - theta_max^2`` with the stopping angle
-      ``theta_stop = theta + omega |omega| / (2 a_b)`` (where the pendulum would stop braking
-      at ``a_b``): relative degree 1 wherever ``omega != 0``, for the first-order methods.
-      ``{h_s <= 0}`` implies ``|theta| <= theta_max`` and is invariant only if ``a_b`` is
-      achievable: ``a_b <= (u_max - m g l sin(theta_max)/2) / I`` (14.6 rad/s^2 at the defaults);
-    - ``None``: the one-sided limit ``h_s = theta - theta_max`` (``theta <= theta_max``, the side the
-      default start moves towards), relative degree 2 everywhere (``L_g L_f h_s = 1/I``), for
-      ``ecbf``. (The even ``theta^2 - theta_max^2`` is no ECBF: at ``theta = 0``,
-      ``L_g L_f h_s = 0`` while ``L_f^2 h_s = 2 omega^2 > 0``, so the row is infeasible there.)
+    - a number ``a_b`` (rad/s^2): ``h_s = theta_stop^2 - theta_max^2``, ``theta_stop = theta + omega |omega|
+      / (2 a_b)`` (relative degree 1 where ``omega != 0``), invariant only if
+      ``a_b <= (u_max - m g l sin(theta_max)/2) / I`` (14.6 rad/s^2 at the defaults);
+    - ``None``: ``h_s = theta - theta_max``, relative degree 2 everywhere, for ``ecbf`` (the even
+      ``theta^2 - theta_max^2`` is no ECBF: at ``theta = 0`` its row is infeasible).
     """
     positive_float("theta_max", theta_max)
     positive_float("u_max", u_max)

@@ -116,11 +116,8 @@ class ACC(ControlAffineSystem):
     def viability_envelope(self, x: FloatArray, spec: Spec, dt: float = 0.005) -> FloatArray | None:
         """The full-braking envelope (SPEC "Viability"), in the kernel's units (``>= 0`` viable).
 
-        From each state, ``u = -u_max`` until ``v_f <= v_l`` (the leader at constant speed); the state is
-        viable iff ``max_t (tau_d v_f(t) - D(t)) <= 0`` along that run, and the value returned is
-        ``-max_t (tau_d v_f(t) - D(t))`` (m). Braking is optimal: it lowers ``v_f``, so ``tau_d v_f`` falls and
-        ``Ddot = v_l - v_f`` rises. RK4 with step ``dt`` (s); ``None`` where it does not apply (a spec other than
-        ``h_s = tau_d v_f - D``, a non-zero leader acceleration ``a_L``).
+        ``-max_t (tau_d v_f(t) - D(t))`` (m) along ``u = -u_max`` until ``v_f <= v_l`` (optimal: braking lowers
+        ``v_f`` and raises ``Ddot``), by RK4; ``None`` unless ``h_s = tau_d v_f - D`` and ``a_L = 0``.
 
         Parameters
         ----------

@@ -46,20 +46,14 @@ class DoubleIntegrator(ControlAffineSystem):
     def viability_envelope(self, x: FloatArray, spec: Spec) -> FloatArray | None:
         """A closed-form check of the grid's value (SPEC "Viability"), in the kernel's units (``-h_s``; >= 0 viable).
 
-        - **A wall** (``h_s = n . p - c``, affine in the position, independent of the velocity): exact. Full
-          braking along ``n`` (each input at the bound that minimises ``n . u``, deceleration ``A = -n . u*``)
-          lowers ``n . p(t)`` at every ``t`` at once, so it is optimal; the value is ``-max_t h_s(p(t))`` along it,
-          ``-(h_s + s^2 / (2 A))`` for a speed ``s = n . v > 0`` towards the wall, else ``-h_s`` (the braking
-          distance ``v^2 / (2 a_max) <= p_max - p`` for a unit ``n``).
-        - **A disc obstacle** (``h_s = r^2 - |p - o|^2``): no closed form, since the best evasion mixes braking and
-          swerving and is a 2-D optimal control problem. A two-sided bracket instead, ``NaN`` between:
-          *viable* (a lower bound on the value, returned where ``>= 0``) if one of 17 constant inputs (the
-          box's corners, edge midpoints, 8 more points of its boundary, and zero) keeps ``|p(t) - o| >= r``
-          for all ``t >= 0`` (the quartic's minimum from its cubic's real roots: exact per input);
-          *not viable* (an upper bound, returned where ``< 0``) if at some ``t`` the set of positions reachable
-          at ``t``, the square ``p + v t + [-a t^2 / 2, a t^2 / 2]^2`` of a symmetric box, lies inside the disc
-          (its farthest corner inside): every input is then inside at ``t``. Both assume the horizon exceeds
-          the stopping and evasion times (seconds at the box's speeds).
+        - **A wall** (``h_s = n . p - c``): exact. Full braking along ``n`` lowers ``n . p(t)`` at every ``t``,
+          so it is optimal; the value is ``-(h_s + s^2 / (2 A))`` for a speed ``s = n . v > 0`` towards the
+          wall (deceleration ``A = -min_u n . u``), else ``-h_s``.
+        - **A disc obstacle** (``h_s = r^2 - |p - o|^2``): no closed form (braking and swerving mix), so a
+          bracket, ``NaN`` between: *viable* (returned where ``>= 0``) if one of 17 constant inputs on the
+          box's boundary (and zero) keeps ``|p(t) - o| >= r`` for all ``t >= 0``; *not viable* (returned where
+          ``< 0``) if at some ``t`` the whole reachable square ``p + v t + [-a t^2 / 2, a t^2 / 2]^2`` lies in
+          the disc. Both assume the horizon exceeds the stopping and evasion times.
 
         Parameters
         ----------
@@ -108,37 +102,42 @@ _PROBE = np.array(
 )
 
 
-def _wall_of(spec: Spec) -> tuple[FloatArray, float] | None:
-    """``(n (2,), c)`` when ``h_s(x) = n . p - c`` on probe states (affine in p, free of v), else None."""
+_P = np.column_stack([_PROBE[:, :2], np.ones(len(_PROBE))])
+
+
+def _position_only(spec: Spec) -> FloatArray | None:
+    """``h_s`` at the probe states (5,) when it does not change with the velocity there, else None."""
     h = np.asarray(spec.safe.value(_PROBE), dtype=np.float64)
     moved = _PROBE.copy()
     moved[:, 2:] += np.array([0.9, -0.6])
-    if not np.allclose(spec.safe.value(moved), h, rtol=1e-12, atol=1e-12):
+    return h if np.allclose(spec.safe.value(moved), h, rtol=1e-12, atol=1e-12) else None
+
+
+def _wall_of(spec: Spec) -> tuple[FloatArray, float] | None:
+    """``(n (2,), c)`` when ``h_s(x) = n . p - c`` on probe states (affine in p, free of v), else None."""
+    h = _position_only(spec)
+    if h is None:
         return None
-    P = np.column_stack([_PROBE[:, :2], np.ones(len(_PROBE))])
-    coef, *_ = np.linalg.lstsq(P, h, rcond=None)
+    coef, *_ = np.linalg.lstsq(_P, h, rcond=None)
     n, c = coef[:2], -float(coef[2])
-    if not np.any(n != 0) or not np.allclose(P @ coef, h, rtol=1e-10, atol=1e-10):
+    if not np.any(n != 0) or not np.allclose(_P @ coef, h, rtol=1e-10, atol=1e-10):
         return None
     return n, c
 
 
 def _disc_of(spec: Spec) -> tuple[FloatArray, float] | None:
     """``(o (2,), r)`` when ``h_s(x) = r^2 - |p - o|^2`` on probe states, else None."""
-    h = np.asarray(spec.safe.value(_PROBE), dtype=np.float64)
+    h = _position_only(spec)
+    if h is None:
+        return None
     # r^2 - |p|^2 + 2 o . p - |o|^2 = h  =>  h + |p|^2 is affine in p with slope 2 o
     y = h + np.sum(_PROBE[:, :2] ** 2, axis=1)
-    P = np.column_stack([_PROBE[:, :2], np.ones(len(_PROBE))])
-    coef, *_ = np.linalg.lstsq(P, y, rcond=None)
-    if not np.allclose(P @ coef, y, rtol=1e-10, atol=1e-10):
+    coef, *_ = np.linalg.lstsq(_P, y, rcond=None)
+    if not np.allclose(_P @ coef, y, rtol=1e-10, atol=1e-10):
         return None
     o = 0.5 * coef[:2]
     r2 = float(coef[2] + o @ o)
-    moved = _PROBE.copy()
-    moved[:, 2:] += np.array([0.9, -0.6])
-    if r2 <= 0 or not np.allclose(spec.safe.value(moved), h, rtol=1e-12, atol=1e-12):
-        return None
-    return o, float(np.sqrt(r2))
+    return (o, float(np.sqrt(r2))) if r2 > 0 else None
 
 
 def _box_inputs(lo: FloatArray, hi: FloatArray) -> FloatArray:

@@ -1,13 +1,8 @@
 """Unicycle ``(px, py, theta)`` with inputs ``(v, omega)``, and its look-ahead point.
 
-The unicycle's position has relative degree 2 in ``omega`` (``L_g`` of a function of
-``(px, py)`` has no ``omega`` part), so a position barrier would not see the turn rate.
-The usual fix, used here: write goal and safe functions of the *look-ahead point*
-``q = (px, py) + l (cos theta, sin theta)``, ``l > 0``. Then
-``qdot = R(theta) diag(1, l) (v, omega)`` with ``R`` a rotation, which is invertible,
-so any ``h(q)`` with ``dh/dq != 0`` has relative degree 1 in both inputs.
-The body centre lies within ``l`` of ``q``: obstacles inflated by ``l`` for ``q`` keep
-the centre out of the real ones.
+A position barrier has relative degree 2 in ``omega``; functions of the *look-ahead point*
+``q = (px, py) + l (cos theta, sin theta)`` have relative degree 1 in both inputs
+(``qdot = R(theta) diag(1, l) (v, omega)``, invertible). The body centre lies within ``l`` of ``q``.
 """
 
 from __future__ import annotations

@@ -1,21 +1,14 @@
-"""Methods graded on the same ground: how much of the viable initial set each keeps safe (issue 29).
+"""Methods graded on the same ground: how much of the viable initial set each keeps safe.
 
-Per method x scenario: draw starts uniformly from the scenario's initial set, keep those the viability
-kernel labels ``avoidable`` (some admissible input keeps them safe), run them all as one batch
-(:func:`ptzcbf_bench.engine.batch.run_scenario_batch`, the exact ``gi`` solver) and report the share kept
-safe (``max_t h_s <= tol``) with its Clopper-Pearson interval, and the share of runs with steps whose QP
-answer failed the independent check (an infeasible QP or a solver failure: the controller held its input,
-a fallback). A method that "fails" only from starts where safety is impossible is not graded down: those
-starts are not in the sample.
+Per method x scenario: starts drawn uniformly from the initial set, kept where the viability kernel labels
+them ``avoidable``, run as one batch (the exact ``gi`` solver); reported: the share kept safe
+(``max_t h_s <= tol``) with its Clopper-Pearson interval, and the share of runs with rejected QP answers.
+Starts where safety is impossible are not in the sample, so they grade no method down.
 
-With ``cost=True`` each method also runs the same starts **without its safety row** (:func:`without_safety`:
-the row's ``b`` set to ``+inf`` every step, so the QP's structure is unchanged) and the price of safety is
-reported as a conservativeness cost: ``J = integral_0^H max(h_g(x(t)), 0) dt`` (the goal function's
-integral over the horizon, left Riemann sum over the samples ``t_k = k dt``), per start
-``J(method) / J(method without its safety row)``, summarised by the median over the viable starts
-(``cost_ratio``; 1: safety cost nothing on the goal, above 1: slower or farther from the goal), beside the
-median per-start ratio of the times to enter the goal band ``h_g <= 0.01`` (``goal_time_ratio``; +inf for a
-start that enters it only without the safety row).
+With ``cost=True`` each method also runs the same starts without its safety row (:func:`without_safety`)
+and the price of safety is ``J = integral_0^H max(h_g, 0) dt`` (left Riemann sum over ``t_k = k dt``):
+``cost_ratio`` is the median over starts of ``J / J(without safety row)``, ``goal_time_ratio`` the median
+ratio of the times to enter ``h_g <= 0.01`` (+inf for a start that enters only without the safety row).
 """
 
 from __future__ import annotations
@@ -132,10 +125,7 @@ def without_safety(method_cls: type[Method], rows: Sequence[str] | None = None) 
 
 
 def h_g_integral(trajectory: Any, spec: Any, dt: float) -> float:
-    """``sum_k max(h_g(x_k), 0) dt`` over a trajectory's samples but the last (units of h_g times seconds).
-
-    ``h_g`` is the trajectory's own record where it has one, else ``spec.goal`` at its states.
-    """
+    """``sum_k max(h_g(x_k), 0) dt`` over the samples but the last (h_g's record, else ``spec.goal``; units h_g s)."""
     hg = trajectory.records.get("h_g") if isinstance(getattr(trajectory, "records", None), dict) else None
     if hg is None:
         hg = spec.goal.value(np.asarray(trajectory.x, dtype=np.float64))
@@ -206,32 +196,27 @@ def compare_methods(
     seed : int
         The draw's seed.
     tol : float
-        ``max_t h_s <= tol`` is kept safe (m for the ACC; ``forward_invariance``'s default).
+        ``max_t h_s <= tol`` is kept safe (units of h_s).
     settings, box
         The kernel's (:func:`~ptzcbf_bench.viability.kernel_for_case`; computed if not cached).
     progress : callable, optional
         Called with a line of text after each stage.
     cost : bool
-        Also run each method without its safety row on the same starts and report the conservativeness
-        cost (``cost`` per method; see the module's docstring). About twice the simulation time.
+        Also report the conservativeness cost (``cost`` per method; about twice the simulation time).
     engine : str
         The batch engine (:func:`~ptzcbf_bench.engine.batch.simulate_batch`): ``"auto"`` (compiled where it
-        applies; a method's first compiled batch compiles its kernels, seconds each, then cached on disk)
-        or ``"numpy"`` (no compilation: the cheaper choice for one sample of a few hundred starts).
+        applies) or ``"numpy"`` (no compilation: cheaper for a few hundred starts).
 
     Returns
     -------
     dict
         ``scenario``, ``kernel`` (key, share of S_s viable), ``starts`` (drawn, per label), ``methods``: per method
-        ``viable_starts``, ``kept_safe``, ``share_kept_safe``, ``ci95``, ``share_failed_steps`` (runs with a QP
-        answer rejected: infeasible or a solver failure), ``share_unsafe``, ``worst_max_h_s`` and ``median_max_h_s``
-        (units of h_s), ``unsafe_starts`` (x0 of unsafe runs, at most :data:`MAX_LISTED`), ``engine``, ``wall_s``
-        and, with ``cost``, ``cost``: ``safety_rows`` (the rows dropped), ``h_g_integral`` and
-        ``h_g_integral_without`` (medians), ``cost_ratio`` (median per-start ratio), ``cost_ratio_of_sums``,
-        ``goal_reached`` and ``goal_reached_without`` (shares entering ``h_g <= 0.01``), ``goal_time_s``,
-        ``goal_time_without_s`` (medians over the starts that enter) and ``goal_time_ratio`` (median per-start ratio
-        of the entry times, +inf for a start that enters without the safety row only); or
-        ``{"not_applicable": why}`` when the method has no safety row to drop.
+        ``viable_starts``, ``kept_safe``, ``share_kept_safe``, ``ci95``, ``share_failed_steps``, ``share_unsafe``,
+        ``worst_max_h_s`` and ``median_max_h_s`` (units of h_s), ``unsafe_starts`` (at most :data:`MAX_LISTED`),
+        ``engine``, ``wall_s`` and, with ``cost``, ``cost``: ``safety_rows``, ``h_g_integral`` and
+        ``h_g_integral_without`` (medians), ``cost_ratio``, ``cost_ratio_of_sums``, ``goal_reached`` and
+        ``goal_reached_without`` (shares entering ``h_g <= 0.01``), ``goal_time_s``, ``goal_time_without_s``
+        (medians over the starts that enter), ``goal_time_ratio``; or ``{"not_applicable": why}``.
     """
     from ptzcbf_bench.model.registry import registry
 
@@ -384,11 +369,7 @@ def _built(scenario_name: str, name: str, overrides: Mapping[str, Any], reg: Any
 
 
 def format_table(results: Sequence[Mapping[str, Any]]) -> str:
-    """A Markdown table of :func:`compare_methods` results (one row per scenario x method).
-
-    With ``cost`` results, two more columns: the median ``h_g``-integral ratio against the method without its
-    safety row, and the ratio of the median times to the goal band.
-    """
+    """A Markdown table of :func:`compare_methods` results (one row per scenario x method; cost columns with cost)."""
     costs = any("cost" in m for res in results for m in res["methods"].values())
     head = (
         "| scenario | method | viable starts | kept safe | share kept safe (95 % CI) | max h_s: median, worst | "

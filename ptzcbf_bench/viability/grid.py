@@ -1,9 +1,7 @@
-"""The viability problem on a grid and its solution with hj-reachability (the computation behind :mod:`.kernel`).
+"""The viability problem on a grid and its solution with hj-reachability (behind :mod:`.kernel`).
 
-``_problem`` evaluates the system's ``f``, ``g``, the spec's ``h_s`` and the input box at the grid's
-nodes over the state box (``_box_for``), with the content the cache key is made of; ``_solve`` runs
-hj-reachability on it. Package-internal: :func:`~ptzcbf_bench.viability.kernel.kernel_for_case` is the
-entry point. jax and hj-reachability are imported only inside ``_solve``.
+``_problem`` evaluates ``f``, ``g``, ``h_s`` and the input box at the grid's nodes, with the content of the
+cache key; ``_solve`` runs hj-reachability on it (jax is imported only there).
 """
 
 from __future__ import annotations
@@ -26,11 +24,6 @@ from ptzcbf_bench.viability.settings import _FORMAT, DEFAULT_POINTS, MAX_STATES,
 _KEY_DISTRIBUTIONS = ("numpy", "jax", "jaxlib", "hj-reachability")
 
 
-def _versions() -> dict[str, str]:
-    return package_versions(_KEY_DISTRIBUTIONS)
-
-
-# -- the problem on the grid ---------------------------------------------------------------
 @dataclass
 class _Problem:
     """Everything the solver needs, as numpy arrays at the grid's nodes."""
@@ -132,7 +125,7 @@ def _problem(case: Case, settings: ViabilitySettings, box: Mapping[str, tuple[fl
         "grid": list(shape),
         "horizon": horizon,
         "accuracy": settings.accuracy,
-        "versions": _versions(),
+        "versions": package_versions(_KEY_DISTRIBUTIONS),
     }
     return _Problem(
         system.state_names, lo, hi, shape, target, fx, gx, inputs.lower, inputs.upper, gd, d_lo, d_hi, horizon, content

@@ -1,17 +1,12 @@
 """The viability kernel of S_s = {h_s <= 0} on a grid, computed with hj-reachability (SPEC: "Viability").
 
 With ``l(x) = -h_s(x)`` the value ``V(x, t)`` solves, backwards from ``V(x, 0) = l(x)``,
-``min{dV/dt + max_u min_d grad V . (f(x) + g(x) u + G_d d), l(x) - V} = 0`` (the ``min`` with ``l`` is the
-solver's value postprocessor); ``Viab = {V(x, -horizon) >= 0}``. The Hamiltonian is the system's own
-``f``, ``g`` and the spec's input box: both are evaluated once, in numpy, at the grid's nodes and carried
-into the solver as extra coordinates of each node (so a user's system needs no JAX code).
+``min{dV/dt + max_u min_d grad V . (f(x) + g(x) u + G_d d), l(x) - V} = 0``; ``Viab = {V(x, -horizon) >= 0}``.
+``f``, ``g`` and the input box are evaluated in numpy at the nodes (:mod:`~ptzcbf_bench.viability.grid`),
+so a user's system needs no JAX code; a warm cache imports no jax.
 
 Every query carries its error: ``bound(x) = error_cells * sum_i dx_i * slope_i(x)`` (grid spacing times the
 value's largest one-sided difference quotient in the cell's corners); ``|V| <= bound`` is *undecided*.
-
-The problem on the grid and the hj-reachability run live in :mod:`~ptzcbf_bench.viability.grid`, the settings,
-labels and :class:`GroundTruth` in :mod:`~ptzcbf_bench.viability.settings` (re-exported here); jax and
-hj-reachability are imported only inside ``grid._solve`` (a warm cache never imports them).
 """
 
 from __future__ import annotations
@@ -333,8 +328,7 @@ def kernel_for_scenario(
     settings: ViabilitySettings | None = None,
     **kwargs: Any,
 ) -> ViabilityKernel | None:
-    """:func:`kernel_for_case` on the scenario's first case (its system and spec: the swept value only moves x0
-    or a disturbance the kernel does not model)."""
+    """:func:`kernel_for_case` on the scenario's first case (a sweep moves only what the kernel does not model)."""
     return kernel_for_case(scenario.cases(overrides)[0], settings, **kwargs)
 
 
@@ -353,12 +347,10 @@ def envelope_agreement(
     """The grid against the system's declared envelope on ``count`` uniform points of S_s in the kernel's box.
 
     Returns ``None`` when the system declares no envelope for the case's spec. Otherwise ``points``,
-    ``envelope_decided`` (points where the envelope gives a number: an exact envelope decides all; a bracket,
-    such as the double integrator's around a disc, returns NaN where its two bounds leave a state open, and those
-    points are not compared), ``agree`` (share of the decided points with the same sign of V and the envelope),
-    ``disagree``, ``disagree_outside_band`` (disagreements with ``|V| > bound``) and ``max_abs_error`` (the
-    largest ``|V - envelope|`` where decided, units of ``-h_s``; for a bracket a distance to its bound, not an
-    error); cached beside the kernel, keyed also by the envelope's source (a changed envelope is recomputed).
+    ``envelope_decided`` (points where the envelope is not NaN: a bracket leaves some open), ``agree`` (share of
+    those with the same sign of V and the envelope), ``disagree``, ``disagree_outside_band`` (with
+    ``|V| > bound``) and ``max_abs_error`` (units of ``-h_s``); cached beside the kernel, keyed also by the
+    envelope's source.
     """
     path = cache_dir() / f"{kernel.key}.envelope.{_envelope_source_key(case)}.{count}.{seed}.json"
     if cache and path.exists():

@@ -1,7 +1,6 @@
 """What a viability kernel is computed with and answers: :class:`ViabilitySettings`, the labels, :class:`GroundTruth`.
 
-The bottom of :mod:`ptzcbf_bench.viability` (numpy-free; :mod:`~ptzcbf_bench.viability.grid` and
-:mod:`~ptzcbf_bench.viability.kernel` build on it, and the kernel module re-exports every name).
+Numpy-free; :mod:`~ptzcbf_bench.viability.kernel` re-exports every name.
 """
 
 from __future__ import annotations

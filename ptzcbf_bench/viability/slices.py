@@ -1,10 +1,7 @@
 """2-D slices of a viability kernel as PNG: avoidable / undecided / unavoidable, S_s's boundary, overlays.
 
-Drawn by ``ptzcbf-bench viability`` and by ``reproduce``'s comparison on the viable set (matplotlib, Agg).
-A drawn figure is cached beside the kernels (``<cache_dir>/figures/<key>.png``), keyed by its content: the
-sampled picture (labels, ``h_s`` and ``V`` on the slice's raster), the overlaid points, the title and axis
-names, the figure's layout version and matplotlib's version. A warm rerun copies the PNG and imports no
-matplotlib (issue 29: a warm ``ptzcbf-bench viability`` within 1 s).
+A drawn figure is cached as ``<cache_dir>/figures/<key>.png``, keyed by its content (rasters, overlays, text,
+:data:`FIGURE_VERSION`, matplotlib's version): a warm rerun copies the PNG and imports no matplotlib.
 """
 
 from __future__ import annotations
@@ -85,9 +82,7 @@ def write_slice(
     xs = np.linspace(kernel.lower[i], kernel.upper[i], resolution)
     ys = np.linspace(kernel.lower[j], kernel.upper[j], resolution)
     XX, YY = np.meshgrid(xs, ys)
-    X = np.zeros((XX.size, len(names)))
-    for k, name in enumerate(names):
-        X[:, k] = fixed.get(name, 0.0)
+    X = np.tile([fixed.get(name, 0.0) for name in names], (XX.size, 1))
     X[:, i], X[:, j] = XX.ravel(), YY.ravel()
     value, bound, _ = kernel.evaluate(X)
     hs = np.asarray(case.spec.safe.value(X), dtype=np.float64).reshape(XX.shape)

@@ -7,12 +7,9 @@
     OUT/index.json       per file: the QP's name, variable and row names, provenance
     OUT/README.md        what the set is, where it comes from, how to run it
 
-File ``i`` is ``data/<i:05d>_<name>.npz``: sorted names keep the set's order (the step order
-of a replay set), and the TestSet yields them sorted. Each QP ``min 1/2 z'Hz + q'z, A z <= b``
-becomes ``P = H, q = q, G = A[active], h = b[active]`` with ``A, b, lb, ub`` absent (stored
-as ``Problem.save`` stores ``None``): inactive rows (``b = +inf``) are left out, since
-qpsolvers' duality gap ``h'z`` would be NaN on an infinite ``h``; bounds stay rows of ``G``, as
-the project's backends see them. Every float is written bit for bit.
+File ``i`` is ``data/<i:05d>_<name>.npz`` (sorted names keep the set's order). Each QP becomes
+``P = H, q, G = A[active], h = b[active]``: inactive rows (``b = +inf``) are left out, since qpsolvers'
+duality gap would be NaN on an infinite ``h``. Every float is written bit for bit;
 :func:`ptzcbf_bench.bench.formats.load_problem_dir` reads ``OUT`` back, names included.
 """
 
@@ -246,7 +243,10 @@ def export_from(
     """``bench export``: read ``source`` (anything :func:`~ptzcbf_bench.bench.formats.load_qp_set` reads),
     keep every ``stride``-th QP, then the first ``limit`` (0: all), write it with :func:`export_qpbenchmark`.
 
-    Returns the folder, the number of problems and the module name (default: from ``source``'s name).
+    Returns
+    -------
+    tuple of (Path, int, str)
+        The folder, the number of problems and the module name (default: from ``source``'s name).
     """
     for key, value, low in (("--stride", stride, 1), ("--limit", limit, 0)):
         if value < low:

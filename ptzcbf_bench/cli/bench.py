@@ -338,9 +338,8 @@ def run(args: argparse.Namespace) -> int:
         opts["replay"] = plugin_name(reg, "scenarios", str(opts["replay"]), "--replay")
     opts["method"] = plugin_name(reg, "methods", str(opts["method"]))
     opts["driver"] = plugin_name(reg, "solvers", str(opts["driver"]), "--driver")
-    opts["solvers"] = ",".join(
-        plugin_name(reg, "solvers", s.strip(), "--solvers") for s in str(opts["solvers"]).split(",") if s.strip()
-    )
+    names = [plugin_name(reg, "solvers", s.strip(), "--solvers") for s in str(opts["solvers"]).split(",") if s.strip()]
+    opts["solvers"] = ",".join(names)
     configs = profile_configs(
         opts["solvers"],
         opts["settings"],
@@ -354,7 +353,6 @@ def run(args: argparse.Namespace) -> int:
     if opts["save_replay"] and not str(opts["save_replay"]).endswith(".npz"):
         raise InvalidArgument("--save-replay", opts["save_replay"], "a replay file must end in .npz")
     check_writable(opts["out"], "--out")  # created once the replay is accepted: a refusal leaves nothing
-    names = [n.strip() for n in str(opts["solvers"]).split(",") if n.strip()]  # plan_configs accepted them
     skipped = [f"{s}: {why}" for s, why in unavailable_solvers(names, reg).items()]
     tolerance = Tolerance()
     with pinned_threads() as threads:

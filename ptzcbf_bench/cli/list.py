@@ -1,10 +1,7 @@
 """``ptzcbf-bench list``: the registered methods, solvers, systems, scenarios and properties.
 
-A solver's availability comes from package metadata (installed? which version?), without
-importing the solver package, so ``list`` stays fast; an install that is present but broken
-is reported when the solver is used (a one-line "not available" error naming the import
-error). ``--check-imports`` imports every solver package as well (slower: cvxpy alone takes
-about a second).
+Solvers' availability comes from package metadata without importing them, so ``list`` stays fast
+(cvxpy alone takes about a second to import); ``--check-imports`` imports every solver package.
 """
 
 from __future__ import annotations
@@ -51,13 +48,10 @@ def _solver_row(obj: Any, check_imports: bool) -> dict[str, str]:
 def list_rows(check_imports: bool = False) -> dict[str, list[dict[str, str]]]:
     """What ``ptzcbf-bench list`` shows, as data (the meta-tests compare it with the registry).
 
-    Solvers' ``available`` / ``version`` / ``reason`` come from
-    :meth:`~ptzcbf_bench.model.solver.SolverBackend.availability` (package metadata, nothing
-    imported; ``checked`` is ``"metadata"``), or with ``check_imports`` from
-    :meth:`~ptzcbf_bench.model.solver.SolverBackend.import_check` (``checked`` is ``"import"``).
-    Properties are described from their source (the ``property_check`` decorator's ``reference``
-    and ``claim``) without importing the verifier; with ``check_imports`` (or where the source does not
-    say) they are imported like every other plugin, and one that raises is listed as broken.
+    Solvers' ``checked`` is ``"metadata"`` (``availability()``) or, with ``check_imports``, ``"import"``
+    (``import_check()``). Properties are described from their source (the ``property_check``
+    decorator's ``reference`` and ``claim``) without importing the verifier, unless ``check_imports``
+    or the source does not say.
     """
     from ptzcbf_bench.model.registry import KINDS, loaded_registry, registry
 

@@ -217,9 +217,9 @@ def verdict_table(verdicts: list[Any]) -> str:
 
     rows: dict[tuple[str, str], dict[str, Any]] = {}
     for v in verdicts:
-        row = rows.setdefault((v.method, v.scenario), {"method": v.method, "scenario": v.scenario})
-        for name in _VERDICTS:
-            row.setdefault(name, 0)
+        row = rows.setdefault(
+            (v.method, v.scenario), {"method": v.method, "scenario": v.scenario, **dict.fromkeys(_VERDICTS, 0)}
+        )
         row[v.verdict] += 1
         if v.verdict in ("fails", "error"):
             row["failing"] = ", ".join(filter(None, (row.get("failing", ""), v.property)))

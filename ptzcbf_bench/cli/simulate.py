@@ -1,10 +1,8 @@
 """``ptzcbf-bench simulate``: one closed-loop run, written as CSV or Parquet.
 
-Exit status 0; 1 when the run diverged (stopped early at a non-finite state: the rows up to
-there are written and a warning says when); 2 on an error (nothing written). A run that
-leaves the safe set (``max h_s > 0``) prints a warning with ``max h_s`` and its time; one whose steps
-mostly failed the independent check (more than 5 %, or the first step:
-:func:`~ptzcbf_bench.engine.metrics.failed_check`) says so with the count and the fixes to try.
+Exit status 0; 1 when the run diverged (stopped early at a non-finite state: the rows up to there are
+written); 2 on an error (nothing written). Leaving the safe set and steps that mostly failed the
+independent check (:func:`~ptzcbf_bench.engine.metrics.failed_check`) are warnings.
 """
 
 from __future__ import annotations
@@ -92,13 +90,13 @@ def run(args: argparse.Namespace) -> int:
     from ptzcbf_bench.engine.run import make_controller, run_case
     from ptzcbf_bench.engine.simulate import n_steps
     from ptzcbf_bench.model.io import write_table
-    from ptzcbf_bench.model.registry import registry
-
-    out = _check_out(args.out)
     from ptzcbf_bench.model.plugins import plugin_name
+    from ptzcbf_bench.model.registry import registry
     from ptzcbf_bench.model.scenario import parse_options
     from ptzcbf_bench.model.scenario_toml import load_scenario
+    from ptzcbf_bench.model.validity import validity_stop
 
+    out = _check_out(args.out)
     reg = registry()
     scenario = load_scenario(plugin_name(reg, "scenarios", args.scenario), reg)
     args.method = plugin_name(reg, "methods", args.method)
@@ -143,8 +141,6 @@ def run(args: argparse.Namespace) -> int:
             engine=args.engine,
             max_memory=args.max_memory,
         )
-    from ptzcbf_bench.model.validity import validity_stop
-
     traj, stopped = validity_stop(case, traj)  # as verify does: the model holds only inside its limits
     df = traj.to_frame()
     write_table(df, out)

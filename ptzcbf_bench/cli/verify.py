@@ -7,17 +7,12 @@
 
     ptzcbf-bench verify --certify [--box NAME=LO:HI ...] [--min-width W] [--budget-s S] ...
 
-``--method``, ``--scenario`` and ``--property`` repeat; left out, every registered
-one is checked. ``--certify`` proves or refutes the pointwise claims (``control_sharing``,
-``qp_feasible``; the default properties then) on the whole declared box by branch and bound
-with interval arithmetic, instead of sampling: verdict ``proved`` / ``fails`` (refuted boxes
-and a verified witness) / ``not_applicable``, with volumes, boxes and time in
-``statistics.certify`` (:mod:`ptzcbf_bench.verify.certify`). ``--box`` (repeatable)
+``--certify`` proves or refutes the pointwise claims (:data:`CERTIFIABLE`) on the whole declared box
+by interval branch and bound instead of sampling (:mod:`ptzcbf_bench.verify.certify`); ``--box``
 overrides one coordinate of the scenario's box (``t`` too, for ``qp_feasible``).
 
-Exit status 0 when every verdict was produced (a claim that fails
-is a finding, not an error); 1 with ``--strict`` if any verdict is ``fails`` or
-``error``; 2 for a usage error (one line on stderr).
+Exit status 0 when every verdict was produced (a claim that fails is a finding, not an error);
+1 with ``--strict`` if any verdict is ``fails`` or ``error``; 2 for a usage error (one line on stderr).
 """
 
 from __future__ import annotations
@@ -240,11 +235,8 @@ def _no_certify_options(args: argparse.Namespace) -> None:
 
 
 def _certify(args: argparse.Namespace, reg: Any, progress: Any) -> list[Any]:
-    """The certify verdicts: each certifiable property of each method x scenario (one context per pair).
-
-    ``control_sharing`` concerns the system and spec only: it is certified once per scenario
-    and its verdict repeated for the other methods (with their names).
-    """
+    """The certify verdicts of each method x scenario; ``control_sharing`` (system and spec only) is
+    certified once per scenario and its verdict repeated for the other methods."""
     import dataclasses
 
     from ptzcbf_bench.model.scenario import parse_options

@@ -1,11 +1,8 @@
 """``ptzcbf-bench viability --scenario S [--grid N,N,N] [--box NAME=LO:HI] --out DIR``: the viable set of S_s.
 
-Computes (or loads from the cache) the viability kernel of the scenario's safe set over its state box
-(:mod:`ptzcbf_bench.viability`), prints the share of S_s that is viable and the cache key, cross-checks the
-grid against the system's closed-form envelope where one is declared, and writes ``DIR/viability.json``
-and a 2-D slice ``DIR/slice_<X>_<Y>.png`` (the kernel, the undecided band, S_s's boundary; drawn by
-:func:`ptzcbf_bench.viability.slices.write_slice`). ``--compare`` adds the method comparison over the
-viable part of the initial set (``DIR/compare.json``).
+The viability kernel of the scenario's safe set (:mod:`ptzcbf_bench.viability`, cached): the share of S_s
+that is viable, the cache key, the check against a closed-form envelope where one is declared,
+``DIR/viability.json`` and a slice ``DIR/slice_<X>_<Y>.png``; ``--compare`` adds the methods' comparison.
 """
 
 from __future__ import annotations
@@ -128,9 +125,10 @@ def run(args: argparse.Namespace) -> int:
         )
     axes = slice_axes(case, args.slice)
     fixed = fixed_values(case, kernel, args.at, axes)
-    png = out / f"slice_{case.system.state_names[axes[0]]}_{case.system.state_names[axes[1]]}.png"
+    axis_names = [case.system.state_names[i] for i in axes]
+    png = out / f"slice_{axis_names[0]}_{axis_names[1]}.png"
     write_slice(kernel, case, axes, fixed, png)
-    record["slices"] = [{"file": png.name, "axes": [case.system.state_names[i] for i in axes], "at": fixed}]
+    record["slices"] = [{"file": png.name, "axes": axis_names, "at": fixed}]
     print(f"wrote {png}")
     if args.compare:
         record["compare"] = _compare(args, reg, scenario, overrides, settings, box)
@@ -140,7 +138,7 @@ def run(args: argparse.Namespace) -> int:
             if m.get("unsafe_starts")
         }
         if unsafe:
-            png = out / f"slice_{case.system.state_names[axes[0]]}_{case.system.state_names[axes[1]]}_unsafe.png"
+            png = out / f"slice_{axis_names[0]}_{axis_names[1]}_unsafe.png"
             write_slice(kernel, case, axes, fixed, png, points=unsafe)
             record["slices"].append({**record["slices"][0], "file": png.name, "overlay": sorted(unsafe)})
             print(f"wrote {png}")

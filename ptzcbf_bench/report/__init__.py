@@ -1,10 +1,7 @@
 """HTML comparison reports built from saved results (the outermost layer: nothing in the core imports it).
 
 ``build_report(results_dir, out_html)`` writes one self-contained HTML file of a folder written by
-``reproduce``, ``bench`` or ``sweep``: a one-screen summary (the verdict matrix with a reason per
-cell, the key findings per scenario), each property's checks and counterexamples, the closed-loop
-comparison, the solver benchmark, the figures (``h_s`` also zoomed near 0), the known limitations
-and the setup.
+``reproduce``, ``bench`` or ``sweep``.
 """
 
 from __future__ import annotations

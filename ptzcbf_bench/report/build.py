@@ -1,10 +1,7 @@
 """Build one self-contained HTML report from a results folder (reproduce, bench or sweep).
 
-The page opens with a one-screen summary (verdicts with their reasons, key findings), then
-each property's checks, the closed-loop and benchmark tables, the figures, the limitations and
-the setup. The page has no scripts and references nothing outside itself: figures are inline
-``data:`` URIs, styles an inline ``<style>``. Templates are rendered with autoescaping on,
-so every name that came from a config or a plugin shows as text.
+No scripts, nothing referenced outside the page (figures are ``data:`` URIs, styles inline); the
+templates are rendered with autoescaping on, so every name from a config or a plugin shows as text.
 """
 
 from __future__ import annotations
@@ -143,11 +140,8 @@ def _section_in_child(arg: tuple[int, str]) -> dict[str, Any]:
 
 
 def _scenario_sections(res: Results) -> list[dict[str, Any]]:
-    """Every scenario's section; with two or more scenarios and cores, drawn in forked processes.
-
-    Drawing the figures is most of a report's time, and scenarios are independent; the
-    children inherit ``res`` through the fork and return only strings (HTML and data URIs).
-    """
+    """Every scenario's section; with two or more scenarios and cores, drawn in forked processes (which
+    inherit ``res`` and return only strings: the figures are most of a report's time)."""
     import multiprocessing
 
     names = list(res.scenarios)

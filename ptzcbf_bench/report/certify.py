@@ -1,13 +1,10 @@
 """The report's certified regions: certify's proved / refuted / undecided boxes on 2-D views.
 
-A certify verdict (``ptzcbf-bench verify --certify``; ``reproduce --verify`` writes the seed
-scenario's to ``certify.json``) carries ``statistics.certify``: the ``region`` (names, lower,
-upper), ``refuted_boxes`` and ``undecided_boxes`` (each ``[[lower], [upper]]``) and the
-``witnesses`` (and ``point_witnesses``) it verified exactly. Each figure draws, for pairs of
-the region's coordinates, the boxes' footprints projected along the other coordinates: a point
-is red when some refuted box lies over it, amber when some undecided box does, green when
-every box over it was proved or is vacuous. On top: the *sampled* counterexamples of the same
-property (the non-certify verdicts' counterexamples and findings) and certify's witnesses.
+A certify verdict (``verify --certify``; ``reproduce --verify`` writes ``certify.json``) carries
+``statistics.certify``: the ``region`` (names, lower, upper), ``refuted_boxes`` and ``undecided_boxes``
+(each ``[[lower], [upper]]``) and the ``witnesses`` (and ``point_witnesses``) it verified exactly. Each
+view is a slice through a pair of the region's coordinates: refuted boxes red, undecided amber, the rest
+green; on top, the sampled counterexamples of the same property and certify's witnesses.
 """
 
 from __future__ import annotations
@@ -57,12 +54,8 @@ def _point(cex: Any) -> Point | None:
 
 
 def sampled_points(res: Results, v: dict[str, Any]) -> list[Point]:
-    """The sampled counterexamples of ``v``'s property on its scenario (any method for a method-free claim).
-
-    From the non-certify verdicts: each failing one's counterexample and its findings'. Only
-    ``control_sharing`` is a claim about the system and spec alone, so only there are other
-    methods' samples drawn.
-    """
+    """The failing non-certify verdicts' counterexamples (and their findings') of ``v``'s property on its
+    scenario: of ``v``'s method, or of any for ``control_sharing`` (a claim on the system and spec alone)."""
     free = v["property"] == "control_sharing"
     out: list[Point] = []
     for w in res.verdicts or []:
@@ -97,16 +90,8 @@ def _draw_boxes(ax: Any, boxes: np.ndarray, i: int, j: int, color: str) -> None:
 
     if not len(boxes):
         return
-    lo, hi = boxes[:, 0], boxes[:, 1]
-    verts = np.stack(
-        [
-            np.stack([lo[:, i], lo[:, j]], axis=1),
-            np.stack([hi[:, i], lo[:, j]], axis=1),
-            np.stack([hi[:, i], hi[:, j]], axis=1),
-            np.stack([lo[:, i], hi[:, j]], axis=1),
-        ],
-        axis=1,
-    )
+    corners = ((0, 0), (1, 0), (1, 1), (0, 1))  # (lower or upper) of i, of j: the box's corners in order
+    verts = np.stack([np.stack([boxes[:, a, i], boxes[:, b, j]], axis=1) for a, b in corners], axis=1)
     ax.add_collection(PolyCollection(list(verts), facecolors=color, edgecolors="none", linewidths=0))
 
 

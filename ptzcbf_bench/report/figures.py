@@ -79,11 +79,8 @@ def png_uri(fig: Figure, dpi: int = DPI) -> str:
 
 
 def decimate(t: np.ndarray, y: np.ndarray, buckets: int = 400) -> tuple[np.ndarray, np.ndarray]:
-    """At most ``2 buckets`` points of ``(t, y)``: each bucket's min and max in time order.
-
-    A panel is a few hundred pixels wide, so this draws the same picture as every sample
-    (a chattering input keeps its envelope) at a fraction of the cost.
-    """
+    """At most ``2 buckets`` points of ``(t, y)``: each bucket's min and max in time order (a panel a few
+    hundred pixels wide shows the same picture, a chattering input keeps its envelope)."""
     n = len(t)
     if n <= 2 * buckets or not np.all(np.isfinite(y)):
         return t, y
@@ -156,8 +153,7 @@ def panels_for(info: ScenarioInfo, frames: Sequence[pd.DataFrame], s_bar: float 
 def _grid(n_panels: int, n_legend: int) -> tuple[Figure, list[Axes], Axes | None]:
     """Panels three to a row; the legend takes the first spare cell (None: no spare cell, it goes below).
 
-    Margins are fixed in inches rather than found by ``tight_layout``, which costs more than
-    drawing the lines.
+    Margins are fixed in inches: ``tight_layout`` costs more than drawing the lines.
     """
     ncols = min(3, max(n_panels, 1))
     nrows = math.ceil(n_panels / ncols)
@@ -307,9 +303,8 @@ def quantity_column(quantity: str, columns: Sequence[str]) -> str | None:
 def counterexample_figure(verdict: Mapping[str, Any], df: pd.DataFrame | None, info: ScenarioInfo | None) -> str:
     """Where a counterexample sits: the failing quantity and the states against time, the point in red.
 
-    With saved runs of the same scenario and method, they are drawn grey (the matching case, if
-    the counterexample's parameters name one, in black); without, the values alone. The
-    quantity's threshold, when recorded, is a dashed red line.
+    Saved runs of the same scenario and method are drawn grey (the case the counterexample's parameters
+    name in black); the quantity's threshold, when recorded, dashed red.
     """
     cex = verdict.get("counterexample") or {}
     state = [float(s) if isinstance(s, int | float) else float("nan") for s in as_list(cex.get("state"))]

@@ -1,13 +1,7 @@
 """Read a results folder for the report: what ``reproduce``, ``bench`` or ``sweep`` wrote with ``--out``.
 
-:func:`load_results` tells the folder's kind from its files: ``sweep.csv`` and ``cases/`` (a
-sweep), ``meta.json`` with the benchmark's ``configs``/``replay`` or ``solves.parquet`` (a
-solver benchmark), else ``summary.csv`` (``reproduce``, optionally with ``verdicts.json``,
-``certify.json`` (certify verdicts, read the same way), ``viability.json`` (the methods on the viable set)
-and a ``bench/`` subfolder). Everything
-here is tolerant: a missing optional file gives an empty part and a note, an unknown key is
-ignored, a missing key falls back to a default. Only a missing folder or one without any of
-those files is an error.
+Tolerant: a missing optional file gives an empty part and a note, an unknown key is ignored, a
+missing key falls back to a default. Only a missing folder or one without any of their files is an error.
 """
 
 from __future__ import annotations

@@ -1,14 +1,7 @@
-"""The report's qpbenchmark-style tables: per solver and settings profile, qpbenchmark's metrics.
+"""The report's qpbenchmark-style tables of ``bench --out``'s ``qpbenchmark.csv`` (one row per configuration).
 
-``ptzcbf-bench bench --out`` writes ``qpbenchmark.csv`` (``bench.aggregate.summarize_qpbenchmark``):
-one row per configuration, judged with the tolerances of its settings profile as qpbenchmark
-judges it. qpbenchmark's own report prints one table per metric, a row per solver and a column
-per settings profile; so does this one:
-
-- success rate and correct-status rate, percent (below 100 highlighted);
-- the shifted geometric mean (shift 10) of the solve time and of the primal residual, dual
-  residual and duality gap, as a ratio to the best of its tier and settings (1 is the best),
-  with the mean itself beside the time.
+As qpbenchmark's own report: one table per metric (:data:`METRICS`), a row per solver, a column per
+settings profile.
 """
 
 from __future__ import annotations

@@ -92,12 +92,10 @@ class Bench:
 class Results:
     """One results folder, read.
 
-    ``kind`` is what wrote it (:data:`KINDS`). ``summary`` has one row per closed-loop run
-    (columns ``scenario``, ``method``, ``case`` and the metrics; empty for a bench folder).
-    ``certify`` holds the verdicts of ``certify.json`` (``reproduce --verify`` runs certify on the
-    seed scenario), read like ``verdicts``. ``frame_files`` maps (scenario, method) to its
-    trajectory files as (case label, path): a sweep keeps one file per case; without an entry,
-    ``<scenario>/<method>/trajectories.parquet``.
+    ``kind`` is what wrote it (:data:`KINDS`). ``summary`` has one row per closed-loop run (columns
+    ``scenario``, ``method``, ``case`` and the metrics; empty for a bench folder). ``frame_files`` maps
+    (scenario, method) to its trajectory files as (case label, path) (a sweep's, one per case); without
+    an entry, ``<scenario>/<method>/trajectories.parquet``.
     """
 
     root: Path
@@ -162,11 +160,7 @@ def as_list(value: Any) -> list[Any]:
 
 
 def read_json(path: Path, notes: list[str], damaged: list[str] | None = None, name: str | None = None) -> Any:
-    """The JSON in ``path``; None if it is missing or unreadable.
-
-    An unreadable file is a note, or, given ``damaged``, a damaged part (``"NAME: why"``: the report
-    refuses it unless partial reports are allowed).
-    """
+    """The JSON in ``path``; None if it is missing or unreadable (a note, or given ``damaged`` a damaged part)."""
     if not path.is_file():
         return None
     try:

@@ -164,7 +164,6 @@ def scenario_section(res: Results, index: int, name: str) -> dict[str, Any]:
         "reference": info.reference,
         "spec": spec,
         "params": [(k, fmt(v)) for k, v in params],
-        "cases": info.cases,
         "methods": m_sections,
         "method_table": _method_table(m_sections),
         "overlay": overlay,

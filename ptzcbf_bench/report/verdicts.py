@@ -118,12 +118,8 @@ def findings(v: dict[str, Any]) -> list[dict[str, str]]:
         if not f:
             continue
         cex = as_dict(f.get("counterexample"))
-        state, names = as_list(cex.get("state")), [str(n) for n in as_list(cex.get("state_names"))]
-        where = (
-            (", ".join(f"{n} = {fmt(x)}" for n, x in zip(names, state)) if len(names) == len(state) else fmt(state))
-            if state
-            else ""
-        )
+        state = as_list(cex.get("state"))
+        where = _state(state, [str(n) for n in as_list(cex.get("state_names"))]) if state else ""
         if where and num(cex.get("time")) is not None:
             where += f", t = {fmt(cex['time'])}"
         out.append(
@@ -136,6 +132,13 @@ def findings(v: dict[str, Any]) -> list[dict[str, str]]:
             }
         )
     return out
+
+
+def _state(state: Any, names: list[str]) -> str:
+    """``x = 1, v = 2`` when every coordinate has a name, else the values."""
+    if isinstance(state, list) and len(names) == len(state):
+        return ", ".join(f"{n} = {fmt(x)}" for n, x in zip(names, state, strict=True))
+    return fmt(state)
 
 
 def one_line(v: dict[str, Any]) -> str:
@@ -264,12 +267,9 @@ def _failure(res: Results, v: dict[str, Any], anchor: str, *, plot: bool) -> dic
     info = res.scenarios.get(v["scenario"])
     rows: list[tuple[str, str]] = []
     if cex:
-        state = cex.get("state")
         names = [str(n) for n in cex.get("state_names") or []] or (info.state_names if info else [])
-        if isinstance(state, list) and len(names) == len(state):
-            rows.append(("state", ", ".join(f"{n} = {fmt(s)}" for n, s in zip(names, state, strict=True))))
-        elif state is not None:
-            rows.append(("state", fmt(state)))
+        if cex.get("state") is not None:
+            rows.append(("state", _state(cex["state"], names)))
         first = ("time", "quantity", "value", "threshold", "excess", "margin", "kind", "parameters")
         rows += [(key, fmt(cex[key])) for key in first if key in cex]
         rows += [(str(k), fmt(val)) for k, val in cex.items() if k not in (*first, "state", "state_names")]
@@ -277,4 +277,4 @@ def _failure(res: Results, v: dict[str, Any], anchor: str, *, plot: bool) -> dic
     if plot and cex:
         df = res.trajectories(v["scenario"], v["method"]) if v["scenario"] and v["method"] else None
         figure = figures.counterexample_figure(v, df, info)
-    return {"anchor": anchor, "v": _plain(v), "rows": rows, "figure": figure, "has_cex": bool(cex)}
+    return {"anchor": anchor, "v": _plain(v), "rows": rows, "figure": figure}

@@ -1,12 +1,7 @@
-"""The report's section "Methods on the viable set" from ``viability.json`` (``reproduce``; issue 29).
+"""The report's section "Methods on the viable set" from ``reproduce``'s ``viability.json``.
 
-Per scenario: the share of S_s that is viable, how many of the drawn starts the kernel calls avoidable, and per
-method the share of viable starts kept safe with its Clopper-Pearson 95 % interval, the median and worst
-max h_s, the share of runs with QP answers the independent check rejected, and the conservativeness cost
-against the same method without its safety row (with a note where a time-to-goal ratio is below 1); where
-Assumption 2 holds on the sampled boundary of S_s and whether its failures coincide with the non-viable part;
-then the kernel's 2-D slice with S_s's boundary and the methods' unsafe starts
-(``viability/<scenario>/slice_<X>_<Y>.png``, inlined).
+Per scenario: the viable share of S_s and of the drawn starts, a row per method (:data:`HEADER`), where
+Assumption 2 holds on the boundary of S_s, and the kernel's 2-D slices (``viability/<scenario>/*.png``).
 """
 
 from __future__ import annotations
@@ -35,7 +30,7 @@ HEADER = [
 
 
 def _x(value: Any) -> float | None:
-    """A number as float (inf and NaN kept: ``fmt`` shows them as ``inf`` and a dash), else None."""
+    """A number as float (inf and NaN kept), else None."""
     if isinstance(value, bool) or not isinstance(value, int | float):
         return None
     return float(value)
@@ -175,5 +170,4 @@ def viability_section(res: Results) -> dict[str, Any] | None:
         "seed": fmt(data.get("seed")),
         "definition": str(data.get("cost_definition", "")),
         "assumption2_definition": str(data.get("assumption2_definition", "")),
-        "wall_s": fmt(num(data.get("wall_s"))),
     }

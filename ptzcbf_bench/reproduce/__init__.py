@@ -110,40 +110,32 @@ def reproduce(
 ) -> pd.DataFrame:
     """Run every case of ``scenarios`` with each method and write figures and tables under ``out``.
 
-    ``methods`` defaults to every registered method; a method that refuses a scenario
-    (``Method.not_applicable``, e.g. a relative-degree-2 CBF on the ACC) is skipped and
-    listed with its reason under ``skipped`` in the manifest.
+    ``methods`` (comma lists allowed) defaults to every registered method; one that refuses a scenario
+    (``Method.not_applicable``) is skipped and listed with its reason under ``skipped`` in the manifest.
+    Writes, atomically, ``OUT/summary.csv``, ``summary.md``, ``manifest.json``, per scenario and method
+    ``<scenario>/<method>/trajectories.parquet`` and the figures ``figN_<what>.png``, and with ``report``
+    ``OUT/report.html``. ``jobs > 1`` runs the (scenario, method) groups in that many processes (same
+    results). ``verify_profile`` (``"ci"``, ``"dev"``, ``"thorough"``) also checks every property of every
+    method that ran into ``OUT/verdicts.json`` (``on_verify`` after each method x scenario) and certifies
+    :data:`CERTIFY` on ``acc_seed_4_2`` into ``OUT/certify.json``.
 
-    Writes ``OUT/summary.csv``, ``OUT/summary.md``, ``OUT/manifest.json`` and, per
-    scenario and method, ``OUT/<scenario>/<method>/trajectories.parquet`` and the
-    PNG figures ``figN_<what>.png``; then, with ``report``, the HTML report
-    ``OUT/report.html`` of all that. Every file is written atomically. ``jobs > 1``
-    runs the (scenario, method) groups in that many processes; results are identical.
-    ``verify_profile`` (``"ci"``, ``"dev"``, ``"thorough"``) also checks every property of
-    every method that ran, on every scenario, and writes ``OUT/verdicts.json`` for the report
-    (``on_verify`` is called after each method x scenario), and certifies :data:`CERTIFY` on
-    ``acc_seed_4_2`` into ``OUT/certify.json`` (the report's figure of certified regions).
-
-    ``resume``: reuse the finished groups (and verdicts) of an earlier run into ``out`` with the
-    same setup whose files are intact; the rest is computed. ``max_memory`` (bytes, ``None``: no
-    limit) refuses, before anything runs, a study whose concurrent groups would need more.
-    Methods may be given as comma lists (``["pt_zcbf,clf_cbf"]``). On an error the folders
-    this call created and left empty are removed.
+    ``resume`` reuses the intact finished groups (and verdicts) of an earlier run with the same setup.
+    ``max_memory`` (bytes, ``None``: no limit) refuses, before anything runs, a study whose concurrent
+    groups would need more. On an error the folders this call created and left empty are removed.
 
     ``viability`` (default: on unless ``$PTZCBF_BENCH_GROUND_TRUTH`` is ``off``) grades every method on the
     viable part of each scenario's initial set (:func:`ptzcbf_bench.viability.compare.compare_methods`,
-    ``viability_samples`` starts, with the conservativeness cost against the method without its safety
-    row): the columns :data:`VIABILITY_COLUMNS` of ``summary.csv``, ``OUT/viability.json`` and the kernel
-    slices ``OUT/viability/<scenario>/*.png`` for the report's section "Methods on the viable set". The
-    kernel is computed once (about 8 s per system and horizon) and cached on disk; a scenario whose kernel
-    cannot be computed (more than 4 states, an input set that is not a box) gets empty columns and its
-    reason in ``viability.json``.
+    ``viability_samples`` starts, with the cost against the method without its safety row): the columns
+    :data:`VIABILITY_COLUMNS` of ``summary.csv``, ``OUT/viability.json`` and the kernel slices
+    ``OUT/viability/<scenario>/*.png``. A scenario whose kernel cannot be computed (more than 4 states,
+    an input set that is not a box) gets empty columns and its reason in ``viability.json``.
 
     Returns
     -------
     DataFrame
         The summary table (one row per scenario x method x case).
     """
+
     from ptzcbf_bench.model.plugins import plugin_name
 
     reg = reg or registry()
@@ -307,13 +299,6 @@ def _run_groups(
     )
     futures: dict[Any, tuple[str, str]] = {}
     shown = 0
-
-    def show(total: int) -> None:
-        nonlocal shown
-        if progress is not None and total > shown:
-            progress(total - shown)
-            shown = total
-
     try:
         for key in groups:
             sig = _signature(key, solver, overrides, plan)
@@ -328,7 +313,10 @@ def _run_groups(
                 log.info("finished %s / %s", *key)
                 finished += steps[key[0]]
             counter = _STEPS_DONE
-            show(max(finished, int(counter.value)) if counter is not None else finished)
+            total = max(finished, int(counter.value)) if counter is not None else finished
+            if progress is not None and total > shown:
+                progress(total - shown)
+                shown = total
     except BaseException:
         for fut in futures:
             fut.cancel()

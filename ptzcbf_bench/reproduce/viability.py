@@ -1,7 +1,5 @@
-"""The seed study's comparison of the methods on the viable set (issue 29): per scenario x method, the
-viability kernel's Monte Carlo comparison (:func:`ptzcbf_bench.viability.compare.compare_methods`), the
-columns of ``summary.csv``, ``OUT/viability.json`` and the kernel slices; :func:`ptzcbf_bench.reproduce.reproduce`
-runs it after the simulations."""
+"""The seed study's comparison of the methods on the viable set (``viability.compare.compare_methods``):
+``summary.csv``'s columns, ``OUT/viability.json`` and the kernel slices, after the simulations."""
 
 from __future__ import annotations
 
@@ -91,11 +89,8 @@ def _viability(
     seed: int = 0,
     jobs: int = 1,
 ) -> pd.DataFrame:
-    """Grade each scenario's methods on its viable initial set; write ``viability.json`` and the slices.
-
-    With ``jobs > 1`` (and fork), the scenarios run in that many forked processes. Returns ``table`` with
-    the columns :data:`VIABILITY_COLUMNS`.
-    """
+    """Grade each scenario's methods on its viable initial set (``jobs`` forked processes); write
+    ``viability.json`` and the slices; return ``table`` with the columns :data:`VIABILITY_COLUMNS`."""
     import multiprocessing
 
     if samples < 1:

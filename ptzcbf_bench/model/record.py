@@ -74,25 +74,11 @@ class Trajectory:
             **dict(zip(self.state_names, self.x.T)),
             **dict(zip(self.input_names, self.u.T)),
         }
-        first = ["h_g", "h_s", "status", "solve_time_s"]
-        slacks = [k for k in self.records if k not in first and k not in _TAIL]
-        for key in [*slacks, *first, *[k for k in _TAIL if k in self.records]]:
+        slacks = [k for k in self.records if k not in _FIRST and k not in _TAIL]
+        for key in [*slacks, *_FIRST, *[k for k in _TAIL if k in self.records]]:
             if key in self.records:
                 cols[key] = self.records[key]
         return pd.DataFrame(cols)
-
-
-_TAIL = (
-    "claimed",
-    "fallback",
-    "fallback_kind",
-    "build_time_s",
-    "iterations",
-    "primal_rel",
-    "dual_rel",
-    "gap_rel",
-    "dual_sign",
-)
 
 
 # -- the step record ----------------------------------------------------------------------
@@ -121,6 +107,9 @@ STEP_RECORD: tuple[RecordField, ...] = (
 
 RESIDUAL_RECORDS = ("primal_rel", "dual_rel", "gap_rel", "dual_sign")
 """Optional records of ``QPController(record_residuals=True)``: the check's scaled residuals."""
+
+_FIRST = ("h_g", "h_s", "status", "solve_time_s")  # to_frame's order: slacks, these, then the rest
+_TAIL = (*(f.name for f in STEP_RECORD[1:] if f.name not in _FIRST), *RESIDUAL_RECORDS)
 
 
 def step_records(

@@ -43,12 +43,10 @@ and sets everything else as data::
     [method_params.clf_cbf]
     c = 5.0
 
-Without ``[sweep]`` the template's sweep is kept, unless ``[params]`` sets the swept
-parameter (then that single value runs, as ``--set`` does). An x0 sweep adds the
-parameter ``x0_index`` (the case index). Every case is built once when the file is
-loaded (of an x0 sweep, whose cases differ only in the checked x0, the first), so a bad
-value fails there, with the file and key in the message. Nesting deeper than
-:data:`MAX_DEPTH` is refused (a :class:`ScenarioFileError`, not a ``RecursionError``).
+Without ``[sweep]`` the template's sweep is kept, unless ``[params]`` sets the swept parameter (as
+``--set`` does). An x0 sweep adds the parameter ``x0_index``. Every case (of an x0 sweep, the first) is
+built when the file is loaded, so a bad value fails there, naming the file and key. Nesting deeper than
+:data:`MAX_DEPTH` is a :class:`ScenarioFileError`, not a ``RecursionError``.
 """
 
 from __future__ import annotations
@@ -386,10 +384,7 @@ class _Reader:
 
 
 def varies_only_x0(scenario: Scenario) -> bool:
-    """Whether the scenario is a file's x0 sweep: its cases differ only in ``x0`` (and ``x0_index``).
-
-    Then building one case validates them all (a sweep plans the others without building them).
-    """
+    """Whether the scenario is a file's x0 sweep: its cases differ only in ``x0`` (building one validates all)."""
     factory = scenario.factory
     return isinstance(factory, _Factory) and factory.x0_list is not None and scenario.sweep == "x0_index"
 

@@ -132,9 +132,8 @@ class SolverBackend(ABC):
     exact: ClassVar[bool] = False
     """An active-set solver whose answers are exact up to rounding."""
     loop_kernel: ClassVar[str] = ""
-    """The compiled kernel the closed loop may call in this backend's place, with its session (``"gi"``:
-    :func:`~ptzcbf_bench.solvers._gi_kernel.gi_range`), or ``""``. The engines choose the compiled loop
-    from this declaration, and only while the class that declares it also defines every solving method."""
+    """The compiled kernel the closed loop may call in this backend's place (``"gi"``), or ``""``; used only while
+    the class that declares it also defines every solving method."""
     profiles: ClassVar[Mapping[str, Mapping[str, Any]]] = {"default": {}, "matched": {}}
     known_settings: ClassVar[frozenset[str] | None] = None
     """Setting names the backend accepts (``None``: the solver validates them)."""

@@ -1,9 +1,4 @@
-"""Pieces shared by the compared methods: input weights, ``u_ref``, structural probes.
-
-Private to the built-in methods (no entry point). Every method here keeps the
-conventions of :mod:`ptzcbf_bench.model.method`: states with leading batch axes, rows
-named, ``b = +inf`` only for switched-off rows.
-"""
+"""Pieces shared by the built-in methods (no entry point): input weights, ``u_ref``, probes, a QP base."""
 
 from __future__ import annotations
 
@@ -34,11 +29,15 @@ URef = Callable[[FloatArray], FloatArray]
 _ZERO_REL = 1e-9
 
 
+def _per_input(system: ControlAffineSystem, name: str, value: Any) -> FloatArray:
+    """``value`` as an array, one number repeated for every input."""
+    v = np.atleast_1d(as_float_array(name, value))
+    return np.full(system.m, v[0]) if v.shape == (1,) else v
+
+
 def input_weights(system: ControlAffineSystem, value: Any, name: str = "w_u") -> FloatArray:
     """Diagonal input weights ``(m,)`` from one weight or one per input (all > 0)."""
-    w = np.atleast_1d(as_float_array(name, value))
-    if w.shape == (1,):
-        w = np.full(system.m, w[0])
+    w = _per_input(system, name, value)
     if w.shape != (system.m,) or np.any(w <= 0):
         raise InvalidArgument(name, value, f"expected one or {system.m} positive weight(s)")
     return w
@@ -47,13 +46,9 @@ def input_weights(system: ControlAffineSystem, value: Any, name: str = "w_u") ->
 def resolve_u_ref(system: ControlAffineSystem, value: Any) -> tuple[URef, Any]:
     """The reference input as a function of the state, and its recordable description.
 
-    ``value`` may be
-
-    - a number or a sequence of ``m`` numbers: a constant reference;
-    - the name of a method of ``system`` taking ``x`` (..., n) and returning (..., m)
-      (``"resistance_input"`` on ``acc_ames``: the force cancelling the road load
-      ``F_r(v)``, the CBF-CLF-Helper demo's ``u_ref``); the form a TOML file can hold;
-    - a callable ``x`` (..., n) -> (..., m) (from Python code).
+    ``value`` may be a number or ``m`` numbers (a constant reference), the name of a method of
+    ``system`` (``x`` (..., n) -> (..., m); ``"resistance_input"`` on ``acc_ames``; the form a TOML
+    file can hold) or a callable ``x`` (..., n) -> (..., m).
 
     Returns
     -------
@@ -64,30 +59,27 @@ def resolve_u_ref(system: ControlAffineSystem, value: Any) -> tuple[URef, Any]:
     """
     m = system.m
     if isinstance(value, str):
-        attr = getattr(system, value, None)
-        if not callable(attr):
+        fn = getattr(system, value, None)
+        if not callable(fn):
             raise InvalidArgument(
                 "u_ref", value, f"system {system.name!r} has no method {value!r} giving a reference input"
             )
-        probe = np.asarray(attr(np.zeros((2, system.n))))
-        if probe.shape != (2, m):
-            raise InvalidArgument("u_ref", value, f"{system.name}.{value}(x) must map (..., n) to (..., {m})")
-        return attr, value
-    if callable(value):
-        probe = np.asarray(value(np.zeros((2, system.n))))
-        if probe.shape != (2, m):
-            raise InvalidArgument("u_ref", value, f"u_ref(x) must map (..., n) to (..., {m}), gave {probe.shape}")
-        return value, getattr(value, "__name__", repr(value))
-    const = np.atleast_1d(as_float_array("u_ref", value))
-    if const.shape == (1,):
-        const = np.full(m, const[0])
-    if const.shape != (m,):
-        raise InvalidArgument("u_ref", value, f"expected a number, {m} numbers, a system method name or a callable")
+        where, described = f"{system.name}.{value}(x)", value
+    elif callable(value):
+        fn, where, described = value, "u_ref(x)", getattr(value, "__name__", repr(value))
+    else:
+        const = _per_input(system, "u_ref", value)
+        if const.shape != (m,):
+            raise InvalidArgument("u_ref", value, f"expected a number, {m} numbers, a system method name or a callable")
 
-    def constant(x: FloatArray) -> FloatArray:
-        return np.broadcast_to(const, (*np.shape(x)[:-1], m))
+        def constant(x: FloatArray) -> FloatArray:
+            return np.broadcast_to(const, (*np.shape(x)[:-1], m))
 
-    return constant, (const.tolist() if m > 1 else float(const[0]))
+        return constant, (const.tolist() if m > 1 else float(const[0]))
+    probe = np.asarray(fn(np.zeros((2, system.n))))
+    if probe.shape != (2, m):
+        raise InvalidArgument("u_ref", value, f"{where} must map (..., n) to (..., {m}), gave {probe.shape}")
+    return fn, described
 
 
 def lg_profile(system: ControlAffineSystem, fn: SetFunction) -> tuple[FloatArray, FloatArray, FloatArray]:
@@ -116,13 +108,10 @@ def lg_profile(system: ControlAffineSystem, fn: SetFunction) -> tuple[FloatArray
 
 
 def relative_degree_one_reason(system: ControlAffineSystem, spec: Spec, method: str) -> str | None:
-    """Why a first-order (relative degree 1) barrier/Lyapunov row cannot act on ``u``.
+    """Why a first-order (relative degree 1) barrier/Lyapunov row cannot act on ``u``, or None.
 
-    A row ``L_f h + L_g h u ...`` constrains ``u`` only where ``L_g h != 0``. If
-    ``L_g h_s = 0`` at every probe state, ``h_s`` has relative degree >= 2 and the
-    safety row is either void or infeasible; likewise a goal ``h_g`` with
-    ``L_g h_g = 0`` everywhere cannot be steered by the CLF row. ``None`` if both
-    act somewhere.
+    A row ``L_f h + L_g h u ...`` constrains ``u`` only where ``L_g h != 0``: with ``L_g h = 0`` at every
+    probe state, the safety row is void or infeasible, the CLF row cannot steer.
     """
     for fn, role in ((spec.safe, "safe"), (spec.goal, "goal")):
         X, _, zero = lg_profile(system, fn)

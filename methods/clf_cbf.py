@@ -23,9 +23,7 @@ class CLFCBF(SlackedCLFCBF):
     - ``clf``: ``L_f V + L_g V u + c V <= delta`` with ``V = h_g`` (soft, through ``delta``);
     - ``cbf``: ``L_f h_s + L_g h_s u + alpha(h_s) <= 0`` (hard).
 
-    With ``h_s <= 0`` safe (the paper's convention), the TAC 2017 condition
-    ``Lf h + Lg h u >= -alpha(h)`` on ``h = -h_s >= 0`` reads exactly as the ``cbf`` row
-    for odd ``alpha``.
+    The TAC 2017 condition ``Lf h + Lg h u >= -alpha(h)`` on ``h = -h_s >= 0`` is the ``cbf`` row for odd ``alpha``.
 
     Parameters
     ----------

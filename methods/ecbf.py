@@ -21,13 +21,10 @@ def second_lie_derivatives(
 ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
     """``h``, ``L_f h``, ``L_f^2 h`` and ``L_g L_f h`` at ``x`` (..., n).
 
-    With ``phi(x) = L_f h(x) = dh/dx . f``, ``L_f^2 h = dphi/dx . f`` and
-    ``L_g L_f h = dphi/dx . g``: directional derivatives of ``phi`` along the ``m + 1``
-    vector fields ``f, g_1 .. g_m``. ``dphi/dx . w = w' (d^2h/dx^2) f + dh/dx . (J_f w)``.
-    If ``fn.hess`` is given, the first term is exact and only ``J_f w`` (the
-    directional derivative of ``f``) is a central difference; otherwise the whole
-    ``dphi/dx . w`` is. The step along ``w`` is ``step (1 + |x|) / |w|``, so the error
-    is ``O(step^2)`` relative (exact for quadratic ``h`` with affine ``f``, up to rounding).
+    Directional derivatives of ``phi = L_f h`` along ``f, g_1 .. g_m``:
+    ``dphi/dx . w = w' (d^2h/dx^2) f + dh/dx . (J_f w)``, the first term exact when ``fn.hess`` is
+    given and ``J_f w`` a central difference, else the whole of it; the step along ``w`` is
+    ``step (1 + |x|) / |w|`` (error ``O(step^2)`` relative).
 
     Returns
     -------
@@ -71,14 +68,9 @@ class ECBF(SlackedCLFCBF):
     - ``ecbf``: ``L_f^2 h_s + L_g L_f h_s u + k1 L_f h_s + k0 h_s <= 0`` (hard), with
       ``k1 = p1 + p2``, ``k0 = p1 p2`` from the poles ``(p1, p2)``.
 
-    Sign convention: the ECBF condition for ``b >= 0`` safe is
-    ``L_f^2 b + L_g L_f b u + k1 L_f b + k0 b >= 0``; with ``b = -h_s`` it is the ``ecbf``
-    row. It is the cascade ``h1 = L_f h_s + p1 h_s``, ``hdot1 + p2 h1 <= 0``, so ``h_s``
-    stays ``<= 0`` from states with ``h_s <= 0`` **and** ``h1 = L_f h_s + p1 h_s <= 0``
-    (:meth:`initial_margin`); a start moving fast towards the boundary can violate it.
-
-    Second derivatives: see :func:`second_lie_derivatives` (the spec's optional
-    ``SetFunction.hess``, else central differences of ``L_f h``).
+    The ECBF condition on ``b = -h_s >= 0`` is this row. It is the cascade ``h1 = L_f h_s + p1 h_s``,
+    ``hdot1 + p2 h1 <= 0``: ``h_s`` stays ``<= 0`` only from starts with ``h1 <= 0`` too
+    (:meth:`initial_margin`). Second derivatives: :func:`second_lie_derivatives`.
 
     Parameters
     ----------

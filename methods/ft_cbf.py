@@ -22,14 +22,10 @@ class FTCBF(SlackedCLFCBF):
     - ``clf``: ``L_f V + L_g V u + c V <= delta`` (``V = h_g``, as ``clf_cbf``);
     - ``cbf``: ``L_f h_s + L_g h_s u <= -gamma sign(h_s) |h_s|^rho`` (hard).
 
-    Sign convention: the FCBF is stated for ``b >= 0`` safe as
-    ``L_f b + L_g b u >= -gamma sign(b) |b|^rho``. With ``b = -h_s`` this is
-    ``-hdot_s >= -gamma sign(-h_s)|h_s|^rho = gamma sign(h_s)|h_s|^rho``, i.e. the
-    ``cbf`` row above: ``alpha(r) = gamma sign(r)|r|^rho`` is odd, so the row keeps its
-    form. Inside (``h_s < 0``) it allows ``hdot_s <= gamma |h_s|^rho``; outside
-    (``h_s > 0``) it forces ``hdot_s <= -gamma h_s^rho``, i.e. a return to ``{h_s <= 0}``
-    within ``h_s(0)^(1-rho) / (gamma (1-rho))`` seconds. ``alpha`` is not Lipschitz at 0
-    for ``rho < 1``, so the QP solution need not be Lipschitz there.
+    The FCBF ``L_f b + L_g b u >= -gamma sign(b) |b|^rho`` on ``b = -h_s >= 0`` is this row, as
+    ``alpha`` is odd. Outside it forces a return to ``{h_s <= 0}`` within
+    ``h_s(0)^(1-rho) / (gamma (1-rho))`` s; ``alpha`` is not Lipschitz at 0 for ``rho < 1``, nor need the
+    QP solution be.
 
     Parameters
     ----------

@@ -19,13 +19,10 @@ __all__ = ["FxTCLFCBF", "fxt_settling_bound"]
 def fxt_settling_bound(mu: float, alpha1: float, alpha2: float, delta1: float = 0.0) -> float:
     """Upper bound ``T_bar`` (s) on the settling time of ``Vdot <= delta1 V - alpha1 V^g1 - alpha2 V^g2``.
 
-    ``g1 = 1 + 1/mu``, ``g2 = 1 - 1/mu``. With ``delta1 = 0``,
-    ``T_bar = mu pi / (2 sqrt(alpha1 alpha2))``; for ``delta1 < 2 sqrt(alpha1 alpha2)``,
-    ``T_bar = mu / (alpha1 k1) (pi/2 - atan k2)`` with
-    ``k1 = sqrt(4 alpha1 alpha2 - delta1^2) / (2 alpha1)`` and
-    ``k2 = -delta1 / sqrt(4 alpha1 alpha2 - delta1^2)`` (substitute ``y = V^(1/mu)``:
-    ``mu ydot <= -alpha1 y^2 + delta1 y - alpha2``). ``inf`` for
-    ``delta1 >= 2 sqrt(alpha1 alpha2)``: then no fixed-time bound follows.
+    ``g1 = 1 + 1/mu``, ``g2 = 1 - 1/mu``; with ``y = V^(1/mu)``, ``mu ydot <= -alpha1 y^2 + delta1 y - alpha2``,
+    so ``T_bar = mu pi / (2 sqrt(alpha1 alpha2))`` at ``delta1 = 0``, else
+    ``mu / (alpha1 k1) (pi/2 - atan k2)`` with ``k1 = sqrt(4 alpha1 alpha2 - delta1^2) / (2 alpha1)``,
+    ``k2 = -delta1 / sqrt(4 alpha1 alpha2 - delta1^2)``; ``inf`` for ``delta1 >= 2 sqrt(alpha1 alpha2)``.
     """
     if mu <= 1 or alpha1 <= 0 or alpha2 <= 0:
         raise InvalidArgument("mu, alpha1, alpha2", (mu, alpha1, alpha2), "need mu > 1, alpha1 > 0, alpha2 > 0")
@@ -52,8 +49,7 @@ class FxTCLFCBF(BarrierQP):
       (``delta2`` free, as in the paper);
     - ``delta2_nonneg`` (only with ``delta2_nonneg=True``): ``-delta2 <= 0``.
 
-    ``g1 = 1 + 1/mu``, ``g2 = 1 - 1/mu``. The linear cost ``q1 delta1`` (``q1 > 0``) rewards
-    ``delta1 < 0``, which shortens the settling bound (:meth:`settling_bound`).
+    ``g1 = 1 + 1/mu``, ``g2 = 1 - 1/mu``; ``q1 > 0`` rewards ``delta1 < 0``, shortening :meth:`settling_bound`.
 
     Parameters
     ----------
@@ -73,9 +69,8 @@ class FxTCLFCBF(BarrierQP):
     u_ref : float, sequence, str or callable, default 0.0
         Reference input (see ``clf_cbf``); the paper's cost has ``u_ref = 0``.
     delta2_nonneg : bool, default False
-        Add ``delta2 >= 0``. With ``delta2`` free, a sampled run that has stepped
-        outside (``h_s > 0``) may pick ``delta2 < 0`` and leave further; with
-        ``delta2 >= 0`` the row forbids ``hdot_s > 0`` there (and may then be infeasible).
+        Add ``delta2 >= 0``: outside (``h_s > 0``) a free ``delta2 < 0`` lets a run leave further; with
+        ``delta2 >= 0`` the row forbids ``hdot_s > 0`` there (and may be infeasible).
     """
 
     name: ClassVar[str] = "fxt_clf_cbf"

@@ -25,6 +25,8 @@ class PTZCBF(BarrierQP):
     - ``safety``: ``L_f h_s + L_g h_s u + delta2 h_s <= 0`` (28e);
     - ``delta2_nonneg`` (only with ``delta2_nonneg=True``): ``-delta2 <= 0``.
 
+    Refuses an ``h_s`` of relative degree >= 2: with ``L_g h_s = 0`` the free ``delta2`` satisfies (28e) alone.
+
     Parameters
     ----------
     gamma1, gamma2 : float, default 1000
@@ -37,12 +39,9 @@ class PTZCBF(BarrierQP):
         Safety-priority switch of the paper's Secs. 4.1/4.3: the stability row is
         switched off (``b = +inf``) while ``h_s(x) > s_bar``. ``None``: never.
     gain_cap : float, default 1e4
-        Cap on the prescribed-time gain ``T/(T - t)``, which is unbounded as
-        ``t -> T``. The cap engages only when ``T - t < T / gain_cap``; on a sampled
-        grid ``t_k = k dt`` the largest gain before ``T`` is ``T/dt``, so with
-        ``dt >= T / gain_cap`` (``dt >= 5e-4`` s for T = 5 s) it never engages. It
-        keeps the right-hand side finite for continuous-time checks sampling ``t``
-        arbitrarily close to ``T``.
+        Cap on the prescribed-time gain ``T/(T - t)`` (unbounded as ``t -> T``), >= 1. On a grid
+        ``t_k = k dt`` with ``dt >= T / gain_cap`` it never engages; it keeps checks sampling ``t``
+        close to ``T`` finite.
     delta2_nonneg : bool, default False
         Add ``delta2 >= 0`` (a true class-K gain). The paper leaves ``delta2`` free.
     """

@@ -1,17 +1,10 @@
 """Waypoint tasks (the seed's Fig. 1): a sequence of goal sets with deadlines, one base method.
 
-The seed's Fig. 1 sketches a robot that enters ``G_1`` by ``T_1``, then ``G_2`` by ``T_2``, ...
-Here that is a :class:`SegmentedSpec` (goal ``h_g^k`` and duration ``T_k`` per segment, one safe
-set and input set) and the method ``segmented``, which wraps any registered base method:
-at ``(x, t)`` it finds the active segment ``k`` from ``t`` (segment ``k`` spans
-``[t_k, t_k + T_k)``, ``t_k = T_1 + ... + T_{k-1}``; the last one also everything after) and
-returns the QP of the base method built on segment ``k``'s spec at the *segment-local* time
-``t - t_k``, so PT-ZCBF's gain ``T_k/(T_k - (t - t_k))`` restarts at every waypoint. Switching is
-by time only (``build(x, t)`` stays a pure function); every segment's QP has the same
-variables, rows and ``H``, so the QP structure is fixed over the run.
-
-A plain method given a :class:`SegmentedSpec` sees an ordinary :class:`Spec`: the last goal and
-the total time ``T = sum T_k`` ("reach the final goal by the end", ignoring the waypoints).
+A :class:`SegmentedSpec` holds a goal ``h_g^k`` and duration ``T_k`` per segment (one safe set and
+input set); the method ``segmented`` returns, at ``(x, t)``, the QP of any registered base method
+built on the active segment's spec at the segment-local time ``t - t_k`` (so PT-ZCBF's gain restarts
+at every waypoint). Switching is by time only; every segment's QP has the same variables, rows and
+``H``. A plain method sees an ordinary :class:`Spec`: the last goal and the total time ``T = sum T_k``.
 """
 
 from __future__ import annotations
@@ -71,11 +64,7 @@ class SegmentedSpec(Spec):
         return np.concatenate([[0.0], np.cumsum([s.T for s in self.segments])[:-1]])
 
     def segment_at(self, t: FloatArray) -> tuple[np.ndarray, FloatArray]:
-        """Active segment index and segment-local time for ``t`` (...).
-
-        A sample within ``1e-9 T`` of a boundary counts as the later segment, so
-        ``t_k = k dt`` on a boundary starts the new segment exactly there.
-        """
+        """Active segment index and segment-local time for ``t`` (...); within ``1e-9 T`` of a boundary: the later."""
         t = np.asarray(t, dtype=np.float64)
         starts = self.starts
         idx = np.searchsorted(starts[1:], t + 1e-9 * self.T, side="right")
@@ -175,8 +164,7 @@ class SegmentedMethod(Method):
         return Switched(select, tuple(cases))
 
     def _build(self, x: FloatArray, t: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """Each segment's base QP at its local time ``max(t - t_k, 0)``; the active one chosen by
-        :meth:`SegmentedSpec.segment_at`'s rule (the last ``k`` with ``t + 1e-9 T >= t_k``), with ``np.where``."""
+        """Each segment's base QP at its local time; the active one (as :meth:`SegmentedSpec.segment_at`) by where."""
         spec: SegmentedSpec = self.spec  # type: ignore[assignment]
         starts = spec.starts
         t = np.asarray(t, dtype=np.float64)

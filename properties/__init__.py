@@ -1,5 +1,4 @@
 """Property checks of the paper's claims (installed as ``ptzcbf_bench.properties``).
 
-Each check is a plain function registered through the ``ptzcbf_bench.properties``
-entry point group; see issue 4 for the full property table.
+Each check is a plain function registered through the ``ptzcbf_bench.properties`` entry point group.
 """

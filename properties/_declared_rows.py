@@ -1,9 +1,7 @@
 """The rows a method declares, rebuilt from ``f``, ``g`` and ``h`` (the reference side of ``qp_encodes_conditions``).
 
-Not a property plugin (no entry point): :func:`declared_rows` turns a method's
-:meth:`~ptzcbf_bench.model.method.Method.row_meanings` (or its older ``paper_rows`` hook) at
-``(x, t)`` into :class:`PaperRow` objects, each with the tolerance of its entries; the property
-:mod:`ptzcbf_bench.properties.qp_encodes_conditions` compares the QP's rows with them.
+Not a property plugin: :func:`declared_rows` turns a method's ``row_meanings()`` (or its older
+``paper_rows`` hook) at ``(x, t)`` into :class:`PaperRow` objects, each with the tolerance of its entries.
 """
 
 from __future__ import annotations

@@ -1,25 +1,16 @@
 """``control_sharing``: Assumption 2 — on the boundary of S_s some u in U makes h_s decrease.
 
-For every sampled ``x`` with ``h_s(x) = 0`` it computes
-``r*(x) = min_{u in U} L_f h_s(x) + L_g h_s(x) u``, exactly: in closed form for a
-box (each input at the bound opposite to the sign of ``L_g h_s``), by an LP for a
-polytope. The assumption needs ``r* < 0``. It concerns the system and spec, not the
-method, so its verdict is the same for every method on one scenario.
+For every sampled ``x`` with ``h_s(x) = 0``, ``r*(x) = min_{u in U} L_f h_s + L_g h_s u`` exactly
+(:func:`best_safety_rate`) must be ``< 0``: strict, so ``r* = 0`` fails, in both modes (the note
+counts the failing samples with ``L_g h_s = 0`` and with ``r* = 0`` exactly). The verdict concerns
+the system and spec only, the same for every method on one scenario.
 
-``certify=True`` (``ptzcbf-bench verify --certify``) proves or refutes it on the whole
-declared box instead of samples (:mod:`ptzcbf_bench.verify.certify_sharing`): ``box``
-overrides coordinates (``["v_f=0:40"]`` or ``{"v_f": (0, 40)}``), ``min_width`` is the
-smallest relative box width, ``budget_s`` the seconds of branch and bound.
+``certify=True`` (``ptzcbf-bench verify --certify``) decides it on the whole declared box
+(:mod:`ptzcbf_bench.verify.certify_sharing`): ``box`` overrides coordinates (``["v_f=0:40"]`` or
+``{"v_f": (0, 40)}``), ``min_width`` is the smallest relative box width, ``budget_s`` the seconds of
+branch and bound.
 
-The claim is strict, ``r* < 0``, in both modes: a sample with ``r* = 0`` fails, and the note counts
-the failing samples with ``L_g h_s = 0`` (degenerate, typically a set of measure zero) and with
-``r* = 0`` exactly (only the strict inequality fails); the certified mode reports such a set as
-refuted points (``point_witnesses``) with the boxes around them undecided, so the two modes give
-the same verdict on it.
-
-Findings are grouped by where the best input sits (signature): ``"L_g h_s = 0 (degenerate)"``
-(no input acts on ``h_s``: ``L_f h_s >= 0`` decides alone), else ``"best input at <rows>"`` (the
-rows of U it sits on, e.g. ``input_lower``) or ``"best input inside U"``.
+Findings are grouped by where the best input sits (:func:`sharing_signature`).
 """
 
 from __future__ import annotations
@@ -64,10 +55,15 @@ def best_safety_rate(
     return lf + float(lg @ u), u, lf, lg
 
 
+def _rows_at(U: InputSet, u: FloatArray, rtol: float) -> list[str]:
+    """The rows of U that ``u`` (m,) sits on, to ``rtol (1 + |b_u|)``."""
+    return [U.row_names[i] for i in np.flatnonzero(U.A_u @ u >= U.b_u - rtol * (1 + np.abs(U.b_u)))]
+
+
 def describe_input(U: InputSet, u: FloatArray, names: tuple[str, ...], rtol: float = 1e-9) -> str:
     """``"u = -4046.6 (at input_lower)"``: the input and which rows of U it sits on."""
     vals = ", ".join(f"{n} = {v:.6g}" for n, v in zip(names, np.asarray(u).ravel()))
-    on = [U.row_names[i] for i in np.flatnonzero(U.A_u @ u >= U.b_u - rtol * (1 + np.abs(U.b_u)))]
+    on = _rows_at(U, u, rtol)
     return f"{vals}" + (f" (at {', '.join(on)})" if on else " (inside U)")
 
 
@@ -78,7 +74,7 @@ def sharing_signature(U: InputSet, u: FloatArray, lg: FloatArray, rtol: float = 
     u = np.asarray(u, dtype=np.float64)
     if not np.all(np.isfinite(u)):
         return "best input unbounded"
-    on = [U.row_names[i] for i in np.flatnonzero(U.A_u @ u >= U.b_u - rtol * (1 + np.abs(U.b_u)))]
+    on = _rows_at(U, u, rtol)
     return f"best input at {', '.join(on)}" if on else "best input inside U"
 
 

@@ -1,31 +1,14 @@
 """``convergence_by_T``: Theorem 1 — h_g(x(t)) <= eps from t = T on, while the safety constraint is inactive.
 
-Each example is a closed-loop run. Every method is judged on the same footing: the judged
-samples are those with ``t >= T`` at which the **safety constraint is inactive**, defined
-alike for all methods (:func:`safety_inactive`):
+Each example is a closed-loop run; ``max h_g`` over the judged samples must stay ``<= eps`` (default
+the spec's ``extras["goal_eps"]``, else 0.01). Judged are the samples with ``t >= T`` where the safety
+constraint is inactive, alike for every method: ``h_s <= s_bar`` when the scenario declares a
+safety-priority level (:func:`safety_inactive`), and the safety row not shaping ``u`` (the QP without
+it gives the same ``u``: :func:`worst_judged`). Whether the row is *tight* is not used: a row relaxed
+by a decision variable (PT-ZCBF's ``delta2 h_s``) is tight at almost every solution. A row the method
+switches off is no excuse of its own: the cause names it. A run with no judged sample says nothing.
 
-- ``h_s(x) <= s_bar`` when the scenario declares a safety-priority level ``s_bar`` (a case
-  parameter: the seed ACC's -10 / -20 m), the same threshold for every method — PT-ZCBF
-  switches its stability row off above it, and a method that keeps its row on is not held
-  to the goal there either (the leader's slow-down is the same physics for both);
-- the safety row does not shape the input: the same QP without it gives the same ``u``
-  (:func:`worst_judged`; tested, one solve each, only at samples past ``eps``).
-
-A row the method switches off is *not* an excuse of its own: PT-ZCBF's switch is the
-scenario's ``s_bar`` (excused for every method by the first clause), and a method that
-drops its stability row elsewhere is judged there — the cause then names the row.
-Whether the safety row is *tight* is not used: a row relaxed by a decision variable (PT-ZCBF's
-``delta2 h_s``) is tight at almost every solution; whether removing it changes ``u`` is the same
-question for every method.
-
-The quantity is ``max h_g`` over them, which must stay ``<= eps``
-(``eps`` defaults to the spec's ``extras["goal_eps"]``, else 0.01: ``|v_f - v_d| <= 0.1``
-for the ACC). A run with no judged sample says nothing. The first entry time into
-``{h_g <= eps}`` is recorded.
-
-No Monte Carlo bound over the initial set: whether a sample is judged depends on whether the
-safety row shapes ``u`` there (one QP solve without it per sample), which the batch engine's
-per-run metrics cannot tell; the note says so (:data:`NO_BOUND`).
+No Monte Carlo bound over the initial set (:data:`NO_BOUND`).
 """
 
 # ruff: noqa: N999 - the module is named by its registry key, like every property

@@ -1,27 +1,18 @@
 """``forward_invariance``: Theorem 3 / Lemma 1 — closed-loop runs from x0 in S_s stay in S_s.
 
-Each example is a closed-loop run of the scenario (its own cases, then a search
-over its swept parameter); the quantity is ``max_t h_s(x(t))``, which must stay
-``<= tol``. A run whose ``x0`` is outside S_s says nothing; a run is judged only up
-to its first sample outside the case's validity limits (``Case.validity``, e.g. the
-ACC's ``D >= 0``: past a collision the model means nothing), and the verdict says so.
+Each example is a closed-loop run; ``max_t h_s(x(t))`` must stay ``<= tol``. A run from outside S_s
+says nothing; a run is judged up to its first sample outside ``Case.validity`` (the verdict says so).
 
-At the first sample past the boundary the cause is diagnosed, in this order, with
-quantities computed apart from the method (:mod:`ptzcbf_bench.verify.diagnose`:
-finite-difference Lie derivatives of ``h_s`` along ``f + g u``, LP feasibility):
+At the first sample past the boundary the cause is diagnosed apart from the method
+(:mod:`ptzcbf_bench.verify.diagnose`), in this order (:func:`_signature`):
 
-1. was the method's safety row there at every step before the crossing, or switched off
-   (``b = +inf``) / absent — signature ``"safety row switched off"`` / ``"safety row absent"``;
-2. does the row at the step before encode ``L_f h_s + L_g h_s u <= -alpha(h_s)`` (input
-   coefficients along ``L_g h_s``, ``dh_s/dt <= 0`` on ``h_s = 0`` with the QP rebuilt there) —
-   ``"safety row mismatch"`` / ``"safety row slackened"``;
-3. did solves fail before the crossing on QPs that were feasible — ``"solver failure: <name>"``;
-4. could any input still make ``h_s`` decrease there — ``"assumption2 fails"``;
-5. did solves fail on infeasible QPs — ``"method infeasible: rows [...]"``;
-6. else the row held and ``h_s`` grew between samples — ``"zero-order hold"`` (an input at its
-   bound is noted, not blamed: the audited row allowed it).
-
-Each signature is a finding with its own shrunk counterexample.
+1. the safety row switched off (``b = +inf``) or absent before the crossing;
+2. the row does not encode ``L_f h_s + L_g h_s u <= -alpha(h_s)``: ``"safety row mismatch"`` /
+   ``"safety row slackened"``;
+3. solves failed on feasible QPs: ``"solver failure: <name>"``;
+4. no input makes ``h_s`` decrease there: ``"assumption2 fails"``;
+5. solves failed on infeasible QPs: ``"method infeasible: rows [...]"``;
+6. else ``h_s`` grew between samples: ``"zero-order hold"``.
 """
 
 from __future__ import annotations
@@ -30,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from ptzcbf_bench.properties.control_sharing import describe_input
 from ptzcbf_bench.verify.core import CheckContext, Evaluation, Outcome, RunRecord, property_check
 from ptzcbf_bench.verify.diagnose import audit_safety_row, best_rate, describe_audit, safety_row
 from ptzcbf_bench.verify.findings import find_runs, merge_findings
@@ -88,7 +80,7 @@ def crossing_diagnosis(rec: RunRecord, tol: float, solver: str = "the solver") -
         "applied_u_at_bound": bool(np.any(U.A_u @ u >= U.b_u - 1e-7 * (1 + np.abs(U.b_u)))),
         "applied_dh_s_dt": lf + float(lg @ u),
         "best_dh_s_dt": float(r),
-        "best_u": _describe_input(U, u_best, case.system.input_names),
+        "best_u": describe_input(U, u_best, case.system.input_names),
         "solver_status_before": str(rec.status[kb]),
         "fallback_steps_before": int(np.sum(rec.status[: k + 1] != "optimal")),
         "solver_failures_before": sum(1 for s in rej.get("solver_steps", []) if s <= k),
@@ -102,9 +94,7 @@ def crossing_diagnosis(rec: RunRecord, tol: float, solver: str = "the solver") -
 
 
 def _signature(d: dict[str, Any], scan: dict[str, Any], audit: dict[str, Any], solver: str, conflict: list[str]) -> str:
-    if scan:
-        return "safety row absent" if scan["row_status"] == "absent" else "safety row switched off"
-    st = audit.get("status")
+    st = scan["row_status"] if scan else audit.get("status")
     if st in ("absent", "off"):
         return "safety row absent" if st == "absent" else "safety row switched off"
     if st in ("direction", "mismatch"):
@@ -118,12 +108,6 @@ def _signature(d: dict[str, Any], scan: dict[str, Any], audit: dict[str, Any], s
     if d["method_failures_before"]:
         return f"method infeasible: rows {conflict}"
     return "zero-order hold"
-
-
-def _describe_input(U: Any, u: np.ndarray, names: tuple[str, ...], rtol: float = 1e-9) -> str:
-    vals = ", ".join(f"{n} = {v:.6g}" for n, v in zip(names, np.asarray(u).ravel()))
-    on = [U.row_names[i] for i in np.flatnonzero(U.A_u @ u >= U.b_u - rtol * (1 + np.abs(U.b_u)))]
-    return f"{vals}" + (f" (at {', '.join(on)})" if on else " (inside U)")
 
 
 def _eval(ctx: CheckContext, overrides: dict[str, float], tol: float, seen: dict[str, Any]) -> Evaluation | None:

@@ -1,19 +1,13 @@
 """``input_bounds``: (28b) — every input the controller outputs lies in U.
 
-Two stages: the QP's answer at sampled ``(x, t)`` (anywhere in the sampling box,
-near and on the boundary of S_s, times around T), and every sample of the
-closed-loop runs (fallback inputs included). The quantity is the largest scaled
-violation ``max_i (A_u u - b_u)_i / (1 + |b_u,i|)``, which must stay ``<= tol``.
-The cause separates a method whose QP lacks, switched off or loosened a row of U
-(:func:`input_row_status`: "loosened by 10%" names the QP's bound against U's) from a
-solver whose answer leaves U although the row is there, and from a held (fallback) input;
-each is its own finding (signatures ``"input rows missing: [...]"``, ``"input rows loosened: [...]"``,
-``"solver accuracy: <name>"``, ``"fallback input"``).
+The QP's answer at sampled ``(x, t)`` and every sample of the closed-loop runs (fallback inputs
+included) must have ``max_i (A_u u - b_u)_i / (1 + |b_u,i|) <= tol``. Findings: ``"input rows missing:
+[...]"``, ``"input rows loosened: [...]"`` (the QP lacks, switched off or loosened a row of U:
+:func:`input_row_status`), ``"solver accuracy: <name>"``, ``"fallback input"``.
 
-Over a scenario's initial set, a Monte Carlo stage (:func:`~ptzcbf_bench.verify.optimise.bound_stage`,
-the context's shared draws through the batch engine) bounds the probability that a run's
-``max_input_violation`` exceeds ``tol``; a violating draw becomes a finding only when the check's
-own run (the context's solver) leaves U there too.
+A Monte Carlo stage over the initial set (:func:`~ptzcbf_bench.verify.optimise.bound_stage`) bounds the
+probability that a run's ``max_input_violation`` exceeds ``tol``; a violating draw becomes a finding
+only when the check's own run leaves U there too.
 """
 
 from __future__ import annotations
@@ -208,12 +202,14 @@ def _cause(ctx: CheckContext, ev: Evaluation) -> str:
     )
 
 
-def _mc_margin(frame: Any, tol: float) -> Any:
-    """``tol - max_input_violation`` per run of the shared draws; None when the runs lack it (an input set
-    without rows, or runs not from the batch engine); a NaN (no finite input) counts as a violation."""
-    if "max_input_violation" not in frame or frame["max_input_violation"].isna().all():
+def column_margin(frame: Any, column: str, tol: float) -> Any:
+    """``tol - frame[column]`` per run of the shared draws (a NaN counts as a violation).
+
+    None when the runs lack the column (e.g. an input set without rows, or runs not from the batch engine).
+    """
+    if column not in frame or frame[column].isna().all():
         return None
-    return tol - np.asarray(frame["max_input_violation"], dtype=np.float64)
+    return tol - np.asarray(frame[column], dtype=np.float64)
 
 
 @property_check(
@@ -224,7 +220,10 @@ def input_bounds(ctx: CheckContext, tol: float = 1e-7) -> Outcome:
     p_found, p_stats = find_points(ctx, strat, lambda e: _point(ctx, e, tol))
     r_found, r_stats = find_runs(ctx, lambda o: _run(ctx, o, tol))
     bound, sampled = bound_stage(
-        ctx, lambda o: _run(ctx, o, tol), margin_of=lambda f: _mc_margin(f, tol), event="max scaled violation > tol"
+        ctx,
+        lambda o: _run(ctx, o, tol),
+        margin_of=lambda f: column_margin(f, "max_input_violation", tol),
+        event="max scaled violation > tol",
     )
     stats: dict[str, Any] = {"points": p_stats, "runs": r_stats}
     if bound is not None:

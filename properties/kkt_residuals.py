@@ -1,34 +1,18 @@
 """``kkt_residuals``: every solve the solver calls optimal passes the independent KKT check.
 
-For each solve whose solver *claimed* success — at sampled ``(x, t)`` and at every
-sample of the closed-loop runs — the scaled residuals of
-:func:`ptzcbf_bench.model.qp.residuals` (primal violation, dual residual, duality gap,
-multiplier signs; each relative to its own scale) are divided by the check's
-tolerance; the largest ratio must stay ``<= 1``. Solves the solver itself
-declared infeasible or failed are ``qp_feasible``'s business, not this one's.
-A solver that gives no multipliers is judged on the primal residual only.
+For each solve whose solver *claimed* success (at sampled ``(x, t)`` and along the closed-loop runs)
+the scaled residuals of :func:`ptzcbf_bench.model.qp.residuals` over the check's tolerance must stay
+``<= 1``; a solve fails exactly where the independent check fails it (``Solution.status`` is
+``inaccurate`` after a claimed success). Solves declared infeasible or failed are ``qp_feasible``'s;
+a solver without multipliers is judged on the primal residual only.
 
-The cause names which part of the answer is wrong (:func:`answer_diagnosis`), not only the
-largest ratio: a point moved off the optimum breaks stationarity *because* it moved, so a
-dual residual is not by itself evidence against the multipliers. In this order:
+The cause names the part of the answer that is wrong (:func:`answer_diagnosis`, signature
+``"<solver>: <part>"``), in this order, since a point moved off the optimum drags the dual residual
+with it: ``primal violation`` (a row violated), ``primal not optimal`` (feasible, but no ``y >= 0``
+on its active rows makes it stationary), ``multipliers`` (the solver's own ``y`` fail). A run's
+worst step is solved again by a fresh solver; if that passes (a warm-start effect) the cause says so.
 
-1. ``primal violation``: a row is violated beyond the tolerance (the row, by how much); the
-   answer is not feasible whatever the multipliers say.
-2. ``primal not optimal``: the point is feasible, but no multipliers ``y >= 0`` on the rows
-   active at it make it stationary (non-negative least squares on those rows): the point
-   itself is off the optimum.
-3. ``multipliers``: the point is feasible and optimal (such ``y >= 0`` exist), so what fails
-   is the solver's own multipliers (``dual_sign``, ``dual``, ``gap``).
-
-Findings are grouped by that part (signature ``"<solver>: primal violation"``). A solve fails
-exactly where the independent check fails it (``Solution.status`` is ``inaccurate`` after a
-claimed success); the multiplier-sign violation is scaled as the check scales it. At a run's
-worst step the QP is rebuilt with ``Method.build`` and solved again by a fresh solver; if
-the fresh answer passes (a solver whose answer depends on its warm start), the cause says
-so and falls back on the recorded residuals.
-
-No Monte Carlo bound over the initial set: the batch engine solves with its own exact solver (gi),
-so its runs say nothing about the residuals of the context's solver; the note says so (:data:`NO_BOUND`).
+No Monte Carlo bound over the initial set (:data:`NO_BOUND`).
 """
 
 from __future__ import annotations
@@ -62,6 +46,15 @@ def residual_ratio(res: np.ndarray, tol: Tolerance) -> tuple[np.ndarray, np.ndar
     return r.max(axis=-1), r.argmax(axis=-1)
 
 
+def _dual_scale(qp: QP, z: np.ndarray, aty: np.ndarray) -> float:
+    """``1 + max(|Hz|, |q|, |A'y|)``: the scale of the stationarity residual and of the sign violation."""
+    return 1.0 + max(
+        float(np.abs(qp.H @ z).max(initial=0.0)),
+        float(np.abs(qp.q).max(initial=0.0)),
+        float(np.abs(aty).max(initial=0.0)),
+    )
+
+
 def answer_diagnosis(qp: QP, z: np.ndarray, y: np.ndarray | None, tol: Tolerance) -> dict[str, Any]:
     """Which part of a solver's answer ``(z, y)`` to ``qp`` fails, independently of ``y``'s values.
 
@@ -79,12 +72,10 @@ def answer_diagnosis(qp: QP, z: np.ndarray, y: np.ndarray | None, tol: Tolerance
     Returns
     -------
     dict
-        ``part`` (one of :data:`PARTS`, or ``"none"`` when the answer passes), ``row`` and
-        ``primal_rel`` (the most violated active row and its scaled violation),
-        ``stationarity_rel`` (the scaled residual ``||Hz + q + A_S' y*||`` with the best
-        ``y* >= 0`` on the rows ``S`` active at ``z``: non-negative least squares) and
-        ``components`` (the scaled residuals of the solver's own ``y`` over tolerance,
-        by name, as the check computes them).
+        ``part`` (one of :data:`PARTS`, or ``"none"``), ``row`` and ``primal_rel`` (the most violated
+        active row, its scaled violation), ``stationarity_rel`` (scaled ``||Hz + q + A_S' y*||`` with the
+        best ``y* >= 0`` on the rows ``S`` active at ``z``, by non-negative least squares) and
+        ``components`` (the scaled residuals of the solver's own ``y`` over tolerance, by name).
     """
     act = np.flatnonzero(np.isfinite(qp.b))
     A, b = qp.A[act], qp.b[act]
@@ -100,23 +91,14 @@ def answer_diagnosis(qp: QP, z: np.ndarray, y: np.ndarray | None, tol: Tolerance
         aty = A[near].T @ y_star
     else:
         aty = np.zeros_like(g)
-    d_scale = 1.0 + max(
-        float(np.abs(qp.H @ z).max(initial=0.0)),
-        float(np.abs(qp.q).max(initial=0.0)),
-        float(np.abs(aty).max(initial=0.0)),
-    )
-    stat_rel = float(np.abs(g + aty).max(initial=0.0)) / d_scale
+    stat_rel = float(np.abs(g + aty).max(initial=0.0)) / _dual_scale(qp, z, aty)
     comps: dict[str, float] = {}
     if primal_rel > tol.primal:
         comps["primal"] = primal_rel / tol.primal
     if y is not None and np.all(np.isfinite(y[act])):
         ya = y[act]
         aty_s = A.T @ ya
-        ds = 1.0 + max(
-            float(np.abs(qp.H @ z).max(initial=0.0)),
-            float(np.abs(qp.q).max(initial=0.0)),
-            float(np.abs(aty_s).max(initial=0.0)),
-        )
+        ds = _dual_scale(qp, z, aty_s)
         zhz, qz, by = float(z @ qp.H @ z), float(qp.q @ z), float(b @ ya)
         rel = {
             "dual": float(np.abs(g + aty_s).max(initial=0.0)) / ds,
@@ -142,12 +124,6 @@ def answer_diagnosis(qp: QP, z: np.ndarray, y: np.ndarray | None, tol: Tolerance
     }
 
 
-def _fresh_diagnosis(ctx: CheckContext, x: np.ndarray, t: float, overrides: dict[str, Any]) -> dict[str, Any]:
-    """:func:`answer_diagnosis` of a fresh solve of the QP at ``(x, t)`` by the context's solver."""
-    qp, sol = ctx.solve(ctx.method(overrides), x, t)
-    return answer_diagnosis(qp, np.asarray(sol.z, dtype=np.float64), sol.y, ctx.tolerance)
-
-
 def _point(ctx: CheckContext, example: Any) -> Evaluation | None:
     overrides, x, t = example
     method = ctx.method(overrides)
@@ -155,8 +131,7 @@ def _point(ctx: CheckContext, example: Any) -> Evaluation | None:
     if sol.claimed.value not in _CLAIMED_SOLVED:
         return None
     r = sol.residuals
-    # the sign violation scaled as the check scales it (Residuals.dual_sign is unscaled), so that
-    # this evaluation fails exactly where the independent check does
+    # Residuals.dual_sign is unscaled: scaled as the check scales it, this fails where the check does
     vec = np.array([r.primal_rel, r.dual_rel, r.gap_rel, _sign_rel(qp, sol.z, sol.y, r.dual_sign)])
     ratio, which = residual_ratio(vec, ctx.tolerance)
     ev = Evaluation(
@@ -188,12 +163,7 @@ def _sign_rel(qp: QP, z: np.ndarray, y: np.ndarray | None, neg: float) -> float:
     act = np.isfinite(qp.b)
     z = np.asarray(z, dtype=np.float64)
     aty = qp.A[act].T @ np.asarray(y, dtype=np.float64)[act]
-    scale = 1.0 + max(
-        float(np.abs(qp.H @ z).max(initial=0.0)),
-        float(np.abs(qp.q).max(initial=0.0)),
-        float(np.abs(aty).max(initial=0.0)),
-    )
-    return float(neg) / scale
+    return float(neg) / _dual_scale(qp, z, aty)
 
 
 def _signature(solver: str, d: dict[str, Any]) -> str:
@@ -208,11 +178,9 @@ def _run(ctx: CheckContext, overrides: dict[str, float]) -> Evaluation | None:
         return None
     ratio, which = residual_ratio(rec.residuals, ctx.tolerance)
     ratio = np.where(claimed, ratio, -np.inf)
-    # a step fails where the independent check failed it (status "inaccurate" after a claimed
-    # success): the recorded dual_sign is unscaled, so its ratio alone could fail a step the check passed
+    # failed where the check failed it: the recorded dual_sign is unscaled, its ratio alone could mislead
     over = claimed & (rec.status != "optimal")
-    # the step to show: the worst primal violation if any failing step has one (a moved point drags
-    # the dual residual with it, so the largest ratio alone would hide it), else the worst ratio
+    # shown: the worst primal violation if a failing step has one (it drags the dual residual along)
     p_over = over & (rec.residuals[:, 0] > ctx.tolerance.primal)
     if p_over.any():
         k = int(np.argmax(np.where(p_over, rec.residuals[:, 0], -np.inf)))
@@ -231,7 +199,8 @@ def _run(ctx: CheckContext, overrides: dict[str, float]) -> Evaluation | None:
         steps_claimed=int(np.sum(claimed)),
     )
     if ev.failed:
-        d = _fresh_diagnosis(ctx, rec.traj.x[k], float(rec.traj.t[k]), overrides)
+        qp, sol = ctx.solve(ctx.method(overrides), rec.traj.x[k], float(rec.traj.t[k]))  # a fresh solve
+        d = answer_diagnosis(qp, np.asarray(sol.z, dtype=np.float64), sol.y, ctx.tolerance)
         d["fresh_solve"] = d["part"] != "none"
         if d["part"] == "none":  # not reproduced by a fresh solve: judge the recorded residuals
             d["part"] = PARTS[0] if rec.residuals[k, 0] > ctx.tolerance.primal else PARTS[2]

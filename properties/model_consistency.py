@@ -1,24 +1,17 @@
 """``model_consistency``: the plant, the model the method sees, and the spec agree with themselves.
 
-Self-consistency audits that every other claim rests on, run without any simulation:
+Audits every other claim rests on, without simulation:
 
-- **plant vs model**: the system's ``dynamics(x, u)`` (what the engines integrate) against
-  ``f(x) + g(x) u`` (what every method builds its rows from) at sampled states and inputs of
-  ``U`` (its vertices and midpoint for a box, ``0`` and random points otherwise). A ``dynamics``
-  with a mass 10 % off the ``f``, ``g`` the method sees passes every run-based check with a
-  margin; here it fails, naming the state component and the relative error;
-- **spec gradients**: every spec function's ``grad`` against central differences of its
-  ``value`` (and ``hess``, where given, against differences of ``grad``), with the differences'
-  own error estimate (the step halved) in the tolerance. A wrong ``grad_h_s`` is the spec's
-  fault: ``qp_encodes_conditions`` names this audit instead of the method's row;
-- **applied input vs QP optimum**: :func:`applied_input_mismatch` compares what a controller
-  applies with the solver's optimum of the same QP (a controller that post-processes). Verify's
-  runs use :class:`~ptzcbf_bench.model.controller.QPController`, audited here at the scenario's
-  ``x0``; a user's own controller is audited with the function.
+- **plant vs model**: ``dynamics(x, u)`` (what the engines integrate) against ``f(x) + g(x) u`` (what
+  the rows are built from) at sampled states and inputs of ``U`` (:func:`input_samples`);
+- **spec gradients**: every spec function's ``grad`` (and ``hess``) against central differences of
+  its ``value`` (``grad``), the differences' error estimate in the tolerance;
+- **applied input vs QP optimum**: :func:`applied_input_mismatch` on verify's
+  :class:`~ptzcbf_bench.model.controller.QPController` at the scenario's ``x0``.
 
 Signatures: ``"plant dynamics disagrees with f + g u"``, ``"spec function 'h_s': its gradient
-disagrees with its values"``, ``"spec function 'h_s': its Hessian disagrees with its gradient"``,
-``"the applied input differs from the QP optimum"``.
+disagrees with its values"`` (or ``its Hessian ... its gradient``), ``"the applied input differs
+from the QP optimum"``.
 """
 
 from __future__ import annotations

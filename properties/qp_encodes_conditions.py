@@ -1,37 +1,22 @@
 """``qp_encodes_conditions``: every QP row encodes the condition its method declares for it.
 
-A pointwise audit, no simulation: at states drawn from S_s (inside, near and on its
-boundary; :func:`~ptzcbf_bench.verify.strategies.case_states`) and the scenario's own
-``x0``, at times over ``[0, horizon]`` (the step grid ``t_k = k dt``, ``T`` and the steps
-around it, segment starts), it builds the method's QP at ``(x, t)`` and compares every row with
-the row rebuilt here from what the method **declares** the row means
-(:meth:`~ptzcbf_bench.model.method.Method.row_meanings`, the vocabulary of
-:mod:`ptzcbf_bench.model.rows`), for any method, built-in or written from scratch, with no
-lineage:
+A pointwise audit, no simulation: at states of S_s and the scenario's ``x0``, at times over
+``[0, horizon]`` (the step grid, ``T`` and the steps around it, segment starts), the method's QP is
+compared row by row, by name and up to a positive factor, with the rows rebuilt from what the method
+**declares** (:meth:`~ptzcbf_bench.model.method.Method.row_meanings`, rebuilt by
+:mod:`ptzcbf_bench.properties._declared_rows` from ``f``, ``g`` and differences of the spec's ``h``).
 
-- ``L_f h`` and ``L_g h`` by central differences of the spec's ``h`` along the system's ``f`` and
-  ``g``'s columns (:func:`~ptzcbf_bench.properties.model_consistency.fd_directional`), never the
-  method's own Lie derivatives nor the spec's gradient; the tolerance of such an entry is
-  ``FD_RTOL`` of its magnitude plus ten times the differences' own error estimate. Second
-  derivatives (:class:`~ptzcbf_bench.model.rows.HOCBF`) difference ``grad h . f``
-  (``HO_RTOL``); input rows and slack signs are exact (``RTOL``);
-- ``alpha(h, t)``, rates and switches are the declared callables, at the QP's ``(x, t)``;
-- rows matched by name and compared up to a positive factor (a row may be normalised): a declared
-  row that is missing, switched off where its declaration keeps it (or on where the declared
-  switch drops it), reversed, or with other numbers **fails**, the cause naming the row, its
-  reference and how it differs (a right-hand side "loosened by x %" or "tightened by x %", the
-  gain ``alpha(h, t)`` the row implies); signature ``"row 'stability' does not encode its
-  declared condition"``;
-- a row the method does **not** declare (nor as :class:`~ptzcbf_bench.model.rows.Extra`) that
-  cuts into the feasible set of the declared rows (an LP: ``max a z`` over them exceeds its
-  ``b``) is a finding (``"row 'cap' is not declared and cuts the declared feasible set"``); one on
-  the inputs alone says which fraction of ``U`` it leaves;
-- when a mismatched row's function fails the spec-gradient audit (``model_consistency``), the
-  spec is blamed, not the row (``"spec function 'h_s': its gradient disagrees with its values"``).
+- A declared row missing, switched off where it should be on (or the reverse), reversed or with
+  other numbers fails (``"row 'stability' does not encode its declared condition"``); the cause names
+  the row, its reference and how it differs ("loosened by x %", the gain ``alpha(h, t)`` it implies).
+- An undeclared row (not even :class:`~ptzcbf_bench.model.rows.Extra`) that cuts into the feasible set
+  of the declared rows (an LP) fails (``"row 'cap' is not declared and cuts the declared feasible set"``).
+- When a mismatched row's function fails the spec-gradient audit, the spec is blamed
+  (``"spec function 'h_s': its gradient disagrees with its values"``).
 
-A method that declares nothing is ``not_applicable`` with a two-line example. The older hook
-``paper_rows(self, x, t)`` (``{row name: (coefficients by variable, rhs[, reference]) | None}``)
-is still read (no undeclared-row audit then).
+A method that declares nothing is ``not_applicable``. The older hook ``paper_rows(self, x, t)``
+(``{row name: (coefficients by variable, rhs[, reference]) | None}``) is still read, without the
+undeclared-row audit.
 """
 
 from __future__ import annotations
@@ -53,11 +38,7 @@ from ptzcbf_bench.verify.findings import find_points, merge_findings
 from ptzcbf_bench.verify.strategies import case_states
 
 # relative, so that mypy (which checks properties/ as `properties`) sees these types, not Any
-from ._declared_rows import FD_RTOL as FD_RTOL
-from ._declared_rows import HO_RTOL as HO_RTOL
 from ._declared_rows import HOW_TO_DECLARE, PaperRow, declared_rows, paper_rows_for
-from ._declared_rows import RTOL as RTOL
-from ._declared_rows import Declared as Declared
 
 __all__ = ["HOW_TO_DECLARE", "PaperRow", "declared_rows", "paper_rows_for", "qp_encodes_conditions"]
 

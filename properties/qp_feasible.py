@@ -1,35 +1,19 @@
 """``qp_feasible``: Lemma 3 — the QP has a feasible point at every (x, t), and the solver finds it.
 
-At each sampled ``(x, t)`` (inside S_s, just inside, exactly on its boundary) the
-check builds the QP and constructs a *certificate* before asking the solver:
+At each sampled ``(x, t)`` in S_s (inside, near and on its boundary) a *certificate* is built before
+the solver is asked: Lemma 3's point for QPs of form (28) (:func:`lemma3_point`), else a phase-1 LP
+``min s`` s.t. ``A z - b <= s (1 + |b|)``, accepted only after the independent row check. Certified
+and the solver fails: a **solver** failure; no certificate (``s* > 0``): a **method** failure. The
+runs' rejected steps are classified the same way, as they happened in the run's solver session.
 
-- Lemma 3's point, for QPs of form (28) (variables ``delta1``, ``delta2``; rows
-  ``stability``, ``safety``): ``u_bar`` in U (the centre of a box; at ``h_s = 0``
-  the input minimising ``L_g h_s u`` as Assumption 2 asks), ``delta2`` from (34)
-  (0 at ``h_s = 0``), ``delta1`` from (35)/(36);
-- otherwise a phase-1 LP, ``min s`` s.t. ``A z - b <= s (1 + |b|)``.
+A method-infeasible cause says how the QP encodes U where it differs from the declaration
+(:func:`~ptzcbf_bench.properties.input_bounds.input_row_status`). Every distinct finding is reported
+with its own counterexample (signatures ``"method infeasible: rows [...]"``, ``"solver failure:
+<solver>"``, ``"solver failure on a nearly infeasible QP: <solver>"``).
 
-A certificate is accepted only after it passes the same independent row check as
-solver answers. Then: certified and the solver fails = a **solver** failure;
-no certificate (the LP optimum ``s* > 0``) = a **method** failure (the QP is
-infeasible there). The closed-loop runs are checked too: every step whose
-solve was rejected is classified the same way, as it happened in the run's solver
-session (never re-solved on a fresh solver, which could hide an intermittent failure).
-
-A method-infeasible cause also says how the QP encodes U where it differs from the spec's
-declaration (``'input_upper' tightened by 10% (QP row ... bounds it at ..., U declares ...)``,
-loosened, switched off or missing: :func:`~ptzcbf_bench.properties.input_bounds.input_row_status`),
-so a capped input row in conflict is not read as U's own.
-
-Every distinct finding is reported (signatures ``"method infeasible: rows [...]"``,
-``"solver failure: <solver>"``, ``"solver failure on a nearly infeasible QP: <solver>"``),
-each with its own shrunk counterexample: the method's own infeasibility on ``h_s = 0``
-does not hide a solver that fails elsewhere.
-
-``certify=True`` (``ptzcbf-bench verify --certify``) proves or refutes feasibility on the
-whole declared box of states and ``t`` in ``[0, T)`` instead of samples
-(:mod:`ptzcbf_bench.verify.certify_feasible`); ``box``, ``min_width``, ``budget_s`` as for
-``control_sharing``.
+``certify=True`` (``ptzcbf-bench verify --certify``) decides feasibility on the whole declared box and
+``t`` in ``[0, T)`` (:mod:`ptzcbf_bench.verify.certify_feasible`); ``box``, ``min_width``, ``budget_s``
+as for ``control_sharing``.
 """
 
 from __future__ import annotations
@@ -153,33 +137,24 @@ def _huge(qp: QP, z: FloatArray) -> dict[str, Any]:
     return {"huge": bool(size > lim), "z_norm": size}
 
 
-def _judge(ctx: CheckContext, method: Method, x: FloatArray, t: float) -> dict[str, Any]:
-    """Certificate + solve at one (x, t): ``kind`` in ok / method / solver / near_infeasible / undecided."""
-    qp, sol = ctx.solve(method, x, t)
-    cert = certificate(method, qp)
-    info = {
-        "certificate": cert["status"],
-        "certified_by": cert["by"],
-        "solver_status": sol.status.value,
-        "solver_claimed": sol.claimed.value,
-        "solver_raw": sol.raw_status,
-        "h_s": float(method.spec.safe.value(x)),
-    }
+def _classify(cert: dict[str, Any], solved: bool, **info: Any) -> dict[str, Any]:
+    """The certificate's evidence, ``info`` and ``kind``: ok / method / solver / near_infeasible / undecided."""
+    out: dict[str, Any] = {"certificate": cert["status"], "certified_by": cert["by"], **info}
     if "s_star" in cert:
-        info["lp_s_star"] = cert["s_star"]
+        out["lp_s_star"] = cert["s_star"]
     if cert["status"] == "infeasible":
-        info["conflicting_rows"] = cert.get("conflict", [])
+        out["conflicting_rows"] = cert.get("conflict", [])
         kind = "method"
     elif cert["status"] == "undecided":
         kind = "undecided"
-    elif sol.found:
+    elif solved:
         kind = "ok"
     else:
-        info["certificate_z"] = np.asarray(cert["z"]).tolist()
-        info["certificate_norm"] = cert.get("z_norm")
+        out["certificate_z"] = np.asarray(cert["z"]).tolist()
+        out["certificate_norm"] = cert.get("z_norm")
         kind = "near_infeasible" if cert.get("huge") else "solver"
-    info["kind"] = kind
-    return info
+    out["kind"] = kind
+    return out
 
 
 def _signature(ctx: CheckContext, info: dict[str, Any]) -> str:
@@ -196,7 +171,15 @@ def _signature(ctx: CheckContext, info: dict[str, Any]) -> str:
 def _point_eval(ctx: CheckContext, example: Any) -> Evaluation | None:
     overrides, x, t = example
     method = ctx.method(overrides)
-    info = _judge(ctx, method, x, t)
+    qp, sol = ctx.solve(method, x, t)
+    info = _classify(
+        certificate(method, qp),
+        sol.found,
+        solver_status=sol.status.value,
+        solver_claimed=sol.claimed.value,
+        solver_raw=sol.raw_status,
+        h_s=float(method.spec.safe.value(x)),
+    )
     if info["kind"] == "undecided":
         return None
     failed = info["kind"] != "ok"
@@ -216,28 +199,14 @@ def _step_info(ctx: CheckContext, rec: Any, k: int) -> dict[str, Any]:
     The solve is not repeated on a fresh solver: the step failed in the session's state (warm
     start, history), and a fresh solve that succeeds would hide an intermittent solver failure.
     """
-    qp = rec.qps[k]
-    cert = certificate(rec.method, qp)
-    info: dict[str, Any] = {
-        "certificate": cert["status"],
-        "certified_by": cert["by"],
-        "solver_status": str(rec.status[k]),
-        "solver_claimed": str(rec.claimed[k]),
-        "h_s": float(rec.method.spec.safe.value(rec.traj.x[k])),
-        "judged_in": "the run's solver session",
-    }
-    if "s_star" in cert:
-        info["lp_s_star"] = cert["s_star"]
-    if cert["status"] == "infeasible":
-        info["conflicting_rows"] = cert.get("conflict", [])
-        info["kind"] = "method"
-    elif cert["status"] == "undecided":
-        info["kind"] = "undecided"
-    else:
-        info["certificate_z"] = np.asarray(cert["z"]).tolist()
-        info["certificate_norm"] = cert.get("z_norm")
-        info["kind"] = "near_infeasible" if cert.get("huge") else "solver"
-    return info
+    return _classify(
+        certificate(rec.method, rec.qps[k]),
+        False,
+        solver_status=str(rec.status[k]),
+        solver_claimed=str(rec.claimed[k]),
+        h_s=float(rec.method.spec.safe.value(rec.traj.x[k])),
+        judged_in="the run's solver session",
+    )
 
 
 def _run_evals(ctx: CheckContext, overrides: dict[str, float]) -> list[Evaluation]:

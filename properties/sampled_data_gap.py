@@ -1,27 +1,16 @@
 """``sampled_data_gap``: how much max h_s changes as dt shrinks (ZOH vs continuous time).
 
-The paper's claims are about the continuous-time closed loop; the simulation
-holds each input over ``dt``. Each example runs one case at ``dt``, ``dt/2`` and
-``dt/4`` and estimates the ``dt -> 0`` limit ``L`` of ``max_t h_s`` by Richardson
-extrapolation (order fitted from the three runs, at least 1; the ``dt/4`` value
-when the differences do not shrink). The claim checked: the scenario's ``dt``
-is fine enough, ``|max h_s(dt) - L| <= atol + rtol |L|``: a claim about the convergence of
-``max h_s`` in ``dt``, not about safety (it can fail with ``h_s < 0`` at every dt, and the cause
-then says so). A failure's cause states the quantity, the rule, ``max h_s`` per dt with whether it
-is inside S_s, how ``L`` was extrapolated (the fitted order, and when it was raised to 1), and
-the counterexample is the largest ``h_s`` of the three runs (its dt is named), so a run that
-leaves S_s only at a finer dt is shown there. Either way the note
-says whether a safety violation persists as ``dt -> 0`` (the method's own) or
-vanishes (a sampling effect).
+Each example runs one case at ``dt``, ``dt/2`` and ``dt/4`` and estimates the ``dt -> 0`` limit ``L``
+of ``max_t h_s`` (:func:`richardson_fit`). The claim: ``|max h_s(dt) - L| <= atol + rtol |L|``, about
+the convergence in ``dt``, not safety (it can fail inside S_s; the cause then says so). The
+counterexample is the largest ``h_s`` of the three runs; the note says whether a violation persists
+as ``dt -> 0`` (the method's own) or vanishes (a sampling effect).
 
-Findings are grouped by how ``max h_s`` grows with ``dt`` against its limit (signature):
-``"violation persists as dt -> 0"`` (the method's own), ``"violation vanishes as dt -> 0"`` (a
-zero-order-hold effect), ``"violation only at finer dt"`` (the scenario's dt hides it),
-``"no violation: max h_s converges slowly"`` (inside S_s at every dt, yet far from the limit); each
-with ``", no fitted order"`` when the differences do not shrink (the dt/4 value taken as the limit).
+Findings are grouped by :func:`gap_signature`: ``"violation persists as dt -> 0"``, ``"violation
+vanishes as dt -> 0"``, ``"violation only at finer dt"``, ``"no violation: max h_s converges
+slowly"``, each with ``", no fitted order"`` when the differences do not shrink.
 
-No Monte Carlo bound: each draw would need three runs (dt, dt/2, dt/4: seven times the steps of
-one), and the batch engine streams no refinement (the note says so).
+No Monte Carlo bound over the initial set (:data:`NO_BOUND`).
 """
 
 from __future__ import annotations

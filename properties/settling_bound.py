@@ -1,21 +1,13 @@
 """``settling_bound``: the measured settling time is at most the method's fixed-time bound T_bar.
 
-Applies only to methods exposing ``settling_bound(delta1=0.0) -> T_bar`` (seconds),
-e.g. the fixed-time CLF-CBF QP (Garg & Panagou), whose bound depends on the
-slack ``delta1``: the bound used is ``settling_bound(delta1=d)`` with ``d`` the
-largest ``delta1`` the run used before settling (``settling_bound()`` when the
-method has no such slack or the bound takes no argument). The settling time
-is the first sample after which ``h_g <= eps`` at every later sample with every
-QP row on; it must be ``<= T_bar + dt``. A run that never settles fails; a bound
-that is infinite or NaN for the slack used says nothing.
+Applies to methods exposing ``settling_bound(delta1=0.0) -> T_bar`` (s), e.g. ``fxt_clf_cbf``; the
+bound used is ``settling_bound(delta1=d)`` with ``d`` the largest ``delta1`` before settling (or
+``settling_bound()``). The settling time (:func:`settling_time`, ``h_g <= eps`` from then on at every
+sample with every QP row on) must be ``<= T_bar + dt``. A run that never settles fails; a bound that
+is not finite says nothing. Findings: ``"never settles"``, ``"after T_bar(0)"``, ``"after
+T_bar(delta1)"`` (:func:`settling_signature`).
 
-Findings are grouped by the bound exceeded (signature): ``"never settles"`` (``h_g > eps`` at a
-judged sample up to the horizon), ``"after T_bar(0)"`` (the run used no positive ``delta1`` before
-settling, or the bound takes none: the fixed-time bound itself), ``"after T_bar(delta1)"`` (the bound
-grown by the slack the run used, exceeded even so).
-
-No Monte Carlo bound: the settling time is judged at samples with every QP row on and the bound
-depends on the largest ``delta1`` before settling; the batch engine streams neither (the note says so).
+No Monte Carlo bound over the initial set (:data:`NO_BOUND`).
 """
 
 from __future__ import annotations

@@ -1,19 +1,11 @@
 """``slack_sign``: Theorem 3's premise — the goal slack delta1*(x) <= 0 for x in S_s.
 
-Theorem 3 concludes prescribed-time convergence and safety *if* the QP's
-solution has ``delta1* <= 0`` on all of S_s. This check measures the premise:
-at sampled ``(x, t)`` with ``x`` in S_s (inside, near and on the boundary; times
-around T) and at every sample of the closed-loop runs. It reports the fraction
-of places where it fails and what binds there (input rows at their bound, the
-safety row). The slack is the method's variable named by its class attribute
-``goal_slack`` (default ``"delta1"``); methods without it are not applicable.
-
-Findings are grouped by what binds where the slack is positive (signature
-``"<slack> > 0: input saturated (input_upper)"``, ``"<slack> > 0: safety row active"``,
-``"<slack> > 0: no input bound active"``). Over a scenario's initial set, a Monte Carlo stage
-(the context's shared draws through the batch engine, :func:`~ptzcbf_bench.verify.optimise.bound_stage`)
-bounds the probability that a run has ``<slack>* > tol`` at a step whose solve was found; a
-violating draw becomes a finding only when the check's own run confirms it.
+Measured at sampled ``(x, t)`` in S_s and along the closed-loop runs: the fraction of places where
+it fails and what binds there. The slack is the method's variable named by its class attribute
+``goal_slack`` (default ``"delta1"``); methods without it are not applicable. Findings are grouped
+by :func:`slack_signature`. A Monte Carlo stage over the initial set
+(:func:`~ptzcbf_bench.verify.optimise.bound_stage`) bounds the probability of ``<slack>* > tol`` at a
+found solve; a violating draw becomes a finding only when the check's own run confirms it.
 """
 
 from __future__ import annotations
@@ -22,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from ptzcbf_bench.properties.input_bounds import column_margin
 from ptzcbf_bench.verify.core import (
     CheckContext,
     Evaluation,
@@ -98,14 +91,6 @@ def _run(ctx: CheckContext, overrides: dict[str, float], tol: float) -> Evaluati
     return ev
 
 
-def _mc_margin(frame: Any, slack: str, tol: float) -> Any:
-    """``tol - max <slack>*`` over the found solves of each run of the shared draws (None without the column)."""
-    col = f"max_{slack}_found"
-    if col not in frame or frame[col].isna().all():
-        return None
-    return tol - np.asarray(frame[col], dtype=np.float64)
-
-
 def _cause(ev: Evaluation) -> str:
     tight = ev.details.get("tight_rows", [])
     inputs = [r for r in tight if r.startswith("input")]
@@ -151,7 +136,10 @@ def slack_sign(ctx: CheckContext, tol: float = 1e-6) -> Outcome:
     r_found, r_stats = find_runs(ctx, lambda o: _run(ctx, o, tol))
     name = goal_slack(ctx)
     bound, sampled = bound_stage(
-        ctx, lambda o: _run(ctx, o, tol), margin_of=lambda f: _mc_margin(f, name, tol), event=f"{name}* > tol"
+        ctx,
+        lambda o: _run(ctx, o, tol),
+        margin_of=lambda f: column_margin(f, f"max_{name}_found", tol),
+        event=f"{name}* > tol",
     )
     stats: dict[str, Any] = {"points": p_stats, "runs": r_stats}
     if bound is not None:

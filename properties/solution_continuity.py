@@ -1,32 +1,15 @@
 """``solution_continuity``: Theorem 2 / Assumption 6 — x -> z*(x) is (locally Lipschitz) continuous.
 
-Each example is a **segment** ``x(s) = x_a + s r (x_b - x_a)``, ``s in [0, 1]``, at one
-time ``t``: both ends drawn inside S_s (``h_s < 0``) in the sampling box, anywhere in
-it, and ``r = 10^-6 .. 1`` (mostly 1, and shrinking towards 1: the whole segment), so that
-long segments cross the state set and short ones probe one neighbourhood. The distance of two
-solutions is ``max_i |z_i - z'_i| / (1 + max(|z|_inf, |z'|_inf))``.
+Each example is a segment ``x(s) = x_a + s r (x_b - x_a)``, ``s in [0, 1]``, inside S_s at one
+time ``t`` (:func:`_segments`). The distance of two solutions is
+``max_i |z_i - z'_i| / (1 + max(|z|_inf, |z'|_inf))``. ``z*`` is solved on :data:`GRID` + 1 points
+(statistics ``lipschitz_max``, ``lipschitz_median`` of the grid intervals), then the intervals are
+halved best first by their defect (:func:`_candidate`, :func:`_bisect`) down to :data:`MIN_WIDTH`,
+at most :data:`MAX_SOLVES` solves per segment (``segments_undecided``: where it ran out).
 
-- ``z*`` is solved on :data:`GRID` + 1 evenly spaced points of the segment; points with
-  ``h_s >= 0`` (a segment may leave a non-convex S_s) or without a solution split it.
-  The local Lipschitz estimate ``distance / (relative length)`` of every grid interval is
-  recorded (statistics ``lipschitz_max``, ``lipschitz_median``).
-- The intervals are then halved best first, by their *defect* ``|z*(m) - (z*(a) + z*(b))/2|``:
-  a jump of size ``J`` keeps a defect of ``J / 2`` however narrow its interval, while continuous
-  change (smooth, or a kink where the active set changes) loses it, so the interval that holds
-  a jump comes out on top even where continuous change is larger at first. An interval that
-  cannot hold a jump above ``jump_tol`` is dropped (see :func:`_candidate`); one narrower than
-  :data:`DIVE_WIDTH` of the segment is followed alone down to ``1e-13`` (relative to the box),
-  where a continuous ``z*`` has changed by next to nothing and a discontinuous one still jumps.
-  So a jump inside S_s is found wherever a segment straddles it, and located to ``1e-13``.
-  :data:`MAX_SOLVES` bounds the solves per segment (statistics ``segments_undecided``: the
-  segments where it ran out).
-
-A jump that persists fails the claim; the cause compares the two sides: rows the method
-switches off (``b = +inf``), rows whose data (``A``, ``b``) or the cost jump (a threshold in
-the method's build), else the tight rows (the active set changes: Assumption 4 or degeneracy).
-Findings are grouped by that cause (signature): ``"rows switched off: ['stability']"``,
-``"QP data jump: rows ['safety']"`` (or ``"QP data jump: cost q"``), ``"active set change: rows
-['input_upper']"`` — the rows whose activity changes across the jump.
+A jump that persists fails the claim. Findings are grouped by its cause (:func:`jump_signature`):
+``"rows switched off: ['stability']"``, ``"QP data jump: rows ['safety']"`` (or ``"QP data jump:
+cost q"``: a threshold in the method's build), ``"active set change: rows ['input_upper']"``.
 """
 
 from __future__ import annotations
@@ -93,10 +76,9 @@ def _chord(ctx: CheckContext, h: Any, x: FloatArray, d: FloatArray) -> tuple[Flo
 def _segments(ctx: CheckContext) -> st.SearchStrategy[Any]:
     """``(overrides, x_a, x_b, t)``: a segment inside S_s of one case, at one time.
 
-    Three kinds: the segment between two states of S_s (scaled by ``r = 10^-6 .. 1``, mostly
-    1); the chord of the box through them; the chord through the first along one coordinate
-    axis (so a threshold in that coordinate is crossed wherever it lies). Chord ends are pulled
-    inside S_s along the chord.
+    Three kinds: the segment between two states of S_s (scaled by ``r = 10^-6 .. 1``, mostly 1), the
+    chord of the box through them, the chord through the first along one axis (a threshold in that
+    coordinate is crossed wherever it lies); chord ends are pulled inside S_s.
     """
 
     @st.composite
@@ -126,8 +108,7 @@ def _segments(ctx: CheckContext) -> st.SearchStrategy[Any]:
 def _dive(z_at: Callable[[float], FloatArray | None], iv: Interval, tol: float, rel_len: float) -> Interval | None:
     """Halve one interval, following the half with the larger change, down to ``MIN_WIDTH``.
 
-    None when both halves change by at most ``tol`` (z* is continuous there) or a midpoint
-    is outside S_s.
+    None when both halves change by at most ``tol`` or a midpoint is outside S_s.
     """
     a, b, za, zb = iv
     while (b - a) * rel_len >= MIN_WIDTH:
@@ -147,15 +128,10 @@ def _candidate(
 ) -> tuple[float, Interval, float, FloatArray] | None:
     """The interval with its midpoint solution and its defect, or None if it cannot hold a jump.
 
-    The defect ``e = |z*(m) - (z*(a) + z*(b)) / 2|`` (relative) is what a jump of size ``J``
-    keeps at about ``J / 2`` however far it is halved, while a smooth ``z*`` loses it
-    quadratically (``e = c``, a child's ``c / 4``) and a kink (a continuous change of active
-    set) linearly. So from a parent's defect ``e_p = J / 2 + c`` and a child's
-    ``e = J / 2 + c / 4``, ``J ~ 8 / 3 (e - e_p / 4)`` (Richardson; trusted only once the
-    parent's defect is below ``4 tol``, near the asymptotic regime). An interval whose ends
-    differ by at most ``tol``, whose defect is below ``tol / 4``, or whose estimated jump is
-    below ``tol / 4``, cannot hold a jump larger than ``tol``; nor is one whose midpoint is
-    outside S_s (or unsolved) followed.
+    A jump ``J`` keeps the defect ``e = |z*(m) - (z*(a) + z*(b)) / 2|`` at about ``J / 2`` however far
+    it is halved; smooth change loses it quadratically, a kink linearly. From a parent's defect
+    ``e_p`` Richardson gives ``J ~ 8 / 3 (e - e_p / 4)`` (trusted once ``e_p < 4 tol``). Dropped: ends
+    within ``tol``, ``e < tol / 4``, estimated jump ``< tol / 4``, or an unsolved midpoint.
     """
     a, b, za, zb = iv
     if _dist(za, zb) <= tol:
@@ -176,9 +152,7 @@ def _bisect(
 ) -> tuple[Interval | None, bool]:
     """An interval, ``MIN_WIDTH`` wide, on which ``z*`` still jumps by more than ``tol``.
 
-    Best first: the interval with the largest defect is halved next, so the interval that
-    holds a jump (whose defect stays) is followed to the end once the continuous change
-    around it has been refined below the jump. Returns ``(interval or None, decided)``;
+    Best first: the largest defect is halved next. Returns ``(interval or None, decided)``;
     ``decided`` is False when :data:`MAX_SOLVES` ran out first.
     """
     heap: list[tuple[float, int, Interval, float, FloatArray]] = []
@@ -208,10 +182,9 @@ def _bisect(
 
 
 def _eval(ctx: CheckContext, example: Any, jump_tol: float, seen: dict[str, list[float]]) -> Evaluation | None:
-    """One segment: the grid, the best-first search, and the two sides of a jump found.
+    """One segment: the grid, the best-first search, the two sides of a jump found.
 
-    ``seen`` collects every grid interval's Lipschitz estimate (``"lip"``) and a 1 per segment
-    whose search ran out of solves (``"undecided"``).
+    ``seen`` collects each grid interval's Lipschitz estimate (``"lip"``) and a 1 per undecided segment.
     """
     overrides, x0, xb, t = example
     method = ctx.method(overrides)
@@ -311,8 +284,8 @@ def _sides(
 def _data_jumps(qa: QP, qb: QP, rtol: float = DATA_RTOL) -> dict[str, Any]:
     """The QP data that jump between the two sides (a continuous method's data change by ~1e-13 there).
 
-    ``rows_data_jump``: rows on (b finite) on both sides whose ``A`` row or ``b`` differ by
-    more than ``rtol`` (relative); ``b_left``/``b_right`` of those rows; ``cost_jumps``: ``q`` does.
+    ``rows_data_jump``: rows on at both sides whose ``A`` row or ``b`` differ by more than ``rtol``
+    (relative), with their ``b_left``/``b_right``; ``cost_jumps``: ``q`` does.
     """
 
     def differs(u: FloatArray, v: FloatArray) -> bool:

@@ -81,6 +81,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 LOGGER = "ptzcbf_bench"
 """The library's logger (the command line prints its records to stderr)."""
+log = logging.getLogger(f"{LOGGER}.cli")
 
 
 class _StderrHandler(logging.Handler):

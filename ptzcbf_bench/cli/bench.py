@@ -22,6 +22,7 @@ import argparse
 import json
 import shlex
 import sys
+import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -296,8 +297,6 @@ def closed_loop_cases(opts: dict[str, Any], rs: ReplaySet, reg: Registry) -> lis
 def _progress(description: str, unit: str = "QPs") -> Iterator[tuple[Any, Any, Callable[[int], None]]]:
     """The shared progress bar (:func:`ptzcbf_bench.cli.progress_bar`, with the estimate of the time left)
     redrawn at most twice a second by the advance it yields: no refresh thread while timing."""
-    import time
-
     from ptzcbf_bench.cli import progress_bar
 
     with progress_bar(description, unit, auto_refresh=False) as (prog, task):

@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import argparse
-import logging
+from pathlib import Path
 from typing import Any
 
+from ptzcbf_bench.cli import log
 from ptzcbf_bench.model.errors import InvalidArgument
 
 __all__ = ["register", "run"]
@@ -44,8 +45,6 @@ def register(subparsers: Any) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Build the report; errors are :class:`InvalidArgument` naming ``RESULTS_DIR`` (checked first) or ``-o``."""
-    from pathlib import Path
-
     from ptzcbf_bench.report import build_report
 
     out = Path(args.output) if args.output else Path(args.results_dir) / "report.html"
@@ -60,7 +59,5 @@ def run(args: argparse.Namespace) -> int:
     if damaged:
         from ptzcbf_bench.report.build import damaged_message
 
-        logging.getLogger("ptzcbf_bench.cli").warning(
-            "partial report: %s", damaged_message(damaged).split(" (rerun")[0]
-        )
+        log.warning("partial report: %s", damaged_message(damaged).split(" (rerun")[0])
     return 0

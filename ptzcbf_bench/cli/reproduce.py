@@ -8,12 +8,14 @@ intact are reused (``--no-resume`` recomputes everything).
 from __future__ import annotations
 
 import argparse
+import os
 import shlex
 import sys
+import time
 from pathlib import Path
 from typing import Any
 
-from ptzcbf_bench.cli import _overrides, add_max_memory, progress_bar, quiet
+from ptzcbf_bench.cli import _overrides, add_max_memory, log, progress_bar, quiet
 from ptzcbf_bench.model.errors import InvalidArgument
 
 __all__ = ["register", "run", "verdict_table", "warn_findings"]
@@ -97,8 +99,6 @@ def register(subparsers: Any) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run the study into ``--out`` and print its summary; ``args.argv`` (set by ``main``) is the command."""
-    import os
-
     from ptzcbf_bench.reproduce import method_names, reproduce
 
     if args.jobs is not None and args.jobs < 1:
@@ -145,11 +145,8 @@ def run(args: argparse.Namespace) -> int:
 def warn_findings(table: Any) -> None:
     """What ``simulate`` warns about, per scenario and method: runs that left the safe set, runs whose inputs
     are mostly the failure policy's (``failed_check``). Findings, not errors: the exit status stays 0."""
-    import logging
-
     import pandas as pd
 
-    log = logging.getLogger("ptzcbf_bench.cli")
     for (sc, method), g in table.groupby(["scenario", "method"], sort=False):
         hs = pd.to_numeric(g.get("max_h_s"), errors="coerce") if "max_h_s" in g else pd.Series(dtype=float)
         if (hs > 0).any():
@@ -187,8 +184,6 @@ def _stage_line(text: str) -> None:
 def _verify_line(done: int, total: int, method: str, scenario: str, verdicts: list[Any]) -> None:
     """One stderr line per method x scenario checked (the verify phase takes minutes), with the time left
     estimated from the pairs done so far."""
-    import time
-
     if done == 0:
         _STARTED[:] = [time.monotonic()]
         print(f"verify: checking {total} method x scenario pairs ...", file=sys.stderr, flush=True)

@@ -8,20 +8,17 @@ independent check (:func:`~ptzcbf_bench.engine.metrics.failed_check`) are warnin
 from __future__ import annotations
 
 import argparse
-import logging
 import os
 from pathlib import Path
 from typing import Any
 
-from ptzcbf_bench.cli import _overrides, add_kv_option, add_max_memory, progress_bar
+from ptzcbf_bench.cli import _overrides, add_kv_option, add_max_memory, log, progress_bar
 from ptzcbf_bench.model.errors import InvalidArgument
 
 __all__ = ["DIVERGED", "register", "run"]
 
 DIVERGED = 1
 """Exit status of a run that stopped early (non-finite state)."""
-
-log = logging.getLogger("ptzcbf_bench.cli")
 
 
 def register(subparsers: Any) -> None:

@@ -6,12 +6,14 @@ Every argument is checked here (numbers too), so a bad one gives a one-line type
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import shlex
 import sys
+from pathlib import Path
 from typing import Any
 
-from ptzcbf_bench.cli import add_kv_option
+from ptzcbf_bench.cli import add_kv_option, log
 from ptzcbf_bench.model.errors import InvalidArgument
 
 __all__ = ["register", "run"]
@@ -178,11 +180,8 @@ def run(args: argparse.Namespace) -> int:
 
 def _warn_findings(index_path: Any) -> None:
     """What ``simulate`` warns about, once per kind over the sweep's cases (finished now or before)."""
-    import logging
-
     import pandas as pd
 
-    log = logging.getLogger("ptzcbf_bench.cli")
     try:
         index = pd.read_csv(index_path, dtype={"failed_check": str})
     except (OSError, ValueError):
@@ -235,9 +234,6 @@ def _tls(args: Any) -> Any:
     The certificates go into Dask's own configuration (``distributed.comm.tls.*``) for the run,
     so the client connects with them; without options Dask's configuration is used as it is.
     """
-    import contextlib
-    from pathlib import Path
-
     options = {"--tls-ca-file": args.tls_ca_file, "--tls-cert": args.tls_cert, "--tls-key": args.tls_key}
     given = {k: v for k, v in options.items() if v is not None}
     if not given:

@@ -18,6 +18,7 @@ Exit status 0 when every verdict was produced (a claim that fails is a finding, 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import shlex
 import sys
@@ -237,8 +238,6 @@ def _no_certify_options(args: argparse.Namespace) -> None:
 def _certify(args: argparse.Namespace, reg: Any, progress: Any) -> list[Any]:
     """The certify verdicts of each method x scenario; ``control_sharing`` (system and spec only) is
     certified once per scenario and its verdict repeated for the other methods."""
-    import dataclasses
-
     from ptzcbf_bench.model.scenario import parse_options
     from ptzcbf_bench.verify.certify import parse_box
     from ptzcbf_bench.verify.core import CheckContext

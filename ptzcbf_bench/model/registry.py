@@ -87,8 +87,8 @@ class Registry:
     def __init__(self, load_entry_points: bool = True) -> None:
         self._entries: dict[str, dict[str, Entry]] = {k: {} for k in KINDS}
         self._broken: dict[tuple[str, str], str] = {}
-        # each kind's entry points are imported on its first use (a command needing scenarios only does not
-        # import every property, hence Hypothesis and scipy.optimize)
+        # each kind's entry points are imported on its first use (a command that needs scenarios only imports no
+        # property, hence no Hypothesis or scipy.optimize); which distributions count is decided now
         self._lazy = load_entry_points
         self._loaded: set[str] = set()
         self._own_only = os.environ.get(DISABLE_ENV, "").strip().lower() not in ("", "0", "false", "no")

@@ -53,6 +53,7 @@ from __future__ import annotations
 
 import sys
 from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -389,17 +390,14 @@ def varies_only_x0(scenario: Scenario) -> bool:
     return isinstance(factory, _Factory) and factory.x0_list is not None and scenario.sweep == "x0_index"
 
 
+@dataclass(eq=False, repr=False)
 class _Factory:
     """The template's factory, then the file's x0 and method parameters."""
 
-    def __init__(
-        self,
-        template: Scenario,
-        x0: np.ndarray | None,
-        x0_list: list[np.ndarray] | None,
-        method_params: dict[str, dict[str, Any]],
-    ) -> None:
-        self.template, self.x0, self.x0_list, self.method_params = template, x0, x0_list, method_params
+    template: Scenario
+    x0: np.ndarray | None
+    x0_list: list[np.ndarray] | None
+    method_params: dict[str, dict[str, Any]]
 
     def __call__(self, params: dict[str, ParamValue]) -> dict[str, Any]:
         inner = {k: v for k, v in params.items() if k != "x0_index"}

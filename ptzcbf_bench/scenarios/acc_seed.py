@@ -87,8 +87,8 @@ def _factory(p: dict[str, ParamValue]) -> dict[str, Any]:
                 "gain_cap": _num(p, "gain_cap"),
             },
             # The compared methods (the paper has none): p = pt_zcbf's w1; of the CBF gains tried (0.1 .. 2), ones
-            # keeping the hard CBF row feasible from every v_f(0) of Sec. 4.2 (clf_cbf: 0.1 is infeasible at t = 0
-            # for v_f(0) >= 26, 1.0 near the leader; ft_cbf: 0.5 and 1.0 are infeasible at t = 0).
+            # keeping the hard CBF row feasible from every v_f(0) of Sec. 4.2 under |u| <= 0.25 M g (clf_cbf: 0.1
+            # is infeasible at t = 0 for v_f(0) >= 26, 1.0 near the leader; ft_cbf: 0.5 and 1.0 at t = 0).
             "clf_cbf": {"c": 5.0, "alpha": "linear", "gamma": 0.5, "p": 100.0},
             "ft_cbf": {"c": 5.0, "gamma": 2.0, "rho": 0.5, "p": 100.0},
             # T_ud = T. No (p1, p2) tried gives both convergence and safety on the whole sweep (delta1 V vanishes

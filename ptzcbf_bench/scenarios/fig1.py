@@ -7,7 +7,8 @@ obstacles, for a single integrator and a unicycle (functions of its look-ahead p
 - Safe set: ``h_j(q) = (r_j + margin) - |q - o_j|`` (m) combined by the log-sum-exp
   ``h_s = (1/kappa) log sum_j exp(kappa h_j) >= max_j h_j``, so ``{h_s <= 0}`` lies inside the true safe
   set (by at most ``log 2 / kappa``); the unicycle's ``margin`` is its look-ahead distance.
-- Run with the method ``segmented``, which resets the prescribed time per segment.
+- Run with the method ``segmented``, which resets the prescribed time per segment (a plain method sees
+  the last goal and the total time).
 """
 
 from __future__ import annotations

@@ -19,7 +19,7 @@ from ptzcbf_bench.model.io import atomic_write
 from ptzcbf_bench.report.benchmark import bench
 from ptzcbf_bench.report.load import check_folder, load_results
 from ptzcbf_bench.report.results import Results
-from ptzcbf_bench.report.sections import DELTA1_PREMISE, closed_loop, scenario_section, setup, skipped
+from ptzcbf_bench.report.sections import DELTA1_PREMISE, closed_loop, plural, scenario_section, setup, skipped
 from ptzcbf_bench.report.summary import summary
 from ptzcbf_bench.report.verdicts import MAX_COUNTEREXAMPLE_PLOTS, verdicts
 from ptzcbf_bench.report.viability import viability_section
@@ -169,7 +169,7 @@ def damaged_message(damaged: list[str]) -> str:
     shown = "; ".join(damaged[:MAX_NAMED])
     more = f"; and {len(damaged) - MAX_NAMED} more" if len(damaged) > MAX_NAMED else ""
     return (
-        f"{len(damaged)} part{'s' * (len(damaged) != 1)} cannot be read: {shown}{more} (rerun the command that "
+        f"{plural(len(damaged), 'part')} cannot be read: {shown}{more} (rerun the command that "
         "wrote them, or pass --allow-partial for a report of the rest that names them)"
     )
 

@@ -179,17 +179,8 @@ def certify_figure(block: dict[str, Any], samples: Sequence[Point], *, title: st
     if shown["witnesses"]:
         handles.append(plt.Line2D([], [], ls="", marker="x", c="k", label="certify witness (exact)"))
     if samples:
-        handles.append(
-            plt.Line2D(
-                [],
-                [],
-                ls="",
-                marker="o",
-                mfc="#2857b8",
-                mec="#2857b8",
-                label="sampled counterexample (hollow: off the slice)",
-            )
-        )
+        label = "sampled counterexample (hollow: off the slice)"
+        handles.append(plt.Line2D([], [], ls="", marker="o", mfc="#2857b8", mec="#2857b8", label=label))
     fig.legend(handles=handles, loc="lower center", ncol=len(handles), fontsize=8, frameon=False)
     fig.suptitle(figures.text(title), fontsize=10)
     fig.tight_layout(rect=(0, 0.08, 1, 0.95))

@@ -174,22 +174,18 @@ def _grid(n_panels: int, n_legend: int) -> tuple[Figure, list[Axes], Axes | None
     return fig, flat[:n_panels], flat[n_panels] if n_panels < len(flat) else None
 
 
-def _finish(fig: Figure, legend_ax: Axes | None, handles: list[Any], title: str, *, suptitle: str) -> str:
+def _finish(
+    fig: Figure, legend_ax: Axes | None, handles: list[Any], title: str, *, suptitle: str, T: float | None
+) -> str:
+    """The legend (with ``T``'s dashed line), in ``legend_ax`` or below the panels; the PNG ``data:`` URI."""
+    if T is not None:
+        handles.append(plt.Line2D([], [], color="k", ls="--", lw=0.8, label=f"T = {T:g} s"))
     labels = [str(h.get_label()) for h in handles]
+    style: dict[str, Any] = {"fontsize": 7, "title": text(title), "title_fontsize": 8}
     if legend_ax is not None:
-        ncol = 2 if len(handles) > 8 else 1
-        legend_ax.legend(handles, labels, loc="center", fontsize=7, ncol=ncol, title=text(title), title_fontsize=8)
+        legend_ax.legend(handles, labels, loc="center", ncol=2 if len(handles) > 8 else 1, **style)
     else:
-        fig.legend(
-            handles,
-            labels,
-            loc="lower center",
-            fontsize=7,
-            ncol=min(len(handles), 9),
-            title=text(title),
-            title_fontsize=8,
-            frameon=False,
-        )
+        fig.legend(handles, labels, loc="lower center", ncol=min(len(handles), 9), frameon=False, **style)
     fig.suptitle(text(suptitle), fontsize=10)
     return png_uri(fig)
 
@@ -252,9 +248,8 @@ def method_figure(info: ScenarioInfo, method: str, df: pd.DataFrame, *, s_bar: f
     handles = [
         plt.Line2D([], [], color=c, lw=1.2, label=text(label)) for (label, _), c in zip(cases, colors, strict=False)
     ]
-    if info.T is not None:
-        handles.append(plt.Line2D([], [], color="k", ls="--", lw=0.8, label=f"T = {info.T:g} s"))
-    return _finish(fig, legend_ax, handles, f"{info.name} / {method}", suptitle=f"{info.name}: method {method}")
+    title, suptitle = f"{info.name} / {method}", f"{info.name}: method {method}"
+    return _finish(fig, legend_ax, handles, title, suptitle=suptitle, T=info.T)
 
 
 def overlay_figure(info: ScenarioInfo, frames: Mapping[str, pd.DataFrame], *, s_bar: float | None) -> str:
@@ -275,9 +270,8 @@ def overlay_figure(info: ScenarioInfo, frames: Mapping[str, pd.DataFrame], *, s_
     for ax, panel in zip(axes, panels, strict=True):
         values = [df[panel.column].to_numpy(dtype=float) for df in frames.values() if panel.column in df.columns]
         _decorate(ax, panel, info.T, values)
-    if info.T is not None:
-        handles.append(plt.Line2D([], [], color="k", ls="--", lw=0.8, label=f"T = {info.T:g} s"))
-    return _finish(fig, legend_ax, handles, "method (all cases)", suptitle=f"{info.name}: all methods overlaid")
+    suptitle = f"{info.name}: all methods overlaid"
+    return _finish(fig, legend_ax, handles, "method (all cases)", suptitle=suptitle, T=info.T)
 
 
 def _match_case(df: pd.DataFrame, params: Mapping[str, Any], sweep: str | None) -> str | None:

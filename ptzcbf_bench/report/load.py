@@ -64,9 +64,7 @@ def check_folder(results_dir: str | Path) -> str:
 def load_results(results_dir: str | Path) -> Results:
     """Load ``results_dir``; raise InvalidArgument (naming ``results_dir``) if it is unusable.
 
-    Parts that cannot be read (a summary that is not one, a broken manifest, case or Parquet file)
-    are listed in ``Results.damaged`` (``"FILE: why"``); :func:`~ptzcbf_bench.report.build.render_report`
-    refuses them unless a partial report is allowed.
+    Parts that cannot be read are listed in ``Results.damaged`` (``"FILE: why"``).
     """
     root = Path(results_dir)
     kind = check_folder(root)

@@ -120,7 +120,8 @@ class Results:
         key = (scenario, method)
         if key not in self._frames:
             files = self.frame_files.get(key)
-            self._frames[key] = self._read_cases(files) if files else self._read_frame(scenario, method)
+            path = self.root / scenario / method / "trajectories.parquet"
+            self._frames[key] = self._read_cases(files) if files else self._read_parquet(path)
         return self._frames[key]
 
     def _read_parquet(self, path: Path) -> pd.DataFrame | None:
@@ -133,9 +134,6 @@ class Results:
         except (OSError, ValueError) as exc:
             self.notes.append(f"could not read {path.relative_to(root)}: {exc}")
             return None
-
-    def _read_frame(self, scenario: str, method: str) -> pd.DataFrame | None:
-        return self._read_parquet(self.root / scenario / method / "trajectories.parquet")
 
     def _read_cases(self, files: list[tuple[str, Path]]) -> pd.DataFrame | None:
         frames = []

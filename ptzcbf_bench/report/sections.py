@@ -16,7 +16,7 @@ import pandas as pd
 from ptzcbf_bench.report import figures
 from ptzcbf_bench.report.results import Results, ScenarioInfo, as_dict, modified
 
-__all__ = ["cell", "closed_loop", "fmt", "kv_rows", "scenario_section", "setup", "skipped"]
+__all__ = ["cell", "closed_loop", "fmt", "kv_rows", "plural", "scenario_section", "setup", "skipped"]
 
 # Closed-loop comparison: summary column -> (heading, aggregate over a method's cases).
 _AGG = (
@@ -57,6 +57,11 @@ def cell(value: Any, bad: bool = False) -> dict[str, str]:
     return {"text": fmt(value), "cls": "bad" if bad else ""}
 
 
+def plural(n: int, word: str) -> str:
+    """``1 case``, ``2 cases``."""
+    return f"{n} {word}{'s' * (n != 1)}"
+
+
 def kv_rows(mapping: dict[str, Any] | None) -> list[tuple[str, str]]:
     return [(str(k), fmt(v)) for k, v in (mapping or {}).items()]
 
@@ -86,24 +91,16 @@ def setup(res: Results) -> dict[str, Any]:
         rows.insert(3, ("executor", m.get("executor") or "not recorded"))
     elif res.kind == "bench":  # no closed-loop runs of its own
         rows = [r for r in rows if r[0] not in ("elapsed", "overrides", "methods", "not run", "scenarios")]
-    versions = as_dict(m.get("versions"))
-    n_cases, ran = len(res.summary), res.summary["method"].nunique()
-    glance = (
-        f"{ran} method{'s' * (ran != 1)} on {len(res.scenarios)} "
-        f"scenario{'s' * (len(res.scenarios) != 1)}, {n_cases} closed-loop run{'s' * (n_cases != 1)}"
-    )
+    runs = f"{plural(len(res.scenarios), 'scenario')}, {plural(len(res.summary), 'closed-loop run')}"
+    glance = f"{plural(res.summary['method'].nunique(), 'method')} on {runs}"
     if res.kind == "bench" and res.bench is not None:
-        n = len(res.bench.summary)
-        glance = f"solver benchmark: {n} solver configuration{'s' * (n != 1)} on one QP sequence"
+        glance = f"solver benchmark: {plural(len(res.bench.summary), 'solver configuration')} on one QP sequence"
     elif res.kind == "sweep":
         n_m, n_s = m.get("n_methods"), m.get("n_solvers")
         if isinstance(n_m, int) and isinstance(n_s, int):  # the labels combine method, solver ...: count each
-            glance = (
-                f"{n_m} method{'s' * (n_m != 1)}, {n_s} solver{'s' * (n_s != 1)} on {len(res.scenarios)} "
-                f"scenario{'s' * (len(res.scenarios) != 1)}, {n_cases} closed-loop run{'s' * (n_cases != 1)}"
-            )
+            glance = f"{plural(n_m, 'method')}, {plural(n_s, 'solver')} on {runs}"
         glance = f"sweep: {glance}"
-    return {"rows": [(k, fmt(v)) for k, v in rows], "versions": kv_rows(versions), "glance": glance}
+    return {"rows": [(k, fmt(v)) for k, v in rows], "versions": kv_rows(as_dict(m.get("versions"))), "glance": glance}
 
 
 def _method_s_bar(info: ScenarioInfo, method: str) -> float | None:
@@ -118,18 +115,12 @@ def scenario_section(res: Results, index: int, name: str) -> dict[str, Any]:
     info = res.scenarios[name]
     rows = res.summary[res.summary["scenario"] == name]
     methods = [mth for mth in res.methods if (rows["method"] == mth).any()]
+    bounds = zip(info.input_names or ["u"], info.u_lower or [], info.u_upper or [], strict=False)
     spec = [
         ("system", info.system or "not recorded"),
         ("prescribed time T", f"{info.T:g} s" if info.T is not None else "not recorded"),
         ("desired speed v_d", f"{info.v_d:g} m/s" if info.v_d is not None else "—"),
-        (
-            "input set",
-            ", ".join(
-                f"{lo:.6g} <= {n} <= {hi:.6g}"
-                for n, lo, hi in zip(info.input_names or ["u"], info.u_lower or [], info.u_upper or [], strict=False)
-            )
-            or "not recorded",
-        ),
+        ("input set", ", ".join(f"{lo:.6g} <= {n} <= {hi:.6g}" for n, lo, hi in bounds) or "not recorded"),
         ("safety switch s_bar", f"{info.s_bar:g} m" if info.s_bar is not None else "—"),
         ("swept", f"{info.sweep} over {len(info.cases)} cases" if info.sweep and info.cases else info.sweep or "—"),
         ("cases", ", ".join(info.cases) or "—"),

@@ -15,7 +15,7 @@ import pandas as pd
 
 from ptzcbf_bench.bench.aggregate import QPB_SUCCESS, SUCCESS
 from ptzcbf_bench.report.results import Results, ScenarioInfo, as_dict
-from ptzcbf_bench.report.sections import fmt
+from ptzcbf_bench.report.sections import fmt, plural
 from ptzcbf_bench.report.verdicts import links, one_line, prop_anchor
 
 __all__ = ["summary"]
@@ -88,7 +88,7 @@ def _scenario_findings(res: Results, name: str, info: ScenarioInfo, short: dict[
     methods = [m for m in res.methods if (rows["method"] == m).any()]
     n_cases = int(rows.groupby("method")["case"].size().max()) if len(rows) else 0
     swept = f", {info.sweep} swept" if info.sweep else ""
-    head = f"{n_cases} case{'s' * (n_cases != 1)}{swept}"
+    head = f"{plural(n_cases, 'case')}{swept}"
     lost = {m: n for (sc, m), n in res.partial.items() if sc == name}
     items: list[dict[str, str]] = []
     if lost:
@@ -102,7 +102,7 @@ def _scenario_findings(res: Results, name: str, info: ScenarioInfo, short: dict[
 
 
 def _lost(lost: dict[str, int]) -> list[tuple[str, str]]:
-    return [(m, f"{n} case{'s' * (n != 1)}") for m, n in lost.items()]
+    return [(m, plural(n, "case")) for m, n in lost.items()]
 
 
 def _every(ok: list[tuple[str, str]], lost: dict[str, int], rows: pd.DataFrame) -> tuple[str, list[tuple[str, str]]]:

@@ -92,10 +92,8 @@ def _clip(text: str, limit: int = LINE) -> str:
 
 
 def bound_line(stats: dict[str, Any]) -> str:
-    """``statistics.bound`` (Clopper-Pearson) in words.
-
-    ``no counterexample in 300 runs; P(violation) <= 0.00994 (95%)``; "" without a bound.
-    """
+    """``statistics.bound`` (Clopper-Pearson) in words (``no counterexample in 300 runs; P(violation) <= 0.00994
+    (95%)``); "" without a bound."""
     b = as_dict(stats.get("bound"))
     n, upper = num(b.get("n")), num(b.get("upper"))
     if n is None or upper is None:
@@ -108,10 +106,7 @@ def bound_line(stats: dict[str, Any]) -> str:
 
 
 def findings(v: dict[str, Any]) -> list[dict[str, str]]:
-    """The verdict's distinct findings, for a sub-list under it.
-
-    Each of ``findings`` (signature, cause, count, counterexample, reproduce) as text.
-    """
+    """The verdict's distinct ``findings`` (signature, count, cause, counterexample, reproduce) as text."""
     out = []
     for f in as_list(v.get("findings")):
         f = as_dict(f)

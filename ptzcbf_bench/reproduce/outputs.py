@@ -52,11 +52,8 @@ def _write_verdicts(
     resume: bool = False,
     on_verify: VerifyProgress | None = None,
 ) -> None:
-    """Check every property of ``methods`` on ``scenarios``; write ``OUT/verdicts.json`` for the report.
-
-    With ``resume``, a ``verdicts.json`` already there for the same profile, solver, methods,
-    scenarios and properties is kept.
-    """
+    """Check every property of ``methods`` on ``scenarios`` into ``OUT/verdicts.json`` (with ``resume``, one
+    already there for the same profile, solver, methods, scenarios and properties is kept)."""
     from ptzcbf_bench.verify.core import verdict_meta, verify
     from ptzcbf_bench.verify.verdict import Verdict, verdicts_cover, write_verdicts
 

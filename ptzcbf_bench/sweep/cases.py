@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import functools
 import hashlib
-import importlib
 import itertools
 import logging
 import re
@@ -17,6 +16,7 @@ import numpy as np
 
 from ptzcbf_bench.engine.run import make_controller
 from ptzcbf_bench.engine.simulate import n_steps
+from ptzcbf_bench.model import scenario_toml
 from ptzcbf_bench.model.controller import FailurePolicy
 from ptzcbf_bench.model.errors import InvalidArgument, PtzcbfError
 from ptzcbf_bench.model.plugins import is_import_path, plugin_name
@@ -122,13 +122,6 @@ _LOADED: dict[tuple[int, str, str], tuple[Registry, Scenario]] = {}
 _LOADED_MAX = 8
 
 
-def _toml_loader() -> Any:
-    try:
-        return importlib.import_module("ptzcbf_bench.model.scenario_toml")
-    except ModuleNotFoundError:  # pragma: no cover - a trimmed install
-        return None
-
-
 def _scenario(reg: Registry, name: str) -> tuple[Scenario, str]:
     """A registered scenario or a TOML scenario file, and the file's absolute path ('' for a registered one).
 
@@ -138,9 +131,6 @@ def _scenario(reg: Registry, name: str) -> tuple[Scenario, str]:
     is_file = name.endswith(".toml") or (path.suffix == ".toml" and path.is_file())
     if not is_file:
         return reg.scenario(plugin_name(reg, "scenarios", name)), ""
-    loader = _toml_loader()
-    if loader is None:
-        raise InvalidArgument("--scenario", name, "TOML scenario files need ptzcbf_bench.model.scenario_toml")
     full = str(path.resolve())
     try:
         digest = file_digest(full)
@@ -149,18 +139,12 @@ def _scenario(reg: Registry, name: str) -> tuple[Scenario, str]:
     cached = _LOADED.get((id(reg), full, digest))
     if cached is not None and cached[0] is reg:
         return cached[1], full
-    scenario: Scenario = loader.load_scenario(path, reg)
+    scenario = scenario_toml.load_scenario(path, reg)
     if digest:
         while len(_LOADED) >= _LOADED_MAX:
             _LOADED.pop(next(iter(_LOADED)))
         _LOADED[(id(reg), full, digest)] = (reg, scenario)
     return scenario, full
-
-
-def _x0_only(sc: Scenario) -> bool:
-    """Whether ``sc``'s cases differ only in x0 (a scenario file's x0 sweep): one built validates all."""
-    loader = _toml_loader()
-    return bool(loader is not None and loader.varies_only_x0(sc))
 
 
 def _norm_param(key: str, value: Any) -> ParamValue:
@@ -332,7 +316,7 @@ def plan_sweep(
     out: dict[str, SweepCase] = {}
     for sc, sc_file, sc_given in scs:
         sc_ref = sc_given if is_import_path(sc_given) else sc.name  # a worker imports module:obj again
-        x0_only = _x0_only(sc)
+        x0_only = scenario_toml.varies_only_x0(sc)
         starts = _Starts(sc)
         for ov in plan.overrides():
             if x0_only:  # one case built validates every x0 of the sweep; the others are planned as data

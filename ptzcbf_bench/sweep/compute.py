@@ -41,7 +41,6 @@ def compute_case(case: SweepCase) -> CaseResult:
     A :class:`SolverFailure` or :class:`ControllerFailure` (``on_failure="raise"``) is a
     result: the case is finished with ``error`` set. Any other :class:`PtzcbfError` comes
     back as ``fatal`` (the client raises :class:`SweepError`); other exceptions propagate.
-    A scenario file is loaded once per process (and content), and only this case is built.
     """
     reg = registry()
     base = CaseResult(case.key, None, None, {}, None, None, {}, socket.gethostname(), os.getpid())

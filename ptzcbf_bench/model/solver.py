@@ -155,8 +155,7 @@ class SolverBackend(ABC):
             raise SolverUnavailable(f"solver {self.name!r} is not available: {avail.reason}; {fix} {self.distribution}")
         if profile not in self.profiles:
             raise InvalidArgument("profile", profile, f"expected one of {sorted(self.profiles)}")
-        merged = dict(self.profiles[profile])
-        merged.update(settings or {})
+        merged = {**self.profiles[profile], **(settings or {})}
         known = self.setting_names()
         if known is not None:
             unknown = sorted(set(merged) - known)

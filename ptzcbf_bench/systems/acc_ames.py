@@ -80,8 +80,7 @@ class AmesACC(ControlAffineSystem):
         return out
 
     def sample_states(self, count: int = 16) -> FloatArray:
-        rng = np.random.default_rng(0)
-        return rng.uniform([0.0, 0.0, 5.0], [500.0, 35.0, 200.0], size=(count, 3))
+        return np.random.default_rng(0).uniform([0.0, 0.0, 5.0], [500.0, 35.0, 200.0], size=(count, 3))
 
 
 def acc_ames_spec(

@@ -256,15 +256,13 @@ def compare_methods(
             continue
         n = len(frame)
         safe = np.asarray(frame["max_h_s"], dtype=np.float64) <= tol
-        failed = np.asarray(frame["n_failures"]) > 0
         k = int(safe.sum())
-        lo, hi = clopper_pearson(k, n)
         out["methods"][name] = {
             "viable_starts": n,
             "kept_safe": k,
             "share_kept_safe": k / n,
-            "ci95": [lo, hi],
-            "share_failed_steps": float(failed.mean()),
+            "ci95": list(clopper_pearson(k, n)),
+            "share_failed_steps": float(np.mean(np.asarray(frame["n_failures"]) > 0)),
             "share_unsafe": 1.0 - k / n,
             "worst_max_h_s": float(np.max(frame["max_h_s"])),
             "median_max_h_s": float(np.median(frame["max_h_s"])),

@@ -219,12 +219,8 @@ def plan_configs(
 ) -> list[BenchConfig]:
     """Every configuration of the given names, validated (errors name the CLI argument).
 
-    A solver that cannot run here (its package is not installed) is left out with a warning
-    on the ``ptzcbf_bench`` logger (:func:`unavailable_solvers` says which and why).
-
-    ``cvxpy`` runs only in the ``cvxpy`` tier (once per inner solver); the ``qpsolvers``
-    tier runs the solvers it knows (:data:`QPSOLVERS_NAMES`); the other tiers run every
-    solver but ``cvxpy``.
+    A solver that cannot run here is left out with a warning; ``cvxpy`` runs only in the ``cvxpy``
+    tier (once per inner solver), the ``qpsolvers`` tier runs the solvers of :data:`QPSOLVERS_NAMES`.
 
     Raises
     ------

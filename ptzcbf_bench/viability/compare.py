@@ -16,6 +16,7 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -246,11 +247,11 @@ def compare_methods(
         progress(f"{scenario_name}: {len(viable)} of {len(points)} starts avoidable (viable with margin)")
     if not viable:
         return out
-    batch = _batch_args(viable)
+    study = _Study(scenario_name, overrides, reg, _batch_args(viable), engine)
     for name in methods:
         t0 = time.perf_counter()
         try:
-            frame, J = _run(scenario_name, name, overrides, reg, batch, keep=cost, engine=engine)
+            frame, J = study.run(name, keep=cost)
         except InvalidArgument as exc:
             out["methods"][name] = {"not_applicable": str(exc)}
             continue
@@ -270,38 +271,11 @@ def compare_methods(
             "engine": str(frame.attrs.get("engine", "")),
         }
         if cost:
-            out["methods"][name]["cost"] = _cost(scenario_name, name, overrides, reg, batch, frame, J, engine)
+            out["methods"][name]["cost"] = study.cost(name, frame, J)
         out["methods"][name]["wall_s"] = round(time.perf_counter() - t0, 2)
         if progress:
             progress(f"{scenario_name} / {name}: {k}/{n} viable starts kept safe ({time.perf_counter() - t0:.1f} s)")
     return out
-
-
-def _run(
-    scenario_name: str,
-    name: str,
-    overrides: Mapping[str, Any],
-    reg: Any,
-    batch: Mapping[str, Any],
-    *,
-    keep: bool,
-    engine: str = "auto",
-) -> tuple[Any, np.ndarray | None]:
-    """One method's batch over the starts: its metrics frame and (``keep``) each start's ``h_g`` integral."""
-    from ptzcbf_bench.engine.batch import run_scenario_batch
-    from ptzcbf_bench.engine.batch.scenario import prepare_scenario_batch
-
-    if not keep:
-        return run_scenario_batch(scenario_name, name, overrides, reg=reg, engine=engine, **batch), None
-    setup = prepare_scenario_batch(scenario_name, name, overrides, reg=reg, **batch)
-    B = len(setup.X0)
-    res = setup.run(keep=np.arange(B), engine=engine)
-    frame = res.metrics
-    for key in ("engine", "path", "wall_s"):
-        if key in res.meta:
-            frame.attrs[key] = res.meta[key]
-    J = np.array([h_g_integral(res.kept[i], setup.method.spec, setup.dt) for i in range(B)])
-    return frame, J
 
 
 def _median(values: np.ndarray) -> float:
@@ -309,61 +283,80 @@ def _median(values: np.ndarray) -> float:
     return float(np.median(finite)) if finite.size else float("nan")
 
 
-def _cost(
-    scenario_name: str,
-    name: str,
-    overrides: Mapping[str, Any],
-    reg: Any,
-    batch: Mapping[str, Any],
-    frame: Any,
-    J: np.ndarray | None,
-    engine: str = "auto",
-) -> dict[str, Any]:
-    """The conservativeness cost of ``name``'s safety row: the same starts run by :func:`without_safety`."""
-    assert J is not None
-    wrapper = without_safety(reg.method(name))
-    taken = reg.entries("methods")
-    previous = next((e for e in taken if e.name == wrapper.name), None)  # a user's own registration, restored
-    reg.register("methods", wrapper.name, wrapper, source="ptzcbf_bench.viability.compare", replace=True)
-    try:
-        bare, J0 = _run(scenario_name, wrapper.name, overrides, reg, batch, keep=True, engine=engine)
-    except InvalidArgument as exc:
-        return {"not_applicable": str(exc)}
-    finally:
-        reg.unregister("methods", wrapper.name)
-        if previous is not None:
-            reg.register("methods", previous.name, previous.obj, source=previous.source, replace=True)
-    assert J0 is not None
-    rows = safety_rows(_built(scenario_name, name, overrides, reg))
-    with np.errstate(divide="ignore", invalid="ignore"):
-        ratio = np.where(J0 > 0, J / J0, np.where(J > 0, np.inf, 1.0))
-    te = np.asarray(frame["goal_entry_time_s"], dtype=np.float64)
-    te0 = np.asarray(bare["goal_entry_time_s"], dtype=np.float64)
-    t_med, t0_med = _median(te), _median(te0)
-    both = np.isfinite(te0) & (te0 > 0)  # a start that enters the band without safety (never: +inf with it)
-    t_ratio = np.where(np.isfinite(te[both]), te[both], np.inf) / te0[both]
-    return {
-        "safety_rows": list(rows),
-        "definition": "J = integral_0^H max(h_g, 0) dt; cost_ratio = median over starts of J / J(without safety row)",
-        "h_g_integral": _median(J),
-        "h_g_integral_without": _median(J0),
-        "cost_ratio": float(np.median(ratio)),
-        "cost_ratio_of_sums": float(J.sum() / J0.sum()) if J0.sum() > 0 else float("nan"),
-        "goal_reached": float(np.mean(np.isfinite(te))),
-        "goal_reached_without": float(np.mean(np.isfinite(te0))),
-        "goal_time_s": t_med,
-        "goal_time_without_s": t0_med,
-        "goal_time_ratio": float(np.median(t_ratio)) if t_ratio.size else float("nan"),
-        "max_h_s_without": float(np.max(bare["max_h_s"])),
-    }
+@dataclass(frozen=True)
+class _Study:
+    """One scenario's viable starts (``batch``: the batch's sweep arguments), run method by method."""
 
+    scenario_name: str
+    overrides: Mapping[str, Any]
+    reg: Any
+    batch: Mapping[str, Any]
+    engine: str
 
-def _built(scenario_name: str, name: str, overrides: Mapping[str, Any], reg: Any) -> Any:
-    """``name`` built on the scenario's first case (with the scenario's parameters for it)."""
-    case = reg.scenario(scenario_name).cases(dict(overrides))[0]
-    cls = reg.method(name)
-    params = {k: v for k, v in case.params_for(cls).items() if k in getattr(cls, "defaults", {})}
-    return cls(case.system, case.spec, **params)
+    def run(self, name: str, *, keep: bool) -> tuple[Any, np.ndarray | None]:
+        """One method's batch over the starts: its metrics frame and (``keep``) each start's ``h_g`` integral."""
+        from ptzcbf_bench.engine.batch import run_scenario_batch
+        from ptzcbf_bench.engine.batch.scenario import prepare_scenario_batch
+
+        where = (self.scenario_name, name, self.overrides)
+        if not keep:
+            return run_scenario_batch(*where, reg=self.reg, engine=self.engine, **self.batch), None
+        setup = prepare_scenario_batch(*where, reg=self.reg, **self.batch)
+        B = len(setup.X0)
+        res = setup.run(keep=np.arange(B), engine=self.engine)
+        frame = res.metrics
+        for key in ("engine", "path", "wall_s"):
+            if key in res.meta:
+                frame.attrs[key] = res.meta[key]
+        J = np.array([h_g_integral(res.kept[i], setup.method.spec, setup.dt) for i in range(B)])
+        return frame, J
+
+    def cost(self, name: str, frame: Any, J: np.ndarray | None) -> dict[str, Any]:
+        """The conservativeness cost of ``name``'s safety row: the same starts run by :func:`without_safety`."""
+        assert J is not None
+        reg = self.reg
+        wrapper = without_safety(reg.method(name))
+        taken = reg.entries("methods")
+        previous = next((e for e in taken if e.name == wrapper.name), None)  # a user's own registration, restored
+        reg.register("methods", wrapper.name, wrapper, source="ptzcbf_bench.viability.compare", replace=True)
+        try:
+            bare, J0 = self.run(wrapper.name, keep=True)
+        except InvalidArgument as exc:
+            return {"not_applicable": str(exc)}
+        finally:
+            reg.unregister("methods", wrapper.name)
+            if previous is not None:
+                reg.register("methods", previous.name, previous.obj, source=previous.source, replace=True)
+        assert J0 is not None
+        rows = safety_rows(self.built(name))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ratio = np.where(J0 > 0, J / J0, np.where(J > 0, np.inf, 1.0))
+        te = np.asarray(frame["goal_entry_time_s"], dtype=np.float64)
+        te0 = np.asarray(bare["goal_entry_time_s"], dtype=np.float64)
+        both = np.isfinite(te0) & (te0 > 0)  # a start that enters the band without safety (never: +inf with it)
+        t_ratio = np.where(np.isfinite(te[both]), te[both], np.inf) / te0[both]
+        return {
+            "safety_rows": list(rows),
+            "definition": "J = integral_0^H max(h_g, 0) dt; "
+            "cost_ratio = median over starts of J / J(without safety row)",
+            "h_g_integral": _median(J),
+            "h_g_integral_without": _median(J0),
+            "cost_ratio": float(np.median(ratio)),
+            "cost_ratio_of_sums": float(J.sum() / J0.sum()) if J0.sum() > 0 else float("nan"),
+            "goal_reached": float(np.mean(np.isfinite(te))),
+            "goal_reached_without": float(np.mean(np.isfinite(te0))),
+            "goal_time_s": _median(te),
+            "goal_time_without_s": _median(te0),
+            "goal_time_ratio": float(np.median(t_ratio)) if t_ratio.size else float("nan"),
+            "max_h_s_without": float(np.max(bare["max_h_s"])),
+        }
+
+    def built(self, name: str) -> Any:
+        """``name`` built on the scenario's first case (with the scenario's parameters for it)."""
+        case = self.reg.scenario(self.scenario_name).cases(dict(self.overrides))[0]
+        cls = self.reg.method(name)
+        params = {k: v for k, v in case.params_for(cls).items() if k in getattr(cls, "defaults", {})}
+        return cls(case.system, case.spec, **params)
 
 
 def format_table(results: Sequence[Mapping[str, Any]]) -> str:

@@ -36,10 +36,10 @@ _SOLVER_KEYS = ("tier", "solver", "inner", "warm_start", "scaling")
 
 def _label(row: pd.Series, tiers: int) -> str:
     """``osqp (warm start off)``, with inner solver, scaling and tier where they tell rows apart."""
-    parts = [str(row.get("solver", ""))]
+    name = str(row.get("solver", ""))
     inner = row.get("inner")
     if isinstance(inner, str) and inner:
-        parts[0] += f"[{inner}]"
+        name += f"[{inner}]"
     extra = []
     ws = row.get("warm_start")
     if isinstance(ws, str) and ws not in ("", "n/a"):
@@ -49,7 +49,7 @@ def _label(row: pd.Series, tiers: int) -> str:
         extra.append(f"scaling {sc}")
     if tiers > 1:
         extra.append(f"tier {row.get('tier')}")
-    return parts[0] + (f" ({', '.join(extra)})" if extra else "")
+    return name + (f" ({', '.join(extra)})" if extra else "")
 
 
 def _seconds(s: float) -> str:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections import Counter
 from pathlib import Path
 from typing import Any
 
@@ -166,9 +167,8 @@ def load_sweep_folder(root: Path) -> Results:
     methods, cases = _run_labels(index, metrics)  # labels over every row, read or not: the same either way
     index = index.assign(method=methods, case=cases)
     read = index["key"].isin(set(docs))
-    partial: dict[tuple[str, str], int] = {}
-    for sc, label in index.loc[~read, ["scenario", "method"]].itertuples(index=False):
-        partial[(str(sc), str(label))] = partial.get((str(sc), str(label)), 0) + 1
+    lost = index.loc[~read, ["scenario", "method"]].itertuples(index=False)
+    partial = dict(Counter((str(sc), str(label)) for sc, label in lost))
     index = index[read].reset_index(drop=True)
     methods = list(index["method"])
     errors = index[index["error"] != ""]

@@ -162,7 +162,7 @@ def run(args: argparse.Namespace) -> int:
                 command=shlex.join(sys.argv),  # this process's command line (for run.json)
             )
     except KeyboardInterrupt:
-        finished = counts["done"] + counts["failed"] + counts["skipped"]
+        finished = sum(counts.values())
         print(
             f"ptzcbf-bench: sweep interrupted; {finished} of {len(cases)} cases are finished in {args.out}/cases "
             "(rerun the same command to resume)",

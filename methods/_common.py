@@ -14,13 +14,7 @@ from ptzcbf_bench.model.rows import CBF, CLF, Gain, Row, input_rows, linear
 from ptzcbf_bench.model.spec import SetFunction, Spec, lie_derivatives
 from ptzcbf_bench.model.system import ControlAffineSystem
 
-__all__ = [
-    "URef",
-    "input_weights",
-    "lg_profile",
-    "relative_degree_one_reason",
-    "resolve_u_ref",
-]
+__all__ = ["URef", "input_weights", "lg_profile", "relative_degree_one_reason", "resolve_u_ref"]
 
 URef = Callable[[FloatArray], FloatArray]
 """``x`` (..., n) -> reference input (..., m)."""

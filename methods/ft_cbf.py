@@ -44,14 +44,7 @@ class FTCBF(SlackedCLFCBF):
     """
 
     name: ClassVar[str] = "ft_cbf"
-    defaults: ClassVar[dict[str, Any]] = {
-        "c": 5.0,
-        "gamma": 5.0,
-        "rho": 0.5,
-        "p": 2e-2,
-        "w_u": 1.0,
-        "u_ref": 0.0,
-    }
+    defaults: ClassVar[dict[str, Any]] = {"c": 5.0, "gamma": 5.0, "rho": 0.5, "p": 2e-2, "w_u": 1.0, "u_ref": 0.0}
 
     def _validate_params(self) -> None:
         p = self.params

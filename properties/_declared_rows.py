@@ -85,17 +85,11 @@ def _fields(system: ControlAffineSystem, x: FloatArray) -> tuple[FloatArray, Flo
     return np.asarray(system.f(x), dtype=np.float64), np.asarray(system.g(x), dtype=np.float64).reshape(x.size, -1)
 
 
-def _lie_fd(fn: SetFunction, x: FloatArray, fx: FloatArray, gx: FloatArray) -> dict[str, Any]:
-    """``h``, ``L_f h`` and ``L_g h`` by central differences of ``h`` along ``f`` and ``g``, with errors."""
+def _lie_fd(fn: SetFunction, x: FloatArray, fx: FloatArray, gx: FloatArray) -> tuple[float, Any, Any, Any, Any]:
+    """``h``, ``L_f h`` and its error, ``L_g h`` (m,) and its errors (m,): central differences of ``h``."""
     lf, ef = fd_directional(fn.value, x, fx)
     lg = [fd_directional(fn.value, x, gx[:, j]) for j in range(gx.shape[1])]
-    return {
-        "h": float(fn.value(x)),
-        "lf": lf,
-        "ef": ef,
-        "lg": np.array([p[0] for p in lg]),
-        "eg": np.array([p[1] for p in lg]),
-    }
+    return float(fn.value(x)), lf, ef, np.array([p[0] for p in lg]), np.array([p[1] for p in lg])
 
 
 def _u(system: ControlAffineSystem, values: FloatArray) -> dict[str, float]:
@@ -106,15 +100,13 @@ def _reference(ref: Any, t: float) -> str:
     return str(ref(t)) if callable(ref) else str(ref)
 
 
-def _condition(
-    name: str, row: CBF | CLF, system: ControlAffineSystem, spec: Spec, x: FloatArray, t: float, fx: Any, gx: Any
-) -> PaperRow:
+def _condition(name: str, row: CBF | CLF, system: ControlAffineSystem, spec: Spec, x: FloatArray, t: float) -> PaperRow:
     """``L_f h + L_g h u + alpha(h, t) [+ gain_variable h] <= slack [* h]``, rebuilt from differences of ``h``."""
+    fx, gx = _fields(system, x)
     fn = resolve_function(spec, row.function)
-    d = _lie_fd(fn, x, fx, gx)
-    h = d["h"]
-    coef = _u(system, d["lg"])
-    tol = {u: FD_RTOL * abs(v) + 10.0 * float(e) for (u, v), e in zip(coef.items(), d["eg"])}
+    h, lf, ef, lg, eg = _lie_fd(fn, x, fx, gx)
+    coef = _u(system, lg)
+    tol = {u: FD_RTOL * abs(v) + 10.0 * float(e) for (u, v), e in zip(coef.items(), eg)}
     gain = as_gain(row.alpha if isinstance(row, CBF) else row.rate)
     terms = [f"L_f {fn.name} + L_g {fn.name} u"]
     if isinstance(row, CBF) and row.gain_variable:
@@ -128,11 +120,11 @@ def _condition(
         scaled = isinstance(row, CLF) and row.slack_scaled
         coef[row.slack], tol[row.slack] = (-h, RTOL * abs(h)) if scaled else (-1.0, 0.0)
         rhs_side = f"{row.slack} {fn.name}" if scaled else row.slack
-    pr = PaperRow(name, _reference(row.reference, t), coef, -d["lf"] - a, tol, rtol=FD_RTOL, function=fn)
-    pr.tol["rhs"] = FD_RTOL * (abs(d["lf"]) + abs(a)) + 10.0 * d["ef"]
+    pr = PaperRow(name, _reference(row.reference, t), coef, -lf - a, tol, rtol=FD_RTOL, function=fn)
+    pr.tol["rhs"] = FD_RTOL * (abs(lf) + abs(a)) + 10.0 * ef
     pr.why = " + ".join(terms) + f" <= {rhs_side}"
     if gain is not None:
-        pr.gain = (gain.label, a, -d["lf"])
+        pr.gain = (gain.label, a, -lf)
     if is_off(row, spec, x, t):
         sw = row.off_while
         if isinstance(sw, OffWhile):
@@ -184,8 +176,7 @@ def _rebuild(name: str, row: Row, system: ControlAffineSystem, spec: Spec, x: Fl
     if isinstance(row, HOCBF):
         return _hocbf(name, row, system, spec, x)
     if isinstance(row, (CBF, CLF)):
-        fx, gx = _fields(system, x)
-        return _condition(name, row, system, spec, x, t, fx, gx)
+        return _condition(name, row, system, spec, x, t)
     raise TypeError(f"row {name!r}: {row!r} is not a row meaning of ptzcbf_bench.model.rows")
 
 

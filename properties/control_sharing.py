@@ -169,8 +169,7 @@ def control_sharing(
         return certify_control_sharing(ctx, box=box, min_width=min_width, budget_s=budget_s)
     strat = case_states(ctx.scenario, where="boundary", case_of=ctx.case, box=ctx.box, with_time=False)
     n = ctx.budget("point")
-    # the ground-truth label (issue 29) joins each failing state's signature in the survey and the searches alike,
-    # as find_points does: an avoidable failure beside unavoidable ones gets its own restricted search
+    # labelled as find_points does: an avoidable failure beside unavoidable ones gets its own search
     evaluate = ground_truth.wrap(functools.partial(_evaluate, ctx))
     tally = _Tally(evaluate)
     stats = survey(strat, tally, settings=ctx.settings, seed=ctx.seed, max_examples=n)

@@ -112,7 +112,7 @@ def _eval(ctx: CheckContext, overrides: dict[str, float], eps: float | None) -> 
         return None
     used["safety_row_not_binding"] = True
     inside = np.flatnonzero(rec.h_g <= e)
-    idx_T = np.flatnonzero(t >= spec.T * (1 - 1e-12))
+    idx_T = np.flatnonzero(after)
     slack = {n: float(rec.z[k, i]) for i, n in enumerate(rec.method.var_names) if i >= rec.method.system.m}
     return rec.evaluation(
         k,

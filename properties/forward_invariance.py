@@ -29,13 +29,7 @@ from ptzcbf_bench.verify.optimise import bound_stage, falsify_stage
 
 __all__ = ["ORDER", "crossing_diagnosis", "forward_invariance"]
 
-ORDER = (
-    "safety row",
-    "solver failure",
-    "assumption2 fails",
-    "method infeasible",
-    "zero-order hold",
-)
+ORDER = ("safety row", "solver failure", "assumption2 fails", "method infeasible", "zero-order hold")
 """Signatures by severity: a fault in the QP's rows first, the scenario's assumption after, sampling last."""
 
 
@@ -206,9 +200,7 @@ def _rejected_stats(seen: dict[str, Any]) -> dict[str, int]:
 
 
 @property_check(
-    "forward_invariance",
-    claim="max_t h_s(x(t)) <= tol for closed-loop runs from x0 in S_s",
-    reference="Thm 3, Lemma 1",
+    "forward_invariance", claim="max_t h_s(x(t)) <= tol for closed-loop runs from x0 in S_s", reference="Thm 3, Lemma 1"
 )
 def forward_invariance(ctx: CheckContext, tol: float = 1e-6) -> Outcome:
     seen: dict[str, Any] = {}

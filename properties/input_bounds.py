@@ -18,13 +18,7 @@ import numpy as np
 
 from ptzcbf_bench.model.method import Method
 from ptzcbf_bench.model.qp import QP
-from ptzcbf_bench.verify.core import (
-    CheckContext,
-    Evaluation,
-    Outcome,
-    input_violation,
-    property_check,
-)
+from ptzcbf_bench.verify.core import CheckContext, Evaluation, Outcome, input_violation, property_check
 from ptzcbf_bench.verify.findings import find_points, find_runs, merge_findings
 from ptzcbf_bench.verify.optimise import bound_note, bound_stage
 from ptzcbf_bench.verify.strategies import case_states
@@ -66,8 +60,6 @@ def input_row_status(method: Method, qp: QP) -> dict[str, dict[str, Any]]:
         n2 = float(a @ a)
         best: tuple[float, str] | None = None
         off = ""
-        # the QP's row of U's name when it has one (a state-dependent row, e.g. a safety row on h_s = 0,
-        # can be parallel to an input row by chance); else any row of the direction
         named = [j for j in range(qp.n_rows) if qp.row_names[j] == name]
         for j in named or range(qp.n_rows):
             row = qp.A[j]

@@ -15,13 +15,7 @@ from typing import Any
 import numpy as np
 
 from ptzcbf_bench.properties.input_bounds import column_margin
-from ptzcbf_bench.verify.core import (
-    CheckContext,
-    Evaluation,
-    Outcome,
-    property_check,
-    tight_rows,
-)
+from ptzcbf_bench.verify.core import CheckContext, Evaluation, Outcome, property_check, tight_rows
 from ptzcbf_bench.verify.findings import find_points, find_runs, merge_findings
 from ptzcbf_bench.verify.optimise import bound_note, bound_stage
 from ptzcbf_bench.verify.strategies import case_states

@@ -382,10 +382,9 @@ def _captured_fds() -> Iterator[list[str]]:
             sys.stdout.flush()
             sys.stderr.flush()
             _flush_c_streams()  # a C library's buffered stdout (a pipe or file is fully buffered) goes here too
-            os.dup2(saved[0], 1)
-            os.dup2(saved[1], 2)
-            os.close(saved[0])
-            os.close(saved[1])
+            for fd, old in zip((1, 2), saved):
+                os.dup2(old, fd)
+                os.close(old)
             tmp.seek(0)
             out[0] = py.getvalue() + tmp.read().decode(errors="replace")
 

@@ -25,7 +25,7 @@ from ptzcbf_bench.engine.metrics import (
     case_summary,  # re-exported: it lives with the other metrics
     failed_check,
 )
-from ptzcbf_bench.engine.run import check_study_memory, make_controller, run_case, watch_parent
+from ptzcbf_bench.engine.run import check_study_memory, run_case, watch_parent
 from ptzcbf_bench.engine.simulate import DEFAULT_MAX_MEMORY, Trajectory, n_steps
 from ptzcbf_bench.model.io import (
     atomic_write,
@@ -369,18 +369,14 @@ def _run_group(
     """Run one method on every case of one scenario; write its trajectories, figures and (last) ``.group.json``."""
     trajs: list[Trajectory] = []
     rows = []
-    for case in cases:
-        controller = make_controller(case, method, solver)
-        # the study's memory was checked as a whole (reproduce's max_memory)
-        trajs.append(run_case(case, method, solver, controller=controller, progress=progress, max_memory=None))
+    for case in cases:  # the study's memory was checked as a whole (reproduce's max_memory)
+        trajs.append(run_case(case, method, solver, progress=progress, max_memory=None))
         rows.append({**case_summary(trajs[-1], case), "failed_check": failed_check(trajs[-1])})
     folder = ensure_dir(root / sc_name / method)
     (folder / GROUP_FILE).unlink(missing_ok=True)  # the group is not finished until it is written again
-    frames = []
-    for case, traj in zip(cases, trajs, strict=True):
-        df = traj.to_frame()
+    frames = [traj.to_frame() for traj in trajs]
+    for case, df in zip(cases, frames, strict=True):
         df.insert(0, "case", case.label)
-        frames.append(df)
     write_table(pd.concat(frames, ignore_index=True), folder / "trajectories.parquet")
     _figures(sc_name, method, solver, cases, trajs, folder)
     rows, run_info = plain_json(rows), plain_json(_run_info(trajs[0]))  # what a resumed run reads back, exactly

@@ -64,19 +64,19 @@ def _write_case(cases_dir: Path, case: SweepCase, res: CaseResult) -> None:
     written: list[Path] = []
     try:
         outputs = _write_outputs(cases_dir, key, res, written)
-        doc = {
-            "format": FORMAT,
-            "key": key,
-            "label": case.label,
-            "case": case.identity(),
-            "error": res.error,
-            "rows": 0 if res.frame is None else len(res.frame),
-            "summary": res.summary,
-            "outputs": outputs,
-        }
-        doc = _clean(doc)
-        doc["digest"] = _doc_digest(doc)
-        text = _dump(doc)
+        doc = _clean(
+            {
+                "format": FORMAT,
+                "key": key,
+                "label": case.label,
+                "case": case.identity(),
+                "error": res.error,
+                "rows": 0 if res.frame is None else len(res.frame),
+                "summary": res.summary,
+                "outputs": outputs,
+            }
+        )
+        text = _dump({**doc, "digest": _doc_digest(doc)})
         # last: the .json marks the case finished
         _replace_into(cases_dir / f"{key}.json", lambda p: p.write_text(text, encoding="utf-8"))
     except BaseException:  # a full disk, a kill: leave no output without its .json (no orphan .times.parquet)

@@ -74,12 +74,8 @@ class Case:
 
 def method_lineage(cls: type) -> list[str]:
     """The ``name`` each class along ``cls``'s MRO defines itself, base-most first (``["pt_zcbf", "mine"]``)."""
-    names: list[str] = []
-    for c in reversed(cls.__mro__):
-        name = c.__dict__.get("name")
-        if isinstance(name, str) and name not in names:
-            names.append(name)
-    return names
+    names = (c.__dict__.get("name") for c in reversed(cls.__mro__))
+    return list(dict.fromkeys(name for name in names if isinstance(name, str)))
 
 
 Bounds = Mapping[str, tuple[float, float]]
@@ -163,15 +159,13 @@ class InitialSet:
         names = case.system.state_names
         cols = [i for i, s in enumerate(names) if s in self.box]
         V = np.atleast_2d(np.asarray(values, dtype=np.float64))
-        base = np.asarray(dict(overrides or {}).get("x0", case.x0), dtype=np.float64)
-        out = []
-        for row in V:
-            x0 = base.copy()
-            x0[cols] = row[: len(cols)]
-            point: dict[str, Any] = {**dict(overrides or {}), "x0": tuple(float(v) for v in x0)}
-            point.update({k: float(v) for k, v in zip(self.params, row[len(cols) :])})
-            out.append(point)
-        return out
+        given = dict(overrides or {})
+        X0 = np.tile(np.asarray(given.get("x0", case.x0), dtype=np.float64), (len(V), 1))
+        X0[:, cols] = V[:, : len(cols)]
+        return [
+            {**given, "x0": tuple(float(v) for v in x0), **{k: float(v) for k, v in zip(self.params, row[len(cols) :])}}
+            for x0, row in zip(X0, V)
+        ]
 
     def contains(self, scenario: Scenario, points: Sequence[Mapping[str, Any]], tol: float = 0.0) -> np.ndarray:
         """Membership of each override mapping, shape (S,) bool: box, rows, ranges and ``h_s(x0) <= 0``.

@@ -15,7 +15,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from ptzcbf_bench.cli import _overrides, add_max_memory, log, progress_bar, quiet
+from ptzcbf_bench.cli import _overrides, add_list_option, add_max_memory, log, progress_bar, quiet
 from ptzcbf_bench.model.errors import InvalidArgument
 
 __all__ = ["register", "run", "verdict_table", "warn_findings"]
@@ -46,12 +46,11 @@ def register(subparsers: Any) -> None:
         default=DEFAULT_OUT,
         help=f"output folder (default {DEFAULT_OUT}; reports/seed is the committed reference); a rerun into it resumes",
     )
-    p.add_argument(
+    add_list_option(
+        p,
         "--method",
-        dest="methods",
-        action="append",
-        default=None,
-        help="method(s) to run (names or module:Class): a comma list, or repeat the option (default: every "
+        "methods",
+        "method(s) to run (names or module:Class): a comma list, or repeat the option (default: every "
         "registered method)",
     )
     p.add_argument("--solver", default="quadprog", help="registered solver name, or module:Class")

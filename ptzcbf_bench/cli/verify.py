@@ -27,7 +27,7 @@ from collections import Counter
 from pathlib import Path
 from typing import Any
 
-from ptzcbf_bench.cli import add_kv_option, parse_sets
+from ptzcbf_bench.cli import add_kv_option, add_list_option, parse_sets
 from ptzcbf_bench.model.errors import InvalidArgument
 
 __all__ = ["register", "run"]
@@ -42,23 +42,11 @@ def register(subparsers: Any) -> None:
     p = subparsers.add_parser(
         "verify", help="check the paper's claims (properties) of methods on scenarios; write verdicts.json"
     )
-    p.add_argument(
-        "--method",
-        dest="methods",
-        action="append",
-        default=None,
-        help="method or module:Class (repeatable; default all)",
+    add_list_option(p, "--method", "methods", "method or module:Class (repeatable; default all)")
+    add_list_option(
+        p, "--scenario", "scenarios", "scenario: a name, a TOML file or module:obj (repeatable; default all)"
     )
-    p.add_argument(
-        "--scenario",
-        dest="scenarios",
-        action="append",
-        default=None,
-        help="scenario: a name, a TOML file or module:obj (repeatable; default all)",
-    )
-    p.add_argument(
-        "--property", dest="properties", action="append", default=None, help="property key (repeatable; default all)"
-    )
+    add_list_option(p, "--property", "properties", "property key (repeatable; default all)")
     add_kv_option(p, "--set", "sets", "change a scenario parameter (repeatable; x0=a,b,c sets the initial state)")
     add_kv_option(p, "--method-param", "method_params", "change a method parameter (repeatable)")
     p.add_argument("--profile", default="ci", help="Hypothesis profile: ci (default, deterministic) | dev | thorough")

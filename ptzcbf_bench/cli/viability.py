@@ -13,6 +13,7 @@ import logging
 from pathlib import Path
 from typing import Any
 
+from ptzcbf_bench.cli import add_kv_option
 from ptzcbf_bench.model.errors import InvalidArgument
 
 __all__ = ["register", "run"]
@@ -27,11 +28,9 @@ def register(subparsers: Any) -> None:
         help="the viability kernel of a scenario's safe set (hj-reachability): share viable, slices, cache key",
     )
     p.add_argument("--scenario", required=True, help="a registered scenario, a scenario file (.toml) or module:obj")
-    p.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE", help="scenario parameter")
+    add_kv_option(p, "--set", "sets", "scenario parameter")
     p.add_argument("--grid", default=None, metavar="N,N,N", help="grid nodes per state (default: the system's own)")
-    p.add_argument(
-        "--box", action="append", default=[], metavar="NAME=LO:HI", help="a state's grid range (state units)"
-    )
+    add_kv_option(p, "--box", "box", "a state's grid range (state units)", "NAME=LO:HI")
     p.add_argument("--horizon", type=float, default=None, metavar="SECONDS", help="default: the scenario's horizon")
     p.add_argument(
         "--accuracy", default="high", choices=("low", "medium", "high", "very_high"), help="hj-reachability's scheme"
@@ -41,9 +40,7 @@ def register(subparsers: Any) -> None:
     p.add_argument(
         "--slice", default=None, metavar="X,Y", help="the slice's axes (default: the first two with dynamics)"
     )
-    p.add_argument(
-        "--at", action="append", default=[], metavar="NAME=VALUE", help="a sliced-away state's value (default x0)"
-    )
+    add_kv_option(p, "--at", "at", "a sliced-away state's value (default x0)", "NAME=VALUE")
     p.add_argument("--no-cache", action="store_true", help="recompute and do not write the cache")
     p.add_argument("--compare", action="store_true", help="also compare methods over the viable initial set")
     p.add_argument("--method", default=None, help="with --compare: methods, comma-separated (default: the seed 4)")

@@ -169,18 +169,6 @@ def per_box(fn: Callable[[FloatArray, FloatArray], list[Any]], lo: FloatArray, h
         return per_box(fn, lo[:k], hi[:k]) + per_box(fn, lo[k:], hi[k:])
 
 
-def probe(fn: Callable[[FloatArray, FloatArray], list[Any]], region: Region) -> str | None:
-    """Why ``fn`` cannot be evaluated on intervals (at the region's centre point), or None."""
-    c = (0.5 * (region.lower + region.upper))[None, :]
-    try:
-        fn(c, c)
-    except Ambiguous:
-        return None
-    except Exception as exc:  # noqa: BLE001 - a user's function: any failure is the reason
-        return f"{type(exc).__name__}: {exc}"
-    return None
-
-
 Decide = Callable[[FloatArray, FloatArray, list[Any]], tuple[list[str], list[Any], list[Any]]]
 """``(lo (B, n), hi (B, n), hints) -> (status per box, witness per box, hint per box for its children)``.
 
@@ -323,7 +311,9 @@ def branch_and_bound(
     if left:
         res.budget_exhausted = True
         ulo, uhi = np.vstack([ulo, left[0]]), np.vstack([uhi, left[1]])
-    _undecided(res, ulo, uhi)
+    res.counts["undecided"] += int(ulo.shape[0])
+    res.undecided_lo.extend(ulo)
+    res.undecided_hi.extend(uhi)
     res.elapsed_s = time.perf_counter() - t0
     return res
 
@@ -417,12 +407,6 @@ def _tally(res: CertifyResult, lo: FloatArray, hi: FloatArray, st: np.ndarray, w
             res.point_witnesses.append(wit[i])
 
 
-def _undecided(res: CertifyResult, lo: FloatArray, hi: FloatArray) -> None:
-    res.counts["undecided"] += int(lo.shape[0])
-    res.undecided_lo.extend(lo)
-    res.undecided_hi.extend(hi)
-
-
 def certify_region(
     region: Region,
     evaluate: Callable[[FloatArray, FloatArray], list[Any]],
@@ -434,11 +418,15 @@ def certify_region(
     """:func:`branch_and_bound` with the default ``min_width`` / ``budget_s`` for ``None``.
 
     Returns ``not_applicable`` instead when ``evaluate`` fails on intervals at the region's centre
-    (:func:`probe`); ``what`` names the functions evaluated in its message.
+    point; ``what`` names the functions evaluated in its message.
     """
-    reason = probe(evaluate, region)
-    if reason is not None:
-        return Outcome("not_applicable", message=f"{what} not evaluable on intervals: {reason}")
+    c = (0.5 * (region.lower + region.upper))[None, :]
+    try:
+        evaluate(c, c)
+    except Ambiguous:
+        pass
+    except Exception as exc:  # noqa: BLE001 - a user's function: any failure is the reason
+        return Outcome("not_applicable", message=f"{what} not evaluable on intervals: {type(exc).__name__}: {exc}")
     return branch_and_bound(
         region,
         decide,

@@ -77,9 +77,9 @@ def input_structure(method: Method) -> Any:
     """``(input row indices, u columns, lower, upper)`` when U is a box whose rows the QP names, else None."""
     U = method.spec.inputs
     rows, names = method.row_names, method.var_names
-    if U.lower is None or U.upper is None or not all(r in rows for r in U.row_names):
+    if U.lower is None or U.upper is None or not set(U.row_names) <= set(rows):
         return None
-    if not all(u in names for u in method.system.input_names):
+    if not set(method.system.input_names) <= set(names):
         return None
     return (
         {rows.index(r) for r in U.row_names},

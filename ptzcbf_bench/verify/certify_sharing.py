@@ -316,30 +316,22 @@ def sharing_decider(system: ControlAffineSystem, spec: Spec) -> Decide:
     """The box decider of Assumption 2 for ``system`` and ``spec`` (a box ``U``)."""
     evaluate = _rates_on_boxes(system, spec)
 
+    def one(res: Any, lo: FloatArray, hi: FloatArray) -> tuple[str, Any]:
+        if isinstance(res, BaseException):
+            return SPLIT, (None if isinstance(res, Ambiguous) else type(res).__name__)
+        h, r = res
+        if h < 0 or h > 0:
+            return VACUOUS, None
+        if r < 0:
+            return PROVED, None
+        if r >= 0:
+            w = _witness(system, spec, lo, hi, r)
+            return (REFUTED if w is not None else SPLIT), w
+        return SPLIT, None
+
     def decide(lo: FloatArray, hi: FloatArray, hints: list[Any]) -> tuple[list[str], list[Any], list[Any]]:
-        results = per_box(evaluate, lo, hi)
-        status: list[str] = []
-        wit: list[Any] = []
-        for i, res in enumerate(results):
-            if isinstance(res, BaseException):
-                status.append(SPLIT)
-                wit.append(None if isinstance(res, Ambiguous) else type(res).__name__)
-                continue
-            h, r = res
-            if h < 0 or h > 0:
-                status.append(VACUOUS)
-                wit.append(None)
-            elif r < 0:
-                status.append(PROVED)
-                wit.append(None)
-            elif r >= 0:
-                w = _witness(system, spec, lo[i], hi[i], r)
-                status.append(REFUTED if w is not None else SPLIT)
-                wit.append(w)
-            else:
-                status.append(SPLIT)
-                wit.append(None)
-        return status, wit, [None] * len(status)
+        got = [one(res, lo[i], hi[i]) for i, res in enumerate(per_box(evaluate, lo, hi))]
+        return [g[0] for g in got], [g[1] for g in got], [None] * len(got)
 
     return decide
 

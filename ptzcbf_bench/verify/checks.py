@@ -36,10 +36,9 @@ CLAIM_BASED = frozenset({"convergence_by_T", "slack_sign", "settling_bound"})
 def check_points(
     ctx: CheckContext, strategy: st.SearchStrategy[Any], evaluate: Callable[[Any], Evaluation | None]
 ) -> tuple[Evaluation | None, dict[str, Any]]:
-    """Survey ``budget("point")`` examples, then (if any failed) search and shrink.
+    """Survey states, then search and shrink: :func:`~ptzcbf_bench.verify.findings.find_points`' primary.
 
-    Returns the primary shrunk failing evaluation (None if none failed) and statistics;
-    :func:`~ptzcbf_bench.verify.findings.find_points` gives every finding.
+    Returns the primary failing evaluation (None if none failed) and the statistics.
     """
     findings, stats = find_points(ctx, strategy, evaluate)
     return (findings[0].evaluation if findings else None), stats
@@ -48,10 +47,9 @@ def check_points(
 def check_runs(
     ctx: CheckContext, evaluate: Callable[[dict[str, float]], Evaluation | None], *, kind: str = "run"
 ) -> tuple[Evaluation | None, dict[str, Any]]:
-    """Evaluate the scenario's own cases, then search (and shrink) over its parameter range.
+    """The scenario's own cases, then a search over its range: :func:`~ptzcbf_bench.verify.findings.find_runs`' primary.
 
-    ``kind="multirun"`` (several runs per example) surveys only the sweep's ends.
-    :func:`~ptzcbf_bench.verify.findings.find_runs` gives every finding.
+    Returns the primary failing evaluation (None if none failed) and the statistics.
     """
     findings, stats = find_runs(ctx, evaluate, kind=kind)
     return (findings[0].evaluation if findings else None), stats
@@ -203,10 +201,7 @@ def _summarize(stats: dict[str, Any]) -> None:
         return
     stats["examples"] = sum(int(st_.get("examples") or 0) for st_ in stages)
     stats["failures"] = sum(int(st_.get("failures") or 0) for st_ in stages)
-    surveyed = sum(
-        int((st_.get("survey") or st_).get("examples") or 0) if "survey" in st_ else int(st_.get("examples") or 0)
-        for st_ in stages
-    )
+    surveyed = sum(int((st_.get("survey") or st_).get("examples") or 0) for st_ in stages)
     stats["fraction_failed"] = stats["failures"] / surveyed if surveyed else float("nan")
     margins = [st_.get("worst_margin") for st_ in stages if st_.get("worst_margin") is not None]
     stats["worst_margin"] = min(margins) if margins else None

@@ -69,8 +69,7 @@ def plugin_ref(reg: Registry, kind: str, cls: type) -> str:
 def scenario_with(scenario: Scenario, overrides: Mapping[str, Any]) -> Scenario:
     """``scenario`` with some defaults changed (``verify --set``), validated as ``simulate`` does.
 
-    Setting the swept parameter checks that single value (the sweep is dropped). A scenario
-    loaded from a file keeps its ``source`` path.
+    Setting the swept parameter checks that single value (the sweep is dropped).
     """
     if not overrides:
         return scenario
@@ -166,7 +165,6 @@ class CheckContext:
         self.shared: dict[Any, Any] = {}
         """Results several checks share (e.g. the Monte Carlo draws of ``verify.optimise.monte_carlo_draws``)."""
 
-    # -- budgets -------------------------------------------------------------------------
     def budget(self, kind: str) -> int:
         """Examples for a search: ``point`` (QP solves), ``run`` (closed loops), ``multirun``."""
         n = int(self.settings.max_examples)
@@ -192,7 +190,6 @@ class CheckContext:
     def survey_limit(self) -> int:
         return max(20, int(self.settings.max_examples) // 2)
 
-    # -- cases, methods, solves ------------------------------------------------------------
     def case(self, overrides: Mapping[str, Any] | None = None) -> Case:
         """The case with these overrides (the first case for ``{}``), cached."""
         key = _key(overrides or {})
@@ -258,7 +255,6 @@ class CheckContext:
         c = getattr(self.method_cls, "claims", None)
         return None if c is None else frozenset(c)
 
-    # -- runs --------------------------------------------------------------------------------
     def run(self, overrides: Mapping[str, Any] | None = None, *, dt: float | None = None) -> RunRecord:
         """The closed-loop run of a case (cached by overrides and ``dt``)."""
         ov = dict(overrides or {})
@@ -279,13 +275,10 @@ class CheckContext:
         return scenario_params(self.scenario)
 
     def reproduce(self, key: str, overrides: Mapping[str, Any] | None = None) -> str:
-        """The command that checks ``key`` again with this context's seed.
+        """The command that checks ``key`` again with this context's seed (``overrides`` added as ``--set``).
 
-        It names its own ``--out`` (``reproduce_<method>_<scenario>_<key>.json``), so running it
-        never overwrites a ``verdicts.json`` in the current folder. Unregistered classes are named
-        ``module:Class``, a scenario loaded from a file by its path; the context's ``--set`` and
-        ``--method-param`` values are repeated, and ``overrides`` (a counterexample's scenario
-        parameters) are added as ``--set`` (a vector such as ``x0`` as ``--set x0=a,b,c``).
+        It names its own ``--out`` (``reproduce_<method>_<scenario>_<key>.json``), so running it never
+        overwrites a ``verdicts.json`` in the current folder.
         """
         method = plugin_ref(self.reg, "methods", self.method_cls)
         solver = plugin_ref(self.reg, "solvers", self.solver_cls)

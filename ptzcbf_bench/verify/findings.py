@@ -8,6 +8,7 @@ one and each finding gets its own shrunk counterexample.
 from __future__ import annotations
 
 import dataclasses
+from collections import Counter
 from collections.abc import Callable, Iterable, Sequence
 from typing import TYPE_CHECKING, Any
 
@@ -53,11 +54,10 @@ def restricted(evaluate: Evaluate, signature: str) -> Evaluate:
 
 
 def _counts(*stats: SearchStats) -> tuple[dict[str, int], dict[str, Evaluation]]:
-    counts: dict[str, int] = {}
+    counts: Counter[str] = Counter()
     worst: dict[str, Evaluation] = {}
     for s in stats:
-        for sig, n in s.by_signature.items():
-            counts[sig] = counts.get(sig, 0) + n
+        counts.update(s.by_signature)
         for sig, ev in s.worst_by_signature.items():
             if sig not in worst or ev.margin < worst[sig].margin:
                 worst[sig] = ev
@@ -147,7 +147,7 @@ def find_runs(
     """The scenario's own cases, a search over its range, then one restricted search per further signature.
 
     ``kind="multirun"`` (several runs per example) surveys only the sweep's ends.
-    Statistics as :func:`~ptzcbf_bench.verify.checks.check_runs` gives them, with ``findings``.
+    Statistics: ``survey``, ``search``, ``examples``, ``failures``, ``fraction_failed``, ``worst_margin``, ``findings``.
     """
     evaluate = ground_truth.wrap(evaluate)  # the label joins the signature (a no-op unless active)
     limit = 2 if kind == "multirun" else ctx.survey_limit()

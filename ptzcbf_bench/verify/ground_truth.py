@@ -61,10 +61,6 @@ class _Labeller:
         self.keys: set[str] = set()
         self.missing: str = ""
 
-    def case_of(self, ev: Evaluation) -> Any:
-        params = {k: v for k, v in ev.parameters.items() if k != "x0"}
-        return self.ctx.case(params)
-
     def kernel(self, case: Any) -> Any:
         slot = (id(case.system), id(case.spec))
         if slot not in self._kernels:
@@ -104,7 +100,7 @@ class _Labeller:
             return ev
         x = self.where(ev)
         try:
-            case = self.case_of(ev)
+            case = self.ctx.case({k: v for k, v in ev.parameters.items() if k != "x0"})
             kernel = self.kernel(case) if x is not None else None
             if kernel is None or x is None or x.shape != (len(kernel.names),):
                 return ev

@@ -82,20 +82,6 @@ def compiled_loop_applies(ctx: CheckContext) -> bool:
     return not isinstance(plan, str) and bool(getattr(plan, "exact", False))
 
 
-def _margin(ctx: CheckContext, tol: float, *, small_groups: bool = False) -> Any:
-    """The batch-engine margin; ``small_groups``: populations run one by one (the compiled loop)."""
-    from ptzcbf_bench.verify.falsify import batch_margin
-
-    return batch_margin(
-        ctx.scenario,
-        ctx.method_name,
-        tol=tol,
-        method_params=ctx.method_params or None,
-        reg=ctx.reg,
-        batch_from=BATCH_FROM if small_groups else 4,
-    )
-
-
 def _overrides(point: Mapping[str, Any]) -> dict[str, Any]:
     """A falsifier point as ``CheckContext.run`` overrides (``x0`` a plain list)."""
     return {k: (list(np.asarray(v, dtype=float).tolist()) if k == "x0" else v) for k, v in point.items()}
@@ -122,7 +108,7 @@ def falsify_stage(ctx: CheckContext, evaluate: Evaluate, *, tol: float) -> tuple
         ``simulations``, ``first_counterexample`` (1-based, or None), ``best_margin``, ``best_point``,
         ``confirmed``; or ``skipped`` with the reason.
     """
-    from ptzcbf_bench.verify.falsify import falsify
+    from ptzcbf_bench.verify.falsify import batch_margin, falsify
 
     why = batchable(ctx)
     if why is not None:
@@ -132,7 +118,14 @@ def falsify_stage(ctx: CheckContext, evaluate: Evaluate, *, tol: float) -> tuple
         single = compiled_loop_applies(ctx)
         # a method off the compiled loop runs each population as one batch: fewer, larger generations
         pop = None if single else max(8, budget // 4)
-        margin = _margin(ctx, tol, small_groups=single)
+        margin = batch_margin(
+            ctx.scenario,
+            ctx.method_name,
+            tol=tol,
+            method_params=ctx.method_params or None,
+            reg=ctx.reg,
+            batch_from=BATCH_FROM if single else 4,  # single runs on the compiled loop: populations one by one
+        )
         res = falsify(ctx.scenario, margin, budget=budget, seed=ctx.seed % 2**32, population=pop)
     except (InvalidArgument, NotImplementedError) as exc:
         return [], {"skipped": f"{type(exc).__name__}: {exc}"}

@@ -10,6 +10,7 @@ plugin costs (almost) nothing; disable it with ``-p no:ptzcbf_bench``.
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import os
 from collections.abc import Callable, Mapping, Sequence
@@ -141,9 +142,7 @@ def pytest_sessionfinish(session: pytest.Session, exitstatus: int) -> None:
 def pytest_terminal_summary(terminalreporter: Any, exitstatus: int, config: pytest.Config) -> None:
     if not _RECORDED:
         return
-    counts: dict[str, int] = {}
-    for v in _RECORDED:
-        counts[v.verdict] = counts.get(v.verdict, 0) + 1
+    counts = collections.Counter(v.verdict for v in _RECORDED)
     terminalreporter.section("ptzcbf_bench verdicts")
     terminalreporter.write_line(", ".join(f"{n} {k}" for k, n in sorted(counts.items())))
     for v in _RECORDED:
@@ -248,7 +247,7 @@ class PropertyCase:
 
 
 def _expected(signature: str, expected: tuple[str, ...]) -> bool:
-    """An expected signature matches itself; one without a ground-truth label (issue 29) matches every label."""
+    """An expected signature matches itself; one without a ground-truth label matches every label."""
     base, sep, label = signature.rpartition(" [")
     return signature in expected or (bool(sep) and label.rstrip("]") in _LABELS and base in expected)
 
@@ -258,12 +257,8 @@ _LABELS = ("avoidable", "unavoidable", "undecided")
 
 def _case_of(item: pytest.Item) -> PropertyCase | None:
     callspec = getattr(item, "callspec", None)
-    if callspec is None:
-        return None
-    for value in callspec.params.values():
-        if isinstance(value, PropertyCase):
-            return value
-    return None
+    params = callspec.params.values() if callspec is not None else ()
+    return next((value for value in params if isinstance(value, PropertyCase)), None)
 
 
 def property_cases(
@@ -361,7 +356,7 @@ def assert_well_formed(v: Verdict) -> None:
     """The check machinery worked: a known verdict, evidence where it must be, JSON round trip."""
     import math
 
-    from ptzcbf_bench.verify.verdict import VERDICTS, Verdict
+    from ptzcbf_bench.verify.verdict import VERDICTS, Verdict, to_jsonable
 
     assert v.verdict in VERDICTS, v.verdict
     assert v.method and v.scenario and v.property
@@ -376,8 +371,6 @@ def assert_well_formed(v: Verdict) -> None:
         assert v.findings, f"{v.summary()}: no findings"
         for f in v.findings:
             assert set(f) >= {"signature", "cause", "count", "counterexample", "reproduce"}, f"malformed finding {f}"
-        from ptzcbf_bench.verify.verdict import to_jsonable
-
         primary = to_jsonable(v.findings[0]["counterexample"])
         assert primary == to_jsonable(ce.to_dict()), "the primary finding is not the counterexample"
         assert len(set(v.signatures)) == len(v.signatures), f"a signature twice: {v.signatures}"

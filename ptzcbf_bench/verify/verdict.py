@@ -63,20 +63,13 @@ Each ``record`` is :meth:`Verdict.to_dict`::
       "elapsed_s": 3.2
     }
 
-``proved`` (distinct from ``holds``: no counterexample found) comes only from a certify run
-(``ptzcbf-bench verify --certify``): interval arithmetic showed the claim on the whole declared
-region (a certify ``holds`` proved it on part of it and refuted nothing). Such a record's
-``statistics.certify`` (also :attr:`Verdict.certify`) holds ``region`` (names, lower, upper),
-``min_width``, ``budget_s``, ``elapsed_s``, ``boxes``, ``counts``,
-``proved_fraction`` / ``vacuous_fraction`` / ``refuted_fraction`` / ``decided_fraction`` /
-``undecided_fraction`` (of the region's volume), ``complete``, ``refuted_boxes`` and
-``undecided_boxes`` (``[[lower], [upper]]``), ``witnesses`` and ``point_witnesses``; a ``fails``
-from certify has these as well as its verified witness as the counterexample.
+``proved`` (distinct from ``holds``: no counterexample found) comes only from ``verify --certify``:
+interval arithmetic showed the claim on the whole declared region. Such a record's
+``statistics.certify`` (:attr:`Verdict.certify`) is
+:meth:`~ptzcbf_bench.verify.certify.CertifyResult.to_dict` (region, boxes, volume fractions, witnesses).
 
-Margins are ``threshold - value`` (a quantity that must stay below a threshold):
-``>= 0`` holds, ``< 0`` fails. Non-finite floats are written as the strings
-``"NaN"``, ``"Infinity"`` and ``"-Infinity"`` (strict JSON, readable by a browser)
-and read back as floats.
+Margins are ``threshold - value``: ``>= 0`` holds, ``< 0`` fails. Non-finite floats are written as the
+strings ``"NaN"``, ``"Infinity"`` and ``"-Infinity"`` (strict JSON) and read back as floats.
 """
 
 from __future__ import annotations
@@ -274,45 +267,21 @@ class Verdict:
         return block if isinstance(block, dict) else None
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-ready record (non-finite floats as strings)."""
-        out = {
-            "method": self.method,
-            "scenario": self.scenario,
-            "property": self.property,
-            "verdict": self.verdict,
-            "claim": self.claim,
-            "reference": self.reference,
-            "solver": self.solver,
-            "counterexample": None if self.counterexample is None else self.counterexample.to_dict(),
-            "cause": self.cause,
-            "findings": [dict(f) for f in self.findings],
-            "note": self.note,
-            "message": self.message,
-            "seed": self.seed,
-            "reproduce": self.reproduce,
-            "statistics": dict(self.statistics),
-            "elapsed_s": self.elapsed_s,
-        }
+        """JSON-ready record (non-finite floats as strings), its keys in :data:`_RECORD_KEYS` order."""
+        out = {k: getattr(self, k) for k in _RECORD_KEYS}
+        out["counterexample"] = None if self.counterexample is None else self.counterexample.to_dict()
         return to_jsonable(out)
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> Verdict:
         d = from_jsonable(dict(d))
         ce = d.get("counterexample")
+        kw: dict[str, Any] = {k: d[k] for k in ("method", "scenario", "property", "verdict")}
+        kw.update({k: d.get(k, "") for k in ("claim", "reference", "solver", "cause", "note", "message", "reproduce")})
         return cls(
-            method=d["method"],
-            scenario=d["scenario"],
-            property=d["property"],
-            verdict=d["verdict"],
-            claim=d.get("claim", ""),
-            reference=d.get("reference", ""),
-            solver=d.get("solver", ""),
+            **kw,
             counterexample=None if ce is None else Counterexample.from_dict(ce),
-            cause=d.get("cause", ""),
-            note=d.get("note", ""),
-            message=d.get("message", ""),
             seed=d.get("seed"),
-            reproduce=d.get("reproduce", ""),
             statistics=dict(d.get("statistics", {})),
             elapsed_s=float(d.get("elapsed_s", 0.0)),
             findings=[dict(f) for f in d.get("findings", [])],
@@ -333,6 +302,13 @@ class Verdict:
         if self.message:
             return f"{head}: {self.message}"
         return head
+
+
+_RECORD_KEYS = (
+    *("method", "scenario", "property", "verdict", "claim", "reference", "solver", "counterexample", "cause"),
+    *("findings", "note", "message", "seed", "reproduce", "statistics", "elapsed_s"),
+)
+"""The keys of :meth:`Verdict.to_dict`, in the order ``verdicts.json`` writes them."""
 
 
 def write_verdicts(

@@ -190,7 +190,7 @@ def add_max_memory(p: argparse.ArgumentParser) -> None:
 
 def add_list_option(p: argparse.ArgumentParser, flag: str, dest: str, help: str) -> None:
     """A repeatable option collected into the list ``args.<dest>`` (``None`` when not given)."""
-    p.add_argument(flag, dest=dest, action="append", default=None, help=help)
+    p.add_argument(flag, dest=dest, action="append", help=help)
 
 
 def add_kv_option(p: argparse.ArgumentParser, flag: str, dest: str, help: str, metavar: str = "KEY=VALUE") -> None:

@@ -97,27 +97,25 @@ def register(subparsers: Any) -> None:
     p.add_argument("--solvers", help=f"comma-separated registry names or module:Class (default {DEFAULTS['solvers']})")
     p.add_argument("--settings", help=f"profiles: {','.join(ALL_SETTINGS)} (the last three: qpbenchmark's)")
     p.add_argument("--tiers", help=f"tiers: {','.join(TIERS)}")
-    p.add_argument("--warm-start", dest="warm_start", help="warm-start variants: on,off (where a solver has one)")
+    p.add_argument("--warm-start", help="warm-start variants: on,off (where a solver has one)")
     p.add_argument("--scaling", help="scaling presets: none,inputs,rows,cost,inputs+cost,full")
-    p.add_argument("--cvxpy-inner", dest="cvxpy_inner", help="cvxpy inner solvers (default CLARABEL,OSQP)")
+    p.add_argument("--cvxpy-inner", help="cvxpy inner solvers (default CLARABEL,OSQP)")
     p.add_argument(
         "--closed-loop",
-        dest="closed_loop",
         action="store_const",
         const=True,
-        default=None,
         help="also let each native/cvxpy configuration drive its own closed loop",
     )
     p.add_argument("--method", help="method for recording and closed loop (default pt_zcbf)")
     p.add_argument("--driver", help="solver driving the loop when recording a scenario (default quadprog)")
-    p.add_argument("--driver-profile", dest="driver_profile", help="its settings profile (default default)")
-    p.add_argument("--set", dest="set", action="append", default=None, metavar="KEY=VALUE", help="scenario parameter")
+    p.add_argument("--driver-profile", help="its settings profile (default default)")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="scenario parameter")
     p.add_argument("--stride", type=int, help="keep every N-th step when recording a scenario (default 1)")
     p.add_argument("--limit", type=int, help="use only the first N QPs of the replay (0: all)")
     p.add_argument("--repeat", type=int, help="timed passes per configuration (default 1)")
     p.add_argument("--warmup", type=int, help="QPs solved first and discarded (default 10)")
-    p.add_argument("--x-tol", dest="x_tol", type=float, help=f"tolerance on x_err_rel (default {X_TOL:g})")
-    p.add_argument("--save-replay", dest="save_replay", help="also write the replay set used to this .npz file")
+    p.add_argument("--x-tol", type=float, help=f"tolerance on x_err_rel (default {X_TOL:g})")
+    p.add_argument("--save-replay", help="also write the replay set used to this .npz file")
     p.set_defaults(run=run)
     _register_export(p)
 

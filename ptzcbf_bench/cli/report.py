@@ -26,14 +26,8 @@ def register(subparsers: Any) -> None:
         metavar="RESULTS_DIR",
         help="a folder written by `ptzcbf-bench reproduce`, `bench` or `sweep` with --out (told apart by its files)",
     )
-    p.add_argument(
-        "-o",
-        "--output",
-        default=None,
-        metavar="FILE.html",
-        help="the report to write (default RESULTS_DIR/report.html)",
-    )
-    p.add_argument("--title", default=None, help="page title (default: the results folder's name)")
+    p.add_argument("-o", "--output", metavar="FILE.html", help="the report to write (default RESULTS_DIR/report.html)")
+    p.add_argument("--title", help="page title (default: the results folder's name)")
     p.add_argument(
         "--allow-partial",
         action="store_true",

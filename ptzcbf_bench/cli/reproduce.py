@@ -58,15 +58,11 @@ def register(subparsers: Any) -> None:
         "--verify",
         nargs="?",
         const="ci",
-        default=None,
         metavar="PROFILE",
         help="also check every property (hypothesis profile ci|dev|thorough; default ci) for the report",
     )
     p.add_argument(
-        "--jobs",
-        type=int,
-        default=None,
-        help="processes for the (scenario, method) groups (default: the CPU count, at most 2)",
+        "--jobs", type=int, help="processes for the (scenario, method) groups (default: the CPU count, at most 2)"
     )
     p.add_argument(
         "--no-resume",
@@ -83,15 +79,11 @@ def register(subparsers: Any) -> None:
         "section 'Methods on the viable set', the viable_* columns of summary.csv)",
     )
     p.add_argument(
-        "--viability-samples",
-        type=int,
-        default=None,
-        metavar="N",
-        help="starts drawn per scenario for that comparison (default 100)",
+        "--viability-samples", type=int, metavar="N", help="starts drawn per scenario for that comparison (default 100)"
     )
     p.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE")
-    p.add_argument("--dt", type=float, default=None)
-    p.add_argument("--horizon", type=float, default=None)
+    p.add_argument("--dt", type=float)
+    p.add_argument("--horizon", type=float)
     add_max_memory(p)
     p.set_defaults(run=run)
 

@@ -42,8 +42,8 @@ def register(subparsers: Any) -> None:
         "method_params",
         "override a method parameter (repeatable; e.g. base=clf_cbf for segmented)",
     )
-    p.add_argument("--dt", type=float, default=None, help="step, s")
-    p.add_argument("--horizon", type=float, default=None, help="horizon, s")
+    p.add_argument("--dt", type=float, help="step, s")
+    p.add_argument("--horizon", type=float, help="horizon, s")
     p.add_argument(
         "--on-failure",
         default="hold",

@@ -30,7 +30,7 @@ def register(subparsers: Any) -> None:
         ),
     )
     # --scenario and --out are checked in run() (argparse would print its usage: two lines)
-    p.add_argument("--scenario", default=None, help="scenario name(s) or TOML file(s), comma-separated (required)")
+    p.add_argument("--scenario", help="scenario name(s) or TOML file(s), comma-separated (required)")
     p.add_argument("--method", default="pt_zcbf", help="method name(s), comma-separated")
     p.add_argument("--solver", default="quadprog", help="solver name(s), comma-separated")
     p.add_argument("--profile", default="default", help="solver profile(s): default | matched, comma-separated")
@@ -44,20 +44,20 @@ def register(subparsers: Any) -> None:
     add_kv_option(
         p, "--setting", "settings", "solver setting by the solver's name (repeatable; number, true/false or text)"
     )
-    p.add_argument("--dt", default=None, help="step, s")
-    p.add_argument("--horizon", default=None, help="horizon, s")
+    p.add_argument("--dt", help="step, s")
+    p.add_argument("--horizon", help="horizon, s")
     p.add_argument("--on-failure", default="hold", help="raise | hold | fallback | backup (see QPController)")
     p.add_argument("--fallback-solvers", default="", help="comma-separated solvers for --on-failure fallback")
     p.add_argument("--executor", default="auto", help="auto | serial | processes | dask (default auto)")
-    p.add_argument("--workers", default=None, help="worker processes of the processes executor")
-    p.add_argument("--dask-local", default=None, metavar="N", help="start a local Dask cluster of N workers")
-    p.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT", help="use a running Dask scheduler")
+    p.add_argument("--workers", help="worker processes of the processes executor")
+    p.add_argument("--dask-local", metavar="N", help="start a local Dask cluster of N workers")
+    p.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="use a running Dask scheduler")
     p.add_argument("--connect-timeout", default="10", metavar="S", help="seconds to wait for --scheduler")
-    p.add_argument("--tls-ca-file", default=None, metavar="PEM", help="CA certificate of a tls:// scheduler")
-    p.add_argument("--tls-cert", default=None, metavar="PEM", help="client certificate for a tls:// scheduler")
-    p.add_argument("--tls-key", default=None, metavar="PEM", help="client private key for a tls:// scheduler")
+    p.add_argument("--tls-ca-file", metavar="PEM", help="CA certificate of a tls:// scheduler")
+    p.add_argument("--tls-cert", metavar="PEM", help="client certificate for a tls:// scheduler")
+    p.add_argument("--tls-key", metavar="PEM", help="client private key for a tls:// scheduler")
     p.add_argument("--force", action="store_true", help="recompute finished cases too")
-    p.add_argument("--out", default=None, help="results folder (required)")
+    p.add_argument("--out", help="results folder (required)")
     p.set_defaults(run=run)
 
 

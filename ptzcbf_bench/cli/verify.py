@@ -52,13 +52,10 @@ def register(subparsers: Any) -> None:
     p.add_argument("--profile", default="ci", help="Hypothesis profile: ci (default, deterministic) | dev | thorough")
     p.add_argument("--solver", default="quadprog")
     p.add_argument("--solver-profile", default="default", help="solver settings profile: default | matched")
-    p.add_argument(
-        "--seed", type=int, default=None, help="search seed (default: stable per method x scenario under ci)"
-    )
+    p.add_argument("--seed", type=int, help="search seed (default: stable per method x scenario under ci)")
     p.add_argument(
         "--jobs",
         type=int,
-        default=None,
         help="processes for the method x scenario pairs (default: the CPU count, at most 2; same verdicts)",
     )
     p.add_argument("--out", default="verdicts.json", help="output JSON file (default verdicts.json)")
@@ -68,18 +65,13 @@ def register(subparsers: Any) -> None:
         action="store_true",
         help="prove/refute control_sharing and qp_feasible on the whole box (interval branch and bound)",
     )
-    p.add_argument(
-        "--box", action="append", default=None, metavar="NAME=LO:HI", help="with --certify: one coordinate's range"
-    )
-    p.add_argument(
-        "--min-width", type=float, default=None, help="with --certify: smallest relative box width (default 2^-8)"
-    )
-    p.add_argument("--budget-s", type=float, default=None, help="with --certify: seconds per claim (default 60)")
+    p.add_argument("--box", action="append", metavar="NAME=LO:HI", help="with --certify: one coordinate's range")
+    p.add_argument("--min-width", type=float, help="with --certify: smallest relative box width (default 2^-8)")
+    p.add_argument("--budget-s", type=float, help="with --certify: seconds per claim (default 60)")
     p.add_argument(
         "--ground-truth",
         nargs="?",
         const="on",
-        default=None,
         choices=("auto", "on", "off"),
         help="label safety findings avoidable/unavoidable/undecided from the viability kernel: auto (default: "
         "where the cache holds it), on (bare flag: compute a missing kernel), off",

@@ -29,21 +29,19 @@ def register(subparsers: Any) -> None:
     )
     p.add_argument("--scenario", required=True, help="a registered scenario, a scenario file (.toml) or module:obj")
     add_kv_option(p, "--set", "sets", "scenario parameter")
-    p.add_argument("--grid", default=None, metavar="N,N,N", help="grid nodes per state (default: the system's own)")
+    p.add_argument("--grid", metavar="N,N,N", help="grid nodes per state (default: the system's own)")
     add_kv_option(p, "--box", "box", "a state's grid range (state units)", "NAME=LO:HI")
-    p.add_argument("--horizon", type=float, default=None, metavar="SECONDS", help="default: the scenario's horizon")
+    p.add_argument("--horizon", type=float, metavar="SECONDS", help="default: the scenario's horizon")
     p.add_argument(
         "--accuracy", default="high", choices=("low", "medium", "high", "very_high"), help="hj-reachability's scheme"
     )
     p.add_argument("--robust", action="store_true", help="robust to the system's declared bounded disturbance")
     p.add_argument("--error-cells", type=float, default=0.5, help="undecided band in grid cells (default 0.5)")
-    p.add_argument(
-        "--slice", default=None, metavar="X,Y", help="the slice's axes (default: the first two with dynamics)"
-    )
+    p.add_argument("--slice", metavar="X,Y", help="the slice's axes (default: the first two with dynamics)")
     add_kv_option(p, "--at", "at", "a sliced-away state's value (default x0)", "NAME=VALUE")
     p.add_argument("--no-cache", action="store_true", help="recompute and do not write the cache")
     p.add_argument("--compare", action="store_true", help="also compare methods over the viable initial set")
-    p.add_argument("--method", default=None, help="with --compare: methods, comma-separated (default: the seed 4)")
+    p.add_argument("--method", help="with --compare: methods, comma-separated (default: the seed 4)")
     p.add_argument("--samples", type=int, default=200, help="with --compare: Monte Carlo starts per scenario")
     p.add_argument("--seed", type=int, default=0, help="with --compare: the sampling seed")
     p.add_argument("--out", required=True, metavar="DIR", help="folder for viability.json and the slice PNG(s)")

@@ -154,10 +154,8 @@ def _closed_form(
 def construct_point(rows: Rows, inputs: Any = None, hint: FloatArray | None = None) -> tuple[FloatArray | None, bool]:
     """Lemma 3's construction (module docstring) and whether it was the closed form.
 
-    ``inputs = (input rows, u columns, lower, upper)`` or None. The closed form minimises
-    every row's supremum over the enclosures (slacks solved from their rows, ``u`` separable
-    against a single row, uncertain coefficients' variables at 0): when it fails, so would
-    any fixed point judged by the same enclosures (the caller skips the LP).
+    ``inputs = (input rows, u columns, lower, upper)`` or None. The closed form minimises every
+    row's supremum over the enclosures: when it fails, so would any fixed point (the caller skips the LP).
     """
     act = active(rows)
     nz = len(rows[0][0]) if rows[0] else 0

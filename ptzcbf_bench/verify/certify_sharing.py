@@ -125,10 +125,8 @@ def _ivt_segment(
 ) -> tuple[FloatArray, FloatArray] | None:
     """A short segment of the box on whose ends ``h`` has certain opposite signs, or None.
 
-    The segments tried: through the centre along each coordinate, the diagonal ``lo -> hi``,
-    then from the centre to each vertex of the box (up to ``MAX_VERTICES``) whose ``h`` has the
-    opposite sign (where ``{h = 0}`` only cuts a corner of the box, the lines through the
-    centre miss it). Each is in the box (it is convex).
+    Tried: through the centre along each coordinate, the diagonal, then from the centre to each
+    vertex (up to ``MAX_VERTICES``; where ``{h = 0}`` only cuts a corner, the lines through the centre miss it).
     """
     lines = [(np.where(np.arange(c.size) == j, lo, c), np.where(np.arange(c.size) == j, hi, c)) for j in range(c.size)]
     lines.append((lo.copy(), hi.copy()))

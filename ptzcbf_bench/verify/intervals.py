@@ -40,9 +40,7 @@ def to_arb(v: Any) -> arb:
         return v.a
     if isinstance(v, arb):
         return v
-    if isinstance(v, bool | np.bool_):
-        return arb(int(v))
-    if isinstance(v, int | np.integer):
+    if isinstance(v, bool | np.bool_ | int | np.integer):
         return arb(int(v))
     if isinstance(v, float | np.floating):
         return arb(float(v))  # inf/nan become the indeterminate ball: sound

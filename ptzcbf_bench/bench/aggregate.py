@@ -127,19 +127,8 @@ def failure_breakdown(solves: pd.DataFrame, problems: pd.DataFrame) -> pd.DataFr
         for feature in [c for c in ("b_decade", "y_decade", "ref_active", "driver", "near_T") if c in feats]:
             for value, h in g.groupby(feature, sort=True):
                 fail = h[~h["success"].astype(bool)]
-                claims = fail["claimed"].value_counts()
-                rows.append(
-                    {
-                        "tier": tier,
-                        "config": config,
-                        "feature": feature,
-                        "value": str(value),
-                        "n": len(h),
-                        "n_fail": len(fail),
-                        "fail_rate": len(fail) / len(h),
-                        "claims": ", ".join(f"{k}:{v}" for k, v in claims.items()),
-                    }
-                )
+                claims = ", ".join(f"{k}:{v}" for k, v in fail["claimed"].value_counts().items())
+                rows.append((tier, config, feature, str(value), len(h), len(fail), len(fail) / len(h), claims))
     return pd.DataFrame(rows, columns=["tier", "config", "feature", "value", "n", "n_fail", "fail_rate", "claims"])
 
 

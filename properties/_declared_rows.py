@@ -80,7 +80,6 @@ class Declared:
     where: str = ""
 
 
-# -- the declared rows, rebuilt from f, g and h ------------------------------------------------
 def _fields(system: ControlAffineSystem, x: FloatArray) -> tuple[FloatArray, FloatArray]:
     return np.asarray(system.f(x), dtype=np.float64), np.asarray(system.g(x), dtype=np.float64).reshape(x.size, -1)
 
@@ -160,9 +159,7 @@ def _hocbf(name: str, row: HOCBF, system: ControlAffineSystem, spec: Spec, x: Fl
     return pr
 
 
-def _rebuild(name: str, row: Row, system: ControlAffineSystem, spec: Spec, x: FloatArray, t: float) -> PaperRow | None:
-    if isinstance(row, Extra):
-        return None
+def _rebuild(name: str, row: Row, system: ControlAffineSystem, spec: Spec, x: FloatArray, t: float) -> PaperRow:
     if isinstance(row, Input):
         U = spec.inputs
         coef = _u(system, U.A_u[row.index])
@@ -199,9 +196,8 @@ def declared_rows(method: Method, x: FloatArray, t: float) -> Declared | None:
             extra[str(name)] = row.purpose
             continue
         pr = _rebuild(str(name), row, method.system, spec, x, float(local))
-        if pr is not None:
-            pr.why += where
-            rows.append(pr)
+        pr.why += where
+        rows.append(pr)
     return Declared(rows, extra, where=where)
 
 

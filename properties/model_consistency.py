@@ -63,11 +63,8 @@ def _evaluations(ctx: CheckContext) -> list[Evaluation]:
         case = ctx.case(overrides)
         system, spec = case.system, case.spec
         names = tuple(system.state_names)
-        worst_plant = None
-        for u in input_samples(spec, rng):
-            got = plant_mismatch(system, x, u)
-            if got is not None and (worst_plant is None or got[0] > worst_plant[0]):
-                worst_plant = got
+        found = [got for u in input_samples(spec, rng) if (got := plant_mismatch(system, x, u)) is not None]
+        worst_plant = max(found, key=lambda got: got[0], default=None)
         ev = Evaluation(worst_plant is not None, "plant vs model, relative", worst_plant[0] if worst_plant else 0.0,
                         PLANT_RTOL, state=x, parameters=dict(overrides), details={"audit": "plant"})  # fmt: skip
         if worst_plant is not None:

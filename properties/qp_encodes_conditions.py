@@ -53,7 +53,6 @@ def _applies(ctx: CheckContext) -> str | None:
     return f"method {ctx.method_name!r} declares no row meanings (Method.row_meanings returns None): {HOW_TO_DECLARE}"
 
 
-# -- the comparison --------------------------------------------------------------------------
 def _compare(qp: QP, pr: PaperRow) -> dict[str, Any]:
     """How row ``pr.name`` of ``qp`` differs from its declared row: ``kind`` (None: it encodes it) and ``ratio``.
 
@@ -234,7 +233,6 @@ def _evaluate(ctx: CheckContext, example: Any) -> Evaluation | None:
     return ev
 
 
-# -- where to look ---------------------------------------------------------------------------
 def _anchors(spec: Spec) -> list[float]:
     """``T`` and, for a segmented spec, every segment start: where a time-varying row switches."""
     starts = getattr(spec, "starts", None)

@@ -262,7 +262,6 @@ def progress_bar(
     columns += [TimeElapsedColumn(), TextColumn("left"), TimeRemainingColumn()]
     with Progress(
         *columns,
-        transient=False,
         console=console,
         disable=console is None,
         auto_refresh=auto_refresh,

@@ -8,7 +8,6 @@ intact are reused (``--no-resume`` recomputes everything).
 from __future__ import annotations
 
 import argparse
-import os
 import shlex
 import sys
 import time
@@ -17,6 +16,7 @@ from typing import Any
 
 from ptzcbf_bench.cli import _overrides, add_list_option, add_max_memory, log, progress_bar, quiet
 from ptzcbf_bench.model.errors import InvalidArgument
+from ptzcbf_bench.model.paths import usable_cpus
 
 __all__ = ["register", "run", "verdict_table", "warn_findings"]
 
@@ -62,7 +62,7 @@ def register(subparsers: Any) -> None:
         help="also check every property (hypothesis profile ci|dev|thorough; default ci) for the report",
     )
     p.add_argument(
-        "--jobs", type=int, help="processes for the (scenario, method) groups (default: the CPU count, at most 2)"
+        "--jobs", type=int, help="processes for the (scenario, method) groups (default: the usable CPUs, at most 2)"
     )
     p.add_argument(
         "--no-resume",
@@ -98,7 +98,7 @@ def run(args: argparse.Namespace) -> int:
         _check_profile(args.verify)
     if args.viability_samples is not None and args.viability_samples < 1:
         raise InvalidArgument("--viability-samples", args.viability_samples, "expected a number of starts >= 1")
-    jobs = args.jobs if args.jobs is not None else max(1, min(2, os.cpu_count() or 1))
+    jobs = args.jobs if args.jobs is not None else min(2, usable_cpus())
     methods = method_names(args.methods) or None
     with progress_bar("reproduce seed study") as (prog, task):
         table = reproduce(

@@ -49,7 +49,7 @@ def register(subparsers: Any) -> None:
     p.add_argument("--on-failure", default="hold", help="raise | hold | fallback | backup (see QPController)")
     p.add_argument("--fallback-solvers", default="", help="comma-separated solvers for --on-failure fallback")
     p.add_argument("--executor", default="auto", help="auto | serial | processes | dask (default auto)")
-    p.add_argument("--workers", help="worker processes of the processes executor")
+    p.add_argument("--workers", help="worker processes of the processes executor (default: the usable CPUs)")
     p.add_argument("--dask-local", metavar="N", help="start a local Dask cluster of N workers")
     p.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="use a running Dask scheduler")
     p.add_argument("--connect-timeout", default="10", metavar="S", help="seconds to wait for --scheduler")

@@ -29,6 +29,7 @@ from typing import Any
 
 from ptzcbf_bench.cli import add_kv_option, add_list_option, parse_sets
 from ptzcbf_bench.model.errors import InvalidArgument
+from ptzcbf_bench.model.paths import usable_cpus
 
 __all__ = ["register", "run"]
 
@@ -56,7 +57,7 @@ def register(subparsers: Any) -> None:
     p.add_argument(
         "--jobs",
         type=int,
-        help="processes for the method x scenario pairs (default: the CPU count, at most 2; same verdicts)",
+        help="processes for the method x scenario pairs (default: the usable CPUs, at most 2; same verdicts)",
     )
     p.add_argument("--out", default="verdicts.json", help="output JSON file (default verdicts.json)")
     p.add_argument("--strict", action="store_true", help="exit 1 if any verdict is 'fails' or 'error'")
@@ -285,10 +286,7 @@ def _certify_reproduce(command: str, args: argparse.Namespace) -> str:
 def _jobs(value: int | None) -> int:
     """``--jobs``: the given number (>= 1), or the usable CPUs, at most 2."""
     if value is None:
-        try:
-            return max(1, min(2, len(os.sched_getaffinity(0))))
-        except AttributeError:  # pragma: no cover - not on Linux
-            return max(1, min(2, os.cpu_count() or 1))
+        return min(2, usable_cpus())
     if value < 1:
         raise InvalidArgument("--jobs", value, "expected a number of processes >= 1")
     return value

@@ -1,4 +1,4 @@
-"""Where ptzcbf_bench keeps what it builds on a machine: generated kernel modules, compiled C kernels."""
+"""The machine ptzcbf_bench runs on: where it keeps generated kernel modules, how many CPUs it may use."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import os
 import tempfile
 from pathlib import Path
 
-__all__ = ["kernel_dir"]
+__all__ = ["kernel_dir", "usable_cpus"]
 
 
 def kernel_dir() -> Path:
@@ -30,3 +30,15 @@ def kernel_dir() -> Path:
     tmp = Path(tempfile.gettempdir()) / f"ptzcbf_bench_kernels_{os.getuid() if hasattr(os, 'getuid') else 0}"
     tmp.mkdir(mode=0o700, exist_ok=True)
     return tmp
+
+
+def usable_cpus() -> int:
+    """CPUs this process may run on (its affinity mask where the OS has one, else ``os.cpu_count()``), >= 1.
+
+    Every default of threads, processes and workers starts from this: a container or ``taskset`` that
+    allows fewer CPUs than the machine has must not get one process per machine CPU.
+    """
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # pragma: no cover - not on Linux
+        return max(1, os.cpu_count() or 1)

@@ -16,6 +16,7 @@ import pandas as pd
 
 from ptzcbf_bench.model.errors import InvalidArgument
 from ptzcbf_bench.model.io import atomic_write
+from ptzcbf_bench.model.paths import usable_cpus
 from ptzcbf_bench.report.benchmark import bench
 from ptzcbf_bench.report.load import check_folder, load_results
 from ptzcbf_bench.report.results import Results
@@ -145,7 +146,7 @@ def _scenario_sections(res: Results) -> list[dict[str, Any]]:
     import multiprocessing
 
     names = list(res.scenarios)
-    jobs = min(len(names), os.cpu_count() or 1, 2)
+    jobs = min(len(names), usable_cpus(), 2)
     if jobs < 2 or "fork" not in multiprocessing.get_all_start_methods():
         return [scenario_section(res, i, name) for i, name in enumerate(names)]
     import concurrent.futures

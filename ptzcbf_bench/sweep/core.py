@@ -205,7 +205,7 @@ def run_sweep(
         ``auto``: dask if ``scheduler`` or ``dask_local`` is given, processes if
         ``workers`` is, else serial.
     workers : int, optional
-        Processes of the ``processes`` executor (default: the CPU count).
+        Processes of the ``processes`` executor (default: :func:`~ptzcbf_bench.model.paths.usable_cpus`).
     scheduler : str, optional
         Address of a running ``distributed`` scheduler (``tcp://HOST:8786``).
     dask_local : int, optional

@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from ptzcbf_bench.model.errors import InvalidArgument
+from ptzcbf_bench.model.paths import usable_cpus
 from ptzcbf_bench.sweep import compute
 from ptzcbf_bench.sweep.cases import EXECUTORS, SweepCase, SweepError
 from ptzcbf_bench.sweep.compute import CaseResult
@@ -52,7 +53,7 @@ def _check_executor(
         if workers is not None:
             raise InvalidArgument("--workers", workers, "with dask, the cluster sets the workers (--dask-local N)")
     if executor == "processes":
-        return executor, workers or os.cpu_count() or 1
+        return executor, workers or usable_cpus()
     return executor, dask_local or 1
 
 

@@ -18,6 +18,7 @@ import numpy as np
 from ptzcbf_bench.engine.batch.check import BatchResiduals, check_range
 from ptzcbf_bench.model._validation import FloatArray, as_float_array
 from ptzcbf_bench.model.errors import InvalidArgument, ShapeError
+from ptzcbf_bench.model.paths import usable_cpus
 from ptzcbf_bench.model.qp import QPBatch, Tolerance
 from ptzcbf_bench.solvers._gi_kernel import (
     EPS_DEP,
@@ -83,10 +84,7 @@ def default_threads() -> int:
             return max(1, int(env))
         except ValueError:
             raise InvalidArgument("PTZCBF_BATCH_THREADS", env, "expected an integer >= 1") from None
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:  # pragma: no cover - not on Linux
-        return max(1, os.cpu_count() or 1)
+    return usable_cpus()
 
 
 def _threads(threads: int | None, B: int) -> int:

@@ -220,3 +220,11 @@ def test_unknown_parameters_rejected():
         PTZCBF(sys_, acc_spec(sys_), gama1=3.0)
     with pytest.raises(InvalidArgument, match="gain_cap"):
         PTZCBF(sys_, acc_spec(sys_), gain_cap=0.5)
+
+
+def test_input_set_nearest_zero() -> None:
+    """The box point nearest 0 (the hold input before any solve), per input; zero for a polytope."""
+    box = InputSet.box([0.5, -3.0, -1.0], [2.0, -1.0, 1.0])
+    assert box.nearest_zero().tolist() == [0.5, -1.0, 0.0]
+    poly = InputSet.polytope([[1.0, 1.0], [-1.0, 0.0]], [-1.0, 5.0])
+    assert poly.nearest_zero().tolist() == [0.0, 0.0]

@@ -285,7 +285,7 @@ def _solver_data(controller: Any) -> tuple[Any, ...]:
 def _box(controller: Any) -> tuple[FloatArray, bool]:
     """``(3, m)``: the input box's lower and upper bounds and the hold input at the start; has a box."""
     inputs, m = controller.method.spec.inputs, controller.m
-    safe = controller._nearest_zero_input()
+    safe = inputs.nearest_zero()
     if inputs.lower is None or inputs.upper is None:
         return np.stack([np.zeros(m), np.zeros(m), safe]), False
     return np.stack([np.asarray(inputs.lower, float), np.asarray(inputs.upper, float), safe]), True

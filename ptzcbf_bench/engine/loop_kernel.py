@@ -27,7 +27,7 @@ from numba import types as nt
 
 from ptzcbf_bench.engine.batch.stream import stream_step
 from ptzcbf_bench.model._kernels import passes
-from ptzcbf_bench.solvers._gi_kernel import gi_range
+from ptzcbf_bench.solvers._gi_kernel import carve_workspace, gi_range, workspace_offsets
 
 __all__ = ["BUILD_SIG", "LG_SIG", "RK4_SIG", "finite", "member_buffers", "run", "run_chunk", "run_whole"]
 
@@ -189,34 +189,30 @@ def run_whole(
 def member_buffers(nz: int, nc: int, m: int, n: int) -> tuple[Any, Any]:  # pragma: no cover - compiled
     """``(wb, wk)``: ``run``'s step buffers (q, A, b, h_g, h_s, z, y, status, iterations, L_g h_s, the
     check's residuals and scratch, the RK4 scratch (6, n)) and the gi workspace
-    (:func:`ptzcbf_bench.solvers._gi_kernel.workspace`) of one member, carved from one zeroed block.
+    (:func:`ptzcbf_bench.solvers._gi_kernel.carve_workspace`) of one member, carved from one zeroed block.
 
     One block, not 25 allocations: where small arrays land relative to each other decides how fast a
     step runs (loads and stores 4 KiB apart alias; a run from the cache ran 0.57-1.04 us/step by heap
     state alone); in one block of a few hundred bytes their offsets are fixed.
     """
     n1, nc1 = nz + 1, max(nc, 1)
-    sizes = (nz, nc * nz, nc, 1, 1, nz, nc, m, 8, nz, 6 * n,  # q A b hg hs z y lg o8 aty W
-             nc1 * nz, nz * n1, n1 * n1, nz, nz, n1, n1, nz, n1, n1)  # G Q R c w yW v d r s  # fmt: skip
+    sizes = (nz, nc * nz, nc, 1, 1, nz, nc, m, 8, nz, 6 * n)  # q A b hg hs z y lg o8 aty W
     o = np.zeros(len(sizes) + 1, dtype=np.int64)
     for i, k in enumerate(sizes):
         o[i + 1] = o[i] + k
-    nf = o[-1]
+    nf = o[-1] + workspace_offsets(nz, nc)[-1]  # the step buffers, then the gi workspace's floats
     block = np.zeros(8 * (nf + n1 + 1) + nc1, dtype=np.uint8)
     f = block[: 8 * nf].view(np.float64)
     q, A, b = f[o[0] : o[1]].reshape((1, nz)), f[o[1] : o[2]].reshape((1, nc, nz)), f[o[2] : o[3]].reshape((1, nc))
     hg, hs, z, y = f[o[3] : o[4]], f[o[4] : o[5]], f[o[5] : o[6]].reshape((1, nz)), f[o[6] : o[7]].reshape((1, nc))
     lg, o8, aty, W = f[o[7] : o[8]], f[o[8] : o[9]], f[o[9] : o[10]], f[o[10] : o[11]].reshape((6, n))
-    G, Q = f[o[11] : o[12]].reshape((nc1, nz)), f[o[12] : o[13]].reshape((nz, n1))
-    R, c, w = f[o[13] : o[14]].reshape((n1, n1)), f[o[14] : o[15]], f[o[15] : o[16]]
-    yW, v, d, r, s = f[o[16] : o[17]], f[o[17] : o[18]], f[o[18] : o[19]], f[o[19] : o[20]], f[o[20] : o[21]]
     p = 8 * nf
     Wi = block[p : p + 8 * n1].view(np.int64)
     itn = block[p + 8 * n1 : p + 8 * n1 + 4].view(np.int32)
     st = block[p + 8 * n1 + 4 : p + 8 * n1 + 5].view(np.int8)
     inW = block[p + 8 * n1 + 8 : p + 8 * n1 + 8 + nc1].view(np.bool_)
     wb = (q, A, b, hg, hs, z, y, st, itn, lg, o8, aty, W)
-    return wb, (G, Q, R, Wi, inW, c, w, yW, v, d, r, s)
+    return wb, carve_workspace(f[o[-1] :], Wi, inW, nz, nc)
 
 
 @njit(cache=True, nogil=True, error_model="numpy")

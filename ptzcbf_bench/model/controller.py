@@ -18,7 +18,7 @@ from ptzcbf_bench.model.qp import QP
 from ptzcbf_bench.model.record import RESIDUAL_RECORDS, STEP_RECORD, failure_message
 from ptzcbf_bench.model.solution import Solution
 from ptzcbf_bench.model.solver import SolverBackend
-from ptzcbf_bench.model.spec import InputSet, lie_derivatives
+from ptzcbf_bench.model.spec import lie_derivatives
 
 __all__ = ["FAILURE_POLICIES", "RESIDUAL_RECORDS", "BackupInput", "FailurePolicy", "QPController", "safest_input"]
 
@@ -44,15 +44,8 @@ def safest_input(method: Method, x: FloatArray) -> FloatArray:
         return np.zeros(m)
     _h, _lf, lg = lie_derivatives(method.system, method.spec.safe, x)
     lg = np.asarray(lg, dtype=np.float64).reshape(m)
-    u = np.where(lg > 0, inputs.lower, np.where(lg < 0, inputs.upper, _nearest_zero(inputs, m)))
+    u = np.where(lg > 0, inputs.lower, np.where(lg < 0, inputs.upper, inputs.nearest_zero()))
     return np.asarray(u, dtype=np.float64)
-
-
-def _nearest_zero(inputs: InputSet, m: int) -> FloatArray:
-    """The point of a box ``U`` nearest 0, shape (m,); zero for a polytope."""
-    if inputs.lower is not None and inputs.upper is not None:
-        return np.clip(np.zeros(m), inputs.lower, inputs.upper)
-    return np.zeros(m)
 
 
 class QPController:
@@ -116,12 +109,9 @@ class QPController:
         self.m = method.system.m
         self._slack_names = method.var_names[self.m :]
         self._u_last: FloatArray | None = None
-        self._u_safe = self._nearest_zero_input()
+        self._u_safe = method.spec.inputs.nearest_zero()
         self._goal = method.spec.goal.value
         self._safe = method.spec.safe.value
-
-    def _nearest_zero_input(self) -> FloatArray:
-        return _nearest_zero(self.method.spec.inputs, self.m)
 
     # -- the public hook of the engines ----------------------------------------------------
     @property

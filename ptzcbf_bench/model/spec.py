@@ -105,6 +105,11 @@ class InputSet:
     def m(self) -> int:
         return int(self.A_u.shape[1])
 
+    def nearest_zero(self) -> FloatArray:
+        """The point of a box ``U`` nearest 0, shape (m,); zero for a polytope (no LP)."""
+        zero = np.zeros(self.m)
+        return zero if self.lower is None or self.upper is None else np.clip(zero, self.lower, self.upper)
+
     def contains(self, u: FloatArray, tol: float = 0.0) -> bool:
         """``A_u u <= b_u + tol * (1 + |b_u|)`` for ``u`` (m,)."""
         return bool(np.all(self.A_u @ u <= self.b_u + tol * (1.0 + np.abs(self.b_u))))

@@ -439,18 +439,32 @@ def _refine(bi: int, li: int, k: int, qp: Any, z: Any, diag: bool, wk: Any) -> N
 
 
 # -- the entry point ------------------------------------------------------------------------
-def workspace(nz: int, nc: int) -> tuple[np.ndarray, ...]:
-    """Scratch arrays of :func:`gi_range` for ``nz`` variables, ``nc`` rows (one per thread; reusable).
+@njit(cache=True, nogil=True)
+def workspace_offsets(nz: int, nc: int) -> Any:  # pragma: no cover - compiled
+    """Where ``G, Q, R, c, w, yW, v, d, r, s`` start in the workspace's float block, and its end (last)."""
+    n1 = nz + 1
+    return np.cumsum(np.array([0, max(nc, 1) * nz, nz * n1, n1 * n1, nz, nz, n1, n1, nz, n1, n1]))
+
+
+@njit(cache=True, nogil=True)
+def carve_workspace(f: Any, Wi: Any, inW: Any, nz: int, nc: int) -> Any:  # pragma: no cover - compiled
+    """The scratch arrays of :func:`gi_range` as views of ``f`` (``workspace_offsets(nz, nc)[-1]`` float64),
+    ``Wi`` (``nz + 1`` int64) and ``inW`` (``max(nc, 1)`` bool): the one description of their layout.
 
     ``G = A L^-T``; ``G_W' = Q R`` on the active rows ``Wi[:k]`` (mask ``inW``); ``c = L^-1 q``;
     ``w = L' z``; ``yW`` the active multipliers; ``v``, ``d``, ``r``, ``s`` vectors of the steps.
     """
-    n1, nc1 = nz + 1, max(nc, 1)
-    G, Q, R = np.empty((nc1, nz)), np.empty((nz, n1)), np.zeros((n1, n1))
-    Wi, inW = np.empty(n1, dtype=np.int64), np.empty(nc1, dtype=np.bool_)
-    c, w, d = np.empty(nz), np.empty(nz), np.empty(nz)
-    yW, v, r, s = np.empty(n1), np.empty(n1), np.empty(n1), np.empty(n1)
+    n1, nc1, o = nz + 1, max(nc, 1), workspace_offsets(nz, nc)
+    G, Q, R = f[o[0] : o[1]].reshape((nc1, nz)), f[o[1] : o[2]].reshape((nz, n1)), f[o[2] : o[3]].reshape((n1, n1))
+    c, w, yW, v = f[o[3] : o[4]], f[o[4] : o[5]], f[o[5] : o[6]], f[o[6] : o[7]]
+    d, r, s = f[o[7] : o[8]], f[o[8] : o[9]], f[o[9] : o[10]]
     return G, Q, R, Wi, inW, c, w, yW, v, d, r, s
+
+
+def workspace(nz: int, nc: int) -> tuple[np.ndarray, ...]:
+    """:func:`carve_workspace` on fresh zeroed arrays, for ``nz`` variables, ``nc`` rows (one per thread; reusable)."""
+    f = np.zeros(workspace_offsets(nz, nc)[-1])
+    return carve_workspace(f, np.zeros(nz + 1, dtype=np.int64), np.zeros(max(nc, 1), dtype=np.bool_), nz, nc)  # type: ignore[no-any-return]
 
 
 @_part

@@ -137,14 +137,6 @@ def _first_qps(method: Method, X: FloatArray, t0: float) -> QPBatch:
 
 
 # -- the closed loop -----------------------------------------------------------------------
-def _nearest_zero_input(method: Method) -> FloatArray:
-    inputs = method.spec.inputs
-    m = method.system.m
-    if inputs.lower is not None and inputs.upper is not None:
-        return np.clip(np.zeros(m), inputs.lower, inputs.upper)
-    return np.zeros(m)
-
-
 class _Loop:
     """The closed loop's state between steps: states, QPs, held inputs, alive members, timings, status counts."""
 
@@ -167,7 +159,7 @@ class _Loop:
         self.last = np.full(B, K, dtype=np.int64)
         self.term_msg: dict[int, str] = {}
         self.active = np.zeros((B, len(method.row_names)), dtype=np.int8) if warm_start else None
-        self.u_last = np.tile(_nearest_zero_input(method), (B, 1))
+        self.u_last = np.tile(method.spec.inputs.nearest_zero(), (B, 1))
         self.U = self.u_last
         self.timing = {"build_s": 0.0, "solve_s": 0.0, "check_s": 0.0, "integrate_s": 0.0, "metrics_s": 0.0}
         self.counts = np.zeros(len(STATUS_CODES), dtype=np.int64)

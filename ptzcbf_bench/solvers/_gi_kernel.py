@@ -1,11 +1,9 @@
 """The compiled Goldfarb-Idnani (GI) dual active-set kernel of the batch engine and ``solvers.gi_``.
 
-The method is described in :mod:`ptzcbf_bench.engine.batch`. :func:`gi_range` solves members
-``lo..hi-1`` of a batch and releases the GIL, so threads may run disjoint ranges; the helpers
-below are its pieces (warm start, cold start adding rows, dropping a row, the QR
-re-factorisation both share, the final refinement), plain calls that LLVM inlines: the same
-floating-point operations in the same order as in one body. This module imports only numpy,
-numba and :mod:`ptzcbf_bench.model` (it sits below the engines).
+The method is described in :mod:`ptzcbf_bench.engine.batch`. :func:`gi_range` solves members ``lo..hi-1``
+of a batch and releases the GIL, so threads may run disjoint ranges; the helpers below are its pieces (warm
+start, cold start adding rows, dropping a row, the QR re-factorisation both share, the final refinement),
+inlined: the same operations in the same order as in one body. It imports only numpy, numba and the model.
 """
 
 from __future__ import annotations
@@ -33,7 +31,6 @@ except ImportError:  # pragma: no cover - exercised only on installs without num
 
 __all__ = ["EPS_DEP", "FEAS_TOL", "HAVE_NUMBA", "REFINE", "STATUS_CODES", "gi_range", "njit", "scaling", "workspace"]
 
-# -- status codes -----------------------------------------------------------------------
 OPTIMAL, INFEASIBLE, MAX_ITER, ERROR, INACCURATE = 0, 1, 2, 3, 4
 _S = Status
 STATUS_CODES: tuple[Status, ...] = (_S.OPTIMAL, _S.PRIMAL_INFEASIBLE, _S.MAX_ITER, _S.ERROR, _S.INACCURATE)
@@ -46,17 +43,15 @@ FEAS_TOL = 1e-13
 # Iterative-refinement steps on the final active set.
 REFINE = 1
 
-# The pieces of gi_range: plain calls, each compiled once on its own, which LLVM inlines
-# (forceinline); numba's IR inlining (inline="always") costs ~2 s more of compile (issue 14). No
-# runtime (_nrt=False: else an atomic reference-count pair per array handed to a piece), no Python
-# or C wrapper (never called from Python); arguments never literals (int(0), bool(0)): a
-# literal compiles a piece once more. (_nrt, no_*_wrapper: numba options absent from its hints.)
+# The pieces of gi_range: plain calls, each compiled once, which LLVM inlines (forceinline; numba's
+# inline="always" costs ~2 s more of compile); no runtime (_nrt=False: else a reference-count pair per
+# array handed to a piece), no Python or C wrapper; arguments never literals (int(0), bool(0)): a literal
+# compiles a piece once more. (_nrt, no_*_wrapper: numba options absent from its hints.)
 _OPTS: dict[str, Any] = {"cache": True, "nogil": True, "error_model": "numpy", "_nrt": False}
 _piece = njit(**_OPTS, no_cpython_wrapper=True, no_cfunc_wrapper=True, forceinline=True)  # type: ignore[call-overload]
 _part = njit(**_OPTS)  # the entry point (called from Python and the loops)
 
 
-# -- the Cholesky scaling ----------------------------------------------------------------
 _LT_CACHE: dict[bytes, FloatArray] = {}
 
 
@@ -82,7 +77,6 @@ def scaling(H: FloatArray) -> FloatArray:
     return Lt
 
 
-# -- linear algebra ------------------------------------------------------------------------
 @_piece
 def _tri(M: Any, src: Any, dst: Any, diag: bool, add: bool) -> None:  # pragma: no cover - compiled
     """``dst = M' src`` (``dst += M' src`` with ``add``) for a triangular ``M``: ``Lt[li]`` gives
@@ -157,7 +151,6 @@ def _row_dot(j: int, G: Any, w: Any) -> tuple[float, float]:  # pragma: no cover
     return gw, ga
 
 
-# -- setting up a member; the warm start --------------------------------------------------
 @_piece
 def _bad_data(bi: int, q: Any, A: Any, b: Any) -> bool:  # pragma: no cover - compiled
     """Non-finite ``q`` or ``A``, or ``b`` NaN / ``-inf`` (``b = +inf`` is an inactive row)."""
@@ -264,7 +257,6 @@ def _warm_start(bi: int, b: Any, ws: Any, wk: Any, feas_tol: float, eps_dep: flo
     return 0
 
 
-# -- the cold start: add the most violated row, drop rows on partial steps -----------------
 @_piece
 def _project(p: int, k: int, G: Any, Q: Any, R: Any, v: Any, d: Any, r: Any) -> float:  # pragma: no cover - compiled
     """``v = Q' g_p``, ``d = (I - Q Q') g_p`` (twice), ``r = R^-1 v``; returns ``|d|^2``."""
@@ -394,7 +386,6 @@ def _cold_start(bi: int, b: Any, wk: Any, opts: Any) -> tuple[int, int, int]:  #
             return st, it, k
 
 
-# -- the final resolve ----------------------------------------------------------------------
 @_piece
 def _refine(bi: int, li: int, k: int, qp: Any, z: Any, diag: bool, wk: Any) -> None:  # pragma: no cover - compiled
     """One step of iterative refinement on the active set ``Wi[:k]`` with residuals of the original data.
@@ -438,7 +429,6 @@ def _refine(bi: int, li: int, k: int, qp: Any, z: Any, diag: bool, wk: Any) -> N
         yW[jj] = max(yW[jj] + r[jj], 0.0)
 
 
-# -- the entry point ------------------------------------------------------------------------
 @njit(cache=True, nogil=True)
 def workspace_offsets(nz: int, nc: int) -> Any:  # pragma: no cover - compiled
     """Where ``G, Q, R, c, w, yW, v, d, r, s`` start in the workspace's float block, and its end (last)."""
@@ -448,12 +438,9 @@ def workspace_offsets(nz: int, nc: int) -> Any:  # pragma: no cover - compiled
 
 @njit(cache=True, nogil=True)
 def carve_workspace(f: Any, Wi: Any, inW: Any, nz: int, nc: int) -> Any:  # pragma: no cover - compiled
-    """The scratch arrays of :func:`gi_range` as views of ``f`` (``workspace_offsets(nz, nc)[-1]`` float64),
-    ``Wi`` (``nz + 1`` int64) and ``inW`` (``max(nc, 1)`` bool): the one description of their layout.
-
-    ``G = A L^-T``; ``G_W' = Q R`` on the active rows ``Wi[:k]`` (mask ``inW``); ``c = L^-1 q``;
-    ``w = L' z``; ``yW`` the active multipliers; ``v``, ``d``, ``r``, ``s`` vectors of the steps.
-    """
+    """:func:`gi_range`'s scratch as views of ``f`` (``workspace_offsets(nz, nc)[-1]`` float64), ``Wi`` (nz + 1
+    int64), ``inW`` (max(nc, 1) bool): ``G = A L^-T``; ``G_W' = Q R`` on the active rows ``Wi[:k]`` (mask ``inW``);
+    ``c = L^-1 q``; ``w = L' z``; ``yW`` the active multipliers; ``v``, ``d``, ``r``, ``s`` the steps' vectors."""
     n1, nc1, o = nz + 1, max(nc, 1), workspace_offsets(nz, nc)
     G, Q, R = f[o[0] : o[1]].reshape((nc1, nz)), f[o[1] : o[2]].reshape((nz, n1)), f[o[2] : o[3]].reshape((n1, n1))
     c, w, yW, v = f[o[3] : o[4]], f[o[4] : o[5]], f[o[5] : o[6]], f[o[6] : o[7]]
